@@ -1,0 +1,38 @@
+# Two commands set everything up on a fresh machine: `make report` and `make test`.
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed-stamp
+export MPLBACKEND ?= Agg
+
+.PHONY: report test fuzz bench codegen golden notebooks clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev,bench]'
+	touch $(STAMP)
+
+report: $(STAMP)
+	$(BIN)/hpea report --out reports
+
+test: $(STAMP)
+	HYPOTHESIS_PROFILE=$${HYPOTHESIS_PROFILE:-ci} $(BIN)/python -m pytest
+
+fuzz: $(STAMP)
+	HYPOTHESIS_PROFILE=fuzz $(BIN)/python -m pytest -m "not slow" tests -k "property or hypothesis or fuzz"
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/run.py --out reports/bench.json
+
+codegen: $(STAMP)
+	$(BIN)/python -m hpea_analysis.codegen --write
+
+golden: $(STAMP)
+	$(BIN)/python -m tests.make_golden
+
+notebooks: $(STAMP)
+	$(BIN)/jupytext --to ipynb notebooks/*.py
+
+clean:
+	rm -rf $(VENV) reports/*.png reports/*.json reports/*.html reports/*.md
