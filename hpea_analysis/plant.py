@@ -1,0 +1,275 @@
+"""Numeric nonlinear HPEA plant, eqs. (1)-(9), with Karnopp stick-slip at a fixed step.
+
+The right-hand side, the friction law (2), the pneumatic force (3) and the valve flows are
+generated from :mod:`hpea_analysis.symbolic` (see :mod:`hpea_analysis.codegen`) and compiled
+with numba; this module only adds the fixed-step integration and the event logic:
+
+* **Stick-slip** (modelling choice, see the report): the load is *stuck* when its velocity is
+  exactly zero and the applied force ``|F_p + F_e| <= F_sf``; it then holds position and
+  velocity exactly, while the pneumatic states integrate with ``v = 0``. A sliding step
+  evaluates (2) at every Runge-Kutta stage; a velocity that changes sign within a step, or
+  ends inside the Karnopp band ``|v| < v_stick`` with ``|F| <= F_sf``, is set to zero
+  (a stick event), so friction never reverses the motion and never adds energy.
+* **End stops** at ``+/- L_S/2``: perfectly inelastic; position is clamped, outward velocity
+  zeroed, and a force pushing into the stop is reacted by it.
+* **Integration**: classical RK4 (default) or explicit Euler, step ``dt_plant``.
+
+States ``[x_p, v, P_A, P_B, z_1..z_4]``, inputs ``[u_v1..u_v4, F_e]``; valve commands are
+clipped to [0, 1] and ``F_e`` to ``+/- F_e_max`` at the plant's input (actuator saturation).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from . import _generated as G
+from .params import TABLE1, Params
+
+__all__ = ["Plant", "PlantError", "equilibrium_state", "param_vector", "dynamics",
+           "N_STATES", "N_INPUTS", "STATE_NAMES", "INPUT_NAMES"]
+
+STATE_NAMES = G.STATE_NAMES
+INPUT_NAMES = G.INPUT_NAMES
+N_STATES = len(STATE_NAMES)
+N_INPUTS = len(INPUT_NAMES)
+
+_jit = numba.njit(cache=True, nogil=True)
+_rhs = _jit(G.rhs)
+_friction = _jit(G.friction)
+_pneumatic_force = _jit(G.pneumatic_force)
+_chamber_masses = _jit(G.chamber_masses)
+_valve_flows = _jit(G.valve_flows)
+
+_IX = {n: i for i, n in enumerate(G.PARAM_NAMES)}
+_I_FSF, _I_LS, _I_VSTICK, _I_FEMAX = _IX["F_sf"], _IX["L_S"], _IX["v_stick"], _IX["F_e_max"]
+
+# status codes returned by the kernel
+OK, NONFINITE = 0, 1
+
+
+class PlantError(RuntimeError):
+    """The plant left the physical domain (non-finite state or non-positive pressure)."""
+
+
+def param_vector(p: Params) -> np.ndarray:
+    """Parameters in the order the generated kernels expect (``PARAM_NAMES``)."""
+    return np.array([float(getattr(p, n)) for n in G.PARAM_NAMES], dtype=np.float64)
+
+
+@_jit
+def _deriv(x, u, p, hold, out):
+    """Stage derivative: friction (2) at the stage velocity, or a held (stuck) load."""
+    Fa = _pneumatic_force(x, p) + u[4]
+    if hold:
+        _rhs(x, u, -Fa, p, out)
+        out[0] = 0.0
+        out[1] = 0.0
+    else:
+        _rhs(x, u, _friction(x[1], Fa, p), p, out)
+    return out
+
+
+@_jit
+def _step(x, u, p, dt, rk4, xn, k1, k2, k3, k4, xs):
+    n = x.shape[0]
+    half = 0.5 * p[_I_LS]
+    Fa = _pneumatic_force(x, p) + u[4]
+    v0 = x[1]
+    hold = False
+    if v0 == 0.0:
+        if abs(Fa) <= p[_I_FSF]:
+            hold = True
+        elif (x[0] >= half and Fa > 0.0) or (x[0] <= -half and Fa < 0.0):
+            hold = True  # pushed into an end stop: the stop reacts
+    if rk4:
+        _deriv(x, u, p, hold, k1)
+        for i in range(n):
+            xs[i] = x[i] + 0.5 * dt * k1[i]
+        _deriv(xs, u, p, hold, k2)
+        for i in range(n):
+            xs[i] = x[i] + 0.5 * dt * k2[i]
+        _deriv(xs, u, p, hold, k3)
+        for i in range(n):
+            xs[i] = x[i] + dt * k3[i]
+        _deriv(xs, u, p, hold, k4)
+        for i in range(n):
+            xn[i] = x[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    else:
+        _deriv(x, u, p, hold, k1)
+        for i in range(n):
+            xn[i] = x[i] + dt * k1[i]
+    if not hold:
+        v1 = xn[1]
+        # stick events: velocity reversal within the step, or a break-away against the force
+        if v0 != 0.0 and v1 * v0 < 0.0:
+            xn[1] = 0.0
+        elif v0 == 0.0 and v1 * Fa < 0.0:
+            xn[1] = 0.0
+        elif abs(v1) < p[_I_VSTICK]:
+            Fa1 = _pneumatic_force(xn, p) + u[4]
+            if abs(Fa1) <= p[_I_FSF]:
+                xn[1] = 0.0
+    # end stops (inelastic)
+    if xn[0] > half:
+        xn[0] = half
+        if xn[1] > 0.0:
+            xn[1] = 0.0
+    elif xn[0] < -half:
+        xn[0] = -half
+        if xn[1] < 0.0:
+            xn[1] = 0.0
+    for i in range(n):
+        if not np.isfinite(xn[i]):
+            return NONFINITE
+    if xn[2] <= 0.0 or xn[3] <= 0.0:
+        return NONFINITE
+    return OK
+
+
+@_jit
+def _clip_inputs(u, p, uc):
+    for i in range(4):
+        uc[i] = min(1.0, max(0.0, u[i]))
+    fm = p[_I_FEMAX]
+    uc[4] = min(fm, max(-fm, u[4]))
+    return uc
+
+
+@_jit
+def _advance(x, u, p, dt, n_steps, rk4, out):
+    """Integrate ``n_steps`` fixed steps with the input held; result into ``out``."""
+    n = x.shape[0]
+    uc = np.empty(5)
+    _clip_inputs(u, p, uc)
+    cur = x.copy()
+    k1 = np.empty(n); k2 = np.empty(n); k3 = np.empty(n); k4 = np.empty(n); xs = np.empty(n)
+    nxt = np.empty(n)
+    for _ in range(n_steps):
+        st = _step(cur, uc, p, dt, rk4, nxt, k1, k2, k3, k4, xs)
+        if st != OK:
+            out[:] = nxt
+            return st
+        cur[:] = nxt
+    out[:] = cur
+    return OK
+
+
+@_jit
+def _run(x0, U, p, dt, substeps, rk4, X):
+    """Open-loop run: input row k held for ``substeps`` steps; X[k] is the state after row k-1."""
+    n = x0.shape[0]
+    X[0, :] = x0
+    out = np.empty(n)
+    for k in range(U.shape[0]):
+        st = _advance(X[k], U[k], p, dt, substeps, rk4, out)
+        X[k + 1, :] = out
+        if st != OK:
+            return k
+    return -1
+
+
+def equilibrium_state(p: Params = TABLE1, x_p: float = 0.0) -> np.ndarray:
+    """Rest state at position ``x_p``: pressures of (16) (zero pneumatic force), valves closed."""
+    from .symbolic import operating_pressures, param_subs
+
+    PA, PB = (float(e.subs(param_subs(p))) for e in operating_pressures())
+    return np.array([x_p, 0.0, PA, PB, 0.0, 0.0, 0.0, 0.0])
+
+
+@dataclass(frozen=True)
+class Plant:
+    """The nonlinear plant for one parameter set (picklable; kernels are module-level).
+
+    Parameters
+    ----------
+    params : Params
+        Parameter set (SI).
+    dt : float, optional
+        Integration step [s]; default ``params.dt_plant`` (0.5 ms, Table 1).
+    """
+
+    params: Params = TABLE1
+    dt: float | None = None
+
+    @property
+    def step_size(self) -> float:
+        return self.params.dt_plant if self.dt is None else self.dt
+
+    @property
+    def _p(self) -> np.ndarray:
+        return param_vector(self.params)
+
+    def advance(self, x, u, duration: float | None = None, n_steps: int | None = None,
+                pvec: np.ndarray | None = None) -> np.ndarray:
+        """State after holding input ``u`` for ``duration`` seconds (or ``n_steps`` steps).
+
+        Raises
+        ------
+        PlantError
+            If the state becomes non-finite or a pressure non-positive.
+        """
+        if n_steps is None:
+            n_steps = int(round((duration if duration is not None else self.step_size) / self.step_size))
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        u = np.ascontiguousarray(u, dtype=np.float64)
+        if x.shape != (N_STATES,) or u.shape != (N_INPUTS,):
+            raise ValueError(f"state must have shape ({N_STATES},), input ({N_INPUTS},)")
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(u))):
+            raise ValueError("state and input must be finite")
+        out = np.empty(N_STATES)
+        st = _advance(x, u, self._p if pvec is None else pvec, self.step_size, n_steps,
+                      self.params.integrator == "rk4", out)
+        if st != OK:
+            raise PlantError(f"plant state left the physical domain: {dict(zip(STATE_NAMES, out))}")
+        return out
+
+    def run(self, x0, U, hold: float | None = None) -> np.ndarray:
+        """Open-loop response to input rows ``U`` (shape (N, 5)), each held for ``hold`` s.
+
+        Returns the state trajectory, shape (N + 1, 8).
+        """
+        hold = self.step_size if hold is None else hold
+        substeps = int(round(hold / self.step_size))
+        U = np.ascontiguousarray(U, dtype=np.float64)
+        if U.ndim != 2 or U.shape[1] != N_INPUTS or not np.all(np.isfinite(U)):
+            raise ValueError("U must be a finite array of shape (N, 5)")
+        X = np.empty((U.shape[0] + 1, N_STATES))
+        k = _run(np.asarray(x0, dtype=np.float64), U, self._p, self.step_size, substeps,
+                 self.params.integrator == "rk4", X)
+        if k >= 0:
+            raise PlantError(f"plant state left the physical domain at input row {k}")
+        return X
+
+    def pneumatic_force(self, x) -> float:
+        """F_p of eq. (3) [N]."""
+        return float(_pneumatic_force(np.asarray(x, dtype=np.float64), self._p))
+
+    def chamber_masses(self, x) -> tuple[float, float]:
+        """Air mass in chambers A and B [kg]."""
+        return tuple(float(m) for m in _chamber_masses(np.asarray(x, dtype=np.float64), self._p))
+
+    def valve_flows(self, x) -> np.ndarray:
+        """Mass flows of valves 1-4 [kg/s] at state ``x``."""
+        return np.array(_valve_flows(np.asarray(x, dtype=np.float64), self._p))
+
+    def friction(self, v: float, F_applied: float) -> float:
+        """Friction (2) [N]."""
+        return float(_friction(float(v), float(F_applied), self._p))
+
+    def rhs(self, x, u, F_f: float) -> np.ndarray:
+        """dx/dt with friction ``F_f`` given (no input clipping)."""
+        out = np.empty(N_STATES)
+        return _rhs(np.asarray(x, dtype=np.float64), np.asarray(u, dtype=np.float64),
+                    float(F_f), self._p, out)
+
+
+def dynamics(t, x, u, params: Params = TABLE1):
+    """python-control style ``f(t, x, u, params)``: dx/dt with friction (2) at velocity ``x[1]``."""
+    pv = param_vector(params)
+    x = np.asarray(x, dtype=np.float64)
+    u = np.asarray(u, dtype=np.float64)
+    out = np.empty(N_STATES)
+    return _deriv(x, u, pv, False, out)

@@ -1,0 +1,357 @@
+"""The equations of Rouzbeh & Bone (2020), typed once, in sympy.
+
+This module is the single source of the model. The numeric plant (:mod:`hpea_analysis.plant`,
+through :mod:`hpea_analysis.codegen`), the Jacobians and the linear models of MPC1/2/3
+(:mod:`hpea_analysis.linear`) and the inner-loop laws (:mod:`hpea_analysis.controllers`)
+are all generated from the expressions built here. No numerics live here.
+
+States of the full plant (in this order)::
+
+    x = [x_p, v, P_A, P_B, z_1, z_2, z_3, z_4]
+
+with ``v = dx_p/dt`` and ``z_i`` the normalized spool displacement of valve i (eq. (8)).
+Inputs::
+
+    u = [u_v1, u_v2, u_v3, u_v4, F_e]
+
+Valve 1 charges chamber A from the supply, valve 2 vents A to atmosphere, valves 3 and 4
+do the same for chamber B (Figure 1, eq. (9)).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import sympy as sp
+
+from .params import Params
+
+# ---------------------------------------------------------------------------- symbols
+
+#: One positive/real sympy symbol per scalar numeric field of :class:`Params`.
+PARAM_NAMES: tuple[str, ...] = tuple(
+    f.name for f in fields(Params) if f.type in ("float", float)
+)
+_POSITIVE = {"m_L", "A_A", "A_B", "L_S", "L_DV", "P_atm", "P_s", "R", "T", "K", "C_1", "C_2",
+             "C_f", "P_cr", "tau_v", "orifice_fit_unit", "kappa"}
+P = {n: sp.Symbol(n, positive=True) if n in _POSITIVE else sp.Symbol(n, real=True)
+     for n in PARAM_NAMES}
+#: Model (hatted) mass and viscous friction used by the MPC models, Section 4.
+m_hat = sp.Symbol("m_L_hat", positive=True)
+Cv_hat = sp.Symbol("C_v_hat", positive=True)
+
+x_p, v = sp.symbols("x_p v", real=True)
+P_A, P_B = sp.symbols("P_A P_B", positive=True)
+z = sp.symbols("z_1:5", real=True)
+u_v = sp.symbols("u_v1:5", real=True)
+F_e = sp.Symbol("F_e", real=True)
+F_f = sp.Symbol("F_f", real=True)  # friction force, supplied by the stick-slip logic
+F_pd = sp.Symbol("F_pd", real=True)  # desired pneumatic force (MPC2/3 input)
+F_p_sym = sp.Symbol("F_p", real=True)  # pneumatic force as a state (MPC3)
+
+STATE_NAMES = ("x_p", "v", "P_A", "P_B", "z_1", "z_2", "z_3", "z_4")
+INPUT_NAMES = ("u_v1", "u_v2", "u_v3", "u_v4", "F_e")
+STATES = sp.Matrix([x_p, v, P_A, P_B, *z])
+INPUTS = sp.Matrix([*u_v, F_e])
+
+
+# ---------------------------------------------------------------------------- (1)-(9)
+
+def pneumatic_force(pA=P_A, pB=P_B):
+    """Pneumatic piston force, eq. (3)."""
+    return (pA - P["P_atm"]) * P["A_A"] - (pB - P["P_atm"]) * P["A_B"]
+
+
+def friction(vel=v, F_applied=None):
+    """Stick-slip friction, eq. (2), as a sympy Piecewise of velocity and applied force.
+
+    The case ``|F| = F_sf`` exactly (left open by the paper) is taken as sticking.
+    """
+    if F_applied is None:
+        F_applied = pneumatic_force() + F_e
+    Fs, Fk, Cv = P["F_sf"], P["F_kf"], P["C_v"]
+    return sp.Piecewise(
+        (-F_applied, sp.And(sp.Eq(vel, 0), sp.Abs(F_applied) <= Fs)),
+        (-Fs * sp.sign(F_applied), sp.Eq(vel, 0)),
+        (-Fk * sp.sign(vel) - Cv * vel, True),
+    )
+
+
+def chamber_volume_length(chamber: str, xp=x_p):
+    """Equivalent length L_S/2 + L_DV +/- x_p of a chamber, denominators of (4)-(5)."""
+    base = P["L_S"] / 2 + P["L_DV"]
+    return base + xp if chamber == "A" else base - xp
+
+
+def pressure_rate_A(mdot_A, pA=P_A, xp=x_p, vel=v):
+    """Chamber A pressure dynamics, eq. (4)."""
+    L = chamber_volume_length("A", xp)
+    return P["R"] * P["T"] / (P["A_A"] * L) * mdot_A - pA / L * vel
+
+
+def pressure_rate_B(mdot_B, pB=P_B, xp=x_p, vel=v):
+    """Chamber B pressure dynamics, eq. (5)."""
+    L = chamber_volume_length("B", xp)
+    return P["R"] * P["T"] / (P["A_B"] * L) * mdot_B + pB / L * vel
+
+
+def mass_flow_choked(A_v, P_u):
+    """Choked branch of eq. (6)."""
+    return P["C_1"] * A_v * P["C_f"] * P_u / sp.sqrt(P["T"])
+
+
+def mass_flow_unchoked(A_v, P_u, P_d):
+    """Unchoked branch of eq. (6)."""
+    r = P_d / P_u
+    K = P["K"]
+    return (P["C_2"] * A_v * P["C_f"] * P_u / sp.sqrt(P["T"]) * r ** (1 / K)
+            * sp.sqrt(1 - r ** ((K - 1) / K)))
+
+
+def mass_flow(A_v, P_u, P_d):
+    """Orifice mass flow from ``P_u`` to ``P_d``, eq. (6), choked and unchoked.
+
+    Defined for ``P_d <= P_u``; see :func:`orifice_flow` for either direction.
+    """
+    return sp.Piecewise(
+        (mass_flow_choked(A_v, P_u), P_d / P_u <= P["P_cr"]),
+        (mass_flow_unchoked(A_v, P_u, P_d), True),
+    )
+
+
+def orifice_flow(A_v, P_1, P_2):
+    """Signed mass flow from port 1 to port 2 through an open orifice, eq. (6).
+
+    The paper's (6) assumes ``P_u`` is the higher pressure. A chamber can overshoot the
+    supply or fall below atmosphere (expansion with closed valves); the flow then reverses,
+    with the roles of the ports swapped. This keeps the plant physical at the edges.
+    """
+    return sp.Piecewise(
+        (mass_flow(A_v, P_1, P_2), P_1 >= P_2),
+        (-mass_flow(A_v, P_2, P_1), True),
+    )
+
+
+def orifice_area(zz):
+    """Valve orifice area from normalized spool displacement, eq. (7), in m^2.
+
+    The fit's own unit is converted by the parameter ``orifice_fit_unit`` (a modelling
+    choice, see the report's Modelling choices section).
+    """
+    a = sp.Abs(zz)
+    poly = (P["lambda_1"] + P["lambda_2"] * a + P["lambda_3"] * a**2 + P["lambda_4"] * a**3
+            + P["lambda_5"] * a**4)
+    return P["orifice_fit_unit"] * sp.sign(zz) * poly * (1 - sp.tanh(P["lambda_6"] * a + P["lambda_7"]))
+
+
+def orifice_area_linear(zz):
+    """Linear orifice model A_v = lambda_8 z + lambda_9 of MPC1 (Section 3.1, assumption 3)."""
+    return P["lambda_8"] * zz + P["lambda_9"]
+
+
+def spool_rate(zz, uu):
+    """Spool lag, eq. (8): dz/dt = (u_v - z)/tau_v."""
+    return (uu - zz) / P["tau_v"]
+
+
+def valve_flows(area, pA=P_A, pB=P_B, openings=z):
+    """Mass flows of the four valves [V1: supply->A, V2: A->atm, V3: supply->B, V4: B->atm]."""
+    Ps, Pa = P["P_s"], P["P_atm"]
+    return (orifice_flow(area(openings[0]), Ps, pA),
+            orifice_flow(area(openings[1]), pA, Pa),
+            orifice_flow(area(openings[2]), Ps, pB),
+            orifice_flow(area(openings[3]), pB, Pa))
+
+
+def chamber_flows(area, pA=P_A, pB=P_B, openings=z):
+    """Net mass flows into the chambers, eq. (9)."""
+    m1, m2, m3, m4 = valve_flows(area, pA, pB, openings)
+    return m1 - m2, m3 - m4
+
+
+def plant_rhs(F_friction=F_f) -> sp.Matrix:
+    """Full nonlinear plant dx/dt = f(x, u, F_f), eqs. (1), (3)-(9).
+
+    The friction force enters as a symbol (the fixed-step integrator evaluates (2) with its
+    stick-slip logic); :func:`plant_rhs_piecewise` substitutes the Piecewise (2).
+    """
+    mA, mB = chamber_flows(orifice_area)
+    Fp = pneumatic_force()
+    return sp.Matrix([
+        v,
+        (Fp + F_e + F_friction) / P["m_L"],
+        pressure_rate_A(mA),
+        pressure_rate_B(mB),
+        *[spool_rate(z[i], u_v[i]) for i in range(4)],
+    ])
+
+
+def plant_rhs_piecewise() -> sp.Matrix:
+    """:func:`plant_rhs` with friction (2) substituted (for high-precision references)."""
+    return plant_rhs(friction())
+
+
+def plant_outputs() -> sp.Matrix:
+    """Measured outputs: position and the two chamber pressures (Section 2.1 sensors)."""
+    return sp.Matrix([x_p, P_A, P_B])
+
+
+def chamber_air_mass(chamber: str, pA=P_A, pB=P_B, xp=x_p):
+    """Air mass in a chamber by the ideal gas law, m = P V / (R T) (used by the mass balance check)."""
+    if chamber == "A":
+        return pA * P["A_A"] * chamber_volume_length("A", xp) / (P["R"] * P["T"])
+    return pB * P["A_B"] * chamber_volume_length("B", xp) / (P["R"] * P["T"])
+
+
+# ---------------------------------------------------------------------------- linear-model sources
+
+def mpc1_model():
+    """MPC1's nonlinear model (11) under assumptions (1)-(3) of Section 3.1.
+
+    States ``[P_A, P_B, x_p, v]`` (order of (14a)), inputs ``[u_v1..u_v4, F_e]`` (14b),
+    spool lag neglected (z = u_v), linear orifice area A_v = lambda_8 z + lambda_9,
+    viscous friction only with the model coefficient C_v_hat and mass m_L_hat.
+
+    Returns
+    -------
+    (x, u, f, g): sympy matrices; g is the output (15c) without the offsets.
+    """
+    xs = sp.Matrix([P_A, P_B, x_p, v])
+    us = sp.Matrix([*u_v, F_e])
+    mA, mB = chamber_flows(orifice_area_linear, openings=u_v)
+    f = sp.Matrix([
+        pressure_rate_A(mA),
+        pressure_rate_B(mB),
+        v,
+        (pneumatic_force() + F_e - Cv_hat * v) / m_hat,
+    ])
+    g = sp.Matrix([x_p, (P_A + P_B) / 2])
+    return xs, us, f, g
+
+
+def mpc2_model():
+    """MPC2's model from (1) with F_p = F_p,d, viscous friction only, eq. (18)."""
+    xs = sp.Matrix([x_p, v])
+    us = sp.Matrix([F_pd, F_e])
+    f = sp.Matrix([v, (F_pd + F_e - Cv_hat * v) / m_hat])
+    g = sp.Matrix([x_p])
+    return xs, us, f, g
+
+
+def mpc3_model():
+    """MPC3's model: MPC2's with the first-order force lag (24), state (25)."""
+    xs = sp.Matrix([x_p, v, F_p_sym])
+    us = sp.Matrix([F_pd, F_e])
+    f = sp.Matrix([v, (F_p_sym + F_e - Cv_hat * v) / m_hat, force_lag_rate()])
+    g = sp.Matrix([x_p])
+    return xs, us, f, g
+
+
+# ---------------------------------------------------------------------------- (20)-(24)
+
+def pressure_distributor(Fpd=F_pd):
+    """Desired chamber pressures for a desired force, eq. (20): returns (P_A,d, P_B,d)."""
+    AA, AB, Pa = P["A_A"], P["A_B"], P["P_atm"]
+    Pmid = (P["P_s"] + P["P_atm"]) / 2
+    PAd = (2 * Pmid + (AA / AB - 1) * Pa + Fpd / AB) / (AA / AB + 1)
+    PBd = (2 * Pmid + (AB / AA - 1) * Pa - Fpd / AA) / (AB / AA + 1)
+    return PAd, PBd
+
+
+def operating_pressures():
+    """Pressure operating point (16): eq. (20) at F_p,d = 0."""
+    return pressure_distributor(sp.Integer(0))
+
+
+e_sym, phi_sym = sp.symbols("e varphi", real=True)
+
+
+def pi_law(error=e_sym, phi=phi_sym):
+    """PI pressure law, eq. (21): u_j = K_p,p e_j + min(Gamma, max(phi_j, -Gamma)).
+
+    ``phi`` is the (already scaled) trapezoidal integral term of (21).
+    """
+    G = P["Gamma"]
+    return P["K_pp"] * error + sp.Min(G, sp.Max(phi, -G))
+
+
+eps_sym = sp.Symbol("varepsilon", real=True)
+
+
+def valve_distributor(eps=eps_sym):
+    """Valve distributor Omega, eq. (22): one signed command to (charge, vent) commands."""
+    return (sp.Piecewise((sp.Min(eps, 1), eps >= 0), (0, True)),
+            sp.Piecewise((0, eps >= 0), (sp.Min(-eps, 1), True)))
+
+
+Psi = sp.Symbol("Psi", positive=True)
+
+
+def simplified_pressure_rates(PAd, PBd, pA=P_A, pB=P_B):
+    """Simplified chamber dynamics, eq. (23): dP_j/dt = Psi K_p,p (P_j,d - P_j)."""
+    return Psi * P["K_pp"] * (PAd - pA), Psi * P["K_pp"] * (PBd - pB)
+
+
+def force_lag_rate(Fp=F_p_sym, Fpd=F_pd):
+    """First-order pneumatic force model, eq. (24): dF_p/dt = kappa (F_p,d - F_p)."""
+    return P["kappa"] * (Fpd - Fp)
+
+
+def derive_force_lag():
+    """Derive (24) from (3), (20) and (23): returns (dF_p/dt, kappa expression).
+
+    Substituting (23) into the time derivative of (3) gives
+    dF_p/dt = Psi K_p,p (F_p,d - F_p), so kappa = Psi K_p,p.
+    """
+    PAd, PBd = pressure_distributor()
+    dPA, dPB = simplified_pressure_rates(PAd, PBd)
+    dFp = sp.simplify(dPA * P["A_A"] - dPB * P["A_B"])
+    kappa_expr = sp.simplify(dFp / (F_pd - pneumatic_force()))
+    return dFp, kappa_expr
+
+
+# ---------------------------------------------------------------------------- numeric substitution
+
+def param_subs(p: Params, hatted: bool = True) -> dict:
+    """Map every parameter symbol to its value in ``p`` (SI), for ``expr.subs``/``lambdify``."""
+    subs = {P[n]: getattr(p, n) for n in PARAM_NAMES}
+    if hatted:
+        subs[m_hat] = p.m_L_hat
+        subs[Cv_hat] = p.C_v_hat
+    return subs
+
+
+@dataclass(frozen=True)
+class Derivation:
+    """Key symbolic results, for the report (LaTeX)."""
+
+    name: str
+    equation: str
+    latex: str
+
+
+def key_equations() -> list[Derivation]:
+    """The equations the report renders, each as LaTeX generated from the expressions here."""
+    Fp = pneumatic_force()
+    mA, mB = sp.symbols(r"\dot{m}_A \dot{m}_B")
+    Av, Pu, Pd = sp.symbols("A_v P_u P_d", positive=True)
+    zz = sp.Symbol("z", nonnegative=True)
+    PAd, PBd = pressure_distributor()
+    dFp, kap = derive_force_lag()
+    items = [
+        ("(1)", sp.Eq(sp.Symbol("m_L") * sp.Symbol(r"\ddot{x}_p"), sp.Symbol("F_p") + F_e + F_f)),
+        ("(2)", sp.Eq(F_f, friction(v, sp.Symbol("F_p") + F_e))),
+        ("(3)", sp.Eq(sp.Symbol("F_p"), Fp)),
+        ("(4)", sp.Eq(sp.Symbol(r"\dot{P}_A"), pressure_rate_A(mA))),
+        ("(5)", sp.Eq(sp.Symbol(r"\dot{P}_B"), pressure_rate_B(mB))),
+        ("(6)", sp.Eq(sp.Symbol(r"\dot{m}_v"), mass_flow(Av, Pu, Pd))),
+        ("(7)", sp.Eq(Av, orifice_area(zz))),
+        ("(8)", sp.Eq(sp.Symbol(r"\dot{z}"), spool_rate(zz, sp.Symbol("u_v")))),
+        ("(16a)", sp.Eq(sp.Symbol("P_{A,op}"), sp.simplify(PAd.subs(F_pd, 0)))),
+        ("(20a)", sp.Eq(sp.Symbol("P_{A,d}"), PAd)),
+        ("(20b)", sp.Eq(sp.Symbol("P_{B,d}"), PBd)),
+        ("(21)", sp.Eq(sp.Symbol("u_j"), pi_law())),
+        ("(24) derived", sp.Eq(sp.Symbol(r"\dot{F}_p"), dFp)),
+        (r"\kappa", sp.Eq(P["kappa"], kap)),
+    ]
+    return [Derivation(n, str(eq), sp.latex(eq)) for n, eq in items]
