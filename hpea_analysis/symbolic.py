@@ -263,16 +263,23 @@ def operating_pressures():
     return pressure_distributor(sp.Integer(0))
 
 
-e_sym, phi_sym = sp.symbols("e varphi", real=True)
+e_sym, I_sym = sp.symbols("e I_e", real=True)
 
 
-def pi_law(error=e_sym, phi=phi_sym):
-    """PI pressure law, eq. (21): u_j = K_p,p e_j + min(Gamma, max(phi_j, -Gamma)).
+def pi_law(error=e_sym, integral=I_sym, mode: str = "error_integral"):
+    """PI pressure law, eq. (21), with the bounded trapezoidal integral.
 
-    ``phi`` is the (already scaled) trapezoidal integral term of (21).
+    ``integral`` is the trapezoidal error integral I = T_s/2 sum(e(n) + e(n-1)) [Pa s], so
+    that phi = K_I,p I. (21) as printed bounds phi by Gamma (``mode='as_printed'``), but
+    Table 1 gives Gamma in Pa s, the unit of I, so by default (``'error_integral'``)
+    Gamma bounds I and the integral term is at most K_I,p Gamma.
     """
     G = P["Gamma"]
-    return P["K_pp"] * error + sp.Min(G, sp.Max(phi, -G))
+    if mode == "as_printed":
+        return P["K_pp"] * error + sp.Min(G, sp.Max(P["K_Ip"] * integral, -G))
+    if mode == "error_integral":
+        return P["K_pp"] * error + P["K_Ip"] * sp.Min(G, sp.Max(integral, -G))
+    raise ValueError(f"unknown PI integral-bound mode {mode!r}")
 
 
 eps_sym = sp.Symbol("varepsilon", real=True)

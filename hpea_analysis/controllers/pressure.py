@@ -1,0 +1,83 @@
+"""Inner pressure loop: pressure distributor (20), PI law (21), valve distributor (22).
+
+All three laws are lambdified from :mod:`hpea_analysis.symbolic` with the parameter values
+substituted; this module only keeps the PI integral state.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import sympy as sp
+
+from .. import symbolic as S
+from ..params import TABLE1, Params
+
+__all__ = ["PressureLaws", "PressureController"]
+
+
+@dataclass(frozen=True)
+class PressureLaws:
+    """Numeric (20), (21), (22) for one parameter set."""
+
+    params: Params = TABLE1
+
+    def __post_init__(self):
+        subs = S.param_subs(self.params)
+        PAd, PBd = S.pressure_distributor()
+        object.__setattr__(self, "_dist", sp.lambdify([S.F_pd], [PAd.subs(subs), PBd.subs(subs)], "math"))
+        pi = S.pi_law(mode=self.params.gamma_mode).subs(subs)
+        object.__setattr__(self, "_pi", sp.lambdify([S.e_sym, S.I_sym], pi, "math"))
+        om = [e.subs(subs) for e in S.valve_distributor()]
+        object.__setattr__(self, "_omega", sp.lambdify([S.eps_sym], om, "math"))
+
+    def __reduce__(self):  # lambdified functions are rebuilt on unpickling
+        return (PressureLaws, (self.params,))
+
+    def distribute(self, F_pd: float) -> tuple[float, float]:
+        """Desired chamber pressures (P_A,d, P_B,d) [Pa] for a desired force [N], eq. (20)."""
+        a, b = self._dist(float(F_pd))
+        return float(a), float(b)
+
+    def pi(self, error: float, integral: float) -> float:
+        """PI law (21): signed valve command from pressure error [Pa] and error integral [Pa s]."""
+        return float(self._pi(float(error), float(integral)))
+
+    def omega(self, eps: float) -> tuple[float, float]:
+        """Valve distributor (22): (charge, vent) commands in [0, 1]."""
+        a, b = self._omega(float(eps))
+        return float(a), float(b)
+
+
+class PressureController:
+    """The inner PI pressure loop at period ``Ts`` (default ``params.Ts_pi``).
+
+    ``step(F_pd, P_A, P_B)`` returns the four valve commands. The trapezoidal integral of
+    (21) starts at zero on the first sample (the sum in (21) runs from eta = 2).
+    """
+
+    def __init__(self, params: Params = TABLE1, Ts: float | None = None):
+        self.params = params
+        self.Ts = params.Ts_pi if Ts is None else Ts
+        self.laws = PressureLaws(params)
+        self.reset()
+
+    def reset(self):
+        self.integral = np.zeros(2)  # [Pa s], chambers A, B
+        self.prev_error = None
+
+    def step(self, F_pd: float, P_A: float, P_B: float) -> np.ndarray:
+        if not (math.isfinite(F_pd) and math.isfinite(P_A) and math.isfinite(P_B)):
+            raise ValueError(f"non-finite input to the pressure loop: F_pd={F_pd}, P_A={P_A}, P_B={P_B}")
+        PAd, PBd = self.laws.distribute(F_pd)
+        err = np.array([PAd - P_A, PBd - P_B])
+        if self.prev_error is not None:
+            self.integral += 0.5 * self.Ts * (err + self.prev_error)
+        self.prev_error = err
+        uA = self.laws.pi(err[0], self.integral[0])
+        uB = self.laws.pi(err[1], self.integral[1])
+        v1, v2 = self.laws.omega(uA)
+        v3, v4 = self.laws.omega(uB)
+        return np.array([v1, v2, v3, v4])

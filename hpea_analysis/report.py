@@ -1,0 +1,342 @@
+"""`make report`: one reproducible report (HTML, Markdown, PNG figures, JSON).
+
+A report is a list of :class:`Section` objects, each produced by a *builder*
+``build(ctx: ReportContext) -> Section`` living next to the code it reports on. Builders
+compute; only :func:`write_report` writes files. Sections are made of blocks
+(:class:`Text`, :class:`Table`, :class:`Figure`, :class:`Math`, :class:`Bullets`,
+:class:`Code`) that render to both Markdown and self-contained HTML.
+
+Determinism: every JSON file is written with sorted keys; figures that depend on wall-clock
+timing are kept in ``timings.json`` and in fields whose names end in ``_ms``/``_us``, so two
+runs give byte-identical JSON elsewhere (V24).
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import importlib
+import io
+import json
+import math
+import os
+import re
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from .params import TABLE1, Params
+
+__all__ = ["Text", "Table", "Figure", "Math", "Bullets", "Code", "Section", "ReportContext",
+           "SECTION_BUILDERS", "build_report", "write_report", "dump_json", "Progress"]
+
+
+# ---------------------------------------------------------------------------- blocks
+
+@dataclass
+class Text:
+    """A paragraph; inline ``code`` and **bold** are rendered."""
+
+    text: str
+
+
+@dataclass
+class Bullets:
+    items: list[str]
+
+
+@dataclass
+class Code:
+    text: str
+
+
+@dataclass
+class Math:
+    """A displayed equation: LaTeX source (rendered by Markdown viewers; shown as source in HTML)."""
+
+    latex: str
+    label: str = ""
+
+
+@dataclass
+class Table:
+    columns: list[str]
+    rows: list[list[Any]]
+    caption: str = ""
+
+
+@dataclass
+class Figure:
+    """A matplotlib figure written as ``<name>.png`` and embedded in the HTML."""
+
+    name: str
+    fig: Any
+    caption: str = ""
+
+
+@dataclass
+class Section:
+    """One report section.
+
+    ``json_files`` are written as ``reports/<name>``; ``results`` are gathered into
+    ``results.json`` under the section key; ``timings`` into ``timings.json``.
+    """
+
+    key: str
+    title: str
+    blocks: list = field(default_factory=list)
+    json_files: dict[str, Any] = field(default_factory=dict)
+    results: dict[str, Any] = field(default_factory=dict)
+    timings: dict[str, Any] = field(default_factory=dict)
+    checks: list = field(default_factory=list)  # CheckResult records for the verification table
+
+
+# ---------------------------------------------------------------------------- context
+
+class Progress:
+    """A progress bar per stage on a terminal (tqdm), plain log lines otherwise (CI)."""
+
+    def __init__(self, enabled: bool | None = None, stream=None):
+        self.stream = stream or sys.stderr
+        if enabled is None:
+            enabled = self.stream.isatty() and not os.environ.get("CI")
+        self.enabled = enabled
+
+    def stage(self, name: str, total: int | None = None):
+        from tqdm.auto import tqdm
+
+        return tqdm(total=total, desc=name, file=self.stream, disable=not self.enabled,
+                    leave=False, dynamic_ncols=True)
+
+    def log(self, msg: str):
+        print(msg, file=self.stream, flush=True)
+
+
+@dataclass
+class ReportContext:
+    """What builders share: inputs, a cache for expensive shared results, progress."""
+
+    params: Params = TABLE1
+    scenario_path: Path | None = None
+    params_path: Path | None = None
+    progress: Progress = field(default_factory=lambda: Progress(False))
+    cache: dict = field(default_factory=dict)
+    quick: bool = False
+
+    def get(self, key: str, compute: Callable[[], Any]):
+        """Compute ``key`` once per report."""
+        if key not in self.cache:
+            self.cache[key] = compute()
+        return self.cache[key]
+
+
+#: (section key, "module:function") in reading order. The summary is built last but shown first.
+SECTION_BUILDERS: list[tuple[str, str]] = [
+    ("parameters", "hpea_analysis.model_report:parameters_section"),
+    ("modelling", "hpea_analysis.model_report:modelling_section"),
+    ("derivation", "hpea_analysis.model_report:derivation_section"),
+    ("plant_checks", "hpea_analysis.model_report:plant_checks_section"),
+    ("environment", "hpea_analysis.model_report:environment_section"),
+]
+SUMMARY_BUILDER = "hpea_analysis.model_report:summary_section"
+
+
+def _resolve(spec: str):
+    mod, fn = spec.split(":")
+    return getattr(importlib.import_module(mod), fn)
+
+
+def build_report(ctx: ReportContext, builders=None) -> list[Section]:
+    """Run every builder (in order) and the summary; returns the sections, summary first."""
+    builders = SECTION_BUILDERS if builders is None else builders
+    sections = []
+    t_all = time.perf_counter()
+    for key, spec in builders:
+        t0 = time.perf_counter()
+        ctx.progress.log(f"[report] {key} ...")
+        sec = _resolve(spec)(ctx)
+        sec.timings.setdefault("section_wall_s", round(time.perf_counter() - t0, 3))
+        sections.append(sec)
+    summary = _resolve(SUMMARY_BUILDER)(ctx, sections)
+    summary.timings["report_wall_s"] = round(time.perf_counter() - t_all, 3)
+    return [summary] + sections
+
+
+# ---------------------------------------------------------------------------- rendering
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if hasattr(obj, "to_json"):
+        return _jsonable(obj.to_json())
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        f = float(obj)
+        return f if math.isfinite(f) else str(f)
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def dump_json(obj, path: Path):
+    """Write canonical JSON (sorted keys, NaN/inf as strings) for byte-stable output."""
+    path.write_text(json.dumps(_jsonable(obj), indent=2, sort_keys=True, allow_nan=False) + "\n",
+                    encoding="utf-8")
+
+
+def _fmt(v) -> str:
+    if isinstance(v, bool) or v is None:
+        return str(v)
+    if isinstance(v, (float, np.floating)):
+        v = float(v)
+        if not math.isfinite(v):
+            return str(v)
+        if v == 0:
+            return "0"
+        a = abs(v)
+        return f"{v:.4g}" if 1e-3 <= a < 1e6 else f"{v:.3e}"
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_fmt(x) for x in v) + "]"
+    return str(v)
+
+
+def _inline_html(s: str) -> str:
+    s = html.escape(s)
+    s = re.sub(r"`([^`]+)`", r"<code>\1</code>", s)
+    s = re.sub(r"\*\*([^*]+)\*\*", r"<strong>\1</strong>", s)
+    return s
+
+
+def _md_cell(v) -> str:
+    return _fmt(v).replace("|", "\\|").replace("\n", " ")
+
+
+def render_markdown(sections: list[Section]) -> str:
+    out = ["# hpea-analysis report: Rouzbeh & Bone (2020) reproduced and verified", ""]
+    out.append("Contents: " + ", ".join(f"[{s.title}](#{s.key})" for s in sections))
+    out.append("")
+    for s in sections:
+        out += [f'<a id="{s.key}"></a>', "", f"## {s.title}", ""]
+        for b in s.blocks:
+            if isinstance(b, Text):
+                out += [b.text, ""]
+            elif isinstance(b, Bullets):
+                out += [f"- {it}" for it in b.items] + [""]
+            elif isinstance(b, Code):
+                out += ["```", b.text, "```", ""]
+            elif isinstance(b, Math):
+                out += [f"{b.label}", "", "$$", b.latex, "$$", ""] if b.label else ["$$", b.latex, "$$", ""]
+            elif isinstance(b, Table):
+                if b.caption:
+                    out += [f"*{b.caption}*", ""]
+                out.append("| " + " | ".join(b.columns) + " |")
+                out.append("|" + "---|" * len(b.columns))
+                out += ["| " + " | ".join(_md_cell(c) for c in r) + " |" for r in b.rows]
+                out.append("")
+            elif isinstance(b, Figure):
+                out += [f"![{b.caption or b.name}]({b.name}.png)", "", f"*{b.caption}*" if b.caption else "", ""]
+    return "\n".join(out)
+
+
+_CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;max-width:1100px;margin:2em auto;
+padding:0 1em;color:#222;line-height:1.45}
+h1{font-size:1.6em}h2{border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:2em}
+table{border-collapse:collapse;margin:1em 0;font-size:.88em}td,th{border:1px solid #ccc;padding:.25em .5em;
+text-align:left;vertical-align:top}th{background:#f3f3f3}caption{caption-side:top;text-align:left;font-style:italic}
+img{max-width:100%;border:1px solid #eee}pre{background:#f7f7f7;padding:.6em;overflow-x:auto}
+.math{background:#fbfbf4;padding:.4em .6em;font-family:monospace;overflow-x:auto;white-space:pre-wrap}
+.fail{color:#b00;font-weight:bold}.pass{color:#070}nav a{margin-right:.8em}
+"""
+
+
+def _cell_html(v) -> str:
+    s = _fmt(v)
+    if s in ("PASS", "pass", "True") and isinstance(v, (str, bool)):
+        return f'<td class="pass">{html.escape(s)}</td>'
+    if s in ("FAIL", "fail", "False") and isinstance(v, (str, bool)):
+        return f'<td class="fail">{html.escape(s)}</td>'
+    return f"<td>{_inline_html(s)}</td>"
+
+
+def render_html(sections: list[Section], pngs: dict[str, bytes]) -> str:
+    out = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
+           "<title>hpea-analysis report</title>", f"<style>{_CSS}</style></head><body>",
+           "<h1>hpea-analysis report: Rouzbeh &amp; Bone (2020) reproduced and verified</h1>",
+           "<nav>" + "".join(f'<a href="#{s.key}">{html.escape(s.title)}</a>' for s in sections) + "</nav>"]
+    for s in sections:
+        out.append(f'<section id="{s.key}"><h2>{html.escape(s.title)}</h2>')
+        for b in s.blocks:
+            if isinstance(b, Text):
+                out.append(f"<p>{_inline_html(b.text)}</p>")
+            elif isinstance(b, Bullets):
+                out.append("<ul>" + "".join(f"<li>{_inline_html(i)}</li>" for i in b.items) + "</ul>")
+            elif isinstance(b, Code):
+                out.append(f"<pre>{html.escape(b.text)}</pre>")
+            elif isinstance(b, Math):
+                lab = f"<strong>{html.escape(b.label)}</strong> " if b.label else ""
+                out.append(f'<div class="math">{lab}\\[{html.escape(b.latex)}\\]</div>')
+            elif isinstance(b, Table):
+                cap = f"<caption>{_inline_html(b.caption)}</caption>" if b.caption else ""
+                head = "".join(f"<th>{_inline_html(c)}</th>" for c in b.columns)
+                body = "".join("<tr>" + "".join(_cell_html(c) for c in r) + "</tr>" for r in b.rows)
+                out.append(f"<table>{cap}<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
+            elif isinstance(b, Figure):
+                data = base64.b64encode(pngs[b.name]).decode("ascii")
+                out.append(f'<figure><img alt="{html.escape(b.caption or b.name)}" '
+                           f'src="data:image/png;base64,{data}"><figcaption>{_inline_html(b.caption)}'
+                           f"</figcaption></figure>")
+        out.append("</section>")
+    out.append("</body></html>")
+    return "\n".join(out)
+
+
+def _png(fig) -> bytes:
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    # metadata=None entries drop the Software/date stamps so PNGs are byte-stable
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight", metadata={"Software": None})
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def write_report(sections: list[Section], out_dir: Path) -> Path:
+    """Write index.html, report.md, PNGs and JSON files into ``out_dir``; returns index path."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    pngs = {}
+    for s in sections:
+        for b in s.blocks:
+            if isinstance(b, Figure):
+                if b.name in pngs:
+                    raise ValueError(f"duplicate figure name {b.name!r}")
+                pngs[b.name] = _png(b.fig)
+    results, timings, checks = {}, {}, []
+    for s in sections:
+        for name, obj in s.json_files.items():
+            dump_json(obj, out_dir / name)
+        if s.results:
+            results[s.key] = s.results
+        if s.timings:
+            timings[s.key] = s.timings
+        checks += list(s.checks)
+    for name, data in pngs.items():
+        (out_dir / f"{name}.png").write_bytes(data)
+    dump_json(results, out_dir / "results.json")
+    dump_json(timings, out_dir / "timings.json")
+    (out_dir / "report.md").write_text(render_markdown(sections), encoding="utf-8")
+    index = out_dir / "index.html"
+    index.write_text(render_html(sections, pngs), encoding="utf-8")
+    return index
