@@ -1,0 +1,22 @@
+"""Shared test configuration: hypothesis profiles (VERIFICATION.md, STYLE.md habit 8).
+
+``HYPOTHESIS_PROFILE=ci`` (default): derandomized, no deadline, >= 500 examples per
+property; ``fuzz``: >= 20,000 examples per property (``make fuzz``); ``dev``: quick.
+A property that is expensive per example may lower its own count with
+``@settings(max_examples=...)`` only under the ``dev`` profile, never under ``ci``.
+"""
+
+import os
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+from hypothesis import HealthCheck, settings  # noqa: E402
+
+_common = dict(deadline=None, print_blob=True,
+               suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+settings.register_profile("ci", derandomize=True, max_examples=500, **_common)
+settings.register_profile("fuzz", max_examples=20_000, **_common)
+settings.register_profile("dev", max_examples=50, **_common)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
