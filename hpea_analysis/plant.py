@@ -73,7 +73,19 @@ def _deriv(x, u, p, hold, out):
 
 
 @_jit
-def _step(x, u, p, dt, rk4, xn, k1, k2, k3, k4, xs):
+def _add_flows(xs, p, w, acc):
+    """acc += w * valve flows at stage state xs (for the integrated air mass through each valve)."""
+    m1, m2, m3, m4 = _valve_flows(xs, p)
+    acc[0] += w * m1
+    acc[1] += w * m2
+    acc[2] += w * m3
+    acc[3] += w * m4
+
+
+@_jit
+def _step(x, u, p, dt, rk4, xn, k1, k2, k3, k4, xs, flows, track):
+    """One fixed step; if ``track``, adds the step's valve mass throughput [kg] to ``flows``
+    using the same quadrature weights as the state update (so mass balance closes)."""
     n = x.shape[0]
     half = 0.5 * p[_I_LS]
     Fa = _pneumatic_force(x, p) + u[4]
@@ -86,19 +98,29 @@ def _step(x, u, p, dt, rk4, xn, k1, k2, k3, k4, xs):
             hold = True  # pushed into an end stop: the stop reacts
     if rk4:
         _deriv(x, u, p, hold, k1)
+        if track:
+            _add_flows(x, p, dt / 6.0, flows)
         for i in range(n):
             xs[i] = x[i] + 0.5 * dt * k1[i]
         _deriv(xs, u, p, hold, k2)
+        if track:
+            _add_flows(xs, p, dt / 3.0, flows)
         for i in range(n):
             xs[i] = x[i] + 0.5 * dt * k2[i]
         _deriv(xs, u, p, hold, k3)
+        if track:
+            _add_flows(xs, p, dt / 3.0, flows)
         for i in range(n):
             xs[i] = x[i] + dt * k3[i]
         _deriv(xs, u, p, hold, k4)
+        if track:
+            _add_flows(xs, p, dt / 6.0, flows)
         for i in range(n):
             xn[i] = x[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
     else:
         _deriv(x, u, p, hold, k1)
+        if track:
+            _add_flows(x, p, dt, flows)
         for i in range(n):
             xn[i] = x[i] + dt * k1[i]
     if not hold:
@@ -139,8 +161,10 @@ def _clip_inputs(u, p, uc):
 
 
 @_jit
-def _advance(x, u, p, dt, n_steps, rk4, out):
-    """Integrate ``n_steps`` fixed steps with the input held; result into ``out``."""
+def _advance(x, u, p, dt, n_steps, rk4, out, flows, track):
+    """Integrate ``n_steps`` fixed steps with the input held; result into ``out``.
+
+    With ``track``, the mass [kg] through valves 1-4 is added to ``flows``."""
     n = x.shape[0]
     uc = np.empty(5)
     _clip_inputs(u, p, uc)
@@ -148,7 +172,7 @@ def _advance(x, u, p, dt, n_steps, rk4, out):
     k1 = np.empty(n); k2 = np.empty(n); k3 = np.empty(n); k4 = np.empty(n); xs = np.empty(n)
     nxt = np.empty(n)
     for _ in range(n_steps):
-        st = _step(cur, uc, p, dt, rk4, nxt, k1, k2, k3, k4, xs)
+        st = _step(cur, uc, p, dt, rk4, nxt, k1, k2, k3, k4, xs, flows, track)
         if st != OK:
             out[:] = nxt
             return st
@@ -158,14 +182,18 @@ def _advance(x, u, p, dt, n_steps, rk4, out):
 
 
 @_jit
-def _run(x0, U, p, dt, substeps, rk4, X):
-    """Open-loop run: input row k held for ``substeps`` steps; X[k] is the state after row k-1."""
+def _run(x0, U, p, dt, substeps, rk4, X, M):
+    """Open-loop run: input row k held for ``substeps`` steps; X[k] is the state after row k-1,
+    M[k] the cumulative mass [kg] through valves 1-4 up to then."""
     n = x0.shape[0]
     X[0, :] = x0
+    M[0, :] = 0.0
     out = np.empty(n)
+    flows = np.zeros(4)
     for k in range(U.shape[0]):
-        st = _advance(X[k], U[k], p, dt, substeps, rk4, out)
+        st = _advance(X[k], U[k], p, dt, substeps, rk4, out, flows, True)
         X[k + 1, :] = out
+        M[k + 1, :] = flows
         if st != OK:
             return k
     return -1
@@ -203,8 +231,11 @@ class Plant:
         return param_vector(self.params)
 
     def advance(self, x, u, duration: float | None = None, n_steps: int | None = None,
-                pvec: np.ndarray | None = None) -> np.ndarray:
+                pvec: np.ndarray | None = None, flows: np.ndarray | None = None) -> np.ndarray:
         """State after holding input ``u`` for ``duration`` seconds (or ``n_steps`` steps).
+
+        If ``flows`` (a float array of 4) is given, the air mass [kg] passed by valves 1-4
+        during the interval is added to it.
 
         Raises
         ------
@@ -220,16 +251,19 @@ class Plant:
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(u))):
             raise ValueError("state and input must be finite")
         out = np.empty(N_STATES)
+        track = flows is not None
+        acc = flows if track else np.zeros(4)
         st = _advance(x, u, self._p if pvec is None else pvec, self.step_size, n_steps,
-                      self.params.integrator == "rk4", out)
+                      self.params.integrator == "rk4", out, acc, track)
         if st != OK:
             raise PlantError(f"plant state left the physical domain: {dict(zip(STATE_NAMES, out))}")
         return out
 
-    def run(self, x0, U, hold: float | None = None) -> np.ndarray:
+    def run(self, x0, U, hold: float | None = None, with_mass: bool = False):
         """Open-loop response to input rows ``U`` (shape (N, 5)), each held for ``hold`` s.
 
-        Returns the state trajectory, shape (N + 1, 8).
+        Returns the state trajectory, shape (N + 1, 8), and with ``with_mass`` also the
+        cumulative air mass through valves 1-4, shape (N + 1, 4) [kg].
         """
         hold = self.step_size if hold is None else hold
         substeps = int(round(hold / self.step_size))
@@ -237,11 +271,12 @@ class Plant:
         if U.ndim != 2 or U.shape[1] != N_INPUTS or not np.all(np.isfinite(U)):
             raise ValueError("U must be a finite array of shape (N, 5)")
         X = np.empty((U.shape[0] + 1, N_STATES))
+        M = np.empty((U.shape[0] + 1, 4))
         k = _run(np.asarray(x0, dtype=np.float64), U, self._p, self.step_size, substeps,
-                 self.params.integrator == "rk4", X)
+                 self.params.integrator == "rk4", X, M)
         if k >= 0:
             raise PlantError(f"plant state left the physical domain at input row {k}")
-        return X
+        return (X, M) if with_mass else X
 
     def pneumatic_force(self, x) -> float:
         """F_p of eq. (3) [N]."""
