@@ -1,0 +1,278 @@
+"""Report sections on the model: parameters, modelling choices, derivation, plant checks,
+environment/manifest, and the summary that opens the report."""
+
+from __future__ import annotations
+
+import hashlib
+import platform
+import subprocess
+import sys
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+from . import plant_checks as PC
+from . import symbolic as S
+from .params import param_table, params_hash
+from .report import Bullets, Figure, Math, ReportContext, Section, Table, Text
+
+__all__ = ["parameters_section", "modelling_section", "derivation_section",
+           "plant_checks_section", "environment_section", "summary_section", "MODELLING_CHOICES"]
+
+
+def parameters_section(ctx: ReportContext) -> Section:
+    rows = param_table(ctx.params)
+    sec = Section("parameters", "Parameters (Table 1, SI)")
+    src = f" with overrides from `{ctx.params_path}`" if ctx.params_path else ""
+    sec.blocks.append(Text(f"The parameter set used throughout{src}: value in SI, unit, source "
+                           "(Table 1 of the paper, Section 4/Table 2 text, derived, or our choice), "
+                           "and meaning. Parameter-set hash (SHA-256): "
+                           f"`{params_hash(ctx.params)[:16]}`."))
+    sec.blocks.append(Table(["name", "value", "unit", "source", "description"],
+                            [[r["name"], repr(r["value"]), r["unit"], r["source"], r["description"]] for r in rows]))
+    dims = PC.dimensional_checks(ctx.params)
+    sec.blocks.append(Text("**Dimensional audit of Table 1.** Each value checked against the equation "
+                           "that uses it; constants recomputed from K and R."))
+    sec.blocks.append(Table(["item", "equation", "expected", "Table 1", "consistent", "note"],
+                            [[d.item, d.equation, d.expected, d.table1,
+                              "yes" if d.consistent else "NO", d.note] for d in dims]))
+    sec.json_files["parameters.json"] = {"params": rows, "hash": params_hash(ctx.params),
+                                         "dimensional_checks": [d.__dict__ for d in dims]}
+    ev = PC.modelling_evidence(ctx.params)
+    jump = next(c for c in PC.flow_continuity(ctx.params) if c.id == "V16-T1").figure
+    findings = [
+        f"Table 1's rounded C_1, C_2 and P_cr make the two branches of (6) differ by {jump:.2e} (relative) at "
+        "P_d/P_u = P_cr; with the constants recomputed from K and R the jump is below 1e-15.",
+        f"Gamma is given in Pa s, the unit of the error integral, yet (21) applies it to the dimensionless phi_j, "
+        f"where 5000 would never bind; we bound the integral (term <= {ev['PI_integral_term_max']:g}).",
+        f"The orifice fit (7) has no stated unit; read in mm^2 it gives a force lag kappa ~ "
+        f"{ev['kappa_equiv_mm2_1_s']:.0f} 1/s at (16), consistent with kappa = 70, while lambda_8 = 5e-5 m^2 "
+        f"is {ctx.params.lambda_8 / (ev['orifice_fit_at_z1_fit_units'] * ctx.params.orifice_fit_unit):.1f}x the "
+        "fit's secant over [0, 1].",
+    ]
+    sec.results = {"n_parameters": len(rows),
+                   "table1_inconsistencies": [d.item for d in dims if not d.consistent],
+                   "findings": findings}
+    return sec
+
+
+#: Choices made where the paper is silent or ambiguous: (name, parameter, choice, why).
+MODELLING_CHOICES = [
+    ("Units of the orifice fit (7)", "orifice_fit_unit = 1e-6",
+     "(7) gives the area in mm^2",
+     "A_v(z=1) = {orifice_fit_at_z1_fit_units:.3g} fit units. With mm^2 the chamber-A charging rate at (16), "
+     "valve fully open, is {dPA_dt_at_op_full_open_mm2_Pa_s:.3g} Pa/s, i.e. kappa = Psi K_p,p = "
+     "{kappa_equiv_mm2_1_s:.0f} 1/s, the same order as the paper's kappa = 70 (Psi = {Psi_implied_by_kappa_Pa_s:.3g} "
+     "Pa/s). Taking lambda_8 = 5e-5 m^2 literally would give {kappa_equiv_lambda8_m2_1_s:.0f} 1/s, 17x the paper's "
+     "kappa, and a 4.95 mm^2 orifice matches a 1/8-inch proportional valve. lambda_8 (MPC1's linear orifice) is kept "
+     "as printed and its mismatch with (7) is reported in the Appendix A audit."),
+    ("Bound Gamma of the PI integral (21)", "gamma_mode = 'error_integral'",
+     "Gamma bounds the trapezoidal error integral (Pa s); the term is at most K_I,p Gamma",
+     "Table 1 gives Gamma in Pa s, the unit of the error integral, not of phi_j (dimensionless). "
+     "As printed the bound 5000 on a valve command never binds (|u| <= 1). The integral term is then at most "
+     "K_I,p Gamma = {PI_integral_term_max:g}. 'as_printed' is available."),
+    ("Bounds on F_p,d", "F_p_min, F_p_max (derived)",
+     "[{F_pd_bounds_N[0]:.1f}, {F_pd_bounds_N[1]:.1f}] N",
+     "What (20) can deliver with P_atm <= P_A,d, P_B,d <= P_s: the limit is reached when one chamber is at P_s "
+     "or P_atm (both limits coincide with (P_s - P_atm) A_A and -(P_s - P_atm) A_B)."),
+    ("Stick-slip at a fixed step", "v_stick = 1e-4 m/s",
+     "Karnopp: stuck when v = 0 and |F_p + F_e| <= F_sf; velocity zero-crossings within a step and |v| < v_stick "
+     "with |F| <= F_sf set v = 0",
+     "A break-away (|F| > F_sf) gains at least (F_sf - F_kf)/m_L dt = {breakaway_dv_per_step_m_s:.2e} m/s in one "
+     "step, above the band, so the band never re-sticks a genuine break-away; friction (2) is evaluated at every "
+     "RK4 stage."),
+    ("End stops", "L_S/2",
+     "perfectly inelastic stops at +/- L_S/2; the stop reacts any force pushing into it",
+     "At a stop the chamber length is L_DV = 0.03 m > 0, so (4)-(5) stay finite."),
+    ("Integration scheme", "integrator = 'rk4', dt_plant = 0.5 ms",
+     "classical RK4 at Table 1's 0.5 ms",
+     "dt/tau_v = {spool_dt_over_tau:.2f} (RK4's real-axis stability limit is 2.79); pneumatic natural frequency "
+     "{pneumatic_natural_freq_rad_s:.1f} rad/s. Step-halving error is in the plant checks (V14)."),
+    ("Flow direction", "-",
+     "(6) with the roles of P_u and P_d swapped when the chamber pressure exceeds the supply or falls below "
+     "atmosphere",
+     "Closed valves and piston motion can take a chamber below P_atm (expansion); (6) as printed is undefined "
+     "there."),
+    ("Friction at |F| = F_sf exactly", "-", "stick", "(2) leaves the equality open."),
+    ("Inner PI rate with MPC2/MPC3", "Ts_pi = 1 ms",
+     "1 ms, the linear controller's period (Table 2)",
+     "Evidence in the closed-loop section (runs at several rates)."),
+]
+
+
+def modelling_section(ctx: ReportContext) -> Section:
+    ev = PC.modelling_evidence(ctx.params)
+    sec = Section("modelling", "Modelling choices")
+    sec.blocks.append(Text("Where the paper is silent or ambiguous we chose, and made the choice a parameter. "
+                           "The evidence is computed from the paper's own parameters."))
+    rows = [[name, param, choice.format(**ev), why.format(**ev)] for name, param, choice, why in MODELLING_CHOICES]
+    sec.blocks.append(Table(["question", "parameter", "choice", "evidence"], rows))
+    sec.json_files["modelling_choices.json"] = {"choices": [dict(zip(("question", "parameter", "choice", "evidence"), r))
+                                                            for r in rows], "evidence": ev}
+    sec.results = {"evidence": ev}
+    return sec
+
+
+def derivation_section(ctx: ReportContext) -> Section:
+    sec = Section("derivation", "The sympy derivation")
+    sec.blocks.append(Text("Every equation is typed once in `hpea_analysis/symbolic.py`. The numeric plant "
+                           "(`hpea_analysis/_generated.py`, compiled with numba) and all Jacobians are generated "
+                           "from these expressions. The LaTeX below is printed by sympy from the same objects."))
+    for d in S.key_equations():
+        sec.blocks.append(Math(d.latex, d.name))
+    dFp, kap = S.derive_force_lag()
+    sec.blocks.append(Text(f"Substituting (23) into the time derivative of (3) with (20) gives "
+                           f"dF_p/dt = {dFp}, i.e. kappa = {kap} (derived, not assumed)."))
+    return sec
+
+
+def _plot_convergence(res):
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    d = res.details
+    h = np.array(d["steps_s"]) * 1e3
+    ax.loglog(h, d["smooth_errors"], "o-", label="smooth case")
+    ax.loglog(h, d["stick_slip_errors"], "s-", label="stick-slip case")
+    ax.set_xlabel("plant step [ms]")
+    ax.set_ylabel("max relative error vs 7.8 us run")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    ax.set_title("V14: step-halving convergence")
+    return fig
+
+
+def _plot_flow(p):
+    import matplotlib.pyplot as plt
+    import sympy as sp
+
+    r = np.linspace(0.0, 0.9995, 400)  # r = 1 exactly: sympy folds constants, sqrt(-eps)
+    subs = S.param_subs(p)
+    Pu = p.P_s
+    f = sp.lambdify(S.P_B, S.mass_flow(1.0, Pu, S.P_B).subs(subs), "math")
+    flow = np.array([f(x * Pu) for x in r]) * 1e-6 * 1e3  # g/s per mm^2
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    ax.plot(r, flow)
+    ax.axvline(p.P_cr, color="k", ls="--", lw=0.8, label=f"P_cr = {p.P_cr}")
+    ax.set_xlabel("P_d / P_u")
+    ax.set_ylabel("mass flow [g/s per mm^2], P_u = P_s")
+    ax.set_title("Orifice flow (6): choked and unchoked")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def plant_checks_section(ctx: ReportContext) -> Section:
+    checks = ctx.get("plant_checks", lambda: PC.all_plant_checks(ctx.params))
+    sec = Section("plant_checks", "Plant checks")
+    sec.blocks.append(Text("Measured properties of the generated nonlinear plant (VERIFICATION.md rows V14-V17, "
+                           "V22). The same properties are asserted by the tests named in the last column."))
+    sec.blocks.append(Table(["id", "check", "figure", "threshold", "pass", "test"],
+                            [[c.id, c.what, c.figure, c.threshold, "PASS" if c.passed else "FAIL", c.test]
+                             for c in checks]))
+    conv = next(c for c in checks if c.id == "V14")
+    sec.blocks.append(Figure("plant_convergence", _plot_convergence(conv),
+                             "Step-halving convergence of the plant integrator (RK4)."))
+    sec.blocks.append(Figure("orifice_flow", _plot_flow(ctx.params), "Orifice flow (6) per unit area."))
+    thr = ctx.get("plant_throughput", lambda: plant_throughput(ctx.params))
+    sec.blocks.append(Text(f"Plant throughput on this machine: {thr['steps_per_s']:,.0f} steps/s "
+                           f"(median of {thr['repeats']} runs of {thr['steps']} steps, one core), i.e. the "
+                           f"paper's 0.5 ms step runs {thr['realtime_factor']:,.0f}x faster than real time."))
+    sec.checks = list(checks)
+    sec.results = {c.id: {"figure": c.figure, "passed": c.passed} for c in checks}
+    sec.timings = {"plant_steps_per_s": thr["steps_per_s"]}
+    return sec
+
+
+def plant_throughput(p, steps: int = 200_000, repeats: int = 5) -> dict:
+    """Plant steps per second on one core (median of ``repeats``), valves cycling."""
+    import time
+
+    from .plant import Plant, equilibrium_state
+
+    pl = Plant(p)
+    U = PC.valve_pattern(steps, period=400, seed=0)
+    x0 = equilibrium_state(p)
+    pl.run(x0, U[:10])  # compile / warm
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        pl.run(x0, U)
+        times.append(time.perf_counter() - t0)
+    med = float(np.median(times))
+    return {"steps": steps, "repeats": repeats, "median_s": med, "steps_per_s": steps / med,
+            "realtime_factor": steps * p.dt_plant / med}
+
+
+def _git_describe() -> str:
+    try:
+        out = subprocess.run(["git", "describe", "--always", "--dirty", "--tags"], capture_output=True,
+                             text=True, cwd=Path(__file__).resolve().parent, timeout=10)
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def _versions() -> dict:
+    pkgs = ["hpea-analysis", "numpy", "scipy", "sympy", "control", "piqp", "matplotlib", "numba", "tqdm",
+            "hypothesis", "pytest", "osqp", "cvxpy"]
+    out = {}
+    for n in pkgs:
+        try:
+            out[n] = metadata.version(n)
+        except metadata.PackageNotFoundError:
+            out[n] = "not installed"
+    return out
+
+
+def _file_hash(path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def environment_section(ctx: ReportContext) -> Section:
+    sec = Section("environment", "Environment and reproducibility")
+    manifest = {
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "machine": platform.machine(),
+        "git_describe": _git_describe(),
+        "packages": _versions(),
+        "params_hash": params_hash(ctx.params),
+        "params_file": str(ctx.params_path) if ctx.params_path else None,
+        "scenarios": dict(sorted(ctx.cache.get("scenario_hashes", {}).items())),
+        "seeds": dict(sorted(ctx.cache.get("seeds", {}).items())),
+    }
+    if ctx.params_path:
+        manifest["params_file_sha256"] = _file_hash(ctx.params_path)
+    if ctx.scenario_path:
+        manifest["scenario_file_sha256"] = _file_hash(ctx.scenario_path)
+    sec.json_files["manifest.json"] = manifest
+    sec.blocks.append(Table(["item", "value"], [["Python", manifest["python"]],
+                                                ["platform", manifest["platform"]],
+                                                ["git describe", manifest["git_describe"]],
+                                                ["parameter hash", manifest["params_hash"][:16]]]
+                            + [[k, v] for k, v in manifest["packages"].items()]))
+    sec.blocks.append(Text("`manifest.json` records the above plus scenario hashes and seeds. Two runs on the "
+                           "same machine give byte-identical JSON except `timings.json` and fields ending in "
+                           "`_ms`/`_us`/`_s` that hold wall-clock measurements."))
+    return sec
+
+
+def summary_section(ctx: ReportContext, sections: list[Section]) -> Section:
+    sec = Section("summary", "Summary")
+    checks = [c for s in sections for c in s.checks]
+    n_pass = sum(c.passed for c in checks)
+    findings = [f for s in sections for f in s.results.get("findings", [])]
+    sec.blocks.append(Text(f"Verification: {n_pass} of {len(checks)} measured checks pass. "
+                           "Every failing check is listed below with its figure; none is skipped or loosened."))
+    failing = [c for c in checks if not c.passed]
+    if failing:
+        sec.blocks.append(Table(["id", "check", "figure", "threshold"],
+                                [[c.id, c.what, c.figure, c.threshold] for c in failing],
+                                caption="Failing checks"))
+    if findings:
+        sec.blocks.append(Text("**Findings** (what was reproduced, what was not, what we found wrong in the paper):"))
+        sec.blocks.append(Bullets(findings))
+    sec.results = {"checks_passed": n_pass, "checks_total": len(checks), "findings": findings}
+    return sec
