@@ -1,0 +1,116 @@
+"""The linear two-loop benchmark controller, eqs. (26)-(27) (Section 3.4).
+
+Outer loop at ``params.Ts_linear`` (1 ms, Table 2): feedforward + PD for the desired pneumatic
+force (26) and PD for the electric force (27); the closed loop runs the inner PI pressure loop
+(20)-(22) on F_p,d (``kind = "force"``, like MPC2/MPC3).
+
+(26)-(27) are typed once, here, as sympy expressions (:func:`linear_laws`; the rest of the model
+lives in :mod:`hpea_analysis.symbolic`) and lambdified with the parameter values substituted.
+
+Choices where the paper is silent:
+
+* **Model mass.** (26) prints ``m_L``; the text calls it the *modelled* inertial force, so the
+  feedforward uses the model mass ``m_L_hat`` (= m_L in the paper, ``m_L_hat_factor = 1``).
+  The friction feedforward uses ``C_v_hat`` times the *measured* velocity, as printed.
+* **Saturation.** The commands are saturated at the actuator limits: |F_e| <= F_e_max (30 N,
+  Section 4, "saturations of ... electric actuator force (at ... 30 N)") and F_p,d to the force
+  range the pressures can produce, [F_p_min, F_p_max] (a larger F_p,d only winds up the PI
+  integral). The unsaturated values are kept in ``Command.info``. With ``saturate=False`` the
+  raw law is returned and the closed loop counts every excess as a bound violation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import sympy as sp
+
+from .. import symbolic as S
+from ..params import TABLE1, Params
+from .base import Command, Observation
+
+__all__ = ["LinearPD", "linear_laws", "x_pd", "v_pd", "a_pd"]
+
+#: Reference position [m], velocity [m/s] and acceleration [m/s^2] symbols.
+x_pd, v_pd, a_pd = sp.symbols("x_pd v_pd a_pd", real=True)
+
+
+def linear_laws():
+    """The linear two-loop laws as sympy expressions: ``(F_p,d, F_e)``.
+
+    (26): ``F_p,d = m_L_hat a_d + C_v_hat v + K_P,c (x_d - x_p) + K_D,c (v_d - v)``
+
+    (27): ``F_e = K_P,m (x_d - x_p) + K_D,m (v_d - v)``
+
+    in the symbols of :mod:`hpea_analysis.symbolic` (``x_p``, ``v``, parameters) and
+    :data:`x_pd`, :data:`v_pd`, :data:`a_pd`.
+    """
+    e = x_pd - S.x_p
+    de = v_pd - S.v
+    F_pd = S.m_hat * a_pd + S.Cv_hat * S.v + S.P["K_Pc"] * e + S.P["K_Dc"] * de
+    F_e = S.P["K_Pm"] * e + S.P["K_Dm"] * de
+    return F_pd, F_e
+
+
+@dataclass
+class LinearPD:
+    """(26)-(27) at period ``Ts`` implementing :class:`~hpea_analysis.controllers.base.Controller`.
+
+    Parameters
+    ----------
+    params : Params
+        Gains K_P,c, K_D,c, K_P,m, K_D,m (Table 1), model mass and friction, force limits.
+    Ts : float, optional
+        Sampling period [s]; default ``params.Ts_linear`` (1 ms, Table 2).
+    saturate : bool
+        Saturate the commands at the actuator limits (see the module docstring).
+    """
+
+    params: Params = TABLE1
+    Ts: float | None = None
+    saturate: bool = True
+
+    name = "linear"
+    kind = "force"
+    horizon = 0
+
+    def __post_init__(self):
+        if self.Ts is None:
+            self.Ts = self.params.Ts_linear
+        if not (isinstance(self.Ts, (int, float)) and math.isfinite(self.Ts) and self.Ts > 0):
+            raise ValueError(f"Ts = {self.Ts!r} s must be a positive number")
+        subs = S.param_subs(self.params)
+        F_pd, F_e = (e.subs(subs) for e in linear_laws())
+        self._law = sp.lambdify([S.x_p, S.v, x_pd, v_pd, a_pd], [F_pd, F_e], "math")
+        p = self.params
+        self.lower = np.array([p.F_p_min, -p.F_e_max])
+        self.upper = np.array([p.F_p_max, p.F_e_max])
+
+    def __getstate__(self):  # the lambdified law is rebuilt on unpickling
+        return {"params": self.params, "Ts": self.Ts, "saturate": self.saturate}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self.__post_init__()
+
+    def reset(self) -> None:
+        """The law is static: nothing to forget."""
+
+    def law(self, x_p: float, v: float, x_d: float, v_d: float, a_d: float) -> tuple[float, float]:
+        """Unsaturated ``(F_p,d, F_e)`` [N] of (26)-(27)."""
+        a, b = self._law(float(x_p), float(v), float(x_d), float(v_d), float(a_d))
+        return float(a), float(b)
+
+    def step(self, obs: Observation) -> Command:
+        """One sample: (26)-(27) at the current reference sample, saturated if configured."""
+        F_pd, F_e = self.law(obs.x_p, obs.v, obs.x_d[0], obs.v_d[0], obs.a_d[0])
+        raw = np.array([F_pd, F_e])
+        if not np.all(np.isfinite(raw)):
+            raise ValueError(f"linear controller: non-finite command {raw} from observation {obs}")
+        u = np.clip(raw, self.lower, self.upper) if self.saturate else raw
+        sat = bool(np.any(u != raw)) if self.saturate else bool(
+            np.any(raw < self.lower) or np.any(raw > self.upper))
+        return Command(u=u, kind="force", status="n/a",
+                       info={"F_pd_unsat": F_pd, "F_e_unsat": F_e, "saturated": sat})
