@@ -93,7 +93,7 @@ def flow_continuity(p: Params = TABLE1) -> list[CheckResult]:
             out.append(CheckResult(
                 "V16", "orifice flow (6) continuous at P_cr (C_1, C_2, P_cr from K and R)", jump,
                 f"jump <= {RTOL_JUMP:g} relative", jump <= RTOL_JUMP,
-                "tests/test_plant.py::test_flow_continuity_derived_constants"))
+                "tests/test_plant.py::test_flow_continuity_derived_constants_30_digits"))
         else:
             out.append(CheckResult(
                 "V16-T1", "orifice flow (6) at P_cr with Table 1's rounded C_1, C_2, P_cr "

@@ -104,8 +104,10 @@ def mass_flow_unchoked(A_v, P_u, P_d):
     """Unchoked branch of eq. (6)."""
     r = P_d / P_u
     K = P["K"]
+    # Max(0, .) is the identity on the domain P_d <= P_u; it keeps float rounding of the ratio
+    # at P_d = P_u (r = 1 + 1 ulp) from producing sqrt(-eps) = NaN in generated code.
     return (P["C_2"] * A_v * P["C_f"] * P_u / sp.sqrt(P["T"]) * r ** (1 / K)
-            * sp.sqrt(1 - r ** ((K - 1) / K)))
+            * sp.sqrt(sp.Max(0, 1 - r ** ((K - 1) / K))))
 
 
 def mass_flow(A_v, P_u, P_d):
@@ -127,7 +129,8 @@ def orifice_flow(A_v, P_1, P_2):
     with the roles of the ports swapped. This keeps the plant physical at the edges.
     """
     return sp.Piecewise(
-        (mass_flow(A_v, P_1, P_2), P_1 >= P_2),
+        (0, sp.Eq(P_1, P_2)),  # exact zero, whatever the rounding of P_2/P_1
+        (mass_flow(A_v, P_1, P_2), P_1 > P_2),
         (-mass_flow(A_v, P_2, P_1), True),
     )
 

@@ -1,0 +1,8 @@
+"""The committed generated kernels are exactly what the sympy model generates now."""
+
+from hpea_analysis.codegen import GENERATED_PATH, generate
+
+
+def test_generated_module_is_current():
+    # if this fails: the sympy model changed; run `make codegen` and commit the result
+    assert GENERATED_PATH.read_text(encoding="utf-8") == generate()
