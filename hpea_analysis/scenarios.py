@@ -231,7 +231,7 @@ class Reference:
             bad = np.flatnonzero(~np.isfinite(a))
             if bad.size:
                 raise ScenarioError(f"reference {self.source!r}: {name} is not finite at sample "
-                                    f"{int(bad[0])} (t = {bad[0] * self.dt:g} s): {a[bad[0]]!r}")
+                                    f"{int(bad[0])} (t = {bad[0] * self.dt:g} s): {float(a[bad[0]])!r}")
 
     @property
     def n_samples(self) -> int:
@@ -406,7 +406,8 @@ def paper_scenario(amplitude_m: float = PAPER_AMPLITUDE_M,
         4 Hz amplitude as a fraction of A.
     """
     A = float(amplitude_m)
-    Af = float(fast_ratio) * A
+    # 12 significant digits: 0.4 * 0.05 is 0.020000000000000004 in binary; the TOML says 0.02
+    Af = float(f"{float(fast_ratio) * A:.12g}")
     segs = (
         Segment("hold", 0.5, label="rest"),
         Segment("step", 1.5, to=A, label="step +A"),
@@ -654,13 +655,13 @@ def load_reference_csv(path: str | Path) -> TabulatedReference:
     col = {c: arr[:, i] for i, c in enumerate(header)}
     t = col["t"]
     if t[0] != 0.0:
-        raise ScenarioError(f"{origin}: line {line_of[0]}: t = {t[0]!r} s; the reference must start at t = 0")
+        raise ScenarioError(f"{origin}: line {line_of[0]}: t = {float(t[0])!r} s; the reference must start at t = 0")
     dt = np.diff(t)
     bad = np.flatnonzero(dt <= 0)
     if bad.size:
         i = int(bad[0])
         raise ScenarioError(f"{origin}: line {line_of[i + 1]}: time not strictly increasing "
-                            f"(t = {t[i + 1]!r} s after t = {t[i]!r} s)")
+                            f"(t = {float(t[i + 1])!r} s after t = {float(t[i])!r} s)")
     return TabulatedReference(t, col["x_d"], col.get("v_d"), col.get("a_d"), origin)
 
 
