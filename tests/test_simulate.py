@@ -1,0 +1,196 @@
+"""The multi-rate closed loop: rates, holds, what the controller sees, the counters (V7, V10)."""
+
+from __future__ import annotations
+
+import pickle
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+
+from hpea_analysis.controllers.base import Command
+from hpea_analysis.params import ParameterError, TABLE1
+from hpea_analysis.plant import Plant, equilibrium_state
+from hpea_analysis.scenarios import Scenario, ScenarioError, Segment, paper_scenario
+from hpea_analysis.simulate import LOOP_HOLD, SimOptions, simulate
+from hpea_analysis import metrics as M
+
+DT = TABLE1.dt_plant
+SHORT = Scenario((Segment("hold", 0.02), Segment("step", 0.1, to=0.01),
+                  Segment("sine", 0.1, amplitude=0.01, frequency=5.0)), name="short")
+
+
+@dataclass
+class Scripted:
+    """A test controller: returns ``script(j, obs)`` at sample j and records what it saw."""
+
+    script: object
+    kind: str = "valves"
+    Ts: float = 0.005
+    horizon: int = 0
+    name: str = "scripted"
+    status: str = "n/a"
+    fallback: str = ""
+    seen: list = field(default_factory=list)
+
+    def reset(self):
+        self.seen = []
+
+    def step(self, obs):
+        self.seen.append(obs)
+        return Command(u=np.asarray(self.script(len(self.seen) - 1, obs), float), kind=self.kind,
+                       status=self.status, fallback=self.fallback)
+
+
+def test_constant_valve_command_equals_open_loop_plant_run():
+    # The loop's plumbing (ZOH, per-step advance, recording) must reproduce Plant.run exactly
+    # for a constant input: same kernel, same steps -> bitwise equal states.
+    u = np.array([0.3, 0.0, 0.0, 0.2, 5.0])
+    ctrl = Scripted(lambda j, o: u)
+    r = simulate(TABLE1, SHORT, ctrl)
+    X = Plant(TABLE1).run(equilibrium_state(TABLE1), np.tile(u, (r.n_steps, 1)))
+    np.testing.assert_array_equal(r.x_p, X[:-1, 0])
+    np.testing.assert_array_equal(r.P_A, X[:-1, 2])
+    np.testing.assert_array_equal(r.u_v, np.tile(u[:4], (r.n_steps, 1)))
+
+
+def test_rates_and_zero_order_hold():
+    ctrl = Scripted(lambda j, o: [0.1 * (j % 2), 0, 0, 0, 0.5 * j], Ts=0.005)
+    r = simulate(TABLE1, SHORT, ctrl)
+    n = int(round(0.005 / DT))  # 10 plant steps per controller sample
+    assert r.n_steps == int(round(0.22 / DT))
+    assert len(r.calc_ns) == -(-r.n_steps // n)
+    np.testing.assert_allclose(r.t_ctrl, np.arange(len(r.calc_ns)) * 0.005, rtol=1e-12)
+    # F_e is held for exactly n plant steps: sample j's value on steps j*n .. j*n + n - 1
+    np.testing.assert_array_equal(r.F_e, np.repeat(0.5 * np.arange(len(r.calc_ns)), n)[:r.n_steps])
+    assert r.counters["bound_violations"] == 0  # 0.5 j <= 22 N < F_e_max
+    assert [o.t for o in ctrl.seen] == pytest.approx(list(r.t_ctrl), abs=1e-12)
+
+
+def test_force_controller_runs_the_inner_loop_at_ts_pi():
+    r = simulate(TABLE1, SHORT, "linear", SimOptions(Ts_pi=0.002))
+    assert r.Ts == 0.001 and r.Ts_pi == 0.002  # Table 2 and the option
+    assert len(r.pi_calc_ns) == r.n_steps // 4
+    assert len(r.calc_ns) == r.n_steps // 2
+    # valve commands change only on PI samples (every 4 plant steps)
+    changes = np.flatnonzero(np.any(np.diff(r.u_v, axis=0) != 0, axis=1)) + 1
+    assert np.all(changes % 4 == 0)
+    # F_pd is held for the linear controller's period (2 plant steps)
+    np.testing.assert_array_equal(r.F_pd[0::2], r.F_pd[1::2])
+
+
+def test_observation_preview_and_state():
+    ctrl = Scripted(lambda j, o: [0, 0, 0, 0, 0], Ts=0.01, horizon=3)
+    r = simulate(TABLE1, SHORT, ctrl)
+    ref = SHORT.reference(DT)
+    n = 20
+    for j, o in enumerate(ctrl.seen):
+        k = j * n
+        idx = np.minimum(k + n * np.arange(4), ref.n_samples - 1)
+        np.testing.assert_array_equal(o.x_d, ref.x_d[idx])
+        assert o.x_p == r.x_p[k] and o.v == r.v[k] and o.P_A == r.P_A[k]
+        # F_p from the measured pressures by (3)
+        assert o.F_p == pytest.approx(r.F_p[k], rel=1e-15)
+
+
+def test_backward_difference_velocity():
+    ctrl = Scripted(lambda j, o: [0.5, 0, 0, 0.5, 0], Ts=0.005)
+    r = simulate(TABLE1, SHORT, ctrl, SimOptions(velocity="backward_difference"))
+    n = 10
+    for j, o in enumerate(ctrl.seen[1:], start=1):
+        k = j * n
+        assert o.v == pytest.approx((r.x_p[k] - r.x_p[k - n]) / 0.005, rel=1e-12, abs=1e-15)
+
+
+def test_out_of_bounds_command_is_counted_and_projected():
+    ctrl = Scripted(lambda j, o: [1.5, -0.2, 0.0, 0.0, 45.0])
+    r = simulate(TABLE1, SHORT, ctrl)
+    c = r.counters
+    assert c["bound_violations"] == len(r.calc_ns)  # every sample
+    assert c["max_bound_excess"] == pytest.approx(15.0)  # 45 N against F_e_max = 30 N
+    assert np.all(r.u_v[:, 0] == 1.0) and np.all(r.u_v[:, 1] == 0.0) and np.all(r.F_e == 30.0)
+    assert set(r.loop_action) == {"clipped"}
+    assert c["applied_out_of_bounds"] == 0
+
+
+def test_nonfinite_command_is_held_and_counted():
+    def script(j, o):
+        return [0.2, 0, 0, 0, 3.0] if j % 3 == 0 else [np.nan, 0, 0, 0, 0]
+    r = simulate(TABLE1, SHORT, Scripted(script))
+    n_bad = sum(1 for j in range(len(r.calc_ns)) if j % 3)
+    assert r.counters["nonfinite_commands"] == n_bad
+    assert r.counters["loop_holds"] == n_bad and r.counters["fallbacks"] == n_bad
+    assert r.fallback.count(LOOP_HOLD) == n_bad
+    assert np.all(r.F_e == 3.0) and np.all(r.u_v[:, 0] == 0.2)  # the good command is held
+    # wrong length is unusable too
+    r2 = simulate(TABLE1, SHORT, Scripted(lambda j, o: [0.1, 0.1]))
+    assert r2.counters["nonfinite_commands"] == len(r2.calc_ns)
+    assert np.all(r2.u_v == 0.0)  # the initial command (valves closed) is held
+
+
+def test_solver_status_and_fallbacks_are_counted():
+    r = simulate(TABLE1, SHORT, Scripted(lambda j, o: [0, 0, 0, 0, 0], status="max_iter_reached",
+                                         fallback="shifted_plan"))
+    assert r.counters["solver_failures"] == len(r.calc_ns)
+    assert r.counters["controller_fallbacks"] == len(r.calc_ns)
+    assert M.summary(r)["status_counts"] == {"max_iter_reached": len(r.calc_ns)}
+
+
+def test_budget_overrun_is_counted():
+    def slow(j, o):
+        if j == 2:
+            time.sleep(0.002)  # sleep guarantees at least 2 ms > Ts = 0.5 ms
+        return [0, 0, 0, 0, 0]
+    r = simulate(TABLE1, SHORT, Scripted(slow, Ts=0.0005), SimOptions(duration=0.01))
+    assert r.counters["budget_overruns"] >= 1
+    assert r.calc_ns[2] >= 2_000_000
+
+
+def test_applied_inputs_within_bounds_on_the_paper_scenario():
+    """V7 (applied inputs never beyond their bounds) for the linear controller, whole run."""
+    r = simulate(TABLE1, paper_scenario(), "linear")
+    p = TABLE1
+    assert r.completed
+    assert np.all(r.u_v >= 0.0) and np.all(r.u_v <= 1.0)
+    assert np.all(np.abs(r.F_e) <= p.F_e_max)
+    c = r.counters
+    assert c["bound_violations"] == 0 and c["applied_out_of_bounds"] == 0
+    # V10: every sample returned a usable input
+    assert c["nonfinite_commands"] == 0 and c["loop_holds"] == 0 and c["solver_failures"] == 0
+    # Section 4: the trajectory drives the valves and the motor into saturation
+    sat = M.saturation_fractions(r)
+    assert sat["valve_saturation_events"] > 1 and sat["F_e_saturation_events"] >= 1
+
+
+def test_pure_function_and_picklable():
+    a = simulate(TABLE1, SHORT, "linear")
+    b = pickle.loads(pickle.dumps(simulate(TABLE1, SHORT, "linear")))
+    for k, v in a.arrays().items():
+        np.testing.assert_array_equal(v, b.arrays()[k], err_msg=k)
+    assert a.counters["n_ctrl_samples"] == b.counters["n_ctrl_samples"]
+
+
+def test_reference_outside_stroke_is_rejected():
+    with pytest.raises(ScenarioError, match="outside the stroke"):
+        simulate(TABLE1, Scenario((Segment("step", 0.1, to=0.2),)), "linear")
+
+
+def test_bad_periods_and_options_are_rejected():
+    with pytest.raises(ParameterError, match="Ts_pi"):
+        simulate(TABLE1, SHORT, "linear", SimOptions(Ts_pi=0.0007))
+    with pytest.raises(ParameterError, match="velocity"):
+        simulate(TABLE1, SHORT, "linear", SimOptions(velocity="psychic"))
+    with pytest.raises(ParameterError, match="controller"):
+        simulate(TABLE1, SHORT, "pid")
+
+
+def test_metrics_hand_values():
+    r = simulate(TABLE1, SHORT, Scripted(lambda j, o: [0, 0, 0, 0, 10.0 * (-1) ** j], Ts=0.01))
+    # F_e alternates +/-10 N: mean |F_e| = 10 N exactly
+    assert M.mean_abs_fe_N(r) == 10.0
+    e = r.x_d - r.x_p
+    assert M.rmse_mm(r) == pytest.approx(1e3 * np.sqrt(np.mean(e ** 2)), rel=1e-12)
+    assert M.calc_max_ms(r) == pytest.approx(np.max(r.calc_ns) * 1e-6)
+    # relative reduction of the paper's own Table 2: 1 - 23.9/44.7 = 46.5 % (Section 4 says 46 %)
+    assert M.relative_reduction_pct(23.9, 44.7) == pytest.approx(46.53, abs=0.01)
