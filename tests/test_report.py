@@ -1,0 +1,121 @@
+"""The report: self-contained valid HTML, every section and figure present, results.json keys
+match the sections, and two runs give identical JSON except timing fields (V24)."""
+
+import json
+import re
+from html.parser import HTMLParser
+from pathlib import Path
+
+import pytest
+
+from hpea_analysis.report import SECTION_BUILDERS, Progress, ReportContext, build_report, write_report
+
+# Fields holding wall-clock measurements (documented in report.py); everything else must be identical.
+TIMING_KEY = re.compile(r"(_ms|_us|wall_s|_per_s|realtime_factor|_time_s)$")
+VOID = {"meta", "img", "br", "hr", "link", "input", "source", "col", "area", "base", "wbr"}
+
+
+def _run(out: Path):
+    ctx = ReportContext(progress=Progress(False), quick=True)
+    sections = build_report(ctx)
+    write_report(sections, out)
+    return sections
+
+
+@pytest.fixture(scope="module")
+def two_reports(tmp_path_factory):
+    a = tmp_path_factory.mktemp("report_a")
+    b = tmp_path_factory.mktemp("report_b")
+    sections = _run(a)
+    _run(b)
+    return sections, a, b
+
+
+class _Checker(HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.stack, self.errors, self.urls, self.ids = [], [], [], set()
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        for k in ("src", "href"):
+            if k in a and not (a[k].startswith("data:") or a[k].startswith("#")):
+                self.urls.append(a[k])
+        if "id" in a:
+            if a["id"] in self.ids:
+                self.errors.append(f"duplicate id {a['id']}")
+            self.ids.add(a["id"])
+        if tag not in VOID:
+            self.stack.append(tag)
+
+    def handle_endtag(self, tag):
+        if tag in VOID:
+            return
+        if not self.stack or self.stack[-1] != tag:
+            self.errors.append(f"unbalanced </{tag}> (open: {self.stack[-3:]})")
+        else:
+            self.stack.pop()
+
+
+def test_html_valid_and_self_contained(two_reports):
+    sections, a, _ = two_reports
+    text = (a / "index.html").read_text(encoding="utf-8")
+    assert text.startswith("<!DOCTYPE html>")
+    chk = _Checker()
+    chk.feed(text)
+    chk.close()
+    assert chk.errors == [] and chk.stack == []
+    assert chk.urls == []  # no external resources: images are data: URIs, links are anchors
+    assert "http://" not in text and "https://" not in text
+    for s in sections:
+        assert s.key in chk.ids
+
+
+def test_every_section_present(two_reports):
+    sections, a, _ = two_reports
+    keys = [s.key for s in sections]
+    assert keys[0] == "summary"
+    assert keys[1:] == [k for k, _ in SECTION_BUILDERS]
+    md = (a / "report.md").read_text(encoding="utf-8")
+    for s in sections:
+        assert f"## {s.title}" in md
+
+
+def test_every_figure_exists(two_reports):
+    _, a, _ = two_reports
+    md = (a / "report.md").read_text(encoding="utf-8")
+    figs = re.findall(r"!\[[^\]]*\]\(([^)]+\.png)\)", md)
+    assert figs, "the report has figures"
+    for f in figs:
+        assert (a / f).is_file() and (a / f).stat().st_size > 1000
+    html_imgs = (a / "index.html").read_text(encoding="utf-8").count('src="data:image/png;base64,')
+    assert html_imgs == len(figs)
+
+
+def test_results_json_keys_match_sections(two_reports):
+    sections, a, _ = two_reports
+    res = json.loads((a / "results.json").read_text())
+    assert set(res) == {s.key for s in sections if s.results}
+    for s in sections:
+        for name in s.json_files:
+            assert (a / name).is_file()
+
+
+def _strip_timing(obj):
+    if isinstance(obj, dict):
+        return {k: _strip_timing(v) for k, v in obj.items() if not TIMING_KEY.search(k)}
+    if isinstance(obj, list):
+        return [_strip_timing(v) for v in obj]
+    return obj
+
+
+def test_two_runs_identical_except_timing(two_reports):
+    """V24: same inputs, same machine -> identical JSON (timing fields excluded) and PNGs."""
+    _, a, b = two_reports
+    names = sorted(p.name for p in a.glob("*.json") if p.name != "timings.json")
+    assert names == sorted(p.name for p in b.glob("*.json") if p.name != "timings.json")
+    for n in names:
+        ja, jb = json.loads((a / n).read_text()), json.loads((b / n).read_text())
+        assert _strip_timing(ja) == _strip_timing(jb), n
+    for p in a.glob("*.png"):
+        assert p.read_bytes() == (b / p.name).read_bytes(), p.name
