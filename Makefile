@@ -19,8 +19,9 @@ report: $(STAMP)
 test: $(STAMP)
 	HYPOTHESIS_PROFILE=$${HYPOTHESIS_PROFILE:-ci} $(BIN)/python -m pytest
 
+# every @given test (hypothesis marks them `hypothesis`), nothing else, under the long profile
 fuzz: $(STAMP)
-	HYPOTHESIS_PROFILE=fuzz $(BIN)/python -m pytest -m "not slow" tests -k "property or hypothesis or fuzz"
+	HYPOTHESIS_PROFILE=fuzz $(BIN)/python -m pytest tests -m hypothesis
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py --out reports/bench.json
