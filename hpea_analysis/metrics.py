@@ -26,7 +26,8 @@ from .params import Params
 
 __all__ = [
     "rmse_mm", "max_abs_error_mm", "mean_abs_fp_N", "mean_abs_fe_N", "calc_avg_ms", "calc_max_ms",
-    "calc_p99_ms", "pi_calc_avg_us", "pi_calc_max_us", "segment_rmse_mm", "saturation_fractions",
+    "calc_p99_ms", "pi_calc_avg_us", "pi_calc_max_us", "segment_rmse_mm", "segment_share_of_mse",
+    "timing_counts", "force_tracking_rms_N", "saturation_fractions",
     "total_variation_per_s", "summary", "SUMMARY_KEYS", "PAPER_TABLE2", "PAPER_SOURCE",
     "PAPER_CLAIMS", "Claim", "claims_table", "table2_rows", "TABLE2_ROWS", "ranking",
     "reference_demand", "relative_reduction_pct",
@@ -148,8 +149,27 @@ def total_variation_per_s(r) -> dict[str, float]:
             "valves_per_s": float(np.sum(np.abs(np.diff(r.u_v, axis=0))) / T)}
 
 
+def timing_counts(r) -> dict:
+    """Counts that depend on the wall clock (kept out of :func:`summary` so that two report
+    runs give identical JSON apart from ``*_ms`` fields, V24): calls longer than their period."""
+    c = r.counters
+    return {"budget_overruns": int(c["budget_overruns"]),
+            "pi_budget_overruns": int(c["pi_budget_overruns"])}
+
+
+def force_tracking_rms_N(r) -> float:
+    """RMS of F_p,d - F_p over the run [N]: how well the inner pressure loop delivers the force
+    (NaN for MPC1, which has no F_p,d)."""
+    if not np.all(np.isfinite(r.F_pd)):
+        return float("nan")
+    d = r.F_pd - r.F_p
+    return float(np.sqrt(np.mean(d * d)))
+
+
 def summary(r) -> dict:
-    """The result.json / table2.json record of a run (SUMMARY_KEYS and further figures)."""
+    """The result.json / table2.json record of a run (SUMMARY_KEYS and further figures).
+
+    Deterministic except the ``*_ms`` calculation-time fields (see :func:`timing_counts`)."""
     c = r.counters
     out = {
         "controller": r.controller,
@@ -172,7 +192,6 @@ def summary(r) -> dict:
         "rate_violations": int(c["rate_violations"]),
         "max_rate_excess": float(c["max_rate_excess"]),
         "applied_out_of_bounds": int(c["applied_out_of_bounds"]),
-        "budget_overruns": int(c["budget_overruns"]),
         "n_ctrl_samples": int(c["n_ctrl_samples"]),
         "n_pi_samples": int(c["n_pi_samples"]),
         "n_plant_steps": int(r.n_steps),
@@ -183,6 +202,7 @@ def summary(r) -> dict:
         "saturation": saturation_fractions(r),
         "smoothness": total_variation_per_s(r),
         "air_mass_g": float(np.sum(r.air_mass_kg[[0, 2]]) * 1e3),
+        "force_tracking_rms_N": force_tracking_rms_N(r),
     }
     st = {}
     for s in r.status:

@@ -176,6 +176,11 @@ class Segment:
         return Segment(self.kind, self.duration, self.to * factor, self.amplitude * factor,
                        self.frequency, self.label)
 
+    def time_scaled(self, factor: float) -> "Segment":
+        """The segment with its duration multiplied by ``factor`` (frequencies unchanged)."""
+        return Segment(self.kind, self.duration * factor, self.to, self.amplitude, self.frequency,
+                       self.label)
+
     def to_mapping(self) -> dict[str, Any]:
         """The TOML form of the segment (keys with units)."""
         d: dict[str, Any] = {"type": self.kind}
@@ -328,6 +333,13 @@ class Scenario:
             raise ScenarioError(f"scale factor {factor!r} must be a finite number")
         return Scenario(tuple(s.scaled(factor) for s in self.segments), self.start * factor,
                         f"{self.name} x{factor:g}", self.description)
+
+    def time_scaled(self, factor: float) -> "Scenario":
+        """Every segment's duration multiplied by ``factor`` (a shorter run for quick reports)."""
+        if not (_finite_number(factor) and factor > 0):
+            raise ScenarioError(f"time scale factor {factor!r} must be a positive number")
+        return Scenario(tuple(s.time_scaled(factor) for s in self.segments), self.start,
+                        f"{self.name} (durations x{factor:g})", self.description)
 
     def reference(self, dt: float) -> Reference:
         """Sample on ``t = k dt``, k = 0..round(duration/dt), with exact sine derivatives.

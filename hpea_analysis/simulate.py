@@ -63,7 +63,8 @@ from .scenarios import (Reference, Scenario, ScenarioError, TabulatedReference, 
 
 __all__ = ["SimOptions", "ClosedLoopResult", "simulate", "make_controller", "closed_loop_runs",
            "CONTROLLER_NAMES", "cli_simulate", "timeseries_columns", "write_timeseries_csv",
-           "LOOP_HOLD", "RATE_TOL"]
+           "LOOP_HOLD", "RATE_TOL", "GOLDEN_SIGNALS", "GOLDEN_DIR", "golden_scenario",
+           "golden_compare"]
 
 CONTROLLER_NAMES = ("mpc1", "mpc2", "mpc3", "linear")
 
@@ -498,6 +499,52 @@ def closed_loop_runs(ctx) -> dict[str, ClosedLoopResult]:
     return ctx.get("closed_loop_runs", compute)
 
 
+# ---------------------------------------------------------------------------- golden runs
+
+#: Signals stored in a golden file (per plant step) and compared by :func:`golden_compare`.
+GOLDEN_SIGNALS = ("x_p", "v", "P_A", "P_B", "F_p", "F_e", "u_v", "F_pd")
+GOLDEN_DIR = Path(__file__).resolve().parents[1] / "tests" / "golden"
+
+
+def golden_scenario() -> Scenario:
+    """The short reference of the golden runs (V23): rest, a 20 mm step, a 2 Hz sine; 0.6 s."""
+    from .scenarios import Segment
+
+    return Scenario((Segment("hold", 0.05, label="rest"), Segment("step", 0.3, to=0.02, label="step"),
+                     Segment("sine", 0.25, amplitude=0.015, frequency=2.0, label="sine 2 Hz")),
+                    0.0, "golden", "short closed-loop regression run (V23)")
+
+
+def golden_compare(result: ClosedLoopResult, data: Mapping[str, np.ndarray]) -> dict[str, Any]:
+    """Compare a run with a stored golden file.
+
+    ``data`` holds each signal of :data:`GOLDEN_SIGNALS` and its absolute tolerance
+    ``tol_<signal>`` (written by ``tests/make_golden.py`` from the measured solver-accuracy
+    spread). Returns per signal the largest deviation, the tolerance and their ratio, and
+    ``passed`` (every ratio <= 1 and the lengths equal)."""
+    out: dict[str, Any] = {"signals": {}, "passed": True}
+    for name in GOLDEN_SIGNALS:
+        ref = np.asarray(data[name], dtype=float)
+        got = np.asarray(getattr(result, name), dtype=float)
+        tol = float(np.asarray(data[f"tol_{name}"]))
+        if ref.shape != got.shape:
+            out["signals"][name] = {"max_abs_diff": float("inf"), "tol": tol, "ratio": float("inf"),
+                                    "shape": [list(ref.shape), list(got.shape)]}
+            out["passed"] = False
+            continue
+        both_nan = np.isnan(ref) & np.isnan(got)
+        diff = np.where(both_nan, 0.0, np.abs(ref - got))
+        dmax = float(np.max(diff)) if diff.size else 0.0
+        if not np.isfinite(dmax):
+            dmax = float("inf")
+        ratio = dmax / tol if tol > 0 else (0.0 if dmax == 0 else float("inf"))
+        out["signals"][name] = {"max_abs_diff": dmax, "tol": tol, "ratio": ratio}
+        if not ratio <= 1.0:
+            out["passed"] = False
+    out["worst_ratio"] = max(v["ratio"] for v in out["signals"].values())
+    return out
+
+
 # ---------------------------------------------------------------------------- output files
 
 def timeseries_columns(r: ClosedLoopResult) -> tuple[list[str], np.ndarray]:
@@ -538,7 +585,7 @@ def cli_simulate(args: argparse.Namespace) -> int:
     All inputs (parameters, scenario or reference, output paths) are validated before the run;
     an invalid one raises an :class:`HPEAInputError` (exit 2) and nothing is written.
     """
-    from .metrics import summary
+    from .metrics import summary, timing_counts
 
     params = load_params(getattr(args, "params", None))
     if getattr(args, "reference", None) is not None:
@@ -558,6 +605,7 @@ def cli_simulate(args: argparse.Namespace) -> int:
                             f"t = {i * params.dt_plant:g} s is outside the stroke +/-{half:g} m")
     result = simulate(params, ref, args.controller, SimOptions())
     out = summary(result)
+    out.update(timing_counts(result))
     out["params_hash"] = params_hash(params)
     out["reference"] = ref.source
     text = json.dumps(_json_clean(out), indent=2, sort_keys=True, allow_nan=False) + "\n"

@@ -194,3 +194,29 @@ def test_metrics_hand_values():
     assert M.calc_max_ms(r) == pytest.approx(np.max(r.calc_ns) * 1e-6)
     # relative reduction of the paper's own Table 2: 1 - 23.9/44.7 = 46.5 % (Section 4 says 46 %)
     assert M.relative_reduction_pct(23.9, 44.7) == pytest.approx(46.53, abs=0.01)
+
+
+@pytest.mark.parametrize("name", ["mpc1", "mpc2", "mpc3", "linear"])
+def test_every_controller_applied_inputs_in_bounds(name):
+    """V7 (applied inputs never beyond their bounds), V8 (MPC2's applied command changes within
+    the Delta-u bounds of (19), Table 1, + 1e-6) and V10 (every sample usable) on the golden
+    scenario, for all four controllers."""
+    from hpea_analysis.simulate import RATE_TOL, golden_scenario
+
+    r = simulate(TABLE1, golden_scenario(), name)
+    p = TABLE1
+    assert r.completed
+    assert np.all(r.u_v >= 0.0) and np.all(r.u_v <= 1.0)
+    assert np.all(np.abs(r.F_e) <= p.F_e_max)
+    c = r.counters
+    assert c["bound_violations"] == 0 and c["applied_out_of_bounds"] == 0
+    assert c["nonfinite_commands"] == 0 and c["loop_holds"] == 0
+    assert c["solver_failures"] == 0
+    assert np.all(np.isfinite(r.cmd_applied))
+    if r.kind == "force":
+        assert np.all(r.cmd_applied[:, 0] >= p.F_p_min) and np.all(r.cmd_applied[:, 0] <= p.F_p_max)
+    if name == "mpc2":
+        du = np.diff(np.vstack([np.zeros((1, 2)), r.cmd_applied]), axis=0)
+        assert np.all(du <= np.asarray(p.du_max_mpc2) + RATE_TOL)
+        assert np.all(du >= np.asarray(p.du_min_mpc2) - RATE_TOL)
+        assert c["rate_violations"] == 0 and c["max_rate_excess"] <= RATE_TOL

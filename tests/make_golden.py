@@ -1,0 +1,94 @@
+"""Write the golden closed-loop runs tests/golden/<controller>.npz (V23); run by ``make golden``.
+
+Each file holds the per-plant-step signals of a short seeded run (``golden_scenario()``, 0.6 s,
+Table 1 parameters) and, for each signal, the absolute tolerance ``tol_<signal>`` that
+tests/test_golden.py applies. The tolerance comes from the solver's accuracy, measured:
+
+* for an MPC, the run is repeated with the QP solved to much tighter tolerances
+  (``eps_abs = 1e-11``, ``eps_rel = 1e-12`` instead of PIQP's 1e-8 / 1e-9 defaults); the largest
+  difference between the two runs is what the solver's accuracy alone does to the closed loop.
+  The tolerance is ``SPREAD_MARGIN`` times that, and never below the floating-point floor;
+* the linear controller has no solver: its run is fixed arithmetic, so only the floor applies.
+
+The floor, ``FLOAT_FLOOR`` times the signal's largest magnitude, absorbs last-digit differences
+of libm/BLAS between machines. No pickles: metadata is a JSON string.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import sys
+
+import numpy as np
+
+from hpea_analysis.params import TABLE1, params_hash
+from hpea_analysis.scenarios import scenario_to_toml
+from hpea_analysis.simulate import (CONTROLLER_NAMES, GOLDEN_DIR, GOLDEN_SIGNALS, SimOptions,
+                                    golden_scenario, simulate)
+
+#: Margin on the measured solver-accuracy spread (the spread is one sample of a random-like
+#: quantity; 10x keeps a rerun on another machine inside it).
+SPREAD_MARGIN = 10.0
+#: Relative floating-point floor (libm/BLAS last digits over a 1200-step run).
+FLOAT_FLOOR = 1e-9
+#: Tight PIQP tolerances of the reference re-solve.
+TIGHT = {"eps_abs": 1e-11, "eps_rel": 1e-12}
+
+
+def _versions() -> dict:
+    import numba
+    import piqp
+
+    return {"python": platform.python_version(), "numpy": np.__version__,
+            "numba": numba.__version__, "piqp": getattr(piqp, "__version__", "?"),
+            "machine": platform.machine()}
+
+
+def make(name: str) -> dict:
+    sc = golden_scenario()
+    r = simulate(TABLE1, sc, name)
+    if not r.completed:
+        raise RuntimeError(f"{name}: golden run did not complete: {r.abort_reason}")
+    tight = None
+    if name != "linear":
+        tight = simulate(TABLE1, sc, name, SimOptions(controller_settings=TIGHT))
+    data: dict[str, np.ndarray] = {}
+    tol_info = {}
+    for sig in GOLDEN_SIGNALS:
+        a = np.asarray(getattr(r, sig), dtype=float)
+        data[sig] = a
+        finite = a[np.isfinite(a)]
+        scale = float(np.max(np.abs(finite))) if finite.size else 0.0
+        floor = FLOAT_FLOOR * max(scale, 1e-300)
+        spread = 0.0
+        if tight is not None:
+            b = np.asarray(getattr(tight, sig), dtype=float)
+            d = np.abs(a - b)
+            d = d[np.isfinite(d)]
+            spread = float(np.max(d)) if d.size else 0.0
+        tol = max(SPREAD_MARGIN * spread, floor)
+        data[f"tol_{sig}"] = np.array(tol)
+        tol_info[sig] = {"spread": spread, "floor": floor, "tol": tol}
+    meta = {"controller": name, "params_hash": params_hash(TABLE1), "scenario_toml": scenario_to_toml(sc),
+            "n_steps": r.n_steps, "counters": r.counters, "versions": _versions(),
+            "tolerance": {"rule": f"max({SPREAD_MARGIN} x |default - tight solve|, {FLOAT_FLOOR} x max|signal|)",
+                          "tight_settings": TIGHT if tight is not None else None, "signals": tol_info},
+            "written_by": "python -m tests.make_golden"}
+    data["meta"] = np.array(json.dumps(meta, sort_keys=True, default=float))
+    GOLDEN_DIR.mkdir(parents=True, exist_ok=True)
+    np.savez(GOLDEN_DIR / f"{name}.npz", **data)
+    return meta
+
+
+def main(argv=None) -> int:
+    names = (argv if argv else sys.argv[1:]) or CONTROLLER_NAMES
+    for name in names:
+        meta = make(name)
+        worst = {s: f"{v['tol']:.3g}" for s, v in meta["tolerance"]["signals"].items()}
+        print(f"{name}: {meta['n_steps']} steps -> {GOLDEN_DIR / (name + '.npz')}; tolerances {worst}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
