@@ -302,6 +302,8 @@ def load_params(path: str | Path | None = None, base: Params = TABLE1) -> Params
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ParameterError(f"cannot read parameter file {str(path)!r}: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise ParameterError(f"{path}: not a UTF-8 text file") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
