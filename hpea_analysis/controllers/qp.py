@@ -37,6 +37,7 @@ import math
 from dataclasses import dataclass, field, fields, replace
 from typing import Callable, Protocol
 
+import numba
 import numpy as np
 
 __all__ = [
@@ -383,8 +384,193 @@ class KKTResiduals:
         return {f.name: float(getattr(self, f.name)) for f in fields(self)}
 
 
-def _ninf(a) -> float:
-    return float(np.max(np.abs(a))) if np.size(a) else 0.0
+_jit = numba.njit(cache=True, nogil=True)
+
+#: Layout of the array filled by :func:`_certificate`.
+_CERT_FIELDS = ("finite", "bound_violation", "primal_abs", "dual_abs", "gap_abs",
+                "complementarity", "dual_sign", "primal_rel", "dual_rel", "gap_rel",
+                "dual_sign_rel")
+
+
+@_jit
+def _certificate(P, c, A, b, G, hl, hu, xl, xu, x, y, zl, zu, zbl, zbu, out):  # pragma: no cover
+    """Fill ``out`` (see ``_CERT_FIELDS``) for the primal-dual pair; one pass, no allocation
+    beyond three work vectors. Formulas in :func:`kkt_residuals`."""
+    n = x.shape[0]
+    p = y.shape[0]
+    m = zl.shape[0]
+    finite = True
+    for v in (x, zl, zu, zbl, zbu):
+        for i in range(v.shape[0]):
+            if not math.isfinite(v[i]):
+                finite = False
+    for i in range(p):
+        if not math.isfinite(y[i]):
+            finite = False
+    out[0] = 1.0 if finite else 0.0
+    if not finite:
+        for k in range(1, out.shape[0]):
+            out[k] = math.nan
+        return
+    Px = np.zeros(n)
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += P[i, j] * x[j]
+        Px[i] = acc
+    r = np.zeros(n)  # stationarity residual
+    for i in range(n):
+        r[i] = Px[i] + c[i] + zbu[i] - zbl[i]
+    bound = 0.0
+    primal = 0.0
+    p_scale = 1.0
+    d_scale = 1.0
+    comp = 0.0
+    # equality rows
+    ATy = np.zeros(n)
+    for k in range(p):
+        ax = 0.0
+        for j in range(n):
+            ax += A[k, j] * x[j]
+            ATy[j] += A[k, j] * y[k]
+        e = abs(ax - b[k])
+        primal = max(primal, e)
+        bound = max(bound, e)
+        p_scale = max(p_scale, abs(ax), abs(b[k]))
+    # inequality rows
+    GTz = np.zeros(n)
+    gap_terms = np.zeros(7)
+    for k in range(m):
+        gx = 0.0
+        dz = zu[k] - zl[k]
+        for j in range(n):
+            gx += G[k, j] * x[j]
+            GTz[j] += G[k, j] * dz
+        p_scale = max(p_scale, abs(gx))
+        if math.isfinite(hu[k]):
+            e = max(gx - hu[k], 0.0)
+            primal = max(primal, e)
+            bound = max(bound, e)
+            p_scale = max(p_scale, abs(hu[k]))
+            gap_terms[3] += hu[k] * zu[k]
+            comp = max(comp, abs(zu[k] * (hu[k] - gx)))
+        if math.isfinite(hl[k]):
+            e = max(hl[k] - gx, 0.0)
+            primal = max(primal, e)
+            bound = max(bound, e)
+            p_scale = max(p_scale, abs(hl[k]))
+            gap_terms[4] -= hl[k] * zl[k]
+            comp = max(comp, abs(zl[k] * (gx - hl[k])))
+    # variable bounds
+    for i in range(n):
+        p_scale = max(p_scale, abs(x[i]))
+        if math.isfinite(xu[i]):
+            e = max(x[i] - xu[i], 0.0)
+            primal = max(primal, e)
+            bound = max(bound, e)
+            p_scale = max(p_scale, abs(xu[i]))
+            gap_terms[5] += xu[i] * zbu[i]
+            comp = max(comp, abs(zbu[i] * (xu[i] - x[i])))
+        if math.isfinite(xl[i]):
+            e = max(xl[i] - x[i], 0.0)
+            primal = max(primal, e)
+            bound = max(bound, e)
+            p_scale = max(p_scale, abs(xl[i]))
+            gap_terms[6] -= xl[i] * zbl[i]
+            comp = max(comp, abs(zbl[i] * (x[i] - xl[i])))
+    dual = 0.0
+    xPx = 0.0
+    cx = 0.0
+    for i in range(n):
+        ri = r[i] + ATy[i] + GTz[i]
+        dual = max(dual, abs(ri))
+        d_scale = max(d_scale, abs(Px[i]), abs(c[i]), abs(ATy[i]), abs(GTz[i]),
+                      abs(zbu[i] - zbl[i]))
+        xPx += x[i] * Px[i]
+        cx += c[i] * x[i]
+    gap_terms[0] = xPx
+    gap_terms[1] = cx
+    by = 0.0
+    for k in range(p):
+        by += b[k] * y[k]
+    gap_terms[2] = by
+    gap = 0.0
+    g_scale = 1.0
+    for t in range(7):
+        gap += gap_terms[t]
+        g_scale = max(g_scale, abs(gap_terms[t]))
+    gap = abs(gap)
+    zmin = 0.0
+    zmax = 0.0
+    for v in (zl, zu, zbl, zbu):
+        for i in range(v.shape[0]):
+            zmin = min(zmin, v[i])
+            zmax = max(zmax, abs(v[i]))
+    dual_sign = -zmin
+    out[1] = bound
+    out[2] = primal
+    out[3] = dual
+    out[4] = gap
+    out[5] = comp
+    out[6] = dual_sign
+    out[7] = primal / p_scale
+    out[8] = dual / d_scale
+    out[9] = gap / g_scale
+    out[10] = dual_sign / max(1.0, zmax)
+
+
+@_jit
+def _scan_finite(a):  # pragma: no cover
+    """Index of the first non-finite entry, or -1."""
+    for i in range(a.shape[0]):
+        if not math.isfinite(a[i]):
+            return i
+    return -1
+
+
+@_jit
+def _scan_pair(lo, hi, inf_lo, inf_hi, big):  # pragma: no cover
+    """First problem in a lower/upper bound pair: (code, index); (0, -1) when valid.
+
+    Codes: 1/2 NaN in lo/hi; 3/4 the infinite-entry pattern of lo/hi changed; 5/6 a finite
+    entry of magnitude >= ``big``; 7 ``lo > hi``.
+    """
+    for i in range(lo.shape[0]):
+        a = lo[i]
+        b = hi[i]
+        if a != a:
+            return 1, i
+        if b != b:
+            return 2, i
+        fa = math.isfinite(a)
+        fb = math.isfinite(b)
+        if fa == inf_lo[i]:
+            return 3, i
+        if fb == inf_hi[i]:
+            return 4, i
+        if fa and abs(a) >= big:
+            return 5, i
+        if fb and abs(b) >= big:
+            return 6, i
+        if a > b:
+            return 7, i
+    return 0, -1
+
+
+def _f64(a) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def _certify(problem: QPProblem, x, y, z_l, z_u, z_bl, z_bu) -> np.ndarray:
+    out = np.empty(len(_CERT_FIELDS))
+    _certificate(problem.P, problem.c, problem.A, problem.b, problem.G, problem.h_l,
+                 problem.h_u, problem.x_l, problem.x_u, _f64(x), _f64(y), _f64(z_l), _f64(z_u),
+                 _f64(z_bl), _f64(z_bu), out)
+    return out
+
+
+def _kkt_from_cert(cert: np.ndarray) -> KKTResiduals:
+    return KKTResiduals(*(float(v) for v in cert[2:]))
 
 
 def kkt_residuals(problem: QPProblem, x, y, z_l, z_u, z_bl, z_bu) -> KKTResiduals:
@@ -396,65 +582,24 @@ def kkt_residuals(problem: QPProblem, x, y, z_l, z_u, z_bl, z_bu) -> KKTResidual
     * stationarity: ``P x + c + A^T y + G^T (z_u - z_l) + (z_bu - z_bl) = 0``;
     * primal feasibility: ``A x = b``, ``h_l <= G x <= h_u``, ``x_l <= x <= x_u``;
     * duality gap: ``x^T P x + c^T x + b^T y + h_u^T z_u - h_l^T z_l + x_u^T z_bu - x_l^T z_bl``
-      (primal minus dual objective; sums over finite bounds only).
+      (primal minus dual objective; sums over finite bounds only, the multipliers of absent
+      bounds must then be zero, which stationarity checks);
+    * complementarity: largest ``|z * (bound - value)|``; dual sign: most negative multiplier.
 
     Scales (``max(1, ...)`` of the infinity norms of the terms combined, as OSQP/PIQP do):
-    primal by ``|A x|, |b|, |G x|, |h|, |x|, |x_bounds|``; dual by ``|P x|, |c|, |A^T y|,
-    |G^T z|, |z_b|``; gap by the largest absolute term of the gap sum; dual sign by the
-    largest multiplier.
+    primal by ``|A x|, |b|, |G x|, |h|, |x|, |x_bounds|`` (finite bounds); dual by
+    ``|P x|, |c|, |A^T y|, |G^T (z_u - z_l)|, |z_bu - z_bl|``; gap by the largest absolute
+    term of the gap sum; dual sign by the largest multiplier. A non-finite input gives NaN
+    residuals. Computed in one compiled pass (numba).
     """
-    x = np.asarray(x, float)
-    Px = problem.P @ x
-    Ax = problem.A @ x
-    Gx = problem.G @ x
-    hl, hu, xl, xu = problem.h_l, problem.h_u, problem.x_l, problem.x_u
-    fl, fu, fbl, fbu = np.isfinite(hl), np.isfinite(hu), np.isfinite(xl), np.isfinite(xu)
-    # primal
-    r_eq = Ax - problem.b
-    r_gu = np.where(fu, np.maximum(Gx - np.where(fu, hu, 0.0), 0.0), 0.0)
-    r_gl = np.where(fl, np.maximum(np.where(fl, hl, 0.0) - Gx, 0.0), 0.0)
-    r_xu = np.where(fbu, np.maximum(x - np.where(fbu, xu, 0.0), 0.0), 0.0)
-    r_xl = np.where(fbl, np.maximum(np.where(fbl, xl, 0.0) - x, 0.0), 0.0)
-    primal = max(_ninf(r_eq), _ninf(r_gu), _ninf(r_gl), _ninf(r_xu), _ninf(r_xl))
-    p_scale = max(1.0, _ninf(Ax), _ninf(problem.b), _ninf(Gx), _ninf(hl[fl]), _ninf(hu[fu]),
-                  _ninf(x), _ninf(xl[fbl]), _ninf(xu[fbu]))
-    # dual
-    ATy = problem.A.T @ y
-    GTz = problem.G.T @ (z_u - z_l)
-    zb = z_bu - z_bl
-    r_dual = Px + problem.c + ATy + GTz + zb
-    dual = _ninf(r_dual)
-    d_scale = max(1.0, _ninf(Px), _ninf(problem.c), _ninf(ATy), _ninf(GTz), _ninf(zb))
-    # gap (terms of infinite bounds are left out; their multipliers must be zero, which the
-    # stationarity residual then checks)
-    terms = np.array([
-        float(x @ Px), float(problem.c @ x), float(problem.b @ y),
-        float(np.where(fu, hu, 0.0) @ z_u), -float(np.where(fl, hl, 0.0) @ z_l),
-        float(np.where(fbu, xu, 0.0) @ z_bu), -float(np.where(fbl, xl, 0.0) @ z_bl)])
-    gap = abs(float(terms.sum()))
-    g_scale = max(1.0, float(np.max(np.abs(terms))))
-    # complementarity and dual sign
-    zs = [z_l, z_u, z_bl, z_bu]
-    zmin = min((float(np.min(z)) for z in zs if np.size(z)), default=0.0)
-    zmax = max((_ninf(z) for z in zs), default=0.0)
-    dual_sign = max(0.0, -zmin)
-    comp = max(
-        _ninf(np.where(fu, z_u * (np.where(fu, hu, 0.0) - Gx), 0.0)),
-        _ninf(np.where(fl, z_l * (Gx - np.where(fl, hl, 0.0)), 0.0)),
-        _ninf(np.where(fbu, z_bu * (np.where(fbu, xu, 0.0) - x), 0.0)),
-        _ninf(np.where(fbl, z_bl * (x - np.where(fbl, xl, 0.0)), 0.0)))
-    return KKTResiduals(primal, dual, gap, comp, dual_sign, primal / p_scale, dual / d_scale,
-                        gap / g_scale, dual_sign / max(1.0, zmax))
+    return _kkt_from_cert(_certify(problem, x, y, z_l, z_u, z_bl, z_bu))
 
 
 def bound_violation(problem: QPProblem, x) -> float:
     """Largest excess of ``x`` beyond any variable bound, row bound or equality [QP units]."""
-    Gx = problem.G @ x
-    with np.errstate(invalid="ignore"):
-        v = [np.max(x - problem.x_u, initial=0.0), np.max(problem.x_l - x, initial=0.0),
-             np.max(Gx - problem.h_u, initial=0.0), np.max(problem.h_l - Gx, initial=0.0),
-             _ninf(problem.A @ x - problem.b)]
-    return float(max(v))
+    n, p, m = problem.n, problem.p, problem.m
+    return float(_certify(problem, x, np.zeros(p), np.zeros(m), np.zeros(m), np.zeros(n),
+                          np.zeros(n))[1])
 
 
 # ---------------------------------------------------------------------------- guarded QP
@@ -534,7 +679,10 @@ class GuardedQP:
         self.verify_kkt = bool(verify_kkt)
         self.resetup_after_failure = bool(resetup_after_failure)
         self._factory = session_factory or _default_session_factory
-        self._problem = problem
+        self._problem = problem  # fixed matrices + the vectors of the last setup
+        self._cur = {k: getattr(problem, k) for k in _VECTORS}  # current (validated) vectors
+        self._sizes = {"c": problem.n, "b": problem.p, "h_l": problem.m, "h_u": problem.m,
+                       "x_l": problem.n, "x_u": problem.n}
         self._inf_pattern = {k: ~np.isfinite(getattr(problem, k)) for k in ("h_l", "h_u", "x_l", "x_u")}
         self._session = self._factory(self.settings)
         self._needs_setup = True
@@ -549,6 +697,8 @@ class GuardedQP:
     @property
     def problem(self) -> QPProblem:
         """The current (validated) data."""
+        if any(self._cur[k] is not getattr(self._problem, k) for k in _VECTORS):
+            self._problem = self._problem._trusted_copy(self._cur)
         return self._problem
 
     @property
@@ -557,7 +707,7 @@ class GuardedQP:
 
     def _setup(self):
         self.counts["setups"] += 1
-        self._session.setup(self._problem)
+        self._session.setup(self.problem)
         self._needs_setup = False
         self._pending.clear()
 
@@ -570,32 +720,40 @@ class GuardedQP:
             Unknown name, wrong shape, NaN, non-finite ``c``/``b``, a finite bound of
             magnitude >= 1e30, ``lower > upper``, or a change of the infinite-bound pattern.
         """
-        p = self._problem
-        sizes = {"c": p.n, "b": p.p, "h_l": p.m, "h_u": p.m, "x_l": p.n, "x_u": p.n}
+        sizes = self._sizes
+        cur = self._cur
         out = {}
         for k, v in vectors.items():
             if k not in sizes:
                 raise QPDataError(f"{k!r} is not an updatable QP vector {_VECTORS}")
             if v is None:
                 continue
-            a = np.array(v, dtype=float)  # copy: the caller may reuse its buffer
-            if a.ndim != 1 or a.shape[0] != sizes[k]:
+            try:
+                a = np.array(v, dtype=np.float64)  # copy: the caller may reuse its buffer
+            except (TypeError, ValueError):
+                raise QPDataError(f"{k}: not a numeric vector") from None
+            if a.shape != (sizes[k],):
                 raise QPDataError(f"{k}: expected shape ({sizes[k]},), got {a.shape}")
             out[k] = a
         for k in ("c", "b"):
-            if k in out and not np.all(np.isfinite(out[k])):
-                i = int(np.flatnonzero(~np.isfinite(out[k]))[0])
-                raise QPDataError(f"{k}[{i}] = {out[k][i]!r}: must be finite")
+            if k in out:
+                i = _scan_finite(out[k])
+                if i >= 0:
+                    raise QPDataError(f"{k}[{i}] = {out[k][i]!r}: must be finite")
         for lo, hi in (("h_l", "h_u"), ("x_l", "x_u")):
             if lo in out or hi in out:
-                L = out.get(lo, getattr(p, lo))
-                U = out.get(hi, getattr(p, hi))
-                _check_bounds(lo, L, hi, U)
-                for k, a in ((lo, L), (hi, U)):
-                    if not np.array_equal(~np.isfinite(a), self._inf_pattern[k]):
-                        i = int(np.flatnonzero(~np.isfinite(a) != self._inf_pattern[k])[0])
-                        raise QPDataError(f"{k}[{i}] = {a[i]!r}: the pattern of infinite bounds "
-                                          "is fixed when the QP is built")
+                L = out.get(lo, cur[lo])
+                U = out.get(hi, cur[hi])
+                code, i = _scan_pair(L, U, self._inf_pattern[lo], self._inf_pattern[hi], PIQP_INF)
+                if code:
+                    name, val = (lo, L[i]) if code in (1, 3, 5) else (hi, U[i])
+                    why = {1: "NaN", 2: "NaN",
+                           3: "the pattern of infinite bounds is fixed when the QP is built",
+                           4: "the pattern of infinite bounds is fixed when the QP is built",
+                           5: f"finite bound of magnitude >= {PIQP_INF:g} (PIQP would drop it)",
+                           6: f"finite bound of magnitude >= {PIQP_INF:g} (PIQP would drop it)",
+                           7: f"exceeds {hi}[{i}] = {U[i]!r}"}[code]
+                    raise QPDataError(f"{name}[{i}] = {val!r}: {why}")
         return out
 
     def update(self, **vectors) -> None:
@@ -611,8 +769,7 @@ class GuardedQP:
             self._reject_msg = str(exc)
             self.counts["rejected_updates"] += 1
             raise
-        if good:
-            self._problem = self._problem._trusted_copy(good)
+        self._cur.update(good)
         self._pending.update(good)
         self._data_ok = True
         self._reject_msg = ""
@@ -651,31 +808,41 @@ class GuardedQP:
         return self.solve()
 
     def _check(self, raw: RawResult) -> QPSolution:
-        p = self._problem
+        p = self._problem  # fixed matrices and sizes
+        cur = self._cur
         qp_status = str(raw.status)
-        us = lambda s: 1e6 * float(s) if s is not None else math.nan  # noqa: E731
+        us = lambda t: 1e6 * float(t) if t is not None else math.nan  # noqa: E731
         sol = QPSolution(PIQP_STATUS_TEXT.get(qp_status, "unknown_status"), qp_status, False, None,
                          iterations=int(raw.iterations), solve_time_us=us(raw.solve_time_s),
                          update_time_us=us(raw.update_time_s), run_time_us=us(raw.run_time_s))
-        shapes = {"x": p.n, "y": p.p, "z_l": p.m, "z_u": p.m, "z_bl": p.n, "z_bu": p.n}
-        vecs = {}
-        for k, size in shapes.items():
-            a = np.asarray(getattr(raw, k), dtype=float)
+        vecs = []
+        for k, size in (("x", p.n), ("y", p.p), ("z_l", p.m), ("z_u", p.m), ("z_bl", p.n),
+                        ("z_bu", p.n)):
+            a = getattr(raw, k)
+            if not (type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous):
+                try:
+                    a = np.ascontiguousarray(a, dtype=np.float64)
+                except (TypeError, ValueError):
+                    a = np.zeros((0, 0))  # not numeric: reported as a bad shape
             if a.shape != (size,):
-                sol.status = "bad_result_shape" if sol.status == STATUS_SOLVED else sol.status
+                if sol.status == STATUS_SOLVED:
+                    sol.status = "bad_result_shape"
                 sol.message = f"result {k} has shape {a.shape}, expected ({size},)"
                 return sol
-            vecs[k] = a
-        sol.x, sol.y, sol.z_l, sol.z_u, sol.z_bl, sol.z_bu = (vecs[k] for k in shapes)
+            vecs.append(a)
+        sol.x, sol.y, sol.z_l, sol.z_u, sol.z_bl, sol.z_bu = vecs
         if sol.status != STATUS_SOLVED:
             sol.message = f"solver status {qp_status}"
             return sol
-        if not all(np.all(np.isfinite(a)) for a in vecs.values()):
+        cert = np.empty(len(_CERT_FIELDS))
+        _certificate(p.P, cur["c"], p.A, cur["b"], p.G, cur["h_l"], cur["h_u"], cur["x_l"],
+                     cur["x_u"], *vecs, cert)
+        if cert[0] != 1.0:
             sol.status, sol.message = "nonfinite_result", "non-finite entry in the solver's answer"
             return sol
-        sol.max_bound_violation = bound_violation(p, sol.x)
+        sol.max_bound_violation = float(cert[1])
         if self.verify_kkt:
-            sol.kkt = kkt_residuals(p, sol.x, sol.y, sol.z_l, sol.z_u, sol.z_bl, sol.z_bu)
+            sol.kkt = _kkt_from_cert(cert)
         if not sol.max_bound_violation <= self.tol.bound:
             sol.status = "bound_violation"
             sol.message = (f"answer exceeds a bound by {sol.max_bound_violation:.3e} "

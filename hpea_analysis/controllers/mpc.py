@@ -1,0 +1,1050 @@
+"""MPC1, MPC2 and MPC3 (Sections 3.1-3.3) as condensed QPs solved by a guarded PIQP session.
+
+Each controller is built once by :func:`build_mpc` from its linear model
+(:func:`hpea_analysis.linear.model_for`, or a given :class:`~hpea_analysis.linear.LinearModel`
+such as the printed Appendix A matrices): the prediction matrices, the Hessian, the maps from
+the sample data to the linear term and to the row bounds, and the PIQP session are all made at
+build time. Per sample the controller forms ``theta = [x, r_stack, u_prev]``, computes the QP
+vectors with one matrix-vector product, and calls ``update()`` + ``solve()`` through
+:class:`~hpea_analysis.controllers.qp.GuardedQP`.
+
+The QP (17), (19) in the form used here
+---------------------------------------
+
+Horizon and indices (the paper's (17) sums ``i = 1..N_p`` of ``u(k+i)``; we use one consistent
+horizon, the usual receding-horizon convention): decision inputs ``u(k), ..., u(k+N_p-1)``,
+predicted outputs ``y(k+1), ..., y(k+N_p)``; the first input ``u(k)`` is applied::
+
+    J = sum_{i=1..N_p} |y(k+i) - r(k+i)|_Q^2 + sum_{i=0..N_p-1} ( |u(k+i)|_R1^2
+        + |u(k+i) - u(k+i-1)|_R2^2 )
+    x(k+i+1) = A_d x(k+i) + B_d u(k+i) + w,   y = C_d x      (w = T_s f(x_op, u_op), (17))
+    u_min <= u(k+i) <= u_max
+    du_min <= u(k+i) - u(k+i-1) <= du_max   (19; u(k-1) = the input applied at the previous
+                                              sample, so the first move is rate-bounded too)
+    x_min - s <= x(k+i) <= x_max + s,  i = 1..N_p, s >= 0   (17, softened, MPC1)
+
+Condensed, with the inputs scaled by ``input_scale`` (``u = s * u_tilde``) and the slack
+variables ``s`` appended, the decision vector is ``z = [u_tilde(k..k+N_p-1), s]`` and::
+
+    minimize 1/2 z^T H z + c^T z
+    c = F theta + f0,            theta = [x (nx), r_stack (N_p ny), u_prev (nu)]
+    h_l = Hl theta + hl0 <= G z <= h_u = Hu theta + hu0
+    x_l <= z <= x_u              (constant)
+
+``J = 1/2 z^T H z + c^T z + const`` exactly (the paper's cost, not rescaled), so the multipliers
+are in the units of J. ``x``, ``r_stack``, ``u_prev`` are in the *model's* coordinates: MPC1's
+deviations (15a)-(15c) from the operating point (16) (``u_op = 0``, so MPC1's model inputs are
+the valve commands and F_e themselves), MPC2/MPC3's absolute states (their operating point is
+zero). ``r_stack = [r(k+1), ..., r(k+N_p)]`` with each ``r`` of length ny.
+
+Choices where the paper is silent (numbers measured in tests/test_mpc.py and the report)
+----------------------------------------------------------------------------------------
+
+* **Reference preview.** The trajectory is pre-planned, so the future ``x_d(k+1..k+N_p)`` from
+  :class:`~hpea_analysis.controllers.base.Observation` is used; a shorter preview is padded
+  with its last value (counted, ``reference_padded``). MPC1's second reference is
+  ``r2 = P_mid - (P_A,op + P_B,op)/2`` (Section 3.1; 0 at (16)), i.e. the chamber-pressure mean
+  tracks P_mid.
+* **Bounds.** F_e within +/-F_e_max (30 N); valve commands in [0, 1]; F_p,d in
+  [F_p_min, F_p_max] (what P_s, P_atm and the areas allow with the distributor (20)); MPC2's
+  rate bounds (19) from Table 1. Rate bounds are on for MPC2 only (Table 1 gives them for MPC2;
+  MPC3 models the pressure lag (24) instead); ``rate_bounds=True`` adds them to MPC3.
+* **MPC1 state bounds (17)**, soft: ``P_A, P_B`` in [P_atm, P_s], ``x_p`` in [-L_S/2, L_S/2],
+  ``v`` unbounded. One slack per bounded state over the whole horizon (3 slacks: an L-infinity
+  exact penalty per state), each row normalized by the state's range so a slack is a fraction
+  of that range. Penalty ``rho * s + (slack_weight/2) s^2``: exact (``s = 0`` whenever the hard
+  QP is feasible) when ``rho`` exceeds the sum of the hard QP's row multipliers of that state;
+  the quadratic term (weight 1) keeps H positive definite without raising its condition number.
+  ``rho`` default :data:`MPC1_SLACK_PENALTY`; see its comment for the measurement behind it.
+  MPC2/MPC3 state bounds are off by default (the paper gives no values; ``soft_state_bounds``).
+* **Affine term.** MPC1 keeps ``w = T_s f(x_op, u_op)`` in the predictions (it is ~1e-17 at (16)
+  because the valves are closed and the forces balance; a model about another point uses it).
+* **Units and scaling.** Weights are SI as Table 1 gives them: MPC1's Q weights the pressure
+  output in Pa (1e-3 Pa^-2), R1 weights F_e in N. The QP variables are the inputs divided by
+  ``input_scale`` (valves 1, F_e F_e_max, F_p,d max(|F_p_min|, F_p_max)): the optimum is the
+  same, and MPC1's Hessian condition number drops from 4.7e12 (F_e in N) to 5.3e9 (V1:
+  < 1e10). Bound checks (1e-6) are therefore in fractions of each input's scale.
+* **Previous input outside the bounds.** With hard rate bounds this makes the QP infeasible.
+  ``u_init`` outside [u_min, u_max] is rejected when the controller is built; a ``u_prev``
+  given to :meth:`MPC.reset` or :meth:`MPC.solve_qp` is clipped into the bounds and the event
+  counted (``u_prev_clipped``). At run time ``u_prev`` is the applied input, which is always
+  within the bounds, so with ``du_min < 0 < du_max`` (checked) every QP is feasible.
+* **Failures** (any status other than solved-and-verified, data rejected before PIQP, a
+  non-finite observation): the same sample applies the previous plan shifted by one sample
+  (``"shifted_plan"``; while the plan lasts and every sample since the plan was made used it),
+  otherwise the previous applied input (``"hold"``). Every fallback input is checked against
+  the input and rate bounds; the applied input is clipped into the input bounds (never beyond).
+  All events are counted in :attr:`MPC.counters` and reported in ``Command.info``.
+* **Time budget.** Wall time of each :meth:`MPC.step` is compared with ``time_budget_s``
+  (default 0.5 T_s, the V18 p99 limit); an overrun is flagged and counted, the answer is used.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, fields, replace
+from typing import Callable
+
+import numpy as np
+import scipy.linalg as sla
+
+from ..linear import LinearModel, model_for
+from ..params import TABLE1, ParameterError, Params
+from .base import FALLBACK_HOLD, FALLBACK_NONE, FALLBACK_SHIFT, Command, Observation
+from .qp import (STATUS_SOLVED, GuardedQP, QPDataError, QPProblem, QPSolution, SolverSession,
+                 SolverSettings, VerifyTolerances)
+
+__all__ = ["MPC_NAMES", "MPCSettingsError", "MPCSettings", "CondensedQP", "UnconstrainedLaw",
+           "MPCSolution", "MPC", "build_mpc", "default_settings", "MPC1_SLACK_PENALTY",
+           "MPC_SLACK_WEIGHT"]
+
+MPC_NAMES = ("mpc1", "mpc2", "mpc3")
+
+#: Linear exact-penalty weight of MPC1's state-bound slacks [units of J per unit of normalized
+#: violation]. Exactness needs it above the per-state sum of the hard QP's state-row
+#: multipliers. Measured: along the closed loop of the paper-like trajectory the largest sum is
+#: 1.3e2; over 3000 random samples of the envelope (pressures in [P_atm, P_s], |x_p| <= 0.15 m,
+#: |v| <= 1 m/s, random previews and previous inputs) the 99th percentile is 2.0e3 (P_A),
+#: 1.7e3 (P_B), 88 (x_p) and the maximum 9.8e8, at a sample next to infeasibility (x_p near a
+#: stroke end, moving out fast: multipliers grow without bound there). A larger penalty costs
+#: accuracy, because PIQP's relative tolerance scales with |c|: at 1e10 the median iterations
+#: rose from 22 to 26 and the soft answer moved up to 0.76 (in input units) from the hard one.
+MPC1_SLACK_PENALTY = 1e9
+#: Quadratic slack weight [J per unit^2]: inside MPC1's Hessian eigenvalue range [1.8, 9.5e9],
+#: so it does not raise the condition number.
+MPC_SLACK_WEIGHT = 10.0
+
+#: PIQP tolerances of MPC1. Its Hessian (cond 5.3e9, the pressure-mean term of Q in Pa against
+#: R1's F_e term) leaves weak directions that PIQP's default tolerances (eps_abs 1e-8,
+#: eps_rel 1e-9) resolve only to ~0.1 in a valve command and ~1 N in F_e (measured against a
+#: 1e-13/1e-15 reference over 300 random samples). 1e-12/1e-14 gives 1.6e-5 and 8e-5 N, and the
+#: unconstrained answer matches the closed-form law to 4e-7 (V2), for ~30 % more iterations
+#: (median 22 instead of 17). MPC2/MPC3 (cond 24) keep PIQP's defaults (V2 error 4e-12).
+MPC1_SOLVER = SolverSettings(eps_abs=1e-12, eps_rel=1e-14)
+
+# observation attribute of each model state name; absolute output references per output name
+_STATE_SOURCE = {"dP_A": "P_A", "dP_B": "P_B", "dx_p": "x_p", "dv": "v", "P_A": "P_A",
+                 "P_B": "P_B", "x_p": "x_p", "v": "v", "F_p": "F_p"}
+_OUTPUT_KIND = {"dx_p": "x_d", "x_p": "x_d", "dP_avg": "P_mid"}
+
+
+class MPCSettingsError(ParameterError):
+    """Invalid or conflicting MPC settings, detected when the controller is built."""
+
+
+# ---------------------------------------------------------------------------- settings
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """Everything that defines one MPC besides its linear model (absolute SI units).
+
+    Parameters
+    ----------
+    name : str
+        "mpc1", "mpc2" or "mpc3".
+    N_p : int
+        Prediction horizon [samples] (Table 1: 15).
+    Q, R1, R2 : tuple of float
+        Diagonals of the output, input and input-rate weights (Table 1, SI).
+    u_min, u_max : tuple of float
+        Hard input bounds, absolute (valves [0, 1]; F_e +/-F_e_max [N]; F_p,d [F_p_min, F_p_max] [N]).
+    du_min, du_max : tuple of float or None
+        Hard rate bounds (19) per sample [input units]; None: no rate bounds.
+    x_min, x_max : tuple of float or None
+        Soft state bounds, absolute, in the model's state order (+/-inf: unbounded); None: none.
+    slack_penalty, slack_weight : float
+        Linear and quadratic weights of each slack (see module docstring).
+    input_scale : tuple of float
+        QP variable = input / input_scale (module docstring, "Units and scaling").
+    u_init : tuple of float
+        Absolute input assumed applied before the first sample (must lie within the bounds).
+    time_budget_s : float
+        Per-sample wall-time budget [s].
+    solver : SolverSettings
+        PIQP settings.
+    tol : VerifyTolerances
+        Acceptance tolerances of every QP answer.
+    verify_kkt, resetup_after_failure : bool
+        Passed to :class:`~hpea_analysis.controllers.qp.GuardedQP`.
+    """
+
+    name: str
+    N_p: int
+    Q: tuple
+    R1: tuple
+    R2: tuple
+    u_min: tuple
+    u_max: tuple
+    du_min: tuple | None
+    du_max: tuple | None
+    x_min: tuple | None
+    x_max: tuple | None
+    slack_penalty: float
+    slack_weight: float
+    input_scale: tuple
+    u_init: tuple
+    time_budget_s: float
+    solver: SolverSettings = field(default_factory=SolverSettings)
+    tol: VerifyTolerances = field(default_factory=VerifyTolerances)
+    verify_kkt: bool = True
+    resetup_after_failure: bool = True
+
+    def to_json(self) -> dict:
+        out = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, SolverSettings):
+                v = dict(v.items())
+            elif isinstance(v, VerifyTolerances):
+                v = {"bound": v.bound, "kkt": v.kkt}
+            out[f.name] = list(v) if isinstance(v, tuple) else v
+        return out
+
+
+def _state_bounds_abs(p: Params, state_names) -> tuple[tuple, tuple]:
+    lo, hi = [], []
+    for s in state_names:
+        src = _STATE_SOURCE.get(s)
+        if src in ("P_A", "P_B"):
+            lo.append(p.P_atm), hi.append(p.P_s)
+        elif src == "x_p":
+            lo.append(-p.L_S / 2), hi.append(p.L_S / 2)
+        elif src == "F_p":
+            lo.append(p.F_p_min), hi.append(p.F_p_max)
+        else:
+            lo.append(-math.inf), hi.append(math.inf)
+    return tuple(lo), tuple(hi)
+
+
+def default_settings(name: str, params: Params = TABLE1, model: LinearModel | None = None) -> MPCSettings:
+    """The paper's settings for ``name`` (Table 1, Section 4) and our documented choices."""
+    if name not in MPC_NAMES:
+        raise MPCSettingsError(f"unknown MPC {name!r}; expected one of {list(MPC_NAMES)}")
+    p = params
+    model = model_for(name, p) if model is None else model
+    Fe = p.F_e_max
+    if name == "mpc1":
+        u_min, u_max = (0.0, 0.0, 0.0, 0.0, -Fe), (1.0, 1.0, 1.0, 1.0, Fe)
+        scale = (1.0, 1.0, 1.0, 1.0, Fe)
+        Q, R1, R2 = p.Q_mpc1, p.R1_mpc1, p.R2_mpc1
+        du = (None, None)
+        xb = _state_bounds_abs(p, model.state_names)
+        penalty = MPC1_SLACK_PENALTY
+    else:
+        u_min, u_max = (p.F_p_min, -Fe), (p.F_p_max, Fe)
+        scale = (max(abs(p.F_p_min), abs(p.F_p_max)), Fe)
+        if name == "mpc2":
+            Q, R1, R2 = p.Q_mpc2, p.R1_mpc2, p.R2_mpc2
+            du = (p.du_min_mpc2, p.du_max_mpc2)
+        else:
+            Q, R1, R2 = p.Q_mpc3, p.R1_mpc3, p.R2_mpc3
+            du = (None, None)
+        xb = (None, None)
+        penalty = MPC1_SLACK_PENALTY
+    u_init = tuple(float(np.clip(0.0, a, b)) for a, b in zip(u_min, u_max))
+    solver = MPC1_SOLVER if name == "mpc1" else SolverSettings()
+    return MPCSettings(name=name, N_p=p.N_p, Q=tuple(Q), R1=tuple(R1), R2=tuple(R2),
+                       u_min=tuple(u_min), u_max=tuple(u_max), du_min=du[0], du_max=du[1],
+                       x_min=xb[0], x_max=xb[1], slack_penalty=penalty,
+                       slack_weight=MPC_SLACK_WEIGHT, input_scale=tuple(scale), u_init=u_init,
+                       time_budget_s=0.5 * model.Ts, solver=solver)
+
+
+_SOLVER_KEYS = {f.name for f in fields(SolverSettings)}
+_DIRECT_KEYS = {"N_p", "Q", "R1", "R2", "u_min", "u_max", "du_min", "du_max", "x_min", "x_max",
+                "slack_penalty", "slack_weight", "input_scale", "u_init", "time_budget_s",
+                "solver", "tol", "verify_kkt", "resetup_after_failure"}
+_SWITCH_KEYS = {"rate_bounds", "soft_state_bounds", "bound_tol", "kkt_tol"}
+
+
+def _apply_overrides(s: MPCSettings, p: Params, model: LinearModel, kw: dict) -> MPCSettings:
+    unknown = set(kw) - _DIRECT_KEYS - _SOLVER_KEYS - _SWITCH_KEYS
+    if unknown:
+        raise MPCSettingsError(f"unknown MPC setting(s) {sorted(unknown)}")
+    direct = {k: (tuple(float(x) for x in v) if isinstance(v, (list, tuple, np.ndarray)) else v)
+              for k, v in kw.items() if k in _DIRECT_KEYS}
+    s = replace(s, **direct)
+    if "rate_bounds" in kw:
+        on = bool(kw["rate_bounds"])
+        if on and (s.du_min is None or s.du_max is None):
+            s = replace(s, du_min=tuple(p.du_min_mpc2), du_max=tuple(p.du_max_mpc2))
+        if not on:
+            s = replace(s, du_min=None, du_max=None)
+    if "soft_state_bounds" in kw:
+        if kw["soft_state_bounds"]:
+            if s.x_min is None or s.x_max is None:
+                lo, hi = _state_bounds_abs(p, model.state_names)
+                s = replace(s, x_min=s.x_min or lo, x_max=s.x_max or hi)
+        else:
+            s = replace(s, x_min=None, x_max=None)
+    solver_kw = {k: kw[k] for k in kw if k in _SOLVER_KEYS}
+    if solver_kw:
+        try:
+            s = replace(s, solver=replace(s.solver, **solver_kw))
+        except ValueError as exc:
+            raise MPCSettingsError(str(exc)) from None
+    if "bound_tol" in kw or "kkt_tol" in kw:
+        try:
+            s = replace(s, tol=VerifyTolerances(bound=kw.get("bound_tol", s.tol.bound),
+                                                kkt=kw.get("kkt_tol", s.tol.kkt)))
+        except ValueError as exc:
+            raise MPCSettingsError(str(exc)) from None
+    return s
+
+
+def _arr(name, v, n, allow_inf=False) -> np.ndarray:
+    try:
+        a = np.asarray(v, dtype=float)
+    except (TypeError, ValueError):
+        raise MPCSettingsError(f"{name} = {v!r}: expected {n} numbers") from None
+    if a.shape != (n,):
+        raise MPCSettingsError(f"{name} = {list(np.atleast_1d(a))!r}: expected {n} numbers")
+    if np.isnan(a).any() or (not allow_inf and not np.all(np.isfinite(a))):
+        raise MPCSettingsError(f"{name} = {a.tolist()!r}: must be finite")
+    return a
+
+
+def _validate(s: MPCSettings, model: LinearModel) -> None:
+    nx, nu, ny = model.A.shape[0], model.B.shape[1], model.C.shape[0]
+    if not isinstance(s.N_p, (int, np.integer)) or isinstance(s.N_p, bool) or s.N_p < 1:
+        raise MPCSettingsError(f"N_p = {s.N_p!r}: must be a positive integer")
+    for name, v, n in (("Q", s.Q, ny), ("R1", s.R1, nu), ("R2", s.R2, nu)):
+        a = _arr(name, v, n)
+        if (a < 0).any():
+            raise MPCSettingsError(f"{name} = {a.tolist()!r}: weights must be >= 0")
+    lo, hi = _arr("u_min", s.u_min, nu), _arr("u_max", s.u_max, nu)
+    if not np.all(lo < hi):
+        raise MPCSettingsError(f"u_min = {lo.tolist()!r} must be < u_max = {hi.tolist()!r}")
+    sc = _arr("input_scale", s.input_scale, nu)
+    if not np.all(sc > 0):
+        raise MPCSettingsError(f"input_scale = {sc.tolist()!r}: must be > 0")
+    ui = _arr("u_init", s.u_init, nu)
+    if np.any(ui < lo) or np.any(ui > hi):
+        raise MPCSettingsError(
+            f"u_init = {ui.tolist()!r} lies outside [u_min, u_max] = [{lo.tolist()!r}, {hi.tolist()!r}]"
+            "; with hard rate bounds the first QP would be infeasible, and a hold fallback "
+            "would leave the bounds")
+    if (s.du_min is None) != (s.du_max is None):
+        raise MPCSettingsError("du_min and du_max must be given together")
+    if s.du_min is not None:
+        dl, dh = _arr("du_min", s.du_min, nu), _arr("du_max", s.du_max, nu)
+        if not np.all((dl < 0) & (dh > 0)):
+            raise MPCSettingsError(
+                f"du_min = {dl.tolist()!r}, du_max = {dh.tolist()!r}: need du_min < 0 < du_max "
+                "(holding the input must be feasible, or the QP can be infeasible)")
+    if (s.x_min is None) != (s.x_max is None):
+        raise MPCSettingsError("x_min and x_max must be given together")
+    if s.x_min is not None:
+        xl, xh = _arr("x_min", s.x_min, nx, True), _arr("x_max", s.x_max, nx, True)
+        if not np.all(xl < xh):
+            raise MPCSettingsError(f"x_min = {xl.tolist()!r} must be < x_max = {xh.tolist()!r}")
+        if np.isposinf(xl).any() or np.isneginf(xh).any():
+            raise MPCSettingsError("x_min cannot be +inf, x_max cannot be -inf")
+    for name in ("slack_penalty", "slack_weight", "time_budget_s"):
+        v = getattr(s, name)
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise MPCSettingsError(f"{name} = {v!r}: must be finite and > 0")
+
+
+# ---------------------------------------------------------------------------- condensing
+
+def prediction_matrices(A, B, w, N: int):
+    """Stacked predictions ``X = Phi x0 + Gamma U + W`` for ``x(k+1..k+N)``.
+
+    ``U = [u(k), ..., u(k+N-1)]``; ``W`` is the response to the constant affine term ``w``.
+    """
+    nx, nu = B.shape
+    Phi = np.zeros((N * nx, nx))
+    Gam = np.zeros((N * nx, N * nu))
+    W = np.zeros(N * nx)
+    Ak = np.eye(nx)
+    AkB = [B]  # A^j B
+    for j in range(1, N):
+        AkB.append(A @ AkB[-1])
+    wsum = np.zeros(nx)
+    for i in range(N):
+        Ak = A @ Ak
+        Phi[i * nx:(i + 1) * nx] = Ak
+        wsum = A @ wsum + w if i else w.copy()
+        W[i * nx:(i + 1) * nx] = wsum
+        for j in range(i + 1):
+            Gam[i * nx:(i + 1) * nx, j * nu:(j + 1) * nu] = AkB[i - j]
+    return Phi, Gam, W
+
+
+@dataclass(frozen=True, eq=False)
+class CondensedQP:
+    """The condensed QP of one MPC, built once (module docstring for the formulas).
+
+    Attributes
+    ----------
+    H : (n, n) ndarray
+        Hessian over ``z = [u_tilde, s]``; ``H_uu = H[:n_u, :n_u]`` is the input block.
+    F, f0 : (n, n_theta), (n,) ndarray
+        Linear term ``c = F theta + f0``.
+    G : (m, n) ndarray
+        Constraint rows: rate rows (19) first, then soft state rows (upper, lower per state
+        and step).
+    Hl, hl0, Hu, hu0 : ndarray
+        Row bounds ``h_l = Hl theta + hl0``, ``h_u = Hu theta + hu0`` (infinite entries of
+        ``hl0``/``hu0`` mark one-sided rows; their ``Hl``/``Hu`` rows are zero).
+    x_l, x_u : (n,) ndarray
+        Variable bounds (inputs scaled; slacks in [0, inf)).
+    scale : (nu,) ndarray
+        Input scale: model input ``u = scale * u_tilde``.
+    Phi, Gam, W : ndarray
+        Predictions (:func:`prediction_matrices`) in model coordinates, unscaled inputs.
+    N, nx, nu, ny, n_u, n_s : int
+        Horizon, model sizes, number of input variables ``N nu``, number of slacks.
+    slack_states : tuple of int
+        Model state index of each slack.
+    n_rate_rows : int
+        Number of rate rows at the top of ``G``.
+    """
+
+    H: np.ndarray
+    F: np.ndarray
+    f0: np.ndarray
+    G: np.ndarray
+    Hl: np.ndarray
+    hl0: np.ndarray
+    Hu: np.ndarray
+    hu0: np.ndarray
+    x_l: np.ndarray
+    x_u: np.ndarray
+    scale: np.ndarray
+    Phi: np.ndarray
+    Gam: np.ndarray
+    W: np.ndarray
+    N: int
+    nx: int
+    nu: int
+    ny: int
+    slack_states: tuple
+    n_rate_rows: int
+    M: np.ndarray = field(repr=False, default=None)  # [F; Hl; Hu] stacked
+    m0: np.ndarray = field(repr=False, default=None)
+
+    @property
+    def n(self) -> int:
+        return self.H.shape[0]
+
+    @property
+    def m(self) -> int:
+        return self.G.shape[0]
+
+    @property
+    def n_u(self) -> int:
+        return self.N * self.nu
+
+    @property
+    def n_s(self) -> int:
+        return len(self.slack_states)
+
+    @property
+    def n_theta(self) -> int:
+        return self.nx + self.N * self.ny + self.nu
+
+    @property
+    def H_uu(self) -> np.ndarray:
+        return self.H[:self.n_u, :self.n_u]
+
+    def theta(self, x, r_stack, u_prev) -> np.ndarray:
+        """``theta = [x, r_stack, u_prev]`` (model coordinates); sizes checked."""
+        x, r, u = (np.asarray(a, dtype=np.float64).ravel() for a in (x, r_stack, u_prev))
+        if x.size != self.nx or r.size != self.N * self.ny or u.size != self.nu:
+            raise ValueError(f"theta parts have sizes {x.size}, {r.size}, {u.size}; expected "
+                             f"x {self.nx}, r_stack {self.N * self.ny}, u_prev {self.nu}")
+        th = np.empty(self.n_theta)
+        th[:self.nx] = x
+        th[self.nx:self.nx + r.size] = r
+        th[self.nx + r.size:] = u
+        return th
+
+    def vectors(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(c, h_l, h_u)`` for one sample."""
+        out = self.M @ theta + self.m0
+        n, m = self.n, self.m
+        return out[:n], out[n:n + m], out[n + m:]
+
+    def inputs(self, z) -> np.ndarray:
+        """Model-coordinate input plan ``(N, nu)`` from a QP answer ``z``."""
+        return (np.asarray(z)[:self.n_u].reshape(self.N, self.nu)) * self.scale
+
+    def slacks(self, z) -> np.ndarray:
+        return np.asarray(z)[self.n_u:]
+
+    def predict(self, x, U) -> np.ndarray:
+        """Predicted model states ``x(k+1..k+N)`` as ``(N, nx)`` for inputs ``U`` ``(N, nu)``."""
+        X = self.Phi @ np.asarray(x, float) + self.Gam @ np.asarray(U, float).ravel() + self.W
+        return X.reshape(self.N, self.nx)
+
+
+def condense(model: LinearModel, s: MPCSettings, soft: bool = True) -> CondensedQP:
+    """Build the condensed QP of (17)/(19) for ``model`` and settings ``s``.
+
+    ``soft=False`` keeps the state rows hard (no slack variables): the reference problem of
+    the exact-penalty check (V9).
+    """
+    A, B, C = model.A, model.B, model.C
+    nx, nu, ny, N = A.shape[0], B.shape[1], C.shape[0], int(s.N_p)
+    Phi, Gam, W = prediction_matrices(A, B, np.asarray(model.affine, float), N)
+    sc = np.asarray(s.input_scale, float)
+    S = np.tile(sc, N)  # diagonal of kron(I_N, diag(scale))
+    Cb = np.kron(np.eye(N), C)
+    Qb = np.kron(np.eye(N), np.diag(s.Q))
+    R1b = np.kron(np.eye(N), np.diag(s.R1))
+    R2b = np.kron(np.eye(N), np.diag(s.R2))
+    Dm = np.eye(N * nu) - np.eye(N * nu, k=-nu)
+    E = np.zeros((N * nu, nu))
+    E[:nu] = np.eye(nu)
+    CG = Cb @ Gam  # (N ny, N nu)
+    GtQ = CG.T @ Qb
+    Huu = 2.0 * (GtQ @ CG + R1b + Dm.T @ R2b @ Dm)
+    Huu = S[:, None] * Huu * S[None, :]
+    Huu = 0.5 * (Huu + Huu.T)
+    n_theta = nx + N * ny + nu
+    Fu = np.zeros((N * nu, n_theta))
+    Fu[:, :nx] = 2.0 * GtQ @ Cb @ Phi
+    Fu[:, nx:nx + N * ny] = -2.0 * GtQ
+    Fu[:, nx + N * ny:] = -2.0 * Dm.T @ R2b @ E
+    Fu = S[:, None] * Fu
+    f0u = S * (2.0 * GtQ @ (Cb @ W))
+
+    x_op, u_op = np.asarray(model.x_op, float), np.asarray(model.u_op, float)
+    ul = (np.asarray(s.u_min, float) - u_op) / sc
+    uh = (np.asarray(s.u_max, float) - u_op) / sc
+
+    # rows: rate (19) in scaled variables: D u_tilde in [du/scale + E u_prev/scale]
+    G_rows, Hl_rows, hl_rows, Hu_rows, hu_rows = [], [], [], [], []
+    n_rate = 0
+    if s.du_min is not None:
+        n_rate = N * nu
+        Gr = Dm.copy()
+        Ht = np.zeros((n_rate, n_theta))
+        Ht[:nu, nx + N * ny:] = np.diag(1.0 / sc)
+        G_rows.append(Gr)
+        Hl_rows.append(Ht)
+        Hu_rows.append(Ht.copy())
+        hl_rows.append(np.tile(np.asarray(s.du_min, float) / sc, N))
+        hu_rows.append(np.tile(np.asarray(s.du_max, float) / sc, N))
+    # soft (or hard) state rows
+    slack_states = []
+    state_G, state_Hl, state_hl, state_Hu, state_hu, state_slack_cols = [], [], [], [], [], []
+    if s.x_min is not None:
+        xl_m = np.asarray(s.x_min, float) - x_op
+        xh_m = np.asarray(s.x_max, float) - x_op
+        bounded = [j for j in range(nx) if np.isfinite(xl_m[j]) or np.isfinite(xh_m[j])]
+        slack_states = bounded
+        GamS = Gam * S[None, :]
+        for i in range(N):
+            for g, j in enumerate(bounded):
+                row = i * nx + j
+                rng = xh_m[j] - xl_m[j]
+                wgt = 1.0 / rng if np.isfinite(rng) else 1.0 / max(1.0, abs(xl_m[j]) if np.isfinite(xl_m[j]) else abs(xh_m[j]))
+                base = np.zeros(n_theta)
+                base[:nx] = -wgt * Phi[row]
+                if np.isfinite(xh_m[j]):  # w x <= w x_max (+ s)
+                    state_G.append(wgt * GamS[row]); state_slack_cols.append((g, -1.0))
+                    state_Hl.append(np.zeros(n_theta)); state_hl.append(-np.inf)
+                    state_Hu.append(base.copy()); state_hu.append(wgt * (xh_m[j] - W[row]))
+                if np.isfinite(xl_m[j]):  # w x >= w x_min (- s)
+                    state_G.append(wgt * GamS[row]); state_slack_cols.append((g, +1.0))
+                    state_Hl.append(base.copy()); state_hl.append(wgt * (xl_m[j] - W[row]))
+                    state_Hu.append(np.zeros(n_theta)); state_hu.append(np.inf)
+    n_s = len(slack_states) if soft else 0
+    n = N * nu + n_s
+    H = np.zeros((n, n))
+    H[:N * nu, :N * nu] = Huu
+    if n_s:
+        H[N * nu:, N * nu:] = s.slack_weight * np.eye(n_s)
+    F = np.zeros((n, n_theta))
+    F[:N * nu] = Fu
+    f0 = np.zeros(n)
+    f0[:N * nu] = f0u
+    f0[N * nu:] = s.slack_penalty
+    x_l = np.concatenate([np.tile(ul, N), np.zeros(n_s)])
+    x_u = np.concatenate([np.tile(uh, N), np.full(n_s, np.inf)])
+
+    def pad(Mrows):
+        return np.hstack([Mrows, np.zeros((Mrows.shape[0], n_s))]) if n_s else Mrows
+
+    Gs = [pad(g) for g in G_rows]
+    if state_G:
+        Gst = np.array(state_G)
+        if n_s:
+            Gsl = np.zeros((len(state_G), n_s))
+            for r, (g, sign) in enumerate(state_slack_cols):
+                Gsl[r, g] = sign
+            Gst = np.hstack([Gst, Gsl])
+        Gs.append(Gst)
+        Hl_rows.append(np.array(state_Hl)); Hu_rows.append(np.array(state_Hu))
+        hl_rows.append(np.array(state_hl)); hu_rows.append(np.array(state_hu))
+    G = np.vstack(Gs) if Gs else np.zeros((0, n))
+    Hl = np.vstack(Hl_rows) if Hl_rows else np.zeros((0, n_theta))
+    Hu = np.vstack(Hu_rows) if Hu_rows else np.zeros((0, n_theta))
+    hl0 = np.concatenate(hl_rows) if hl_rows else np.zeros(0)
+    hu0 = np.concatenate(hu_rows) if hu_rows else np.zeros(0)
+    M = np.ascontiguousarray(np.vstack([F, Hl, Hu]))
+    m0 = np.concatenate([f0, hl0, hu0])
+    return CondensedQP(H=H, F=F, f0=f0, G=G, Hl=Hl, hl0=hl0, Hu=Hu, hu0=hu0, x_l=x_l, x_u=x_u,
+                       scale=sc, Phi=Phi, Gam=Gam, W=W, N=N, nx=nx, nu=nu, ny=ny,
+                       slack_states=tuple(slack_states) if soft else (), n_rate_rows=n_rate,
+                       M=M, m0=m0)
+
+
+# ---------------------------------------------------------------------------- results
+
+@dataclass(frozen=True)
+class UnconstrainedLaw:
+    """The MPC's linear law with no bound active: ``u0 = K_x x + K_r r_stack + K_u u_prev + k_0``.
+
+    Model coordinates (``x``, ``r_stack``, ``u_prev`` as in the QP). ``K_plan`` etc. give the
+    whole plan ``U`` ``(N nu)`` the same way. From the condensed matrices,
+    ``U = -H_uu^{-1} (F theta + f0)`` (Cholesky, scipy.linalg), rescaled to input units.
+    """
+
+    K_x: np.ndarray
+    K_r: np.ndarray
+    K_u: np.ndarray
+    k_0: np.ndarray
+    K_plan: np.ndarray
+    k_plan: np.ndarray
+
+    def first_input(self, x, r_stack, u_prev) -> np.ndarray:
+        return self.K_x @ x + self.K_r @ r_stack + self.K_u @ u_prev + self.k_0
+
+
+@dataclass
+class MPCSolution:
+    """A solve of the MPC QP for given ``(x, r_stack, u_prev)`` (:meth:`MPC.solve_qp`).
+
+    ``u_plan`` ``(N, nu)`` is in model coordinates (None when no answer); ``z`` is the raw QP
+    answer; ``slack`` the slack values (fractions of each state's range); ``qp`` the guarded
+    solve with its KKT residuals; ``u_prev_clipped`` tells whether ``u_prev`` had to be clipped
+    into the input bounds.
+    """
+
+    status: str
+    qp_status: str
+    ok: bool
+    u_plan: np.ndarray | None
+    z: np.ndarray | None
+    slack: np.ndarray
+    qp: QPSolution
+    theta: np.ndarray
+    u_prev_clipped: bool = False
+
+    @property
+    def kkt(self):
+        return self.qp.kkt
+
+    @property
+    def slack_max(self) -> float:
+        return float(np.max(self.slack)) if self.slack.size else 0.0
+
+
+# ---------------------------------------------------------------------------- controller
+
+def _new_counters() -> dict:
+    return {"samples": 0, "solved": 0, "failures": {}, "fallback_shifted_plan": 0,
+            "fallback_hold": 0, "overruns": 0, "nonfinite_observations": 0,
+            "reference_padded": 0, "u_prev_clipped": 0, "slack_active": 0,
+            "fallback_rejected": 0, "applied_clip_events": 0}
+
+
+class MPC:
+    """One of MPC1/2/3, implementing :class:`~hpea_analysis.controllers.base.Controller`.
+
+    Built by :func:`build_mpc`. ``kind`` is ``"valves"`` for MPC1 (``Command.u = [u_v1..u_v4,
+    F_e]``) and ``"force"`` for MPC2/MPC3 (``[F_p,d, F_e]``); ``horizon = N_p``.
+
+    Attributes
+    ----------
+    qp : CondensedQP
+        The condensed data (Hessian ``qp.H``; ``qp.vectors(qp.theta(x, r_stack, u_prev))``
+        gives ``(c, h_l, h_u)``).
+    counters : dict
+        Since the last :meth:`reset`: samples, solved, failures by status, fallbacks taken,
+        overruns, non-finite observations, padded references, clipped previous inputs, samples
+        with an active slack, rejected fallback candidates, applied-input clip events.
+    """
+
+    def __init__(self, model: LinearModel, settings: MPCSettings, params: Params = TABLE1,
+                 session_factory: Callable[[SolverSettings], SolverSession] | None = None):
+        _validate(settings, model)
+        self.name = settings.name
+        self.kind = "valves" if settings.name == "mpc1" else "force"
+        self.model = model
+        self.params = params
+        self.settings = settings
+        self.Ts = float(model.Ts)
+        self.horizon = int(settings.N_p)
+        self._session_factory = session_factory
+        self.qp = condense(model, settings, soft=True)
+        q = self.qp
+        ev = np.linalg.eigvalsh(q.H)
+        if not ev[0] > 0:
+            raise MPCSettingsError(
+                f"{self.name}: condensed Hessian is not positive definite (smallest eigenvalue "
+                f"{ev[0]:.3e}); give R1 > 0 on inputs the outputs do not separate")
+        self.hessian_eigenvalues = ev
+        self.hessian_condition = float(ev[-1] / ev[0])
+        self._chol = sla.cho_factor(q.H_uu, lower=False)
+        c, hl, hu = q.vectors(q.theta(np.zeros(q.nx), np.zeros(q.N * q.ny), self._u_init_model))
+        problem = QPProblem(P=q.H, c=c, G=q.G if q.m else None, h_l=hl if q.m else None,
+                            h_u=hu if q.m else None, x_l=q.x_l, x_u=q.x_u)
+        self.session = GuardedQP(problem, settings.solver, session_factory, settings.tol,
+                                 settings.verify_kkt, settings.resetup_after_failure)
+        self._hard = None
+        # observation maps
+        self._state_src = []
+        for sname in model.state_names:
+            if sname not in _STATE_SOURCE:
+                raise MPCSettingsError(f"{self.name}: model state {sname!r} has no measured source")
+            self._state_src.append(_STATE_SOURCE[sname])
+        self._x_op = np.asarray(model.x_op, float)
+        self._u_op = np.asarray(model.u_op, float)
+        y_op = model.C @ self._x_op + model.D @ self._u_op
+        kinds = []
+        for oname in model.output_names:
+            if oname not in _OUTPUT_KIND:
+                raise MPCSettingsError(f"{self.name}: model output {oname!r} has no reference")
+            kinds.append(_OUTPUT_KIND[oname])
+        self._out_pos = np.array([k == "x_d" for k in kinds])
+        self._r_const = np.where(self._out_pos, 0.0, params.P_mid) - y_op
+        self._r_pos_off = -y_op
+        self._ul = np.asarray(settings.u_min, float) - self._u_op
+        self._uh = np.asarray(settings.u_max, float) - self._u_op
+        self._dl = None if settings.du_min is None else np.asarray(settings.du_min, float)
+        self._dh = None if settings.du_max is None else np.asarray(settings.du_max, float)
+        self._scale_tol = settings.tol.bound * np.asarray(settings.input_scale, float)
+        self.reset()
+
+    # ---------------------------------------------------------------- properties
+    @property
+    def _u_init_model(self) -> np.ndarray:
+        return np.asarray(self.settings.u_init, float) - np.asarray(self.model.u_op, float)
+
+    @property
+    def u_prev(self) -> np.ndarray:
+        """The previously applied input, absolute."""
+        return self._u_prev + self._u_op
+
+    def reset(self, u_prev=None) -> None:
+        """Forget the plan and the counters; ``u_prev`` (absolute) defaults to ``u_init``.
+
+        A ``u_prev`` outside the input bounds is clipped into them and counted
+        (``counters["u_prev_clipped"]``): with hard rate bounds it would make the QP infeasible.
+        """
+        self.counters = _new_counters()
+        self._plan = None
+        self._plan_idx = 0
+        self._on_plan = False
+        if u_prev is None:
+            self._u_prev = self._u_init_model.copy()
+        else:
+            u = np.asarray(u_prev, float) - self._u_op
+            if u.shape != (self.qp.nu,) or not np.all(np.isfinite(u)):
+                raise ValueError(f"reset: u_prev must be {self.qp.nu} finite numbers, got {u_prev!r}")
+            clipped = np.clip(u, self._ul, self._uh)
+            if np.any(clipped != u):
+                self.counters["u_prev_clipped"] += 1
+            self._u_prev = clipped
+
+    # ---------------------------------------------------------------- observation maps
+    def observation_to_state(self, obs: Observation) -> np.ndarray:
+        """Model state from an observation: MPC1 deviations (15a), MPC2 ``[x_p, v]``,
+        MPC3 ``[x_p, v, F_p]`` (F_p from the measured pressures, eq. (3))."""
+        return np.array([float(getattr(obs, a)) for a in self._state_src]) - self._x_op
+
+    def reference_stack(self, obs: Observation) -> tuple[np.ndarray, bool]:
+        """``(r_stack, padded)``: references ``r(k+1..k+N_p)`` in model output coordinates.
+
+        Position outputs take ``x_d[1..N_p]`` of the preview (padded with its last value when
+        shorter, ``padded = True``); MPC1's pressure output takes ``P_mid`` (r2, Section 3.1).
+        """
+        xd = np.asarray(obs.x_d, dtype=float).ravel()
+        if xd.size < 1:
+            raise ValueError("observation has an empty reference preview x_d")
+        N = self.qp.N
+        fut = xd[1:N + 1]
+        padded = fut.size < N
+        if padded:
+            fut = np.concatenate([fut, np.full(N - fut.size, xd[-1])])
+        R = np.where(self._out_pos[None, :], fut[:, None], 0.0) + self._r_const[None, :]
+        return R.ravel(), padded
+
+    def to_command_input(self, u_model) -> np.ndarray:
+        """Absolute command from a model-coordinate input."""
+        return np.asarray(u_model, float) + self._u_op
+
+    # ---------------------------------------------------------------- laws
+    def unconstrained_law(self) -> UnconstrainedLaw:
+        """Closed-form law with no bound active, ``U = -H_uu^{-1}(F theta + f0)`` (V2)."""
+        q = self.qp
+        nu, nx, Nny = q.nu, q.nx, q.N * q.ny
+        Kp = -sla.cho_solve(self._chol, q.F[:q.n_u])
+        kp = -sla.cho_solve(self._chol, q.f0[:q.n_u])
+        S = np.tile(q.scale, q.N)
+        Kp = S[:, None] * Kp
+        kp = S * kp
+        return UnconstrainedLaw(K_x=Kp[:nu, :nx], K_r=Kp[:nu, nx:nx + Nny], K_u=Kp[:nu, nx + Nny:],
+                                k_0=kp[:nu], K_plan=Kp, k_plan=kp)
+
+    def _clip_u_prev(self, u_prev) -> tuple[np.ndarray, bool]:
+        u = np.asarray(u_prev, dtype=np.float64).ravel()
+        if u.shape != (self.qp.nu,):
+            raise ValueError(f"u_prev must have {self.qp.nu} entries, got {u.shape}")
+        c = np.minimum(np.maximum(u, self._ul), self._uh)  # NaN stays NaN (rejected later)
+        return c, bool((c < u).any() or (c > u).any())
+
+    def _solve_on(self, session: GuardedQP, q: CondensedQP, x, r_stack, u_prev) -> MPCSolution:
+        u_prev, clipped = self._clip_u_prev(u_prev)
+        theta = q.theta(x, r_stack, u_prev)
+        if np.isfinite(theta).all():
+            c, hl, hu = q.vectors(theta)
+        else:  # the guard rejects it before PIQP: status "rejected_data"
+            c, hl, hu = np.full(q.n, np.nan), q.hl0, q.hu0
+        if q.m:
+            sol = session.solve_with(c=c, h_l=hl, h_u=hu)
+        else:
+            sol = session.solve_with(c=c)
+        if sol.x is not None:
+            U = q.inputs(sol.x)
+            sl = q.slacks(sol.x)
+        else:
+            U, sl = None, np.zeros(q.n_s)
+        return MPCSolution(sol.status, sol.qp_status, sol.ok, U, sol.x,
+                           np.asarray(sl, float), sol, theta, clipped)
+
+    def solve_qp(self, x, r_stack, u_prev) -> MPCSolution:
+        """Solve the MPC QP for model-coordinate ``x``, ``r_stack``, ``u_prev``.
+
+        Uses the controller's own guarded session but leaves its fallback state (plan,
+        previous input, counters) untouched. ``u_prev`` outside the input bounds is clipped
+        (``u_prev_clipped`` in the answer). Non-finite data is rejected before PIQP
+        (status ``"rejected_data"``).
+        """
+        return self._solve_on(self.session, self.qp, x, r_stack, u_prev)
+
+    def hard_qp(self) -> tuple[CondensedQP, GuardedQP]:
+        """The same QP with the state rows hard (no slacks), built on first use (V9).
+
+        Solved with PIQP's default tolerances (:class:`SolverSettings()`): at MPC1's tight
+        tolerances the hard QP reaches the iteration limit even at the operating point (measured:
+        1000 iterations without convergence at eps 1e-10..1e-12, 17 at the defaults), while the
+        soft QP converges in ~20. It serves as the reference for the slack penalty (its row
+        multipliers) and for V9.
+        """
+        if self._hard is None:
+            q = condense(self.model, self.settings, soft=False)
+            c, hl, hu = q.vectors(q.theta(np.zeros(q.nx), np.zeros(q.N * q.ny), self._u_init_model))
+            problem = QPProblem(P=q.H, c=c, G=q.G if q.m else None, h_l=hl if q.m else None,
+                                h_u=hu if q.m else None, x_l=q.x_l, x_u=q.x_u)
+            self._hard = (q, GuardedQP(problem, SolverSettings(), self._session_factory,
+                                       self.settings.tol, self.settings.verify_kkt,
+                                       self.settings.resetup_after_failure))
+        return self._hard
+
+    def solve_hard_qp(self, x, r_stack, u_prev) -> MPCSolution:
+        """:meth:`solve_qp` with hard state bounds (may be infeasible); for V9 and the penalty."""
+        q, session = self.hard_qp()
+        return self._solve_on(session, q, x, r_stack, u_prev)
+
+    def state_row_multiplier_sums(self, sol: MPCSolution) -> np.ndarray:
+        """Per bounded state, the sum of |multipliers| of its state rows in a solve.
+
+        The exact-penalty threshold (V9): the slack of a state stays zero when its linear
+        penalty exceeds this sum for the hard QP (the dual norm of an L-infinity slack is the
+        L1 norm). The soft and the hard QP share the row layout, so either answer can be given.
+        """
+        nb = len(self._bounded_states())
+        if nb == 0 or sol.qp.z_u is None:
+            return np.zeros(nb)
+        z = np.abs(sol.qp.z_u) + np.abs(sol.qp.z_l)
+        z = z[self.qp.n_rate_rows:]
+        w = self._rows_per_bounded_state()
+        out = np.zeros(nb)
+        k = 0
+        for _ in range(self.qp.N):
+            for g in range(nb):
+                out[g] += float(np.sum(z[k:k + w[g]]))
+                k += w[g]
+        return out
+
+    def _bounded_states(self):
+        s = self.settings
+        if s.x_min is None:
+            return []
+        lo = np.asarray(s.x_min, float)
+        hi = np.asarray(s.x_max, float)
+        return [j for j in range(self.qp.nx) if np.isfinite(lo[j]) or np.isfinite(hi[j])]
+
+    def _rows_per_bounded_state(self):
+        lo = np.asarray(self.settings.x_min, float)
+        hi = np.asarray(self.settings.x_max, float)
+        return [int(np.isfinite(lo[j])) + int(np.isfinite(hi[j])) for j in self._bounded_states()]
+
+    # ---------------------------------------------------------------- the sample
+    def _fallback_ok(self, u) -> bool:
+        if not np.all(np.isfinite(u)):
+            return False
+        if np.any(u < self._ul - self._scale_tol) or np.any(u > self._uh + self._scale_tol):
+            return False
+        if self._dl is not None:
+            d = u - self._u_prev
+            if np.any(d < self._dl - self._scale_tol) or np.any(d > self._dh + self._scale_tol):
+                return False
+        return True
+
+    def step(self, obs: Observation) -> Command:
+        """One controller sample: solve, verify, fall back if needed; never a non-finite input."""
+        t0 = time.perf_counter()
+        cnt = self.counters
+        cnt["samples"] += 1
+        info = {"iterations": 0, "solve_time_us": math.nan, "update_time_us": math.nan,
+                "run_time_us": math.nan, "max_bound_violation": math.nan, "slack_max": 0.0,
+                "qp_status": "not_called", "kkt_max_rel": math.nan, "message": "",
+                "reference_padded": False, "plan_index": 0}
+        sol = None
+        status = "solved"
+        try:
+            x = self.observation_to_state(obs)
+            r, padded = self.reference_stack(obs)
+            info["reference_padded"] = padded
+            cnt["reference_padded"] += int(padded)
+            ok_data = bool(np.all(np.isfinite(x)) and np.all(np.isfinite(r)))
+        except (TypeError, ValueError) as exc:
+            ok_data, info["message"] = False, f"invalid observation: {exc}"
+        if not ok_data:
+            status = "nonfinite_observation"
+            cnt["nonfinite_observations"] += 1
+            info["message"] = info["message"] or "non-finite measurement or reference; QP not solved"
+        else:
+            sol = self._solve_on(self.session, self.qp, x, r, self._u_prev)
+            status = sol.status
+            q = sol.qp
+            info.update(iterations=q.iterations, solve_time_us=q.solve_time_us,
+                        update_time_us=q.update_time_us, run_time_us=q.run_time_us,
+                        max_bound_violation=q.max_bound_violation, qp_status=q.qp_status,
+                        kkt_max_rel=q.kkt_max_rel, message=q.message,
+                        slack_max=sol.slack_max if sol.ok else 0.0)
+        fallback = FALLBACK_NONE
+        if sol is not None and sol.ok:
+            cnt["solved"] += 1
+            self._plan = sol.u_plan
+            self._plan_idx = 0
+            self._on_plan = True
+            u = self._plan[0]
+            if sol.slack_max > self.settings.tol.bound:
+                cnt["slack_active"] += 1
+        else:
+            cnt["failures"][status] = cnt["failures"].get(status, 0) + 1
+            u = None
+            if self._plan is not None and self._on_plan and self._plan_idx + 1 < self.qp.N:
+                cand = self._plan[self._plan_idx + 1]
+                if self._fallback_ok(cand):
+                    self._plan_idx += 1
+                    u, fallback = cand, FALLBACK_SHIFT
+                    cnt["fallback_shifted_plan"] += 1
+                else:
+                    cnt["fallback_rejected"] += 1
+            if u is None:
+                u, fallback = self._u_prev.copy(), FALLBACK_HOLD
+                self._plan, self._on_plan = None, False
+                cnt["fallback_hold"] += 1
+        info["plan_index"] = self._plan_idx if self._on_plan else -1
+        u_applied = np.minimum(np.maximum(u, self._ul), self._uh)
+        clip = float(np.abs(u_applied - u).max())
+        info["applied_clip"] = clip
+        if clip > 0.0:
+            cnt["applied_clip_events"] += 1
+        self._u_prev = u_applied
+        dt = time.perf_counter() - t0
+        over = dt > self.settings.time_budget_s
+        cnt["overruns"] += int(over)
+        info["step_time_us"] = 1e6 * dt
+        info["overrun"] = over
+        return Command(u=u_applied + self._u_op, kind=self.kind, status=status, fallback=fallback,
+                       info=info)
+
+    # ---------------------------------------------------------------- reporting
+    def design_choices(self) -> list[dict]:
+        """The choices the paper leaves open, with their values (for the report)."""
+        s, q = self.settings, self.qp
+        rows = [
+            {"choice": "horizon convention", "value": f"u(k..k+{q.N - 1}), y(k+1..k+{q.N}), first input applied",
+             "why": "one consistent receding horizon; (17) indexes u(k+1..k+N_p)"},
+            {"choice": "reference preview", "value": f"x_d(k+1..k+{q.N}) known (pre-planned trajectory)",
+             "why": "the trajectory is planned ahead; shorter preview padded with its last value"},
+            {"choice": "input bounds", "value": f"{list(s.u_min)} .. {list(s.u_max)}",
+             "why": "valves [0, 1], |F_e| <= F_e_max, F_p,d within what P_s, P_atm, areas allow"},
+            {"choice": "rate bounds (19)", "value": "off" if s.du_min is None else f"{list(s.du_min)} .. {list(s.du_max)}",
+             "why": "Table 1 gives them for MPC2; first move bounded against the applied input"},
+            {"choice": "soft state bounds", "value": "off" if s.x_min is None else f"{list(s.x_min)} .. {list(s.x_max)}",
+             "why": "exact L-inf penalty per state, rows normalized by the state's range"},
+            {"choice": "slack penalty", "value": f"rho = {s.slack_penalty:g}, quadratic {s.slack_weight:g}",
+             "why": "rho above the largest observed per-state sum of hard-QP multipliers"},
+            {"choice": "input scaling", "value": f"{list(s.input_scale)}",
+             "why": f"Hessian condition {self.hessian_condition:.3g}"},
+            {"choice": "u_init / u_prev outside bounds", "value": "reject at build / clip and count at reset",
+             "why": "with hard rate bounds an out-of-bounds previous input makes the QP infeasible"},
+            {"choice": "fallback", "value": "shifted previous plan, then hold",
+             "why": "same sample; every fallback input checked against input and rate bounds"},
+            {"choice": "time budget", "value": f"{1e3 * s.time_budget_s:g} ms", "why": "V18 p99 limit 0.5 T_s"},
+        ]
+        return rows
+
+
+def build_mpc(name: str, params: Params = TABLE1, model: LinearModel | None = None, *,
+              session_factory: Callable[[SolverSettings], SolverSession] | None = None,
+              **settings) -> MPC:
+    """Build MPC1, MPC2 or MPC3 once (condensed QP, Hessian, PIQP session).
+
+    Parameters
+    ----------
+    name : {"mpc1", "mpc2", "mpc3"}
+    params : Params
+        Table 1 by default: weights, N_p, T_s (through the model), bounds.
+    model : LinearModel, optional
+        Replaces ``model_for(name, params)`` (e.g. the printed Appendix A matrices); must have
+        the same state, input and output names and no direct feedthrough.
+    session_factory : callable(SolverSettings) -> SolverSession, optional
+        Raw solver factory (default PIQP); tests inject fault doubles here (V19).
+    **settings
+        Overrides of :func:`default_settings` fields (``N_p, Q, R1, R2, u_min, u_max, du_min,
+        du_max, x_min, x_max, slack_penalty, slack_weight, input_scale, u_init, time_budget_s,
+        solver, tol, verify_kkt, resetup_after_failure``), PIQP settings by name
+        (``max_iter, eps_abs, eps_rel, check_duality_gap, ...``), and the switches
+        ``rate_bounds``, ``soft_state_bounds``, ``bound_tol``, ``kkt_tol``.
+
+    Raises
+    ------
+    MPCSettingsError
+        (a ParameterError, hence ValueError) for unknown, invalid or conflicting settings,
+        or a Hessian that is not positive definite.
+    """
+    if name not in MPC_NAMES:
+        raise MPCSettingsError(f"unknown MPC {name!r}; expected one of {list(MPC_NAMES)}")
+    ref = model_for(name, params)
+    if model is None:
+        model = ref
+    else:
+        if not isinstance(model, LinearModel):
+            raise MPCSettingsError(f"model must be a LinearModel, got {type(model).__name__}")
+        for what in ("state_names", "input_names", "output_names"):
+            if tuple(getattr(model, what)) != tuple(getattr(ref, what)):
+                raise MPCSettingsError(f"model {what} {getattr(model, what)} differ from "
+                                       f"{name}'s {getattr(ref, what)}")
+        for M in (model.A, model.B, model.C, model.D, model.affine, model.x_op, model.u_op):
+            if not np.all(np.isfinite(np.asarray(M, float))):
+                raise MPCSettingsError("model has a non-finite matrix entry")
+        if not model.Ts > 0:
+            raise MPCSettingsError(f"model Ts = {model.Ts!r}: must be > 0")
+    if np.any(np.asarray(model.D) != 0):
+        raise MPCSettingsError(f"{name}: model has direct feedthrough D != 0; the horizon "
+                               "convention assumes y(k+i) = C x(k+i)")
+    s = _apply_overrides(default_settings(name, params, model), params, model, settings)
+    return MPC(model, s, params, session_factory)
