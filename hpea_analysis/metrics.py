@@ -27,7 +27,8 @@ from .params import Params
 __all__ = [
     "rmse_mm", "max_abs_error_mm", "mean_abs_fp_N", "mean_abs_fe_N", "calc_avg_ms", "calc_max_ms",
     "calc_p99_ms", "pi_calc_avg_us", "pi_calc_max_us", "segment_rmse_mm", "segment_share_of_mse",
-    "timing_counts", "force_tracking_rms_N", "saturation_fractions",
+    "timing_counts", "force_tracking_rms_N", "force_lag_fit", "step_overshoot_mm",
+    "segment_peak_error_mm", "saturation_fractions",
     "total_variation_per_s", "summary", "SUMMARY_KEYS", "PAPER_TABLE2", "PAPER_SOURCE",
     "PAPER_CLAIMS", "Claim", "claims_table", "table2_rows", "TABLE2_ROWS", "ranking",
     "reference_demand", "relative_reduction_pct",
@@ -145,8 +146,8 @@ def total_variation_per_s(r) -> dict[str, float]:
     """Smoothness: total variation per second of F_e [N/s] and of the valve commands [1/s]
     (the paper: the MPCs "chatter", the linear controller is "the smoothest")."""
     T = r.duration
-    return {"F_e_N_per_s": float(np.sum(np.abs(np.diff(r.F_e))) / T),
-            "valves_per_s": float(np.sum(np.abs(np.diff(r.u_v, axis=0))) / T)}
+    return {"F_e_tv_N_per_sec": float(np.sum(np.abs(np.diff(r.F_e))) / T),
+            "valves_tv_per_sec": float(np.sum(np.abs(np.diff(r.u_v, axis=0))) / T)}
 
 
 def timing_counts(r) -> dict:
@@ -164,6 +165,48 @@ def force_tracking_rms_N(r) -> float:
         return float("nan")
     d = r.F_pd - r.F_p
     return float(np.sqrt(np.mean(d * d)))
+
+
+def force_lag_fit(r) -> dict[str, float]:
+    """Least-squares first-order fit dF_p/dt = kappa_eff (F_p,d - F_p) over the run: the lag the
+    inner pressure loop actually shows, against MPC3's model (24) with Table 1's kappa. dF_p/dt
+    by second-order differences of the recorded F_p. NaN for MPC1 (no F_p,d)."""
+    if not np.all(np.isfinite(r.F_pd)):
+        return {"kappa_eff_per_s": float("nan"), "r2": float("nan")}
+    dF = np.gradient(r.F_p, r.dt_plant)
+    e = r.F_pd - r.F_p
+    den = float(np.sum(e * e))
+    if den == 0.0:
+        return {"kappa_eff_per_s": float("nan"), "r2": float("nan")}
+    k = float(np.sum(dF * e) / den)
+    res = dF - k * e
+    tot = float(np.sum((dF - dF.mean()) ** 2))
+    return {"kappa_eff_per_s": k, "r2": float(1.0 - np.sum(res * res) / tot) if tot > 0 else float("nan")}
+
+
+def step_overshoot_mm(r) -> dict[str, float]:
+    """Overshoot [mm] after each step of the reference: the largest excursion of x_p beyond the
+    new target in the direction of the step, within the step's segment (0 if none)."""
+    out = {}
+    seg = np.asarray(r.segment)
+    for i, lab in enumerate(r.labels):
+        idx = np.flatnonzero(seg == i)
+        if idx.size == 0 or idx[0] == 0:
+            continue
+        i0, i1 = idx[0], idx[-1] + 1
+        target, before = r.x_d[i0], r.x_d[i0 - 1]
+        if not np.all(r.x_d[i0:i1] == target) or target == before:
+            continue
+        d = np.sign(target - before)
+        out[lab] = float(max(0.0, np.max((r.x_p[i0:i1] - target) * d)) * 1e3)
+    return out
+
+
+def segment_peak_error_mm(r) -> dict[str, float]:
+    """Largest |x_d - x_p| [mm] per reference segment."""
+    e = np.abs(r.x_d - r.x_p)
+    return {lab: float(np.max(e[r.segment == i]) * 1e3) for i, lab in enumerate(r.labels)
+            if np.any(r.segment == i)}
 
 
 def summary(r) -> dict:
@@ -203,6 +246,9 @@ def summary(r) -> dict:
         "smoothness": total_variation_per_s(r),
         "air_mass_g": float(np.sum(r.air_mass_kg[[0, 2]]) * 1e3),
         "force_tracking_rms_N": force_tracking_rms_N(r),
+        "force_lag_fit": force_lag_fit(r),
+        "step_overshoot_mm": step_overshoot_mm(r),
+        "segment_peak_error_mm": segment_peak_error_mm(r),
     }
     st = {}
     for s in r.status:

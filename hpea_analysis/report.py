@@ -140,7 +140,13 @@ SECTION_BUILDERS: list[tuple[str, str]] = [
     ("modelling", "hpea_analysis.model_report:modelling_section"),
     ("derivation", "hpea_analysis.model_report:derivation_section"),
     ("plant_checks", "hpea_analysis.model_report:plant_checks_section"),
+    ("audit", "hpea_analysis.appendix_a:audit_section"),
+    ("accuracy", "hpea_analysis.accuracy:accuracy_section"),
+    ("loops", "hpea_analysis.analysis:loops_section"),
     ("environment", "hpea_analysis.model_report:environment_section"),
+    ("table2", "hpea_analysis.closed_loop_report:table2_section"),
+    ("figures", "hpea_analysis.closed_loop_report:figures_section"),
+    ("sensitivity", "hpea_analysis.closed_loop_report:sensitivity_section"),
 ]
 SUMMARY_BUILDER = "hpea_analysis.model_report:summary_section"
 

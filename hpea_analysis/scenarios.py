@@ -397,14 +397,15 @@ def paper_scenario(amplitude_m: float = PAPER_AMPLITUDE_M,
     The paper gives neither amplitudes nor durations. The default is chosen from the
     actuator limits, not from the paper's results (with A = ``amplitude_m``):
 
-    * steps 0 -> +A -> -A -> 0, held 1.5 s each (longer than every controller's settling);
+    * steps 0 -> +A -> -A -> 0, held 1.5 s each (long enough for every controller to come to
+      rest, Figure 8);
     * three cycles of a 1 Hz sine of amplitude A: peak inertial force
       ``m_L A (2 pi)^2 = 19.7 N`` at A = 50 mm, well inside the pneumatic range;
     * eight cycles of a 4 Hz sine of amplitude ``fast_ratio * A`` (20 mm by default):
-      peak inertial force ``m_L (0.4 A)(8 pi)^2 = 126 N`` plus viscous ``C_v v = 22 N`` plus
-      Coulomb 13 N, i.e. ~150 N against an available F_p + F_e of [-155, +179] N, so the fast
-      sine drives both actuators to their limits (Section 4: "multiple saturations"). At the
-      same amplitude A as the steps the 4 Hz sine would demand 316 N, twice what the actuators
+      peak inertial force ``m_L (0.4 A)(8 pi)^2 = 126 N``, with viscous and Coulomb friction a
+      peak need of 141 N against an available F_p + F_e of [-155, +179] N: near the limit, so
+      the valves saturate (Section 4: "multiple saturations"). At the same amplitude A as the
+      steps the 4 Hz sine would need 316 N of inertial force alone, twice what the actuators
       can give, and every controller would merely saturate.
 
     A = 50 mm keeps the largest step (100 mm) and its overshoot inside the +/-150 mm stroke.
