@@ -220,3 +220,41 @@ def test_every_controller_applied_inputs_in_bounds(name):
         assert np.all(du <= np.asarray(p.du_max_mpc2) + RATE_TOL)
         assert np.all(du >= np.asarray(p.du_min_mpc2) - RATE_TOL)
         assert c["rate_violations"] == 0 and c["max_rate_excess"] <= RATE_TOL
+
+
+# ---------------------------------------------------------------------------- V10 (hypothesis)
+
+_CONTROLLERS: dict = {}
+
+
+def _controller(name):
+    """Build each controller once (an MPC build forms its QP); simulate() resets it every run."""
+    from hpea_analysis.simulate import make_controller
+
+    if name not in _CONTROLLERS:
+        _CONTROLLERS[name] = make_controller(name, TABLE1)
+    return _CONTROLLERS[name]
+
+
+from hypothesis import given, strategies as st  # noqa: E402
+
+
+@given(name=st.sampled_from(["mpc1", "mpc2", "mpc3", "linear"]),
+       x0=st.floats(-0.12, 0.12), v0=st.floats(-0.5, 0.5),
+       pa=st.floats(1.05 * TABLE1.P_atm, 0.98 * TABLE1.P_s),
+       pb=st.floats(1.05 * TABLE1.P_atm, 0.98 * TABLE1.P_s),
+       target=st.floats(-0.14, 0.14), amp=st.floats(-0.05, 0.05), freq=st.floats(0.5, 6.0))
+def test_property_random_initial_states_every_sample_usable(name, x0, v0, pa, pb, target, amp, freq):
+    """V10: from random initial states (position, velocity, chamber pressures) towards random
+    references, every controller sample returns a usable input within its bounds (0.1 s runs,
+    5 MPC samples of 10 ms or 100 linear samples)."""
+    amp = min(abs(amp), 0.149 - abs(target)) * (1 if amp >= 0 else -1)  # keep x_d in the stroke
+    sc = Scenario((Segment("step", 0.05, to=target), Segment("sine", 0.05, amplitude=amp, frequency=freq)))
+    x_init = (x0, v0, pa, pb, 0.0, 0.0, 0.0, 0.0)
+    r = simulate(TABLE1, sc, _controller(name), SimOptions(x0=x_init))
+    c = r.counters
+    assert r.completed, r.abort_reason
+    assert c["nonfinite_commands"] == 0 and c["loop_holds"] == 0
+    assert c["bound_violations"] == 0 and c["applied_out_of_bounds"] == 0
+    assert np.all(np.isfinite(r.cmd_applied))
+    assert np.all(r.u_v >= 0.0) and np.all(r.u_v <= 1.0) and np.all(np.abs(r.F_e) <= TABLE1.F_e_max)
