@@ -313,6 +313,7 @@ class AuditRecord:
     verdict: str
     discrepancy: bool
     note: str
+    completion: str = ""
 
     def to_json(self) -> dict:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
@@ -393,22 +394,27 @@ def audit(p: Params = TABLE1, lambda_9_probe: float = 1e-7) -> AuditResult:
         rel_out = max((_rel(a[k][i, j], b[k][i, j]) for a, b in outs), default=None)
         sym_zero = diff == 0
         note = ""
+        completion = ""
         if el.truncated:
             if sym_zero:
                 verdict = "truncated in print; visible part matches the derivation"
             else:
                 verdict = "truncated in print; visible part differs from the derivation"
-            fac = _truncation_completion()[TRUNC_A11 if el.name == "a11" else TRUNC_A22]
-            note = f"cut off after 'x ...'; completed with the derived factor {_pretty(fac)}"
+            chamber = "A" if el.name == "a11" else "B"
+            completion = _pretty(_truncation_completion()[TRUNC_A11 if chamber == "A" else TRUNC_A22])
+            note = (f"cut off after 'x ...'; compared with the cut factor completed by the derivation, "
+                    f"d(mdot_{chamber})/dP_{chamber} (proportional to lambda_9 at u_op = 0, so 0 at (16))")
         elif sym_zero:
             verdict = "match"
         else:
             verdict = "discrepancy"
         discrepancy = not sym_zero
         if discrepancy:
-            where = ("zero at (16) (vanishes there)" if rel0 <= REL_MATCH
+            where = ("no effect at (16), where it vanishes" if rel0 <= REL_MATCH
                      else f"relative difference {rel0:.3g} at (16)")
-            note = (note + "; " if note else "") + f"printed - derived = {_pretty(diff)}; {where}"
+            note = (note + "; " if note else "") + (
+                f"printed - derived = {_pretty(diff)}; {where}; largest relative difference over "
+                f"the spread {rel_spread:.3g}")
         if not discrepancy and rel_spread > 1e-9:
             verdict = "numeric mismatch"  # symbolic identity but numbers differ: a bug
             discrepancy = True
@@ -419,7 +425,7 @@ def audit(p: Params = TABLE1, lambda_9_probe: float = 1e-7) -> AuditResult:
         records.append(AuditRecord(
             el.model, el.matrix, el.row, el.col, el.name, el.printed_text, _pretty(D),
             _pretty(diff), float(pv0), float(dv0), float(rel0), float(rel_spread),
-            None if rel_out is None else float(rel_out), verdict, bool(discrepancy), note))
+            None if rel_out is None else float(rel_out), verdict, bool(discrepancy), note, completion))
     # elements that are implicit in print
     return AuditResult(tuple(records), len(inside) + 1, len(outside), lambda_9_probe)
 
@@ -518,22 +524,19 @@ def valve_mode_versions(p: Params = TABLE1, n_grid: int = 7) -> list[dict]:
 
 
 def prediction_consequence(p: Params = TABLE1) -> dict:
-    """What the printed MPC1 matrices change in the model's own N_p-step prediction.
+    """What the printed MPC1 matrices change in the model's own one-step prediction.
 
-    Valve 3 fully open (u_v3 = 1) for N_p samples from (16): predicted P_B rise with the
+    Valve 3 at u_v3 = 0.1 for one sample from (16): predicted P_B rise and F_p change with the
     printed (A1)-(A2) and with the derived matrices; and the printed/derived valve-3 gain.
     """
     der, prt = L.mpc1_model(p), printed_model("mpc1", p)
-    u = np.array([0.0, 0.0, 1.0, 0.0, 0.0])
-    out = {}
+    u = np.array([0.0, 0.0, 0.1, 0.0, 0.0])
+    out = {"u_v3": 0.1}
     for tag, m in (("derived", der), ("printed", prt)):
-        x = np.zeros(4)
-        for _ in range(p.N_p):
-            x = m.A @ x + m.B @ u + m.affine
-        out[f"dP_B_after_Np_{tag}_Pa"] = float(x[1])
-        out[f"dF_p_after_Np_{tag}_N"] = float(p.A_A * x[0] - p.A_B * x[1])
+        x = m.A @ np.zeros(4) + m.B @ u + m.affine
+        out[f"dP_B_{tag}_Pa"] = float(x[1])
+        out[f"dF_p_{tag}_N"] = float(p.A_A * x[0] - p.A_B * x[1])
     out["b23_printed_over_derived"] = float(prt.B[1, 2] / der.B[1, 2])
-    out["N_p"] = p.N_p
     return out
 
 
@@ -564,6 +567,38 @@ def mpc_consequence(p: Params = TABLE1) -> dict:
     return res
 
 
+#: Summary fields of a closed-loop run compared between the derived and the printed MPC1.
+_CL_FIELDS = ("rmse_mm", "max_abs_error_mm", "mean_abs_fp_N", "mean_abs_fe_N", "solver_failures",
+              "fallbacks", "bound_violations", "completed", "abort_reason", "n_ctrl_samples")
+
+
+def _ctx_source(ctx):
+    """The report's reference (quick: the short golden scenario)."""
+    from .simulate import _ctx_reference_source, golden_scenario
+
+    if ctx.quick:
+        return golden_scenario()
+    return _ctx_reference_source(ctx)
+
+
+def closed_loop_comparison(p: Params, source) -> dict:
+    """MPC1 on the nonlinear plant with the derived and with the printed (A1)-(A3) (V12 consequence).
+
+    Uses :func:`hpea_analysis.simulate.simulate` with ``SimOptions(mpc_model=...)``; returns
+    ``{"available": False, ...}`` if the closed loop cannot be imported.
+    """
+    try:
+        from .metrics import summary
+        from .simulate import SimOptions, simulate
+    except ImportError as exc:
+        return {"available": False, "reason": f"closed loop not importable: {exc}"}
+    out = {"available": True, "scenario": getattr(source, "name", type(source).__name__)}
+    for tag, model in (("derived", None), ("printed", printed_model("mpc1", p))):
+        s = summary(simulate(p, source, "mpc1", SimOptions(mpc_model=model)))
+        out[tag] = {k: s[k] for k in _CL_FIELDS}
+    return out
+
+
 def other_findings(p: Params = TABLE1) -> list[dict]:
     """Printed details outside (A1)-(A9) that the models depend on."""
     o = orifice_model_finding(p)
@@ -589,10 +624,17 @@ def other_findings(p: Params = TABLE1) -> list[dict]:
 
 # ---------------------------------------------------------------------------- CLI and report
 
-def audit_json(p: Params = TABLE1) -> dict:
-    """Everything ``hpea audit`` writes to ``appendix_a.json``."""
+def audit_json(p: Params = TABLE1, source=None) -> dict:
+    """Everything ``hpea audit`` writes to ``appendix_a.json``.
+
+    With a reference ``source`` (a scenario), also MPC1's closed loop on the printed matrices
+    (:func:`closed_loop_comparison`); the unconstrained-law comparison is always included.
+    """
     res = audit(p)
-    return {
+    extra = {"mpc_consequence": mpc_consequence(p)}
+    if source is not None:
+        extra["closed_loop_comparison"] = closed_loop_comparison(p, source)
+    return extra | {
         "params_sha256": params_hash(p),
         "operating_point_16": dict(zip(("P_A_Pa", "P_B_Pa", "x_p_m", "v_m_s"),
                                        L.operating_point(p).x_mpc1.tolist())),
@@ -629,8 +671,10 @@ def cli_audit(args) -> int:
     write ``DIR/appendix_a.json``. Bad parameters raise before anything is written."""
     from .report import dump_json
 
+    from .scenarios import paper_scenario
+
     p = load_params(getattr(args, "params", None))
-    data = audit_json(p)
+    data = audit_json(p, paper_scenario())
     res_records = [AuditRecord(**r) for r in data["elements"]]
     print("Appendix A audit: (A1)-(A9) as printed vs the derivation (continuous brackets of (13)).")
     print(f"Numeric: at (16) and {data['n_points_spread'] - 1} other points "
@@ -645,6 +689,17 @@ def cli_audit(args) -> int:
           f"steepest tangent.")
     n_real = sum(v["realizable"] for v in data["valve_mode_versions"])
     print(f"Valve-mode versions of f: {n_real} of 16 realizable at some pressures.")
+    mc = data["mpc_consequence"]
+    if mc.get("available"):
+        print(f"Unconstrained MPC1 law, printed vs derived matrices: rel. diff of K_x {mc['rel_diff_K_x']:.3g}; "
+              f"spectral radius on the derived model {mc['spectral_radius_on_derived_model_printed_law']:.4f} "
+              f"vs {mc['spectral_radius_on_derived_model_derived_law']:.4f}.")
+    cl = data["closed_loop_comparison"]
+    if cl.get("available"):
+        print(f"MPC1 closed loop ({cl['scenario']}): RMSE {cl['derived']['rmse_mm']:.2f} mm (derived) vs "
+              f"{cl['printed']['rmse_mm']:.2f} mm (printed matrices).")
+    else:
+        print(f"MPC1 closed loop on the printed matrices: pending ({cl['reason']}).")
     out = getattr(args, "out", None)
     if out is not None:
         from pathlib import Path
@@ -661,7 +716,7 @@ def audit_section(ctx):
     from .report import Bullets, Section, Table, Text, Figure
 
     p = ctx.params
-    data = ctx.get("appendix_a_json", lambda: audit_json(p))
+    data = ctx.get("appendix_a_json", lambda: audit_json(p, _ctx_source(ctx)))
     els = data["elements"]
     disc = data["discrepancies"]
     rows = [[r["matrix"], f"{r['name']} [{r['row']},{r['col']}]", r["printed_at_op"], r["derived_at_op"],
@@ -688,11 +743,11 @@ def audit_section(ctx):
     pc = data["prediction_consequence"]
     blocks.append(Text(
         f"Consequence of b23: the printed valve-3 gain is {pc['b23_printed_over_derived']:.4g}x the derived one "
-        f"at (16). Over N_p = {pc['N_p']} samples with valve 3 fully open, the printed model predicts "
-        f"dP_B = {pc['dP_B_after_Np_printed_Pa']:.4g} Pa (dF_p = {pc['dF_p_after_Np_printed_N']:.4g} N) where "
-        f"the derived model predicts {pc['dP_B_after_Np_derived_Pa']:.4g} Pa "
-        f"({pc['dF_p_after_Np_derived_N']:.4g} N)."))
-    mc = ctx.get("appendix_a_mpc_consequence", lambda: mpc_consequence(p))
+        f"at (16). One sample with u_v3 = {pc['u_v3']:g}: the printed model predicts dP_B = "
+        f"{pc['dP_B_printed_Pa']:.4g} Pa (dF_p = {pc['dF_p_printed_N']:.4g} N), the derived one "
+        f"{pc['dP_B_derived_Pa']:.4g} Pa ({pc['dF_p_derived_N']:.4g} N). The a11 sign is invisible at (16) "
+        "(v_op = 0): no consequence for the paper's fixed operating point."))
+    mc = data["mpc_consequence"]
     if mc.get("available"):
         blocks.append(Text(
             "Unconstrained MPC1 law designed on the printed matrices vs on the derived ones: relative "
@@ -700,8 +755,21 @@ def audit_section(ctx):
             f"derived model {mc['spectral_radius_on_derived_model_printed_law']:.6f} (printed law) vs "
             f"{mc['spectral_radius_on_derived_model_derived_law']:.6f} (derived law)."))
     else:
-        blocks.append(Text("Closed-loop comparison of MPC1 on the printed matrices: **pending** "
+        blocks.append(Text("Unconstrained MPC1 law on the printed matrices: **pending** "
                            f"({mc['reason']}); `printed_model('mpc1')` is ready for it."))
+    cl = data["closed_loop_comparison"]
+    if cl.get("available"):
+        d, q = cl["derived"], cl["printed"]
+        blocks.append(Table(
+            ["MPC1 model", "RMSE [mm]", "max |error| [mm]", "mean |F_p| [N]", "mean |F_e| [N]",
+             "solver failures", "fallbacks", "completed"],
+            [["derived (A1)-(A3)", d["rmse_mm"], d["max_abs_error_mm"], d["mean_abs_fp_N"], d["mean_abs_fe_N"],
+              d["solver_failures"], d["fallbacks"], d["completed"]],
+             ["as printed", q["rmse_mm"], q["max_abs_error_mm"], q["mean_abs_fp_N"], q["mean_abs_fe_N"],
+              q["solver_failures"], q["fallbacks"], q["completed"]]],
+            caption=f"MPC1 on the nonlinear plant with the derived and the printed matrices ({cl['scenario']})"))
+    else:
+        blocks.append(Text(f"Closed-loop comparison of MPC1 on the printed matrices: **pending** ({cl['reason']})."))
     blocks += [
         Text("**Linear orifice model vs (7)** (our finding): with the plant's fit unit "
              f"({o['orifice_fit_unit_m2']:g} m^2, A_v(1) = {o['A_v_at_1_m2']:.4g} m^2), lambda_8 = "
