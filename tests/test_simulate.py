@@ -258,3 +258,19 @@ def test_property_random_initial_states_every_sample_usable(name, x0, v0, pa, pb
     assert c["bound_violations"] == 0 and c["applied_out_of_bounds"] == 0
     assert np.all(np.isfinite(r.cmd_applied))
     assert np.all(r.u_v >= 0.0) and np.all(r.u_v <= 1.0) and np.all(np.abs(r.F_e) <= TABLE1.F_e_max)
+
+
+def test_custom_mpc_model_is_used():
+    """SimOptions.mpc_model reaches build_mpc(model=...): the derived MPC3 model given explicitly
+    reproduces the default run bitwise; MPC2's model offered to MPC3 is rejected at build time."""
+    from hpea_analysis.linear import mpc2_model, mpc3_model
+    from hpea_analysis.simulate import golden_scenario
+
+    sc = golden_scenario()
+    a = simulate(TABLE1, sc, "mpc3")
+    b = simulate(TABLE1, sc, "mpc3", SimOptions(mpc_model=mpc3_model(TABLE1)))
+    np.testing.assert_array_equal(a.x_p, b.x_p)
+    np.testing.assert_array_equal(a.cmd_applied, b.cmd_applied)
+    assert b.options["mpc_model"] == "mpc3"
+    with pytest.raises(ParameterError, match="state_names"):
+        simulate(TABLE1, sc, "mpc3", SimOptions(mpc_model=mpc2_model(TABLE1)))
