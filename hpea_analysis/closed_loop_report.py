@@ -17,18 +17,15 @@ The study runs are independent pure functions and run in a small process pool
 
 from __future__ import annotations
 
-import math
 import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from pathlib import Path
 
 import numpy as np
 
 from . import metrics as M
 from .checks import CheckResult
 from .report import Bullets, Figure, Section, Table, Text
-from .scenarios import paper_scenario
 from .simulate import (CONTROLLER_NAMES, GOLDEN_DIR, RATE_TOL, SimOptions, _ctx_reference_source,
                        closed_loop_runs, golden_compare, golden_scenario, simulate)
 

@@ -48,18 +48,18 @@ import io
 import json
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 
-from .controllers.base import FALLBACK_HOLD, FALLBACK_NONE, Command, Observation
+from .controllers.base import FALLBACK_NONE, Observation
 from .controllers.pressure import PressureController
 from .params import HPEAInputError, ParameterError, Params, load_params, params_hash
 from .plant import Plant, PlantError, equilibrium_state, param_vector
-from .scenarios import (Reference, Scenario, ScenarioError, TabulatedReference, as_reference,
-                        load_reference_csv, load_scenario, paper_scenario)
+from .scenarios import (Scenario, ScenarioError, as_reference, load_reference_csv, load_scenario,
+                        paper_scenario)
 
 __all__ = ["SimOptions", "ClosedLoopResult", "simulate", "make_controller", "closed_loop_runs",
            "CONTROLLER_NAMES", "cli_simulate", "timeseries_columns", "write_timeseries_csv",
