@@ -147,6 +147,7 @@ SECTION_BUILDERS: list[tuple[str, str]] = [
     ("table2", "hpea_analysis.closed_loop_report:table2_section"),
     ("figures", "hpea_analysis.closed_loop_report:figures_section"),
     ("sensitivity", "hpea_analysis.closed_loop_report:sensitivity_section"),
+    ("verification", "hpea_analysis.verification:verification_section"),  # last: reads the others' checks
 ]
 SUMMARY_BUILDER = "hpea_analysis.model_report:summary_section"
 
@@ -160,6 +161,7 @@ def build_report(ctx: ReportContext, builders=None) -> list[Section]:
     """Run every builder (in order) and the summary; returns the sections, summary first."""
     builders = SECTION_BUILDERS if builders is None else builders
     sections = []
+    ctx.cache["sections"] = sections  # the sections built so far, for the verification table
     t_all = time.perf_counter()
     for key, spec in builders:
         t0 = time.perf_counter()

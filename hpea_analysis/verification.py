@@ -87,6 +87,12 @@ class CheckSpec:
         The figure is a wall-clock measurement (kept out of the deterministic fields).
     sections : tuple of str
         Report sections expected to provide the row's records.
+    always : bool
+        The report runs ``measure`` even when another section provides records (this module
+        owns the row; the records of both decide it). Otherwise ``measure`` is a fallback,
+        used only when no section provides the row.
+    unmeasured_reason : str
+        Why a report run cannot measure the row itself (shown with "not measured").
     """
 
     id: str
@@ -99,6 +105,8 @@ class CheckSpec:
     quick: bool = False
     timing: bool = False
     sections: tuple = ()
+    always: bool = False
+    unmeasured_reason: str = ""
 
 
 _T_PROP = "tests/test_properties_mpc.py::"
@@ -119,34 +127,35 @@ REGISTRY: tuple[CheckSpec, ...] = (
     CheckSpec("V3", "Nominal stability",
               "eigenvalues of each MPC's unconstrained closed loop on its own model, and on the "
               "linearized full plant", "all inside the unit circle (max abs < 1)", False, (),
-              sections=("analysis",)),
+              measure="section:hpea_analysis.analysis:loops_section", quick=True, sections=("loops",)),
     CheckSpec("V4", "Margins of each loop",
               "python-control `stability_margins` (and disk margin) for the inner pressure loop, "
               "the linear controller's loops, each MPC's equivalent loop",
-              "reported; GM >= 6 dB, PM >= 30 deg (*)", True, (), sections=("analysis",)),
+              "reported; GM >= 6 dB, PM >= 30 deg (*)", True, (),
+              measure="section:hpea_analysis.analysis:loops_section", quick=True, sections=("loops",)),
     CheckSpec("V5", "Bandwidth of each loop", "python-control closed-loop -3 dB bandwidth",
               "reported; inner loop faster than the outer loop by >= 3x (*)", True, (),
-              sections=("analysis",)),
+              measure="section:hpea_analysis.analysis:loops_section", quick=True, sections=("loops",)),
     CheckSpec("V6", "QP answer certificate",
               "primal and dual residuals and gap computed by our own code from the KKT conditions",
               "<= 1e-6 (scaled) on every solve in the tests", False,
               (_T_PROP + "test_property_qp_certificate_and_bounds",
                _T_PROP + "test_kkt_certificate_agrees_with_an_independent_solver"),
-              measure="qp_properties", quick=True),
+              measure="qp_properties", quick=True, always=True),
     CheckSpec("V7", "Hard input bounds", "every QP solution and every applied input, fallbacks included",
               "QP: <= 1e-6 beyond; applied: never beyond", False,
               (_T_PROP + "test_property_qp_certificate_and_bounds",
                _T_PROP + "test_property_closed_loop_inputs_usable_and_in_bounds",
                _T_FAULT + "test_fault_fallback_in_the_same_sample"),
-              measure="qp_properties", quick=True),
+              measure="qp_properties", quick=True, always=True),
     CheckSpec("V8", "Rate bounds (MPC2)", "every applied input change", "within Delta-u bounds + 1e-6",
               False, (_T_PROP + "test_property_qp_certificate_and_bounds",
                       _T_PROP + "test_property_closed_loop_inputs_usable_and_in_bounds"),
-              measure="qp_properties", quick=True),
+              measure="qp_properties", quick=True, always=True),
     CheckSpec("V9", "Soft state bounds exact",
               "slack is zero whenever the hard-constrained QP is feasible", "slack <= 1e-6", False,
               (_T_PROP + "test_property_soft_constraints_exact",),
-              measure="qp_properties", quick=True),
+              measure="qp_properties", quick=True, always=True),
     CheckSpec("V10", "Recursive feasibility (hypothesis)",
               "random initial states, references and previous inputs, long closed-loop runs",
               "every sample returns a usable input; conflicting settings rejected when the "
@@ -154,7 +163,7 @@ REGISTRY: tuple[CheckSpec, ...] = (
               (_T_PROP + "test_property_closed_loop_inputs_usable_and_in_bounds",
                _T_PROP + "test_property_settings_rejected_at_build_or_feasible",
                _T_PROP + "test_conflicting_settings_rejected_at_build"),
-              measure="qp_properties", quick=True),
+              measure="qp_properties", quick=True, always=True),
     CheckSpec("V11", "Jacobians (hypothesis)",
               "symbolic Jacobians vs central finite differences of the numeric plant, away from kinks",
               "rel. error <= 1e-5", False, (_T_VER + "test_jacobian_measurement_detects_an_error",),
@@ -162,11 +171,11 @@ REGISTRY: tuple[CheckSpec, ...] = (
     CheckSpec("V12", "Appendix A as printed",
               "every element of (A1)-(A9) vs the derivation at (16) and at other points",
               "each element matches, or is listed as a discrepancy with its size", False, (),
-              sections=("appendix_a",)),
+              measure="section:hpea_analysis.appendix_a:audit_section", quick=True, sections=("audit",)),
     CheckSpec("V13", "Linearization validity",
               "one-step and N_p-step prediction error of each linear model vs the plant over the "
               "operating envelope", "map reported; region where error < 10 % named (*)", True, (),
-              sections=("accuracy",)),
+              measure="section:hpea_analysis.accuracy:accuracy_section", quick=True, sections=("accuracy",)),
     CheckSpec("V14", "Integrator convergence",
               "plant at 0.5, 0.25, 0.125 ms vs a fine reference on smooth and stick-slip cases",
               "error falls with the step; <= 1e-3 relative at 0.5 ms on smooth cases (*)", True,
@@ -188,20 +197,20 @@ REGISTRY: tuple[CheckSpec, ...] = (
               measure="plant", quick=True, sections=("plant_checks",)),
     CheckSpec("V18", "Real time", "per-sample controller time over >= 10,000 samples, this machine",
               "p99 <= 0.5 Ts, max <= Ts, per controller", False, (), timing=True,
-              sections=("timing",)),
+              measure="real_time"),
     CheckSpec("V19", "Solver faults", "injected max-iteration, infeasible, numerical failure, NaN result",
               "fallback in the same sample; applied input finite and in bounds; counted and reported",
               False, (_T_FAULT + "test_fault_fallback_in_the_same_sample",
                       _T_FAULT + "test_persistent_fault_shifts_then_holds_then_recovers",
                       _T_FAULT + "test_real_piqp_max_iterations_setting",
                       _T_FAULT + "test_budget_overrun_detected_and_counted"),
-              measure="faults", quick=True),
+              measure="faults", quick=True, always=True),
     CheckSpec("V20", "Non-finite data (hypothesis)", "NaN/inf in measurements, references, parameters",
               "never reaches the solver; clear error or documented safe action", False,
               (_T_BAD + "test_property_nonfinite_measurement_never_reaches_the_solver",
                _T_BAD + "test_property_nonfinite_parameter_rejected",
                _T_BAD + "test_nonfinite_reference_rejected_before_the_run"),
-              measure="nonfinite", quick=True),
+              measure="nonfinite", quick=True, always=True),
     CheckSpec("V21", "Invalid parameter files",
               "one bad field per case: non-positive mass, areas, lengths, time constants; "
               "P_s <= P_atm; NaN; unknown key; wrong type",
@@ -212,7 +221,7 @@ REGISTRY: tuple[CheckSpec, ...] = (
                       _T_BAD + "test_scenario_file_mutation_cli_exit_2_writes_nothing",
                       _T_BAD + "test_reference_csv_mutation_cli_exit_2_writes_nothing",
                       _T_BAD + "test_real_entry_point_no_traceback"),
-              measure="invalid_inputs", quick=True),
+              measure="invalid_inputs", quick=True, always=True),
     CheckSpec("V22", "End stops", "drive into each stop", "position stays within the stroke; no NaN",
               False, ("tests/test_plant.py::test_end_stops",), measure="plant", quick=True,
               sections=("plant_checks",)),
@@ -220,7 +229,9 @@ REGISTRY: tuple[CheckSpec, ...] = (
               "rtol from solver accuracy", False, ("tests/test_golden.py::test_golden_run",),
               measure="golden", quick=True),
     CheckSpec("V24", "Reproducibility", "two `make report` runs", "results identical except timing fields",
-              False, ("tests/test_report.py::test_two_runs_identical_except_timing",)),
+              False, ("tests/test_report.py::test_two_runs_identical_except_timing",),
+              unmeasured_reason="one report run cannot compare itself with a second run; "
+                                "tests/test_report.py builds two quick reports and compares them"),
 )
 
 REGISTRY_BY_ID = {s.id: s for s in REGISTRY}
@@ -1458,3 +1469,632 @@ def measure_faults(p: Params = TABLE1, quick: bool = True) -> list[CheckResult]:
     return [CheckResult("V19", f"injected solver faults ({n_cases} cases): cases with a problem", fig,
                         "fallback in the same sample; applied input finite and in bounds; counted "
                         "and reported", fig == 0, ", ".join(REGISTRY_BY_ID["V19"].tests), details=det)]
+
+
+_OBS_ARRAYS = ("x_d", "v_d", "a_d")
+_OBS_FIELDS = ("x_p", "v", "P_A", "P_B", "F_p") + _OBS_ARRAYS
+
+
+def _bad_observation(obs, fld: str, value: float, index: int | None):
+    if index is None:
+        return dataclasses.replace(obs, **{fld: value})
+    a = np.array(getattr(obs, fld), dtype=float)
+    a[index] = value
+    return dataclasses.replace(obs, **{fld: a})
+
+
+def measure_nonfinite(p: Params = TABLE1, quick: bool = True) -> list[CheckResult]:
+    """V20: NaN, +inf and -inf in measurements, references and parameters.
+
+    * **Measurements** (every :class:`~hpea_analysis.controllers.base.Observation` field; the
+      previews at their first and second sample): each MPC runs on a :class:`SpySession`. A
+      non-finite value the controller uses must give status ``"nonfinite_observation"``, a
+      fallback with a finite input within bounds, no solver call in that sample, and a solved
+      next sample; a field the controller does not use is ignored (listed). The linear
+      controller raises ``ValueError`` naming the non-finite command (a clear error), or
+      ignores an unused field. The PI loop and the plant raise ``ValueError``; a guarded QP
+      rejects NaN data (``QPDataError``) without calling the solver.
+    * **References**: segments, scenarios, sampled references, tabulated references and CSV
+      cells raise :class:`~hpea_analysis.scenarios.ScenarioError` naming the field or line,
+      and the closed loop never calls the controller.
+    * **Parameters**: every numeric field raises :class:`ParameterError` naming the field.
+
+    The figure is the number of cases with a problem.
+    """
+    from .controllers.linear_pd import LinearPD
+    from .controllers.pressure import PressureController
+    from .controllers.qp import GuardedQP, QPDataError, QPProblem
+    from .linear import operating_point
+    from .plant import Plant, equilibrium_state
+    from .scenarios import Reference, Scenario, ScenarioError, Segment, TabulatedReference
+    from .simulate import simulate
+
+    bad_vals = (math.nan, math.inf, -math.inf)
+    problems: list[str] = []
+    ignored: dict[str, list] = {}
+    counts = {"measurement": 0, "reference": 0, "parameter": 0, "loop_and_solver": 0}
+    op = operating_point(p)
+    # ---- measurements, MPCs
+    for name in MPC_NAMES:
+        store: list = []
+        m = _build(name, p, session_factory=spy_factory(store))
+        spy = store[0]
+        base = _observation(p, 0.01, 0.05, op.P_A, op.P_B, np.full(m.horizon + 1, 0.02))
+        ign = set()
+        for fld in _OBS_FIELDS:
+            for idx in ((0, 1) if fld in _OBS_ARRAYS else (None,)):
+                for bv in bad_vals:
+                    counts["measurement"] += 1
+                    m.reset()
+                    m.step(base)
+                    n0, nf0 = spy.calls["solve"], len(spy.nonfinite_calls)
+                    cmd = m.step(_bad_observation(base, fld, bv, idx))
+                    reached = spy.calls["solve"] - n0
+                    where = f"{name} {fld}{'' if idx is None else f'[{idx}]'} = {bv}"
+                    u = np.asarray(cmd.u, float) - np.asarray(m.model.u_op, float)
+                    in_bounds = bool(np.all(np.isfinite(u)) and np.all(u >= m._ul) and np.all(u <= m._uh))
+                    if len(spy.nonfinite_calls) != nf0:
+                        problems.append(f"{where}: non-finite data reached the solver")
+                    elif cmd.status == "nonfinite_observation":
+                        if reached or not cmd.fallback or not in_bounds:
+                            problems.append(f"{where}: solver calls {reached}, fallback {cmd.fallback!r}, "
+                                            f"input in bounds {in_bounds}")
+                    elif cmd.status == "solved" and in_bounds:
+                        ign.add(f"{fld}{'' if idx is None else f'[{idx}]'}")
+                    else:
+                        problems.append(f"{where}: status {cmd.status!r}, input in bounds {in_bounds}")
+                    if m.step(base).status != "solved":
+                        problems.append(f"{where}: the next finite sample was not solved")
+        ignored[name] = sorted(ign)
+    # ---- measurements, linear controller
+    lin = LinearPD(p)
+    base = _observation(p, 0.01, 0.05, op.P_A, op.P_B, np.full(2, 0.02))
+    ign = set()
+    for fld in _OBS_FIELDS:
+        for idx in ((0, 1) if fld in _OBS_ARRAYS else (None,)):
+            for bv in bad_vals:
+                counts["measurement"] += 1
+                label = f"{fld}{'' if idx is None else f'[{idx}]'}"
+                try:
+                    cmd = lin.step(_bad_observation(base, fld, bv, idx))
+                except ValueError as exc:
+                    if "non-finite" not in str(exc):
+                        problems.append(f"linear {label} = {bv}: unclear error {exc}")
+                    continue
+                if np.all(np.isfinite(cmd.u)):
+                    ign.add(label)
+                else:
+                    problems.append(f"linear {label} = {bv}: non-finite command {cmd.u}")
+    ignored["linear"] = sorted(ign)
+    # ---- PI loop, plant, guarded QP
+    pc = PressureController(p)
+    for i in range(3):
+        for bv in bad_vals:
+            counts["loop_and_solver"] += 1
+            args = [0.0, op.P_A, op.P_B]
+            args[i] = bv
+            try:
+                pc.step(*args)
+                problems.append(f"PI loop accepted {args}")
+            except ValueError as exc:
+                if "non-finite" not in str(exc):
+                    problems.append(f"PI loop: unclear error {exc}")
+    plant = Plant(p)
+    x0 = equilibrium_state(p)
+    for which in ("state", "input"):
+        for bv in bad_vals:
+            counts["loop_and_solver"] += 1
+            x, u = x0.copy(), np.zeros(5)
+            (x if which == "state" else u)[2 if which == "state" else 4] = bv
+            try:
+                plant.advance(x, u)
+                problems.append(f"plant accepted a non-finite {which}")
+            except ValueError:
+                pass
+    store = []
+    prob = QPProblem(P=np.eye(2), c=np.zeros(2), x_l=np.zeros(2), x_u=np.ones(2))
+    g = GuardedQP(prob, session_factory=spy_factory(store))
+    for vec in ("c", "x_l", "x_u"):
+        for bv in bad_vals:
+            if vec == "x_l" and bv == -math.inf or vec == "x_u" and bv == math.inf:
+                continue  # a missing bound, not bad data
+            counts["loop_and_solver"] += 1
+            n0 = store[0].calls["solve"]
+            try:
+                g.update(**{vec: np.array([bv, 0.5])})
+                problems.append(f"guarded QP accepted {vec} = {bv}")
+            except QPDataError:
+                pass
+            sol = g.solve()
+            if sol.status != "rejected_data" or store[0].calls["solve"] != n0:
+                problems.append(f"guarded QP solved after rejecting {vec} = {bv}")
+            g.update(c=np.zeros(2), x_l=np.zeros(2), x_u=np.ones(2))
+    if store[0].nonfinite_calls:
+        problems.append(f"guarded QP passed non-finite data: {store[0].nonfinite_calls}")
+    # ---- references
+
+    class _NeverCalled:
+        name, Ts, kind, horizon = "never", p.Ts_linear, "force", 0
+
+        def reset(self):
+            pass
+
+        def step(self, obs):  # pragma: no cover - reaching it is the failure
+            raise AssertionError("controller called with a non-finite reference")
+
+    def expect(fn, needle, what):
+        counts["reference"] += 1
+        try:
+            fn()
+            problems.append(f"{what}: accepted")
+        except ScenarioError as exc:
+            if needle not in str(exc):
+                problems.append(f"{what}: message {exc!s} lacks {needle!r}")
+        except AssertionError as exc:
+            problems.append(f"{what}: {exc}")
+
+    for bv in bad_vals:
+        for fld in ("duration", "to", "amplitude", "frequency"):
+            kind = "sine" if fld in ("amplitude", "frequency") else "step"
+            kw = {"duration": 1.0, "frequency": 1.0} if kind == "sine" else {"duration": 1.0}
+            kw[fld] = bv
+            expect(lambda kind=kind, kw=kw: Segment(kind, **kw), fld, f"Segment {fld} = {bv}")
+        expect(lambda: Scenario((Segment("hold", 1.0),), start=bv), "start", f"Scenario start = {bv}")
+        for fld in ("x_d", "v_d", "a_d"):
+            arrs = {k: np.zeros(3) for k in ("x_d", "v_d", "a_d")}
+            arrs[fld][1] = bv
+            expect(lambda arrs=arrs: Reference(p.dt_plant, segment=np.zeros(3, np.int64), labels=("a",),
+                                               **arrs), fld, f"Reference {fld}[1] = {bv}")
+        xd = np.array([0.0, bv, 0.0])
+        tab = TabulatedReference(np.array([0.0, 0.1, 0.2]), xd)
+        expect(lambda tab=tab: tab.reference(p.dt_plant), "x_d", f"TabulatedReference x_d = {bv}")
+        expect(lambda tab=tab: simulate(p, tab, _NeverCalled()), "x_d", f"simulate with x_d = {bv}")
+    with tempfile.TemporaryDirectory() as d:
+        for mu in reference_csv_mutations():
+            if mu.name.split(" = ")[-1].strip("'") not in ("nan", "inf", "-inf"):
+                continue
+            counts["reference"] += 1
+            path = write_mutation(mu, Path(d))
+            try:
+                load_mutation(mu, path, p)
+                problems.append(f"CSV {mu.name}: accepted")
+            except ScenarioError as exc:
+                if not all(n in str(exc) for n in mu.needles):
+                    problems.append(f"CSV {mu.name}: message {exc!s} lacks {mu.needles}")
+    # ---- parameters
+    from .params import params_from_mapping
+
+    for f in fields(p):
+        v = getattr(p, f.name)
+        if isinstance(v, str) or isinstance(v, int) and not isinstance(v, bool) and f.metadata["kind"] == "positive-int":
+            continue
+        for bv in bad_vals:
+            counts["parameter"] += 1
+            val = tuple(bv for _ in v) if isinstance(v, tuple) else bv
+            for fn in (lambda: p.replace(**{f.name: val}), lambda: params_from_mapping({f.name: list(val) if isinstance(val, tuple) else val}, p)):
+                try:
+                    fn()
+                    problems.append(f"parameter {f.name} = {bv}: accepted")
+                except ParameterError as exc:
+                    if f.name not in str(exc):
+                        problems.append(f"parameter {f.name} = {bv}: message {exc!s} lacks the field")
+    fig = len(problems)
+    det = {"cases": counts, "problems": problems[:50], "n_problems": fig,
+           "ignored_fields": ignored,
+           "safe_action": "MPC: status 'nonfinite_observation', the previous plan shifted (else the "
+                          "previous input held), no solver call; linear law, PI loop, plant: ValueError; "
+                          "references and parameters: rejected when read (ScenarioError/ParameterError)"}
+    return [CheckResult("V20", f"non-finite data ({sum(counts.values())} cases): cases with a problem", fig,
+                        "never reaches the solver; clear error or documented safe action", fig == 0,
+                        ", ".join(REGISTRY_BY_ID["V20"].tests), details=det)]
+
+
+def measure_invalid_inputs(p: Params = TABLE1, quick: bool = True) -> list[CheckResult]:
+    """V21: every mutation of a parameter file, a scenario file and a reference CSV
+    (:func:`parameter_mutations`, :func:`scenario_mutations`, :func:`reference_csv_mutations`)
+    through ``hpea simulate``: exit 2, one ``hpea: error:`` line naming the field and the value
+    (or the line), no traceback, no output file. The figure is the number of mutations that
+    fail any of these."""
+    muts = parameter_mutations(p) + scenario_mutations() + reference_csv_mutations()
+    failed: list[str] = []
+    with tempfile.TemporaryDirectory() as d:
+        for m in muts:
+            ok, err = cli_rejects(m, Path(d))
+            if not ok:
+                failed.append(f"{m.target}: {m.name}: {err[:200]}")
+    by = {t: sum(m.target == t for m in muts) for t in ("params", "scenario", "csv")}
+    fig = len(failed)
+    return [CheckResult("V21", f"invalid input files ({len(muts)} mutations via hpea simulate): not "
+                        "rejected as required", fig,
+                        "error naming the field and value, CLI exit 2, no traceback, before any simulation",
+                        fig == 0, ", ".join(REGISTRY_BY_ID["V21"].tests),
+                        details={"mutations": by, "failed": failed[:50]})]
+
+
+#: V11 threshold: relative error of a Jacobian element against central differences.
+JAC_RTOL = 1e-5
+
+
+def jacobian_errors(p: Params, x, u, F_f: float) -> tuple[float, float]:
+    """Largest relative error of the symbolic Jacobians A = df/dx, B = df/du of the plant
+    (:func:`hpea_analysis.linear.plant_jacobian`, friction given) against central finite
+    differences of the numeric plant :meth:`~hpea_analysis.plant.Plant.rhs` (V11).
+
+    Steps ``h_j = 1e-6 max(|x_j|, s_j)`` with the scale ``s_j`` of each variable (stroke,
+    1 m/s, P_s, 1 for the spools and valves, F_e_max). An element's error is divided by
+    ``max(|J_ij|, 1e-8 max_j |J_ij|)`` (its row's scale: an element that is zero by the
+    structure of the model must be zero to that precision).
+    """
+    from .linear import plant_jacobian
+    from .plant import Plant
+
+    plant = Plant(p)
+    J = plant_jacobian(p, x, u, friction="given", F_f=F_f)
+    xs = np.array([p.L_S, 1.0, p.P_s, p.P_s, 1, 1, 1, 1], dtype=float)
+    us = np.array([1, 1, 1, 1, p.F_e_max], dtype=float)
+    out = []
+    for M, v0, sc, is_x in ((J.A, np.asarray(x, float), xs, True), (J.B, np.asarray(u, float), us, False)):
+        FD = np.zeros_like(M)
+        for j in range(v0.size):
+            h = 1e-6 * max(abs(v0[j]), sc[j])
+            vp, vm = v0.copy(), v0.copy()
+            vp[j] += h
+            vm[j] -= h
+            fp = plant.rhs(vp, u, F_f) if is_x else plant.rhs(x, vp, F_f)
+            fm = plant.rhs(vm, u, F_f) if is_x else plant.rhs(x, vm, F_f)
+            FD[:, j] = (fp - fm) / (2 * h)
+        Jall = np.hstack([J.A, J.B])
+        row = np.max(np.abs(Jall), axis=1, keepdims=True)
+        den = np.maximum(np.abs(M), 1e-8 * np.maximum(row, 1e-300))
+        out.append(float(np.max(np.abs(M - FD) / den)))
+    return out[0], out[1]
+
+
+def draw_jacobian_point(rng: np.random.Generator, p: Params):
+    """A plant state and input away from the kinks of (2), (6), (7): moving load (|v| >= 0.05
+    m/s), spools in [0.1, 0.9], chamber pressures in [1.15 P_atm, 0.9 P_s] with each pressure
+    ratio of (6) at least 3 % away from P_cr and from 1, and a friction force."""
+    Pcr = p.P_cr
+    while True:
+        PA, PB = rng.uniform(1.15 * p.P_atm, 0.9 * p.P_s, 2)
+        ratios = [PA / p.P_s, p.P_atm / PA, PB / p.P_s, p.P_atm / PB]
+        if all(abs(r - Pcr) > 0.03 and abs(r - 1) > 0.03 for r in ratios):
+            break
+    v = rng.choice([-1, 1]) * rng.uniform(0.05, 0.8)
+    x = np.array([rng.uniform(-0.12, 0.12), v, PA, PB, *rng.uniform(0.1, 0.9, 4)])
+    u = np.array([*rng.uniform(0.0, 1.0, 4), rng.uniform(-p.F_e_max, p.F_e_max)])
+    return x, u, float(-np.sign(v) * p.F_kf - p.C_v * v)
+
+
+def measure_jacobians(p: Params = TABLE1, quick: bool = True, seed: int = 11) -> list[CheckResult]:
+    """V11: symbolic Jacobians vs central differences at seeded points away from the kinks."""
+    rng = np.random.default_rng(seed)
+    n = 40 if quick else 400
+    wa = wb = 0.0
+    for _ in range(n):
+        x, u, F = draw_jacobian_point(rng, p)
+        ea, eb = jacobian_errors(p, x, u, F)
+        wa, wb = max(wa, ea), max(wb, eb)
+    fig = max(wa, wb)
+    return [CheckResult("V11", f"plant Jacobians vs central differences ({n} points): largest relative error",
+                        fig, "rel. error <= 1e-5", fig <= JAC_RTOL, ", ".join(REGISTRY_BY_ID["V11"].tests),
+                        details={"points": n, "max_rel_error_A": wa, "max_rel_error_B": wb})]
+
+
+def measure_golden(p: Params = TABLE1, quick: bool = True) -> list[CheckResult]:
+    """V23: the four controllers on the golden scenario against ``tests/golden/*.npz``
+    (:func:`hpea_analysis.simulate.golden_compare`); integer counters must match exactly."""
+    from .params import params_hash
+    from .simulate import CONTROLLER_NAMES, GOLDEN_DIR, golden_compare, golden_scenario, simulate
+
+    spec = REGISTRY_BY_ID["V23"]
+    if p != TABLE1:
+        return [not_measured(spec, "the golden runs are stored for Table 1 parameters only")]
+    det, worst, ok = {}, 0.0, True
+    for name in CONTROLLER_NAMES:
+        path = GOLDEN_DIR / f"{name}.npz"
+        if not path.exists():
+            return [not_measured(spec, f"{path.name} missing (make golden)")]
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+        meta = json.loads(str(data["meta"]))
+        r = simulate(p, golden_scenario(), name)
+        cmp = golden_compare(r, data)
+        same_inputs = meta.get("params_hash") == params_hash(p)
+        counters_equal = all(r.counters[k] == meta["counters"][k] for k in meta.get("counters", {})
+                             if k in r.counters and isinstance(meta["counters"][k], int)
+                             and k not in ("budget_overruns", "pi_budget_overruns"))
+        passed = bool(cmp["passed"] and same_inputs and counters_equal)
+        det[name] = {"worst_ratio": cmp["worst_ratio"], "passed": passed, "counters_equal": counters_equal}
+        worst = max(worst, float(cmp["worst_ratio"]))
+        ok &= passed
+    return [CheckResult("V23", "golden runs: worst deviation / stored tolerance", worst,
+                        "rtol from solver accuracy (ratio <= 1)", ok, spec.tests[0], details=det)]
+
+
+def measure_plant(p: Params = TABLE1, quick: bool = True) -> list[CheckResult]:
+    """V14-V17, V22 by :func:`hpea_analysis.plant_checks.all_plant_checks`."""
+    from . import plant_checks as PC
+
+    return list(PC.all_plant_checks(p))
+
+
+def measure_real_time(p: Params = TABLE1, quick: bool = True) -> list[CheckResult]:
+    """V18 (used when no report section measures it): per-sample wall-clock time of each
+    controller in closed loop on the paper-like scenario, repeated until every controller has
+    made at least 10,000 samples (``quick``: 1,000 samples, which cannot pass). Timing
+    figure: it goes to ``figure_ms`` and ``timings.json``."""
+    from .scenarios import Scenario, paper_scenario
+    from .simulate import CONTROLLER_NAMES, SimOptions, simulate
+
+    need = 1_000 if quick else 10_000
+    sc = paper_scenario()
+    det, worst_ratio, worst_ms, ok = {}, -1.0, math.nan, True
+    for name in CONTROLLER_NAMES:
+        Ts = p.Ts_linear if name == "linear" else p.Ts_mpc
+        reps = max(1, math.ceil(need * Ts / sc.duration))
+        long = Scenario(sc.segments * reps, sc.start, f"{sc.name} x{reps}")
+        r = simulate(p, long, name, SimOptions(duration=need * Ts))
+        ms = np.asarray(r.calc_ns, dtype=float) / 1e6
+        p99, mx = float(np.percentile(ms, 99)), float(np.max(ms))
+        ratio = p99 / (0.5 * Ts * 1e3)
+        good = bool(len(ms) >= 10_000 and p99 <= 0.5 * Ts * 1e3 and mx <= Ts * 1e3)
+        det[name] = {"samples": int(len(ms)), "p99_ms": p99, "max_ms": mx, "mean_ms": float(ms.mean()),
+                     "Ts_ms": Ts * 1e3, "passed": good}
+        ok &= good
+        if ratio > worst_ratio:
+            worst_ratio, worst_ms = ratio, p99
+    return [CheckResult("V18", "worst per-sample controller time, p99 [ms] (p99 / 0.5 Ts largest)",
+                        worst_ms, "p99 <= 0.5 Ts, max <= Ts, per controller (>= 10,000 samples)", ok,
+                        "none (wall clock: measured in the report only)", details=det)]
+
+
+#: Measurer key -> function ``(params, quick) -> list[CheckResult]``.
+MEASURERS: dict[str, Callable[..., list[CheckResult]]] = {
+    "hessians": measure_hessians,
+    "unconstrained_law": measure_unconstrained_law,
+    "qp_properties": measure_qp_properties,
+    "faults": measure_faults,
+    "nonfinite": measure_nonfinite,
+    "invalid_inputs": measure_invalid_inputs,
+    "jacobians": measure_jacobians,
+    "golden": measure_golden,
+    "plant": measure_plant,
+    "real_time": measure_real_time,
+}
+
+
+def _section_measurer(spec: str):
+    """Run a report section builder (``section:module:function``) in a quick context and
+    return its check records."""
+    import importlib
+
+    import matplotlib.pyplot as plt
+
+    from .report import Figure, ReportContext
+
+    _, mod, fn = spec.split(":")
+
+    def run(p: Params, quick: bool = True) -> list[CheckResult]:
+        sec = getattr(importlib.import_module(mod), fn)(ReportContext(params=p, quick=quick))
+        for b in sec.blocks:
+            if isinstance(b, Figure):
+                plt.close(b.fig)
+        return list(sec.checks)
+    return run
+
+
+def _measurer(key: str):
+    if key.startswith("section:"):
+        return _section_measurer(key)
+    return MEASURERS[key]
+
+
+def run_measurers(p: Params, specs: Iterable[CheckSpec], quick: bool = True, progress=None
+                  ) -> tuple[list[CheckResult], dict[str, float]]:
+    """Run the measurers of ``specs`` (each once) and keep the records of those rows.
+
+    A measurer that cannot run (a module not available, an exception) gives a failing
+    ``"not measured: ..."`` record naming the error for each of its rows: the failure is shown,
+    never dropped. Returns the records and the wall time of each measurer [s].
+    """
+    specs = [s for s in specs if s.measure]
+    by_key: dict[str, list[CheckSpec]] = {}
+    for s in specs:
+        by_key.setdefault(s.measure, []).append(s)
+    out: list[CheckResult] = []
+    wall: dict[str, float] = {}
+    for key, rows in by_key.items():
+        ids = {s.id for s in rows}
+        if progress is not None:
+            progress.log(f"[verify] {key} ({', '.join(sorted(ids, key=lambda i: int(i[1:])))}) ...")
+        t0 = time.perf_counter()
+        try:
+            got = _measurer(key)(p, quick)
+        except Exception as exc:  # noqa: BLE001 -- shown as a failing row with the reason
+            got = [not_measured(s, f"{key} failed: {type(exc).__name__}: {exc}") for s in rows]
+        wall[f"{key.split(':')[-1]}_wall_s"] = round(time.perf_counter() - t0, 3)
+        kept = [c for c in got if _row_of(c.id) in ids]
+        for s in rows:
+            if not any(_row_of(c.id) == s.id for c in kept):
+                kept.append(not_measured(s, f"{key} returned no record for {s.id}"))
+        out += kept
+    return out, wall
+
+
+def quick_checks(p: Params = TABLE1, progress=None) -> tuple[list[Row], dict[str, float]]:
+    """What ``hpea verify`` measures: every row whose measurer is quick, with ``params``."""
+    specs = [s for s in REGISTRY if s.quick]
+    got, wall = run_measurers(p, specs, quick=True, progress=progress)
+    quick_ids = {s.id for s in specs}
+    rows = [r for r in assemble_rows([("verify", c) for c in got]) if r.spec.id in quick_ids]
+    return rows, wall
+
+
+# ============================================================================ hpea verify
+
+def _verify_out(path) -> Path | None:
+    """Where ``hpea verify --out`` writes: a ``.json`` file path (its folder must exist), or a
+    folder (existing, or to be created in an existing parent) that receives ``verification.json``."""
+    from .simulate import OutputPathError
+
+    if path is None:
+        return None
+    path = Path(path)
+    if path.is_dir():
+        return path / "verification.json"
+    if path.suffix == ".json":
+        if not path.parent.is_dir():
+            raise OutputPathError(f"--out {str(path)!r}: folder {str(path.parent)!r} does not exist")
+        return path
+    if path.exists():
+        raise OutputPathError(f"--out {str(path)!r} is a file without the .json suffix")
+    if not path.parent.is_dir():
+        raise OutputPathError(f"--out {str(path)!r}: folder {str(path.parent)!r} does not exist")
+    return path / "verification.json"
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=False, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".verification-", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def verify_document(rows: list[Row], p: Params) -> dict[str, Any]:
+    """The JSON written by ``hpea verify --out``: the quick rows' records, and every other row
+    listed as not run by ``hpea verify`` (``passed`` null)."""
+    from .params import params_hash
+
+    recs = {r["id"]: r for r in records(rows)}
+    for r in recs.values():
+        r["run_by_verify"] = True
+    for s in REGISTRY:
+        if s.id not in recs:
+            recs[s.id] = {"id": s.id, "what": s.check, "passed": None, "measured": False,
+                          "figure": "not run by hpea verify (a report check)", "threshold": s.threshold,
+                          "own_threshold": s.own_threshold, "test": list(s.tests), "source": "report",
+                          "run_by_verify": False}
+    ordered = [recs[s.id] for s in REGISTRY]
+    run = [r for r in ordered if r["run_by_verify"]]
+    return {"records": ordered, "params_hash": params_hash(p),
+            "summary": {"run": len(run), "passed": sum(bool(r["passed"]) for r in run),
+                        "failed": [r["id"] for r in run if not r["passed"]],
+                        "not_run": [r["id"] for r in ordered if not r["run_by_verify"]]}}
+
+
+def cli_verify(args) -> int:
+    """``hpea verify [--params FILE] [--out PATH]``: run the quick checks, print the table,
+    write ``verification.json``; exit 0 when every quick check passes, 1 otherwise.
+
+    Bad parameters or an unusable ``--out`` raise :class:`HPEAInputError` (exit 2) before any
+    check runs; the JSON is written atomically after all checks, so no partial file remains.
+    """
+    from .report import Progress
+
+    p = load_params(getattr(args, "params", None))
+    out = _verify_out(getattr(args, "out", None))
+    rows, wall = quick_checks(p, progress=Progress(False, stream=io.StringIO()))
+    width = max(len(r.figure_text()) for r in rows)
+    width = min(width, 48)
+    print(f"{'id':<4} {'result':<6} {'figure':<{width}} threshold")
+    for r in rows:
+        fig = r.figure_text()
+        fig = fig if len(fig) <= width else fig[:width - 3] + "..."
+        print(f"{r.spec.id:<4} {'PASS' if r.passed else 'FAIL':<6} {fig:<{width}} {r.spec.threshold}")
+    doc = verify_document(rows, p)
+    sm = doc["summary"]
+    print(f"hpea verify: {sm['passed']} of {sm['run']} quick checks pass"
+          + (f"; failing: {', '.join(sm['failed'])}" if sm["failed"] else "")
+          + f"; report-only rows: {', '.join(sm['not_run'])}" + f" ({sum(wall.values()):.1f} s)")
+    if out is not None:
+        from .report import _jsonable
+
+        _write_atomic(out, json.dumps(_jsonable(doc), indent=2, sort_keys=True, allow_nan=False) + "\n")
+        print(f"written: {out}")
+    return 0 if not sm["failed"] else 1
+
+
+# ============================================================================ report section
+
+def verification_section(ctx) -> "Section":  # noqa: F821 - report.Section
+    """The report's verification table: one row per VERIFICATION.md check.
+
+    Records come from the sections built before this one (``ctx.cache["sections"]``) and from
+    this module's measurers: always for the rows it owns (V6-V10, V19-V21), otherwise only for
+    rows no section measured. A row nobody measured is failing with figure "not measured".
+    Writes ``verification.json``.
+    """
+    from .report import Bullets, Section, Table, Text
+
+    built = [s for s in ctx.cache.get("sections", []) if s.key != "verification"]
+    pairs = [(s.key, c) for s in built for c in s.checks]
+    provided = {_row_of(c.id) for _, c in pairs}
+    todo = [s for s in REGISTRY if s.measure and (s.always or s.id not in provided)]
+    bar = ctx.progress.stage("verification measurements", total=len({s.measure for s in todo}))
+    with bar:
+        own, wall = [], {}
+        for key in dict.fromkeys(s.measure for s in todo):
+            got, w = run_measurers(ctx.params, [s for s in todo if s.measure == key], quick=ctx.quick)
+            own += got
+            wall.update(w)
+            bar.update(1)
+    rows = assemble_rows(pairs + [("verification", c) for c in own])
+    missing = [not_measured(r.spec, r.spec.unmeasured_reason or "no section or measurer produced this row")
+               for r in rows if not r.primary]
+    if missing:
+        rows = assemble_rows(pairs + [("verification", c) for c in own + missing])
+    sec = Section("verification", "Verification table (VERIFICATION.md)")
+    n_pass = sum(r.passed for r in rows)
+    failing = [r.spec.id for r in rows if not r.passed]
+    unmeasured = [r.spec.id for r in rows if not r.measured]
+    sec.blocks.append(Text(
+        f"One row per check of VERIFICATION.md: **{n_pass} of {len(rows)} pass**. A row that could not be "
+        "measured is failing with figure \"not measured\"; none is skipped or loosened. Thresholds marked "
+        "(*) are our own engineering choices. The figure is the worst case over everything checked (a "
+        "count of problem cases where the check is a set of cases); rows measured by several sections "
+        "show each figure and pass only if all pass. `hpea verify` runs the quick rows."))
+    table_rows = []
+    for r in rows:
+        fig = r.figure_text()
+        if r.spec.timing and r.measured:
+            fig += " (wall clock)"
+        table_rows.append([r.spec.id, r.spec.check, fig, r.spec.threshold,
+                           "PASS" if r.passed else "FAIL", ", ".join(r.tests) or "none",
+                           r.source or "none"])
+    sec.blocks.append(Table(["id", "check", "measured figure", "threshold", "result", "backing test",
+                             "measured by"], table_rows))
+    sup = [[r.spec.id, c.id, c.what, _fmt_fig(c.figure), c.threshold, "PASS" if c.passed else "FAIL"]
+           for r in rows for c in r.supplementary]
+    if sup:
+        sec.blocks.append(Table(["row", "record", "what", "figure", "threshold", "result"], sup,
+                                caption="Further records (findings shown with a row, not deciding it)"))
+    notes = []
+    for r in rows:
+        for c in r.primary:
+            if c in own and not _is_not_measured(c):
+                fn = MEASURERS.get(r.spec.measure)
+                if fn is not None and fn.__doc__:
+                    notes.append(f"{r.spec.id}: {fn.__doc__.strip().splitlines()[0]}")
+    if notes:
+        sec.blocks.append(Text("**Measured here** (hpea_analysis.verification):"))
+        sec.blocks.append(Bullets(list(dict.fromkeys(notes))))
+    if failing:
+        sec.blocks.append(Text("**Failing rows:** " + ", ".join(failing)
+                               + (f"; not measured: {', '.join(unmeasured)}" if unmeasured else "") + "."))
+    recs = records(rows)
+    from .params import params_hash
+
+    sec.json_files["verification.json"] = {
+        "records": recs, "params_hash": params_hash(ctx.params), "quick": bool(ctx.quick),
+        "summary": {"rows": len(rows), "passed": n_pass, "failing": failing, "not_measured": unmeasured}}
+    sec.results = {"rows": len(rows), "passed": n_pass, "failing": failing, "not_measured": unmeasured}
+    sec.checks = [c for c in own + missing]
+    sec.timings = dict(sorted(wall.items()))
+    return sec
