@@ -26,8 +26,8 @@ import numpy as np
 from . import metrics as M
 from .checks import CheckResult
 from .report import Bullets, Figure, Section, Table, Text
-from .simulate import (CONTROLLER_NAMES, GOLDEN_DIR, RATE_TOL, SimOptions, _ctx_reference_source,
-                       closed_loop_runs, golden_compare, golden_scenario, simulate)
+from .simulate import (CONTROLLER_NAMES, GOLDEN_DIR, RATE_TOL, SimOptions, closed_loop_runs,
+                       report_scenario, golden_compare, golden_scenario, simulate)
 
 __all__ = ["table2_section", "figures_section", "sensitivity_section", "report_scenario",
            "AMPLITUDE_FACTORS", "TS_PI_VALUES_S", "QP_BOUND_TOL"]
@@ -42,32 +42,11 @@ TS_PI_VALUES_S = (0.0005, 0.001, 0.002, 0.005)
 TS_PI_VALUES_QUICK_S = (0.001, 0.005)
 #: V7 tolerance on a command as the controller returns it (VERIFICATION.md: QP <= 1e-6 beyond).
 QP_BOUND_TOL = 1e-6
-#: Quick reports run the scenario with every duration halved.
-QUICK_TIME_SCALE = 0.5
 
 
 # ---------------------------------------------------------------------------- shared data
 
-def report_scenario(ctx):
-    """The scenario of the closed-loop sections: ``--scenario`` or the paper-like default
-    (durations halved in quick mode)."""
-    sc = _ctx_reference_source(ctx)
-    return sc.time_scaled(QUICK_TIME_SCALE) if ctx.quick else sc
-
-
 def _runs(ctx):
-    if ctx.quick and "closed_loop_runs" not in ctx.cache:
-        # quick: the same four runs on the shortened scenario, cached under the shared key
-        def compute():
-            sc = report_scenario(ctx)
-            bar = ctx.progress.stage("closed loop: four controllers", total=4)
-            out = {}
-            with bar:
-                for n in CONTROLLER_NAMES:
-                    out[n] = simulate(ctx.params, sc, n, SimOptions())
-                    bar.update(1)
-            return out
-        return ctx.get("closed_loop_runs", compute)
     return closed_loop_runs(ctx)
 
 

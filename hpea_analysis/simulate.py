@@ -62,6 +62,7 @@ from .scenarios import (Scenario, ScenarioError, as_reference, load_reference_cs
                         paper_scenario)
 
 __all__ = ["SimOptions", "ClosedLoopResult", "simulate", "make_controller", "closed_loop_runs",
+           "report_scenario", "QUICK_TIME_SCALE",
            "CONTROLLER_NAMES", "cli_simulate", "timeseries_columns", "write_timeseries_csv",
            "LOOP_HOLD", "RATE_TOL", "GOLDEN_SIGNALS", "GOLDEN_DIR", "golden_scenario",
            "golden_compare"]
@@ -469,10 +470,22 @@ def _vet(cmd, kind, m, lower, upper, held, c, cmd_raw, j):
 
 # ---------------------------------------------------------------------------- shared runs
 
-def _ctx_reference_source(ctx):
+#: A quick report (``ctx.quick``) runs the scenario with every duration multiplied by this.
+QUICK_TIME_SCALE = 0.5
+
+
+def report_scenario(ctx) -> Scenario:
+    """The scenario of a report: ``ctx.scenario_path`` or the paper-like default, with every
+    duration halved when ``ctx.quick``."""
     if getattr(ctx, "scenario_path", None):
-        return load_scenario(ctx.scenario_path)
-    return paper_scenario()
+        sc = load_scenario(ctx.scenario_path)
+    else:
+        sc = paper_scenario()
+    return sc.time_scaled(QUICK_TIME_SCALE) if getattr(ctx, "quick", False) else sc
+
+
+#: Former private name, still imported by :mod:`hpea_analysis.appendix_a` (use report_scenario).
+_ctx_reference_source = report_scenario
 
 
 def _run_named(args):
@@ -481,13 +494,14 @@ def _run_named(args):
 
 
 def closed_loop_runs(ctx) -> dict[str, ClosedLoopResult]:
-    """The four controllers on the report's scenario (``ctx.scenario_path`` or the paper-like
-    default), computed once per report and cached in ``ctx`` under ``"closed_loop_runs"``.
+    """The four controllers on the report's scenario (:func:`report_scenario`: ``--scenario`` or
+    the paper-like default, durations halved in quick mode), computed once per report and
+    cached in ``ctx`` under ``"closed_loop_runs"``.
 
     Run one after another in this process, so each calculation-time measurement has the
     machine to itself."""
     def compute():
-        source = _ctx_reference_source(ctx)
+        source = report_scenario(ctx)
         out = {}
         bar = ctx.progress.stage("closed loop: four controllers", total=len(CONTROLLER_NAMES))
         with bar:
