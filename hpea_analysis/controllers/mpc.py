@@ -115,13 +115,18 @@ MPC1_SLACK_PENALTY = 1e9
 #: so it does not raise the condition number.
 MPC_SLACK_WEIGHT = 10.0
 
-#: PIQP tolerances of MPC1. Its Hessian (cond 5.3e9, the pressure-mean term of Q in Pa against
-#: R1's F_e term) leaves weak directions that PIQP's default tolerances (eps_abs 1e-8,
-#: eps_rel 1e-9) resolve only to ~0.1 in a valve command and ~1 N in F_e (measured against a
-#: 1e-13/1e-15 reference over 300 random samples). 1e-12/1e-14 gives 1.6e-5 and 8e-5 N, and the
-#: unconstrained answer matches the closed-form law to 4e-7 (V2), for ~30 % more iterations
-#: (median 22 instead of 17). MPC2/MPC3 (cond 24) keep PIQP's defaults (V2 error 4e-12).
-MPC1_SOLVER = SolverSettings(eps_abs=1e-12, eps_rel=1e-14)
+#: PIQP tolerances of MPC1. Its Hessian (cond 5.3e9: the pressure-mean term of Q, in Pa,
+#: against R1) has weak directions that PIQP resolves only to the accuracy its tolerances
+#: allow. First input against a 1e-13/1e-15 reference (300 random samples of the envelope),
+#: worst case over valves / F_e: defaults 1e-8/1e-9: 0.14 / 0.82 N; 1e-10/1e-12: 1.2e-2 /
+#: 7.0e-2 N; 1e-11/1e-13: 4.5e-4 / 2.1e-3 N; 1e-12/1e-14: 1.6e-5 / 8e-5 N. Robustness (1000
+#: near-unconstrained + 1000 envelope samples): 1e-10/1e-12 always solved (median 19
+#: iterations, p99 26); 1e-11/1e-13 reached the iteration limit twice; 1e-12/1e-14 in 8-26 %
+#: of near-unconstrained samples (PIQP's dual residual floors at ~2.5e-6, |P x| times machine
+#: epsilon). We take 1e-10/1e-12: never a solver failure, 10x the default's accuracy. The floor
+#: limits V2 for MPC1 to ~1e-5 (scaled; largest found 1.4e-5), always within the a-posteriori
+#: bound |H z + c| / lambda_min(H). MPC2/MPC3 (cond 24) keep PIQP's defaults (V2 error 4e-12).
+MPC1_SOLVER = SolverSettings(eps_abs=1e-10, eps_rel=1e-12)
 
 # observation attribute of each model state name; absolute output references per output name
 _STATE_SOURCE = {"dP_A": "P_A", "dP_B": "P_B", "dx_p": "x_p", "dv": "v", "P_A": "P_A",
