@@ -608,3 +608,16 @@ def test_short_closed_loop_on_the_plant(name):
                 x = plant.advance(x, np.r_[pc.step(c.u[0], x[2], x[3]), c.u[1]], duration=P.Ts_pi)
     assert abs(x[0] - 0.05) < 5e-3  # within 5 mm after 1 s (stick-slip leaves a small offset)
     assert m.counters["solved"] == 100
+
+
+def test_pickles_as_its_recipe():
+    # Simulations must have picklable inputs: an MPC pickles as (model data, settings, params).
+    import pickle
+
+    m = build_mpc("mpc2", N_p=8, R1=(0.2, 0.5))
+    m2 = pickle.loads(pickle.dumps(m))
+    assert m2.settings == m.settings and m2.horizon == 8
+    np.testing.assert_array_equal(m2.qp.H, m.qp.H)
+    x, r, u = np.array([0.01, 0.0]), np.full(8, 0.02), np.zeros(2)
+    np.testing.assert_allclose(m2.solve_qp(x, r, u).u_plan, m.solve_qp(x, r, u).u_plan,
+                               rtol=0, atol=1e-9 * m.qp.scale.max())

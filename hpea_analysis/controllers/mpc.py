@@ -54,7 +54,8 @@ Choices where the paper is silent (numbers measured in tests/test_mpc.py and the
   exact penalty per state), each row normalized by the state's range so a slack is a fraction
   of that range. Penalty ``rho * s + (slack_weight/2) s^2``: exact (``s = 0`` whenever the hard
   QP is feasible) when ``rho`` exceeds the sum of the hard QP's row multipliers of that state;
-  the quadratic term (weight 1) keeps H positive definite without raising its condition number.
+  the quadratic term (weight 10, :data:`MPC_SLACK_WEIGHT`) keeps H positive definite without
+  raising its condition number.
   ``rho`` default :data:`MPC1_SLACK_PENALTY`; see its comment for the measurement behind it.
   MPC2/MPC3 state bounds are off by default (the paper gives no values; ``soft_state_bounds``).
 * **Affine term.** MPC1 keeps ``w = T_s f(x_op, u_op)`` in the predictions (it is ~1e-17 at (16)
@@ -63,7 +64,11 @@ Choices where the paper is silent (numbers measured in tests/test_mpc.py and the
   output in Pa (1e-3 Pa^-2), R1 weights F_e in N. The QP variables are the inputs divided by
   ``input_scale`` (valves 1, F_e F_e_max, F_p,d max(|F_p_min|, F_p_max)): the optimum is the
   same, and MPC1's Hessian condition number drops from 4.7e12 (F_e in N) to 5.3e9 (V1:
-  < 1e10). Bound checks (1e-6) are therefore in fractions of each input's scale.
+  < 1e10). Bound checks (1e-6) are therefore in fractions of each input's scale. The rest of
+  MPC1's spread is Table 1's: the pressure-mean weight against R1 = 1 on the valves; no
+  diagonal scaling removes it (Jacobi scaling gives 1.3e10).
+* **Solver tolerances.** MPC1 runs PIQP at eps_abs 1e-10, eps_rel 1e-12
+  (:data:`MPC1_SOLVER`, measurements in its comment); MPC2/MPC3 at PIQP's defaults.
 * **Previous input outside the bounds.** With hard rate bounds this makes the QP infeasible.
   ``u_init`` outside [u_min, u_max] is rejected when the controller is built; a ``u_prev``
   given to :meth:`MPC.reset` or :meth:`MPC.solve_qp` is clipped into the bounds and the event
@@ -727,6 +732,14 @@ class MPC:
         self._scale_tol = settings.tol.bound * np.asarray(settings.input_scale, float)
         self.reset()
 
+    def __reduce__(self):
+        """Pickle as the recipe (model data, settings, params, factory): a fresh controller.
+
+        python-control's StateSpace does not pickle, so the model travels as its arrays.
+        """
+        return (_rebuild_mpc, (_model_to_data(self.model), self.settings, self.params,
+                               self._session_factory))
+
     # ---------------------------------------------------------------- properties
     @property
     def _u_init_model(self) -> np.ndarray:
@@ -994,6 +1007,10 @@ class MPC:
              "why": "rho above the largest observed per-state sum of hard-QP multipliers"},
             {"choice": "input scaling", "value": f"{list(s.input_scale)}",
              "why": f"Hessian condition {self.hessian_condition:.3g}"},
+            {"choice": "PIQP tolerances", "value": f"eps_abs {s.solver.eps_abs:g}, eps_rel {s.solver.eps_rel:g}",
+             "why": "MPC1: accuracy vs. robustness measured (MPC1_SOLVER); others: PIQP defaults"},
+            {"choice": "affine term", "value": "T_s f(x_op, u_op) kept in the predictions",
+             "why": "(17); ~1e-17 at (16), used by models about other points"},
             {"choice": "u_init / u_prev outside bounds", "value": "reject at build / clip and count at reset",
              "why": "with hard rate bounds an out-of-bounds previous input makes the QP infeasible"},
             {"choice": "fallback", "value": "shifted previous plan, then hold",
@@ -1001,6 +1018,23 @@ class MPC:
             {"choice": "time budget", "value": f"{1e3 * s.time_budget_s:g} ms", "why": "V18 p99 limit 0.5 T_s"},
         ]
         return rows
+
+
+def _model_to_data(m: LinearModel) -> dict:
+    return {"name": m.name, "A": m.A, "B": m.B, "C": m.C, "D": m.D, "Ac": m.Ac, "Bc": m.Bc,
+            "Cc": m.Cc, "Dc": m.Dc, "Ts": m.Ts, "x_op": m.x_op, "u_op": m.u_op,
+            "affine": m.affine, "state_names": m.state_names, "input_names": m.input_names,
+            "output_names": m.output_names, "notes": dict(m.notes)}
+
+
+def _rebuild_mpc(data: dict, settings: MPCSettings, params: Params, factory) -> "MPC":
+    import control
+
+    d = dict(data)
+    sys = control.ss(d.pop("A"), d.pop("B"), d.pop("C"), d.pop("D"), d["Ts"],
+                     states=list(d["state_names"]), inputs=list(d["input_names"]),
+                     outputs=list(d["output_names"]), name=d["name"])
+    return MPC(LinearModel(sys=sys, **d), settings, params, factory)
 
 
 def build_mpc(name: str, params: Params = TABLE1, model: LinearModel | None = None, *,
