@@ -157,6 +157,11 @@ def _table1():
 
 # ---------------------------------------------------------------------------- table 2
 
+def _rel_change_pct(v, base):
+    """100 (v / base - 1), NaN when base is zero."""
+    return float("nan") if base == 0 else 100.0 * (v / base - 1.0)
+
+
 def _fmt_pct(x):
     return "n/a" if not np.isfinite(x) else f"{x:+.1f} %"
 
@@ -595,11 +600,13 @@ def sensitivity_section(ctx) -> Section:
         for k, v in sorted(d.items(), key=lambda kv: float(kv[0])):
             if float(k) == ctx.params.Ts_pi * 1e3:
                 continue
-            parts.append(f"{k} ms: RMSE {_fmt_pct(100 * (v['rmse_mm'] / base['rmse_mm'] - 1))}, "
-                         f"force-tracking RMS {_fmt_pct(100 * (v['force_tracking_rms_N'] / base['force_tracking_rms_N'] - 1))}")
+            parts.append(f"{k} ms: RMSE {_fmt_pct(_rel_change_pct(v['rmse_mm'], base['rmse_mm']))}, "
+                         f"force-tracking RMS "
+                         f"{_fmt_pct(_rel_change_pct(v['force_tracking_rms_N'], base['force_tracking_rms_N']))}")
         ts_text.append(f"{LABEL[n]} against {ctx.params.Ts_pi * 1e3:g} ms: " + "; ".join(parts) + ".")
-    rmse_changes = [abs(100 * (v["rmse_mm"] / ts_json[n][f"{ctx.params.Ts_pi * 1e3:g}"]["rmse_mm"] - 1))
+    rmse_changes = [abs(_rel_change_pct(v["rmse_mm"], ts_json[n][f"{ctx.params.Ts_pi * 1e3:g}"]["rmse_mm"]))
                     for n in st["pi_ctrls"] for v in ts_json[n].values()]
+    rmse_changes = [x for x in rmse_changes if np.isfinite(x)] or [float("nan")]
     ts_conclusion = (
         f"Over Ts_pi = {min(st['ts_pi']) * 1e3:g}-{max(st['ts_pi']) * 1e3:g} ms the RMSE of every controller "
         f"changes by at most {max(rmse_changes):.1f} % from its value at {ctx.params.Ts_pi * 1e3:g} ms, so "

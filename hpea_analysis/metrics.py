@@ -271,7 +271,11 @@ def table2_rows(summaries: Mapping[str, dict], controllers=("mpc1", "mpc2", "mpc
 
 
 def relative_reduction_pct(value: float, reference: float) -> float:
-    """How much smaller ``value`` is than ``reference``, in percent: 100 (1 - value/reference)."""
+    """How much smaller ``value`` is than ``reference``, in percent: 100 (1 - value/reference).
+
+    NaN when ``reference`` is zero (no reduction is defined)."""
+    if reference == 0:
+        return float("nan")
     return float(100.0 * (1.0 - value / reference))
 
 

@@ -213,6 +213,9 @@ class Reference:
         Segment names (one ``"reference"`` segment for a CSV).
     source : str
         Where the reference came from (scenario name or CSV path).
+    rest_position : float, optional
+        Where the plant rests before t = 0 [m]: a scenario's ``start`` (so a step at t = 0 is a
+        step), a CSV's first ``x_d``; default ``x_d[0]``.
     """
 
     dt: float
@@ -222,6 +225,7 @@ class Reference:
     segment: np.ndarray
     labels: tuple
     source: str = ""
+    rest_position: float | None = None
 
     def __post_init__(self):
         n = len(self.x_d)
@@ -231,6 +235,11 @@ class Reference:
                 raise ScenarioError(f"reference {self.source!r}: {name} must be 1-D of length {n}")
         if n < 2:
             raise ScenarioError(f"reference {self.source!r}: needs at least two samples, got {n}")
+        if self.rest_position is None:
+            object.__setattr__(self, "rest_position", float(self.x_d[0]))
+        elif not _finite_number(self.rest_position):
+            raise ScenarioError(f"reference {self.source!r}: rest_position = {self.rest_position!r} "
+                                "must be a finite number")
         for name in ("x_d", "v_d", "a_d"):
             a = np.asarray(getattr(self, name))
             bad = np.flatnonzero(~np.isfinite(a))
@@ -268,7 +277,9 @@ class Reference:
         if abs(dt - self.dt) <= 1e-12 * max(dt, self.dt):
             return self
         tab = TabulatedReference(self.t, self.x_d, self.v_d, self.a_d, self.source)
-        return tab.reference(dt)
+        out = tab.reference(dt)
+        return Reference(out.dt, out.x_d, out.v_d, out.a_d, out.segment, out.labels, out.source,
+                         self.rest_position)
 
     def segment_bounds(self) -> list[tuple[str, int, int]]:
         """``(label, first sample, last sample + 1)`` for each contiguous run of a segment."""
@@ -282,7 +293,8 @@ class Reference:
         return out
 
     def max_abs_position(self) -> float:
-        return float(np.max(np.abs(self.x_d)))
+        """Largest |x_d| including the rest position [m]."""
+        return float(max(np.max(np.abs(self.x_d)), abs(self.rest_position)))
 
 
 # ---------------------------------------------------------------------------- scenario
@@ -366,7 +378,8 @@ class Scenario:
                 x[m], v[m], a[m] = seg.evaluate(tau, level)
             level = seg.end_level(level)
         labels = _unique_labels([s.name for s in self.segments])
-        return Reference(float(dt), x, v, a, idx.astype(np.int64), tuple(labels), self.name)
+        return Reference(float(dt), x, v, a, idx.astype(np.int64), tuple(labels), self.name,
+                         float(self.start))
 
     def to_mapping(self) -> dict[str, Any]:
         d: dict[str, Any] = {"name": self.name}

@@ -96,7 +96,8 @@ class SimOptions:
     mpc_model : LinearModel, optional
         A custom prediction model for an MPC (e.g. Appendix A's printed matrices).
     x0 : sequence of 8 floats, optional
-        Initial plant state; default: at rest at ``x_d(0)`` with the pressures of (16).
+        Initial plant state; default: at rest at the reference's rest position (a scenario's
+        ``start``, a CSV's first x_d) with the pressures of (16).
     duration : float, optional
         Simulated time [s]; default the reference's length.
     """
@@ -302,7 +303,7 @@ def simulate(params: Params, scenario_or_reference, controller, options: SimOpti
     m = len(lower)
 
     if options.x0 is None:
-        x = equilibrium_state(p, float(ref.x_d[0]))
+        x = equilibrium_state(p, float(ref.rest_position))
     else:
         x = np.asarray(options.x0, dtype=float)
         if x.shape != (8,) or not np.all(np.isfinite(x)):

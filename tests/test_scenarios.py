@@ -250,3 +250,13 @@ def test_reference_rejects_nan_arrays():
 def test_as_reference_type_error():
     with pytest.raises(ScenarioError, match="expected a Scenario"):
         as_reference("paper", DT)
+
+
+def test_rest_position_is_the_start_before_a_first_step():
+    # a scenario that opens with a step: the plant rests at `start` (-10 mm), x_d(0) is the target
+    ref = Scenario((Segment("step", 0.1, to=0.02),), start=-0.01).reference(DT)
+    assert ref.rest_position == -0.01 and ref.x_d[0] == 0.02
+    assert ref.max_abs_position() == 0.02
+    # a CSV rests at its first x_d
+    tab = Reference(DT, np.array([0.03, 0.03]), np.zeros(2), np.zeros(2), np.zeros(2, int), ("r",))
+    assert tab.rest_position == 0.03

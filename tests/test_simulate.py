@@ -274,3 +274,10 @@ def test_custom_mpc_model_is_used():
     assert b.options["mpc_model"] == "mpc3"
     with pytest.raises(ParameterError, match="state_names"):
         simulate(TABLE1, sc, "mpc3", SimOptions(mpc_model=mpc2_model(TABLE1)))
+
+
+def test_plant_starts_at_rest_at_the_scenario_start():
+    sc = Scenario((Segment("step", 0.05, to=0.02),), start=-0.01)
+    r = simulate(TABLE1, sc, "linear")
+    assert r.x_p[0] == -0.01 and r.v[0] == 0.0 and r.x_d[0] == 0.02
+    np.testing.assert_array_equal(r.P_A[0], equilibrium_state(TABLE1)[2])  # pressures of (16)
