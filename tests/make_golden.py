@@ -71,7 +71,9 @@ def make(name: str) -> dict:
         data[f"tol_{sig}"] = np.array(tol)
         tol_info[sig] = {"spread": spread, "floor": floor, "tol": tol}
     meta = {"controller": name, "params_hash": params_hash(TABLE1), "scenario_toml": scenario_to_toml(sc),
-            "n_steps": r.n_steps, "counters": r.counters, "versions": _versions(),
+            "n_steps": r.n_steps, "versions": _versions(),
+            # wall-clock counts (budget overruns) left out: the file is a pure function of the run
+            "counters": {k: v for k, v in r.counters.items() if "budget" not in k},
             "tolerance": {"rule": f"max({SPREAD_MARGIN} x |default - tight solve|, {FLOAT_FLOOR} x max|signal|)",
                           "tight_settings": TIGHT if tight is not None else None, "signals": tol_info},
             "written_by": "python -m tests.make_golden"}
