@@ -621,3 +621,19 @@ def test_pickles_as_its_recipe():
     x, r, u = np.array([0.01, 0.0]), np.full(8, 0.02), np.zeros(2)
     np.testing.assert_allclose(m2.solve_qp(x, r, u).u_plan, m.solve_qp(x, r, u).u_plan,
                                rtol=0, atol=1e-9 * m.qp.scale.max())
+
+
+def test_design_section_reports_the_qps_as_built():
+    from hpea_analysis.controllers.mpc import mpc_design_section
+    from hpea_analysis.report import ReportContext, Table
+
+    sec = mpc_design_section(ReportContext(quick=True))
+    res = sec.results
+    assert res["mpc1"]["n_variables"] == 78 and res["mpc1"]["n_rows"] == 90  # 15*5 + 3, 15*3*2
+    assert res["mpc2"]["hessian_cond"] == pytest.approx(build_mpc("mpc2").hessian_condition)
+    ev = res["slack_penalty_evidence"]
+    assert ev["hard_solved"] > 0
+    assert max(ev["max_sum"].values()) < ev["penalty"] == MPC1_SLACK_PENALTY
+    assert ev["max_soft_slack_where_hard_solved"] <= TOL_V  # V9 on the same samples
+    tables = [b for b in sec.blocks if isinstance(b, Table)]
+    assert len(tables[0].rows) == 3 and "mpc_design.json" in sec.json_files

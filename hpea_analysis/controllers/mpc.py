@@ -1087,3 +1087,91 @@ def build_mpc(name: str, params: Params = TABLE1, model: LinearModel | None = No
                                "convention assumes y(k+i) = C x(k+i)")
     s = _apply_overrides(default_settings(name, params, model), params, model, settings)
     return MPC(model, s, params, session_factory)
+
+
+# ---------------------------------------------------------------------------- report
+
+def slack_penalty_evidence(params: Params = TABLE1, n_samples: int = 300, seed: int = 5,
+                           v_max: float = 0.5) -> dict:
+    """Per-state sums of the hard QP's state-row multipliers over seeded random samples of
+    MPC1's envelope (pressures in [P_atm, P_s], |x_p| <= 0.14 m, |v| <= ``v_max``, constant
+    previews, random previous inputs): the exact-penalty threshold behind
+    :data:`MPC1_SLACK_PENALTY`. Also the largest slack of the soft QP where the hard QP solved
+    (V9 evidence)."""
+    m = build_mpc("mpc1", params)
+    op_x = np.asarray(m.model.x_op, float)
+    rng = np.random.default_rng(seed)
+    sums, slacks, n_hard = [], [], 0
+    N = m.qp.N
+    for _ in range(n_samples):
+        x = np.array([rng.uniform(params.P_atm, params.P_s), rng.uniform(params.P_atm, params.P_s),
+                      rng.uniform(-0.14, 0.14), rng.uniform(-v_max, v_max)]) - op_x
+        r = np.column_stack([np.full(N, rng.uniform(-0.15, 0.15)), np.zeros(N)]).ravel()
+        u = np.r_[rng.uniform(0, 1, 4), rng.uniform(-params.F_e_max, params.F_e_max)]
+        h = m.solve_hard_qp(x, r, u)
+        if h.ok:
+            n_hard += 1
+            sums.append(m.state_row_multiplier_sums(h))
+            s = m.solve_qp(x, r, u)
+            slacks.append(s.slack_max if s.ok else math.inf)
+    S = np.array(sums) if sums else np.zeros((0, len(m.qp.slack_states)))
+    names = [m.model.state_names[j] for j in m.qp.slack_states]
+    return {"samples": n_samples, "hard_solved": n_hard, "states": names,
+            "max_sum": dict(zip(names, S.max(axis=0).tolist())) if len(S) else {},
+            "p99_sum": dict(zip(names, np.percentile(S, 99, axis=0).tolist())) if len(S) else {},
+            "penalty": m.settings.slack_penalty,
+            "max_soft_slack_where_hard_solved": max(slacks) if slacks else math.nan}
+
+
+def mpc_design_section(ctx):
+    """Report section: the three QPs as built (sizes, Hessians, tolerances) and the choices the
+    paper leaves open, with the measurement behind MPC1's slack penalty."""
+    from ..report import Bullets, Section, Table, Text
+
+    p = ctx.params
+    mpcs = {n: build_mpc(n, p) for n in MPC_NAMES}
+    rows, results = [], {}
+    for n, m in mpcs.items():
+        s, q = m.settings, m.qp
+        ev = m.hessian_eigenvalues
+        rows.append([n, m.kind, q.N, q.n, q.n_s, q.m, q.n_rate_rows, float(ev[0]), float(ev[-1]),
+                     m.hessian_condition, s.solver.eps_abs, s.solver.eps_rel,
+                     "on" if s.du_min is not None else "off", "on" if s.x_min is not None else "off"])
+        results[n] = {"n_variables": q.n, "n_slacks": q.n_s, "n_rows": q.m,
+                      "hessian_cond": m.hessian_condition, "hessian_eig_min": float(ev[0]),
+                      "hessian_eig_max": float(ev[-1]), "eps_abs": s.solver.eps_abs,
+                      "eps_rel": s.solver.eps_rel, "settings": s.to_json()}
+    ev_pen = ctx.get("mpc_slack_penalty_evidence",
+                     lambda: slack_penalty_evidence(p, n_samples=60 if ctx.quick else 300))
+    results["slack_penalty_evidence"] = ev_pen
+    choice_rows = []
+    for n, m in mpcs.items():
+        for c in m.design_choices():
+            choice_rows.append([n, c["choice"], c["value"], c["why"]])
+    blocks = [
+        Text("Each MPC is a condensed QP over the scaled inputs u(k..k+N_p-1) (and MPC1's three "
+             "state-bound slacks), built once; per sample one matrix-vector product gives the "
+             "linear term and the row bounds, and one guarded PIQP `update()` + `solve()` "
+             "answers it. Every answer is checked against its bounds and by our own KKT "
+             "certificate before it is applied; a failure takes the shifted previous plan, then "
+             "a hold, in the same sample (hpea_analysis/controllers/mpc.py, qp.py)."),
+        Table(["MPC", "kind", "N_p", "variables", "slacks", "rows", "rate rows", "eig min H",
+               "eig max H", "cond H", "eps_abs", "eps_rel", "rate bounds (19)", "soft x bounds"],
+              rows, caption="The QPs as built (QP variables: inputs / input_scale)"),
+        Bullets([
+            f"MPC1 slack penalty rho = {ev_pen['penalty']:g}: largest per-state sum of the hard "
+            f"QP's state-row multipliers over {ev_pen['hard_solved']} solved random samples "
+            f"(|v| <= 0.5 m/s): " + ", ".join(f"{k} {v:.3g}" for k, v in ev_pen["max_sum"].items())
+            + f"; largest soft slack where the hard QP solved: "
+            f"{ev_pen['max_soft_slack_where_hard_solved']:.3g} (V9 asks <= 1e-6).",
+            "MPC1's condition number (5.3e9) comes from Table 1's weights: the pressure-mean "
+            "output weighted 1e-3 Pa^-2 against R1 = 1 on the valves. It limits how closely "
+            "any interior-point answer matches the closed-form law (V2: measured up to "
+            "1.4e-5 scaled, above the 1e-6 threshold); the PIQP tolerances 1e-10/1e-12 are the tightest that "
+            "never failed in 2000 samples (module comment MPC1_SOLVER).",
+        ]),
+        Table(["MPC", "choice", "value", "why"], choice_rows,
+              caption="Choices where the paper is silent"),
+    ]
+    return Section("mpc_design", "MPC design: the QPs as built", blocks=blocks,
+                   json_files={"mpc_design.json": results}, results=results)
