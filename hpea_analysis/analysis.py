@@ -161,14 +161,22 @@ def loop_at_a_time(P, K) -> list:
 
 #: Frequency points (log-spaced up to 0.999 of the Nyquist frequency) for the margins.
 N_OMEGA_MARGINS = 2000
+#: ... in the report's quick mode (margins agree with the full grid to ~1e-3 deg, ~1 deg on the
+#: unstable MPC1 loop on the plant where the phase wraps).
+N_OMEGA_QUICK = 500
 
 
 def _omega_grid(dt: float, n: int = 1500, lo: float = -2) -> np.ndarray:
     return np.logspace(lo, math.log10(0.999 * math.pi / dt), n)
 
 
-def analyze(loop: Loop) -> list[LoopRecord]:
-    """Poles, margins, disk margins and closed-loop bandwidth of each channel of ``loop``."""
+def analyze(loop: Loop, n_omega: int | None = None) -> list[LoopRecord]:
+    """Poles, margins, disk margins and closed-loop bandwidth of each channel of ``loop``.
+
+    ``n_omega``: frequency points of the margin grid (default :data:`N_OMEGA_MARGINS`; the
+    report's quick mode uses fewer).
+    """
+    n_omega = N_OMEGA_MARGINS if n_omega is None else int(n_omega)
     cl = control.feedback(loop.P, loop.K, sign=+1)
     poles = np.asarray(cl.poles())
     rho = float(np.max(np.abs(poles))) if poles.size else 0.0
@@ -177,8 +185,8 @@ def analyze(loop: Loop) -> list[LoopRecord]:
     if loop.T is not None:
         bw = bandwidth(control.ss(loop.T.A, loop.T.B[:, [loop.bw_input]], loop.T.C[[loop.bw_output], :],
                                   loop.T.D[[loop.bw_output]][:, [loop.bw_input]], loop.T.dt))
-    omega = _omega_grid(loop.P.dt)
-    omega_m = _omega_grid(loop.P.dt, N_OMEGA_MARGINS, lo=-3)
+    omega = _omega_grid(loop.P.dt, max(n_omega * 3 // 4, 200))
+    omega_m = _omega_grid(loop.P.dt, n_omega, lo=-3)
     recs = []
     for ch, Li in zip(loop.channels, loop_at_a_time(loop.P, loop.K)):
         # 'frd' method on a dense grid: the 'poly' method is ill-conditioned for these
@@ -410,12 +418,20 @@ def _mpc_loops(p: Params) -> tuple[list[Loop], dict]:
     return loops, info
 
 
-def build_loops(p: Params = TABLE1) -> tuple[list[Loop], dict]:
-    """Every loop of the analysis (see the module docstring)."""
-    loops = [_inner_loop(p, br, orf) for orf in ORIFICES for br in BRANCHES]
+def build_loops(p: Params = TABLE1, quick: bool = False) -> tuple[list[Loop], dict]:
+    """Every loop of the analysis (see the module docstring).
+
+    ``quick``: the nominal variants only (secant orifice; extend branch for the outer loops).
+    """
+    orifices = ORIFICES[:1] if quick else ORIFICES
+    loops = [_inner_loop(p, br, orf) for orf in orifices for br in BRANCHES]
     loops += _linear_loops(p)
     ml, info = _mpc_loops(p)
-    return loops + ml, info
+    loops += ml
+    if quick:
+        loops = [lp for lp in loops if "retract" not in lp.name or lp.family == "inner"]
+        loops = [lp for lp in loops if "tangent" not in lp.name]
+    return loops, info
 
 
 def loops_json(records: list[LoopRecord], info: dict, p: Params) -> dict:
@@ -446,8 +462,9 @@ def loops_section(ctx):
     from .report import Bullets, Section, Table, Text
 
     p = ctx.params
-    loops, info = ctx.get("analysis_loops", lambda: build_loops(p))
-    records = ctx.get("analysis_records", lambda: [r for lp in loops for r in analyze(lp)])
+    loops, info = ctx.get("analysis_loops", lambda: build_loops(p, quick=ctx.quick))
+    n_omega = N_OMEGA_QUICK if ctx.quick else N_OMEGA_MARGINS
+    records = ctx.get("analysis_records", lambda: [r for lp in loops for r in analyze(lp, n_omega)])
     rows = []
     for r in records:
         rows.append([r.loop, r.plant, r.channel, r.stable, r.spectral_radius, r.gm_db, r.pm_deg,
@@ -523,7 +540,7 @@ def _figures(loops, records):
             continue
         fig, (ax_m, ax_p) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
         for lp in chosen:
-            omega = _omega_grid(lp.P.dt, 600)
+            omega = _omega_grid(lp.P.dt, 250)
             for ch, Li in zip(lp.channels, loop_at_a_time(lp.P, lp.K)):
                 resp = Li.frequency_response(omega)
                 mag = np.abs(np.squeeze(resp.complex))

@@ -217,8 +217,8 @@ def _truncation_completion() -> dict:
     Ac, _, _ = derived_matrices("mpc1")
     LS, LDV, R, T = _p["L_S"], _p["L_DV"], _p["R"], _p["T"]
     LA, LB = LS / 2 + LDV + x_pop, LS / 2 + LDV - x_pop
-    f11 = sp.simplify(_in_region(Ac[0, 0] + xdot_pop / LA) * _p["A_A"] * LA / (R * T))
-    f22 = sp.simplify(_in_region(Ac[1, 1] - xdot_pop / LB) * _p["A_B"] * LB / (R * T))
+    f11 = sp.expand(_in_region(Ac[0, 0] + xdot_pop / LA) * _p["A_A"] * LA / (R * T))
+    f22 = sp.expand(_in_region(Ac[1, 1] - xdot_pop / LB) * _p["A_B"] * LB / (R * T))
     return {TRUNC_A11: f11, TRUNC_A22: f22}
 
 
@@ -332,7 +332,17 @@ class AuditResult:
 
 
 def _pretty(e: sp.Expr) -> str:
-    return str(sp.simplify(e))
+    return str(e)
+
+
+@lru_cache(maxsize=1)
+def _symbolic_audit() -> tuple:
+    """Per element (derived, printed completed, simplified difference): parameter-free, cached."""
+    out = []
+    for el in printed_elements():
+        D, Pc, diff = _printed_derived_symbolic(el)
+        out.append((D, Pc, diff))
+    return tuple(out)
 
 
 def _in_region(expr: sp.Expr) -> sp.Expr:
@@ -353,7 +363,9 @@ def _printed_derived_symbolic(el: PrintedElement):
     Ac, Bc, Cc = derived_matrices(el.model)
     D = _in_region({"A": Ac, "B": Bc, "C": Cc}[el.kind][el.row - 1, el.col - 1])
     Pc = el.printed.subs(_truncation_completion()) if el.truncated else el.printed
-    diff = sp.simplify(sp.powsimp(sp.expand_power_base(Pc - D, force=True), force=True))
+    diff = sp.powsimp(sp.expand_power_base(sp.expand(Pc - D), force=True), force=True)
+    if diff != 0:
+        diff = sp.simplify(diff)
     return D, Pc, diff
 
 
@@ -383,8 +395,7 @@ def audit(p: Params = TABLE1, lambda_9_probe: float = 1e-7) -> AuditResult:
                 outs.append((printed_numeric(model, p9, pt), derived_numeric(model, p9, pt)))
         num[model] = (vals, outs)
     records = []
-    for el in printed_elements():
-        D, Pc, diff = _printed_derived_symbolic(el)
+    for el, (D, Pc, diff) in zip(printed_elements(), _symbolic_audit()):
         k = "ABC".index(el.kind)
         i, j = el.row - 1, el.col - 1
         vals, outs = num[el.model]

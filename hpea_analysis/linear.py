@@ -221,9 +221,31 @@ def _lambdify_linearization(xs, us, f, g):
 def _mpc1_numeric(modes: tuple | None):
     if modes is None:
         xs, us, f, g = _mpc1_sym()
-    else:
-        xs, us, f, g = mpc1_version_model(modes)
-    return _lambdify_linearization(xs, us, f, g)
+        return _lambdify_linearization(xs, us, f, g)
+    fn = _mpc1_mixed_numeric()
+    w = [1.0 if m == CHOKED else 0.0 for m in modes]
+    return lambda x, u, pv: fn(x, u, pv + w)
+
+
+#: Branch weights of the mixed model: flow_i = mu_i choked_i + (1 - mu_i) unchoked_i.
+_MU = sp.symbols("mu_1:5", real=True)
+
+
+@lru_cache(maxsize=1)
+def _mpc1_mixed_numeric():
+    """One lambdified linearization for all 16 versions: with mu_i in {0, 1} the mixed flow
+    (and its derivatives, linear in mu_i) is exactly valve i's choked or unchoked branch."""
+    xs, us, f_pw, g = _mpc1_sym()
+    Av = S.orifice_area_linear
+    Ps, Pa = S.P["P_s"], S.P["P_atm"]
+    ports = ((Av(S.u_v[0]), Ps, S.P_A), (Av(S.u_v[1]), S.P_A, Pa),
+             (Av(S.u_v[2]), Ps, S.P_B), (Av(S.u_v[3]), S.P_B, Pa))
+    m = [mu * S.mass_flow_choked(a, pu) + (1 - mu) * S.mass_flow_unchoked(a, pu, pd)
+         for mu, (a, pu, pd) in zip(_MU, ports)]
+    f = sp.Matrix([S.pressure_rate_A(m[0] - m[1]), S.pressure_rate_B(m[2] - m[3]), f_pw[2], f_pw[3]])
+    Ac, Bc, Cc, Dc = (_drop_dirac(M) for M in symbolic_jacobians(f, g, xs, us))
+    args = [list(xs), list(us), _param_symbols() + list(_MU)]
+    return sp.lambdify(args, [Ac, Bc, Cc, Dc, f], modules="numpy", cse=True)
 
 
 def mpc1_matrices(p: Params, x_op, u_op, modes: tuple | None = None):
@@ -244,6 +266,8 @@ def mpc1_matrices(p: Params, x_op, u_op, modes: tuple | None = None):
     -------
     Ac, Bc, Cc, Dc, f_op : ndarray
     """
+    if modes is not None and (len(modes) != 4 or any(m not in (CHOKED, UNCHOKED) for m in modes)):
+        raise ValueError(f"modes must be 4 of {CHOKED!r}/{UNCHOKED!r}, got {modes!r}")
     with np.errstate(invalid="ignore", divide="ignore"):  # untaken Piecewise branches (cse)
         out = _mpc1_numeric(None if modes is None else tuple(modes))(
             np.asarray(x_op, float), np.asarray(u_op, float), _param_values(p))

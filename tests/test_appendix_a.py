@@ -90,7 +90,7 @@ def test_valve_mode_versions_against_fixed_model():
     vm = AA.valve_mode_versions(P, n_grid=3)
     assert sum(v["realizable"] for v in vm) == 9
     own = [v for v in vm if v["is_fixed_model_version"]]
-    assert len(own) == 1 and own[0]["rel_diff_B_at_op"] == 0.0
+    assert len(own) == 1 and own[0]["rel_diff_B_at_op"] <= RTOL_ROUNDING
     op = L.operating_point(P)
     r = op.P_A / P.P_s
     ratio = P.C_1 / (P.C_2 * r ** (1 / P.K) * np.sqrt(1 - r ** ((P.K - 1) / P.K)))
