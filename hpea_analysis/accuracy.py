@@ -424,6 +424,18 @@ def accuracy_section(ctx):
                "frac x_p err < 10 %", "region where F_p err < 10 %", "failed runs"], rows,
               caption="Linearization validity over the operating envelope"),
     ]
+    def best(model, n):
+        ms = [m for m in maps if m.model == model and m.n_samples == n]
+        return max(ms, key=lambda m: float(np.mean(m.err_F < VALID_REL)))
+
+    summary = []
+    for model in ("mpc1", "mpc1_secant", "mpc2", "mpc3"):
+        for n in (1, p.N_p):
+            m = best(model, n)
+            summary.append(f"`{model}`, {n}-step: best map '{m.name}': F_p error < 10 % at "
+                           f"{describe_region(m)}; median error {np.nanmedian(m.err_F):.3g}")
+    blocks.append(Text("**Where each model holds** (F_p error < 10 %, the map where it holds most):"))
+    blocks.append(Bullets(summary))
     blocks += _map_figures(maps1, maps2)
     # kappa
     krows = [[f.load, f.amplitude_N, f.kappa_fit_1_s, f.kappa_t63_1_s, f.delay_s * 1e3, f.final_fraction,

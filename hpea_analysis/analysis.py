@@ -43,7 +43,7 @@ from .params import TABLE1, Params
 
 __all__ = ["bandwidth", "LoopRecord", "Loop", "loop_at_a_time", "analyze", "inner_loop_parts",
            "inner_closed_loop", "linear_controller_gains", "mpc_controller", "mpc_closed_loop_on_model",
-           "build_loops", "loops_json", "loops_section", "GM_MIN_DB", "PM_MIN_DEG", "BW_RATIO_MIN",
+           "build_loops", "loops_json", "loops_section", "mpc1_gain_sweep", "GM_MIN_DB", "PM_MIN_DEG", "BW_RATIO_MIN",
            "BRANCHES", "ORIFICES"]
 
 #: V4 thresholds (our engineering choice (*)).
@@ -418,6 +418,27 @@ def _mpc_loops(p: Params) -> tuple[list[Loop], dict]:
     return loops, info
 
 
+def mpc1_gain_sweep(p: Params = TABLE1, factors=(10.101, 4.0, 2.0724, 1.5, 1.0, 0.5)) -> list[dict]:
+    """Spectral radius of MPC1's unconstrained law on the linearized plant vs the plant's valve
+    gain (orifice slope = factor x the secant A_v(1) of (7); factor lambda_8/secant = 10.1 is
+    the gain MPC1's model assumes, 2.07 the steepest tangent)."""
+    from .controllers.mpc import build_mpc
+
+    m = L.model_for("mpc1", p)
+    K = mpc_controller(build_mpc("mpc1", p).unconstrained_law(), m)
+    sec = L.orifice_gains(p)["secant_m2"]
+    out = []
+    for f in factors:
+        Pd = L.linearize_plant(p, orifice=f * sec).sampled(m.Ts)
+        order = [list(Pd.output_labels).index(s) for s in ("P_A", "P_B", "x_p", "v")]
+        Pm = control.ss(Pd.A, Pd.B, Pd.C[order, :], Pd.D[order, :], Pd.dt)
+        ev = np.asarray(control.feedback(Pm, K, sign=+1).poles())
+        i = int(np.argmax(np.abs(ev)))
+        out.append({"slope_over_secant": f, "slope_m2": f * sec, "spectral_radius": float(abs(ev[i])),
+                    "dominant_pole_freq_rad_s": float(abs(np.angle(ev[i])) / m.Ts)})
+    return out
+
+
 def build_loops(p: Params = TABLE1, quick: bool = False) -> tuple[list[Loop], dict]:
     """Every loop of the analysis (see the module docstring).
 
@@ -491,6 +512,19 @@ def loops_section(ctx):
                  "the full plant: " + ", ".join(f"{k} {v:.3g}x" for k, v in ratios.items())]
                 + ([] if info.get("available") else [f"MPC loops **pending**: {info.get('reason')}"])),
     ]
+    if info.get("available"):
+        sweep = ctx.get("analysis_mpc1_sweep", lambda: mpc1_gain_sweep(p))
+        blocks.append(Text(
+            "**MPC1 on the plant (finding).** MPC1's model assumes the valve gain lambda_8 = "
+            f"{p.lambda_8:g} m^2, {p.lambda_8 / og['secant_m2']:.3g}x the plant's secant. Its unconstrained "
+            "law, stable on its own model, is unstable on the linearized plant with the secant gain; the "
+            "spectral radius against the plant's valve gain: " + ", ".join(
+                f"{d['slope_over_secant']:.3g}x secant: {d['spectral_radius']:.4f}" for d in sweep)
+            + ". The unstable mode oscillates at ~" + f"{sweep[-2]['dominant_pole_freq_rad_s']:.3g} rad/s. "
+            "On the nonlinear plant the valve bounds (u >= 0, active at u_op = 0) and the dead band of (7) "
+            "change this; the closed-loop runs are in the Table 2 section."))
+    else:
+        sweep = []
     blocks += _figures(loops, records)
     v3 = [r for r in records if r.family.startswith("mpc") or r.family in ("linear", "inner")]
     worst_rho = max((r.spectral_radius for r in v3), default=float("nan"))
@@ -512,6 +546,7 @@ def loops_section(ctx):
                     details={"inner_bw_rad_s": bw_in, "outer_bw_rad_s": outer}),
     ]
     data = loops_json(records, info, p)
+    data["mpc1_valve_gain_sweep"] = sweep
     data["linearization"] = {"orifice_secant_m2": og["secant_m2"], "orifice_tangent_max_m2": og["tangent_max_m2"],
                              "x_op": lin.x_op.tolist()}
     return Section("loops", "Loop analysis (V3-V5)", blocks, json_files={"loops.json": data},
