@@ -307,20 +307,32 @@ def table2_section(ctx) -> Section:
     # why the numbers differ (all figures computed)
     rmse_list = ", ".join(f"{LABEL[n]} {summ[n]['rmse_mm']:.1f} mm" for n in CONTROLLER_NAMES)
     worst_seg = {n: max(M.segment_share_of_mse(runs[n]).items(), key=lambda kv: kv[1]) for n in CONTROLLER_NAMES}
+    # largest amplitude of the family: the RMSE range it gives, for the magnitude comparison
+    amp_keys = [k for k in studies["results"] if k[0] == "amp"]
+    big_f = max((k[1] for k in amp_keys), default=None)
+    if big_f is not None and big_f > 1.0:
+        big = [studies["results"][("amp", big_f, n)][0]["rmse_mm"] for n in CONTROLLER_NAMES]
+        big_txt = (f"; at {big_f:g} times our amplitude our RMSEs span {min(big):.1f}-{max(big):.1f} mm "
+                   "(sensitivity section), so a larger or faster trajectory is the likeliest reason")
+    else:
+        big_txt = ""
+    first_lab = seg_labels[0]
+    rest_err = ", ".join(f"{LABEL[n]} {summ[n]['segment_rmse_mm'].get(first_lab, float('nan')):.1f} mm"
+                         for n in CONTROLLER_NAMES)
     why = [
         f"The trajectory is ours: the paper gives no amplitudes or durations. With our scenario "
-        f"({sc.description}) our RMSEs are {rmse_list}; "
-        f"the paper's are 23.9-53.0 mm, so its trajectory was larger or faster than ours. The "
-        f"amplitude family in the sensitivity section shows how the ranking moves with the amplitude; "
-        f"we did not tune the trajectory, the plant or the gains towards the paper's numbers.",
+        f"({sc.description}) our RMSEs are {rmse_list}; the paper's are 23.9-53.0 mm{big_txt}. "
+        "The amplitude family in the sensitivity section shows how the ranking moves with the "
+        "amplitude; we did not tune the trajectory, the plant or the gains towards the paper's numbers.",
         "Largest share of each controller's squared error: " + "; ".join(
             f"{LABEL[n]}: {lab} ({100 * share:.0f} %)" for n, (lab, share) in worst_seg.items()) + ".",
         f"Ranking by RMSE, ours: {ours_rank}; the paper's: {paper_rank}.",
-        "Calculation times are Python + PIQP (dense interior point) on this machine against MATLAB + "
-        "YALMIP in the paper; only their order of magnitude and their ranking are comparable.",
+        "Calculation times are wall-clock times of Python + PIQP (dense interior point) on this "
+        "machine, against MATLAB + YALMIP in the paper: only their order of magnitude and their "
+        "ranking are comparable, and the maxima are sensitive to whatever else the machine runs.",
         "The MPCs use the previewed reference x_d(k+1..k+N_p) (the trajectory is pre-planned; the "
-        "paper does not say whether its MPCs did); this moves them before a step (see the 'rest' "
-        "segment's error) and is one reason they track better than the linear controller.",
+        "paper does not say whether its MPCs did), so they move before a step: RMSE in the "
+        f"'{first_lab}' segment before the first step: {rest_err}.",
     ]
 
     # Section 4's qualitative statements, each evaluated on our runs
