@@ -21,3 +21,10 @@ def test_notebook_executes(path, tmp_path):
               if o.get("output_type") == "error"]
     assert errors == []
     assert sum(c.cell_type == "code" for c in nb.cells) >= 5
+
+
+def test_there_are_three_notebooks():
+    # issue 6: model/derivation, Appendix A audit and linear analysis, closed-loop comparison
+    names = [p.name for p in NOTEBOOKS]
+    assert names == ["01_model_and_derivation.py", "02_appendix_a_and_linear_analysis.py",
+                     "03_closed_loop_comparison.py"]

@@ -1,0 +1,77 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: ipynb,py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # 3. The four controllers in closed loop
+#
+# MPC1, MPC2, MPC3 (PIQP) and the linear two-loop controller track a reference of steps and
+# sines on the nonlinear plant. The paper gives no amplitudes; the default scenario is our
+# documented choice. This notebook runs a shortened version and compares the controllers.
+
+# %%
+import matplotlib.pyplot as plt
+import numpy as np
+
+from hpea_analysis import TABLE1
+from hpea_analysis import metrics as M
+from hpea_analysis.scenarios import paper_scenario
+from hpea_analysis.simulate import simulate
+
+p = TABLE1
+scenario = paper_scenario().time_scaled(0.4)  # 40 % of the default durations, to keep this quick
+print(scenario.description if hasattr(scenario, "description") else scenario)
+
+# %%
+runs = {name: simulate(p, scenario, name) for name in ("mpc1", "mpc2", "mpc3", "linear")}
+summaries = {k: M.summary(r) for k, r in runs.items()}
+for k, s in summaries.items():
+    print(f"{k:7s} RMSE {s['rmse_mm']:6.2f} mm  mean|F_p| {s['mean_abs_fp_N']:6.2f} N  "
+          f"mean|F_e| {s['mean_abs_fe_N']:6.2f} N  failures {s['solver_failures']}  fallbacks {s['fallbacks']}")
+    assert s["bound_violations"] == 0
+
+# %% [markdown]
+# ## Tracking errors on one axis (as Figure 8)
+
+# %%
+fig, ax = plt.subplots(figsize=(7, 3.5))
+for k, r in runs.items():
+    ax.plot(r.t, (r.x_d - r.x_p) * 1e3, lw=0.8, label=k)
+ax.set_xlabel("time [s]")
+ax.set_ylabel("tracking error [mm]")
+ax.legend()
+ax.grid(alpha=0.3)
+
+# %% [markdown]
+# ## Ranking and the paper's claims
+# The paper ranks MPC3 first. Which ranking does the honest simulation give at this amplitude?
+
+# %%
+print("ranking by RMSE:", M.ranking(summaries))
+for c in M.claims_table(summaries):
+    print(c)
+
+# %% [markdown]
+# ## Force allocation of MPC3 (as Figure 6b)
+# The pneumatic actuator carries the large, slow force; the motor the fast residual.
+
+# %%
+r = runs["mpc3"]
+fig, ax = plt.subplots(figsize=(7, 3.2))
+ax.plot(r.t, r.F_p, lw=0.8, label="F_p (pneumatic)")
+ax.plot(r.t, r.F_e, lw=0.8, label="F_e (motor)")
+ax.axhline(p.F_e_max, color="k", ls=":", lw=0.6)
+ax.axhline(-p.F_e_max, color="k", ls=":", lw=0.6)
+ax.set_xlabel("time [s]")
+ax.set_ylabel("force [N]")
+ax.legend()
+assert np.max(np.abs(r.F_e)) <= p.F_e_max
