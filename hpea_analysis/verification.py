@@ -117,30 +117,37 @@ _T_VER = "tests/test_verification.py::"
 REGISTRY: tuple[CheckSpec, ...] = (
     CheckSpec("V1", "QP well-posed", "eigenvalues of each MPC's condensed Hessian",
               "positive definite, cond < 1e10", False,
-              (_T_VER + "test_hessians_positive_definite_and_conditioned",),
+              (_T_VER + "test_hessians_positive_definite_and_conditioned",
+               "tests/test_mpc.py::test_v1_hessians_positive_definite_and_well_conditioned"),
               measure="hessians", quick=True),
     CheckSpec("V2", "Unconstrained MPC = its linear law",
               "with no active bound, QP solution vs the closed-form gain K = -H^-1 F",
               "max abs diff <= 1e-6 (scaled)", False,
-              (_T_PROP + "test_property_unconstrained_qp_equals_linear_law",),
+              (_T_PROP + "test_property_unconstrained_qp_equals_linear_law",
+               "tests/test_mpc.py::test_v2_unconstrained_qp_equals_closed_form_law",
+               "tests/test_mpc.py::test_v2_mpc1_at_the_verification_threshold"),
               measure="unconstrained_law", quick=True),
     CheckSpec("V3", "Nominal stability",
               "eigenvalues of each MPC's unconstrained closed loop on its own model, and on the "
-              "linearized full plant", "all inside the unit circle (max abs < 1)", False, (),
+              "linearized full plant", "all inside the unit circle (max abs < 1)", False,
+              ("tests/test_analysis.py::test_mpc_unconstrained_loops_stable_on_own_model",),
               measure="section:hpea_analysis.analysis:loops_section", quick=True, sections=("loops",)),
     CheckSpec("V4", "Margins of each loop",
               "python-control `stability_margins` (and disk margin) for the inner pressure loop, "
               "the linear controller's loops, each MPC's equivalent loop",
-              "reported; GM >= 6 dB, PM >= 30 deg (*)", True, (),
+              "reported; GM >= 6 dB, PM >= 30 deg (*)", True,
+              ("tests/test_analysis.py::test_margins_match_independent_frequency_response",),
               measure="section:hpea_analysis.analysis:loops_section", quick=True, sections=("loops",)),
     CheckSpec("V5", "Bandwidth of each loop", "python-control closed-loop -3 dB bandwidth",
-              "reported; inner loop faster than the outer loop by >= 3x (*)", True, (),
+              "reported; inner loop faster than the outer loop by >= 3x (*)", True,
+              ("tests/test_analysis.py::test_bandwidth_matches_independent_evaluation",),
               measure="section:hpea_analysis.analysis:loops_section", quick=True, sections=("loops",)),
     CheckSpec("V6", "QP answer certificate",
               "primal and dual residuals and gap computed by our own code from the KKT conditions",
               "<= 1e-6 (scaled) on every solve in the tests", False,
               (_T_PROP + "test_property_qp_certificate_and_bounds",
-               _T_PROP + "test_kkt_certificate_agrees_with_an_independent_solver"),
+               _T_PROP + "test_kkt_certificate_agrees_with_an_independent_solver",
+               "tests/test_qp.py::test_kkt_residuals_of_the_exact_hand_solution_and_of_perturbations"),
               measure="qp_properties", quick=True, always=True),
     CheckSpec("V7", "Hard input bounds", "every QP solution and every applied input, fallbacks included",
               "QP: <= 1e-6 beyond; applied: never beyond", False,
@@ -154,7 +161,9 @@ REGISTRY: tuple[CheckSpec, ...] = (
               measure="qp_properties", quick=True, always=True),
     CheckSpec("V9", "Soft state bounds exact",
               "slack is zero whenever the hard-constrained QP is feasible", "slack <= 1e-6", False,
-              (_T_PROP + "test_property_soft_constraints_exact",),
+              (_T_PROP + "test_property_soft_constraints_exact",
+               _T_PROP + "test_v9_strict_at_the_found_counterexample",
+               "tests/test_mpc.py::test_v9_soft_state_bounds_are_exact"),
               measure="qp_properties", quick=True, always=True),
     CheckSpec("V10", "Recursive feasibility (hypothesis)",
               "random initial states, references and previous inputs, long closed-loop runs",
@@ -162,19 +171,24 @@ REGISTRY: tuple[CheckSpec, ...] = (
               "controller is built", False,
               (_T_PROP + "test_property_closed_loop_inputs_usable_and_in_bounds",
                _T_PROP + "test_property_settings_rejected_at_build_or_feasible",
-               _T_PROP + "test_conflicting_settings_rejected_at_build"),
+               _T_PROP + "test_conflicting_settings_rejected_at_build",
+               "tests/test_mpc.py::test_invalid_or_conflicting_settings_rejected_at_build"),
               measure="qp_properties", quick=True, always=True),
     CheckSpec("V11", "Jacobians (hypothesis)",
               "symbolic Jacobians vs central finite differences of the numeric plant, away from kinks",
-              "rel. error <= 1e-5", False, (_T_VER + "test_jacobian_measurement_detects_an_error",),
+              "rel. error <= 1e-5", False,
+              ("tests/test_linear.py::test_plant_jacobian_matches_central_differences_hypothesis",
+               _T_VER + "test_jacobian_measurement_detects_an_error"),
               measure="jacobians", quick=True),
     CheckSpec("V12", "Appendix A as printed",
               "every element of (A1)-(A9) vs the derivation at (16) and at other points",
-              "each element matches, or is listed as a discrepancy with its size", False, (),
+              "each element matches, or is listed as a discrepancy with its size", False,
+              ("tests/test_appendix_a.py::test_every_element_has_a_verdict_and_discrepancies_are_listed",),
               measure="section:hpea_analysis.appendix_a:audit_section", quick=True, sections=("audit",)),
     CheckSpec("V13", "Linearization validity",
               "one-step and N_p-step prediction error of each linear model vs the plant over the "
-              "operating envelope", "map reported; region where error < 10 % named (*)", True, (),
+              "operating envelope", "map reported; region where error < 10 % named (*)", True,
+              ("tests/test_accuracy.py::test_maps_cover_every_model_and_name_a_region",),
               measure="section:hpea_analysis.accuracy:accuracy_section", quick=True, sections=("accuracy",)),
     CheckSpec("V14", "Integrator convergence",
               "plant at 0.5, 0.25, 0.125 ms vs a fine reference on smooth and stick-slip cases",
@@ -203,13 +217,16 @@ REGISTRY: tuple[CheckSpec, ...] = (
               False, (_T_FAULT + "test_fault_fallback_in_the_same_sample",
                       _T_FAULT + "test_persistent_fault_shifts_then_holds_then_recovers",
                       _T_FAULT + "test_real_piqp_max_iterations_setting",
-                      _T_FAULT + "test_budget_overrun_detected_and_counted"),
+                      _T_FAULT + "test_budget_overrun_detected_and_counted",
+                      "tests/test_mpc.py::test_v19_fallback_shifted_plan_then_hold",
+                      "tests/test_qp.py::test_injected_faults_are_reported_and_force_a_fresh_setup"),
               measure="faults", quick=True, always=True),
     CheckSpec("V20", "Non-finite data (hypothesis)", "NaN/inf in measurements, references, parameters",
               "never reaches the solver; clear error or documented safe action", False,
               (_T_BAD + "test_property_nonfinite_measurement_never_reaches_the_solver",
                _T_BAD + "test_property_nonfinite_parameter_rejected",
-               _T_BAD + "test_nonfinite_reference_rejected_before_the_run"),
+               _T_BAD + "test_nonfinite_reference_rejected_before_the_run",
+               "tests/test_mpc.py::test_v20_nonfinite_observation_never_reaches_the_solver"),
               measure="nonfinite", quick=True, always=True),
     CheckSpec("V21", "Invalid parameter files",
               "one bad field per case: non-positive mass, areas, lengths, time constants; "
@@ -1094,13 +1111,17 @@ class _Recorder:
     """Wraps a controller for :func:`~hpea_analysis.simulate.simulate` and keeps every
     command's status and info (the closed loop keeps only some of them)."""
 
-    def __init__(self, ctrl):
+    def __init__(self, ctrl, u_prev=None):
         self.ctrl = ctrl
+        self.u_prev = None if u_prev is None else np.asarray(u_prev, float)
         self.name, self.Ts, self.kind, self.horizon = ctrl.name, ctrl.Ts, ctrl.kind, ctrl.horizon
         self.log: list[tuple[str, str, dict]] = []
 
     def reset(self):
-        self.ctrl.reset()
+        if self.u_prev is None:
+            self.ctrl.reset()
+        else:
+            self.ctrl.reset(u_prev=self.u_prev)
         self.log = []
 
     def step(self, obs):
@@ -1123,41 +1144,84 @@ def perturbed_params(rng: np.random.Generator, p: Params = TABLE1) -> Params:
                      m_L_hat_factor=p.m_L_hat / m_L, C_v_hat_factor=p.C_v_hat / C_v)
 
 
-def random_run(rng: np.random.Generator, name: str, p: Params, n_samples: int, faults=None,
-               perturb: bool = True):
-    """One closed loop of ``n_samples`` controller samples from a random initial state,
-    reference and previous input (V10), optionally with injected solver faults.
+@dataclass(frozen=True)
+class RunCase:
+    """The random inputs of one closed-loop run (V10), as fractions of their ranges.
 
-    Returns ``(result, recorder, controller, plant_params)``.
+    Reference: starts at ``start`` x L_S/2, steps at t = 0 to ``target`` x L_S/2 for
+    ``t1`` of the run, then a sine of ``freq`` Hz whose amplitude is ``amp`` of what the
+    stroke leaves. Plant: position ``dx0`` [m] off the start, velocity ``v0`` [m/s], chamber
+    pressures at fractions ``pA``, ``pB`` of [P_atm + 5 kPa, P_s - 5 kPa], spools closed.
+    Controller: previous input at fractions ``u0`` of each input's range.
     """
-    from .scenarios import Scenario, Segment
+
+    start: float = 0.0
+    target: float = 0.3
+    amp: float = 0.5
+    freq: float = 1.0
+    t1: float = 0.4
+    dx0: float = 0.0
+    v0: float = 0.0
+    pA: float = 0.5
+    pB: float = 0.5
+    u0: tuple = (0.5, 0.5, 0.5, 0.5, 0.5)
+
+    @staticmethod
+    def draw(rng: np.random.Generator) -> "RunCase":
+        return RunCase(start=rng.uniform(-0.6, 0.6), target=rng.uniform(-0.8, 0.8), amp=rng.uniform(0, 1),
+                       freq=rng.uniform(0.5, 4.0), t1=rng.uniform(0.2, 0.6), dx0=rng.uniform(-0.02, 0.02),
+                       v0=rng.uniform(-0.3, 0.3), pA=rng.uniform(0, 1), pB=rng.uniform(0, 1),
+                       u0=tuple(rng.uniform(0, 1, 5)))
+
+    def scenario(self, p: Params, n_samples: int, Ts: float):
+        from .scenarios import Scenario, Segment
+
+        half = 0.5 * p.L_S
+        target = self.target * half
+        amp = self.amp * max(0.0, 0.93 * half - abs(target))
+        T = n_samples * Ts
+        t1 = self.t1 * T
+        return Scenario((Segment("step", t1, to=target),
+                         Segment("sine", T - t1 + Ts, amplitude=amp, frequency=self.freq)),
+                        self.start * half, "random", "V10 random reference")
+
+    def x0(self, p: Params) -> tuple:
+        half = 0.5 * p.L_S
+        lo, hi = p.P_atm + 5e3, p.P_s - 5e3
+        return (float(np.clip(self.start * half + self.dx0, -half, half)), float(self.v0),
+                lo + self.pA * (hi - lo), lo + self.pB * (hi - lo), 0.0, 0.0, 0.0, 0.0)
+
+    def u_prev(self, settings) -> np.ndarray:
+        lo, hi = np.asarray(settings.u_min, float), np.asarray(settings.u_max, float)
+        return lo + np.asarray(self.u0[:lo.size], float) * (hi - lo)
+
+
+def run_case(name: str, pp: Params, case: RunCase, n_samples: int, ctrl=None, faults=None):
+    """One closed loop (V10): MPC ``name`` on plant parameters ``pp`` from ``case``.
+
+    ``ctrl`` (built for ``pp``) is reused when given (reset with the case's previous input);
+    otherwise one is built, with ``faults`` injected when given. Returns
+    ``(result, recorder, controller)``.
+    """
     from .simulate import SimOptions, simulate
 
+    if ctrl is None:
+        store: list = []
+        kw = {"session_factory": fault_factory(faults, store)} if faults else {}
+        ctrl = _build(name, pp, **kw)
+    u_prev = case.u_prev(ctrl.settings)
+    rec = _Recorder(ctrl, u_prev=u_prev)
+    T = n_samples * ctrl.Ts
+    r = simulate(pp, case.scenario(pp, n_samples, ctrl.Ts), rec, SimOptions(x0=case.x0(pp), duration=T))
+    return r, rec, ctrl
+
+
+def random_run(rng: np.random.Generator, name: str, p: Params, n_samples: int, faults=None,
+               perturb: bool = True):
+    """:func:`run_case` with perturbed plant parameters (:func:`perturbed_params`) and a
+    random :class:`RunCase`. Returns ``(result, recorder, controller, plant_params)``."""
     pp = perturbed_params(rng, p) if perturb else p
-    half = 0.5 * pp.L_S
-    start = rng.uniform(-0.6, 0.6) * half
-    target = rng.uniform(-0.8, 0.8) * half
-    amp = rng.uniform(0.0, 1.0) * (0.93 * half - abs(target))
-    T = n_samples * pp.Ts_mpc
-    t1 = rng.uniform(0.2, 0.6) * T
-    segs = (Segment("step", t1, to=target), Segment("sine", T - t1 + pp.Ts_mpc, amplitude=amp,
-                                                     frequency=rng.uniform(0.5, 4.0)))
-    sc = Scenario(segs, start, "random", "V10 random reference")
-    x0 = np.zeros(8)
-    x0[0] = float(np.clip(start + rng.uniform(-0.02, 0.02), -half, half))
-    x0[1] = rng.uniform(-0.3, 0.3)
-    x0[2:4] = rng.uniform(pp.P_atm + 5e3, pp.P_s - 5e3, 2)
-    kw = {}
-    store: list = []
-    if faults:
-        kw["session_factory"] = fault_factory(faults, store)
-    probe = _build(name, pp, **kw)
-    lo, hi = np.asarray(probe.settings.u_min, float), np.asarray(probe.settings.u_max, float)
-    u_init = lo + rng.random(lo.size) * (hi - lo)
-    store.clear()
-    ctrl = _build(name, pp, u_init=tuple(float(u) for u in u_init), **kw)
-    rec = _Recorder(ctrl)
-    r = simulate(pp, sc, rec, SimOptions(x0=tuple(x0), duration=T))
+    r, rec, ctrl = run_case(name, pp, RunCase.draw(rng), n_samples, faults=faults)
     return r, rec, ctrl, pp
 
 
@@ -1178,11 +1242,13 @@ def closed_loop_figures(r, rec, ctrl, pp) -> dict[str, Any]:
     cmd_excess = float(max(np.max((cmd - np.asarray(s.u_max)) / np.asarray(s.input_scale)),
                            np.max((np.asarray(s.u_min) - cmd) / np.asarray(s.input_scale)), 0.0))
     c = r.counters
-    # (19) against the controller's own previous input: u_init before the first sample (the
-    # closed loop's counter compares the first command with its initial zero command instead)
+    # (19) against the controller's own previous input before the first sample (u_init or the
+    # reset value; the closed loop's counter compares the first command with its initial zero
+    # command instead)
     rate_ex, rate_n = 0.0, 0
     if s.du_min is not None and len(app):
-        d = np.diff(np.vstack([np.asarray(s.u_init, float)[None, :], app]), axis=0)
+        u0 = np.asarray(s.u_init if rec.u_prev is None else rec.u_prev, float)
+        d = np.diff(np.vstack([u0[None, :], app]), axis=0)
         ex = np.maximum(np.max(d - np.asarray(s.du_max, float), axis=1),
                         np.max(np.asarray(s.du_min, float) - d, axis=1))
         rate_ex = float(max(np.max(ex), 0.0))
@@ -1254,8 +1320,10 @@ def measure_qp_properties(p: Params = TABLE1, quick: bool = True, seed: int = 6)
     v9_ctrls = {"mpc1": _build("mpc1", p), "mpc3_soft": _build("mpc3", p, soft_state_bounds=True)}
     plan_diff = 0.0
     for label, m in v9_ctrls.items():
-        for i in range(n_qp):
-            obs, u_prev = draw_sample(rng, m, p, near_bounds=(i % 2 == 1))
+        known = [(_observation(p, c["x_p"], c["v"], c["P_A"], c["P_B"], np.full(m.horizon + 1, c["x_p"])),
+                  np.asarray(m.settings.u_init, float)) for c in V9_COUNTEREXAMPLES if c["mpc"] == label]
+        for i in range(n_qp + len(known)):
+            obs, u_prev = known[i] if i < len(known) else draw_sample(rng, m, p, near_bounds=(i % 2 == 1))
             x, r, up = _model_data(m, obs, u_prev)
             feas = hard_qp_feasible(m, x, r, up)
             if feas is None:
@@ -1307,6 +1375,15 @@ def measure_qp_properties(p: Params = TABLE1, quick: bool = True, seed: int = 6)
     ]
 
 
+#: Samples found by the V9 measurement and the property tests where the hard QP is feasible
+#: (scipy HiGHS) yet the soft QP's slack is not zero: near an end stop, moving towards it,
+#: the hard QP's x_p-row multipliers (3.25e9) exceed MPC1's slack penalty (1e9). Reference
+#: x_d = x_p over the horizon, previous input u_init.
+V9_COUNTEREXAMPLES = (
+    {"mpc": "mpc1", "x_p": 0.146, "v": 0.16, "P_A": 404000.0, "P_B": 404000.0},
+)
+
+
 def _rejected(fn, exc_type) -> bool:
     try:
         fn()
@@ -1339,6 +1416,9 @@ def conflicting_settings(p: Params = TABLE1) -> list[tuple[str, str, dict]]:
         ("mpc3 max_iter = 0", "mpc3", {"max_iter": 0}),
         ("mpc2 negative input scale", "mpc2", {"input_scale": (-1.0, Fe)}),
         ("mpc1 zero KKT tolerance", "mpc1", {"kkt_tol": 0.0}),
+        # beyond the actuator: the closed loop would clip every command at the bound
+        ("mpc2 F_e bound beyond F_e_max", "mpc2", {"u_max": (p.F_p_max, Fe + 1.0), "u_init": (0.0, 1.0)}),
+        ("mpc1 valve bound beyond 1", "mpc1", {"u_max": (1.2, 1.0, 1.0, 1.0, Fe)}),
     ]
 
 
@@ -1715,7 +1795,7 @@ def measure_invalid_inputs(p: Params = TABLE1, quick: bool = True) -> list[Check
 JAC_RTOL = 1e-5
 
 
-def jacobian_errors(p: Params, x, u, F_f: float) -> tuple[float, float]:
+def jacobian_errors(p: Params, x, u, F_f: float, p_model: Params | None = None) -> tuple[float, float]:
     """Largest relative error of the symbolic Jacobians A = df/dx, B = df/du of the plant
     (:func:`hpea_analysis.linear.plant_jacobian`, friction given) against central finite
     differences of the numeric plant :meth:`~hpea_analysis.plant.Plant.rhs` (V11).
@@ -1723,13 +1803,14 @@ def jacobian_errors(p: Params, x, u, F_f: float) -> tuple[float, float]:
     Steps ``h_j = 1e-6 max(|x_j|, s_j)`` with the scale ``s_j`` of each variable (stroke,
     1 m/s, P_s, 1 for the spools and valves, F_e_max). An element's error is divided by
     ``max(|J_ij|, 1e-8 max_j |J_ij|)`` (its row's scale: an element that is zero by the
-    structure of the model must be zero to that precision).
+    structure of the model must be zero to that precision). ``p_model`` (default ``p``) gives
+    the Jacobian's parameters (a different set shows the check can fail).
     """
     from .linear import plant_jacobian
     from .plant import Plant
 
     plant = Plant(p)
-    J = plant_jacobian(p, x, u, friction="given", F_f=F_f)
+    J = plant_jacobian(p if p_model is None else p_model, x, u, friction="given", F_f=F_f)
     xs = np.array([p.L_S, 1.0, p.P_s, p.P_s, 1, 1, 1, 1], dtype=float)
     us = np.array([1, 1, 1, 1, p.F_e_max], dtype=float)
     out = []

@@ -1,0 +1,364 @@
+"""Constraint-handling properties of MPC1/2/3 (VERIFICATION.md V2, V6-V10), hypothesis-driven.
+
+Over drawn initial states (the operating envelope and its edges), reference previews, previous
+inputs and plant-parameter perturbations (load mass, friction, supply pressure):
+
+* every QP answer carries our own KKT certificate <= 1e-6 (V6), stays within its input bounds
+  (V7) and, for MPC2, its rate bounds (19) (V8);
+* the soft state bounds are exact where the hard problem is feasible (V9; feasibility decided
+  independently by a linear program);
+* every closed-loop sample yields a finite input within its bounds, over runs from random
+  states, references and previous inputs on perturbed plants (V7 applied, V8 applied, V10);
+  settings that conflict are rejected when the controller is built (V10).
+
+Complementary to tests/test_mpc.py (nominal parameters, the QP in model coordinates): here the
+data go through the controllers' own observation maps, the plant is perturbed and the draws
+include the edges of the envelope. Every failure hypothesis found is kept as an @example.
+
+Run lengths are chosen for the CI budget (ci profile, 500 examples each); the fuzz profile
+(`make fuzz`) runs 20,000.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import numpy as np
+import pytest
+from hypothesis import event, example, given
+from hypothesis import strategies as st
+
+import hpea_analysis.controllers.pressure as pressure_mod
+from hpea_analysis import verification as V
+from hpea_analysis.controllers.mpc import MPC1_SLACK_PENALTY, MPCSettingsError, build_mpc
+from hpea_analysis.params import TABLE1
+
+P = TABLE1
+#: VERIFICATION.md thresholds (V6 scaled KKT residual, V7 bound excess in fractions of the input
+#: scale, V8 rate excess in N, V9 slack in fractions of the state's range).
+TOL_KKT, TOL_BOUND, TOL_RATE, TOL_SLACK = V.KKT_TOL, V.BOUND_TOL, V.RATE_TOL, V.SLACK_TOL
+#: Closed-loop run length in MPC samples (CI budget: 500 examples x 3 controllers).
+N_SAMPLES = 20
+
+#: Plant variants (factors on Table 1: mass, viscous friction, static friction; supply pressure
+#: [Pa]); the controllers keep the nominal model mass and friction (m_L_hat, C_v_hat).
+VARIANTS = {
+    "nominal": (1.0, 1.0, 1.0, P.P_s),
+    "heavy_sticky": (1.5, 1.4, 1.4, 4.8e5),
+    "light_slippery": (0.7, 0.7, 0.6, 3.5e5),
+    "heavy_low_supply": (1.4, 0.8, 1.2, 3.6e5),
+    "light_high_supply": (0.75, 1.3, 0.8, 4.8e5),
+}
+
+
+def variant_params(key: str):
+    fm, fc, fs, Ps = VARIANTS[key]
+    m_L, C_v, F_sf = P.m_L * fm, P.C_v * fc, P.F_sf * fs
+    return P.replace(m_L=m_L, C_v=C_v, F_sf=F_sf, F_kf=0.72 * F_sf, P_s=Ps,
+                     m_L_hat_factor=P.m_L_hat / m_L, C_v_hat_factor=P.C_v_hat / C_v)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _cached_pressure_laws():
+    # PressureLaws is an immutable function of the parameters; the closed loop rebuilds it
+    # (sympy, ~0.1 s) for every run. Reuse one per parameter set so 500 runs fit the budget.
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(pressure_mod, "PressureLaws", functools.lru_cache(maxsize=None)(pressure_mod.PressureLaws))
+        yield
+
+
+@functools.lru_cache(maxsize=None)
+def controller(name: str, variant: str, **kw):
+    return build_mpc(name, variant_params(variant), **kw)
+
+
+@functools.lru_cache(maxsize=None)
+def soft_controller(label: str):
+    return build_mpc("mpc1", P) if label == "mpc1" else build_mpc("mpc3", P, soft_state_bounds=True)
+
+
+unit = st.floats(0.0, 1.0)
+
+
+@st.composite
+def qp_sample(draw, m, p):
+    """An observation and a previous input (absolute) for controller ``m`` on parameters ``p``."""
+    half = 0.5 * p.L_S
+    edge = draw(st.booleans())
+    span = p.P_s - p.P_atm
+    if edge:  # near a stop, moving towards it; pressures within 3 % of a bound, either side
+        side = draw(st.sampled_from([-1.0, 1.0]))
+        x_p = side * half * draw(st.floats(0.9, 1.0))
+        v = side * draw(st.floats(0.0, 0.6))
+        PA, PB = (draw(st.sampled_from([p.P_atm, p.P_s])) + draw(st.floats(-0.03, 0.03)) * span
+                  for _ in range(2))
+    else:
+        x_p = draw(st.floats(-0.93, 0.93)) * half
+        v = draw(st.floats(-0.5, 0.5))
+        PA, PB = p.P_atm + draw(unit) * span, p.P_atm + draw(unit) * span
+    N = m.horizon
+    k = np.arange(N + 1) * m.Ts
+    x0 = float(np.clip(x_p + draw(st.floats(-0.05, 0.05)), -0.95 * half, 0.95 * half))
+    shape = draw(st.sampled_from(["constant", "ramp", "sine"]))
+    if shape == "constant":
+        x_d = np.full(N + 1, x0)
+    elif shape == "ramp":
+        x_d = x0 + draw(st.floats(-0.4, 0.4)) * k
+    else:
+        x_d = x0 + draw(st.floats(0.0, 0.05)) * np.sin(2 * np.pi * draw(st.floats(0.5, 5.0)) * k
+                                                        + draw(st.floats(0.0, 6.3)))
+    x_d = np.clip(x_d, -half, half)
+    lo, hi = np.asarray(m.settings.u_min, float), np.asarray(m.settings.u_max, float)
+    u_prev = lo + np.array([draw(unit) for _ in lo]) * (hi - lo)
+    return V._observation(p, x_p, v, max(PA, 0.5 * p.P_atm), max(PB, 0.5 * p.P_atm), x_d), u_prev
+
+
+# ---------------------------------------------------------------------------- V6, V7, V8
+
+@pytest.mark.parametrize("name", V.MPC_NAMES)
+@given(data=st.data(), variant=st.sampled_from(sorted(VARIANTS)))
+def test_property_qp_certificate_and_bounds(name, data, variant):
+    """V6, V7, V8: every QP answer solved, certified, within its input and rate bounds."""
+    p = variant_params(variant)
+    m = controller(name, variant)
+    obs, u_prev = data.draw(qp_sample(m, p))
+    x, r, up = V._model_data(m, obs, u_prev)
+    sol = m.solve_qp(x, r, up)
+    assert sol.status == "solved", sol.qp.message  # every sample's soft QP is feasible
+    assert sol.qp.kkt_max_rel <= TOL_KKT  # V6, our own certificate (qp.kkt_residuals)
+    assert sol.qp.max_bound_violation <= TOL_BOUND  # V7 in the QP's variables
+    ex_u, ex_d = V.plan_excess(m, sol, u_prev)
+    assert ex_u <= TOL_BOUND  # V7: the plan in input units, fractions of each input's scale
+    assert ex_d <= TOL_RATE  # V8: (19) against the previous input, in N (0 without rate bounds)
+
+
+def test_kkt_certificate_agrees_with_an_independent_solver():
+    """V6 cross-check: PIQP's certified answers equal an independent solver's (Clarabel via
+    cvxpy) at seeded samples of each MPC, in objective (the QP's own units, J) and plan."""
+    cp = pytest.importorskip("cvxpy")
+    rng = np.random.default_rng(3)
+    for name in V.MPC_NAMES:
+        m = controller(name, "nominal")
+        q = m.qp
+        for _ in range(4):
+            obs, u_prev = V.draw_sample(rng, m, P)
+            x, r, up = V._model_data(m, obs, u_prev)
+            sol = m.solve_qp(x, r, up)
+            assert sol.ok and sol.qp.kkt_max_rel <= TOL_KKT
+            c, hl, hu = q.vectors(q.theta(x, r, up))
+            z = cp.Variable(q.n)
+            cons = []
+            fl, fu = np.isfinite(q.x_l), np.isfinite(q.x_u)
+            cons += [z[fl] >= q.x_l[fl]] if fl.any() else []
+            cons += [z[fu] <= q.x_u[fu]] if fu.any() else []
+            if q.m:
+                gl, gu = np.isfinite(hl), np.isfinite(hu)
+                cons += [q.G[gl] @ z >= hl[gl]] if gl.any() else []
+                cons += [q.G[gu] @ z <= hu[gu]] if gu.any() else []
+            L = np.linalg.cholesky(q.H)
+            prob = cp.Problem(cp.Minimize(0.5 * cp.sum_squares(L.T @ z) + c @ z), cons)
+            prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12)
+            assert prob.status == "optimal"
+            J = lambda zz: 0.5 * zz @ q.H @ zz + c @ zz  # noqa: E731
+            # the two optima agree to 1e-6 of the size of the cost terms (V6's scaled tolerance)
+            scale = max(1.0, abs(c) @ np.abs(sol.z), abs(J(sol.z)))
+            dJ = abs(J(sol.z) - J(z.value))
+            assert dJ <= 1e-6 * scale
+            # strong convexity (lambda_min of H): J(z) - J* >= lambda_min/2 |z - z*|^2, so the
+            # plans may differ only along directions the cost barely sees (MPC1, cond 5e9)
+            dist = np.linalg.norm(sol.z - z.value)
+            assert 0.5 * m.hessian_eigenvalues[0] * dist**2 <= dJ + 1e-6 * scale
+
+
+# ---------------------------------------------------------------------------- V2
+
+@pytest.mark.parametrize("name", ["mpc2", "mpc3"])
+@given(data=st.data())
+def test_property_unconstrained_qp_equals_linear_law(name, data):
+    """V2 through the observation path: with its own bounds, wherever the closed-form law's
+    plan keeps every input and rate strictly inside (margin 1e-3 of the scale), the QP answer
+    equals the law within 1e-6 of each input's scale. (MPC1's law never has every valve
+    strictly inside [0, 1], and with widened bounds its 1e-6 is below its conditioning floor:
+    tests/test_mpc.py::test_v2_mpc1_at_the_verification_threshold, strict xfail.)"""
+    m = controller(name, "nominal")
+    q, law, s = m.qp, m.unconstrained_law(), m.settings
+    obs, u_prev = data.draw(qp_sample(m, P))
+    mid = 0.5 * (np.asarray(s.u_min) + np.asarray(s.u_max))
+    u_prev = mid + 0.1 * (u_prev - mid)  # a previous input mid-range, and small moves:
+    obs = dataclasses.replace(obs, v=0.1 * obs.v, x_d=obs.x_p + 0.02 * (obs.x_d - obs.x_p))
+    x, r, up = V._model_data(m, obs, u_prev)
+    U = (law.K_plan @ q.theta(x, r, up) + law.k_plan).reshape(q.N, q.nu)
+    margin = 1e-3 * q.scale
+    inside = np.all(U > np.asarray(s.u_min) + margin) and np.all(U < np.asarray(s.u_max) - margin)
+    if s.du_min is not None:
+        d = np.diff(np.vstack([u_prev, U]), axis=0)
+        inside &= bool(np.all(d > np.asarray(s.du_min) + margin) and np.all(d < np.asarray(s.du_max) - margin))
+    if not inside:
+        return  # a bound is active: the law is not the answer (V7/V8 cover these samples)
+    sol = m.solve_qp(x, r, up)
+    assert sol.ok, sol.qp.message
+    assert np.max(np.abs(sol.u_plan - U) / q.scale) <= 1e-6  # VERIFICATION.md V2
+
+
+def test_unconstrained_law_samples_are_found():
+    """The V2 property above must not pass vacuously: most small-move samples have no active
+    bound (seeded count, MPC2 and MPC3)."""
+    rep = V.measure_unconstrained_law(P, quick=True)[0]
+    for name in ("mpc2", "mpc3"):
+        assert rep.details[f"{name}_bounds"]["samples"] == 30
+        assert rep.details[f"{name}_bounds"]["max_scaled_diff"] <= 1e-6
+
+
+# ---------------------------------------------------------------------------- V9
+
+@pytest.mark.parametrize("label", ["mpc1", "mpc3_soft"])
+@given(data=st.data())
+@example(data=None)  # x_p = 0.1499985 m at P_s: the hard QP is feasible, PIQP hits its limit
+def test_property_soft_constraints_exact(label, data):
+    """V9 where the exact-penalty condition holds: wherever the hard-constrained QP is
+    feasible (decided by scipy's HiGHS LP on its rows), a slack above 1e-6 appears only on a
+    state whose hard-QP multipliers exceed the slack penalty rho (the L-infinity exact penalty
+    is exact iff rho exceeds the L1 norm of those multipliers). A slack with multipliers below
+    rho would be a defect of the soft formulation. The strict V9 statement (no slack whenever
+    feasible) fails near the stops: test_v9_strict_at_the_found_counterexample."""
+    m = soft_controller(label)
+    if data is None:
+        obs = V._observation(P, 0.1499985, 6.914572833332546e-05, P.P_s, P.P_s, np.full(m.horizon + 1, 0.1425))
+        lo, hi = np.asarray(m.settings.u_min, float), np.asarray(m.settings.u_max, float)
+        u_prev = np.where(np.arange(lo.size) == lo.size - 1, lo, 0.0) if label == "mpc1" else 0.5 * (lo + hi)
+    else:
+        obs, u_prev = data.draw(qp_sample(m, P))
+    x, r, up = V._model_data(m, obs, u_prev)
+    feasible = V.hard_qp_feasible(m, x, r, up)
+    assert feasible is not None  # the LP oracle gives a verdict
+    soft = m.solve_qp(x, r, up)
+    assert soft.ok, soft.qp.message  # the controller's (soft) QP is always solved
+    if not feasible or soft.slack_max <= TOL_SLACK:
+        return
+    # a slack where the hard QP is feasible: by the exact-penalty theorem the hard QP's
+    # multipliers of that state must exceed rho; check it on the hard QP's own answer
+    hard = m.solve_hard_qp(x, r, up)
+    if not hard.ok:
+        # only PIQP's iteration limit is accepted, on hard problems at the very edge of
+        # feasibility (their multipliers grow without bound); counted, not hidden
+        assert hard.status == "max_iter_reached", hard.qp.message
+        event("V9: hard QP at the edge of feasibility not solved by PIQP (iteration limit)")
+        return
+    event("V9: slack > 1e-6 while the hard QP is feasible (strict V9 fails)")
+    sums = m.state_row_multiplier_sums(hard)
+    for g, s_g in enumerate(soft.slack):
+        if s_g > TOL_SLACK:
+            assert sums[g] >= 0.999 * m.settings.slack_penalty, (g, s_g, sums[g])
+
+
+@pytest.mark.xfail(strict=True, reason="V9 as stated fails near an end stop: x_p = 0.146 m moving "
+                   "out at 0.16 m/s, both chambers at P_s: the hard QP is feasible but its x_p-row "
+                   "multipliers (3.25e9) exceed rho = 1e9, slack 8.5e-4 of the stroke; reported failing")
+def test_v9_strict_at_the_found_counterexample():
+    c = V.V9_COUNTEREXAMPLES[0]
+    m = soft_controller(c["mpc"])
+    obs = V._observation(P, c["x_p"], c["v"], c["P_A"], c["P_B"], np.full(m.horizon + 1, c["x_p"]))
+    x, r, up = V._model_data(m, obs, np.asarray(m.settings.u_init, float))
+    assert V.hard_qp_feasible(m, x, r, up) is True
+    hard = m.solve_hard_qp(x, r, up)
+    assert hard.ok
+    # the cause, asserted so the xfail cannot hide a different failure: multipliers above rho
+    assert m.state_row_multiplier_sums(hard)[2] > MPC1_SLACK_PENALTY
+    assert m.solve_qp(x, r, up).slack_max <= TOL_SLACK  # VERIFICATION.md V9 (fails: 8.5e-4)
+
+
+# ---------------------------------------------------------------------------- V7/V8/V10 closed loop
+
+run_cases = st.builds(
+    V.RunCase, start=st.floats(-0.6, 0.6), target=st.floats(-0.8, 0.8), amp=unit,
+    freq=st.floats(0.5, 4.0), t1=st.floats(0.2, 0.6), dx0=st.floats(-0.02, 0.02),
+    v0=st.floats(-0.3, 0.3), pA=unit, pB=unit, u0=st.tuples(unit, unit, unit, unit, unit))
+
+
+@pytest.mark.parametrize("name", V.MPC_NAMES)
+@given(case=run_cases, variant=st.sampled_from(sorted(VARIANTS)))
+@example(case=V.RunCase(start=0.6, target=-0.8, amp=1.0, freq=4.0, t1=0.2, v0=-0.3, pA=0.0, pB=1.0,
+                        u0=(1.0, 0.0, 1.0, 0.0, 0.0)), variant="light_slippery")
+def test_property_closed_loop_inputs_usable_and_in_bounds(name, case, variant):
+    """V7 (applied), V8 (applied), V10: random initial state, reference and previous input on a
+    perturbed plant; every sample's input is usable (finite, within bounds, no loop hold), the
+    plant never sees an input beyond its bounds, MPC2's changes respect (19), every QP solved
+    and certified."""
+    p = variant_params(variant)
+    r, rec, ctrl = V.run_case(name, p, case, N_SAMPLES, ctrl=controller(name, variant))
+    f = V.closed_loop_figures(r, rec, ctrl, p)
+    assert f["completed"] and f["samples"] == N_SAMPLES
+    assert f["unusable_samples"] == 0
+    assert f["applied_out_of_bounds"] == 0
+    assert f["max_command_excess_scaled"] == 0.0  # the applied command is clipped, never beyond
+    assert f["rate_violations"] == 0 and f["max_rate_excess_N"] <= TOL_RATE
+    assert f["solver_failures"] == 0 and f["fallbacks"] == 0
+    assert f["max_kkt_rel"] <= TOL_KKT and f["max_qp_bound_violation"] <= TOL_BOUND
+
+
+# ---------------------------------------------------------------------------- V10 settings
+
+#: Conflicts build_mpc accepts today (reported failing in V10; strict xfail so a fix shows).
+ACCEPTED_CONFLICTS = {"mpc2 F_e bound beyond F_e_max", "mpc1 valve bound beyond 1"}
+
+
+@pytest.mark.parametrize("label, name, kw", [
+    pytest.param(*c, marks=pytest.mark.xfail(strict=True, reason="input bounds beyond the actuator "
+                                             "limits are not rejected by build_mpc (V10 finding)"))
+    if c[0] in ACCEPTED_CONFLICTS else c for c in V.conflicting_settings(P)],
+    ids=[c[0] for c in V.conflicting_settings(P)])
+def test_conflicting_settings_rejected_at_build(label, name, kw):
+    with pytest.raises(MPCSettingsError):
+        build_mpc(name, P, **kw)
+
+
+@given(lo=st.floats(-30.0, 10.0), hi=st.floats(-10.0, 30.0), dlo=st.floats(-40.0, 5.0),
+       dhi=st.floats(-5.0, 40.0), u0=st.floats(-35.0, 35.0), target=st.floats(-0.1, 0.1))
+@example(lo=-1.0, hi=-2.0, dlo=-30.0, dhi=30.0, u0=0.0, target=0.05)  # empty F_e range
+@example(lo=-30.0, hi=30.0, dlo=0.0, dhi=30.0, u0=0.0, target=0.05)  # holding the input infeasible
+@example(lo=0.0, hi=30.0, dlo=-6.0, dhi=10.0, u0=1.0, target=0.0)
+def test_property_settings_rejected_at_build_or_feasible(lo, hi, dlo, dhi, u0, target):
+    """V10: MPC2 with drawn F_e bounds (within the actuator's +/-F_e_max), F_e rate bounds and
+    initial F_e. Either the settings conflict and are rejected when the controller is built
+    (MPCSettingsError), or every sample of a run towards a step is solved, and its inputs are
+    within the drawn bounds: a controller that builds never meets an infeasible QP."""
+    kw = dict(u_min=(P.F_p_min, lo), u_max=(P.F_p_max, hi), du_min=(P.du_min_mpc2[0], dlo),
+              du_max=(P.du_max_mpc2[0], dhi), u_init=(0.0, u0))
+    conflicting = not (lo < hi and dlo < 0 < dhi and lo <= u0 <= hi)
+    try:
+        m = build_mpc("mpc2", P, **kw)
+    except MPCSettingsError:
+        assert conflicting
+        return
+    assert not conflicting
+    m.reset()
+    x_p, v = 0.0, 0.0
+    for k in range(6):  # samples of a step (no plant: the model's own response, for speed)
+        cmd = m.step(V._observation(P, x_p, v, P.P_atm, P.P_atm, np.full(m.horizon + 1, target)))
+        assert cmd.status == "solved", cmd.info["message"]
+        assert lo <= cmd.u[1] <= hi
+        x = m.model.A @ np.array([x_p, v]) + m.model.B @ cmd.u
+        x_p, v = float(x[0]), float(x[1])
+
+
+# ---------------------------------------------------------------------------- the measurement
+
+def test_measured_v6_to_v10_records():
+    """The report's V6-V10 figures (seeded draws, quick): each record is the row's figure, and
+    V9 fails by the counterexample above (never hidden)."""
+    recs = {c.id: c for c in V.measure_qp_properties(P, quick=True)}
+    assert set(recs) == {"V6", "V7", "V8", "V9", "V10"}
+    assert recs["V6"].passed and recs["V6"].figure <= TOL_KKT
+    assert recs["V7"].passed and recs["V7"].details["applied_out_of_bounds"] == 0
+    assert recs["V8"].passed and recs["V8"].figure <= TOL_RATE
+    # V10 fails on the conflicts build_mpc accepts (bounds beyond the actuator), nothing else
+    assert recs["V10"].figure == len(ACCEPTED_CONFLICTS) and not recs["V10"].passed
+    assert set(recs["V10"].details["conflicting_settings_accepted"]) == ACCEPTED_CONFLICTS
+    assert recs["V10"].details["unusable_samples"] == 0
+    # the injected failures of one run per MPC went through fallbacks (fallbacks included)
+    assert recs["V10"].details["closed_loop_fallbacks_incl_injected"] >= 3 * 3
+    assert not recs["V9"].passed and recs["V9"].figure > TOL_SLACK
+    assert recs["V9"].details["feasible"] > 0 and recs["V9"].details["infeasible"] > 0
+    assert math.isfinite(recs["V9"].figure)

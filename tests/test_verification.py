@@ -1,0 +1,287 @@
+"""The verification registry, table and ``hpea verify`` (VERIFICATION.md, V1, V11).
+
+* the registry has one entry per VERIFICATION.md row, with the table's text, and every
+  backing test it names exists;
+* rows are assembled from records as specified: never skipped, "not measured" fails, several
+  records must all pass, sub-records are shown but do not decide, timing figures are kept out
+  of the deterministic fields;
+* ``hpea verify``: exit 0 when every quick check passes, 1 when one fails, 2 on bad input,
+  with no partial output; the real run's exit status matches its own JSON;
+* V1 (Hessians) and V11 (Jacobians) measured here, and shown able to fail.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hpea_analysis import verification as V
+from hpea_analysis.checks import CheckResult
+from hpea_analysis.params import TABLE1
+from hpea_analysis.report import Progress, ReportContext, Section
+
+ROOT = Path(__file__).resolve().parents[1]
+#: The matrix lives next to the repository (the issue's ../shared/VERIFICATION.md).
+MD_CANDIDATES = [Path(os.environ["HPEA_VERIFICATION_MD"])] if os.environ.get("HPEA_VERIFICATION_MD") else []
+MD_CANDIDATES += [ROOT.parent / "shared" / "VERIFICATION.md", ROOT / "VERIFICATION.md"]
+
+
+def _md_text():
+    for p in MD_CANDIDATES:
+        if p.is_file():
+            return p.read_text(encoding="utf-8")
+    return None
+
+
+# ---------------------------------------------------------------------------- registry
+
+def test_registry_ids_are_v1_to_v24_in_order():
+    assert [s.id for s in V.REGISTRY] == [f"V{i}" for i in range(1, 25)]
+    for s in V.REGISTRY:
+        assert s.check and s.how and s.threshold
+        assert s.own_threshold == ("(*)" in s.threshold)  # (*) marks our engineering thresholds
+
+
+@pytest.mark.skipif(_md_text() is None, reason="VERIFICATION.md not found next to the repository "
+                    "(set HPEA_VERIFICATION_MD); the registry carries its text")
+def test_registry_covers_every_verification_md_row():
+    rows = V.parse_verification_md(_md_text())
+    assert [r["id"] for r in rows] == [s.id for s in V.REGISTRY]
+    for r in rows:
+        s = V.REGISTRY_BY_ID[r["id"]]
+        assert (s.check, s.how, s.threshold) == (r["check"], r["how"], r["pass"]), r["id"]
+
+
+def test_parse_verification_md_reads_a_table():
+    text = "| # | Check | How | Pass |\n|---|---|---|---|\n| V1 | a | b `x` | c (*) |\n| V2 | d | e | f |\n"
+    assert V.parse_verification_md(text) == [{"id": "V1", "check": "a", "how": "b `x`", "pass": "c (*)"},
+                                             {"id": "V2", "check": "d", "how": "e", "pass": "f"}]
+    with pytest.raises(ValueError, match="V3"):
+        V.parse_verification_md("| V3 | a | b |\n")
+
+
+def _defined_tests(path: Path) -> set[str]:
+    return set(re.findall(r"^def (test_\w+)\(", path.read_text(encoding="utf-8"), flags=re.M))
+
+
+def test_every_backing_test_exists():
+    """Each row names the tests that assert it, and each named test is defined. Only the
+    wall-clock row V18 has none (speed goals are never asserted in timed unit tests)."""
+    for s in V.REGISTRY:
+        if s.timing:
+            assert s.tests == (), s.id
+            continue
+        assert s.tests, f"{s.id} has no backing test"
+        for node in s.tests:
+            file, func = node.split("::")
+            assert func in _defined_tests(ROOT / file), node
+
+
+def test_every_measurer_is_known():
+    for s in V.REGISTRY:
+        if s.measure and not s.measure.startswith("section:"):
+            assert s.measure in V.MEASURERS, s.id
+    owned = {s.id for s in V.REGISTRY if s.always}
+    assert owned == {"V6", "V7", "V8", "V9", "V10", "V19", "V20", "V21"}
+
+
+# ---------------------------------------------------------------------------- rows
+
+def rec(id_, fig, ok, what="w"):
+    return CheckResult(id_, what, fig, "thr", ok, "t")
+
+
+def test_unmeasured_rows_fail_and_are_never_skipped():
+    rows = V.assemble_rows([("s", rec("V15", 1e-8, True))])
+    assert len(rows) == 24
+    by = {r.spec.id: r for r in rows}
+    assert by["V15"].passed and by["V15"].measured and by["V15"].figure == 1e-8
+    assert not by["V1"].passed and not by["V1"].measured and by["V1"].figure == V.NOT_MEASURED
+    nm = V.not_measured(V.REGISTRY_BY_ID["V3"], "why")
+    r3 = V.assemble_rows([("s", nm)])[2]
+    assert not r3.passed and not r3.measured and r3.figure_text().startswith("not measured: why")
+
+
+def test_several_records_must_all_pass_and_sub_records_do_not_decide():
+    rows = {r.spec.id: r for r in V.assemble_rows([
+        ("a", rec("V12", 2.0, True, "printed")), ("b", rec("V12", 0.0, False, "mpc2")),
+        ("a", rec("V16", 1e-17, True)), ("a", rec("V16-T1", 1e-5, False)),
+        ("c", rec("V4-inner", 10.0, True)), ("c", rec("V4-outer", 3.0, True))])}
+    assert not rows["V12"].passed and rows["V12"].figure == [2.0, 0.0] and rows["V12"].source == "a, b"
+    assert rows["V16"].passed and [c.id for c in rows["V16"].supplementary] == ["V16-T1"]
+    # with no exact record, the sub-records decide
+    assert rows["V4"].passed and len(rows["V4"].primary) == 2
+    recs = {r["id"]: r for r in V.records(list(rows.values()))}
+    assert recs["V16"]["passed"] is True and recs["V16"]["parts"][1]["decides_row"] is False
+    assert recs["V12"]["figure"] == [2.0, 0.0]
+
+
+def test_unknown_record_id_is_an_error():
+    with pytest.raises(ValueError, match="V99"):
+        V.assemble_rows([("s", rec("V99", 0.0, True))])
+
+
+def test_timing_row_figure_is_kept_out_of_deterministic_fields():
+    rows = V.assemble_rows([("t", rec("V18", 3.2, True)), ("s", rec("V1", 5.0, True))])
+    recs = {r["id"]: r for r in V.records(rows)}
+    assert recs["V18"]["figure_ms"] == 3.2 and isinstance(recs["V18"]["figure"], str)
+    assert recs["V1"]["figure"] == 5.0 and "figure_ms" not in recs["V1"]
+    assert json.dumps(V.records(rows), allow_nan=False)
+
+
+def test_run_measurers_turns_an_exception_into_a_failing_row(monkeypatch):
+    def broken(p, quick=True):
+        raise RuntimeError("boom")
+    monkeypatch.setitem(V.MEASURERS, "hessians", broken)
+    got, wall = V.run_measurers(TABLE1, [V.REGISTRY_BY_ID["V1"]])
+    assert len(got) == 1 and not got[0].passed and "RuntimeError: boom" in got[0].figure
+    assert "hessians_wall_s" in wall
+
+
+# ---------------------------------------------------------------------------- report section
+
+def test_verification_section_uses_the_other_sections_and_measures_the_rest(monkeypatch):
+    calls = []
+
+    def fake(ids):
+        def run(p, quick=True):
+            calls.append(ids)
+            return [rec(i, 0.0, True, "fake") for i in ids]
+        return run
+
+    for key, ids in {"qp_properties": ["V6", "V7", "V8", "V9", "V10"], "faults": ["V19"],
+                     "nonfinite": ["V20"], "invalid_inputs": ["V21"], "hessians": ["V1"],
+                     "unconstrained_law": ["V2"], "jacobians": ["V11"], "golden": ["V23"],
+                     "plant": ["V14", "V15", "V16", "V17", "V22"], "real_time": ["V18"]}.items():
+        monkeypatch.setitem(V.MEASURERS, key, fake(ids))
+    other = Section("plant_checks", "x", checks=[rec("V15", 1e-8, True), rec("V16-T1", 1e-5, False),
+                                                rec("V12", 2.0, True), rec("V7", 0.0, False)])
+    loops = Section("loops", "y", checks=[rec("V3", 1.01, False), rec("V4", 9.0, True), rec("V5", 4.0, True)])
+    acc = Section("accuracy", "z", checks=[rec("V13", 0.0, True)])
+    ctx = ReportContext(progress=Progress(False), quick=True)
+    ctx.cache["sections"] = [other, loops, acc]
+    sec = V.verification_section(ctx)
+    doc = sec.json_files["verification.json"]
+    by = {r["id"]: r for r in doc["records"]}
+    assert len(by) == 24
+    # owned rows are measured even when provided (V7: both records decide -> fails)
+    assert by["V7"]["passed"] is False and by["V7"]["source"] == "plant_checks, verification"
+    # fallback measurers ran only for rows nobody provided
+    assert ["V14", "V15", "V16", "V17", "V22"] in calls  # the plant measurer ran for V14 ...
+    assert by["V14"]["source"] == "verification"
+    assert by["V15"]["source"] == "plant_checks"  # ... but V15 is the section's record only
+    assert by["V12"]["source"] == "plant_checks"
+    assert by["V3"]["passed"] is False
+    assert by["V24"]["passed"] is False and by["V24"]["figure"].startswith("not measured")
+    assert sec.results["not_measured"] == ["V24"]
+    # the summary counts this section's own and not-measured records
+    assert {c.id for c in sec.checks} >= {"V6", "V19", "V20", "V21", "V24"}
+    assert json.dumps(doc, allow_nan=False, sort_keys=True)
+
+
+# ---------------------------------------------------------------------------- hpea verify
+
+def _fake_rows(ok: bool):
+    recs = [rec(s.id, 0.0, ok if s.id == "V1" else True) for s in V.REGISTRY if s.quick]
+    quick = {s.id for s in V.REGISTRY if s.quick}
+    return [r for r in V.assemble_rows([("verify", c) for c in recs]) if r.spec.id in quick], {"x_wall_s": 0.0}
+
+
+@pytest.mark.parametrize("ok, code", [(True, 0), (False, 1)])
+def test_verify_exit_status_follows_the_checks(monkeypatch, tmp_path, ok, code):
+    monkeypatch.setattr(V, "quick_checks", lambda p, progress=None: _fake_rows(ok))
+    out = tmp_path / "v.json"
+    rc, stdout, err = V.run_cli(["verify", "--out", str(out)])
+    assert rc == code and err == ""
+    doc = json.loads(out.read_text())
+    assert [r["id"] for r in doc["records"]] == [f"V{i}" for i in range(1, 25)]
+    v1 = doc["records"][0]
+    assert v1["passed"] is ok and {"id", "passed", "figure", "threshold", "what", "test"} <= set(v1)
+    not_run = [r["id"] for r in doc["records"] if not r["run_by_verify"]]
+    assert not_run == [s.id for s in V.REGISTRY if not s.quick]
+    assert all(r["passed"] is None for r in doc["records"] if not r["run_by_verify"])
+    assert ("FAIL" in stdout) is (not ok)
+
+
+def test_verify_out_folder_gets_verification_json(monkeypatch, tmp_path):
+    monkeypatch.setattr(V, "quick_checks", lambda p, progress=None: _fake_rows(True))
+    rc, _, _ = V.run_cli(["verify", "--out", str(tmp_path / "newdir")])
+    assert rc == 0 and (tmp_path / "newdir" / "verification.json").is_file()
+
+
+@pytest.mark.parametrize("out", ["missing/v.json", "missing/dir"])
+def test_verify_bad_out_exits_2_before_any_check(monkeypatch, tmp_path, out):
+    monkeypatch.setattr(V, "quick_checks", lambda p, progress=None: pytest.fail("checks ran"))
+    rc, stdout, err = V.run_cli(["verify", "--out", str(tmp_path / out)])
+    assert rc == 2 and err.startswith("hpea: error:") and stdout == ""
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_verify_writes_nothing_when_a_check_crashes(monkeypatch, tmp_path):
+    def crash(p, progress=None):
+        raise RuntimeError("measurer bug")
+    monkeypatch.setattr(V, "quick_checks", crash)
+    with pytest.raises(RuntimeError):
+        V.run_cli(["verify", "--out", str(tmp_path / "v.json")])
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_real_verify_run_is_consistent(tmp_path):
+    """The real ``hpea verify`` (quick checks, ~40 s): exit status 1 exactly when its JSON
+    lists a failing quick row; every quick row is measured or reported not measured."""
+    out = tmp_path / "v.json"
+    rc, stdout, _ = V.run_cli(["verify", "--out", str(out)])
+    doc = json.loads(out.read_text())
+    run = [r for r in doc["records"] if r["run_by_verify"]]
+    assert len(run) == sum(s.quick for s in V.REGISTRY)
+    failing = [r["id"] for r in run if not r["passed"]]
+    assert rc == (1 if failing else 0)
+    assert doc["summary"]["failed"] == failing
+    for r in run:
+        assert re.search(rf"^{r['id']}\s+{'PASS' if r['passed'] else 'FAIL'}\s", stdout, flags=re.M)
+    # the rows this module measures pass on Table 1 except the known findings
+    by = {r["id"]: r for r in run}
+    for i in ("V6", "V7", "V8", "V19", "V20", "V21"):
+        assert by[i]["passed"], i
+    assert by["V9"]["passed"] is False  # V9_COUNTEREXAMPLES: the exact penalty is not exact near a stop
+    assert by["V10"]["passed"] is False  # build_mpc accepts input bounds beyond the actuator
+
+
+# ---------------------------------------------------------------------------- V1, V11
+
+def test_hessians_positive_definite_and_conditioned():
+    """V1: each MPC's condensed Hessian is positive definite with condition < 1e10; the
+    figures agree with numpy's own eigenvalues of ``qp.H`` (Table 1 weights)."""
+    r = V.measure_hessians(TABLE1)[0]
+    assert r.passed and r.figure < 1e10
+    for name in V.MPC_NAMES:
+        H = V._build(name, TABLE1).qp.H
+        ev = np.linalg.eigvalsh(H)
+        d = r.details[name]
+        assert ev[0] > 0 and d["min_eigenvalue"] == pytest.approx(ev[0], rel=1e-9)
+        assert d["condition"] == pytest.approx(np.linalg.cond(H), rel=1e-6)
+
+
+def test_hessian_measurement_can_fail():
+    # R1 = R2 = 0 leaves MPC2's Hessian singular: the build refuses it (V1 cannot be faked)
+    from hpea_analysis.controllers.mpc import MPCSettingsError
+    with pytest.raises(MPCSettingsError, match="positive definite"):
+        V._build("mpc2", TABLE1, R1=(0.0, 0.0), R2=(0.0, 0.0))
+
+
+def test_jacobian_measurement_detects_an_error():
+    """V11: the measured figure is small on Table 1 and the same check flags a Jacobian built
+    with a 0.1 % different piston area (the check can fail)."""
+    rng = np.random.default_rng(4)
+    x, u, F = V.draw_jacobian_point(rng, TABLE1)
+    ea, eb = V.jacobian_errors(TABLE1, x, u, F)
+    assert max(ea, eb) <= V.JAC_RTOL
+    ea2, _ = V.jacobian_errors(TABLE1, x, u, F, p_model=TABLE1.replace(A_A=TABLE1.A_A * 1.001))
+    assert ea2 > 100 * V.JAC_RTOL
+    r = V.measure_jacobians(TABLE1)[0]
+    assert r.passed and r.figure <= V.JAC_RTOL and r.details["points"] == 40
