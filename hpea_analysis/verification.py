@@ -1486,13 +1486,16 @@ def measure_faults(p: Params = TABLE1, quick: bool = True) -> list[CheckResult]:
     fallback shifts the previous plan), a persistent fault longer than the horizon (shift,
     then hold), both followed by recovery; the real PIQP with ``max_iter = 1`` (every sample
     fails, every sample holds); and a solve slowed past the sample period (the budget overrun
-    is detected and counted). The figure is the number of cases with a problem.
+    is detected and counted). ``quick``: the fault kinds on MPC2 only. The figure is the
+    number of cases with a problem.
     """
     det: dict[str, Any] = {}
     problems: dict[str, list] = {}
     n_cases = 0
     for name in MPC_NAMES:
-        for kind, status in FAULT_KINDS.items():
+        # quick: every fault kind on MPC2 (the rate-bounded one), the other cases on all three
+        kinds = FAULT_KINDS if (name == "mpc2" or not quick) else {}
+        for kind, status in kinds.items():
             burst = [8, 9, 10]
             r, rec, ctrl, store = _fault_run(name, p, {j: kind for j in burst})
             n_cases += 1
@@ -1903,12 +1906,12 @@ def measure_plant(p: Params = TABLE1, quick: bool = True) -> list[CheckResult]:
 def measure_real_time(p: Params = TABLE1, quick: bool = True) -> list[CheckResult]:
     """V18 (used when no report section measures it): per-sample wall-clock time of each
     controller in closed loop on the paper-like scenario, repeated until every controller has
-    made at least 10,000 samples (``quick``: 1,000 samples, which cannot pass). Timing
+    made at least 10,000 samples (``quick``: 200 samples, which cannot pass). Timing
     figure: it goes to ``figure_ms`` and ``timings.json``."""
     from .scenarios import Scenario, paper_scenario
     from .simulate import CONTROLLER_NAMES, SimOptions, simulate
 
-    need = 1_000 if quick else 10_000
+    need = 200 if quick else 10_000  # quick cannot pass (fewer than 10,000 samples)
     sc = paper_scenario()
     det, worst_ratio, worst_ms, ok = {}, -1.0, math.nan, True
     for name in CONTROLLER_NAMES:

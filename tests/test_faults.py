@@ -105,7 +105,7 @@ def test_fault_session_rejects_unknown_kinds():
 def test_measured_v19_record():
     rec = V.measure_faults(P)[0]
     assert rec.id == "V19" and rec.passed and rec.figure == 0
-    assert rec.details["cases"] == 3 * (len(V.FAULT_KINDS) + 3)
+    assert rec.details["cases"] == len(V.FAULT_KINDS) + 3 * 3  # quick: fault kinds on MPC2
     assert rec.details["problems"] == {}
 
 
