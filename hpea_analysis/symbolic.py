@@ -320,6 +320,29 @@ def derive_force_lag():
     return dFp, kappa_expr
 
 
+# ---------------------------------------------------------------------------- (26)-(27)
+
+#: Reference position [m], velocity [m/s] and acceleration [m/s^2] of the linear controller.
+x_pd, v_pd, a_pd = sp.symbols("x_pd v_pd a_pd", real=True)
+
+
+def linear_laws():
+    """The linear two-loop laws (26)-(27) as sympy expressions: ``(F_p,d, F_e)``.
+
+    (26): ``F_p,d = m_L_hat a_d + C_v_hat v + K_P,c (x_d - x_p) + K_D,c (v_d - v)``
+
+    (27): ``F_e = K_P,m (x_d - x_p) + K_D,m (v_d - v)``
+
+    The feedforward uses the model mass ``m_L_hat`` (the text calls it the modelled inertial
+    force; equal to m_L in the paper).
+    """
+    e = x_pd - x_p
+    de = v_pd - v
+    F_pd_law = m_hat * a_pd + Cv_hat * v + P["K_Pc"] * e + P["K_Dc"] * de
+    F_e_law = P["K_Pm"] * e + P["K_Dm"] * de
+    return F_pd_law, F_e_law
+
+
 # ---------------------------------------------------------------------------- numeric substitution
 
 def param_subs(p: Params, hatted: bool = True) -> dict:

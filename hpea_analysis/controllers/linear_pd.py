@@ -4,8 +4,8 @@ Outer loop at ``params.Ts_linear`` (1 ms, Table 2): feedforward + PD for the des
 force (26) and PD for the electric force (27); the closed loop runs the inner PI pressure loop
 (20)-(22) on F_p,d (``kind = "force"``, like MPC2/MPC3).
 
-(26)-(27) are typed once, here, as sympy expressions (:func:`linear_laws`; the rest of the model
-lives in :mod:`hpea_analysis.symbolic`) and lambdified with the parameter values substituted.
+(26)-(27) are typed once, in :func:`hpea_analysis.symbolic.linear_laws`, and lambdified here
+with the parameter values substituted.
 
 Choices where the paper is silent:
 
@@ -33,25 +33,8 @@ from .base import Command, Observation
 
 __all__ = ["LinearPD", "linear_laws", "x_pd", "v_pd", "a_pd"]
 
-#: Reference position [m], velocity [m/s] and acceleration [m/s^2] symbols.
-x_pd, v_pd, a_pd = sp.symbols("x_pd v_pd a_pd", real=True)
-
-
-def linear_laws():
-    """The linear two-loop laws as sympy expressions: ``(F_p,d, F_e)``.
-
-    (26): ``F_p,d = m_L_hat a_d + C_v_hat v + K_P,c (x_d - x_p) + K_D,c (v_d - v)``
-
-    (27): ``F_e = K_P,m (x_d - x_p) + K_D,m (v_d - v)``
-
-    in the symbols of :mod:`hpea_analysis.symbolic` (``x_p``, ``v``, parameters) and
-    :data:`x_pd`, :data:`v_pd`, :data:`a_pd`.
-    """
-    e = x_pd - S.x_p
-    de = v_pd - S.v
-    F_pd = S.m_hat * a_pd + S.Cv_hat * S.v + S.P["K_Pc"] * e + S.P["K_Dc"] * de
-    F_e = S.P["K_Pm"] * e + S.P["K_Dm"] * de
-    return F_pd, F_e
+# (26)-(27) live in the sympy model with the rest of the equations; re-exported here.
+x_pd, v_pd, a_pd, linear_laws = S.x_pd, S.v_pd, S.a_pd, S.linear_laws
 
 
 @dataclass
