@@ -196,7 +196,9 @@ def test_property_unconstrained_qp_equals_linear_law(name, data):
         d = np.diff(np.vstack([u_prev, U]), axis=0)
         inside &= bool(np.all(d > np.asarray(s.du_min) + margin) and np.all(d < np.asarray(s.du_max) - margin))
     if not inside:
+        event("V2: a bound is active (covered by V7/V8)")
         return  # a bound is active: the law is not the answer (V7/V8 cover these samples)
+    event("V2: compared with the law")
     sol = m.solve_qp(x, r, up)
     assert sol.ok, sol.qp.message
     assert np.max(np.abs(sol.u_plan - U) / q.scale) <= 1e-6  # VERIFICATION.md V2
