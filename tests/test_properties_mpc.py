@@ -255,20 +255,25 @@ def test_property_soft_constraints_exact(label, data):
             assert sums[g] >= 0.999 * m.settings.slack_penalty, (g, s_g, sums[g])
 
 
-@pytest.mark.xfail(strict=True, reason="V9 as stated fails near an end stop: x_p = 0.146 m moving "
-                   "out at 0.16 m/s, both chambers at P_s: the hard QP is feasible but its x_p-row "
-                   "multipliers (3.25e9) exceed rho = 1e9, slack 8.5e-4 of the stroke; reported failing")
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="V9 as stated fails near an end stop: x_p = 0.146 m moving out at 0.16 m/s, "
+                   "both chambers at P_s: the hard QP is feasible but its x_p-row multipliers (3.25e9) "
+                   "exceed rho = 1e9, slack 8.5e-4 of the stroke; reported failing")
 def test_v9_strict_at_the_found_counterexample():
     c = V.V9_COUNTEREXAMPLES[0]
     m = soft_controller(c["mpc"])
     obs = V._observation(P, c["x_p"], c["v"], c["P_A"], c["P_B"], np.full(m.horizon + 1, c["x_p"]))
     x, r, up = V._model_data(m, obs, np.asarray(m.settings.u_init, float))
-    assert V.hard_qp_feasible(m, x, r, up) is True
+    # preconditions raise RuntimeError (a real failure, not the expected one): the hard QP is
+    # feasible and solved; only the V9 assertion itself is expected to fail
+    if V.hard_qp_feasible(m, x, r, up) is not True or not m.solve_hard_qp(x, r, up).ok:
+        raise RuntimeError("the counterexample's hard QP is no longer feasible and solved")
     hard = m.solve_hard_qp(x, r, up)
-    assert hard.ok
-    # the cause, asserted so the xfail cannot hide a different failure: multipliers above rho
-    assert m.state_row_multiplier_sums(hard)[2] > MPC1_SLACK_PENALTY
-    assert m.solve_qp(x, r, up).slack_max <= TOL_SLACK  # VERIFICATION.md V9 (fails: 8.5e-4)
+    sums = m.state_row_multiplier_sums(hard)
+    slack = m.solve_qp(x, r, up).slack_max
+    # VERIFICATION.md V9; fails today (8.5e-4) because sums[2] = 3.25e9 > rho; passes once rho
+    # exceeds the multipliers (then this strict xfail turns into a failure to update)
+    assert slack <= TOL_SLACK, f"slack {slack:.3g}, x_p-row multipliers {sums[2]:.3g}, rho {MPC1_SLACK_PENALTY:g}"
 
 
 # ---------------------------------------------------------------------------- V7/V8/V10 closed loop
