@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import sympy as sp
@@ -18,6 +19,17 @@ from ..params import TABLE1, Params
 __all__ = ["PressureLaws", "PressureController"]
 
 
+@lru_cache(maxsize=64)
+def _lambdified_laws(params: Params):
+    """(20), (21), (22) lambdified once per parameter set (sympy work takes ~0.1 s)."""
+    subs = S.param_subs(params)
+    PAd, PBd = S.pressure_distributor()
+    dist = sp.lambdify([S.F_pd], [PAd.subs(subs), PBd.subs(subs)], "math")
+    pi = sp.lambdify([S.e_sym, S.I_sym], S.pi_law(mode=params.gamma_mode).subs(subs), "math")
+    omega = sp.lambdify([S.eps_sym], [e.subs(subs) for e in S.valve_distributor()], "math")
+    return dist, pi, omega
+
+
 @dataclass(frozen=True)
 class PressureLaws:
     """Numeric (20), (21), (22) for one parameter set."""
@@ -25,13 +37,10 @@ class PressureLaws:
     params: Params = TABLE1
 
     def __post_init__(self):
-        subs = S.param_subs(self.params)
-        PAd, PBd = S.pressure_distributor()
-        object.__setattr__(self, "_dist", sp.lambdify([S.F_pd], [PAd.subs(subs), PBd.subs(subs)], "math"))
-        pi = S.pi_law(mode=self.params.gamma_mode).subs(subs)
-        object.__setattr__(self, "_pi", sp.lambdify([S.e_sym, S.I_sym], pi, "math"))
-        om = [e.subs(subs) for e in S.valve_distributor()]
-        object.__setattr__(self, "_omega", sp.lambdify([S.eps_sym], om, "math"))
+        dist, pi, omega = _lambdified_laws(self.params)
+        object.__setattr__(self, "_dist", dist)
+        object.__setattr__(self, "_pi", pi)
+        object.__setattr__(self, "_omega", omega)
 
     def __reduce__(self):  # lambdified functions are rebuilt on unpickling
         return (PressureLaws, (self.params,))
