@@ -144,6 +144,7 @@ SECTION_BUILDERS: list[tuple[str, str]] = [
     ("accuracy", "hpea_analysis.accuracy:accuracy_section"),
     ("loops", "hpea_analysis.analysis:loops_section"),
     ("mpc_design", "hpea_analysis.controllers.mpc:mpc_design_section"),
+    ("performance", "hpea_analysis.performance:performance_section"),
     ("environment", "hpea_analysis.model_report:environment_section"),
     ("table2", "hpea_analysis.closed_loop_report:table2_section"),
     ("figures", "hpea_analysis.closed_loop_report:figures_section"),
