@@ -75,7 +75,7 @@ def test_v1_hessians_positive_definite_and_well_conditioned(mpcs):
         assert cond < COND_MAX, (name, cond)
         assert cond == pytest.approx(m.hessian_condition, rel=1e-6)
     # without the input scaling MPC1's condition number would be 4.7e12 (module docstring):
-    unscaled = build_mpc("mpc1", input_scale=(1, 1, 1, 1, 1))
+    unscaled = build_mpc("mpc1", input_scale=(1, 1, 1, 1, 1))  # same QP, F_e variable in N
     assert unscaled.hessian_condition > 1e12
 
 
@@ -163,7 +163,8 @@ def wide_mpc(name, **kw):
     """The MPC with bounds far away, so that no bound is active (V2). The QP's H and F do not
     depend on the bounds, so this is the same law."""
     nu = 5 if name == "mpc1" else 2
-    kw = dict(u_min=[-1e3] * nu, u_max=[1e3] * nu, u_init=[0.0] * nu, **kw)
+    kw = dict(u_min=[-1e3] * nu, u_max=[1e3] * nu, u_init=[0.0] * nu,
+              allow_beyond_actuator=True, **kw)
     if name == "mpc2":
         kw.update(du_min=[-1e6] * 2, du_max=[1e6] * 2)
     if name == "mpc1":
@@ -406,11 +407,23 @@ def test_mpc1_slack_penalty_exceeds_the_hard_multipliers():
     ("mpc3", dict(max_iter=0), "max_iter"),
     ("mpc3", dict(no_such_setting=1), "unknown MPC setting"),
     ("mpc4", dict(), "unknown MPC"),
+    # bounds beyond the actuators (valves [0, 1], |F_e| <= 30 N, F_p,d within (P_s - P_atm) A)
+    ("mpc1", dict(u_max=(1.2, 1, 1, 1, 30.0)), "beyond what the actuator delivers"),
+    ("mpc2", dict(u_max=(100.0, 31.0)), "beyond what the actuator delivers"),
+    ("mpc3", dict(u_min=(-200.0, -30.0)), "beyond what the actuator delivers"),
 ])
 def test_invalid_or_conflicting_settings_rejected_at_build(name, kw, match):
     with pytest.raises(MPCSettingsError, match=match) as exc:
         build_mpc(name, **kw)
     assert isinstance(exc.value, HPEAInputError) and isinstance(exc.value, ValueError)
+
+
+def test_bounds_inside_the_actuator_range_are_accepted():
+    m = build_mpc("mpc2", u_min=(-50.0, -10.0), u_max=(50.0, 10.0))
+    sol = m.solve_qp(np.zeros(2), np.full(N, 0.1), np.zeros(2))
+    assert sol.ok and np.all(np.abs(sol.u_plan[:, 1]) <= 10.0 + TOL_V * m.qp.scale[1])
+    wide = build_mpc("mpc2", u_max=(1e3, 1e3), allow_beyond_actuator=True)  # analysis only
+    assert wide.settings.u_max == (1e3, 1e3)
 
 
 def test_model_replacement_is_used_and_checked():

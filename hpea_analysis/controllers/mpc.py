@@ -132,6 +132,15 @@ MPC_SLACK_WEIGHT = 10.0
 #: limits V2 for MPC1 to ~1e-5 (scaled; largest found 1.4e-5), always within the a-posteriori
 #: bound |H z + c| / lambda_min(H). MPC2/MPC3 (cond 24) keep PIQP's defaults (V2 error 4e-12).
 MPC1_SOLVER = SolverSettings(eps_abs=1e-10, eps_rel=1e-12)
+#: PIQP settings of MPC2/MPC3: PIQP's defaults except one Ruiz equilibration pass instead of
+#: ten (``preconditioner_iter``). Their QP variables are already normalized by the input scale
+#: (Hessian condition 24), and PIQP's default ten passes make the interior-point method take
+#: more iterations, not fewer. Measured on the 1,100 closed-loop QPs of the paper-like scenario
+#: (benchmarks, issue 7): iterations median 7 -> 4 (MPC3), 7 -> 5 (MPC2); PIQP's own solve time
+#: 43 -> 26 us and 77 -> 57 us; first input unchanged to 2.4e-10 / 2.9e-10 (scaled) against a
+#: 1e-12/1e-14 reference, KKT residual <= 1e-9, every QP solved. MPC1 keeps the ten passes
+#: (fewer make it slower: 19 -> 35 iterations at its tolerances).
+MPC23_SOLVER = SolverSettings(extra=(("preconditioner_iter", 1),))
 
 # observation attribute of each model state name; absolute output references per output name
 _STATE_SOURCE = {"dP_A": "P_A", "dP_B": "P_B", "dx_p": "x_p", "dv": "v", "P_A": "P_A",
@@ -177,6 +186,11 @@ class MPCSettings:
         Acceptance tolerances of every QP answer.
     verify_kkt, resetup_after_failure : bool
         Passed to :class:`~hpea_analysis.controllers.qp.GuardedQP`.
+    allow_beyond_actuator : bool
+        Accept input bounds beyond what the actuators deliver (valves [0, 1], |F_e| <= F_e_max,
+        F_p,d in [F_p_min, F_p_max]). Off: such bounds conflict with the plant (it would clip
+        the commands the QP planned with) and are rejected. For analysis only, e.g. V2 with
+        every bound moved out of reach.
     """
 
     name: str
@@ -199,6 +213,7 @@ class MPCSettings:
     tol: VerifyTolerances = field(default_factory=VerifyTolerances)
     verify_kkt: bool = True
     resetup_after_failure: bool = True
+    allow_beyond_actuator: bool = False
 
     def to_json(self) -> dict:
         out = {}
@@ -253,7 +268,7 @@ def default_settings(name: str, params: Params = TABLE1, model: LinearModel | No
         xb = (None, None)
         penalty = MPC1_SLACK_PENALTY
     u_init = tuple(float(np.clip(0.0, a, b)) for a, b in zip(u_min, u_max))
-    solver = MPC1_SOLVER if name == "mpc1" else SolverSettings()
+    solver = MPC1_SOLVER if name == "mpc1" else MPC23_SOLVER
     return MPCSettings(name=name, N_p=p.N_p, Q=tuple(Q), R1=tuple(R1), R2=tuple(R2),
                        u_min=tuple(u_min), u_max=tuple(u_max), du_min=du[0], du_max=du[1],
                        x_min=xb[0], x_max=xb[1], slack_penalty=penalty,
@@ -264,7 +279,7 @@ def default_settings(name: str, params: Params = TABLE1, model: LinearModel | No
 _SOLVER_KEYS = {f.name for f in fields(SolverSettings)}
 _DIRECT_KEYS = {"N_p", "Q", "R1", "R2", "u_min", "u_max", "du_min", "du_max", "x_min", "x_max",
                 "slack_penalty", "slack_weight", "input_scale", "u_init", "time_budget_s",
-                "solver", "tol", "verify_kkt", "resetup_after_failure"}
+                "solver", "tol", "verify_kkt", "resetup_after_failure", "allow_beyond_actuator"}
 _SWITCH_KEYS = {"rate_bounds", "soft_state_bounds", "bound_tol", "kkt_tol"}
 
 
@@ -355,6 +370,43 @@ def _validate(s: MPCSettings, model: LinearModel) -> None:
         v = getattr(s, name)
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
             raise MPCSettingsError(f"{name} = {v!r}: must be finite and > 0")
+
+
+_ACTUATOR_INPUT = {"du_v1": "valve", "du_v2": "valve", "du_v3": "valve", "du_v4": "valve",
+                   "u_v1": "valve", "u_v2": "valve", "u_v3": "valve", "u_v4": "valve",
+                   "dF_e": "F_e", "F_e": "F_e", "F_pd": "F_pd"}
+
+
+def actuator_limits(p: Params, input_names) -> tuple[np.ndarray, np.ndarray]:
+    """What each input's actuator can deliver (absolute): valves [0, 1], F_e +/-F_e_max,
+    F_p,d [F_p_min, F_p_max] (the pressures' range with the distributor (20))."""
+    lo, hi = [], []
+    for n in input_names:
+        kind = _ACTUATOR_INPUT.get(n)
+        if kind == "valve":
+            lo.append(0.0), hi.append(1.0)
+        elif kind == "F_e":
+            lo.append(-p.F_e_max), hi.append(p.F_e_max)
+        elif kind == "F_pd":
+            lo.append(p.F_p_min), hi.append(p.F_p_max)
+        else:
+            raise MPCSettingsError(f"input {n!r} has no known actuator")
+    return np.array(lo), np.array(hi)
+
+
+def _check_actuator(s: MPCSettings, model: LinearModel, p: Params) -> None:
+    if s.allow_beyond_actuator:
+        return
+    alo, ahi = actuator_limits(p, model.input_names)
+    lo, hi = np.asarray(s.u_min, float), np.asarray(s.u_max, float)
+    slack = 1e-12 * np.maximum(1.0, np.abs(ahi - alo))
+    bad = (lo < alo - slack) | (hi > ahi + slack)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise MPCSettingsError(
+            f"input bound of {model.input_names[i]} [{lo[i]!r}, {hi[i]!r}] goes beyond what the "
+            f"actuator delivers [{alo[i]!r}, {ahi[i]!r}]: the plant would clip the planned "
+            "commands (allow_beyond_actuator=True for analysis only)")
 
 
 # ---------------------------------------------------------------------------- condensing
@@ -678,12 +730,15 @@ class MPC:
     counters : dict
         Since the last :meth:`reset`: samples, solved, failures by status, fallbacks taken,
         overruns, non-finite observations, padded references, clipped previous inputs, samples
-        with an active slack, rejected fallback candidates, applied-input clip events.
+        with an active slack, rejected fallback candidates, and applied-input clip events (an
+        accepted answer's excess beyond an input bound, at most the 1e-6 tolerance, removed
+        before the input is applied; ``info["applied_clip"]`` has its size).
     """
 
     def __init__(self, model: LinearModel, settings: MPCSettings, params: Params = TABLE1,
                  session_factory: Callable[[SolverSettings], SolverSession] | None = None):
         _validate(settings, model)
+        _check_actuator(settings, model, params)
         self.name = settings.name
         self.kind = "valves" if settings.name == "mpc1" else "force"
         self.model = model
@@ -724,7 +779,6 @@ class MPC:
             kinds.append(_OUTPUT_KIND[oname])
         self._out_pos = np.array([k == "x_d" for k in kinds])
         self._r_const = np.where(self._out_pos, 0.0, params.P_mid) - y_op
-        self._r_pos_off = -y_op
         self._ul = np.asarray(settings.u_min, float) - self._u_op
         self._uh = np.asarray(settings.u_max, float) - self._u_op
         self._dl = None if settings.du_min is None else np.asarray(settings.du_min, float)
@@ -1011,6 +1065,8 @@ class MPC:
              "why": "MPC1: accuracy vs. robustness measured (MPC1_SOLVER); others: PIQP defaults"},
             {"choice": "affine term", "value": "T_s f(x_op, u_op) kept in the predictions",
              "why": "(17); ~1e-17 at (16), used by models about other points"},
+            {"choice": "bounds beyond the actuator", "value": "rejected at build",
+             "why": "the plant would clip what the QP planned; allow_beyond_actuator for analysis"},
             {"choice": "u_init / u_prev outside bounds", "value": "reject at build / clip and count at reset",
              "why": "with hard rate bounds an out-of-bounds previous input makes the QP infeasible"},
             {"choice": "fallback", "value": "shifted previous plan, then hold",
