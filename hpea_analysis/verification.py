@@ -1049,7 +1049,8 @@ def measure_unconstrained_law(p: Params = TABLE1, quick: bool = True, seed: int 
         base = _build(name, p)
         s = base.settings
         lo, hi = np.asarray(s.u_min, float), np.asarray(s.u_max, float)
-        wide_kw = {"u_min": tuple(lo - 1e3 * (hi - lo)), "u_max": tuple(hi + 1e3 * (hi - lo)),
+        wide_kw = {"allow_beyond_actuator": True,
+                   "u_min": tuple(lo - 1e3 * (hi - lo)), "u_max": tuple(hi + 1e3 * (hi - lo)),
                    "soft_state_bounds": False}
         if s.du_min is not None:
             wide_kw.update(du_min=tuple(1e3 * np.asarray(s.du_min)), du_max=tuple(1e3 * np.asarray(s.du_max)))

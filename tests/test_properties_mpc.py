@@ -308,7 +308,8 @@ def test_property_closed_loop_inputs_usable_and_in_bounds(name, case, variant):
 # ---------------------------------------------------------------------------- V10 settings
 
 #: Conflicts build_mpc accepts today (reported failing in V10; strict xfail so a fix shows).
-ACCEPTED_CONFLICTS = {"mpc2 F_e bound beyond F_e_max", "mpc1 valve bound beyond 1"}
+#: Empty since build_mpc rejects input bounds beyond the actuator limits.
+ACCEPTED_CONFLICTS: set = set()
 
 
 @pytest.mark.parametrize("label, name, kw", [
@@ -361,7 +362,7 @@ def test_measured_v6_to_v10_records():
     assert recs["V7"].passed and recs["V7"].details["applied_out_of_bounds"] == 0
     assert recs["V8"].passed and recs["V8"].figure <= TOL_RATE
     # V10 fails on the conflicts build_mpc accepts (bounds beyond the actuator), nothing else
-    assert recs["V10"].figure == len(ACCEPTED_CONFLICTS) and not recs["V10"].passed
+    assert recs["V10"].figure == len(ACCEPTED_CONFLICTS) == 0 and recs["V10"].passed
     assert set(recs["V10"].details["conflicting_settings_accepted"]) == ACCEPTED_CONFLICTS
     assert recs["V10"].details["unusable_samples"] == 0
     # the injected failures of one run per MPC went through fallbacks (fallbacks included)
