@@ -340,7 +340,9 @@ def simulate(params: Params, scenario_or_reference, controller, options: SimOpti
     pi_budget_ns = Ts_pi * 1e9 if kind == "force" else math.inf
 
     held = np.zeros(m)  # command held between controller samples (start: valves closed, no force)
-    prev_applied = held.copy()
+    # the rate bounds (19) of the first move are measured from the controller's own previous
+    # input (its u_init), not from the zero command held before the first sample
+    prev_applied = np.array(getattr(ctrl, "previous_input", held), dtype=float)
     u_plant = np.zeros(5)
     x_prev_sample = float(x[0])
     j = 0  # controller sample index

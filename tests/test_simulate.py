@@ -281,3 +281,18 @@ def test_plant_starts_at_rest_at_the_scenario_start():
     r = simulate(TABLE1, sc, "linear")
     assert r.x_p[0] == -0.01 and r.v[0] == 0.0 and r.x_d[0] == 0.02
     np.testing.assert_array_equal(r.P_A[0], equilibrium_state(TABLE1)[2])  # pressures of (16)
+
+
+def test_first_move_rate_measured_from_controller_u_init():
+    """V8 regression: with MPC2 started from u_init = (-98.8, 18) N the first move is within (19).
+
+    Before the fix the loop compared the first move with a zero command and reported a 38.8 N
+    excess (found by the verification helper)."""
+    from hpea_analysis.params import TABLE1
+    from hpea_analysis.scenarios import paper_scenario
+    from hpea_analysis.simulate import SimOptions, simulate
+
+    r = simulate(TABLE1, paper_scenario().time_scaled(0.05), "mpc2",
+                 SimOptions(controller_settings={"u_init": (-98.8, 18.0)}))
+    assert r.counters["rate_violations"] == 0
+    assert r.counters["max_rate_excess"] <= 1e-6  # RATE_TOL of simulate.py

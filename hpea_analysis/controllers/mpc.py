@@ -825,6 +825,11 @@ class MPC:
                 self.counters["u_prev_clipped"] += 1
             self._u_prev = clipped
 
+    @property
+    def previous_input(self) -> np.ndarray:
+        """The input (absolute) the next sample's rate bounds (19) are measured from."""
+        return self._u_prev + self._u_op
+
     # ---------------------------------------------------------------- observation maps
     def observation_to_state(self, obs: Observation) -> np.ndarray:
         """Model state from an observation: MPC1 deviations (15a), MPC2 ``[x_p, v]``,
