@@ -132,15 +132,6 @@ MPC_SLACK_WEIGHT = 10.0
 #: limits V2 for MPC1 to ~1e-5 (scaled; largest found 1.4e-5), always within the a-posteriori
 #: bound |H z + c| / lambda_min(H). MPC2/MPC3 (cond 24) keep PIQP's defaults (V2 error 4e-12).
 MPC1_SOLVER = SolverSettings(eps_abs=1e-10, eps_rel=1e-12)
-#: PIQP settings of MPC2/MPC3: PIQP's defaults except one Ruiz equilibration pass instead of
-#: ten (``preconditioner_iter``). Their QP variables are already normalized by the input scale
-#: (Hessian condition 24), and PIQP's default ten passes make the interior-point method take
-#: more iterations, not fewer. Measured on the 1,100 closed-loop QPs of the paper-like scenario
-#: (benchmarks, issue 7): iterations median 7 -> 4 (MPC3), 7 -> 5 (MPC2); PIQP's own solve time
-#: 43 -> 26 us and 77 -> 57 us; first input unchanged to 2.4e-10 / 2.9e-10 (scaled) against a
-#: 1e-12/1e-14 reference, KKT residual <= 1e-9, every QP solved. MPC1 keeps the ten passes
-#: (fewer make it slower: 19 -> 35 iterations at its tolerances).
-MPC23_SOLVER = SolverSettings(extra=(("preconditioner_iter", 1),))
 
 # observation attribute of each model state name; absolute output references per output name
 _STATE_SOURCE = {"dP_A": "P_A", "dP_B": "P_B", "dx_p": "x_p", "dv": "v", "P_A": "P_A",
@@ -268,7 +259,7 @@ def default_settings(name: str, params: Params = TABLE1, model: LinearModel | No
         xb = (None, None)
         penalty = MPC1_SLACK_PENALTY
     u_init = tuple(float(np.clip(0.0, a, b)) for a, b in zip(u_min, u_max))
-    solver = MPC1_SOLVER if name == "mpc1" else MPC23_SOLVER
+    solver = MPC1_SOLVER if name == "mpc1" else SolverSettings()
     return MPCSettings(name=name, N_p=p.N_p, Q=tuple(Q), R1=tuple(R1), R2=tuple(R2),
                        u_min=tuple(u_min), u_max=tuple(u_max), du_min=du[0], du_max=du[1],
                        x_min=xb[0], x_max=xb[1], slack_penalty=penalty,
