@@ -259,20 +259,73 @@ def environment_section(ctx: ReportContext) -> Section:
     return sec
 
 
+def _headline(res: dict) -> dict[str, list[str]]:
+    """What was reproduced, what was not, what is wrong in the paper, from the sections' results."""
+    from .metrics import PAPER_TABLE2
+
+    rep, notrep, wrong = [], [], []
+    t2 = res.get("table2", {})
+    ctrls = [c for c in ("mpc1", "mpc2", "mpc3", "linear") if isinstance(t2.get(c), dict)]
+    if ctrls:
+        ours = ", ".join(f"{c.upper()} {t2[c]['rmse_mm']:.1f} mm" for c in ctrls)
+        paper = ", ".join(f"{c.upper()} {PAPER_TABLE2[c]['rmse_mm']:.1f} mm" for c in ctrls)
+        notrep.append(f"Table 2 RMSE: ours {ours}; paper {paper}. The paper gives no trajectory amplitudes; "
+                      "ours are a documented choice, and no parameter was fitted to the paper's numbers.")
+        rk = t2.get("ranking", [])
+        if rk:
+            line = f"Ranking by RMSE: ours {' < '.join(r.upper() for r in rk)}; paper MPC3 < MPC2 < MPC1 < LINEAR."
+            (rep if rk and rk[0] == "mpc3" else notrep).append(line)
+        if "claims_ordering_holds" in t2:
+            rep.append(f"{t2['claims_ordering_holds']} of the paper's 5 relative claims hold in direction "
+                       "(their percentages: see Table 2).")
+        fails = sum(int(t2[c].get("solver_failures", 0)) + int(t2[c].get("bound_violations", 0)) for c in ctrls)
+        rep.append(f"All four controllers run on the nonlinear plant with {fails} solver failures or bound "
+                   "violations in the paper scenario; calculation times are in Table 2 and Performance.")
+    sens = res.get("sensitivity", {})
+    if sens.get("best_counts"):
+        bc = sens["best_counts"]
+        notrep.append("Across the amplitude family the best controller is "
+                      + ", ".join(f"{k.upper()} at {v}" for k, v in bc.items() if v) + f" of {sum(bc.values())} amplitudes.")
+    au = res.get("audit", {})
+    if au:
+        n, d = au.get("n_elements", 0), au.get("discrepancies", [])
+        rep.append(f"Appendix A: {n - len(d)} of {n} printed elements equal the sympy derivation at (16) and elsewhere.")
+        if d:
+            wrong.append(f"Appendix A discrepancies: {', '.join(d)} (sizes and consequences in the audit).")
+        if "lambda_8_over_secant" in au:
+            wrong.append(f"lambda_8 = 5e-5 m^2 is {au['lambda_8_over_secant']:.1f}x the secant of the orifice fit (7) "
+                         "read in mm^2; MPC1's model over-predicts the valve gain accordingly.")
+    lo = res.get("loops", {})
+    if lo and not lo.get("all_stable", True):
+        wrong.append("Not every loop is stable around (16): MPC1's unconstrained law closed around the "
+                     "linearized full plant (orifice secant gain) has poles outside the unit circle (loop analysis).")
+    acc = res.get("accuracy", {})
+    if acc.get("kappa_identified_free_1_s"):
+        lo_k, hi_k = acc["kappa_identified_free_1_s"]
+        notrep.append(f"kappa identified on the plant with the PI loop ranges {lo_k:.0f}-{hi_k:.0f} 1/s with the "
+                      "step amplitude (Table 1: 70); (24) holds only for mid-size steps.")
+    return {"reproduced": rep, "not_reproduced": notrep, "paper_issues": wrong}
+
+
 def summary_section(ctx: ReportContext, sections: list[Section]) -> Section:
     sec = Section("summary", "Summary")
     checks = [c for s in sections for c in s.checks]
     n_pass = sum(c.passed for c in checks)
     findings = [f for s in sections for f in s.results.get("findings", [])]
-    sec.blocks.append(Text(f"Verification: {n_pass} of {len(checks)} measured checks pass. "
-                           "Every failing check is listed below with its figure; none is skipped or loosened."))
+    head = _headline({s.key: s.results for s in sections})
+    for title, key in (("What we reproduced", "reproduced"), ("What we did not reproduce", "not_reproduced"),
+                       ("What we found wrong or inconsistent in the paper", "paper_issues")):
+        items = head[key] + (findings if key == "paper_issues" else [])
+        if items:
+            sec.blocks.append(Text(f"**{title}**"))
+            sec.blocks.append(Bullets(items))
+    sec.blocks.append(Text(f"Verification: {n_pass} of {len(checks)} measured check records pass. "
+                           "Every failing record is listed below with its figure; none is skipped or loosened "
+                           "(the verification table gives one row per VERIFICATION.md check)."))
     failing = [c for c in checks if not c.passed]
     if failing:
         sec.blocks.append(Table(["id", "check", "figure", "threshold"],
                                 [[c.id, c.what, c.figure, c.threshold] for c in failing],
-                                caption="Failing checks"))
-    if findings:
-        sec.blocks.append(Text("**Findings** (what was reproduced, what was not, what we found wrong in the paper):"))
-        sec.blocks.append(Bullets(findings))
-    sec.results = {"checks_passed": n_pass, "checks_total": len(checks), "findings": findings}
+                                caption="Failing check records"))
+    sec.results = {"checks_passed": n_pass, "checks_total": len(checks), "findings": findings, **head}
     return sec

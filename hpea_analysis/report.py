@@ -134,7 +134,7 @@ class ReportContext:
         return self.cache[key]
 
 
-#: (section key, "module:function") in reading order. The summary is built last but shown first.
+#: (section key, "module:function") in reading order (issue 6). The summary is shown first.
 SECTION_BUILDERS: list[tuple[str, str]] = [
     ("parameters", "hpea_analysis.model_report:parameters_section"),
     ("modelling", "hpea_analysis.model_report:modelling_section"),
@@ -144,13 +144,16 @@ SECTION_BUILDERS: list[tuple[str, str]] = [
     ("accuracy", "hpea_analysis.accuracy:accuracy_section"),
     ("loops", "hpea_analysis.analysis:loops_section"),
     ("mpc_design", "hpea_analysis.controllers.mpc:mpc_design_section"),
-    ("performance", "hpea_analysis.performance:performance_section"),
-    ("environment", "hpea_analysis.model_report:environment_section"),
     ("table2", "hpea_analysis.closed_loop_report:table2_section"),
     ("figures", "hpea_analysis.closed_loop_report:figures_section"),
     ("sensitivity", "hpea_analysis.closed_loop_report:sensitivity_section"),
-    ("verification", "hpea_analysis.verification:verification_section"),  # last: reads the others' checks
+    ("verification", "hpea_analysis.verification:verification_section"),
+    ("performance", "hpea_analysis.performance:performance_section"),
+    ("environment", "hpea_analysis.model_report:environment_section"),
 ]
+#: Built after all the others, whatever their place in the reading order: the verification
+#: table reads every other section's checks; the manifest records the scenarios they ran.
+BUILD_LAST: tuple[str, ...] = ("verification", "environment")
 SUMMARY_BUILDER = "hpea_analysis.model_report:summary_section"
 
 
@@ -160,17 +163,32 @@ def _resolve(spec: str):
 
 
 def build_report(ctx: ReportContext, builders=None) -> list[Section]:
-    """Run every builder (in order) and the summary; returns the sections, summary first."""
-    builders = SECTION_BUILDERS if builders is None else builders
-    sections = []
-    ctx.cache["sections"] = sections  # the sections built so far, for the verification table
+    """Run every builder and the summary; returns the sections in reading order, summary first.
+
+    Builders run in list order except those in :data:`BUILD_LAST`, which run at the end (in
+    their order there). ``ctx.cache["sections"]`` holds the sections built so far.
+    """
+    builders = list(SECTION_BUILDERS if builders is None else builders)
+    order = ([b for b in builders if b[0] not in BUILD_LAST]
+             + [b for k in BUILD_LAST for b in builders if b[0] == k])
+    built: list[Section] = []
+    ctx.cache["sections"] = built
     t_all = time.perf_counter()
-    for key, spec in builders:
-        t0 = time.perf_counter()
-        ctx.progress.log(f"[report] {key} ...")
-        sec = _resolve(spec)(ctx)
-        sec.timings.setdefault("section_wall_s", round(time.perf_counter() - t0, 3))
-        sections.append(sec)
+    bar = ctx.progress.stage("report", total=len(order))
+    try:
+        for key, spec in order:
+            t0 = time.perf_counter()
+            bar.set_postfix_str(key)
+            if not ctx.progress.enabled:
+                ctx.progress.log(f"[report] {key} ...")
+            sec = _resolve(spec)(ctx)
+            sec.timings.setdefault("section_wall_s", round(time.perf_counter() - t0, 3))
+            built.append(sec)
+            bar.update(1)
+    finally:
+        bar.close()
+    by_key = {s.key: s for s in built}
+    sections = [by_key[k] for k, _ in builders]
     summary = _resolve(SUMMARY_BUILDER)(ctx, sections)
     summary.timings["report_wall_s"] = round(time.perf_counter() - t_all, 3)
     return [summary] + sections

@@ -249,7 +249,7 @@ def test_real_verify_run_is_consistent(tmp_path):
     for i in ("V6", "V7", "V8", "V19", "V20", "V21"):
         assert by[i]["passed"], i
     assert by["V9"]["passed"] is False  # V9_COUNTEREXAMPLES: the exact penalty is not exact near a stop
-    assert by["V10"]["passed"] is False  # build_mpc accepts input bounds beyond the actuator
+    assert by["V10"]["passed"] is True  # build_mpc rejects input bounds beyond the actuator (fixed)
 
 
 # ---------------------------------------------------------------------------- V1, V11
