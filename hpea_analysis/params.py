@@ -297,18 +297,23 @@ def load_params(path: str | Path | None = None, base: Params = TABLE1) -> Params
     """
     if path is None:
         return base
+    data = read_toml(path, ParameterError, "parameter file")
+    return params_from_mapping(data, base, origin=str(path))
+
+
+def read_toml(path: str | Path, error: type[HPEAInputError], what: str) -> dict:
+    """Read a UTF-8 TOML file; any failure raises ``error`` with a one-line message naming it."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
-        raise ParameterError(f"cannot read parameter file {str(path)!r}: {exc.strerror}") from None
+        raise error(f"cannot read {what} {str(path)!r}: {exc.strerror}") from None
     except UnicodeDecodeError:
-        raise ParameterError(f"{path}: not a UTF-8 text file") from None
+        raise error(f"{path}: not a UTF-8 text file") from None
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"{path}: not valid TOML ({exc})") from None
-    return params_from_mapping(data, base, origin=str(path))
+        raise error(f"{path}: not valid TOML ({exc})") from None
 
 
 def param_table(p: Params = TABLE1) -> list[dict[str, Any]]:

@@ -36,14 +36,13 @@ from __future__ import annotations
 
 import csv
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 import numpy as np
 
-from .params import HPEAInputError
+from .params import HPEAInputError, read_toml
 
 __all__ = [
     "ScenarioError",
@@ -531,17 +530,7 @@ def load_scenario(path: str | Path) -> Scenario:
         Unreadable file, bad TOML, unknown key or segment type, missing field, non-finite or
         out-of-range value (non-positive duration or frequency).
     """
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ScenarioError(f"cannot read scenario file {str(path)!r}: {exc.strerror}") from None
-    except UnicodeDecodeError:
-        raise ScenarioError(f"{path}: not a UTF-8 text file") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid TOML ({exc})") from None
+    data = read_toml(path, ScenarioError, "scenario file")
     return scenario_from_mapping(data, origin=str(path))
 
 
