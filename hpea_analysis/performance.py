@@ -200,8 +200,25 @@ REST_EVERY_S = 0.01
 REST_S = 0.002
 
 
+def _realtime_policy() -> bool:
+    try:
+        return os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR)
+    except (AttributeError, OSError):
+        return False
+
+
+#: Under a real-time policy, sleep this long before each timed loop [s]: the kernel's RT budget
+#: is accounted per 1 s period, and the untimed work before the loop (the closed loop, the
+#: warm-up) may have spent it, which would throttle the first timed samples (measured: a 46 ms
+#: "sample" 15 calls into MPC1's replay right after its 2.5 s closed-loop run). Sleeping past a
+#: period boundary starts the loop with a full budget.
+RT_PERIOD_SLEEP_S = 1.05
+
+
 class _Rest:
     def __init__(self):
+        if _realtime_policy():
+            time.sleep(RT_PERIOD_SLEEP_S)
         self.last = time.perf_counter()
 
     def __call__(self):
@@ -1203,6 +1220,35 @@ def peer_agreement_rows(doc: dict) -> list[list]:
 
 # ============================================================================ report section
 
+#: The causes found by profiling when the goals are missed (issue 7: "profile and fix the
+#: cause"); shown in the report and the README.
+WHERE_THE_TIME_GOES = [
+    "MPC2/MPC3: PIQP's own time is only part of a sample; the rest (the overhead column) is "
+    "spread over the guard layers of `controllers/qp.py` and `mpc.py`, none dominant: result "
+    "checks and the KKT certificate with its dataclasses (`GuardedQP._check`, about a quarter), "
+    "copying six result vectors out of PIQP (`PIQPSession.solve`), validating the new vectors "
+    "(`GuardedQP.validate`), the observation and reference maps, `theta` and the QP vectors, and "
+    "the `Command`/info bookkeeping of `MPC.step`: some 40 numpy calls of ~1-2 us each. Reaching "
+    "the 25 % overhead goal needs one fused compiled path per sample (theta -> vectors -> checks), "
+    "not a local fix.",
+    "MPC2/MPC3: PIQP's default preconditioner (10 Ruiz passes) costs iterations on these "
+    "already-scaled QPs: one pass gives 4-5 iterations instead of 7 and ~40 % less PIQP time with "
+    "answers equal to 3e-10 on the closed-loop QPs, but PIQP then fails on some off-nominal random "
+    "states of `tests/test_properties_mpc.py` (V10), so the default stays.",
+    "MPC1: PIQP's own time dominates: 78 variables and 90 state rows, 17-25 interior-point "
+    "iterations at the tolerances its Hessian condition (5.3e9) needs (eps 1e-10/1e-12, "
+    "`mpc.MPC1_SOLVER`); PIQP's dense per-iteration cost grows about as n^2 at these sizes "
+    "(box-constrained random QPs: 6 us per iteration at n = 30, 30 us at n = 78; MPC1's 90 rows "
+    "add to that).",
+    "Closed loop: the plant is fast alone (the plant row), but `simulate` advances it one 0.5 ms "
+    "step at a time from Python with per-step checks and records, and `Plant.pneumatic_force` "
+    "rebuilds the parameter vector (a list comprehension over every parameter) on each of its two "
+    "calls per plant step; with the MPCs' per-sample time this keeps the real-time factor below 20.",
+    "OSQP (warm-started, polished) is faster than our guarded PIQP step on MPC2/MPC3 but does not "
+    "converge on MPC1 (iteration limit or inaccurate on about 40 % of the QPs, first inputs off by "
+    "up to ~1.2, always at a higher cost than ours).",
+]
+
 #: In-report sample counts per controller: (full report, quick report).
 INREPORT_SAMPLES = {"mpc1": (2_000, 200), "mpc2": (V18_MIN_SAMPLES, 1_000),
                     "mpc3": (V18_MIN_SAMPLES, 1_000), "linear": (V18_MIN_SAMPLES, 1_000)}
@@ -1306,6 +1352,9 @@ def performance_section(ctx):
                                 peer_agreement_rows(own),
                                 caption="In-report: each peer's first input against ours"))
     sec.blocks.append(Code(ascii_chart(own)))
+    sec.blocks.append(Text("**Where the time goes** (profiles of the replay with cProfile and "
+                           "line_profiler, and of the closed loop; the figures are the tables' columns):"))
+    sec.blocks.append(Bullets(WHERE_THE_TIME_GOES))
     sec.blocks.append(Bullets([
         "Timing conditions: garbage collector paused in the timed loops; untimed warm-up pass; "
         "the controller reset before each pass of the recorded samples (outside the timed region).",
