@@ -1250,7 +1250,7 @@ WHERE_THE_TIME_GOES = [
 ]
 
 #: In-report sample counts per controller: (full report, quick report).
-INREPORT_SAMPLES = {"mpc1": (2_000, 200), "mpc2": (V18_MIN_SAMPLES, 1_000),
+INREPORT_SAMPLES = {"mpc1": (1_000, 200), "mpc2": (V18_MIN_SAMPLES, 1_000),
                     "mpc3": (V18_MIN_SAMPLES, 1_000), "linear": (V18_MIN_SAMPLES, 1_000)}
 #: In-report peer calls per MPC (full report; the quick report measures no peers).
 INREPORT_PEER_SAMPLES = {"mpc1": 40, "mpc2": 150, "mpc3": 150}
@@ -1336,6 +1336,12 @@ def performance_section(ctx):
         sec.blocks.append(Table(AGREEMENT_COLUMNS,
                                 peer_agreement_rows(bench),
                                 caption="Bench run: each peer's first input against ours"))
+        if "plant" in bench:
+            pl = bench["plant"]
+            sec.blocks.append(Text(
+                f"Bench run, plant alone: {pl['steps_per_s']:,.0f} steps/s (median of {pl['repeats']} "
+                f"runs of {pl['steps']:,} steps), {pl['realtime_factor']:,.0f}x faster than real time; "
+                "in closed loop (columns above) the per-step Python loop of `simulate` sets the pace."))
         sec.blocks.append(Figure("performance_distributions",
                                  distribution_figure(bench, "Per-sample controller time, bench run, "
                                                             "against the sample period"),
