@@ -21,6 +21,7 @@ clipped to [0, 1] and ``F_e`` to ``+/- F_e_max`` at the plant's input (actuator 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numba
 import numpy as np
@@ -28,7 +29,7 @@ import numpy as np
 from . import _generated as G
 from .params import TABLE1, Params
 
-__all__ = ["Plant", "PlantError", "equilibrium_state", "param_vector", "dynamics",
+__all__ = ["Plant", "PlantError", "equilibrium_state", "param_vector", "dynamics", "inputs_in_bounds",
            "N_STATES", "N_INPUTS", "STATE_NAMES", "INPUT_NAMES"]
 
 STATE_NAMES = G.STATE_NAMES
@@ -152,6 +153,15 @@ def _step(x, u, p, dt, rk4, xn, k1, k2, k3, k4, xs, flows, track):
 
 
 @_jit
+def inputs_in_bounds(u, F_e_max):
+    """True when ``u = [u_v1..u_v4, F_e]`` is finite, valves in [0, 1] and |F_e| <= F_e_max."""
+    for i in range(4):
+        if not (0.0 <= u[i] <= 1.0):  # also False for NaN
+            return False
+    return abs(u[4]) <= F_e_max  # False for NaN and inf
+
+
+@_jit
 def _clip_inputs(u, p, uc):
     for i in range(4):
         uc[i] = min(1.0, max(0.0, u[i]))
@@ -226,8 +236,9 @@ class Plant:
     def step_size(self) -> float:
         return self.params.dt_plant if self.dt is None else self.dt
 
-    @property
+    @cached_property
     def _p(self) -> np.ndarray:
+        """Parameter vector of the kernels (built once per Plant)."""
         return param_vector(self.params)
 
     def advance(self, x, u, duration: float | None = None, n_steps: int | None = None,
@@ -254,8 +265,29 @@ class Plant:
         track = flows is not None
         acc = flows if track else np.zeros(4)
         st = _advance(x, u, self._p if pvec is None else pvec, self.step_size, n_steps,
-                      self.params.integrator == "rk4", out, acc, track)
+                      self._rk4, out, acc, track)
         if st != OK:
+            raise PlantError(f"plant state left the physical domain: {dict(zip(STATE_NAMES, out))}")
+        return out
+
+    @cached_property
+    def _rk4(self) -> bool:
+        return self.params.integrator == "rk4"
+
+    def advance_into(self, x: np.ndarray, u: np.ndarray, out: np.ndarray, flows: np.ndarray,
+                     n_steps: int = 1) -> np.ndarray:
+        """Fast path of :meth:`advance` for the closed loop: ``n_steps`` steps into ``out``
+        (which may be ``x`` itself), valve mass added to ``flows``.
+
+        No shape or finiteness checks: the caller passes float64 arrays of shapes (8,), (5,),
+        (8,), (4,) and has vetted ``u`` (the closed loop checks every applied input).
+
+        Raises
+        ------
+        PlantError
+            If the state becomes non-finite or a pressure non-positive.
+        """
+        if _advance(x, u, self._p, self.step_size, n_steps, self._rk4, out, flows, True) != OK:
             raise PlantError(f"plant state left the physical domain: {dict(zip(STATE_NAMES, out))}")
         return out
 

@@ -57,7 +57,7 @@ import numpy as np
 from .controllers.base import FALLBACK_NONE, Observation
 from .controllers.pressure import PressureController
 from .params import HPEAInputError, ParameterError, Params, load_params, params_hash
-from .plant import Plant, PlantError, equilibrium_state, param_vector
+from .plant import Plant, PlantError, equilibrium_state, inputs_in_bounds
 from .scenarios import (Scenario, ScenarioError, as_reference, load_reference_csv, load_scenario,
                         paper_scenario)
 
@@ -305,11 +305,10 @@ def simulate(params: Params, scenario_or_reference, controller, options: SimOpti
     if options.x0 is None:
         x = equilibrium_state(p, float(ref.rest_position))
     else:
-        x = np.asarray(options.x0, dtype=float)
+        x = np.array(options.x0, dtype=float)  # copied: the loop updates x in place
         if x.shape != (8,) or not np.all(np.isfinite(x)):
             raise ParameterError(f"x0 = {options.x0!r}: expected 8 finite numbers")
     plant = Plant(p)
-    pv = param_vector(p)
     flows = np.zeros(4)
 
     # per-step records
@@ -411,8 +410,7 @@ def simulate(params: Params, scenario_or_reference, controller, options: SimOpti
             q += 1
             u_plant = np.array([uv[0], uv[1], uv[2], uv[3], held[1]])
         if k % n_ctrl == 0 or (kind == "force" and k % n_pi == 0):
-            if not (np.all(np.isfinite(u_plant)) and np.all(u_plant[:4] >= 0.0)
-                    and np.all(u_plant[:4] <= 1.0) and abs(u_plant[4]) <= p.F_e_max):
+            if not inputs_in_bounds(u_plant, p.F_e_max):
                 c["applied_out_of_bounds"] += 1
                 u_plant = np.nan_to_num(u_plant, nan=0.0)
                 u_plant[:4] = np.clip(u_plant[:4], 0.0, 1.0)
@@ -423,7 +421,7 @@ def simulate(params: Params, scenario_or_reference, controller, options: SimOpti
             Fpd_rec[k] = held[0]
         Fp[k] = plant.pneumatic_force(x)
         try:
-            x = plant.advance(x, u_plant, n_steps=1, pvec=pv, flows=flows)
+            x = plant.advance_into(x, u_plant, x, flows)  # u_plant vetted above
         except PlantError as exc:
             completed, reason = False, f"t = {(k + 1) * dt:g} s: {exc}"
             k_done = k + 1

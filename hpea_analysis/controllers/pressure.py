@@ -74,19 +74,25 @@ class PressureController:
         self.reset()
 
     def reset(self):
-        self.integral = np.zeros(2)  # [Pa s], chambers A, B
-        self.prev_error = None
+        self._iA = self._iB = 0.0  # trapezoidal error integrals [Pa s], chambers A, B
+        self._eA = self._eB = None  # previous errors [Pa]
+
+    @property
+    def integral(self) -> np.ndarray:
+        """Error integrals I_A, I_B of (21) [Pa s]."""
+        return np.array([self._iA, self._iB])
 
     def step(self, F_pd: float, P_A: float, P_B: float) -> np.ndarray:
         if not (math.isfinite(F_pd) and math.isfinite(P_A) and math.isfinite(P_B)):
             raise ValueError(f"non-finite input to the pressure loop: F_pd={F_pd}, P_A={P_A}, P_B={P_B}")
-        PAd, PBd = self.laws.distribute(F_pd)
-        err = np.array([PAd - P_A, PBd - P_B])
-        if self.prev_error is not None:
-            self.integral += 0.5 * self.Ts * (err + self.prev_error)
-        self.prev_error = err
-        uA = self.laws.pi(err[0], self.integral[0])
-        uB = self.laws.pi(err[1], self.integral[1])
-        v1, v2 = self.laws.omega(uA)
-        v3, v4 = self.laws.omega(uB)
-        return np.array([v1, v2, v3, v4])
+        laws = self.laws
+        PAd, PBd = laws._dist(F_pd)
+        eA, eB = PAd - P_A, PBd - P_B
+        if self._eA is not None:
+            h = 0.5 * self.Ts
+            self._iA += h * (eA + self._eA)
+            self._iB += h * (eB + self._eB)
+        self._eA, self._eB = eA, eB
+        v1, v2 = laws._omega(laws._pi(eA, self._iA))
+        v3, v4 = laws._omega(laws._pi(eB, self._iB))
+        return np.array([v1, v2, v3, v4], dtype=np.float64)
