@@ -72,7 +72,7 @@ def cmd_report(args) -> int:
 
         load_scenario(args.scenario)
     ctx = ReportContext(params=params, scenario_path=args.scenario, params_path=args.params,
-                        progress=Progress(args.progress), quick=args.quick)
+                        progress=Progress(args.progress), quick=args.quick, previous_dir=args.out)
     sections = build_report(ctx)
     index = write_report(sections, args.out)
     print(f"report written: {index.resolve()}")

@@ -126,6 +126,7 @@ class ReportContext:
     progress: Progress = field(default_factory=lambda: Progress(False))
     cache: dict = field(default_factory=dict)
     quick: bool = False
+    previous_dir: Path | None = None  # an earlier report in the output folder, for V24
 
     def get(self, key: str, compute: Callable[[], Any]):
         """Compute ``key`` once per report."""
@@ -149,11 +150,16 @@ SECTION_BUILDERS: list[tuple[str, str]] = [
     ("sensitivity", "hpea_analysis.closed_loop_report:sensitivity_section"),
     ("verification", "hpea_analysis.verification:verification_section"),
     ("performance", "hpea_analysis.performance:performance_section"),
+    ("reproducibility", "hpea_analysis.report:reproducibility_section"),
     ("environment", "hpea_analysis.model_report:environment_section"),
 ]
-#: Built after all the others, whatever their place in the reading order: the verification
-#: table reads every other section's checks; the manifest records the scenarios they ran.
-BUILD_LAST: tuple[str, ...] = ("verification", "environment")
+#: Built after all the others, whatever their place in the reading order: the reproducibility
+#: check compares the others' JSON with the previous report; the verification table reads
+#: every other section's checks; the manifest records the scenarios they ran.
+BUILD_LAST: tuple[str, ...] = ("reproducibility", "verification", "environment")
+
+#: Keys of fields holding wall-clock measurements; every other JSON field is deterministic (V24).
+TIMING_KEY = re.compile(r"(_ms|_us|wall_s|_per_s|realtime_factor|_time_s)$")
 SUMMARY_BUILDER = "hpea_analysis.model_report:summary_section"
 
 
@@ -192,6 +198,88 @@ def build_report(ctx: ReportContext, builders=None) -> list[Section]:
     summary = _resolve(SUMMARY_BUILDER)(ctx, sections)
     summary.timings["report_wall_s"] = round(time.perf_counter() - t_all, 3)
     return [summary] + sections
+
+
+# ---------------------------------------------------------------------------- V24
+
+def strip_timing(obj):
+    """``obj`` without the wall-clock fields (keys matching :data:`TIMING_KEY`)."""
+    if isinstance(obj, dict):
+        return {k: strip_timing(v) for k, v in obj.items() if not TIMING_KEY.search(str(k))}
+    if isinstance(obj, list):
+        return [strip_timing(v) for v in obj]
+    return obj
+
+
+def _as_written(obj):
+    """The JSON value ``obj`` becomes in a file (what :func:`dump_json` writes)."""
+    return json.loads(json.dumps(_jsonable(obj), sort_keys=True, allow_nan=False))
+
+
+def reproducibility_section(ctx: ReportContext) -> Section:
+    """V24: this report's JSON against the previous report in the same output folder.
+
+    Compared: every JSON file and ``results.json`` entry of the sections built before this one,
+    timing fields excluded, when the previous report was made from the same parameters and the
+    same code (``manifest.json``: parameter hash, git describe, package versions). Without such
+    a previous report the row is reported "not measured" (run ``make report`` twice).
+    """
+    from .checks import CheckResult
+    from .model_report import _git_describe, _versions
+    from .params import params_hash
+
+    sec = Section("reproducibility", "Reproducibility (V24)")
+    what, thr = "two `make report` runs give identical JSON except timing fields", \
+        "results identical except timing fields"
+    test = "tests/test_report.py::test_two_runs_identical_except_timing"
+    prev = Path(ctx.previous_dir) if ctx.previous_dir else None
+    reason = ""
+    if prev is None or not (prev / "manifest.json").is_file():
+        reason = "no previous report in the output folder (run `make report` twice)"
+    else:
+        try:
+            old_manifest = json.loads((prev / "manifest.json").read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            old_manifest, reason = {}, f"previous manifest unreadable ({exc})"
+        now = {"params_hash": params_hash(ctx.params), "git_describe": _git_describe(),
+               "packages": _versions()}
+        changed = [k for k, v in now.items() if old_manifest.get(k) != v]
+        if not reason and changed:
+            reason = f"previous report made from other inputs ({', '.join(changed)} differ)"
+    if reason:
+        sec.blocks.append(Text(f"V24 not measured: {reason}."))
+        sec.checks.append(CheckResult("V24", what, f"not measured: {reason}", thr, False, test))
+        return sec
+    try:
+        old_results = json.loads((prev / "results.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        old_results = {}
+    rows, differ = [], []
+    for s in ctx.cache.get("sections", []):
+        items = [(name, obj, prev / name) for name, obj in s.json_files.items()]
+        for name, obj, path in items:
+            try:
+                old = json.loads(path.read_text(encoding="utf-8"))
+            except (OSError, ValueError):
+                old = None
+            same = old is not None and strip_timing(old) == strip_timing(_as_written(obj))
+            rows.append([name, "identical" if same else "DIFFERS"])
+            if not same:
+                differ.append(name)
+        if s.results:
+            same = strip_timing(old_results.get(s.key)) == strip_timing(_as_written(s.results))
+            rows.append([f"results.json[{s.key}]", "identical" if same else "DIFFERS"])
+            if not same:
+                differ.append(f"results.json[{s.key}]")
+    passed = bool(rows) and not differ
+    sec.blocks.append(Text(f"This report against the previous one in the output folder (same parameters, "
+                           f"code and packages): {len(rows) - len(differ)} of {len(rows)} JSON items identical "
+                           "with timing fields excluded."))
+    sec.blocks.append(Table(["item", "against the previous report"], rows))
+    sec.checks.append(CheckResult("V24", what, float(len(differ)), thr, passed, test,
+                                  details={"compared": len(rows), "differ": differ}))
+    sec.results = {"compared": len(rows), "differ": differ}
+    return sec
 
 
 # ---------------------------------------------------------------------------- rendering

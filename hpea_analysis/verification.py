@@ -247,8 +247,10 @@ REGISTRY: tuple[CheckSpec, ...] = (
               measure="golden", quick=True),
     CheckSpec("V24", "Reproducibility", "two `make report` runs", "results identical except timing fields",
               False, ("tests/test_report.py::test_two_runs_identical_except_timing",),
-              unmeasured_reason="one report run cannot compare itself with a second run; "
-                                "tests/test_report.py builds two quick reports and compares them"),
+              unmeasured_reason="no earlier report to compare with: the report's reproducibility "
+                                "section measures V24 against the previous report in the output "
+                                "folder (run `make report` twice); tests/test_report.py compares "
+                                "repeated quick reports"),
 )
 
 REGISTRY_BY_ID = {s.id: s for s in REGISTRY}

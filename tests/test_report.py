@@ -8,15 +8,16 @@ from pathlib import Path
 
 import pytest
 
-from hpea_analysis.report import SECTION_BUILDERS, Progress, ReportContext, build_report, write_report
+import shutil
 
-# Fields holding wall-clock measurements (documented in report.py); everything else must be identical.
-TIMING_KEY = re.compile(r"(_ms|_us|wall_s|_per_s|realtime_factor|_time_s)$")
+from hpea_analysis.report import (SECTION_BUILDERS, Progress, ReportContext, build_report, strip_timing,
+                                  write_report)
+
 VOID = {"meta", "img", "br", "hr", "link", "input", "source", "col", "area", "base", "wbr"}
 
 
-def _run(out: Path):
-    ctx = ReportContext(progress=Progress(False), quick=True)
+def _run(out: Path, previous: Path | None = None):
+    ctx = ReportContext(progress=Progress(False), quick=True, previous_dir=previous)
     sections = build_report(ctx)
     write_report(sections, out)
     return sections
@@ -24,11 +25,20 @@ def _run(out: Path):
 
 @pytest.fixture(scope="module")
 def two_reports(tmp_path_factory):
-    a = tmp_path_factory.mktemp("report_a")
-    b = tmp_path_factory.mktemp("report_b")
-    sections = _run(a)
-    _run(b)
-    return sections, a, b
+    """Three quick reports, each over a copy of the one before, as repeated `make report` runs.
+
+    The first (empty folder) cannot measure V24; the second and third measure it against their
+    predecessor, so the second and third must agree in every non-timing field.
+    """
+    first_dir = tmp_path_factory.mktemp("report_0")
+    first = _run(first_dir, previous=first_dir)
+    a = tmp_path_factory.mktemp("report_a") / "out"
+    shutil.copytree(first_dir, a)
+    sections = _run(a, previous=a)
+    b = tmp_path_factory.mktemp("report_b") / "out"
+    shutil.copytree(a, b)
+    _run(b, previous=b)
+    return sections, a, b, first
 
 
 class _Checker(HTMLParser):
@@ -58,7 +68,7 @@ class _Checker(HTMLParser):
 
 
 def test_html_valid_and_self_contained(two_reports):
-    sections, a, _ = two_reports
+    sections, a, _, _ = two_reports
     text = (a / "index.html").read_text(encoding="utf-8")
     assert text.startswith("<!DOCTYPE html>")
     chk = _Checker()
@@ -72,7 +82,7 @@ def test_html_valid_and_self_contained(two_reports):
 
 
 def test_every_section_present(two_reports):
-    sections, a, _ = two_reports
+    sections, a, _, _ = two_reports
     keys = [s.key for s in sections]
     assert keys[0] == "summary"
     assert keys[1:] == [k for k, _ in SECTION_BUILDERS]
@@ -82,7 +92,7 @@ def test_every_section_present(two_reports):
 
 
 def test_every_figure_exists(two_reports):
-    _, a, _ = two_reports
+    _, a, _, _ = two_reports
     md = (a / "report.md").read_text(encoding="utf-8")
     figs = re.findall(r"!\[[^\]]*\]\(([^)]+\.png)\)", md)
     assert figs, "the report has figures"
@@ -93,7 +103,7 @@ def test_every_figure_exists(two_reports):
 
 
 def test_results_json_keys_match_sections(two_reports):
-    sections, a, _ = two_reports
+    sections, a, _, _ = two_reports
     res = json.loads((a / "results.json").read_text())
     assert set(res) == {s.key for s in sections if s.results}
     for s in sections:
@@ -101,21 +111,26 @@ def test_results_json_keys_match_sections(two_reports):
             assert (a / name).is_file()
 
 
-def _strip_timing(obj):
-    if isinstance(obj, dict):
-        return {k: _strip_timing(v) for k, v in obj.items() if not TIMING_KEY.search(k)}
-    if isinstance(obj, list):
-        return [_strip_timing(v) for v in obj]
-    return obj
-
-
 def test_two_runs_identical_except_timing(two_reports):
     """V24: same inputs, same machine -> identical JSON (timing fields excluded) and PNGs."""
-    _, a, b = two_reports
+    _, a, b, _ = two_reports
     names = sorted(p.name for p in a.glob("*.json") if p.name != "timings.json")
     assert names == sorted(p.name for p in b.glob("*.json") if p.name != "timings.json")
     for n in names:
         ja, jb = json.loads((a / n).read_text()), json.loads((b / n).read_text())
-        assert _strip_timing(ja) == _strip_timing(jb), n
+        assert strip_timing(ja) == strip_timing(jb), n
     for p in a.glob("*.png"):
         assert p.read_bytes() == (b / p.name).read_bytes(), p.name
+
+
+def test_report_measures_v24_against_previous(two_reports):
+    """V24 in the report itself: the first run has no previous report (not measured, failing);
+    the second, over the first's folder, compares every JSON item and finds none differing."""
+    second, _, _, first = two_reports
+    v1 = next(c for s in first for c in s.checks if c.id == "V24")
+    assert v1.passed is False and str(v1.figure).startswith("not measured")
+    v2 = next(c for s in second if s.key == "reproducibility" for c in s.checks)
+    assert v2.passed and v2.figure == 0.0 and v2.details["compared"] >= 10
+    ver = next(s for s in second if s.key == "verification").json_files["verification.json"]
+    row = next(r for r in ver["records"] if r["id"] == "V24")
+    assert row["passed"] is True
