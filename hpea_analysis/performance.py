@@ -1241,16 +1241,17 @@ WHERE_THE_TIME_GOES = [
     "(box-constrained random QPs: 6 us per iteration at n = 30, 30 us at n = 78; MPC1's 90 rows "
     "add to that).",
     "Closed loop: the plant is fast alone (the plant row), but `simulate` advances it one 0.5 ms "
-    "step at a time from Python with per-step checks and records, and `Plant.pneumatic_force` "
-    "rebuilds the parameter vector (a list comprehension over every parameter) on each of its two "
-    "calls per plant step; with the MPCs' per-sample time this keeps the real-time factor below 20.",
+    "step at a time from Python with per-step records, and the inner PI loop and the linear law run "
+    "in Python at 1 kHz. (Building the parameter vector once per Plant, an unchecked in-place step "
+    "for the vetted loop and a compiled input check raised the real-time factor from about 14x to "
+    "about 20x for MPC2, MPC3 and the linear controller.)",
     "OSQP (warm-started, polished) is faster than our guarded PIQP step on MPC2/MPC3 but does not "
     "converge on MPC1 (iteration limit or inaccurate on about 40 % of the QPs, first inputs off by "
     "up to ~1.2, always at a higher cost than ours).",
 ]
 
 #: In-report sample counts per controller: (full report, quick report).
-INREPORT_SAMPLES = {"mpc1": (1_000, 200), "mpc2": (V18_MIN_SAMPLES, 1_000),
+INREPORT_SAMPLES = {"mpc1": (V18_MIN_SAMPLES, 200), "mpc2": (V18_MIN_SAMPLES, 1_000),
                     "mpc3": (V18_MIN_SAMPLES, 1_000), "linear": (V18_MIN_SAMPLES, 1_000)}
 #: In-report peer calls per MPC (full report; the quick report measures no peers).
 INREPORT_PEER_SAMPLES = {"mpc1": 40, "mpc2": 150, "mpc3": 150}
