@@ -38,6 +38,7 @@ import numpy as np
 
 from .checks import CheckResult
 from .params import TABLE1, HPEAInputError, ParameterError, Params, load_params
+from .report import _fmt
 
 __all__ = [
     "CheckSpec", "REGISTRY", "REGISTRY_BY_ID", "NOT_MEASURED", "Row", "assemble_rows", "records",
@@ -327,14 +328,8 @@ def _is_not_measured(c: CheckResult) -> bool:
 
 
 def _fmt_fig(v) -> str:
-    if isinstance(v, (bool, np.bool_)):
-        return str(bool(v))
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if isinstance(v, (float, np.floating)):
-        v = float(v)
-        if not math.isfinite(v):
-            return str(v)
+    """A figure as the report tables print it."""
+    return _fmt(bool(v) if isinstance(v, np.bool_) else v)
         if v == 0:
             return "0"
         if v == int(v) and abs(v) < 1e6:
