@@ -330,12 +330,6 @@ def _is_not_measured(c: CheckResult) -> bool:
 def _fmt_fig(v) -> str:
     """A figure as the report tables print it."""
     return _fmt(bool(v) if isinstance(v, np.bool_) else v)
-        if v == 0:
-            return "0"
-        if v == int(v) and abs(v) < 1e6:
-            return str(int(v))
-        return f"{v:.4g}" if 1e-3 <= abs(v) < 1e6 else f"{v:.3e}"
-    return str(v)
 
 
 def not_measured(spec: CheckSpec, reason: str) -> CheckResult:
