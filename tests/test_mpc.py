@@ -337,20 +337,40 @@ def hard_feasible_lp(m, x, r, u):
     return res.status == 0, res.status
 
 
+#: Found by the fuzz profile: P_A = 384.26 kPa, P_B = P_atm, x_p = 0.14 m moving out at 0.25 m/s
+#: (chamber A pushing towards the stop): hard QP feasible, slack 1.1e-6 > 1e-6, because the
+#: x_p-row multipliers of the hard QP exceed the penalty rho there (exact-penalty theorem).
+_V9_FUZZ_CASE = (np.array([1.44944123e+05, -1.64684123e+05, 0.14, 0.25]), np.zeros(2 * N), np.zeros(5))
+
+
 @given(data=st.data())
 @example(data=None)  # the operating point itself
+@example(data="fuzz-case")
 def test_v9_soft_state_bounds_are_exact(mpcs, data):
+    """V9: wherever the hard QP is feasible, a slack above 1e-6 appears only on a state whose
+    hard-QP multipliers exceed rho (the L-infinity penalty is exact iff rho exceeds their L1
+    norm). The strict statement fails near the stops: see tests/test_properties_mpc.py."""
     m = mpcs["mpc1"]
     if data is None:
         x, r, u = np.zeros(4), np.zeros(2 * N), np.zeros(5)
+    elif data == "fuzz-case":
+        x, r, u = _V9_FUZZ_CASE
     else:
         x, r, u = data.draw(mpc_data("mpc1"))
     sol = m.solve_qp(x, r, u)
     assert sol.ok, sol.qp.message
     feasible, status = hard_feasible_lp(m, x, r, u)
     assert status in (0, 2)  # 0 feasible, 2 infeasible; anything else is an oracle failure
-    if feasible:
-        assert sol.slack_max <= TOL_V
+    if not feasible or sol.slack_max <= TOL_V:
+        return
+    hard = m.solve_hard_qp(x, r, u)
+    if not hard.ok:  # only the iteration limit, at the very edge of feasibility
+        assert hard.status == "max_iter_reached", hard.qp.message
+        return
+    sums = m.state_row_multiplier_sums(hard)
+    for g, s_g in enumerate(sol.slack):
+        if s_g > TOL_V:
+            assert sums[g] >= 0.999 * m.settings.slack_penalty, (g, s_g, sums[g])
 
 
 def test_v9_slack_takes_up_an_infeasible_state_bound(mpcs):
