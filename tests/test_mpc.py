@@ -670,3 +670,34 @@ def test_design_section_reports_the_qps_as_built():
     assert ev["max_soft_slack_where_hard_solved"] <= TOL_V  # V9 on the same samples
     tables = [b for b in sec.blocks if isinstance(b, Table)]
     assert len(tables[0].rows) == 3 and "mpc_design.json" in sec.json_files
+
+
+def test_mpc1_degenerate_stop_state_solved_by_one_tolerance_retry():
+    """Found by the fuzz profile (test_property_qp_certificate_and_bounds[mpc1], variant
+    heavy_low_supply): at the stop x_p = -0.15 m, v = -6e-8 m/s, both chambers at P_atm,
+    F_e,prev = -30 N, PIQP stalls at MPC1's 1e-10/1e-12 (iteration limit, even at 1000). One
+    retry at 1e-9/1e-11 (``MPC1_SOLVER.retry_eps``) solves it; the answer is verified as usual
+    and the retry is counted."""
+    from hpea_analysis import verification as V
+
+    base = TABLE1
+    m_L, C_v, F_sf = base.m_L * 1.4, base.C_v * 0.8, base.F_sf * 1.2
+    p = base.replace(m_L=m_L, C_v=C_v, F_sf=F_sf, F_kf=0.72 * F_sf, P_s=3.6e5,
+                     m_L_hat_factor=base.m_L_hat / m_L, C_v_hat_factor=base.C_v_hat / C_v)
+    m = build_mpc("mpc1", p)
+    obs = V._observation(p, -0.15, -5.960464477539063e-08, 101000.0, 101000.0,
+                         np.full(m.horizon + 1, -0.1425))
+    x, r, up = V._model_data(m, obs, np.array([0.0, 0.0, 0.0, 0.0, -30.0]))
+    before = m.session.counts["tolerance_retries"]
+    sol = m.solve_qp(x, r, up)
+    assert sol.status == "solved" and sol.ok
+    assert sol.qp.kkt_max_rel <= 1e-6  # V6 tolerance of the guard
+    assert m.session.counts["tolerance_retries"] == before + 1
+    # without the retry the same QP is a counted solver failure (not a wrong answer)
+    from dataclasses import replace
+
+    from hpea_analysis.controllers.mpc import MPC1_SOLVER
+
+    m0 = build_mpc("mpc1", p, solver=replace(MPC1_SOLVER, retry_eps=None))
+    x0, r0, up0 = V._model_data(m0, obs, np.array([0.0, 0.0, 0.0, 0.0, -30.0]))
+    assert m0.solve_qp(x0, r0, up0).status == "max_iter_reached"

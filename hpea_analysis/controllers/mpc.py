@@ -131,7 +131,10 @@ MPC_SLACK_WEIGHT = 10.0
 #: epsilon). We take 1e-10/1e-12: never a solver failure, 10x the default's accuracy. The floor
 #: limits V2 for MPC1 to ~1e-5 (scaled; largest found 1.4e-5), always within the a-posteriori
 #: bound |H z + c| / lambda_min(H). MPC2/MPC3 (cond 24) keep PIQP's defaults (V2 error 4e-12).
-MPC1_SOLVER = SolverSettings(eps_abs=1e-10, eps_rel=1e-12)
+MPC1_SOLVER = SolverSettings(eps_abs=1e-10, eps_rel=1e-12, retry_eps=(1e-9, 1e-11))
+# retry_eps: the fuzz profile found a degenerate state (at the stop x_p = -0.15 m, both chambers at
+# P_atm, heavy plant with low supply) where PIQP stalls at 1e-10/1e-12 (max_iter even at 1000)
+# but solves at 1e-9/1e-11 in 24 iterations with a KKT residual of 1e-9; one verified retry there.
 
 # observation attribute of each model state name; absolute output references per output name
 _STATE_SOURCE = {"dP_A": "P_A", "dP_B": "P_B", "dx_p": "x_p", "dv": "v", "P_A": "P_A",

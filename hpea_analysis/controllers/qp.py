@@ -58,6 +58,7 @@ PIQP_STATUS_TEXT = {
     "PIQP_UNSOLVED": "unsolved",
     "PIQP_INVALID_SETTINGS": "invalid_settings",
 }
+_MAX_ITER_RAW = "PIQP_MAX_ITER_REACHED"
 #: Every status other than "solved" that a :class:`QPSolution` can carry.
 FAILURE_STATUSES = tuple(s for s in PIQP_STATUS_TEXT.values() if s != STATUS_SOLVED) + (
     "unknown_status", "nonfinite_result", "bad_result_shape", "bound_violation", "kkt_residual",
@@ -216,6 +217,9 @@ class SolverSettings:
     preconditioner_reuse_on_update: bool = False
     verbose: bool = False
     extra: tuple = ()
+    #: ``(eps_abs, eps_rel)`` of one retry after PIQP's iteration limit (None: no retry). The
+    #: retried answer passes the same verification; retries are counted (``tolerance_retries``).
+    retry_eps: tuple | None = None
 
     def __post_init__(self):
         if not isinstance(self.max_iter, int) or isinstance(self.max_iter, bool) or self.max_iter < 1:
@@ -227,10 +231,15 @@ class SolverSettings:
         if not isinstance(self.num_threads, int) or self.num_threads < 1:
             raise ValueError(f"num_threads = {self.num_threads!r}: must be a positive integer")
         object.__setattr__(self, "extra", tuple((str(k), v) for k, v in dict(self.extra).items()))
+        if self.retry_eps is not None:
+            r = tuple(self.retry_eps)
+            if len(r) != 2 or not all(isinstance(v, (int, float)) and math.isfinite(v) and v > 0 for v in r):
+                raise ValueError(f"retry_eps = {self.retry_eps!r}: must be two finite numbers > 0")
+            object.__setattr__(self, "retry_eps", (float(r[0]), float(r[1])))
 
     def items(self):
         """All (name, value) pairs to set on ``piqp.Settings``."""
-        out = [(f.name, getattr(self, f.name)) for f in fields(self) if f.name != "extra"]
+        out = [(f.name, getattr(self, f.name)) for f in fields(self) if f.name not in ("extra", "retry_eps")]
         return out + list(self.extra)
 
 
@@ -334,6 +343,18 @@ class PIQPSession:
             vectors.pop("h_u", None)
         if vectors:
             self._solver.update(**vectors)
+
+    def resolve_with_eps(self, eps_abs: float, eps_rel: float) -> RawResult:
+        """Solve the current data again at other tolerances, then restore the configured ones."""
+        if self._solver is None:
+            raise RuntimeError("PIQPSession.resolve_with_eps() before a successful setup()")
+        st = self._solver.settings
+        old = (st.eps_abs, st.eps_rel)
+        st.eps_abs, st.eps_rel = float(eps_abs), float(eps_rel)
+        try:
+            return self.solve()
+        finally:
+            st.eps_abs, st.eps_rel = old
 
     def solve(self) -> RawResult:
         if self._solver is None:
@@ -690,7 +711,7 @@ class GuardedQP:
         self._data_ok = True
         self._reject_msg = ""
         self.counts = {"solves": 0, "solved": 0, "rejected_updates": 0, "setups": 0,
-                       "session_exceptions": 0}
+                       "session_exceptions": 0, "tolerance_retries": 0}
         # first setup now, so build-time problems surface at build time
         self._setup()
 
@@ -786,6 +807,11 @@ class GuardedQP:
                 self._session.update(**self._pending)
                 self._pending.clear()
             raw = self._session.solve()
+            if (self.settings.retry_eps is not None and str(raw.status) == _MAX_ITER_RAW
+                    and hasattr(self._session, "resolve_with_eps")):
+                # one retry at the looser tolerances, verified like any answer; counted
+                self.counts["tolerance_retries"] += 1
+                raw = self._session.resolve_with_eps(*self.settings.retry_eps)
         except Exception as exc:  # noqa: BLE001 -- any session failure becomes a status
             self.counts["session_exceptions"] += 1
             self._needs_setup = True
