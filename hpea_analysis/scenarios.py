@@ -92,6 +92,16 @@ _REQUIRED = {
 }
 
 
+def _sample_count(duration: float, dt: float, what: str) -> int:
+    """Number of sampling steps ``round(duration/dt)`` (>= 1), or a ScenarioError naming ``what``."""
+    if not (_finite_number(dt) and dt > 0):
+        raise ScenarioError(f"sampling step dt = {dt!r} s must be > 0")
+    n = int(round(duration / dt))
+    if n < 1:
+        raise ScenarioError(f"{what}: duration {duration:g} s is shorter than one sample ({dt:g} s)")
+    return n
+
+
 def _finite_number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
@@ -358,12 +368,7 @@ class Scenario:
         The sample at a segment boundary belongs to the later segment (a step is applied at its
         start time); the final sample ``t = duration`` takes the last segment's end value.
         """
-        if not (_finite_number(dt) and dt > 0):
-            raise ScenarioError(f"sampling step dt = {dt!r} s must be > 0")
-        n = int(round(self.duration / dt))
-        if n < 1:
-            raise ScenarioError(f"scenario {self.name!r}: duration {self.duration:g} s is shorter "
-                                f"than one sample ({dt:g} s)")
+        n = _sample_count(self.duration, dt, f"scenario {self.name!r}")
         t = np.arange(n + 1) * dt
         bnd = self.boundaries
         idx = np.searchsorted(bnd, t + _T_EPS, side="right") - 1
@@ -586,12 +591,7 @@ class TabulatedReference:
 
     def reference(self, dt: float) -> Reference:
         """Linear interpolation of x_d, v_d, a_d onto ``t = k dt``, k = 0..round(t_end/dt)."""
-        if not (_finite_number(dt) and dt > 0):
-            raise ScenarioError(f"sampling step dt = {dt!r} s must be > 0")
-        n = int(round(self.duration / dt))
-        if n < 1:
-            raise ScenarioError(f"{self.source}: duration {self.duration:g} s is shorter than one "
-                                f"sample ({dt:g} s)")
+        n = _sample_count(self.duration, dt, str(self.source))
         tg = np.minimum(np.arange(n + 1) * dt, self.duration)
         v, a = self.derivatives()
         x = np.interp(tg, self.t, self.x_d)
