@@ -16,7 +16,8 @@ from hypothesis import HealthCheck, settings  # noqa: E402
 
 _common = dict(deadline=None, print_blob=True,
                suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
-settings.register_profile("ci", derandomize=True, max_examples=500, **_common)
+# database=None: a ci run never replays examples saved by an earlier fuzz run on this machine
+settings.register_profile("ci", derandomize=True, database=None, max_examples=500, **_common)
 settings.register_profile("fuzz", max_examples=20_000, **_common)
 settings.register_profile("dev", max_examples=50, **_common)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))

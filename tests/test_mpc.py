@@ -676,7 +676,7 @@ def test_mpc1_degenerate_stop_state_solved_by_one_tolerance_retry():
     """Found by the fuzz profile (test_property_qp_certificate_and_bounds[mpc1], variant
     heavy_low_supply): at the stop x_p = -0.15 m, v = -6e-8 m/s, both chambers at P_atm,
     F_e,prev = -30 N, PIQP stalls at MPC1's 1e-10/1e-12 (iteration limit, even at 1000). One
-    retry at 1e-9/1e-11 (``MPC1_SOLVER.retry_eps``) solves it; the answer is verified as usual
+    retry at ``RETRY_EPS`` (``MPC1_SOLVER.retry_eps``) solves it; the answer is verified as usual
     and the retry is counted."""
     from hpea_analysis import verification as V
 

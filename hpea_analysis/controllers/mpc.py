@@ -131,10 +131,14 @@ MPC_SLACK_WEIGHT = 10.0
 #: epsilon). We take 1e-10/1e-12: never a solver failure, 10x the default's accuracy. The floor
 #: limits V2 for MPC1 to ~1e-5 (scaled; largest found 1.4e-5), always within the a-posteriori
 #: bound |H z + c| / lambda_min(H). MPC2/MPC3 (cond 24) keep PIQP's defaults (V2 error 4e-12).
-MPC1_SOLVER = SolverSettings(eps_abs=1e-10, eps_rel=1e-12, retry_eps=(1e-9, 1e-11))
-# retry_eps: the fuzz profile found a degenerate state (at the stop x_p = -0.15 m, both chambers at
-# P_atm, heavy plant with low supply) where PIQP stalls at 1e-10/1e-12 (max_iter even at 1000)
-# but solves at 1e-9/1e-11 in 24 iterations with a KKT residual of 1e-9; one verified retry there.
+#: MPC1: one verified retry after the iteration limit, at eps 1e-7/1e-8 (``retry_eps``): the fuzz
+#: profile found degenerate states at the stop (x_p = -0.15 m moving out by ~1e-6 m/s, both
+#: chambers at P_atm, F_e,prev = -30 N) where PIQP stalls at 1e-10/1e-12 and at its defaults
+#: (iteration limit at 250; 770 iterations at 1e-8/1e-9) but solves at 1e-7/1e-8 in 24
+#: iterations with our KKT residual 2e-8 (the guard accepts <= 1e-6). Retries are counted.
+RETRY_EPS = (1e-7, 1e-8)
+MPC1_SOLVER = SolverSettings(eps_abs=1e-10, eps_rel=1e-12, retry_eps=RETRY_EPS)
+MPC23_SOLVER = SolverSettings()  # PIQP's defaults; no retry needed on the states found so far
 
 # observation attribute of each model state name; absolute output references per output name
 _STATE_SOURCE = {"dP_A": "P_A", "dP_B": "P_B", "dx_p": "x_p", "dv": "v", "P_A": "P_A",
@@ -262,7 +266,7 @@ def default_settings(name: str, params: Params = TABLE1, model: LinearModel | No
         xb = (None, None)
         penalty = MPC1_SLACK_PENALTY
     u_init = tuple(float(np.clip(0.0, a, b)) for a, b in zip(u_min, u_max))
-    solver = MPC1_SOLVER if name == "mpc1" else SolverSettings()
+    solver = MPC1_SOLVER if name == "mpc1" else MPC23_SOLVER
     return MPCSettings(name=name, N_p=p.N_p, Q=tuple(Q), R1=tuple(R1), R2=tuple(R2),
                        u_min=tuple(u_min), u_max=tuple(u_max), du_min=du[0], du_max=du[1],
                        x_min=xb[0], x_max=xb[1], slack_penalty=penalty,
