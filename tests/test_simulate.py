@@ -147,17 +147,21 @@ def test_budget_overrun_is_counted():
     assert r.calc_ns[2] >= 2_000_000
 
 
-def test_applied_inputs_within_bounds_on_the_paper_scenario():
-    """V7 (applied inputs never beyond their bounds) for the linear controller, whole run."""
-    r = simulate(TABLE1, paper_scenario(), "linear")
-    p = TABLE1
+def _assert_applied_inputs_usable_and_in_bounds(r, p):
+    """V7: every applied valve command in [0, 1], |F_e| <= F_e_max, nothing counted out of
+    bounds; V10: every sample returned a usable input (no non-finite command, hold or failure)."""
     assert r.completed
     assert np.all(r.u_v >= 0.0) and np.all(r.u_v <= 1.0)
     assert np.all(np.abs(r.F_e) <= p.F_e_max)
     c = r.counters
     assert c["bound_violations"] == 0 and c["applied_out_of_bounds"] == 0
-    # V10: every sample returned a usable input
     assert c["nonfinite_commands"] == 0 and c["loop_holds"] == 0 and c["solver_failures"] == 0
+
+
+def test_applied_inputs_within_bounds_on_the_paper_scenario():
+    """V7 (applied inputs never beyond their bounds) for the linear controller, whole run."""
+    r = simulate(TABLE1, paper_scenario(), "linear")
+    _assert_applied_inputs_usable_and_in_bounds(r, TABLE1)
     # Section 4: the trajectory drives the valves and the motor into saturation
     sat = M.saturation_fractions(r)
     assert sat["valve_saturation_events"] > 1 and sat["F_e_saturation_events"] >= 1
@@ -205,13 +209,7 @@ def test_every_controller_applied_inputs_in_bounds(name):
 
     r = simulate(TABLE1, golden_scenario(), name)
     p = TABLE1
-    assert r.completed
-    assert np.all(r.u_v >= 0.0) and np.all(r.u_v <= 1.0)
-    assert np.all(np.abs(r.F_e) <= p.F_e_max)
-    c = r.counters
-    assert c["bound_violations"] == 0 and c["applied_out_of_bounds"] == 0
-    assert c["nonfinite_commands"] == 0 and c["loop_holds"] == 0
-    assert c["solver_failures"] == 0
+    _assert_applied_inputs_usable_and_in_bounds(r, p)
     assert np.all(np.isfinite(r.cmd_applied))
     if r.kind == "force":
         assert np.all(r.cmd_applied[:, 0] >= p.F_p_min) and np.all(r.cmd_applied[:, 0] <= p.F_p_max)
@@ -219,7 +217,7 @@ def test_every_controller_applied_inputs_in_bounds(name):
         du = np.diff(np.vstack([np.zeros((1, 2)), r.cmd_applied]), axis=0)
         assert np.all(du <= np.asarray(p.du_max_mpc2) + RATE_TOL)
         assert np.all(du >= np.asarray(p.du_min_mpc2) - RATE_TOL)
-        assert c["rate_violations"] == 0 and c["max_rate_excess"] <= RATE_TOL
+        assert r.counters["rate_violations"] == 0 and r.counters["max_rate_excess"] <= RATE_TOL
 
 
 # ---------------------------------------------------------------------------- V10 (hypothesis)
