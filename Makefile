@@ -19,9 +19,13 @@ report: $(STAMP)
 test: $(STAMP)
 	HYPOTHESIS_PROFILE=$${HYPOTHESIS_PROFILE:-ci} $(BIN)/python -m pytest
 
-# every @given test (hypothesis marks them `hypothesis`), nothing else, under the long profile
+# every @given test (hypothesis marks them `hypothesis`), nothing else, under the long profile;
+# seeded (FUZZ_SEED) so a run can be repeated, spread over FUZZ_JOBS processes (pytest-xdist)
+FUZZ_SEED ?= 20261212
+FUZZ_JOBS ?= auto
 fuzz: $(STAMP)
-	HYPOTHESIS_PROFILE=fuzz $(BIN)/python -m pytest tests -m hypothesis
+	HYPOTHESIS_PROFILE=fuzz $(BIN)/python -m pytest tests -m hypothesis -n $(FUZZ_JOBS) \
+		--hypothesis-seed=$(FUZZ_SEED) --hypothesis-show-statistics
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py --out reports/bench.json

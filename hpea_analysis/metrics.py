@@ -229,7 +229,7 @@ def summary(r) -> dict:
         "pi_calc_max_ms": pi_calc_max_us(r) * 1e-3,
         "solver_failures": int(c["solver_failures"]),
         "fallbacks": int(c["fallbacks"]),
-        "qp_tolerance_retries": int(c.get("qp_tolerance_retries", 0)),
+        "qp_retries": int(c.get("qp_retries", 0)),
         "bound_violations": int(c["bound_violations"]),
         "max_bound_excess": float(c["max_bound_excess"]),
         "nonfinite_commands": int(c["nonfinite_commands"]),

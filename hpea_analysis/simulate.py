@@ -283,7 +283,7 @@ def simulate(params: Params, scenario_or_reference, controller, options: SimOpti
     ctrl = make_controller(controller, p, options) if isinstance(controller, str) else controller
     ctrl.reset()
     _session = getattr(ctrl, "session", None)  # an MPC's guarded QP (counts its retries)
-    retries0 = _session.counts.get("tolerance_retries", 0) if _session is not None else 0
+    retries0 = _session.counts.get("retries", 0) if _session is not None else 0
     kind = ctrl.kind
     lower, upper = _bounds(kind, p)
     n_ctrl = _steps_of(ctrl.Ts, dt, f"{ctrl.name} sampling period Ts")
@@ -430,7 +430,7 @@ def simulate(params: Params, scenario_or_reference, controller, options: SimOpti
             break
         k_done = k + 1
     c["n_ctrl_samples"] = j
-    c["qp_tolerance_retries"] = (_session.counts.get("tolerance_retries", 0) - retries0
+    c["qp_retries"] = (_session.counts.get("retries", 0) - retries0
                                  if _session is not None else 0)
     c["n_pi_samples"] = q
     n = k_done

@@ -235,10 +235,11 @@ def test_v2_mpc1_error_is_explained_by_the_solver_residual(wide, seed):
     assert np.linalg.norm(sol.z - z_star) <= bound
 
 
-@pytest.mark.xfail(strict=True, reason="V2 at 1e-6 is below MPC1's conditioning floor "
-                   "(cond 5.3e9; measured up to 1.4e-5 scaled); reported as failing")
 @given(seed=st.integers(0, 2**32 - 1))
 def test_v2_mpc1_at_the_verification_threshold(wide, seed):
+    """V2 for MPC1 at VERIFICATION.md's 1e-6. ``solve_qp`` starts from a fresh PIQP setup
+    (measured: up to 4.7e-7 over 400 samples); after ``update()`` on a session with history the
+    same samples gave up to 1.4e-5, which was reported failing until the fresh setup."""
     assert v2_error(wide["mpc1"], "mpc1", seed) <= TOL_V
 
 
@@ -676,7 +677,7 @@ def test_mpc1_degenerate_stop_state_solved_by_one_tolerance_retry():
     """Found by the fuzz profile (test_property_qp_certificate_and_bounds[mpc1], variant
     heavy_low_supply): at the stop x_p = -0.15 m, v = -6e-8 m/s, both chambers at P_atm,
     F_e,prev = -30 N, PIQP stalls at MPC1's 1e-10/1e-12 (iteration limit, even at 1000). One
-    retry at ``RETRY_EPS`` (``MPC1_SOLVER.retry_eps``) solves it; the answer is verified as usual
+    retry at ``RETRY_EPS`` (``MPC1_SOLVER.retry``) solves it; the answer is verified as usual
     and the retry is counted."""
     from hpea_analysis import verification as V
 
@@ -688,16 +689,62 @@ def test_mpc1_degenerate_stop_state_solved_by_one_tolerance_retry():
     obs = V._observation(p, -0.15, -5.960464477539063e-08, 101000.0, 101000.0,
                          np.full(m.horizon + 1, -0.1425))
     x, r, up = V._model_data(m, obs, np.array([0.0, 0.0, 0.0, 0.0, -30.0]))
-    before = m.session.counts["tolerance_retries"]
+    before = m.session.counts["retries"]
     sol = m.solve_qp(x, r, up)
-    assert sol.status == "solved" and sol.ok
+    assert sol.status == "solved" and sol.ok and sol.qp.retried
     assert sol.qp.kkt_max_rel <= 1e-6  # V6 tolerance of the guard
-    assert m.session.counts["tolerance_retries"] == before + 1
+    assert m.session.counts["retries"] == before + 1
     # without the retry the same QP is a counted solver failure (not a wrong answer)
     from dataclasses import replace
 
     from hpea_analysis.controllers.mpc import MPC1_SOLVER
 
-    m0 = build_mpc("mpc1", p, solver=replace(MPC1_SOLVER, retry_eps=None))
+    m0 = build_mpc("mpc1", p, solver=replace(MPC1_SOLVER, retry=None))
     x0, r0, up0 = V._model_data(m0, obs, np.array([0.0, 0.0, 0.0, 0.0, -30.0]))
     assert m0.solve_qp(x0, r0, up0).status == "max_iter_reached"
+
+
+def test_applied_input_is_clipped_into_the_rate_bounds():
+    """V8 for the applied input: an answer accepted by the guard may exceed a rate row by up to
+    its 1e-6 of the input scale (0.15 mN on F_p,d); the applied change never exceeds (19).
+    A session double moves PIQP's first F_p,d move 5e-7 (scaled) beyond its rate bound, inside
+    the guard's tolerance; the controller applies exactly u_prev + du_max and counts the clip."""
+    from hpea_analysis import verification as V
+    from hpea_analysis.controllers.qp import PIQPSession
+
+    class Nudge:
+        def __init__(self, settings):
+            self.inner = PIQPSession(settings)
+            self.du_max_scaled = None
+
+        def setup(self, problem):
+            self.inner.setup(problem)
+
+        def update(self, **v):
+            self.inner.update(**v)
+
+        def solve(self):
+            raw = self.inner.solve()
+            raw.x = raw.x.copy()
+            raw.x[0] = self.u_prev_scaled + self.du_max_scaled + 5e-7
+            return raw
+
+    holder = {}
+
+    def factory(settings):
+        holder["s"] = Nudge(settings)
+        return holder["s"]
+
+    m = build_mpc("mpc2", TABLE1, session_factory=factory, kkt_tol=1.0)  # KKT not the point here
+    q = m.qp
+    sess = holder["s"]
+    sess.du_max_scaled = TABLE1.du_max_mpc2[0] / q.scale[0]
+    sess.u_prev_scaled = m.previous_input[0] / q.scale[0]
+    # a far step: the unconstrained move would exceed the rate bound anyway
+    obs = V._observation(TABLE1, 0.0, 0.0, TABLE1.P_atm, TABLE1.P_atm, np.full(m.horizon + 1, 0.1))
+    before = m.previous_input.copy()
+    cmd = m.step(obs)
+    assert cmd.status == "solved"
+    assert cmd.u[0] - before[0] == pytest.approx(TABLE1.du_max_mpc2[0], abs=1e-12)
+    assert cmd.info["applied_clip"] == pytest.approx(5e-7 * q.scale[0], rel=1e-6)
+    assert m.counters["applied_clip_events"] == 1

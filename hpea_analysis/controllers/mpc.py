@@ -68,7 +68,10 @@ Choices where the paper is silent (numbers measured in tests/test_mpc.py and the
   MPC1's spread is Table 1's: the pressure-mean weight against R1 = 1 on the valves; no
   diagonal scaling removes it (Jacobi scaling gives 1.3e10).
 * **Solver tolerances.** MPC1 runs PIQP at eps_abs 1e-10, eps_rel 1e-12
-  (:data:`MPC1_SOLVER`, measurements in its comment); MPC2/MPC3 at PIQP's defaults.
+  (:data:`MPC1_SOLVER`, measurements in its comment); MPC2/MPC3 at PIQP's default tolerances
+  without its preconditioner (:data:`MPC23_SOLVER`); with soft state bounds
+  :data:`MPC23_SOFT_SOLVER`. Each has at most one verified, counted retry
+  (``SolverSettings.retry``) after PIQP's iteration limit.
 * **Previous input outside the bounds.** With hard rate bounds this makes the QP infeasible.
   ``u_init`` outside [u_min, u_max] is rejected when the controller is built; a ``u_prev``
   given to :meth:`MPC.reset` or :meth:`MPC.solve_qp` is clipped into the bounds and the event
@@ -80,6 +83,11 @@ Choices where the paper is silent (numbers measured in tests/test_mpc.py and the
   otherwise the previous applied input (``"hold"``). Every fallback input is checked against
   the input and rate bounds; the applied input is clipped into the input bounds (never beyond).
   All events are counted in :attr:`MPC.counters` and reported in ``Command.info``.
+* **Applied input.** The applied input is the answer clipped into the input bounds and, with
+  rate bounds, into ``u_prev + [du_min, du_max]`` (a non-empty range, since ``u_prev`` lies
+  within the bounds and ``du_min < 0 < du_max``): an accepted answer may exceed a bound by the
+  guard's 1e-6 of an input's scale (0.15 mN on F_p,d), the applied input never does (V7, V8).
+  Each clip is counted (``applied_clip_events``) with its size in ``info["applied_clip"]``.
 * **Time budget.** Wall time of each :meth:`MPC.step` is compared with ``time_budget_s``
   (default 0.5 T_s, the V18 p99 limit); an overrun is flagged and counted, the answer is used.
 """
@@ -91,6 +99,7 @@ import time
 from dataclasses import dataclass, field, fields, replace
 from typing import Callable
 
+import numba
 import numpy as np
 import scipy.linalg as sla
 
@@ -128,17 +137,40 @@ MPC_SLACK_WEIGHT = 10.0
 #: near-unconstrained + 1000 envelope samples): 1e-10/1e-12 always solved (median 19
 #: iterations, p99 26); 1e-11/1e-13 reached the iteration limit twice; 1e-12/1e-14 in 8-26 %
 #: of near-unconstrained samples (PIQP's dual residual floors at ~2.5e-6, |P x| times machine
-#: epsilon). We take 1e-10/1e-12: never a solver failure, 10x the default's accuracy. The floor
-#: limits V2 for MPC1 to ~1e-5 (scaled; largest found 1.4e-5), always within the a-posteriori
-#: bound |H z + c| / lambda_min(H). MPC2/MPC3 (cond 24) keep PIQP's defaults (V2 error 4e-12).
-#: MPC1: one verified retry after the iteration limit, at eps 1e-7/1e-8 (``retry_eps``): the fuzz
+#: epsilon). We take 1e-10/1e-12: never a solver failure, 10x the default's accuracy. V2 for
+#: MPC1 is then 4.7e-7 (scaled, 400 samples) from fresh setups (MPC1_SETUP_EACH_SAMPLE), always
+#: within the a-posteriori bound |H z + c| / lambda_min(H); after updates on a session with
+#: history it reached 1.4e-5.
+#: MPC1: one verified retry after the iteration limit, at eps 1e-7/1e-8 (``retry``): the fuzz
 #: profile found degenerate states at the stop (x_p = -0.15 m moving out by ~1e-6 m/s, both
 #: chambers at P_atm, F_e,prev = -30 N) where PIQP stalls at 1e-10/1e-12 and at its defaults
 #: (iteration limit at 250; 770 iterations at 1e-8/1e-9) but solves at 1e-7/1e-8 in 24
 #: iterations with our KKT residual 2e-8 (the guard accepts <= 1e-6). Retries are counted.
-RETRY_EPS = (1e-7, 1e-8)
-MPC1_SOLVER = SolverSettings(eps_abs=1e-10, eps_rel=1e-12, retry_eps=RETRY_EPS)
-MPC23_SOLVER = SolverSettings()  # PIQP's defaults; no retry needed on the states found so far
+RETRY_EPS = (("eps_abs", 1e-7), ("eps_rel", 1e-8))
+MPC1_SOLVER = SolverSettings(eps_abs=1e-10, eps_rel=1e-12, retry=RETRY_EPS)
+#: MPC1 gets a fresh PIQP setup every sample. After ``update()`` PIQP's answers on MPC1's
+#: ill-conditioned QP depend on what it solved before: over 200 envelope samples a session
+#: with history and a fresh one differed by up to 8.9e-3 (scaled), and the V2 error (QP answer
+#: against the closed-form law, 400 random unconstrained samples) is 4.7e-7 from fresh setups
+#: against up to 1.4e-5 after updates. A setup costs about as much as one of its ~18 interior-
+#: point iterations here. MPC2/MPC3 (history effect 4e-14) keep ``update()``.
+MPC1_SETUP_EACH_SAMPLE = True
+#: MPC2/MPC3 (Hessian condition number 24): tolerances 1e-10/1e-11, without PIQP's Ruiz
+#: preconditioning (``preconditioner_iter=0``). Measured on the paper scenario's QPs against
+#: PIQP's defaults (1e-8/1e-9, preconditioned): median iterations 7 -> 4 (MPC3) and 7 -> 5
+#: (MPC2), PIQP's own time 43 -> 27 us (MPC3); the tighter tolerances cost no iteration there
+#: (one more in the median over envelope samples). Over 600 envelope samples each, the answers
+#: stay within 2.5e-5 (scaled) of a 1e-12 reference (defaults: 2.8e-5) and every QP was
+#: solved. Dropping the duality-gap check saves one more iteration but moves the answers by
+#: up to 3.6e-4: not taken.
+MPC23_SOLVER = SolverSettings(eps_abs=1e-10, eps_rel=1e-11, preconditioner_iter=0)
+#: MPC2/MPC3 with soft state bounds (a non-default option): the slack penalty (1e9) makes the
+#: linear term dominate, so PIQP keeps its preconditioner, and one verified retry with cost
+#: scaling follows an iteration limit. The fuzz profile found two stop states where PIQP
+#: reaches its limit at every tolerance (1e-8 .. 1e-5, up to 2000 iterations) without cost
+#: scaling and solves in 14-15 iterations with it; cost scaling as the first attempt fails on
+#: 51 of 1000 envelope samples (iteration limit), so it is the retry, not the default.
+MPC23_SOFT_SOLVER = SolverSettings(retry=(("preconditioner_scale_cost", True),))
 
 # observation attribute of each model state name; absolute output references per output name
 _STATE_SOURCE = {"dP_A": "P_A", "dP_B": "P_B", "dx_p": "x_p", "dv": "v", "P_A": "P_A",
@@ -184,6 +216,10 @@ class MPCSettings:
         Acceptance tolerances of every QP answer.
     verify_kkt, resetup_after_failure : bool
         Passed to :class:`~hpea_analysis.controllers.qp.GuardedQP`.
+    setup_each_sample : bool
+        Give PIQP a fresh ``setup()`` every sample instead of ``update()``: each sample's
+        answer is then a function of that sample's data alone. On for MPC1 (see
+        :data:`MPC1_SETUP_EACH_SAMPLE`), off for MPC2/MPC3.
     allow_beyond_actuator : bool
         Accept input bounds beyond what the actuators deliver (valves [0, 1], |F_e| <= F_e_max,
         F_p,d in [F_p_min, F_p_max]). Off: such bounds conflict with the plant (it would clip
@@ -212,6 +248,7 @@ class MPCSettings:
     verify_kkt: bool = True
     resetup_after_failure: bool = True
     allow_beyond_actuator: bool = False
+    setup_each_sample: bool = False
 
     def to_json(self) -> dict:
         out = {}
@@ -271,13 +308,15 @@ def default_settings(name: str, params: Params = TABLE1, model: LinearModel | No
                        u_min=tuple(u_min), u_max=tuple(u_max), du_min=du[0], du_max=du[1],
                        x_min=xb[0], x_max=xb[1], slack_penalty=penalty,
                        slack_weight=MPC_SLACK_WEIGHT, input_scale=tuple(scale), u_init=u_init,
-                       time_budget_s=0.5 * model.Ts, solver=solver)
+                       time_budget_s=0.5 * model.Ts, solver=solver,
+                       setup_each_sample=MPC1_SETUP_EACH_SAMPLE if name == "mpc1" else False)
 
 
 _SOLVER_KEYS = {f.name for f in fields(SolverSettings)}
 _DIRECT_KEYS = {"N_p", "Q", "R1", "R2", "u_min", "u_max", "du_min", "du_max", "x_min", "x_max",
                 "slack_penalty", "slack_weight", "input_scale", "u_init", "time_budget_s",
-                "solver", "tol", "verify_kkt", "resetup_after_failure", "allow_beyond_actuator"}
+                "solver", "tol", "verify_kkt", "resetup_after_failure", "allow_beyond_actuator",
+                "setup_each_sample"}
 _SWITCH_KEYS = {"rate_bounds", "soft_state_bounds", "bound_tol", "kkt_tol"}
 
 
@@ -299,6 +338,8 @@ def _apply_overrides(s: MPCSettings, p: Params, model: LinearModel, kw: dict) ->
             if s.x_min is None or s.x_max is None:
                 lo, hi = _state_bounds_abs(p, model.state_names)
                 s = replace(s, x_min=s.x_min or lo, x_max=s.x_max or hi)
+            if s.name != "mpc1" and "solver" not in kw:
+                s = replace(s, solver=MPC23_SOFT_SOLVER)
         else:
             s = replace(s, x_min=None, x_max=None)
     solver_kw = {k: kw[k] for k in kw if k in _SOLVER_KEYS}
@@ -523,8 +564,11 @@ class CondensedQP:
         return th
 
     def vectors(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(c, h_l, h_u)`` for one sample."""
-        out = self.M @ theta + self.m0
+        """``(c, h_l, h_u)`` for one sample (views of one new array; NaN when ``theta`` is not
+        finite)."""
+        out = np.empty(self.M.shape[0])
+        if not _qp_vectors(self.M, self.m0, np.ascontiguousarray(theta, dtype=np.float64), out):
+            out[:] = np.nan
         n, m = self.n, self.m
         return out[:n], out[n:n + m], out[n + m:]
 
@@ -654,6 +698,69 @@ def condense(model: LinearModel, s: MPCSettings, soft: bool = True) -> Condensed
                        M=M, m0=m0)
 
 
+_jit = numba.njit(cache=True, nogil=True)
+
+
+@_jit
+def _sample_theta(xv, x_op, xd, out_pos, r_const, u_prev, N, theta):  # pragma: no cover
+    """``theta = [xv - x_op, r_stack, u_prev]`` in one compiled pass. ``r_stack`` holds, per
+    step ``i = 1..N``, ``xd[i]`` on position outputs (0 elsewhere) plus ``r_const``; a preview
+    shorter than ``N + 1`` is padded with its last value. Returns 1 when padded, else 0, plus
+    2 when ``theta`` has a non-finite entry."""
+    nx = xv.shape[0]
+    ny = out_pos.shape[0]
+    L = xd.shape[0]
+    for i in range(nx):
+        theta[i] = xv[i] - x_op[i]
+    for i in range(N):
+        d = xd[i + 1] if i + 1 < L else xd[L - 1]
+        for o in range(ny):
+            theta[nx + i * ny + o] = (d if out_pos[o] else 0.0) + r_const[o]
+    base = nx + N * ny
+    for i in range(u_prev.shape[0]):
+        theta[base + i] = u_prev[i]
+    code = 1 if L - 1 < N else 0
+    for k in range(theta.shape[0]):
+        if not math.isfinite(theta[k]):
+            return code + 2
+    return code
+
+
+@_jit
+def _applied_input(u, lo, hi, u_prev, dl, dh, rate, u_op, u_app, u_cmd):  # pragma: no cover
+    """Clip ``u`` into ``[lo, hi]`` and, when ``rate``, into ``u_prev + [dl, dh]``; write the
+    clipped model input to ``u_app`` and the absolute command ``u_app + u_op`` to ``u_cmd``.
+    Returns the size of the clip (largest absolute change)."""
+    clip = 0.0
+    for i in range(u.shape[0]):
+        a = lo[i]
+        b = hi[i]
+        if rate:
+            a = max(a, u_prev[i] + dl[i])
+            b = min(b, u_prev[i] + dh[i])
+        v = min(max(u[i], a), b)
+        clip = max(clip, abs(v - u[i]))
+        u_app[i] = v
+        u_cmd[i] = v + u_op[i]
+    return clip
+
+
+@_jit
+def _qp_vectors(M, m0, theta, vec):  # pragma: no cover
+    """``vec = M theta + m0`` (``[c, h_l, h_u]``) when ``theta`` is finite; returns False and
+    leaves ``vec`` unset otherwise (such data must not reach the solver)."""
+    nt = theta.shape[0]
+    for k in range(nt):
+        if not math.isfinite(theta[k]):
+            return False
+    for r in range(M.shape[0]):
+        acc = m0[r]
+        for k in range(nt):
+            acc += M[r, k] * theta[k]
+        vec[r] = acc
+    return True
+
+
 # ---------------------------------------------------------------------------- results
 
 @dataclass(frozen=True)
@@ -781,6 +888,8 @@ class MPC:
         self._uh = np.asarray(settings.u_max, float) - self._u_op
         self._dl = None if settings.du_min is None else np.asarray(settings.du_min, float)
         self._dh = None if settings.du_max is None else np.asarray(settings.du_max, float)
+        self._dl_arr = self._dl if self._dl is not None else np.zeros(len(settings.u_min))
+        self._dh_arr = self._dh if self._dh is not None else np.zeros(len(settings.u_min))
         self._scale_tol = settings.tol.bound * np.asarray(settings.input_scale, float)
         self.reset()
 
@@ -840,16 +949,19 @@ class MPC:
         Position outputs take ``x_d[1..N_p]`` of the preview (padded with its last value when
         shorter, ``padded = True``); MPC1's pressure output takes ``P_mid`` (r2, Section 3.1).
         """
-        xd = np.asarray(obs.x_d, dtype=float).ravel()
+        xd = self._preview(obs)
+        q = self.qp
+        theta = np.empty(q.n_theta)
+        z = np.zeros(q.nx)
+        code = _sample_theta(z, z, xd, self._out_pos, self._r_const, np.zeros(q.nu), q.N, theta)
+        return theta[q.nx:q.nx + q.N * q.ny], bool(code & 1)
+
+    @staticmethod
+    def _preview(obs: Observation) -> np.ndarray:
+        xd = np.ascontiguousarray(obs.x_d, dtype=np.float64).ravel()
         if xd.size < 1:
             raise ValueError("observation has an empty reference preview x_d")
-        N = self.qp.N
-        fut = xd[1:N + 1]
-        padded = fut.size < N
-        if padded:
-            fut = np.concatenate([fut, np.full(N - fut.size, xd[-1])])
-        R = np.where(self._out_pos[None, :], fut[:, None], 0.0) + self._r_const[None, :]
-        return R.ravel(), padded
+        return xd
 
     def to_command_input(self, u_model) -> np.ndarray:
         """Absolute command from a model-coordinate input."""
@@ -875,17 +987,22 @@ class MPC:
         c = np.minimum(np.maximum(u, self._ul), self._uh)  # NaN stays NaN (rejected later)
         return c, bool((c < u).any() or (c > u).any())
 
-    def _solve_on(self, session: GuardedQP, q: CondensedQP, x, r_stack, u_prev) -> MPCSolution:
+    def _solve_theta(self, session: GuardedQP, q: CondensedQP, theta, fresh: bool) -> QPSolution:
+        """The guarded solve for ``theta``; non-finite data is rejected before PIQP
+        (status ``"rejected_data"``)."""
+        vec = np.empty(q.M.shape[0])
+        if not _qp_vectors(q.M, q.m0, theta, vec):
+            vec[:q.n] = np.nan  # the guard rejects it: status "rejected_data"
+        n, m = q.n, q.m
+        if m:
+            return session.solve_with(fresh, False, c=vec[:n], h_l=vec[n:n + m], h_u=vec[n + m:])
+        return session.solve_with(fresh, False, c=vec[:n])
+
+    def _solve_on(self, session: GuardedQP, q: CondensedQP, x, r_stack, u_prev,
+                  fresh: bool = True) -> MPCSolution:
         u_prev, clipped = self._clip_u_prev(u_prev)
         theta = q.theta(x, r_stack, u_prev)
-        if np.isfinite(theta).all():
-            c, hl, hu = q.vectors(theta)
-        else:  # the guard rejects it before PIQP: status "rejected_data"
-            c, hl, hu = np.full(q.n, np.nan), q.hl0, q.hu0
-        if q.m:
-            sol = session.solve_with(c=c, h_l=hl, h_u=hu)
-        else:
-            sol = session.solve_with(c=c)
+        sol = self._solve_theta(session, q, theta, fresh)
         if sol.x is not None:
             U = q.inputs(sol.x)
             sl = q.slacks(sol.x)
@@ -897,10 +1014,11 @@ class MPC:
     def solve_qp(self, x, r_stack, u_prev) -> MPCSolution:
         """Solve the MPC QP for model-coordinate ``x``, ``r_stack``, ``u_prev``.
 
-        Uses the controller's own guarded session but leaves its fallback state (plan,
-        previous input, counters) untouched. ``u_prev`` outside the input bounds is clipped
-        (``u_prev_clipped`` in the answer). Non-finite data is rejected before PIQP
-        (status ``"rejected_data"``).
+        Uses the controller's own guarded session from a fresh setup, so the answer is a
+        function of the arguments alone (not of what was solved before), and leaves the
+        controller's fallback state (plan, previous input, counters) untouched. ``u_prev``
+        outside the input bounds is clipped (``u_prev_clipped`` in the answer). Non-finite
+        data is rejected before PIQP (status ``"rejected_data"``).
         """
         return self._solve_on(self.session, self.qp, x, r_stack, u_prev)
 
@@ -975,50 +1093,54 @@ class MPC:
         return True
 
     def step(self, obs: Observation) -> Command:
-        """One controller sample: solve, verify, fall back if needed; never a non-finite input."""
+        """One controller sample: solve, verify, fall back if needed; never a non-finite input.
+
+        The sample's data are formed by two compiled kernels (:func:`_sample_theta`,
+        :func:`_qp_vectors`) and go through the guard like any other solve. The session is
+        updated from sample to sample (``update()``), or set up afresh every sample when
+        ``settings.setup_each_sample`` (MPC1).
+        """
         t0 = time.perf_counter()
         cnt = self.counters
         cnt["samples"] += 1
-        info = {"iterations": 0, "solve_time_us": math.nan, "update_time_us": math.nan,
-                "run_time_us": math.nan, "max_bound_violation": math.nan, "slack_max": 0.0,
-                "qp_status": "not_called", "kkt_max_rel": math.nan, "message": "",
-                "reference_padded": False, "plan_index": 0}
+        q = self.qp
         sol = None
         status = "solved"
+        message = ""
+        padded = False
         try:
-            x = self.observation_to_state(obs)
-            r, padded = self.reference_stack(obs)
-            info["reference_padded"] = padded
-            cnt["reference_padded"] += int(padded)
-            ok_data = bool(np.all(np.isfinite(x)) and np.all(np.isfinite(r)))
+            xv = np.array([getattr(obs, a) for a in self._state_src], dtype=np.float64)
+            xd = self._preview(obs)
+            theta = np.empty(q.n_theta)
+            code = _sample_theta(xv, self._x_op, xd, self._out_pos, self._r_const,
+                                 self._u_prev, q.N, theta)
+            padded, ok_data = bool(code & 1), code < 2
         except (TypeError, ValueError) as exc:
-            ok_data, info["message"] = False, f"invalid observation: {exc}"
+            ok_data, message = False, f"invalid observation: {exc}"
+        cnt["reference_padded"] += padded
         if not ok_data:
             status = "nonfinite_observation"
             cnt["nonfinite_observations"] += 1
-            info["message"] = info["message"] or "non-finite measurement or reference; QP not solved"
+            message = message or "non-finite measurement or reference; QP not solved"
         else:
-            sol = self._solve_on(self.session, self.qp, x, r, self._u_prev)
+            sol = self._solve_theta(self.session, q, theta, self.settings.setup_each_sample)
             status = sol.status
-            q = sol.qp
-            info.update(iterations=q.iterations, solve_time_us=q.solve_time_us,
-                        update_time_us=q.update_time_us, run_time_us=q.run_time_us,
-                        max_bound_violation=q.max_bound_violation, qp_status=q.qp_status,
-                        kkt_max_rel=q.kkt_max_rel, message=q.message,
-                        slack_max=sol.slack_max if sol.ok else 0.0)
         fallback = FALLBACK_NONE
+        slack_max = 0.0
         if sol is not None and sol.ok:
             cnt["solved"] += 1
-            self._plan = sol.u_plan
+            self._plan = sol.x[:q.n_u].reshape(q.N, q.nu) * q.scale
             self._plan_idx = 0
             self._on_plan = True
             u = self._plan[0]
-            if sol.slack_max > self.settings.tol.bound:
-                cnt["slack_active"] += 1
+            if q.n_s:
+                slack_max = float(sol.x[q.n_u:].max())
+                if slack_max > self.settings.tol.bound:
+                    cnt["slack_active"] += 1
         else:
             cnt["failures"][status] = cnt["failures"].get(status, 0) + 1
             u = None
-            if self._plan is not None and self._on_plan and self._plan_idx + 1 < self.qp.N:
+            if self._plan is not None and self._on_plan and self._plan_idx + 1 < q.N:
                 cand = self._plan[self._plan_idx + 1]
                 if self._fallback_ok(cand):
                     self._plan_idx += 1
@@ -1030,20 +1152,35 @@ class MPC:
                 u, fallback = self._u_prev.copy(), FALLBACK_HOLD
                 self._plan, self._on_plan = None, False
                 cnt["fallback_hold"] += 1
-        info["plan_index"] = self._plan_idx if self._on_plan else -1
-        u_applied = np.minimum(np.maximum(u, self._ul), self._uh)
-        clip = float(np.abs(u_applied - u).max())
-        info["applied_clip"] = clip
+        # into the input bounds and, with rate bounds, the rate bounds (19) from the applied
+        # previous input (module docstring, "Applied input")
+        u_app = np.empty(q.nu)
+        u_cmd = np.empty(q.nu)
+        clip = _applied_input(u, self._ul, self._uh, self._u_prev, self._dl_arr, self._dh_arr,
+                              self._dl is not None, self._u_op, u_app, u_cmd)
         if clip > 0.0:
             cnt["applied_clip_events"] += 1
-        self._u_prev = u_applied
+        self._u_prev = u_app
+        if sol is not None:
+            info = {"iterations": sol.iterations, "solve_time_us": sol.solve_time_us,
+                    "update_time_us": sol.update_time_us, "run_time_us": sol.run_time_us,
+                    "max_bound_violation": sol.max_bound_violation, "slack_max": slack_max,
+                    "qp_status": sol.qp_status, "kkt_max_rel": sol.kkt_max_rel,
+                    "message": sol.message, "retried": sol.retried}
+        else:
+            info = {"iterations": 0, "solve_time_us": math.nan, "update_time_us": math.nan,
+                    "run_time_us": math.nan, "max_bound_violation": math.nan, "slack_max": 0.0,
+                    "qp_status": "not_called", "kkt_max_rel": math.nan, "message": message,
+                    "retried": False}
+        info["reference_padded"] = padded
+        info["plan_index"] = self._plan_idx if self._on_plan else -1
+        info["applied_clip"] = clip
         dt = time.perf_counter() - t0
         over = dt > self.settings.time_budget_s
-        cnt["overruns"] += int(over)
+        cnt["overruns"] += over
         info["step_time_us"] = 1e6 * dt
         info["overrun"] = over
-        return Command(u=u_applied + self._u_op, kind=self.kind, status=status, fallback=fallback,
-                       info=info)
+        return Command(u=u_cmd, kind=self.kind, status=status, fallback=fallback, info=info)
 
     # ---------------------------------------------------------------- reporting
     def design_choices(self) -> list[dict]:
@@ -1064,8 +1201,11 @@ class MPC:
              "why": "rho above the largest observed per-state sum of hard-QP multipliers"},
             {"choice": "input scaling", "value": f"{list(s.input_scale)}",
              "why": f"Hessian condition {self.hessian_condition:.3g}"},
-            {"choice": "PIQP tolerances", "value": f"eps_abs {s.solver.eps_abs:g}, eps_rel {s.solver.eps_rel:g}",
-             "why": "MPC1: accuracy vs. robustness measured (MPC1_SOLVER); others: PIQP defaults"},
+            {"choice": "PIQP settings", "value": f"eps_abs {s.solver.eps_abs:g}, eps_rel {s.solver.eps_rel:g}, "
+                                                f"preconditioner_iter {s.solver.preconditioner_iter}, "
+                                                f"retry {dict(s.solver.retry) if s.solver.retry else 'none'}",
+             "why": "MPC1: accuracy vs. robustness measured (MPC1_SOLVER); MPC2/MPC3: PIQP's defaults "
+                    "without Ruiz preconditioning (fewer iterations, same accuracy; MPC23_SOLVER)"},
             {"choice": "affine term", "value": "T_s f(x_op, u_op) kept in the predictions",
              "why": "(17); ~1e-17 at (16), used by models about other points"},
             {"choice": "bounds beyond the actuator", "value": "rejected at build",
@@ -1225,9 +1365,10 @@ def mpc_design_section(ctx):
             f"{ev_pen['max_soft_slack_where_hard_solved']:.3g} (V9 asks <= 1e-6).",
             "MPC1's condition number (5.3e9) comes from Table 1's weights: the pressure-mean "
             "output weighted 1e-3 Pa^-2 against R1 = 1 on the valves. It limits how closely "
-            "any interior-point answer matches the closed-form law (V2: measured up to "
-            "1.4e-5 scaled, above the 1e-6 threshold); the PIQP tolerances 1e-10/1e-12 are the tightest that "
-            "never failed in 2000 samples (module comment MPC1_SOLVER).",
+            "any interior-point answer matches the closed-form law: V2 is 4.7e-7 scaled from a fresh "
+            "PIQP setup, against up to 1.4e-5 after updates on a session with history, so MPC1 sets "
+            "PIQP up afresh every sample (MPC1_SETUP_EACH_SAMPLE). The PIQP tolerances 1e-10/1e-12 "
+            "are the tightest that never failed in 2000 samples (module comment MPC1_SOLVER).",
         ]),
         Table(["MPC", "choice", "value", "why"], choice_rows,
               caption="Choices where the paper is silent"),

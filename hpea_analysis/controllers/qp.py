@@ -214,32 +214,42 @@ class SolverSettings:
     check_duality_gap: bool = True
     compute_timings: bool = True
     num_threads: int = 1
+    preconditioner_iter: int = 10
+    preconditioner_scale_cost: bool = False
     preconditioner_reuse_on_update: bool = False
     verbose: bool = False
     extra: tuple = ()
-    #: ``(eps_abs, eps_rel)`` of one retry after PIQP's iteration limit (None: no retry). The
-    #: retried answer passes the same verification; retries are counted (``tolerance_retries``).
-    retry_eps: tuple | None = None
+    #: Settings of one retry after PIQP's iteration limit, as ``(name, value)`` pairs (e.g.
+    #: looser tolerances, or cost scaling); None: no retry. The retried answer passes the same
+    #: verification; retries are counted (``GuardedQP.counts["retries"]``).
+    retry: tuple | None = None
 
     def __post_init__(self):
-        if not isinstance(self.max_iter, int) or isinstance(self.max_iter, bool) or self.max_iter < 1:
-            raise ValueError(f"max_iter = {self.max_iter!r}: must be a positive integer")
+        for name in ("max_iter", "num_threads", "preconditioner_iter"):
+            v = getattr(self, name)
+            low = 0 if name == "preconditioner_iter" else 1
+            if not isinstance(v, int) or isinstance(v, bool) or v < low:
+                raise ValueError(f"{name} = {v!r}: must be an integer >= {low}")
         for name in ("eps_abs", "eps_rel"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} = {v!r}: must be finite and > 0")
-        if not isinstance(self.num_threads, int) or self.num_threads < 1:
-            raise ValueError(f"num_threads = {self.num_threads!r}: must be a positive integer")
         object.__setattr__(self, "extra", tuple((str(k), v) for k, v in dict(self.extra).items()))
-        if self.retry_eps is not None:
-            r = tuple(self.retry_eps)
-            if len(r) != 2 or not all(isinstance(v, (int, float)) and math.isfinite(v) and v > 0 for v in r):
-                raise ValueError(f"retry_eps = {self.retry_eps!r}: must be two finite numbers > 0")
-            object.__setattr__(self, "retry_eps", (float(r[0]), float(r[1])))
+        if self.retry is not None:
+            try:
+                r = tuple((str(k), v) for k, v in dict(self.retry).items())
+            except (TypeError, ValueError):
+                raise ValueError(f"retry = {self.retry!r}: must be (name, value) pairs") from None
+            if not r:
+                raise ValueError("retry: give at least one (name, value) pair, or None")
+            for k, v in r:  # names are checked against piqp.Settings when a solver is made
+                if k in ("eps_abs", "eps_rel") and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                    raise ValueError(f"retry {k} = {v!r}: must be finite and > 0")
+            object.__setattr__(self, "retry", r)
 
     def items(self):
         """All (name, value) pairs to set on ``piqp.Settings``."""
-        out = [(f.name, getattr(self, f.name)) for f in fields(self) if f.name not in ("extra", "retry_eps")]
+        out = [(f.name, getattr(self, f.name)) for f in fields(self) if f.name not in ("extra", "retry")]
         return out + list(self.extra)
 
 
@@ -344,34 +354,38 @@ class PIQPSession:
         if vectors:
             self._solver.update(**vectors)
 
-    def resolve_with_eps(self, eps_abs: float, eps_rel: float) -> RawResult:
-        """Solve the current data again at other tolerances, then restore the configured ones."""
-        if self._solver is None:
-            raise RuntimeError("PIQPSession.resolve_with_eps() before a successful setup()")
-        st = self._solver.settings
-        old = (st.eps_abs, st.eps_rel)
-        st.eps_abs, st.eps_rel = float(eps_abs), float(eps_rel)
-        try:
-            return self.solve()
-        finally:
-            st.eps_abs, st.eps_rel = old
+    def solve_with_settings(self, problem: QPProblem, overrides) -> RawResult:
+        """Solve ``problem`` once on a separate solver with some settings changed
+        (``(name, value)`` pairs); this session's own solver is left as it was."""
+        tmp = PIQPSession(replace(self.settings, extra=self.settings.extra + tuple(overrides),
+                                  retry=None))
+        tmp.setup(problem)
+        return tmp.solve()
 
     def solve(self) -> RawResult:
         if self._solver is None:
             raise RuntimeError("PIQPSession.solve() before a successful setup()")
         st = self._solver.solve()
-        r = self._solver.result
+        r = self._solver.result  # vectors are views into the solver: copied out
         info = r.info
+        timed = self.settings.compute_timings
         return RawResult(
-            status=str(getattr(st, "name", st)),
-            x=np.array(r.x, dtype=float), y=np.array(r.y, dtype=float),
-            z_l=np.array(r.z_l, dtype=float), z_u=np.array(r.z_u, dtype=float),
-            z_bl=np.array(r.z_bl, dtype=float), z_bu=np.array(r.z_bu, dtype=float),
-            iterations=int(info.iter),
-            solve_time_s=float(info.solve_time) if self.settings.compute_timings else math.nan,
-            update_time_s=float(info.update_time) if self.settings.compute_timings else math.nan,
-            run_time_s=float(info.run_time) if self.settings.compute_timings else math.nan,
+            status=st.name,
+            x=np.array(r.x),
+            y=np.array(r.y) if self._has_A else _EMPTY,
+            z_l=np.array(r.z_l) if self._has_G else _EMPTY,
+            z_u=np.array(r.z_u) if self._has_G else _EMPTY,
+            z_bl=np.array(r.z_bl), z_bu=np.array(r.z_bu),
+            iterations=info.iter,
+            solve_time_s=info.solve_time if timed else math.nan,
+            update_time_s=info.update_time if timed else math.nan,
+            run_time_s=info.run_time if timed else math.nan,
         )
+
+
+#: The answer's multipliers of absent constraint kinds (zero-size, so nothing to change; left
+#: writeable so the compiled certificate sees one array type).
+_EMPTY = np.zeros(0)
 
 
 # ---------------------------------------------------------------------------- KKT certificate
@@ -625,7 +639,7 @@ def bound_violation(problem: QPProblem, x) -> float:
 
 # ---------------------------------------------------------------------------- guarded QP
 
-@dataclass
+@dataclass(slots=True)
 class QPSolution:
     """One guarded solve.
 
@@ -650,12 +664,21 @@ class QPSolution:
     update_time_us: float = math.nan
     run_time_us: float = math.nan
     max_bound_violation: float = math.nan
-    kkt: KKTResiduals | None = None
+    #: our certificate (``_CERT_FIELDS``) when the KKT residuals were checked, else None
+    cert: np.ndarray | None = None
     message: str = ""
+    #: the answer came from the retry settings (``SolverSettings.retry``)
+    retried: bool = False
+
+    @property
+    def kkt(self) -> KKTResiduals | None:
+        """Our KKT residuals of the answer (V6); None when not checked."""
+        return _kkt_from_cert(self.cert) if self.cert is not None else None
 
     @property
     def kkt_max_rel(self) -> float:
-        return self.kkt.max_rel if self.kkt is not None else math.nan
+        c = self.cert
+        return max(c[7], c[8], c[9], c[10]) if c is not None else math.nan
 
 
 def _default_session_factory(settings: SolverSettings) -> SolverSession:
@@ -711,7 +734,7 @@ class GuardedQP:
         self._data_ok = True
         self._reject_msg = ""
         self.counts = {"solves": 0, "solved": 0, "rejected_updates": 0, "setups": 0,
-                       "session_exceptions": 0, "tolerance_retries": 0}
+                       "session_exceptions": 0, "retries": 0}
         # first setup now, so build-time problems surface at build time
         self._setup()
 
@@ -732,7 +755,7 @@ class GuardedQP:
         self._needs_setup = False
         self._pending.clear()
 
-    def validate(self, **vectors) -> dict[str, np.ndarray]:
+    def validate(self, _copy: bool = True, **vectors) -> dict[str, np.ndarray]:
         """Check vectors for the current problem; returns float64 contiguous copies.
 
         Raises
@@ -749,10 +772,14 @@ class GuardedQP:
                 raise QPDataError(f"{k!r} is not an updatable QP vector {_VECTORS}")
             if v is None:
                 continue
-            try:
-                a = np.array(v, dtype=np.float64)  # copy: the caller may reuse its buffer
-            except (TypeError, ValueError):
-                raise QPDataError(f"{k}: not a numeric vector") from None
+            if not _copy and type(v) is np.ndarray and v.dtype == np.float64 and v.ndim == 1 \
+                    and v.flags.c_contiguous:
+                a = v  # handed over by the caller (update(..., copy=False))
+            else:
+                try:
+                    a = np.array(v, dtype=np.float64)  # copy: the caller may reuse its buffer
+                except (TypeError, ValueError):
+                    raise QPDataError(f"{k}: not a numeric vector") from None
             if a.shape != (sizes[k],):
                 raise QPDataError(f"{k}: expected shape ({sizes[k]},), got {a.shape}")
             out[k] = a
@@ -777,14 +804,16 @@ class GuardedQP:
                     raise QPDataError(f"{name}[{i}] = {val!r}: {why}")
         return out
 
-    def update(self, **vectors) -> None:
+    def update(self, copy: bool = True, **vectors) -> None:
         """Validate and store new vectors (``c, b, h_l, h_u, x_l, x_u``).
 
+        ``copy=False`` hands float64 contiguous 1-D arrays over without copying them (the
+        caller must not change them afterwards; the controllers pass freshly computed arrays).
         On :class:`QPDataError` nothing is stored and the next :meth:`solve` is refused
         (status ``"rejected_data"``) until an update succeeds.
         """
         try:
-            good = self.validate(**vectors)
+            good = self.validate(copy, **vectors)
         except QPDataError as exc:
             self._data_ok = False
             self._reject_msg = str(exc)
@@ -795,88 +824,101 @@ class GuardedQP:
         self._data_ok = True
         self._reject_msg = ""
 
-    def solve(self) -> QPSolution:
-        """Solve the current data; never raises for solver trouble (see statuses)."""
+    def solve(self, fresh: bool = False) -> QPSolution:
+        """Solve the current data; never raises for solver trouble (see statuses).
+
+        ``fresh=True`` starts from a new ``setup()`` of the current data, so the answer does
+        not depend on what the session solved before (PIQP's answers after ``update()``
+        differ from a fresh setup's in the last digits, more on ill-conditioned QPs).
+        """
         self.counts["solves"] += 1
         if not self._data_ok:
             return QPSolution("rejected_data", "not_called", False, None, message=self._reject_msg)
+        retried = False
         try:
-            if self._needs_setup:
+            if self._needs_setup or fresh:
                 self._setup()
             elif self._pending:
                 self._session.update(**self._pending)
                 self._pending.clear()
             raw = self._session.solve()
-            if (self.settings.retry_eps is not None and str(raw.status) == _MAX_ITER_RAW
-                    and hasattr(self._session, "resolve_with_eps")):
-                # one retry at the looser tolerances, verified like any answer; counted
-                self.counts["tolerance_retries"] += 1
-                raw = self._session.resolve_with_eps(*self.settings.retry_eps)
+            retry = self.settings.retry
+            if retry is not None and raw.status == _MAX_ITER_RAW \
+                    and hasattr(self._session, "solve_with_settings"):
+                # one retry with the retry settings on a separate solver, verified like any
+                # answer; counted, and the next solve starts from a fresh setup
+                self.counts["retries"] += 1
+                self._needs_setup = retried = True
+                raw = self._session.solve_with_settings(self.problem, retry)
         except Exception as exc:  # noqa: BLE001 -- any session failure becomes a status
             self.counts["session_exceptions"] += 1
             self._needs_setup = True
             return QPSolution("solver_exception", "exception", False, None,
                               message=f"{type(exc).__name__}: {exc}")
         sol = self._check(raw)
+        sol.retried = retried
         if sol.ok:
             self.counts["solved"] += 1
         elif self.resetup_after_failure:
             self._needs_setup = True
         return sol
 
-    def solve_with(self, **vectors) -> QPSolution:
+    def solve_with(self, fresh: bool = False, copy: bool = True, **vectors) -> QPSolution:
         """:meth:`update` then :meth:`solve`; a rejected update gives a ``"rejected_data"`` answer."""
         try:
-            self.update(**vectors)
+            self.update(copy, **vectors)
         except QPDataError:
             self.counts["solves"] += 1
             return QPSolution("rejected_data", "not_called", False, None, message=self._reject_msg)
-        return self.solve()
+        return self.solve(fresh)
 
     def _check(self, raw: RawResult) -> QPSolution:
         p = self._problem  # fixed matrices and sizes
         cur = self._cur
-        qp_status = str(raw.status)
-        us = lambda t: 1e6 * float(t) if t is not None else math.nan  # noqa: E731
+        qp_status = raw.status if type(raw.status) is str else str(raw.status)
+        st = raw.solve_time_s, raw.update_time_s, raw.run_time_s
         sol = QPSolution(PIQP_STATUS_TEXT.get(qp_status, "unknown_status"), qp_status, False, None,
-                         iterations=int(raw.iterations), solve_time_us=us(raw.solve_time_s),
-                         update_time_us=us(raw.update_time_s), run_time_us=us(raw.run_time_s))
-        vecs = []
-        for k, size in (("x", p.n), ("y", p.p), ("z_l", p.m), ("z_u", p.m), ("z_bl", p.n),
-                        ("z_bu", p.n)):
-            a = getattr(raw, k)
+                         iterations=int(raw.iterations),
+                         solve_time_us=1e6 * st[0] if st[0] is not None else math.nan,
+                         update_time_us=1e6 * st[1] if st[1] is not None else math.nan,
+                         run_time_us=1e6 * st[2] if st[2] is not None else math.nan)
+        vecs = [raw.x, raw.y, raw.z_l, raw.z_u, raw.z_bl, raw.z_bu]
+        sizes = (p.n, p.p, p.m, p.m, p.n, p.n)
+        for i in range(6):
+            a = vecs[i]
             if not (type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous):
                 try:
-                    a = np.ascontiguousarray(a, dtype=np.float64)
+                    a = vecs[i] = np.ascontiguousarray(a, dtype=np.float64)
                 except (TypeError, ValueError):
-                    a = np.zeros((0, 0))  # not numeric: reported as a bad shape
-            if a.shape != (size,):
+                    a = vecs[i] = np.zeros((0, 0))  # not numeric: reported as a bad shape
+            if a.shape != (sizes[i],):
                 if sol.status == STATUS_SOLVED:
                     sol.status = "bad_result_shape"
-                sol.message = f"result {k} has shape {a.shape}, expected ({size},)"
+                k = ("x", "y", "z_l", "z_u", "z_bl", "z_bu")[i]
+                sol.message = f"result {k} has shape {a.shape}, expected ({sizes[i]},)"
                 return sol
-            vecs.append(a)
         sol.x, sol.y, sol.z_l, sol.z_u, sol.z_bl, sol.z_bu = vecs
         if sol.status != STATUS_SOLVED:
             sol.message = f"solver status {qp_status}"
             return sol
         cert = np.empty(len(_CERT_FIELDS))
         _certificate(p.P, cur["c"], p.A, cur["b"], p.G, cur["h_l"], cur["h_u"], cur["x_l"],
-                     cur["x_u"], *vecs, cert)
+                     cur["x_u"], vecs[0], vecs[1], vecs[2], vecs[3], vecs[4], vecs[5], cert)
         if cert[0] != 1.0:
             sol.status, sol.message = "nonfinite_result", "non-finite entry in the solver's answer"
             return sol
-        sol.max_bound_violation = float(cert[1])
+        sol.max_bound_violation = bv = cert[1]
         if self.verify_kkt:
-            sol.kkt = _kkt_from_cert(cert)
-        if not sol.max_bound_violation <= self.tol.bound:
+            sol.cert = cert
+        if not bv <= self.tol.bound:
             sol.status = "bound_violation"
-            sol.message = (f"answer exceeds a bound by {sol.max_bound_violation:.3e} "
-                           f"> {self.tol.bound:g}")
+            sol.message = f"answer exceeds a bound by {bv:.3e} > {self.tol.bound:g}"
             return sol
-        if sol.kkt is not None and not sol.kkt.max_rel <= self.tol.kkt:
-            sol.status = "kkt_residual"
-            sol.message = f"scaled KKT residual {sol.kkt.max_rel:.3e} > {self.tol.kkt:g}"
-            return sol
+        if sol.cert is not None:
+            kr = max(cert[7], cert[8], cert[9], cert[10])
+            if not kr <= self.tol.kkt:
+                sol.status = "kkt_residual"
+                sol.message = f"scaled KKT residual {kr:.3e} > {self.tol.kkt:g}"
+                return sol
         sol.ok = True
         return sol
