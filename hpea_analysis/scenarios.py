@@ -273,6 +273,10 @@ class Reference:
     def window(self, k: int, stride: int, count: int):
         """Samples ``k, k + stride, ..., k + (count - 1) stride`` (beyond the end: the last
         position held with zero velocity and acceleration). Returns ``(x_d, v_d, a_d)``."""
+        last = k + stride * (count - 1)
+        if 0 <= k and last < self.n_samples:  # the whole window inside (the common case)
+            sl = slice(k, last + 1, stride)
+            return self.x_d[sl].copy(), self.v_d[sl].copy(), self.a_d[sl].copy()
         idx = k + stride * np.arange(count)
         inside = idx < self.n_samples
         idx_c = np.minimum(idx, self.n_samples - 1)

@@ -52,6 +52,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
+import numba
 import numpy as np
 
 from .controllers.base import FALLBACK_NONE, Observation
@@ -391,8 +392,7 @@ def simulate(params: Params, scenario_or_reference, controller, options: SimOpti
             saturated[j] = bool(info.get("saturated", False))
             loop_action.append(action)
             if rate_bounds is not None:
-                d = applied - prev_applied
-                ex = float(max(np.max(d - rate_bounds[1]), np.max(rate_bounds[0] - d), 0.0))
+                ex = _excess(applied - prev_applied, rate_bounds[0], rate_bounds[1])
                 c["max_rate_excess"] = max(c["max_rate_excess"], ex)
                 if ex > RATE_TOL:
                     c["rate_violations"] += 1
@@ -448,6 +448,24 @@ def simulate(params: Params, scenario_or_reference, controller, options: SimOpti
         air_mass_kg=flows.copy(), completed=completed, abort_reason=reason)
 
 
+@numba.njit(cache=True, nogil=True)
+def _excess(u, lower, upper):  # pragma: no cover
+    """Largest excess of ``u`` beyond ``[lower, upper]`` (0 when within; NaN entries give 0,
+    so check finiteness first)."""
+    e = 0.0
+    for i in range(u.shape[0]):
+        e = max(e, u[i] - upper[i], lower[i] - u[i])
+    return e
+
+
+@numba.njit(cache=True, nogil=True)
+def _all_finite(u):  # pragma: no cover
+    for i in range(u.shape[0]):
+        if not math.isfinite(u[i]):
+            return False
+    return True
+
+
 def _vet(cmd, kind, m, lower, upper, held, c, cmd_raw, j):
     """Check a command: usable (finite, right kind and shape) and within bounds.
 
@@ -459,13 +477,13 @@ def _vet(cmd, kind, m, lower, upper, held, c, cmd_raw, j):
     except (TypeError, ValueError):
         u = None
     if (u is None or u.shape != (m,) or getattr(cmd, "kind", kind) != kind
-            or not np.all(np.isfinite(u))):
+            or not _all_finite(u)):
         c["nonfinite_commands"] += 1
         if u is not None and u.shape == (m,):
             cmd_raw[j] = u
         return held.copy(), "held"
     cmd_raw[j] = u
-    excess = float(max(np.max(u - upper), np.max(lower - u), 0.0))
+    excess = _excess(u, lower, upper)
     if excess > 0.0:
         c["bound_violations"] += 1
         c["max_bound_excess"] = max(c["max_bound_excess"], excess)

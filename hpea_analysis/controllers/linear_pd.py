@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import sympy as sp
@@ -35,6 +36,15 @@ __all__ = ["LinearPD", "linear_laws", "x_pd", "v_pd", "a_pd"]
 
 # (26)-(27) live in the sympy model with the rest of the equations; re-exported here.
 x_pd, v_pd, a_pd, linear_laws = S.x_pd, S.v_pd, S.a_pd, S.linear_laws
+
+
+@lru_cache(maxsize=64)
+def _lambdified_law(params: Params):
+    """(26)-(27) lambdified once per parameter set (the sympy work takes ~0.05 s, more than
+    the controller's whole share of an 11 s closed-loop run)."""
+    subs = S.param_subs(params)
+    F_pd, F_e = (e.subs(subs) for e in linear_laws())
+    return sp.lambdify([S.x_p, S.v, x_pd, v_pd, a_pd], [F_pd, F_e], "math")
 
 
 @dataclass
@@ -64,12 +74,11 @@ class LinearPD:
             self.Ts = self.params.Ts_linear
         if not (isinstance(self.Ts, (int, float)) and math.isfinite(self.Ts) and self.Ts > 0):
             raise ValueError(f"Ts = {self.Ts!r} s must be a positive number")
-        subs = S.param_subs(self.params)
-        F_pd, F_e = (e.subs(subs) for e in linear_laws())
-        self._law = sp.lambdify([S.x_p, S.v, x_pd, v_pd, a_pd], [F_pd, F_e], "math")
+        self._law = _lambdified_law(self.params)
         p = self.params
         self.lower = np.array([p.F_p_min, -p.F_e_max])
         self.upper = np.array([p.F_p_max, p.F_e_max])
+        self._bounds = (tuple(float(v) for v in self.lower), tuple(float(v) for v in self.upper))
 
     def __getstate__(self):  # the lambdified law is rebuilt on unpickling
         return {"params": self.params, "Ts": self.Ts, "saturate": self.saturate}
@@ -89,11 +98,13 @@ class LinearPD:
     def step(self, obs: Observation) -> Command:
         """One sample: (26)-(27) at the current reference sample, saturated if configured."""
         F_pd, F_e = self.law(obs.x_p, obs.v, obs.x_d[0], obs.v_d[0], obs.a_d[0])
-        raw = np.array([F_pd, F_e])
-        if not np.all(np.isfinite(raw)):
-            raise ValueError(f"linear controller: non-finite command {raw} from observation {obs}")
-        u = np.clip(raw, self.lower, self.upper) if self.saturate else raw
-        sat = bool(np.any(u != raw)) if self.saturate else bool(
-            np.any(raw < self.lower) or np.any(raw > self.upper))
+        if not (math.isfinite(F_pd) and math.isfinite(F_e)):
+            raise ValueError(f"linear controller: non-finite command {[F_pd, F_e]} from observation {obs}")
+        (lo0, lo1), (hi0, hi1) = self._bounds
+        outside = F_pd < lo0 or F_pd > hi0 or F_e < lo1 or F_e > hi1
+        if self.saturate and outside:
+            u = np.array([min(max(F_pd, lo0), hi0), min(max(F_e, lo1), hi1)])
+        else:
+            u = np.array([F_pd, F_e])
         return Command(u=u, kind="force", status="n/a",
-                       info={"F_pd_unsat": F_pd, "F_e_unsat": F_e, "saturated": sat})
+                       info={"F_pd_unsat": F_pd, "F_e_unsat": F_e, "saturated": outside})
