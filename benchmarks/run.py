@@ -132,7 +132,7 @@ def problems(doc: dict) -> list[str]:
         for p, pr in r.get("peers", {}).items():
             if pr["peer_better"]:
                 out.append(f"{name}/{p}: {pr['peer_better']} feasible peer answers cheaper than ours "
-                           f"(max gap {pr['max_cost_gap_rel']:.2e})")
+                           f"beyond our certified duality gap (max gap {pr['max_cost_gap_rel']:.2e})")
             unexplained = pr["disagreements"] - pr["peer_worse"]
             if unexplained > 0:
                 out.append(f"{name}/{p}: {unexplained} first-input disagreements beyond {pr['tolerance']:g} "
@@ -150,6 +150,10 @@ def findings(doc: dict) -> list[str]:
         for p, pr in r.get("peers", {}).items():
             if pr["failures"]:
                 out.append(f"{name}/{p}: peer failures {pr['failures']}")
+            if pr.get("peer_cheaper_within_gap"):
+                out.append(f"{name}/{p}: {pr['peer_cheaper_within_gap']} feasible peer answers cheaper "
+                           f"than ours by up to {pr['max_cheaper_within_gap_rel']:.2e} (relative), each "
+                           "within our certificate's duality gap (ours as accurate as certified, no more)")
             if pr["peer_worse"]:
                 out.append(f"{name}/{p}: {pr['peer_worse']} first inputs off by up to "
                            f"{pr['max_first_input_diff']:.2e} (> {pr['tolerance']:g}) where the peer's answer "

@@ -404,6 +404,10 @@ class OurAnswers:
 
     z: np.ndarray
     ok: np.ndarray
+    #: our certificate's duality gap of each answer (primal minus dual objective, J units;
+    #: NaN where not solved): by weak duality it bounds how far the answer's cost can lie
+    #: above the optimum
+    gap_abs: np.ndarray | None = None
 
 
 def our_answers(mpc, thetas: np.ndarray) -> OurAnswers:
@@ -412,12 +416,15 @@ def our_answers(mpc, thetas: np.ndarray) -> OurAnswers:
     nx, nr = q.nx, q.N * q.ny
     Z = np.full((thetas.shape[0], q.n), np.nan)
     ok = np.zeros(thetas.shape[0], dtype=bool)
+    gap = np.full(thetas.shape[0], np.nan)
     for j, th in enumerate(thetas):
         sol = mpc.solve_qp(th[:nx], th[nx:nx + nr], th[nx + nr:])
         if sol.ok and sol.z is not None:
             Z[j] = sol.z
             ok[j] = True
-    return OurAnswers(Z, ok)
+            if sol.kkt is not None:
+                gap[j] = sol.kkt.gap_abs
+    return OurAnswers(Z, ok, gap)
 
 
 def qp_cost_and_violation(q, theta: np.ndarray, z: np.ndarray) -> tuple[float, float]:
@@ -651,8 +658,11 @@ class PeerRun:
 
     ``compared``: samples where both solved; ``disagreements``: first input beyond
     ``tolerance``; of those, ``peer_worse`` had a higher cost than ours or violated a bound
-    (the peer's inaccuracy) and ``peer_better`` a lower cost while feasible (our answer not
-    optimal: a real problem). ``max_cost_gap_rel`` is the largest ``(J_ours - J_peer) /
+    (the peer's inaccuracy). ``peer_better`` counts feasible peer answers cheaper than ours by
+    more than ``PEER_COST_TOL`` *and* by more than our own certified duality gap (our
+    certificate would then be wrong: a real problem); ``peer_cheaper_within_gap`` those cheaper
+    by more than ``PEER_COST_TOL`` but within our certified gap (our answer is as accurate as
+    its certificate says, no more: reported, and ``max_cheaper_within_gap_rel`` is the largest). ``max_cost_gap_rel`` is the largest ``(J_ours - J_peer) /
     max(1, |J_ours|)`` (> 0: the peer was cheaper), ``max_peer_violation`` the peer's largest
     bound excess. ``failures``: peer statuses other than solved, by status.
     """
@@ -671,6 +681,8 @@ class PeerRun:
     peer_better: int = 0
     max_cost_gap_rel: float = -math.inf
     max_peer_violation: float = 0.0
+    peer_cheaper_within_gap: int = 0
+    max_cheaper_within_gap_rel: float = 0.0
 
     @property
     def agrees(self) -> bool:
@@ -760,6 +772,7 @@ def run_peer(peer, controller: str, thetas: np.ndarray, ours: OurAnswers, n_samp
     call, solver = call[:k], solver[:k]
     worst, bad, compared, skipped, worse, better = 0.0, 0, 0, 0, 0, 0
     gap_max, viol_max = -math.inf, 0.0
+    within, within_max = 0, 0.0
     for j, ans in enumerate(answers):
         if ans is None:
             continue
@@ -777,13 +790,20 @@ def run_peer(peer, controller: str, thetas: np.ndarray, ours: OurAnswers, n_samp
             gap_max = max(gap_max, gap)
             viol_max = max(viol_max, v_p)
             if v_p <= PEER_FEAS_TOL and gap > PEER_COST_TOL:
-                better += 1
+                cert = ours.gap_abs[j] if ours.gap_abs is not None else math.nan
+                # weak duality: J_ours - J* <= our certified gap (1 % and 1e-9 for the small
+                # dual residual the certificate also bounds)
+                if math.isfinite(cert) and J_o - J_p <= 1.01 * cert + 1e-9:
+                    within += 1
+                    within_max = max(within_max, gap)
+                else:
+                    better += 1
         if not d <= tol:
             bad += 1
             if not (math.isfinite(gap) and gap > PEER_COST_TOL and v_p <= PEER_FEAS_TOL):
                 worse += 1
     return PeerRun(peer.name, controller, call, solver, failures, compared, worst, tol, bad, skipped,
-                   worse, better, gap_max, viol_max)
+                   worse, better, gap_max, viol_max, within, within_max)
 
 
 # ============================================================================ closed loop
@@ -859,6 +879,8 @@ def _peer_record(pr: PeerRun, ours_median_us: float) -> dict[str, Any]:
             "agrees": pr.agrees, "peer_worse": pr.peer_worse, "peer_better": pr.peer_better,
             "ours_optimal": pr.ours_optimal, "max_cost_gap_rel": pr.max_cost_gap_rel,
             "max_peer_violation": pr.max_peer_violation,
+            "peer_cheaper_within_gap": pr.peer_cheaper_within_gap,
+            "max_cheaper_within_gap_rel": pr.max_cheaper_within_gap_rel,
             "ratio_ours_over_peer": ours_median_us / s["median_us"],
             "speedup": s["median_us"] / ours_median_us}
 
@@ -1223,28 +1245,31 @@ def peer_agreement_rows(doc: dict) -> list[list]:
 #: The causes found by profiling when the goals are missed (issue 7: "profile and fix the
 #: cause"); shown in the report and the README.
 WHERE_THE_TIME_GOES = [
-    "MPC2/MPC3: PIQP's own time is only part of a sample; the rest (the overhead column) is "
-    "spread over the guard layers of `controllers/qp.py` and `mpc.py`, none dominant: result "
-    "checks and the KKT certificate with its dataclasses (`GuardedQP._check`, about a quarter), "
-    "copying six result vectors out of PIQP (`PIQPSession.solve`), validating the new vectors "
-    "(`GuardedQP.validate`), the observation and reference maps, `theta` and the QP vectors, and "
-    "the `Command`/info bookkeeping of `MPC.step`: some 40 numpy calls of ~1-2 us each. Reaching "
-    "the 25 % overhead goal needs one fused compiled path per sample (theta -> vectors -> checks), "
-    "not a local fix.",
-    "MPC2/MPC3: PIQP's default preconditioner (10 Ruiz passes) costs iterations on these "
-    "already-scaled QPs: one pass gives 4-5 iterations instead of 7 and ~40 % less PIQP time with "
-    "answers equal to 3e-10 on the closed-loop QPs, but PIQP then fails on some off-nominal random "
-    "states of `tests/test_properties_mpc.py` (V10), so the default stays.",
+    "MPC2/MPC3: a sample is PIQP's own time plus about 30-50 us of Python around it, spread "
+    "over the layers and none dominant: copying the result vectors out of PIQP and reading its "
+    "info (`PIQPSession.solve`, ~5 us), the guard's checks and certificate (`GuardedQP`, ~10 "
+    "us) and the controller's own bookkeeping (`MPC.step`: observation, compiled theta/vector "
+    "kernels, plan, applied-input clip, info and Command, ~14 us). Two compiled kernels per "
+    "sample (`_sample_theta`, `_qp_vectors`) and one for the applied input replaced some 25 "
+    "numpy calls; the rest are the Python calls of the guard layers, each 1-2 us. The 25 % "
+    "overhead goal would need the whole guarded step in compiled code around PIQP's C++ API.",
+    "MPC2/MPC3: PIQP runs without its Ruiz preconditioner (`mpc.MPC23_SOLVER`): on these "
+    "already-scaled QPs (Hessian condition 24) the 10 default passes cost iterations (7 -> 4 "
+    "for MPC3, 7 -> 5 for MPC2 on the paper scenario) at the same accuracy. An iteration "
+    "limit is retried once with PIQP's defaults (counted).",
     "MPC1: PIQP's own time dominates: 78 variables and 90 state rows, 17-25 interior-point "
     "iterations at the tolerances its Hessian condition (5.3e9) needs (eps 1e-10/1e-12, "
-    "`mpc.MPC1_SOLVER`); PIQP's dense per-iteration cost grows about as n^2 at these sizes "
-    "(box-constrained random QPs: 6 us per iteration at n = 30, 30 us at n = 78; MPC1's 90 rows "
-    "add to that).",
+    "`mpc.MPC1_SOLVER`), about 70 us each, plus a fresh setup per sample (history-free "
+    "answers, `mpc.MPC1_SETUP_EACH_SAMPLE`). Measured alternatives: the uncondensed (sparse) "
+    "form with states scaled by their ranges solves in 21 iterations, 630 us median with "
+    "PIQP's sparse LDL^T and 1,140 us with its multistage KKT solver (unscaled states: "
+    "iteration limit on 21 % and 99.5 % of the QPs); neither approaches 250 us, and the dense "
+    "condensed form is kept.",
     "Closed loop: the plant is fast alone (the plant row), but `simulate` advances it one 0.5 ms "
-    "step at a time from Python with per-step records, and the inner PI loop and the linear law run "
-    "in Python at 1 kHz. (Building the parameter vector once per Plant, an unchecked in-place step "
-    "for the vetted loop and a compiled input check raised the real-time factor from about 14x to "
-    "about 20x for MPC2, MPC3 and the linear controller.)",
+    "step at a time from Python with per-step records, and the inner PI loop runs in Python at "
+    "1 kHz. Compiled command vetting and rate checks, strided reference windows and a linear law "
+    "lambdified once per parameter set (the sympy work used to be rebuilt per run) raised the "
+    "linear controller's closed loop from about 19x to over 40x real time.",
     "OSQP (warm-started, polished) is faster than our guarded PIQP step on MPC2/MPC3 but does not "
     "converge on MPC1 (iteration limit or inaccurate on about 40 % of the QPs, first inputs off by "
     "up to ~1.2, always at a higher cost than ours).",

@@ -115,6 +115,14 @@ def test_comparison_detects_a_wrong_answer(states):
         assert pr.disagreements == len(th)
         if expect_better:
             assert pr.peer_better == len(th) and not pr.ours_optimal
+            # the same answers with a certified duality gap that covers the excess cost (weak
+            # duality: J_ours - J* <= gap) are "cheaper within our certificate", not a defect
+            pr = PF.run_peer(peer, name, th, PF.OurAnswers(bad, ours.ok, np.full(len(th), 1e12)), len(th))
+            assert pr.peer_better == 0 and pr.peer_cheaper_within_gap == len(th)
+            assert pr.max_cheaper_within_gap_rel > PF.PEER_COST_TOL
+            # ... and a certified gap below the excess is still a defect
+            pr = PF.run_peer(peer, name, th, PF.OurAnswers(bad, ours.ok, np.full(len(th), 1e-12)), len(th))
+            assert pr.peer_better == len(th)
 
 
 def test_cost_ignores_slack_below_its_bound(states):

@@ -263,6 +263,44 @@ def test_real_piqp_iteration_limit_and_infeasibility():
     assert sol.status == "primal_infeasible" and not sol.ok
 
 
+def test_retry_after_the_iteration_limit_is_verified_counted_and_resets_the_session():
+    # max_iter=1 makes real PIQP stop at its limit on the hand QP (test above); the retry
+    # settings lift the limit on a separate solver: the answer is the hand solution, verified
+    q = GuardedQP(hand_problem(), SolverSettings(max_iter=1, retry=(("max_iter", 250),)))
+    setups = q.counts["setups"]
+    sol = q.solve()
+    assert sol.ok and sol.retried and q.counts["retries"] == 1
+    np.testing.assert_allclose(sol.x, X_HAND, atol=ATOL_PIQP)
+    assert sol.kkt_max_rel <= 1e-6
+    # the main solver hit its limit: the next solve starts from a fresh setup, and fails again
+    # at max_iter=1 before its own retry succeeds
+    sol = q.solve_with(c=HAND["c"])
+    assert q.counts["setups"] == setups + 1 and sol.ok and q.counts["retries"] == 2
+    # a retry that fails too is reported with its own status, never as solved
+    q = GuardedQP(hand_problem(), SolverSettings(max_iter=1, retry=(("eps_abs", 1e-9),)))
+    sol = q.solve()
+    assert sol.status == "max_iter_reached" and sol.retried and not sol.ok
+    # the retry's settings are really applied: an unknown name is a solver exception
+    q = GuardedQP(hand_problem(), SolverSettings(max_iter=1, retry=(("no_such_setting", 1),)))
+    sol = q.solve()
+    assert sol.status == "solver_exception" and "no_such_setting" in sol.message
+    with pytest.raises(ValueError, match="retry eps_abs"):
+        SolverSettings(retry=(("eps_abs", -1.0),))
+    with pytest.raises(ValueError, match="at least one"):
+        SolverSettings(retry=())
+
+
+def test_fresh_solve_is_independent_of_the_session_history():
+    # fresh=True sets the solver up from the current data: the answer equals a new session's
+    # bit for bit, whatever was solved before
+    q = GuardedQP(hand_problem())
+    for c in ([1.0, 2.0, 0.0], [-3.0, 0.5, 1.0]):
+        q.solve_with(c=np.array(c))
+    a = q.solve_with(fresh=True, c=HAND["c"])
+    b = GuardedQP(hand_problem()).solve()
+    assert a.ok and b.ok and np.array_equal(a.x, b.x)
+
+
 def test_kkt_check_can_fail_a_solved_answer():
     # With a tolerance below what PIQP reaches, a "solved" answer must be refused.
     q = GuardedQP(hand_problem(), SolverSettings(eps_abs=1e-3, eps_rel=1e-3),

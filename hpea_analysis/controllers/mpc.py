@@ -162,8 +162,11 @@ MPC1_SETUP_EACH_SAMPLE = True
 #: (one more in the median over envelope samples). Over 600 envelope samples each, the answers
 #: stay within 2.5e-5 (scaled) of a 1e-12 reference (defaults: 2.8e-5) and every QP was
 #: solved. Dropping the duality-gap check saves one more iteration but moves the answers by
-#: up to 3.6e-4: not taken.
-MPC23_SOLVER = SolverSettings(eps_abs=1e-10, eps_rel=1e-11, preconditioner_iter=0)
+#: up to 3.6e-4: not taken. After an iteration limit, one verified retry with PIQP's defaults
+#: (preconditioned, 1e-8/1e-9), the configuration used before this one.
+MPC23_SOLVER = SolverSettings(eps_abs=1e-10, eps_rel=1e-11, preconditioner_iter=0,
+                              retry=(("preconditioner_iter", 10), ("eps_abs", 1e-8),
+                                     ("eps_rel", 1e-9)))
 #: MPC2/MPC3 with soft state bounds (a non-default option): the slack penalty (1e9) makes the
 #: linear term dominate, so PIQP keeps its preconditioner, and one verified retry with cost
 #: scaling follows an iteration limit. The fuzz profile found two stop states where PIQP
