@@ -109,7 +109,7 @@ def print_report(doc: dict) -> None:
         print(f"plant alone: {pl['steps_per_s']:,.0f} steps/s (real-time factor {pl['realtime_factor']:,.0f}x)")
     print("\npeer agreement (first input, scaled units):")
     print(_table(["controller", "peer", "compared", "max diff", "tolerance", "disagree", "peer worse",
-                  "max gap", "peer better", "failures", "agrees"], PF.peer_agreement_rows(doc)))
+                  "max gap", "cheaper in gap", "peer better", "failures", "agrees"], PF.peer_agreement_rows(doc)))
     print("\ngoals:")
     print(_table(["goal", "limit", "measured", "verdict"], PF.goals_table_rows(doc)))
     print("\nV18 (p99 <= 0.5 Ts, max <= Ts, >= 10,000 samples):")

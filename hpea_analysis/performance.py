@@ -1216,8 +1216,8 @@ def controller_table_rows(doc: dict) -> list[list]:
 
 AGREEMENT_COLUMNS = ["controller", "peer", "compared", "max |u0 diff| (scaled)", "tolerance",
                      "disagreements", "of which peer costlier or infeasible",
-                     "max (J_ours - J_peer) rel", "peer cheaper and feasible", "peer failures",
-                     "agrees"]
+                     "max (J_ours - J_peer) rel", "peer cheaper, within our certified gap",
+                     "peer cheaper beyond it", "peer failures", "agrees"]
 
 CONTROLLER_COLUMNS = ["controller", "samples", "median [us]", "p99 [us]", "max [us]", "mean [us]",
                       "PIQP own median [us]", "overhead median [us]", "PIQP sparse [us]", "OSQP [us]",
@@ -1234,7 +1234,8 @@ def peer_agreement_rows(doc: dict) -> list[list]:
         for p, pr in r.get("peers", {}).items():
             rows.append([LABEL[name], p, pr["compared"], f"{pr['max_first_input_diff']:.2e}",
                          f"{pr['tolerance']:g}", pr["disagreements"], pr["peer_worse"],
-                         f"{pr['max_cost_gap_rel']:.1e}", pr["peer_better"],
+                         f"{pr['max_cost_gap_rel']:.1e}", pr.get("peer_cheaper_within_gap", 0),
+                         pr["peer_better"],
                          ", ".join(f"{k}: {v}" for k, v in pr["failures"].items()) or "none",
                          "yes" if pr["agrees"] else "NO"])
     return rows
@@ -1406,6 +1407,7 @@ def performance_section(ctx):
             "peers": {p: {"compared": pr["compared"], "max_first_input_diff": pr["max_first_input_diff"],
                           "tolerance": pr["tolerance"], "disagreements": pr["disagreements"],
                           "peer_worse": pr["peer_worse"], "peer_better": pr["peer_better"],
+                          "peer_cheaper_within_gap": pr.get("peer_cheaper_within_gap", 0),
                           "failures": pr["failures"], "agrees": pr["agrees"]}
                       for p, pr in r.get("peers", {}).items()}}
     sec.results = res

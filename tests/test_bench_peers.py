@@ -181,3 +181,15 @@ def test_load_bench_rejects_other_parameters(tmp_path):
     doc, note = PF.load_bench(tmp_path / "missing.json", TABLE1)
     assert doc is None and "make bench" in note
     assert math.isfinite(PF.PEER_COST_TOL)
+
+
+def test_agreement_rows_match_their_columns():
+    # one row per (MPC, peer) with a cell for every column of the report's and the bench's table
+    pr = PF.PeerRun("osqp", "mpc2", np.array([10.0, 12.0]), np.array([5.0, 6.0]), {}, 2, 1e-9, 1e-4,
+                    0, 0, peer_cheaper_within_gap=1, max_cheaper_within_gap_rel=2e-7)
+    doc = {"controllers": {"mpc2": {"peers": {"osqp": PF._peer_record(pr, 11.0)}}}}
+    rows = PF.peer_agreement_rows(doc)
+    assert len(rows) == 1 and len(rows[0]) == len(PF.AGREEMENT_COLUMNS)
+    assert rows[0][PF.AGREEMENT_COLUMNS.index("peer cheaper, within our certified gap")] == 1
+    rec = doc["controllers"]["mpc2"]["peers"]["osqp"]
+    assert rec["peer_cheaper_within_gap"] == 1 and rec["max_cheaper_within_gap_rel"] == 2e-7
