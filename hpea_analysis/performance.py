@@ -659,10 +659,11 @@ class PeerRun:
     ``compared``: samples where both solved; ``disagreements``: first input beyond
     ``tolerance``; of those, ``peer_worse`` had a higher cost than ours or violated a bound
     (the peer's inaccuracy). ``peer_better`` counts feasible peer answers cheaper than ours by
-    more than ``PEER_COST_TOL`` *and* by more than our own certified duality gap (our
-    certificate would then be wrong: a real problem); ``peer_cheaper_within_gap`` those cheaper
-    by more than ``PEER_COST_TOL`` but within our certified gap (our answer is as accurate as
-    its certificate says, no more: reported, and ``max_cheaper_within_gap_rel`` is the largest). ``max_cost_gap_rel`` is the largest ``(J_ours - J_peer) /
+    more than ``PEER_COST_TOL`` *and* below our certified lower bound of the optimum (our
+    answer's own cost minus its certified duality gap: our certificate would then be wrong, a
+    real problem); ``peer_cheaper_within_gap`` those cheaper by more than ``PEER_COST_TOL`` but
+    not below that bound (our answer is as accurate as its certificate says, no more:
+    reported, and ``max_cheaper_within_gap_rel`` is the largest). ``max_cost_gap_rel`` is the largest ``(J_ours - J_peer) /
     max(1, |J_ours|)`` (> 0: the peer was cheaper), ``max_peer_violation`` the peer's largest
     bound excess. ``failures``: peer statuses other than solved, by status.
     """
@@ -791,9 +792,16 @@ def run_peer(peer, controller: str, thetas: np.ndarray, ours: OurAnswers, n_samp
             viol_max = max(viol_max, v_p)
             if v_p <= PEER_FEAS_TOL and gap > PEER_COST_TOL:
                 cert = ours.gap_abs[j] if ours.gap_abs is not None else math.nan
-                # weak duality: J_ours - J* <= our certified gap (1 % and 1e-9 for the small
-                # dual residual the certificate also bounds)
-                if math.isfinite(cert) and J_o - J_p <= 1.01 * cert + 1e-9:
+                # weak duality: our dual objective J_raw - gap (J_raw: our answer's cost as
+                # returned, before the projection onto the bounds) is a lower bound of the
+                # optimum; a feasible peer can only be cheaper than that if our certificate
+                # is wrong (1 % and 1e-9 for round-off). Above it, the peer is cheaper than
+                # our *projected* answer: our primal tolerance (~1e-12) times MPC1's 1e9 slack
+                # penalty, as certified
+                c_o = q.vectors(thetas[j])[0]
+                z_o = ours.z[j]
+                J_raw = float(0.5 * z_o @ q.H @ z_o + c_o @ z_o)
+                if math.isfinite(cert) and J_p >= J_raw - (1.01 * cert + 1e-9):
                     within += 1
                     within_max = max(within_max, gap)
                 else:
