@@ -566,12 +566,17 @@ class CondensedQP:
         th[self.nx + r.size:] = u
         return th
 
-    def vectors(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(c, h_l, h_u)`` for one sample (views of one new array; NaN when ``theta`` is not
-        finite)."""
+    def stacked_vectors(self, theta: np.ndarray) -> np.ndarray:
+        """``[c, h_l, h_u]`` for one sample as one new array (all NaN when ``theta`` is not
+        finite: such data must not, and then cannot, pass the guard)."""
         out = np.empty(self.M.shape[0])
         if not _qp_vectors(self.M, self.m0, np.ascontiguousarray(theta, dtype=np.float64), out):
             out[:] = np.nan
+        return out
+
+    def vectors(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(c, h_l, h_u)`` for one sample (views of :meth:`stacked_vectors`)."""
+        out = self.stacked_vectors(theta)
         n, m = self.n, self.m
         return out[:n], out[n:n + m], out[n + m:]
 
@@ -993,9 +998,7 @@ class MPC:
     def _solve_theta(self, session: GuardedQP, q: CondensedQP, theta, fresh: bool) -> QPSolution:
         """The guarded solve for ``theta``; non-finite data is rejected before PIQP
         (status ``"rejected_data"``)."""
-        vec = np.empty(q.M.shape[0])
-        if not _qp_vectors(q.M, q.m0, theta, vec):
-            vec[:q.n] = np.nan  # the guard rejects it: status "rejected_data"
+        vec = q.stacked_vectors(theta)  # NaN when theta is not: the guard rejects it
         n, m = q.n, q.m
         if m:
             return session.solve_with(fresh, False, c=vec[:n], h_l=vec[n:n + m], h_u=vec[n + m:])
