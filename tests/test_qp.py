@@ -2,6 +2,7 @@
 handling, answer verification and our own KKT certificate (V6, V7, V19, V20)."""
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -365,3 +366,80 @@ def test_random_feasible_qps_solve_and_certify(problem):
     assert sol.max_bound_violation <= 1e-6
     assert sol.kkt.max_rel <= 1e-6
     assert isinstance(sol.kkt, KKTResiduals)
+
+
+def test_trusted_answer_of_the_wrong_size_is_a_bad_shape_not_read():
+    # A "trusted" answer (PIQPSession's own copies) skips the Python conversion; its sizes
+    # are then checked by the compiled certificate before anything is read. x is one entry
+    # short: the hand problem has n = 3.
+    raw = RawResult("PIQP_SOLVED", x=np.zeros(2), y=np.zeros(1), z_l=np.zeros(2),
+                    z_u=np.zeros(2), z_bl=np.zeros(3), z_bu=np.zeros(3), trusted=True)
+    q = GuardedQP(hand_problem(), session_factory=lambda s: NeverSolved(raw))
+    sol = q.solve()
+    assert sol.status == "bad_result_shape" and not sol.ok and sol.x is None
+    assert "result x has shape (2,), expected (3,)" in sol.message
+    # the same for the last vector (z_bu, index 5)
+    raw2 = RawResult("PIQP_SOLVED", x=np.zeros(3), y=np.zeros(1), z_l=np.zeros(2),
+                     z_u=np.zeros(2), z_bl=np.zeros(3), z_bu=np.zeros(4), trusted=True)
+    sol = GuardedQP(hand_problem(), session_factory=lambda s: NeverSolved(raw2)).solve()
+    assert sol.status == "bad_result_shape" and "z_bu" in sol.message
+
+
+def test_kkt_residuals_refuse_vectors_of_the_wrong_size():
+    p = hand_problem()
+    with pytest.raises(ValueError, match="x: expected 3 entries, got 2"):
+        kkt_residuals(p, np.zeros(2), Y_HAND, np.zeros(2), ZU_HAND, ZBL_HAND, np.zeros(3))
+    with pytest.raises(ValueError, match="z_u: expected a vector"):
+        kkt_residuals(p, X_HAND, Y_HAND, np.zeros(2), np.zeros((2, 1)), ZBL_HAND, np.zeros(3))
+
+
+def test_max_rel_of_the_guard_is_the_largest_scaled_residual():
+    sol = GuardedQP(hand_problem()).solve()
+    k = sol.kkt
+    assert sol.kkt_max_rel == max(k.primal_rel, k.dual_rel, k.gap_rel, k.dual_sign_rel)
+    assert sol.kkt_max_rel == k.max_rel
+
+
+def _stacked(c, hl, hu):
+    return np.concatenate([c, hl, hu]).astype(np.float64)
+
+
+def test_solve_stacked_gives_the_answer_of_solve_with():
+    # moved row bound as in test_update_is_applied...: x = (-0.5, -0.75, 0.5) by hand
+    hu = np.array([0.5, -1.0])
+    store = []
+    q = GuardedQP(hand_problem(), session_factory=recorder_factory(store))
+    sol = q.solve_stacked(_stacked(HAND["c"], HAND["h_l"], hu))
+    assert sol.ok
+    np.testing.assert_allclose(sol.x, [-0.5, -0.75, 0.5], atol=ATOL_PIQP)
+    assert store[0].calls[1:] == [("update", ("c", "h_l", "h_u")), "solve"]
+    ref = GuardedQP(hand_problem()).solve_with(c=HAND["c"], h_l=HAND["h_l"], h_u=hu)
+    assert np.array_equal(sol.x, ref.x)
+    assert q.problem.h_u.tolist() == [0.5, -1.0]  # the current data is the stacked one
+
+
+@pytest.mark.parametrize("change, match", [
+    ({"c": np.array([np.nan, -4.0, 0.0])}, "c\\[0\\] = nan: must be finite"),
+    ({"c": np.array([np.inf, -4.0, 0.0])}, "must be finite"),
+    ({"h_u": np.array([np.nan, -1.0])}, "NaN"),
+    ({"h_u": np.array([np.inf, -1.0])}, "pattern"),
+    ({"h_l": np.array([0.0, -np.inf])}, "pattern"),
+    ({"h_u": np.array([1e30, -1.0])}, "PIQP would drop"),
+    ({"h_l": np.array([-np.inf, -np.inf]), "h_u": np.array([0.2, -1.0]), "short": True}, "shape"),
+])
+def test_solve_stacked_rejects_what_update_rejects(change, match):
+    store = []
+    q = GuardedQP(hand_problem(), session_factory=recorder_factory(store))
+    assert q.solve().ok
+    before = list(store[0].calls)
+    v = {"c": HAND["c"], "h_l": HAND["h_l"], "h_u": HAND["h_u"], **change}
+    vec = _stacked(v["c"], v["h_l"], v["h_u"])
+    if change.get("short"):
+        vec = vec[:-1]
+    sol = q.solve_stacked(vec)
+    assert sol.status == "rejected_data" and not sol.ok and sol.x is None
+    assert re.search(match, sol.message)
+    assert store[0].calls == before  # the session saw nothing
+    assert q.counts["rejected_updates"] == 1
+    assert q.solve().status == "rejected_data"  # stale data is never solved
+    assert q.solve_stacked(_stacked(HAND["c"], HAND["h_l"], HAND["h_u"])).ok  # service resumes

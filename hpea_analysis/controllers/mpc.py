@@ -95,6 +95,7 @@ Choices where the paper is silent (numbers measured in tests/test_mpc.py and the
 from __future__ import annotations
 
 import math
+import operator
 import time
 from dataclasses import dataclass, field, fields, replace
 from typing import Callable
@@ -735,19 +736,21 @@ def _sample_theta(xv, x_op, xd, out_pos, r_const, u_prev, N, theta):  # pragma: 
 
 
 @_jit
-def _applied_input(u, lo, hi, u_prev, dl, dh, rate, u_op, u_app, u_cmd):  # pragma: no cover
-    """Clip ``u`` into ``[lo, hi]`` and, when ``rate``, into ``u_prev + [dl, dh]``; write the
-    clipped model input to ``u_app`` and the absolute command ``u_app + u_op`` to ``u_cmd``.
-    Returns the size of the clip (largest absolute change)."""
+def _applied_input(u, scale, lo, hi, u_prev, dl, dh, rate, u_op, u_app, u_cmd):  # pragma: no cover
+    """Clip ``u * scale`` (elementwise; the QP answer's first input is ``z[:nu] * scale``) into
+    ``[lo, hi]`` and, when ``rate``, into ``u_prev + [dl, dh]``; write the clipped model input
+    to ``u_app`` and the absolute command ``u_app + u_op`` to ``u_cmd``. Returns the size of
+    the clip (largest absolute change)."""
     clip = 0.0
-    for i in range(u.shape[0]):
+    for i in range(u_app.shape[0]):
         a = lo[i]
         b = hi[i]
         if rate:
             a = max(a, u_prev[i] + dl[i])
             b = min(b, u_prev[i] + dh[i])
-        v = min(max(u[i], a), b)
-        clip = max(clip, abs(v - u[i]))
+        w = u[i] * scale[i]
+        v = min(max(w, a), b)
+        clip = max(clip, abs(v - w))
         u_app[i] = v
         u_cmd[i] = v + u_op[i]
     return clip
@@ -767,6 +770,17 @@ def _qp_vectors(M, m0, theta, vec):  # pragma: no cover
             acc += M[r, k] * theta[k]
         vec[r] = acc
     return True
+
+
+@_jit
+def _sample_qp(xv, x_op, xd, out_pos, r_const, u_prev, N, M, m0, theta, vec):  # pragma: no cover
+    """One sample's QP data in one compiled call: :func:`_sample_theta` into ``theta``, then
+    :func:`_qp_vectors` into ``vec`` (left unset when ``theta`` is not finite). Returns
+    :func:`_sample_theta`'s code (1: reference padded; + 2: non-finite data)."""
+    code = _sample_theta(xv, x_op, xd, out_pos, r_const, u_prev, N, theta)
+    if code < 2:
+        _qp_vectors(M, m0, theta, vec)
+    return code
 
 
 # ---------------------------------------------------------------------------- results
@@ -882,6 +896,9 @@ class MPC:
             if sname not in _STATE_SOURCE:
                 raise MPCSettingsError(f"{self.name}: model state {sname!r} has no measured source")
             self._state_src.append(_STATE_SOURCE[sname])
+        self._get_state = operator.attrgetter(*self._state_src)
+        if len(self._state_src) == 1:  # attrgetter of one name gives a value, not a tuple
+            self._get_state = lambda obs, g=self._get_state: (g(obs),)
         self._x_op = np.asarray(model.x_op, float)
         self._u_op = np.asarray(model.u_op, float)
         y_op = model.C @ self._x_op + model.D @ self._u_op
@@ -899,6 +916,7 @@ class MPC:
         self._dl_arr = self._dl if self._dl is not None else np.zeros(len(settings.u_min))
         self._dh_arr = self._dh if self._dh is not None else np.zeros(len(settings.u_min))
         self._scale_tol = settings.tol.bound * np.asarray(settings.input_scale, float)
+        self._ones = np.ones(self.qp.nu)
         self.reset()
 
     def __reduce__(self):
@@ -926,7 +944,7 @@ class MPC:
         (``counters["u_prev_clipped"]``): with hard rate bounds it would make the QP infeasible.
         """
         self.counters = _new_counters()
-        self._plan = None
+        self._plan_z = None
         self._plan_idx = 0
         self._on_plan = False
         if u_prev is None:
@@ -939,6 +957,14 @@ class MPC:
             if np.any(clipped != u):
                 self.counters["u_prev_clipped"] += 1
             self._u_prev = clipped
+
+    @property
+    def _plan(self) -> np.ndarray | None:
+        """The last accepted plan ``(N, nu)`` in model coordinates (None when there is none);
+        formed from the stored QP answer when asked for (the sample needs only its first
+        input, or on a fallback one row)."""
+        z = self._plan_z
+        return None if z is None else self.qp.inputs(z)
 
     @property
     def previous_input(self) -> np.ndarray:
@@ -998,11 +1024,8 @@ class MPC:
     def _solve_theta(self, session: GuardedQP, q: CondensedQP, theta, fresh: bool) -> QPSolution:
         """The guarded solve for ``theta``; non-finite data is rejected before PIQP
         (status ``"rejected_data"``)."""
-        vec = q.stacked_vectors(theta)  # NaN when theta is not: the guard rejects it
-        n, m = q.n, q.m
-        if m:
-            return session.solve_with(fresh, False, c=vec[:n], h_l=vec[n:n + m], h_u=vec[n + m:])
-        return session.solve_with(fresh, False, c=vec[:n])
+        # NaN when theta is not finite: the guard rejects it
+        return session.solve_stacked(q.stacked_vectors(theta), fresh)
 
     def _solve_on(self, session: GuardedQP, q: CondensedQP, x, r_stack, u_prev,
                   fresh: bool = True) -> MPCSolution:
@@ -1101,8 +1124,8 @@ class MPC:
     def step(self, obs: Observation) -> Command:
         """One controller sample: solve, verify, fall back if needed; never a non-finite input.
 
-        The sample's data are formed by two compiled kernels (:func:`_sample_theta`,
-        :func:`_qp_vectors`) and go through the guard like any other solve. The session is
+        The sample's data are formed by one compiled kernel (:func:`_sample_qp`) and go
+        through the guard like any other solve (:meth:`GuardedQP.solve_stacked`). The session is
         updated from sample to sample (``update()``), or set up afresh every sample when
         ``settings.setup_each_sample`` (MPC1).
         """
@@ -1114,12 +1137,11 @@ class MPC:
         status = "solved"
         message = ""
         padded = False
+        vec = np.empty(q.M.shape[0])
         try:
-            xv = np.array([getattr(obs, a) for a in self._state_src], dtype=np.float64)
-            xd = self._preview(obs)
-            theta = np.empty(q.n_theta)
-            code = _sample_theta(xv, self._x_op, xd, self._out_pos, self._r_const,
-                                 self._u_prev, q.N, theta)
+            xv = np.array(self._get_state(obs), dtype=np.float64)
+            code = _sample_qp(xv, self._x_op, self._preview(obs), self._out_pos, self._r_const,
+                              self._u_prev, q.N, q.M, q.m0, np.empty(q.n_theta), vec)
             padded, ok_data = bool(code & 1), code < 2
         except (TypeError, ValueError) as exc:
             ok_data, message = False, f"invalid observation: {exc}"
@@ -1129,25 +1151,28 @@ class MPC:
             cnt["nonfinite_observations"] += 1
             message = message or "non-finite measurement or reference; QP not solved"
         else:
-            sol = self._solve_theta(self.session, q, theta, self.settings.setup_each_sample)
+            sol = self.session.solve_stacked(vec, self.settings.setup_each_sample)
             status = sol.status
         fallback = FALLBACK_NONE
         slack_max = 0.0
+        nu = q.nu
         if sol is not None and sol.ok:
             cnt["solved"] += 1
-            self._plan = sol.x[:q.n_u].reshape(q.N, q.nu) * q.scale
+            self._plan_z = u = sol.x  # first input: u[:nu] * scale (applied below)
+            scale = q.scale
             self._plan_idx = 0
             self._on_plan = True
-            u = self._plan[0]
-            if q.n_s:
-                slack_max = float(sol.x[q.n_u:].max())
+            if q.slack_states:
+                slack_max = float(u[q.N * nu:].max())
                 if slack_max > self.settings.tol.bound:
                     cnt["slack_active"] += 1
         else:
             cnt["failures"][status] = cnt["failures"].get(status, 0) + 1
             u = None
-            if self._plan is not None and self._on_plan and self._plan_idx + 1 < q.N:
-                cand = self._plan[self._plan_idx + 1]
+            scale = self._ones
+            if self._plan_z is not None and self._on_plan and self._plan_idx + 1 < q.N:
+                k = (self._plan_idx + 1) * nu
+                cand = self._plan_z[k:k + nu] * q.scale
                 if self._fallback_ok(cand):
                     self._plan_idx += 1
                     u, fallback = cand, FALLBACK_SHIFT
@@ -1155,15 +1180,15 @@ class MPC:
                 else:
                     cnt["fallback_rejected"] += 1
             if u is None:
-                u, fallback = self._u_prev.copy(), FALLBACK_HOLD
-                self._plan, self._on_plan = None, False
+                u, fallback = self._u_prev, FALLBACK_HOLD
+                self._plan_z, self._on_plan = None, False
                 cnt["fallback_hold"] += 1
         # into the input bounds and, with rate bounds, the rate bounds (19) from the applied
         # previous input (module docstring, "Applied input")
-        u_app = np.empty(q.nu)
-        u_cmd = np.empty(q.nu)
-        clip = _applied_input(u, self._ul, self._uh, self._u_prev, self._dl_arr, self._dh_arr,
-                              self._dl is not None, self._u_op, u_app, u_cmd)
+        u_app = np.empty(nu)
+        u_cmd = np.empty(nu)
+        clip = _applied_input(u, scale, self._ul, self._uh, self._u_prev, self._dl_arr,
+                              self._dh_arr, self._dl is not None, self._u_op, u_app, u_cmd)
         if clip > 0.0:
             cnt["applied_clip_events"] += 1
         self._u_prev = u_app

@@ -279,7 +279,10 @@ class RawResult:
     """What a solver session returns: status name, primal/dual vectors, PIQP info figures.
 
     Times are PIQP's own (``info.update_time``, ``info.solve_time``, ``info.run_time``) in
-    seconds; NaN when not reported.
+    seconds; NaN when not reported. ``trusted``: the vectors are 1-D float64 C-contiguous
+    arrays owned by this result (:class:`PIQPSession` copies them out of the solver), so the
+    guard checks only their sizes; otherwise it first converts them (test doubles may return
+    anything).
     """
 
     status: str
@@ -293,6 +296,7 @@ class RawResult:
     solve_time_s: float = math.nan
     update_time_s: float = math.nan
     run_time_s: float = math.nan
+    trusted: bool = False
 
 
 class SolverSession(Protocol):
@@ -346,13 +350,15 @@ class PIQPSession:
     def update(self, **vectors: np.ndarray) -> None:
         if self._solver is None:
             raise RuntimeError("PIQPSession.update() before a successful setup()")
-        if not self._has_A:
-            vectors.pop("b", None)
-        if not self._has_G:
-            vectors.pop("h_l", None)
-            vectors.pop("h_u", None)
-        if vectors:
-            self._solver.update(**vectors)
+        g = vectors.get
+        b = g("b") if self._has_A else None
+        hl, hu = (g("h_l"), g("h_u")) if self._has_G else (None, None)
+        c, xl, xu = g("c"), g("x_l"), g("x_u")
+        if c is not None or b is not None or hl is not None or hu is not None \
+                or xl is not None or xu is not None:
+            # positional, in the order of PIQP 0.7's signature (P, c, A, b, G, h_l, h_u, x_l,
+            # x_u): None leaves a part as it is; cheaper than keywords
+            self._solver.update(None, c, None, b, None, hl, hu, xl, xu)
 
     def solve_with_settings(self, problem: QPProblem, overrides) -> RawResult:
         """Solve ``problem`` once on a separate solver with some settings changed
@@ -371,15 +377,16 @@ class PIQPSession:
         timed = self.settings.compute_timings
         return RawResult(
             status=st.name,
-            x=np.array(r.x),
-            y=np.array(r.y) if self._has_A else _EMPTY,
-            z_l=np.array(r.z_l) if self._has_G else _EMPTY,
-            z_u=np.array(r.z_u) if self._has_G else _EMPTY,
-            z_bl=np.array(r.z_bl), z_bu=np.array(r.z_bu),
+            x=r.x.copy(),
+            y=r.y.copy() if self._has_A else _EMPTY,
+            z_l=r.z_l.copy() if self._has_G else _EMPTY,
+            z_u=r.z_u.copy() if self._has_G else _EMPTY,
+            z_bl=r.z_bl.copy(), z_bu=r.z_bu.copy(),
             iterations=info.iter,
             solve_time_s=info.solve_time if timed else math.nan,
             update_time_s=info.update_time if timed else math.nan,
             run_time_s=info.run_time if timed else math.nan,
+            trusted=True,
         )
 
 
@@ -424,16 +431,28 @@ _jit = numba.njit(cache=True, nogil=True)
 #: Layout of the array filled by :func:`_certificate`.
 _CERT_FIELDS = ("finite", "bound_violation", "primal_abs", "dual_abs", "gap_abs",
                 "complementarity", "dual_sign", "primal_rel", "dual_rel", "gap_rel",
-                "dual_sign_rel")
+                "dual_sign_rel", "max_rel")
 
 
 @_jit
 def _certificate(P, c, A, b, G, hl, hu, xl, xu, x, y, zl, zu, zbl, zbu, out):  # pragma: no cover
     """Fill ``out`` (see ``_CERT_FIELDS``) for the primal-dual pair; one pass, no allocation
-    beyond three work vectors. Formulas in :func:`kkt_residuals`."""
-    n = x.shape[0]
-    p = y.shape[0]
-    m = zl.shape[0]
+    beyond three work vectors. Formulas in :func:`kkt_residuals`.
+
+    Sizes first: when a vector's length does not match the problem's (``x``, ``y``, ``z_l``,
+    ``z_u``, ``z_bl``, ``z_bu`` against ``n, p, m, m, n, n``), ``out[0] = -(1 + i)`` for the
+    first such vector ``i``, the rest NaN, and nothing is read."""
+    n = c.shape[0]
+    p = b.shape[0]
+    m = hl.shape[0]
+    sizes = (x.shape[0] == n, y.shape[0] == p, zl.shape[0] == m, zu.shape[0] == m,
+             zbl.shape[0] == n, zbu.shape[0] == n)
+    for i in range(6):
+        if not sizes[i]:
+            out[0] = -(1.0 + i)
+            for k in range(1, out.shape[0]):
+                out[k] = math.nan
+            return
     finite = True
     for v in (x, zl, zu, zbl, zbu):
         for i in range(v.shape[0]):
@@ -552,6 +571,11 @@ def _certificate(P, c, A, b, G, hl, hu, xl, xu, x, y, zl, zu, zbl, zbu, out):  #
     out[8] = dual / d_scale
     out[9] = gap / g_scale
     out[10] = dual_sign / max(1.0, zmax)
+    worst = out[7]  # the largest of the four scaled residuals; NaN when any is NaN
+    for k in range(8, 11):
+        if not out[k] <= worst:
+            worst = out[k]
+    out[11] = worst
 
 
 @_jit
@@ -592,20 +616,41 @@ def _scan_pair(lo, hi, inf_lo, inf_hi, big):  # pragma: no cover
     return 0, -1
 
 
+@_jit
+def _stacked_ok(vec, n, m, inf_lo, inf_hi, big):  # pragma: no cover
+    """True when ``vec = [c, h_l, h_u]`` (sizes ``n, m, m``) passes every check of
+    :meth:`GuardedQP.validate` (finite ``c``; the row bounds as in :func:`_scan_pair`)."""
+    for i in range(n):
+        if not math.isfinite(vec[i]):
+            return False
+    code, _ = _scan_pair(vec[n:n + m], vec[n + m:], inf_lo, inf_hi, big)
+    return code == 0
+
+
 def _f64(a) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float64)
 
 
+_RESULT_NAMES = ("x", "y", "z_l", "z_u", "z_bl", "z_bu")
+
+
 def _certify(problem: QPProblem, x, y, z_l, z_u, z_bl, z_bu) -> np.ndarray:
+    vecs = [_f64(v) for v in (x, y, z_l, z_u, z_bl, z_bu)]
+    for name, v in zip(_RESULT_NAMES, vecs):
+        if v.ndim != 1:
+            raise ValueError(f"{name}: expected a vector, got shape {v.shape}")
     out = np.empty(len(_CERT_FIELDS))
     _certificate(problem.P, problem.c, problem.A, problem.b, problem.G, problem.h_l,
-                 problem.h_u, problem.x_l, problem.x_u, _f64(x), _f64(y), _f64(z_l), _f64(z_u),
-                 _f64(z_bl), _f64(z_bu), out)
+                 problem.h_u, problem.x_l, problem.x_u, *vecs, out)
+    if out[0] < 0:
+        i = int(-out[0]) - 1
+        want = (problem.n, problem.p, problem.m, problem.m, problem.n, problem.n)[i]
+        raise ValueError(f"{_RESULT_NAMES[i]}: expected {want} entries, got {vecs[i].shape[0]}")
     return out
 
 
 def _kkt_from_cert(cert: np.ndarray) -> KKTResiduals:
-    return KKTResiduals(*(float(v) for v in cert[2:]))
+    return KKTResiduals(*(float(v) for v in cert[2:11]))
 
 
 def kkt_residuals(problem: QPProblem, x, y, z_l, z_u, z_bl, z_bu) -> KKTResiduals:
@@ -669,6 +714,8 @@ class QPSolution:
     message: str = ""
     #: the answer came from the retry settings (``SolverSettings.retry``)
     retried: bool = False
+    #: largest scaled KKT residual of ``cert`` (NaN when not checked)
+    kkt_rel: float = math.nan
 
     @property
     def kkt(self) -> KKTResiduals | None:
@@ -677,8 +724,8 @@ class QPSolution:
 
     @property
     def kkt_max_rel(self) -> float:
-        c = self.cert
-        return max(c[7], c[8], c[9], c[10]) if c is not None else math.nan
+        """Largest scaled KKT residual (primal, dual, gap, dual sign); NaN when not checked."""
+        return self.kkt_rel
 
 
 def _default_session_factory(settings: SolverSettings) -> SolverSession:
@@ -727,6 +774,7 @@ class GuardedQP:
         self._cur = {k: getattr(problem, k) for k in _VECTORS}  # current (validated) vectors
         self._sizes = {"c": problem.n, "b": problem.p, "h_l": problem.m, "h_u": problem.m,
                        "x_l": problem.n, "x_u": problem.n}
+        self._result_sizes = (problem.n, problem.p, problem.m, problem.m, problem.n, problem.n)
         self._inf_pattern = {k: ~np.isfinite(getattr(problem, k)) for k in ("h_l", "h_u", "x_l", "x_u")}
         self._session = self._factory(self.settings)
         self._needs_setup = True
@@ -787,20 +835,20 @@ class GuardedQP:
             if k in out:
                 i = _scan_finite(out[k])
                 if i >= 0:
-                    raise QPDataError(f"{k}[{i}] = {out[k][i]!r}: must be finite")
+                    raise QPDataError(f"{k}[{i}] = {float(out[k][i])!r}: must be finite")
         for lo, hi in (("h_l", "h_u"), ("x_l", "x_u")):
             if lo in out or hi in out:
                 L = out.get(lo, cur[lo])
                 U = out.get(hi, cur[hi])
                 code, i = _scan_pair(L, U, self._inf_pattern[lo], self._inf_pattern[hi], PIQP_INF)
                 if code:
-                    name, val = (lo, L[i]) if code in (1, 3, 5) else (hi, U[i])
+                    name, val = (lo, float(L[i])) if code in (1, 3, 5) else (hi, float(U[i]))
                     why = {1: "NaN", 2: "NaN",
                            3: "the pattern of infinite bounds is fixed when the QP is built",
                            4: "the pattern of infinite bounds is fixed when the QP is built",
                            5: f"finite bound of magnitude >= {PIQP_INF:g} (PIQP would drop it)",
                            6: f"finite bound of magnitude >= {PIQP_INF:g} (PIQP would drop it)",
-                           7: f"exceeds {hi}[{i}] = {U[i]!r}"}[code]
+                           7: f"exceeds {hi}[{i}] = {float(U[i])!r}"}[code]
                     raise QPDataError(f"{name}[{i}] = {val!r}: {why}")
         return out
 
@@ -872,31 +920,57 @@ class GuardedQP:
             return QPSolution("rejected_data", "not_called", False, None, message=self._reject_msg)
         return self.solve(fresh)
 
+    def solve_stacked(self, vec: np.ndarray, fresh: bool = False) -> QPSolution:
+        """:meth:`solve_with` of ``c, h_l, h_u`` given stacked as one new vector
+        ``[c, h_l, h_u]`` (the MPC's per-sample data), handed over without a copy.
+
+        One compiled check replaces :meth:`validate`'s; data it refuses (or a vector of the
+        wrong kind) goes through :meth:`solve_with`, which rejects it with its message and
+        counts, so the outcome is the same either way.
+        """
+        n, m = self._result_sizes[0], self._result_sizes[2]
+        c, hl, hu = vec[:n], vec[n:n + m], vec[n + m:]
+        if not (type(vec) is np.ndarray and vec.dtype == np.float64 and vec.ndim == 1
+                and vec.shape[0] == n + 2 * m and vec.flags.c_contiguous
+                and _stacked_ok(vec, n, m, self._inf_pattern["h_l"], self._inf_pattern["h_u"],
+                                PIQP_INF)):
+            if m:
+                return self.solve_with(fresh, True, c=c, h_l=hl, h_u=hu)
+            return self.solve_with(fresh, True, c=c)
+        cur = self._cur
+        pend = self._pending
+        cur["c"] = pend["c"] = c
+        if m:
+            cur["h_l"] = pend["h_l"] = hl
+            cur["h_u"] = pend["h_u"] = hu
+        self._data_ok = True
+        self._reject_msg = ""
+        return self.solve(fresh)
+
     def _check(self, raw: RawResult) -> QPSolution:
         p = self._problem  # fixed matrices and sizes
         cur = self._cur
         qp_status = raw.status if type(raw.status) is str else str(raw.status)
         st = raw.solve_time_s, raw.update_time_s, raw.run_time_s
         sol = QPSolution(PIQP_STATUS_TEXT.get(qp_status, "unknown_status"), qp_status, False, None,
-                         iterations=int(raw.iterations),
-                         solve_time_us=1e6 * st[0] if st[0] is not None else math.nan,
-                         update_time_us=1e6 * st[1] if st[1] is not None else math.nan,
-                         run_time_us=1e6 * st[2] if st[2] is not None else math.nan)
+                         None, None, None, None, None, int(raw.iterations),
+                         1e6 * st[0] if st[0] is not None else math.nan,
+                         1e6 * st[1] if st[1] is not None else math.nan,
+                         1e6 * st[2] if st[2] is not None else math.nan)
         vecs = [raw.x, raw.y, raw.z_l, raw.z_u, raw.z_bl, raw.z_bu]
-        sizes = (p.n, p.p, p.m, p.m, p.n, p.n)
-        for i in range(6):
-            a = vecs[i]
-            if not (type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous):
-                try:
-                    a = vecs[i] = np.ascontiguousarray(a, dtype=np.float64)
-                except (TypeError, ValueError):
-                    a = vecs[i] = np.zeros((0, 0))  # not numeric: reported as a bad shape
-            if a.shape != (sizes[i],):
-                if sol.status == STATUS_SOLVED:
-                    sol.status = "bad_result_shape"
-                k = ("x", "y", "z_l", "z_u", "z_bl", "z_bu")[i]
-                sol.message = f"result {k} has shape {a.shape}, expected ({sizes[i]},)"
-                return sol
+        if not raw.trusted or sol.status != STATUS_SOLVED:
+            # convert and size-check here (a trusted answer's sizes are checked by the
+            # certificate below)
+            sizes = self._result_sizes
+            for i in range(6):
+                a = vecs[i]
+                if not (type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous):
+                    try:
+                        a = vecs[i] = np.ascontiguousarray(a, dtype=np.float64)
+                    except (TypeError, ValueError):
+                        a = vecs[i] = np.zeros((0, 0))  # not numeric: reported as a bad shape
+                if a.shape != (sizes[i],):
+                    return self._bad_shape(sol, i, a.shape)
         sol.x, sol.y, sol.z_l, sol.z_u, sol.z_bl, sol.z_bu = vecs
         if sol.status != STATUS_SOLVED:
             sol.message = f"solver status {qp_status}"
@@ -905,20 +979,30 @@ class GuardedQP:
         _certificate(p.P, cur["c"], p.A, cur["b"], p.G, cur["h_l"], cur["h_u"], cur["x_l"],
                      cur["x_u"], vecs[0], vecs[1], vecs[2], vecs[3], vecs[4], vecs[5], cert)
         if cert[0] != 1.0:
+            if cert[0] < 0:  # a trusted answer of the wrong size
+                sol.x = sol.y = sol.z_l = sol.z_u = sol.z_bl = sol.z_bu = None
+                i = int(-cert[0]) - 1
+                return self._bad_shape(sol, i, vecs[i].shape)
             sol.status, sol.message = "nonfinite_result", "non-finite entry in the solver's answer"
             return sol
         sol.max_bound_violation = bv = cert[1]
         if self.verify_kkt:
             sol.cert = cert
+            sol.kkt_rel = kr = float(cert[11])
         if not bv <= self.tol.bound:
             sol.status = "bound_violation"
             sol.message = f"answer exceeds a bound by {bv:.3e} > {self.tol.bound:g}"
             return sol
         if sol.cert is not None:
-            kr = max(cert[7], cert[8], cert[9], cert[10])
             if not kr <= self.tol.kkt:
                 sol.status = "kkt_residual"
                 sol.message = f"scaled KKT residual {kr:.3e} > {self.tol.kkt:g}"
                 return sol
         sol.ok = True
+        return sol
+
+    def _bad_shape(self, sol: QPSolution, i: int, shape) -> QPSolution:
+        if sol.status == STATUS_SOLVED:
+            sol.status = "bad_result_shape"
+        sol.message = f"result {_RESULT_NAMES[i]} has shape {shape}, expected ({self._result_sizes[i]},)"
         return sol
