@@ -1,15 +1,15 @@
 """`make bench`: controller speed and closed-loop throughput against the paper and peers (issue 7).
 
 Run: .venv/bin/python benchmarks/run.py [--out reports/bench.json] [--samples N]
-     [--peer-samples N] [--peers piqp_sparse,osqp,cvxpy] [--sched auto|fifo|normal]
+     [--peer-samples N] [--peers piqp_dense,piqp_sparse,osqp,cvxpy] [--sched auto|fifo|normal]
 
 For each controller (MPC1, MPC2, MPC3, linear) on the paper-like scenario:
 
 1. the closed loop once, timed: wall time, real-time factor, plant steps per second;
 2. its recorded samples replayed through ``step()`` until >= N calls (default 10,000):
    per-sample time (median, p99, max) and PIQP's own time beside it;
-3. for the MPCs, the peers on the same QPs (PIQP sparse, OSQP, cvxpy with Parameters), each
-   first input checked against ours;
+3. for the MPCs, the peers on the same QPs (PIQP dense without our guard, PIQP sparse, OSQP,
+   cvxpy with Parameters), each first input checked against ours;
 
 then the plant alone, every goal with its verdict, and V18. Prints the tables, writes the
 JSON document (``hpea_analysis.performance.run_benchmark``) that the report's performance
@@ -86,7 +86,7 @@ def print_report(doc: dict) -> None:
           f"load {m['loadavg_before']} -> {m['loadavg_after']}")
     print(f"scenario: {doc['scenario']}; GC paused in timed loops: {doc['gc_paused_in_timed_loops']}\n")
     cols = ["controller", "samples", "median us", "p99 us", "max us", "mean us", "PIQP us", "overhead us",
-            "PIQP-sparse us", "OSQP us", "cvxpy us", "ours/cvxpy", "paper avg us", "x paper", "x real time",
+            "PIQP-dense-bare us", "PIQP-sparse us", "OSQP us", "cvxpy us", "ours/cvxpy", "paper avg us", "x paper", "x real time",
             "plant steps/s"]
     rows = []
     for name, r in doc["controllers"].items():
@@ -94,6 +94,7 @@ def print_report(doc: dict) -> None:
         cl = r.get("closed_loop", {})
         rows.append([PF.LABEL[name], r["n_samples"], _f(r["median_us"]), _f(r["p99_us"]), _f(r["max_us"]),
                      _f(r["mean_us"]), _f(r["piqp_median_us"]), _f(r["overhead_median_us"]),
+                     _f(p.get("piqp_dense", {}).get("median_us")),
                      _f(p.get("piqp_sparse", {}).get("median_us")), _f(p.get("osqp", {}).get("median_us")),
                      _f(p.get("cvxpy", {}).get("median_us")),
                      _f(p.get("cvxpy", {}).get("ratio_ours_over_peer")), _f(r["paper_avg_ms"] * 1e3),
@@ -169,7 +170,7 @@ def main(argv=None) -> int:
                     help="timed calls per controller (whole passes of the recorded samples)")
     ap.add_argument("--peer-samples", type=int, default=None, help="timed calls per peer (default --samples)")
     ap.add_argument("--peers", default=",".join(PF.PEER_NAMES),
-                    help="comma-separated peers (piqp_sparse, osqp, cvxpy) or 'none'")
+                    help="comma-separated peers (piqp_dense, piqp_sparse, osqp, cvxpy) or 'none'")
     ap.add_argument("--controllers", default=",".join(PF.CONTROLLERS))
     ap.add_argument("--sched", choices=("auto", "fifo", "normal"), default="auto")
     ap.add_argument("--fail-on-goals", action="store_true", help="exit 1 when a goal is not met")

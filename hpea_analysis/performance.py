@@ -71,7 +71,7 @@ PAPER_TABLE2_MS = {"mpc1": (4.5, 8.5), "mpc2": (3.9, 6.4), "mpc3": (4.3, 7.2), "
 #: V18: samples needed per controller (VERIFICATION.md).
 V18_MIN_SAMPLES = 10_000
 
-PEER_NAMES = ("piqp_sparse", "osqp", "cvxpy")
+PEER_NAMES = ("piqp_dense", "piqp_sparse", "osqp", "cvxpy")
 
 #: Largest accepted difference between a peer's first input and ours, in the QP's scaled
 #: units (input / input_scale: valve commands as they are, forces as fractions of F_e_max or
@@ -82,11 +82,17 @@ PEER_NAMES = ("piqp_sparse", "osqp", "cvxpy")
 #:   V2/V6 accuracy of the QP. MPC1's Hessian condition (5.3e9) leaves directions resolved
 #:   only to ~1e-5..1e-3 by any interior-point answer at eps 1e-10/1e-12 (measured against
 #:   the polished answer, see ``mpc.MPC1_SOLVER``), so its tolerance is 1e-2.
+#: * PIQP dense without our guard is our own computation (same solver, settings and setup/update
+#:   protocol), except that it forms the vectors with numpy's matrix product (our compiled kernel
+#:   sums in another order): MPC2/MPC3 must agree to 1e-9; MPC1's Hessian condition (5.3e9)
+#:   turns that last-digit difference in ``c`` into up to 2.2e-8 in the first input (measured on
+#:   the paper scenario's QPs), hence 1e-6 (its V2 accuracy).
 #: * OSQP is first-order (ADMM) with solution polishing; a polished answer is exact on its
 #:   active set (~1e-9), an unpolished one only to ``eps`` scaled by the problem: 1e-4 on
 #:   MPC2/MPC3; on MPC1 ADMM does not reach the interior-point accuracy at all in a
 #:   comparable budget, hence 5e-2 (its disagreements are counted, not hidden).
 PEER_TOLERANCES = {
+    "piqp_dense": {"mpc1": 1e-6, "mpc2": 1e-9, "mpc3": 1e-9},
     "piqp_sparse": {"mpc1": 1e-2, "mpc2": 1e-6, "mpc3": 1e-6},
     "osqp": {"mpc1": 5e-2, "mpc2": 1e-4, "mpc3": 1e-4},
     "cvxpy": {"mpc1": 1e-2, "mpc2": 1e-6, "mpc3": 1e-6},
@@ -495,30 +501,50 @@ class PIQPSparsePeer(_CondensedPeer):
     sized before every update (PIQP 0.7 corrupts silently otherwise); status checked."""
 
     name = "piqp_sparse"
+    #: set up afresh every sample when the MPC does (MPC1); the sparse peer always updates
+    follows_setup_each_sample = False
 
     def __init__(self, mpc):
         import piqp
-        import scipy.sparse as sp
 
         super().__init__(mpc)
-        q = self.q
-        self.s = piqp.SparseSolver()
-        for k, v in mpc.settings.solver.items():
-            setattr(self.s.settings, k, v)
-        self.s.settings.compute_timings = True
-        c, hl, hu = self._vectors(np.zeros(q.n_theta))
-        G = sp.csc_matrix(q.G) if q.m else None
-        self.s.setup(sp.triu(sp.csc_matrix(q.H)).tocsc(), c, None, None, G,
-                     hl if q.m else None, hu if q.m else None, q.x_l, q.x_u)
+        self._piqp = piqp
+        self._settings = dict(mpc.settings.solver.items())
+        self._settings["compute_timings"] = True
+        self._fresh = self.follows_setup_each_sample and bool(mpc.settings.setup_each_sample)
+        self._setup(*self._vectors(np.zeros(self.q.n_theta)))
         self._solved = piqp.PIQP_SOLVED
+
+    def _matrices(self):
+        import scipy.sparse as sp
+
+        q = self.q
+        return sp.triu(sp.csc_matrix(q.H)).tocsc(), (sp.csc_matrix(q.G) if q.m else None)
+
+    def _new_solver(self):
+        return self._piqp.SparseSolver()
+
+    def _setup(self, c, hl, hu):
+        q = self.q
+        if not hasattr(self, "_PG"):
+            self._PG = self._matrices()
+        s = self._new_solver()
+        for k, v in self._settings.items():
+            setattr(s.settings, k, v)
+        P, G = self._PG
+        s.setup(P, c, None, None, G, hl if q.m else None, hu if q.m else None, q.x_l, q.x_u)
+        self.s = s
 
     def solve(self, theta) -> PeerAnswer:
         c, hl, hu = self._vectors(theta)
         if not (c.shape == (self.n,) and np.isfinite(c).all()):
             return PeerAnswer(None, "rejected_data", False)
-        if self.m:
-            if not (hl.shape == (self.m,) and hu.shape == (self.m,)) or np.isnan(hl).any() or np.isnan(hu).any():
-                return PeerAnswer(None, "rejected_data", False)
+        if self.m and (not (hl.shape == (self.m,) and hu.shape == (self.m,))
+                       or np.isnan(hl).any() or np.isnan(hu).any()):
+            return PeerAnswer(None, "rejected_data", False)
+        if self._fresh:
+            self._setup(c, hl, hu)
+        elif self.m:
             self.s.update(c=c, h_l=hl, h_u=hu)
         else:
             self.s.update(c=c)
@@ -530,6 +556,25 @@ class PIQPSparsePeer(_CondensedPeer):
         u0 = np.array(x[:self.nu]) if fin else None
         return PeerAnswer(u0, str(getattr(st, "name", st)), bool(fin),
                           1e6 * float(r.info.run_time), np.array(x) if fin else None)
+
+
+class PIQPDensePeer(PIQPSparsePeer):
+    """Our own solver without our guard: PIQP's ``DenseSolver`` with the MPC's settings and
+    per-sample protocol (update, or a fresh setup for MPC1), the vectors checked as little as
+    the PIQP sharp edges require, nothing verified after the solve and no retry. Its time is
+    the floor of any PIQP controller driven from Python; ours minus it is the cost of the
+    guard, the certificate and the controller's bookkeeping (and of the observation-to-command
+    path: the peers start from theta)."""
+
+    name = "piqp_dense"
+    follows_setup_each_sample = True
+
+    def _matrices(self):
+        q = self.q
+        return np.ascontiguousarray(q.H), (np.ascontiguousarray(q.G) if q.m else None)
+
+    def _new_solver(self):
+        return self._piqp.DenseSolver()
 
 
 class OSQPPeer(_CondensedPeer):
@@ -633,7 +678,8 @@ class CvxpyPeer:
                           np.array(z) if ok else None)
 
 
-_PEER_CLASSES = {"piqp_sparse": PIQPSparsePeer, "osqp": OSQPPeer, "cvxpy": CvxpyPeer}
+_PEER_CLASSES = {"piqp_dense": PIQPDensePeer, "piqp_sparse": PIQPSparsePeer, "osqp": OSQPPeer,
+                 "cvxpy": CvxpyPeer}
 
 
 def build_peers(mpc, names=PEER_NAMES) -> dict[str, Any]:
@@ -1169,7 +1215,7 @@ def distribution_figure(doc: dict, title: str):
             ax.axvline(goal_us[name], color="tab:green", lw=1.2, ls="-.", label="goal (median)")
         for pname, pr in rec.get("peers", {}).items():
             ax.plot([pr["median_us"]], [0.0], marker="v", ms=7, ls="none",
-                    color={"piqp_sparse": "tab:purple", "osqp": "tab:orange", "cvxpy": "tab:brown"}[pname],
+                    color={"piqp_dense": "tab:gray", "piqp_sparse": "tab:purple", "osqp": "tab:orange", "cvxpy": "tab:brown"}[pname],
                     label=f"{pname} median")
         ax.set_xscale("log")
         ax.set_xlim(1.0, 1e5)
@@ -1216,8 +1262,8 @@ def controller_table_rows(doc: dict) -> list[list]:
 
         rows.append([LABEL[name], r["n_samples"], _fmt(r["median_us"]), _fmt(r["p99_us"]),
                      _fmt(r["max_us"]), _fmt(r["mean_us"]), _fmt(r["piqp_median_us"]),
-                     _fmt(r["overhead_median_us"]), pm("piqp_sparse"), pm("osqp"), pm("cvxpy"),
-                     rt("piqp_sparse"), rt("osqp"), rt("cvxpy"),
+                     _fmt(r["overhead_median_us"]), pm("piqp_dense"), pm("piqp_sparse"), pm("osqp"),
+                     pm("cvxpy"), rt("piqp_dense"), rt("piqp_sparse"), rt("osqp"), rt("cvxpy"),
                      _fmt(r["paper_avg_ms"] * 1e3), _fmt(r.get("realtime_factor"))])
     return rows
 
@@ -1228,8 +1274,9 @@ AGREEMENT_COLUMNS = ["controller", "peer", "compared", "max |u0 diff| (scaled)",
                      "peer cheaper beyond it", "peer failures", "agrees"]
 
 CONTROLLER_COLUMNS = ["controller", "samples", "median [us]", "p99 [us]", "max [us]", "mean [us]",
-                      "PIQP own median [us]", "overhead median [us]", "PIQP sparse [us]", "OSQP [us]",
-                      "cvxpy [us]", "ours/PIQP sparse", "ours/OSQP", "ours/cvxpy",
+                      "PIQP own median [us]", "overhead median [us]", "PIQP dense, no guard [us]",
+                      "PIQP sparse [us]", "OSQP [us]", "cvxpy [us]", "ours/PIQP dense no guard",
+                      "ours/PIQP sparse", "ours/OSQP", "ours/cvxpy",
                       "paper avg [us]", "closed loop x real time"]
 
 
@@ -1347,8 +1394,10 @@ def performance_section(ctx):
         "to command, over the recorded closed-loop samples of the scenario replayed in order (the "
         "replay reproduces the closed loop's commands: see the results). PIQP's own time "
         "(`compute_timings`, update + solve) is shown beside it; the rest is Python overhead. Peers "
-        "solve the same QPs (PIQP sparse, OSQP) or the same problem written once in cvxpy with a "
-        "Parameter (PIQP dense behind it: the modelling-layer path the paper's YALMIP stands for). "
+        "solve the same QPs (PIQP dense with our settings but without our guard, the floor of any "
+        "PIQP controller driven from Python; PIQP sparse; OSQP) or the same problem written once in "
+        "cvxpy with a Parameter (PIQP dense behind it: the modelling-layer path the paper's YALMIP "
+        "stands for). Peer times run from the QP's parameter vector to the first input. "
         "The paper's Table 2 times are MATLAB + YALMIP on an Intel Core i5 PC; ours are this "
         "machine's."))
     sec.blocks.append(Text(f"Benchmark run (`make bench`, `reports/bench.json`): {note}."))

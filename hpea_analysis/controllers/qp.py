@@ -442,6 +442,8 @@ def _certificate(P, c, A, b, G, hl, hu, xl, xu, x, y, zl, zu, zbl, zbu, out):  #
     Sizes first: when a vector's length does not match the problem's (``x``, ``y``, ``z_l``,
     ``z_u``, ``z_bl``, ``z_bu`` against ``n, p, m, m, n, n``), ``out[0] = -(1 + i)`` for the
     first such vector ``i``, the rest NaN, and nothing is read."""
+    if out.shape[0] != 12:  # the layout of _CERT_FIELDS; never write past ``out``
+        raise ValueError("_certificate: out must have 12 entries")
     n = c.shape[0]
     p = b.shape[0]
     m = hl.shape[0]
