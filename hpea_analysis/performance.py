@@ -1301,14 +1301,19 @@ def peer_agreement_rows(doc: dict) -> list[list]:
 #: The causes found by profiling when the goals are missed (issue 7: "profile and fix the
 #: cause"); shown in the report and the README.
 WHERE_THE_TIME_GOES = [
-    "MPC2/MPC3: a sample is PIQP's own time plus about 30-50 us of Python around it, spread "
-    "over the layers and none dominant: copying the result vectors out of PIQP and reading its "
-    "info (`PIQPSession.solve`, ~5 us), the guard's checks and certificate (`GuardedQP`, ~10 "
-    "us) and the controller's own bookkeeping (`MPC.step`: observation, compiled theta/vector "
-    "kernels, plan, applied-input clip, info and Command, ~14 us). Two compiled kernels per "
-    "sample (`_sample_theta`, `_qp_vectors`) and one for the applied input replaced some 25 "
-    "numpy calls; the rest are the Python calls of the guard layers, each 1-2 us. The 25 % "
-    "overhead goal would need the whole guarded step in compiled code around PIQP's C++ API.",
+    "MPC2/MPC3: a sample is PIQP's own time plus about 25-30 us of Python around it (it was "
+    "30-50 us), spread over the layers with none dominant. The sample's QP data come from one "
+    "compiled kernel (`mpc._sample_qp`); the guard checks them in one compiled call "
+    "(`GuardedQP.solve_stacked`) and checks the answer's sizes inside the compiled certificate; "
+    "the first input is scaled and clipped in one kernel, and the plan is formed only when a "
+    "fallback needs it. What remains are about 15 calls across the Python/C++ boundary (PIQP's "
+    "update and solve, six result vectors copied out, its info, four numba kernels) and the "
+    "objects a sample returns (answer, info, Command), 0.3-2 us each. The peer 'PIQP dense, no "
+    "guard' (same solver, settings and update protocol, no checks, theta in hand) is the floor of "
+    "any PIQP controller driven from Python: on MPC2 and MPC3 it alone spends 13-14 us beyond "
+    "PIQP's own time (difference of medians), more than the 25 % overhead goal allows MPC3 "
+    "(7-10 us), and MPC3's PIQP time alone is 28-40 us. These goals are out of reach from "
+    "Python; they need the guarded step compiled around PIQP's C++ API.",
     "MPC2/MPC3: PIQP runs without its Ruiz preconditioner (`mpc.MPC23_SOLVER`): on these "
     "already-scaled QPs (Hessian condition 24) the 10 default passes cost iterations (7 -> 4 "
     "for MPC3, 7 -> 5 for MPC2 on the paper scenario) at the same accuracy. An iteration "
