@@ -28,7 +28,7 @@ fuzz: $(STAMP)
 		--hypothesis-seed=$(FUZZ_SEED) --hypothesis-show-statistics
 
 bench: $(STAMP)
-	$(BIN)/python benchmarks/run.py --out reports/bench.json
+	$(BIN)/hpea bench --out reports/bench.json
 
 codegen: $(STAMP)
 	$(BIN)/python -m hpea_analysis.codegen --write

@@ -51,6 +51,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", type=Path, required=True, metavar="result.json")
     s.add_argument("--timeseries", type=Path, default=None, metavar="FILE.csv")
 
+    from .bench import add_arguments as _bench_arguments
+
+    b = sub.add_parser("bench", help="controller speed and closed-loop throughput against the paper "
+                       "and peers (issue 7); writes reports/bench.json")
+    _bench_arguments(b)
+
     v = sub.add_parser("verify", help="run the quick verification checks; exit 1 if any fails")
     _add_params(v)
     v.add_argument("--out", type=Path, default=None, help="write verification.json here")
@@ -94,6 +100,7 @@ COMMANDS = {
     "audit": "hpea_analysis.appendix_a:cli_audit",
     "simulate": "hpea_analysis.simulate:cli_simulate",
     "verify": "hpea_analysis.verification:cli_verify",
+    "bench": "hpea_analysis.bench:cli_bench",
 }
 
 

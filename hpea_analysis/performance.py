@@ -1,7 +1,7 @@
 """Controller speed and closed-loop throughput against the paper's Table 2 and peer solvers.
 
 What is measured (issue 7; ``make bench`` runs :func:`run_benchmark` in full through
-``benchmarks/run.py``, the report's :func:`performance_section` a short version of it):
+``hpea bench`` (:mod:`hpea_analysis.bench`), the report's :func:`performance_section` a short version of it):
 
 * **Per-sample controller time**, measurement to command: the wall time of one
   ``Controller.step(Observation)`` call (``time.perf_counter_ns``), over the recorded
@@ -26,7 +26,7 @@ What is measured (issue 7; ``make bench`` runs :func:`run_benchmark` in full thr
 Measurement conditions (recorded with every result): the garbage collector is paused inside
 the timed loops (a real-time Python controller would do the same; the closed-loop runs keep
 it on); the replay runs after an untimed warm-up pass (numba compilation, first PIQP setup).
-``benchmarks/run.py`` may run under ``SCHED_FIFO`` (it records the policy); the report's
+``hpea bench`` may run under ``SCHED_FIFO`` (it records the policy); the report's
 in-process measurement runs under the normal policy on whatever else the machine is doing.
 
 Every wall-clock figure sits in a field ending ``_us``/``_ms``/``_s``/``_per_s`` or
@@ -943,7 +943,7 @@ def run_benchmark(params: Params = TABLE1, source=None, n_samples: int = V18_MIN
                   peers: tuple = PEER_NAMES, peer_samples: int | None = None,
                   controllers: tuple = CONTROLLERS, plant: bool = True, progress=None,
                   pause_gc: bool = True, runs: dict | None = None) -> dict[str, Any]:
-    """The whole benchmark as one JSON-able document (see ``benchmarks/run.py``).
+    """The whole benchmark as one JSON-able document (see ``hpea bench``, :mod:`hpea_analysis.bench`).
 
     Parameters
     ----------
@@ -1113,18 +1113,22 @@ def v18_checks(doc: dict, source: str) -> list:
             out.append(CheckResult("V18", f"{LABEL[name]} per-sample time {what} [ms]", fig,
                                    f"<= {lim:g} ms over >= {V18_MIN_SAMPLES} samples",
                                    bool(enough and fig <= lim),
-                                   "benchmarks/run.py (wall clock: not a unit test)",
+                                   "hpea bench / make bench (wall clock: not a unit test)",
                                    own_threshold=False, details=det))
     return out
 
 
 # ============================================================================ bench.json
 
-def default_bench_path() -> Path:
-    """``$HPEA_BENCH_JSON`` or ``reports/bench.json`` of this checkout."""
+def default_bench_path(folder: Path | str | None = None) -> Path:
+    """``$HPEA_BENCH_JSON`` when set, else ``bench.json`` in ``folder`` (a report's output
+    folder; ``hpea bench`` and ``hpea report`` both default to ``reports/``), else
+    ``reports/bench.json`` of this checkout."""
     env = os.environ.get("HPEA_BENCH_JSON")
     if env:
         return Path(env)
+    if folder is not None:
+        return Path(folder) / "bench.json"
     return Path(__file__).resolve().parents[1] / "reports" / "bench.json"
 
 
@@ -1391,7 +1395,7 @@ def performance_section(ctx):
     short in-report measurement), peers, closed-loop throughput, the goals, and V18."""
     from .report import Bullets, Code, Figure, Section, Table, Text
 
-    bench, note = load_bench(None, ctx.params)
+    bench, note = load_bench(default_bench_path(ctx.previous_dir), ctx.params)
     own = inreport_benchmark(ctx)
     sec = Section("performance", "Performance: controller speed and closed-loop throughput")
     sec.blocks.append(Text(

@@ -1,0 +1,233 @@
+"""`hpea bench` / `make bench`: controller speed and closed-loop throughput against the paper and
+peers (issue 7).
+
+Run: hpea bench [--out reports/bench.json] [--samples N] [--peer-samples N]
+     [--peers piqp_dense,piqp_sparse,osqp,cvxpy|none] [--controllers mpc1,...] [--no-plant]
+     [--sched auto|fifo|normal] [--fail-on-goals]
+(``benchmarks/run.py`` takes the same options.)
+
+For each controller (MPC1, MPC2, MPC3, linear) on the paper-like scenario:
+
+1. the closed loop once, timed: wall time, real-time factor, plant steps per second;
+2. its recorded samples replayed through ``step()`` until >= N calls (default 10,000):
+   per-sample time (median, p99, max) and PIQP's own time beside it;
+3. for the MPCs, the peers on the same QPs (PIQP dense without our guard, PIQP sparse, OSQP,
+   cvxpy with Parameters), each first input checked against ours;
+
+then the plant alone, every goal with its verdict, and V18. Prints the tables, writes the
+JSON document (``hpea_analysis.performance.run_benchmark``) that the report's performance
+section reads.
+
+Scheduling: ``--sched auto`` (default) asks for ``SCHED_FIFO`` priority 10 (as a real-time
+controller would run; needs root or CAP_SYS_NICE, else it stays on the normal policy) so
+other processes on this 2-core machine do not preempt the timed loops; the policy used is
+recorded. ``--sched normal`` measures under the normal policy.
+
+Exit status: 0 when every controller and peer ran and agreed; 1 when a peer disagreed with
+our first input beyond its tolerance, a peer or controller failed, or the replay did not
+reproduce the closed loop; unmet goals are printed with their verdicts and give 0 unless
+``--fail-on-goals``.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import math
+import os
+import subprocess
+import time
+from pathlib import Path
+
+from . import performance as PF
+from .params import HPEAInputError, load_params
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _git() -> str:
+    try:
+        out = subprocess.run(["git", "describe", "--always", "--dirty"], capture_output=True, text=True,
+                             cwd=ROOT, timeout=10)
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def _set_sched(mode: str) -> str:
+    if mode == "normal":
+        return "SCHED_OTHER (requested)"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        return "SCHED_FIFO priority 10"
+    except (AttributeError, PermissionError, OSError) as exc:
+        if mode == "fifo":
+            raise HPEAInputError(f"--sched fifo: SCHED_FIFO refused: {exc}") from None
+        return f"SCHED_OTHER (SCHED_FIFO refused: {exc})"
+
+
+def _f(v, nd=3):
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "n/a"
+    return f"{v:.{nd}g}" if isinstance(v, float) else str(v)
+
+
+def _table(columns, rows) -> str:
+    cells = [[str(c) for c in columns]] + [[str(c) for c in r] for r in rows]
+    w = [max(len(r[i]) for r in cells) for i in range(len(columns))]
+    line = lambda r: "  ".join(c.rjust(w[i]) if i else c.ljust(w[i]) for i, c in enumerate(r))  # noqa: E731
+    return "\n".join([line(cells[0]), "  ".join("-" * x for x in w)] + [line(r) for r in cells[1:]])
+
+
+def print_report(doc: dict) -> None:
+    m = doc["machine"]
+    print(f"\nhpea bench  {doc['created_utc']}  git {doc['git']}  params {doc['params_hash'][:12]}")
+    print(f"machine: {m['cpu']}, {m['cores']} cores, {m['sched_policy']}, PIQP module {m['piqp_module']}, "
+          f"load {m['loadavg_before']} -> {m['loadavg_after']}")
+    print(f"scenario: {doc['scenario']}; GC paused in timed loops: {doc['gc_paused_in_timed_loops']}\n")
+    cols = ["controller", "samples", "median us", "p99 us", "max us", "mean us", "PIQP us", "overhead us",
+            "PIQP-dense-bare us", "PIQP-sparse us", "OSQP us", "cvxpy us", "ours/cvxpy", "paper avg us", "x paper", "x real time",
+            "plant steps/s"]
+    rows = []
+    for name, r in doc["controllers"].items():
+        p = r.get("peers", {})
+        cl = r.get("closed_loop", {})
+        rows.append([PF.LABEL[name], r["n_samples"], _f(r["median_us"]), _f(r["p99_us"]), _f(r["max_us"]),
+                     _f(r["mean_us"]), _f(r["piqp_median_us"]), _f(r["overhead_median_us"]),
+                     _f(p.get("piqp_dense", {}).get("median_us")),
+                     _f(p.get("piqp_sparse", {}).get("median_us")), _f(p.get("osqp", {}).get("median_us")),
+                     _f(p.get("cvxpy", {}).get("median_us")),
+                     _f(p.get("cvxpy", {}).get("ratio_ours_over_peer")), _f(r["paper_avg_ms"] * 1e3),
+                     _f(r["speedup_vs_paper_avg"]), _f(r.get("realtime_factor")),
+                     _f(cl.get("plant_steps_per_s"))])
+    print(_table(cols, rows))
+    print("\nin the closed loop itself (plant running between samples): "
+          + "; ".join(f"{PF.LABEL[n]} median {_f(r['closed_loop']['calc_median_us'])} us, "
+                      f"p99 {_f(r['closed_loop']['calc_p99_us'])} us"
+                      for n, r in doc["controllers"].items() if "closed_loop" in r))
+    if "plant" in doc:
+        pl = doc["plant"]
+        print(f"plant alone: {pl['steps_per_s']:,.0f} steps/s (real-time factor {pl['realtime_factor']:,.0f}x)")
+    print("\npeer agreement (first input, scaled units):")
+    print(_table(["controller", "peer", "compared", "max diff", "tolerance", "disagree", "peer worse",
+                  "max gap", "cheaper in gap", "peer better", "failures", "agrees"], PF.peer_agreement_rows(doc)))
+    print("\ngoals:")
+    print(_table(["goal", "limit", "measured", "verdict"], PF.goals_table_rows(doc)))
+    print("\nV18 (p99 <= 0.5 Ts, max <= Ts, >= 10,000 samples):")
+    print(_table(["check", "figure [ms]", "threshold", "passed"],
+                 [[c["what"], _f(c["figure"]), c["threshold"], "PASS" if c["passed"] else "FAIL"]
+                  for c in doc["v18"]]))
+
+
+def problems(doc: dict) -> list[str]:
+    """Correctness problems of ours (not speed): a replay that does not reproduce the closed
+    loop, controller failures or fallbacks, a feasible peer answer cheaper than ours, or a
+    disagreement the peer's cost does not explain."""
+    out = []
+    for name, r in doc["controllers"].items():
+        if not r["replay_max_abs_diff"] <= 1e-9:
+            out.append(f"{name}: replay differs from the closed loop by {r['replay_max_abs_diff']}")
+        bad = {k: v for k, v in r["statuses"].items() if k not in ("solved", "n/a")}
+        if bad or r["fallbacks"]:
+            out.append(f"{name}: controller statuses {bad}, fallbacks {r['fallbacks']}")
+        for p, pr in r.get("peers", {}).items():
+            if pr["peer_better"]:
+                out.append(f"{name}/{p}: {pr['peer_better']} feasible peer answers cheaper than ours "
+                           f"beyond our certified duality gap (max gap {pr['max_cost_gap_rel']:.2e})")
+            unexplained = pr["disagreements"] - pr["peer_worse"]
+            if unexplained > 0:
+                out.append(f"{name}/{p}: {unexplained} first-input disagreements beyond {pr['tolerance']:g} "
+                           "that the peer's cost does not explain")
+        for miss in r.get("peers_missing", []):
+            out.append(f"{name}: peer not available: {miss}")
+    return out
+
+
+def findings(doc: dict) -> list[str]:
+    """Peer limitations (not our problems): failures and disagreements explained by the peer's
+    higher cost or infeasibility."""
+    out = []
+    for name, r in doc["controllers"].items():
+        for p, pr in r.get("peers", {}).items():
+            if pr["failures"]:
+                out.append(f"{name}/{p}: peer failures {pr['failures']}")
+            if pr.get("peer_cheaper_within_gap"):
+                out.append(f"{name}/{p}: {pr['peer_cheaper_within_gap']} feasible peer answers cheaper "
+                           f"than ours by up to {pr['max_cheaper_within_gap_rel']:.2e} (relative), each "
+                           "within our certificate's duality gap (ours as accurate as certified, no more)")
+            if pr["peer_worse"]:
+                out.append(f"{name}/{p}: {pr['peer_worse']} first inputs off by up to "
+                           f"{pr['max_first_input_diff']:.2e} (> {pr['tolerance']:g}) where the peer's answer "
+                           "costs more than ours or violates a bound (peer inaccuracy)")
+    return out
+
+
+def add_arguments(ap) -> None:
+    """The options of ``hpea bench`` (and ``benchmarks/run.py``)."""
+    ap.add_argument("--out", type=Path, default=None,
+                    help="bench document to write (default $HPEA_BENCH_JSON, else reports/bench.json, "
+                         "where `hpea report` with its default --out reads it)")
+    ap.add_argument("--params", type=Path, default=None, metavar="FILE.toml",
+                    help="TOML file of parameter overrides on top of Table 1")
+    ap.add_argument("--samples", type=int, default=PF.V18_MIN_SAMPLES,
+                    help="timed calls per controller (whole passes of the recorded samples; "
+                         f"default {PF.V18_MIN_SAMPLES}, V18's minimum)")
+    ap.add_argument("--peer-samples", type=int, default=None, help="timed calls per peer (default --samples)")
+    ap.add_argument("--peers", default=",".join(PF.PEER_NAMES),
+                    help=f"comma-separated peers ({', '.join(PF.PEER_NAMES)}) or 'none'")
+    ap.add_argument("--controllers", default=",".join(PF.CONTROLLERS),
+                    help=f"comma-separated controllers ({', '.join(PF.CONTROLLERS)})")
+    ap.add_argument("--no-plant", action="store_true", help="skip the plant-alone throughput")
+    ap.add_argument("--sched", choices=("auto", "fifo", "normal"), default="auto",
+                    help="scheduling policy of the timed loops (see the module docstring)")
+    ap.add_argument("--fail-on-goals", action="store_true", help="exit 1 when a goal is not met")
+
+
+def _names(text: str, allowed, what: str) -> tuple[str, ...]:
+    names = tuple(p.strip() for p in text.split(",") if p.strip())
+    for n in names:
+        if n not in allowed:
+            raise HPEAInputError(f"unknown {what} {n!r}; expected some of {', '.join(allowed)}")
+    return names
+
+
+def cli_bench(args) -> int:
+    """Run the benchmark, print its tables, write the document; the exit status as documented."""
+    from .report import Progress, dump_json
+
+    peers = () if args.peers.strip() in ("", "none") else _names(args.peers, PF.PEER_NAMES, "peer")
+    ctrls = _names(args.controllers, PF.CONTROLLERS, "controller")
+    if not ctrls:
+        raise HPEAInputError("--controllers: name at least one controller")
+    if args.samples < 1:
+        raise HPEAInputError(f"--samples must be >= 1, got {args.samples}")
+    if args.peer_samples is not None and args.peer_samples < 1:
+        raise HPEAInputError(f"--peer-samples must be >= 1, got {args.peer_samples}")
+    out = PF.default_bench_path("reports") if args.out is None else Path(args.out)
+    if not out.parent.is_dir():
+        raise HPEAInputError(f"--out folder {str(out.parent)!r} does not exist")
+    params = load_params(args.params)
+    t0 = time.perf_counter()
+    sched = _set_sched(args.sched)
+    doc = PF.run_benchmark(params, n_samples=args.samples, peers=peers, peer_samples=args.peer_samples,
+                           controllers=ctrls, plant=not args.no_plant, progress=Progress())
+    doc["machine"]["sched_policy"] = sched
+    doc["created_utc"] = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+    doc["git"] = _git()
+    doc["bench_wall_s"] = time.perf_counter() - t0
+    doc["v18"] = [c.to_json() for c in PF.v18_checks(doc, "bench")]
+    doc["problems"] = problems(doc)
+    doc["peer_findings"] = findings(doc)
+    dump_json(doc, out)
+    print_report(doc)
+    print(f"\nwritten: {out} ({doc['bench_wall_s']:.0f} s)")
+    if doc["peer_findings"]:
+        print("peer findings:\n  " + "\n  ".join(doc["peer_findings"]))
+    if doc["problems"]:
+        print("PROBLEMS:\n  " + "\n  ".join(doc["problems"]))
+    unmet = [g for g in doc["goals"] if not g["met"]]
+    print(f"goals met: {len(doc['goals']) - len(unmet)} of {len(doc['goals'])}")
+    if doc["problems"]:
+        return 1
+    if unmet and args.fail_on_goals:
+        return 1
+    return 0

@@ -1,0 +1,108 @@
+"""`hpea bench` (hpea_analysis.bench): option checks, the problem/finding classification of a
+bench document, and one short end-to-end run (issue 7). Speed is measured by `make bench`,
+never asserted here."""
+
+import json
+
+import pytest
+
+from hpea_analysis import bench as B
+from hpea_analysis import performance as PF
+from hpea_analysis.cli import main
+
+
+def _peer(**over):
+    rec = {"peer_better": 0, "disagreements": 0, "peer_worse": 0, "failures": {},
+           "peer_cheaper_within_gap": 0, "max_cheaper_within_gap_rel": 0.0,
+           "max_first_input_diff": 0.0, "tolerance": 1e-6, "max_cost_gap_rel": 0.0}
+    rec.update(over)
+    return rec
+
+
+def _doc(peer=None, **ctrl):
+    rec = {"replay_max_abs_diff": 0.0, "statuses": {"solved": 10}, "fallbacks": 0,
+           "peers": {"osqp": peer if peer is not None else _peer()}}
+    rec.update(ctrl)
+    return {"controllers": {"mpc3": rec}}
+
+
+def test_a_clean_document_has_no_problems_and_no_findings():
+    assert B.problems(_doc()) == [] and B.findings(_doc()) == []
+
+
+@pytest.mark.parametrize("doc, needle", [
+    (_doc(replay_max_abs_diff=1e-6), "replay differs"),
+    (_doc(statuses={"solved": 9, "max_iter_reached": 1}), "controller statuses"),
+    (_doc(fallbacks=2), "fallbacks 2"),
+    (_doc(_peer(peer_better=1, max_cost_gap_rel=1e-3)), "cheaper than ours beyond"),
+    # a disagreement the peer's cost does not explain (3 disagree, 1 explained)
+    (_doc(_peer(disagreements=3, peer_worse=1)), "2 first-input disagreements"),
+    (_doc(peers_missing=["cvxpy: No module named cvxpy"]), "peer not available"),
+])
+def test_each_kind_of_problem_is_reported(doc, needle):
+    out = B.problems(doc)
+    assert len(out) == 1 and needle in out[0]
+
+
+def test_peer_limitations_are_findings_not_problems():
+    doc = _doc(_peer(failures={"maximum iterations reached": 4}, disagreements=4, peer_worse=4,
+                     max_first_input_diff=0.5, peer_cheaper_within_gap=1,
+                     max_cheaper_within_gap_rel=5e-6))
+    assert B.problems(doc) == []
+    f = B.findings(doc)
+    assert len(f) == 3
+    assert "peer failures" in f[0] and "within our certificate's duality gap" in f[1]
+    assert "costs more than ours" in f[2]
+
+
+@pytest.mark.parametrize("argv, msg", [
+    (["--peers", "gurobi"], "unknown peer 'gurobi'"),
+    (["--controllers", "mpc4"], "unknown controller 'mpc4'"),
+    (["--controllers", ","], "name at least one controller"),
+    (["--samples", "0"], "--samples must be >= 1"),
+    (["--peer-samples", "-3"], "--peer-samples must be >= 1"),
+    (["--out", "/nonexistent-dir/x/bench.json"], "does not exist"),
+])
+def test_bad_options_are_one_line_errors_and_write_nothing(argv, msg, capsys, tmp_path):
+    rc = main(["bench", *argv] + ([] if "--out" in argv else ["--out", str(tmp_path / "b.json")]))
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith("hpea: error: ") and msg in err
+    assert not (tmp_path / "b.json").exists()
+
+
+def test_short_bench_run_writes_every_required_figure(tmp_path, capsys):
+    # MPC3 and the linear controller, 60 timed samples each, one peer on 20 QPs, no plant
+    out = tmp_path / "bench.json"
+    rc = main(["bench", "--controllers", "mpc3,linear", "--samples", "60", "--peer-samples", "20",
+               "--peers", "piqp_dense", "--no-plant", "--sched", "normal", "--out", str(out)])
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    doc = json.loads(out.read_text())
+    assert set(doc["controllers"]) == {"mpc3", "linear"} and "plant" not in doc
+    for name in ("mpc3", "linear"):
+        r = doc["controllers"][name]
+        # issue 7, item 5: the keys every controller record carries
+        for k in ("median_us", "p99_us", "max_us", "piqp_median_us", "realtime_factor"):
+            assert k in r, (name, k)
+        assert r["n_samples"] >= 60 and r["replay_max_abs_diff"] == 0.0
+        assert r["median_us"] > 0 and r["realtime_factor"] > 0
+    p = doc["controllers"]["mpc3"]["peers"]["piqp_dense"]
+    # the same solver without the guard returns our first inputs (PEER_TOLERANCES: 1e-9)
+    assert p["agrees"] and p["max_first_input_diff"] <= PF.PEER_TOLERANCES["piqp_dense"]["mpc3"]
+    assert doc["problems"] == []
+    # every goal is printed with its figure and verdict; those of absent controllers are
+    # "NOT MEASURED", and none is silently dropped
+    assert len(doc["goals"]) == len(PF.GOALS)
+    for g in doc["goals"]:
+        assert g["goal"] in text
+    assert f"goals met: {sum(g['met'] for g in doc['goals'])} of {len(PF.GOALS)}" in text
+
+
+def test_bench_document_location(tmp_path, monkeypatch):
+    # the report reads bench.json from its own output folder, where `hpea bench` writes it by
+    # default (both default to reports/); $HPEA_BENCH_JSON overrides both
+    monkeypatch.delenv("HPEA_BENCH_JSON", raising=False)
+    assert PF.default_bench_path(tmp_path) == tmp_path / "bench.json"
+    assert PF.default_bench_path("reports").as_posix() == "reports/bench.json"
+    monkeypatch.setenv("HPEA_BENCH_JSON", str(tmp_path / "elsewhere.json"))
+    assert PF.default_bench_path(tmp_path) == tmp_path / "elsewhere.json"
