@@ -329,7 +329,11 @@ def table2_section(ctx) -> Section:
         f"Ranking by RMSE, ours: {ours_rank}; the paper's: {paper_rank}.",
         "Calculation times are wall-clock times of Python + PIQP (dense interior point) on this "
         "machine, against MATLAB + YALMIP in the paper: only their order of magnitude and their "
-        "ranking are comparable, and the maxima are sensitive to whatever else the machine runs.",
+        "ranking are comparable, and the maxima are sensitive to whatever else the machine runs. "
+        "Each maximum includes the run's first call (first call / largest of the rest, ms): "
+        + "; ".join(f"{LABEL[n]} {summ[n]['calc_first_ms']:.2g} / {summ[n]['calc_max_warm_ms']:.2g}"
+                    for n in CONTROLLER_NAMES) + "; `make bench` times 11,000 warm samples per "
+        "controller under a real-time policy.",
         "The MPCs use the previewed reference x_d(k+1..k+N_p) (the trajectory is pre-planned; the "
         "paper does not say whether its MPCs did), so they move before a step: RMSE in the "
         f"'{first_lab}' segment before the first step: {rest_err}.",
@@ -431,7 +435,8 @@ def table2_section(ctx) -> Section:
     results["claims_ordering_holds"] = n_order
     results["ranking"] = M.ranking(summ)
     timings = {n: {"calc_avg_ms": summ[n]["calc_avg_ms"], "calc_max_ms": summ[n]["calc_max_ms"],
-                   "calc_p99_ms": summ[n]["calc_p99_ms"], "pi_calc_avg_ms": summ[n]["pi_calc_avg_ms"],
+                   "calc_first_ms": summ[n]["calc_first_ms"],
+                   "calc_max_warm_ms": summ[n]["calc_max_warm_ms"], "calc_p99_ms": summ[n]["calc_p99_ms"], "pi_calc_avg_ms": summ[n]["pi_calc_avg_ms"],
                    **M.timing_counts(runs[n])} for n in CONTROLLER_NAMES}
     checks = [_v7(runs, studies), _v8(runs, studies), _v10(runs, studies), _v23(golden)]
     return Section("table2", "Table 2: the four controllers compared", blocks,

@@ -26,7 +26,7 @@ from .params import Params
 
 __all__ = [
     "rmse_mm", "max_abs_error_mm", "mean_abs_fp_N", "mean_abs_fe_N", "calc_avg_ms", "calc_max_ms",
-    "calc_p99_ms", "pi_calc_avg_us", "pi_calc_max_us", "segment_rmse_mm", "segment_share_of_mse",
+    "calc_first_ms", "calc_max_warm_ms", "calc_p99_ms", "pi_calc_avg_us", "pi_calc_max_us", "segment_rmse_mm", "segment_share_of_mse",
     "timing_counts", "force_tracking_rms_N", "force_lag_fit", "step_overshoot_mm",
     "segment_peak_error_mm", "saturation_fractions",
     "total_variation_per_s", "summary", "SUMMARY_KEYS", "PAPER_TABLE2", "PAPER_SOURCE",
@@ -93,6 +93,18 @@ def calc_avg_ms(r) -> float:
 def calc_max_ms(r) -> float:
     """Maximum wall-clock time of one controller call [ms]."""
     return float(np.max(r.calc_ns) * 1e-6) if len(r.calc_ns) else float("nan")
+
+
+def calc_first_ms(r) -> float:
+    """Wall-clock time of the run's first controller call [ms]: in a fresh process a cold start
+    (first PIQP solve, numba dispatch for the controller's array shapes), included in
+    :func:`calc_max_ms` and left out of :func:`calc_max_warm_ms`."""
+    return float(r.calc_ns[0] * 1e-6) if len(r.calc_ns) else float("nan")
+
+
+def calc_max_warm_ms(r) -> float:
+    """Maximum wall-clock time of one controller call after the first [ms]."""
+    return float(np.max(r.calc_ns[1:]) * 1e-6) if len(r.calc_ns) > 1 else float("nan")
 
 
 def calc_p99_ms(r) -> float:
@@ -224,6 +236,8 @@ def summary(r) -> dict:
         "mean_abs_fe_N": mean_abs_fe_N(r),
         "calc_avg_ms": calc_avg_ms(r),
         "calc_max_ms": calc_max_ms(r),
+        "calc_first_ms": calc_first_ms(r),
+        "calc_max_warm_ms": calc_max_warm_ms(r),
         "calc_p99_ms": calc_p99_ms(r),
         "pi_calc_avg_ms": pi_calc_avg_us(r) * 1e-3,
         "pi_calc_max_ms": pi_calc_max_us(r) * 1e-3,

@@ -651,7 +651,8 @@ def cli_simulate(args: argparse.Namespace) -> int:
     Path(args.out).write_text(text, encoding="utf-8")
     print(f"{result.controller}: RMSE {out['rmse_mm']:.2f} mm, mean|F_p| {out['mean_abs_fp_N']:.2f} N, "
           f"mean|F_e| {out['mean_abs_fe_N']:.2f} N, calc avg {out['calc_avg_ms']:.4f} ms, "
-          f"max {out['calc_max_ms']:.4f} ms -> {args.out}")
+          f"max {out['calc_max_ms']:.4f} ms (first call {out['calc_first_ms']:.4f} ms, max of the "
+          f"rest {out['calc_max_warm_ms']:.4f} ms) -> {args.out}")
     return 0 if result.completed else 1
 
 

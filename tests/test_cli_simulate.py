@@ -58,6 +58,8 @@ def test_simulate_writes_result_and_timeseries(tmp_path, scen, capsys):
               "bound_violations"):
         assert res[k] == direct[k], k
     assert res["controller"] == "linear" and res["Ts_ms"] == 1.0
+    # the maximum is the larger of the first (cold) call and the largest of the rest
+    assert res["calc_max_ms"] == max(res["calc_first_ms"], res["calc_max_warm_ms"])
     with ts.open(newline="") as fh:
         rows = list(csv.reader(fh))
     assert rows[0][:3] == ["t_s", "x_d_m", "x_p_m"]
@@ -65,7 +67,8 @@ def test_simulate_writes_result_and_timeseries(tmp_path, scen, capsys):
     data = np.array(rows[1:], dtype=float)
     e = data[:, 1] - data[:, 2]
     np.testing.assert_allclose(np.sqrt(np.mean(e ** 2)) * 1e3, res["rmse_mm"], rtol=1e-12)
-    assert "linear: RMSE" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "linear: RMSE" in printed and "first call" in printed
 
 
 def test_simulate_from_csv_reference(tmp_path):
@@ -130,3 +133,14 @@ def test_real_entry_point_has_no_traceback(tmp_path):
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr and "duration_s = nan" in proc.stderr
     assert not (tmp_path / "o.json").exists()
+
+
+def test_first_call_and_warm_maximum_from_the_recorded_times():
+    # calc_ns as the loop records them: 5 ms, 1 ms, 2 ms -> first 5, rest's max 2, max 5
+    class R:
+        calc_ns = np.array([5_000_000, 1_000_000, 2_000_000])
+    assert M.calc_first_ms(R) == 5.0 and M.calc_max_warm_ms(R) == 2.0 and M.calc_max_ms(R) == 5.0
+    R.calc_ns = np.array([3_000_000])
+    assert M.calc_first_ms(R) == 3.0 and np.isnan(M.calc_max_warm_ms(R))
+    R.calc_ns = np.array([], dtype=np.int64)
+    assert np.isnan(M.calc_first_ms(R)) and np.isnan(M.calc_max_ms(R))
