@@ -6,7 +6,7 @@ import re
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import event, given
 from hypothesis import strategies as st
 
 from hpea_analysis.controllers.qp import (
@@ -443,3 +443,41 @@ def test_solve_stacked_rejects_what_update_rejects(change, match):
     assert q.counts["rejected_updates"] == 1
     assert q.solve().status == "rejected_data"  # stale data is never solved
     assert q.solve_stacked(_stacked(HAND["c"], HAND["h_l"], HAND["h_u"])).ok  # service resumes
+
+
+# entries a sample's vector may carry, the troublesome ones over-represented
+_BAD = st.sampled_from([np.nan, np.inf, -np.inf, 1e30, -1e30, 1e29, 5.0, -5.0])
+
+
+@given(st.lists(st.floats(-10, 10), min_size=3, max_size=3),
+       st.lists(st.floats(-10, 10), min_size=2, max_size=2),
+       st.dictionaries(st.integers(0, 6), _BAD, max_size=3), st.booleans())
+def test_property_solve_stacked_decides_like_update(c, hu, changes, short):
+    # The compiled check of solve_stacked must accept exactly the data update() accepts, and
+    # a refusal must carry update()'s message and counts (V20). The hand problem has n = 3 and
+    # m = 2: vec = [c (3), h_l (2), h_u (2)] with h_l = -inf (its pattern) and a finite h_u,
+    # then up to three entries replaced (NaN, infinities, PIQP's 1e30, a finite h_l);
+    # `short` drops the last entry (wrong size).
+    vec = np.array(c + [-np.inf, -np.inf] + hu, dtype=np.float64)
+    for i, v in changes.items():
+        vec[i] = v
+    if short:
+        vec = vec[:-1]
+    a = GuardedQP(hand_problem())
+    b = GuardedQP(hand_problem())
+    sa = a.solve_stacked(vec.copy())
+    try:
+        b.update(c=vec[:3], h_l=vec[3:5], h_u=vec[5:])
+        accepted = True
+    except QPDataError as exc:
+        accepted, msg = False, str(exc)
+    event(f"accepted: {accepted}")
+    if accepted:
+        assert sa.status != "rejected_data"
+        sb = b.solve()
+        assert sa.status == sb.status
+        if sa.ok:
+            assert np.array_equal(sa.x, sb.x)
+    else:
+        assert sa.status == "rejected_data" and sa.message == msg
+        assert a.counts["rejected_updates"] == 1 and a.counts["setups"] == 1  # PIQP untouched
