@@ -1305,19 +1305,20 @@ def peer_agreement_rows(doc: dict) -> list[list]:
 #: The causes found by profiling when the goals are missed (issue 7: "profile and fix the
 #: cause"); shown in the report and the README.
 WHERE_THE_TIME_GOES = [
-    "MPC2/MPC3: a sample is PIQP's own time plus about 25-30 us of Python around it (it was "
-    "30-50 us), spread over the layers with none dominant. The sample's QP data come from one "
-    "compiled kernel (`mpc._sample_qp`); the guard checks them in one compiled call "
-    "(`GuardedQP.solve_stacked`) and checks the answer's sizes inside the compiled certificate; "
-    "the first input is scaled and clipped in one kernel, and the plan is formed only when a "
-    "fallback needs it. What remains are about 15 calls across the Python/C++ boundary (PIQP's "
-    "update and solve, six result vectors copied out, its info, four numba kernels) and the "
-    "objects a sample returns (answer, info, Command), 0.3-2 us each. The peer 'PIQP dense, no "
-    "guard' (same solver, settings and update protocol, no checks, theta in hand) is the floor of "
-    "any PIQP controller driven from Python: on MPC2 and MPC3 it alone spends 13-14 us beyond "
-    "PIQP's own time (difference of medians), more than the 25 % overhead goal allows MPC3 "
-    "(7-10 us), and MPC3's PIQP time alone is 28-40 us. These goals are out of reach from "
-    "Python; they need the guarded step compiled around PIQP's C++ API.",
+    "MPC2/MPC3: a sample is PIQP's own time plus about 23-38 us of Python around it (33-57 us "
+    "before this session's changes), spread over the layers with none dominant. The sample's QP "
+    "data come from one compiled kernel (`mpc._sample_qp`); the guard checks them in one compiled "
+    "call (`GuardedQP.solve_stacked`) and checks the answer's sizes inside the compiled "
+    "certificate; the first input is scaled and clipped in one kernel, and the plan is formed "
+    "only when a fallback needs it. What remains are about 15 calls across the Python/C++ "
+    "boundary (PIQP's update and solve, the result vectors copied out, its info, four numba "
+    "kernels) and the objects a sample returns (answer, info, Command), 0.3-2 us each. The peer "
+    "'PIQP dense, no guard' (same solver, settings and update protocol, no checks, theta in "
+    "hand) is the floor of any PIQP controller driven from Python: it spends 10-14 us beyond "
+    "PIQP's own time, and on MPC3 takes 37-54 us in all. The 40 us median would leave the whole "
+    "guarded step (observation to theta, data checks, certificate, fallback bookkeeping, Command) "
+    "0-3 us beyond that floor, and the 25 % overhead goal (about 7 us on MPC3) is below the "
+    "floor's own overhead: both need the guarded step compiled around PIQP's C++ API.",
     "MPC2/MPC3: PIQP runs without its Ruiz preconditioner (`mpc.MPC23_SOLVER`): on these "
     "already-scaled QPs (Hessian condition 24) the 10 default passes cost iterations (7 -> 4 "
     "for MPC3, 7 -> 5 for MPC2 on the paper scenario) at the same accuracy. An iteration "
