@@ -419,8 +419,10 @@ class KKTResiduals:
 
     @property
     def max_rel(self) -> float:
-        """Largest of the scaled residuals (the V6 figure)."""
-        return max(self.primal_rel, self.dual_rel, self.gap_rel, self.dual_sign_rel)
+        """Largest of the scaled residuals (the V6 figure); NaN when any is NaN (as the
+        certificate's own ``max_rel``)."""
+        v = (self.primal_rel, self.dual_rel, self.gap_rel, self.dual_sign_rel)
+        return math.nan if any(x != x for x in v) else max(v)
 
     def to_json(self) -> dict:
         return {f.name: float(getattr(self, f.name)) for f in fields(self)}
