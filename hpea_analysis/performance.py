@@ -72,6 +72,11 @@ PAPER_TABLE2_MS = {"mpc1": (4.5, 8.5), "mpc2": (3.9, 6.4), "mpc3": (4.3, 7.2), "
 V18_MIN_SAMPLES = 10_000
 
 PEER_NAMES = ("piqp_dense", "piqp_sparse", "osqp", "cvxpy")
+#: How the plots name and colour the peers.
+PEER_COLOR = {"piqp_dense": "tab:gray", "piqp_sparse": "tab:purple", "osqp": "tab:orange",
+              "cvxpy": "tab:brown"}
+PEER_LABEL = {"piqp_dense": "PIQP dense, no guard", "piqp_sparse": "PIQP sparse", "osqp": "OSQP",
+              "cvxpy": "cvxpy + Parameters"}
 
 #: Largest accepted difference between a peer's first input and ours, in the QP's scaled
 #: units (input / input_scale: valve commands as they are, forces as fractions of F_e_max or
@@ -1210,7 +1215,7 @@ def distribution_figure(doc: dict, title: str):
         frac = cnt / max(1.0, cnt.sum())
         ax.stairs(frac, e, fill=True, color="tab:blue", alpha=0.6, label="per-sample time")
         Ts_us = rec["Ts_ms"] * 1e3
-        ax.axvline(Ts_us, color="k", lw=1.5, label=f"T_s = {rec['Ts_ms']:g} ms")
+        ax.axvline(Ts_us, color="k", lw=1.5, label="T_s (the controller's sample period)")
         ax.axvline(0.5 * Ts_us, color="k", lw=1, ls="--", label="0.5 T_s (V18 p99)")
         pa, pm = PAPER_TABLE2_MS[name]
         ax.axvline(pa * 1e3, color="tab:red", lw=1.2, label="paper avg (Table 2)")
@@ -1219,18 +1224,25 @@ def distribution_figure(doc: dict, title: str):
             ax.axvline(goal_us[name], color="tab:green", lw=1.2, ls="-.", label="goal (median)")
         for pname, pr in rec.get("peers", {}).items():
             ax.plot([pr["median_us"]], [0.0], marker="v", ms=7, ls="none",
-                    color={"piqp_dense": "tab:gray", "piqp_sparse": "tab:purple", "osqp": "tab:orange", "cvxpy": "tab:brown"}[pname],
-                    label=f"{pname} median")
+                    color=PEER_COLOR.get(pname, "0.4"), label=f"{PEER_LABEL.get(pname, pname)} median")
         ax.set_xscale("log")
         ax.set_xlim(1.0, 1e5)
         ax.set_ylabel(LABEL[name])
-        ax.text(0.99, 0.9, f"median {rec['median_us']:.0f} us, p99 {rec['p99_us']:.0f} us, "
-                f"max {rec['max_us']:.0f} us, n = {rec['n_samples']}", transform=ax.transAxes,
-                ha="right", va="top", fontsize=8)
-        ax.legend(fontsize=6.5, loc="upper left", ncol=2)
+        ax.text(0.99, 0.9, f"T_s = {rec['Ts_ms']:g} ms; median {rec['median_us']:.0f} us, p99 "
+                f"{rec['p99_us']:.0f} us, max {rec['max_us']:.0f} us, n = {rec['n_samples']}",
+                transform=ax.transAxes,
+                ha="right", va="top", fontsize=8,
+                bbox={"boxstyle": "round,pad=0.25", "facecolor": "white", "edgecolor": "0.8"})
+    # one legend for all panels, below them (per-panel legends hid the histograms)
+    seen: dict[str, Any] = {}
+    for ax in axes[:, 0]:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            seen.setdefault(lab, h)
     axes[-1, 0].set_xlabel("per-sample controller time, measurement to command [us]")
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    fig.legend(list(seen.values()), list(seen), loc="lower center", ncol=4, fontsize=7,
+               frameon=False)
+    fig.tight_layout(rect=(0, 0.075 + 0.01 * max(0, 4 - len(names)), 1, 1))
     return fig
 
 

@@ -106,3 +106,16 @@ def test_bench_document_location(tmp_path, monkeypatch):
     assert PF.default_bench_path("reports").as_posix() == "reports/bench.json"
     monkeypatch.setenv("HPEA_BENCH_JSON", str(tmp_path / "elsewhere.json"))
     assert PF.default_bench_path(tmp_path) == tmp_path / "elsewhere.json"
+
+
+def test_distribution_figure_has_one_legend_naming_every_peer(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    assert main(["bench", "--controllers", "mpc3", "--samples", "30", "--peer-samples", "10",
+                 "--peers", "piqp_dense,osqp", "--no-plant", "--sched", "normal",
+                 "--out", str(out)]) == 0
+    fig = PF.distribution_figure(json.loads(out.read_text()), "t")
+    assert len(fig.axes) == 1 and fig.axes[0].get_legend() is None  # no legend over the data
+    (leg,) = fig.legends
+    labels = [t.get_text() for t in leg.get_texts()]
+    assert "PIQP dense, no guard median" in labels and "OSQP median" in labels
+    assert "goal (median)" in labels and "per-sample time" in labels
