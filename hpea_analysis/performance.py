@@ -517,6 +517,7 @@ class PIQPSparsePeer(_CondensedPeer):
         self._settings = dict(mpc.settings.solver.items())
         self._settings["compute_timings"] = True
         self._fresh = self.follows_setup_each_sample and bool(mpc.settings.setup_each_sample)
+        self._PG = self._matrices()
         self._setup(*self._vectors(np.zeros(self.q.n_theta)))
         self._solved = piqp.PIQP_SOLVED
 
@@ -531,8 +532,6 @@ class PIQPSparsePeer(_CondensedPeer):
 
     def _setup(self, c, hl, hu):
         q = self.q
-        if not hasattr(self, "_PG"):
-            self._PG = self._matrices()
         s = self._new_solver()
         for k, v in self._settings.items():
             setattr(s.settings, k, v)

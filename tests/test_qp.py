@@ -3,6 +3,7 @@ handling, answer verification and our own KKT certificate (V6, V7, V19, V20)."""
 
 import math
 import re
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -399,8 +400,7 @@ def test_max_rel_of_the_guard_is_the_largest_scaled_residual():
     assert sol.kkt_max_rel == max(k.primal_rel, k.dual_rel, k.gap_rel, k.dual_sign_rel)
     assert sol.kkt_max_rel == k.max_rel
     # a NaN residual is never hidden by the maximum (Python's max would drop it by position)
-    from dataclasses import replace as _replace
-    assert math.isnan(_replace(k, gap_rel=math.nan).max_rel)
+    assert math.isnan(replace(k, gap_rel=math.nan).max_rel)
 
 
 def _stacked(c, hl, hu):

@@ -434,6 +434,7 @@ _jit = numba.njit(cache=True, nogil=True)
 _CERT_FIELDS = ("finite", "bound_violation", "primal_abs", "dual_abs", "gap_abs",
                 "complementarity", "dual_sign", "primal_rel", "dual_rel", "gap_rel",
                 "dual_sign_rel", "max_rel")
+_N_CERT = len(_CERT_FIELDS)
 
 
 @_jit
@@ -444,8 +445,8 @@ def _certificate(P, c, A, b, G, hl, hu, xl, xu, x, y, zl, zu, zbl, zbu, out):  #
     Sizes first: when a vector's length does not match the problem's (``x``, ``y``, ``z_l``,
     ``z_u``, ``z_bl``, ``z_bu`` against ``n, p, m, m, n, n``), ``out[0] = -(1 + i)`` for the
     first such vector ``i``, the rest NaN, and nothing is read."""
-    if out.shape[0] != 12:  # the layout of _CERT_FIELDS; never write past ``out``
-        raise ValueError("_certificate: out must have 12 entries")
+    if out.shape[0] != _N_CERT:  # the layout of _CERT_FIELDS; never write past ``out``
+        raise ValueError("_certificate: out must have one entry per _CERT_FIELDS name")
     n = c.shape[0]
     p = b.shape[0]
     m = hl.shape[0]
@@ -643,7 +644,7 @@ def _certify(problem: QPProblem, x, y, z_l, z_u, z_bl, z_bu) -> np.ndarray:
     for name, v in zip(_RESULT_NAMES, vecs):
         if v.ndim != 1:
             raise ValueError(f"{name}: expected a vector, got shape {v.shape}")
-    out = np.empty(len(_CERT_FIELDS))
+    out = np.empty(_N_CERT)
     _certificate(problem.P, problem.c, problem.A, problem.b, problem.G, problem.h_l,
                  problem.h_u, problem.x_l, problem.x_u, *vecs, out)
     if out[0] < 0:
@@ -718,8 +719,6 @@ class QPSolution:
     message: str = ""
     #: the answer came from the retry settings (``SolverSettings.retry``)
     retried: bool = False
-    #: largest scaled KKT residual of ``cert`` (NaN when not checked)
-    kkt_rel: float = math.nan
 
     @property
     def kkt(self) -> KKTResiduals | None:
@@ -729,7 +728,8 @@ class QPSolution:
     @property
     def kkt_max_rel(self) -> float:
         """Largest scaled KKT residual (primal, dual, gap, dual sign); NaN when not checked."""
-        return self.kkt_rel
+        c = self.cert
+        return float(c[11]) if c is not None else math.nan
 
 
 def _default_session_factory(settings: SolverSettings) -> SolverSession:
@@ -979,7 +979,7 @@ class GuardedQP:
         if sol.status != STATUS_SOLVED:
             sol.message = f"solver status {qp_status}"
             return sol
-        cert = np.empty(len(_CERT_FIELDS))
+        cert = np.empty(_N_CERT)
         _certificate(p.P, cur["c"], p.A, cur["b"], p.G, cur["h_l"], cur["h_u"], cur["x_l"],
                      cur["x_u"], vecs[0], vecs[1], vecs[2], vecs[3], vecs[4], vecs[5], cert)
         if cert[0] != 1.0:
@@ -992,7 +992,7 @@ class GuardedQP:
         sol.max_bound_violation = bv = cert[1]
         if self.verify_kkt:
             sol.cert = cert
-            sol.kkt_rel = kr = float(cert[11])
+            kr = float(cert[11])
         if not bv <= self.tol.bound:
             sol.status = "bound_violation"
             sol.message = f"answer exceeds a bound by {bv:.3e} > {self.tol.bound:g}"
