@@ -31,7 +31,7 @@ bench: $(STAMP)
 	$(BIN)/hpea bench --out reports/bench.json
 
 codegen: $(STAMP)
-	$(BIN)/python -m hpea_analysis.codegen --write
+	$(BIN)/python -m hpea_analysis.model.codegen --write
 
 golden: $(STAMP)
 	$(BIN)/python -m tests.make_golden

@@ -1,5 +1,5 @@
 """`make bench`: the benchmark of issue 7, the same as `hpea bench` (options and exit status in
-:mod:`hpea_analysis.bench`).
+:mod:`hpea_analysis.bench.command`).
 
 Run: .venv/bin/python benchmarks/run.py [--out reports/bench.json] [--samples N] ...
 """

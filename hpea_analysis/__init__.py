@@ -1,6 +1,6 @@
 """hpea-analysis: analysis and verification of HPEA controllers (Rouzbeh & Bone, Actuators 2020)."""
 
-from .params import TABLE1, HPEAInputError, ParameterError, Params, load_params
+from hpea_analysis.params import TABLE1, HPEAInputError, ParameterError, Params, load_params
 
 __version__ = "0.1.0"
 __all__ = ["TABLE1", "HPEAInputError", "ParameterError", "Params", "load_params", "__version__"]

@@ -11,7 +11,7 @@ import importlib
 import sys
 from pathlib import Path
 
-from .params import HPEAInputError, load_params
+from hpea_analysis.params import HPEAInputError, load_params
 
 CONTROLLERS = ("mpc1", "mpc2", "mpc3", "linear")
 
@@ -51,7 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", type=Path, required=True, metavar="result.json")
     s.add_argument("--timeseries", type=Path, default=None, metavar="FILE.csv")
 
-    from .bench import add_arguments as _bench_arguments
+    from hpea_analysis.bench.command import add_arguments as _bench_arguments
 
     b = sub.add_parser("bench", help="controller speed and closed-loop throughput against the paper "
                        "and peers (issue 7); writes reports/bench.json")
@@ -69,12 +69,12 @@ def _dispatch(spec: str, args) -> int:
 
 
 def cmd_report(args) -> int:
-    from .report import Progress, ReportContext, build_report, write_report
+    from hpea_analysis.report.render import Progress, ReportContext, build_report, write_report
 
     params = load_params(args.params)
     if args.scenario is not None:
         # validate before any simulation (no partial output)
-        from .scenarios import load_scenario
+        from hpea_analysis.sim.scenarios import load_scenario
 
         load_scenario(args.scenario)
     ctx = ReportContext(params=params, scenario_path=args.scenario, params_path=args.params,
@@ -86,7 +86,7 @@ def cmd_report(args) -> int:
 
 
 def cmd_params(args) -> int:
-    from .params import param_table
+    from hpea_analysis.params import param_table
 
     params = load_params(args.params)
     for row in param_table(params):
@@ -97,10 +97,10 @@ def cmd_params(args) -> int:
 COMMANDS = {
     "report": cmd_report,
     "params": cmd_params,
-    "audit": "hpea_analysis.appendix_a:cli_audit",
-    "simulate": "hpea_analysis.simulate:cli_simulate",
+    "audit": "hpea_analysis.analysis.appendix_a:cli_audit",
+    "simulate": "hpea_analysis.sim.loop:cli_simulate",
     "verify": "hpea_analysis.verification:cli_verify",
-    "bench": "hpea_analysis.bench:cli_bench",
+    "bench": "hpea_analysis.bench.command:cli_bench",
 }
 
 

@@ -24,9 +24,9 @@ import numpy as np
 import sympy as sp
 
 from hpea_analysis import TABLE1
-from hpea_analysis import symbolic as S
-from hpea_analysis.plant import Plant, equilibrium_state
-from hpea_analysis.plant_checks import dimensional_checks, modelling_evidence
+from hpea_analysis.model import symbolic as S
+from hpea_analysis.model.plant import Plant, equilibrium_state
+from hpea_analysis.analysis.plant_checks import dimensional_checks, modelling_evidence
 
 p = TABLE1
 

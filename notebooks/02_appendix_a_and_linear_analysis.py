@@ -23,9 +23,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from hpea_analysis import TABLE1
-from hpea_analysis import appendix_a as AA
-from hpea_analysis import linear as L
-from hpea_analysis.analysis import analyze, build_loops
+from hpea_analysis.analysis import appendix_a as AA
+from hpea_analysis.model import linear as L
+from hpea_analysis.analysis.loops import analyze, build_loops
 
 p = TABLE1
 

@@ -23,9 +23,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from hpea_analysis import TABLE1
-from hpea_analysis import metrics as M
-from hpea_analysis.scenarios import paper_scenario
-from hpea_analysis.simulate import simulate
+from hpea_analysis.analysis import metrics as M
+from hpea_analysis.sim.scenarios import paper_scenario
+from hpea_analysis.sim.loop import simulate
 
 p = TABLE1
 scenario = paper_scenario().time_scaled(0.4)  # 40 % of the default durations, to keep this quick

@@ -1,4 +1,4 @@
-"""Write the golden closed-loop runs tests/golden/<controller>.npz (V23); run by ``make golden``.
+"""Write the golden closed-loop runs hpea_analysis/data/golden/<controller>.npz (V23); run by ``make golden``.
 
 Each file holds the per-plant-step signals of a short seeded run (``golden_scenario()``, 0.6 s,
 Table 1 parameters) and, for each signal, the absolute tolerance ``tol_<signal>`` that
@@ -23,8 +23,8 @@ import sys
 import numpy as np
 
 from hpea_analysis.params import TABLE1, params_hash
-from hpea_analysis.scenarios import scenario_to_toml
-from hpea_analysis.simulate import (CONTROLLER_NAMES, GOLDEN_DIR, GOLDEN_SIGNALS, SimOptions,
+from hpea_analysis.sim.scenarios import scenario_to_toml
+from hpea_analysis.sim.loop import (CONTROLLER_NAMES, GOLDEN_DIR, GOLDEN_SIGNALS, SimOptions,
                                     golden_scenario, simulate)
 
 #: Margin on the measured solver-accuracy spread (the spread is one sample of a random-like

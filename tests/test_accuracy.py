@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from hpea_analysis import accuracy as A
-from hpea_analysis import linear as L
+from hpea_analysis.analysis import accuracy as A
+from hpea_analysis.model import linear as L
 from hpea_analysis.params import TABLE1 as P
-from hpea_analysis.plant import Plant, equilibrium_state
+from hpea_analysis.model.plant import Plant, equilibrium_state
 
 #: One 10 ms sample: the chamber pressure moves by a few kPa, which changes the flow (6) by a
 #: few % against the model's constant gain; 10 % bounds that effect.

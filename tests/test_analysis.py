@@ -9,9 +9,9 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy.optimize import brentq
 
-from hpea_analysis import analysis as AN
-from hpea_analysis import linear as L
-from hpea_analysis.controllers.pressure import PressureLaws
+from hpea_analysis.analysis import loops as AN
+from hpea_analysis.model import linear as L
+from hpea_analysis.control.pressure import PressureLaws
 from hpea_analysis.params import TABLE1 as P
 
 #: Margins from python-control's FRD interpolation (2000 log points) vs root-finding on the
@@ -103,7 +103,7 @@ def test_bandwidth_matches_independent_evaluation(loops):
 def test_mpc_unconstrained_loops_stable_on_own_model(name):
     """V3: poles of [[A + B K_x, B K_u], [K_x, K_u]] (assembled here with numpy) equal those of
     analysis' closed loop, and lie inside the unit circle."""
-    from hpea_analysis.controllers.mpc import build_mpc
+    from hpea_analysis.control.mpc import build_mpc
 
     m = L.model_for(name, P)
     law = build_mpc(name, P).unconstrained_law()
@@ -118,7 +118,7 @@ def test_mpc1_law_on_plant_depends_on_the_orifice_gain():
     """MPC1's model assumes the valve gain lambda_8 = 5e-5 m^2. On the linearized plant with that
     gain its unconstrained law is stable; with the plant's own secant (4.95e-6 m^2, 10x smaller)
     the loop is unstable (a finding reported by the loop section, V3)."""
-    from hpea_analysis.controllers.mpc import build_mpc
+    from hpea_analysis.control.mpc import build_mpc
 
     m = L.model_for("mpc1", P)
     K = AN.mpc_controller(build_mpc("mpc1", P).unconstrained_law(), m)

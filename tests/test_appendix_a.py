@@ -8,8 +8,8 @@ import pytest
 import sympy as sp
 from numpy.testing import assert_allclose
 
-from hpea_analysis import appendix_a as AA
-from hpea_analysis import linear as L
+from hpea_analysis.analysis import appendix_a as AA
+from hpea_analysis.model import linear as L
 from hpea_analysis.cli import main
 from hpea_analysis.params import TABLE1 as P
 

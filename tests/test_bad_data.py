@@ -25,13 +25,13 @@ import pytest
 from hypothesis import example, given
 from hypothesis import strategies as st
 
-import hpea_analysis.simulate as simulate_mod
+import hpea_analysis.sim.loop as simulate_mod
 from hpea_analysis import verification as V
-from hpea_analysis.controllers.linear_pd import LinearPD
-from hpea_analysis.controllers.mpc import build_mpc
-from hpea_analysis.linear import operating_point
+from hpea_analysis.control.linear_pd import LinearPD
+from hpea_analysis.control.mpc import build_mpc
+from hpea_analysis.model.linear import operating_point
 from hpea_analysis.params import TABLE1, HPEAInputError, ParameterError, params_from_mapping
-from hpea_analysis.scenarios import ScenarioError, TabulatedReference
+from hpea_analysis.sim.scenarios import ScenarioError, TabulatedReference
 
 P = TABLE1
 PARAM_MUTATIONS = V.parameter_mutations(P)
@@ -251,8 +251,8 @@ def test_property_linear_law_raises_on_nonfinite_measurement(fld, bad):
 
 
 def test_pi_loop_and_plant_raise_on_nonfinite_input():
-    from hpea_analysis.controllers.pressure import PressureController
-    from hpea_analysis.plant import Plant, equilibrium_state
+    from hpea_analysis.control.pressure import PressureController
+    from hpea_analysis.model.plant import Plant, equilibrium_state
 
     with pytest.raises(ValueError, match="non-finite"):
         PressureController(P).step(0.0, math.nan, OP.P_B)

@@ -1,4 +1,4 @@
-"""`hpea bench` (hpea_analysis.bench): option checks, the problem/finding classification of a
+"""`hpea bench` (hpea_analysis.bench.command): option checks, the problem/finding classification of a
 bench document, and one short end-to-end run (issue 7). Speed is measured by `make bench`,
 never asserted here."""
 
@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from hpea_analysis import bench as B
-from hpea_analysis import performance as PF
+from hpea_analysis.bench import command as B
+from hpea_analysis.bench import performance as PF
 from hpea_analysis.cli import main
 
 

@@ -17,10 +17,10 @@ import math
 import numpy as np
 import pytest
 
-from hpea_analysis import performance as PF
+from hpea_analysis.bench import performance as PF
 from hpea_analysis.params import TABLE1
-from hpea_analysis.scenarios import Scenario, Segment, as_reference
-from hpea_analysis.simulate import SimOptions, simulate
+from hpea_analysis.sim.scenarios import Scenario, Segment, as_reference
+from hpea_analysis.sim.loop import SimOptions, simulate
 
 pytest.importorskip("osqp")
 pytest.importorskip("cvxpy")

@@ -11,11 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hpea_analysis import metrics as M
+from hpea_analysis.analysis import metrics as M
 from hpea_analysis.cli import main
 from hpea_analysis.params import TABLE1
-from hpea_analysis.scenarios import load_scenario
-from hpea_analysis.simulate import simulate
+from hpea_analysis.sim.scenarios import load_scenario
+from hpea_analysis.sim.loop import simulate
 
 SCEN = """name = "cli"
 [[segment]]

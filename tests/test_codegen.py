@@ -1,6 +1,6 @@
 """The committed generated kernels are exactly what the sympy model generates now."""
 
-from hpea_analysis.codegen import GENERATED_PATH, generate
+from hpea_analysis.model.codegen import GENERATED_PATH, generate
 
 
 def test_generated_module_is_current():

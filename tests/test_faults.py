@@ -5,7 +5,7 @@ Faults are injected below the guarded QP by :class:`hpea_analysis.verification.F
 iteration limit, infeasibility made in the data (real PIQP finds it), a numerical failure, a
 "solved" answer holding a NaN, with a wrong shape or beyond a bound, and a crash. Also the
 real PIQP with ``max_iter = 1`` (through the settings) and a solve slowed past the sample
-period. In every case, in the closed loop (:func:`hpea_analysis.simulate.simulate`):
+period. In every case, in the closed loop (:func:`hpea_analysis.sim.loop.simulate`):
 
 * the fallback acts in the same sample (previous plan shifted, then the previous input held);
 * every applied input is finite and within its bounds (MPC2: within its rate bounds);

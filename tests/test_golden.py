@@ -1,4 +1,4 @@
-"""Golden closed-loop runs (V23): each controller's short seeded run against tests/golden/*.npz.
+"""Golden closed-loop runs (V23): each controller's short seeded run against hpea_analysis/data/golden/*.npz.
 
 The stored tolerances come from the measured effect of the QP solver's accuracy on the closed
 loop (tests/make_golden.py: default vs tight PIQP tolerances, x10), with a 1e-9 relative
@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from hpea_analysis.params import TABLE1, params_hash
-from hpea_analysis.scenarios import scenario_to_toml
-from hpea_analysis.simulate import CONTROLLER_NAMES, GOLDEN_DIR, golden_compare, golden_scenario, simulate
+from hpea_analysis.sim.scenarios import scenario_to_toml
+from hpea_analysis.sim.loop import CONTROLLER_NAMES, GOLDEN_DIR, golden_compare, golden_scenario, simulate
 
 
 def _load(name):

@@ -11,10 +11,10 @@ from hypothesis import given
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose, assert_array_equal
 
-from hpea_analysis import linear as L
-from hpea_analysis import symbolic as S
+from hpea_analysis.model import linear as L
+from hpea_analysis.model import symbolic as S
 from hpea_analysis.params import TABLE1 as P
-from hpea_analysis.plant import Plant, equilibrium_state
+from hpea_analysis.model.plant import Plant, equilibrium_state
 
 #: V11 threshold: scaled relative error of the Jacobian vs central differences.
 RTOL_JACOBIAN = 1e-5

@@ -8,12 +8,12 @@ import numpy as np
 import sympy as sp
 from hypothesis import given, strategies as st
 
-from hpea_analysis import symbolic as S
-from hpea_analysis.controllers.base import Observation
-from hpea_analysis.controllers.linear_pd import LinearPD, a_pd, linear_laws, v_pd, x_pd
+from hpea_analysis.model import symbolic as S
+from hpea_analysis.control.base import Observation
+from hpea_analysis.control.linear_pd import LinearPD, a_pd, linear_laws, v_pd, x_pd
 from hpea_analysis.params import TABLE1
-from hpea_analysis.scenarios import Scenario, Segment
-from hpea_analysis.simulate import simulate
+from hpea_analysis.sim.scenarios import Scenario, Segment
+from hpea_analysis.sim.loop import simulate
 
 # The law is a few multiplications and additions in double precision: 1e-12 relative.
 RTOL_LAW = 1e-12

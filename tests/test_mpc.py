@@ -1,4 +1,4 @@
-"""MPC1/MPC2/MPC3 as condensed, guarded QPs (hpea_analysis.controllers.mpc).
+"""MPC1/MPC2/MPC3 as condensed, guarded QPs (hpea_analysis.control.mpc).
 
 Checks: V1 (Hessian PD, cond < 1e10), V2 (unconstrained QP = closed-form law), V6 (KKT
 residuals of every solve), V7 (QP and applied inputs within bounds), V8 (MPC2 rate bounds),
@@ -15,13 +15,13 @@ from hypothesis import example, given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from hpea_analysis.controllers.base import FALLBACK_HOLD, FALLBACK_NONE, FALLBACK_SHIFT, Observation
-from hpea_analysis.controllers.mpc import (MPC1_SLACK_PENALTY, MPCSettingsError, build_mpc,
+from hpea_analysis.control.base import FALLBACK_HOLD, FALLBACK_NONE, FALLBACK_SHIFT, Observation
+from hpea_analysis.control.mpc import (MPC1_SLACK_PENALTY, MPCSettingsError, build_mpc,
                                            prediction_matrices)
-from hpea_analysis.controllers.qp import PIQPSession
-from hpea_analysis.linear import model_for, operating_point
+from hpea_analysis.control.qp import PIQPSession
+from hpea_analysis.model.linear import model_for, operating_point
 from hpea_analysis.params import TABLE1, HPEAInputError
-from hpea_analysis.plant import Plant, equilibrium_state
+from hpea_analysis.model.plant import Plant, equilibrium_state
 
 P = TABLE1
 OP = operating_point(P)
@@ -616,7 +616,7 @@ def test_time_budget_overrun_is_counted():
 def test_short_closed_loop_on_the_plant(name):
     # 1 s on the nonlinear plant: step to 0.05 m. Every sample solved and verified; inputs
     # within bounds; the position settles near the reference.
-    from hpea_analysis.controllers.pressure import PressureController
+    from hpea_analysis.control.pressure import PressureController
 
     m = build_mpc(name)
     plant = Plant(P)
@@ -658,8 +658,8 @@ def test_pickles_as_its_recipe():
 
 
 def test_design_section_reports_the_qps_as_built():
-    from hpea_analysis.controllers.mpc import mpc_design_section
-    from hpea_analysis.report import ReportContext, Table
+    from hpea_analysis.control.mpc import mpc_design_section
+    from hpea_analysis.report.render import ReportContext, Table
 
     sec = mpc_design_section(ReportContext(quick=True))
     res = sec.results
@@ -697,7 +697,7 @@ def test_mpc1_degenerate_stop_state_solved_by_one_tolerance_retry():
     # without the retry the same QP is a counted solver failure (not a wrong answer)
     from dataclasses import replace
 
-    from hpea_analysis.controllers.mpc import MPC1_SOLVER
+    from hpea_analysis.control.mpc import MPC1_SOLVER
 
     m0 = build_mpc("mpc1", p, solver=replace(MPC1_SOLVER, retry=None))
     x0, r0, up0 = V._model_data(m0, obs, np.array([0.0, 0.0, 0.0, 0.0, -30.0]))
@@ -710,7 +710,7 @@ def test_applied_input_is_clipped_into_the_rate_bounds():
     A session double moves PIQP's first F_p,d move 5e-7 (scaled) beyond its rate bound, inside
     the guard's tolerance; the controller applies exactly u_prev + du_max and counts the clip."""
     from hpea_analysis import verification as V
-    from hpea_analysis.controllers.qp import PIQPSession
+    from hpea_analysis.control.qp import PIQPSession
 
     class Nudge:
         def __init__(self, settings):

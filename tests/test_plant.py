@@ -12,10 +12,10 @@ import sympy as sp
 from hypothesis import example, given
 from hypothesis import strategies as st
 
-from hpea_analysis import plant_checks as PC
-from hpea_analysis import symbolic as S
+from hpea_analysis.analysis import plant_checks as PC
+from hpea_analysis.model import symbolic as S
 from hpea_analysis.params import TABLE1
-from hpea_analysis.plant import Plant, PlantError, equilibrium_state
+from hpea_analysis.model.plant import Plant, PlantError, equilibrium_state
 
 p = TABLE1
 PL = Plant(p)

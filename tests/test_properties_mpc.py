@@ -30,9 +30,9 @@ import pytest
 from hypothesis import event, example, given
 from hypothesis import strategies as st
 
-import hpea_analysis.controllers.pressure as pressure_mod
+import hpea_analysis.control.pressure as pressure_mod
 from hpea_analysis import verification as V
-from hpea_analysis.controllers.mpc import MPC1_SLACK_PENALTY, MPCSettingsError, build_mpc
+from hpea_analysis.control.mpc import MPC1_SLACK_PENALTY, MPCSettingsError, build_mpc
 from hpea_analysis.params import TABLE1
 
 P = TABLE1
@@ -388,7 +388,7 @@ def test_mpc3_soft_degenerate_stop_state_is_solved(case):
     retry the same QP is a counted iteration-limit failure, not a wrong answer."""
     from dataclasses import replace
 
-    from hpea_analysis.controllers.mpc import MPC23_SOFT_SOLVER
+    from hpea_analysis.control.mpc import MPC23_SOFT_SOLVER
 
     x_p, v, P_A, P_B, x_d, u_prev = case
     m = build_mpc("mpc3", P, soft_state_bounds=True)

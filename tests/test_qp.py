@@ -1,4 +1,4 @@
-"""The guarded PIQP session (hpea_analysis.controllers.qp): validation before PIQP, status
+"""The guarded PIQP session (hpea_analysis.control.qp): validation before PIQP, status
 handling, answer verification and our own KKT certificate (V6, V7, V19, V20)."""
 
 import math
@@ -10,7 +10,7 @@ import pytest
 from hypothesis import event, given
 from hypothesis import strategies as st
 
-from hpea_analysis.controllers.qp import (
+from hpea_analysis.control.qp import (
     FAILURE_STATUSES, GuardedQP, KKTResiduals, PIQPSession, QPDataError, QPProblem, RawResult,
     SolverSettings, VerifyTolerances, bound_violation, kkt_residuals,
 )

@@ -10,7 +10,7 @@ import pytest
 
 import shutil
 
-from hpea_analysis.report import (SECTION_BUILDERS, Progress, ReportContext, build_report, strip_timing,
+from hpea_analysis.report.render import (SECTION_BUILDERS, Progress, ReportContext, build_report, strip_timing,
                                   write_report)
 
 VOID = {"meta", "img", "br", "hr", "link", "input", "source", "col", "area", "base", "wbr"}

@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given, strategies as st
 
 from hpea_analysis.params import HPEAInputError
-from hpea_analysis.scenarios import (PAPER_AMPLITUDE_M, Reference, Scenario, ScenarioError, Segment,
+from hpea_analysis.sim.scenarios import (PAPER_AMPLITUDE_M, Reference, Scenario, ScenarioError, Segment,
                                      as_reference, load_reference_csv, load_scenario, paper_scenario,
                                      scenario_from_mapping, scenario_to_toml)
 

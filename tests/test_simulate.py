@@ -9,12 +9,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
-from hpea_analysis.controllers.base import Command
+from hpea_analysis.control.base import Command
 from hpea_analysis.params import ParameterError, TABLE1
-from hpea_analysis.plant import Plant, equilibrium_state
-from hpea_analysis.scenarios import Scenario, ScenarioError, Segment, paper_scenario
-from hpea_analysis.simulate import LOOP_HOLD, SimOptions, simulate
-from hpea_analysis import metrics as M
+from hpea_analysis.model.plant import Plant, equilibrium_state
+from hpea_analysis.sim.scenarios import Scenario, ScenarioError, Segment, paper_scenario
+from hpea_analysis.sim.loop import LOOP_HOLD, SimOptions, simulate
+from hpea_analysis.analysis import metrics as M
 
 DT = TABLE1.dt_plant
 SHORT = Scenario((Segment("hold", 0.02), Segment("step", 0.1, to=0.01),
@@ -205,7 +205,7 @@ def test_every_controller_applied_inputs_in_bounds(name):
     """V7 (applied inputs never beyond their bounds), V8 (MPC2's applied command changes within
     the Delta-u bounds of (19), Table 1, + 1e-6) and V10 (every sample usable) on the golden
     scenario, for all four controllers."""
-    from hpea_analysis.simulate import RATE_TOL, golden_scenario
+    from hpea_analysis.sim.loop import RATE_TOL, golden_scenario
 
     r = simulate(TABLE1, golden_scenario(), name)
     p = TABLE1
@@ -227,7 +227,7 @@ _CONTROLLERS: dict = {}
 
 def _controller(name):
     """Build each controller once (an MPC build forms its QP); simulate() resets it every run."""
-    from hpea_analysis.simulate import make_controller
+    from hpea_analysis.sim.loop import make_controller
 
     if name not in _CONTROLLERS:
         _CONTROLLERS[name] = make_controller(name, TABLE1)
@@ -261,8 +261,8 @@ def test_property_random_initial_states_every_sample_usable(name, x0, v0, pa, pb
 def test_custom_mpc_model_is_used():
     """SimOptions.mpc_model reaches build_mpc(model=...): the derived MPC3 model given explicitly
     reproduces the default run bitwise; MPC2's model offered to MPC3 is rejected at build time."""
-    from hpea_analysis.linear import mpc2_model, mpc3_model
-    from hpea_analysis.simulate import golden_scenario
+    from hpea_analysis.model.linear import mpc2_model, mpc3_model
+    from hpea_analysis.sim.loop import golden_scenario
 
     sc = golden_scenario()
     a = simulate(TABLE1, sc, "mpc3")
@@ -287,8 +287,8 @@ def test_first_move_rate_measured_from_controller_u_init():
     Before the fix the loop compared the first move with a zero command and reported a 38.8 N
     excess (found by the verification helper)."""
     from hpea_analysis.params import TABLE1
-    from hpea_analysis.scenarios import paper_scenario
-    from hpea_analysis.simulate import SimOptions, simulate
+    from hpea_analysis.sim.scenarios import paper_scenario
+    from hpea_analysis.sim.loop import SimOptions, simulate
 
     r = simulate(TABLE1, paper_scenario().time_scaled(0.05), "mpc2",
                  SimOptions(controller_settings={"u_init": (-98.8, 18.0)}))

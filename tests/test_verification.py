@@ -23,7 +23,7 @@ import pytest
 from hpea_analysis import verification as V
 from hpea_analysis.checks import CheckResult
 from hpea_analysis.params import TABLE1
-from hpea_analysis.report import Progress, ReportContext, Section
+from hpea_analysis.report.render import Progress, ReportContext, Section
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The matrix lives next to the repository (the issue's ../shared/VERIFICATION.md).
@@ -269,7 +269,7 @@ def test_hessians_positive_definite_and_conditioned():
 
 def test_hessian_measurement_can_fail():
     # R1 = R2 = 0 leaves MPC2's Hessian singular: the build refuses it (V1 cannot be faked)
-    from hpea_analysis.controllers.mpc import MPCSettingsError
+    from hpea_analysis.control.mpc import MPCSettingsError
     with pytest.raises(MPCSettingsError, match="positive definite"):
         V._build("mpc2", TABLE1, R1=(0.0, 0.0), R2=(0.0, 0.0))
 

@@ -4,7 +4,7 @@ Outer loop at ``params.Ts_linear`` (1 ms, Table 2): feedforward + PD for the des
 force (26) and PD for the electric force (27); the closed loop runs the inner PI pressure loop
 (20)-(22) on F_p,d (``kind = "force"``, like MPC2/MPC3).
 
-(26)-(27) are typed once, in :func:`hpea_analysis.symbolic.linear_laws`, and lambdified here
+(26)-(27) are typed once, in :func:`hpea_analysis.model.symbolic.linear_laws`, and lambdified here
 with the parameter values substituted.
 
 Choices where the paper is silent:
@@ -28,9 +28,9 @@ from functools import lru_cache
 import numpy as np
 import sympy as sp
 
-from .. import symbolic as S
-from ..params import TABLE1, Params
-from .base import Command, Observation
+from hpea_analysis.model import symbolic as S
+from hpea_analysis.params import TABLE1, Params
+from hpea_analysis.control.base import Command, Observation
 
 __all__ = ["LinearPD", "linear_laws", "x_pd", "v_pd", "a_pd"]
 
@@ -49,7 +49,7 @@ def _lambdified_law(params: Params):
 
 @dataclass
 class LinearPD:
-    """(26)-(27) at period ``Ts`` implementing :class:`~hpea_analysis.controllers.base.Controller`.
+    """(26)-(27) at period ``Ts`` implementing :class:`~hpea_analysis.control.base.Controller`.
 
     Parameters
     ----------

@@ -15,7 +15,7 @@ For each controller (MPC1, MPC2, MPC3, linear) on the paper-like scenario:
    cvxpy with Parameters), each first input checked against ours;
 
 then the plant alone, every goal with its verdict, and V18. Prints the tables, writes the
-JSON document (``hpea_analysis.performance.run_benchmark``) that the report's performance
+JSON document (``hpea_analysis.bench.performance.run_benchmark``) that the report's performance
 section reads.
 
 Scheduling: ``--sched auto`` (default) asks for ``SCHED_FIFO`` priority 10 (as a real-time
@@ -38,10 +38,10 @@ import subprocess
 import time
 from pathlib import Path
 
-from . import performance as PF
-from .params import HPEAInputError, load_params
+from hpea_analysis.bench import performance as PF
+from hpea_analysis.params import HPEAInputError, load_params
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _git() -> str:
@@ -192,7 +192,7 @@ def _names(text: str, allowed, what: str) -> tuple[str, ...]:
 
 def cli_bench(args) -> int:
     """Run the benchmark, print its tables, write the document; the exit status as documented."""
-    from .report import Progress, dump_json
+    from hpea_analysis.report.render import Progress, dump_json
 
     peers = () if args.peers.strip() in ("", "none") else _names(args.peers, PF.PEER_NAMES, "peer")
     ctrls = _names(args.controllers, PF.CONTROLLERS, "controller")

@@ -1,8 +1,8 @@
 """The equations of Rouzbeh & Bone (2020), typed once, in sympy.
 
-This module is the single source of the model. The numeric plant (:mod:`hpea_analysis.plant`,
-through :mod:`hpea_analysis.codegen`), the Jacobians and the linear models of MPC1/2/3
-(:mod:`hpea_analysis.linear`) and the inner-loop laws (:mod:`hpea_analysis.controllers`)
+This module is the single source of the model. The numeric plant (:mod:`hpea_analysis.model.plant`,
+through :mod:`hpea_analysis.model.codegen`), the Jacobians and the linear models of MPC1/2/3
+(:mod:`hpea_analysis.model.linear`) and the inner-loop laws (:mod:`hpea_analysis.controllers`)
 are all generated from the expressions built here. No numerics live here.
 
 States of the full plant (in this order)::
@@ -24,7 +24,7 @@ from dataclasses import dataclass, fields
 
 import sympy as sp
 
-from .params import Params
+from hpea_analysis.params import Params
 
 # ---------------------------------------------------------------------------- symbols
 

@@ -1,4 +1,4 @@
-"""The interface between the closed loop (:mod:`hpea_analysis.simulate`) and the controllers.
+"""The interface between the closed loop (:mod:`hpea_analysis.sim.loop`) and the controllers.
 
 A controller runs at its own period ``Ts``. At each of its samples the closed loop gives it an
 :class:`Observation` and receives a :class:`Command`:
@@ -6,7 +6,7 @@ A controller runs at its own period ``Ts``. At each of its samples the closed lo
 * MPC1 commands the four valves and F_e directly (``kind = "valves"``);
 * MPC2, MPC3 and the linear controller command the desired pneumatic force F_p,d and F_e
   (``kind = "force"``); the closed loop runs the inner PI pressure loop (20)-(22)
-  (:class:`~hpea_analysis.controllers.pressure.PressureController`) at ``params.Ts_pi``.
+  (:class:`~hpea_analysis.control.pressure.PressureController`) at ``params.Ts_pi``.
 
 Every command reports what happened on the way: solver status, whether a fallback was taken,
 and the wall-clock time of the call (measured by the closed loop, not by the controller).

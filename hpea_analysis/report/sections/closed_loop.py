@@ -9,7 +9,7 @@
 * ``sensitivity``: the amplitude family (how the ranking depends on the amplitude), the inner
   PI period ``Ts_pi`` (the evidence for our 1 ms choice) and the velocity estimate.
 
-The four paper-scenario runs are computed once (:func:`hpea_analysis.simulate.closed_loop_runs`)
+The four paper-scenario runs are computed once (:func:`hpea_analysis.sim.loop.closed_loop_runs`)
 one after another in this process, so each calculation-time figure has the machine to itself.
 The study runs are independent pure functions and run in a small process pool
 (``HPEA_WORKERS``, default ``min(2, cpu_count)``); their wall-clock figures are not used.
@@ -23,10 +23,10 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 
 import numpy as np
 
-from . import metrics as M
-from .checks import CheckResult
-from .report import Bullets, Figure, Section, Table, Text
-from .simulate import (CONTROLLER_NAMES, GOLDEN_DIR, RATE_TOL, SimOptions, closed_loop_runs,
+from hpea_analysis.analysis import metrics as M
+from hpea_analysis.checks import CheckResult
+from hpea_analysis.report.render import Bullets, Figure, Section, Table, Text
+from hpea_analysis.sim.loop import (CONTROLLER_NAMES, GOLDEN_DIR, RATE_TOL, SimOptions, closed_loop_runs,
                        report_scenario, golden_compare, golden_scenario, simulate)
 
 __all__ = ["table2_section", "figures_section", "sensitivity_section", "report_scenario",
@@ -150,7 +150,7 @@ def _golden(ctx):
 
 
 def _table1():
-    from .params import TABLE1
+    from hpea_analysis.params import TABLE1
 
     return TABLE1
 
@@ -236,7 +236,7 @@ def _v10(runs, studies) -> CheckResult:
 def _v23(golden) -> CheckResult:
     worst = max((g.get("worst_ratio", float("inf")) for g in golden.values()), default=float("inf"))
     return CheckResult(
-        "V23", "golden closed-loop runs (0.6 s, all four controllers) vs tests/golden/*.npz",
+        "V23", "golden closed-loop runs (0.6 s, all four controllers) vs hpea_analysis/data/golden/*.npz",
         float(worst), "every signal within its solver-accuracy tolerance (ratio <= 1)",
         all(g.get("passed", False) for g in golden.values()), "tests/test_golden.py::test_golden_run",
         details={n: {"passed": g.get("passed", False), "worst_ratio": g.get("worst_ratio"),

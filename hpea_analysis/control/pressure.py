@@ -1,6 +1,6 @@
 """Inner pressure loop: pressure distributor (20), PI law (21), valve distributor (22).
 
-All three laws are lambdified from :mod:`hpea_analysis.symbolic` with the parameter values
+All three laws are lambdified from :mod:`hpea_analysis.model.symbolic` with the parameter values
 substituted; this module only keeps the PI integral state.
 """
 
@@ -13,8 +13,8 @@ from functools import lru_cache
 import numpy as np
 import sympy as sp
 
-from .. import symbolic as S
-from ..params import TABLE1, Params
+from hpea_analysis.model import symbolic as S
+from hpea_analysis.params import TABLE1, Params
 
 __all__ = ["PressureLaws", "PressureController"]
 

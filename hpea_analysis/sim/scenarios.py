@@ -10,7 +10,7 @@ trajectory is data here, never code:
 * a :class:`TabulatedReference` is a CSV of ``t, x_d`` (optionally ``v_d``, ``a_d``) read by
   :func:`load_reference_csv`;
 * both sample to a :class:`Reference` on a uniform grid (the plant step) with ``x_d``, ``v_d``
-  and ``a_d``, which is what the closed loop (:mod:`hpea_analysis.simulate`) consumes.
+  and ``a_d``, which is what the closed loop (:mod:`hpea_analysis.sim.loop`) consumes.
 
 Segment semantics (positions in metres, durations in seconds, frequencies in hertz):
 
@@ -42,7 +42,7 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
-from .params import HPEAInputError, read_toml
+from hpea_analysis.params import HPEAInputError, read_toml
 
 __all__ = [
     "ScenarioError",

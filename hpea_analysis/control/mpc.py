@@ -1,12 +1,12 @@
 """MPC1, MPC2 and MPC3 (Sections 3.1-3.3) as condensed QPs solved by a guarded PIQP session.
 
 Each controller is built once by :func:`build_mpc` from its linear model
-(:func:`hpea_analysis.linear.model_for`, or a given :class:`~hpea_analysis.linear.LinearModel`
+(:func:`hpea_analysis.model.linear.model_for`, or a given :class:`~hpea_analysis.model.linear.LinearModel`
 such as the printed Appendix A matrices): the prediction matrices, the Hessian, the maps from
 the sample data to the linear term and to the row bounds, and the PIQP session are all made at
 build time. Per sample the controller forms ``theta = [x, r_stack, u_prev]``, computes the QP
 vectors with one matrix-vector product, and calls ``update()`` + ``solve()`` through
-:class:`~hpea_analysis.controllers.qp.GuardedQP`.
+:class:`~hpea_analysis.control.qp.GuardedQP`.
 
 The QP (17), (19) in the form used here
 ---------------------------------------
@@ -41,7 +41,7 @@ Choices where the paper is silent (numbers measured in tests/test_mpc.py and the
 ----------------------------------------------------------------------------------------
 
 * **Reference preview.** The trajectory is pre-planned, so the future ``x_d(k+1..k+N_p)`` from
-  :class:`~hpea_analysis.controllers.base.Observation` is used; a shorter preview is padded
+  :class:`~hpea_analysis.control.base.Observation` is used; a shorter preview is padded
   with its last value (counted, ``reference_padded``). MPC1's second reference is
   ``r2 = P_mid - (P_A,op + P_B,op)/2`` (Section 3.1; 0 at (16)), i.e. the chamber-pressure mean
   tracks P_mid.
@@ -104,10 +104,10 @@ import numba
 import numpy as np
 import scipy.linalg as sla
 
-from ..linear import LinearModel, model_for
-from ..params import TABLE1, ParameterError, Params
-from .base import FALLBACK_HOLD, FALLBACK_NONE, FALLBACK_SHIFT, Command, Observation
-from .qp import (STATUS_SOLVED, GuardedQP, QPDataError, QPProblem, QPSolution, SolverSession,
+from hpea_analysis.model.linear import LinearModel, model_for
+from hpea_analysis.params import TABLE1, ParameterError, Params
+from hpea_analysis.control.base import FALLBACK_HOLD, FALLBACK_NONE, FALLBACK_SHIFT, Command, Observation
+from hpea_analysis.control.qp import (STATUS_SOLVED, GuardedQP, QPDataError, QPProblem, QPSolution, SolverSession,
                  SolverSettings, VerifyTolerances)
 
 __all__ = ["MPC_NAMES", "MPCSettingsError", "MPCSettings", "CondensedQP", "UnconstrainedLaw",
@@ -219,7 +219,7 @@ class MPCSettings:
     tol : VerifyTolerances
         Acceptance tolerances of every QP answer.
     verify_kkt, resetup_after_failure : bool
-        Passed to :class:`~hpea_analysis.controllers.qp.GuardedQP`.
+        Passed to :class:`~hpea_analysis.control.qp.GuardedQP`.
     setup_each_sample : bool
         Give PIQP a fresh ``setup()`` every sample instead of ``update()``: each sample's
         answer is then a function of that sample's data alone. On for MPC1 (see
@@ -844,7 +844,7 @@ def _new_counters() -> dict:
 
 
 class MPC:
-    """One of MPC1/2/3, implementing :class:`~hpea_analysis.controllers.base.Controller`.
+    """One of MPC1/2/3, implementing :class:`~hpea_analysis.control.base.Controller`.
 
     Built by :func:`build_mpc`. ``kind`` is ``"valves"`` for MPC1 (``Command.u = [u_v1..u_v4,
     F_e]``) and ``"force"`` for MPC2/MPC3 (``[F_p,d, F_e]``); ``horizon = N_p``.
@@ -1356,7 +1356,7 @@ def slack_penalty_evidence(params: Params = TABLE1, n_samples: int = 300, seed: 
 def mpc_design_section(ctx):
     """Report section: the three QPs as built (sizes, Hessians, tolerances) and the choices the
     paper leaves open, with the measurement behind MPC1's slack penalty."""
-    from ..report import Bullets, Section, Table, Text
+    from hpea_analysis.report.render import Bullets, Section, Table, Text
 
     p = ctx.params
     mpcs = {n: build_mpc(n, p) for n in MPC_NAMES}

@@ -1,4 +1,4 @@
-"""Metrics of closed-loop runs: pure functions of :class:`~hpea_analysis.simulate.ClosedLoopResult`.
+"""Metrics of closed-loop runs: pure functions of :class:`~hpea_analysis.sim.loop.ClosedLoopResult`.
 
 Table 2's rows (position RMSE, mean |F_p|, mean |F_e|, average and maximum calculation time per
 sample), per-segment errors, saturation and smoothness figures, the paper's Table 2 numbers and
@@ -22,7 +22,7 @@ from typing import Mapping
 
 import numpy as np
 
-from .params import Params
+from hpea_analysis.params import Params
 
 __all__ = [
     "rmse_mm", "max_abs_error_mm", "mean_abs_fp_N", "mean_abs_fe_N", "calc_avg_ms", "calc_max_ms",

@@ -1,7 +1,7 @@
 """Controller speed and closed-loop throughput against the paper's Table 2 and peer solvers.
 
 What is measured (issue 7; ``make bench`` runs :func:`run_benchmark` in full through
-``hpea bench`` (:mod:`hpea_analysis.bench`), the report's :func:`performance_section` a short version of it):
+``hpea bench`` (:mod:`hpea_analysis.bench.command`), the report's :func:`performance_section` a short version of it):
 
 * **Per-sample controller time**, measurement to command: the wall time of one
   ``Controller.step(Observation)`` call (``time.perf_counter_ns``), over the recorded
@@ -19,7 +19,7 @@ What is measured (issue 7; ``make bench`` runs :func:`run_benchmark` in full thr
 * **Closed-loop throughput** (:func:`closed_loop_throughput`): wall time of the whole paper
   scenario per controller, the real-time factor (simulated seconds per wall second) and
   plant steps per second; the plant alone by
-  :func:`hpea_analysis.model_report.plant_throughput`.
+  :func:`hpea_analysis.report.sections.model.plant_throughput`.
 * **Goals** (:data:`GOALS`) with their verdicts, and V18 (:func:`v18_checks`): p99 <= 0.5 T_s
   and max <= T_s per controller over >= 10,000 samples.
 
@@ -48,8 +48,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .controllers.base import Observation
-from .params import TABLE1, Params, params_hash
+from hpea_analysis.control.base import Observation
+from hpea_analysis.params import TABLE1, Params, params_hash
 
 __all__ = [
     "PAPER_TABLE2_MS", "GOALS", "Goal", "PEER_TOLERANCES", "PEER_NAMES", "V18_MIN_SAMPLES",
@@ -168,7 +168,7 @@ class SampleSet:
 
 
 def samples_from_run(result, reference, horizon: int) -> SampleSet:
-    """Rebuild the observations of a :class:`~hpea_analysis.simulate.ClosedLoopResult`.
+    """Rebuild the observations of a :class:`~hpea_analysis.sim.loop.ClosedLoopResult`.
 
     The loop samples the controller every ``Ts / dt_plant`` plant steps with the plant state
     at that step (velocity from the state), F_p by (3) from the same state, and the reference
@@ -270,7 +270,7 @@ class TimingRun:
 
 def make_bench_controller(name: str, params: Params):
     """The controller exactly as the closed loop builds it (default settings)."""
-    from .simulate import SimOptions, make_controller
+    from hpea_analysis.sim.loop import SimOptions, make_controller
 
     return make_controller(name, params, SimOptions())
 
@@ -410,7 +410,7 @@ def scaled_first_inputs(mpc, commands: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True, eq=False)
 class OurAnswers:
     """Our QP answers for a set of ``thetas`` (untimed; a fresh controller's
-    :meth:`~hpea_analysis.controllers.mpc.MPC.solve_qp`): whole answer ``z`` (NaN rows where
+    :meth:`~hpea_analysis.control.mpc.MPC.solve_qp`): whole answer ``z`` (NaN rows where
     not solved), ``ok`` per sample."""
 
     z: np.ndarray
@@ -874,7 +874,7 @@ def closed_loop_throughput(params: Params, source, name: str, warm: bool = True)
     loop's own ``perf_counter_ns`` around each ``step``, the plant running in between) and
     PIQP's median solve time there. ``warm`` first runs 0.2 s untimed (numba compilation).
     """
-    from .simulate import SimOptions, simulate
+    from hpea_analysis.sim.loop import SimOptions, simulate
 
     if warm:
         simulate(params, source, name, SimOptions(duration=0.2))
@@ -947,7 +947,7 @@ def run_benchmark(params: Params = TABLE1, source=None, n_samples: int = V18_MIN
                   peers: tuple = PEER_NAMES, peer_samples: int | None = None,
                   controllers: tuple = CONTROLLERS, plant: bool = True, progress=None,
                   pause_gc: bool = True, runs: dict | None = None) -> dict[str, Any]:
-    """The whole benchmark as one JSON-able document (see ``hpea bench``, :mod:`hpea_analysis.bench`).
+    """The whole benchmark as one JSON-able document (see ``hpea bench``, :mod:`hpea_analysis.bench.command`).
 
     Parameters
     ----------
@@ -970,7 +970,7 @@ def run_benchmark(params: Params = TABLE1, source=None, n_samples: int = V18_MIN
         Closed-loop results to reuse (``{name: ClosedLoopResult}`` of ``source``); then the
         closed loop is not run (and not timed) here.
     """
-    from .scenarios import as_reference, paper_scenario
+    from hpea_analysis.sim.scenarios import as_reference, paper_scenario
 
     source = paper_scenario() if source is None else source
     ref = as_reference(source, params.dt_plant)
@@ -1008,7 +1008,7 @@ def run_benchmark(params: Params = TABLE1, source=None, n_samples: int = V18_MIN
                 rec[f"speedup_vs_{pname}"] = pr["speedup"]
         doc["controllers"][name] = rec
     if plant:
-        from .model_report import plant_throughput
+        from hpea_analysis.report.sections.model import plant_throughput
 
         doc["plant"] = plant_throughput(params)
     doc["goals"] = evaluate_goals(doc)
@@ -1095,7 +1095,7 @@ def evaluate_goals(doc: dict, unmeasured: str = "NOT MEASURED") -> list[dict[str
 def v18_checks(doc: dict, source: str) -> list:
     """V18 records, two per controller (p99 and max, in ms): pass when p99 <= 0.5 T_s,
     max <= T_s and at least :data:`V18_MIN_SAMPLES` samples were timed."""
-    from .checks import CheckResult
+    from hpea_analysis.checks import CheckResult
 
     out = []
     for name in CONTROLLERS:
@@ -1133,7 +1133,7 @@ def default_bench_path(folder: Path | str | None = None) -> Path:
         return Path(env)
     if folder is not None:
         return Path(folder) / "bench.json"
-    return Path(__file__).resolve().parents[1] / "reports" / "bench.json"
+    return Path(__file__).resolve().parents[2] / "reports" / "bench.json"
 
 
 def load_bench(path: Path | None, params: Params) -> tuple[dict | None, str]:
@@ -1361,8 +1361,8 @@ INREPORT_PEER_SAMPLES = {"mpc1": 40, "mpc2": 150, "mpc3": 150}
 
 def inreport_benchmark(ctx) -> dict[str, Any]:
     """The short in-report measurement on the report's closed-loop runs (cached in ctx)."""
-    from .simulate import closed_loop_runs, report_scenario
-    from .scenarios import as_reference
+    from hpea_analysis.sim.loop import closed_loop_runs, report_scenario
+    from hpea_analysis.sim.scenarios import as_reference
 
     def compute():
         runs = closed_loop_runs(ctx)
@@ -1405,7 +1405,7 @@ def inreport_benchmark(ctx) -> dict[str, Any]:
 def performance_section(ctx):
     """The report's performance section: per-sample controller times (the bench run's and a
     short in-report measurement), peers, closed-loop throughput, the goals, and V18."""
-    from .report import Bullets, Code, Figure, Section, Table, Text
+    from hpea_analysis.report.render import Bullets, Code, Figure, Section, Table, Text
 
     bench, note = load_bench(default_bench_path(ctx.previous_dir), ctx.params)
     own = inreport_benchmark(ctx)

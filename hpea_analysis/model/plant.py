@@ -1,7 +1,7 @@
 """Numeric nonlinear HPEA plant, eqs. (1)-(9), with Karnopp stick-slip at a fixed step.
 
 The right-hand side, the friction law (2), the pneumatic force (3) and the valve flows are
-generated from :mod:`hpea_analysis.symbolic` (see :mod:`hpea_analysis.codegen`) and compiled
+generated from :mod:`hpea_analysis.model.symbolic` (see :mod:`hpea_analysis.model.codegen`) and compiled
 with numba; this module only adds the fixed-step integration and the event logic:
 
 * **Stick-slip** (modelling choice, see the report): the load is *stuck* when its velocity is
@@ -26,8 +26,8 @@ from functools import cached_property
 import numba
 import numpy as np
 
-from . import _generated as G
-from .params import TABLE1, Params
+from hpea_analysis.model import _generated as G
+from hpea_analysis.params import TABLE1, Params
 
 __all__ = ["Plant", "PlantError", "equilibrium_state", "param_vector", "dynamics", "inputs_in_bounds",
            "N_STATES", "N_INPUTS", "STATE_NAMES", "INPUT_NAMES"]
@@ -211,7 +211,7 @@ def _run(x0, U, p, dt, substeps, rk4, X, M):
 
 def equilibrium_state(p: Params = TABLE1, x_p: float = 0.0) -> np.ndarray:
     """Rest state at position ``x_p``: pressures of (16) (zero pneumatic force), valves closed."""
-    from .symbolic import operating_pressures, param_subs
+    from hpea_analysis.model.symbolic import operating_pressures, param_subs
 
     PA, PB = (float(e.subs(param_subs(p))) for e in operating_pressures())
     return np.array([x_p, 0.0, PA, PB, 0.0, 0.0, 0.0, 0.0])

@@ -22,9 +22,9 @@ Loops
   (the paper's design assumption), with the lag (24), and around the linearized full plant with
   the inner PI loop closed.
 * **mpc1/2/3**: each MPC's unconstrained linear law (its equivalent LTI controller, state
-  ``u_prev``; :meth:`hpea_analysis.controllers.mpc.MPC.unconstrained_law`) closed around its
+  ``u_prev``; :meth:`hpea_analysis.control.mpc.MPC.unconstrained_law`) closed around its
   own model and around the linearized full plant (MPC1 on the sampled 8-state plant; MPC2/3 on
-  the inner PI loop + plant, lifted to the MPC period with :func:`hpea_analysis.linear.lift`).
+  the inner PI loop + plant, lifted to the MPC period with :func:`hpea_analysis.model.linear.lift`).
 """
 
 from __future__ import annotations
@@ -36,10 +36,10 @@ import control
 import numpy as np
 import sympy as sp
 
-from . import linear as L
-from . import symbolic as S
-from .checks import CheckResult
-from .params import TABLE1, Params
+from hpea_analysis.model import linear as L
+from hpea_analysis.model import symbolic as S
+from hpea_analysis.checks import CheckResult
+from hpea_analysis.params import TABLE1, Params
 
 __all__ = ["bandwidth", "LoopRecord", "Loop", "loop_at_a_time", "analyze", "inner_loop_parts",
            "inner_closed_loop", "linear_controller_gains", "mpc_controller", "mpc_closed_loop_on_model",
@@ -310,7 +310,7 @@ def _inner_loop(p: Params, branch: str, orifice: str) -> Loop:
 
 def linear_controller_gains(p: Params):
     """Gains of (26)-(27) from their sympy form: u = K_y [x_p, v] + K_r x_d (v_d = a_d = 0)."""
-    from .controllers.linear_pd import linear_laws, x_pd
+    from hpea_analysis.control.linear_pd import linear_laws, x_pd
 
     F_pd, F_e = linear_laws()
     subs = S.param_subs(p)
@@ -381,7 +381,7 @@ def mpc_closed_loop_on_model(law, model: L.LinearModel) -> control.StateSpace:
 
 def _mpc_loops(p: Params) -> tuple[list[Loop], dict]:
     try:
-        from .controllers.mpc import build_mpc
+        from hpea_analysis.control.mpc import build_mpc
     except ImportError as exc:  # reported, not hidden
         return [], {"available": False, "reason": str(exc)}
     loops = []
@@ -422,7 +422,7 @@ def mpc1_gain_sweep(p: Params = TABLE1, factors=(10.101, 4.0, 2.0724, 1.5, 1.0, 
     """Spectral radius of MPC1's unconstrained law on the linearized plant vs the plant's valve
     gain (orifice slope = factor x the secant A_v(1) of (7); factor lambda_8/secant = 10.1 is
     the gain MPC1's model assumes, 2.07 the steepest tangent)."""
-    from .controllers.mpc import build_mpc
+    from hpea_analysis.control.mpc import build_mpc
 
     m = L.model_for("mpc1", p)
     K = mpc_controller(build_mpc("mpc1", p).unconstrained_law(), m)
@@ -456,7 +456,7 @@ def build_loops(p: Params = TABLE1, quick: bool = False) -> tuple[list[Loop], di
 
 
 def loops_json(records: list[LoopRecord], info: dict, p: Params) -> dict:
-    from .params import params_hash
+    from hpea_analysis.params import params_hash
 
     return {"params_sha256": params_hash(p),
             "thresholds": {"gm_min_db": GM_MIN_DB, "pm_min_deg": PM_MIN_DEG, "bw_ratio_min": BW_RATIO_MIN},
@@ -480,7 +480,7 @@ def _bw_ratio(records):
 
 def loops_section(ctx):
     """Report section: loop table (V3-V5), Bode plots and step responses."""
-    from .report import Bullets, Section, Table, Text
+    from hpea_analysis.report.render import Bullets, Section, Table, Text
 
     p = ctx.params
     loops, info = ctx.get("analysis_loops", lambda: build_loops(p, quick=ctx.quick))
@@ -562,7 +562,7 @@ def _figures(loops, records):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .report import Figure
+    from hpea_analysis.report.render import Figure
 
     figs = []
     groups = [("inner", lambda lp: lp.family == "inner" and lp.name.endswith("secant")),

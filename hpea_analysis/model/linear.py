@@ -1,7 +1,7 @@
 """Linear models from the sympy derivation: Jacobians (12), Euler (13), operating point (16).
 
 Every matrix here is produced by differentiating the expressions of
-:mod:`hpea_analysis.symbolic`; nothing is re-typed. Each model is returned as a
+:mod:`hpea_analysis.model.symbolic`; nothing is re-typed. Each model is returned as a
 :class:`LinearModel` holding a python-control discrete-time ``StateSpace`` (``dt = T_s``),
 the continuous matrices, the operating point and the affine term ``T_s f(x_op, u_op)`` of (17).
 """
@@ -15,8 +15,8 @@ import control
 import numpy as np
 import sympy as sp
 
-from . import symbolic as S
-from .params import TABLE1, Params
+from hpea_analysis.model import symbolic as S
+from hpea_analysis.params import TABLE1, Params
 
 __all__ = ["OperatingPoint", "LinearModel", "operating_point", "symbolic_jacobians",
            "euler", "mpc1_model", "mpc2_model", "mpc3_model", "model_for",
@@ -325,7 +325,7 @@ def _branch_flow(mode: str, A_v, P_u, P_d):
 def mpc1_version_model(modes):
     """One of the 16 versions of MPC1's f and g (Section 3.1): each valve's branch of (6) fixed.
 
-    Same as :func:`hpea_analysis.symbolic.mpc1_model` (whose pressure rows are Piecewise)
+    Same as :func:`hpea_analysis.model.symbolic.mpc1_model` (whose pressure rows are Piecewise)
     with valve i's flow taken from the ``modes[i]`` branch, flow directions as in (9).
 
     Returns
@@ -355,7 +355,7 @@ sigma_v = sp.Symbol("sigma_v", real=True)
 def plant_rhs_with_area(area=S.orifice_area, F_friction=S.F_f) -> sp.Matrix:
     """Full plant f(x, u) of (1), (3)-(9) with an exchangeable orifice-area law.
 
-    With ``area = symbolic.orifice_area`` (7) this is :func:`hpea_analysis.symbolic.plant_rhs`
+    With ``area = symbolic.orifice_area`` (7) this is :func:`hpea_analysis.model.symbolic.plant_rhs`
     (tests check the identity); ``area = lambda z: a * z`` gives a linear orifice, used to
     linearize the plant at closed valves where (7) has its kink.
     """
@@ -536,7 +536,7 @@ def linearize_plant(p: Params = TABLE1, x_op=None, u_op=None, orifice: str | flo
     friction : {'sliding', 'given'}
         'sliding': viscous C_v enters the Jacobian (Coulomb force held as a constant).
     """
-    from .plant import equilibrium_state
+    from hpea_analysis.model.plant import equilibrium_state
 
     x_op = equilibrium_state(p) if x_op is None else np.asarray(x_op, float)
     u_op = np.zeros(5) if u_op is None else np.asarray(u_op, float)

@@ -4,7 +4,7 @@
 options): it builds and resets the controller, runs the loop and returns a picklable
 :class:`ClosedLoopResult`. Rates and holds:
 
-* the plant (:class:`~hpea_analysis.plant.Plant`, RK4 with stick-slip) advances one step of
+* the plant (:class:`~hpea_analysis.model.plant.Plant`, RK4 with stick-slip) advances one step of
   ``params.dt_plant`` (0.5 ms, Table 1) at a time; the applied input is held in between;
 * the controller runs every ``controller.Ts`` (10 ms for the MPCs, 1 ms for the linear one,
   Table 2) and its command is held (zero-order hold) until its next sample;
@@ -55,11 +55,11 @@ from typing import Any, Mapping
 import numba
 import numpy as np
 
-from .controllers.base import FALLBACK_NONE, Observation
-from .controllers.pressure import PressureController
-from .params import HPEAInputError, ParameterError, Params, load_params, params_hash
-from .plant import Plant, PlantError, equilibrium_state, inputs_in_bounds
-from .scenarios import (Scenario, ScenarioError, as_reference, load_reference_csv, load_scenario,
+from hpea_analysis.control.base import FALLBACK_NONE, Observation
+from hpea_analysis.control.pressure import PressureController
+from hpea_analysis.params import HPEAInputError, ParameterError, Params, load_params, params_hash
+from hpea_analysis.model.plant import Plant, PlantError, equilibrium_state, inputs_in_bounds
+from hpea_analysis.sim.scenarios import (Scenario, ScenarioError, as_reference, load_reference_csv, load_scenario,
                         paper_scenario)
 
 __all__ = ["SimOptions", "ClosedLoopResult", "simulate", "make_controller", "closed_loop_runs",
@@ -93,7 +93,7 @@ class SimOptions:
         (An MPC's period is set through ``controller_settings``.)
     controller_settings : mapping
         Keyword settings passed to ``build_mpc(name, params, model=..., **settings)`` or to
-        :class:`~hpea_analysis.controllers.linear_pd.LinearPD`.
+        :class:`~hpea_analysis.control.linear_pd.LinearPD`.
     mpc_model : LinearModel, optional
         A custom prediction model for an MPC (e.g. Appendix A's printed matrices).
     x0 : sequence of 8 floats, optional
@@ -207,17 +207,17 @@ class ClosedLoopResult:
 
 def make_controller(name: str, params: Params, options: SimOptions | None = None):
     """Build a controller by name: ``"linear"`` (26)-(27) or ``"mpc1"``/``"mpc2"``/``"mpc3"``
-    (``hpea_analysis.controllers.mpc.build_mpc``), with ``options.controller_settings``."""
+    (``hpea_analysis.control.mpc.build_mpc``), with ``options.controller_settings``."""
     options = options or SimOptions()
     settings = dict(options.controller_settings)
     if name == "linear":
-        from .controllers.linear_pd import LinearPD
+        from hpea_analysis.control.linear_pd import LinearPD
 
         if options.mpc_model is not None:
             raise ParameterError("a custom MPC model was given for the linear controller")
         return LinearPD(params, Ts=options.Ts, **settings)
     if name in ("mpc1", "mpc2", "mpc3"):
-        from .controllers.mpc import build_mpc
+        from hpea_analysis.control.mpc import build_mpc
 
         return build_mpc(name, params, model=options.mpc_model, **settings)
     raise ParameterError(f"controller = {name!r}: must be one of {list(CONTROLLER_NAMES)}")
@@ -507,7 +507,7 @@ def report_scenario(ctx) -> Scenario:
     return sc.time_scaled(QUICK_TIME_SCALE) if getattr(ctx, "quick", False) else sc
 
 
-#: Former private name, still imported by :mod:`hpea_analysis.appendix_a` (use report_scenario).
+#: Former private name, still imported by :mod:`hpea_analysis.analysis.appendix_a` (use report_scenario).
 _ctx_reference_source = report_scenario
 
 
@@ -540,12 +540,12 @@ def closed_loop_runs(ctx) -> dict[str, ClosedLoopResult]:
 
 #: Signals stored in a golden file (per plant step) and compared by :func:`golden_compare`.
 GOLDEN_SIGNALS = ("x_p", "v", "P_A", "P_B", "F_p", "F_e", "u_v", "F_pd")
-GOLDEN_DIR = Path(__file__).resolve().parents[1] / "tests" / "golden"
+GOLDEN_DIR = Path(__file__).resolve().parents[1] / "data" / "golden"
 
 
 def golden_scenario() -> Scenario:
     """The short reference of the golden runs (V23): rest, a 20 mm step, a 2 Hz sine; 0.6 s."""
-    from .scenarios import Segment
+    from hpea_analysis.sim.scenarios import Segment
 
     return Scenario((Segment("hold", 0.05, label="rest"), Segment("step", 0.3, to=0.02, label="step"),
                      Segment("sine", 0.25, amplitude=0.015, frequency=2.0, label="sine 2 Hz")),
@@ -622,7 +622,7 @@ def cli_simulate(args: argparse.Namespace) -> int:
     All inputs (parameters, scenario or reference, output paths) are validated before the run;
     an invalid one raises an :class:`HPEAInputError` (exit 2) and nothing is written.
     """
-    from .metrics import summary, timing_counts
+    from hpea_analysis.analysis.metrics import summary, timing_counts
 
     params = load_params(getattr(args, "params", None))
     if getattr(args, "reference", None) is not None:

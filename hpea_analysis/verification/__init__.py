@@ -36,9 +36,9 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
-from .checks import CheckResult
-from .params import TABLE1, HPEAInputError, ParameterError, Params, load_params
-from .report import _fmt
+from hpea_analysis.checks import CheckResult
+from hpea_analysis.params import TABLE1, HPEAInputError, ParameterError, Params, load_params
+from hpea_analysis.report.render import _fmt
 
 __all__ = [
     "CheckSpec", "REGISTRY", "REGISTRY_BY_ID", "NOT_MEASURED", "Row", "assemble_rows", "records",
@@ -132,17 +132,17 @@ REGISTRY: tuple[CheckSpec, ...] = (
               "eigenvalues of each MPC's unconstrained closed loop on its own model, and on the "
               "linearized full plant", "all inside the unit circle (max abs < 1)", False,
               ("tests/test_analysis.py::test_mpc_unconstrained_loops_stable_on_own_model",),
-              measure="section:hpea_analysis.analysis:loops_section", quick=True, sections=("loops",)),
+              measure="section:hpea_analysis.analysis.loops:loops_section", quick=True, sections=("loops",)),
     CheckSpec("V4", "Margins of each loop",
               "python-control `stability_margins` (and disk margin) for the inner pressure loop, "
               "the linear controller's loops, each MPC's equivalent loop",
               "reported; GM >= 6 dB, PM >= 30 deg (*)", True,
               ("tests/test_analysis.py::test_margins_match_independent_frequency_response",),
-              measure="section:hpea_analysis.analysis:loops_section", quick=True, sections=("loops",)),
+              measure="section:hpea_analysis.analysis.loops:loops_section", quick=True, sections=("loops",)),
     CheckSpec("V5", "Bandwidth of each loop", "python-control closed-loop -3 dB bandwidth",
               "reported; inner loop faster than the outer loop by >= 3x (*)", True,
               ("tests/test_analysis.py::test_bandwidth_matches_independent_evaluation",),
-              measure="section:hpea_analysis.analysis:loops_section", quick=True, sections=("loops",)),
+              measure="section:hpea_analysis.analysis.loops:loops_section", quick=True, sections=("loops",)),
     CheckSpec("V6", "QP answer certificate",
               "primal and dual residuals and gap computed by our own code from the KKT conditions",
               "<= 1e-6 (scaled) on every solve in the tests", False,
@@ -185,12 +185,12 @@ REGISTRY: tuple[CheckSpec, ...] = (
               "every element of (A1)-(A9) vs the derivation at (16) and at other points",
               "each element matches, or is listed as a discrepancy with its size", False,
               ("tests/test_appendix_a.py::test_every_element_has_a_verdict_and_discrepancies_are_listed",),
-              measure="section:hpea_analysis.appendix_a:audit_section", quick=True, sections=("audit",)),
+              measure="section:hpea_analysis.analysis.appendix_a:audit_section", quick=True, sections=("audit",)),
     CheckSpec("V13", "Linearization validity",
               "one-step and N_p-step prediction error of each linear model vs the plant over the "
               "operating envelope", "map reported; region where error < 10 % named (*)", True,
               ("tests/test_accuracy.py::test_maps_cover_every_model_and_name_a_region",),
-              measure="section:hpea_analysis.accuracy:accuracy_section", quick=True, sections=("accuracy",)),
+              measure="section:hpea_analysis.analysis.accuracy:accuracy_section", quick=True, sections=("accuracy",)),
     CheckSpec("V14", "Integrator convergence",
               "plant at 0.5, 0.25, 0.125 ms vs a fine reference on smooth and stick-slip cases",
               "error falls with the step; <= 1e-3 relative at 0.5 ms on smooth cases (*)", True,
@@ -462,7 +462,7 @@ def _rep(v) -> str:
 
 def _bad_values(kind: str, default) -> list[tuple[Any, str]]:
     """(bad value, its repr in the error message) for one scalar field kind."""
-    from .params import CHOICE, FINITE, FRACTION, NONNEG, POS, POSINT
+    from hpea_analysis.params import CHOICE, FINITE, FRACTION, NONNEG, POS, POSINT
 
     nan, inf = float("nan"), float("inf")
     common = [(nan, "nan"), (inf, "inf"), ("text", "'text'"), (True, "True")]
@@ -493,7 +493,7 @@ def parameter_mutations(p: Params = TABLE1) -> list[Mutation]:
     of the plant step), unknown and misspelled keys, a key given twice, broken TOML and a file
     that is not UTF-8.
     """
-    from .params import FINITE, NONNEG, POS
+    from hpea_analysis.params import FINITE, NONNEG, POS
 
     base = params_to_toml(p)
     lines = base.splitlines()
@@ -575,7 +575,7 @@ def scenario_mutations() -> list[Mutation]:
     unknown key; top-level keys; no segments; a step beyond the stroke (detected when the
     reference is sampled, before any simulation).
     """
-    from .scenarios import paper_scenario
+    from hpea_analysis.sim.scenarios import paper_scenario
 
     base = paper_scenario().to_mapping()
     out: list[Mutation] = []
@@ -707,8 +707,8 @@ def write_mutation(m: Mutation, folder: Path) -> Path:
 
 def load_mutation(m: Mutation, path: Path, params: Params = TABLE1):
     """Load a mutated file the way the CLI does (file reader, then the stroke check)."""
-    from .scenarios import load_reference_csv, load_scenario
-    from .simulate import SimOptions, simulate
+    from hpea_analysis.sim.scenarios import load_reference_csv, load_scenario
+    from hpea_analysis.sim.loop import SimOptions, simulate
 
     if m.target == "params":
         return load_params(path)
@@ -721,7 +721,7 @@ def load_mutation(m: Mutation, path: Path, params: Params = TABLE1):
 
 def run_cli(argv: list[str]) -> tuple[int, str, str]:
     """``hpea`` in this process: (exit status, stdout, stderr)."""
-    from .cli import main
+    from hpea_analysis.cli import main
 
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
@@ -754,7 +754,7 @@ def cli_rejects(m: Mutation, folder: Path) -> tuple[bool, str]:
 # ============================================================================ solver-session doubles
 
 class SpySession:
-    """A :class:`~hpea_analysis.controllers.qp.SolverSession` that forwards to a real one and
+    """A :class:`~hpea_analysis.control.qp.SolverSession` that forwards to a real one and
     records every call, and whether any vector it received held a NaN (or a non-finite ``c``
     or ``b``): the V20 witness that non-finite data never reaches the solver.
 
@@ -838,7 +838,7 @@ class FaultSession:
         self.inner.update(**vectors)
 
     def solve(self):
-        from .controllers.qp import RawResult
+        from hpea_analysis.control.qp import RawResult
 
         k = self.n_solve
         self.n_solve += 1
@@ -878,7 +878,7 @@ class FaultSession:
 def spy_factory(store: list):
     """A session factory for ``build_mpc(session_factory=...)`` that wraps PIQP in a
     :class:`SpySession` and appends every session it makes to ``store``."""
-    from .controllers.qp import PIQPSession
+    from hpea_analysis.control.qp import PIQPSession
 
     def make(settings):
         s = SpySession(PIQPSession(settings))
@@ -889,7 +889,7 @@ def spy_factory(store: list):
 
 def fault_factory(faults: dict[int, str], store: list, delay_s: float = 0.0):
     """A session factory injecting ``faults`` (see :class:`FaultSession`)."""
-    from .controllers.qp import PIQPSession
+    from hpea_analysis.control.qp import PIQPSession
 
     def make(settings):
         s = FaultSession(PIQPSession(settings), faults, delay_s)
@@ -904,8 +904,8 @@ MPC_NAMES = ("mpc1", "mpc2", "mpc3")
 
 
 def _observation(p: Params, x_p, v, P_A, P_B, x_d, F_p=None):
-    from .controllers.base import Observation
-    from .plant import Plant
+    from hpea_analysis.control.base import Observation
+    from hpea_analysis.model.plant import Plant
 
     x_d = np.asarray(x_d, dtype=float)
     if F_p is None:
@@ -1004,7 +1004,7 @@ def hard_qp_feasible(mpc, x, r, u_prev_model) -> bool | None:
 # ============================================================================ measurers
 
 def _build(name, p, **kw):
-    from .controllers.mpc import build_mpc
+    from hpea_analysis.control.mpc import build_mpc
 
     return build_mpc(name, p, **kw)
 
@@ -1100,7 +1100,7 @@ def measure_unconstrained_law(p: Params = TABLE1, quick: bool = True, seed: int 
 
 
 class _Recorder:
-    """Wraps a controller for :func:`~hpea_analysis.simulate.simulate` and keeps every
+    """Wraps a controller for :func:`~hpea_analysis.sim.loop.simulate` and keeps every
     command's status and info (the closed loop keeps only some of them)."""
 
     def __init__(self, ctrl, u_prev=None):
@@ -1166,7 +1166,7 @@ class RunCase:
                        u0=tuple(rng.uniform(0, 1, 5)))
 
     def scenario(self, p: Params, n_samples: int, Ts: float):
-        from .scenarios import Scenario, Segment
+        from hpea_analysis.sim.scenarios import Scenario, Segment
 
         half = 0.5 * p.L_S
         target = self.target * half
@@ -1195,7 +1195,7 @@ def run_case(name: str, pp: Params, case: RunCase, n_samples: int, ctrl=None, fa
     otherwise one is built, with ``faults`` injected when given. Returns
     ``(result, recorder, controller)``.
     """
-    from .simulate import SimOptions, simulate
+    from hpea_analysis.sim.loop import SimOptions, simulate
 
     if ctrl is None:
         store: list = []
@@ -1219,7 +1219,7 @@ def random_run(rng: np.random.Generator, name: str, p: Params, n_samples: int, f
 
 def closed_loop_figures(r, rec, ctrl, pp) -> dict[str, Any]:
     """V6-V10 figures of one closed-loop run: usable inputs, bounds, rates, certificates."""
-    from .simulate import _bounds
+    from hpea_analysis.sim.loop import _bounds
 
     lo, hi = _bounds(r.kind, pp)
     app = np.asarray(r.cmd_applied, float)
@@ -1269,7 +1269,7 @@ def measure_qp_properties(p: Params = TABLE1, quick: bool = True, seed: int = 6)
       soft bounds on its position and force;
     * V10: samples without a usable input; conflicting settings accepted at build.
     """
-    from .controllers.mpc import MPCSettingsError
+    from hpea_analysis.control.mpc import MPCSettingsError
 
     rng = np.random.default_rng(seed)
     n_qp = 40 if quick else 300
@@ -1417,8 +1417,8 @@ def conflicting_settings(p: Params = TABLE1) -> list[tuple[str, str, dict]]:
 def _fault_run(name: str, p: Params, faults: dict[int, str], n_samples: int = 30, delay_s: float = 0.0,
                **settings):
     """MPC ``name`` on a short fixed reference with ``faults`` injected (by solve index)."""
-    from .scenarios import Scenario, Segment
-    from .simulate import SimOptions, simulate
+    from hpea_analysis.sim.scenarios import Scenario, Segment
+    from hpea_analysis.sim.loop import SimOptions, simulate
 
     store: list = []
     ctrl = _build(name, p, session_factory=fault_factory(faults, store, delay_s), **settings)
@@ -1436,7 +1436,7 @@ def check_fault_run(r, rec, ctrl, p: Params, fault_samples: Iterable[int], expec
     status is ``expected`` and a fallback is taken; every applied input is finite and within
     the input (and MPC2 rate) bounds; the failures are counted by the closed loop and the
     controller; after ``recover_after`` every sample is solved again."""
-    from .simulate import _bounds
+    from hpea_analysis.sim.loop import _bounds
 
     bad = []
     fs = sorted(set(fault_samples))
@@ -1561,7 +1561,7 @@ def _bad_observation(obs, fld: str, value: float, index: int | None):
 def measure_nonfinite(p: Params = TABLE1, quick: bool = True) -> list[CheckResult]:
     """V20: NaN, +inf and -inf in measurements, references and parameters.
 
-    * **Measurements** (every :class:`~hpea_analysis.controllers.base.Observation` field; the
+    * **Measurements** (every :class:`~hpea_analysis.control.base.Observation` field; the
       previews at their first and second sample): each MPC runs on a :class:`SpySession`. A
       non-finite value the controller uses must give status ``"nonfinite_observation"``, a
       fallback with a finite input within bounds, no solver call in that sample, and a solved
@@ -1570,19 +1570,19 @@ def measure_nonfinite(p: Params = TABLE1, quick: bool = True) -> list[CheckResul
       ignores an unused field. The PI loop and the plant raise ``ValueError``; a guarded QP
       rejects NaN data (``QPDataError``) without calling the solver.
     * **References**: segments, scenarios, sampled references, tabulated references and CSV
-      cells raise :class:`~hpea_analysis.scenarios.ScenarioError` naming the field or line,
+      cells raise :class:`~hpea_analysis.sim.scenarios.ScenarioError` naming the field or line,
       and the closed loop never calls the controller.
     * **Parameters**: every numeric field raises :class:`ParameterError` naming the field.
 
     The figure is the number of cases with a problem.
     """
-    from .controllers.linear_pd import LinearPD
-    from .controllers.pressure import PressureController
-    from .controllers.qp import GuardedQP, QPDataError, QPProblem
-    from .linear import operating_point
-    from .plant import Plant, equilibrium_state
-    from .scenarios import Reference, Scenario, ScenarioError, Segment, TabulatedReference
-    from .simulate import simulate
+    from hpea_analysis.control.linear_pd import LinearPD
+    from hpea_analysis.control.pressure import PressureController
+    from hpea_analysis.control.qp import GuardedQP, QPDataError, QPProblem
+    from hpea_analysis.model.linear import operating_point
+    from hpea_analysis.model.plant import Plant, equilibrium_state
+    from hpea_analysis.sim.scenarios import Reference, Scenario, ScenarioError, Segment, TabulatedReference
+    from hpea_analysis.sim.loop import simulate
 
     bad_vals = (math.nan, math.inf, -math.inf)
     problems: list[str] = []
@@ -1737,7 +1737,7 @@ def measure_nonfinite(p: Params = TABLE1, quick: bool = True) -> list[CheckResul
                 if not all(n in str(exc) for n in mu.needles):
                     problems.append(f"CSV {mu.name}: message {exc!s} lacks {mu.needles}")
     # ---- parameters
-    from .params import params_from_mapping
+    from hpea_analysis.params import params_from_mapping
 
     for f in fields(p):
         v = getattr(p, f.name)
@@ -1792,8 +1792,8 @@ JAC_RTOL = 1e-5
 
 def jacobian_errors(p: Params, x, u, F_f: float, p_model: Params | None = None) -> tuple[float, float]:
     """Largest relative error of the symbolic Jacobians A = df/dx, B = df/du of the plant
-    (:func:`hpea_analysis.linear.plant_jacobian`, friction given) against central finite
-    differences of the numeric plant :meth:`~hpea_analysis.plant.Plant.rhs` (V11).
+    (:func:`hpea_analysis.model.linear.plant_jacobian`, friction given) against central finite
+    differences of the numeric plant :meth:`~hpea_analysis.model.plant.Plant.rhs` (V11).
 
     Steps ``h_j = 1e-6 max(|x_j|, s_j)`` with the scale ``s_j`` of each variable (stroke,
     1 m/s, P_s, 1 for the spools and valves, F_e_max). An element's error is divided by
@@ -1801,8 +1801,8 @@ def jacobian_errors(p: Params, x, u, F_f: float, p_model: Params | None = None) 
     structure of the model must be zero to that precision). ``p_model`` (default ``p``) gives
     the Jacobian's parameters (a different set shows the check can fail).
     """
-    from .linear import plant_jacobian
-    from .plant import Plant
+    from hpea_analysis.model.linear import plant_jacobian
+    from hpea_analysis.model.plant import Plant
 
     plant = Plant(p)
     J = plant_jacobian(p if p_model is None else p_model, x, u, friction="given", F_f=F_f)
@@ -1858,10 +1858,10 @@ def measure_jacobians(p: Params = TABLE1, quick: bool = True, seed: int = 11) ->
 
 
 def measure_golden(p: Params = TABLE1, quick: bool = True) -> list[CheckResult]:
-    """V23: the four controllers on the golden scenario against ``tests/golden/*.npz``
-    (:func:`hpea_analysis.simulate.golden_compare`); integer counters must match exactly."""
-    from .params import params_hash
-    from .simulate import CONTROLLER_NAMES, GOLDEN_DIR, golden_compare, golden_scenario, simulate
+    """V23: the four controllers on the golden scenario against ``hpea_analysis/data/golden/*.npz``
+    (:func:`hpea_analysis.sim.loop.golden_compare`); integer counters must match exactly."""
+    from hpea_analysis.params import params_hash
+    from hpea_analysis.sim.loop import CONTROLLER_NAMES, GOLDEN_DIR, golden_compare, golden_scenario, simulate
 
     spec = REGISTRY_BY_ID["V23"]
     if p != TABLE1:
@@ -1889,8 +1889,8 @@ def measure_golden(p: Params = TABLE1, quick: bool = True) -> list[CheckResult]:
 
 
 def measure_plant(p: Params = TABLE1, quick: bool = True) -> list[CheckResult]:
-    """V14-V17, V22 by :func:`hpea_analysis.plant_checks.all_plant_checks`."""
-    from . import plant_checks as PC
+    """V14-V17, V22 by :func:`hpea_analysis.analysis.plant_checks.all_plant_checks`."""
+    from hpea_analysis.analysis import plant_checks as PC
 
     return list(PC.all_plant_checks(p))
 
@@ -1900,8 +1900,8 @@ def measure_real_time(p: Params = TABLE1, quick: bool = True) -> list[CheckResul
     controller in closed loop on the paper-like scenario, repeated until every controller has
     made at least 10,000 samples (``quick``: 200 samples, which cannot pass). Timing
     figure: it goes to ``figure_ms`` and ``timings.json``."""
-    from .scenarios import Scenario, paper_scenario
-    from .simulate import CONTROLLER_NAMES, SimOptions, simulate
+    from hpea_analysis.sim.scenarios import Scenario, paper_scenario
+    from hpea_analysis.sim.loop import CONTROLLER_NAMES, SimOptions, simulate
 
     need = 200 if quick else 10_000  # quick cannot pass (fewer than 10,000 samples)
     sc = paper_scenario()
@@ -1947,7 +1947,7 @@ def _section_measurer(spec: str):
 
     import matplotlib.pyplot as plt
 
-    from .report import Figure, ReportContext
+    from hpea_analysis.report.render import Figure, ReportContext
 
     _, mod, fn = spec.split(":")
 
@@ -2012,7 +2012,7 @@ def quick_checks(p: Params = TABLE1, progress=None) -> tuple[list[Row], dict[str
 def _verify_out(path) -> Path | None:
     """Where ``hpea verify --out`` writes: a ``.json`` file path (its folder must exist), or a
     folder (existing, or to be created in an existing parent) that receives ``verification.json``."""
-    from .simulate import OutputPathError
+    from hpea_analysis.sim.loop import OutputPathError
 
     if path is None:
         return None
@@ -2046,7 +2046,7 @@ def _write_atomic(path: Path, text: str) -> None:
 def verify_document(rows: list[Row], p: Params) -> dict[str, Any]:
     """The JSON written by ``hpea verify --out``: the quick rows' records, and every other row
     listed as not run by ``hpea verify`` (``passed`` null)."""
-    from .params import params_hash
+    from hpea_analysis.params import params_hash
 
     recs = {r["id"]: r for r in records(rows)}
     for r in recs.values():
@@ -2072,7 +2072,7 @@ def cli_verify(args) -> int:
     Bad parameters or an unusable ``--out`` raise :class:`HPEAInputError` (exit 2) before any
     check runs; the JSON is written atomically after all checks, so no partial file remains.
     """
-    from .report import Progress
+    from hpea_analysis.report.render import Progress
 
     p = load_params(getattr(args, "params", None))
     out = _verify_out(getattr(args, "out", None))
@@ -2090,7 +2090,7 @@ def cli_verify(args) -> int:
           + (f"; failing: {', '.join(sm['failed'])}" if sm["failed"] else "")
           + f"; report-only rows: {', '.join(sm['not_run'])}" + f" ({sum(wall.values()):.1f} s)")
     if out is not None:
-        from .report import _jsonable
+        from hpea_analysis.report.render import _jsonable
 
         _write_atomic(out, json.dumps(_jsonable(doc), indent=2, sort_keys=True, allow_nan=False) + "\n")
         print(f"written: {out}")
@@ -2107,7 +2107,7 @@ def verification_section(ctx) -> "Section":  # noqa: F821 - report.Section
     rows no section measured. A row nobody measured is failing with figure "not measured".
     Writes ``verification.json``.
     """
-    from .report import Bullets, Section, Table, Text
+    from hpea_analysis.report.render import Bullets, Section, Table, Text
 
     built = [s for s in ctx.cache.get("sections", []) if s.key != "verification"]
     pairs = [(s.key, c) for s in built for c in s.checks]
@@ -2165,7 +2165,7 @@ def verification_section(ctx) -> "Section":  # noqa: F821 - report.Section
         sec.blocks.append(Text("**Failing rows:** " + ", ".join(failing)
                                + (f"; not measured: {', '.join(unmeasured)}" if unmeasured else "") + "."))
     recs = records(rows)
-    from .params import params_hash
+    from hpea_analysis.params import params_hash
 
     sec.json_files["verification.json"] = {
         "records": recs, "params_hash": params_hash(ctx.params), "quick": bool(ctx.quick),

@@ -13,10 +13,10 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
-from . import symbolic as S
-from .checks import CheckResult
-from .params import TABLE1, Params
-from .plant import Plant, equilibrium_state
+from hpea_analysis.model import symbolic as S
+from hpea_analysis.checks import CheckResult
+from hpea_analysis.params import TABLE1, Params
+from hpea_analysis.model.plant import Plant, equilibrium_state
 
 __all__ = ["mass_balance", "flow_continuity", "convergence", "stick_slip", "end_stops",
            "dimensional_checks", "modelling_evidence", "all_plant_checks", "valve_pattern"]

@@ -12,10 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import plant_checks as PC
-from . import symbolic as S
-from .params import param_table, params_hash
-from .report import Bullets, Figure, Math, ReportContext, Section, Table, Text
+from hpea_analysis.analysis import plant_checks as PC
+from hpea_analysis.model import symbolic as S
+from hpea_analysis.params import param_table, params_hash
+from hpea_analysis.report.render import Bullets, Figure, Math, ReportContext, Section, Table, Text
 
 __all__ = ["parameters_section", "modelling_section", "derivation_section",
            "plant_checks_section", "environment_section", "summary_section", "MODELLING_CHOICES"]
@@ -189,7 +189,7 @@ def plant_throughput(p, steps: int = 200_000, repeats: int = 5) -> dict:
     """Plant steps per second on one core (median of ``repeats``), valves cycling."""
     import time
 
-    from .plant import Plant, equilibrium_state
+    from hpea_analysis.model.plant import Plant, equilibrium_state
 
     pl = Plant(p)
     U = PC.valve_pattern(steps, period=400, seed=0)
@@ -261,7 +261,7 @@ def environment_section(ctx: ReportContext) -> Section:
 
 def _headline(res: dict) -> dict[str, list[str]]:
     """What was reproduced, what was not, what is wrong in the paper, from the sections' results."""
-    from .metrics import PAPER_TABLE2
+    from hpea_analysis.analysis.metrics import PAPER_TABLE2
 
     rep, notrep, wrong = [], [], []
     t2 = res.get("table2", {})

@@ -2,11 +2,11 @@
 
 The matrices (A1)-(A9) are transcribed here *literally*, as sympy expressions in the
 operating-point symbols ``x_pop, xdot_pop, P_Aop, P_Bop`` and the Table 1 symbols of
-:mod:`hpea_analysis.symbolic`, including what looks wrong. Where the print is truncated
+:mod:`hpea_analysis.model.symbolic`, including what looks wrong. Where the print is truncated
 (``a11``, ``a22`` end in "x ..."), the missing factor is a symbol (``trunc_a11``,
 ``trunc_a22``); the audit completes it with the derived factor and compares the visible part.
 
-The derivation is :mod:`hpea_analysis.linear` (Jacobians (12) of the sympy model). The audit
+The derivation is :mod:`hpea_analysis.model.linear` (Jacobians (12) of the sympy model). The audit
 compares every element symbolically and numerically, at (16) and at a spread of other
 operating points, and reports a verdict per element (V12). It also quantifies two modelling
 findings that the appendix depends on:
@@ -29,10 +29,10 @@ from functools import lru_cache
 import numpy as np
 import sympy as sp
 
-from . import linear as L
-from . import symbolic as S
-from .checks import CheckResult
-from .params import TABLE1, Params, load_params, params_hash
+from hpea_analysis.model import linear as L
+from hpea_analysis.model import symbolic as S
+from hpea_analysis.checks import CheckResult
+from hpea_analysis.params import TABLE1, Params, load_params, params_hash
 
 __all__ = ["PrintedElement", "printed_elements", "printed_matrices", "derived_matrices",
            "audit", "AuditRecord", "AuditResult", "printed_model", "orifice_model_finding",
@@ -189,7 +189,7 @@ def derived_matrices(model: str):
     """Derived continuous (A_c, B_c, C_c) from the sympy model, in the printed symbols.
 
     MPC1: Jacobians of the version of f with the valve modes of (16)
-    (:data:`hpea_analysis.linear.VALVE_MODES_AT_OP`), at the symbolic operating point
+    (:data:`hpea_analysis.model.linear.VALVE_MODES_AT_OP`), at the symbolic operating point
     (P_Aop, P_Bop, x_pop, xdot_pop) with u_op = 0, as Section 3.1 chooses.
     """
     if model == "mpc1":
@@ -252,7 +252,7 @@ def printed_numeric(model: str, p: Params, op=None):
 
 
 def derived_numeric(model: str, p: Params, op=None):
-    """Derived (A_c, B_c, C) by the production code path (:mod:`hpea_analysis.linear`).
+    """Derived (A_c, B_c, C) by the production code path (:mod:`hpea_analysis.model.linear`).
 
     For MPC1 this is the Piecewise model (branch chosen by the pressures), u_op = 0.
     """
@@ -348,7 +348,7 @@ def _symbolic_audit() -> tuple:
 def _in_region(expr: sp.Expr) -> sp.Expr:
     """Resolve the guards of the unchoked branch inside the valve-mode region of (16).
 
-    :func:`hpea_analysis.symbolic.mass_flow_unchoked` writes sqrt(Max(0, 1 - r^((K-1)/K)))
+    :func:`hpea_analysis.model.symbolic.mass_flow_unchoked` writes sqrt(Max(0, 1 - r^((K-1)/K)))
     (a guard against rounding at r = 1); its derivative carries Heaviside(1 - r^...). Where
     (A1)-(A2) apply, P_d < P_u, so 1 - r^((K-1)/K) > 0: Max(0, e) = e and Heaviside(e) = 1.
     """
@@ -446,7 +446,7 @@ def audit(p: Params = TABLE1, lambda_9_probe: float = 1e-7) -> AuditResult:
 def printed_model(name: str, p: Params = TABLE1) -> L.LinearModel:
     """The prediction model of ``name`` built from the printed (A1)-(A9) at (16).
 
-    Same coordinates, operating point and affine term as :func:`hpea_analysis.linear.model_for`;
+    Same coordinates, operating point and affine term as :func:`hpea_analysis.model.linear.model_for`;
     only the matrices are the printed ones (a11/a22 completed with the derived factor, which
     is zero at (16) with u_op = 0 and lambda_9 = 0).
     """
@@ -491,7 +491,7 @@ def valve_mode_versions(p: Params = TABLE1, n_grid: int = 7) -> list[dict]:
     """The 16 versions of MPC1's f (Section 3.1) against the fixed operating-point model.
 
     For each combination of valve branches: whether some pair of chamber pressures realizes
-    it (:func:`hpea_analysis.linear.mode_region`), and the valve gains (B_c columns 1-4) of
+    it (:func:`hpea_analysis.model.linear.mode_region`), and the valve gains (B_c columns 1-4) of
     that version relative to the fixed model of (16):
 
     * ``at_op``: the version's formulas evaluated at (16) itself (the branch effect alone);
@@ -554,15 +554,15 @@ def prediction_consequence(p: Params = TABLE1) -> dict:
 def mpc_consequence(p: Params = TABLE1) -> dict:
     """Unconstrained MPC1 law from the printed matrices vs from the derived ones.
 
-    Uses :func:`hpea_analysis.controllers.mpc.build_mpc` (``model=`` the printed model) if it
+    Uses :func:`hpea_analysis.control.mpc.build_mpc` (``model=`` the printed model) if it
     is available; returns ``{"available": False, "reason": ...}`` otherwise. Reports the
     closed-loop spectral radius of each law on the derived model and the gains' difference.
     """
     try:
-        from .controllers.mpc import build_mpc
+        from hpea_analysis.control.mpc import build_mpc
     except ImportError as exc:
         return {"available": False, "reason": f"controllers.mpc not importable: {exc}"}
-    from .analysis import mpc_closed_loop_on_model
+    from hpea_analysis.analysis.loops import mpc_closed_loop_on_model
 
     der = L.mpc1_model(p)
     prt = printed_model("mpc1", p)
@@ -585,7 +585,7 @@ _CL_FIELDS = ("rmse_mm", "max_abs_error_mm", "mean_abs_fp_N", "mean_abs_fe_N", "
 
 def _ctx_source(ctx):
     """The report's reference (quick: the short golden scenario)."""
-    from .simulate import _ctx_reference_source, golden_scenario
+    from hpea_analysis.sim.loop import _ctx_reference_source, golden_scenario
 
     if ctx.quick:
         return golden_scenario()
@@ -595,12 +595,12 @@ def _ctx_source(ctx):
 def closed_loop_comparison(p: Params, source) -> dict:
     """MPC1 on the nonlinear plant with the derived and with the printed (A1)-(A3) (V12 consequence).
 
-    Uses :func:`hpea_analysis.simulate.simulate` with ``SimOptions(mpc_model=...)``; returns
+    Uses :func:`hpea_analysis.sim.loop.simulate` with ``SimOptions(mpc_model=...)``; returns
     ``{"available": False, ...}`` if the closed loop cannot be imported.
     """
     try:
-        from .metrics import summary
-        from .simulate import SimOptions, simulate
+        from hpea_analysis.analysis.metrics import summary
+        from hpea_analysis.sim.loop import SimOptions, simulate
     except ImportError as exc:
         return {"available": False, "reason": f"closed loop not importable: {exc}"}
     out = {"available": True, "scenario": getattr(source, "name", type(source).__name__)}
@@ -680,9 +680,9 @@ def format_table(records) -> str:
 def cli_audit(args) -> int:
     """``hpea audit [--params FILE] [--out DIR]``: print the element table and discrepancies,
     write ``DIR/appendix_a.json``. Bad parameters raise before anything is written."""
-    from .report import dump_json
+    from hpea_analysis.report.render import dump_json
 
-    from .scenarios import paper_scenario
+    from hpea_analysis.sim.scenarios import paper_scenario
 
     p = load_params(getattr(args, "params", None))
     data = audit_json(p, paper_scenario())
@@ -724,7 +724,7 @@ def cli_audit(args) -> int:
 
 def audit_section(ctx):
     """Report section: the Appendix A audit (V12), the orifice finding, the 16 versions."""
-    from .report import Bullets, Section, Table, Text, Figure
+    from hpea_analysis.report.render import Bullets, Section, Table, Text, Figure
 
     p = ctx.params
     data = ctx.get("appendix_a_json", lambda: audit_json(p, _ctx_source(ctx)))
@@ -844,7 +844,7 @@ def _orifice_figure(p: Params):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .report import Figure
+    from hpea_analysis.report.render import Figure
 
     g = L.orifice_gains(p, n_grid=2001)
     z = g["z_grid"]

@@ -29,7 +29,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .params import TABLE1, Params
+from hpea_analysis.params import TABLE1, Params
 
 __all__ = ["Text", "Table", "Figure", "Math", "Bullets", "Code", "Section", "ReportContext",
            "SECTION_BUILDERS", "build_report", "write_report", "dump_json", "Progress"]
@@ -137,21 +137,21 @@ class ReportContext:
 
 #: (section key, "module:function") in reading order (issue 6). The summary is shown first.
 SECTION_BUILDERS: list[tuple[str, str]] = [
-    ("parameters", "hpea_analysis.model_report:parameters_section"),
-    ("modelling", "hpea_analysis.model_report:modelling_section"),
-    ("derivation", "hpea_analysis.model_report:derivation_section"),
-    ("plant_checks", "hpea_analysis.model_report:plant_checks_section"),
-    ("audit", "hpea_analysis.appendix_a:audit_section"),
-    ("accuracy", "hpea_analysis.accuracy:accuracy_section"),
-    ("loops", "hpea_analysis.analysis:loops_section"),
-    ("mpc_design", "hpea_analysis.controllers.mpc:mpc_design_section"),
-    ("table2", "hpea_analysis.closed_loop_report:table2_section"),
-    ("figures", "hpea_analysis.closed_loop_report:figures_section"),
-    ("sensitivity", "hpea_analysis.closed_loop_report:sensitivity_section"),
+    ("parameters", "hpea_analysis.report.sections.model:parameters_section"),
+    ("modelling", "hpea_analysis.report.sections.model:modelling_section"),
+    ("derivation", "hpea_analysis.report.sections.model:derivation_section"),
+    ("plant_checks", "hpea_analysis.report.sections.model:plant_checks_section"),
+    ("audit", "hpea_analysis.analysis.appendix_a:audit_section"),
+    ("accuracy", "hpea_analysis.analysis.accuracy:accuracy_section"),
+    ("loops", "hpea_analysis.analysis.loops:loops_section"),
+    ("mpc_design", "hpea_analysis.control.mpc:mpc_design_section"),
+    ("table2", "hpea_analysis.report.sections.closed_loop:table2_section"),
+    ("figures", "hpea_analysis.report.sections.closed_loop:figures_section"),
+    ("sensitivity", "hpea_analysis.report.sections.closed_loop:sensitivity_section"),
     ("verification", "hpea_analysis.verification:verification_section"),
-    ("performance", "hpea_analysis.performance:performance_section"),
-    ("reproducibility", "hpea_analysis.report:reproducibility_section"),
-    ("environment", "hpea_analysis.model_report:environment_section"),
+    ("performance", "hpea_analysis.bench.performance:performance_section"),
+    ("reproducibility", "hpea_analysis.report.render:reproducibility_section"),
+    ("environment", "hpea_analysis.report.sections.model:environment_section"),
 ]
 #: Built after all the others, whatever their place in the reading order: the reproducibility
 #: check compares the others' JSON with the previous report; the verification table reads
@@ -160,7 +160,7 @@ BUILD_LAST: tuple[str, ...] = ("reproducibility", "verification", "environment")
 
 #: Keys of fields holding wall-clock measurements; every other JSON field is deterministic (V24).
 TIMING_KEY = re.compile(r"(_ms|_us|wall_s|_per_s|realtime_factor|_time_s)$")
-SUMMARY_BUILDER = "hpea_analysis.model_report:summary_section"
+SUMMARY_BUILDER = "hpea_analysis.report.sections.model:summary_section"
 
 
 def _resolve(spec: str):
@@ -224,9 +224,9 @@ def reproducibility_section(ctx: ReportContext) -> Section:
     same code (``manifest.json``: parameter hash, git describe, package versions). Without such
     a previous report the row is reported "not measured" (run ``make report`` twice).
     """
-    from .checks import CheckResult
-    from .model_report import _git_describe, _versions
-    from .params import params_hash
+    from hpea_analysis.checks import CheckResult
+    from hpea_analysis.report.sections.model import _git_describe, _versions
+    from hpea_analysis.params import params_hash
 
     sec = Section("reproducibility", "Reproducibility (V24)")
     what, thr = "two `make report` runs give identical JSON except timing fields", \

@@ -33,11 +33,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import linear as L
-from .checks import CheckResult
-from .controllers.pressure import PressureController
-from .params import TABLE1, Params
-from .plant import Plant, PlantError, equilibrium_state, param_vector
+from hpea_analysis.model import linear as L
+from hpea_analysis.checks import CheckResult
+from hpea_analysis.control.pressure import PressureController
+from hpea_analysis.params import TABLE1, Params
+from hpea_analysis.model.plant import Plant, PlantError, equilibrium_state, param_vector
 
 __all__ = ["F_FLOOR_N", "X_FLOOR_M", "VALID_REL", "ErrorMap", "mpc1_maps", "force_model_maps",
            "StepFit", "identify_kappa", "psi_at_op", "accuracy_section", "describe_region",
@@ -236,7 +236,7 @@ def pi_loop_response(p: Params, x0, F_pd: float, duration: float, F_e: float = 0
 
 def _rest_state_for_force(p: Params, F0: float, xp: float = 0.0, v: float = 0.0, laws=None):
     """Plant state with the distributor's (20) pressures for force ``F0``, valves closed."""
-    from .controllers.pressure import PressureLaws
+    from hpea_analysis.control.pressure import PressureLaws
 
     laws = PressureLaws(p) if laws is None else laws
     PA, PB = laws.distribute(F0)
@@ -391,7 +391,7 @@ def accuracy_section(ctx):
     """Report section: V13 error maps and the kappa identification."""
     import time
 
-    from .report import Bullets, Figure, Section, Table, Text
+    from hpea_analysis.report.render import Bullets, Figure, Section, Table, Text
 
     p = ctx.params
     t0 = time.perf_counter()
@@ -489,7 +489,7 @@ def _map_figures(maps1, maps2):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .report import Figure
+    from hpea_analysis.report.render import Figure
 
     figs = []
     for tag, maps, title in (("mpc1", maps1, "MPC1 models"), ("mpc23", maps2, "MPC2 / MPC3 models")):
@@ -520,7 +520,7 @@ def _kappa_figure(fits, p):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .report import Figure
+    from hpea_analysis.report.render import Figure
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.4), sharey=True)
     for ax, load in zip(axes, ("blocked", "free")):
