@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 export MPLBACKEND ?= Agg
 
-.PHONY: report test fuzz bench codegen golden notebooks clean
+.PHONY: report test fuzz bench codegen golden notebooks browser clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -38,6 +38,16 @@ golden: $(STAMP)
 
 notebooks: $(STAMP)
 	$(BIN)/jupytext --to ipynb notebooks/*.py
+
+# Debian's chromium and its driver for the browser test (tests/test_browser.py, V30); CI runs as
+# root and reaches Debian's packages. Nothing happens when both are already installed.
+browser:
+	@if command -v chromium >/dev/null && command -v chromedriver >/dev/null; then \
+		echo "chromium and chromedriver present"; \
+	else \
+		SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+		$$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq chromium chromium-driver; \
+	fi
 
 clean:
 	rm -rf $(VENV) reports/*.png reports/*.json reports/*.html reports/*.md
