@@ -220,11 +220,11 @@ OP = operating_point(P)
 def test_property_nonfinite_measurement_never_reaches_the_solver(name, fld, bad, index, x_p, v, PA, PB, xd):
     m, spy = spied(name)
     m.reset()
-    base = V._observation(P, x_p, v, PA, PB, np.full(m.horizon + 1, xd))
+    base = V.make_observation(P, x_p, v, PA, PB, np.full(m.horizon + 1, xd))
     first = m.step(base)
     assert first.status == "solved"
     n_solve, n_bad = spy.calls["solve"], len(spy.nonfinite_calls)
-    obs = V._bad_observation(base, fld, bad, index if fld == "x_d" else None)
+    obs = V.bad_observation(base, fld, bad, index if fld == "x_d" else None)
     cmd = m.step(obs)
     assert len(spy.nonfinite_calls) == n_bad  # never reaches the solver
     u = np.asarray(cmd.u, float)
@@ -245,9 +245,9 @@ def test_property_nonfinite_measurement_never_reaches_the_solver(name, fld, bad,
 @given(fld=st.sampled_from(["x_p", "v", "x_d", "v_d", "a_d"]), bad=nonfinite)
 def test_property_linear_law_raises_on_nonfinite_measurement(fld, bad):
     lin = LinearPD(P)
-    base = V._observation(P, 0.01, 0.0, OP.P_A, OP.P_B, np.zeros(2))
+    base = V.make_observation(P, 0.01, 0.0, OP.P_A, OP.P_B, np.zeros(2))
     with pytest.raises(ValueError, match="non-finite command"):
-        lin.step(V._bad_observation(base, fld, bad, 0 if fld in ("x_d", "v_d", "a_d") else None))
+        lin.step(V.bad_observation(base, fld, bad, 0 if fld in ("x_d", "v_d", "a_d") else None))
 
 
 def test_pi_loop_and_plant_raise_on_nonfinite_input():

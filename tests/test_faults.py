@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 
 from hpea_analysis import verification as V
+from hpea_analysis.control.mpc import build_mpc
 from hpea_analysis.params import TABLE1
 
 P = TABLE1
@@ -31,7 +32,7 @@ BURST = [8, 9, 10]  # faulty samples (solve indices) of the burst runs
 @pytest.mark.parametrize("kind", sorted(V.FAULT_KINDS))
 @pytest.mark.parametrize("name", V.MPC_NAMES)
 def test_fault_fallback_in_the_same_sample(name, kind):
-    r, rec, ctrl, store = V._fault_run(name, P, {j: kind for j in BURST})
+    r, rec, ctrl, store = V.fault_run(name, P, {j: kind for j in BURST})
     assert [k for _, k in store[0].injected] == [kind] * 3  # the double did inject, 3 times
     # the status of each faulty sample is the fault's, and the fallback is the shifted plan
     assert [rec.log[j][0] for j in BURST] == [V.FAULT_KINDS[kind]] * 3
@@ -53,9 +54,9 @@ def test_fault_fallback_in_the_same_sample(name, kind):
 
 @pytest.mark.parametrize("name", V.MPC_NAMES)
 def test_persistent_fault_shifts_then_holds_then_recovers(name):
-    N = V._build(name, P).horizon
+    N = build_mpc(name, P).horizon
     faulty = list(range(5, 5 + N + 3))
-    r, rec, ctrl, _ = V._fault_run(name, P, {j: "numerics" for j in faulty}, n_samples=5 + N + 10)
+    r, rec, ctrl, _ = V.fault_run(name, P, {j: "numerics" for j in faulty}, n_samples=5 + N + 10)
     fb = [r.fallback[j] for j in faulty]
     # the plan lasts N - 1 more samples; then the previous applied input is held
     assert fb == ["shifted_plan"] * (N - 1) + ["hold"] * (len(faulty) - N + 1)
@@ -68,7 +69,7 @@ def test_persistent_fault_shifts_then_holds_then_recovers(name):
 def test_real_piqp_max_iterations_setting(name):
     # max_iter = 1: the real PIQP stops at its iteration limit every sample; every sample
     # holds the initial input (no plan was ever made), counted every time
-    r, rec, ctrl, _ = V._fault_run(name, P, {}, n_samples=12, max_iter=1)
+    r, rec, ctrl, _ = V.fault_run(name, P, {}, n_samples=12, max_iter=1)
     assert [s for s, _, _ in rec.log] == ["max_iter_reached"] * 12
     assert set(r.fallback) == {"hold"}
     np.testing.assert_array_equal(np.asarray(r.cmd_applied, float),
@@ -79,7 +80,7 @@ def test_real_piqp_max_iterations_setting(name):
 @pytest.mark.parametrize("name", V.MPC_NAMES)
 def test_infeasible_fault_is_found_by_the_real_solver(name):
     # the "infeasible" double only corrupts the data below the guard; the verdict is PIQP's
-    r, rec, ctrl, store = V._fault_run(name, P, {6: "infeasible"}, n_samples=10)
+    r, rec, ctrl, store = V.fault_run(name, P, {6: "infeasible"}, n_samples=10)
     assert rec.log[6][0] == "primal_infeasible"
     assert rec.log[6][2]["qp_status"] == "PIQP_PRIMAL_INFEASIBLE"
     assert rec.log[7][0] == "solved"  # clean data again from a fresh setup()
@@ -87,8 +88,8 @@ def test_infeasible_fault_is_found_by_the_real_solver(name):
 
 @pytest.mark.parametrize("name", V.MPC_NAMES)
 def test_budget_overrun_detected_and_counted(name):
-    Ts = V._build(name, P).Ts
-    r, rec, ctrl, _ = V._fault_run(name, P, {4: "slow"}, n_samples=10, delay_s=1.5 * Ts)
+    Ts = build_mpc(name, P).Ts
+    r, rec, ctrl, _ = V.fault_run(name, P, {4: "slow"}, n_samples=10, delay_s=1.5 * Ts)
     calc = np.asarray(r.calc_ns)
     assert calc[4] > 1.5 * Ts * 1e9  # the slowed sample took longer than its period
     # the closed loop counts every sample over its period; the controller flags its own budget
@@ -111,6 +112,6 @@ def test_measured_v19_record():
 
 def test_check_fault_run_detects_a_missing_fallback():
     # the checker must be able to fail: a clean run claimed to have faults at BURST
-    r, rec, ctrl, _ = V._fault_run("mpc2", P, {})
+    r, rec, ctrl, _ = V.fault_run("mpc2", P, {})
     bad = V.check_fault_run(r, rec, ctrl, P, BURST, "numerics")
     assert any("no fallback" in b for b in bad) and any("solver_failures = 0" in b for b in bad)

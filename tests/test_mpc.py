@@ -686,9 +686,9 @@ def test_mpc1_degenerate_stop_state_solved_by_one_tolerance_retry():
     p = base.replace(m_L=m_L, C_v=C_v, F_sf=F_sf, F_kf=0.72 * F_sf, P_s=3.6e5,
                      m_L_hat_factor=base.m_L_hat / m_L, C_v_hat_factor=base.C_v_hat / C_v)
     m = build_mpc("mpc1", p)
-    obs = V._observation(p, -0.15, -5.960464477539063e-08, 101000.0, 101000.0,
+    obs = V.make_observation(p, -0.15, -5.960464477539063e-08, 101000.0, 101000.0,
                          np.full(m.horizon + 1, -0.1425))
-    x, r, up = V._model_data(m, obs, np.array([0.0, 0.0, 0.0, 0.0, -30.0]))
+    x, r, up = V.model_data(m, obs, np.array([0.0, 0.0, 0.0, 0.0, -30.0]))
     before = m.session.counts["retries"]
     sol = m.solve_qp(x, r, up)
     assert sol.status == "solved" and sol.ok and sol.qp.retried
@@ -700,7 +700,7 @@ def test_mpc1_degenerate_stop_state_solved_by_one_tolerance_retry():
     from hpea_analysis.control.mpc import MPC1_SOLVER
 
     m0 = build_mpc("mpc1", p, solver=replace(MPC1_SOLVER, retry=None))
-    x0, r0, up0 = V._model_data(m0, obs, np.array([0.0, 0.0, 0.0, 0.0, -30.0]))
+    x0, r0, up0 = V.model_data(m0, obs, np.array([0.0, 0.0, 0.0, 0.0, -30.0]))
     assert m0.solve_qp(x0, r0, up0).status == "max_iter_reached"
 
 
@@ -741,7 +741,7 @@ def test_applied_input_is_clipped_into_the_rate_bounds():
     sess.du_max_scaled = TABLE1.du_max_mpc2[0] / q.scale[0]
     sess.u_prev_scaled = m.previous_input[0] / q.scale[0]
     # a far step: the unconstrained move would exceed the rate bound anyway
-    obs = V._observation(TABLE1, 0.0, 0.0, TABLE1.P_atm, TABLE1.P_atm, np.full(m.horizon + 1, 0.1))
+    obs = V.make_observation(TABLE1, 0.0, 0.0, TABLE1.P_atm, TABLE1.P_atm, np.full(m.horizon + 1, 0.1))
     before = m.previous_input.copy()
     cmd = m.step(obs)
     assert cmd.status == "solved"

@@ -112,7 +112,7 @@ def qp_sample(draw, m, p):
     x_d = np.clip(x_d, -half, half)
     lo, hi = np.asarray(m.settings.u_min, float), np.asarray(m.settings.u_max, float)
     u_prev = lo + np.array([draw(unit) for _ in lo]) * (hi - lo)
-    return V._observation(p, x_p, v, max(PA, 0.5 * p.P_atm), max(PB, 0.5 * p.P_atm), x_d), u_prev
+    return V.make_observation(p, x_p, v, max(PA, 0.5 * p.P_atm), max(PB, 0.5 * p.P_atm), x_d), u_prev
 
 
 # ---------------------------------------------------------------------------- V6, V7, V8
@@ -124,7 +124,7 @@ def test_property_qp_certificate_and_bounds(name, data, variant):
     p = variant_params(variant)
     m = controller(name, variant)
     obs, u_prev = data.draw(qp_sample(m, p))
-    x, r, up = V._model_data(m, obs, u_prev)
+    x, r, up = V.model_data(m, obs, u_prev)
     sol = m.solve_qp(x, r, up)
     assert sol.status == "solved", sol.qp.message  # every sample's soft QP is feasible
     assert sol.qp.kkt_max_rel <= TOL_KKT  # V6, our own certificate (qp.kkt_residuals)
@@ -144,7 +144,7 @@ def test_kkt_certificate_agrees_with_an_independent_solver():
         q = m.qp
         for _ in range(4):
             obs, u_prev = V.draw_sample(rng, m, P)
-            x, r, up = V._model_data(m, obs, u_prev)
+            x, r, up = V.model_data(m, obs, u_prev)
             sol = m.solve_qp(x, r, up)
             assert sol.ok and sol.qp.kkt_max_rel <= TOL_KKT
             c, hl, hu = q.vectors(q.theta(x, r, up))
@@ -188,7 +188,7 @@ def test_property_unconstrained_qp_equals_linear_law(name, data):
     mid = 0.5 * (np.asarray(s.u_min) + np.asarray(s.u_max))
     u_prev = mid + 0.1 * (u_prev - mid)  # a previous input mid-range, and small moves:
     obs = dataclasses.replace(obs, v=0.1 * obs.v, x_d=obs.x_p + 0.02 * (obs.x_d - obs.x_p))
-    x, r, up = V._model_data(m, obs, u_prev)
+    x, r, up = V.model_data(m, obs, u_prev)
     U = (law.K_plan @ q.theta(x, r, up) + law.k_plan).reshape(q.N, q.nu)
     margin = 1e-3 * q.scale
     inside = np.all(U > np.asarray(s.u_min) + margin) and np.all(U < np.asarray(s.u_max) - margin)
@@ -227,12 +227,12 @@ def test_property_soft_constraints_exact(label, data):
     feasible) fails near the stops: test_v9_strict_at_the_found_counterexample."""
     m = soft_controller(label)
     if data is None:
-        obs = V._observation(P, 0.1499985, 6.914572833332546e-05, P.P_s, P.P_s, np.full(m.horizon + 1, 0.1425))
+        obs = V.make_observation(P, 0.1499985, 6.914572833332546e-05, P.P_s, P.P_s, np.full(m.horizon + 1, 0.1425))
         lo, hi = np.asarray(m.settings.u_min, float), np.asarray(m.settings.u_max, float)
         u_prev = np.where(np.arange(lo.size) == lo.size - 1, lo, 0.0) if label == "mpc1" else 0.5 * (lo + hi)
     else:
         obs, u_prev = data.draw(qp_sample(m, P))
-    x, r, up = V._model_data(m, obs, u_prev)
+    x, r, up = V.model_data(m, obs, u_prev)
     feasible = V.hard_qp_feasible(m, x, r, up)
     assert feasible is not None  # the LP oracle gives a verdict
     soft = m.solve_qp(x, r, up)
@@ -262,8 +262,8 @@ def test_property_soft_constraints_exact(label, data):
 def test_v9_strict_at_the_found_counterexample():
     c = V.V9_COUNTEREXAMPLES[0]
     m = soft_controller(c["mpc"])
-    obs = V._observation(P, c["x_p"], c["v"], c["P_A"], c["P_B"], np.full(m.horizon + 1, c["x_p"]))
-    x, r, up = V._model_data(m, obs, np.asarray(m.settings.u_init, float))
+    obs = V.make_observation(P, c["x_p"], c["v"], c["P_A"], c["P_B"], np.full(m.horizon + 1, c["x_p"]))
+    x, r, up = V.model_data(m, obs, np.asarray(m.settings.u_init, float))
     # preconditions raise RuntimeError (a real failure, not the expected one): the hard QP is
     # feasible and solved; only the V9 assertion itself is expected to fail
     if V.hard_qp_feasible(m, x, r, up) is not True or not m.solve_hard_qp(x, r, up).ok:
@@ -344,7 +344,7 @@ def test_property_settings_rejected_at_build_or_feasible(lo, hi, dlo, dhi, u0, t
     m.reset()
     x_p, v = 0.0, 0.0
     for k in range(6):  # samples of a step (no plant: the model's own response, for speed)
-        cmd = m.step(V._observation(P, x_p, v, P.P_atm, P.P_atm, np.full(m.horizon + 1, target)))
+        cmd = m.step(V.make_observation(P, x_p, v, P.P_atm, P.P_atm, np.full(m.horizon + 1, target)))
         assert cmd.status == "solved", cmd.info["message"]
         assert lo <= cmd.u[1] <= hi
         x = m.model.A @ np.array([x_p, v]) + m.model.B @ cmd.u
@@ -393,8 +393,8 @@ def test_mpc3_soft_degenerate_stop_state_is_solved(case):
     x_p, v, P_A, P_B, x_d, u_prev = case
     m = build_mpc("mpc3", P, soft_state_bounds=True)
     assert m.settings.solver == MPC23_SOFT_SOLVER
-    obs = V._observation(P, x_p, v, P_A, P_B, np.full(m.horizon + 1, x_d))
-    x, r, up = V._model_data(m, obs, np.array(u_prev))
+    obs = V.make_observation(P, x_p, v, P_A, P_B, np.full(m.horizon + 1, x_d))
+    x, r, up = V.model_data(m, obs, np.array(u_prev))
     sol = m.solve_qp(x, r, up)
     assert sol.ok and sol.qp.retried, sol.qp.message
     assert sol.qp.kkt_max_rel <= TOL_KKT and sol.qp.max_bound_violation <= TOL_BOUND

@@ -12,30 +12,29 @@
 
 from __future__ import annotations
 
+import ast
 import json
-import os
 import re
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+import hpea_analysis.verification.command as verify_command
 from hpea_analysis import verification as V
 from hpea_analysis.checks import CheckResult
+from hpea_analysis.control.mpc import build_mpc
 from hpea_analysis.params import TABLE1
 from hpea_analysis.report.render import Progress, ReportContext, Section
+from hpea_analysis.report.sections.verification import verification_section
 
 ROOT = Path(__file__).resolve().parents[1]
-#: The matrix lives next to the repository (the issue's ../shared/VERIFICATION.md).
-MD_CANDIDATES = [Path(os.environ["HPEA_VERIFICATION_MD"])] if os.environ.get("HPEA_VERIFICATION_MD") else []
-MD_CANDIDATES += [ROOT.parent / "shared" / "VERIFICATION.md", ROOT / "VERIFICATION.md"]
+#: The verification matrix, kept in the repository.
+MD_PATH = ROOT / "docs" / "VERIFICATION.md"
 
 
 def _md_text():
-    for p in MD_CANDIDATES:
-        if p.is_file():
-            return p.read_text(encoding="utf-8")
-    return None
+    return MD_PATH.read_text(encoding="utf-8")
 
 
 # ---------------------------------------------------------------------------- registry
@@ -47,8 +46,6 @@ def test_registry_ids_are_v1_to_v24_in_order():
         assert s.own_threshold == ("(*)" in s.threshold)  # (*) marks our engineering thresholds
 
 
-@pytest.mark.skipif(_md_text() is None, reason="VERIFICATION.md not found next to the repository "
-                    "(set HPEA_VERIFICATION_MD); the registry carries its text")
 def test_registry_covers_every_verification_md_row():
     rows = V.parse_verification_md(_md_text())
     assert [r["id"] for r in rows] == [s.id for s in V.REGISTRY]
@@ -84,7 +81,7 @@ def test_every_backing_test_exists():
 
 def test_every_measurer_is_known():
     for s in V.REGISTRY:
-        if s.measure and not s.measure.startswith("section:"):
+        if s.measure:
             assert s.measure in V.MEASURERS, s.id
     owned = {s.id for s in V.REGISTRY if s.always}
     assert owned == {"V6", "V7", "V8", "V9", "V10", "V19", "V20", "V21"}
@@ -165,7 +162,7 @@ def test_verification_section_uses_the_other_sections_and_measures_the_rest(monk
     acc = Section("accuracy", "z", checks=[rec("V13", 0.0, True)])
     ctx = ReportContext(progress=Progress(False), quick=True)
     ctx.cache["sections"] = [other, loops, acc]
-    sec = V.verification_section(ctx)
+    sec = verification_section(ctx)
     doc = sec.json_files["verification.json"]
     by = {r["id"]: r for r in doc["records"]}
     assert len(by) == 24
@@ -194,7 +191,7 @@ def _fake_rows(ok: bool):
 
 @pytest.mark.parametrize("ok, code", [(True, 0), (False, 1)])
 def test_verify_exit_status_follows_the_checks(monkeypatch, tmp_path, ok, code):
-    monkeypatch.setattr(V, "quick_checks", lambda p, progress=None: _fake_rows(ok))
+    monkeypatch.setattr(verify_command, "quick_checks", lambda p, progress=None: _fake_rows(ok))
     out = tmp_path / "v.json"
     rc, stdout, err = V.run_cli(["verify", "--out", str(out)])
     assert rc == code and err == ""
@@ -209,14 +206,14 @@ def test_verify_exit_status_follows_the_checks(monkeypatch, tmp_path, ok, code):
 
 
 def test_verify_out_folder_gets_verification_json(monkeypatch, tmp_path):
-    monkeypatch.setattr(V, "quick_checks", lambda p, progress=None: _fake_rows(True))
+    monkeypatch.setattr(verify_command, "quick_checks", lambda p, progress=None: _fake_rows(True))
     rc, _, _ = V.run_cli(["verify", "--out", str(tmp_path / "newdir")])
     assert rc == 0 and (tmp_path / "newdir" / "verification.json").is_file()
 
 
 @pytest.mark.parametrize("out", ["missing/v.json", "missing/dir"])
 def test_verify_bad_out_exits_2_before_any_check(monkeypatch, tmp_path, out):
-    monkeypatch.setattr(V, "quick_checks", lambda p, progress=None: pytest.fail("checks ran"))
+    monkeypatch.setattr(verify_command, "quick_checks", lambda p, progress=None: pytest.fail("checks ran"))
     rc, stdout, err = V.run_cli(["verify", "--out", str(tmp_path / out)])
     assert rc == 2 and err.startswith("hpea: error:") and stdout == ""
     assert list(tmp_path.iterdir()) == []
@@ -225,7 +222,7 @@ def test_verify_bad_out_exits_2_before_any_check(monkeypatch, tmp_path, out):
 def test_verify_writes_nothing_when_a_check_crashes(monkeypatch, tmp_path):
     def crash(p, progress=None):
         raise RuntimeError("measurer bug")
-    monkeypatch.setattr(V, "quick_checks", crash)
+    monkeypatch.setattr(verify_command, "quick_checks", crash)
     with pytest.raises(RuntimeError):
         V.run_cli(["verify", "--out", str(tmp_path / "v.json")])
     assert list(tmp_path.iterdir()) == []
@@ -260,7 +257,7 @@ def test_hessians_positive_definite_and_conditioned():
     r = V.measure_hessians(TABLE1)[0]
     assert r.passed and r.figure < 1e10
     for name in V.MPC_NAMES:
-        H = V._build(name, TABLE1).qp.H
+        H = build_mpc(name, TABLE1).qp.H
         ev = np.linalg.eigvalsh(H)
         d = r.details[name]
         assert ev[0] > 0 and d["min_eigenvalue"] == pytest.approx(ev[0], rel=1e-9)
@@ -271,7 +268,7 @@ def test_hessian_measurement_can_fail():
     # R1 = R2 = 0 leaves MPC2's Hessian singular: the build refuses it (V1 cannot be faked)
     from hpea_analysis.control.mpc import MPCSettingsError
     with pytest.raises(MPCSettingsError, match="positive definite"):
-        V._build("mpc2", TABLE1, R1=(0.0, 0.0), R2=(0.0, 0.0))
+        build_mpc("mpc2", TABLE1, R1=(0.0, 0.0), R2=(0.0, 0.0))
 
 
 def test_jacobian_measurement_detects_an_error():
@@ -285,3 +282,39 @@ def test_jacobian_measurement_detects_an_error():
     assert ea2 > 100 * V.JAC_RTOL
     r = V.measure_jacobians(TABLE1)[0]
     assert r.passed and r.figure <= V.JAC_RTOL and r.details["points"] == 40
+
+
+# ---------------------------------------------------------------------------- layering
+
+def test_verification_imports_no_report():
+    """``hpea verify`` builds no report section: no module of the verification package imports
+    ``hpea_analysis.report`` (issue 9: imports only downward)."""
+    pkg = ROOT / "hpea_analysis" / "verification"
+    for path in sorted(pkg.glob("*.py")):
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom):
+                mods = [node.module or ""] + [f"{node.module}.{a.name}" for a in node.names]
+            elif isinstance(node, ast.Import):
+                mods = [a.name for a in node.names]
+            else:
+                continue
+            assert not any(m == "hpea_analysis.report" or m.startswith("hpea_analysis.report.")
+                           for m in mods), f"{path.name}:{node.lineno} imports the report"
+
+
+def test_analysis_measurers_call_the_analysis_functions(monkeypatch):
+    """V3-V5, V12, V13 are measured by the analysis functions (no report section is built):
+    each measurer returns the records of its function."""
+    import sys
+    import types
+
+    for mod, fn, key, ids in (("hpea_analysis.analysis.loops", "loop_checks", "loops", ["V3", "V4", "V5"]),
+                              ("hpea_analysis.analysis.appendix_a", "audit_checks", "audit", ["V12"]),
+                              ("hpea_analysis.analysis.accuracy", "accuracy_checks", "accuracy", ["V13"])):
+        fake = types.ModuleType(mod)
+        setattr(fake, fn, lambda p, quick=True, ids=ids: [rec(i, 0.0, True) for i in ids])
+        monkeypatch.setitem(sys.modules, mod, fake)
+        got = V.MEASURERS[key](TABLE1, True)
+        assert [c.id for c in got] == ids
+        assert {s.measure for s in V.REGISTRY if s.id in ids} == {key}

@@ -148,7 +148,7 @@ SECTION_BUILDERS: list[tuple[str, str]] = [
     ("table2", "hpea_analysis.report.sections.closed_loop:table2_section"),
     ("figures", "hpea_analysis.report.sections.closed_loop:figures_section"),
     ("sensitivity", "hpea_analysis.report.sections.closed_loop:sensitivity_section"),
-    ("verification", "hpea_analysis.verification:verification_section"),
+    ("verification", "hpea_analysis.report.sections.verification:verification_section"),
     ("performance", "hpea_analysis.bench.performance:performance_section"),
     ("reproducibility", "hpea_analysis.report.render:reproducibility_section"),
     ("environment", "hpea_analysis.report.sections.model:environment_section"),

@@ -1,0 +1,221 @@
+"""The registry of the verification matrix (docs/VERIFICATION.md): one :class:`CheckSpec` per row.
+
+:data:`REGISTRY` holds one entry per row V1..V24: what is checked, how, the pass condition as
+printed (``(*)`` marks our own engineering thresholds), the pytest nodes that back it, and the
+key of the measurer (:data:`hpea_analysis.verification.measurers.MEASURERS`) that measures it.
+:func:`parse_verification_md` reads the matrix's table, so a test can compare the two. The
+named tolerances live in :mod:`hpea_analysis.tolerances`.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+__all__ = ["CheckSpec", "REGISTRY", "REGISTRY_BY_ID", "parse_verification_md"]
+
+
+@dataclass(frozen=True)
+class CheckSpec:
+    """One row of VERIFICATION.md.
+
+    Parameters
+    ----------
+    id : str
+        ``"V1"`` .. ``"V24"``.
+    check, how, threshold : str
+        The "Check", "How" and "Pass" columns as printed.
+    own_threshold : bool
+        The threshold is our engineering choice ((*) in VERIFICATION.md).
+    tests : tuple of str
+        Pytest nodes (``file::function``) that assert the property.
+    measure : str or None
+        Key of :data:`hpea_analysis.verification.measurers.MEASURERS` that measures the row
+        (report and ``hpea verify``); None when only another report section measures it.
+    quick : bool
+        ``hpea verify`` runs the row's measurer (a few seconds at most).
+    timing : bool
+        The figure is a wall-clock measurement (kept out of the deterministic fields).
+    sections : tuple of str
+        Report sections expected to provide the row's records.
+    always : bool
+        The report runs ``measure`` even when another section provides records (this module
+        owns the row; the records of both decide it). Otherwise ``measure`` is a fallback,
+        used only when no section provides the row.
+    unmeasured_reason : str
+        Why a report run cannot measure the row itself (shown with "not measured").
+    """
+
+    id: str
+    check: str
+    how: str
+    threshold: str
+    own_threshold: bool
+    tests: tuple
+    measure: str | None = None
+    quick: bool = False
+    timing: bool = False
+    sections: tuple = ()
+    always: bool = False
+    unmeasured_reason: str = ""
+
+
+_T_PROP = "tests/test_properties_mpc.py::"
+_T_FAULT = "tests/test_faults.py::"
+_T_BAD = "tests/test_bad_data.py::"
+_T_VER = "tests/test_verification.py::"
+
+REGISTRY: tuple[CheckSpec, ...] = (
+    CheckSpec("V1", "QP well-posed", "eigenvalues of each MPC's condensed Hessian",
+              "positive definite, cond < 1e10", False,
+              (_T_VER + "test_hessians_positive_definite_and_conditioned",
+               "tests/test_mpc.py::test_v1_hessians_positive_definite_and_well_conditioned"),
+              measure="hessians", quick=True),
+    CheckSpec("V2", "Unconstrained MPC = its linear law",
+              "with no active bound, QP solution vs the closed-form gain K = -H^-1 F",
+              "max abs diff <= 1e-6 (scaled)", False,
+              (_T_PROP + "test_property_unconstrained_qp_equals_linear_law",
+               "tests/test_mpc.py::test_v2_unconstrained_qp_equals_closed_form_law",
+               "tests/test_mpc.py::test_v2_mpc1_at_the_verification_threshold"),
+              measure="unconstrained_law", quick=True),
+    CheckSpec("V3", "Nominal stability",
+              "eigenvalues of each MPC's unconstrained closed loop on its own model, and on the "
+              "linearized full plant", "all inside the unit circle (max abs < 1)", False,
+              ("tests/test_analysis.py::test_mpc_unconstrained_loops_stable_on_own_model",),
+              measure="loops", quick=True, sections=("loops",)),
+    CheckSpec("V4", "Margins of each loop",
+              "python-control `stability_margins` (and disk margin) for the inner pressure loop, "
+              "the linear controller's loops, each MPC's equivalent loop",
+              "reported; GM >= 6 dB, PM >= 30 deg (*)", True,
+              ("tests/test_analysis.py::test_margins_match_independent_frequency_response",),
+              measure="loops", quick=True, sections=("loops",)),
+    CheckSpec("V5", "Bandwidth of each loop", "python-control closed-loop -3 dB bandwidth",
+              "reported; inner loop faster than the outer loop by >= 3x (*)", True,
+              ("tests/test_analysis.py::test_bandwidth_matches_independent_evaluation",),
+              measure="loops", quick=True, sections=("loops",)),
+    CheckSpec("V6", "QP answer certificate",
+              "primal and dual residuals and gap computed by our own code from the KKT conditions",
+              "<= 1e-6 (scaled) on every solve in the tests", False,
+              (_T_PROP + "test_property_qp_certificate_and_bounds",
+               _T_PROP + "test_kkt_certificate_agrees_with_an_independent_solver",
+               "tests/test_qp.py::test_kkt_residuals_of_the_exact_hand_solution_and_of_perturbations"),
+              measure="qp_properties", quick=True, always=True),
+    CheckSpec("V7", "Hard input bounds", "every QP solution and every applied input, fallbacks included",
+              "QP: <= 1e-6 beyond; applied: never beyond", False,
+              (_T_PROP + "test_property_qp_certificate_and_bounds",
+               _T_PROP + "test_property_closed_loop_inputs_usable_and_in_bounds",
+               _T_FAULT + "test_fault_fallback_in_the_same_sample"),
+              measure="qp_properties", quick=True, always=True),
+    CheckSpec("V8", "Rate bounds (MPC2)", "every applied input change", "within Delta-u bounds + 1e-6",
+              False, (_T_PROP + "test_property_qp_certificate_and_bounds",
+                      _T_PROP + "test_property_closed_loop_inputs_usable_and_in_bounds"),
+              measure="qp_properties", quick=True, always=True),
+    CheckSpec("V9", "Soft state bounds exact",
+              "slack is zero whenever the hard-constrained QP is feasible", "slack <= 1e-6", False,
+              (_T_PROP + "test_property_soft_constraints_exact",
+               _T_PROP + "test_v9_strict_at_the_found_counterexample",
+               "tests/test_mpc.py::test_v9_soft_state_bounds_are_exact"),
+              measure="qp_properties", quick=True, always=True),
+    CheckSpec("V10", "Recursive feasibility (hypothesis)",
+              "random initial states, references and previous inputs, long closed-loop runs",
+              "every sample returns a usable input; conflicting settings rejected when the "
+              "controller is built", False,
+              (_T_PROP + "test_property_closed_loop_inputs_usable_and_in_bounds",
+               _T_PROP + "test_property_settings_rejected_at_build_or_feasible",
+               _T_PROP + "test_conflicting_settings_rejected_at_build",
+               "tests/test_mpc.py::test_invalid_or_conflicting_settings_rejected_at_build"),
+              measure="qp_properties", quick=True, always=True),
+    CheckSpec("V11", "Jacobians (hypothesis)",
+              "symbolic Jacobians vs central finite differences of the numeric plant, away from kinks",
+              "rel. error <= 1e-5", False,
+              ("tests/test_linear.py::test_plant_jacobian_matches_central_differences_hypothesis",
+               _T_VER + "test_jacobian_measurement_detects_an_error"),
+              measure="jacobians", quick=True),
+    CheckSpec("V12", "Appendix A as printed",
+              "every element of (A1)-(A9) vs the derivation at (16) and at other points",
+              "each element matches, or is listed as a discrepancy with its size", False,
+              ("tests/test_appendix_a.py::test_every_element_has_a_verdict_and_discrepancies_are_listed",),
+              measure="audit", quick=True, sections=("audit",)),
+    CheckSpec("V13", "Linearization validity",
+              "one-step and N_p-step prediction error of each linear model vs the plant over the "
+              "operating envelope", "map reported; region where error < 10 % named (*)", True,
+              ("tests/test_accuracy.py::test_maps_cover_every_model_and_name_a_region",),
+              measure="accuracy", quick=True, sections=("accuracy",)),
+    CheckSpec("V14", "Integrator convergence",
+              "plant at 0.5, 0.25, 0.125 ms vs a fine reference on smooth and stick-slip cases",
+              "error falls with the step; <= 1e-3 relative at 0.5 ms on smooth cases (*)", True,
+              ("tests/test_plant.py::test_step_halving_convergence",),
+              measure="plant", quick=True, sections=("plant_checks",)),
+    CheckSpec("V15", "Mass balance", "chamber air mass PV/RT vs integrated valve flow",
+              "<= 1e-6 relative", False, ("tests/test_plant.py::test_mass_balance",),
+              measure="plant", quick=True, sections=("plant_checks",)),
+    CheckSpec("V16", "Orifice flow invariants (hypothesis)",
+              "continuity at P_d/P_u = P_cr, sign, zero at equal pressures, choked flow independent "
+              "of downstream pressure", "jump <= 1e-9 relative", False,
+              ("tests/test_plant.py::test_flow_continuity_derived_constants",
+               "tests/test_plant.py::test_zero_flow_at_equal_pressure_and_sign",
+               "tests/test_plant.py::test_choked_flow_independent_of_downstream"),
+              measure="plant", quick=True, sections=("plant_checks",)),
+    CheckSpec("V17", "Stick-slip",
+              "below static friction the load stays put; above it breaks away; friction never adds "
+              "energy", "exact stick; F_f * v <= 0", False, ("tests/test_plant.py::test_stick_slip",),
+              measure="plant", quick=True, sections=("plant_checks",)),
+    CheckSpec("V18", "Real time", "per-sample controller time over >= 10,000 samples, this machine",
+              "p99 <= 0.5 Ts, max <= Ts, per controller", False, (), timing=True,
+              measure="real_time"),
+    CheckSpec("V19", "Solver faults", "injected max-iteration, infeasible, numerical failure, NaN result",
+              "fallback in the same sample; applied input finite and in bounds; counted and reported",
+              False, (_T_FAULT + "test_fault_fallback_in_the_same_sample",
+                      _T_FAULT + "test_persistent_fault_shifts_then_holds_then_recovers",
+                      _T_FAULT + "test_real_piqp_max_iterations_setting",
+                      _T_FAULT + "test_budget_overrun_detected_and_counted",
+                      "tests/test_mpc.py::test_v19_fallback_shifted_plan_then_hold",
+                      "tests/test_qp.py::test_injected_faults_are_reported_and_force_a_fresh_setup"),
+              measure="faults", quick=True, always=True),
+    CheckSpec("V20", "Non-finite data (hypothesis)", "NaN/inf in measurements, references, parameters",
+              "never reaches the solver; clear error or documented safe action", False,
+              (_T_BAD + "test_property_nonfinite_measurement_never_reaches_the_solver",
+               _T_BAD + "test_property_nonfinite_parameter_rejected",
+               _T_BAD + "test_nonfinite_reference_rejected_before_the_run",
+               "tests/test_mpc.py::test_v20_nonfinite_observation_never_reaches_the_solver"),
+              measure="nonfinite", quick=True, always=True),
+    CheckSpec("V21", "Invalid parameter files",
+              "one bad field per case: non-positive mass, areas, lengths, time constants; "
+              "P_s <= P_atm; NaN; unknown key; wrong type",
+              "error naming the field and value, CLI exit 2, no traceback, before any simulation",
+              False, ("tests/test_params.py::test_invalid_parameter_file_names_field",
+                      _T_BAD + "test_parameter_file_mutation_names_the_field",
+                      _T_BAD + "test_parameter_file_mutation_cli_exit_2_writes_nothing",
+                      _T_BAD + "test_scenario_file_mutation_cli_exit_2_writes_nothing",
+                      _T_BAD + "test_reference_csv_mutation_cli_exit_2_writes_nothing",
+                      _T_BAD + "test_real_entry_point_no_traceback"),
+              measure="invalid_inputs", quick=True, always=True),
+    CheckSpec("V22", "End stops", "drive into each stop", "position stays within the stroke; no NaN",
+              False, ("tests/test_plant.py::test_end_stops",), measure="plant", quick=True,
+              sections=("plant_checks",)),
+    CheckSpec("V23", "Golden closed-loop runs", "seeded short runs of all four controllers vs stored .npz",
+              "rtol from solver accuracy", False, ("tests/test_golden.py::test_golden_run",),
+              measure="golden", quick=True),
+    CheckSpec("V24", "Reproducibility", "two `make report` runs", "results identical except timing fields",
+              False, ("tests/test_report.py::test_two_runs_identical_except_timing",),
+              unmeasured_reason="no earlier report to compare with: the report's reproducibility "
+                                "section measures V24 against the previous report in the output "
+                                "folder (run `make report` twice); tests/test_report.py compares "
+                                "repeated quick reports"),
+)
+
+REGISTRY_BY_ID = {s.id: s for s in REGISTRY}
+
+
+def parse_verification_md(text: str) -> list[dict[str, str]]:
+    """Rows of the VERIFICATION.md table: ``{"id", "check", "how", "pass"}`` per ``| V.. |`` line."""
+    out = []
+    for line in text.splitlines():
+        m = re.match(r"^\|\s*(V\d+)\s*\|(.*)\|\s*$", line.strip())
+        if not m:
+            continue
+        cells = [c.strip() for c in m.group(2).split("|")]
+        if len(cells) != 3:
+            raise ValueError(f"VERIFICATION.md row {m.group(1)}: expected 4 cells, got {len(cells) + 1}")
+        out.append({"id": m.group(1), "check": cells[0], "how": cells[1], "pass": cells[2]})
+    return out
