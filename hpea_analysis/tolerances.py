@@ -7,7 +7,17 @@ VERIFICATION.md is written in exactly one place in code.
 
 from __future__ import annotations
 
-__all__ = ["KKT_TOL", "BOUND_TOL", "RATE_TOL", "SLACK_TOL", "JAC_RTOL"]
+__all__ = ["HESSIAN_COND_MAX", "LAW_TOL", "KKT_TOL", "BOUND_TOL", "RATE_TOL", "SLACK_TOL", "JAC_RTOL"]
+
+#: V1 threshold: largest condition number of an MPC's condensed Hessian. Reason: beyond it the
+#: interior-point steps lose the digits the 1e-6 certificates of V6 need (VERIFICATION.md V1,
+#: "positive definite, cond < 1e10").
+HESSIAN_COND_MAX = 1e10
+
+#: V2 threshold: largest difference between the QP plan and the closed-form law where no bound
+#: is active, in fractions of each input's scale. Reason: both are the same minimizer; the QP
+#: answer agrees to the solver's accuracy (VERIFICATION.md V2, "max abs diff <= 1e-6 (scaled)").
+LAW_TOL = 1e-6
 
 #: V6 threshold: largest scaled KKT residual (primal, dual, gap) of a QP answer, computed by
 #: our own certificate. Reason: PIQP's own stopping tolerances are 1e-8 .. 1e-6; an answer

@@ -23,7 +23,8 @@ named tolerances are in :mod:`hpea_analysis.tolerances`.
 
 from __future__ import annotations
 
-from hpea_analysis.tolerances import BOUND_TOL, JAC_RTOL, KKT_TOL, RATE_TOL, SLACK_TOL
+from hpea_analysis.tolerances import (BOUND_TOL, HESSIAN_COND_MAX, JAC_RTOL, KKT_TOL, LAW_TOL, RATE_TOL,
+                                      SLACK_TOL)
 from hpea_analysis.verification.command import cli_verify, verify_document
 from hpea_analysis.verification.doubles import (FAULT_KINDS, FaultSession, Recorder, SpySession, fault_factory,
                                                 spy_factory)
@@ -49,7 +50,7 @@ from hpea_analysis.verification.verdicts import (NOT_MEASURED, Row, assemble_row
 __all__ = [
     # registry and tolerances
     "CheckSpec", "REGISTRY", "REGISTRY_BY_ID", "parse_verification_md",
-    "KKT_TOL", "BOUND_TOL", "RATE_TOL", "SLACK_TOL", "JAC_RTOL",
+    "HESSIAN_COND_MAX", "LAW_TOL", "KKT_TOL", "BOUND_TOL", "RATE_TOL", "SLACK_TOL", "JAC_RTOL",
     # verdicts
     "NOT_MEASURED", "Row", "assemble_rows", "records", "not_measured", "is_not_measured", "format_figure",
     "row_of",

@@ -27,7 +27,8 @@ import numpy as np
 from hpea_analysis.checks import CheckResult
 from hpea_analysis.control.mpc import build_mpc
 from hpea_analysis.params import TABLE1, ParameterError, Params
-from hpea_analysis.tolerances import BOUND_TOL, JAC_RTOL, KKT_TOL, RATE_TOL, SLACK_TOL
+from hpea_analysis.tolerances import (BOUND_TOL, HESSIAN_COND_MAX, JAC_RTOL, KKT_TOL, LAW_TOL, RATE_TOL,
+                                      SLACK_TOL)
 from hpea_analysis.verification.doubles import FAULT_KINDS, spy_factory
 from hpea_analysis.verification.draws import (MPC_NAMES, OBS_ARRAYS, OBS_FIELDS, bad_observation,
                                               draw_jacobian_point, draw_sample, hard_qp_feasible,
@@ -57,7 +58,7 @@ def measure_hessians(p: Params = TABLE1, quick: bool = True) -> list[CheckResult
         det[name] = {"min_eigenvalue": float(ev[0]), "max_eigenvalue": float(ev[-1]), "condition": cond,
                      "size": int(ev.size)}
         worst = max(worst, cond)
-        ok &= bool(ev[0] > 0 and cond < 1e10)
+        ok &= bool(ev[0] > 0 and cond < HESSIAN_COND_MAX)
     return [CheckResult("V1", "QP well-posed: condensed Hessians PD, cond < 1e10 (worst condition)",
                         worst, "positive definite, cond < 1e10", ok,
                         REGISTRY_BY_ID["V1"].tests[0], details=det)]
@@ -130,7 +131,7 @@ def measure_unconstrained_law(p: Params = TABLE1, quick: bool = True, seed: int 
                 worst = max(worst, d)
             if used == 0 and need:
                 fails += 1
-    ok = fails == 0 and worst <= 1e-6
+    ok = fails == 0 and worst <= LAW_TOL
     det["qp_failures_or_missing_samples"] = fails
     return [CheckResult("V2", "unconstrained QP answer = closed-form law (max scaled plan difference)",
                         worst, "max abs diff <= 1e-6 (scaled)", ok,

@@ -1,0 +1,41 @@
+"""The bottom modules shared by verification and the report: figure format, JSON cleaner,
+named tolerances (issue 9: one of each)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from hpea_analysis import tolerances as T
+from hpea_analysis.formatting import fmt_figure, jsonable
+
+
+def test_fmt_figure_as_the_tables_print_it():
+    # expected strings written by hand from the format: 4 significant digits in [1e-3, 1e6)
+    assert fmt_figure(0.0) == "0"
+    assert fmt_figure(1.23456) == "1.235"
+    assert fmt_figure(np.float64(5.275e9)) == "5.275e+09"
+    assert fmt_figure(2.0e-4) == "2.000e-04"
+    assert fmt_figure(math.nan) == "nan" and fmt_figure(-math.inf) == "-inf"
+    assert fmt_figure(True) == "True" and fmt_figure(None) == "None" and fmt_figure(3) == "3"
+    assert fmt_figure([0.5, (1e7, "x")]) == "[0.5, [1.000e+07, x]]"
+
+
+def test_jsonable_gives_plain_json():
+    class Obj:
+        def to_json(self):
+            return {"a": np.float32(0.5)}
+
+    doc = jsonable({1: (np.int64(2), np.bool_(True)), "arr": np.array([1.0, np.nan]),
+                    "p": Path("/x"), "o": Obj(), "inf": -math.inf})
+    assert doc == {"1": [2, True], "arr": [1.0, "nan"], "p": "/x", "o": {"a": 0.5}, "inf": "-inf"}
+    assert json.dumps(doc, allow_nan=False)
+
+
+def test_tolerances_are_the_printed_thresholds():
+    # VERIFICATION.md V1, V2, V6-V9, V11
+    assert (T.HESSIAN_COND_MAX, T.LAW_TOL, T.KKT_TOL, T.BOUND_TOL, T.RATE_TOL, T.SLACK_TOL, T.JAC_RTOL) == (
+        1e10, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-5)
