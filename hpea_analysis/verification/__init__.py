@@ -16,8 +16,8 @@ Modules, from the bottom up:
   :func:`run_measurers`, :func:`quick_checks`;
 * :mod:`~hpea_analysis.verification.command`: ``hpea verify`` (:func:`cli_verify`).
 
-Nothing here imports the report; the report's verification table
-(:mod:`hpea_analysis.report.sections.verification`) renders what these modules compute. The
+Nothing here imports the report; the report's verification table (its ``sections/verification``
+module) renders what these modules compute. The
 named tolerances are in :mod:`hpea_analysis.tolerances`.
 """
 

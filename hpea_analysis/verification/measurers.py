@@ -802,8 +802,8 @@ def quick_checks(p: Params = TABLE1, progress=None) -> tuple[list[Row], dict[str
 
 @dataclass(frozen=True)
 class ReportTable:
-    """The verdicts of the report's verification table (rendered by
-    :func:`hpea_analysis.report.sections.verification.verification_section`).
+    """The verdicts of the report's verification table (the report's verification section
+    renders them; nothing here builds it).
 
     ``rows``: one :class:`~hpea_analysis.verification.verdicts.Row` per registry entry;
     ``own``: the records measured here; ``missing``: the "not measured" records of rows nobody
