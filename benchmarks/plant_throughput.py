@@ -7,7 +7,7 @@ Prints the median over R runs and the real-time factor at the paper's 0.5 ms ste
 import argparse
 import json
 
-from hpea_analysis.report.sections.model import plant_throughput
+from hpea_analysis.bench.throughput import plant_throughput
 from hpea_analysis.params import TABLE1
 
 GOAL_STEPS_PER_S = 100_000

@@ -7,8 +7,11 @@ import json
 import pytest
 
 from hpea_analysis.bench import command as B
-from hpea_analysis.bench import performance as PF
+from hpea_analysis.bench import goals as BG
+from hpea_analysis.bench import peers as BP
+from hpea_analysis.bench import run as BR
 from hpea_analysis.cli import main
+from hpea_analysis.report.sections import performance as RP
 
 
 def _peer(**over):
@@ -88,24 +91,24 @@ def test_short_bench_run_writes_every_required_figure(tmp_path, capsys):
         assert r["median_us"] > 0 and r["realtime_factor"] > 0
     p = doc["controllers"]["mpc3"]["peers"]["piqp_dense"]
     # the same solver without the guard returns our first inputs (PEER_TOLERANCES: 1e-9)
-    assert p["agrees"] and p["max_first_input_diff"] <= PF.PEER_TOLERANCES["piqp_dense"]["mpc3"]
+    assert p["agrees"] and p["max_first_input_diff"] <= BP.PEER_TOLERANCES["piqp_dense"]["mpc3"]
     assert doc["problems"] == []
     # every goal is printed with its figure and verdict; those of absent controllers are
     # "NOT MEASURED", and none is silently dropped
-    assert len(doc["goals"]) == len(PF.GOALS)
+    assert len(doc["goals"]) == len(BG.GOALS)
     for g in doc["goals"]:
         assert g["goal"] in text
-    assert f"goals met: {sum(g['met'] for g in doc['goals'])} of {len(PF.GOALS)}" in text
+    assert f"goals met: {sum(g['met'] for g in doc['goals'])} of {len(BG.GOALS)}" in text
 
 
 def test_bench_document_location(tmp_path, monkeypatch):
     # the report reads bench.json from its own output folder, where `hpea bench` writes it by
     # default (both default to reports/); $HPEA_BENCH_JSON overrides both
     monkeypatch.delenv("HPEA_BENCH_JSON", raising=False)
-    assert PF.default_bench_path(tmp_path) == tmp_path / "bench.json"
-    assert PF.default_bench_path("reports").as_posix() == "reports/bench.json"
+    assert BR.default_bench_path(tmp_path) == tmp_path / "bench.json"
+    assert BR.default_bench_path("reports").as_posix() == "reports/bench.json"
     monkeypatch.setenv("HPEA_BENCH_JSON", str(tmp_path / "elsewhere.json"))
-    assert PF.default_bench_path(tmp_path) == tmp_path / "elsewhere.json"
+    assert BR.default_bench_path(tmp_path) == tmp_path / "elsewhere.json"
 
 
 def test_distribution_figure_has_one_legend_naming_every_peer(tmp_path, capsys):
@@ -113,7 +116,7 @@ def test_distribution_figure_has_one_legend_naming_every_peer(tmp_path, capsys):
     assert main(["bench", "--controllers", "mpc3", "--samples", "30", "--peer-samples", "10",
                  "--peers", "piqp_dense,osqp", "--no-plant", "--sched", "normal",
                  "--out", str(out)]) == 0
-    fig = PF.distribution_figure(json.loads(out.read_text()), "t")
+    fig = RP.distribution_figure(json.loads(out.read_text()), "t")
     assert len(fig.axes) == 1 and fig.axes[0].get_legend() is None  # no legend over the data
     (leg,) = fig.legends
     labels = [t.get_text() for t in leg.get_texts()]

@@ -4,7 +4,7 @@ On the real closed-loop states of a short demanding run (rest, an 80 mm step, a 
 20 mm as in the paper-like scenario; 60 samples per MPC, with input and rate bounds active:
 checked below), each peer formulation returns the same
 first input as our guarded PIQP session to the tolerance stated in
-``performance.PEER_TOLERANCES`` (reasons there), and no feasible peer answer is cheaper than
+``bench.peers.PEER_TOLERANCES`` (reasons there), and no feasible peer answer is cheaper than
 ours. OSQP on MPC1 is the documented exception (ADMM does not converge on a QP of Hessian
 condition 5.3e9): there the test asserts what the benchmark reports, that every disagreement
 is a peer answer costing more than ours or failing. A negative control shows the comparison
@@ -17,7 +17,13 @@ import math
 import numpy as np
 import pytest
 
-from hpea_analysis.bench import performance as PF
+from hpea_analysis.bench import goals as BG
+from hpea_analysis.bench import names as BN
+from hpea_analysis.bench import peers as BP
+from hpea_analysis.bench import run as BR
+from hpea_analysis.bench import samples as BS
+from hpea_analysis.bench import tables as BTab
+from hpea_analysis.bench import timing as BT
 from hpea_analysis.params import TABLE1
 from hpea_analysis.sim.scenarios import Scenario, Segment, as_reference
 from hpea_analysis.sim.loop import SimOptions, simulate
@@ -34,12 +40,12 @@ def states():
                   0.0, "peer-test", "short run with saturations for the peer comparison")
     ref = as_reference(sc, TABLE1.dt_plant)
     out = {}
-    for name in PF.MPCS:
+    for name in BN.MPCS:
         r = simulate(TABLE1, sc, name, SimOptions())
-        ctrl = PF.make_bench_controller(name, TABLE1)
-        S = PF.samples_from_run(r, ref, ctrl.horizon)
-        th = PF.qp_thetas(ctrl, S)
-        ours = PF.our_answers(PF.make_bench_controller(name, TABLE1), th)
+        ctrl = BT.make_bench_controller(name, TABLE1)
+        S = BS.samples_from_run(r, ref, ctrl.horizon)
+        th = BP.qp_thetas(ctrl, S)
+        ours = BP.our_answers(BT.make_bench_controller(name, TABLE1), th)
         out[name] = (ctrl, S, th, ours)
     return out
 
@@ -74,18 +80,18 @@ def test_qp_thetas_reproduce_the_controllers_qp(states):
     # our answer from the rebuilt theta is the command the controller applied in closed loop
     # (both are ours; tolerance: the polished/unpolished answers of the same QP, 1e-6 scaled)
     for name, (ctrl, S, th, ours) in states.items():
-        u0 = PF.scaled_first_inputs(ctrl, S.commands)
+        u0 = BP.scaled_first_inputs(ctrl, S.commands)
         np.testing.assert_allclose(ours.z[:, :ctrl.qp.nu], u0, rtol=0, atol=1e-5, err_msg=name)
 
 
-@pytest.mark.parametrize("peer_name", PF.PEER_NAMES)
-@pytest.mark.parametrize("name", PF.MPCS)
+@pytest.mark.parametrize("peer_name", BP.PEER_NAMES)
+@pytest.mark.parametrize("name", BN.MPCS)
 def test_peer_returns_our_first_input(states, name, peer_name):
     ctrl, _, th, ours = states[name]
-    peer = PF.build_peers(ctrl, (peer_name,))[peer_name]
-    pr = PF.run_peer(peer, name, th, ours, n_samples=len(th))
+    peer = BP.build_peers(ctrl, (peer_name,))[peer_name]
+    pr = BP.run_peer(peer, name, th, ours, n_samples=len(th))
     # no feasible peer answer is cheaper than ours (our answer is optimal to 1e-7 relative)
-    assert pr.peer_better == 0 and pr.max_cost_gap_rel <= PF.PEER_COST_TOL
+    assert pr.peer_better == 0 and pr.max_cost_gap_rel <= BP.PEER_COST_TOL
     if (name, peer_name) == ("mpc1", "osqp"):
         # documented exception: every disagreement is explained by a costlier or infeasible
         # peer answer, and the failures are OSQP's own (max iterations / inaccurate)
@@ -94,7 +100,7 @@ def test_peer_returns_our_first_input(states, name, peer_name):
         return
     assert pr.failures == {}
     assert pr.compared == len(th)
-    assert pr.max_first_input_diff <= PF.PEER_TOLERANCES[peer_name][name]
+    assert pr.max_first_input_diff <= BP.PEER_TOLERANCES[peer_name][name]
     assert pr.agrees
 
 
@@ -107,21 +113,21 @@ def test_comparison_detects_a_wrong_answer(states):
     ctrl, _, th, ours = states[name]
     q = ctrl.qp
     mid = 0.5 * (q.x_l[:q.nu] + q.x_u[:q.nu])  # shift towards the interior: stays feasible
-    peer = PF.build_peers(ctrl, ("piqp_sparse",))["piqp_sparse"]
-    for shift, expect_better in ((10 * PF.PEER_TOLERANCES["piqp_sparse"][name], False), (0.05, True)):
+    peer = BP.build_peers(ctrl, ("piqp_sparse",))["piqp_sparse"]
+    for shift, expect_better in ((10 * BP.PEER_TOLERANCES["piqp_sparse"][name], False), (0.05, True)):
         bad = ours.z.copy()
         bad[:, :q.nu] += shift * np.sign(mid - bad[:, :q.nu])
-        pr = PF.run_peer(peer, name, th, PF.OurAnswers(bad, ours.ok), len(th))
+        pr = BP.run_peer(peer, name, th, BP.OurAnswers(bad, ours.ok), len(th))
         assert pr.disagreements == len(th)
         if expect_better:
             assert pr.peer_better == len(th) and not pr.ours_optimal
             # the same answers with a certified duality gap that covers the excess cost (weak
             # duality: J_ours - J* <= gap) are "cheaper within our certificate", not a defect
-            pr = PF.run_peer(peer, name, th, PF.OurAnswers(bad, ours.ok, np.full(len(th), 1e12)), len(th))
+            pr = BP.run_peer(peer, name, th, BP.OurAnswers(bad, ours.ok, np.full(len(th), 1e12)), len(th))
             assert pr.peer_better == 0 and pr.peer_cheaper_within_gap == len(th)
-            assert pr.max_cheaper_within_gap_rel > PF.PEER_COST_TOL
+            assert pr.max_cheaper_within_gap_rel > BP.PEER_COST_TOL
             # ... and a certified gap below the excess is still a defect
-            pr = PF.run_peer(peer, name, th, PF.OurAnswers(bad, ours.ok, np.full(len(th), 1e-12)), len(th))
+            pr = BP.run_peer(peer, name, th, BP.OurAnswers(bad, ours.ok, np.full(len(th), 1e-12)), len(th))
             assert pr.peer_better == len(th)
 
 
@@ -132,9 +138,9 @@ def test_cost_ignores_slack_below_its_bound(states):
     q = ctrl.qp
     z = ours.z[0].copy()
     z[q.n_u:] = 0.0  # the interior-point slacks are ~1e-10 > 0, worth ~0.1 of cost at 1e9
-    J0, v0 = PF.qp_cost_and_violation(q, th[0], z)
+    J0, v0 = BP.qp_cost_and_violation(q, th[0], z)
     z[q.n_u:] = -1e-7
-    J1, v1 = PF.qp_cost_and_violation(q, th[0], z)
+    J1, v1 = BP.qp_cost_and_violation(q, th[0], z)
     assert J1 == pytest.approx(J0, rel=1e-12, abs=1e-9)
     assert v1 == pytest.approx(1e-7, rel=1e-6) and v0 == 0.0
 
@@ -144,8 +150,8 @@ def test_replay_reproduces_the_closed_loop(states):
     # exactly (deterministic PIQP with the same session history): the timed samples are the
     # closed loop's own QPs
     for name, (_, S, _, _) in states.items():
-        ctrl = PF.make_bench_controller(name, TABLE1)
-        tr = PF.time_controller(ctrl, S, len(S), warmup_controller=PF.make_bench_controller(name, TABLE1))
+        ctrl = BT.make_bench_controller(name, TABLE1)
+        tr = BT.time_controller(ctrl, S, len(S), warmup_controller=BT.make_bench_controller(name, TABLE1))
         assert tr.replay_max_abs_diff == 0.0, name
         assert tr.statuses == {"solved": len(S)}
         assert np.isfinite(tr.piqp_run_us).all()  # PIQP's own time is reported on every call
@@ -155,7 +161,7 @@ def test_goal_verdicts():
     # hand-made document: 80 us against a 40 us goal is missed by 2.00x; a speed-up of 50x
     # meets >= 40x; a missing figure is "NOT MEASURED"
     doc = {"controllers": {"mpc2": {"median_us": 80.0, "p99_us": 100.0, "speedup_vs_cvxpy": 50.0}}}
-    g = {x["key"]: x for x in PF.evaluate_goals(doc)}
+    g = {x["key"]: x for x in BG.evaluate_goals(doc)}
     assert g["mpc2_median"]["verdict"] == "NOT MET: 2.00x over the goal"
     assert g["mpc2_p99"]["met"] and g["mpc2_p99"]["verdict"] == "MET"
     assert g["mpc2_vs_cvxpy"]["met"]
@@ -165,31 +171,31 @@ def test_goal_verdicts():
 def test_v18_needs_ten_thousand_samples():
     # 9,999 samples under the limits still fail V18 (VERIFICATION.md: >= 10,000 samples)
     rec = {"n_samples": 9_999, "Ts_ms": 10.0, "p99_us": 100.0, "max_us": 200.0, "median_us": 50.0}
-    checks = PF.v18_checks({"controllers": {"mpc3": rec}}, "test")
+    checks = BG.v18_checks({"controllers": {"mpc3": rec}}, "test")
     assert [c.passed for c in checks] == [False, False]
     rec["n_samples"] = 10_000
-    assert [c.passed for c in PF.v18_checks({"controllers": {"mpc3": rec}}, "test")] == [True, True]
+    assert [c.passed for c in BG.v18_checks({"controllers": {"mpc3": rec}}, "test")] == [True, True]
     rec["max_us"] = 10_001.0  # max > Ts = 10 ms
-    assert [c.passed for c in PF.v18_checks({"controllers": {"mpc3": rec}}, "test")] == [True, False]
+    assert [c.passed for c in BG.v18_checks({"controllers": {"mpc3": rec}}, "test")] == [True, False]
 
 
 def test_load_bench_rejects_other_parameters(tmp_path):
     p = tmp_path / "bench.json"
     p.write_text(json.dumps({"schema": 1, "controllers": {}, "params_hash": "not-this-one"}))
-    doc, note = PF.load_bench(p, TABLE1)
+    doc, note = BR.load_bench(p, TABLE1)
     assert doc is None and "other parameters" in note
-    doc, note = PF.load_bench(tmp_path / "missing.json", TABLE1)
+    doc, note = BR.load_bench(tmp_path / "missing.json", TABLE1)
     assert doc is None and "make bench" in note
-    assert math.isfinite(PF.PEER_COST_TOL)
+    assert math.isfinite(BP.PEER_COST_TOL)
 
 
 def test_agreement_rows_match_their_columns():
     # one row per (MPC, peer) with a cell for every column of the report's and the bench's table
-    pr = PF.PeerRun("osqp", "mpc2", np.array([10.0, 12.0]), np.array([5.0, 6.0]), {}, 2, 1e-9, 1e-4,
+    pr = BP.PeerRun("osqp", "mpc2", np.array([10.0, 12.0]), np.array([5.0, 6.0]), {}, 2, 1e-9, 1e-4,
                     0, 0, peer_cheaper_within_gap=1, max_cheaper_within_gap_rel=2e-7)
-    doc = {"controllers": {"mpc2": {"peers": {"osqp": PF._peer_record(pr, 11.0)}}}}
-    rows = PF.peer_agreement_rows(doc)
-    assert len(rows) == 1 and len(rows[0]) == len(PF.AGREEMENT_COLUMNS)
-    assert rows[0][PF.AGREEMENT_COLUMNS.index("peer cheaper, within our certified gap")] == 1
+    doc = {"controllers": {"mpc2": {"peers": {"osqp": BP.peer_record(pr, 11.0)}}}}
+    rows = BTab.peer_agreement_rows(doc)
+    assert len(rows) == 1 and len(rows[0]) == len(BTab.AGREEMENT_COLUMNS)
+    assert rows[0][BTab.AGREEMENT_COLUMNS.index("peer cheaper, within our certified gap")] == 1
     rec = doc["controllers"]["mpc2"]["peers"]["osqp"]
     assert rec["peer_cheaper_within_gap"] == 1 and rec["max_cheaper_within_gap_rel"] == 2e-7

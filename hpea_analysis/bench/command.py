@@ -15,7 +15,7 @@ For each controller (MPC1, MPC2, MPC3, linear) on the paper-like scenario:
    cvxpy with Parameters), each first input checked against ours;
 
 then the plant alone, every goal with its verdict, and V18. Prints the tables, writes the
-JSON document (``hpea_analysis.bench.performance.run_benchmark``) that the report's performance
+JSON document (``hpea_analysis.bench.run.run_benchmark``) that the report's performance
 section reads.
 
 Scheduling: ``--sched auto`` (default) asks for ``SCHED_FIFO`` priority 10 (as a real-time
@@ -32,13 +32,21 @@ reproduce the closed loop; unmet goals are printed with their verdicts and give 
 from __future__ import annotations
 
 import datetime as _dt
+import json
 import math
 import os
 import subprocess
+import sys
 import time
 from pathlib import Path
 
-from hpea_analysis.bench import performance as PF
+import numpy as np
+
+from hpea_analysis.bench.goals import V18_MIN_SAMPLES, v18_checks
+from hpea_analysis.bench.names import CONTROLLERS, LABEL
+from hpea_analysis.bench.peers import PEER_NAMES
+from hpea_analysis.bench.run import default_bench_path, run_benchmark
+from hpea_analysis.bench.tables import goals_table_rows, peer_agreement_rows
 from hpea_analysis.params import HPEAInputError, load_params
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -63,6 +71,37 @@ def _set_sched(mode: str) -> str:
         if mode == "fifo":
             raise HPEAInputError(f"--sched fifo: SCHED_FIFO refused: {exc}") from None
         return f"SCHED_OTHER (SCHED_FIFO refused: {exc})"
+
+
+def _log(msg: str) -> None:
+    """Progress lines of the benchmark, on stderr."""
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _json_value(obj):
+    """``obj`` with numpy values as Python ones and non-finite floats as strings ("nan", "inf")."""
+    if isinstance(obj, dict):
+        return {str(k): _json_value(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_value(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _json_value(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        f = float(obj)
+        return f if math.isfinite(f) else str(f)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+def write_json(doc: dict, path: Path) -> None:
+    """Write the bench document as canonical JSON (sorted keys, non-finite floats as strings).
+
+    Local until the project has one JSON writer (issue 9, item 8)."""
+    path.write_text(json.dumps(_json_value(doc), indent=2, sort_keys=True, allow_nan=False) + "\n",
+                    encoding="utf-8")
 
 
 def _f(v, nd=3):
@@ -91,7 +130,7 @@ def print_report(doc: dict) -> None:
     for name, r in doc["controllers"].items():
         p = r.get("peers", {})
         cl = r.get("closed_loop", {})
-        rows.append([PF.LABEL[name], r["n_samples"], _f(r["median_us"]), _f(r["p99_us"]), _f(r["max_us"]),
+        rows.append([LABEL[name], r["n_samples"], _f(r["median_us"]), _f(r["p99_us"]), _f(r["max_us"]),
                      _f(r["mean_us"]), _f(r["piqp_median_us"]), _f(r["overhead_median_us"]),
                      _f(p.get("piqp_dense", {}).get("median_us")),
                      _f(p.get("piqp_sparse", {}).get("median_us")), _f(p.get("osqp", {}).get("median_us")),
@@ -101,7 +140,7 @@ def print_report(doc: dict) -> None:
                      _f(cl.get("plant_steps_per_s"))])
     print(_table(cols, rows))
     print("\nin the closed loop itself (plant running between samples): "
-          + "; ".join(f"{PF.LABEL[n]} median {_f(r['closed_loop']['calc_median_us'])} us, "
+          + "; ".join(f"{LABEL[n]} median {_f(r['closed_loop']['calc_median_us'])} us, "
                       f"p99 {_f(r['closed_loop']['calc_p99_us'])} us"
                       for n, r in doc["controllers"].items() if "closed_loop" in r))
     if "plant" in doc:
@@ -109,9 +148,9 @@ def print_report(doc: dict) -> None:
         print(f"plant alone: {pl['steps_per_s']:,.0f} steps/s (real-time factor {pl['realtime_factor']:,.0f}x)")
     print("\npeer agreement (first input, scaled units):")
     print(_table(["controller", "peer", "compared", "max diff", "tolerance", "disagree", "peer worse",
-                  "max gap", "cheaper in gap", "peer better", "failures", "agrees"], PF.peer_agreement_rows(doc)))
+                  "max gap", "cheaper in gap", "peer better", "failures", "agrees"], peer_agreement_rows(doc)))
     print("\ngoals:")
-    print(_table(["goal", "limit", "measured", "verdict"], PF.goals_table_rows(doc)))
+    print(_table(["goal", "limit", "measured", "verdict"], goals_table_rows(doc)))
     print("\nV18 (p99 <= 0.5 Ts, max <= Ts, >= 10,000 samples):")
     print(_table(["check", "figure [ms]", "threshold", "passed"],
                  [[c["what"], _f(c["figure"]), c["threshold"], "PASS" if c["passed"] else "FAIL"]
@@ -168,14 +207,14 @@ def add_arguments(ap) -> None:
                          "where `hpea report` with its default --out reads it)")
     ap.add_argument("--params", type=Path, default=None, metavar="FILE.toml",
                     help="TOML file of parameter overrides on top of Table 1")
-    ap.add_argument("--samples", type=int, default=PF.V18_MIN_SAMPLES,
+    ap.add_argument("--samples", type=int, default=V18_MIN_SAMPLES,
                     help="timed calls per controller (whole passes of the recorded samples; "
-                         f"default {PF.V18_MIN_SAMPLES}, V18's minimum)")
+                         f"default {V18_MIN_SAMPLES}, V18's minimum)")
     ap.add_argument("--peer-samples", type=int, default=None, help="timed calls per peer (default --samples)")
-    ap.add_argument("--peers", default=",".join(PF.PEER_NAMES),
-                    help=f"comma-separated peers ({', '.join(PF.PEER_NAMES)}) or 'none'")
-    ap.add_argument("--controllers", default=",".join(PF.CONTROLLERS),
-                    help=f"comma-separated controllers ({', '.join(PF.CONTROLLERS)})")
+    ap.add_argument("--peers", default=",".join(PEER_NAMES),
+                    help=f"comma-separated peers ({', '.join(PEER_NAMES)}) or 'none'")
+    ap.add_argument("--controllers", default=",".join(CONTROLLERS),
+                    help=f"comma-separated controllers ({', '.join(CONTROLLERS)})")
     ap.add_argument("--no-plant", action="store_true", help="skip the plant-alone throughput")
     ap.add_argument("--sched", choices=("auto", "fifo", "normal"), default="auto",
                     help="scheduling policy of the timed loops (see the module docstring)")
@@ -192,32 +231,30 @@ def _names(text: str, allowed, what: str) -> tuple[str, ...]:
 
 def cli_bench(args) -> int:
     """Run the benchmark, print its tables, write the document; the exit status as documented."""
-    from hpea_analysis.report.render import Progress, dump_json
-
-    peers = () if args.peers.strip() in ("", "none") else _names(args.peers, PF.PEER_NAMES, "peer")
-    ctrls = _names(args.controllers, PF.CONTROLLERS, "controller")
+    peers = () if args.peers.strip() in ("", "none") else _names(args.peers, PEER_NAMES, "peer")
+    ctrls = _names(args.controllers, CONTROLLERS, "controller")
     if not ctrls:
         raise HPEAInputError("--controllers: name at least one controller")
     if args.samples < 1:
         raise HPEAInputError(f"--samples must be >= 1, got {args.samples}")
     if args.peer_samples is not None and args.peer_samples < 1:
         raise HPEAInputError(f"--peer-samples must be >= 1, got {args.peer_samples}")
-    out = PF.default_bench_path("reports") if args.out is None else Path(args.out)
+    out = default_bench_path("reports") if args.out is None else Path(args.out)
     if not out.parent.is_dir():
         raise HPEAInputError(f"--out folder {str(out.parent)!r} does not exist")
     params = load_params(args.params)
     t0 = time.perf_counter()
     sched = _set_sched(args.sched)
-    doc = PF.run_benchmark(params, n_samples=args.samples, peers=peers, peer_samples=args.peer_samples,
-                           controllers=ctrls, plant=not args.no_plant, progress=Progress())
+    doc = run_benchmark(params, n_samples=args.samples, peers=peers, peer_samples=args.peer_samples,
+                           controllers=ctrls, plant=not args.no_plant, progress=_log)
     doc["machine"]["sched_policy"] = sched
     doc["created_utc"] = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
     doc["git"] = _git()
     doc["bench_wall_s"] = time.perf_counter() - t0
-    doc["v18"] = [c.to_json() for c in PF.v18_checks(doc, "bench")]
+    doc["v18"] = [c.to_json() for c in v18_checks(doc, "bench")]
     doc["problems"] = problems(doc)
     doc["peer_findings"] = findings(doc)
-    dump_json(doc, out)
+    write_json(doc, out)
     print_report(doc)
     print(f"\nwritten: {out} ({doc['bench_wall_s']:.0f} s)")
     if doc["peer_findings"]:

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from hpea_analysis.analysis import plant_checks as PC
+from hpea_analysis.bench.throughput import plant_throughput
 from hpea_analysis.model import symbolic as S
 from hpea_analysis.params import param_table, params_hash
 from hpea_analysis.report.render import Bullets, Figure, Math, ReportContext, Section, Table, Text
@@ -183,26 +184,6 @@ def plant_checks_section(ctx: ReportContext) -> Section:
     sec.results = {c.id: {"figure": c.figure, "passed": c.passed} for c in checks}
     sec.timings = {"plant_steps_per_s": thr["steps_per_s"]}
     return sec
-
-
-def plant_throughput(p, steps: int = 200_000, repeats: int = 5) -> dict:
-    """Plant steps per second on one core (median of ``repeats``), valves cycling."""
-    import time
-
-    from hpea_analysis.model.plant import Plant, equilibrium_state
-
-    pl = Plant(p)
-    U = PC.valve_pattern(steps, period=400, seed=0)
-    x0 = equilibrium_state(p)
-    pl.run(x0, U[:10])  # compile / warm
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        pl.run(x0, U)
-        times.append(time.perf_counter() - t0)
-    med = float(np.median(times))
-    return {"steps": steps, "repeats": repeats, "median_s": med, "steps_per_s": steps / med,
-            "realtime_factor": steps * p.dt_plant / med}
 
 
 def _git_describe() -> str:
