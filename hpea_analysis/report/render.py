@@ -149,7 +149,7 @@ SECTION_BUILDERS: list[tuple[str, str]] = [
     ("figures", "hpea_analysis.report.sections.closed_loop:figures_section"),
     ("sensitivity", "hpea_analysis.report.sections.closed_loop:sensitivity_section"),
     ("verification", "hpea_analysis.report.sections.verification:verification_section"),
-    ("performance", "hpea_analysis.bench.performance:performance_section"),
+    ("performance", "hpea_analysis.report.sections.performance:performance_section"),
     ("reproducibility", "hpea_analysis.report.render:reproducibility_section"),
     ("environment", "hpea_analysis.report.sections.model:environment_section"),
 ]
