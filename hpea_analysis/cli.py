@@ -57,6 +57,18 @@ def build_parser() -> argparse.ArgumentParser:
                        "and peers (issue 7); writes reports/bench.json")
     _bench_arguments(b)
 
+    i = sub.add_parser("identify", help="identify the paper's trajectory from its Table 2 linear "
+                       "figures (issue 17); writes scenarios/ and studies/ files under --out")
+    _add_params(i)
+    i.add_argument("--out", type=Path, required=True, metavar="DIR")
+    i.add_argument("--seed", type=int, default=0, help="Sobol seed (default 0)")
+    i.add_argument("--budget", type=int, default=400, help="linear runs for the search (default 400)")
+    i.add_argument("--table2-members", type=int, default=6, help="matching-set members for Table 2 "
+                   "(default 6; 0: skip)")
+    i.add_argument("--bound", action="append", metavar="NAME=LO:HI", help="family interval override")
+    i.add_argument("--workers", type=int, default=2, help="processes (default 2)")
+    i.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None)
+
     v = sub.add_parser("verify", help="run the quick verification checks; exit 1 if any fails")
     _add_params(v)
     v.add_argument("--out", type=Path, default=None, help="write verification.json here")
@@ -101,6 +113,7 @@ COMMANDS = {
     "simulate": "hpea_analysis.sim.loop:cli_simulate",
     "verify": "hpea_analysis.verification:cli_verify",
     "bench": "hpea_analysis.bench.command:cli_bench",
+    "identify": "hpea_analysis.analysis.identify:cli_identify",
 }
 
 

@@ -1,0 +1,632 @@
+"""The paper's trajectory identified from its published figures (issue 17).
+
+The linear controller (26)-(27) has no free settings (Table 1 gives every gain), so its three
+Table 2 figures (:data:`~hpea_analysis.analysis.metrics.PAPER_TABLE2` ``["linear"]``: RMSE,
+mean |F_p|, mean |F_e|) and Section 4's "multiple saturations of the valve commands and
+electric actuator force (at 1 and 30 N)" are measurements of the reference trajectory. This
+module searches the family of :mod:`hpea_analysis.sim.family` for the members whose
+linear-controller run reproduces them; nothing about the plant or the controllers is fitted.
+
+Method: a scrambled Sobol screening of the family's unit cube (``scipy.stats.qmc.Sobol``,
+seeded), then ``scipy.optimize.least_squares`` (trust-region reflective, inside the bounds)
+from the best, mutually distant screened points. Every run made on the way is kept; the
+*matching set* is every run whose three figures lie within :data:`TOL_REL` of the paper's and
+that shows at least :data:`MIN_SATURATION_EVENTS` valve and F_e saturation events.
+
+Tolerance, :data:`TOL_REL` = 5 %: the paper prints its figures to 3-4 digits (rounding is
+below 0.1 %), but its averaging convention (which samples, whether the initial rest counts),
+its integration step and the details of its valve and friction models are not published, and
+our own reproduction of Table 2 on fixed trajectories differs from step-size and convention
+choices by a few percent; a match tighter than 5 % would be fitting those unknowns, not the
+trajectory.
+
+The closed loop is called in exactly one place, :func:`_run_controller`.
+"""
+
+from __future__ import annotations
+
+import math
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from hpea_analysis.analysis import metrics
+from hpea_analysis.params import TABLE1, Params
+from hpea_analysis.sim.family import FAMILY_PARAMETERS, TrajectoryFamily, family_scenario
+
+__all__ = [
+    "TOL_REL",
+    "MIN_SATURATION_EVENTS",
+    "PINNED_REL_SPAN",
+    "FIGURE_KEYS",
+    "CONTROLLERS",
+    "PAPER_RANKING",
+    "Evaluation",
+    "IdentifyResult",
+    "Table2Result",
+    "paper_target",
+    "linear_figures",
+    "residuals",
+    "is_match",
+    "identify",
+    "identifiability",
+    "table2_on_identified",
+]
+
+#: Relative tolerance on each of the three linear figures (see the module docstring).
+TOL_REL = 0.05
+#: "Multiple saturations" (Section 4): at least this many separate saturation events each of a
+#: valve command at 1 and of |F_e| at F_e_max in the linear run.
+MIN_SATURATION_EVENTS = 2
+#: A parameter is "pinned" when the matching set spans at most this fraction of its interval.
+PINNED_REL_SPAN = 0.25
+#: Finite-difference step of least_squares in unit coordinates (2 % of each interval): large
+#: against the 0.5 ms sampling of the durations (a smaller step sees a staircase).
+DIFF_STEP = 0.02
+#: The three Table 2 figures matched.
+FIGURE_KEYS = ("rmse_mm", "mean_abs_fp_N", "mean_abs_fe_N")
+#: Controllers of Table 2, in its column order.
+CONTROLLERS = ("mpc1", "mpc2", "mpc3", "linear")
+#: The paper's RMSE ranking, best first (from Table 2: MPC3 < MPC2 < MPC1 < linear).
+PAPER_RANKING = tuple(metrics.ranking(metrics.PAPER_TABLE2))
+
+
+def paper_target() -> dict[str, float]:
+    """The linear controller's three figures of Table 2."""
+    return {k: float(metrics.PAPER_TABLE2["linear"][k]) for k in FIGURE_KEYS}
+
+
+# ---------------------------------------------------------------------------- one run
+
+def _run_controller(params: Params, scenario, controller: str) -> dict:
+    """The one call of the closed loop: the figures of one run (re-point this at merge)."""
+    from hpea_analysis.sim.loop import SimOptions, simulate
+
+    r = simulate(params, scenario, controller, SimOptions())
+    sat = metrics.saturation_fractions(r)
+    return {"rmse_mm": metrics.rmse_mm(r), "mean_abs_fp_N": metrics.mean_abs_fp_N(r),
+            "mean_abs_fe_N": metrics.mean_abs_fe_N(r), "valve_at_1": sat["valve_at_1"],
+            "F_e_at_limit": sat["F_e_at_limit"],
+            "valve_saturation_events": sat["valve_saturation_events"],
+            "F_e_saturation_events": sat["F_e_saturation_events"], "completed": bool(r.completed)}
+
+
+def _run_linear(params: Params, scenario) -> dict:
+    """Figures of the linear controller (26)-(27) on ``scenario``."""
+    return _run_controller(params, scenario, "linear")
+
+
+def linear_figures(theta: Mapping[str, float], params: Params = TABLE1) -> dict:
+    """Linear-controller figures of the family member at ``theta``."""
+    return _run_linear(params, family_scenario(theta))
+
+
+def residuals(figures: Mapping[str, float], target: Mapping[str, float], tol: float = TOL_REL) -> np.ndarray:
+    """``(figure / target - 1) / tol`` per :data:`FIGURE_KEYS`: |r| <= 1 is within tolerance."""
+    return np.array([(figures[k] / target[k] - 1.0) / tol for k in FIGURE_KEYS])
+
+
+def is_match(figures: Mapping[str, float], target: Mapping[str, float], tol: float = TOL_REL) -> bool:
+    """Within ``tol`` on all three figures, and the described saturations are there."""
+    if not figures.get("completed", True):
+        return False
+    return bool(np.max(np.abs(residuals(figures, target, tol))) <= 1.0
+                and figures["valve_saturation_events"] >= MIN_SATURATION_EVENTS
+                and figures["F_e_saturation_events"] >= MIN_SATURATION_EVENTS)
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """One family member and its linear-controller figures.
+
+    ``theta`` is a tuple of ``(name, value)`` pairs in :data:`FAMILY_PARAMETERS` order;
+    ``figures`` holds the keys of :func:`_run_controller`.
+    """
+
+    theta: tuple
+    figures: Mapping
+
+    @property
+    def theta_dict(self) -> dict[str, float]:
+        return dict(self.theta)
+
+    def misfit(self, target, tol=TOL_REL) -> float:
+        """Largest |residual| (<= 1: within tolerance)."""
+        return float(np.max(np.abs(residuals(self.figures, target, tol))))
+
+
+def _evaluate(params, theta: Mapping[str, float]) -> Evaluation:
+    th = tuple((k, float(theta[k])) for k in FAMILY_PARAMETERS)
+    return Evaluation(th, linear_figures(dict(th), params))
+
+
+def _eval_batch(params, family: TrajectoryFamily, units) -> list:
+    return [_evaluate(params, family.theta_from_unit(u)) for u in units]
+
+
+def _eval_thetas(params, thetas) -> list:
+    return [_evaluate(params, th) for th in thetas]
+
+
+class _BudgetSpent(Exception):
+    pass
+
+
+def _least_squares_start(params, family: TrajectoryFamily, u0, target, tol, max_evals: int) -> list:
+    """One least-squares descent from ``u0``; every evaluation it made (at most ``max_evals``)."""
+    from scipy.optimize import least_squares
+
+    done: list = []
+
+    def fun(u):
+        if len(done) >= max_evals:
+            raise _BudgetSpent
+        ev = _evaluate(params, family.theta_from_unit(np.clip(u, 0.0, 1.0)))
+        done.append(ev)
+        return residuals(ev.figures, target, tol)
+
+    try:
+        least_squares(fun, np.asarray(u0, float), bounds=(0.0, 1.0), method="trf",
+                      diff_step=DIFF_STEP, x_scale=1.0, ftol=1e-6, xtol=1e-6, gtol=1e-8,
+                      max_nfev=max_evals)
+    except _BudgetSpent:
+        pass
+    return done
+
+
+# ---------------------------------------------------------------------------- the search
+
+@dataclass(frozen=True)
+class IdentifyResult:
+    """Outcome of :func:`identify`.
+
+    Attributes
+    ----------
+    family : TrajectoryFamily
+    target : dict
+        The matched figures (the paper's linear column by default).
+    tol : float
+        Relative tolerance per figure.
+    seed, budget : int
+        Sobol seed; number of linear runs allowed for the search.
+    n_evaluations : int
+        Linear runs made by the search (the profile's runs excluded).
+    best : Evaluation
+        The smallest misfit of all runs (a match when ``members`` is not empty).
+    members : tuple of Evaluation
+        The matching set, smallest misfit first.
+    identifiability : dict
+        See :func:`identifiability`.
+    """
+
+    family: TrajectoryFamily
+    target: Mapping
+    tol: float
+    seed: int
+    budget: int
+    n_evaluations: int
+    best: Evaluation
+    members: tuple
+    identifiability: Mapping
+
+    def to_dict(self) -> dict:
+        """JSON-able form."""
+        return {"target": dict(self.target), "tol_rel": self.tol, "seed": self.seed,
+                "budget": self.budget, "n_evaluations": self.n_evaluations,
+                "family_bounds": self.family.describe(),
+                "best": {"theta": self.best.theta_dict, "figures": dict(self.best.figures),
+                         "misfit": self.best.misfit(self.target, self.tol),
+                         "is_match": is_match(self.best.figures, self.target, self.tol)},
+                "members": [{"theta": m.theta_dict, "figures": dict(m.figures)} for m in self.members],
+                "identifiability": self.identifiability}
+
+
+def _progress(total, desc, progress):
+    from tqdm import tqdm
+    import sys
+
+    return tqdm(total=total, desc=desc, file=sys.stderr,
+                disable=None if progress is None else not progress, leave=False)
+
+
+def _map(fn, jobs, workers: int, desc: str, progress, weights=None) -> list:
+    """``[fn(*job) for job in jobs]`` in order, on ``workers`` processes (1: in this process)."""
+    weights = weights or [1] * len(jobs)
+    out = [None] * len(jobs)
+    with _progress(sum(weights), desc, progress) as bar:
+        if workers <= 1:
+            for i, job in enumerate(jobs):
+                out[i] = fn(*job)
+                bar.update(weights[i])
+            return out
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            futs = {pool.submit(fn, *job): i for i, job in enumerate(jobs)}
+            for f in as_completed(futs):
+                out[futs[f]] = f.result()
+                bar.update(weights[futs[f]])
+    return out
+
+
+def _distinct_starts(units: np.ndarray, order: np.ndarray, n: int, min_dist: float = 0.25) -> list:
+    """The first ``n`` points of ``order`` at least ``min_dist`` apart (unit cube, max norm)."""
+    picked: list = []
+    for i in order:
+        if all(np.max(np.abs(units[i] - units[j])) >= min_dist for j in picked):
+            picked.append(int(i))
+        if len(picked) == n:
+            break
+    for i in order:  # too few distinct ones: fill with the best of the rest
+        if len(picked) == n:
+            break
+        if int(i) not in picked:
+            picked.append(int(i))
+    return picked
+
+
+def identify(family: TrajectoryFamily, params: Params = TABLE1, target: Mapping | None = None,
+             tol: float = TOL_REL, seed: int = 0, budget: int = 1200, workers: int = 2,
+             n_starts: int | None = None, profile_points: int = 5, progress=None) -> IdentifyResult:
+    """Find the family members whose linear run matches ``target`` (default: the paper's).
+
+    Parameters
+    ----------
+    family : TrajectoryFamily
+        The search space (fixed parameters have ``lower == upper``).
+    params : Params
+        The plant (Table 1 by default; not fitted).
+    target : mapping, optional
+        ``rmse_mm``, ``mean_abs_fp_N``, ``mean_abs_fe_N``; default :func:`paper_target`.
+    tol : float
+        Relative tolerance per figure (:data:`TOL_REL`).
+    seed : int
+        Seed of the scrambled Sobol screening (the whole search is deterministic given it).
+    budget : int
+        Linear runs for the search: about 40 % Sobol screening (a power of two), the rest split
+        over the least-squares starts.
+    workers : int
+        Processes (``ProcessPoolExecutor``); 1 runs in this process.
+    n_starts : int, optional
+        Least-squares starts (default ``2 * workers``, at least 2).
+    profile_points : int
+        Points per parameter of the misfit slice through the best run (0: none).
+    progress : bool or None
+        tqdm bars on stderr (None: only on a terminal).
+    """
+    from scipy.stats import qmc
+
+    target = dict(target or paper_target())
+    free = family.free_names
+    d = len(free)
+    if d == 0:
+        ev = _evaluate(params, family.theta_from_unit([]))
+        members = (ev,) if is_match(ev.figures, target, tol) else ()
+        return IdentifyResult(family, target, tol, seed, budget, 1, ev, members,
+                              identifiability(family, members, [], ev, target, tol))
+    n_starts = n_starts or max(2, 2 * workers)
+    n_screen = 2 ** int(math.floor(math.log2(max(4, 0.4 * budget))))
+    per_start = max(2 * (d + 1), (budget - n_screen) // n_starts)
+    units = qmc.Sobol(d, scramble=True, seed=seed).random(n_screen)
+    chunk = 8
+    batches = [units[i:i + chunk] for i in range(0, n_screen, chunk)]
+    screened = [ev for b in _map(_eval_batch, [(params, family, b) for b in batches], workers,
+                                 "identify: Sobol screening", progress, [len(b) for b in batches])
+                for ev in b]
+    mis = np.array([ev.misfit(target, tol) for ev in screened])
+    starts = _distinct_starts(units, np.argsort(mis, kind="stable"), n_starts)
+    descents = _map(_least_squares_start,
+                    [(params, family, units[i], target, tol, per_start) for i in starts], workers,
+                    "identify: least squares", progress)
+    evals = screened + [ev for dsc in descents for ev in dsc]
+    best = min(evals, key=lambda e: e.misfit(target, tol))
+    seen = set()
+    members = []
+    for ev in sorted(evals, key=lambda e: e.misfit(target, tol)):
+        key = tuple(round(v, 9) for _, v in ev.theta)
+        if key in seen or not is_match(ev.figures, target, tol):
+            continue
+        seen.add(key)
+        members.append(ev)
+    prof = _profile(family, params, best, target, tol, profile_points, workers, progress)
+    return IdentifyResult(family, target, tol, seed, budget, len(evals), best, tuple(members),
+                          identifiability(family, members, prof, best, target, tol))
+
+
+def _profile(family, params, best, target, tol, points, workers, progress) -> list:
+    """Misfit along each free parameter through ``best`` (the others held): a slice."""
+    if points <= 0:
+        return []
+    jobs, where = [], []
+    for b in family.bounds:
+        if not b.free:
+            continue
+        for v in np.linspace(b.lower, b.upper, points):
+            th = best.theta_dict
+            th[b.name] = float(v)
+            jobs.append(th)
+            where.append((b.name, float(v)))
+    evs = [ev for part in _map(_eval_thetas, [(params, [th]) for th in jobs], workers,
+                               "identify: misfit slices", progress) for ev in part]
+    return [{"parameter": n, "value": v, "misfit": ev.misfit(target, tol),
+             "is_match": is_match(ev.figures, target, tol)} for (n, v), ev in zip(where, evs)]
+
+
+def identifiability(family: TrajectoryFamily, members: Sequence[Evaluation], profile: list,
+                    best: Evaluation, target, tol) -> dict:
+    """Which parameters the data pin down: per free parameter the matching set's min and max,
+    their span relative to the family interval, ``pinned`` (span <= :data:`PINNED_REL_SPAN`),
+    and the misfit slice through the best run (``profile``: value, misfit, is_match)."""
+    out = {}
+    for b in family.bounds:
+        if not b.free:
+            out[b.name] = {"free": False, "value": b.lower, "unit": b.unit}
+            continue
+        vals = np.array([m.theta_dict[b.name] for m in members]) if members else np.array([])
+        rec = {"free": True, "unit": b.unit, "lower": b.lower, "upper": b.upper,
+               "best": best.theta_dict[b.name]}
+        if vals.size:
+            rel = float((vals.max() - vals.min()) / b.span)
+            rec.update({"min": float(vals.min()), "max": float(vals.max()), "rel_span": rel,
+                        "pinned": bool(rel <= PINNED_REL_SPAN)})
+        else:
+            rec.update({"min": None, "max": None, "rel_span": None, "pinned": None})
+        rec["profile"] = [{"value": p["value"], "misfit": p["misfit"], "is_match": p["is_match"]}
+                          for p in profile if p["parameter"] == b.name]
+        out[b.name] = rec
+    return out
+
+
+# ---------------------------------------------------------------------------- Table 2
+
+@dataclass(frozen=True)
+class Table2Result:
+    """Table 2 on the identified trajectories (see :func:`table2_on_identified`).
+
+    Attributes
+    ----------
+    best : dict
+        Controller -> figures on the best match.
+    best_ranking : tuple
+        Controllers by RMSE on the best match, best first.
+    best_claims : list
+        :func:`~hpea_analysis.analysis.metrics.claims_table` on the best match.
+    members : list
+        Per member used: theta, controller -> figures, ranking, ``paper_ranking_holds``.
+    spread : dict
+        Controller -> figure -> min, max, mean over the members used.
+    paper_ranking_fraction : float
+        Fraction of the members used whose RMSE ranking is the paper's (:data:`PAPER_RANKING`).
+    claims_spread : list
+        Per claim: the paper's %, min/max/mean of ours over the members, fraction where the
+        claimed ordering holds.
+    """
+
+    best: Mapping
+    best_ranking: tuple
+    best_claims: list
+    members: list
+    spread: Mapping
+    paper_ranking_fraction: float
+    claims_spread: list
+
+    def to_dict(self) -> dict:
+        return {"paper": {c: {k: metrics.PAPER_TABLE2[c][k] for k in FIGURE_KEYS} for c in CONTROLLERS},
+                "paper_ranking": list(PAPER_RANKING),
+                "best": {c: dict(f) for c, f in self.best.items()},
+                "best_ranking": list(self.best_ranking), "best_claims": self.best_claims,
+                "members": self.members, "spread": self.spread,
+                "paper_ranking_fraction": self.paper_ranking_fraction,
+                "claims_spread": self.claims_spread}
+
+
+def _run_named(params, theta, controller) -> dict:
+    return _run_controller(params, family_scenario(theta), controller)
+
+
+def _pick(n_total: int, n: int) -> list:
+    """``n`` indices spread evenly over ``range(n_total)`` (always the first)."""
+    if n_total <= n:
+        return list(range(n_total))
+    return sorted({int(round(i)) for i in np.linspace(0, n_total - 1, n)})
+
+
+def table2_on_identified(best_theta: Mapping[str, float], member_thetas: Sequence[Mapping[str, float]],
+                         params: Params = TABLE1, max_members: int = 8, workers: int = 2,
+                         progress=None) -> Table2Result:
+    """MPC1-3 and the linear controller on the best match and on up to ``max_members`` members
+    (spread evenly over the list, which :func:`identify` orders by misfit)."""
+    use = [dict(member_thetas[i]) for i in _pick(len(member_thetas), max_members)]
+    thetas = [dict(best_theta)] + use
+    jobs = [(params, th, c) for th in thetas for c in CONTROLLERS]
+    figs = _map(_run_named, jobs, workers, "identify: Table 2 runs", progress)
+    per = [{c: figs[i * len(CONTROLLERS) + j] for j, c in enumerate(CONTROLLERS)}
+           for i in range(len(thetas))]
+    best = per[0]
+    best_rank = tuple(metrics.ranking(best))
+    rows = []
+    for th, f in zip(use, per[1:]):
+        rk = metrics.ranking(f)
+        rows.append({"theta": th, "figures": f, "ranking": rk,
+                     "paper_ranking_holds": tuple(rk) == PAPER_RANKING,
+                     "claims": metrics.claims_table(f)})
+    spread = {}
+    for c in CONTROLLERS:
+        spread[c] = {}
+        for k in FIGURE_KEYS:
+            v = np.array([r["figures"][c][k] for r in rows]) if rows else np.array([np.nan])
+            spread[c][k] = {"min": float(np.min(v)), "max": float(np.max(v)), "mean": float(np.mean(v)),
+                            "paper": metrics.PAPER_TABLE2[c][k]}
+    frac = float(np.mean([r["paper_ranking_holds"] for r in rows])) if rows else float("nan")
+    claims_spread = []
+    for i, cl in enumerate(metrics.PAPER_CLAIMS):
+        ours = np.array([r["claims"][i]["ours_pct"] for r in rows]) if rows else np.array([np.nan])
+        holds = [r["claims"][i]["ordering_holds"] for r in rows]
+        claims_spread.append({"claim": cl.text, "paper_pct": cl.pct, "min_pct": float(np.min(ours)),
+                              "max_pct": float(np.max(ours)), "mean_pct": float(np.mean(ours)),
+                              "ordering_holds_fraction": float(np.mean(holds)) if holds else float("nan")})
+    return Table2Result(best, best_rank, metrics.claims_table(best), rows, spread, frac, claims_spread)
+
+
+# ---------------------------------------------------------------------------- files and CLI
+
+#: Where ``hpea identify --out DIR`` writes, relative to DIR (the repository's own layout).
+SCENARIO_FILE = "scenarios/paper_identified.toml"
+MATCHING_SET_FILE = "studies/paper_matching_set.toml"
+SUMMARY_FILE = "studies/paper_matching_set_summary.json"
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ('nan' if math.isnan(v) else ('inf' if v > 0 else '-inf'))
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"no TOML form for {v!r}")
+
+
+def _table(lines: list, header: str, d: Mapping) -> None:
+    lines += ["", header] + [f"{k} = {_toml_value(v)}" for k, v in d.items() if v is not None]
+
+
+def _member_row(ev: Evaluation) -> dict:
+    f = ev.figures
+    return {**ev.theta_dict, **{k: f[k] for k in FIGURE_KEYS},
+            "valve_saturation_events": int(f["valve_saturation_events"]),
+            "F_e_saturation_events": int(f["F_e_saturation_events"]),
+            "valve_at_1": float(f["valve_at_1"]), "F_e_at_limit": float(f["F_e_at_limit"])}
+
+
+def _figures_comment(f: Mapping, target: Mapping) -> list:
+    return [f"#   {k:<14} = {f[k]!r:<22} (paper {target[k]:g}, {100 * (f[k] / target[k] - 1):+.2f} %)"
+            for k in FIGURE_KEYS]
+
+
+def matching_set_toml(res: IdentifyResult, command: str, table2: Table2Result | None = None) -> str:
+    """The matching set as TOML: ``[meta]`` (tolerance, seed, bounds, command), ``[best]`` and
+    one ``[[member]]`` table per member (family parameters and linear figures)."""
+    lines = ["# The trajectories of the family (hpea_analysis.sim.family) whose linear-controller run",
+             "# matches the paper's Table 2 linear column within meta.tolerance_rel on each figure and",
+             "# shows at least meta.min_saturation_events valve and F_e saturation events (issue 17).",
+             "# Format: [meta]; [meta.target] the matched figures; [meta.bounds.NAME] the family",
+             "# interval of each parameter; [meta.identifiability.NAME] the set's spread; [best] the",
+             "# best match; [[member]] one table per member: the family parameters (m, s) and the",
+             "# linear figures (rmse_mm [mm], mean_abs_fp_N, mean_abs_fe_N [N], saturation counts).",
+             f"# Regenerate: {command}"]
+    meta = {"tolerance_rel": res.tol, "seed": res.seed, "budget": res.budget,
+            "n_evaluations": res.n_evaluations, "n_members": len(res.members),
+            "min_saturation_events": MIN_SATURATION_EVENTS, "pinned_rel_span": PINNED_REL_SPAN,
+            "free": list(res.family.free_names), "command": command,
+            "summary_json": SUMMARY_FILE.split("/")[-1]}
+    if table2 is not None:
+        meta["table2_paper_ranking_fraction"] = table2.paper_ranking_fraction
+        meta["table2_best_ranking"] = list(table2.best_ranking)
+    _table(lines, "[meta]", meta)
+    _table(lines, "[meta.target]", dict(res.target))
+    for b in res.family.describe():
+        _table(lines, f"[meta.bounds.{b['name']}]", {k: b[k] for k in ("lower", "upper", "unit", "free", "reason")})
+    for name, rec in res.identifiability.items():
+        _table(lines, f"[meta.identifiability.{name}]",
+               {k: v for k, v in rec.items() if k != "profile"})
+    _table(lines, "[best]", _member_row(res.best))
+    for m in res.members:
+        _table(lines, "[[member]]", _member_row(m))
+    return "\n".join(lines) + "\n"
+
+
+def identified_scenario_toml(res: IdentifyResult, command: str) -> str:
+    """The best match as a scenario file, with a header saying how it was produced."""
+    from hpea_analysis.sim.scenarios import scenario_to_toml
+
+    sc = family_scenario(res.best.theta_dict)
+    head = ["# The paper's reference trajectory identified from its published figures (issue 17):",
+            "# the member of the family of hpea_analysis.sim.family whose linear-controller (26)-(27)",
+            "# run best matches the paper's Table 2 linear column (nothing about the plant or the",
+            "# controllers was fitted; see hpea_analysis.analysis.identify).",
+            f"# Produced by: {command}",
+            f"# Match within {100 * res.tol:g} % on each figure: "
+            f"{'yes' if is_match(res.best.figures, res.target, res.tol) else 'NO'}; linear figures:"]
+    head += _figures_comment(res.best.figures, res.target)
+    head += [f"#   saturation events: valves at 1: {res.best.figures['valve_saturation_events']}, "
+             f"F_e at F_e_max: {res.best.figures['F_e_saturation_events']}",
+             "# Family parameters: " + ", ".join(f"{k} = {v!r}" for k, v in res.best.theta),
+             "# The same figures, machine-readable: [best] of studies/paper_matching_set.toml."]
+    return "\n".join(head) + "\n" + scenario_to_toml(sc)
+
+
+def _parse_bound(text: str) -> tuple:
+    from hpea_analysis.sim.family import FamilyError
+
+    name, sep, iv = text.partition("=")
+    lo, sep2, hi = iv.partition(":")
+    if not sep or not sep2:
+        raise FamilyError(f"--bound {text!r}: expected NAME=LOWER:UPPER (e.g. sine4_amp_m=0.05:0.1)")
+    try:
+        return name.strip(), (float(lo), float(hi))
+    except ValueError:
+        raise FamilyError(f"--bound {text!r}: LOWER and UPPER must be numbers") from None
+
+
+def cli_identify(args) -> int:
+    """``hpea identify``: regenerate the identified scenario, the matching set and its summary."""
+    import json
+    import shlex
+    from pathlib import Path
+
+    from hpea_analysis.params import HPEAInputError, load_params
+    from hpea_analysis.sim.family import TrajectoryFamily
+
+    class IdentifyInputError(HPEAInputError):
+        pass
+
+    # every check before any run: bad input writes nothing
+    family = TrajectoryFamily.from_bounds(dict(_parse_bound(b) for b in (args.bound or [])),
+                                          0.5 * load_params(args.params).L_S)
+    params = load_params(args.params)
+    if args.budget < 16:
+        raise IdentifyInputError(f"--budget {args.budget}: at least 16 linear runs")
+    if args.seed < 0:
+        raise IdentifyInputError(f"--seed {args.seed}: must be >= 0")
+    if args.table2_members < 0:
+        raise IdentifyInputError(f"--table2-members {args.table2_members}: must be >= 0")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise IdentifyInputError(f"--out {str(out)!r} is not a folder")
+    cmd = "hpea identify " + " ".join(shlex.quote(a) for a in
+                                      ["--out", "DIR", "--seed", str(args.seed), "--budget", str(args.budget),
+                                       "--table2-members", str(args.table2_members)]
+                                      + [x for b in (args.bound or []) for x in ("--bound", b)])
+    res = identify(family, params, seed=args.seed, budget=args.budget, workers=args.workers,
+                   progress=args.progress)
+    t2 = None
+    if args.table2_members > 0 and res.members:
+        t2 = table2_on_identified(res.best.theta_dict, [m.theta_dict for m in res.members], params,
+                                  args.table2_members, args.workers, args.progress)
+    for rel in (SCENARIO_FILE, MATCHING_SET_FILE):
+        (out / rel).parent.mkdir(parents=True, exist_ok=True)
+    (out / SCENARIO_FILE).write_text(identified_scenario_toml(res, cmd), encoding="utf-8")
+    (out / MATCHING_SET_FILE).write_text(matching_set_toml(res, cmd, t2), encoding="utf-8")
+    summary = {"identify": res.to_dict(), "table2": None if t2 is None else t2.to_dict(), "command": cmd}
+    (out / SUMMARY_FILE).write_text(json.dumps(_json_ready(summary), indent=2, sort_keys=True) + "\n",
+                                    encoding="utf-8")
+    print(f"{len(res.members)} matching trajectories of {res.n_evaluations} runs; best misfit "
+          f"{res.best.misfit(res.target, res.tol):.3f} (<= 1 within {100 * res.tol:g} %); "
+          f"written under {out.resolve()}")
+    return 0
+
+
+def _json_ready(o):
+    if isinstance(o, Mapping):
+        return {str(k): _json_ready(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_json_ready(v) for v in o]
+    if isinstance(o, (np.floating, float)):
+        return float(o) if math.isfinite(o) else None
+    if isinstance(o, np.integer):
+        return int(o)
+    return o
