@@ -1,0 +1,101 @@
+"""The trajectory family and the inverse problem of issue 17 (hpea_analysis.sim.family,
+hpea_analysis.analysis.identify), and the shipped identified trajectory."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hpea_analysis.analysis import identify as I
+from hpea_analysis.cli import main
+from hpea_analysis.sim.family import (FAMILY_PARAMETERS, FamilyError, TrajectoryFamily,
+                                      default_family, family_scenario)
+from hpea_analysis.sim.scenarios import load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED_SCENARIO = ROOT / I.SCENARIO_FILE
+SHIPPED_SET = ROOT / I.MATCHING_SET_FILE
+
+#: A deterministic rerun of the same scenario: only the last digits may differ (none expected).
+RTOL_RERUN = 1e-9
+#: The known-answer search must land within this fraction of each free interval of the truth.
+PARAM_REL_TOL = 0.10
+
+# A short member (about 4.5 s) with two free parameters: the 4 Hz sine's amplitude and length.
+_FIXED = {"step1_m": 0.08, "step2_m": -0.06, "step_hold_s": 0.5, "sine1_amp_m": 0.05,
+          "sine1_s": 1.0, "rest_s": 0.25}
+_FREE = {"sine4_amp_m": (0.03, 0.10), "sine4_s": (0.5, 1.5)}
+_TRUTH = {**_FIXED, "sine4_amp_m": 0.07, "sine4_s": 1.0}
+
+
+def _reduced_family() -> TrajectoryFamily:
+    return TrajectoryFamily.from_bounds({**{k: (v, v) for k, v in _FIXED.items()}, **_FREE})
+
+
+def test_family_scenario_shape_and_stroke():
+    fam = default_family()
+    assert fam.free_names == tuple(FAMILY_PARAMETERS)
+    for corner in ([0.0] * len(fam.free_names), [1.0] * len(fam.free_names)):
+        sc = family_scenario(fam.theta_from_unit(corner))
+        ref = sc.reference(5e-4)
+        assert ref.max_abs_position() <= fam.half_stroke_m
+        assert [s.kind for s in sc.segments] == ["hold", "step", "step", "step", "sine", "step",
+                                                 "sine", "step"]
+        assert [s.frequency for s in sc.segments if s.kind == "sine"] == [1.0, 4.0]
+
+
+@pytest.mark.parametrize("bounds, words", [
+    ({"step1_m": (0.1, 0.05)}, "lower 0.1 m > upper 0.05 m"),
+    ({"sine4_amp_m": (0.0, 0.2)}, "leaves the stroke"),
+    ({"rest_s": (float("nan"), 1.0)}, "finite"),
+    ({"foo": (0.0, 1.0)}, "unknown family parameter 'foo'"),
+    ({"sine1_amp_m": (-0.01, 0.05)}, ">= 0"),
+])
+def test_bad_family_bounds_raise(bounds, words):
+    with pytest.raises(FamilyError, match=None) as exc:
+        TrajectoryFamily.from_bounds(bounds)
+    assert words in str(exc.value) and "\n" not in str(exc.value)
+
+
+@pytest.mark.parametrize("bound", ["step1_m=0.1:0.05", "step2_m=-0.5:0.1", "rest_s=nan:1",
+                                   "nonsense_s=0:1", "sine4_s=1"])
+def test_bad_family_bounds_cli_exit_2_and_write_nothing(bound, tmp_path, capsys):
+    out = tmp_path / "out"
+    rc = main(["identify", "--out", str(out), "--budget", "16", "--bound", bound])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert err.startswith("hpea: error: ") and err.count("\n") == 1
+    assert not out.exists()
+
+
+def test_inverse_problem_recovers_a_known_trajectory():
+    """Known answer: the figures of _TRUTH, solved from the family's Sobol start."""
+    fam = _reduced_family()
+    assert fam.free_names == ("sine4_amp_m", "sine4_s")
+    target = {k: I.linear_figures(_TRUTH)[k] for k in I.FIGURE_KEYS}
+    res = I.identify(fam, target=target, seed=3, budget=24, workers=1, n_starts=1,
+                     profile_points=0, progress=False)
+    assert res.n_evaluations <= 24 + 2 * (len(fam.free_names) + 1)
+    assert res.best.misfit(target, I.TOL_REL) <= 1.0
+    for k in I.FIGURE_KEYS:
+        assert abs(res.best.figures[k] / target[k] - 1.0) <= I.TOL_REL
+    for name, (lo, hi) in _FREE.items():
+        assert abs(res.best.theta_dict[name] - _TRUTH[name]) <= PARAM_REL_TOL * (hi - lo), name
+    assert res.members and all(I.is_match(m.figures, target) for m in res.members)
+
+
+@pytest.mark.skipif(not SHIPPED_SET.exists(), reason="no shipped matching set")
+def test_shipped_identified_trajectory_reproduces_its_figures():
+    sc = load_scenario(SHIPPED_SCENARIO)
+    data = tomllib.loads(SHIPPED_SET.read_text(encoding="utf-8"))
+    best = data["best"]
+    theta = {k: best[k] for k in FAMILY_PARAMETERS}
+    assert sc.segments == family_scenario(theta).segments
+    fresh = I._run_linear(I.TABLE1, sc)
+    for k in I.FIGURE_KEYS:
+        np.testing.assert_allclose(fresh[k], best[k], rtol=RTOL_RERUN)
+    assert I.is_match(fresh, data["meta"]["target"], data["meta"]["tolerance_rel"])
+    assert data["meta"]["n_members"] == len(data.get("member", []))
