@@ -62,9 +62,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_params(i)
     i.add_argument("--out", type=Path, required=True, metavar="DIR")
     i.add_argument("--seed", type=int, default=0, help="Sobol seed (default 0)")
-    i.add_argument("--budget", type=int, default=400, help="linear runs for the search (default 400)")
-    i.add_argument("--table2-members", type=int, default=6, help="matching-set members for Table 2 "
-                   "(default 6; 0: skip)")
+    i.add_argument("--budget", type=int, default=200, help="linear runs for the search (default 200)")
+    i.add_argument("--table2-members", type=int, default=4, help="matching-set members for Table 2 "
+                   "(default 4; 0: skip)")
     i.add_argument("--bound", action="append", metavar="NAME=LO:HI", help="family interval override")
     i.add_argument("--workers", type=int, default=2, help="processes (default 2)")
     i.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None)
