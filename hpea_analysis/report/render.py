@@ -1,10 +1,10 @@
 """`make report`: one reproducible report (HTML, Markdown, PNG figures, JSON).
 
-A report is a list of :class:`Section` objects, each produced by a *builder*
-``build(ctx: ReportContext) -> Section`` living next to the code it reports on. Builders
-compute; only :func:`write_report` writes files. Sections are made of blocks
-(:class:`Text`, :class:`Table`, :class:`Figure`, :class:`Math`, :class:`Bullets`,
-:class:`Code`) that render to both Markdown and self-contained HTML.
+A report is a list of :class:`~hpea_analysis.report.blocks.Section` objects, each produced by a
+*builder* ``build(ctx: ReportContext) -> Section`` in :mod:`hpea_analysis.report.sections`.
+Builders render data computed below the report (verdicts included); only :func:`write_report`
+writes files. Sections are made of blocks (:mod:`hpea_analysis.report.blocks`) that render to
+both Markdown and self-contained HTML.
 
 Determinism: every JSON file is written with sorted keys; figures that depend on wall-clock
 timing are kept in ``timings.json`` and in fields whose names end in ``_ms``/``_us``, so two
@@ -19,120 +19,18 @@ import importlib
 import io
 import json
 import math
-import os
 import re
-import sys
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
 
 import numpy as np
 
-from hpea_analysis.params import TABLE1, Params
+from hpea_analysis.files import write_json
+from hpea_analysis.report.blocks import Bullets, Code, Figure, Math, Section, Table, Text
+from hpea_analysis.report.context import ReportContext
 
-__all__ = ["Text", "Table", "Figure", "Math", "Bullets", "Code", "Section", "ReportContext",
-           "SECTION_BUILDERS", "build_report", "write_report", "dump_json", "Progress"]
-
-
-# ---------------------------------------------------------------------------- blocks
-
-@dataclass
-class Text:
-    """A paragraph; inline ``code`` and **bold** are rendered."""
-
-    text: str
-
-
-@dataclass
-class Bullets:
-    items: list[str]
-
-
-@dataclass
-class Code:
-    text: str
-
-
-@dataclass
-class Math:
-    """A displayed equation: LaTeX source (rendered by Markdown viewers; shown as source in HTML)."""
-
-    latex: str
-    label: str = ""
-
-
-@dataclass
-class Table:
-    columns: list[str]
-    rows: list[list[Any]]
-    caption: str = ""
-
-
-@dataclass
-class Figure:
-    """A matplotlib figure written as ``<name>.png`` and embedded in the HTML."""
-
-    name: str
-    fig: Any
-    caption: str = ""
-
-
-@dataclass
-class Section:
-    """One report section.
-
-    ``json_files`` are written as ``reports/<name>``; ``results`` are gathered into
-    ``results.json`` under the section key; ``timings`` into ``timings.json``.
-    """
-
-    key: str
-    title: str
-    blocks: list = field(default_factory=list)
-    json_files: dict[str, Any] = field(default_factory=dict)
-    results: dict[str, Any] = field(default_factory=dict)
-    timings: dict[str, Any] = field(default_factory=dict)
-    checks: list = field(default_factory=list)  # CheckResult records for the verification table
-
-
-# ---------------------------------------------------------------------------- context
-
-class Progress:
-    """A progress bar per stage on a terminal (tqdm), plain log lines otherwise (CI)."""
-
-    def __init__(self, enabled: bool | None = None, stream=None):
-        self.stream = stream or sys.stderr
-        if enabled is None:
-            enabled = self.stream.isatty() and not os.environ.get("CI")
-        self.enabled = enabled
-
-    def stage(self, name: str, total: int | None = None):
-        from tqdm.auto import tqdm
-
-        return tqdm(total=total, desc=name, file=self.stream, disable=not self.enabled,
-                    leave=False, dynamic_ncols=True)
-
-    def log(self, msg: str):
-        print(msg, file=self.stream, flush=True)
-
-
-@dataclass
-class ReportContext:
-    """What builders share: inputs, a cache for expensive shared results, progress."""
-
-    params: Params = TABLE1
-    scenario_path: Path | None = None
-    params_path: Path | None = None
-    progress: Progress = field(default_factory=lambda: Progress(False))
-    cache: dict = field(default_factory=dict)
-    quick: bool = False
-    previous_dir: Path | None = None  # an earlier report in the output folder, for V24
-
-    def get(self, key: str, compute: Callable[[], Any]):
-        """Compute ``key`` once per report."""
-        if key not in self.cache:
-            self.cache[key] = compute()
-        return self.cache[key]
+__all__ = ["SECTION_BUILDERS", "BUILD_LAST", "TIMING_KEY", "build_report", "write_report", "dump_json",
+           "strip_timing", "render_markdown", "render_html"]
 
 
 #: (section key, "module:function") in reading order (issue 6). The summary is shown first.
@@ -150,7 +48,7 @@ SECTION_BUILDERS: list[tuple[str, str]] = [
     ("sensitivity", "hpea_analysis.report.sections.closed_loop:sensitivity_section"),
     ("verification", "hpea_analysis.verification:verification_section"),
     ("performance", "hpea_analysis.bench.performance:performance_section"),
-    ("reproducibility", "hpea_analysis.report.render:reproducibility_section"),
+    ("reproducibility", "hpea_analysis.report.sections.reproducibility:reproducibility_section"),
     ("environment", "hpea_analysis.report.sections.model:environment_section"),
 ]
 #: Built after all the others, whatever their place in the reading order: the reproducibility
@@ -200,7 +98,7 @@ def build_report(ctx: ReportContext, builders=None) -> list[Section]:
     return [summary] + sections
 
 
-# ---------------------------------------------------------------------------- V24
+# ---------------------------------------------------------------------------- V24 helpers
 
 def strip_timing(obj):
     """``obj`` without the wall-clock fields (keys matching :data:`TIMING_KEY`)."""
@@ -214,72 +112,6 @@ def strip_timing(obj):
 def _as_written(obj):
     """The JSON value ``obj`` becomes in a file (what :func:`dump_json` writes)."""
     return json.loads(json.dumps(_jsonable(obj), sort_keys=True, allow_nan=False))
-
-
-def reproducibility_section(ctx: ReportContext) -> Section:
-    """V24: this report's JSON against the previous report in the same output folder.
-
-    Compared: every JSON file and ``results.json`` entry of the sections built before this one,
-    timing fields excluded, when the previous report was made from the same parameters and the
-    same code (``manifest.json``: parameter hash, git describe, package versions). Without such
-    a previous report the row is reported "not measured" (run ``make report`` twice).
-    """
-    from hpea_analysis.checks import CheckResult
-    from hpea_analysis.report.sections.model import _git_describe, _versions
-    from hpea_analysis.params import params_hash
-
-    sec = Section("reproducibility", "Reproducibility (V24)")
-    what, thr = "two `make report` runs give identical JSON except timing fields", \
-        "results identical except timing fields"
-    test = "tests/test_report.py::test_two_runs_identical_except_timing"
-    prev = Path(ctx.previous_dir) if ctx.previous_dir else None
-    reason = ""
-    if prev is None or not (prev / "manifest.json").is_file():
-        reason = "no previous report in the output folder (run `make report` twice)"
-    else:
-        try:
-            old_manifest = json.loads((prev / "manifest.json").read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:
-            old_manifest, reason = {}, f"previous manifest unreadable ({exc})"
-        now = {"params_hash": params_hash(ctx.params), "git_describe": _git_describe(),
-               "packages": _versions()}
-        changed = [k for k, v in now.items() if old_manifest.get(k) != v]
-        if not reason and changed:
-            reason = f"previous report made from other inputs ({', '.join(changed)} differ)"
-    if reason:
-        sec.blocks.append(Text(f"V24 not measured: {reason}."))
-        sec.checks.append(CheckResult("V24", what, f"not measured: {reason}", thr, False, test))
-        return sec
-    try:
-        old_results = json.loads((prev / "results.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        old_results = {}
-    rows, differ = [], []
-    for s in ctx.cache.get("sections", []):
-        items = [(name, obj, prev / name) for name, obj in s.json_files.items()]
-        for name, obj, path in items:
-            try:
-                old = json.loads(path.read_text(encoding="utf-8"))
-            except (OSError, ValueError):
-                old = None
-            same = old is not None and strip_timing(old) == strip_timing(_as_written(obj))
-            rows.append([name, "identical" if same else "DIFFERS"])
-            if not same:
-                differ.append(name)
-        if s.results:
-            same = strip_timing(old_results.get(s.key)) == strip_timing(_as_written(s.results))
-            rows.append([f"results.json[{s.key}]", "identical" if same else "DIFFERS"])
-            if not same:
-                differ.append(f"results.json[{s.key}]")
-    passed = bool(rows) and not differ
-    sec.blocks.append(Text(f"This report against the previous one in the output folder (same parameters, "
-                           f"code and packages): {len(rows) - len(differ)} of {len(rows)} JSON items identical "
-                           "with timing fields excluded."))
-    sec.blocks.append(Table(["item", "against the previous report"], rows))
-    sec.checks.append(CheckResult("V24", what, float(len(differ)), thr, passed, test,
-                                  details={"compared": len(rows), "differ": differ}))
-    sec.results = {"compared": len(rows), "differ": differ}
-    return sec
 
 
 # ---------------------------------------------------------------------------- rendering
@@ -307,8 +139,7 @@ def _jsonable(obj):
 
 def dump_json(obj, path: Path):
     """Write canonical JSON (sorted keys, NaN/inf as strings) for byte-stable output."""
-    path.write_text(json.dumps(_jsonable(obj), indent=2, sort_keys=True, allow_nan=False) + "\n",
-                    encoding="utf-8")
+    write_json(path, _jsonable(obj))
 
 
 def _fmt(v) -> str:

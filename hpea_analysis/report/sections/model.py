@@ -5,9 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import platform
-import subprocess
 import sys
-from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +13,9 @@ import numpy as np
 from hpea_analysis.analysis import plant_checks as PC
 from hpea_analysis.model import symbolic as S
 from hpea_analysis.params import param_table, params_hash
-from hpea_analysis.report.render import Bullets, Figure, Math, ReportContext, Section, Table, Text
+from hpea_analysis.report.blocks import Bullets, Figure, Math, Section, Table, Text
+from hpea_analysis.report.context import ReportContext
+from hpea_analysis.report.provenance import git_describe, package_versions
 
 __all__ = ["parameters_section", "modelling_section", "derivation_section",
            "plant_checks_section", "environment_section", "summary_section", "MODELLING_CHOICES"]
@@ -205,27 +205,6 @@ def plant_throughput(p, steps: int = 200_000, repeats: int = 5) -> dict:
             "realtime_factor": steps * p.dt_plant / med}
 
 
-def _git_describe() -> str:
-    try:
-        out = subprocess.run(["git", "describe", "--always", "--dirty", "--tags"], capture_output=True,
-                             text=True, cwd=Path(__file__).resolve().parent, timeout=10)
-        return out.stdout.strip() or "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-
-
-def _versions() -> dict:
-    pkgs = ["hpea-analysis", "numpy", "scipy", "sympy", "control", "piqp", "matplotlib", "numba", "tqdm",
-            "hypothesis", "pytest", "osqp", "cvxpy"]
-    out = {}
-    for n in pkgs:
-        try:
-            out[n] = metadata.version(n)
-        except metadata.PackageNotFoundError:
-            out[n] = "not installed"
-    return out
-
-
 def _file_hash(path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
@@ -236,8 +215,8 @@ def environment_section(ctx: ReportContext) -> Section:
         "python": sys.version.split()[0],
         "platform": platform.platform(),
         "machine": platform.machine(),
-        "git_describe": _git_describe(),
-        "packages": _versions(),
+        "git_describe": git_describe(),
+        "packages": package_versions(),
         "params_hash": params_hash(ctx.params),
         "params_file": str(ctx.params_path) if ctx.params_path else None,
         "scenarios": dict(sorted(ctx.cache.get("scenario_hashes", {}).items())),

@@ -1,0 +1,67 @@
+"""The blocks a report section is made of; each renders to Markdown and to HTML
+(:mod:`hpea_analysis.report.render`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = ["Text", "Table", "Figure", "Math", "Bullets", "Code", "Section"]
+
+
+@dataclass
+class Text:
+    """A paragraph; inline ``code`` and **bold** are rendered."""
+
+    text: str
+
+
+@dataclass
+class Bullets:
+    items: list[str]
+
+
+@dataclass
+class Code:
+    text: str
+
+
+@dataclass
+class Math:
+    """A displayed equation: LaTeX source (rendered by Markdown viewers; shown as source in HTML)."""
+
+    latex: str
+    label: str = ""
+
+
+@dataclass
+class Table:
+    columns: list[str]
+    rows: list[list[Any]]
+    caption: str = ""
+
+
+@dataclass
+class Figure:
+    """A matplotlib figure written as ``<name>.png`` and embedded in the HTML."""
+
+    name: str
+    fig: Any
+    caption: str = ""
+
+
+@dataclass
+class Section:
+    """One report section.
+
+    ``json_files`` are written as ``reports/<name>``; ``results`` are gathered into
+    ``results.json`` under the section key; ``timings`` into ``timings.json``.
+    """
+
+    key: str
+    title: str
+    blocks: list = field(default_factory=list)
+    json_files: dict[str, Any] = field(default_factory=dict)
+    results: dict[str, Any] = field(default_factory=dict)
+    timings: dict[str, Any] = field(default_factory=dict)
+    checks: list = field(default_factory=list)  # CheckResult records for the verification table

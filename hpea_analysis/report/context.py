@@ -1,0 +1,52 @@
+"""What the report's section builders share: :class:`ReportContext` (inputs, a cache for
+expensive shared results, progress) and :class:`Progress`."""
+
+from __future__ import annotations
+
+import os
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from hpea_analysis.params import TABLE1, Params
+
+__all__ = ["ReportContext", "Progress"]
+
+
+class Progress:
+    """A progress bar per stage on a terminal (tqdm), plain log lines otherwise (CI)."""
+
+    def __init__(self, enabled: bool | None = None, stream=None):
+        self.stream = stream or sys.stderr
+        if enabled is None:
+            enabled = self.stream.isatty() and not os.environ.get("CI")
+        self.enabled = enabled
+
+    def stage(self, name: str, total: int | None = None):
+        from tqdm.auto import tqdm
+
+        return tqdm(total=total, desc=name, file=self.stream, disable=not self.enabled,
+                    leave=False, dynamic_ncols=True)
+
+    def log(self, msg: str):
+        print(msg, file=self.stream, flush=True)
+
+
+@dataclass
+class ReportContext:
+    """What builders share: inputs, a cache for expensive shared results, progress."""
+
+    params: Params = TABLE1
+    scenario_path: Path | None = None
+    params_path: Path | None = None
+    progress: Progress = field(default_factory=lambda: Progress(False))
+    cache: dict = field(default_factory=dict)
+    quick: bool = False
+    previous_dir: Path | None = None  # an earlier report in the output folder, for V24
+
+    def get(self, key: str, compute: Callable[[], Any]):
+        """Compute ``key`` once per report."""
+        if key not in self.cache:
+            self.cache[key] = compute()
+        return self.cache[key]
