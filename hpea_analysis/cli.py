@@ -69,7 +69,7 @@ def _dispatch(spec: str, args) -> int:
 
 
 def cmd_report(args) -> int:
-    from hpea_analysis.report.render import Progress, ReportContext, build_report, write_report
+    from hpea_analysis.report import Progress, ReportContext, build_report, write_report
 
     params = load_params(args.params)
     if args.scenario is not None:

@@ -658,8 +658,8 @@ def test_pickles_as_its_recipe():
 
 
 def test_design_section_reports_the_qps_as_built():
-    from hpea_analysis.control.mpc import mpc_design_section
-    from hpea_analysis.report.render import ReportContext, Table
+    from hpea_analysis.report import ReportContext, Table
+    from hpea_analysis.report.sections.mpc_design import mpc_design_section
 
     sec = mpc_design_section(ReportContext(quick=True))
     res = sec.results

@@ -10,8 +10,8 @@ import pytest
 
 import shutil
 
-from hpea_analysis.report.render import (SECTION_BUILDERS, Progress, ReportContext, build_report, strip_timing,
-                                  write_report)
+from hpea_analysis.report import Progress, ReportContext, build_report, write_report
+from hpea_analysis.report.render import SECTION_BUILDERS, strip_timing
 
 VOID = {"meta", "img", "br", "hr", "link", "input", "source", "col", "area", "base", "wbr"}
 

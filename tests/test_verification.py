@@ -23,7 +23,7 @@ import pytest
 from hpea_analysis import verification as V
 from hpea_analysis.checks import CheckResult
 from hpea_analysis.params import TABLE1
-from hpea_analysis.report.render import Progress, ReportContext, Section
+from hpea_analysis.report import Progress, ReportContext, Section
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The matrix lives next to the repository (the issue's ../shared/VERIFICATION.md).

@@ -40,7 +40,7 @@ from hpea_analysis.params import TABLE1, Params
 from hpea_analysis.model.plant import Plant, PlantError, equilibrium_state, param_vector
 
 __all__ = ["F_FLOOR_N", "X_FLOOR_M", "VALID_REL", "ErrorMap", "mpc1_maps", "force_model_maps",
-           "StepFit", "identify_kappa", "psi_at_op", "accuracy_section", "describe_region",
+           "StepFit", "identify_kappa", "psi_at_op", "AccuracyAnalysis", "accuracy_analysis", "accuracy_checks", "describe_region",
            "pi_loop_response", "mpc1_secant_model", "predict_linear"]
 
 #: Force floor of the error normalization [N]: a force excursion below 1 N (~5 % of the
@@ -385,80 +385,65 @@ def psi_at_op(p: Params = TABLE1) -> dict:
     return out
 
 
-# ---------------------------------------------------------------------------- report
+# ---------------------------------------------------------------------------- verdict (V13)
 
-def accuracy_section(ctx):
-    """Report section: V13 error maps and the kappa identification."""
-    import time
+#: Grid sizes of the MPC1 and the force-model maps (full, quick).
+N_GRID_MPC1 = 12
+N_GRID_MPC1_QUICK = 6
+N_GRID_FORCE = 11
+N_GRID_FORCE_QUICK = 5
+#: F_p,d step amplitudes [N] of the quick kappa identification (full: :func:`identify_kappa`'s own).
+KAPPA_AMPLITUDES_QUICK_N = (-40.0, -10.0, -2.0, 2.0, 10.0, 40.0)
 
-    from hpea_analysis.report.render import Bullets, Figure, Section, Table, Text
 
-    p = ctx.params
-    t0 = time.perf_counter()
-    n1 = 6 if ctx.quick else 12
-    n2 = 5 if ctx.quick else 11
-    maps1 = ctx.get("accuracy_mpc1_maps", lambda: mpc1_maps(p, n_grid=n1))
-    maps2 = ctx.get("accuracy_force_maps", lambda: force_model_maps(p, n_grid=n2))
-    t_maps = time.perf_counter() - t0
-    amps = (-40.0, -10.0, -2.0, 2.0, 10.0, 40.0) if ctx.quick else None
-    fits = ctx.get("accuracy_kappa", lambda: identify_kappa(p, amplitudes=amps))
-    psi = psi_at_op(p)
-    t_kappa = time.perf_counter() - t0 - t_maps
-    maps = maps1 + maps2
-    rows = []
-    for m in maps:
-        j = m.to_json()
-        rows.append([m.model, m.name, "1-step" if m.n_samples == 1 else f"{m.n_samples}-step",
-                     j["median_err_F_rel"], j["max_err_F_rel"], j["frac_F_below_10pct"],
-                     j["frac_x_below_10pct"], j["region"], m.failed])
-    blocks = [
-        Text("Prediction error of each linear model against the nonlinear plant (V13): the plant starts at "
-             "a point of the envelope, an input is held for one controller sample (10 ms) or for the "
-             f"horizon N_p = {p.N_p}, and the model predicts from the same start. Error = max over the "
-             "samples of |model - plant| / max(plant excursion, floor), for the pneumatic force F_p "
-             f"(floor {F_FLOOR_N:g} N) and the position x_p (floor {X_FLOOR_M * 1e3:g} mm). MPC1 models are "
-             "driven by the valve commands (`mpc1`: Table 1 lambda_8; `mpc1_secant`: lambda_8 = secant of "
-             "(7), our variant); MPC2/MPC3 by F_p,d through the real inner PI loop. The 10 % threshold "
-             "is our choice (*)."),
-        Table(["model", "map", "horizon", "median F_p err", "max F_p err", "frac F_p err < 10 %",
-               "frac x_p err < 10 %", "region where F_p err < 10 %", "failed runs"], rows,
-              caption="Linearization validity over the operating envelope"),
-    ]
-    def best(model, n):
-        ms = [m for m in maps if m.model == model and m.n_samples == n]
-        return max(ms, key=lambda m: float(np.mean(m.err_F < VALID_REL)))
+@dataclass(frozen=True)
+class AccuracyAnalysis:
+    """The linearization-accuracy maps, the kappa identification and the verdict V13.
 
-    summary = []
-    for model in ("mpc1", "mpc1_secant", "mpc2", "mpc3"):
-        for n in (1, p.N_p):
-            m = best(model, n)
-            summary.append(f"`{model}`, {n}-step: best map '{m.name}': F_p error < 10 % at "
-                           f"{describe_region(m)}; median error {np.nanmedian(m.err_F):.3g}")
-    blocks.append(Text("**Where each model holds** (F_p error < 10 %, the map where it holds most):"))
-    blocks.append(Bullets(summary))
-    blocks += _map_figures(maps1, maps2)
-    # kappa
-    krows = [[f.load, f.amplitude_N, f.kappa_fit_1_s, f.kappa_t63_1_s, f.delay_s * 1e3, f.final_fraction,
-              f.fit_rms_rel] for f in fits]
-    kap_blocked = [f.kappa_fit_1_s for f in fits if f.load == "blocked"]
-    kap_free = [f.kappa_fit_1_s for f in fits if f.load == "free"]
-    blocks += [
-        Text("**kappa of (24) identified on the real plant + PI loop.** Steps of F_p,d from rest at (16); "
-             "fit of F_p(t) = F_p0 + g A (1 - exp(-kappa (t - t_d))) over "
-             f"{fits[0].window_s * 1e3:.0f} ms (gain g, rate kappa and dead time t_d free). `blocked`: load held "
-             "(pressure dynamics alone), `free`: Table 1 friction, the load moves."),
-        Table(["load", "step F_p,d [N]", "kappa fit [1/s]", "1/t63 [1/s]", "dead time [ms]",
-               "final fraction", "fit rms (rel.)"], krows, caption="First-order fits of the force step response"),
-        Bullets([
-            f"kappa (Table 1) = {p.kappa:g} 1/s; identified: blocked load {min(kap_blocked):.1f}-"
-            f"{max(kap_blocked):.1f} 1/s, free load {min(kap_free):.1f}-{max(kap_free):.1f} 1/s "
-            "(depends on the amplitude: small steps sit in the valve dead band of (7) and rely on the "
-            "integral term, large ones saturate the valves).",
-            "Psi K_p,p of (23) at (16) with the plant's orifice fully open: " + ", ".join(
-                f"{k}: Psi = {v['Psi_Pa_s']:.3g} Pa/s, kappa = {v['kappa_1_s']:.1f} 1/s" for k, v in psi.items()),
-        ]),
-        _kappa_figure(fits, p),
-    ]
+    Attributes
+    ----------
+    maps_mpc1 : list[ErrorMap]
+        :func:`mpc1_maps`.
+    maps_force : list[ErrorMap]
+        :func:`force_model_maps` (MPC2/MPC3).
+    kappa_fits : list[StepFit]
+        :func:`identify_kappa`.
+    psi : dict
+        :func:`psi_at_op`.
+    frac_F_below_10pct : dict[str, float]
+        Per map (``model|name|n_samples``): fraction of the grid with F_p error below :data:`VALID_REL` [-].
+    maps_wall_s, kappa_wall_s : float
+        Wall-clock time of the maps and of the kappa identification [s] (timing, not a result).
+    checks : list[CheckResult]
+        V13.
+    """
+
+    maps_mpc1: list
+    maps_force: list
+    kappa_fits: list
+    psi: dict
+    frac_F_below_10pct: dict
+    maps_wall_s: float
+    kappa_wall_s: float
+    checks: list = field(default_factory=list)
+
+    @property
+    def maps(self) -> list:
+        """Every map, MPC1's first."""
+        return self.maps_mpc1 + self.maps_force
+
+    @property
+    def kappa_blocked_1_s(self) -> list[float]:
+        """kappa fitted with the load held [1/s]."""
+        return [f.kappa_fit_1_s for f in self.kappa_fits if f.load == "blocked"]
+
+    @property
+    def kappa_free_1_s(self) -> list[float]:
+        """kappa fitted with the load free [1/s]."""
+        return [f.kappa_fit_1_s for f in self.kappa_fits if f.load == "free"]
+
+
+def _accuracy_verdict(maps) -> tuple[dict, CheckResult]:
     # V13 check: the model of (16) named region exists, figure = fraction valid of mpc3 1-step F map
     frac = {f"{m.model}|{m.name}|{m.n_samples}": float(np.mean(m.err_F < VALID_REL)) for m in maps}
     check = CheckResult(
@@ -468,73 +453,37 @@ def accuracy_section(ctx):
         "tests/test_accuracy.py::test_maps_cover_every_model_and_name_a_region", own_threshold=True,
         details={"frac_F_below_10pct": frac,
                  "regions": {f"{m.model}|{m.name}|{m.n_samples}": describe_region(m) for m in maps}})
-    data = {
-        "floors": {"F_floor_N": F_FLOOR_N, "x_floor_m": X_FLOOR_M, "valid_rel": VALID_REL},
-        "maps": [m.to_json() for m in maps],
-        "kappa_identification": {"kappa_table1_1_s": p.kappa, "fits": [f.to_json() for f in fits],
-                                 "psi_at_op": psi},
-    }
-    return Section("accuracy", "Linearization accuracy (V13) and the force lag kappa", blocks,
-                   json_files={"linearization.json": data},
-                   results={"frac_F_below_10pct": frac,
-                            "kappa_identified_blocked_1_s": [min(kap_blocked), max(kap_blocked)],
-                            "kappa_identified_free_1_s": [min(kap_free), max(kap_free)]},
-                   timings={"maps_wall_s": round(t_maps, 3), "kappa_wall_s": round(t_kappa, 3)},
-                   checks=[check])
+    return frac, check
 
 
-def _map_figures(maps1, maps2):
-    import matplotlib
+def accuracy_analysis(p: Params = TABLE1, quick: bool = True) -> AccuracyAnalysis:
+    """The V13 maps of every linear model, kappa identified on the plant + PI loop, and V13.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Parameters
+    ----------
+    p : Params
+        Parameter set.
+    quick : bool
+        Coarser grids and fewer kappa steps, as the quick report.
+    """
+    import time
 
-    from hpea_analysis.report.render import Figure
-
-    figs = []
-    for tag, maps, title in (("mpc1", maps1, "MPC1 models"), ("mpc23", maps2, "MPC2 / MPC3 models")):
-        names = list(dict.fromkeys(m.name for m in maps))
-        cols = list(dict.fromkeys((m.model, m.n_samples) for m in maps))
-        fig, axes = plt.subplots(len(names), len(cols), figsize=(3.0 * len(cols), 2.6 * len(names)),
-                                 squeeze=False)
-        for m in maps:
-            ax = axes[names.index(m.name), cols.index((m.model, m.n_samples))]
-            fx, fy = _unit_scale(m.x_unit), _unit_scale(m.y_unit)
-            E = np.log10(np.clip(m.err_F, 1e-4, 1e3))
-            im = ax.pcolormesh(m.x / fx, m.y / fy, E, vmin=-3, vmax=2, cmap="viridis", shading="nearest")
-            if np.nanmin(m.err_F) < VALID_REL < np.nanmax(m.err_F):
-                ax.contour(m.x / fx, m.y / fy, m.err_F, levels=[VALID_REL], colors="w", linewidths=1.2)
-            ax.set_title(f"{m.model}, {m.n_samples}-step\n{m.name}", fontsize=8)
-            ax.set_xlabel(f"{m.x_name} [{m.x_unit}]", fontsize=7)
-            ax.set_ylabel(f"{m.y_name} [{m.y_unit}]", fontsize=7)
-            ax.tick_params(labelsize=6)
-        fig.colorbar(im, ax=axes, shrink=0.6, label="log10 relative F_p error")
-        figs.append(Figure(f"linearization_map_{tag}", fig,
-                           f"{title}: log10 of the relative F_p prediction error; white line: 10 %."))
-    return figs
+    t0 = time.perf_counter()
+    n1 = N_GRID_MPC1_QUICK if quick else N_GRID_MPC1
+    n2 = N_GRID_FORCE_QUICK if quick else N_GRID_FORCE
+    maps1 = mpc1_maps(p, n_grid=n1)
+    maps2 = force_model_maps(p, n_grid=n2)
+    t_maps = time.perf_counter() - t0
+    amps = KAPPA_AMPLITUDES_QUICK_N if quick else None
+    fits = identify_kappa(p, amplitudes=amps)
+    psi = psi_at_op(p)
+    t_kappa = time.perf_counter() - t0 - t_maps
+    frac, check = _accuracy_verdict(maps1 + maps2)
+    return AccuracyAnalysis(maps_mpc1=maps1, maps_force=maps2, kappa_fits=fits, psi=psi,
+                            frac_F_below_10pct=frac, maps_wall_s=t_maps, kappa_wall_s=t_kappa,
+                            checks=[check])
 
 
-def _kappa_figure(fits, p):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from hpea_analysis.report.render import Figure
-
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.4), sharey=True)
-    for ax, load in zip(axes, ("blocked", "free")):
-        for f in fits:
-            if f.load != load or f.amplitude_N <= 0:
-                continue
-            ax.plot(f.t * 1e3, (f.F - f.F[0]) / f.amplitude_N, label=f"{f.amplitude_N:g} N")
-        tt = np.linspace(0, fits[0].window_s, 200)
-        ax.plot(tt * 1e3, 1 - np.exp(-p.kappa * tt), "k--", label=f"(24), kappa = {p.kappa:g}")
-        ax.set_title(f"{load} load")
-        ax.set_xlabel("t [ms]")
-        ax.grid(alpha=0.3)
-    axes[0].set_ylabel("(F_p - F_p0) / step")
-    axes[1].legend(fontsize=7)
-    fig.tight_layout()
-    return Figure("kappa_identification", fig,
-                  "Normalized force step responses of the plant + PI loop vs the first-order model (24).")
+def accuracy_checks(p: Params = TABLE1, quick: bool = True) -> list[CheckResult]:
+    """V13 as the report's accuracy section records it (:func:`accuracy_analysis`)."""
+    return accuracy_analysis(p, quick).checks

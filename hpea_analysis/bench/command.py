@@ -192,7 +192,8 @@ def _names(text: str, allowed, what: str) -> tuple[str, ...]:
 
 def cli_bench(args) -> int:
     """Run the benchmark, print its tables, write the document; the exit status as documented."""
-    from hpea_analysis.report.render import Progress, dump_json
+    from hpea_analysis.report.context import Progress
+    from hpea_analysis.report.render import dump_json
 
     peers = () if args.peers.strip() in ("", "none") else _names(args.peers, PF.PEER_NAMES, "peer")
     ctrls = _names(args.controllers, PF.CONTROLLERS, "controller")

@@ -132,17 +132,17 @@ REGISTRY: tuple[CheckSpec, ...] = (
               "eigenvalues of each MPC's unconstrained closed loop on its own model, and on the "
               "linearized full plant", "all inside the unit circle (max abs < 1)", False,
               ("tests/test_analysis.py::test_mpc_unconstrained_loops_stable_on_own_model",),
-              measure="section:hpea_analysis.analysis.loops:loops_section", quick=True, sections=("loops",)),
+              measure="section:hpea_analysis.report.sections.loops:loops_section", quick=True, sections=("loops",)),
     CheckSpec("V4", "Margins of each loop",
               "python-control `stability_margins` (and disk margin) for the inner pressure loop, "
               "the linear controller's loops, each MPC's equivalent loop",
               "reported; GM >= 6 dB, PM >= 30 deg (*)", True,
               ("tests/test_analysis.py::test_margins_match_independent_frequency_response",),
-              measure="section:hpea_analysis.analysis.loops:loops_section", quick=True, sections=("loops",)),
+              measure="section:hpea_analysis.report.sections.loops:loops_section", quick=True, sections=("loops",)),
     CheckSpec("V5", "Bandwidth of each loop", "python-control closed-loop -3 dB bandwidth",
               "reported; inner loop faster than the outer loop by >= 3x (*)", True,
               ("tests/test_analysis.py::test_bandwidth_matches_independent_evaluation",),
-              measure="section:hpea_analysis.analysis.loops:loops_section", quick=True, sections=("loops",)),
+              measure="section:hpea_analysis.report.sections.loops:loops_section", quick=True, sections=("loops",)),
     CheckSpec("V6", "QP answer certificate",
               "primal and dual residuals and gap computed by our own code from the KKT conditions",
               "<= 1e-6 (scaled) on every solve in the tests", False,
@@ -185,12 +185,12 @@ REGISTRY: tuple[CheckSpec, ...] = (
               "every element of (A1)-(A9) vs the derivation at (16) and at other points",
               "each element matches, or is listed as a discrepancy with its size", False,
               ("tests/test_appendix_a.py::test_every_element_has_a_verdict_and_discrepancies_are_listed",),
-              measure="section:hpea_analysis.analysis.appendix_a:audit_section", quick=True, sections=("audit",)),
+              measure="section:hpea_analysis.report.sections.audit:audit_section", quick=True, sections=("audit",)),
     CheckSpec("V13", "Linearization validity",
               "one-step and N_p-step prediction error of each linear model vs the plant over the "
               "operating envelope", "map reported; region where error < 10 % named (*)", True,
               ("tests/test_accuracy.py::test_maps_cover_every_model_and_name_a_region",),
-              measure="section:hpea_analysis.analysis.accuracy:accuracy_section", quick=True, sections=("accuracy",)),
+              measure="section:hpea_analysis.report.sections.accuracy:accuracy_section", quick=True, sections=("accuracy",)),
     CheckSpec("V14", "Integrator convergence",
               "plant at 0.5, 0.25, 0.125 ms vs a fine reference on smooth and stick-slip cases",
               "error falls with the step; <= 1e-3 relative at 0.5 ms on smooth cases (*)", True,
@@ -2072,7 +2072,7 @@ def cli_verify(args) -> int:
     Bad parameters or an unusable ``--out`` raise :class:`HPEAInputError` (exit 2) before any
     check runs; the JSON is written atomically after all checks, so no partial file remains.
     """
-    from hpea_analysis.report.render import Progress
+    from hpea_analysis.report.context import Progress
 
     p = load_params(getattr(args, "params", None))
     out = _verify_out(getattr(args, "out", None))
