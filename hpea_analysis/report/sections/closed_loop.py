@@ -3,45 +3,32 @@
 * ``table2``: Table 2 side by side with the paper, its relative claims, where the error comes
   from, the robustness counters, the reference's demand on the actuators; writes
   ``reports/table2.json`` (the same record per controller as ``hpea simulate`` writes) and
-  ``reports/table2_comparison.json``; checks V7, V8, V10, V23.
+  ``reports/table2_comparison.json``; records V7, V8, V10, V23.
 * ``figures``: Figures 4-7 (per controller: position, forces, chamber A valves, chamber B
   valves) and Figure 8 (the four tracking errors on one axis).
 * ``sensitivity``: the amplitude family (how the ranking depends on the amplitude), the inner
   PI period ``Ts_pi`` (the evidence for our 1 ms choice) and the velocity estimate.
 
-The four paper-scenario runs are computed once (:func:`hpea_analysis.sim.loop.closed_loop_runs`)
-one after another in this process, so each calculation-time figure has the machine to itself.
-The study runs are independent pure functions and run in a small process pool
-(``HPEA_WORKERS``, default ``min(2, cpu_count)``); their wall-clock figures are not used.
+The four paper-scenario runs are :func:`hpea_analysis.report.runs.closed_loop_runs`; the study
+runs, the verdicts and the figures of merit are :mod:`hpea_analysis.analysis.closed_loop`.
+These sections render them.
 """
 
 from __future__ import annotations
 
-import multiprocessing
-import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
-
 import numpy as np
 
+from hpea_analysis.analysis import closed_loop as CL
 from hpea_analysis.analysis import metrics as M
-from hpea_analysis.checks import CheckResult
-from hpea_analysis.report.render import Bullets, Figure, Section, Table, Text
-from hpea_analysis.sim.loop import (CONTROLLER_NAMES, GOLDEN_DIR, RATE_TOL, SimOptions, closed_loop_runs,
-                       report_scenario, golden_compare, golden_scenario, simulate)
+from hpea_analysis.report.blocks import Bullets, Figure, Section, Table, Text
+from hpea_analysis.report.runs import closed_loop_runs, report_scenario
+from hpea_analysis.sim.loop import CONTROLLER_NAMES
 
-__all__ = ["table2_section", "figures_section", "sensitivity_section", "report_scenario",
-           "AMPLITUDE_FACTORS", "TS_PI_VALUES_S", "QP_BOUND_TOL"]
+__all__ = ["table2_section", "figures_section", "sensitivity_section", "LABEL", "COLOR"]
 
+#: Display name and colour of each controller (the report's one copy).
 LABEL = {"mpc1": "MPC1", "mpc2": "MPC2", "mpc3": "MPC3", "linear": "Linear"}
 COLOR = {"mpc1": "tab:blue", "mpc2": "tab:orange", "mpc3": "tab:green", "linear": "tab:red"}
-#: Amplitude family: factors on the scenario's positions (paper default: A = 10 ... 100 mm).
-AMPLITUDE_FACTORS = (0.2, 0.5, 1.0, 1.5, 2.0)
-AMPLITUDE_FACTORS_QUICK = (0.5, 1.0)
-#: Inner PI periods tried [s] (issue item 3: "runs at 0.5/1/2/5 ms").
-TS_PI_VALUES_S = (0.0005, 0.001, 0.002, 0.005)
-TS_PI_VALUES_QUICK_S = (0.001, 0.005)
-#: V7 tolerance on a command as the controller returns it (VERIFICATION.md: QP <= 1e-6 beyond).
-QP_BOUND_TOL = 1e-6
 
 
 # ---------------------------------------------------------------------------- shared data
@@ -54,113 +41,17 @@ def _summaries(ctx) -> dict[str, dict]:
     return ctx.get("closed_loop_summaries", lambda: {n: M.summary(r) for n, r in _runs(ctx).items()})
 
 
-def _study_job(job):
-    key, params, source, name, options = job
-    r = simulate(params, source, name, options)
-    return key, M.summary(r), M.timing_counts(r)
+def _studies(ctx) -> CL.StudyRuns:
+    """Amplitude family, Ts_pi study and velocity-estimate runs, cached."""
+    return ctx.get("closed_loop_studies",
+                   lambda: CL.study_runs(ctx.params, report_scenario(ctx), quick=ctx.quick, progress=ctx.progress))
 
 
-def _workers() -> int:
-    env = os.environ.get("HPEA_WORKERS")
-    if env:
-        try:
-            return max(1, int(env))
-        except ValueError:
-            pass
-    return max(1, min(2, os.cpu_count() or 1))
-
-
-def _run_jobs(ctx, jobs, stage: str) -> dict:
-    """Run ``(key, params, source, controller, options)`` jobs; returns key -> (summary, timing)."""
-    out = {}
-    if not jobs:
-        return out
-    bar = ctx.progress.stage(stage, total=len(jobs))
-    with bar:
-        n = _workers()
-        if n > 1 and "fork" in multiprocessing.get_all_start_methods():
-            with ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("fork")) as ex:
-                futs = [ex.submit(_study_job, j) for j in jobs]
-                for f in as_completed(futs):
-                    k, s, t = f.result()
-                    out[k] = (s, t)
-                    bar.update(1)
-        else:
-            for j in jobs:
-                k, s, t = _study_job(j)
-                out[k] = (s, t)
-                bar.update(1)
-    return dict(sorted(out.items(), key=lambda kv: str(kv[0])))
-
-
-def _studies(ctx):
-    """Amplitude family, Ts_pi study and velocity-estimate runs, all in one pool, cached."""
-    def compute():
-        base = report_scenario(ctx)
-        half = 0.5 * ctx.params.L_S
-        base_max = max(abs(base.start), max(max(abs(s.to), abs(s.amplitude)) for s in base.segments))
-        factors = AMPLITUDE_FACTORS_QUICK if ctx.quick else AMPLITUDE_FACTORS
-        ts_pi = TS_PI_VALUES_QUICK_S if ctx.quick else TS_PI_VALUES_S
-        pi_ctrls = ("mpc3", "linear") if ctx.quick else ("mpc2", "mpc3", "linear")
-        vel_ctrls = ("linear",) if ctx.quick else ("mpc3", "linear")
-        jobs, skipped = [], []
-        p = ctx.params
-        for f in factors:
-            if f == 1.0:
-                continue  # the main runs
-            sc = base.scaled(f)
-            if sc.reference(p.dt_plant).max_abs_position() > half:
-                skipped.append(f)
-                continue
-            for n in CONTROLLER_NAMES:
-                jobs.append((("amp", f, n), p, sc, n, SimOptions()))
-        for ts in ts_pi:
-            if abs(ts - p.Ts_pi) < 1e-12:
-                continue
-            for n in pi_ctrls:
-                jobs.append((("tspi", ts, n), p, base, n, SimOptions(Ts_pi=ts)))
-        for n in vel_ctrls:
-            jobs.append((("vel", "backward_difference", n), p, base, n,
-                         SimOptions(velocity="backward_difference")))
-        res = _run_jobs(ctx, jobs, "closed loop: sensitivity studies")
-        return {"results": res, "factors": [f for f in factors if f not in skipped],
-                "skipped": skipped, "ts_pi": list(ts_pi), "pi_ctrls": pi_ctrls,
-                "vel_ctrls": vel_ctrls, "base_amplitude_m": base_max}
-    return ctx.get("closed_loop_studies", compute)
-
-
-def _golden(ctx):
-    def compute():
-        out = {}
-        for n in CONTROLLER_NAMES:
-            path = GOLDEN_DIR / f"{n}.npz"
-            if not path.exists():
-                out[n] = {"passed": False, "worst_ratio": float("inf"), "missing": str(path)}
-                continue
-            with np.load(path, allow_pickle=False) as z:
-                data = {k: z[k] for k in z.files}
-            r = simulate(ctx.params, golden_scenario(), n) if ctx.params == _table1() else None
-            if r is None:
-                out[n] = {"passed": False, "worst_ratio": float("inf"),
-                          "missing": "golden runs are for Table 1 parameters only"}
-                continue
-            out[n] = golden_compare(r, data)
-        return out
-    return ctx.get("closed_loop_golden", compute)
-
-
-def _table1():
-    from hpea_analysis.params import TABLE1
-
-    return TABLE1
+def _golden(ctx) -> dict:
+    return ctx.get("closed_loop_golden", lambda: CL.golden_comparison(ctx.params))
 
 
 # ---------------------------------------------------------------------------- table 2
-
-def _rel_change_pct(v, base):
-    """100 (v / base - 1), NaN when base is zero."""
-    return float("nan") if base == 0 else 100.0 * (v / base - 1.0)
-
 
 def _fmt_pct(x):
     return "n/a" if not np.isfinite(x) else f"{x:+.1f} %"
@@ -170,78 +61,6 @@ def _ranking_text(summaries) -> tuple[str, str]:
     ours = " < ".join(LABEL[n] for n in M.ranking(summaries))
     paper = " < ".join(LABEL[n] for n in M.ranking(M.PAPER_TABLE2))
     return ours, paper
-
-
-def _v7(runs, studies) -> CheckResult:
-    worst_cmd, applied_bad, arr_bad = 0.0, 0, 0
-    for n, r in runs.items():
-        p = r.params
-        worst_cmd = max(worst_cmd, r.counters["max_bound_excess"])
-        applied_bad += r.counters["applied_out_of_bounds"]
-        arr_bad += int(np.sum((r.u_v < 0) | (r.u_v > 1))) + int(np.sum(np.abs(r.F_e) > p.F_e_max))
-    for key, (s, _) in studies["results"].items():
-        worst_cmd = max(worst_cmd, s["max_bound_excess"])
-        applied_bad += s["applied_out_of_bounds"]
-    passed = worst_cmd <= QP_BOUND_TOL and applied_bad == 0 and arr_bad == 0
-    return CheckResult(
-        "V7", "hard input bounds in the closed loop: every command as returned and every applied "
-        "input (valves [0, 1], |F_e| <= 30 N, F_p,d in [F_p_min, F_p_max])", worst_cmd,
-        "command <= 1e-6 beyond; applied never beyond", passed,
-        "tests/test_simulate.py::test_every_controller_applied_inputs_in_bounds",
-        details={"runs": len(runs) + len(studies["results"]), "max_command_excess": worst_cmd,
-                 "applied_out_of_bounds_checks": applied_bad,
-                 "recorded_samples_out_of_bounds": arr_bad})
-
-
-def _v8(runs, studies) -> CheckResult:
-    worst, viol, n_runs = 0.0, 0, 0
-    for n, r in runs.items():
-        if n == "mpc2":
-            worst = max(worst, r.counters["max_rate_excess"])
-            viol += r.counters["rate_violations"]
-            n_runs += 1
-    for key, (s, _) in studies["results"].items():
-        if key[2] == "mpc2":
-            worst = max(worst, s["max_rate_excess"])
-            viol += s["rate_violations"]
-            n_runs += 1
-    return CheckResult(
-        "V8", "MPC2 rate bounds (19): every applied change of [F_p,d, F_e] between samples",
-        worst, "within Delta-u bounds + 1e-6", bool(worst <= RATE_TOL and n_runs > 0),
-        "tests/test_simulate.py::test_every_controller_applied_inputs_in_bounds",
-        details={"mpc2_runs": n_runs, "samples_beyond": viol})
-
-
-def _v10(runs, studies) -> CheckResult:
-    unusable, fails, fbs, samples = 0, 0, 0, 0
-    for r in runs.values():
-        c = r.counters
-        unusable += c["nonfinite_commands"] + c["loop_holds"]
-        fails += c["solver_failures"]
-        fbs += c["fallbacks"]
-        samples += c["n_ctrl_samples"]
-    for s, _ in studies["results"].values():
-        unusable += s["nonfinite_commands"]
-        fails += s["solver_failures"]
-        fbs += s["fallbacks"]
-        samples += s["n_ctrl_samples"]
-    return CheckResult(
-        "V10", "closed-loop feasibility: every controller sample of every closed-loop run "
-        "(paper scenario and all study runs; random initial states in the property test) returns "
-        "a usable input", float(unusable), "0 unusable samples", unusable == 0,
-        "tests/test_simulate.py::test_property_random_initial_states_every_sample_usable",
-        details={"controller_samples": samples, "solver_failures": fails, "fallbacks": fbs})
-
-
-def _v23(golden) -> CheckResult:
-    worst = max((g.get("worst_ratio", float("inf")) for g in golden.values()), default=float("inf"))
-    return CheckResult(
-        "V23", "golden closed-loop runs (0.6 s, all four controllers) vs hpea_analysis/data/golden/*.npz",
-        float(worst), "every signal within its solver-accuracy tolerance (ratio <= 1)",
-        all(g.get("passed", False) for g in golden.values()), "tests/test_golden.py::test_golden_run",
-        details={n: {"passed": g.get("passed", False), "worst_ratio": g.get("worst_ratio"),
-                     **({"missing": g["missing"]} if "missing" in g else {})}
-                 for n, g in golden.items()})
 
 
 def table2_section(ctx) -> Section:
@@ -308,10 +127,10 @@ def table2_section(ctx) -> Section:
     rmse_list = ", ".join(f"{LABEL[n]} {summ[n]['rmse_mm']:.1f} mm" for n in CONTROLLER_NAMES)
     worst_seg = {n: max(M.segment_share_of_mse(runs[n]).items(), key=lambda kv: kv[1]) for n in CONTROLLER_NAMES}
     # largest amplitude of the family: the RMSE range it gives, for the magnitude comparison
-    amp_keys = [k for k in studies["results"] if k[0] == "amp"]
+    amp_keys = [k for k in studies.results if k[0] == "amp"]
     big_f = max((k[1] for k in amp_keys), default=None)
     if big_f is not None and big_f > 1.0:
-        big = [studies["results"][("amp", big_f, n)][0]["rmse_mm"] for n in CONTROLLER_NAMES]
+        big = [studies.results[("amp", big_f, n)][0]["rmse_mm"] for n in CONTROLLER_NAMES]
         big_txt = (f"; at {big_f:g} times our amplitude our RMSEs span {min(big):.1f}-{max(big):.1f} mm "
                    "(sensitivity section), so a larger or faster trajectory is the likeliest reason")
     else:
@@ -339,33 +158,14 @@ def table2_section(ctx) -> Section:
         f"'{first_lab}' segment before the first step: {rest_err}.",
     ]
 
-    # Section 4's qualitative statements, each evaluated on our runs
-    seg4 = next((lab for lab in seg_labels if "4 Hz" in lab), None)
-    peak4 = {n: summ[n]["segment_peak_error_mm"].get(seg4, float("nan")) for n in CONTROLLER_NAMES} if seg4 else {}
-    over = {n: max(summ[n]["step_overshoot_mm"].values(), default=float("nan")) for n in CONTROLLER_NAMES}
-    tv_fe = {n: summ[n]["smoothness"]["F_e_tv_N_per_sec"] for n in CONTROLLER_NAMES}
-    tv_v = {n: summ[n]["smoothness"]["valves_tv_per_sec"] for n in CONTROLLER_NAMES}
-    calc = {n: summ[n]["calc_avg_ms"] for n in CONTROLLER_NAMES}
-    mpcs = ("mpc1", "mpc2", "mpc3")
-
+    # Section 4's qualitative statements, each decided on our runs (analysis.closed_loop)
     def _vals(d, unit, digits=1):
         return ", ".join(f"{LABEL[n]} {d[n]:.{digits}f}{unit}" for n in CONTROLLER_NAMES)
 
-    qual = [
-        ["the linear controller has a bigger overshoot (after the steps)",
-         _vals(over, " mm"), "yes" if all(over["linear"] > over[n] for n in mpcs) else "NO"],
-        ["the linear controller has larger error peaks at 4 Hz",
-         _vals(peak4, " mm") if seg4 else "no 4 Hz segment",
-         ("yes" if all(peak4["linear"] > peak4[n] for n in mpcs) else "NO") if seg4 else "n/a"],
-        ["the linear controller produces the smoothest electric force",
-         _vals(tv_fe, " N/s"), "yes" if all(tv_fe["linear"] < tv_fe[n] for n in mpcs) else "NO"],
-        ["the linear controller produces the smoothest valve commands",
-         _vals(tv_v, " 1/s"), "yes" if all(tv_v["linear"] < tv_v[n] for n in mpcs) else "NO"],
-        ["MPC1 requires the highest calculation time (average, wall clock)",
-         _vals(calc, " ms", 3), "yes" if all(calc["mpc1"] > calc[n] for n in CONTROLLER_NAMES if n != "mpc1") else "NO"],
-        ["the linear controller has a much faster calculation time",
-         _vals(calc, " ms", 3), "yes" if all(calc["linear"] * 10 < calc[n] for n in mpcs) else "NO"],
-    ]
+    qual = [[st4["statement"],
+             _vals(st4["values"], st4["unit"], st4["digits"]) if st4["values"] is not None else "no 4 Hz segment",
+             "n/a" if st4["holds"] is None else ("yes" if st4["holds"] else "NO")]
+            for st4 in CL.section4_statements(summ, seg_labels)]
     qual_tab = Table(["Statement (Section 4)", "ours", "holds"], qual,
                      caption="The paper's qualitative statements about Figures 4-8 and Table 2 on our runs "
                      "(smoothness: total variation per second; 'much faster': at least 10x)")
@@ -438,7 +238,7 @@ def table2_section(ctx) -> Section:
                    "calc_first_ms": summ[n]["calc_first_ms"],
                    "calc_max_warm_ms": summ[n]["calc_max_warm_ms"], "calc_p99_ms": summ[n]["calc_p99_ms"], "pi_calc_avg_ms": summ[n]["pi_calc_avg_ms"],
                    **M.timing_counts(runs[n])} for n in CONTROLLER_NAMES}
-    checks = [_v7(runs, studies), _v8(runs, studies), _v10(runs, studies), _v23(golden)]
+    checks = CL.closed_loop_checks(runs, studies, golden)
     return Section("table2", "Table 2: the four controllers compared", blocks,
                    json_files={"table2.json": table2_json, "table2_comparison.json": comparison},
                    results=results, timings=timings, checks=checks)
@@ -562,21 +362,15 @@ def sensitivity_section(ctx) -> Section:
     """Amplitude family and ranking; the inner PI period; the velocity estimate."""
     summ = _summaries(ctx)
     st = _studies(ctx)
-    res = st["results"]
-    base_A = st["base_amplitude_m"]
-    # ---- amplitude family
-    amps = sorted(set(st["factors"]) | {1.0})
-    table = {}
-    for f in amps:
-        a_mm = round(f * base_A * 1e3, 6)
-        table[a_mm] = {n: (summ[n] if f == 1.0 else res[("amp", f, n)][0]) for n in CONTROLLER_NAMES}
-    amps_mm = sorted(table)
-    rows, claims_by_amp, fam_json = [], {}, {}
+    fam = CL.amplitude_family(summ, st)
+    base_A = st.base_amplitude_m
+    table, rankings, claims_by_amp = fam.summaries, fam.rankings, fam.claims
+    amps_mm = fam.amplitudes_mm
+    rows, fam_json = [], {}
     for a in amps_mm:
         s = table[a]
-        rank = M.ranking(s)
-        cl = M.claims_table(s)
-        claims_by_amp[a] = cl
+        rank = list(rankings[a])
+        cl = claims_by_amp[a]
         rows.append([a] + [round(s[n]["rmse_mm"], 2) for n in CONTROLLER_NAMES]
                     + [" < ".join(LABEL[n] for n in rank), f"{sum(c['ordering_holds'] for c in cl)}/5",
                        sum(s[n]["solver_failures"] + s[n]["fallbacks"] for n in CONTROLLER_NAMES)])
@@ -588,52 +382,44 @@ def sensitivity_section(ctx) -> Section:
                     + ["ranking (best first)", "paper's orderings holding", "solver failures + fallbacks"],
                     rows, caption="Amplitude family: every position of the scenario scaled (the 4 Hz sine "
                     "stays at 0.4 A for the paper-like scenario)")
-    rankings = {a: tuple(M.ranking(table[a])) for a in amps_mm}
     distinct = sorted(set(rankings.values()), key=lambda r: min(a for a in amps_mm if rankings[a] == r))
     rank_text = "; ".join(
         f"{' < '.join(LABEL[n] for n in rk)} at A = {', '.join(f'{a:g}' for a in amps_mm if rankings[a] == rk)} mm"
         for rk in distinct)
-    best_counts = {n: sum(1 for a in amps_mm if rankings[a][0] == n) for n in CONTROLLER_NAMES}
+    best_counts = fam.best_counts
     # ---- Ts_pi
-    ts_rows, ts_json = [], {}
-    for n in st["pi_ctrls"]:
-        for ts in sorted(set(st["ts_pi"]) | {ctx.params.Ts_pi}):
-            s = summ[n] if abs(ts - ctx.params.Ts_pi) < 1e-12 else res[("tspi", ts, n)][0]
-            ts_rows.append([LABEL[n], ts * 1e3, round(s["rmse_mm"], 2), round(s["mean_abs_fp_N"], 2),
-                            round(s["force_tracking_rms_N"], 2), round(s["smoothness"]["valves_tv_per_sec"], 2),
-                            round(100 * s["saturation"]["valve_at_1"], 1), s["solver_failures"] + s["fallbacks"]])
-            ts_json.setdefault(n, {})[f"{ts * 1e3:g}"] = {
-                k: s[k] for k in ("rmse_mm", "mean_abs_fp_N", "mean_abs_fe_N", "force_tracking_rms_N")}
+    tsp = CL.ts_pi_study(summ, st, ctx.params)
+    ts_json = tsp.records
+    ts_rows = [[LABEL[n], ts * 1e3, round(s["rmse_mm"], 2), round(s["mean_abs_fp_N"], 2),
+                round(s["force_tracking_rms_N"], 2), round(s["smoothness"]["valves_tv_per_sec"], 2),
+                round(100 * s["saturation"]["valve_at_1"], 1), s["solver_failures"] + s["fallbacks"]]
+               for n in st.pi_ctrls for ts, s in tsp.summaries[n]]
     ts_tab = Table(["Controller", "Ts_pi [ms]", "RMSE [mm]", "mean |F_p| [N]", "RMS(F_p,d - F_p) [N]",
                     "valve command variation [1/s]", "time with a valve at 1 [%]",
                     "solver failures + fallbacks"], ts_rows,
                    caption="Inner PI period: the paper does not state it for MPC2/MPC3 (the linear "
                    "controller's outer loop runs at 1 ms)")
     ts_text = []
-    for n in st["pi_ctrls"]:
+    for n in st.pi_ctrls:
         d = ts_json[n]
-        base = d[f"{ctx.params.Ts_pi * 1e3:g}"]
+        base = d[tsp.base_key]
         parts = []
         for k, v in sorted(d.items(), key=lambda kv: float(kv[0])):
             if float(k) == ctx.params.Ts_pi * 1e3:
                 continue
-            parts.append(f"{k} ms: RMSE {_fmt_pct(_rel_change_pct(v['rmse_mm'], base['rmse_mm']))}, "
+            parts.append(f"{k} ms: RMSE {_fmt_pct(CL.rel_change_pct(v['rmse_mm'], base['rmse_mm']))}, "
                          f"force-tracking RMS "
-                         f"{_fmt_pct(_rel_change_pct(v['force_tracking_rms_N'], base['force_tracking_rms_N']))}")
+                         f"{_fmt_pct(CL.rel_change_pct(v['force_tracking_rms_N'], base['force_tracking_rms_N']))}")
         ts_text.append(f"{LABEL[n]} against {ctx.params.Ts_pi * 1e3:g} ms: " + "; ".join(parts) + ".")
-    rmse_changes = [abs(_rel_change_pct(v["rmse_mm"], ts_json[n][f"{ctx.params.Ts_pi * 1e3:g}"]["rmse_mm"]))
-                    for n in st["pi_ctrls"] for v in ts_json[n].values()]
-    rmse_changes = [x for x in rmse_changes if np.isfinite(x)] or [float("nan")]
     ts_conclusion = (
-        f"Over Ts_pi = {min(st['ts_pi']) * 1e3:g}-{max(st['ts_pi']) * 1e3:g} ms the RMSE of every controller "
-        f"changes by at most {max(rmse_changes):.1f} % from its value at {ctx.params.Ts_pi * 1e3:g} ms, so "
+        f"Over Ts_pi = {min(st.ts_pi) * 1e3:g}-{max(st.ts_pi) * 1e3:g} ms the RMSE of every controller "
+        f"changes by at most {tsp.rmse_change_max_pct:.1f} % from its value at {ctx.params.Ts_pi * 1e3:g} ms, so "
         "the choice does not drive the comparison. We keep 1 ms: it is the linear controller's outer "
         "rate (Table 2), so all three two-loop controllers share one inner loop, and it is shorter "
         "than the spool time constant tau_v, so the PI hold adds less delay than the valve itself.")
     # ---- velocity estimate
     v_rows = []
-    for n in st["vel_ctrls"]:
-        s0, s1 = summ[n], res[("vel", "backward_difference", n)][0]
+    for n, (s0, s1) in CL.velocity_study(summ, st).items():
         v_rows.append([LABEL[n], round(s0["rmse_mm"], 2), round(s1["rmse_mm"], 2),
                        round(s0["mean_abs_fe_N"], 2), round(s1["mean_abs_fe_N"], 2),
                        s1["solver_failures"] + s1["fallbacks"]])
@@ -644,7 +430,7 @@ def sensitivity_section(ctx) -> Section:
                   "simulation) or (x_p(k) - x_p(k-1))/T_s")
     blocks = [
         Text(f"Amplitude family on the report's scenario (base amplitude {base_A * 1e3:g} mm)"
-             + (f"; factors {st['skipped']} skipped because the reference would leave the stroke" if st["skipped"] else "")
+             + (f"; factors {st.skipped} skipped because the reference would leave the stroke" if st.skipped else "")
              + f". Rankings by RMSE: {rank_text}. Best controller: "
              + ", ".join(f"{LABEL[n]} at {c} of {len(amps_mm)} amplitudes" for n, c in best_counts.items() if c) + "."),
         fam_tab,
@@ -663,6 +449,6 @@ def sensitivity_section(ctx) -> Section:
                "best_counts": best_counts}
     return Section("sensitivity", "Sensitivity: amplitude, inner PI period, velocity estimate", blocks,
                    json_files={"sensitivity.json": {"amplitude_family": fam_json, "ts_pi": ts_json,
-                                                    "skipped_factors": st["skipped"],
+                                                    "skipped_factors": st.skipped,
                                                     "velocity": {r[0]: r[1:] for r in v_rows}}},
                    results=results)
