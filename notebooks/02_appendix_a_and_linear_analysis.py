@@ -25,7 +25,7 @@ import numpy as np
 from hpea_analysis import TABLE1
 from hpea_analysis.analysis import appendix_a as AA
 from hpea_analysis.model import linear as L
-from hpea_analysis.analysis.loops import analyze, build_loops
+from hpea_analysis.analysis.loops import loop_analysis
 
 p = TABLE1
 
@@ -61,15 +61,18 @@ finding = AA.orifice_model_finding(p)
 
 # %% [markdown]
 # ## Loops around (16)
-# Poles, margins and bandwidth of every loop, all from python-control:
+# Poles, margins and bandwidth of every loop, all from python-control, and the verdicts
+# V3-V5 as data (the same records the report and `hpea verify` show):
 
 # %%
-loops, info = build_loops(p)
-rows = [rec for lp in loops for rec in analyze(lp)]
+la = loop_analysis(p, quick=False)
+rows = la.records
 for rec in rows:
     print(f"{rec.loop:38s} {rec.channel:10s} stable={rec.stable!s:5s} GM={rec.gm_db:7.2f} dB "
           f"PM={rec.pm_deg:7.2f} deg  BW={rec.bandwidth_rad_s:8.2f} rad/s")
 assert all(np.isfinite(r.spectral_radius) for r in rows)
+for c in la.checks:
+    print(c.id, c.what, "->", c.figure, "PASS" if c.passed else "FAIL")
 
 # %%
 fig, ax = plt.subplots(figsize=(5, 5))

@@ -24,6 +24,7 @@ import numpy as np
 
 from hpea_analysis import TABLE1
 from hpea_analysis.analysis import metrics as M
+from hpea_analysis.analysis.closed_loop import section4_statements
 from hpea_analysis.sim.scenarios import paper_scenario
 from hpea_analysis.sim.loop import simulate
 
@@ -59,6 +60,9 @@ ax.grid(alpha=0.3)
 print("ranking by RMSE:", M.ranking(summaries))
 for c in M.claims_table(summaries):
     print(c)
+# the paper's qualitative statements about Figures 4-8, decided on these runs
+for st in section4_statements(summaries, runs["mpc1"].labels):
+    print(f"{st['statement']}: {st['holds']}")
 
 # %% [markdown]
 # ## Force allocation of MPC3 (as Figure 6b)

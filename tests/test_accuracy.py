@@ -109,3 +109,19 @@ def test_identified_kappa_tracks_the_step():
     f = fits[0]
     assert abs(f.final_fraction - 1.0) < 0.05
     assert 0.0 < f.kappa_fit_1_s < 1e4 and np.isfinite(f.kappa_t63_1_s)
+
+
+def test_accuracy_checks_are_data_and_match_the_report_section():
+    """V13 computed in analysis; the report's accuracy section renders the same record."""
+    from hpea_analysis.report import ReportContext
+    from hpea_analysis.report.sections.accuracy import accuracy_section
+
+    acc = A.accuracy_analysis(P, quick=True)
+    assert [c.id for c in acc.checks] == ["V13"]
+    assert set(acc.frac_F_below_10pct) == {f"{m.model}|{m.name}|{m.n_samples}" for m in acc.maps}
+    assert acc.kappa_blocked_1_s and acc.kappa_free_1_s
+    ctx = ReportContext(quick=True)
+    ctx.cache["accuracy_analysis"] = acc
+    sec = accuracy_section(ctx)
+    assert sec.checks == acc.checks
+    assert sec.results["frac_F_below_10pct"] == acc.frac_F_below_10pct

@@ -169,3 +169,19 @@ def test_every_loop_reports_poles_margins_and_bandwidth(loops):
     for key in ("poles", "stable", "gm_db", "pm_deg", "bandwidth_rad_s"):
         assert key in j
     assert j["stable"] and math.isfinite(j["bandwidth_rad_s"]) and j["bandwidth_rad_s"] > 0
+
+
+def test_loop_checks_are_data_and_match_the_report_section():
+    """V3-V5 computed in analysis (no report import); the report's loop section records the same."""
+    from hpea_analysis.report import ReportContext
+    from hpea_analysis.report.sections.loops import loops_section
+
+    la = AN.loop_analysis(P, quick=True)
+    assert [c.id for c in la.checks] == ["V3", "V4", "V5"]
+    assert la.records and la.bw_ratios and la.inner_bw_rad_s > 0
+    ctx = ReportContext(quick=True)
+    ctx.cache["analysis_loops"] = la
+    sec = loops_section(ctx)
+    assert sec.checks == la.checks
+    again = AN.loop_checks(P, quick=True)
+    assert [(c.id, c.figure, c.passed) for c in again] == [(c.id, c.figure, c.passed) for c in la.checks]

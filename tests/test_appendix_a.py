@@ -132,3 +132,17 @@ def test_cli_audit_writes_json_and_bad_params_exit_2(tmp_path, capsys):
         assert key in rec
     cl = data["closed_loop_comparison"]
     assert cl["available"] and cl["derived"]["completed"] and cl["printed"]["completed"]
+
+
+def test_audit_checks_are_data_and_match_the_report_section():
+    """V12 computed in analysis; the report's audit section records the same two records."""
+    from hpea_analysis.report import ReportContext
+    from hpea_analysis.report.sections.audit import audit_section
+
+    checks = AA.audit_checks(P, quick=True)
+    assert [c.id for c in checks] == ["V12", "V12"]
+    ctx = ReportContext(quick=True)
+    ctx.cache["appendix_a"] = AA.audit_analysis(P, None)
+    sec = audit_section(ctx)
+    assert [(c.id, c.what, c.figure, c.passed, c.details) for c in sec.checks] == \
+        [(c.id, c.what, c.figure, c.passed, c.details) for c in checks]

@@ -134,3 +134,34 @@ def test_report_measures_v24_against_previous(two_reports):
     ver = next(s for s in second if s.key == "verification").json_files["verification.json"]
     row = next(r for r in ver["records"] if r["id"] == "V24")
     assert row["passed"] is True
+
+
+def test_nothing_below_the_report_imports_it():
+    """Imports go only downward (issue 9): no module outside report/ (and the CLI) names it."""
+    root = Path(__file__).resolve().parent.parent / "hpea_analysis"
+    offenders = []
+    for sub in ("analysis", "model", "control", "sim"):
+        for path in sorted((root / sub).rglob("*.py")):
+            for i, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+                if re.match(r"\s*(from|import)\s+hpea_analysis\.report\b", line):
+                    offenders.append(f"{path.relative_to(root)}:{i}")
+    assert offenders == []
+    text = (root / "files.py").read_text(encoding="utf-8")
+    assert "hpea_analysis.report" not in text
+
+
+def test_compare_reports_tool_finds_only_non_timing_differences(tmp_path):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "compare_reports", Path(__file__).resolve().parent.parent / "tools" / "compare_reports.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir()
+    b.mkdir()
+    (a / "x.json").write_text(json.dumps({"k": [1, 2], "calc_avg_ms": 1.0, "n": {"v": 1}}))
+    (b / "x.json").write_text(json.dumps({"k": [1, 2], "calc_avg_ms": 9.0, "n": {"v": 2}}))
+    (a / "only_a.json").write_text("{}")
+    assert mod.compare(a, b) == [("only_a.json", f"(missing in {b})"), ("x.json", "/n/v")]
+    assert mod.compare(a, a) == []

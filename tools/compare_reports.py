@@ -2,7 +2,8 @@
 
 ``python tools/compare_reports.py DIR_A DIR_B`` prints every ``(file, json-path)`` whose value
 differs (or that exists on one side only) and exits 1 if there is any. Timing fields are the
-keys matching the report's ``TIMING_KEY`` (:func:`hpea_analysis.report.render.strip_timing`).
+keys matching the report's ``TIMING_KEY`` (:func:`hpea_analysis.report.render.strip_timing`);
+``timings.json`` holds only wall-clock figures and is skipped as a whole.
 """
 
 from __future__ import annotations
@@ -13,7 +14,10 @@ from pathlib import Path
 
 from hpea_analysis.report.render import strip_timing
 
-__all__ = ["compare", "diff_paths"]
+__all__ = ["compare", "diff_paths", "TIMING_FILES"]
+
+#: Report files made only of wall-clock measurements (never compared).
+TIMING_FILES = ("timings.json",)
 
 
 def diff_paths(a, b, path: str = "") -> list[str]:
@@ -37,10 +41,11 @@ def diff_paths(a, b, path: str = "") -> list[str]:
     return [] if a == b and type(a) is type(b) else [path or "/"]
 
 
-def compare(dir_a, dir_b) -> list[tuple[str, str]]:
-    """Every ``(file, json-path)`` differing between the JSON files of two report folders."""
+def compare(dir_a, dir_b, skip=TIMING_FILES) -> list[tuple[str, str]]:
+    """Every ``(file, json-path)`` differing between the JSON files of two report folders
+    (files named in ``skip`` left out)."""
     dir_a, dir_b = Path(dir_a), Path(dir_b)
-    names = sorted({p.name for p in dir_a.glob("*.json")} | {p.name for p in dir_b.glob("*.json")})
+    names = sorted(({p.name for p in dir_a.glob("*.json")} | {p.name for p in dir_b.glob("*.json")}) - set(skip))
     out = []
     for name in names:
         fa, fb = dir_a / name, dir_b / name

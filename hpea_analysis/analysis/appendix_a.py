@@ -16,7 +16,7 @@ findings that the appendix depends on:
   operating-point model.
 
 ``hpea audit`` (:func:`cli_audit`) prints the element table and writes ``appendix_a.json``;
-the report section is :mod:`hpea_analysis.report.sections.audit`.
+the report's audit section renders :func:`audit_analysis`.
 """
 
 from __future__ import annotations
