@@ -142,7 +142,9 @@ def test_audit_checks_are_data_and_match_the_report_section():
     checks = AA.audit_checks(P, quick=True)
     assert [c.id for c in checks] == ["V12", "V12"]
     ctx = ReportContext(quick=True)
-    ctx.cache["appendix_a"] = AA.audit_analysis(P, None)
+    from hpea_analysis.sim.loop import golden_scenario
+
+    ctx.cache["appendix_a"] = AA.audit_analysis(P, golden_scenario())
     sec = audit_section(ctx)
     assert [(c.id, c.what, c.figure, c.passed, c.details) for c in sec.checks] == \
         [(c.id, c.what, c.figure, c.passed, c.details) for c in checks]
