@@ -137,17 +137,15 @@ def test_report_measures_v24_against_previous(two_reports):
 
 
 def test_nothing_below_the_report_imports_it():
-    """Imports go only downward (issue 9): no module outside report/ (and the CLI) names it."""
+    """Imports go only downward (issue 9): no module below the report imports it."""
     root = Path(__file__).resolve().parent.parent / "hpea_analysis"
+    below = [p for sub in ("analysis", "model", "control", "sim") for p in sorted((root / sub).rglob("*.py"))]
     offenders = []
-    for sub in ("analysis", "model", "control", "sim"):
-        for path in sorted((root / sub).rglob("*.py")):
-            for i, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
-                if re.match(r"\s*(from|import)\s+hpea_analysis\.report\b", line):
-                    offenders.append(f"{path.relative_to(root)}:{i}")
+    for path in below + [root / "files.py", root / "params.py", root / "checks.py"]:
+        for i, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+            if re.match(r"\s*(from|import)\s+hpea_analysis\.report\b", line):
+                offenders.append(f"{path.relative_to(root)}:{i}")
     assert offenders == []
-    text = (root / "files.py").read_text(encoding="utf-8")
-    assert "hpea_analysis.report" not in text
 
 
 def test_compare_reports_tool_finds_only_non_timing_differences(tmp_path):
