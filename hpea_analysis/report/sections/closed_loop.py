@@ -21,14 +21,11 @@ import numpy as np
 from hpea_analysis.analysis import closed_loop as CL
 from hpea_analysis.analysis import metrics as M
 from hpea_analysis.report.blocks import Bullets, Figure, Section, Table, Text
+from hpea_analysis.report.labels import COLOR, LABEL
 from hpea_analysis.report.runs import closed_loop_runs, report_scenario
 from hpea_analysis.sim.loop import CONTROLLER_NAMES
 
-__all__ = ["table2_section", "figures_section", "sensitivity_section", "LABEL", "COLOR"]
-
-#: Display name and colour of each controller (the report's one copy).
-LABEL = {"mpc1": "MPC1", "mpc2": "MPC2", "mpc3": "MPC3", "linear": "Linear"}
-COLOR = {"mpc1": "tab:blue", "mpc2": "tab:orange", "mpc3": "tab:green", "linear": "tab:red"}
+__all__ = ["table2_section", "figures_section", "sensitivity_section"]
 
 
 # ---------------------------------------------------------------------------- shared data
