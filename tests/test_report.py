@@ -10,8 +10,8 @@ import pytest
 
 import shutil
 
-from hpea_analysis.report.render import (SECTION_BUILDERS, Progress, ReportContext, build_report, strip_timing,
-                                  write_report)
+from hpea_analysis.report import Progress, ReportContext, build_report, write_report
+from hpea_analysis.report.render import SECTION_BUILDERS, strip_timing
 
 VOID = {"meta", "img", "br", "hr", "link", "input", "source", "col", "area", "base", "wbr"}
 
@@ -134,3 +134,32 @@ def test_report_measures_v24_against_previous(two_reports):
     ver = next(s for s in second if s.key == "verification").json_files["verification.json"]
     row = next(r for r in ver["records"] if r["id"] == "V24")
     assert row["passed"] is True
+
+
+def test_nothing_below_the_report_imports_it():
+    """Imports go only downward (issue 9): no module below the report imports it."""
+    root = Path(__file__).resolve().parent.parent / "hpea_analysis"
+    below = [p for sub in ("analysis", "model", "control", "sim") for p in sorted((root / sub).rglob("*.py"))]
+    offenders = []
+    for path in below + [root / "files.py", root / "params.py", root / "checks.py"]:
+        for i, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+            if re.match(r"\s*(from|import)\s+hpea_analysis\.report\b", line):
+                offenders.append(f"{path.relative_to(root)}:{i}")
+    assert offenders == []
+
+
+def test_compare_reports_tool_finds_only_non_timing_differences(tmp_path):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "compare_reports", Path(__file__).resolve().parent.parent / "tools" / "compare_reports.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir()
+    b.mkdir()
+    (a / "x.json").write_text(json.dumps({"k": [1, 2], "calc_avg_ms": 1.0, "n": {"v": 1}}))
+    (b / "x.json").write_text(json.dumps({"k": [1, 2], "calc_avg_ms": 9.0, "n": {"v": 2}}))
+    (a / "only_a.json").write_text("{}")
+    assert mod.compare(a, b) == [("only_a.json", f"(missing in {b})"), ("x.json", "/n/v")]
+    assert mod.compare(a, a) == []

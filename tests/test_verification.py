@@ -25,7 +25,7 @@ from hpea_analysis import verification as V
 from hpea_analysis.checks import CheckResult
 from hpea_analysis.control.mpc import build_mpc
 from hpea_analysis.params import TABLE1
-from hpea_analysis.report.render import Progress, ReportContext, Section
+from hpea_analysis.report import Progress, ReportContext, Section
 from hpea_analysis.report.sections.verification import verification_section
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -18,7 +18,7 @@ from hpea_analysis.bench.names import CONTROLLERS, LABEL
 from hpea_analysis.bench.run import default_bench_path, inreport_benchmark, load_bench
 from hpea_analysis.bench.tables import (AGREEMENT_COLUMNS, fmt_figure, goals_table_rows,
                                         peer_agreement_rows)
-from hpea_analysis.report.render import Bullets, Code, Figure, Section, Table, Text
+from hpea_analysis.report.blocks import Bullets, Code, Figure, Section, Table, Text
 
 __all__ = ["PEER_COLOR", "PEER_LABEL", "ascii_chart", "distribution_figure", "CONTROLLER_COLUMNS",
            "controller_table_rows", "WHERE_THE_TIME_GOES", "performance_section"]
@@ -193,7 +193,7 @@ WHERE_THE_TIME_GOES = [
 
 def _inreport(ctx) -> dict[str, Any]:
     """The in-report measurement on the report's own closed-loop runs and scenario."""
-    from hpea_analysis.sim.loop import closed_loop_runs, report_scenario
+    from hpea_analysis.report.runs import closed_loop_runs, report_scenario
 
     runs = closed_loop_runs(ctx)
     source = report_scenario(ctx)

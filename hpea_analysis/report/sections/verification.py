@@ -8,7 +8,7 @@ It renders verdicts that :mod:`hpea_analysis.verification` computes (rows and re
 from __future__ import annotations
 
 from hpea_analysis.params import params_hash
-from hpea_analysis.report.render import Bullets, Section, Table, Text
+from hpea_analysis.report.blocks import Bullets, Section, Table, Text
 from hpea_analysis.verification.measurers import MEASURERS, report_measurements, report_table
 from hpea_analysis.verification.verdicts import format_figure, is_not_measured, records
 
