@@ -1,4 +1,5 @@
-"""A guarded PIQP session for the MPC quadratic programs, and our own KKT certificate.
+"""A guarded QP session (PIQP or DAQP) for the MPC quadratic programs, and our own KKT
+certificate.
 
 The QP solved every controller sample is
 
@@ -14,7 +15,9 @@ Layers (STYLE.md habit 10, "solver discipline"):
   vectors change per sample.
 * :class:`SolverSession` -- the raw solver protocol (``setup``, ``update``, ``solve``).
   :class:`PIQPSession` implements it with ``piqp.DenseSolver``; tests substitute doubles
-  through the ``session_factory`` argument (fault injection, V19).
+  through the ``session_factory`` argument (fault injection, V19). :class:`DAQPSession`
+  implements it with ``daqp.solve`` (a dual active-set solver); ``GuardedQP(...,
+  backend="daqp")`` or ``session_factory_for("daqp")`` selects it (:data:`BACKENDS`).
 * :class:`GuardedQP` -- the only object that talks to a session. Every vector is checked for
   shape, dtype and finiteness *before* the session sees it (a wrongly sized ``update()``
   silently corrupts a PIQP 0.7 solver; a NaN bound is silently dropped); ``update()`` is never
@@ -28,7 +31,10 @@ PIQP failures ``"max_iter_reached"``, ``"primal_infeasible"``, ``"dual_infeasibl
 ``"numerics"``, ``"unsolved"``, ``"invalid_settings"``, and the guard's own
 ``"nonfinite_result"``, ``"bad_result_shape"``, ``"bound_violation"``, ``"kkt_residual"``,
 ``"rejected_data"`` (the data failed validation; the session was not called) and
-``"solver_exception"`` (the session raised).
+``"solver_exception"`` (the session raised). DAQP's failures map to ``"primal_infeasible"``,
+``"dual_infeasible"``, ``"max_iter_reached"`` and its own ``"cycling"``, ``"nonconvex"``,
+``"soft_optimal"``, ``"inexact"``, ``"overdetermined_initial"``, ``"time_limit"``,
+``"unsupported"`` (:data:`DAQP_STATUS_TEXT`); only DAQP's exit flag 1 can become ``"solved"``.
 """
 
 from __future__ import annotations
@@ -44,6 +50,7 @@ __all__ = [
     "QPDataError", "QPProblem", "SolverSettings", "VerifyTolerances", "RawResult",
     "SolverSession", "PIQPSession", "KKTResiduals", "kkt_residuals", "QPSolution", "GuardedQP",
     "STATUS_SOLVED", "PIQP_STATUS_TEXT", "FAILURE_STATUSES",
+    "DAQPSettings", "DAQPSession", "DAQP_STATUS_TEXT", "BACKENDS", "session_factory_for",
 ]
 
 STATUS_SOLVED = "solved"
@@ -59,10 +66,47 @@ PIQP_STATUS_TEXT = {
     "PIQP_INVALID_SETTINGS": "invalid_settings",
 }
 _MAX_ITER_RAW = "PIQP_MAX_ITER_REACHED"
+
+#: DAQP exit flag -> raw status name (DAQP's ``DAQP_EXIT_*`` constants, daqp >= 0.6; 4
+#: "optimal, inexact" from daqp 0.9 on). Only flag 1 is an optimum we accept: 2 (optimal with
+#: a soft slack) cannot occur without soft rows (sense 8, never sent) and is refused if it does;
+#: 4 says a hard row is violated by more than DAQP's ``primal_tol``.
+DAQP_EXITFLAG_NAME = {
+    1: "DAQP_OPTIMAL", 2: "DAQP_SOFT_OPTIMAL", 4: "DAQP_OPTIMAL_INEXACT",
+    -1: "DAQP_INFEASIBLE", -2: "DAQP_CYCLE", -3: "DAQP_UNBOUNDED", -4: "DAQP_ITERLIMIT",
+    -5: "DAQP_NONCONVEX", -6: "DAQP_OVERDETERMINED_INITIAL", -7: "DAQP_TIMELIMIT",
+    -8: "DAQP_UNSUPPORTED",
+}
+#: DAQP raw status name -> our status text (the PIQP names where the meaning is the same).
+DAQP_STATUS_TEXT = {
+    "DAQP_OPTIMAL": STATUS_SOLVED,
+    "DAQP_SOFT_OPTIMAL": "soft_optimal",
+    "DAQP_OPTIMAL_INEXACT": "inexact",
+    "DAQP_INFEASIBLE": "primal_infeasible",
+    "DAQP_CYCLE": "cycling",
+    "DAQP_UNBOUNDED": "dual_infeasible",
+    "DAQP_ITERLIMIT": "max_iter_reached",
+    "DAQP_NONCONVEX": "nonconvex",
+    "DAQP_OVERDETERMINED_INITIAL": "overdetermined_initial",
+    "DAQP_TIMELIMIT": "time_limit",
+    "DAQP_UNSUPPORTED": "unsupported",
+}
+#: DAQP outcomes where PIQP would get its retry (``SolverSettings.retry``). DAQP gets none: a
+#: dual active-set method ends at the exact optimum of its final working set or not at all, so
+#: looser tolerances do not rescue a cycle or an iteration limit (the iteration limit, 10,000
+#: by default, is far above the ~N_p * nu changes of working set an MPC QP needs). Counted
+#: (``GuardedQP.counts["retries_not_applicable"]``) and refused like any failure.
+_DAQP_NO_RETRY = frozenset({"DAQP_ITERLIMIT", "DAQP_CYCLE"})
+#: Raw status name of either backend -> our status text.
+_STATUS_TEXT = {**PIQP_STATUS_TEXT, **DAQP_STATUS_TEXT}
 #: Every status other than "solved" that a :class:`QPSolution` can carry.
 FAILURE_STATUSES = tuple(s for s in PIQP_STATUS_TEXT.values() if s != STATUS_SOLVED) + (
     "unknown_status", "nonfinite_result", "bad_result_shape", "bound_violation", "kkt_residual",
-    "rejected_data", "solver_exception")
+    "rejected_data", "solver_exception") + tuple(
+    s for s in DAQP_STATUS_TEXT.values() if s not in PIQP_STATUS_TEXT.values())
+
+#: The QP backends a :class:`GuardedQP` can drive (``backend=``); PIQP is the default.
+BACKENDS = ("piqp", "daqp")
 
 #: PIQP treats bounds of magnitude >= 1e30 as absent; we require finite bounds below this.
 PIQP_INF = 1e30
@@ -393,6 +437,201 @@ class PIQPSession:
 #: The answer's multipliers of absent constraint kinds (zero-size, so nothing to change; left
 #: writeable so the compiled certificate sees one array type).
 _EMPTY = np.zeros(0)
+
+
+# ---------------------------------------------------------------------------- DAQP backend
+
+@dataclass(frozen=True)
+class DAQPSettings:
+    """DAQP settings used by :class:`DAQPSession` (names as in ``daqp.solve``'s keywords).
+
+    Defaults are DAQP's own except ``primal_tol``: DAQP's 1e-6 equals the guard's bound
+    tolerance (``VerifyTolerances.bound``), so an answer at DAQP's own limit would be refused;
+    1e-9 leaves the guard three orders of margin (QP units: fractions of a bound range).
+    ``extra`` holds further ``(name, value)`` pairs for any other DAQP setting (checked
+    against the installed DAQP when a session is made).
+
+    DAQP has no retry (see ``_DAQP_NO_RETRY``); ``retry`` is always None so that the guard
+    reads both settings types alike.
+    """
+
+    primal_tol: float = 1e-9
+    dual_tol: float = 1e-12
+    iter_limit: int = 10_000
+    extra: tuple = ()
+    retry: None = None
+
+    def __post_init__(self):
+        if not isinstance(self.iter_limit, int) or isinstance(self.iter_limit, bool) \
+                or self.iter_limit < 1:
+            raise ValueError(f"iter_limit = {self.iter_limit!r}: must be an integer >= 1")
+        for name in ("primal_tol", "dual_tol"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} = {v!r}: must be finite and > 0")
+        if self.retry is not None:
+            raise ValueError("DAQPSettings.retry: DAQP has no retry (see _DAQP_NO_RETRY)")
+        object.__setattr__(self, "extra", tuple((str(k), v) for k, v in dict(self.extra).items()))
+
+    def items(self):
+        """All (name, value) pairs passed to ``daqp.solve`` as keywords."""
+        return [("primal_tol", self.primal_tol), ("dual_tol", self.dual_tol),
+                ("iter_limit", self.iter_limit)] + list(self.extra)
+
+
+#: DAQP constraint senses (``daqp.solve``'s ``sense``): 0 inequality, 5 equality.
+_DAQP_SENSE_INEQ = 0
+_DAQP_SENSE_EQ = 5
+
+
+class DAQPSession:
+    """:class:`SolverSession` over ``daqp.solve`` (DAQP >= 0.6, dual active-set).
+
+    The QP is sent as DAQP's ``blower <= [I; A; G] z <= bupper``: the first ``n`` entries of
+    the bounds are the variable bounds ``x_l, x_u`` (DAQP's simple bounds), then the ``p``
+    equality rows ``A z = b`` (sense 5, both bounds ``b``), then the ``m`` rows
+    ``h_l <= G z <= h_u`` (sense 0); infinite entries mark an absent side. Every ``solve()``
+    is a cold ``daqp.solve`` of the stored data, so an answer never depends on what was solved
+    before and no solver state survives a failure.
+
+    DAQP's sharp edges, refused here as well as by the guard: a bound vector of the wrong
+    length is silently re-read (DAQP takes the surplus entries as simple bounds), and a NaN
+    bound is silently dropped (the QP is solved without it). ``update()`` checks the size and
+    finiteness of every vector against the setup; ``update()`` or ``solve()`` before a
+    successful ``setup()`` raises.
+
+    Multipliers: DAQP's ``lam`` satisfies ``P z + c + [I; A; G]^T lam = 0`` with ``lam > 0`` at
+    an active upper bound and ``lam < 0`` at an active lower bound (checked in
+    tests/test_backends.py). The certificate's convention (:func:`kkt_residuals`) is
+    ``z_u, z_l, z_bu, z_bl >= 0`` with ``G^T (z_u - z_l) + (z_bu - z_bl)``, so
+    ``z_u = max(lam, 0)``, ``z_l = max(-lam, 0)`` per row and bound, and ``y = lam`` on the
+    equality rows. After a non-optimal exit DAQP leaves ``lam`` unset (uninitialised memory,
+    observed with daqp 0.11): the multipliers are then NaN, the primal ``x`` as DAQP gave it.
+
+    Times: DAQP's ``setup_time`` (reported as the update time), ``solve_time`` and their sum
+    (run time), in seconds; iterations: DAQP's ``iterations`` (changes of working set).
+    """
+
+    def __init__(self, settings: DAQPSettings | None = None):
+        import daqp
+
+        self._solve = daqp.solve
+        self.settings = settings or DAQPSettings()
+        self._kw = dict(self.settings.items())
+        known = _daqp_setting_names(daqp)
+        if known is not None:
+            for k in self._kw:
+                if k not in known:
+                    raise ValueError(f"unknown DAQP setting {k!r}")
+        self._ready = False
+        self._n = self._p = self._m = 0
+
+    def setup(self, problem: QPProblem) -> None:
+        self._ready = False
+        n, p, m = problem.n, problem.p, problem.m
+        self._H = np.ascontiguousarray(problem.P, dtype=np.float64)
+        self._f = np.array(problem.c, dtype=np.float64)
+        self._A = np.ascontiguousarray(np.vstack([problem.A, problem.G]), dtype=np.float64)
+        self._bu = np.concatenate([problem.x_u, problem.b, problem.h_u]).astype(np.float64)
+        self._bl = np.concatenate([problem.x_l, problem.b, problem.h_l]).astype(np.float64)
+        self._sense = np.full(n + p + m, _DAQP_SENSE_INEQ, dtype=np.intc)
+        self._sense[n:n + p] = _DAQP_SENSE_EQ
+        self._n, self._p, self._m = n, p, m
+        self._slices = {"c": (None, slice(0, n)), "x_l": ("l", slice(0, n)),
+                        "x_u": ("u", slice(0, n)), "b": ("lu", slice(n, n + p)),
+                        "h_l": ("l", slice(n + p, n + p + m)),
+                        "h_u": ("u", slice(n + p, n + p + m))}
+        for k, v in (("c", problem.c), ("x_l", problem.x_l), ("x_u", problem.x_u),
+                     ("b", problem.b), ("h_l", problem.h_l), ("h_u", problem.h_u)):
+            self._check_vector(k, v)
+        self._ready = True
+
+    def _check_vector(self, name: str, v) -> np.ndarray:
+        if name not in self._slices:
+            raise ValueError(f"DAQPSession: {name!r} is not an updatable QP vector {_VECTORS}")
+        sl = self._slices[name][1]
+        want = sl.stop - sl.start
+        a = np.asarray(v, dtype=np.float64)
+        if a.shape != (want,):
+            raise ValueError(f"DAQPSession: {name} has shape {a.shape}, expected ({want},)")
+        if np.isnan(a).any() or (name in ("c", "b") and not np.all(np.isfinite(a))):
+            raise ValueError(f"DAQPSession: {name} has a NaN or non-finite entry")
+        return a
+
+    def update(self, **vectors: np.ndarray) -> None:
+        if not self._ready:
+            raise RuntimeError("DAQPSession.update() before a successful setup()")
+        checked = {k: self._check_vector(k, v) for k, v in vectors.items() if v is not None}
+        for k, a in checked.items():
+            side, sl = self._slices[k]
+            if side is None:
+                self._f[sl] = a
+            if side in ("l", "lu"):
+                self._bl[sl] = a
+            if side in ("u", "lu"):
+                self._bu[sl] = a
+
+    def solve(self) -> RawResult:
+        if not self._ready:
+            raise RuntimeError("DAQPSession.solve() before a successful setup()")
+        n, p = self._n, self._p
+        x, _fval, flag, info = self._solve(self._H, self._f, self._A, self._bu, self._bl,
+                                           self._sense, **self._kw)
+        status = DAQP_EXITFLAG_NAME.get(int(flag), f"DAQP_EXITFLAG_{int(flag)}")
+        x = np.array(x, dtype=np.float64)
+        lam = np.array(info["lam"], dtype=np.float64)
+        if status != "DAQP_OPTIMAL" or lam.shape != self._bu.shape:
+            lam = np.full(self._bu.shape, np.nan)
+        box, rows = lam[:n], lam[n + p:]
+        setup_s, solve_s = float(info["setup_time"]), float(info["solve_time"])
+        return RawResult(
+            status=status, x=x, y=lam[n:n + p].copy(),
+            z_l=np.maximum(-rows, 0.0), z_u=np.maximum(rows, 0.0),
+            z_bl=np.maximum(-box, 0.0), z_bu=np.maximum(box, 0.0),
+            iterations=int(info["iterations"]),
+            solve_time_s=solve_s, update_time_s=setup_s, run_time_s=setup_s + solve_s,
+            trusted=True,
+        )
+
+
+def _daqp_setting_names(daqp) -> frozenset | None:
+    """Names of the installed DAQP's settings (``daqp.Model().settings``, daqp >= 0.7), or
+    None when this DAQP does not list them (then a wrong name fails at the first solve, as a
+    counted ``"solver_exception"``)."""
+    try:
+        return frozenset(daqp.Model().settings)
+    except Exception:  # noqa: BLE001 -- older DAQP: no Model or no settings listing
+        return None
+
+
+def _piqp_factory(settings) -> SolverSession:
+    return PIQPSession(settings if isinstance(settings, SolverSettings) else SolverSettings())
+
+
+def _daqp_factory(settings) -> SolverSession:
+    return DAQPSession(settings if isinstance(settings, DAQPSettings) else DAQPSettings())
+
+
+_FACTORIES = {"piqp": _piqp_factory, "daqp": _daqp_factory}
+
+
+def session_factory_for(backend: str) -> Callable[[object], SolverSession]:
+    """The session factory of a QP backend (one of :data:`BACKENDS`), for ``GuardedQP`` /
+    ``build_mpc(session_factory=...)``.
+
+    The factory takes the guard's settings: a :class:`SolverSettings` reaches PIQP, a
+    :class:`DAQPSettings` reaches DAQP; settings of the other backend's type give that
+    backend its defaults (PIQP's tolerances mean nothing to DAQP, and the reverse).
+
+    Raises
+    ------
+    ValueError
+        ``backend`` is not one of :data:`BACKENDS`.
+    """
+    try:
+        return _FACTORIES[backend]
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown QP backend {backend!r}: choose one of {BACKENDS}") from None
 
 
 # ---------------------------------------------------------------------------- KKT certificate
@@ -732,10 +971,6 @@ class QPSolution:
         return float(c[11]) if c is not None else math.nan
 
 
-def _default_session_factory(settings: SolverSettings) -> SolverSession:
-    return PIQPSession(settings)
-
-
 class GuardedQP:
     """A QP solved repeatedly with changing vectors, every call guarded (module docstring).
 
@@ -743,15 +978,21 @@ class GuardedQP:
     ----------
     problem : QPProblem
         Initial data (validated). ``P``, ``A``, ``G`` stay fixed.
-    settings : SolverSettings, optional
-    session_factory : callable(SolverSettings) -> SolverSession, optional
-        Default :class:`PIQPSession`. Tests pass doubles here (V19).
+    settings : SolverSettings or DAQPSettings, optional
+        Settings of the backend (default: the backend's own defaults). Settings of the other
+        backend's type give the backend its defaults (:func:`session_factory_for`).
+    session_factory : callable(settings) -> SolverSession, optional
+        Default ``session_factory_for(backend)``. Tests pass doubles here (V19); a factory
+        given here is used whatever ``backend`` says (``backend`` is then only its label).
     tol : VerifyTolerances, optional
     verify_kkt : bool
         Compute the KKT certificate on every solve and fail the solve when it exceeds
         ``tol.kkt`` (default True).
     resetup_after_failure : bool
         After a failed solve, start the next one from a fresh ``setup()`` (default True).
+    backend : {"piqp", "daqp"}
+        The QP solver (:data:`BACKENDS`; keyword only). Every answer of either passes the
+        same checks (shapes, finiteness, bounds, our KKT certificate).
 
     Notes
     -----
@@ -766,14 +1007,16 @@ class GuardedQP:
     def __init__(self, problem: QPProblem, settings: SolverSettings | None = None,
                  session_factory: Callable[[SolverSettings], SolverSession] | None = None,
                  tol: VerifyTolerances | None = None, verify_kkt: bool = True,
-                 resetup_after_failure: bool = True):
+                 resetup_after_failure: bool = True, *, backend: str = "piqp"):
         if not isinstance(problem, QPProblem):
             raise TypeError("problem must be a QPProblem")
-        self.settings = settings or SolverSettings()
+        default_factory = session_factory_for(backend)  # ValueError for an unknown backend
+        self.backend = backend
+        self.settings = settings or (DAQPSettings() if backend == "daqp" else SolverSettings())
         self.tol = tol or VerifyTolerances()
         self.verify_kkt = bool(verify_kkt)
         self.resetup_after_failure = bool(resetup_after_failure)
-        self._factory = session_factory or _default_session_factory
+        self._factory = session_factory or default_factory
         self._problem = problem  # fixed matrices + the vectors of the last setup
         self._cur = {k: getattr(problem, k) for k in _VECTORS}  # current (validated) vectors
         self._sizes = {"c": problem.n, "b": problem.p, "h_l": problem.m, "h_u": problem.m,
@@ -786,7 +1029,7 @@ class GuardedQP:
         self._data_ok = True
         self._reject_msg = ""
         self.counts = {"solves": 0, "solved": 0, "rejected_updates": 0, "setups": 0,
-                       "session_exceptions": 0, "retries": 0}
+                       "session_exceptions": 0, "retries": 0, "retries_not_applicable": 0}
         # first setup now, so build-time problems surface at build time
         self._setup()
 
@@ -902,6 +1145,8 @@ class GuardedQP:
                 self.counts["retries"] += 1
                 self._needs_setup = retried = True
                 raw = self._session.solve_with_settings(self.problem, retry)
+            elif raw.status in _DAQP_NO_RETRY:  # DAQP: no retry makes sense (_DAQP_NO_RETRY)
+                self.counts["retries_not_applicable"] += 1
         except Exception as exc:  # noqa: BLE001 -- any session failure becomes a status
             self.counts["session_exceptions"] += 1
             self._needs_setup = True
@@ -956,7 +1201,7 @@ class GuardedQP:
         cur = self._cur
         qp_status = raw.status if type(raw.status) is str else str(raw.status)
         st = raw.solve_time_s, raw.update_time_s, raw.run_time_s
-        sol = QPSolution(PIQP_STATUS_TEXT.get(qp_status, "unknown_status"), qp_status, False, None,
+        sol = QPSolution(_STATUS_TEXT.get(qp_status, "unknown_status"), qp_status, False, None,
                          None, None, None, None, None, int(raw.iterations),
                          1e6 * st[0] if st[0] is not None else math.nan,
                          1e6 * st[1] if st[1] is not None else math.nan,
