@@ -87,9 +87,11 @@ def test_hand_qp_equality(backend):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_hand_qp_unconstrained_and_updates(backend):
-    """No active constraint: z* = -P^-1 c = (1, 2.5); after c -> (-1, -1) (unconstrained
-    optimum (0.5, 0.5), infeasible for z1 + z2 >= 3.5) the row is active: z* = (1.75, 1.75)
-    projected onto z1 <= 0.5 gives (0.5, 3.0) again; checked against scipy (SLSQP) below."""
+    """Without constraints z* = -P^-1 c = (1, 2.5) (by hand). With c = (-1, -1) and the
+    constraints of :func:`_box_rows_problem` the unconstrained optimum (0.5, 0.5) violates
+    z1 + z2 >= 3.5; on that row the optimum (1.75, 1.75) violates z1 <= 0.5, so both bind:
+    z* = (0.5, 3.0) (by hand; scipy SLSQP as a second opinion). The same answer after an
+    ``update()`` of c on a session that solved the first problem."""
     from scipy.optimize import minimize
 
     prob = _box_rows_problem(h_l=np.array([-np.inf, -np.inf]), h_u=np.array([np.inf, np.inf]),
@@ -107,6 +109,11 @@ def test_hand_qp_unconstrained_and_updates(backend):
     assert sol2.ok and ref.success
     np.testing.assert_allclose(sol2.x, ref.x, atol=1e-6)
     np.testing.assert_allclose(sol2.x, [0.5, 3.0], atol=1e-7)
+    g3 = GuardedQP(_box_rows_problem(), backend=backend)
+    assert g3.solve().ok
+    sol3 = g3.solve_with(c=np.array([-1.0, -1.0]))
+    assert sol3.ok and g3.counts["setups"] == 1  # an update, not a new setup
+    np.testing.assert_allclose(sol3.x, [0.5, 3.0], atol=1e-7)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -245,14 +252,14 @@ def _replayed_thetas(name, duration):
 
 @pytest.mark.parametrize("name", MPC_NAMES)
 def test_replayed_samples_backends_agree(name):
-    """The paper scenario's closed-loop QPs (first 0.3 s), replayed through both backends:
+    """The paper scenario's closed-loop QPs (first 3 s, 300 samples), replayed through both backends:
     MPC2/MPC3 both certified on every sample with first inputs equal within the certified
     tolerance (measured 3e-12 / 2e-10 on the whole run); MPC1 PIQP certified on every sample,
     DAQP's refusals counted (never applied) and its accepted answers within tolerance."""
     mp, md = _pair(name)
     q = mp.qp
     nx, nr = q.nx, q.N * q.ny
-    thetas = _replayed_thetas(name, 0.3)
+    thetas = _replayed_thetas(name, 3.0)
     refused = 0
     for th in thetas:
         a, b = _compare(name, th[:nx], th[nx:nx + nr], th[nx + nr:])
