@@ -26,6 +26,7 @@ counted, never applied); of the 781 it solved, 99 first inputs differ from PIQP'
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -195,7 +196,7 @@ def test_guard_refuses_bad_data_for_both(backend, vectors, match):
     assert g.solve().ok
     sol = g.solve_with(**vectors)
     assert sol.status == "rejected_data" and not sol.ok and sol.x is None
-    assert match in sol.message or __import__("re").search(match, sol.message)
+    assert re.search(match, sol.message), sol.message
     assert g.counts["rejected_updates"] == 1 and g.counts["setups"] == 1  # session untouched
     with pytest.raises(QPDataError):
         g.update(**vectors)
