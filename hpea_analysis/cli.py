@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import json
+import math
 import sys
 from pathlib import Path
 
-from hpea_analysis.params import HPEAInputError, load_params
+import numpy as np
 
-CONTROLLERS = ("mpc1", "mpc2", "mpc3", "linear")
+from hpea_analysis.params import HPEAInputError, load_params
 
 
 def _add_params(ap):
@@ -43,7 +45,9 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--out", type=Path, default=Path("reports"), help="folder for appendix_a.json")
 
     s = sub.add_parser("simulate", help="closed-loop run of one controller on the nonlinear plant")
-    s.add_argument("--controller", required=True, choices=CONTROLLERS)
+    s.add_argument("--controller", required=True, metavar="NAME",
+                   help="a registered controller: the built-ins mpc1, mpc2, mpc3, linear, or one an "
+                        "installed package adds (entry-point group hpea_analysis.controllers)")
     src = s.add_mutually_exclusive_group()
     src.add_argument("--scenario", type=Path, metavar="FILE.toml", help="scenario file (segments)")
     src.add_argument("--reference", type=Path, metavar="FILE.csv", help="reference CSV (columns t, x_d)")
@@ -94,11 +98,81 @@ def cmd_params(args) -> int:
     return 0
 
 
+class OutputPathError(HPEAInputError):
+    """An output path cannot be written (missing folder, is a folder)."""
+
+
+def _check_out(path: Path, what: str):
+    path = Path(path)
+    if path.exists() and path.is_dir():
+        raise OutputPathError(f"{what} {str(path)!r} is a folder, expected a file path")
+    if not path.parent.exists() or not path.parent.is_dir():
+        raise OutputPathError(f"{what} {str(path)!r}: folder {str(path.parent)!r} does not exist")
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    """``hpea simulate``: validate every input, run one closed loop, write result.json (+ CSV).
+
+    All inputs (parameters, scenario or reference, output paths) are validated before the run;
+    an invalid one raises an :class:`HPEAInputError` (exit 2) and nothing is written.
+    """
+    from hpea_analysis.analysis.metrics import summary, timing_counts
+    from hpea_analysis.control.registry import build
+    from hpea_analysis.model.plant import Plant
+    from hpea_analysis.params import params_hash
+    from hpea_analysis.sim.loop import SimOptions, check_in_stroke, simulate
+    from hpea_analysis.sim.result import write_timeseries_csv
+    from hpea_analysis.sim.scenarios import as_reference, load_reference_csv, load_scenario, paper_scenario
+
+    params = load_params(getattr(args, "params", None))
+    if getattr(args, "reference", None) is not None:
+        source = load_reference_csv(args.reference)
+    elif getattr(args, "scenario", None) is not None:
+        source = load_scenario(args.scenario)
+    else:
+        source = paper_scenario()
+    _check_out(args.out, "--out")
+    if getattr(args, "timeseries", None) is not None:
+        _check_out(args.timeseries, "--timeseries")
+    ref = as_reference(source, params.dt_plant)
+    check_in_stroke(ref, params)
+    controller = build(args.controller, params)
+    result = simulate(Plant(params), controller, ref, SimOptions())
+    out = summary(result)
+    out.update(timing_counts(result))
+    out["params_hash"] = params_hash(params)
+    out["reference"] = ref.source
+    text = json.dumps(_json_clean(out), indent=2, sort_keys=True, allow_nan=False) + "\n"
+    if getattr(args, "timeseries", None) is not None:
+        write_timeseries_csv(result, args.timeseries)
+    Path(args.out).write_text(text, encoding="utf-8")
+    print(f"{result.controller}: RMSE {out['rmse_mm']:.2f} mm, mean|F_p| {out['mean_abs_fp_N']:.2f} N, "
+          f"mean|F_e| {out['mean_abs_fe_N']:.2f} N, calc avg {out['calc_avg_ms']:.4f} ms, "
+          f"max {out['calc_max_ms']:.4f} ms (first call {out['calc_first_ms']:.4f} ms, max of the "
+          f"rest {out['calc_max_warm_ms']:.4f} ms) -> {args.out}")
+    return 0 if result.completed else 1
+
+
+def _json_clean(o):
+    if isinstance(o, dict):
+        return {str(k): _json_clean(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_json_clean(v) for v in o]
+    if isinstance(o, (np.floating, float)):
+        f = float(o)
+        return f if math.isfinite(f) else str(f)
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.bool_):
+        return bool(o)
+    return o
+
+
 COMMANDS = {
     "report": cmd_report,
     "params": cmd_params,
     "audit": "hpea_analysis.analysis.appendix_a:cli_audit",
-    "simulate": "hpea_analysis.sim.loop:cli_simulate",
+    "simulate": "hpea_analysis.cli:cmd_simulate",
     "verify": "hpea_analysis.verification:cli_verify",
     "bench": "hpea_analysis.bench.command:cli_bench",
 }

@@ -25,14 +25,15 @@ import numpy as np
 from hpea_analysis import TABLE1
 from hpea_analysis.analysis import metrics as M
 from hpea_analysis.sim.scenarios import paper_scenario
-from hpea_analysis.sim.loop import simulate
+from hpea_analysis.control.registry import CONTROLLER_NAMES
+from hpea_analysis.sim.loop import run
 
 p = TABLE1
 scenario = paper_scenario().time_scaled(0.4)  # 40 % of the default durations, to keep this quick
 print(scenario.description if hasattr(scenario, "description") else scenario)
 
 # %%
-runs = {name: simulate(p, scenario, name) for name in ("mpc1", "mpc2", "mpc3", "linear")}
+runs = {name: run(name, scenario, p) for name in CONTROLLER_NAMES}
 summaries = {k: M.summary(r) for k, r in runs.items()}
 for k, s in summaries.items():
     print(f"{k:7s} RMSE {s['rmse_mm']:6.2f} mm  mean|F_p| {s['mean_abs_fp_N']:6.2f} N  "

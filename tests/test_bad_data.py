@@ -187,7 +187,7 @@ def test_nonfinite_reference_rejected_before_the_run(bad, col):
     arrs[col][1] = bad
     tab = TabulatedReference(np.array([0.0, 0.1, 0.2]), arrs["x_d"], arrs["v_d"], arrs["a_d"], "mem")
     with pytest.raises(ScenarioError, match=f"{col} is not finite at sample"):
-        simulate_mod.simulate(P, tab, _NeverCalled())
+        simulate_mod.run(_NeverCalled(), tab, P)
 
 
 def test_measured_v20_record():

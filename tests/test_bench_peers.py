@@ -20,7 +20,7 @@ import pytest
 from hpea_analysis.bench import performance as PF
 from hpea_analysis.params import TABLE1
 from hpea_analysis.sim.scenarios import Scenario, Segment, as_reference
-from hpea_analysis.sim.loop import SimOptions, simulate
+from hpea_analysis.sim.loop import SimOptions, run
 
 pytest.importorskip("osqp")
 pytest.importorskip("cvxpy")
@@ -35,7 +35,7 @@ def states():
     ref = as_reference(sc, TABLE1.dt_plant)
     out = {}
     for name in PF.MPCS:
-        r = simulate(TABLE1, sc, name, SimOptions())
+        r = run(name, sc, TABLE1, SimOptions())
         ctrl = PF.make_bench_controller(name, TABLE1)
         S = PF.samples_from_run(r, ref, ctrl.horizon)
         th = PF.qp_thetas(ctrl, S)

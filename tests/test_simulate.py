@@ -9,11 +9,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
-from hpea_analysis.control.base import Command
+from hpea_analysis.control.base import Command, CommandSpace, ControllerStats
 from hpea_analysis.params import ParameterError, TABLE1
 from hpea_analysis.model.plant import Plant, equilibrium_state
 from hpea_analysis.sim.scenarios import Scenario, ScenarioError, Segment, paper_scenario
-from hpea_analysis.sim.loop import LOOP_HOLD, SimOptions, simulate
+from hpea_analysis.sim.loop import LOOP_HOLD, SimOptions, run, simulate
 from hpea_analysis.analysis import metrics as M
 
 DT = TABLE1.dt_plant
@@ -34,6 +34,21 @@ class Scripted:
     fallback: str = ""
     seen: list = field(default_factory=list)
 
+    rate_lower: tuple | None = None
+    rate_upper: tuple | None = None
+
+    @property
+    def command_space(self):
+        space = getattr(CommandSpace, self.kind)(TABLE1)
+        return CommandSpace(space.kind, space.lower, space.upper, self.rate_lower, self.rate_upper)
+
+    @property
+    def previous_input(self):
+        return np.zeros(self.command_space.size)
+
+    def stats(self):
+        return ControllerStats()
+
     def reset(self):
         self.seen = []
 
@@ -48,7 +63,7 @@ def test_constant_valve_command_equals_open_loop_plant_run():
     # for a constant input: same kernel, same steps -> bitwise equal states.
     u = np.array([0.3, 0.0, 0.0, 0.2, 5.0])
     ctrl = Scripted(lambda j, o: u)
-    r = simulate(TABLE1, SHORT, ctrl)
+    r = run(ctrl, SHORT, TABLE1)
     X = Plant(TABLE1).run(equilibrium_state(TABLE1), np.tile(u, (r.n_steps, 1)))
     np.testing.assert_array_equal(r.x_p, X[:-1, 0])
     np.testing.assert_array_equal(r.P_A, X[:-1, 2])
@@ -57,7 +72,7 @@ def test_constant_valve_command_equals_open_loop_plant_run():
 
 def test_rates_and_zero_order_hold():
     ctrl = Scripted(lambda j, o: [0.1 * (j % 2), 0, 0, 0, 0.5 * j], Ts=0.005)
-    r = simulate(TABLE1, SHORT, ctrl)
+    r = run(ctrl, SHORT, TABLE1)
     n = int(round(0.005 / DT))  # 10 plant steps per controller sample
     assert r.n_steps == int(round(0.22 / DT))
     assert len(r.calc_ns) == -(-r.n_steps // n)
@@ -69,7 +84,7 @@ def test_rates_and_zero_order_hold():
 
 
 def test_force_controller_runs_the_inner_loop_at_ts_pi():
-    r = simulate(TABLE1, SHORT, "linear", SimOptions(Ts_pi=0.002))
+    r = run("linear", SHORT, TABLE1, SimOptions(Ts_pi=0.002))
     assert r.Ts == 0.001 and r.Ts_pi == 0.002  # Table 2 and the option
     assert len(r.pi_calc_ns) == r.n_steps // 4
     assert len(r.calc_ns) == r.n_steps // 2
@@ -82,7 +97,7 @@ def test_force_controller_runs_the_inner_loop_at_ts_pi():
 
 def test_observation_preview_and_state():
     ctrl = Scripted(lambda j, o: [0, 0, 0, 0, 0], Ts=0.01, horizon=3)
-    r = simulate(TABLE1, SHORT, ctrl)
+    r = run(ctrl, SHORT, TABLE1)
     ref = SHORT.reference(DT)
     n = 20
     for j, o in enumerate(ctrl.seen):
@@ -96,7 +111,7 @@ def test_observation_preview_and_state():
 
 def test_backward_difference_velocity():
     ctrl = Scripted(lambda j, o: [0.5, 0, 0, 0.5, 0], Ts=0.005)
-    r = simulate(TABLE1, SHORT, ctrl, SimOptions(velocity="backward_difference"))
+    r = run(ctrl, SHORT, TABLE1, SimOptions(velocity="backward_difference"))
     n = 10
     for j, o in enumerate(ctrl.seen[1:], start=1):
         k = j * n
@@ -105,7 +120,7 @@ def test_backward_difference_velocity():
 
 def test_out_of_bounds_command_is_counted_and_projected():
     ctrl = Scripted(lambda j, o: [1.5, -0.2, 0.0, 0.0, 45.0])
-    r = simulate(TABLE1, SHORT, ctrl)
+    r = run(ctrl, SHORT, TABLE1)
     c = r.counters
     assert c["bound_violations"] == len(r.calc_ns)  # every sample
     assert c["max_bound_excess"] == pytest.approx(15.0)  # 45 N against F_e_max = 30 N
@@ -117,21 +132,21 @@ def test_out_of_bounds_command_is_counted_and_projected():
 def test_nonfinite_command_is_held_and_counted():
     def script(j, o):
         return [0.2, 0, 0, 0, 3.0] if j % 3 == 0 else [np.nan, 0, 0, 0, 0]
-    r = simulate(TABLE1, SHORT, Scripted(script))
+    r = run(Scripted(script), SHORT, TABLE1)
     n_bad = sum(1 for j in range(len(r.calc_ns)) if j % 3)
     assert r.counters["nonfinite_commands"] == n_bad
     assert r.counters["loop_holds"] == n_bad and r.counters["fallbacks"] == n_bad
     assert r.fallback.count(LOOP_HOLD) == n_bad
     assert np.all(r.F_e == 3.0) and np.all(r.u_v[:, 0] == 0.2)  # the good command is held
     # wrong length is unusable too
-    r2 = simulate(TABLE1, SHORT, Scripted(lambda j, o: [0.1, 0.1]))
+    r2 = run(Scripted(lambda j, o: [0.1, 0.1]), SHORT, TABLE1)
     assert r2.counters["nonfinite_commands"] == len(r2.calc_ns)
     assert np.all(r2.u_v == 0.0)  # the initial command (valves closed) is held
 
 
 def test_solver_status_and_fallbacks_are_counted():
-    r = simulate(TABLE1, SHORT, Scripted(lambda j, o: [0, 0, 0, 0, 0], status="max_iter_reached",
-                                         fallback="shifted_plan"))
+    r = simulate(Plant(TABLE1), Scripted(lambda j, o: [0, 0, 0, 0, 0], status="max_iter_reached",
+                                         fallback="shifted_plan"), SHORT)
     assert r.counters["solver_failures"] == len(r.calc_ns)
     assert r.counters["controller_fallbacks"] == len(r.calc_ns)
     assert M.summary(r)["status_counts"] == {"max_iter_reached": len(r.calc_ns)}
@@ -142,7 +157,7 @@ def test_budget_overrun_is_counted():
         if j == 2:
             time.sleep(0.002)  # sleep guarantees at least 2 ms > Ts = 0.5 ms
         return [0, 0, 0, 0, 0]
-    r = simulate(TABLE1, SHORT, Scripted(slow, Ts=0.0005), SimOptions(duration=0.01))
+    r = run(Scripted(slow, Ts=0.0005), SHORT, TABLE1, SimOptions(duration=0.01))
     assert r.counters["budget_overruns"] >= 1
     assert r.calc_ns[2] >= 2_000_000
 
@@ -160,7 +175,7 @@ def _assert_applied_inputs_usable_and_in_bounds(r, p):
 
 def test_applied_inputs_within_bounds_on_the_paper_scenario():
     """V7 (applied inputs never beyond their bounds) for the linear controller, whole run."""
-    r = simulate(TABLE1, paper_scenario(), "linear")
+    r = run("linear", paper_scenario(), TABLE1)
     _assert_applied_inputs_usable_and_in_bounds(r, TABLE1)
     # Section 4: the trajectory drives the valves and the motor into saturation
     sat = M.saturation_fractions(r)
@@ -168,8 +183,8 @@ def test_applied_inputs_within_bounds_on_the_paper_scenario():
 
 
 def test_pure_function_and_picklable():
-    a = simulate(TABLE1, SHORT, "linear")
-    b = pickle.loads(pickle.dumps(simulate(TABLE1, SHORT, "linear")))
+    a = run("linear", SHORT, TABLE1)
+    b = pickle.loads(pickle.dumps(run("linear", SHORT, TABLE1)))
     for k, v in a.arrays().items():
         np.testing.assert_array_equal(v, b.arrays()[k], err_msg=k)
     assert a.counters["n_ctrl_samples"] == b.counters["n_ctrl_samples"]
@@ -177,20 +192,20 @@ def test_pure_function_and_picklable():
 
 def test_reference_outside_stroke_is_rejected():
     with pytest.raises(ScenarioError, match="outside the stroke"):
-        simulate(TABLE1, Scenario((Segment("step", 0.1, to=0.2),)), "linear")
+        run("linear", Scenario((Segment("step", 0.1, to=0.2),)), TABLE1)
 
 
 def test_bad_periods_and_options_are_rejected():
     with pytest.raises(ParameterError, match="Ts_pi"):
-        simulate(TABLE1, SHORT, "linear", SimOptions(Ts_pi=0.0007))
+        run("linear", SHORT, TABLE1, SimOptions(Ts_pi=0.0007))
     with pytest.raises(ParameterError, match="velocity"):
-        simulate(TABLE1, SHORT, "linear", SimOptions(velocity="psychic"))
+        run("linear", SHORT, TABLE1, SimOptions(velocity="psychic"))
     with pytest.raises(ParameterError, match="controller"):
-        simulate(TABLE1, SHORT, "pid")
+        run("pid", SHORT, TABLE1)
 
 
 def test_metrics_hand_values():
-    r = simulate(TABLE1, SHORT, Scripted(lambda j, o: [0, 0, 0, 0, 10.0 * (-1) ** j], Ts=0.01))
+    r = run(Scripted(lambda j, o: [0, 0, 0, 0, 10.0 * (-1) ** j], Ts=0.01), SHORT, TABLE1)
     # F_e alternates +/-10 N: mean |F_e| = 10 N exactly
     assert M.mean_abs_fe_N(r) == 10.0
     e = r.x_d - r.x_p
@@ -205,9 +220,10 @@ def test_every_controller_applied_inputs_in_bounds(name):
     """V7 (applied inputs never beyond their bounds), V8 (MPC2's applied command changes within
     the Delta-u bounds of (19), Table 1, + 1e-6) and V10 (every sample usable) on the golden
     scenario, for all four controllers."""
-    from hpea_analysis.sim.loop import RATE_TOL, golden_scenario
+    from hpea_analysis.sim.golden import golden_scenario
+    from hpea_analysis.sim.loop import RATE_TOL
 
-    r = simulate(TABLE1, golden_scenario(), name)
+    r = run(name, golden_scenario(), TABLE1)
     p = TABLE1
     _assert_applied_inputs_usable_and_in_bounds(r, p)
     assert np.all(np.isfinite(r.cmd_applied))
@@ -227,10 +243,10 @@ _CONTROLLERS: dict = {}
 
 def _controller(name):
     """Build each controller once (an MPC build forms its QP); simulate() resets it every run."""
-    from hpea_analysis.sim.loop import make_controller
+    from hpea_analysis.control.registry import build
 
     if name not in _CONTROLLERS:
-        _CONTROLLERS[name] = make_controller(name, TABLE1)
+        _CONTROLLERS[name] = build(name, TABLE1)
     return _CONTROLLERS[name]
 
 
@@ -249,7 +265,7 @@ def test_property_random_initial_states_every_sample_usable(name, x0, v0, pa, pb
     amp = min(abs(amp), 0.149 - abs(target)) * (1 if amp >= 0 else -1)  # keep x_d in the stroke
     sc = Scenario((Segment("step", 0.05, to=target), Segment("sine", 0.05, amplitude=amp, frequency=freq)))
     x_init = (x0, v0, pa, pb, 0.0, 0.0, 0.0, 0.0)
-    r = simulate(TABLE1, sc, _controller(name), SimOptions(x0=x_init))
+    r = run(_controller(name), sc, TABLE1, SimOptions(x0=x_init))
     c = r.counters
     assert r.completed, r.abort_reason
     assert c["nonfinite_commands"] == 0 and c["loop_holds"] == 0
@@ -259,24 +275,23 @@ def test_property_random_initial_states_every_sample_usable(name, x0, v0, pa, pb
 
 
 def test_custom_mpc_model_is_used():
-    """SimOptions.mpc_model reaches build_mpc(model=...): the derived MPC3 model given explicitly
+    """run(..., model=...) reaches build_mpc(model=...): the derived MPC3 model given explicitly
     reproduces the default run bitwise; MPC2's model offered to MPC3 is rejected at build time."""
     from hpea_analysis.model.linear import mpc2_model, mpc3_model
-    from hpea_analysis.sim.loop import golden_scenario
+    from hpea_analysis.sim.golden import golden_scenario
 
     sc = golden_scenario()
-    a = simulate(TABLE1, sc, "mpc3")
-    b = simulate(TABLE1, sc, "mpc3", SimOptions(mpc_model=mpc3_model(TABLE1)))
+    a = run("mpc3", sc, TABLE1)
+    b = run("mpc3", sc, TABLE1, model=mpc3_model(TABLE1))
     np.testing.assert_array_equal(a.x_p, b.x_p)
     np.testing.assert_array_equal(a.cmd_applied, b.cmd_applied)
-    assert b.options["mpc_model"] == "mpc3"
     with pytest.raises(ParameterError, match="state_names"):
-        simulate(TABLE1, sc, "mpc3", SimOptions(mpc_model=mpc2_model(TABLE1)))
+        run("mpc3", sc, TABLE1, model=mpc2_model(TABLE1))
 
 
 def test_plant_starts_at_rest_at_the_scenario_start():
     sc = Scenario((Segment("step", 0.05, to=0.02),), start=-0.01)
-    r = simulate(TABLE1, sc, "linear")
+    r = run("linear", sc, TABLE1)
     assert r.x_p[0] == -0.01 and r.v[0] == 0.0 and r.x_d[0] == 0.02
     np.testing.assert_array_equal(r.P_A[0], equilibrium_state(TABLE1)[2])  # pressures of (16)
 
@@ -290,7 +305,28 @@ def test_first_move_rate_measured_from_controller_u_init():
     from hpea_analysis.sim.scenarios import paper_scenario
     from hpea_analysis.sim.loop import SimOptions, simulate
 
-    r = simulate(TABLE1, paper_scenario().time_scaled(0.05), "mpc2",
-                 SimOptions(controller_settings={"u_init": (-98.8, 18.0)}))
+    r = run("mpc2", paper_scenario().time_scaled(0.05), TABLE1, u_init=(-98.8, 18.0))
     assert r.counters["rate_violations"] == 0
     assert r.counters["max_rate_excess"] <= 1e-6  # RATE_TOL of simulate.py
+
+
+def test_rate_bounds_come_from_the_command_space():
+    """A user controller that declares rate bounds gets the V8 rate checks (no name involved)."""
+    flip = lambda j, o: [0.5, 0.0, 0.0, 0.0, 10.0 * (-1) ** j]  # F_e moves by 20 N per sample
+    free = run(Scripted(flip, Ts=0.01), SHORT, TABLE1)
+    assert free.counters["rate_violations"] == 0
+    limited = run(Scripted(flip, Ts=0.01, rate_lower=(-1, -1, -1, -1, -15.0),
+                           rate_upper=(1, 1, 1, 1, 15.0)), SHORT, TABLE1)
+    # the first move (0 -> +10 N, valve 0 -> 0.5) is within; every later one exceeds by 5 N
+    assert limited.counters["rate_violations"] == len(limited.calc_ns) - 1
+    np.testing.assert_allclose(limited.counters["max_rate_excess"], 5.0, rtol=1e-12)
+
+
+def test_a_plant_with_other_parameters_is_used():
+    """simulate() reads the plant step and the stroke from plant.params."""
+    p = TABLE1.replace(m_L=20.0)
+    from hpea_analysis.control.registry import build
+
+    a = simulate(Plant(p), build("linear", p), SHORT)
+    b = run("linear", SHORT, TABLE1)
+    assert a.params is p and not np.array_equal(a.x_p, b.x_p)

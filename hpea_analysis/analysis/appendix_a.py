@@ -585,7 +585,8 @@ _CL_FIELDS = ("rmse_mm", "max_abs_error_mm", "mean_abs_fp_N", "mean_abs_fe_N", "
 
 def _ctx_source(ctx):
     """The report's reference (quick: the short golden scenario)."""
-    from hpea_analysis.sim.loop import _ctx_reference_source, golden_scenario
+    from hpea_analysis.report.runs import report_scenario as _ctx_reference_source
+    from hpea_analysis.sim.golden import golden_scenario
 
     if ctx.quick:
         return golden_scenario()
@@ -600,12 +601,12 @@ def closed_loop_comparison(p: Params, source) -> dict:
     """
     try:
         from hpea_analysis.analysis.metrics import summary
-        from hpea_analysis.sim.loop import SimOptions, simulate
+        from hpea_analysis.sim.loop import run
     except ImportError as exc:
         return {"available": False, "reason": f"closed loop not importable: {exc}"}
     out = {"available": True, "scenario": getattr(source, "name", type(source).__name__)}
     for tag, model in (("derived", None), ("printed", printed_model("mpc1", p))):
-        s = summary(simulate(p, source, "mpc1", SimOptions(mpc_model=model)))
+        s = summary(run("mpc1", source, p, model=model))
         out[tag] = {k: s[k] for k in _CL_FIELDS}
     return out
 

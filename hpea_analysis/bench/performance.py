@@ -270,9 +270,9 @@ class TimingRun:
 
 def make_bench_controller(name: str, params: Params):
     """The controller exactly as the closed loop builds it (default settings)."""
-    from hpea_analysis.sim.loop import SimOptions, make_controller
+    from hpea_analysis.control.registry import build
 
-    return make_controller(name, params, SimOptions())
+    return build(name, params)
 
 
 def time_controller(controller, samples: SampleSet, n_samples: int, warmup: int = 50,
@@ -323,7 +323,7 @@ def time_controller(controller, samples: SampleSet, n_samples: int, warmup: int 
                 cmd = controller.step(o)
                 t1 = perf()
                 step_ns[k] = t1 - t0
-                info = cmd.info
+                info = cmd.info.to_dict()
                 if info:
                     v = info.get("run_time_us")
                     if v is not None:
@@ -874,12 +874,12 @@ def closed_loop_throughput(params: Params, source, name: str, warm: bool = True)
     loop's own ``perf_counter_ns`` around each ``step``, the plant running in between) and
     PIQP's median solve time there. ``warm`` first runs 0.2 s untimed (numba compilation).
     """
-    from hpea_analysis.sim.loop import SimOptions, simulate
+    from hpea_analysis.sim.loop import SimOptions, run
 
     if warm:
-        simulate(params, source, name, SimOptions(duration=0.2))
+        run(name, source, params, SimOptions(duration=0.2))
     t0 = time.perf_counter()
-    r = simulate(params, source, name, SimOptions())
+    r = run(name, source, params, SimOptions())
     wall = time.perf_counter() - t0
     calc = timing_stats(np.asarray(r.calc_ns, float) / 1e3)
     st = np.asarray(r.solve_time_us, float)
@@ -1361,7 +1361,7 @@ INREPORT_PEER_SAMPLES = {"mpc1": 40, "mpc2": 150, "mpc3": 150}
 
 def inreport_benchmark(ctx) -> dict[str, Any]:
     """The short in-report measurement on the report's closed-loop runs (cached in ctx)."""
-    from hpea_analysis.sim.loop import closed_loop_runs, report_scenario
+    from hpea_analysis.report.runs import closed_loop_runs, report_scenario
     from hpea_analysis.sim.scenarios import as_reference
 
     def compute():

@@ -30,7 +30,8 @@ import sympy as sp
 
 from hpea_analysis.model import symbolic as S
 from hpea_analysis.params import TABLE1, Params
-from hpea_analysis.control.base import Command, Observation
+from hpea_analysis.control.base import (KIND_FORCE, Command, CommandInfo, CommandSpace, ControllerStats,
+                                        Observation)
 
 __all__ = ["LinearPD", "linear_laws", "x_pd", "v_pd", "a_pd"]
 
@@ -66,7 +67,7 @@ class LinearPD:
     saturate: bool = True
 
     name = "linear"
-    kind = "force"
+    kind = KIND_FORCE
     horizon = 0
 
     def __post_init__(self):
@@ -75,9 +76,9 @@ class LinearPD:
         if not (isinstance(self.Ts, (int, float)) and math.isfinite(self.Ts) and self.Ts > 0):
             raise ValueError(f"Ts = {self.Ts!r} s must be a positive number")
         self._law = _lambdified_law(self.params)
-        p = self.params
-        self.lower = np.array([p.F_p_min, -p.F_e_max])
-        self.upper = np.array([p.F_p_max, p.F_e_max])
+        space = CommandSpace.force(self.params)
+        self.lower, self.upper = space.lower, space.upper
+        self._space = space
         self._bounds = (tuple(float(v) for v in self.lower), tuple(float(v) for v in self.upper))
 
     def __getstate__(self):  # the lambdified law is rebuilt on unpickling
@@ -86,6 +87,20 @@ class LinearPD:
     def __setstate__(self, state):
         self.__dict__.update(state)
         self.__post_init__()
+
+    @property
+    def command_space(self) -> CommandSpace:
+        """F_p,d in [F_p_min, F_p_max], |F_e| <= F_e_max; no rate bounds."""
+        return self._space
+
+    @property
+    def previous_input(self) -> np.ndarray:
+        """No rate bounds: the zero command held before the first sample."""
+        return np.zeros(self._space.size)
+
+    def stats(self) -> ControllerStats:
+        """No solver: nothing to count."""
+        return ControllerStats()
 
     def reset(self) -> None:
         """The law is static: nothing to forget."""
@@ -106,5 +121,5 @@ class LinearPD:
             u = np.array([min(max(F_pd, lo0), hi0), min(max(F_e, lo1), hi1)])
         else:
             u = np.array([F_pd, F_e])
-        return Command(u=u, kind="force", status="n/a",
-                       info={"F_pd_unsat": F_pd, "F_e_unsat": F_e, "saturated": outside})
+        return Command(u=u, kind=KIND_FORCE, status="n/a",
+                       info=CommandInfo(F_pd_unsat=F_pd, F_e_unsat=F_e, saturated=outside))

@@ -106,7 +106,8 @@ import scipy.linalg as sla
 
 from hpea_analysis.model.linear import LinearModel, model_for
 from hpea_analysis.params import TABLE1, ParameterError, Params
-from hpea_analysis.control.base import FALLBACK_HOLD, FALLBACK_NONE, FALLBACK_SHIFT, Command, Observation
+from hpea_analysis.control.base import (FALLBACK_HOLD, FALLBACK_NONE, FALLBACK_SHIFT, KIND_FORCE, KIND_VALVES, Command,
+                                        CommandInfo, CommandSpace, ControllerStats, Observation)
 from hpea_analysis.control.qp import (STATUS_SOLVED, GuardedQP, QPDataError, QPProblem, QPSolution, SolverSession,
                  SolverSettings, VerifyTolerances)
 
@@ -867,7 +868,7 @@ class MPC:
         _validate(settings, model)
         _check_actuator(settings, model, params)
         self.name = settings.name
-        self.kind = "valves" if settings.name == "mpc1" else "force"
+        self.kind = KIND_VALVES if settings.name == "mpc1" else KIND_FORCE
         self.model = model
         self.params = params
         self.settings = settings
@@ -917,6 +918,10 @@ class MPC:
         self._dh_arr = self._dh if self._dh is not None else np.zeros(len(settings.u_min))
         self._scale_tol = settings.tol.bound * np.asarray(settings.input_scale, float)
         self._ones = np.ones(self.qp.nu)
+        if self.kind == KIND_VALVES:
+            self._command_space = CommandSpace.valves(params)
+        else:
+            self._command_space = CommandSpace.force(params, self._dl, self._dh)
         self.reset()
 
     def __reduce__(self):
@@ -970,6 +975,16 @@ class MPC:
     def previous_input(self) -> np.ndarray:
         """The input (absolute) the next sample's rate bounds (19) are measured from."""
         return self._u_prev + self._u_op
+
+    @property
+    def command_space(self) -> CommandSpace:
+        """The actuator's command space (valves for MPC1, forces for MPC2/MPC3) with this
+        controller's rate bounds (19) when it has them."""
+        return self._command_space
+
+    def stats(self) -> ControllerStats:
+        """QP tolerance retries of the guarded session since the build."""
+        return ControllerStats(qp_retries=int(self.session.counts.get("retries", 0)))
 
     # ---------------------------------------------------------------- observation maps
     def observation_to_state(self, obs: Observation) -> np.ndarray:
@@ -1192,25 +1207,24 @@ class MPC:
         if clip > 0.0:
             cnt["applied_clip_events"] += 1
         self._u_prev = u_app
-        if sol is not None:
-            info = {"iterations": sol.iterations, "solve_time_us": sol.solve_time_us,
-                    "update_time_us": sol.update_time_us, "run_time_us": sol.run_time_us,
-                    "max_bound_violation": sol.max_bound_violation, "slack_max": slack_max,
-                    "qp_status": sol.qp_status, "kkt_max_rel": sol.kkt_max_rel,
-                    "message": sol.message, "retried": sol.retried}
-        else:
-            info = {"iterations": 0, "solve_time_us": math.nan, "update_time_us": math.nan,
-                    "run_time_us": math.nan, "max_bound_violation": math.nan, "slack_max": 0.0,
-                    "qp_status": "not_called", "kkt_max_rel": math.nan, "message": message,
-                    "retried": False}
-        info["reference_padded"] = padded
-        info["plan_index"] = self._plan_idx if self._on_plan else -1
-        info["applied_clip"] = clip
         dt = time.perf_counter() - t0
         over = dt > self.settings.time_budget_s
         cnt["overruns"] += over
-        info["step_time_us"] = 1e6 * dt
-        info["overrun"] = over
+        plan_index = self._plan_idx if self._on_plan else -1
+        if sol is not None:
+            info = CommandInfo(
+                iterations=sol.iterations, solve_time_us=sol.solve_time_us,
+                update_time_us=sol.update_time_us, run_time_us=sol.run_time_us,
+                max_bound_violation=sol.max_bound_violation, slack_max=slack_max,
+                qp_status=sol.qp_status, kkt_max_rel=sol.kkt_max_rel, message=sol.message,
+                retried=sol.retried, reference_padded=padded, plan_index=plan_index,
+                applied_clip=clip, step_time_us=1e6 * dt, overrun=over)
+        else:
+            info = CommandInfo(
+                iterations=0, solve_time_us=math.nan, update_time_us=math.nan, run_time_us=math.nan,
+                max_bound_violation=math.nan, slack_max=0.0, qp_status="not_called",
+                kkt_max_rel=math.nan, message=message, retried=False, reference_padded=padded,
+                plan_index=plan_index, applied_clip=clip, step_time_us=1e6 * dt, overrun=over)
         return Command(u=u_cmd, kind=self.kind, status=status, fallback=fallback, info=info)
 
     # ---------------------------------------------------------------- reporting

@@ -29,7 +29,7 @@ import numpy as np
 from hpea_analysis.model import _generated as G
 from hpea_analysis.params import TABLE1, Params
 
-__all__ = ["Plant", "PlantError", "equilibrium_state", "param_vector", "dynamics", "inputs_in_bounds",
+__all__ = ["Plant", "PlantError", "equilibrium_state", "param_vector", "inputs_in_bounds",
            "N_STATES", "N_INPUTS", "STATE_NAMES", "INPUT_NAMES"]
 
 STATE_NAMES = G.STATE_NAMES
@@ -331,12 +331,3 @@ class Plant:
         out = np.empty(N_STATES)
         return _rhs(np.asarray(x, dtype=np.float64), np.asarray(u, dtype=np.float64),
                     float(F_f), self._p, out)
-
-
-def dynamics(t, x, u, params: Params = TABLE1):
-    """python-control style ``f(t, x, u, params)``: dx/dt with friction (2) at velocity ``x[1]``."""
-    pv = param_vector(params)
-    x = np.asarray(x, dtype=np.float64)
-    u = np.asarray(u, dtype=np.float64)
-    out = np.empty(N_STATES)
-    return _deriv(x, u, pv, False, out)

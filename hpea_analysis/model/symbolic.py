@@ -194,11 +194,6 @@ def plant_rhs_piecewise() -> sp.Matrix:
     return plant_rhs(friction())
 
 
-def plant_outputs() -> sp.Matrix:
-    """Measured outputs: position and the two chamber pressures (Section 2.1 sensors)."""
-    return sp.Matrix([x_p, P_A, P_B])
-
-
 def chamber_air_mass(chamber: str, pA=P_A, pB=P_B, xp=x_p):
     """Air mass in a chamber by the ideal gas law, m = P V / (R T) (used by the mass balance check)."""
     if chamber == "A":

@@ -708,14 +708,14 @@ def write_mutation(m: Mutation, folder: Path) -> Path:
 def load_mutation(m: Mutation, path: Path, params: Params = TABLE1):
     """Load a mutated file the way the CLI does (file reader, then the stroke check)."""
     from hpea_analysis.sim.scenarios import load_reference_csv, load_scenario
-    from hpea_analysis.sim.loop import SimOptions, simulate
+    from hpea_analysis.sim.loop import SimOptions, run
 
     if m.target == "params":
         return load_params(path)
     src = load_scenario(path) if m.target == "scenario" else load_reference_csv(path)
     # the closed loop checks the sampled reference against the stroke before it builds the
     # controller; one plant step is all that runs when the reference is valid
-    simulate(params, src, "linear", SimOptions(duration=params.dt_plant))
+    run("linear", src, params, SimOptions(duration=params.dt_plant))
     return src
 
 
@@ -1107,6 +1107,9 @@ class _Recorder:
         self.ctrl = ctrl
         self.u_prev = None if u_prev is None else np.asarray(u_prev, float)
         self.name, self.Ts, self.kind, self.horizon = ctrl.name, ctrl.Ts, ctrl.kind, ctrl.horizon
+        from hpea_analysis.control.base import ControllerStats  # no retries counted, as before
+        self.command_space, self.stats = ctrl.command_space, ControllerStats
+        self.previous_input = np.zeros(ctrl.command_space.size)  # rates measured from zero, as before
         self.log: list[tuple[str, str, dict]] = []
 
     def reset(self):
@@ -1118,7 +1121,7 @@ class _Recorder:
 
     def step(self, obs):
         cmd = self.ctrl.step(obs)
-        self.log.append((cmd.status, cmd.fallback, dict(cmd.info)))
+        self.log.append((cmd.status, cmd.fallback, cmd.info.to_dict()))
         return cmd
 
 
@@ -1195,7 +1198,7 @@ def run_case(name: str, pp: Params, case: RunCase, n_samples: int, ctrl=None, fa
     otherwise one is built, with ``faults`` injected when given. Returns
     ``(result, recorder, controller)``.
     """
-    from hpea_analysis.sim.loop import SimOptions, simulate
+    from hpea_analysis.sim.loop import SimOptions, run
 
     if ctrl is None:
         store: list = []
@@ -1204,7 +1207,7 @@ def run_case(name: str, pp: Params, case: RunCase, n_samples: int, ctrl=None, fa
     u_prev = case.u_prev(ctrl.settings)
     rec = _Recorder(ctrl, u_prev=u_prev)
     T = n_samples * ctrl.Ts
-    r = simulate(pp, case.scenario(pp, n_samples, ctrl.Ts), rec, SimOptions(x0=case.x0(pp), duration=T))
+    r = run(rec, case.scenario(pp, n_samples, ctrl.Ts), pp, SimOptions(x0=case.x0(pp), duration=T))
     return r, rec, ctrl
 
 
@@ -1219,9 +1222,7 @@ def random_run(rng: np.random.Generator, name: str, p: Params, n_samples: int, f
 
 def closed_loop_figures(r, rec, ctrl, pp) -> dict[str, Any]:
     """V6-V10 figures of one closed-loop run: usable inputs, bounds, rates, certificates."""
-    from hpea_analysis.sim.loop import _bounds
-
-    lo, hi = _bounds(r.kind, pp)
+    lo, hi = rec.command_space.lower, rec.command_space.upper
     app = np.asarray(r.cmd_applied, float)
     usable = np.all(np.isfinite(app), axis=1) & np.all(app >= lo, axis=1) & np.all(app <= hi, axis=1)
     plant_ok = (np.all(np.isfinite(r.u_v)) and np.all(r.u_v >= 0.0) and np.all(r.u_v <= 1.0)
@@ -1418,7 +1419,7 @@ def _fault_run(name: str, p: Params, faults: dict[int, str], n_samples: int = 30
                **settings):
     """MPC ``name`` on a short fixed reference with ``faults`` injected (by solve index)."""
     from hpea_analysis.sim.scenarios import Scenario, Segment
-    from hpea_analysis.sim.loop import SimOptions, simulate
+    from hpea_analysis.sim.loop import SimOptions, run
 
     store: list = []
     ctrl = _build(name, p, session_factory=fault_factory(faults, store, delay_s), **settings)
@@ -1426,7 +1427,7 @@ def _fault_run(name: str, p: Params, faults: dict[int, str], n_samples: int = 30
     T = n_samples * ctrl.Ts
     sc = Scenario((Segment("step", 0.4 * T, to=0.02), Segment("sine", 0.6 * T + ctrl.Ts, amplitude=0.015,
                                                                frequency=2.0)), 0.0, "faults")
-    r = simulate(p, sc, rec, SimOptions(duration=T))
+    r = run(rec, sc, p, SimOptions(duration=T))
     return r, rec, ctrl, store
 
 
@@ -1436,11 +1437,9 @@ def check_fault_run(r, rec, ctrl, p: Params, fault_samples: Iterable[int], expec
     status is ``expected`` and a fallback is taken; every applied input is finite and within
     the input (and MPC2 rate) bounds; the failures are counted by the closed loop and the
     controller; after ``recover_after`` every sample is solved again."""
-    from hpea_analysis.sim.loop import _bounds
-
     bad = []
     fs = sorted(set(fault_samples))
-    lo, hi = _bounds(r.kind, p)
+    lo, hi = rec.command_space.lower, rec.command_space.upper
     app = np.asarray(r.cmd_applied, float)
     for j in fs:
         st, fb, _ = rec.log[j]
@@ -1582,7 +1581,7 @@ def measure_nonfinite(p: Params = TABLE1, quick: bool = True) -> list[CheckResul
     from hpea_analysis.model.linear import operating_point
     from hpea_analysis.model.plant import Plant, equilibrium_state
     from hpea_analysis.sim.scenarios import Reference, Scenario, ScenarioError, Segment, TabulatedReference
-    from hpea_analysis.sim.loop import simulate
+    from hpea_analysis.sim.loop import run
 
     bad_vals = (math.nan, math.inf, -math.inf)
     problems: list[str] = []
@@ -1723,7 +1722,7 @@ def measure_nonfinite(p: Params = TABLE1, quick: bool = True) -> list[CheckResul
         xd = np.array([0.0, bv, 0.0])
         tab = TabulatedReference(np.array([0.0, 0.1, 0.2]), xd)
         expect(lambda tab=tab: tab.reference(p.dt_plant), "x_d", f"TabulatedReference x_d = {bv}")
-        expect(lambda tab=tab: simulate(p, tab, _NeverCalled()), "x_d", f"simulate with x_d = {bv}")
+        expect(lambda tab=tab: run(_NeverCalled(), tab, p), "x_d", f"simulate with x_d = {bv}")
     with tempfile.TemporaryDirectory() as d:
         for mu in reference_csv_mutations():
             if mu.name.split(" = ")[-1].strip("'") not in ("nan", "inf", "-inf"):
@@ -1861,7 +1860,9 @@ def measure_golden(p: Params = TABLE1, quick: bool = True) -> list[CheckResult]:
     """V23: the four controllers on the golden scenario against ``hpea_analysis/data/golden/*.npz``
     (:func:`hpea_analysis.sim.loop.golden_compare`); integer counters must match exactly."""
     from hpea_analysis.params import params_hash
-    from hpea_analysis.sim.loop import CONTROLLER_NAMES, GOLDEN_DIR, golden_compare, golden_scenario, simulate
+    from hpea_analysis.control.registry import CONTROLLER_NAMES
+    from hpea_analysis.sim.golden import GOLDEN_DIR, golden_compare, golden_scenario
+    from hpea_analysis.sim.loop import run
 
     spec = REGISTRY_BY_ID["V23"]
     if p != TABLE1:
@@ -1874,7 +1875,7 @@ def measure_golden(p: Params = TABLE1, quick: bool = True) -> list[CheckResult]:
         with np.load(path, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
         meta = json.loads(str(data["meta"]))
-        r = simulate(p, golden_scenario(), name)
+        r = run(name, golden_scenario(), p)
         cmp = golden_compare(r, data)
         same_inputs = meta.get("params_hash") == params_hash(p)
         counters_equal = all(r.counters[k] == meta["counters"][k] for k in meta.get("counters", {})
@@ -1901,7 +1902,8 @@ def measure_real_time(p: Params = TABLE1, quick: bool = True) -> list[CheckResul
     made at least 10,000 samples (``quick``: 200 samples, which cannot pass). Timing
     figure: it goes to ``figure_ms`` and ``timings.json``."""
     from hpea_analysis.sim.scenarios import Scenario, paper_scenario
-    from hpea_analysis.sim.loop import CONTROLLER_NAMES, SimOptions, simulate
+    from hpea_analysis.control.registry import CONTROLLER_NAMES
+    from hpea_analysis.sim.loop import SimOptions, run
 
     need = 200 if quick else 10_000  # quick cannot pass (fewer than 10,000 samples)
     sc = paper_scenario()
@@ -1910,7 +1912,7 @@ def measure_real_time(p: Params = TABLE1, quick: bool = True) -> list[CheckResul
         Ts = p.Ts_linear if name == "linear" else p.Ts_mpc
         reps = max(1, math.ceil(need * Ts / sc.duration))
         long = Scenario(sc.segments * reps, sc.start, f"{sc.name} x{reps}")
-        r = simulate(p, long, name, SimOptions(duration=need * Ts))
+        r = run(name, long, p, SimOptions(duration=need * Ts))
         ms = np.asarray(r.calc_ns, dtype=float) / 1e6
         p99, mx = float(np.percentile(ms, 99)), float(np.max(ms))
         ratio = p99 / (0.5 * Ts * 1e3)
@@ -2012,7 +2014,7 @@ def quick_checks(p: Params = TABLE1, progress=None) -> tuple[list[Row], dict[str
 def _verify_out(path) -> Path | None:
     """Where ``hpea verify --out`` writes: a ``.json`` file path (its folder must exist), or a
     folder (existing, or to be created in an existing parent) that receives ``verification.json``."""
-    from hpea_analysis.sim.loop import OutputPathError
+    from hpea_analysis.cli import OutputPathError
 
     if path is None:
         return None

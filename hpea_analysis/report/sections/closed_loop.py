@@ -26,8 +26,10 @@ import numpy as np
 from hpea_analysis.analysis import metrics as M
 from hpea_analysis.checks import CheckResult
 from hpea_analysis.report.render import Bullets, Figure, Section, Table, Text
-from hpea_analysis.sim.loop import (CONTROLLER_NAMES, GOLDEN_DIR, RATE_TOL, SimOptions, closed_loop_runs,
-                       report_scenario, golden_compare, golden_scenario, simulate)
+from hpea_analysis.control.registry import CONTROLLER_NAMES
+from hpea_analysis.report.runs import closed_loop_runs, report_scenario
+from hpea_analysis.sim.golden import GOLDEN_DIR, golden_compare, golden_scenario
+from hpea_analysis.sim.loop import RATE_TOL, SimOptions, run
 
 __all__ = ["table2_section", "figures_section", "sensitivity_section", "report_scenario",
            "AMPLITUDE_FACTORS", "TS_PI_VALUES_S", "QP_BOUND_TOL"]
@@ -56,7 +58,7 @@ def _summaries(ctx) -> dict[str, dict]:
 
 def _study_job(job):
     key, params, source, name, options = job
-    r = simulate(params, source, name, options)
+    r = run(name, source, params, options)
     return key, M.summary(r), M.timing_counts(r)
 
 
@@ -139,7 +141,7 @@ def _golden(ctx):
                 continue
             with np.load(path, allow_pickle=False) as z:
                 data = {k: z[k] for k in z.files}
-            r = simulate(ctx.params, golden_scenario(), n) if ctx.params == _table1() else None
+            r = run(n, golden_scenario(), ctx.params) if ctx.params == _table1() else None
             if r is None:
                 out[n] = {"passed": False, "worst_ratio": float("inf"),
                           "missing": "golden runs are for Table 1 parameters only"}

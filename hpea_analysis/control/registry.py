@@ -1,0 +1,163 @@
+"""Controllers by name: the four built-ins and any an installed package adds.
+
+A registry entry maps a name to a factory ``factory(params, **settings) -> Controller`` (an
+object following :class:`~hpea_analysis.control.base.Controller`). The closed loop
+(:func:`hpea_analysis.sim.loop.simulate`) takes the controller *object*; names are resolved
+here, once, for the CLI and the convenience :func:`hpea_analysis.sim.loop.run`.
+
+Another distribution adds a controller through the entry-point group
+:data:`ENTRY_POINT_GROUP`, e.g. in its ``pyproject.toml``::
+
+    [project.entry-points."hpea_analysis.controllers"]
+    pid = "my_package.pid:make_pid"
+
+``make_pid(params, **settings)`` is then called by ``hpea simulate --controller pid``. The
+entry points are read the first time a name is looked up (:func:`load_entry_points`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from importlib import metadata
+from typing import Any, Callable
+
+from hpea_analysis.params import TABLE1, ParameterError, Params
+
+__all__ = ["CONTROLLER_NAMES", "ENTRY_POINT_GROUP", "ControllerEntry", "UnknownControllerError",
+           "register", "unregister", "entry", "registered_names", "build", "load_entry_point",
+           "load_entry_points"]
+
+#: The built-in controllers, in the report's order (MPC1-3 of Sections 3.1-3.3, the linear
+#: benchmark of Section 3.4). The one place these names are written.
+CONTROLLER_NAMES: tuple[str, ...] = ("mpc1", "mpc2", "mpc3", "linear")
+
+#: Entry-point group through which installed packages add controllers.
+ENTRY_POINT_GROUP = "hpea_analysis.controllers"
+
+
+class UnknownControllerError(ParameterError):
+    """A controller name that is not registered (the message lists the registered ones)."""
+
+
+@dataclass(frozen=True)
+class ControllerEntry:
+    """One registered controller.
+
+    Parameters
+    ----------
+    name : str
+        The name ``hpea simulate --controller`` accepts.
+    factory : callable
+        ``factory(params, **settings) -> Controller``.
+    source : str
+        "built-in" or the entry point it was loaded from.
+    """
+
+    name: str
+    factory: Callable[..., Any]
+    source: str = "built-in"
+
+
+def _build_mpc(name: str):
+    def factory(params: Params = TABLE1, **settings):
+        from hpea_analysis.control.mpc import build_mpc
+
+        return build_mpc(name, params, **settings)
+
+    factory.__name__ = f"build_{name}"
+    factory.__doc__ = f"{name.upper()} (``hpea_analysis.control.mpc.build_mpc('{name}', ...)``)."
+    return factory
+
+
+def _build_linear(params: Params = TABLE1, model=None, **settings):
+    """The linear controller (26)-(27) (:class:`~hpea_analysis.control.linear_pd.LinearPD`)."""
+    from hpea_analysis.control.linear_pd import LinearPD
+
+    if model is not None:
+        raise ParameterError("a custom MPC model was given for the linear controller")
+    return LinearPD(params, **settings)
+
+
+_REGISTRY: dict[str, ControllerEntry] = {}
+_entry_points_loaded = False
+
+
+def register(name: str, factory: Callable[..., Any], source: str = "run time",
+             replace: bool = False) -> ControllerEntry:
+    """Register ``factory`` under ``name``; an existing name needs ``replace=True``."""
+    if not isinstance(name, str) or not name or name != name.strip():
+        raise ParameterError(f"controller name {name!r}: expected a non-empty word")
+    if not callable(factory):
+        raise ParameterError(f"controller {name!r}: factory {factory!r} is not callable")
+    if name in _REGISTRY and not replace:
+        raise ParameterError(f"controller {name!r} is already registered ({_REGISTRY[name].source})")
+    e = ControllerEntry(name, factory, source)
+    _REGISTRY[name] = e
+    return e
+
+
+def unregister(name: str) -> None:
+    """Remove a controller added at run time (the built-ins cannot be removed)."""
+    if name in CONTROLLER_NAMES:
+        raise ParameterError(f"controller {name!r} is built in and cannot be removed")
+    _REGISTRY.pop(name, None)
+
+
+for _n in CONTROLLER_NAMES[:3]:
+    register(_n, _build_mpc(_n), "built-in")
+register(CONTROLLER_NAMES[3], _build_linear, "built-in")
+del _n
+
+
+def load_entry_point(ep: metadata.EntryPoint, replace: bool = False) -> ControllerEntry:
+    """Register the factory an entry point names, under the entry point's name."""
+    try:
+        factory = ep.load()
+    except Exception as exc:  # an installed package's import error, reported with its name
+        raise ParameterError(f"controller entry point {ep.name!r} = {ep.value!r} cannot be loaded: "
+                             f"{type(exc).__name__}: {exc}") from None
+    return register(ep.name, factory, f"entry point {ep.value}", replace=replace)
+
+
+def load_entry_points(force: bool = False) -> tuple[str, ...]:
+    """Register every controller of the :data:`ENTRY_POINT_GROUP` group (once; again with
+    ``force``); a name already registered is skipped. Returns the names added."""
+    global _entry_points_loaded
+    if _entry_points_loaded and not force:
+        return ()
+    _entry_points_loaded = True
+    added = []
+    for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
+        if ep.name not in _REGISTRY:
+            load_entry_point(ep)
+            added.append(ep.name)
+    return tuple(added)
+
+
+def registered_names() -> tuple[str, ...]:
+    """Every registered name: the built-ins first, then the others in registration order."""
+    load_entry_points()
+    return tuple(_REGISTRY)
+
+
+def entry(name: str) -> ControllerEntry:
+    """The registry entry of ``name``.
+
+    Raises
+    ------
+    UnknownControllerError
+        One line naming the registered controllers.
+    """
+    load_entry_points()
+    try:
+        return _REGISTRY[name]
+    except (KeyError, TypeError):
+        raise UnknownControllerError(
+            f"controller = {name!r}: unknown; registered: {', '.join(_REGISTRY)}") from None
+
+
+def build(name: str, params: Params = TABLE1, **settings) -> Any:
+    """Build the controller registered as ``name`` with ``params`` and keyword ``settings``
+    (for an MPC: :func:`~hpea_analysis.control.mpc.build_mpc`'s overrides and ``model``; for
+    ``"linear"``: :class:`~hpea_analysis.control.linear_pd.LinearPD`'s ``Ts``, ``saturate``)."""
+    return entry(name).factory(params, **settings)

@@ -1,0 +1,111 @@
+"""The result of one closed-loop run and its per-step columns (CSV).
+
+:class:`ClosedLoopResult` is what :func:`hpea_analysis.sim.loop.simulate` returns: picklable,
+arrays in SI. :func:`timeseries_columns` names its per-step columns with their units.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hpea_analysis.params import Params
+
+__all__ = ["ClosedLoopResult", "timeseries_columns", "write_timeseries_csv"]
+
+
+@dataclass(frozen=True, eq=False)
+class ClosedLoopResult:
+    """One closed-loop run (arrays in SI; see the module docstring for what is recorded).
+
+    Per plant step (length N): ``t``, ``x_d``, ``v_d``, ``a_d``, ``segment``, ``x_p``, ``v``,
+    ``P_A``, ``P_B``, ``F_p``, ``F_e`` (applied), ``u_v`` (N, 4) (applied), ``F_pd`` (held
+    desired pneumatic force; NaN for MPC1).
+
+    Per controller sample (length M): ``t_ctrl``, ``calc_ns`` (wall-clock time of the call),
+    ``status``, ``fallback``, ``qp_status``, ``iterations`` (-1 when not reported),
+    ``solve_time_us`` (solver-reported, NaN when not reported), ``cmd`` (as returned, NaN rows
+    when unusable), ``cmd_applied`` (after the loop's checks), ``loop_action`` ("", "clipped",
+    "held"), ``saturated`` (controller-reported saturation of its law), ``qp_bound_violation``.
+
+    Per PI sample: ``pi_calc_ns``.
+
+    ``counters``: solver_failures, fallbacks, controller_fallbacks, loop_holds,
+    bound_violations, max_bound_excess, nonfinite_commands, budget_overruns, pi_budget_overruns,
+    rate_violations, max_rate_excess, applied_out_of_bounds, n_ctrl_samples, n_pi_samples.
+    """
+
+    controller: str
+    kind: str
+    Ts: float
+    Ts_pi: float
+    dt_plant: float
+    params: Params
+    source: str
+    labels: tuple
+    options: dict
+    t: np.ndarray
+    x_d: np.ndarray
+    v_d: np.ndarray
+    a_d: np.ndarray
+    segment: np.ndarray
+    x_p: np.ndarray
+    v: np.ndarray
+    P_A: np.ndarray
+    P_B: np.ndarray
+    F_p: np.ndarray
+    F_e: np.ndarray
+    u_v: np.ndarray
+    F_pd: np.ndarray
+    t_ctrl: np.ndarray
+    calc_ns: np.ndarray
+    status: tuple
+    fallback: tuple
+    qp_status: tuple
+    iterations: np.ndarray
+    solve_time_us: np.ndarray
+    cmd: np.ndarray
+    cmd_applied: np.ndarray
+    loop_action: tuple
+    saturated: np.ndarray
+    qp_bound_violation: np.ndarray
+    pi_calc_ns: np.ndarray
+    counters: dict
+    air_mass_kg: np.ndarray
+    completed: bool = True
+    abort_reason: str = ""
+
+    @property
+    def n_steps(self) -> int:
+        return len(self.t)
+
+    @property
+    def duration(self) -> float:
+        return self.n_steps * self.dt_plant
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The per-step arrays by name (for golden files and CSV)."""
+        return {k: getattr(self, k) for k in ("t", "x_d", "v_d", "a_d", "x_p", "v", "P_A", "P_B",
+                                              "F_p", "F_e", "u_v", "F_pd")}
+
+
+def timeseries_columns(r: ClosedLoopResult) -> tuple[list[str], np.ndarray]:
+    """Per-step columns with their units (for CSV): names and an (N, 13) array."""
+    names = ["t_s", "x_d_m", "x_p_m", "v_mps", "P_A_Pa", "P_B_Pa", "F_p_N", "F_e_N",
+             "u_v1", "u_v2", "u_v3", "u_v4", "F_pd_N"]
+    data = np.column_stack([r.t, r.x_d, r.x_p, r.v, r.P_A, r.P_B, r.F_p, r.F_e, r.u_v, r.F_pd])
+    return names, data
+
+
+def write_timeseries_csv(r: ClosedLoopResult, path: Path) -> None:
+    names, data = timeseries_columns(r)
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(names)
+    for row in data:
+        w.writerow([repr(float(v)) for v in row])
+    Path(path).write_text(buf.getvalue(), encoding="utf-8")
