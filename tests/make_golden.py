@@ -24,8 +24,9 @@ import numpy as np
 
 from hpea_analysis.params import TABLE1, params_hash
 from hpea_analysis.sim.scenarios import scenario_to_toml
-from hpea_analysis.sim.loop import (CONTROLLER_NAMES, GOLDEN_DIR, GOLDEN_SIGNALS, SimOptions,
-                                    golden_scenario, simulate)
+from hpea_analysis.control.registry import CONTROLLER_NAMES
+from hpea_analysis.sim.golden import GOLDEN_DIR, GOLDEN_SIGNALS, golden_scenario
+from hpea_analysis.sim.loop import run
 
 #: Margin on the measured solver-accuracy spread (the spread is one sample of a random-like
 #: quantity; 10x keeps a rerun on another machine inside it).
@@ -47,12 +48,12 @@ def _versions() -> dict:
 
 def make(name: str) -> dict:
     sc = golden_scenario()
-    r = simulate(TABLE1, sc, name)
+    r = run(name, sc, TABLE1)
     if not r.completed:
         raise RuntimeError(f"{name}: golden run did not complete: {r.abort_reason}")
     tight = None
     if name != "linear":
-        tight = simulate(TABLE1, sc, name, SimOptions(controller_settings=TIGHT))
+        tight = run(name, sc, TABLE1, **TIGHT)
     data: dict[str, np.ndarray] = {}
     tol_info = {}
     for sig in GOLDEN_SIGNALS:

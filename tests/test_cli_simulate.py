@@ -15,7 +15,7 @@ from hpea_analysis.analysis import metrics as M
 from hpea_analysis.cli import main
 from hpea_analysis.params import TABLE1
 from hpea_analysis.sim.scenarios import load_scenario
-from hpea_analysis.sim.loop import simulate
+from hpea_analysis.sim.loop import run
 
 SCEN = """name = "cli"
 [[segment]]
@@ -53,7 +53,7 @@ def test_simulate_writes_result_and_timeseries(tmp_path, scen, capsys):
     for k in REQUIRED:
         assert k in res, k
     # the same run in-process: every non-timing figure identical (the run is a pure function)
-    direct = M.summary(simulate(TABLE1, load_scenario(scen), "linear"))
+    direct = M.summary(run("linear", load_scenario(scen), TABLE1))
     for k in ("rmse_mm", "mean_abs_fp_N", "mean_abs_fe_N", "solver_failures", "fallbacks",
               "bound_violations"):
         assert res[k] == direct[k], k

@@ -14,7 +14,9 @@ import pytest
 
 from hpea_analysis.params import TABLE1, params_hash
 from hpea_analysis.sim.scenarios import scenario_to_toml
-from hpea_analysis.sim.loop import CONTROLLER_NAMES, GOLDEN_DIR, golden_compare, golden_scenario, simulate
+from hpea_analysis.control.registry import CONTROLLER_NAMES
+from hpea_analysis.sim.golden import GOLDEN_DIR, golden_compare, golden_scenario
+from hpea_analysis.sim.loop import run
 
 
 def _load(name):
@@ -32,7 +34,7 @@ def test_golden_run(name):
     # `make golden` (and a reason)
     assert meta["params_hash"] == params_hash(TABLE1), "Table 1 changed since the golden run"
     assert meta["scenario_toml"] == scenario_to_toml(golden_scenario())
-    r = simulate(TABLE1, golden_scenario(), name)
+    r = run(name, golden_scenario(), TABLE1)
     assert r.completed and r.n_steps == meta["n_steps"]
     cmp = golden_compare(r, data)
     bad = {k: v for k, v in cmp["signals"].items() if not v["ratio"] <= 1.0}
@@ -45,7 +47,7 @@ def test_golden_run(name):
 
 def test_golden_compare_detects_a_change():
     data = _load("linear")
-    r = simulate(TABLE1, golden_scenario(), "linear")
+    r = run("linear", golden_scenario(), TABLE1)
     # shift the stored position by 10x its tolerance: the comparison must fail on x_p only
     data = dict(data)
     data["x_p"] = data["x_p"] + 10 * float(data["tol_x_p"])

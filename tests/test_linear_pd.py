@@ -13,7 +13,7 @@ from hpea_analysis.control.base import Observation
 from hpea_analysis.control.linear_pd import LinearPD, a_pd, linear_laws, v_pd, x_pd
 from hpea_analysis.params import TABLE1
 from hpea_analysis.sim.scenarios import Scenario, Segment
-from hpea_analysis.sim.loop import simulate
+from hpea_analysis.sim.loop import run
 
 # The law is a few multiplications and additions in double precision: 1e-12 relative.
 RTOL_LAW = 1e-12
@@ -36,7 +36,7 @@ def test_law_matches_hand_calculation():
     cmd = c.step(_obs(0.01, 0.2, 0.03, 0.1, 2.0))
     assert cmd.kind == "force" and cmd.status == "n/a" and cmd.fallback == ""
     np.testing.assert_allclose(cmd.u, [64.104, 5.0], rtol=RTOL_LAW)
-    assert cmd.info["saturated"] is False
+    assert cmd.info.saturated is False
 
 
 def test_symbolic_law_structure():
@@ -54,8 +54,8 @@ def test_saturation_at_actuator_limits():
     cmd = c.step(_obs(-0.1, 0.0, 0.1, 0.0, 0.0))  # 0.2 m error: 400 N and 100 N demanded
     # F_p_max = (P_s - P_atm) A_A = 303000 * 4.909e-4 = 148.7427 N; F_e_max = 30 N (Section 4)
     np.testing.assert_allclose(cmd.u, [303000 * 4.909e-4, 30.0], rtol=RTOL_LAW)
-    assert cmd.info["saturated"] is True
-    np.testing.assert_allclose(cmd.info["F_pd_unsat"], 400.0, rtol=RTOL_LAW)
+    assert cmd.info.saturated is True
+    np.testing.assert_allclose(cmd.info.F_pd_unsat, 400.0, rtol=RTOL_LAW)
     cmd = c.step(_obs(0.1, 0.0, -0.1, 0.0, 0.0))
     # F_p_min = -(P_s - P_atm) A_B = -303000 * 4.123e-4 = -124.9269 N
     np.testing.assert_allclose(cmd.u, [-303000 * 4.123e-4, -30.0], rtol=RTOL_LAW)
@@ -65,7 +65,7 @@ def test_unsaturated_option_returns_the_raw_law():
     c = LinearPD(TABLE1, saturate=False)
     cmd = c.step(_obs(-0.1, 0.0, 0.1, 0.0, 0.0))
     np.testing.assert_allclose(cmd.u, [400.0, 100.0], rtol=RTOL_LAW)
-    assert cmd.info["saturated"] is True
+    assert cmd.info.saturated is True
 
 
 @given(st.floats(-0.15, 0.15), st.floats(-2, 2), st.floats(-0.15, 0.15), st.floats(-2, 2),
@@ -99,7 +99,7 @@ def test_closed_loop_stiction_band():
     with v = 0 the laws give F_pd = K_Pc e and F_e = K_Pm e, so |K_Pm e + F_p| <= F_sf, i.e.
     |e| <= (F_sf + |F_p - F_pd|) / (K_Pc + K_Pm) with F_p the measured pneumatic force."""
     sc = Scenario((Segment("hold", 0.1), Segment("step", 1.4, to=0.03)))
-    r = simulate(TABLE1, sc, "linear")
+    r = run("linear", sc, TABLE1)
     k = len(r.t) - 1
     p = TABLE1
     assert r.v[k] == 0.0  # stuck (exact zero: the plant's stick state)

@@ -385,7 +385,7 @@ def test_v9_slack_takes_up_an_infeasible_state_bound(mpcs):
     sol = m.solve_qp(x, np.zeros(2 * N), np.zeros(5))
     assert sol.ok and sol.slack_max > 1e-3
     cmd = m.step(obs_from(x_p=0.149, v=1.0))
-    assert cmd.status == "solved" and cmd.info["slack_max"] > 1e-3
+    assert cmd.status == "solved" and cmd.info.slack_max > 1e-3
     assert np.all(np.isfinite(cmd.u))
     m.reset()
 
@@ -606,7 +606,7 @@ def test_solve_qp_rejects_nonfinite_data_before_piqp():
 def test_time_budget_overrun_is_counted():
     m = build_mpc("mpc3", time_budget_s=1e-9)
     c = m.step(obs_from())
-    assert c.info["overrun"] is True and m.counters["overruns"] == 1
+    assert c.info.overrun is True and m.counters["overruns"] == 1
     assert c.status == "solved"  # the answer is still used
 
 
@@ -628,8 +628,8 @@ def test_short_closed_loop_on_the_plant(name):
         obs = Observation(k * m.Ts, x[0], x[1], x[2], x[3], plant.pneumatic_force(x), xd,
                           np.zeros(N + 1), np.zeros(N + 1))
         c = m.step(obs)
-        assert c.status == "solved", (k, c.info["message"])
-        assert c.info["kkt_max_rel"] <= TOL_V
+        assert c.status == "solved", (k, c.info.message)
+        assert c.info.kkt_max_rel <= TOL_V
         assert c.u.shape == ((5,) if name == "mpc1" else (2,))
         assert np.all(c.u >= np.asarray(m.settings.u_min)) and np.all(c.u <= np.asarray(m.settings.u_max))
         if m.settings.du_min is not None:
@@ -686,14 +686,14 @@ def test_mpc1_degenerate_stop_state_solved_by_one_tolerance_retry():
     p = base.replace(m_L=m_L, C_v=C_v, F_sf=F_sf, F_kf=0.72 * F_sf, P_s=3.6e5,
                      m_L_hat_factor=base.m_L_hat / m_L, C_v_hat_factor=base.C_v_hat / C_v)
     m = build_mpc("mpc1", p)
-    obs = V._observation(p, -0.15, -5.960464477539063e-08, 101000.0, 101000.0,
+    obs = Observation.from_state(p, (-0.15, -5.960464477539063e-08, 101000.0, 101000.0),
                          np.full(m.horizon + 1, -0.1425))
     x, r, up = V._model_data(m, obs, np.array([0.0, 0.0, 0.0, 0.0, -30.0]))
-    before = m.session.counts["retries"]
+    before = m.stats().qp_retries
     sol = m.solve_qp(x, r, up)
     assert sol.status == "solved" and sol.ok and sol.qp.retried
     assert sol.qp.kkt_max_rel <= 1e-6  # V6 tolerance of the guard
-    assert m.session.counts["retries"] == before + 1
+    assert m.stats().qp_retries == before + 1
     # without the retry the same QP is a counted solver failure (not a wrong answer)
     from dataclasses import replace
 
@@ -741,10 +741,10 @@ def test_applied_input_is_clipped_into_the_rate_bounds():
     sess.du_max_scaled = TABLE1.du_max_mpc2[0] / q.scale[0]
     sess.u_prev_scaled = m.previous_input[0] / q.scale[0]
     # a far step: the unconstrained move would exceed the rate bound anyway
-    obs = V._observation(TABLE1, 0.0, 0.0, TABLE1.P_atm, TABLE1.P_atm, np.full(m.horizon + 1, 0.1))
+    obs = Observation.from_state(TABLE1, (0.0, 0.0, TABLE1.P_atm, TABLE1.P_atm), np.full(m.horizon + 1, 0.1))
     before = m.previous_input.copy()
     cmd = m.step(obs)
     assert cmd.status == "solved"
     assert cmd.u[0] - before[0] == pytest.approx(TABLE1.du_max_mpc2[0], abs=1e-12)
-    assert cmd.info["applied_clip"] == pytest.approx(5e-7 * q.scale[0], rel=1e-6)
+    assert cmd.info.applied_clip == pytest.approx(5e-7 * q.scale[0], rel=1e-6)
     assert m.counters["applied_clip_events"] == 1

@@ -32,6 +32,7 @@ from hypothesis import strategies as st
 
 import hpea_analysis.control.pressure as pressure_mod
 from hpea_analysis import verification as V
+from hpea_analysis.control.base import Observation
 from hpea_analysis.control.mpc import MPC1_SLACK_PENALTY, MPCSettingsError, build_mpc
 from hpea_analysis.params import TABLE1
 
@@ -112,7 +113,7 @@ def qp_sample(draw, m, p):
     x_d = np.clip(x_d, -half, half)
     lo, hi = np.asarray(m.settings.u_min, float), np.asarray(m.settings.u_max, float)
     u_prev = lo + np.array([draw(unit) for _ in lo]) * (hi - lo)
-    return V._observation(p, x_p, v, max(PA, 0.5 * p.P_atm), max(PB, 0.5 * p.P_atm), x_d), u_prev
+    return Observation.from_state(p, (x_p, v, max(PA, 0.5 * p.P_atm), max(PB, 0.5 * p.P_atm)), x_d), u_prev
 
 
 # ---------------------------------------------------------------------------- V6, V7, V8
@@ -227,7 +228,7 @@ def test_property_soft_constraints_exact(label, data):
     feasible) fails near the stops: test_v9_strict_at_the_found_counterexample."""
     m = soft_controller(label)
     if data is None:
-        obs = V._observation(P, 0.1499985, 6.914572833332546e-05, P.P_s, P.P_s, np.full(m.horizon + 1, 0.1425))
+        obs = Observation.from_state(P, (0.1499985, 6.914572833332546e-05, P.P_s, P.P_s), np.full(m.horizon + 1, 0.1425))
         lo, hi = np.asarray(m.settings.u_min, float), np.asarray(m.settings.u_max, float)
         u_prev = np.where(np.arange(lo.size) == lo.size - 1, lo, 0.0) if label == "mpc1" else 0.5 * (lo + hi)
     else:
@@ -262,7 +263,7 @@ def test_property_soft_constraints_exact(label, data):
 def test_v9_strict_at_the_found_counterexample():
     c = V.V9_COUNTEREXAMPLES[0]
     m = soft_controller(c["mpc"])
-    obs = V._observation(P, c["x_p"], c["v"], c["P_A"], c["P_B"], np.full(m.horizon + 1, c["x_p"]))
+    obs = Observation.from_state(P, (c["x_p"], c["v"], c["P_A"], c["P_B"]), np.full(m.horizon + 1, c["x_p"]))
     x, r, up = V._model_data(m, obs, np.asarray(m.settings.u_init, float))
     # preconditions raise RuntimeError (a real failure, not the expected one): the hard QP is
     # feasible and solved; only the V9 assertion itself is expected to fail
@@ -344,8 +345,8 @@ def test_property_settings_rejected_at_build_or_feasible(lo, hi, dlo, dhi, u0, t
     m.reset()
     x_p, v = 0.0, 0.0
     for k in range(6):  # samples of a step (no plant: the model's own response, for speed)
-        cmd = m.step(V._observation(P, x_p, v, P.P_atm, P.P_atm, np.full(m.horizon + 1, target)))
-        assert cmd.status == "solved", cmd.info["message"]
+        cmd = m.step(Observation.from_state(P, (x_p, v, P.P_atm, P.P_atm), np.full(m.horizon + 1, target)))
+        assert cmd.status == "solved", cmd.info.message
         assert lo <= cmd.u[1] <= hi
         x = m.model.A @ np.array([x_p, v]) + m.model.B @ cmd.u
         x_p, v = float(x[0]), float(x[1])
@@ -393,11 +394,11 @@ def test_mpc3_soft_degenerate_stop_state_is_solved(case):
     x_p, v, P_A, P_B, x_d, u_prev = case
     m = build_mpc("mpc3", P, soft_state_bounds=True)
     assert m.settings.solver == MPC23_SOFT_SOLVER
-    obs = V._observation(P, x_p, v, P_A, P_B, np.full(m.horizon + 1, x_d))
+    obs = Observation.from_state(P, (x_p, v, P_A, P_B), np.full(m.horizon + 1, x_d))
     x, r, up = V._model_data(m, obs, np.array(u_prev))
     sol = m.solve_qp(x, r, up)
     assert sol.ok and sol.qp.retried, sol.qp.message
     assert sol.qp.kkt_max_rel <= TOL_KKT and sol.qp.max_bound_violation <= TOL_BOUND
-    assert m.session.counts["retries"] == 1
+    assert m.stats().qp_retries == 1
     m0 = build_mpc("mpc3", P, soft_state_bounds=True, solver=replace(MPC23_SOFT_SOLVER, retry=None))
     assert m0.solve_qp(x, r, up).status == "max_iter_reached"

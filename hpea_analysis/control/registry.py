@@ -25,7 +25,7 @@ from hpea_analysis.params import TABLE1, ParameterError, Params
 
 __all__ = ["CONTROLLER_NAMES", "ENTRY_POINT_GROUP", "ControllerEntry", "UnknownControllerError",
            "register", "unregister", "entry", "registered_names", "build", "load_entry_point",
-           "load_entry_points"]
+           "load_entry_points", "build_mpc1", "build_mpc2", "build_mpc3", "build_linear"]
 
 #: The built-in controllers, in the report's order (MPC1-3 of Sections 3.1-3.3, the linear
 #: benchmark of Section 3.4). The one place these names are written.
@@ -103,10 +103,12 @@ def unregister(name: str) -> None:
     _REGISTRY.pop(name, None)
 
 
-for _n in CONTROLLER_NAMES[:3]:
-    register(_n, _build_mpc(_n), "built-in")
-register(CONTROLLER_NAMES[3], _build_linear, "built-in")
-del _n
+#: The built-in factories (also declared as entry points in pyproject.toml).
+build_mpc1, build_mpc2, build_mpc3 = (_build_mpc(n) for n in CONTROLLER_NAMES[:3])
+build_linear = _build_linear
+for _n, _f in zip(CONTROLLER_NAMES, (build_mpc1, build_mpc2, build_mpc3, build_linear)):
+    register(_n, _f, "built-in")
+del _n, _f
 
 
 def load_entry_point(ep: metadata.EntryPoint, replace: bool = False) -> ControllerEntry:
