@@ -67,6 +67,13 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _load_plant(path):
+    """The plant part of a parameter file; its controller tables are validated too."""
+    from hpea_analysis.control.settings import load_config
+
+    return load_config(path).params
+
+
 def _dispatch(spec: str, args) -> int:
     mod, fn = spec.split(":")
     return int(getattr(importlib.import_module(mod), fn)(args) or 0)
@@ -75,7 +82,7 @@ def _dispatch(spec: str, args) -> int:
 def cmd_report(args) -> int:
     from hpea_analysis.report.render import Progress, ReportContext, build_report, write_report
 
-    params = load_params(args.params)
+    params = _load_plant(args.params)
     if args.scenario is not None:
         # validate before any simulation (no partial output)
         from hpea_analysis.sim.scenarios import load_scenario
@@ -90,11 +97,21 @@ def cmd_report(args) -> int:
 
 
 def cmd_params(args) -> int:
+    """``hpea params``: validate a parameter file; print the plant table, then each
+    controller's settings table ``[name]``."""
+    from hpea_analysis.control.settings import load_config, settings_table
     from hpea_analysis.params import param_table
 
-    params = load_params(args.params)
-    for row in param_table(params):
-        print(f"{row['name']:<18} {str(row['value']):<32} {row['unit']:<18} {row['source']}")
+    config = load_config(args.params)
+
+    def show(rows):
+        for row in rows:
+            print(f"{row['name']:<18} {str(row['value']):<32} {row['unit']:<18} {row['source']}")
+
+    show(param_table(config.params))
+    for name, settings in config.settings.items():
+        print(f"\n[{name}]")
+        show(settings_table(settings))
     return 0
 
 
@@ -118,13 +135,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     """
     from hpea_analysis.analysis.metrics import summary, timing_counts
     from hpea_analysis.control.registry import build
+    from hpea_analysis.control.settings import load_config
     from hpea_analysis.model.plant import Plant
     from hpea_analysis.params import params_hash
     from hpea_analysis.sim.loop import SimOptions, check_in_stroke, simulate
     from hpea_analysis.sim.result import write_timeseries_csv
     from hpea_analysis.sim.scenarios import as_reference, load_reference_csv, load_scenario, paper_scenario
 
-    params = load_params(getattr(args, "params", None))
+    config = load_config(getattr(args, "params", None))
+    params = config.params
     if getattr(args, "reference", None) is not None:
         source = load_reference_csv(args.reference)
     elif getattr(args, "scenario", None) is not None:
@@ -136,7 +155,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         _check_out(args.timeseries, "--timeseries")
     ref = as_reference(source, params.dt_plant)
     check_in_stroke(ref, params)
-    controller = build(args.controller, params)
+    controller = build(args.controller, params, config.settings.get(args.controller))
     result = simulate(Plant(params), controller, ref, SimOptions())
     out = summary(result)
     out.update(timing_counts(result))

@@ -19,6 +19,10 @@ from pathlib import Path
 from typing import Any, Mapping
 
 __all__ = [
+    "MOVED",
+    "check_field",
+    "check_period",
+    "param_field",
     "HPEAInputError",
     "ParameterError",
     "Params",
@@ -62,9 +66,14 @@ def _p(value, unit, source, doc, kind=POS, choices=None, length=None):
 
 @dataclass(frozen=True)
 class Params:
-    """HPEA plant and controller parameters, SI units (Table 1 unless the source says otherwise).
+    """HPEA plant parameters (the physics and the inner pressure loop), SI units (Table 1
+    unless the source says otherwise).
 
-    Vectors (weights, bounds) are tuples; a diagonal weight matrix is given by its diagonal.
+    The controllers' own settings (weights, horizons, periods, gains, model factors) are not
+    here: each controller has its settings class in :mod:`hpea_analysis.control.settings`
+    (TOML tables ``[mpc1]``, ``[mpc2]``, ``[mpc3]``, ``[linear]``). The inner PI pressure loop
+    (20)-(22) stays here: it is part of the actuator every force controller drives, and the
+    plant analyses (the force lag kappa = Psi K_p,p, the loop margins) use it.
     """
 
     # --- payload and friction, eqs. (1)-(2)
@@ -119,32 +128,6 @@ class Params:
         "trapezoidal error integral, term <= K_Ip*Gamma) or 'as_printed' (bound on phi of (21))",
         CHOICE, choices=("error_integral", "as_printed"))
     Ts_pi: float = _p(0.001, "s", "choice", "sampling period of the inner PI loop with MPC2/MPC3")
-    # --- linear two-loop controller, eqs. (26)-(27)
-    Ts_linear: float = _p(0.001, "s", "Table 2", "sampling period of the linear controller")
-    K_Pc: float = _p(2000.0, "N/m", "Table 1", "pneumatic PD proportional gain, eq. (26)", NONNEG)
-    K_Dc: float = _p(30.0, "N s/m", "Table 1", "pneumatic PD derivative gain, eq. (26)", NONNEG)
-    K_Pm: float = _p(500.0, "N/m", "Table 1", "motor PD proportional gain, eq. (27)", NONNEG)
-    K_Dm: float = _p(50.0, "N s/m", "Table 1", "motor PD derivative gain, eq. (27)", NONNEG)
-    # --- MPC, eqs. (17)-(19), (23)-(25)
-    Ts_mpc: float = _p(0.01, "s", "Table 2", "MPC sampling period")
-    N_p: int = _p(15, "samples", "Table 1", "prediction horizon", POSINT)
-    C_v_hat_factor: float = _p(0.8, "1", "Section 4", "model friction C_v_hat = factor * C_v")
-    m_L_hat_factor: float = _p(1.0, "1", "choice", "model mass m_L_hat = factor * m_L (paper: exact)")
-    kappa: float = _p(70.0, "1/s", "Table 1", "pneumatic force time constant inverse, eq. (24)")
-    Q_mpc1: tuple = _p((1e4, 1e-3), "[1/m^2, 1/Pa^2]", "Table 1", "MPC1 output weight diag",
-                       NONNEG, length=2)
-    R1_mpc1: tuple = _p((1.0, 1.0, 1.0, 1.0, 1e-3), "[1,1,1,1,1/N^2]", "Table 1",
-                        "MPC1 input weight diag", NONNEG, length=5)
-    R2_mpc1: tuple = _p((0.0, 0.0, 0.0, 0.0, 0.0), "[1,1,1,1,1/N^2]", "Table 1",
-                        "MPC1 input-rate weight diag (Table 1: 0)", NONNEG, length=5)
-    Q_mpc2: tuple = _p((1e6,), "1/m^2", "Table 1", "MPC2 output weight", NONNEG, length=1)
-    R1_mpc2: tuple = _p((0.1, 0.5), "1/N^2", "Table 1", "MPC2 input weight diag", NONNEG, length=2)
-    R2_mpc2: tuple = _p((0.1, 0.0), "1/N^2", "Table 1", "MPC2 input-rate weight diag", NONNEG, length=2)
-    Q_mpc3: tuple = _p((1e6,), "1/m^2", "Table 1", "MPC3 output weight", NONNEG, length=1)
-    R1_mpc3: tuple = _p((0.1, 0.5), "1/N^2", "Table 1", "MPC3 input weight diag", NONNEG, length=2)
-    R2_mpc3: tuple = _p((0.1, 0.0), "1/N^2", "Table 1", "MPC3 input-rate weight diag", NONNEG, length=2)
-    du_min_mpc2: tuple = _p((-30.0, -60.0), "N", "Table 1", "MPC2 rate bound, lower (19)", FINITE, length=2)
-    du_max_mpc2: tuple = _p((30.0, 60.0), "N", "Table 1", "MPC2 rate bound, upper (19)", FINITE, length=2)
 
     def __post_init__(self):
         _validate(self)
@@ -154,16 +137,6 @@ class Params:
     def P_mid(self) -> float:
         """Mid pressure (P_s + P_atm)/2 [Pa], Section 3.1."""
         return 0.5 * (self.P_s + self.P_atm)
-
-    @property
-    def C_v_hat(self) -> float:
-        """Model viscous friction C_v_hat = 0.8 C_v [N s/m], Section 4."""
-        return self.C_v_hat_factor * self.C_v
-
-    @property
-    def m_L_hat(self) -> float:
-        """Model mass [kg]."""
-        return self.m_L_hat_factor * self.m_L
 
     @property
     def F_p_max(self) -> float:
@@ -192,16 +165,15 @@ def _validate(p: Params) -> None:
     if p.F_kf > p.F_sf:
         raise ParameterError(
             f"F_kf = {p.F_kf!r} N must not exceed F_sf = {p.F_sf!r} N (kinetic <= static friction)")
-    for a, b in zip(p.du_min_mpc2, p.du_max_mpc2):
-        if not a < 0 < b:
-            raise ParameterError(
-                f"du_min_mpc2 = {list(p.du_min_mpc2)!r} and du_max_mpc2 = {list(p.du_max_mpc2)!r}"
-                " must satisfy du_min < 0 < du_max element-wise")
-    for name in ("Ts_mpc", "Ts_pi", "Ts_linear"):
-        ratio = getattr(p, name) / p.dt_plant
-        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-            raise ParameterError(
-                f"{name} = {getattr(p, name)!r} s must be a whole multiple of dt_plant = {p.dt_plant!r} s")
+    check_period("Ts_pi", p.Ts_pi, p.dt_plant)
+
+
+def check_period(name: str, Ts: float, dt_plant: float, where: str = "") -> None:
+    """A sampling period must be a whole multiple of the plant step."""
+    ratio = Ts / dt_plant
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise ParameterError(
+            f"{where}{name} = {Ts!r} s must be a whole multiple of dt_plant = {dt_plant!r} s")
 
 
 def _is_real(v) -> bool:
@@ -243,6 +215,30 @@ def _check_field(f, v):
 
 _FIELDS = {f.name: f for f in fields(Params)}
 
+#: The field factory and the per-field check, shared with the controller settings classes.
+param_field = _p
+check_field = _check_field
+
+#: Former flat parameter names, now controller settings: old name -> (tables, new name).
+MOVED: dict[str, tuple[tuple[str, ...], str]] = {
+    "Ts_linear": (("linear",), "Ts"), "K_Pc": (("linear",), "K_Pc"), "K_Dc": (("linear",), "K_Dc"),
+    "K_Pm": (("linear",), "K_Pm"), "K_Dm": (("linear",), "K_Dm"),
+    "Ts_mpc": (("mpc1", "mpc2", "mpc3"), "Ts"), "N_p": (("mpc1", "mpc2", "mpc3"), "N_p"),
+    "C_v_hat_factor": (("mpc1", "mpc2", "mpc3", "linear"), "C_v_hat_factor"),
+    "m_L_hat_factor": (("mpc1", "mpc2", "mpc3", "linear"), "m_L_hat_factor"),
+    "kappa": (("mpc3",), "kappa"),
+    **{f"{w}_mpc{i}": ((f"mpc{i}",), w) for i in (1, 2, 3) for w in ("Q", "R1", "R2")},
+    "du_min_mpc2": (("mpc2",), "du_min"), "du_max_mpc2": (("mpc2",), "du_max"),
+}
+
+
+def moved_message(old: str) -> str:
+    """``Q_mpc1 moved: write it as Q in table [mpc1]``."""
+    tables, new = MOVED[old]
+    where = (f"table [{tables[0]}]" if len(tables) == 1
+             else "tables " + ", ".join(f"[{t}]" for t in tables))
+    return f"{old} moved: write it as {new} in {where}"
+
 #: The paper's parameter set (Table 1 plus the documented choices).
 TABLE1 = Params()
 
@@ -268,6 +264,8 @@ def params_from_mapping(data: Mapping[str, Any], base: Params = TABLE1, origin: 
     walk(data)
     changes = {}
     for k, (path, v) in flat.items():
+        if k in MOVED:
+            raise ParameterError(f"{moved_message(k)}{where}")
         if k not in _FIELDS:
             close = [n for n in _FIELDS if n.lower() == k.lower()]
             hint = f" (did you mean {close[0]!r}?)" if close else ""

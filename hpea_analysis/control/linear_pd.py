@@ -1,6 +1,7 @@
 """The linear two-loop benchmark controller, eqs. (26)-(27) (Section 3.4).
 
-Outer loop at ``params.Ts_linear`` (1 ms, Table 2): feedforward + PD for the desired pneumatic
+Outer loop at ``settings.Ts`` (:class:`~hpea_analysis.control.settings.LinearPDSettings`,
+1 ms, Table 2): feedforward + PD for the desired pneumatic
 force (26) and PD for the electric force (27); the closed loop runs the inner PI pressure loop
 (20)-(22) on F_p,d (``kind = "force"``, like MPC2/MPC3).
 
@@ -10,7 +11,8 @@ with the parameter values substituted.
 Choices where the paper is silent:
 
 * **Model mass.** (26) prints ``m_L``; the text calls it the *modelled* inertial force, so the
-  feedforward uses the model mass ``m_L_hat`` (= m_L in the paper, ``m_L_hat_factor = 1``).
+  feedforward uses the model mass ``m_L_hat`` (= m_L in the paper, ``m_L_hat_factor = 1`` of
+  the settings).
   The friction feedforward uses ``C_v_hat`` times the *measured* velocity, as printed.
 * **Saturation.** The commands are saturated at the actuator limits: |F_e| <= F_e_max (30 N,
   Section 4, "saturations of ... electric actuator force (at ... 30 N)") and F_p,d to the force
@@ -30,6 +32,7 @@ import sympy as sp
 
 from hpea_analysis.model import symbolic as S
 from hpea_analysis.params import TABLE1, Params
+from hpea_analysis.control.settings import LinearPDSettings
 from hpea_analysis.control.base import (KIND_FORCE, Command, CommandInfo, CommandSpace, ControllerStats,
                                         Observation)
 
@@ -40,10 +43,10 @@ x_pd, v_pd, a_pd, linear_laws = S.x_pd, S.v_pd, S.a_pd, S.linear_laws
 
 
 @lru_cache(maxsize=64)
-def _lambdified_law(params: Params):
-    """(26)-(27) lambdified once per parameter set (the sympy work takes ~0.05 s, more than
-    the controller's whole share of an 11 s closed-loop run)."""
-    subs = S.param_subs(params)
+def _lambdified_law(params: Params, settings: LinearPDSettings):
+    """(26)-(27) lambdified once per parameter set and settings (the sympy work takes ~0.05 s,
+    more than the controller's whole share of an 11 s closed-loop run)."""
+    subs = S.param_subs(params, settings.symbol_values(params))
     F_pd, F_e = (e.subs(subs) for e in linear_laws())
     return sp.lambdify([S.x_p, S.v, x_pd, v_pd, a_pd], [F_pd, F_e], "math")
 
@@ -55,14 +58,17 @@ class LinearPD:
     Parameters
     ----------
     params : Params
-        Gains K_P,c, K_D,c, K_P,m, K_D,m (Table 1), model mass and friction, force limits.
+        The plant: force limits, mass and friction the model factors scale.
+    settings : LinearPDSettings, optional
+        Gains K_P,c, K_D,c, K_P,m, K_D,m (Table 1), model factors, period ``Ts`` (1 ms, Table 2).
     Ts : float, optional
-        Sampling period [s]; default ``params.Ts_linear`` (1 ms, Table 2).
+        Sampling period [s]; default ``settings.Ts``.
     saturate : bool
         Saturate the commands at the actuator limits (see the module docstring).
     """
 
     params: Params = TABLE1
+    settings: LinearPDSettings | None = None
     Ts: float | None = None
     saturate: bool = True
 
@@ -71,18 +77,23 @@ class LinearPD:
     horizon = 0
 
     def __post_init__(self):
+        if self.settings is None:
+            self.settings = LinearPDSettings()
+        if not isinstance(self.settings, LinearPDSettings):
+            raise ValueError(f"settings must be LinearPDSettings, got {type(self.settings).__name__}")
         if self.Ts is None:
-            self.Ts = self.params.Ts_linear
+            self.Ts = self.settings.Ts
         if not (isinstance(self.Ts, (int, float)) and math.isfinite(self.Ts) and self.Ts > 0):
             raise ValueError(f"Ts = {self.Ts!r} s must be a positive number")
-        self._law = _lambdified_law(self.params)
+        self._law = _lambdified_law(self.params, self.settings)
         space = CommandSpace.force(self.params)
         self.lower, self.upper = space.lower, space.upper
         self._space = space
         self._bounds = (tuple(float(v) for v in self.lower), tuple(float(v) for v in self.upper))
 
     def __getstate__(self):  # the lambdified law is rebuilt on unpickling
-        return {"params": self.params, "Ts": self.Ts, "saturate": self.saturate}
+        return {"params": self.params, "settings": self.settings, "Ts": self.Ts,
+                "saturate": self.saturate}
 
     def __setstate__(self, state):
         self.__dict__.update(state)

@@ -1,7 +1,7 @@
 """MPC1, MPC2 and MPC3 (Sections 3.1-3.3) as condensed QPs solved by a guarded PIQP session.
 
 Each controller is built once by :func:`build_mpc` from its linear model
-(:func:`hpea_analysis.model.linear.model_for`, or a given :class:`~hpea_analysis.model.linear.LinearModel`
+(:func:`hpea_analysis.control.settings.model_for`, or a given :class:`~hpea_analysis.model.linear.LinearModel`
 such as the printed Appendix A matrices): the prediction matrices, the Hessian, the maps from
 the sample data to the linear term and to the row bounds, and the PIQP session are all made at
 build time. Per sample the controller forms ``theta = [x, r_stack, u_prev]``, computes the QP
@@ -104,10 +104,11 @@ import numba
 import numpy as np
 import scipy.linalg as sla
 
-from hpea_analysis.model.linear import LinearModel, model_for
+from hpea_analysis.model.linear import LinearModel
 from hpea_analysis.params import TABLE1, ParameterError, Params
 from hpea_analysis.control.base import (FALLBACK_HOLD, FALLBACK_NONE, FALLBACK_SHIFT, KIND_FORCE, KIND_VALVES, Command,
                                         CommandInfo, CommandSpace, ControllerStats, Observation)
+from hpea_analysis.control.settings import SETTINGS_CLASSES, MPC2Settings, default_settings_for, model_for
 from hpea_analysis.control.qp import (STATUS_SOLVED, GuardedQP, QPDataError, QPProblem, QPSolution, SolverSession,
                  SolverSettings, VerifyTolerances)
 
@@ -282,17 +283,20 @@ def _state_bounds_abs(p: Params, state_names) -> tuple[tuple, tuple]:
     return tuple(lo), tuple(hi)
 
 
-def default_settings(name: str, params: Params = TABLE1, model: LinearModel | None = None) -> MPCSettings:
-    """The paper's settings for ``name`` (Table 1, Section 4) and our documented choices."""
+def default_settings(name: str, params: Params = TABLE1, model: LinearModel | None = None,
+                     settings=None) -> MPCSettings:
+    """The full settings of ``name`` from its user settings (``MPC1Settings``/``MPC2Settings``/
+    ``MPC3Settings``, Table 1 by default) and our documented choices."""
     if name not in MPC_NAMES:
         raise MPCSettingsError(f"unknown MPC {name!r}; expected one of {list(MPC_NAMES)}")
     p = params
-    model = model_for(name, p) if model is None else model
+    cs = default_settings_for(name) if settings is None else settings
+    model = model_for(name, p, cs) if model is None else model
     Fe = p.F_e_max
     if name == "mpc1":
         u_min, u_max = (0.0, 0.0, 0.0, 0.0, -Fe), (1.0, 1.0, 1.0, 1.0, Fe)
         scale = (1.0, 1.0, 1.0, 1.0, Fe)
-        Q, R1, R2 = p.Q_mpc1, p.R1_mpc1, p.R2_mpc1
+        Q, R1, R2 = cs.Q, cs.R1, cs.R2
         du = (None, None)
         xb = _state_bounds_abs(p, model.state_names)
         penalty = MPC1_SLACK_PENALTY
@@ -300,16 +304,16 @@ def default_settings(name: str, params: Params = TABLE1, model: LinearModel | No
         u_min, u_max = (p.F_p_min, -Fe), (p.F_p_max, Fe)
         scale = (max(abs(p.F_p_min), abs(p.F_p_max)), Fe)
         if name == "mpc2":
-            Q, R1, R2 = p.Q_mpc2, p.R1_mpc2, p.R2_mpc2
-            du = (p.du_min_mpc2, p.du_max_mpc2)
+            Q, R1, R2 = cs.Q, cs.R1, cs.R2
+            du = (cs.du_min, cs.du_max)
         else:
-            Q, R1, R2 = p.Q_mpc3, p.R1_mpc3, p.R2_mpc3
+            Q, R1, R2 = cs.Q, cs.R1, cs.R2
             du = (None, None)
         xb = (None, None)
         penalty = MPC1_SLACK_PENALTY
     u_init = tuple(float(np.clip(0.0, a, b)) for a, b in zip(u_min, u_max))
     solver = MPC1_SOLVER if name == "mpc1" else MPC23_SOLVER
-    return MPCSettings(name=name, N_p=p.N_p, Q=tuple(Q), R1=tuple(R1), R2=tuple(R2),
+    return MPCSettings(name=name, N_p=cs.N_p, Q=tuple(Q), R1=tuple(R1), R2=tuple(R2),
                        u_min=tuple(u_min), u_max=tuple(u_max), du_min=du[0], du_max=du[1],
                        x_min=xb[0], x_max=xb[1], slack_penalty=penalty,
                        slack_weight=MPC_SLACK_WEIGHT, input_scale=tuple(scale), u_init=u_init,
@@ -325,7 +329,7 @@ _DIRECT_KEYS = {"N_p", "Q", "R1", "R2", "u_min", "u_max", "du_min", "du_max", "x
 _SWITCH_KEYS = {"rate_bounds", "soft_state_bounds", "bound_tol", "kkt_tol"}
 
 
-def _apply_overrides(s: MPCSettings, p: Params, model: LinearModel, kw: dict) -> MPCSettings:
+def _apply_overrides(s: MPCSettings, p: Params, model: LinearModel, kw: dict, user=None) -> MPCSettings:
     unknown = set(kw) - _DIRECT_KEYS - _SOLVER_KEYS - _SWITCH_KEYS
     if unknown:
         raise MPCSettingsError(f"unknown MPC setting(s) {sorted(unknown)}")
@@ -335,7 +339,8 @@ def _apply_overrides(s: MPCSettings, p: Params, model: LinearModel, kw: dict) ->
     if "rate_bounds" in kw:
         on = bool(kw["rate_bounds"])
         if on and (s.du_min is None or s.du_max is None):
-            s = replace(s, du_min=tuple(p.du_min_mpc2), du_max=tuple(p.du_max_mpc2))
+            du_src = user if hasattr(user, "du_min") else MPC2Settings()  # Table 1's (19) bounds
+            s = replace(s, du_min=tuple(du_src.du_min), du_max=tuple(du_src.du_max))
         if not on:
             s = replace(s, du_min=None, du_max=None)
     if "soft_state_bounds" in kw:
@@ -1282,21 +1287,23 @@ def _rebuild_mpc(data: dict, settings: MPCSettings, params: Params, factory) -> 
 
 
 def build_mpc(name: str, params: Params = TABLE1, model: LinearModel | None = None, *,
-              session_factory: Callable[[SolverSettings], SolverSession] | None = None,
-              **settings) -> MPC:
+              settings=None, session_factory: Callable[[SolverSettings], SolverSession] | None = None,
+              **overrides) -> MPC:
     """Build MPC1, MPC2 or MPC3 once (condensed QP, Hessian, PIQP session).
 
     Parameters
     ----------
     name : {"mpc1", "mpc2", "mpc3"}
     params : Params
-        Table 1 by default: weights, N_p, T_s (through the model), bounds.
+        The plant (Table 1 by default): actuator bounds, the model's physics.
     model : LinearModel, optional
-        Replaces ``model_for(name, params)`` (e.g. the printed Appendix A matrices); must have
+        Replaces ``model_for(name, params, settings)`` (e.g. the printed Appendix A matrices); must have
         the same state, input and output names and no direct feedthrough.
+    settings : MPC1Settings, MPC2Settings or MPC3Settings, optional
+        The controller's settings (weights, N_p, T_s, model factors; Table 1 by default).
     session_factory : callable(SolverSettings) -> SolverSession, optional
         Raw solver factory (default PIQP); tests inject fault doubles here (V19).
-    **settings
+    **overrides
         Overrides of :func:`default_settings` fields (``N_p, Q, R1, R2, u_min, u_max, du_min,
         du_max, x_min, x_max, slack_penalty, slack_weight, input_scale, u_init, time_budget_s,
         solver, tol, verify_kkt, resetup_after_failure``), PIQP settings by name
@@ -1311,7 +1318,12 @@ def build_mpc(name: str, params: Params = TABLE1, model: LinearModel | None = No
     """
     if name not in MPC_NAMES:
         raise MPCSettingsError(f"unknown MPC {name!r}; expected one of {list(MPC_NAMES)}")
-    ref = model_for(name, params)
+    if settings is None:
+        settings = default_settings_for(name)
+    elif not isinstance(settings, SETTINGS_CLASSES[name]):
+        raise MPCSettingsError(f"{name}: settings must be {SETTINGS_CLASSES[name].__name__}, "
+                               f"got {type(settings).__name__}")
+    ref = model_for(name, params, settings)
     if model is None:
         model = ref
     else:
@@ -1329,7 +1341,8 @@ def build_mpc(name: str, params: Params = TABLE1, model: LinearModel | None = No
     if np.any(np.asarray(model.D) != 0):
         raise MPCSettingsError(f"{name}: model has direct feedthrough D != 0; the horizon "
                                "convention assumes y(k+i) = C x(k+i)")
-    s = _apply_overrides(default_settings(name, params, model), params, model, settings)
+    s = _apply_overrides(default_settings(name, params, model, settings), params, model, overrides,
+                         settings)
     return MPC(model, s, params, session_factory)
 
 

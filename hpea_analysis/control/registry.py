@@ -1,7 +1,9 @@
 """Controllers by name: the four built-ins and any an installed package adds.
 
-A registry entry maps a name to a factory ``factory(params, **settings) -> Controller`` (an
-object following :class:`~hpea_analysis.control.base.Controller`). The closed loop
+A registry entry maps a name to a factory ``factory(params, settings=None, **options) ->
+Controller`` (an object following :class:`~hpea_analysis.control.base.Controller`) and the
+controller's settings class (:mod:`hpea_analysis.control.settings`; its TOML table is
+``[name]``). The closed loop
 (:func:`hpea_analysis.sim.loop.simulate`) takes the controller *object*; names are resolved
 here, once, for the CLI and the convenience :func:`hpea_analysis.sim.loop.run`.
 
@@ -11,7 +13,7 @@ Another distribution adds a controller through the entry-point group
     [project.entry-points."hpea_analysis.controllers"]
     pid = "my_package.pid:make_pid"
 
-``make_pid(params, **settings)`` is then called by ``hpea simulate --controller pid``. The
+``make_pid(params, **options)`` is then called by ``hpea simulate --controller pid``. The
 entry points are read the first time a name is looked up (:func:`load_entry_points`).
 """
 
@@ -21,11 +23,12 @@ from dataclasses import dataclass
 from importlib import metadata
 from typing import Any, Callable
 
+from hpea_analysis.control.settings import SETTINGS_CLASSES
 from hpea_analysis.params import TABLE1, ParameterError, Params
 
 __all__ = ["CONTROLLER_NAMES", "ENTRY_POINT_GROUP", "ControllerEntry", "UnknownControllerError",
            "register", "unregister", "entry", "registered_names", "build", "load_entry_point",
-           "load_entry_points", "build_mpc1", "build_mpc2", "build_mpc3", "build_linear"]
+           "load_entry_points", "settings_classes", "build_mpc1", "build_mpc2", "build_mpc3", "build_linear"]
 
 #: The built-in controllers, in the report's order (MPC1-3 of Sections 3.1-3.3, the linear
 #: benchmark of Section 3.4). The one place these names are written.
@@ -48,50 +51,55 @@ class ControllerEntry:
     name : str
         The name ``hpea simulate --controller`` accepts.
     factory : callable
-        ``factory(params, **settings) -> Controller``.
+        ``factory(params, settings=..., **options) -> Controller`` (``settings`` only when
+        the entry has a settings class).
+    settings_class : type or None
+        Frozen settings dataclass of the controller (read from the TOML table ``[name]``).
     source : str
         "built-in" or the entry point it was loaded from.
     """
 
     name: str
     factory: Callable[..., Any]
+    settings_class: type | None = None
     source: str = "built-in"
 
 
 def _build_mpc(name: str):
-    def factory(params: Params = TABLE1, **settings):
+    def factory(params: Params = TABLE1, settings=None, **options):
         from hpea_analysis.control.mpc import build_mpc
 
-        return build_mpc(name, params, **settings)
+        return build_mpc(name, params, settings=settings, **options)
 
     factory.__name__ = f"build_{name}"
     factory.__doc__ = f"{name.upper()} (``hpea_analysis.control.mpc.build_mpc('{name}', ...)``)."
     return factory
 
 
-def _build_linear(params: Params = TABLE1, model=None, **settings):
+def _build_linear(params: Params = TABLE1, settings=None, model=None, **options):
     """The linear controller (26)-(27) (:class:`~hpea_analysis.control.linear_pd.LinearPD`)."""
     from hpea_analysis.control.linear_pd import LinearPD
 
     if model is not None:
         raise ParameterError("a custom MPC model was given for the linear controller")
-    return LinearPD(params, **settings)
+    return LinearPD(params, settings, **options)
 
 
 _REGISTRY: dict[str, ControllerEntry] = {}
 _entry_points_loaded = False
 
 
-def register(name: str, factory: Callable[..., Any], source: str = "run time",
-             replace: bool = False) -> ControllerEntry:
-    """Register ``factory`` under ``name``; an existing name needs ``replace=True``."""
+def register(name: str, factory: Callable[..., Any], settings_class: type | None = None,
+             source: str = "run time", replace: bool = False) -> ControllerEntry:
+    """Register ``factory`` (and its settings class) under ``name``; an existing name needs
+    ``replace=True``."""
     if not isinstance(name, str) or not name or name != name.strip():
         raise ParameterError(f"controller name {name!r}: expected a non-empty word")
     if not callable(factory):
         raise ParameterError(f"controller {name!r}: factory {factory!r} is not callable")
     if name in _REGISTRY and not replace:
         raise ParameterError(f"controller {name!r} is already registered ({_REGISTRY[name].source})")
-    e = ControllerEntry(name, factory, source)
+    e = ControllerEntry(name, factory, settings_class, source)
     _REGISTRY[name] = e
     return e
 
@@ -107,7 +115,7 @@ def unregister(name: str) -> None:
 build_mpc1, build_mpc2, build_mpc3 = (_build_mpc(n) for n in CONTROLLER_NAMES[:3])
 build_linear = _build_linear
 for _n, _f in zip(CONTROLLER_NAMES, (build_mpc1, build_mpc2, build_mpc3, build_linear)):
-    register(_n, _f, "built-in")
+    register(_n, _f, SETTINGS_CLASSES[_n], "built-in")
 del _n, _f
 
 
@@ -118,7 +126,8 @@ def load_entry_point(ep: metadata.EntryPoint, replace: bool = False) -> Controll
     except Exception as exc:  # an installed package's import error, reported with its name
         raise ParameterError(f"controller entry point {ep.name!r} = {ep.value!r} cannot be loaded: "
                              f"{type(exc).__name__}: {exc}") from None
-    return register(ep.name, factory, f"entry point {ep.value}", replace=replace)
+    cls = getattr(factory, "settings_class", None)
+    return register(ep.name, factory, cls, f"entry point {ep.value}", replace=replace)
 
 
 def load_entry_points(force: bool = False) -> tuple[str, ...]:
@@ -158,8 +167,35 @@ def entry(name: str) -> ControllerEntry:
             f"controller = {name!r}: unknown; registered: {', '.join(_REGISTRY)}") from None
 
 
-def build(name: str, params: Params = TABLE1, **settings) -> Any:
-    """Build the controller registered as ``name`` with ``params`` and keyword ``settings``
-    (for an MPC: :func:`~hpea_analysis.control.mpc.build_mpc`'s overrides and ``model``; for
-    ``"linear"``: :class:`~hpea_analysis.control.linear_pd.LinearPD`'s ``Ts``, ``saturate``)."""
-    return entry(name).factory(params, **settings)
+def settings_classes() -> dict[str, type]:
+    """Name -> settings class of every registered controller that has one."""
+    load_entry_points()
+    return {n: e.settings_class for n, e in _REGISTRY.items() if e.settings_class is not None}
+
+
+def build(name: str, params: Params = TABLE1, settings=None, **options) -> Any:
+    """Build the controller registered as ``name``.
+
+    Parameters
+    ----------
+    name : str
+        A registered name (:func:`registered_names`).
+    params : Params
+        The plant.
+    settings : optional
+        An instance of the entry's settings class (default: the class's Table 1 values).
+    **options
+        Further keywords of the factory (for an MPC: :func:`~hpea_analysis.control.mpc.build_mpc`'s
+        overrides and ``model``; for ``"linear"``: ``Ts``, ``saturate``).
+    """
+    e = entry(name)
+    if e.settings_class is None:
+        if settings is not None:
+            raise ParameterError(f"controller {name!r} takes no settings object")
+        return e.factory(params, **options)
+    if settings is None:
+        settings = e.settings_class()
+    elif not isinstance(settings, e.settings_class):
+        raise ParameterError(f"controller {name!r}: settings must be {e.settings_class.__name__}, "
+                             f"got {type(settings).__name__}")
+    return e.factory(params, settings=settings, **options)

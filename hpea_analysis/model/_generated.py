@@ -5,7 +5,7 @@ Parameter vector ``p`` follows ``PARAM_NAMES``; state ``x`` follows ``STATE_NAME
 """
 import math
 
-PARAM_NAMES = ('m_L', 'C_v', 'F_kf', 'F_sf', 'A_A', 'A_B', 'L_S', 'L_DV', 'P_atm', 'P_s', 'R', 'T', 'K', 'C_1', 'C_2', 'C_f', 'P_cr', 'lambda_1', 'lambda_2', 'lambda_3', 'lambda_4', 'lambda_5', 'lambda_6', 'lambda_7', 'lambda_8', 'lambda_9', 'orifice_fit_unit', 'tau_v', 'dt_plant', 'v_stick', 'F_e_max', 'K_pp', 'K_Ip', 'Gamma', 'Ts_pi', 'Ts_linear', 'K_Pc', 'K_Dc', 'K_Pm', 'K_Dm', 'Ts_mpc', 'C_v_hat_factor', 'm_L_hat_factor', 'kappa')
+PARAM_NAMES = ('m_L', 'C_v', 'F_kf', 'F_sf', 'A_A', 'A_B', 'L_S', 'L_DV', 'P_atm', 'P_s', 'R', 'T', 'K', 'C_1', 'C_2', 'C_f', 'P_cr', 'lambda_1', 'lambda_2', 'lambda_3', 'lambda_4', 'lambda_5', 'lambda_6', 'lambda_7', 'lambda_8', 'lambda_9', 'orifice_fit_unit', 'tau_v', 'dt_plant', 'v_stick', 'F_e_max', 'K_pp', 'K_Ip', 'Gamma', 'Ts_pi')
 STATE_NAMES = ('x_p', 'v', 'P_A', 'P_B', 'z_1', 'z_2', 'z_3', 'z_4')
 INPUT_NAMES = ('u_v1', 'u_v2', 'u_v3', 'u_v4', 'F_e')
 

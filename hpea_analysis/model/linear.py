@@ -8,6 +8,7 @@ the continuous matrices, the operating point and the affine term ``T_s f(x_op, u
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -19,7 +20,7 @@ from hpea_analysis.model import symbolic as S
 from hpea_analysis.params import TABLE1, Params
 
 __all__ = ["OperatingPoint", "LinearModel", "operating_point", "symbolic_jacobians",
-           "euler", "mpc1_model", "mpc2_model", "mpc3_model", "model_for",
+           "euler", "mpc1_model", "mpc2_model", "mpc3_model",
            "CHOKED", "UNCHOKED", "VALVE_MODES_AT_OP", "mpc1_version_model", "valve_modes",
            "mode_region", "plant_rhs_with_area", "PlantJacobian", "plant_jacobian",
            "PlantLinearization", "linearize_plant", "orifice_gains", "lift"]
@@ -138,45 +139,43 @@ def _mpc1_sym():
     return S.mpc1_model()
 
 
-def mpc1_model(p: Params = TABLE1, op: OperatingPoint | None = None, Ts: float | None = None) -> LinearModel:
+def mpc1_model(p: Params = TABLE1, op: OperatingPoint | None = None, *, Ts: float, m_L_hat: float,
+               C_v_hat: float) -> LinearModel:
     """MPC1's linear model (A1)-(A3) from the derivation, about ``op`` (default (16)).
 
     States (15a) ``[dP_A, dP_B, dx_p, dv]``, inputs (15b) ``[du_v1..du_v4, dF_e]``,
-    outputs (15c) ``[dx_p, (dP_A + dP_B)/2]``.
+    outputs (15c) ``[dx_p, (dP_A + dP_B)/2]``. ``Ts`` [s] is the controller's period,
+    ``m_L_hat`` [kg] and ``C_v_hat`` [N s/m] its model mass and friction (MPC1's settings,
+    :meth:`hpea_analysis.control.settings.MPC1Settings.model_args`).
     """
     op = operating_point(p) if op is None else op
-    Ts = p.Ts_mpc if Ts is None else Ts
-    Ac, Bc, Cc, Dc, f_op = mpc1_matrices(p, op.x_mpc1, op.u_mpc1)
+    Ac, Bc, Cc, Dc, f_op = mpc1_matrices(p, op.x_mpc1, op.u_mpc1,
+                                         values={"m_L_hat": m_L_hat, "C_v_hat": C_v_hat})
     return _assemble("mpc1", Ac, Bc, Cc, Dc, f_op, Ts,
                      ("dP_A", "dP_B", "dx_p", "dv"), ("du_v1", "du_v2", "du_v3", "du_v4", "dF_e"),
                      ("dx_p", "dP_avg"), op.x_mpc1, op.u_mpc1,
                      {"modes": valve_modes(op.P_A, op.P_B, p)})
 
 
-def mpc2_model(p: Params = TABLE1, Ts: float | None = None) -> LinearModel:
-    """MPC2's model (A4)-(A6): states [x_p, v], inputs [F_p,d, F_e], output x_p."""
-    Ts = p.Ts_mpc if Ts is None else Ts
+def mpc2_model(p: Params = TABLE1, *, Ts: float, m_L_hat: float, C_v_hat: float) -> LinearModel:
+    """MPC2's model (A4)-(A6): states [x_p, v], inputs [F_p,d, F_e], output x_p (period ``Ts``
+    [s], model mass ``m_L_hat`` [kg] and friction ``C_v_hat`` [N s/m] of MPC2's settings)."""
     xs, us, f, g = S.mpc2_model()
     point = {s: 0.0 for s in list(xs) + list(us)}
-    return _build("mpc2", xs, us, f, g, S.param_subs(p), point, Ts, ("x_p", "v"),
+    subs = S.param_subs(p, {"m_L_hat": m_L_hat, "C_v_hat": C_v_hat})
+    return _build("mpc2", xs, us, f, g, subs, point, Ts, ("x_p", "v"),
                   ("F_pd", "F_e"), ("x_p",), np.zeros(2), np.zeros(2))
 
 
-def mpc3_model(p: Params = TABLE1, Ts: float | None = None) -> LinearModel:
-    """MPC3's model (A7)-(A9): states [x_p, v, F_p] (25), inputs [F_p,d, F_e], output x_p."""
-    Ts = p.Ts_mpc if Ts is None else Ts
+def mpc3_model(p: Params = TABLE1, *, Ts: float, m_L_hat: float, C_v_hat: float,
+               kappa: float) -> LinearModel:
+    """MPC3's model (A7)-(A9): states [x_p, v, F_p] (25), inputs [F_p,d, F_e], output x_p
+    (period ``Ts`` [s], model mass and friction, force lag ``kappa`` [1/s] of (24))."""
     xs, us, f, g = S.mpc3_model()
     point = {s: 0.0 for s in list(xs) + list(us)}
-    return _build("mpc3", xs, us, f, g, S.param_subs(p), point, Ts, ("x_p", "v", "F_p"),
+    subs = S.param_subs(p, {"m_L_hat": m_L_hat, "C_v_hat": C_v_hat, "kappa": kappa})
+    return _build("mpc3", xs, us, f, g, subs, point, Ts, ("x_p", "v", "F_p"),
                   ("F_pd", "F_e"), ("x_p",), np.zeros(3), np.zeros(2))
-
-
-def model_for(name: str, p: Params = TABLE1) -> LinearModel:
-    """The prediction model of controller ``name`` in {'mpc1', 'mpc2', 'mpc3'}."""
-    try:
-        return {"mpc1": mpc1_model, "mpc2": mpc2_model, "mpc3": mpc3_model}[name](p)
-    except KeyError:
-        raise ValueError(f"no linear model for controller {name!r}") from None
 
 
 # ============================================================================ extensions (issue 3)
@@ -192,12 +191,17 @@ VALVE_MODES_AT_OP = (UNCHOKED, CHOKED, UNCHOKED, CHOKED)
 
 
 def _param_symbols() -> list:
-    """Parameter symbols in the order of :func:`_param_values` (Table 1 fields, then hats)."""
-    return [S.P[n] for n in S.PARAM_NAMES] + [S.m_hat, S.Cv_hat]
+    """Parameter symbols in the order of :func:`_param_values` (Table 1 fields, the controller
+    setting symbols, then hats)."""
+    return [S.P[n] for n in S.PARAM_NAMES + S.SETTING_NAMES] + [S.m_hat, S.Cv_hat]
 
 
-def _param_values(p: Params) -> list[float]:
-    return [float(getattr(p, n)) for n in S.PARAM_NAMES] + [p.m_L_hat, p.C_v_hat]
+def _param_values(p: Params, values: dict | None = None) -> list[float]:
+    """Values for :func:`_param_symbols`; controller settings (``kappa``, ``m_L_hat``, ...)
+    from ``values``, NaN when not given (an expression that needs one then gives NaN)."""
+    v = values or {}
+    return ([float(getattr(p, n)) for n in S.PARAM_NAMES] + [v.get(n, math.nan) for n in S.SETTING_NAMES]
+            + [v.get("m_L_hat", math.nan), v.get("C_v_hat", math.nan)])
 
 
 def _drop_dirac(M):
@@ -248,7 +252,7 @@ def _mpc1_mixed_numeric():
     return sp.lambdify(args, [Ac, Bc, Cc, Dc, f], modules="numpy", cse=True)
 
 
-def mpc1_matrices(p: Params, x_op, u_op, modes: tuple | None = None):
+def mpc1_matrices(p: Params, x_op, u_op, modes: tuple | None = None, values: dict | None = None):
     """Continuous MPC1 matrices (12) and f(x_op, u_op) at any operating point (lambdified).
 
     Parameters
@@ -261,6 +265,8 @@ def mpc1_matrices(p: Params, x_op, u_op, modes: tuple | None = None):
     modes : tuple of 4 str, optional
         Force each valve's branch of (6) (one of the 16 versions of Section 3.1); default:
         the Piecewise model, whose branch follows the pressures.
+    values : dict
+        The model mass and friction ``{"m_L_hat": .., "C_v_hat": ..}`` (MPC1's settings).
 
     Returns
     -------
@@ -270,7 +276,7 @@ def mpc1_matrices(p: Params, x_op, u_op, modes: tuple | None = None):
         raise ValueError(f"modes must be 4 of {CHOKED!r}/{UNCHOKED!r}, got {modes!r}")
     with np.errstate(invalid="ignore", divide="ignore"):  # untaken Piecewise branches (cse)
         out = _mpc1_numeric(None if modes is None else tuple(modes))(
-            np.asarray(x_op, float), np.asarray(u_op, float), _param_values(p))
+            np.asarray(x_op, float), np.asarray(u_op, float), _param_values(p, values))
     Ac, Bc, Cc, Dc, f = (np.array(M, dtype=float) for M in out)
     for M in (Ac, Bc, f):
         if not np.all(np.isfinite(M)):

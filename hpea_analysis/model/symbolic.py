@@ -32,10 +32,13 @@ from hpea_analysis.params import Params
 PARAM_NAMES: tuple[str, ...] = tuple(
     f.name for f in fields(Params) if f.type in ("float", float)
 )
+#: Symbols of controller settings (hpea_analysis.control.settings): PD gains (26)-(27) and
+#: the force lag (24); their values come as ``param_subs(p, values)``.
+SETTING_NAMES: tuple[str, ...] = ("K_Pc", "K_Dc", "K_Pm", "K_Dm", "kappa")
 _POSITIVE = {"m_L", "A_A", "A_B", "L_S", "L_DV", "P_atm", "P_s", "R", "T", "K", "C_1", "C_2",
              "C_f", "P_cr", "tau_v", "orifice_fit_unit", "kappa"}
 P = {n: sp.Symbol(n, positive=True) if n in _POSITIVE else sp.Symbol(n, real=True)
-     for n in PARAM_NAMES}
+     for n in PARAM_NAMES + SETTING_NAMES}
 #: Model (hatted) mass and viscous friction used by the MPC models, Section 4.
 m_hat = sp.Symbol("m_L_hat", positive=True)
 Cv_hat = sp.Symbol("C_v_hat", positive=True)
@@ -340,12 +343,20 @@ def linear_laws():
 
 # ---------------------------------------------------------------------------- numeric substitution
 
-def param_subs(p: Params, hatted: bool = True) -> dict:
-    """Map every parameter symbol to its value in ``p`` (SI), for ``expr.subs``/``lambdify``."""
+def param_subs(p: Params, values: dict | None = None) -> dict:
+    """Map every parameter symbol to its value in ``p`` (SI), for ``expr.subs``/``lambdify``.
+
+    ``values`` gives controller-setting symbols by name (``K_Pc``, ``K_Dc``, ``K_Pm``,
+    ``K_Dm``, ``kappa``) and the model mass and friction ``m_L_hat``, ``C_v_hat``.
+    """
     subs = {P[n]: getattr(p, n) for n in PARAM_NAMES}
-    if hatted:
-        subs[m_hat] = p.m_L_hat
-        subs[Cv_hat] = p.C_v_hat
+    for n, v in (values or {}).items():
+        if n == "m_L_hat":
+            subs[m_hat] = v
+        elif n == "C_v_hat":
+            subs[Cv_hat] = v
+        else:
+            subs[P[n]] = v
     return subs
 
 

@@ -1,0 +1,267 @@
+"""Each controller's own settings (Table 1, Table 2, Section 4), and reading them from TOML.
+
+Every field carries its unit, its source and a one-line description in its dataclass metadata,
+as :class:`~hpea_analysis.params.Params` does, and is validated when the settings are made. A
+parameter file holds the plant's physics at the top level (or under any table not named after
+a controller) and each controller's settings in a table named after it::
+
+    m_L = 12.0            # plant (Params)
+
+    [mpc2]                # MPC2Settings
+    N_p = 10
+    Q = [2e6]
+
+    [linear]              # LinearPDSettings
+    K_Pc = 2500.0
+
+:func:`load_config` reads such a file into a :class:`RunConfig`. The former flat names
+(``Q_mpc1``, ``N_p``, ``Ts_linear``, ``kappa``, ...) are rejected with a one-line message
+naming the new place (:data:`hpea_analysis.params.MOVED`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any, Mapping
+
+from hpea_analysis.params import (FINITE, NONNEG, POSINT, TABLE1, ParameterError, Params, _is_real,
+                                  check_field, check_period, param_field as _p, params_from_mapping,
+                                  read_toml)
+
+__all__ = ["MPC1Settings", "MPC2Settings", "MPC3Settings", "LinearPDSettings", "SETTINGS_CLASSES",
+           "RunConfig", "load_config", "config_from_mapping", "settings_from_mapping",
+           "settings_table", "default_settings_for", "model_for"]
+
+_CV_HAT = ("C_v_hat_factor", 0.8, "1", "Section 4", "model friction C_v_hat = factor * C_v")
+_ML_HAT = ("m_L_hat_factor", 1.0, "1", "choice", "model mass m_L_hat = factor * m_L (paper: exact)")
+
+
+class _Settings:
+    """Shared behaviour: validation with the table name, model factors, dict form."""
+
+    table: str = ""
+
+    def __post_init__(self):
+        for f in fields(self):
+            try:
+                check_field(f, getattr(self, f.name))
+            except ParameterError as exc:
+                raise ParameterError(f"[{self.table}] {exc}") from None
+        self._check()
+
+    def _check(self) -> None:
+        """Cross-field checks of a subclass."""
+
+    def m_L_hat(self, params: Params) -> float:
+        """Model mass [kg]: ``m_L_hat_factor * m_L``."""
+        return self.m_L_hat_factor * params.m_L
+
+    def C_v_hat(self, params: Params) -> float:
+        """Model viscous friction [N s/m]: ``C_v_hat_factor * C_v`` (Section 4: 0.8 C_v)."""
+        return self.C_v_hat_factor * params.C_v
+
+    def check_against(self, params: Params) -> None:
+        """Checks that need the plant: the period is a whole multiple of the plant step."""
+        check_period("Ts", self.Ts, params.dt_plant, f"[{self.table}] ")
+
+    def replace(self, **changes):
+        """Copy with fields changed (validated)."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)
+                for f in fields(self)}
+
+
+@dataclass(frozen=True)
+class MPC1Settings(_Settings):
+    """MPC1 (Section 3.1): valves and F_e commanded directly, eqs. (14)-(17)."""
+
+    table = "mpc1"
+    Ts: float = _p(0.01, "s", "Table 2", "MPC sampling period")
+    N_p: int = _p(15, "samples", "Table 1", "prediction horizon", POSINT)
+    Q: tuple = _p((1e4, 1e-3), "[1/m^2, 1/Pa^2]", "Table 1", "output weight diag", NONNEG, length=2)
+    R1: tuple = _p((1.0, 1.0, 1.0, 1.0, 1e-3), "[1,1,1,1,1/N^2]", "Table 1", "input weight diag",
+                   NONNEG, length=5)
+    R2: tuple = _p((0.0, 0.0, 0.0, 0.0, 0.0), "[1,1,1,1,1/N^2]", "Table 1",
+                   "input-rate weight diag (Table 1: 0)", NONNEG, length=5)
+    C_v_hat_factor: float = _p(*_CV_HAT[1:])
+    m_L_hat_factor: float = _p(*_ML_HAT[1:])
+
+    def model_args(self, params: Params) -> dict[str, float]:
+        """Keyword arguments of :func:`hpea_analysis.model.linear.mpc1_model`."""
+        return {"Ts": self.Ts, "m_L_hat": self.m_L_hat(params), "C_v_hat": self.C_v_hat(params)}
+
+
+@dataclass(frozen=True)
+class MPC2Settings(_Settings):
+    """MPC2 (Section 3.2): F_p,d and F_e on the payload model, rate bounds (19)."""
+
+    table = "mpc2"
+    Ts: float = _p(0.01, "s", "Table 2", "MPC sampling period")
+    N_p: int = _p(15, "samples", "Table 1", "prediction horizon", POSINT)
+    Q: tuple = _p((1e6,), "1/m^2", "Table 1", "output weight", NONNEG, length=1)
+    R1: tuple = _p((0.1, 0.5), "1/N^2", "Table 1", "input weight diag", NONNEG, length=2)
+    R2: tuple = _p((0.1, 0.0), "1/N^2", "Table 1", "input-rate weight diag", NONNEG, length=2)
+    du_min: tuple = _p((-30.0, -60.0), "N", "Table 1", "rate bound, lower (19)", FINITE, length=2)
+    du_max: tuple = _p((30.0, 60.0), "N", "Table 1", "rate bound, upper (19)", FINITE, length=2)
+    C_v_hat_factor: float = _p(*_CV_HAT[1:])
+    m_L_hat_factor: float = _p(*_ML_HAT[1:])
+
+    def _check(self) -> None:
+        for a, b in zip(self.du_min, self.du_max):
+            if not a < 0 < b:
+                raise ParameterError(
+                    f"[mpc2] du_min = {list(self.du_min)!r} and du_max = {list(self.du_max)!r}"
+                    " must satisfy du_min < 0 < du_max element-wise")
+
+    def model_args(self, params: Params) -> dict[str, float]:
+        """Keyword arguments of :func:`hpea_analysis.model.linear.mpc2_model`."""
+        return {"Ts": self.Ts, "m_L_hat": self.m_L_hat(params), "C_v_hat": self.C_v_hat(params)}
+
+
+@dataclass(frozen=True)
+class MPC3Settings(_Settings):
+    """MPC3 (Section 3.3): MPC2's model with the first-order force lag (24)."""
+
+    table = "mpc3"
+    Ts: float = _p(0.01, "s", "Table 2", "MPC sampling period")
+    N_p: int = _p(15, "samples", "Table 1", "prediction horizon", POSINT)
+    Q: tuple = _p((1e6,), "1/m^2", "Table 1", "output weight", NONNEG, length=1)
+    R1: tuple = _p((0.1, 0.5), "1/N^2", "Table 1", "input weight diag", NONNEG, length=2)
+    R2: tuple = _p((0.1, 0.0), "1/N^2", "Table 1", "input-rate weight diag", NONNEG, length=2)
+    kappa: float = _p(70.0, "1/s", "Table 1", "pneumatic force time constant inverse, eq. (24)")
+    C_v_hat_factor: float = _p(*_CV_HAT[1:])
+    m_L_hat_factor: float = _p(*_ML_HAT[1:])
+
+    def model_args(self, params: Params) -> dict[str, float]:
+        """Keyword arguments of :func:`hpea_analysis.model.linear.mpc3_model`."""
+        return {"Ts": self.Ts, "m_L_hat": self.m_L_hat(params), "C_v_hat": self.C_v_hat(params),
+                "kappa": self.kappa}
+
+
+@dataclass(frozen=True)
+class LinearPDSettings(_Settings):
+    """The linear two-loop controller, eqs. (26)-(27) (Section 3.4)."""
+
+    table = "linear"
+    Ts: float = _p(0.001, "s", "Table 2", "sampling period of the linear controller")
+    K_Pc: float = _p(2000.0, "N/m", "Table 1", "pneumatic PD proportional gain, eq. (26)", NONNEG)
+    K_Dc: float = _p(30.0, "N s/m", "Table 1", "pneumatic PD derivative gain, eq. (26)", NONNEG)
+    K_Pm: float = _p(500.0, "N/m", "Table 1", "motor PD proportional gain, eq. (27)", NONNEG)
+    K_Dm: float = _p(50.0, "N s/m", "Table 1", "motor PD derivative gain, eq. (27)", NONNEG)
+    C_v_hat_factor: float = _p(*_CV_HAT[1:])
+    m_L_hat_factor: float = _p(*_ML_HAT[1:])
+
+    def symbol_values(self, params: Params) -> dict[str, float]:
+        """Values of the symbols of (26)-(27) for :func:`hpea_analysis.model.symbolic.param_subs`."""
+        return {"K_Pc": self.K_Pc, "K_Dc": self.K_Dc, "K_Pm": self.K_Pm, "K_Dm": self.K_Dm,
+                "m_L_hat": self.m_L_hat(params), "C_v_hat": self.C_v_hat(params)}
+
+
+#: Settings class of each built-in controller (the registry holds the same mapping).
+SETTINGS_CLASSES: dict[str, type] = {"mpc1": MPC1Settings, "mpc2": MPC2Settings,
+                                     "mpc3": MPC3Settings, "linear": LinearPDSettings}
+
+
+def default_settings_for(name: str):
+    """The Table 1 settings of a built-in controller."""
+    return SETTINGS_CLASSES[name]()
+
+
+def model_for(name: str, params: Params = TABLE1, settings=None):
+    """The prediction model of MPC ``name`` in {'mpc1', 'mpc2', 'mpc3'} with its settings'
+    period, model mass and friction (and kappa for MPC3); Table 1 settings by default."""
+    from hpea_analysis.model import linear as L
+
+    try:
+        build = {"mpc1": L.mpc1_model, "mpc2": L.mpc2_model, "mpc3": L.mpc3_model}[name]
+    except KeyError:
+        raise ValueError(f"no linear model for controller {name!r}") from None
+    s = default_settings_for(name) if settings is None else settings
+    return build(params, **s.model_args(params))
+
+
+def settings_from_mapping(cls: type, data: Mapping[str, Any], base=None, origin: str = ""):
+    """Settings of class ``cls`` from a TOML table: every key a field, every value checked;
+    errors name the table, the field and the value."""
+    base = cls() if base is None else base
+    where = f" in {origin}" if origin else ""
+    names = {f.name: f for f in fields(cls)}
+    changes = {}
+    for k, v in data.items():
+        if k not in names:
+            raise ParameterError(f"[{cls.table}] {k}: unknown setting{where} (settings: {', '.join(names)})")
+        f = names[k]
+        if "length" in f.metadata:
+            if not isinstance(v, (list, tuple)):
+                raise ParameterError(f"[{cls.table}] {k} = {v!r}{where}: expected a list of "
+                                     f"{f.metadata['length']} numbers")
+            v = tuple(float(x) if _is_real(x) else x for x in v)
+        elif f.metadata["kind"] != POSINT and _is_real(v):
+            v = float(v)
+        changes[k] = v
+    try:
+        return dataclasses.replace(base, **changes)
+    except ParameterError as exc:
+        raise ParameterError(f"{exc}{where}") from None
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """A parameter file read: the plant's :class:`Params` and each controller's settings."""
+
+    params: Params
+    settings: Mapping[str, Any]
+
+    def settings_for(self, name: str):
+        """The settings of controller ``name`` (its class's defaults when the file has no table)."""
+        return self.settings[name]
+
+
+def config_from_mapping(data: Mapping[str, Any], base: Params = TABLE1, origin: str = "",
+                        classes: Mapping[str, type] | None = None) -> RunConfig:
+    """Split a TOML document into the plant part and the controller tables, validate both."""
+    classes = dict(SETTINGS_CLASSES if classes is None else classes)
+    plant = {k: v for k, v in data.items() if k not in classes}
+    params = params_from_mapping(plant, base, origin)
+    settings = {}
+    for name, cls in classes.items():
+        table = data.get(name, {})
+        if not isinstance(table, Mapping):
+            raise ParameterError(f"{name} = {table!r}: expected a table [{name}] of settings"
+                                 + (f" in {origin}" if origin else ""))
+        s = settings_from_mapping(cls, table, origin=origin)
+        if hasattr(s, "check_against"):
+            s.check_against(params)
+        settings[name] = s
+    return RunConfig(params, settings)
+
+
+def load_config(path: str | Path | None = None, base: Params = TABLE1) -> RunConfig:
+    """Read a parameter file: plant fields and the ``[mpc1]``, ``[mpc2]``, ``[mpc3]``,
+    ``[linear]`` tables (and those of registered controllers with a settings class).
+
+    Raises
+    ------
+    ParameterError
+        Unreadable file, bad TOML, unknown key, a former flat name, wrong type, or a value out
+        of range; one line naming the table, the field and the value.
+    """
+    from hpea_analysis.control.registry import settings_classes
+
+    data = {} if path is None else read_toml(path, ParameterError, "parameter file")
+    return config_from_mapping(data, base, "" if path is None else str(path), settings_classes())
+
+
+def settings_table(settings) -> list[dict[str, Any]]:
+    """One record per settings field: name, value, unit, source, description."""
+    rows = []
+    for f in fields(settings):
+        v = getattr(settings, f.name)
+        rows.append({"name": f.name, "value": list(v) if isinstance(v, tuple) else v,
+                     "unit": f.metadata["unit"], "source": f.metadata["source"],
+                     "description": f.metadata["doc"]})
+    return rows
