@@ -13,6 +13,7 @@ from hpea_analysis.control.base import Observation
 from hpea_analysis.control.linear_pd import LinearPD, a_pd, linear_laws, v_pd, x_pd
 from hpea_analysis.params import TABLE1
 from hpea_analysis.sim.scenarios import Scenario, Segment
+from hpea_analysis.control.settings import LinearPDSettings
 from hpea_analysis.sim.loop import run
 
 # The law is a few multiplications and additions in double precision: 1e-12 relative.
@@ -89,7 +90,7 @@ def test_pickle_round_trip():
 
 def test_mass_feedforward_uses_the_model_mass():
     # m_L_hat_factor = 1.1: feedforward 11 kg * 2 m/s^2 = 22 N, no error terms
-    c = LinearPD(TABLE1.replace(m_L_hat_factor=1.1))
+    c = LinearPD(TABLE1, LinearPDSettings(m_L_hat_factor=1.1))
     F_pd, _ = c.law(0.0, 0.0, 0.0, 0.0, 2.0)
     np.testing.assert_allclose(F_pd, 22.0, rtol=RTOL_LAW)
 
@@ -104,7 +105,8 @@ def test_closed_loop_stiction_band():
     p = TABLE1
     assert r.v[k] == 0.0  # stuck (exact zero: the plant's stick state)
     e = r.x_d[k] - r.x_p[k]
-    bound = (p.F_sf + abs(r.F_p[k] - r.F_pd[k])) / (p.K_Pc + p.K_Pm)
+    s = LinearPDSettings()
+    bound = (p.F_sf + abs(r.F_p[k] - r.F_pd[k])) / (s.K_Pc + s.K_Pm)
     assert abs(e) <= bound
     # the stuck force balance itself, the plant's stick condition |F_p + F_e| <= F_sf
     assert abs(r.F_p[k] + r.F_e[k]) <= p.F_sf

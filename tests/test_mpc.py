@@ -19,13 +19,14 @@ from hpea_analysis.control.base import FALLBACK_HOLD, FALLBACK_NONE, FALLBACK_SH
 from hpea_analysis.control.mpc import (MPC1_SLACK_PENALTY, MPCSettingsError, build_mpc,
                                            prediction_matrices)
 from hpea_analysis.control.qp import PIQPSession
-from hpea_analysis.model.linear import model_for, operating_point
+from hpea_analysis.control.settings import MPC2Settings, nominal_model_settings, model_for
+from hpea_analysis.model.linear import operating_point
 from hpea_analysis.params import TABLE1, HPEAInputError
 from hpea_analysis.model.plant import Plant, equilibrium_state
 
 P = TABLE1
 OP = operating_point(P)
-N = P.N_p
+N = MPC2Settings().N_p  # Table 1: 15 for all three MPCs
 # V1 threshold (VERIFICATION.md)
 COND_MAX = 1e10
 # V2, V6, V7, V8 thresholds (VERIFICATION.md): 1e-6 in the QP's scaled units
@@ -683,9 +684,8 @@ def test_mpc1_degenerate_stop_state_solved_by_one_tolerance_retry():
 
     base = TABLE1
     m_L, C_v, F_sf = base.m_L * 1.4, base.C_v * 0.8, base.F_sf * 1.2
-    p = base.replace(m_L=m_L, C_v=C_v, F_sf=F_sf, F_kf=0.72 * F_sf, P_s=3.6e5,
-                     m_L_hat_factor=base.m_L_hat / m_L, C_v_hat_factor=base.C_v_hat / C_v)
-    m = build_mpc("mpc1", p)
+    p = base.replace(m_L=m_L, C_v=C_v, F_sf=F_sf, F_kf=0.72 * F_sf, P_s=3.6e5)
+    m = build_mpc("mpc1", p, settings=nominal_model_settings("mpc1", base, p))
     obs = Observation.from_state(p, (-0.15, -5.960464477539063e-08, 101000.0, 101000.0),
                          np.full(m.horizon + 1, -0.1425))
     x, r, up = V._model_data(m, obs, np.array([0.0, 0.0, 0.0, 0.0, -30.0]))
@@ -738,13 +738,13 @@ def test_applied_input_is_clipped_into_the_rate_bounds():
     m = build_mpc("mpc2", TABLE1, session_factory=factory, kkt_tol=1.0)  # KKT not the point here
     q = m.qp
     sess = holder["s"]
-    sess.du_max_scaled = TABLE1.du_max_mpc2[0] / q.scale[0]
+    sess.du_max_scaled = MPC2Settings().du_max[0] / q.scale[0]
     sess.u_prev_scaled = m.previous_input[0] / q.scale[0]
     # a far step: the unconstrained move would exceed the rate bound anyway
     obs = Observation.from_state(TABLE1, (0.0, 0.0, TABLE1.P_atm, TABLE1.P_atm), np.full(m.horizon + 1, 0.1))
     before = m.previous_input.copy()
     cmd = m.step(obs)
     assert cmd.status == "solved"
-    assert cmd.u[0] - before[0] == pytest.approx(TABLE1.du_max_mpc2[0], abs=1e-12)
+    assert cmd.u[0] - before[0] == pytest.approx(MPC2Settings().du_max[0], abs=1e-12)
     assert cmd.info.applied_clip == pytest.approx(5e-7 * q.scale[0], rel=1e-6)
     assert m.counters["applied_clip_events"] == 1

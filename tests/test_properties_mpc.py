@@ -33,6 +33,7 @@ from hypothesis import strategies as st
 import hpea_analysis.control.pressure as pressure_mod
 from hpea_analysis import verification as V
 from hpea_analysis.control.base import Observation
+from hpea_analysis.control.settings import MPC2Settings, nominal_model_settings
 from hpea_analysis.control.mpc import MPC1_SLACK_PENALTY, MPCSettingsError, build_mpc
 from hpea_analysis.params import TABLE1
 
@@ -57,8 +58,7 @@ VARIANTS = {
 def variant_params(key: str):
     fm, fc, fs, Ps = VARIANTS[key]
     m_L, C_v, F_sf = P.m_L * fm, P.C_v * fc, P.F_sf * fs
-    return P.replace(m_L=m_L, C_v=C_v, F_sf=F_sf, F_kf=0.72 * F_sf, P_s=Ps,
-                     m_L_hat_factor=P.m_L_hat / m_L, C_v_hat_factor=P.C_v_hat / C_v)
+    return P.replace(m_L=m_L, C_v=C_v, F_sf=F_sf, F_kf=0.72 * F_sf, P_s=Ps)
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -72,7 +72,8 @@ def _cached_pressure_laws():
 
 @functools.lru_cache(maxsize=None)
 def controller(name: str, variant: str, **kw):
-    return build_mpc(name, variant_params(variant), **kw)
+    pp = variant_params(variant)  # the model keeps the nominal mass and friction
+    return build_mpc(name, pp, settings=nominal_model_settings(name, P, pp), **kw)
 
 
 @functools.lru_cache(maxsize=None)
@@ -333,8 +334,8 @@ def test_property_settings_rejected_at_build_or_feasible(lo, hi, dlo, dhi, u0, t
     initial F_e. Either the settings conflict and are rejected when the controller is built
     (MPCSettingsError), or every sample of a run towards a step is solved, and its inputs are
     within the drawn bounds: a controller that builds never meets an infeasible QP."""
-    kw = dict(u_min=(P.F_p_min, lo), u_max=(P.F_p_max, hi), du_min=(P.du_min_mpc2[0], dlo),
-              du_max=(P.du_max_mpc2[0], dhi), u_init=(0.0, u0))
+    kw = dict(u_min=(P.F_p_min, lo), u_max=(P.F_p_max, hi), du_min=(MPC2Settings().du_min[0], dlo),
+              du_max=(MPC2Settings().du_max[0], dhi), u_init=(0.0, u0))
     conflicting = not (lo < hi and dlo < 0 < dhi and lo <= u0 <= hi)
     try:
         m = build_mpc("mpc2", P, **kw)

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from hpea_analysis.control.base import Command, CommandSpace, ControllerStats
+from hpea_analysis.control.settings import MPC2Settings, MPC3Settings
 from hpea_analysis.params import ParameterError, TABLE1
 from hpea_analysis.model.plant import Plant, equilibrium_state
 from hpea_analysis.sim.scenarios import Scenario, ScenarioError, Segment, paper_scenario
@@ -231,8 +232,8 @@ def test_every_controller_applied_inputs_in_bounds(name):
         assert np.all(r.cmd_applied[:, 0] >= p.F_p_min) and np.all(r.cmd_applied[:, 0] <= p.F_p_max)
     if name == "mpc2":
         du = np.diff(np.vstack([np.zeros((1, 2)), r.cmd_applied]), axis=0)
-        assert np.all(du <= np.asarray(p.du_max_mpc2) + RATE_TOL)
-        assert np.all(du >= np.asarray(p.du_min_mpc2) - RATE_TOL)
+        assert np.all(du <= np.asarray(MPC2Settings().du_max) + RATE_TOL)
+        assert np.all(du >= np.asarray(MPC2Settings().du_min) - RATE_TOL)
         assert r.counters["rate_violations"] == 0 and r.counters["max_rate_excess"] <= RATE_TOL
 
 
@@ -282,11 +283,11 @@ def test_custom_mpc_model_is_used():
 
     sc = golden_scenario()
     a = run("mpc3", sc, TABLE1)
-    b = run("mpc3", sc, TABLE1, model=mpc3_model(TABLE1))
+    b = run("mpc3", sc, TABLE1, model=mpc3_model(TABLE1, **MPC3Settings().model_args(TABLE1)))
     np.testing.assert_array_equal(a.x_p, b.x_p)
     np.testing.assert_array_equal(a.cmd_applied, b.cmd_applied)
     with pytest.raises(ParameterError, match="state_names"):
-        run("mpc3", sc, TABLE1, model=mpc2_model(TABLE1))
+        run("mpc3", sc, TABLE1, model=mpc2_model(TABLE1, **MPC2Settings().model_args(TABLE1)))
 
 
 def test_plant_starts_at_rest_at_the_scenario_start():

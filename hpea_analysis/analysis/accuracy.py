@@ -36,6 +36,7 @@ import numpy as np
 from hpea_analysis.model import linear as L
 from hpea_analysis.checks import CheckResult
 from hpea_analysis.control.pressure import PressureController
+from hpea_analysis.control.settings import MPC2Settings, MPC3Settings, model_for
 from hpea_analysis.params import TABLE1, Params
 from hpea_analysis.model.plant import Plant, PlantError, equilibrium_state, param_vector
 
@@ -55,7 +56,7 @@ VALID_REL = 0.10
 def mpc1_secant_model(p: Params = TABLE1) -> L.LinearModel:
     """MPC1's model with lambda_8 := the secant A_v(1) of the plant's orifice fit (7)."""
     sec = L.orifice_gains(p)["secant_m2"]
-    m = L.mpc1_model(p.replace(lambda_8=sec, lambda_9=0.0))
+    m = model_for("mpc1", p.replace(lambda_8=sec, lambda_9=0.0))
     return m
 
 
@@ -133,7 +134,7 @@ def _unit_scale(unit: str) -> float:
 def _mpc1_experiment(plant: Plant, models, p: Params, x0_plant, u, n):
     """Plant run and each model's prediction for one MPC1 experiment (input held n samples)."""
     U = np.tile(u, (n, 1))
-    X = plant.run(x0_plant, U, hold=p.Ts_mpc)
+    X = plant.run(x0_plant, U, hold=MPC2Settings().Ts)
     F_pl = _force(p, X[:, 2], X[:, 3])
     out = []
     for m in models:
@@ -152,9 +153,9 @@ def mpc1_maps(p: Params = TABLE1, n_grid: int = 12, horizons=None) -> list[Error
     'openings' (x_p x opening a of valves 1 and 4, pressures (16), v = 0); 'velocity'
     (x_p x v, valves closed, pressures (16): compression terms a14, a24).
     """
-    horizons = (1, p.N_p) if horizons is None else horizons
+    horizons = (1, MPC2Settings().N_p) if horizons is None else horizons
     plant = Plant(p)
-    models = {"mpc1": L.mpc1_model(p), "mpc1_secant": mpc1_secant_model(p)}
+    models = {"mpc1": model_for("mpc1", p), "mpc1_secant": mpc1_secant_model(p)}
     op = L.operating_point(p)
     dP = p.P_s - p.P_atm
     pres = np.linspace(p.P_atm + 0.05 * dP, p.P_s - 0.05 * dP, n_grid)
@@ -250,10 +251,10 @@ def force_model_maps(p: Params = TABLE1, n_grid: int = 11, horizons=None) -> lis
     'stroke-velocity' (x_p x v, F_p0 = 0, F_p,d = 20 N). One plant run per grid point
     serves both horizons and both models.
     """
-    horizons = (1, p.N_p) if horizons is None else horizons
+    horizons = (1, MPC2Settings().N_p) if horizons is None else horizons
     nmax = max(horizons)
     plant = Plant(p)
-    models = {"mpc2": L.mpc2_model(p), "mpc3": L.mpc3_model(p)}
+    models = {"mpc2": model_for("mpc2", p), "mpc3": model_for("mpc3", p)}
     Fg = np.linspace(0.8 * p.F_p_min, 0.8 * p.F_p_max, n_grid)
     xs = np.linspace(-0.8, 0.8, max(n_grid - 2, 3)) * p.L_S / 2
     vs = np.linspace(-0.4, 0.4, max(n_grid - 2, 3))
@@ -275,7 +276,7 @@ def force_model_maps(p: Params = TABLE1, n_grid: int = 11, horizons=None) -> lis
             for ix, a in enumerate(xg):
                 x0, Fpd = make(a, b)
                 try:
-                    _, X = pi_loop_response(p, x0, Fpd, nmax * p.Ts_mpc, sample=p.Ts_mpc, plant=plant,
+                    _, X = pi_loop_response(p, x0, Fpd, nmax * MPC2Settings().Ts, sample=MPC2Settings().Ts, plant=plant,
                                            controller=pc)
                 except PlantError:
                     failed += 1
@@ -414,7 +415,7 @@ def accuracy_section(ctx):
     blocks = [
         Text("Prediction error of each linear model against the nonlinear plant (V13): the plant starts at "
              "a point of the envelope, an input is held for one controller sample (10 ms) or for the "
-             f"horizon N_p = {p.N_p}, and the model predicts from the same start. Error = max over the "
+             f"horizon N_p = {MPC2Settings().N_p}, and the model predicts from the same start. Error = max over the "
              "samples of |model - plant| / max(plant excursion, floor), for the pneumatic force F_p "
              f"(floor {F_FLOOR_N:g} N) and the position x_p (floor {X_FLOOR_M * 1e3:g} mm). MPC1 models are "
              "driven by the valve commands (`mpc1`: Table 1 lambda_8; `mpc1_secant`: lambda_8 = secant of "
@@ -430,7 +431,7 @@ def accuracy_section(ctx):
 
     summary = []
     for model in ("mpc1", "mpc1_secant", "mpc2", "mpc3"):
-        for n in (1, p.N_p):
+        for n in (1, MPC2Settings().N_p):
             m = best(model, n)
             summary.append(f"`{model}`, {n}-step: best map '{m.name}': F_p error < 10 % at "
                            f"{describe_region(m)}; median error {np.nanmedian(m.err_F):.3g}")
@@ -450,7 +451,7 @@ def accuracy_section(ctx):
         Table(["load", "step F_p,d [N]", "kappa fit [1/s]", "1/t63 [1/s]", "dead time [ms]",
                "final fraction", "fit rms (rel.)"], krows, caption="First-order fits of the force step response"),
         Bullets([
-            f"kappa (Table 1) = {p.kappa:g} 1/s; identified: blocked load {min(kap_blocked):.1f}-"
+            f"kappa (Table 1) = {MPC3Settings().kappa:g} 1/s; identified: blocked load {min(kap_blocked):.1f}-"
             f"{max(kap_blocked):.1f} 1/s, free load {min(kap_free):.1f}-{max(kap_free):.1f} 1/s "
             "(depends on the amplitude: small steps sit in the valve dead band of (7) and rely on the "
             "integral term, large ones saturate the valves).",
@@ -471,7 +472,7 @@ def accuracy_section(ctx):
     data = {
         "floors": {"F_floor_N": F_FLOOR_N, "x_floor_m": X_FLOOR_M, "valid_rel": VALID_REL},
         "maps": [m.to_json() for m in maps],
-        "kappa_identification": {"kappa_table1_1_s": p.kappa, "fits": [f.to_json() for f in fits],
+        "kappa_identification": {"kappa_table1_1_s": MPC3Settings().kappa, "fits": [f.to_json() for f in fits],
                                  "psi_at_op": psi},
     }
     return Section("accuracy", "Linearization accuracy (V13) and the force lag kappa", blocks,
@@ -529,7 +530,7 @@ def _kappa_figure(fits, p):
                 continue
             ax.plot(f.t * 1e3, (f.F - f.F[0]) / f.amplitude_N, label=f"{f.amplitude_N:g} N")
         tt = np.linspace(0, fits[0].window_s, 200)
-        ax.plot(tt * 1e3, 1 - np.exp(-p.kappa * tt), "k--", label=f"(24), kappa = {p.kappa:g}")
+        ax.plot(tt * 1e3, 1 - np.exp(-MPC3Settings().kappa * tt), "k--", label=f"(24), kappa = {MPC3Settings().kappa:g}")
         ax.set_title(f"{load} load")
         ax.set_xlabel("t [ms]")
         ax.grid(alpha=0.3)

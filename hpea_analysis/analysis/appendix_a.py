@@ -32,6 +32,7 @@ import sympy as sp
 from hpea_analysis.model import linear as L
 from hpea_analysis.model import symbolic as S
 from hpea_analysis.checks import CheckResult
+from hpea_analysis.control.settings import default_settings_for, model_for
 from hpea_analysis.params import TABLE1, Params, load_params, params_hash
 
 __all__ = ["PrintedElement", "printed_elements", "printed_matrices", "derived_matrices",
@@ -234,6 +235,11 @@ def _printed_fn(model: str):
     return sp.lambdify(_num_args(), [A, B, C], "numpy")
 
 
+def _values(model: str, p: Params) -> dict:
+    """The controller-setting symbol values of ``model`` (Table 1 settings)."""
+    return default_settings_for(model).symbol_values(p)
+
+
 def _op_vector(op) -> np.ndarray:
     return np.asarray(op, dtype=float)
 
@@ -246,7 +252,7 @@ def printed_numeric(model: str, p: Params, op=None):
     if op is None:
         op = L.operating_point(p).x_mpc1
     with np.errstate(invalid="ignore"):
-        A, B, C = _printed_fn(model)(_op_vector(op), L._param_values(p))
+        A, B, C = _printed_fn(model)(_op_vector(op), L._param_values(p, _values(model, p)))
     out = tuple(np.array(M, dtype=float) for M in (A, B, C))
     return out
 
@@ -259,9 +265,9 @@ def derived_numeric(model: str, p: Params, op=None):
     if model == "mpc1":
         if op is None:
             op = L.operating_point(p).x_mpc1
-        Ac, Bc, Cc, _, _ = L.mpc1_matrices(p, op, np.zeros(5))
+        Ac, Bc, Cc, _, _ = L.mpc1_matrices(p, op, np.zeros(5), values=_values("mpc1", p))
         return Ac, Bc, Cc
-    m = L.model_for(model, p)
+    m = model_for(model, p)
     return m.Ac, m.Bc, m.Cc
 
 
@@ -450,7 +456,7 @@ def printed_model(name: str, p: Params = TABLE1) -> L.LinearModel:
     only the matrices are the printed ones (a11/a22 completed with the derived factor, which
     is zero at (16) with u_op = 0 and lambda_9 = 0).
     """
-    ref = L.model_for(name, p)
+    ref = model_for(name, p)
     Ac, Bc, Cc = printed_numeric(name, p, ref.x_op if name == "mpc1" else None)
     return L._assemble(name + "_printed", Ac, Bc, Cc, ref.Dc, ref.affine / ref.Ts, ref.Ts,
                        ref.state_names, ref.input_names, ref.output_names, ref.x_op, ref.u_op,
@@ -501,12 +507,12 @@ def valve_mode_versions(p: Params = TABLE1, n_grid: int = 7) -> list[dict]:
       ``||B_c - B_c,fixed||_F / ||B_c,fixed||_F``.
     """
     op = L.operating_point(p)
-    _, B0, _, _, _ = L.mpc1_matrices(p, op.x_mpc1, op.u_mpc1)
+    _, B0, _, _, _ = L.mpc1_matrices(p, op.x_mpc1, op.u_mpc1, values=_values("mpc1", p))
     gains0 = np.array([B0[0, 0], B0[0, 1], B0[1, 2], B0[1, 3]])
     nB0 = np.linalg.norm(B0[:2, :4])
     out = []
     for modes in itertools.product((L.CHOKED, L.UNCHOKED), repeat=4):
-        _, Bv, _, _, _ = L.mpc1_matrices(p, op.x_mpc1, op.u_mpc1, modes=modes)
+        _, Bv, _, _, _ = L.mpc1_matrices(p, op.x_mpc1, op.u_mpc1, modes=modes, values=_values("mpc1", p))
         g_op = np.array([Bv[0, 0], Bv[0, 1], Bv[1, 2], Bv[1, 3]])
         rec = {"modes": list(modes), "is_fixed_model_version": tuple(modes) == L.VALVE_MODES_AT_OP,
                "gain_ratio_at_op": (g_op / gains0).tolist(),
@@ -519,7 +525,8 @@ def valve_mode_versions(p: Params = TABLE1, n_grid: int = 7) -> list[dict]:
             ratios, rels = [], []
             for PA in np.linspace(*reg[0], n_grid + 2)[1:-1]:
                 for PB in np.linspace(*reg[1], n_grid + 2)[1:-1]:
-                    _, Bg, _, _, _ = L.mpc1_matrices(p, [PA, PB, 0.0, 0.0], np.zeros(5), modes=modes)
+                    _, Bg, _, _, _ = L.mpc1_matrices(p, [PA, PB, 0.0, 0.0], np.zeros(5), modes=modes,
+                                                       values=_values("mpc1", p))
                     g = np.array([Bg[0, 0], Bg[0, 1], Bg[1, 2], Bg[1, 3]])
                     ratios.append(g / gains0)
                     rels.append(np.linalg.norm(Bg[:2, :4] - B0[:2, :4]) / nB0)
@@ -540,7 +547,7 @@ def prediction_consequence(p: Params = TABLE1) -> dict:
     Valve 3 at u_v3 = 0.1 for one sample from (16): predicted P_B rise and F_p change with the
     printed (A1)-(A2) and with the derived matrices; and the printed/derived valve-3 gain.
     """
-    der, prt = L.mpc1_model(p), printed_model("mpc1", p)
+    der, prt = model_for("mpc1", p), printed_model("mpc1", p)
     u = np.array([0.0, 0.0, 0.1, 0.0, 0.0])
     out = {"u_v3": 0.1}
     for tag, m in (("derived", der), ("printed", prt)):
@@ -564,7 +571,7 @@ def mpc_consequence(p: Params = TABLE1) -> dict:
         return {"available": False, "reason": f"controllers.mpc not importable: {exc}"}
     from hpea_analysis.analysis.loops import mpc_closed_loop_on_model
 
-    der = L.mpc1_model(p)
+    der = model_for("mpc1", p)
     prt = printed_model("mpc1", p)
     res = {"available": True}
     for tag, model in (("derived", None), ("printed", prt)):

@@ -39,6 +39,7 @@ import sympy as sp
 from hpea_analysis.model import linear as L
 from hpea_analysis.model import symbolic as S
 from hpea_analysis.checks import CheckResult
+from hpea_analysis.control.settings import LinearPDSettings, MPC2Settings, MPC3Settings, model_for
 from hpea_analysis.params import TABLE1, Params
 
 __all__ = ["bandwidth", "LoopRecord", "Loop", "loop_at_a_time", "analyze", "inner_loop_parts",
@@ -313,28 +314,28 @@ def linear_controller_gains(p: Params):
     from hpea_analysis.control.linear_pd import linear_laws, x_pd
 
     F_pd, F_e = linear_laws()
-    subs = S.param_subs(p)
+    subs = S.param_subs(p, LinearPDSettings().symbol_values(p))
     u = sp.Matrix([F_pd, F_e])
     Ky = np.array(u.jacobian([S.x_p, S.v]).subs(subs), dtype=float)
     Kr = np.array(u.jacobian([x_pd]).subs(subs), dtype=float)
     return Ky, Kr
 
 
-def _true_payload(p: Params) -> Params:
-    """Parameters whose 'model' mass and friction are the plant's own (for the payload plant)."""
-    return p.replace(C_v_hat_factor=1.0, m_L_hat_factor=1.0)
+def _true_payload(p: Params, lag: bool) -> dict:
+    """Model arguments whose 'model' mass and friction are the plant's own (payload plant)."""
+    return {"m_L_hat": p.m_L, "C_v_hat": p.C_v, **({"kappa": MPC3Settings().kappa} if lag else {})}
 
 
 def _payload_plant(p: Params, Ts: float, lag: bool) -> control.StateSpace:
     """Payload (1) with viscous friction C_v (plant value), F_p = F_p,d or the lag (24); ZOH."""
-    m = (L.mpc3_model if lag else L.mpc2_model)(_true_payload(p), Ts=Ts)
+    m = (L.mpc3_model if lag else L.mpc2_model)(p, Ts=Ts, **_true_payload(p, lag))
     n = m.Ac.shape[0]
     cont = control.ss(m.Ac, m.Bc, np.eye(n)[:2], np.zeros((2, 2)))
     return control.sample_system(cont, Ts, method="zoh")
 
 
 def _linear_loops(p: Params) -> list[Loop]:
-    Ts = p.Ts_linear
+    Ts = LinearPDSettings().Ts
     Ky, Kr = linear_controller_gains(p)
     K = _static(Ky, Ts)
     Krs = _static(Kr, Ts)
@@ -386,9 +387,9 @@ def _mpc_loops(p: Params) -> tuple[list[Loop], dict]:
         return [], {"available": False, "reason": str(exc)}
     loops = []
     info = {"available": True}
-    n_lift = int(round(p.Ts_mpc / p.Ts_pi))
+    n_lift = int(round(MPC2Settings().Ts / p.Ts_pi))
     for name in ("mpc1", "mpc2", "mpc3"):
-        model = L.model_for(name, p)
+        model = model_for(name, p)
         mpc = build_mpc(name, p)
         law = mpc.unconstrained_law()
         K = mpc_controller(law, model)
@@ -424,7 +425,7 @@ def mpc1_gain_sweep(p: Params = TABLE1, factors=(10.101, 4.0, 2.0724, 1.5, 1.0, 
     the gain MPC1's model assumes, 2.07 the steepest tangent)."""
     from hpea_analysis.control.mpc import build_mpc
 
-    m = L.model_for("mpc1", p)
+    m = model_for("mpc1", p)
     K = mpc_controller(build_mpc("mpc1", p).unconstrained_law(), m)
     sec = L.orifice_gains(p)["secant_m2"]
     out = []

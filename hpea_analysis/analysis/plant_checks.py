@@ -15,6 +15,7 @@ import sympy as sp
 
 from hpea_analysis.model import symbolic as S
 from hpea_analysis.checks import CheckResult
+from hpea_analysis.control.settings import MPC2Settings, MPC3Settings
 from hpea_analysis.params import TABLE1, Params
 from hpea_analysis.model.plant import Plant, equilibrium_state
 
@@ -247,12 +248,12 @@ def dimensional_checks(p: Params = TABLE1) -> list[DimCheck]:
                  f"{p.Gamma:g} Pa s", False,
                  f"Pa s is the unit of the error integral; as printed the bound 5000 never binds "
                  f"(|u| <= 1); taken as a bound on the integral: K_I,p Gamma = {p.K_Ip * p.Gamma:g}"),
-        DimCheck("kappa", "(24)", "1/s (kappa = Psi K_p,p)", f"{p.kappa:g} (no unit)", True,
-                 f"implies Psi = kappa/K_p,p = {p.kappa / p.K_pp:.3g} Pa/s per unit command"),
+        DimCheck("kappa", "(24)", "1/s (kappa = Psi K_p,p)", f"{MPC3Settings().kappa:g} (no unit)", True,
+                 f"implies Psi = kappa/K_p,p = {MPC3Settings().kappa / p.K_pp:.3g} Pa/s per unit command"),
         DimCheck("Q, R_1, R_2", "(17)", "1/(unit of y)^2, 1/(unit of u)^2", "no units given", False,
                  "taken in SI (m, Pa, N): Q(MPC1) = diag(1e4 1/m^2, 1e-3 1/Pa^2)"),
         DimCheck("Delta u (MPC2)", "(19)", "N per sample", "[-30, -60], [30, 60]", True,
-                 f"F_p,d may change by 30 N per 10 ms = {30 / p.Ts_mpc:g} N/s"),
+                 f"F_p,d may change by 30 N per 10 ms = {30 / MPC2Settings().Ts:g} N/s"),
         DimCheck("Gamma unit row, 'R' row", "Table 1", "-", "R listed twice (gas constant and R_1/R_2)",
                  True, "gas constant R = 287 J/(kg K) is distinct from the weights R_1, R_2"),
         DimCheck("K_P,c .. K_D,m", "(26)-(27)", "N/m and N s/m", "as given", True, ""),
@@ -274,7 +275,7 @@ def modelling_evidence(p: Params = TABLE1) -> dict:
     evidence = {
         "P_A_op_Pa": PAop, "P_B_op_Pa": PBop, "P_mid_Pa": p.P_mid,
         "orifice_fit_at_z1_fit_units": secant_fit,
-        "Psi_implied_by_kappa_Pa_s": p.kappa / p.K_pp,
+        "Psi_implied_by_kappa_Pa_s": MPC3Settings().kappa / p.K_pp,
     }
     for label, unit in (("mm2", 1e-6), ("m2_times_1e-5", 1e-5), ("lambda8_m2", None)):
         A = p.lambda_8 if unit is None else secant_fit * unit

@@ -32,7 +32,7 @@ from hpea_analysis.params import (FINITE, NONNEG, POSINT, TABLE1, ParameterError
 
 __all__ = ["MPC1Settings", "MPC2Settings", "MPC3Settings", "LinearPDSettings", "SETTINGS_CLASSES",
            "RunConfig", "load_config", "config_from_mapping", "settings_from_mapping",
-           "settings_table", "default_settings_for", "model_for"]
+           "settings_table", "default_settings_for", "model_for", "nominal_model_settings"]
 
 _CV_HAT = ("C_v_hat_factor", 0.8, "1", "Section 4", "model friction C_v_hat = factor * C_v")
 _ML_HAT = ("m_L_hat_factor", 1.0, "1", "choice", "model mass m_L_hat = factor * m_L (paper: exact)")
@@ -61,6 +61,14 @@ class _Settings:
     def C_v_hat(self, params: Params) -> float:
         """Model viscous friction [N s/m]: ``C_v_hat_factor * C_v`` (Section 4: 0.8 C_v)."""
         return self.C_v_hat_factor * params.C_v
+
+    def symbol_values(self, params: Params) -> dict[str, float]:
+        """Values of this controller's symbols in :mod:`hpea_analysis.model.symbolic` (the PD
+        gains, kappa, the model mass and friction), for ``param_subs(p, values)``."""
+        out = {n: getattr(self, n) for n in ("K_Pc", "K_Dc", "K_Pm", "K_Dm", "kappa") if hasattr(self, n)}
+        out["m_L_hat"] = self.m_L_hat(params)
+        out["C_v_hat"] = self.C_v_hat(params)
+        return out
 
     def check_against(self, params: Params) -> None:
         """Checks that need the plant: the period is a whole multiple of the plant step."""
@@ -155,10 +163,6 @@ class LinearPDSettings(_Settings):
     C_v_hat_factor: float = _p(*_CV_HAT[1:])
     m_L_hat_factor: float = _p(*_ML_HAT[1:])
 
-    def symbol_values(self, params: Params) -> dict[str, float]:
-        """Values of the symbols of (26)-(27) for :func:`hpea_analysis.model.symbolic.param_subs`."""
-        return {"K_Pc": self.K_Pc, "K_Dc": self.K_Dc, "K_Pm": self.K_Pm, "K_Dm": self.K_Dm,
-                "m_L_hat": self.m_L_hat(params), "C_v_hat": self.C_v_hat(params)}
 
 
 #: Settings class of each built-in controller (the registry holds the same mapping).
@@ -182,6 +186,14 @@ def model_for(name: str, params: Params = TABLE1, settings=None):
         raise ValueError(f"no linear model for controller {name!r}") from None
     s = default_settings_for(name) if settings is None else settings
     return build(params, **s.model_args(params))
+
+
+def nominal_model_settings(name: str, nominal: Params, plant: Params, settings=None):
+    """Settings of ``name`` whose model mass and friction are those of the ``nominal`` plant
+    while the controller is built for (and runs on) ``plant`` (model mismatch studies)."""
+    s = default_settings_for(name) if settings is None else settings
+    return s.replace(m_L_hat_factor=s.m_L_hat(nominal) / plant.m_L,
+                     C_v_hat_factor=s.C_v_hat(nominal) / plant.C_v)
 
 
 def settings_from_mapping(cls: type, data: Mapping[str, Any], base=None, origin: str = ""):

@@ -38,6 +38,8 @@ import numpy as np
 
 from hpea_analysis.checks import CheckResult
 from hpea_analysis.params import TABLE1, HPEAInputError, ParameterError, Params, load_params
+from hpea_analysis.control.settings import (LinearPDSettings, MPC2Settings, default_settings_for, load_config,
+                                            nominal_model_settings)
 from hpea_analysis.report.render import _fmt
 
 __all__ = [
@@ -534,12 +536,13 @@ def parameter_mutations(p: Params = TABLE1) -> list[Mutation]:
     out.append(Mutation("params", "P_s < P_atm", ("P_s", repr(below)), with_line("P_s", repr(below))))
     above = p.F_sf + 1.0
     out.append(Mutation("params", "F_kf > F_sf", ("F_kf", repr(above)), with_line("F_kf", repr(above))))
-    du = [abs(p.du_min_mpc2[0])] + list(p.du_min_mpc2[1:])
-    out.append(Mutation("params", "du_min_mpc2 > 0", ("du_min_mpc2",),
-                        with_line("du_min_mpc2", _toml_value([float(x) for x in du]))))
-    bad_ts = p.Ts_mpc + 0.3 * p.dt_plant
-    out.append(Mutation("params", "Ts_mpc not a multiple of dt_plant", ("Ts_mpc", repr(bad_ts)),
-                        with_line("Ts_mpc", repr(bad_ts))))
+    s2 = MPC2Settings()
+    du = [abs(s2.du_min[0])] + list(s2.du_min[1:])
+    out.append(Mutation("params", "[mpc2] du_min > 0", ("du_min",),
+                        base + f"\n[mpc2]\ndu_min = {_toml_value([float(x) for x in du])}\n"))
+    bad_ts = s2.Ts + 0.3 * p.dt_plant
+    out.append(Mutation("params", "[mpc2] Ts not a multiple of dt_plant", ("Ts", repr(bad_ts)),
+                        base + f"\n[mpc2]\nTs = {bad_ts!r}\n"))
     # keys and syntax
     out.append(Mutation("params", "unknown key", ("bogus_key", "unknown parameter"), base + "bogus_key = 1.0\n"))
     out.append(Mutation("params", "misspelled key", ("M_L", "m_L"), base.replace("\nm_L =", "\nM_L =", 1)))
@@ -711,7 +714,7 @@ def load_mutation(m: Mutation, path: Path, params: Params = TABLE1):
     from hpea_analysis.sim.loop import SimOptions, run
 
     if m.target == "params":
-        return load_params(path)
+        return load_config(path).params
     src = load_scenario(path) if m.target == "scenario" else load_reference_csv(path)
     # the closed loop checks the sampled reference against the stroke before it builds the
     # controller; one plant step is all that runs when the reference is valid
@@ -1126,8 +1129,8 @@ class _Recorder:
 
 
 def perturbed_params(rng: np.random.Generator, p: Params = TABLE1) -> Params:
-    """Plant parameters perturbed within physical ranges, with the controller's model kept at
-    the nominal mass and friction (``m_L_hat``, ``C_v_hat`` of ``p``): load mass 0.7-1.5x,
+    """Plant parameters perturbed within physical ranges (the controller's model is kept at
+    the nominal mass and friction by :func:`nominal_model_settings`): load mass 0.7-1.5x,
     viscous friction 0.7-1.4x, static friction 0.6-1.4x with the kinetic/static ratio
     0.6-0.9, supply pressure 3.5-4.8 bar absolute (the controller knows P_s)."""
     m_L = p.m_L * rng.uniform(0.7, 1.5)
@@ -1135,8 +1138,7 @@ def perturbed_params(rng: np.random.Generator, p: Params = TABLE1) -> Params:
     F_sf = p.F_sf * rng.uniform(0.6, 1.4)
     F_kf = F_sf * rng.uniform(0.6, 0.9)
     P_s = rng.uniform(3.5e5, 4.8e5)
-    return p.replace(m_L=m_L, C_v=C_v, F_sf=F_sf, F_kf=F_kf, P_s=P_s,
-                     m_L_hat_factor=p.m_L_hat / m_L, C_v_hat_factor=p.C_v_hat / C_v)
+    return p.replace(m_L=m_L, C_v=C_v, F_sf=F_sf, F_kf=F_kf, P_s=P_s)
 
 
 @dataclass(frozen=True)
@@ -1191,7 +1193,8 @@ class RunCase:
         return lo + np.asarray(self.u0[:lo.size], float) * (hi - lo)
 
 
-def run_case(name: str, pp: Params, case: RunCase, n_samples: int, ctrl=None, faults=None):
+def run_case(name: str, pp: Params, case: RunCase, n_samples: int, ctrl=None, faults=None,
+             settings=None):
     """One closed loop (V10): MPC ``name`` on plant parameters ``pp`` from ``case``.
 
     ``ctrl`` (built for ``pp``) is reused when given (reset with the case's previous input);
@@ -1203,7 +1206,7 @@ def run_case(name: str, pp: Params, case: RunCase, n_samples: int, ctrl=None, fa
     if ctrl is None:
         store: list = []
         kw = {"session_factory": fault_factory(faults, store)} if faults else {}
-        ctrl = _build(name, pp, **kw)
+        ctrl = _build(name, pp, settings=settings, **kw)
     u_prev = case.u_prev(ctrl.settings)
     rec = _Recorder(ctrl, u_prev=u_prev)
     T = n_samples * ctrl.Ts
@@ -1216,7 +1219,8 @@ def random_run(rng: np.random.Generator, name: str, p: Params, n_samples: int, f
     """:func:`run_case` with perturbed plant parameters (:func:`perturbed_params`) and a
     random :class:`RunCase`. Returns ``(result, recorder, controller, plant_params)``."""
     pp = perturbed_params(rng, p) if perturb else p
-    r, rec, ctrl = run_case(name, pp, RunCase.draw(rng), n_samples, faults=faults)
+    settings = nominal_model_settings(name, p, pp) if perturb else None
+    r, rec, ctrl = run_case(name, pp, RunCase.draw(rng), n_samples, faults=faults, settings=settings)
     return r, rec, ctrl, pp
 
 
@@ -1688,7 +1692,7 @@ def measure_nonfinite(p: Params = TABLE1, quick: bool = True) -> list[CheckResul
     # ---- references
 
     class _NeverCalled:
-        name, Ts, kind, horizon = "never", p.Ts_linear, "force", 0
+        name, Ts, kind, horizon = "never", LinearPDSettings().Ts, "force", 0
 
         def reset(self):
             pass
@@ -1909,7 +1913,7 @@ def measure_real_time(p: Params = TABLE1, quick: bool = True) -> list[CheckResul
     sc = paper_scenario()
     det, worst_ratio, worst_ms, ok = {}, -1.0, math.nan, True
     for name in CONTROLLER_NAMES:
-        Ts = p.Ts_linear if name == "linear" else p.Ts_mpc
+        Ts = default_settings_for(name).Ts
         reps = max(1, math.ceil(need * Ts / sc.duration))
         long = Scenario(sc.segments * reps, sc.start, f"{sc.name} x{reps}")
         r = run(name, long, p, SimOptions(duration=need * Ts))
@@ -2076,7 +2080,7 @@ def cli_verify(args) -> int:
     """
     from hpea_analysis.report.render import Progress
 
-    p = load_params(getattr(args, "params", None))
+    p = load_config(getattr(args, "params", None)).params
     out = _verify_out(getattr(args, "out", None))
     rows, wall = quick_checks(p, progress=Progress(False, stream=io.StringIO()))
     width = max(len(r.figure_text()) for r in rows)

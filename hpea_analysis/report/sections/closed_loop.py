@@ -27,6 +27,7 @@ from hpea_analysis.analysis import metrics as M
 from hpea_analysis.checks import CheckResult
 from hpea_analysis.report.render import Bullets, Figure, Section, Table, Text
 from hpea_analysis.control.registry import CONTROLLER_NAMES
+from hpea_analysis.control.settings import LinearPDSettings, MPC2Settings, MPC3Settings
 from hpea_analysis.report.runs import closed_loop_runs, report_scenario
 from hpea_analysis.sim.golden import GOLDEN_DIR, golden_compare, golden_scenario
 from hpea_analysis.sim.loop import RATE_TOL, SimOptions, run
@@ -379,12 +380,12 @@ def table2_section(ctx) -> Section:
         f"({', '.join(worse) if worse else 'none'}). MPC3's force model (24) is not the obvious cause: "
         f"a least-squares fit of dF_p/dt = kappa_eff (F_p,d - F_p) to our MPC3 run gives kappa_eff = "
         f"{lag['mpc3']['kappa_eff_per_s']:.1f} 1/s (R^2 {lag['mpc3']['r2']:.2f}) against Table 1's "
-        f"kappa = {ctx.params.kappa:g} 1/s (MPC2 run: {lag['mpc2']['kappa_eff_per_s']:.1f} 1/s, "
+        f"kappa = {MPC3Settings().kappa:g} 1/s (MPC2 run: {lag['mpc2']['kappa_eff_per_s']:.1f} 1/s, "
         f"linear: {lag['linear']['kappa_eff_per_s']:.1f} 1/s).")
 
     choices = [
-        f"Rates: plant {ctx.params.dt_plant * 1e3:g} ms (Table 1), MPCs {ctx.params.Ts_mpc * 1e3:g} ms and "
-        f"linear {ctx.params.Ts_linear * 1e3:g} ms (Table 2), inner PI {ctx.params.Ts_pi * 1e3:g} ms "
+        f"Rates: plant {ctx.params.dt_plant * 1e3:g} ms (Table 1), MPCs {MPC2Settings().Ts * 1e3:g} ms and "
+        f"linear {LinearPDSettings().Ts * 1e3:g} ms (Table 2), inner PI {ctx.params.Ts_pi * 1e3:g} ms "
         "(our choice, evidence in the sensitivity section); zero-order holds; no computation delay.",
         "Measurements: the plant state without noise; velocity from the plant state (the paper's "
         "simulation; a backward-difference estimate is an option, see the sensitivity section); "
