@@ -35,7 +35,7 @@ p = TABLE1
 # Table 1 lives in one frozen dataclass; every field knows its unit and source.
 
 # %%
-for name in ("m_L", "A_A", "A_B", "P_s", "P_atm", "tau_v", "kappa"):
+for name in ("m_L", "A_A", "A_B", "P_s", "P_atm", "tau_v", "K_pp"):
     f = p.__dataclass_fields__[name]
     print(f"{name:6s} = {getattr(p, name):<10g} [{f.metadata['unit']}]  ({f.metadata['source']})")
 

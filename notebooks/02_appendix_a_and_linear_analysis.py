@@ -25,6 +25,7 @@ import numpy as np
 from hpea_analysis import TABLE1
 from hpea_analysis.analysis import appendix_a as AA
 from hpea_analysis.model import linear as L
+from hpea_analysis.control.settings import MPC3Settings, model_for
 from hpea_analysis.analysis.loops import analyze, build_loops
 
 p = TABLE1
@@ -34,13 +35,13 @@ p = TABLE1
 # Each is a python-control `StateSpace` with `dt = T_s`:
 
 # %%
-m1 = L.mpc1_model(p)
-m3 = L.mpc3_model(p)
+m1 = model_for("mpc1", p)
+m3 = model_for("mpc3", p)
 print(m1.sys.A.shape, m1.sys.B.shape, "dt =", m1.sys.dt)
 np.set_printoptions(precision=4, linewidth=120)
 print("MPC3 A_d =\n", m3.A)
 # Euler (13): A_d = I + T_s A_c exactly
-assert np.array_equal(m3.A, np.eye(3) + p.Ts_mpc * m3.Ac)
+assert np.array_equal(m3.A, np.eye(3) + MPC3Settings().Ts * m3.Ac)
 
 # %% [markdown]
 # ## Appendix A as printed vs derived

@@ -6,6 +6,7 @@ from numpy.testing import assert_allclose
 
 from hpea_analysis.analysis import accuracy as A
 from hpea_analysis.model import linear as L
+from hpea_analysis.control.settings import MPC1Settings, MPC2Settings, default_settings_for, model_for
 from hpea_analysis.params import TABLE1 as P
 from hpea_analysis.model.plant import Plant, equilibrium_state
 
@@ -23,7 +24,7 @@ def maps():
 def test_maps_cover_every_model_and_name_a_region(maps):
     keys = {(m.model, m.n_samples) for m in maps}
     for model in ("mpc1", "mpc1_secant", "mpc2", "mpc3"):
-        assert (model, 1) in keys and (model, P.N_p) in keys
+        assert (model, 1) in keys and (model, MPC2Settings().N_p) in keys
     for m in maps:
         assert m.failed == 0
         assert np.all(np.isfinite(m.err_F)) and np.all(m.err_F >= 0)
@@ -42,17 +43,17 @@ def test_one_step_error_at_op_is_the_orifice_gain_ratio():
     op = L.operating_point(P)
     x0 = np.array([0.0, 0.0, op.P_A, op.P_B, 0.5, 0.0, 0.0, 0.5])
     u = A._ext(0.5)
-    (eF1, _), (eF2, _) = A._mpc1_experiment(Plant(P), [L.mpc1_model(P), A.mpc1_secant_model(P)],
+    (eF1, _), (eF2, _) = A._mpc1_experiment(Plant(P), [model_for("mpc1", P), A.mpc1_secant_model(P)],
                                              P, x0, u, 1)
     fA, _ = L._orifice_fns()
-    Av05 = float(fA(0.5, L._param_values(P)))
+    Av05 = float(fA(0.5, L._param_values(P, MPC1Settings().symbol_values(P))))
     assert eF1 == pytest.approx(abs(P.lambda_8 * 0.5 / Av05 - 1), rel=RTOL_ONE_STEP)
     sec = L.orifice_gains(P)["secant_m2"]
     assert eF2 == pytest.approx(abs(sec * 0.5 / Av05 - 1), rel=RTOL_ONE_STEP)
 
 
 def test_predict_linear_equals_python_control_simulation():
-    m = L.mpc3_model(P)
+    m = model_for("mpc3", P)
     U = np.tile([20.0, 3.0], (15, 1))
     X = A.predict_linear(m, [0.01, 0.0, 0.0], U)
     import control

@@ -12,6 +12,7 @@ from scipy.optimize import brentq
 from hpea_analysis.analysis import loops as AN
 from hpea_analysis.model import linear as L
 from hpea_analysis.control.pressure import PressureLaws
+from hpea_analysis.control.settings import model_for
 from hpea_analysis.params import TABLE1 as P
 
 #: Margins from python-control's FRD interpolation (2000 log points) vs root-finding on the
@@ -105,7 +106,7 @@ def test_mpc_unconstrained_loops_stable_on_own_model(name):
     analysis' closed loop, and lie inside the unit circle."""
     from hpea_analysis.control.mpc import build_mpc
 
-    m = L.model_for(name, P)
+    m = model_for(name, P)
     law = build_mpc(name, P).unconstrained_law()
     Acl = np.block([[m.A + m.B @ law.K_x, m.B @ law.K_u], [law.K_x, law.K_u]])
     ev = np.sort_complex(np.linalg.eigvals(Acl))
@@ -120,7 +121,7 @@ def test_mpc1_law_on_plant_depends_on_the_orifice_gain():
     the loop is unstable (a finding reported by the loop section, V3)."""
     from hpea_analysis.control.mpc import build_mpc
 
-    m = L.model_for("mpc1", P)
+    m = model_for("mpc1", P)
     K = AN.mpc_controller(build_mpc("mpc1", P).unconstrained_law(), m)
 
     def rho(slope):

@@ -11,6 +11,7 @@ from numpy.testing import assert_allclose
 from hpea_analysis.analysis import appendix_a as AA
 from hpea_analysis.model import linear as L
 from hpea_analysis.cli import main
+from hpea_analysis.control.settings import MPC2Settings, model_for
 from hpea_analysis.params import TABLE1 as P
 
 #: Evaluations of the same value through different algebraic forms.
@@ -58,8 +59,8 @@ def test_a11_symbolic_difference_is_twice_the_velocity_term():
 def test_mpc2_mpc3_derived_equal_printed_at_table1():
     """(A4)-(A9) at Table 1: C_v_hat/m_L = 0.8 x 44.4 / 10 = 3.552 1/s, 1/m_L = 0.1 1/kg,
     kappa = 70 1/s, T_s = 10 ms."""
-    Ts = P.Ts_mpc
-    m2, m3 = L.mpc2_model(P), L.mpc3_model(P)
+    Ts = MPC2Settings().Ts
+    m2, m3 = model_for("mpc2", P), model_for("mpc3", P)
     assert_allclose(m2.A, np.eye(2) + Ts * np.array([[0, 1], [0, -3.552]]), rtol=RTOL_ROUNDING)
     assert_allclose(m2.B, Ts * np.array([[0, 0], [0.1, 0.1]]), rtol=RTOL_ROUNDING)
     assert_allclose(m2.C, [[1, 0]])
@@ -74,7 +75,7 @@ def test_mpc2_mpc3_derived_equal_printed_at_table1():
 
 
 def test_printed_model_mpc1_differs_only_in_b23():
-    der, prt = L.mpc1_model(P), AA.printed_model("mpc1", P)
+    der, prt = model_for("mpc1", P), AA.printed_model("mpc1", P)
     assert prt.B[1, 2] / der.B[1, 2] == pytest.approx(1.5, rel=RTOL_ROUNDING)  # 0.18 / 0.12
     mask = np.ones_like(der.B, dtype=bool)
     mask[1, 2] = False

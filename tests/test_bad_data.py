@@ -30,6 +30,7 @@ from hpea_analysis import verification as V
 from hpea_analysis.control.linear_pd import LinearPD
 from hpea_analysis.control.mpc import build_mpc
 from hpea_analysis.model.linear import operating_point
+from hpea_analysis.control.settings import LinearPDSettings
 from hpea_analysis.params import TABLE1, HPEAInputError, ParameterError, params_from_mapping
 from hpea_analysis.sim.scenarios import ScenarioError, TabulatedReference
 
@@ -171,7 +172,7 @@ def test_property_nonfinite_parameter_rejected(name, bad, where):
 # ---------------------------------------------------------------------------- V20: references
 
 class _NeverCalled:
-    name, Ts, kind, horizon = "never", P.Ts_linear, "force", 0
+    name, Ts, kind, horizon = "never", LinearPDSettings().Ts, "force", 0
 
     def reset(self):
         pass

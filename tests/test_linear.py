@@ -13,6 +13,7 @@ from numpy.testing import assert_allclose, assert_array_equal
 
 from hpea_analysis.model import linear as L
 from hpea_analysis.model import symbolic as S
+from hpea_analysis.control.settings import MPC1Settings, model_for
 from hpea_analysis.params import TABLE1 as P
 from hpea_analysis.model.plant import Plant, equilibrium_state
 
@@ -106,13 +107,13 @@ def test_operating_point_16_by_hand():
 @pytest.mark.parametrize("name", ["mpc1", "mpc2", "mpc3"])
 def test_euler_matrices_are_exactly_I_plus_Ts_Ac(name):
     """(13a)-(13d): A_d = I + T_s A_c, B_d = T_s B_c, C_d = C_c, D_d = D_c (same float ops)."""
-    m = L.model_for(name, P)
-    assert m.Ts == P.Ts_mpc
-    assert_array_equal(m.A, np.eye(m.Ac.shape[0]) + P.Ts_mpc * m.Ac)
-    assert_array_equal(m.B, P.Ts_mpc * m.Bc)
+    m = model_for(name, P)
+    assert m.Ts == MPC1Settings().Ts
+    assert_array_equal(m.A, np.eye(m.Ac.shape[0]) + MPC1Settings().Ts * m.Ac)
+    assert_array_equal(m.B, MPC1Settings().Ts * m.Bc)
     assert_array_equal(m.C, m.Cc)
     assert_array_equal(m.D, m.Dc)
-    assert m.sys.dt == P.Ts_mpc
+    assert m.sys.dt == MPC1Settings().Ts
 
 
 def test_mpc1_lambdified_equals_sympy_substitution():
@@ -120,9 +121,9 @@ def test_mpc1_lambdified_equals_sympy_substitution():
     op = L.operating_point(P)
     xs, us, f, g = S.mpc1_model()
     point = dict(zip(list(xs), op.x_mpc1)) | dict(zip(list(us), op.u_mpc1))
-    ref = L._build("ref", xs, us, f, g, S.param_subs(P), point, P.Ts_mpc, ("a",) * 4, ("b",) * 5,
+    ref = L._build("ref", xs, us, f, g, S.param_subs(P, MPC1Settings().symbol_values(P)), point, MPC1Settings().Ts, ("a",) * 4, ("b",) * 5,
                    ("c",) * 2, op.x_mpc1, op.u_mpc1)
-    m = L.mpc1_model(P)
+    m = model_for("mpc1", P)
     assert_allclose(m.Ac, ref.Ac, rtol=RTOL_ROUNDING, atol=0)
     assert_allclose(m.Bc, ref.Bc, rtol=RTOL_ROUNDING, atol=0)
     assert_allclose(m.affine, ref.affine, rtol=0, atol=1e-12)
@@ -132,9 +133,9 @@ def test_mpc1_choked_valve_gain_by_hand():
     """b12 of (A2) at (16), choked valve 2: -C_1 C_f R lambda_8 P_A sqrt(T) / (A_A (L_S/2 + L_DV))."""
     op = L.operating_point(P)
     b12 = -P.C_1 * P.C_f * P.R * P.lambda_8 * op.P_A * np.sqrt(P.T) / (P.A_A * (P.L_S / 2 + P.L_DV))
-    assert_allclose(L.mpc1_model(P).Bc[0, 1], b12, rtol=RTOL_ROUNDING)
+    assert_allclose(model_for("mpc1", P).Bc[0, 1], b12, rtol=RTOL_ROUNDING)
     # the affine term T_s f(x_op, u_op) vanishes at (16) (valves closed, forces balanced)
-    assert_allclose(L.mpc1_model(P).affine, 0.0, atol=1e-12)
+    assert_allclose(model_for("mpc1", P).affine, 0.0, atol=1e-12)
 
 
 def test_valve_modes_and_regions():
@@ -156,8 +157,8 @@ def test_version_model_equals_piecewise_model_in_its_region(PA, PB):
     modes = L.valve_modes(PA, PB, P)
     u = np.array([0.3, 0.2, 0.4, 0.1, 5.0])
     x = np.array([PA, PB, 0.02, 0.1])
-    a = L.mpc1_matrices(P, x, u)
-    b = L.mpc1_matrices(P, x, u, modes=modes)
+    a = L.mpc1_matrices(P, x, u, values=MPC1Settings().symbol_values(P))
+    b = L.mpc1_matrices(P, x, u, modes=modes, values=MPC1Settings().symbol_values(P))
     for Ma, Mb in zip(a, b):
         assert_allclose(Ma, Mb, rtol=RTOL_ROUNDING, atol=0)
 

@@ -1,0 +1,41 @@
+"""The README's "As a library" block runs as printed and gives a sensible tracking error."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+import re
+from pathlib import Path
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+#: Band of the printed RMSE [mm]. The block tracks a 20 mm step for 0.5 s after 0.1 s at rest:
+#: the whole step is an error of 20 mm at its start, so the RMSE over 0.6 s is well above 0
+#: (the closed loop needs tens of ms to move the load) and well below the step's 20 mm (the
+#: paper's MPC2 settles a step within ~0.3 s, Figure 6). Measured: 3.8 mm.
+RMSE_BAND_MM = (0.5, 15.0)
+
+
+def library_block() -> str:
+    text = README.read_text(encoding="utf-8")
+    section = text[text.index("## As a library"):]
+    section = section[:section.index("\n## ", 3)]
+    blocks = re.findall(r"```python\n(.*?)```", section, flags=re.S)
+    assert len(blocks) == 1, "the section holds one python block"
+    return blocks[0]
+
+
+def test_readme_library_block_runs_and_tracks():
+    code = library_block()
+    assert len([ln for ln in code.splitlines() if ln.strip() and not ln.startswith(("from ", "import "))]) <= 5
+    ns: dict = {}
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        exec(compile(code, str(README), "exec"), ns)  # noqa: S102 - our own README
+    rmse, fe = (float(v) for v in out.getvalue().split())
+    assert math.isfinite(rmse) and RMSE_BAND_MM[0] < rmse < RMSE_BAND_MM[1]
+    assert 0.0 <= fe <= 30.0  # |F_e| <= F_e_max
+    r = ns["result"]
+    assert r.completed and r.params.m_L == 12.0 and ns["controller"].horizon == 10
+    assert r.counters["bound_violations"] == 0 and r.counters["rate_violations"] == 0
