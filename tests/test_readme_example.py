@@ -10,10 +10,10 @@ from pathlib import Path
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
-#: Band of the printed RMSE [mm]. The block tracks a 20 mm step for 0.5 s after 0.1 s at rest:
-#: the whole step is an error of 20 mm at its start, so the RMSE over 0.6 s is well above 0
-#: (the closed loop needs tens of ms to move the load) and well below the step's 20 mm (the
-#: paper's MPC2 settles a step within ~0.3 s, Figure 6). Measured: 3.8 mm.
+#: Band of the printed RMSE [mm]. The block tracks a 20 mm step for 0.5 s after 0.1 s at rest.
+#: Lower end: the load cannot follow an instantaneous 20 mm jump, so the first tens of ms alone
+#: give an RMSE of a few tenths of a mm or more. Upper end: a loop that never moved would score
+#: 20 * sqrt(0.5 / 0.6) = 18.3 mm; 15 mm means it moved most of the way. Measured: 3.8 mm.
 RMSE_BAND_MM = (0.5, 15.0)
 
 
