@@ -11,7 +11,12 @@ tests/test_golden.py applies. The tolerance comes from the solver's accuracy, me
 * the linear controller has no solver: its run is fixed arithmetic, so only the floor applies.
 
 The floor, ``FLOAT_FLOOR`` times the signal's largest magnitude, absorbs last-digit differences
-of libm/BLAS between machines. No pickles: metadata is a JSON string.
+of libm/BLAS between machines. No pickles: metadata is a JSON string, with the plant's
+``params_hash`` and the controller's settings (Table 1).
+
+``python -m tests.make_golden --update-meta`` rewrites only the metadata of the existing files
+(after a change of the *shape* of the inputs, e.g. issue 9's split of the controller settings
+out of Params): the stored signals and tolerances are kept as they are.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import numpy as np
 from hpea_analysis.params import TABLE1, params_hash
 from hpea_analysis.sim.scenarios import scenario_to_toml
 from hpea_analysis.control.registry import CONTROLLER_NAMES
+from hpea_analysis.control.settings import default_settings_for
 from hpea_analysis.sim.golden import GOLDEN_DIR, GOLDEN_SIGNALS, golden_scenario
 from hpea_analysis.sim.loop import run
 
@@ -71,7 +77,8 @@ def make(name: str) -> dict:
         tol = max(SPREAD_MARGIN * spread, floor)
         data[f"tol_{sig}"] = np.array(tol)
         tol_info[sig] = {"spread": spread, "floor": floor, "tol": tol}
-    meta = {"controller": name, "params_hash": params_hash(TABLE1), "scenario_toml": scenario_to_toml(sc),
+    meta = {"controller": name, "params_hash": params_hash(TABLE1),
+            "settings": default_settings_for(name).to_dict(), "scenario_toml": scenario_to_toml(sc),
             "n_steps": r.n_steps, "versions": _versions(),
             # wall-clock counts (budget overruns) left out: the file is a pure function of the run
             "counters": {k: v for k, v in r.counters.items() if "budget" not in k},
@@ -84,8 +91,29 @@ def make(name: str) -> dict:
     return meta
 
 
+def update_meta(name: str) -> dict:
+    """Rewrite the inputs' description (params_hash, settings) of an existing file; every
+    array is written back unchanged."""
+    path = GOLDEN_DIR / f"{name}.npz"
+    with np.load(path, allow_pickle=False) as z:
+        data = {k: z[k] for k in z.files}
+    meta = json.loads(str(data["meta"]))
+    meta["params_hash"] = params_hash(TABLE1)
+    meta["settings"] = default_settings_for(name).to_dict()
+    data["meta"] = np.array(json.dumps(meta, sort_keys=True, default=float))
+    np.savez(path, **data)
+    return meta
+
+
 def main(argv=None) -> int:
-    names = (argv if argv else sys.argv[1:]) or CONTROLLER_NAMES
+    args = list(argv if argv else sys.argv[1:])
+    if "--update-meta" in args:
+        args.remove("--update-meta")
+        for name in args or CONTROLLER_NAMES:
+            update_meta(name)
+            print(f"{name}: metadata updated in {GOLDEN_DIR / (name + '.npz')}")
+        return 0
+    names = args or CONTROLLER_NAMES
     for name in names:
         meta = make(name)
         worst = {s: f"{v['tol']:.3g}" for s, v in meta["tolerance"]["signals"].items()}

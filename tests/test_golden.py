@@ -15,6 +15,7 @@ import pytest
 from hpea_analysis.params import TABLE1, params_hash
 from hpea_analysis.sim.scenarios import scenario_to_toml
 from hpea_analysis.control.registry import CONTROLLER_NAMES
+from hpea_analysis.control.settings import default_settings_for
 from hpea_analysis.sim.golden import GOLDEN_DIR, golden_compare, golden_scenario
 from hpea_analysis.sim.loop import run
 
@@ -30,9 +31,10 @@ def _load(name):
 def test_golden_run(name):
     data = _load(name)
     meta = json.loads(str(data["meta"]))
-    # the stored run was made with these inputs; a change of Table 1 or of the scenario needs
-    # `make golden` (and a reason)
+    # the stored run was made with these inputs; a change of Table 1, of the controller's
+    # settings or of the scenario needs `make golden` (and a reason)
     assert meta["params_hash"] == params_hash(TABLE1), "Table 1 changed since the golden run"
+    assert meta["settings"] == default_settings_for(name).to_dict(), "settings changed since the golden run"
     assert meta["scenario_toml"] == scenario_to_toml(golden_scenario())
     r = run(name, golden_scenario(), TABLE1)
     assert r.completed and r.n_steps == meta["n_steps"]
