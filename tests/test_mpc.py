@@ -15,7 +15,7 @@ from hypothesis import example, given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from hpea_analysis.control.base import FALLBACK_HOLD, FALLBACK_NONE, FALLBACK_SHIFT, Observation
+from hpea_analysis.control.base import FALLBACK_HOLD, FALLBACK_NONE, FALLBACK_SHIFT, MPC_NAMES, Observation
 from hpea_analysis.control.mpc import (MPC1_SLACK_PENALTY, MPCSettingsError, build_mpc,
                                            prediction_matrices)
 from hpea_analysis.control.qp import PIQPSession
@@ -35,7 +35,7 @@ TOL_V = 1e-6
 
 @pytest.fixture(scope="module")
 def mpcs():
-    return {n: build_mpc(n) for n in ("mpc1", "mpc2", "mpc3")}
+    return {n: build_mpc(n) for n in MPC_NAMES}
 
 
 def obs_from(x_p=0.0, v=0.0, P_A=OP.P_A, P_B=OP.P_B, x_d=None, t=0.0):
@@ -51,7 +51,7 @@ def test_kinds_horizon_period_and_paper_weights(mpcs):
     assert mpcs["mpc1"].kind == "valves" and mpcs["mpc2"].kind == "force" == mpcs["mpc3"].kind
     for m in mpcs.values():
         assert m.horizon == 15 and m.Ts == pytest.approx(0.01)  # Table 1 N_p, Table 2 T_s
-    s1, s2, s3 = (mpcs[n].settings for n in ("mpc1", "mpc2", "mpc3"))
+    s1, s2, s3 = (mpcs[n].settings for n in MPC_NAMES)
     assert s1.Q == (1e4, 1e-3) and s1.R1 == (1, 1, 1, 1, 1e-3) and s1.R2 == (0,) * 5  # Table 1
     assert s2.Q == (1e6,) and s2.R1 == (0.1, 0.5) and s2.R2 == (0.1, 0.0)  # Table 1
     assert s2.du_min == (-30, -60) and s2.du_max == (30, 60)  # Table 1 (19)
@@ -83,7 +83,7 @@ def test_v1_hessians_positive_definite_and_well_conditioned(mpcs):
 def test_predictions_match_step_by_step_simulation():
     # The stacked prediction (Phi, Gam, W) against x+ = A x + B u + w iterated by hand.
     rng = np.random.default_rng(7)
-    for name in ("mpc1", "mpc2", "mpc3"):
+    for name in MPC_NAMES:
         mdl = model_for(name)
         A, B = mdl.A, mdl.B
         w = rng.normal(size=A.shape[0])  # a non-zero affine term exercises W
@@ -175,7 +175,7 @@ def wide_mpc(name, **kw):
 
 @pytest.fixture(scope="module")
 def wide():
-    return {n: wide_mpc(n) for n in ("mpc1", "mpc2", "mpc3")}
+    return {n: wide_mpc(n) for n in MPC_NAMES}
 
 
 def random_theta(q, name, rng_seed):

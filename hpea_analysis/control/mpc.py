@@ -106,7 +106,7 @@ import scipy.linalg as sla
 
 from hpea_analysis.model.linear import LinearModel
 from hpea_analysis.params import TABLE1, ParameterError, Params
-from hpea_analysis.control.base import (FALLBACK_HOLD, FALLBACK_NONE, FALLBACK_SHIFT, KIND_FORCE, KIND_VALVES, Command,
+from hpea_analysis.control.base import (MPC_NAMES, FALLBACK_HOLD, FALLBACK_NONE, FALLBACK_SHIFT, KIND_FORCE, KIND_VALVES, Command,
                                         CommandInfo, CommandSpace, ControllerStats, Observation)
 from hpea_analysis.control.settings import SETTINGS_CLASSES, MPC2Settings, default_settings_for, model_for
 from hpea_analysis.control.qp import (STATUS_SOLVED, GuardedQP, QPDataError, QPProblem, QPSolution, SolverSession,
@@ -116,7 +116,6 @@ __all__ = ["MPC_NAMES", "MPCSettingsError", "MPCSettings", "CondensedQP", "Uncon
            "MPCSolution", "MPC", "build_mpc", "default_settings", "MPC1_SLACK_PENALTY",
            "MPC_SLACK_WEIGHT"]
 
-MPC_NAMES = ("mpc1", "mpc2", "mpc3")
 
 #: Linear exact-penalty weight of MPC1's state-bound slacks [units of J per unit of normalized
 #: violation]. Exactness needs it above the per-state sum of the hard QP's state-row

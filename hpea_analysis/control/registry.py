@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from importlib import metadata
 from typing import Any, Callable
 
+from hpea_analysis.control.base import CONTROLLER_NAMES
 from hpea_analysis.control.settings import SETTINGS_CLASSES
 from hpea_analysis.params import TABLE1, ParameterError, Params
 
@@ -30,9 +31,6 @@ __all__ = ["CONTROLLER_NAMES", "ENTRY_POINT_GROUP", "ControllerEntry", "UnknownC
            "register", "unregister", "entry", "registered_names", "build", "load_entry_point",
            "load_entry_points", "settings_classes", "build_mpc1", "build_mpc2", "build_mpc3", "build_linear"]
 
-#: The built-in controllers, in the report's order (MPC1-3 of Sections 3.1-3.3, the linear
-#: benchmark of Section 3.4). The one place these names are written.
-CONTROLLER_NAMES: tuple[str, ...] = ("mpc1", "mpc2", "mpc3", "linear")
 
 #: Entry-point group through which installed packages add controllers.
 ENTRY_POINT_GROUP = "hpea_analysis.controllers"

@@ -26,6 +26,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Mapping
 
+from hpea_analysis.control.base import CONTROLLER_NAMES
 from hpea_analysis.params import (FINITE, NONNEG, POSINT, TABLE1, ParameterError, Params, _is_real,
                                   check_field, check_period, param_field as _p, params_from_mapping,
                                   read_toml)
@@ -166,8 +167,8 @@ class LinearPDSettings(_Settings):
 
 
 #: Settings class of each built-in controller (the registry holds the same mapping).
-SETTINGS_CLASSES: dict[str, type] = {"mpc1": MPC1Settings, "mpc2": MPC2Settings,
-                                     "mpc3": MPC3Settings, "linear": LinearPDSettings}
+SETTINGS_CLASSES: dict[str, type] = dict(zip(CONTROLLER_NAMES, (MPC1Settings, MPC2Settings,
+                                                                MPC3Settings, LinearPDSettings)))
 
 
 def default_settings_for(name: str):
