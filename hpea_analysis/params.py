@@ -232,6 +232,10 @@ MOVED: dict[str, tuple[tuple[str, ...], str]] = {
 }
 
 
+#: Tables of a parameter file that hold controller settings (read by ``load_config``).
+CONTROLLER_TABLES = frozenset(t for tables, _ in MOVED.values() for t in tables)
+
+
 def moved_message(old: str) -> str:
     """``Q_mpc1 moved: write it as Q in table [mpc1]``."""
     tables, new = MOVED[old]
@@ -254,6 +258,9 @@ def params_from_mapping(data: Mapping[str, Any], base: Params = TABLE1, origin: 
 
     def walk(d, prefix=""):
         for k, v in d.items():
+            if not prefix and k in CONTROLLER_TABLES and isinstance(v, Mapping):
+                raise ParameterError(f"[{k}]: controller settings{where}; read the file with "
+                                     "hpea_analysis.control.settings.load_config")
             if isinstance(v, Mapping):
                 walk(v, prefix + k + ".")
             else:
