@@ -24,6 +24,7 @@ import numpy as np
 import sympy as sp
 
 from hpea_analysis import TABLE1
+from hpea_analysis.control.settings import MPC3Settings
 from hpea_analysis.model import symbolic as S
 from hpea_analysis.model.plant import Plant, equilibrium_state
 from hpea_analysis.analysis.plant_checks import dimensional_checks, modelling_evidence
@@ -87,7 +88,7 @@ ax.grid(alpha=0.3)
 # %%
 ev = modelling_evidence(p)
 print(f"kappa implied by the fit in mm^2: {ev['kappa_equiv_mm2_1_s']:.0f} 1/s; "
-      f"with lambda_8 literally: {ev['kappa_equiv_lambda8_m2_1_s']:.0f} 1/s; paper: {p.kappa:g} 1/s")
+      f"with lambda_8 literally: {ev['kappa_equiv_lambda8_m2_1_s']:.0f} 1/s; paper: {MPC3Settings().kappa:g} 1/s")
 
 # %% [markdown]
 # ## An open-loop response
