@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hpea_analysis.params import HPEAInputError, load_params
+from hpea_analysis.params import HPEAInputError
 
 
 def _add_params(ap):
