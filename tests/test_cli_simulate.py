@@ -144,3 +144,30 @@ def test_first_call_and_warm_maximum_from_the_recorded_times():
     assert M.calc_first_ms(R) == 3.0 and np.isnan(M.calc_max_warm_ms(R))
     R.calc_ns = np.array([], dtype=np.int64)
     assert np.isnan(M.calc_first_ms(R)) and np.isnan(M.calc_max_ms(R))
+
+
+def test_simulate_reads_the_controller_table(tmp_path, scen):
+    """[linear] K_Pc of the parameter file reaches the controller: the run equals the library
+    run with the same settings, and differs from the Table 1 one."""
+    from hpea_analysis.control.settings import LinearPDSettings
+
+    f = tmp_path / "p.toml"
+    f.write_text("[linear]\nK_Pc = 4000.0\n", encoding="utf-8")
+    out = tmp_path / "r.json"
+    assert main(["simulate", "--controller", "linear", "--scenario", str(scen), "--params", str(f),
+                 "--out", str(out)]) == 0
+    got = json.loads(out.read_text())["rmse_mm"]
+    same = M.summary(run("linear", load_scenario(scen), TABLE1, settings=LinearPDSettings(K_Pc=4000.0)))
+    base = M.summary(run("linear", load_scenario(scen), TABLE1))
+    assert got == same["rmse_mm"] and got != base["rmse_mm"]
+
+
+def test_simulate_old_flat_name_exits_2(tmp_path, scen, capsys):
+    f = tmp_path / "old.toml"
+    f.write_text("Ts_linear = 0.002\n", encoding="utf-8")
+    out = tmp_path / "r.json"
+    assert main(["simulate", "--controller", "linear", "--scenario", str(scen), "--params", str(f),
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "Ts_linear moved: write it as Ts in table [linear]" in err
+    assert not out.exists()
