@@ -10,7 +10,13 @@ import json
 from pathlib import Path
 from typing import Any
 
-__all__ = ["write_json"]
+from hpea_analysis.params import HPEAInputError
+
+__all__ = ["write_json", "OutputPathError"]
+
+
+class OutputPathError(HPEAInputError):
+    """An output path cannot be written (missing folder, is a folder)."""
 
 
 def write_json(path: Path, obj: Any) -> None:

@@ -24,6 +24,7 @@ import numpy as np
 import sympy as sp
 
 from hpea_analysis import TABLE1
+from hpea_analysis.control.settings import MPC3Settings
 from hpea_analysis.model import symbolic as S
 from hpea_analysis.model.plant import Plant, equilibrium_state
 from hpea_analysis.analysis.plant_checks import dimensional_checks, modelling_evidence
@@ -35,7 +36,7 @@ p = TABLE1
 # Table 1 lives in one frozen dataclass; every field knows its unit and source.
 
 # %%
-for name in ("m_L", "A_A", "A_B", "P_s", "P_atm", "tau_v", "kappa"):
+for name in ("m_L", "A_A", "A_B", "P_s", "P_atm", "tau_v", "K_pp"):
     f = p.__dataclass_fields__[name]
     print(f"{name:6s} = {getattr(p, name):<10g} [{f.metadata['unit']}]  ({f.metadata['source']})")
 
@@ -87,7 +88,7 @@ ax.grid(alpha=0.3)
 # %%
 ev = modelling_evidence(p)
 print(f"kappa implied by the fit in mm^2: {ev['kappa_equiv_mm2_1_s']:.0f} 1/s; "
-      f"with lambda_8 literally: {ev['kappa_equiv_lambda8_m2_1_s']:.0f} 1/s; paper: {p.kappa:g} 1/s")
+      f"with lambda_8 literally: {ev['kappa_equiv_lambda8_m2_1_s']:.0f} 1/s; paper: {MPC3Settings().kappa:g} 1/s")
 
 # %% [markdown]
 # ## An open-loop response

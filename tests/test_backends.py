@@ -240,12 +240,14 @@ def _compare(name, x, r, u_prev):
 
 
 def _replayed_thetas(name, duration):
-    from hpea_analysis.bench.performance import make_bench_controller, qp_thetas, samples_from_run
-    from hpea_analysis.sim.loop import SimOptions, simulate
+    from hpea_analysis.bench.peers import qp_thetas
+    from hpea_analysis.bench.samples import samples_from_run
+    from hpea_analysis.bench.timing import make_bench_controller
+    from hpea_analysis.sim.loop import SimOptions, run
     from hpea_analysis.sim.scenarios import as_reference, paper_scenario
 
     src = paper_scenario()
-    result = simulate(TABLE1, src, name, SimOptions(duration=duration))
+    result = run(name, src, TABLE1, SimOptions(duration=duration))
     ctrl = make_bench_controller(name, TABLE1)
     return qp_thetas(ctrl, samples_from_run(result, as_reference(src, TABLE1.dt_plant),
                                             ctrl.horizon))

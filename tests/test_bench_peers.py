@@ -26,7 +26,7 @@ from hpea_analysis.bench import tables as BTab
 from hpea_analysis.bench import timing as BT
 from hpea_analysis.params import TABLE1
 from hpea_analysis.sim.scenarios import Scenario, Segment, as_reference
-from hpea_analysis.sim.loop import SimOptions, simulate
+from hpea_analysis.sim.loop import SimOptions, run
 
 pytest.importorskip("osqp")
 pytest.importorskip("cvxpy")
@@ -41,7 +41,7 @@ def states():
     ref = as_reference(sc, TABLE1.dt_plant)
     out = {}
     for name in BN.MPCS:
-        r = simulate(TABLE1, sc, name, SimOptions())
+        r = run(name, sc, TABLE1, SimOptions())
         ctrl = BT.make_bench_controller(name, TABLE1)
         S = BS.samples_from_run(r, ref, ctrl.horizon)
         th = BP.qp_thetas(ctrl, S)

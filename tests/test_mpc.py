@@ -15,17 +15,18 @@ from hypothesis import example, given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from hpea_analysis.control.base import FALLBACK_HOLD, FALLBACK_NONE, FALLBACK_SHIFT, Observation
+from hpea_analysis.control.base import FALLBACK_HOLD, FALLBACK_NONE, FALLBACK_SHIFT, MPC_NAMES, Observation
 from hpea_analysis.control.mpc import (MPC1_SLACK_PENALTY, MPCSettingsError, build_mpc,
                                            prediction_matrices)
 from hpea_analysis.control.qp import PIQPSession
-from hpea_analysis.model.linear import model_for, operating_point
+from hpea_analysis.control.settings import MPC2Settings, nominal_model_settings, model_for
+from hpea_analysis.model.linear import operating_point
 from hpea_analysis.params import TABLE1, HPEAInputError
 from hpea_analysis.model.plant import Plant, equilibrium_state
 
 P = TABLE1
 OP = operating_point(P)
-N = P.N_p
+N = MPC2Settings().N_p  # Table 1: 15 for all three MPCs
 # V1 threshold (VERIFICATION.md)
 COND_MAX = 1e10
 # V2, V6, V7, V8 thresholds (VERIFICATION.md): 1e-6 in the QP's scaled units
@@ -34,7 +35,7 @@ TOL_V = 1e-6
 
 @pytest.fixture(scope="module")
 def mpcs():
-    return {n: build_mpc(n) for n in ("mpc1", "mpc2", "mpc3")}
+    return {n: build_mpc(n) for n in MPC_NAMES}
 
 
 def obs_from(x_p=0.0, v=0.0, P_A=OP.P_A, P_B=OP.P_B, x_d=None, t=0.0):
@@ -50,7 +51,7 @@ def test_kinds_horizon_period_and_paper_weights(mpcs):
     assert mpcs["mpc1"].kind == "valves" and mpcs["mpc2"].kind == "force" == mpcs["mpc3"].kind
     for m in mpcs.values():
         assert m.horizon == 15 and m.Ts == pytest.approx(0.01)  # Table 1 N_p, Table 2 T_s
-    s1, s2, s3 = (mpcs[n].settings for n in ("mpc1", "mpc2", "mpc3"))
+    s1, s2, s3 = (mpcs[n].settings for n in MPC_NAMES)
     assert s1.Q == (1e4, 1e-3) and s1.R1 == (1, 1, 1, 1, 1e-3) and s1.R2 == (0,) * 5  # Table 1
     assert s2.Q == (1e6,) and s2.R1 == (0.1, 0.5) and s2.R2 == (0.1, 0.0)  # Table 1
     assert s2.du_min == (-30, -60) and s2.du_max == (30, 60)  # Table 1 (19)
@@ -82,7 +83,7 @@ def test_v1_hessians_positive_definite_and_well_conditioned(mpcs):
 def test_predictions_match_step_by_step_simulation():
     # The stacked prediction (Phi, Gam, W) against x+ = A x + B u + w iterated by hand.
     rng = np.random.default_rng(7)
-    for name in ("mpc1", "mpc2", "mpc3"):
+    for name in MPC_NAMES:
         mdl = model_for(name)
         A, B = mdl.A, mdl.B
         w = rng.normal(size=A.shape[0])  # a non-zero affine term exercises W
@@ -174,7 +175,7 @@ def wide_mpc(name, **kw):
 
 @pytest.fixture(scope="module")
 def wide():
-    return {n: wide_mpc(n) for n in ("mpc1", "mpc2", "mpc3")}
+    return {n: wide_mpc(n) for n in MPC_NAMES}
 
 
 def random_theta(q, name, rng_seed):
@@ -385,7 +386,7 @@ def test_v9_slack_takes_up_an_infeasible_state_bound(mpcs):
     sol = m.solve_qp(x, np.zeros(2 * N), np.zeros(5))
     assert sol.ok and sol.slack_max > 1e-3
     cmd = m.step(obs_from(x_p=0.149, v=1.0))
-    assert cmd.status == "solved" and cmd.info["slack_max"] > 1e-3
+    assert cmd.status == "solved" and cmd.info.slack_max > 1e-3
     assert np.all(np.isfinite(cmd.u))
     m.reset()
 
@@ -606,7 +607,7 @@ def test_solve_qp_rejects_nonfinite_data_before_piqp():
 def test_time_budget_overrun_is_counted():
     m = build_mpc("mpc3", time_budget_s=1e-9)
     c = m.step(obs_from())
-    assert c.info["overrun"] is True and m.counters["overruns"] == 1
+    assert c.info.overrun is True and m.counters["overruns"] == 1
     assert c.status == "solved"  # the answer is still used
 
 
@@ -628,8 +629,8 @@ def test_short_closed_loop_on_the_plant(name):
         obs = Observation(k * m.Ts, x[0], x[1], x[2], x[3], plant.pneumatic_force(x), xd,
                           np.zeros(N + 1), np.zeros(N + 1))
         c = m.step(obs)
-        assert c.status == "solved", (k, c.info["message"])
-        assert c.info["kkt_max_rel"] <= TOL_V
+        assert c.status == "solved", (k, c.info.message)
+        assert c.info.kkt_max_rel <= TOL_V
         assert c.u.shape == ((5,) if name == "mpc1" else (2,))
         assert np.all(c.u >= np.asarray(m.settings.u_min)) and np.all(c.u <= np.asarray(m.settings.u_max))
         if m.settings.du_min is not None:
@@ -683,17 +684,16 @@ def test_mpc1_degenerate_stop_state_solved_by_one_tolerance_retry():
 
     base = TABLE1
     m_L, C_v, F_sf = base.m_L * 1.4, base.C_v * 0.8, base.F_sf * 1.2
-    p = base.replace(m_L=m_L, C_v=C_v, F_sf=F_sf, F_kf=0.72 * F_sf, P_s=3.6e5,
-                     m_L_hat_factor=base.m_L_hat / m_L, C_v_hat_factor=base.C_v_hat / C_v)
-    m = build_mpc("mpc1", p)
-    obs = V.make_observation(p, -0.15, -5.960464477539063e-08, 101000.0, 101000.0,
+    p = base.replace(m_L=m_L, C_v=C_v, F_sf=F_sf, F_kf=0.72 * F_sf, P_s=3.6e5)
+    m = build_mpc("mpc1", p, settings=nominal_model_settings("mpc1", base, p))
+    obs = Observation.from_state(p, (-0.15, -5.960464477539063e-08, 101000.0, 101000.0),
                          np.full(m.horizon + 1, -0.1425))
     x, r, up = V.model_data(m, obs, np.array([0.0, 0.0, 0.0, 0.0, -30.0]))
-    before = m.session.counts["retries"]
+    before = m.stats().qp_retries
     sol = m.solve_qp(x, r, up)
     assert sol.status == "solved" and sol.ok and sol.qp.retried
     assert sol.qp.kkt_max_rel <= 1e-6  # V6 tolerance of the guard
-    assert m.session.counts["retries"] == before + 1
+    assert m.stats().qp_retries == before + 1
     # without the retry the same QP is a counted solver failure (not a wrong answer)
     from dataclasses import replace
 
@@ -738,13 +738,13 @@ def test_applied_input_is_clipped_into_the_rate_bounds():
     m = build_mpc("mpc2", TABLE1, session_factory=factory, kkt_tol=1.0)  # KKT not the point here
     q = m.qp
     sess = holder["s"]
-    sess.du_max_scaled = TABLE1.du_max_mpc2[0] / q.scale[0]
+    sess.du_max_scaled = MPC2Settings().du_max[0] / q.scale[0]
     sess.u_prev_scaled = m.previous_input[0] / q.scale[0]
     # a far step: the unconstrained move would exceed the rate bound anyway
-    obs = V.make_observation(TABLE1, 0.0, 0.0, TABLE1.P_atm, TABLE1.P_atm, np.full(m.horizon + 1, 0.1))
+    obs = Observation.from_state(TABLE1, (0.0, 0.0, TABLE1.P_atm, TABLE1.P_atm), np.full(m.horizon + 1, 0.1))
     before = m.previous_input.copy()
     cmd = m.step(obs)
     assert cmd.status == "solved"
-    assert cmd.u[0] - before[0] == pytest.approx(TABLE1.du_max_mpc2[0], abs=1e-12)
-    assert cmd.info["applied_clip"] == pytest.approx(5e-7 * q.scale[0], rel=1e-6)
+    assert cmd.u[0] - before[0] == pytest.approx(MPC2Settings().du_max[0], abs=1e-12)
+    assert cmd.info.applied_clip == pytest.approx(5e-7 * q.scale[0], rel=1e-6)
     assert m.counters["applied_clip_events"] == 1

@@ -32,6 +32,8 @@ from hypothesis import strategies as st
 
 import hpea_analysis.control.pressure as pressure_mod
 from hpea_analysis import verification as V
+from hpea_analysis.control.base import Observation
+from hpea_analysis.control.settings import MPC2Settings, nominal_model_settings
 from hpea_analysis.control.mpc import MPC1_SLACK_PENALTY, MPCSettingsError, build_mpc
 from hpea_analysis.params import TABLE1
 
@@ -56,8 +58,7 @@ VARIANTS = {
 def variant_params(key: str):
     fm, fc, fs, Ps = VARIANTS[key]
     m_L, C_v, F_sf = P.m_L * fm, P.C_v * fc, P.F_sf * fs
-    return P.replace(m_L=m_L, C_v=C_v, F_sf=F_sf, F_kf=0.72 * F_sf, P_s=Ps,
-                     m_L_hat_factor=P.m_L_hat / m_L, C_v_hat_factor=P.C_v_hat / C_v)
+    return P.replace(m_L=m_L, C_v=C_v, F_sf=F_sf, F_kf=0.72 * F_sf, P_s=Ps)
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -71,7 +72,8 @@ def _cached_pressure_laws():
 
 @functools.lru_cache(maxsize=None)
 def controller(name: str, variant: str, **kw):
-    return build_mpc(name, variant_params(variant), **kw)
+    pp = variant_params(variant)  # the model keeps the nominal mass and friction
+    return build_mpc(name, pp, settings=nominal_model_settings(name, P, pp), **kw)
 
 
 @functools.lru_cache(maxsize=None)
@@ -112,7 +114,7 @@ def qp_sample(draw, m, p):
     x_d = np.clip(x_d, -half, half)
     lo, hi = np.asarray(m.settings.u_min, float), np.asarray(m.settings.u_max, float)
     u_prev = lo + np.array([draw(unit) for _ in lo]) * (hi - lo)
-    return V.make_observation(p, x_p, v, max(PA, 0.5 * p.P_atm), max(PB, 0.5 * p.P_atm), x_d), u_prev
+    return Observation.from_state(p, (x_p, v, max(PA, 0.5 * p.P_atm), max(PB, 0.5 * p.P_atm)), x_d), u_prev
 
 
 # ---------------------------------------------------------------------------- V6, V7, V8
@@ -227,7 +229,7 @@ def test_property_soft_constraints_exact(label, data):
     feasible) fails near the stops: test_v9_strict_at_the_found_counterexample."""
     m = soft_controller(label)
     if data is None:
-        obs = V.make_observation(P, 0.1499985, 6.914572833332546e-05, P.P_s, P.P_s, np.full(m.horizon + 1, 0.1425))
+        obs = Observation.from_state(P, (0.1499985, 6.914572833332546e-05, P.P_s, P.P_s), np.full(m.horizon + 1, 0.1425))
         lo, hi = np.asarray(m.settings.u_min, float), np.asarray(m.settings.u_max, float)
         u_prev = np.where(np.arange(lo.size) == lo.size - 1, lo, 0.0) if label == "mpc1" else 0.5 * (lo + hi)
     else:
@@ -262,7 +264,7 @@ def test_property_soft_constraints_exact(label, data):
 def test_v9_strict_at_the_found_counterexample():
     c = V.V9_COUNTEREXAMPLES[0]
     m = soft_controller(c["mpc"])
-    obs = V.make_observation(P, c["x_p"], c["v"], c["P_A"], c["P_B"], np.full(m.horizon + 1, c["x_p"]))
+    obs = Observation.from_state(P, (c["x_p"], c["v"], c["P_A"], c["P_B"]), np.full(m.horizon + 1, c["x_p"]))
     x, r, up = V.model_data(m, obs, np.asarray(m.settings.u_init, float))
     # preconditions raise RuntimeError (a real failure, not the expected one): the hard QP is
     # feasible and solved; only the V9 assertion itself is expected to fail
@@ -332,8 +334,8 @@ def test_property_settings_rejected_at_build_or_feasible(lo, hi, dlo, dhi, u0, t
     initial F_e. Either the settings conflict and are rejected when the controller is built
     (MPCSettingsError), or every sample of a run towards a step is solved, and its inputs are
     within the drawn bounds: a controller that builds never meets an infeasible QP."""
-    kw = dict(u_min=(P.F_p_min, lo), u_max=(P.F_p_max, hi), du_min=(P.du_min_mpc2[0], dlo),
-              du_max=(P.du_max_mpc2[0], dhi), u_init=(0.0, u0))
+    kw = dict(u_min=(P.F_p_min, lo), u_max=(P.F_p_max, hi), du_min=(MPC2Settings().du_min[0], dlo),
+              du_max=(MPC2Settings().du_max[0], dhi), u_init=(0.0, u0))
     conflicting = not (lo < hi and dlo < 0 < dhi and lo <= u0 <= hi)
     try:
         m = build_mpc("mpc2", P, **kw)
@@ -344,8 +346,8 @@ def test_property_settings_rejected_at_build_or_feasible(lo, hi, dlo, dhi, u0, t
     m.reset()
     x_p, v = 0.0, 0.0
     for k in range(6):  # samples of a step (no plant: the model's own response, for speed)
-        cmd = m.step(V.make_observation(P, x_p, v, P.P_atm, P.P_atm, np.full(m.horizon + 1, target)))
-        assert cmd.status == "solved", cmd.info["message"]
+        cmd = m.step(Observation.from_state(P, (x_p, v, P.P_atm, P.P_atm), np.full(m.horizon + 1, target)))
+        assert cmd.status == "solved", cmd.info.message
         assert lo <= cmd.u[1] <= hi
         x = m.model.A @ np.array([x_p, v]) + m.model.B @ cmd.u
         x_p, v = float(x[0]), float(x[1])
@@ -393,11 +395,11 @@ def test_mpc3_soft_degenerate_stop_state_is_solved(case):
     x_p, v, P_A, P_B, x_d, u_prev = case
     m = build_mpc("mpc3", P, soft_state_bounds=True)
     assert m.settings.solver == MPC23_SOFT_SOLVER
-    obs = V.make_observation(P, x_p, v, P_A, P_B, np.full(m.horizon + 1, x_d))
+    obs = Observation.from_state(P, (x_p, v, P_A, P_B), np.full(m.horizon + 1, x_d))
     x, r, up = V.model_data(m, obs, np.array(u_prev))
     sol = m.solve_qp(x, r, up)
     assert sol.ok and sol.qp.retried, sol.qp.message
     assert sol.qp.kkt_max_rel <= TOL_KKT and sol.qp.max_bound_violation <= TOL_BOUND
-    assert m.session.counts["retries"] == 1
+    assert m.stats().qp_retries == 1
     m0 = build_mpc("mpc3", P, soft_state_bounds=True, solver=replace(MPC23_SOFT_SOLVER, retry=None))
     assert m0.solve_qp(x, r, up).status == "max_iter_reached"

@@ -36,6 +36,7 @@ import numpy as np
 from hpea_analysis.model import linear as L
 from hpea_analysis.checks import CheckResult
 from hpea_analysis.control.pressure import PressureController
+from hpea_analysis.control.settings import MPC2Settings, MPC3Settings, model_for
 from hpea_analysis.params import TABLE1, Params
 from hpea_analysis.model.plant import Plant, PlantError, equilibrium_state, param_vector
 
@@ -55,7 +56,7 @@ VALID_REL = 0.10
 def mpc1_secant_model(p: Params = TABLE1) -> L.LinearModel:
     """MPC1's model with lambda_8 := the secant A_v(1) of the plant's orifice fit (7)."""
     sec = L.orifice_gains(p)["secant_m2"]
-    m = L.mpc1_model(p.replace(lambda_8=sec, lambda_9=0.0))
+    m = model_for("mpc1", p.replace(lambda_8=sec, lambda_9=0.0))
     return m
 
 
@@ -133,7 +134,7 @@ def _unit_scale(unit: str) -> float:
 def _mpc1_experiment(plant: Plant, models, p: Params, x0_plant, u, n):
     """Plant run and each model's prediction for one MPC1 experiment (input held n samples)."""
     U = np.tile(u, (n, 1))
-    X = plant.run(x0_plant, U, hold=p.Ts_mpc)
+    X = plant.run(x0_plant, U, hold=MPC2Settings().Ts)
     F_pl = _force(p, X[:, 2], X[:, 3])
     out = []
     for m in models:
@@ -152,9 +153,9 @@ def mpc1_maps(p: Params = TABLE1, n_grid: int = 12, horizons=None) -> list[Error
     'openings' (x_p x opening a of valves 1 and 4, pressures (16), v = 0); 'velocity'
     (x_p x v, valves closed, pressures (16): compression terms a14, a24).
     """
-    horizons = (1, p.N_p) if horizons is None else horizons
+    horizons = (1, MPC2Settings().N_p) if horizons is None else horizons
     plant = Plant(p)
-    models = {"mpc1": L.mpc1_model(p), "mpc1_secant": mpc1_secant_model(p)}
+    models = {"mpc1": model_for("mpc1", p), "mpc1_secant": mpc1_secant_model(p)}
     op = L.operating_point(p)
     dP = p.P_s - p.P_atm
     pres = np.linspace(p.P_atm + 0.05 * dP, p.P_s - 0.05 * dP, n_grid)
@@ -250,10 +251,10 @@ def force_model_maps(p: Params = TABLE1, n_grid: int = 11, horizons=None) -> lis
     'stroke-velocity' (x_p x v, F_p0 = 0, F_p,d = 20 N). One plant run per grid point
     serves both horizons and both models.
     """
-    horizons = (1, p.N_p) if horizons is None else horizons
+    horizons = (1, MPC2Settings().N_p) if horizons is None else horizons
     nmax = max(horizons)
     plant = Plant(p)
-    models = {"mpc2": L.mpc2_model(p), "mpc3": L.mpc3_model(p)}
+    models = {"mpc2": model_for("mpc2", p), "mpc3": model_for("mpc3", p)}
     Fg = np.linspace(0.8 * p.F_p_min, 0.8 * p.F_p_max, n_grid)
     xs = np.linspace(-0.8, 0.8, max(n_grid - 2, 3)) * p.L_S / 2
     vs = np.linspace(-0.4, 0.4, max(n_grid - 2, 3))
@@ -275,7 +276,7 @@ def force_model_maps(p: Params = TABLE1, n_grid: int = 11, horizons=None) -> lis
             for ix, a in enumerate(xg):
                 x0, Fpd = make(a, b)
                 try:
-                    _, X = pi_loop_response(p, x0, Fpd, nmax * p.Ts_mpc, sample=p.Ts_mpc, plant=plant,
+                    _, X = pi_loop_response(p, x0, Fpd, nmax * MPC2Settings().Ts, sample=MPC2Settings().Ts, plant=plant,
                                            controller=pc)
                 except PlantError:
                     failed += 1

@@ -20,8 +20,9 @@ import numpy as np
 from hpea_analysis.analysis import metrics as M
 from hpea_analysis.checks import CheckResult
 from hpea_analysis.params import TABLE1, Params
-from hpea_analysis.sim.loop import (CONTROLLER_NAMES, GOLDEN_DIR, RATE_TOL, SimOptions, golden_compare,
-                                    golden_scenario, simulate)
+from hpea_analysis.control.registry import CONTROLLER_NAMES
+from hpea_analysis.sim.golden import GOLDEN_DIR, golden_compare, golden_scenario
+from hpea_analysis.sim.loop import RATE_TOL, SimOptions, run
 
 __all__ = ["AMPLITUDE_FACTORS", "AMPLITUDE_FACTORS_QUICK", "TS_PI_VALUES_S", "TS_PI_VALUES_QUICK_S",
            "QP_BOUND_TOL", "TS_MATCH_TOL_S", "StudyRuns", "study_runs", "golden_comparison",
@@ -46,7 +47,7 @@ TS_MATCH_TOL_S = 1e-12
 
 def _study_job(job):
     key, params, source, name, options = job
-    r = simulate(params, source, name, options)
+    r = run(name, source, params, options)
     return key, M.summary(r), M.timing_counts(r)
 
 
@@ -172,7 +173,7 @@ def golden_comparison(p: Params) -> dict:
             continue
         with np.load(path, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
-        r = simulate(p, golden_scenario(), n) if p == TABLE1 else None
+        r = run(n, golden_scenario(), p) if p == TABLE1 else None
         if r is None:
             out[n] = {"passed": False, "worst_ratio": float("inf"),
                       "missing": "golden runs are for Table 1 parameters only"}

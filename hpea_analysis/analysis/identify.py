@@ -82,9 +82,9 @@ def paper_target() -> dict[str, float]:
 
 def _run_controller(params: Params, scenario, controller: str) -> dict:
     """The one call of the closed loop: the figures of one run (re-point this at merge)."""
-    from hpea_analysis.sim.loop import SimOptions, simulate
+    from hpea_analysis.sim.loop import SimOptions, run
 
-    r = simulate(params, scenario, controller, SimOptions())
+    r = run(controller, scenario, params, SimOptions())
     sat = metrics.saturation_fractions(r)
     return {"rmse_mm": metrics.rmse_mm(r), "mean_abs_fp_N": metrics.mean_abs_fp_N(r),
             "mean_abs_fe_N": metrics.mean_abs_fe_N(r), "valve_at_1": sat["valve_at_1"],
@@ -578,7 +578,8 @@ def cli_identify(args) -> int:
     import shlex
     from pathlib import Path
 
-    from hpea_analysis.params import HPEAInputError, load_params
+    from hpea_analysis.control.settings import load_config
+    from hpea_analysis.params import HPEAInputError
     from hpea_analysis.sim.family import TrajectoryFamily
 
     class IdentifyInputError(HPEAInputError):
@@ -586,8 +587,8 @@ def cli_identify(args) -> int:
 
     # every check before any run: bad input writes nothing
     family = TrajectoryFamily.from_bounds(dict(_parse_bound(b) for b in (args.bound or [])),
-                                          0.5 * load_params(args.params).L_S)
-    params = load_params(args.params)
+                                          0.5 * load_config(args.params).params.L_S)
+    params = load_config(args.params).params
     if args.budget < 16:
         raise IdentifyInputError(f"--budget {args.budget}: at least 16 linear runs")
     if args.seed < 0:

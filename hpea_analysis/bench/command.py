@@ -47,7 +47,8 @@ from hpea_analysis.bench.names import CONTROLLERS, LABEL
 from hpea_analysis.bench.peers import PEER_NAMES
 from hpea_analysis.bench.run import default_bench_path, run_benchmark
 from hpea_analysis.bench.tables import goals_table_rows, peer_agreement_rows
-from hpea_analysis.params import HPEAInputError, load_params
+from hpea_analysis.control.settings import load_config
+from hpea_analysis.params import HPEAInputError
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -242,7 +243,7 @@ def cli_bench(args) -> int:
     out = default_bench_path("reports") if args.out is None else Path(args.out)
     if not out.parent.is_dir():
         raise HPEAInputError(f"--out folder {str(out.parent)!r} does not exist")
-    params = load_params(args.params)
+    params = load_config(args.params).params
     t0 = time.perf_counter()
     sched = _set_sched(args.sched)
     doc = run_benchmark(params, n_samples=args.samples, peers=peers, peer_samples=args.peer_samples,

@@ -38,12 +38,12 @@ def closed_loop_throughput(params: Params, source, name: str, warm: bool = True)
     loop's own ``perf_counter_ns`` around each ``step``, the plant running in between) and
     PIQP's median solve time there. ``warm`` first runs 0.2 s untimed (numba compilation).
     """
-    from hpea_analysis.sim.loop import SimOptions, simulate
+    from hpea_analysis.sim.loop import SimOptions, run
 
     if warm:
-        simulate(params, source, name, SimOptions(duration=0.2))
+        run(name, source, params, SimOptions(duration=0.2))
     t0 = time.perf_counter()
-    r = simulate(params, source, name, SimOptions())
+    r = run(name, source, params, SimOptions())
     wall = time.perf_counter() - t0
     calc = timing_stats(np.asarray(r.calc_ns, float) / 1e3)
     st = np.asarray(r.solve_time_us, float)
@@ -266,9 +266,9 @@ def inreport_benchmark(params: Params, scenario, quick: bool, runs: dict | None 
     from hpea_analysis.sim.scenarios import as_reference
 
     if runs is None:
-        from hpea_analysis.sim.loop import SimOptions, simulate
+        from hpea_analysis.sim.loop import SimOptions, run
 
-        runs = {name: simulate(params, scenario, name, SimOptions()) for name in CONTROLLERS}
+        runs = {name: run(name, scenario, params, SimOptions()) for name in CONTROLLERS}
     ref = as_reference(scenario, params.dt_plant)
     doc: dict[str, Any] = {"schema": 1, "params_hash": params_hash(params),
                            "scenario": ref.source, "controllers": {}, "machine": machine_info(),

@@ -96,9 +96,9 @@ class TimingRun:
 
 def make_bench_controller(name: str, params: Params):
     """The controller exactly as the closed loop builds it (default settings)."""
-    from hpea_analysis.sim.loop import SimOptions, make_controller
+    from hpea_analysis.control.registry import build
 
-    return make_controller(name, params, SimOptions())
+    return build(name, params)
 
 
 def time_controller(controller, samples: SampleSet, n_samples: int, warmup: int = 50,
@@ -153,7 +153,7 @@ def time_controller(controller, samples: SampleSet, n_samples: int, warmup: int 
                 cmd = controller.step(o)
                 t1 = perf()
                 step_ns[k] = t1 - t0
-                info = cmd.info
+                info = cmd.info.to_dict()
                 if info:
                     v = info.get("run_time_us")
                     if v is not None:

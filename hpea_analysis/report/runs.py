@@ -6,7 +6,8 @@ They take a report context, so they live in the report (the loop knows nothing o
 
 from __future__ import annotations
 
-from hpea_analysis.sim.loop import CONTROLLER_NAMES, ClosedLoopResult, SimOptions, simulate
+from hpea_analysis.control.registry import CONTROLLER_NAMES
+from hpea_analysis.sim.loop import ClosedLoopResult, SimOptions, run
 from hpea_analysis.sim.scenarios import Scenario, load_scenario, paper_scenario
 
 __all__ = ["QUICK_TIME_SCALE", "report_scenario", "closed_loop_runs"]
@@ -38,7 +39,7 @@ def closed_loop_runs(ctx) -> dict[str, ClosedLoopResult]:
         bar = ctx.progress.stage("closed loop: four controllers", total=len(CONTROLLER_NAMES))
         with bar:
             for name in CONTROLLER_NAMES:
-                out[name] = simulate(ctx.params, source, name, SimOptions())
+                out[name] = run(name, source, ctx.params, SimOptions())
                 bar.update(1)
         return out
 

@@ -10,7 +10,8 @@ from pathlib import Path
 from typing import Any
 
 from hpea_analysis.formatting import jsonable
-from hpea_analysis.params import Params, load_params
+from hpea_analysis.control.settings import load_config
+from hpea_analysis.params import Params
 from hpea_analysis.verification.measurers import quick_checks
 from hpea_analysis.verification.registry import REGISTRY
 from hpea_analysis.verification.verdicts import Row, records
@@ -21,7 +22,7 @@ __all__ = ["verify_document", "cli_verify"]
 def _verify_out(path) -> Path | None:
     """Where ``hpea verify --out`` writes: a ``.json`` file path (its folder must exist), or a
     folder (existing, or to be created in an existing parent) that receives ``verification.json``."""
-    from hpea_analysis.sim.loop import OutputPathError
+    from hpea_analysis.files import OutputPathError
 
     if path is None:
         return None
@@ -81,7 +82,7 @@ def cli_verify(args) -> int:
     Bad parameters or an unusable ``--out`` raise :class:`HPEAInputError` (exit 2) before any
     check runs; the JSON is written atomically after all checks, so no partial file remains.
     """
-    p = load_params(getattr(args, "params", None))
+    p = load_config(getattr(args, "params", None)).params
     out = _verify_out(getattr(args, "out", None))
     rows, wall = quick_checks(p)
     width = max(len(r.figure_text()) for r in rows)

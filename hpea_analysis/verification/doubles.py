@@ -172,6 +172,9 @@ class Recorder:
         self.ctrl = ctrl
         self.u_prev = None if u_prev is None else np.asarray(u_prev, float)
         self.name, self.Ts, self.kind, self.horizon = ctrl.name, ctrl.Ts, ctrl.kind, ctrl.horizon
+        from hpea_analysis.control.base import ControllerStats  # no retries counted, as before
+        self.command_space, self.stats = ctrl.command_space, ControllerStats
+        self.previous_input = np.zeros(ctrl.command_space.size)  # rates measured from zero, as before
         self.log: list[tuple[str, str, dict]] = []
 
     def reset(self):
@@ -183,6 +186,6 @@ class Recorder:
 
     def step(self, obs):
         cmd = self.ctrl.step(obs)
-        self.log.append((cmd.status, cmd.fallback, dict(cmd.info)))
+        self.log.append((cmd.status, cmd.fallback, cmd.info.to_dict()))
         return cmd
 

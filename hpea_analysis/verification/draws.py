@@ -121,8 +121,8 @@ def hard_qp_feasible(mpc, x, r, u_prev_model) -> bool | None:
 
 
 def perturbed_params(rng: np.random.Generator, p: Params = TABLE1) -> Params:
-    """Plant parameters perturbed within physical ranges, with the controller's model kept at
-    the nominal mass and friction (``m_L_hat``, ``C_v_hat`` of ``p``): load mass 0.7-1.5x,
+    """Plant parameters perturbed within physical ranges (the controller's model is kept at
+    the nominal mass and friction by :func:`nominal_model_settings`): load mass 0.7-1.5x,
     viscous friction 0.7-1.4x, static friction 0.6-1.4x with the kinetic/static ratio
     0.6-0.9, supply pressure 3.5-4.8 bar absolute (the controller knows P_s)."""
     m_L = p.m_L * rng.uniform(0.7, 1.5)
@@ -130,8 +130,7 @@ def perturbed_params(rng: np.random.Generator, p: Params = TABLE1) -> Params:
     F_sf = p.F_sf * rng.uniform(0.6, 1.4)
     F_kf = F_sf * rng.uniform(0.6, 0.9)
     P_s = rng.uniform(3.5e5, 4.8e5)
-    return p.replace(m_L=m_L, C_v=C_v, F_sf=F_sf, F_kf=F_kf, P_s=P_s,
-                     m_L_hat_factor=p.m_L_hat / m_L, C_v_hat_factor=p.C_v_hat / C_v)
+    return p.replace(m_L=m_L, C_v=C_v, F_sf=F_sf, F_kf=F_kf, P_s=P_s)
 
 
 @dataclass(frozen=True)

@@ -26,6 +26,7 @@ import numpy as np
 
 from hpea_analysis.checks import CheckResult
 from hpea_analysis.control.mpc import build_mpc
+from hpea_analysis.control.settings import LinearPDSettings, default_settings_for
 from hpea_analysis.params import TABLE1, ParameterError, Params
 from hpea_analysis.tolerances import (BOUND_TOL, HESSIAN_COND_MAX, JAC_RTOL, KKT_TOL, LAW_TOL, RATE_TOL,
                                       SLACK_TOL)
@@ -395,7 +396,7 @@ def measure_nonfinite(p: Params = TABLE1, quick: bool = True) -> list[CheckResul
     from hpea_analysis.model.linear import operating_point
     from hpea_analysis.model.plant import Plant, equilibrium_state
     from hpea_analysis.sim.scenarios import Reference, Scenario, ScenarioError, Segment, TabulatedReference
-    from hpea_analysis.sim.loop import simulate
+    from hpea_analysis.sim.loop import run
 
     bad_vals = (math.nan, math.inf, -math.inf)
     problems: list[str] = []
@@ -502,7 +503,7 @@ def measure_nonfinite(p: Params = TABLE1, quick: bool = True) -> list[CheckResul
     # ---- references
 
     class _NeverCalled:
-        name, Ts, kind, horizon = "never", p.Ts_linear, "force", 0
+        name, Ts, kind, horizon = "never", LinearPDSettings().Ts, "force", 0
 
         def reset(self):
             pass
@@ -536,7 +537,7 @@ def measure_nonfinite(p: Params = TABLE1, quick: bool = True) -> list[CheckResul
         xd = np.array([0.0, bv, 0.0])
         tab = TabulatedReference(np.array([0.0, 0.1, 0.2]), xd)
         expect(lambda tab=tab: tab.reference(p.dt_plant), "x_d", f"TabulatedReference x_d = {bv}")
-        expect(lambda tab=tab: simulate(p, tab, _NeverCalled()), "x_d", f"simulate with x_d = {bv}")
+        expect(lambda tab=tab: run(_NeverCalled(), tab, p), "x_d", f"simulate with x_d = {bv}")
     with tempfile.TemporaryDirectory() as d:
         for mu in reference_csv_mutations():
             if mu.name.split(" = ")[-1].strip("'") not in ("nan", "inf", "-inf"):
@@ -655,7 +656,9 @@ def measure_golden(p: Params = TABLE1, quick: bool = True) -> list[CheckResult]:
     """V23: the four controllers on the golden scenario against ``hpea_analysis/data/golden/*.npz``
     (:func:`hpea_analysis.sim.loop.golden_compare`); integer counters must match exactly."""
     from hpea_analysis.params import params_hash
-    from hpea_analysis.sim.loop import CONTROLLER_NAMES, GOLDEN_DIR, golden_compare, golden_scenario, simulate
+    from hpea_analysis.control.registry import CONTROLLER_NAMES
+    from hpea_analysis.sim.golden import GOLDEN_DIR, golden_compare, golden_scenario
+    from hpea_analysis.sim.loop import run
 
     spec = REGISTRY_BY_ID["V23"]
     if p != TABLE1:
@@ -668,7 +671,7 @@ def measure_golden(p: Params = TABLE1, quick: bool = True) -> list[CheckResult]:
         with np.load(path, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
         meta = json.loads(str(data["meta"]))
-        r = simulate(p, golden_scenario(), name)
+        r = run(name, golden_scenario(), p)
         cmp = golden_compare(r, data)
         same_inputs = meta.get("params_hash") == params_hash(p)
         counters_equal = all(r.counters[k] == meta["counters"][k] for k in meta.get("counters", {})
@@ -695,16 +698,17 @@ def measure_real_time(p: Params = TABLE1, quick: bool = True) -> list[CheckResul
     made at least 10,000 samples (``quick``: 200 samples, which cannot pass). Timing
     figure: it goes to ``figure_ms`` and ``timings.json``."""
     from hpea_analysis.sim.scenarios import Scenario, paper_scenario
-    from hpea_analysis.sim.loop import CONTROLLER_NAMES, SimOptions, simulate
+    from hpea_analysis.control.registry import CONTROLLER_NAMES
+    from hpea_analysis.sim.loop import SimOptions, run
 
     need = 200 if quick else 10_000  # quick cannot pass (fewer than 10,000 samples)
     sc = paper_scenario()
     det, worst_ratio, worst_ms, ok = {}, -1.0, math.nan, True
     for name in CONTROLLER_NAMES:
-        Ts = p.Ts_linear if name == "linear" else p.Ts_mpc
+        Ts = default_settings_for(name).Ts
         reps = max(1, math.ceil(need * Ts / sc.duration))
         long = Scenario(sc.segments * reps, sc.start, f"{sc.name} x{reps}")
-        r = simulate(p, long, name, SimOptions(duration=need * Ts))
+        r = run(name, long, p, SimOptions(duration=need * Ts))
         ms = np.asarray(r.calc_ns, dtype=float) / 1e6
         p99, mx = float(np.percentile(ms, 99)), float(np.max(ms))
         ratio = p99 / (0.5 * Ts * 1e3)

@@ -13,7 +13,8 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from hpea_analysis.params import TABLE1, Params, load_params
+from hpea_analysis.control.settings import MPC2Settings, load_config
+from hpea_analysis.params import TABLE1, Params
 
 __all__ = ["Mutation", "params_to_toml", "parameter_mutations", "scenario_mutations", "BASE_CSV",
            "reference_csv_mutations", "write_mutation", "load_mutation", "run_cli", "cli_rejects"]
@@ -142,12 +143,13 @@ def parameter_mutations(p: Params = TABLE1) -> list[Mutation]:
     out.append(Mutation("params", "P_s < P_atm", ("P_s", repr(below)), with_line("P_s", repr(below))))
     above = p.F_sf + 1.0
     out.append(Mutation("params", "F_kf > F_sf", ("F_kf", repr(above)), with_line("F_kf", repr(above))))
-    du = [abs(p.du_min_mpc2[0])] + list(p.du_min_mpc2[1:])
-    out.append(Mutation("params", "du_min_mpc2 > 0", ("du_min_mpc2",),
-                        with_line("du_min_mpc2", _toml_value([float(x) for x in du]))))
-    bad_ts = p.Ts_mpc + 0.3 * p.dt_plant
-    out.append(Mutation("params", "Ts_mpc not a multiple of dt_plant", ("Ts_mpc", repr(bad_ts)),
-                        with_line("Ts_mpc", repr(bad_ts))))
+    s2 = MPC2Settings()
+    du = [abs(s2.du_min[0])] + list(s2.du_min[1:])
+    out.append(Mutation("params", "[mpc2] du_min > 0", ("du_min",),
+                        base + f"\n[mpc2]\ndu_min = {_toml_value([float(x) for x in du])}\n"))
+    bad_ts = s2.Ts + 0.3 * p.dt_plant
+    out.append(Mutation("params", "[mpc2] Ts not a multiple of dt_plant", ("Ts", repr(bad_ts)),
+                        base + f"\n[mpc2]\nTs = {bad_ts!r}\n"))
     # keys and syntax
     out.append(Mutation("params", "unknown key", ("bogus_key", "unknown parameter"), base + "bogus_key = 1.0\n"))
     out.append(Mutation("params", "misspelled key", ("M_L", "m_L"), base.replace("\nm_L =", "\nM_L =", 1)))
@@ -316,14 +318,14 @@ def write_mutation(m: Mutation, folder: Path) -> Path:
 def load_mutation(m: Mutation, path: Path, params: Params = TABLE1):
     """Load a mutated file the way the CLI does (file reader, then the stroke check)."""
     from hpea_analysis.sim.scenarios import load_reference_csv, load_scenario
-    from hpea_analysis.sim.loop import SimOptions, simulate
+    from hpea_analysis.sim.loop import SimOptions, run
 
     if m.target == "params":
-        return load_params(path)
+        return load_config(path).params
     src = load_scenario(path) if m.target == "scenario" else load_reference_csv(path)
     # the closed loop checks the sampled reference against the stroke before it builds the
     # controller; one plant step is all that runs when the reference is valid
-    simulate(params, src, "linear", SimOptions(duration=params.dt_plant))
+    run("linear", src, params, SimOptions(duration=params.dt_plant))
     return src
 
 

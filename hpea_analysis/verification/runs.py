@@ -11,6 +11,7 @@ from typing import Any, Iterable
 import numpy as np
 
 from hpea_analysis.control.mpc import build_mpc
+from hpea_analysis.control.settings import nominal_model_settings
 from hpea_analysis.params import Params
 from hpea_analysis.tolerances import RATE_TOL
 from hpea_analysis.verification.doubles import Recorder, fault_factory
@@ -19,23 +20,24 @@ from hpea_analysis.verification.draws import RunCase, perturbed_params
 __all__ = ["run_case", "random_run", "closed_loop_figures", "fault_run", "check_fault_run"]
 
 
-def run_case(name: str, pp: Params, case: RunCase, n_samples: int, ctrl=None, faults=None):
+def run_case(name: str, pp: Params, case: RunCase, n_samples: int, ctrl=None, faults=None,
+             settings=None):
     """One closed loop (V10): MPC ``name`` on plant parameters ``pp`` from ``case``.
 
     ``ctrl`` (built for ``pp``) is reused when given (reset with the case's previous input);
     otherwise one is built, with ``faults`` injected when given. Returns
     ``(result, recorder, controller)``.
     """
-    from hpea_analysis.sim.loop import SimOptions, simulate
+    from hpea_analysis.sim.loop import SimOptions, run
 
     if ctrl is None:
         store: list = []
         kw = {"session_factory": fault_factory(faults, store)} if faults else {}
-        ctrl = build_mpc(name, pp, **kw)
+        ctrl = build_mpc(name, pp, settings=settings, **kw)
     u_prev = case.u_prev(ctrl.settings)
     rec = Recorder(ctrl, u_prev=u_prev)
     T = n_samples * ctrl.Ts
-    r = simulate(pp, case.scenario(pp, n_samples, ctrl.Ts), rec, SimOptions(x0=case.x0(pp), duration=T))
+    r = run(rec, case.scenario(pp, n_samples, ctrl.Ts), pp, SimOptions(x0=case.x0(pp), duration=T))
     return r, rec, ctrl
 
 
@@ -44,15 +46,14 @@ def random_run(rng: np.random.Generator, name: str, p: Params, n_samples: int, f
     """:func:`run_case` with perturbed plant parameters (:func:`perturbed_params`) and a
     random :class:`RunCase`. Returns ``(result, recorder, controller, plant_params)``."""
     pp = perturbed_params(rng, p) if perturb else p
-    r, rec, ctrl = run_case(name, pp, RunCase.draw(rng), n_samples, faults=faults)
+    settings = nominal_model_settings(name, p, pp) if perturb else None
+    r, rec, ctrl = run_case(name, pp, RunCase.draw(rng), n_samples, faults=faults, settings=settings)
     return r, rec, ctrl, pp
 
 
 def closed_loop_figures(r, rec, ctrl, pp) -> dict[str, Any]:
     """V6-V10 figures of one closed-loop run: usable inputs, bounds, rates, certificates."""
-    from hpea_analysis.sim.loop import _bounds
-
-    lo, hi = _bounds(r.kind, pp)
+    lo, hi = rec.command_space.lower, rec.command_space.upper
     app = np.asarray(r.cmd_applied, float)
     usable = np.all(np.isfinite(app), axis=1) & np.all(app >= lo, axis=1) & np.all(app <= hi, axis=1)
     plant_ok = (np.all(np.isfinite(r.u_v)) and np.all(r.u_v >= 0.0) and np.all(r.u_v <= 1.0)
@@ -91,7 +92,7 @@ def fault_run(name: str, p: Params, faults: dict[int, str], n_samples: int = 30,
                **settings):
     """MPC ``name`` on a short fixed reference with ``faults`` injected (by solve index)."""
     from hpea_analysis.sim.scenarios import Scenario, Segment
-    from hpea_analysis.sim.loop import SimOptions, simulate
+    from hpea_analysis.sim.loop import SimOptions, run
 
     store: list = []
     ctrl = build_mpc(name, p, session_factory=fault_factory(faults, store, delay_s), **settings)
@@ -99,7 +100,7 @@ def fault_run(name: str, p: Params, faults: dict[int, str], n_samples: int = 30,
     T = n_samples * ctrl.Ts
     sc = Scenario((Segment("step", 0.4 * T, to=0.02), Segment("sine", 0.6 * T + ctrl.Ts, amplitude=0.015,
                                                                frequency=2.0)), 0.0, "faults")
-    r = simulate(p, sc, rec, SimOptions(duration=T))
+    r = run(rec, sc, p, SimOptions(duration=T))
     return r, rec, ctrl, store
 
 
@@ -109,11 +110,9 @@ def check_fault_run(r, rec, ctrl, p: Params, fault_samples: Iterable[int], expec
     status is ``expected`` and a fallback is taken; every applied input is finite and within
     the input (and MPC2 rate) bounds; the failures are counted by the closed loop and the
     controller; after ``recover_after`` every sample is solved again."""
-    from hpea_analysis.sim.loop import _bounds
-
     bad = []
     fs = sorted(set(fault_samples))
-    lo, hi = _bounds(r.kind, p)
+    lo, hi = rec.command_space.lower, rec.command_space.upper
     app = np.asarray(r.cmd_applied, float)
     for j in fs:
         st, fb, _ = rec.log[j]

@@ -8,6 +8,7 @@ import numpy as np
 
 from hpea_analysis.analysis.accuracy import (F_FLOOR_N, VALID_REL, X_FLOOR_M, _unit_scale, accuracy_analysis,
                                              describe_region)
+from hpea_analysis.control.settings import LinearPDSettings, MPC2Settings, MPC3Settings
 from hpea_analysis.report.blocks import Bullets, Figure, Section, Table, Text
 
 __all__ = ["accuracy_section"]
@@ -28,7 +29,7 @@ def accuracy_section(ctx):
     blocks = [
         Text("Prediction error of each linear model against the nonlinear plant (V13): the plant starts at "
              "a point of the envelope, an input is held for one controller sample (10 ms) or for the "
-             f"horizon N_p = {p.N_p}, and the model predicts from the same start. Error = max over the "
+             f"horizon N_p = {MPC2Settings().N_p}, and the model predicts from the same start. Error = max over the "
              "samples of |model - plant| / max(plant excursion, floor), for the pneumatic force F_p "
              f"(floor {F_FLOOR_N:g} N) and the position x_p (floor {X_FLOOR_M * 1e3:g} mm). MPC1 models are "
              "driven by the valve commands (`mpc1`: Table 1 lambda_8; `mpc1_secant`: lambda_8 = secant of "
@@ -44,7 +45,7 @@ def accuracy_section(ctx):
 
     summary = []
     for model in ("mpc1", "mpc1_secant", "mpc2", "mpc3"):
-        for n in (1, p.N_p):
+        for n in (1, MPC2Settings().N_p):
             m = best(model, n)
             summary.append(f"`{model}`, {n}-step: best map '{m.name}': F_p error < 10 % at "
                            f"{describe_region(m)}; median error {np.nanmedian(m.err_F):.3g}")
@@ -63,7 +64,7 @@ def accuracy_section(ctx):
         Table(["load", "step F_p,d [N]", "kappa fit [1/s]", "1/t63 [1/s]", "dead time [ms]",
                "final fraction", "fit rms (rel.)"], krows, caption="First-order fits of the force step response"),
         Bullets([
-            f"kappa (Table 1) = {p.kappa:g} 1/s; identified: blocked load {min(kap_blocked):.1f}-"
+            f"kappa (Table 1) = {MPC3Settings().kappa:g} 1/s; identified: blocked load {min(kap_blocked):.1f}-"
             f"{max(kap_blocked):.1f} 1/s, free load {min(kap_free):.1f}-{max(kap_free):.1f} 1/s "
             "(depends on the amplitude: small steps sit in the valve dead band of (7) and rely on the "
             "integral term, large ones saturate the valves).",
@@ -76,7 +77,7 @@ def accuracy_section(ctx):
     data = {
         "floors": {"F_floor_N": F_FLOOR_N, "x_floor_m": X_FLOOR_M, "valid_rel": VALID_REL},
         "maps": [m.to_json() for m in maps],
-        "kappa_identification": {"kappa_table1_1_s": p.kappa, "fits": [f.to_json() for f in fits],
+        "kappa_identification": {"kappa_table1_1_s": MPC3Settings().kappa, "fits": [f.to_json() for f in fits],
                                  "psi_at_op": psi},
     }
     return Section("accuracy", "Linearization accuracy (V13) and the force lag kappa", blocks,
@@ -130,7 +131,7 @@ def _kappa_figure(fits, p):
                 continue
             ax.plot(f.t * 1e3, (f.F - f.F[0]) / f.amplitude_N, label=f"{f.amplitude_N:g} N")
         tt = np.linspace(0, fits[0].window_s, 200)
-        ax.plot(tt * 1e3, 1 - np.exp(-p.kappa * tt), "k--", label=f"(24), kappa = {p.kappa:g}")
+        ax.plot(tt * 1e3, 1 - np.exp(-MPC3Settings().kappa * tt), "k--", label=f"(24), kappa = {MPC3Settings().kappa:g}")
         ax.set_title(f"{load} load")
         ax.set_xlabel("t [ms]")
         ax.grid(alpha=0.3)

@@ -9,7 +9,7 @@ from hpea_analysis.model import linear as L
 from hpea_analysis.params import Params
 from hpea_analysis.report.blocks import Bullets, Figure, Section, Table, Text
 from hpea_analysis.report.runs import report_scenario
-from hpea_analysis.sim.loop import golden_scenario
+from hpea_analysis.sim.golden import golden_scenario
 
 __all__ = ["audit_section"]
 
