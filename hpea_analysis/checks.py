@@ -1,16 +1,37 @@
-"""The result record of one verification check (a row of VERIFICATION.md).
+"""The result record of one verification check (a row of VERIFICATION.md), and its verdict.
 
 Every module that measures a check returns :class:`CheckResult`; the report's
 verification table and ``reports/verification.json`` are built from these records.
+:class:`Verdict` is what a record (and a row) finally is, once the expected findings
+(``hpea_analysis/data/findings.toml``, V31) are applied to it.
 """
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-__all__ = ["CheckResult"]
+__all__ = ["CheckResult", "Verdict"]
+
+
+class Verdict(str, enum.Enum):
+    """The three verdicts of a check (issue 12 item 4, V31).
+
+    ``PASS``: the figure meets the threshold. ``FINDING``: it does not, and that is a
+    documented, expected property of the paper whose figure lies in its accepted band
+    (``hpea_analysis/data/findings.toml``). ``FAIL``: anything else, including a finding that
+    no longer reproduces (the check passes) or whose figure left its band (strict, like a
+    strict xfail). Only ``FAIL`` makes ``hpea verify`` exit non-zero.
+    """
+
+    PASS = "pass"
+    FINDING = "finding"
+    FAIL = "fail"
+
+    def __str__(self) -> str:
+        return self.value
 
 
 @dataclass(frozen=True)

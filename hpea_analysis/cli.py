@@ -60,6 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
     v = sub.add_parser("verify", help="run the quick verification checks; exit 1 if any fails")
     _add_params(v)
     v.add_argument("--out", type=Path, default=None, help="write verification.json here")
+    v.add_argument("--findings", type=Path, default=None, metavar="FILE.toml",
+                   help="expected findings about the paper (default: hpea_analysis/data/findings.toml)")
+    v.add_argument("--json", action="store_true", help="print the machine-readable table on stdout")
     return ap
 
 

@@ -2,10 +2,13 @@
 
 Modules, from the bottom up:
 
-* :mod:`~hpea_analysis.verification.registry`: :class:`CheckSpec`, one per row V1..V24
+* :mod:`~hpea_analysis.verification.registry`: :class:`CheckSpec`, one per row V1..V24, V31
   (:data:`REGISTRY`), and :func:`parse_verification_md`;
-* :mod:`~hpea_analysis.verification.verdicts`: rows and ``verification.json`` records, data only
-  (:func:`assemble_rows`, :func:`records`, :func:`not_measured`);
+* :mod:`~hpea_analysis.verification.findings`: the expected findings about the paper
+  (``hpea_analysis/data/findings.toml``, :func:`load_findings`, :class:`Finding`);
+* :mod:`~hpea_analysis.verification.verdicts`: rows, their verdicts (pass, finding, fail:
+  :func:`judge`, row V31) and ``verification.json`` records, data only (:func:`assemble_rows`,
+  :func:`records`, :func:`not_measured`);
 * :mod:`~hpea_analysis.verification.mutations`: invalid input files (V20, V21) and
   :func:`cli_rejects`;
 * :mod:`~hpea_analysis.verification.doubles`: solver-session and controller doubles (a public
@@ -23,9 +26,10 @@ named tolerances are in :mod:`hpea_analysis.tolerances`.
 
 from __future__ import annotations
 
+from hpea_analysis.checks import Verdict
 from hpea_analysis.tolerances import (BOUND_TOL, HESSIAN_COND_MAX, JAC_RTOL, KKT_TOL, LAW_TOL, RATE_TOL,
                                       SLACK_TOL)
-from hpea_analysis.verification.command import cli_verify, verify_document
+from hpea_analysis.verification.command import cli_verify, print_table, verify_document
 from hpea_analysis.verification.doubles import (FAULT_KINDS, FaultSession, Recorder, SpySession, fault_factory,
                                                 spy_factory)
 from hpea_analysis.verification.draws import (MPC_NAMES, OBS_ARRAYS, OBS_FIELDS, RunCase, bad_observation,
@@ -39,19 +43,24 @@ from hpea_analysis.verification.measurers import (MEASURERS, V9_COUNTEREXAMPLES,
                                                   measure_qp_properties, measure_real_time,
                                                   measure_unconstrained_law, quick_checks, report_measurements,
                                                   report_table, run_measurers)
+from hpea_analysis.verification.findings import (FINDINGS_ROW, Finding, FindingsError, default_findings,
+                                                 findings_from_mapping, load_findings)
 from hpea_analysis.verification.mutations import (BASE_CSV, Mutation, cli_rejects, load_mutation,
                                                   parameter_mutations, params_to_toml, reference_csv_mutations,
                                                   run_cli, scenario_mutations, write_mutation)
 from hpea_analysis.verification.registry import REGISTRY, REGISTRY_BY_ID, CheckSpec, parse_verification_md
 from hpea_analysis.verification.runs import check_fault_run, closed_loop_figures, fault_run, random_run, run_case
-from hpea_analysis.verification.verdicts import (NOT_MEASURED, Row, assemble_rows, format_figure, is_not_measured,
-                                                 not_measured, records, row_of)
+from hpea_analysis.verification.verdicts import (NOT_MEASURED, Judgement, Row, assemble_rows, findings_record,
+                                                 format_figure, is_not_measured, judge, not_measured, records,
+                                                 row_of)
 
 __all__ = [
     # registry and tolerances
     "CheckSpec", "REGISTRY", "REGISTRY_BY_ID", "parse_verification_md",
     "HESSIAN_COND_MAX", "LAW_TOL", "KKT_TOL", "BOUND_TOL", "RATE_TOL", "SLACK_TOL", "JAC_RTOL",
-    # verdicts
+    # findings and verdicts
+    "Verdict", "Finding", "FindingsError", "FINDINGS_ROW", "load_findings", "default_findings",
+    "findings_from_mapping", "Judgement", "judge", "findings_record",
     "NOT_MEASURED", "Row", "assemble_rows", "records", "not_measured", "is_not_measured", "format_figure",
     "row_of",
     # mutations
@@ -70,5 +79,5 @@ __all__ = [
     "measure_loops", "measure_audit", "measure_accuracy", "MEASURERS", "run_measurers", "quick_checks",
     "ReportTable", "report_measurements", "report_table",
     # hpea verify
-    "verify_document", "cli_verify",
+    "verify_document", "print_table", "cli_verify",
 ]

@@ -1,21 +1,29 @@
-"""``hpea verify``: run the quick checks, print the table, write ``verification.json``."""
+"""``hpea verify``: run the quick checks, print the table, write ``verification.json``.
+
+A CI gate: every row has a verdict (pass, finding, fail; :class:`~hpea_analysis.checks.Verdict`)
+and the exit status is 0 exactly when no row fails. Expected findings about the paper come
+from ``hpea_analysis/data/findings.toml`` or ``--findings FILE`` (V31).
+"""
 
 from __future__ import annotations
 
 import contextlib
 import json
 import os
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any
 
+from hpea_analysis.checks import Verdict
 from hpea_analysis.formatting import jsonable
 from hpea_analysis.params import Params, load_params
+from hpea_analysis.verification.findings import Finding, load_findings
 from hpea_analysis.verification.measurers import quick_checks
 from hpea_analysis.verification.registry import REGISTRY
 from hpea_analysis.verification.verdicts import Row, records
 
-__all__ = ["verify_document", "cli_verify"]
+__all__ = ["verify_document", "print_table", "cli_verify"]
 
 
 def _verify_out(path) -> Path | None:
@@ -52,9 +60,11 @@ def _write_atomic(path: Path, text: str) -> None:
         raise
 
 
-def verify_document(rows: list[Row], p: Params) -> dict[str, Any]:
-    """The JSON written by ``hpea verify --out``: the quick rows' records, and every other row
-    listed as not run by ``hpea verify`` (``passed`` null)."""
+def verify_document(rows: list[Row], p: Params, findings: tuple[Finding, ...] = ()) -> dict[str, Any]:
+    """The JSON of ``hpea verify`` (``--out`` and ``--json``): the quick rows' records with
+    their verdicts, every other row listed as not run by ``hpea verify`` (``passed`` and
+    ``verdict`` null), the expected findings used, and a summary whose ``failed`` (the rows
+    with verdict fail) decides the exit status."""
     from hpea_analysis.params import params_hash
 
     recs = {r["id"]: r for r in records(rows)}
@@ -62,42 +72,73 @@ def verify_document(rows: list[Row], p: Params) -> dict[str, Any]:
         r["run_by_verify"] = True
     for s in REGISTRY:
         if s.id not in recs:
-            recs[s.id] = {"id": s.id, "what": s.check, "passed": None, "measured": False,
+            recs[s.id] = {"id": s.id, "what": s.check, "passed": None, "measured": False, "verdict": None,
                           "figure": "not run by hpea verify (a report check)", "threshold": s.threshold,
                           "own_threshold": s.own_threshold, "test": list(s.tests), "source": "report",
                           "run_by_verify": False}
     ordered = [recs[s.id] for s in REGISTRY]
     run = [r for r in ordered if r["run_by_verify"]]
+    by_verdict = {v.value: [r["id"] for r in run if r["verdict"] == v.value] for v in Verdict}
     return {"records": ordered, "params_hash": params_hash(p),
+            "findings": [f.to_json() for f in findings],
             "summary": {"run": len(run), "passed": sum(bool(r["passed"]) for r in run),
-                        "failed": [r["id"] for r in run if not r["passed"]],
+                        "verdicts": {k: len(v) for k, v in by_verdict.items()},
+                        "findings": by_verdict[Verdict.FINDING.value],
+                        "failed": by_verdict[Verdict.FAIL.value],
                         "not_run": [r["id"] for r in ordered if not r["run_by_verify"]]}}
 
 
-def cli_verify(args) -> int:
-    """``hpea verify [--params FILE] [--out PATH]``: run the quick checks, print the table,
-    write ``verification.json``; exit 0 when every quick check passes, 1 otherwise.
+def _clip(text: str, width: int) -> str:
+    return text if len(text) <= width else text[:width - 3] + "..."
 
-    Bad parameters or an unusable ``--out`` raise :class:`HPEAInputError` (exit 2) before any
-    check runs; the JSON is written atomically after all checks, so no partial file remains.
+
+def print_table(rows: list[Row], doc: dict[str, Any], wall: dict[str, float], file=None) -> None:
+    """The human table of ``hpea verify``: one line per row (id, name, verdict, figure,
+    threshold), the reason under each row that is not a plain pass, and a summary line that
+    says which rows make the exit status non-zero."""
+    file = sys.stdout if file is None else file
+    fw = min(max(len(r.figure_text()) for r in rows), 40)
+    nw = min(max(len(r.spec.check) for r in rows), 36)
+    print(f"{'id':<4} {'name':<{nw}} {'verdict':<7} {'figure':<{fw}} threshold", file=file)
+    for r in rows:
+        print(f"{r.spec.id:<4} {_clip(r.spec.check, nw):<{nw}} {r.verdict.value:<7} "
+              f"{_clip(r.figure_text(), fw):<{fw}} {r.spec.threshold}", file=file)
+        if r.verdict is not Verdict.PASS and r.reason:
+            print(f"{'':<4}   {r.verdict.value}: {r.reason}", file=file)
+    sm = doc["summary"]
+    n = sm["verdicts"]
+    line = (f"hpea verify: {n['pass']} pass, {n['finding']} finding(s), {n['fail']} fail of {sm['run']} quick "
+            "checks")
+    if sm["findings"]:
+        line += f"; expected findings about the paper: {', '.join(sm['findings'])}"
+    line += (f"; exit 1 because of: {', '.join(sm['failed'])}" if sm["failed"]
+             else "; exit 0 (findings are not failures)")
+    line += f"; report-only rows: {', '.join(sm['not_run'])} ({sum(wall.values()):.1f} s)"
+    print(line, file=file)
+
+
+def cli_verify(args) -> int:
+    """``hpea verify [--params FILE] [--findings FILE] [--out PATH] [--json]``: run the quick
+    checks, print the table (``--json``: the machine-readable document instead, on stdout),
+    write ``verification.json``; exit 0 exactly when no row's verdict is fail (an expected
+    finding within its band is not a failure), 1 otherwise.
+
+    Bad parameters, a bad findings file or an unusable ``--out`` raise :class:`HPEAInputError`
+    (exit 2) before any check runs; the JSON is written atomically after all checks, so no
+    partial file remains.
     """
     p = load_params(getattr(args, "params", None))
+    findings = load_findings(getattr(args, "findings", None))
     out = _verify_out(getattr(args, "out", None))
-    rows, wall = quick_checks(p)
-    width = max(len(r.figure_text()) for r in rows)
-    width = min(width, 48)
-    print(f"{'id':<4} {'result':<6} {'figure':<{width}} threshold")
-    for r in rows:
-        fig = r.figure_text()
-        fig = fig if len(fig) <= width else fig[:width - 3] + "..."
-        print(f"{r.spec.id:<4} {'PASS' if r.passed else 'FAIL':<6} {fig:<{width}} {r.spec.threshold}")
-    doc = verify_document(rows, p)
-    sm = doc["summary"]
-    print(f"hpea verify: {sm['passed']} of {sm['run']} quick checks pass"
-          + (f"; failing: {', '.join(sm['failed'])}" if sm["failed"] else "")
-          + f"; report-only rows: {', '.join(sm['not_run'])}" + f" ({sum(wall.values()):.1f} s)")
+    as_json = bool(getattr(args, "json", False))
+    rows, wall = quick_checks(p, findings=findings)
+    doc = verify_document(rows, p, findings)
+    text = json.dumps(jsonable(doc), indent=2, sort_keys=True, allow_nan=False) + "\n"
+    if as_json:
+        sys.stdout.write(text)
+    else:
+        print_table(rows, doc, wall)
     if out is not None:
-        _write_atomic(out, json.dumps(jsonable(doc), indent=2, sort_keys=True, allow_nan=False) + "\n")
-        print(f"written: {out}")
-    return 0 if not sm["failed"] else 1
-
+        _write_atomic(out, text)
+        print(f"written: {out}", file=sys.stderr if as_json else sys.stdout)
+    return 0 if not doc["summary"]["failed"] else 1

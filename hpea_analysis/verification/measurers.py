@@ -33,6 +33,7 @@ from hpea_analysis.verification.doubles import FAULT_KINDS, spy_factory
 from hpea_analysis.verification.draws import (MPC_NAMES, OBS_ARRAYS, OBS_FIELDS, bad_observation,
                                               draw_jacobian_point, draw_sample, hard_qp_feasible,
                                               make_observation, model_data, plan_excess)
+from hpea_analysis.verification.findings import Finding, default_findings
 from hpea_analysis.verification.mutations import (cli_rejects, load_mutation, parameter_mutations,
                                                   reference_csv_mutations, scenario_mutations,
                                                   write_mutation)
@@ -791,12 +792,17 @@ def run_measurers(p: Params, specs: Iterable[CheckSpec], quick: bool = True, pro
     return out, wall
 
 
-def quick_checks(p: Params = TABLE1, progress=None) -> tuple[list[Row], dict[str, float]]:
-    """What ``hpea verify`` measures: every row whose measurer is quick, with ``params``."""
+def quick_checks(p: Params = TABLE1, progress=None, findings: Iterable[Finding] | None = None
+                 ) -> tuple[list[Row], dict[str, float]]:
+    """What ``hpea verify`` measures: every row whose measurer is quick, with ``params``,
+    judged against the expected ``findings`` (default: the shipped file) on those rows."""
     specs = [s for s in REGISTRY if s.quick]
     got, wall = run_measurers(p, specs, quick=True, progress=progress)
     quick_ids = {s.id for s in specs}
-    rows = [r for r in assemble_rows([("verify", c) for c in got]) if r.spec.id in quick_ids]
+    findings = default_findings() if findings is None else tuple(findings)
+    rows = [r for r in assemble_rows([("verify", c) for c in got],
+                                     findings=[f for f in findings if f.row in quick_ids])
+            if r.spec.id in quick_ids]
     return rows, wall
 
 
@@ -825,10 +831,12 @@ def report_measurements(pairs: Iterable[tuple[str, CheckResult]]) -> list[CheckS
 
 
 def report_table(p: Params, pairs: list[tuple[str, CheckResult]], todo: list[CheckSpec], quick: bool = True,
-                 after_each: Callable[[], None] | None = None) -> ReportTable:
+                 after_each: Callable[[], None] | None = None,
+                 findings: Iterable[Finding] | None = None) -> ReportTable:
     """Measure the rows ``todo`` (:func:`report_measurements`), one measurer at a time
     (``after_each`` is called after each), and assemble every row from the sections' records
-    and these; a row nobody measured gets a failing "not measured" record with its reason."""
+    and these, judged against the expected ``findings`` (default: the shipped file); a row
+    nobody measured gets a failing "not measured" record with its reason."""
     own, wall = [], {}
     for key in dict.fromkeys(s.measure for s in todo):
         got, w = run_measurers(p, [s for s in todo if s.measure == key], quick=quick)
@@ -836,9 +844,9 @@ def report_table(p: Params, pairs: list[tuple[str, CheckResult]], todo: list[Che
         wall.update(w)
         if after_each is not None:
             after_each()
-    rows = assemble_rows(pairs + [("verification", c) for c in own])
+    rows = assemble_rows(pairs + [("verification", c) for c in own], findings=findings)
     missing = [not_measured(r.spec, r.spec.unmeasured_reason or "no section or measurer produced this row")
                for r in rows if not r.primary]
     if missing:
-        rows = assemble_rows(pairs + [("verification", c) for c in own + missing])
+        rows = assemble_rows(pairs + [("verification", c) for c in own + missing], findings=findings)
     return ReportTable(rows, own, missing, wall)

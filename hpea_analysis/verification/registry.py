@@ -1,6 +1,6 @@
 """The registry of the verification matrix (docs/VERIFICATION.md): one :class:`CheckSpec` per row.
 
-:data:`REGISTRY` holds one entry per row V1..V24: what is checked, how, the pass condition as
+:data:`REGISTRY` holds one entry per row (V1..V24, V31): what is checked, how, the pass condition as
 printed (``(*)`` marks our own engineering thresholds), the pytest nodes that back it, and the
 key of the measurer (:data:`hpea_analysis.verification.measurers.MEASURERS`) that measures it.
 :func:`parse_verification_md` reads the matrix's table, so a test can compare the two. The
@@ -22,7 +22,7 @@ class CheckSpec:
     Parameters
     ----------
     id : str
-        ``"V1"`` .. ``"V24"``.
+        ``"V1"`` .. ``"V24"``, ``"V31"``.
     check, how, threshold : str
         The "Check", "How" and "Pass" columns as printed.
     own_threshold : bool
@@ -31,7 +31,8 @@ class CheckSpec:
         Pytest nodes (``file::function``) that assert the property.
     measure : str or None
         Key of :data:`hpea_analysis.verification.measurers.MEASURERS` that measures the row
-        (report and ``hpea verify``); None when only another report section measures it.
+        (report and ``hpea verify``); None when only another report section measures it, or
+        (``derived``) when the row is judged from the other rows' records.
     quick : bool
         ``hpea verify`` runs the row's measurer (a few seconds at most).
     timing : bool
@@ -44,6 +45,9 @@ class CheckSpec:
         used only when no section provides the row.
     unmeasured_reason : str
         Why a report run cannot measure the row itself (shown with "not measured").
+    derived : bool
+        The row's record is computed from the other rows' records when the rows are assembled
+        (V31: the expected findings re-measured), not by a measurer.
     """
 
     id: str
@@ -58,6 +62,7 @@ class CheckSpec:
     sections: tuple = ()
     always: bool = False
     unmeasured_reason: str = ""
+    derived: bool = False
 
 
 _T_PROP = "tests/test_properties_mpc.py::"
@@ -202,6 +207,13 @@ REGISTRY: tuple[CheckSpec, ...] = (
                                 "section measures V24 against the previous report in the output "
                                 "folder (run `make report` twice); tests/test_report.py compares "
                                 "repeated quick reports"),
+    CheckSpec("V31", "Expected findings are strict",
+              "each documented finding about the paper (V3, V4, V16-T1, ...) re-measured",
+              "reproduces within its band; a finding that vanishes or moves fails `hpea verify`", False,
+              (_T_VER + "test_finding_inside_its_band_is_a_finding",
+               _T_VER + "test_finding_outside_its_band_fails_verify",
+               _T_VER + "test_finding_that_vanishes_fails_verify"),
+              quick=True, derived=True),
 )
 
 REGISTRY_BY_ID = {s.id: s for s in REGISTRY}
