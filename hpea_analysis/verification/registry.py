@@ -69,6 +69,7 @@ _T_PROP = "tests/test_properties_mpc.py::"
 _T_FAULT = "tests/test_faults.py::"
 _T_BAD = "tests/test_bad_data.py::"
 _T_VER = "tests/test_verification.py::"
+_T_FIND = "tests/test_findings.py::"
 
 REGISTRY: tuple[CheckSpec, ...] = (
     CheckSpec("V1", "QP well-posed", "eigenvalues of each MPC's condensed Hessian",
@@ -210,9 +211,10 @@ REGISTRY: tuple[CheckSpec, ...] = (
     CheckSpec("V31", "Expected findings are strict",
               "each documented finding about the paper (V3, V4, V16-T1, ...) re-measured",
               "reproduces within its band; a finding that vanishes or moves fails `hpea verify`", False,
-              (_T_VER + "test_finding_inside_its_band_is_a_finding",
-               _T_VER + "test_finding_outside_its_band_fails_verify",
-               _T_VER + "test_finding_that_vanishes_fails_verify"),
+              (_T_FIND + "test_finding_inside_its_band_is_a_finding",
+               _T_FIND + "test_finding_outside_its_band_fails_verify",
+               _T_FIND + "test_finding_that_vanishes_fails_verify",
+               _T_FIND + "test_shipped_findings_reproduce_the_baseline_figures"),
               quick=True, derived=True),
 )
 

@@ -243,6 +243,9 @@ def assemble_rows(checks_by_source: Iterable[tuple[str, CheckResult]],
         if not row.spec.derived:
             row.source = ", ".join(src[rid])
         row.judgements = [judge(c, by_finding.get(c.id)) for c in row.primary + row.supplementary]
+        if row.spec.derived and row.judgements and row.judgements[0].verdict is Verdict.FAIL:
+            bad = [d["reason"] for d in row.primary[0].details.values() if d["verdict"] == Verdict.FAIL.value]
+            row.judgements[0] = Judgement(Verdict.FAIL, f"{len(bad)} finding(s) do not reproduce: " + "; ".join(bad))
     return [rows[s.id] for s in registry]
 
 
