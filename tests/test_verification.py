@@ -5,8 +5,9 @@
 * rows are assembled from records as specified: never skipped, "not measured" fails, several
   records must all pass, sub-records are shown but do not decide, timing figures are kept out
   of the deterministic fields;
-* ``hpea verify``: exit 0 when every quick check passes, 1 when one fails, 2 on bad input,
-  with no partial output; the real run's exit status matches its own JSON;
+* ``hpea verify``: exit 0 when no quick row's verdict is fail, 1 when one fails, 2 on bad input,
+  with no partial output; the real run's exit status matches its own JSON (the verdicts and
+  the expected findings themselves: tests/test_findings.py);
 * V1 (Hessians) and V11 (Jacobians) measured here, and shown able to fail.
 """
 
@@ -39,8 +40,12 @@ def _md_text():
 
 # ---------------------------------------------------------------------------- registry
 
-def test_registry_ids_are_v1_to_v24_in_order():
-    assert [s.id for s in V.REGISTRY] == [f"V{i}" for i in range(1, 25)]
+#: The rows of docs/VERIFICATION.md built so far (V25-V30 join as their capabilities are built).
+ROW_IDS = [f"V{i}" for i in range(1, 25)] + ["V31"]
+
+
+def test_registry_ids_are_v1_to_v24_and_v31_in_order():
+    assert [s.id for s in V.REGISTRY] == ROW_IDS
     for s in V.REGISTRY:
         assert s.check and s.how and s.threshold
         assert s.own_threshold == ("(*)" in s.threshold)  # (*) marks our engineering thresholds
@@ -85,6 +90,7 @@ def test_every_measurer_is_known():
             assert s.measure in V.MEASURERS, s.id
     owned = {s.id for s in V.REGISTRY if s.always}
     assert owned == {"V6", "V7", "V8", "V9", "V10", "V19", "V20", "V21"}
+    assert [s.id for s in V.REGISTRY if s.derived] == ["V31"]
 
 
 # ---------------------------------------------------------------------------- rows
@@ -95,13 +101,16 @@ def rec(id_, fig, ok, what="w"):
 
 def test_unmeasured_rows_fail_and_are_never_skipped():
     rows = V.assemble_rows([("s", rec("V15", 1e-8, True))])
-    assert len(rows) == 24
+    assert len(rows) == len(ROW_IDS)
     by = {r.spec.id: r for r in rows}
     assert by["V15"].passed and by["V15"].measured and by["V15"].figure == 1e-8
+    assert by["V15"].verdict is V.Verdict.PASS
     assert not by["V1"].passed and not by["V1"].measured and by["V1"].figure == V.NOT_MEASURED
+    assert by["V1"].verdict is V.Verdict.FAIL
     nm = V.not_measured(V.REGISTRY_BY_ID["V3"], "why")
     r3 = V.assemble_rows([("s", nm)])[2]
     assert not r3.passed and not r3.measured and r3.figure_text().startswith("not measured: why")
+    assert r3.verdict is V.Verdict.FAIL and "finding V3 not re-measured" in r3.reason
 
 
 def test_several_records_must_all_pass_and_sub_records_do_not_decide():
@@ -165,7 +174,7 @@ def test_verification_section_uses_the_other_sections_and_measures_the_rest(monk
     sec = verification_section(ctx)
     doc = sec.json_files["verification.json"]
     by = {r["id"]: r for r in doc["records"]}
-    assert len(by) == 24
+    assert len(by) == len(ROW_IDS)
     # owned rows are measured even when provided (V7: both records decide -> fails)
     assert by["V7"]["passed"] is False and by["V7"]["source"] == "plant_checks, verification"
     # fallback measurers ran only for rows nobody provided
@@ -174,6 +183,17 @@ def test_verification_section_uses_the_other_sections_and_measures_the_rest(monk
     assert by["V15"]["source"] == "plant_checks"  # ... but V15 is the section's record only
     assert by["V12"]["source"] == "plant_checks"
     assert by["V3"]["passed"] is False
+    # verdicts with the shipped findings: V3 (1.01) is in its band; V4 passing means its finding
+    # vanished (a fail); V31 fails with it
+    assert by["V3"]["verdict"] == "finding" and by["V4"]["verdict"] == "fail"
+    assert "vanished" in by["V4"]["reason"] and by["V31"]["verdict"] == "fail"
+    assert by["V15"]["verdict"] == "pass"
+    # V16 here has only the sub-record V16-T1 (it decides), at 1e-5: below its band
+    assert by["V16"]["verdict"] == "fail" and "finding V16-T1 moved" in by["V16"]["reason"]
+    assert sec.results["finding_rows"] == ["V3"] and "V4" in sec.results["failed"]
+    table = next(b for b in sec.blocks if "verdict" in getattr(b, "columns", ()))
+    assert table.columns[:2] == ["id", "check"] and all(r[1] for r in table.rows)
+    assert {r[4] for r in table.rows} == {"pass", "finding", "fail"}
     assert by["V24"]["passed"] is False and by["V24"]["figure"].startswith("not measured")
     assert sec.results["not_measured"] == ["V24"]
     # the summary counts this section's own and not-measured records
@@ -184,43 +204,46 @@ def test_verification_section_uses_the_other_sections_and_measures_the_rest(monk
 # ---------------------------------------------------------------------------- hpea verify
 
 def _fake_rows(ok: bool):
+    """Every quick row passes (V1 as ``ok`` says), judged with no expected finding."""
     recs = [rec(s.id, 0.0, ok if s.id == "V1" else True) for s in V.REGISTRY if s.quick]
     quick = {s.id for s in V.REGISTRY if s.quick}
-    return [r for r in V.assemble_rows([("verify", c) for c in recs]) if r.spec.id in quick], {"x_wall_s": 0.0}
+    rows = V.assemble_rows([("verify", c) for c in recs], findings=())
+    return [r for r in rows if r.spec.id in quick], {"x_wall_s": 0.0}
 
 
 @pytest.mark.parametrize("ok, code", [(True, 0), (False, 1)])
 def test_verify_exit_status_follows_the_checks(monkeypatch, tmp_path, ok, code):
-    monkeypatch.setattr(verify_command, "quick_checks", lambda p, progress=None: _fake_rows(ok))
+    monkeypatch.setattr(verify_command, "quick_checks", lambda p, progress=None, findings=None: _fake_rows(ok))
     out = tmp_path / "v.json"
     rc, stdout, err = V.run_cli(["verify", "--out", str(out)])
     assert rc == code and err == ""
     doc = json.loads(out.read_text())
-    assert [r["id"] for r in doc["records"]] == [f"V{i}" for i in range(1, 25)]
+    assert [r["id"] for r in doc["records"]] == ROW_IDS
     v1 = doc["records"][0]
-    assert v1["passed"] is ok and {"id", "passed", "figure", "threshold", "what", "test"} <= set(v1)
+    assert v1["passed"] is ok and {"id", "passed", "verdict", "figure", "threshold", "what", "test"} <= set(v1)
+    assert v1["verdict"] == ("pass" if ok else "fail") and doc["summary"]["failed"] == ([] if ok else ["V1"])
     not_run = [r["id"] for r in doc["records"] if not r["run_by_verify"]]
     assert not_run == [s.id for s in V.REGISTRY if not s.quick]
     assert all(r["passed"] is None for r in doc["records"] if not r["run_by_verify"])
-    assert ("FAIL" in stdout) is (not ok)
+    assert bool(re.search(r"^V1\s+QP well-posed\s+fail\s", stdout, flags=re.M)) is (not ok)
 
 
 def test_verify_out_folder_gets_verification_json(monkeypatch, tmp_path):
-    monkeypatch.setattr(verify_command, "quick_checks", lambda p, progress=None: _fake_rows(True))
+    monkeypatch.setattr(verify_command, "quick_checks", lambda p, progress=None, findings=None: _fake_rows(True))
     rc, _, _ = V.run_cli(["verify", "--out", str(tmp_path / "newdir")])
     assert rc == 0 and (tmp_path / "newdir" / "verification.json").is_file()
 
 
 @pytest.mark.parametrize("out", ["missing/v.json", "missing/dir"])
 def test_verify_bad_out_exits_2_before_any_check(monkeypatch, tmp_path, out):
-    monkeypatch.setattr(verify_command, "quick_checks", lambda p, progress=None: pytest.fail("checks ran"))
+    monkeypatch.setattr(verify_command, "quick_checks", lambda *a, **k: pytest.fail("checks ran"))
     rc, stdout, err = V.run_cli(["verify", "--out", str(tmp_path / out)])
     assert rc == 2 and err.startswith("hpea: error:") and stdout == ""
     assert list(tmp_path.iterdir()) == []
 
 
 def test_verify_writes_nothing_when_a_check_crashes(monkeypatch, tmp_path):
-    def crash(p, progress=None):
+    def crash(p, progress=None, findings=None):
         raise RuntimeError("measurer bug")
     monkeypatch.setattr(verify_command, "quick_checks", crash)
     with pytest.raises(RuntimeError):
@@ -230,23 +253,28 @@ def test_verify_writes_nothing_when_a_check_crashes(monkeypatch, tmp_path):
 
 def test_real_verify_run_is_consistent(tmp_path):
     """The real ``hpea verify`` (quick checks, ~40 s): exit status 1 exactly when its JSON
-    lists a failing quick row; every quick row is measured or reported not measured."""
+    lists a quick row with verdict fail; every quick row is measured or reported not measured;
+    V3 and V4, when measured, are the paper's expected findings."""
     out = tmp_path / "v.json"
     rc, stdout, _ = V.run_cli(["verify", "--out", str(out)])
     doc = json.loads(out.read_text())
     run = [r for r in doc["records"] if r["run_by_verify"]]
     assert len(run) == sum(s.quick for s in V.REGISTRY)
-    failing = [r["id"] for r in run if not r["passed"]]
+    failing = [r["id"] for r in run if r["verdict"] == "fail"]
     assert rc == (1 if failing else 0)
     assert doc["summary"]["failed"] == failing
     for r in run:
-        assert re.search(rf"^{r['id']}\s+{'PASS' if r['passed'] else 'FAIL'}\s", stdout, flags=re.M)
+        name = re.escape(V.REGISTRY_BY_ID[r["id"]].check[:36])
+        assert re.search(rf"^{r['id']}\s+{name}.*\s{r['verdict']}\s", stdout, flags=re.M), r["id"]
     # the rows this module measures pass on Table 1 except the known findings
     by = {r["id"]: r for r in run}
     for i in ("V6", "V7", "V8", "V19", "V20", "V21"):
         assert by[i]["passed"], i
     assert by["V9"]["passed"] is False  # V9_COUNTEREXAMPLES: the exact penalty is not exact near a stop
     assert by["V10"]["passed"] is True  # build_mpc rejects input bounds beyond the actuator (fixed)
+    assert by["V9"]["verdict"] == "fail"  # ours to meet: never a finding
+    for i in ("V3", "V4"):  # findings when the analysis functions measure them, else not measured
+        assert by[i]["verdict"] == ("finding" if by[i]["measured"] else "fail"), i
 
 
 # ---------------------------------------------------------------------------- V1, V11
