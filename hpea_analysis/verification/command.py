@@ -105,6 +105,10 @@ def print_table(rows: list[Row], doc: dict[str, Any], wall: dict[str, float], fi
               f"{_clip(r.figure_text(), fw):<{fw}} {r.spec.threshold}", file=file)
         if r.verdict is not Verdict.PASS and r.reason:
             print(f"{'':<4}   {r.verdict.value}: {r.reason}", file=file)
+        for c in r.supplementary:
+            j = r.judgement_of(c)
+            if j.verdict is not Verdict.PASS:
+                print(f"{'':<4}   {c.id} (shown with the row, judged by V31) {j.verdict.value}: {j.reason}", file=file)
     sm = doc["summary"]
     n = sm["verdicts"]
     line = (f"hpea verify: {n['pass']} pass, {n['finding']} finding(s), {n['fail']} fail of {sm['run']} quick "
