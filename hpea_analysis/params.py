@@ -18,6 +18,8 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Mapping
 
+from hpea_analysis.constants import CONTROLLER_NAMES, MPC_NAMES
+
 __all__ = [
     "MOVED",
     "check_field",
@@ -223,9 +225,9 @@ check_field = _check_field
 MOVED: dict[str, tuple[tuple[str, ...], str]] = {
     "Ts_linear": (("linear",), "Ts"), "K_Pc": (("linear",), "K_Pc"), "K_Dc": (("linear",), "K_Dc"),
     "K_Pm": (("linear",), "K_Pm"), "K_Dm": (("linear",), "K_Dm"),
-    "Ts_mpc": (("mpc1", "mpc2", "mpc3"), "Ts"), "N_p": (("mpc1", "mpc2", "mpc3"), "N_p"),
-    "C_v_hat_factor": (("mpc1", "mpc2", "mpc3", "linear"), "C_v_hat_factor"),
-    "m_L_hat_factor": (("mpc1", "mpc2", "mpc3", "linear"), "m_L_hat_factor"),
+    "Ts_mpc": (MPC_NAMES, "Ts"), "N_p": (MPC_NAMES, "N_p"),
+    "C_v_hat_factor": (CONTROLLER_NAMES, "C_v_hat_factor"),
+    "m_L_hat_factor": (CONTROLLER_NAMES, "m_L_hat_factor"),
     "kappa": (("mpc3",), "kappa"),
     **{f"{w}_mpc{i}": ((f"mpc{i}",), w) for i in (1, 2, 3) for w in ("Q", "R1", "R2")},
     "du_min_mpc2": (("mpc2",), "du_min"), "du_max_mpc2": (("mpc2",), "du_max"),

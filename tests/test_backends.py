@@ -39,7 +39,8 @@ from hpea_analysis.control.qp import (
     QPProblem, kkt_residuals, session_factory_for,
 )
 from hpea_analysis.params import TABLE1
-from hpea_analysis.verification.draws import make_observation, model_data
+from hpea_analysis.control.base import Observation
+from hpea_analysis.verification.draws import model_data
 
 MPC_NAMES = ("mpc1", "mpc2", "mpc3")
 
@@ -290,8 +291,8 @@ def _sample(name, s):
     x_p, v, fa, fb, xd, fu = s
     p = TABLE1
     span = p.P_s - p.P_atm
-    obs = make_observation(p, x_p, v, p.P_atm + fa * span, p.P_atm + fb * span,
-                           np.full(mp.horizon + 1, xd))
+    obs = Observation.from_state(p, (x_p, v, p.P_atm + fa * span, p.P_atm + fb * span),
+                                 np.full(mp.horizon + 1, xd))
     lo, hi = np.asarray(mp.settings.u_min, float), np.asarray(mp.settings.u_max, float)
     u_prev = lo + np.asarray(fu[:lo.size]) * (hi - lo)
     return model_data(mp, obs, u_prev)

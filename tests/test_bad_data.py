@@ -27,6 +27,7 @@ from hypothesis import strategies as st
 
 import hpea_analysis.sim.loop as simulate_mod
 from hpea_analysis import verification as V
+from hpea_analysis.control.base import Observation
 from hpea_analysis.control.linear_pd import LinearPD
 from hpea_analysis.control.mpc import build_mpc
 from hpea_analysis.model.linear import operating_point
@@ -221,7 +222,7 @@ OP = operating_point(P)
 def test_property_nonfinite_measurement_never_reaches_the_solver(name, fld, bad, index, x_p, v, PA, PB, xd):
     m, spy = spied(name)
     m.reset()
-    base = V.make_observation(P, x_p, v, PA, PB, np.full(m.horizon + 1, xd))
+    base = Observation.from_state(P, (x_p, v, PA, PB), np.full(m.horizon + 1, xd))
     first = m.step(base)
     assert first.status == "solved"
     n_solve, n_bad = spy.calls["solve"], len(spy.nonfinite_calls)
@@ -246,7 +247,7 @@ def test_property_nonfinite_measurement_never_reaches_the_solver(name, fld, bad,
 @given(fld=st.sampled_from(["x_p", "v", "x_d", "v_d", "a_d"]), bad=nonfinite)
 def test_property_linear_law_raises_on_nonfinite_measurement(fld, bad):
     lin = LinearPD(P)
-    base = V.make_observation(P, 0.01, 0.0, OP.P_A, OP.P_B, np.zeros(2))
+    base = Observation.from_state(P, (0.01, 0.0, OP.P_A, OP.P_B), np.zeros(2))
     with pytest.raises(ValueError, match="non-finite command"):
         lin.step(V.bad_observation(base, fld, bad, 0 if fld in ("x_d", "v_d", "a_d") else None))
 

@@ -32,6 +32,7 @@ import sympy as sp
 from hpea_analysis.model import linear as L
 from hpea_analysis.model import symbolic as S
 from hpea_analysis.checks import CheckResult
+from hpea_analysis.constants import MPC_NAMES
 from hpea_analysis.control.settings import default_settings_for, model_for
 from hpea_analysis.params import TABLE1, Params, params_hash
 
@@ -389,7 +390,7 @@ def audit(p: Params = TABLE1, lambda_9_probe: float = 1e-7) -> AuditResult:
     inside = spread_points(p, True)
     outside = spread_points(p, False)
     num = {}
-    for model in ("mpc1", "mpc2", "mpc3"):
+    for model in MPC_NAMES:
         pts = [op16] + (list(inside) if model == "mpc1" else [])
         vals = []
         for q in (p, p9):

@@ -20,9 +20,10 @@ import numpy as np
 from hpea_analysis.analysis import metrics as M
 from hpea_analysis.checks import CheckResult
 from hpea_analysis.params import TABLE1, Params
-from hpea_analysis.control.registry import CONTROLLER_NAMES
+from hpea_analysis.constants import CONTROLLER_NAMES, MPC_NAMES
 from hpea_analysis.sim.golden import GOLDEN_DIR, golden_compare, golden_scenario
-from hpea_analysis.sim.loop import RATE_TOL, SimOptions, run
+from hpea_analysis.sim.loop import SimOptions, run
+from hpea_analysis.tolerances import BOUND_TOL, RATE_TOL
 
 __all__ = ["AMPLITUDE_FACTORS", "AMPLITUDE_FACTORS_QUICK", "TS_PI_VALUES_S", "TS_PI_VALUES_QUICK_S",
            "QP_BOUND_TOL", "TS_MATCH_TOL_S", "StudyRuns", "study_runs", "golden_comparison",
@@ -38,7 +39,7 @@ AMPLITUDE_FACTORS_QUICK = (0.5, 1.0)
 TS_PI_VALUES_S = (0.0005, 0.001, 0.002, 0.005)
 TS_PI_VALUES_QUICK_S = (0.001, 0.005)
 #: V7 tolerance on a command as the controller returns it (VERIFICATION.md: QP <= 1e-6 beyond).
-QP_BOUND_TOL = 1e-6
+QP_BOUND_TOL = BOUND_TOL
 #: Two inner PI periods closer than this are the same period [s].
 TS_MATCH_TOL_S = 1e-12
 
@@ -369,7 +370,7 @@ def velocity_study(summaries: dict, studies: StudyRuns) -> dict[str, tuple[dict,
 
 #: "Much faster" calculation time: at least this factor [-].
 MUCH_FASTER_FACTOR = 10
-_MPCS = ("mpc1", "mpc2", "mpc3")
+_MPCS = MPC_NAMES
 
 
 def section4_statements(summaries: dict, segment_labels) -> list[dict]:

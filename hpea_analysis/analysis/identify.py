@@ -33,6 +33,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from hpea_analysis.analysis import metrics
+from hpea_analysis.constants import CONTROLLER_NAMES
 from hpea_analysis.params import TABLE1, Params
 from hpea_analysis.sim.family import FAMILY_PARAMETERS, TrajectoryFamily, family_scenario
 
@@ -68,7 +69,7 @@ DIFF_STEP = 0.02
 #: The three Table 2 figures matched.
 FIGURE_KEYS = ("rmse_mm", "mean_abs_fp_N", "mean_abs_fe_N")
 #: Controllers of Table 2, in its column order.
-CONTROLLERS = ("mpc1", "mpc2", "mpc3", "linear")
+CONTROLLERS = CONTROLLER_NAMES
 #: The paper's RMSE ranking, best first (from Table 2: MPC3 < MPC2 < MPC1 < linear).
 PAPER_RANKING = tuple(metrics.ranking(metrics.PAPER_TABLE2))
 

@@ -39,6 +39,7 @@ import sympy as sp
 from hpea_analysis.model import linear as L
 from hpea_analysis.model import symbolic as S
 from hpea_analysis.checks import CheckResult
+from hpea_analysis.constants import MPC_NAMES
 from hpea_analysis.control.settings import LinearPDSettings, MPC2Settings, MPC3Settings, model_for
 from hpea_analysis.params import TABLE1, Params
 
@@ -388,7 +389,7 @@ def _mpc_loops(p: Params) -> tuple[list[Loop], dict]:
     loops = []
     info = {"available": True}
     n_lift = int(round(MPC2Settings().Ts / p.Ts_pi))
-    for name in ("mpc1", "mpc2", "mpc3"):
+    for name in MPC_NAMES:
         model = model_for(name, p)
         mpc = build_mpc(name, p)
         law = mpc.unconstrained_law()

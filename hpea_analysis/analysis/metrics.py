@@ -22,6 +22,7 @@ from typing import Mapping
 
 import numpy as np
 
+from hpea_analysis.constants import CONTROLLER_NAMES, PAPER_SOURCE, PAPER_TABLE2
 from hpea_analysis.params import Params
 
 __all__ = [
@@ -33,20 +34,6 @@ __all__ = [
     "PAPER_CLAIMS", "Claim", "claims_table", "table2_rows", "TABLE2_ROWS", "ranking",
     "reference_demand", "relative_reduction_pct",
 ]
-
-PAPER_SOURCE = "Rouzbeh & Bone (2020), Actuators 9(1), Table 2"
-
-#: Table 2 of the paper, in the units printed there.
-PAPER_TABLE2: dict[str, dict[str, float]] = {
-    "mpc1": {"Ts_ms": 10.0, "rmse_mm": 44.7, "mean_abs_fp_N": 29.73, "mean_abs_fe_N": 11.74,
-             "calc_avg_ms": 4.5, "calc_max_ms": 8.5},
-    "mpc2": {"Ts_ms": 10.0, "rmse_mm": 29.9, "mean_abs_fp_N": 28.11, "mean_abs_fe_N": 7.78,
-             "calc_avg_ms": 3.9, "calc_max_ms": 6.4},
-    "mpc3": {"Ts_ms": 10.0, "rmse_mm": 23.9, "mean_abs_fp_N": 28.81, "mean_abs_fe_N": 11.12,
-             "calc_avg_ms": 4.3, "calc_max_ms": 7.2},
-    "linear": {"Ts_ms": 1.0, "rmse_mm": 53.0, "mean_abs_fp_N": 33.58, "mean_abs_fe_N": 12.24,
-               "calc_avg_ms": 0.003, "calc_max_ms": 0.02},
-}
 
 #: (key, row title, unit) of Table 2 in its printed order.
 TABLE2_ROWS = (
@@ -274,7 +261,7 @@ def summary(r) -> dict:
 
 # ---------------------------------------------------------------------------- Table 2
 
-def table2_rows(summaries: Mapping[str, dict], controllers=("mpc1", "mpc2", "mpc3", "linear")):
+def table2_rows(summaries: Mapping[str, dict], controllers=CONTROLLER_NAMES):
     """Rows ``[title, unit, paper_1, ours_1, ..., paper_4, ours_4]`` of Table 2 side by side."""
     rows = []
     for key, title, unit in TABLE2_ROWS:

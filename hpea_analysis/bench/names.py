@@ -1,11 +1,12 @@
-"""The controller names the benchmark measures and how its tables label them.
-
-One copy for the bench (the lead unifies the project's controller names at merge)."""
+"""The controller names the benchmark measures (the project's :mod:`hpea_analysis.constants`) and
+how its text tables label them."""
 
 from __future__ import annotations
 
+from hpea_analysis.constants import CONTROLLER_LABELS, CONTROLLER_NAMES, MPC_NAMES
+
 __all__ = ["CONTROLLERS", "MPCS", "LABEL"]
 
-CONTROLLERS = ("mpc1", "mpc2", "mpc3", "linear")
-MPCS = ("mpc1", "mpc2", "mpc3")
-LABEL = {"mpc1": "MPC1", "mpc2": "MPC2", "mpc3": "MPC3", "linear": "Linear"}
+CONTROLLERS = CONTROLLER_NAMES
+MPCS = MPC_NAMES
+LABEL = CONTROLLER_LABELS

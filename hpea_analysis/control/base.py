@@ -24,18 +24,13 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
+from hpea_analysis.constants import CONTROLLER_NAMES, MPC_NAMES
+
 if TYPE_CHECKING:  # pragma: no cover
     from hpea_analysis.params import Params
 
 __all__ = ["CONTROLLER_NAMES", "MPC_NAMES", "Observation", "Command", "CommandInfo", "CommandSpace", "ControllerStats", "Controller",
            "KIND_VALVES", "KIND_FORCE", "FALLBACK_NONE", "FALLBACK_SHIFT", "FALLBACK_HOLD"]
-
-#: The built-in controllers, in the report's order (MPC1-3 of Sections 3.1-3.3, the linear
-#: benchmark of Section 3.4): the one place these names are written (the registry, the
-#: settings and everything else import it).
-CONTROLLER_NAMES: tuple[str, ...] = ("mpc1", "mpc2", "mpc3", "linear")
-#: The model predictive controllers among them.
-MPC_NAMES: tuple[str, ...] = CONTROLLER_NAMES[:3]
 
 #: Command kinds: the four valves and F_e, or the desired pneumatic force F_p,d and F_e.
 KIND_VALVES = "valves"

@@ -46,6 +46,8 @@ from typing import Callable, Protocol
 import numba
 import numpy as np
 
+from hpea_analysis.tolerances import BOUND_TOL, KKT_TOL
+
 __all__ = [
     "QPDataError", "QPProblem", "SolverSettings", "VerifyTolerances", "RawResult",
     "SolverSession", "PIQPSession", "KKTResiduals", "kkt_residuals", "QPSolution", "GuardedQP",
@@ -306,8 +308,8 @@ class VerifyTolerances:
     ``kkt``: largest accepted scaled KKT residual (primal, dual, gap, dual sign; V6).
     """
 
-    bound: float = 1e-6
-    kkt: float = 1e-6
+    bound: float = BOUND_TOL
+    kkt: float = KKT_TOL
 
     def __post_init__(self):
         for name in ("bound", "kkt"):

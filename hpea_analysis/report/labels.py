@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from hpea_analysis.constants import CONTROLLER_LABELS
+
 __all__ = ["LABEL", "COLOR"]
 
 #: Display name of each controller.
-LABEL = {"mpc1": "MPC1", "mpc2": "MPC2", "mpc3": "MPC3", "linear": "Linear"}
+LABEL = CONTROLLER_LABELS
 #: Line colour of each controller in the figures (matplotlib names).
 COLOR = {"mpc1": "tab:blue", "mpc2": "tab:orange", "mpc3": "tab:green", "linear": "tab:red"}

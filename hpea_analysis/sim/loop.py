@@ -58,14 +58,13 @@ from hpea_analysis.control.pressure import PressureController
 from hpea_analysis.params import TABLE1, ParameterError, Params
 from hpea_analysis.model.plant import Plant, PlantError, equilibrium_state, inputs_in_bounds
 from hpea_analysis.sim.result import ClosedLoopResult
+from hpea_analysis.tolerances import RATE_TOL  # V8, re-used by the loop's rate check
 from hpea_analysis.sim.scenarios import ScenarioError, as_reference
 
 __all__ = ["SimOptions", "simulate", "run", "check_in_stroke", "LOOP_HOLD", "RATE_TOL"]
 
 #: Fallback name used when the loop itself holds the previous command (unusable command).
 LOOP_HOLD = "loop_hold"
-#: V8 tolerance on the rate bounds of (19) [N]: the QP's own accuracy (VERIFICATION.md V8).
-RATE_TOL = 1e-6
 _OK_STATUS = ("solved", "n/a")
 _NO_INFO = CommandInfo()  # a command without figures
 

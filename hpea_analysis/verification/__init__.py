@@ -34,7 +34,7 @@ from hpea_analysis.verification.doubles import (FAULT_KINDS, FaultSession, Recor
                                                 spy_factory)
 from hpea_analysis.verification.draws import (MPC_NAMES, OBS_ARRAYS, OBS_FIELDS, RunCase, bad_observation,
                                               draw_jacobian_point, draw_sample, hard_qp_feasible,
-                                              make_observation, model_data, perturbed_params, plan_excess)
+                                              model_data, perturbed_params, plan_excess)
 from hpea_analysis.verification.measurers import (MEASURERS, V9_COUNTEREXAMPLES, ReportTable,
                                                   conflicting_settings, jacobian_errors, measure_accuracy,
                                                   measure_audit, measure_faults, measure_golden,
@@ -69,7 +69,7 @@ __all__ = [
     # doubles
     "SpySession", "FaultSession", "FAULT_KINDS", "spy_factory", "fault_factory", "Recorder",
     # draws and runs
-    "MPC_NAMES", "make_observation", "draw_sample", "model_data", "plan_excess", "hard_qp_feasible",
+    "MPC_NAMES", "draw_sample", "model_data", "plan_excess", "hard_qp_feasible",
     "perturbed_params", "RunCase", "OBS_ARRAYS", "OBS_FIELDS", "bad_observation", "draw_jacobian_point",
     "run_case", "random_run", "closed_loop_figures", "fault_run", "check_fault_run",
     # measurers

@@ -12,26 +12,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hpea_analysis.constants import MPC_NAMES
+from hpea_analysis.control.base import Observation
 from hpea_analysis.params import TABLE1, Params
 
-__all__ = ["MPC_NAMES", "make_observation", "draw_sample", "model_data", "plan_excess",
+__all__ = ["MPC_NAMES", "draw_sample", "model_data", "plan_excess",
            "hard_qp_feasible", "perturbed_params", "RunCase", "OBS_ARRAYS", "OBS_FIELDS",
            "bad_observation", "draw_jacobian_point"]
-
-
-MPC_NAMES = ("mpc1", "mpc2", "mpc3")
-
-
-def make_observation(p: Params, x_p, v, P_A, P_B, x_d, F_p=None):
-    from hpea_analysis.control.base import Observation
-    from hpea_analysis.model.plant import Plant
-
-    x_d = np.asarray(x_d, dtype=float)
-    if F_p is None:
-        F_p = Plant(p).pneumatic_force(np.array([x_p, v, P_A, P_B, 0, 0, 0, 0], dtype=float))
-    z = np.zeros_like(x_d)
-    return Observation(t=0.0, x_p=float(x_p), v=float(v), P_A=float(P_A), P_B=float(P_B),
-                       F_p=float(F_p), x_d=x_d, v_d=z, a_d=z)
 
 
 def draw_sample(rng: np.random.Generator, mpc, p: Params, near_bounds: bool = False):
@@ -70,7 +57,7 @@ def draw_sample(rng: np.random.Generator, mpc, p: Params, near_bounds: bool = Fa
     x_d = np.clip(x_d, -half, half)
     lo, hi = np.asarray(mpc.settings.u_min, float), np.asarray(mpc.settings.u_max, float)
     u_prev = lo + rng.random(lo.size) * (hi - lo)
-    return make_observation(p, x_p, v, P_A, P_B, x_d), u_prev
+    return Observation.from_state(p, (x_p, v, P_A, P_B), x_d), u_prev
 
 
 def model_data(mpc, obs, u_prev_abs):

@@ -25,6 +25,7 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 from hpea_analysis.checks import CheckResult
+from hpea_analysis.control.base import Observation
 from hpea_analysis.control.mpc import build_mpc
 from hpea_analysis.control.settings import LinearPDSettings, default_settings_for
 from hpea_analysis.params import TABLE1, ParameterError, Params
@@ -33,7 +34,7 @@ from hpea_analysis.tolerances import (BOUND_TOL, HESSIAN_COND_MAX, JAC_RTOL, KKT
 from hpea_analysis.verification.doubles import FAULT_KINDS, spy_factory
 from hpea_analysis.verification.draws import (MPC_NAMES, OBS_ARRAYS, OBS_FIELDS, bad_observation,
                                               draw_jacobian_point, draw_sample, hard_qp_feasible,
-                                              make_observation, model_data, plan_excess)
+                                              model_data, plan_excess)
 from hpea_analysis.verification.findings import Finding, default_findings
 from hpea_analysis.verification.mutations import (cli_rejects, load_mutation, parameter_mutations,
                                                   reference_csv_mutations, scenario_mutations,
@@ -196,7 +197,7 @@ def measure_qp_properties(p: Params = TABLE1, quick: bool = True, seed: int = 6)
     v9_ctrls = {"mpc1": build_mpc("mpc1", p), "mpc3_soft": build_mpc("mpc3", p, soft_state_bounds=True)}
     plan_diff = 0.0
     for label, m in v9_ctrls.items():
-        known = [(make_observation(p, c["x_p"], c["v"], c["P_A"], c["P_B"], np.full(m.horizon + 1, c["x_p"])),
+        known = [(Observation.from_state(p, (c["x_p"], c["v"], c["P_A"], c["P_B"]), np.full(m.horizon + 1, c["x_p"])),
                   np.asarray(m.settings.u_init, float)) for c in V9_COUNTEREXAMPLES if c["mpc"] == label]
         for i in range(n_qp + len(known)):
             obs, u_prev = known[i] if i < len(known) else draw_sample(rng, m, p, near_bounds=(i % 2 == 1))
@@ -409,7 +410,7 @@ def measure_nonfinite(p: Params = TABLE1, quick: bool = True) -> list[CheckResul
         store: list = []
         m = build_mpc(name, p, session_factory=spy_factory(store))
         spy = store[0]
-        base = make_observation(p, 0.01, 0.05, op.P_A, op.P_B, np.full(m.horizon + 1, 0.02))
+        base = Observation.from_state(p, (0.01, 0.05, op.P_A, op.P_B), np.full(m.horizon + 1, 0.02))
         ign = set()
         for fld in OBS_FIELDS:
             for idx in ((0, 1) if fld in OBS_ARRAYS else (None,)):
@@ -438,7 +439,7 @@ def measure_nonfinite(p: Params = TABLE1, quick: bool = True) -> list[CheckResul
         ignored[name] = sorted(ign)
     # ---- measurements, linear controller
     lin = LinearPD(p)
-    base = make_observation(p, 0.01, 0.05, op.P_A, op.P_B, np.full(2, 0.02))
+    base = Observation.from_state(p, (0.01, 0.05, op.P_A, op.P_B), np.full(2, 0.02))
     ign = set()
     for fld in OBS_FIELDS:
         for idx in ((0, 1) if fld in OBS_ARRAYS else (None,)):

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from hpea_analysis.analysis import plant_checks as PC
+from hpea_analysis.constants import CONTROLLER_NAMES
 from hpea_analysis.bench.throughput import plant_throughput
 from hpea_analysis.model import symbolic as S
 from hpea_analysis.params import param_table, params_hash
@@ -227,7 +228,7 @@ def _headline(res: dict) -> dict[str, list[str]]:
 
     rep, notrep, wrong = [], [], []
     t2 = res.get("table2", {})
-    ctrls = [c for c in ("mpc1", "mpc2", "mpc3", "linear") if isinstance(t2.get(c), dict)]
+    ctrls = [c for c in CONTROLLER_NAMES if isinstance(t2.get(c), dict)]
     if ctrls:
         ours = ", ".join(f"{c.upper()} {t2[c]['rmse_mm']:.1f} mm" for c in ctrls)
         paper = ", ".join(f"{c.upper()} {PAPER_TABLE2[c]['rmse_mm']:.1f} mm" for c in ctrls)
