@@ -329,10 +329,26 @@ def load_mutation(m: Mutation, path: Path, params: Params = TABLE1):
     return src
 
 
+def installed_command():
+    """The ``hpea`` command as installed: the ``console_scripts`` entry point named ``hpea``
+    of this distribution (``pyproject.toml``), loaded by name.
+
+    Verification sits below the command line in the package's layers (nothing here imports
+    :mod:`hpea_analysis.cli`); V21 checks the command a user runs, so it finds that command the
+    way the installer does, through its declared entry point, and drives it in this process
+    (a subprocess per mutation would cost about 1 s each)."""
+    from importlib.metadata import entry_points
+
+    eps = [ep for ep in entry_points(group="console_scripts", name="hpea")
+           if ep.value.split(":")[0].split(".")[0] == "hpea_analysis"]
+    if not eps:
+        raise RuntimeError("the `hpea` command is not installed (pip install -e .)")
+    return eps[0].load()
+
+
 def run_cli(argv: list[str]) -> tuple[int, str, str]:
     """``hpea`` in this process: (exit status, stdout, stderr)."""
-    from hpea_analysis.cli import main
-
+    main = installed_command()
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         rc = main(argv)
