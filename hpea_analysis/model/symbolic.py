@@ -22,7 +22,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
+import re
+
 import sympy as sp
+from sympy.printing.mathml import MathMLPresentationPrinter
 
 from hpea_analysis.params import Params
 
@@ -362,35 +365,83 @@ def param_subs(p: Params, values: dict | None = None) -> dict:
 
 @dataclass(frozen=True)
 class Derivation:
-    """Key symbolic results, for the report (LaTeX)."""
+    """Key symbolic results, for the report: the equation as text, LaTeX (Markdown) and
+    presentation MathML (HTML), all printed by sympy from the same expression."""
 
     name: str
     equation: str
     latex: str
+    mathml: str = ""
+
+
+#: sympy's presentation-MathML printer keeps a time-derivative modifier in the name
+#: (``<mi>Pdot</mi>``) where its LaTeX printer writes ``\dot{P}``; this puts the dot(s) over
+#: the letter, as (4)-(8) print them.
+_MODIFIER = re.compile(r"<mi>([A-Za-z])(ddot|dot)</mi>")
+_DOTS = {"dot": "&#729;", "ddot": "&#168;"}
+
+
+class _MathMLPrinter(MathMLPresentationPrinter):
+    """sympy's presentation printer, with cases (2), (6), (7) typeset as a brace and a table
+    of (value, condition) rows instead of sympy's ``piecewise(...)`` function form."""
+
+    def _print_Piecewise(self, expr):
+        row = self.dom.createElement("mrow")
+        brace = self.dom.createElement("mo")
+        brace.appendChild(self.dom.createTextNode("{"))
+        row.appendChild(brace)
+        table = self.dom.createElement("mtable")
+        table.setAttribute("columnalign", "left")
+        for value, cond in expr.args:
+            tr = self.dom.createElement("mtr")
+            for part in (value, None if cond is sp.true else cond):
+                td = self.dom.createElement("mtd")
+                if part is None:
+                    txt = self.dom.createElement("mtext")
+                    txt.appendChild(self.dom.createTextNode("otherwise"))
+                    td.appendChild(txt)
+                elif part is value:
+                    td.appendChild(self._print(part))
+                else:
+                    txt = self.dom.createElement("mtext")
+                    txt.appendChild(self.dom.createTextNode("if\u2002"))
+                    td.appendChild(txt)
+                    td.appendChild(self._print(part))
+                tr.appendChild(td)
+            table.appendChild(tr)
+        row.appendChild(table)
+        return row
+
+
+def mathml(expr) -> str:
+    """Presentation MathML of ``expr`` (without the enclosing ``<math>`` element)."""
+    out = _MathMLPrinter().doprint(expr)
+    # a plain <mover> (not accent="true"): Chromium then sets the dot clear above the letter
+    return _MODIFIER.sub(lambda m: f"<mover><mi>{m.group(1)}</mi><mo>{_DOTS[m.group(2)]}</mo></mover>", out)
 
 
 def key_equations() -> list[Derivation]:
     """The equations the report renders, each as LaTeX generated from the expressions here."""
     Fp = pneumatic_force()
-    mA, mB = sp.symbols(r"\dot{m}_A \dot{m}_B")
+    mA, mB = sp.symbols("mdot_A mdot_B")
     Av, Pu, Pd = sp.symbols("A_v P_u P_d", positive=True)
     zz = sp.Symbol("z", nonnegative=True)
     PAd, PBd = pressure_distributor()
     dFp, kap = derive_force_lag()
     items = [
-        ("(1)", sp.Eq(sp.Symbol("m_L") * sp.Symbol(r"\ddot{x}_p"), sp.Symbol("F_p") + F_e + F_f)),
+        ("(1)", sp.Eq(sp.Symbol("m_L") * sp.Symbol("xddot_p"), sp.Symbol("F_p") + F_e + F_f)),
         ("(2)", sp.Eq(F_f, friction(v, sp.Symbol("F_p") + F_e))),
         ("(3)", sp.Eq(sp.Symbol("F_p"), Fp)),
-        ("(4)", sp.Eq(sp.Symbol(r"\dot{P}_A"), pressure_rate_A(mA))),
-        ("(5)", sp.Eq(sp.Symbol(r"\dot{P}_B"), pressure_rate_B(mB))),
-        ("(6)", sp.Eq(sp.Symbol(r"\dot{m}_v"), mass_flow(Av, Pu, Pd))),
+        ("(4)", sp.Eq(sp.Symbol("Pdot_A"), pressure_rate_A(mA))),
+        ("(5)", sp.Eq(sp.Symbol("Pdot_B"), pressure_rate_B(mB))),
+        ("(6)", sp.Eq(sp.Symbol("mdot_v"), mass_flow(Av, Pu, Pd))),
         ("(7)", sp.Eq(Av, orifice_area(zz))),
-        ("(8)", sp.Eq(sp.Symbol(r"\dot{z}"), spool_rate(zz, sp.Symbol("u_v")))),
-        ("(16a)", sp.Eq(sp.Symbol("P_{A,op}"), sp.simplify(PAd.subs(F_pd, 0)))),
-        ("(20a)", sp.Eq(sp.Symbol("P_{A,d}"), PAd)),
-        ("(20b)", sp.Eq(sp.Symbol("P_{B,d}"), PBd)),
+        ("(8)", sp.Eq(sp.Symbol("zdot"), spool_rate(zz, sp.Symbol("u_v")))),
+        ("(16a)", sp.Eq(sp.Symbol("P_A,op"), sp.simplify(PAd.subs(F_pd, 0)))),
+        ("(20a)", sp.Eq(sp.Symbol("P_A,d"), PAd)),
+        ("(20b)", sp.Eq(sp.Symbol("P_B,d"), PBd)),
         ("(21)", sp.Eq(sp.Symbol("u_j"), pi_law())),
-        ("(24) derived", sp.Eq(sp.Symbol(r"\dot{F}_p"), dFp)),
+        ("(24) derived", sp.Eq(sp.Symbol("Fdot_p"), dFp)),
         (r"\kappa", sp.Eq(P["kappa"], kap)),
     ]
-    return [Derivation(n, str(eq), sp.latex(eq)) for n, eq in items]
+    return [Derivation(n, str(eq), sp.latex(eq), mathml(eq)) for n, eq in items]

@@ -28,10 +28,13 @@ class Code:
 
 @dataclass
 class Math:
-    """A displayed equation: LaTeX source (rendered by Markdown viewers; shown as source in HTML)."""
+    """A displayed equation: LaTeX source for Markdown viewers and presentation MathML for the
+    HTML page (browsers render MathML natively; without ``mathml`` the HTML shows the LaTeX
+    source)."""
 
     latex: str
     label: str = ""
+    mathml: str = ""
 
 
 @dataclass

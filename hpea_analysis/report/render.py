@@ -198,7 +198,11 @@ def render_html(sections: list[Section], pngs: dict[str, bytes]) -> str:
                 out.append(f"<pre>{html.escape(b.text)}</pre>")
             elif isinstance(b, Math):
                 lab = f"<strong>{html.escape(b.label)}</strong> " if b.label else ""
-                out.append(f'<div class="math">{lab}\\[{html.escape(b.latex)}\\]</div>')
+                if b.mathml:
+                    # HTML5 parses <math> as MathML without a namespace declaration
+                    out.append(f'<div class="math">{lab}<math display="block">{b.mathml}</math></div>')
+                else:
+                    out.append(f'<div class="math">{lab}\\[{html.escape(b.latex)}\\]</div>')
             elif isinstance(b, Table):
                 cap = f"<caption>{_inline_html(b.caption)}</caption>" if b.caption else ""
                 head = "".join(f"<th>{_inline_html(c)}</th>" for c in b.columns)

@@ -208,6 +208,15 @@ REGISTRY: tuple[CheckSpec, ...] = (
                                 "section measures V24 against the previous report in the output "
                                 "folder (run `make report` twice); tests/test_report.py compares "
                                 "repeated quick reports"),
+    CheckSpec("V30", "Report in a browser", "headless chromium opens index.html",
+              "every image loads, every equation renders (MathML, non-zero size), no console error, "
+              "links resolve", False,
+              ("tests/test_browser.py::test_every_image_loads",
+               "tests/test_browser.py::test_every_equation_renders_as_mathml",
+               "tests/test_browser.py::test_no_console_errors",
+               "tests/test_browser.py::test_internal_links_resolve"),
+              unmeasured_reason="measured by tests/test_browser.py in `make test` (Debian's chromium, "
+                                "installed by `make browser`), not by the report itself"),
     CheckSpec("V31", "Expected findings are strict",
               "each documented finding about the paper (V3, V4, V16-T1, ...) re-measured",
               "reproduces within its band; a finding that vanishes or moves fails `hpea verify`", False,

@@ -118,11 +118,12 @@ def modelling_section(ctx: ReportContext) -> Section:
 
 def derivation_section(ctx: ReportContext) -> Section:
     sec = Section("derivation", "The sympy derivation")
-    sec.blocks.append(Text("Every equation is typed once in `hpea_analysis/symbolic.py`. The numeric plant "
-                           "(`hpea_analysis/_generated.py`, compiled with numba) and all Jacobians are generated "
-                           "from these expressions. The LaTeX below is printed by sympy from the same objects."))
+    sec.blocks.append(Text("Every equation is typed once in `hpea_analysis/model/symbolic.py`. The numeric plant "
+                           "(`hpea_analysis/model/_generated.py`, compiled with numba) and all Jacobians are "
+                           "generated from these expressions. The equations below (MathML in the HTML page, "
+                           "LaTeX in the Markdown) are printed by sympy from the same objects."))
     for d in S.key_equations():
-        sec.blocks.append(Math(d.latex, d.name))
+        sec.blocks.append(Math(d.latex, d.name, d.mathml))
     dFp, kap = S.derive_force_lag()
     sec.blocks.append(Text(f"Substituting (23) into the time derivative of (3) with (20) gives "
                            f"dF_p/dt = {dFp}, i.e. kappa = {kap} (derived, not assumed)."))
