@@ -1,0 +1,196 @@
+"""Running a study on Dask: the missing runs only, each result committed as it arrives.
+
+Default: an embedded ``distributed.LocalCluster`` with one single-threaded worker process per
+core (``n_workers=cores, threads_per_worker=1, processes=True``), started and stopped here;
+``scheduler=ADDRESS`` uses an existing cluster instead. Runs are sent as tasks of ``batch``
+runs (:func:`hpea_analysis.study.run.run_batch`) and collected with ``as_completed``; each
+result is committed to the store (:class:`~hpea_analysis.study.store.StudyStore`) at once.
+
+Resuming: the plan is recomputed and only the runs whose key is not in the store are sent, so
+a rerun of a finished study computes nothing and an interrupted one (Ctrl-C, a killed client)
+computes only what was in flight. A run lost to a dead worker is resubmitted and counted
+(``lost_retried``): the embedded cluster's scheduler is started with
+``distributed.scheduler.allowed-failures = 0`` so that such a loss reaches the client as
+``KilledWorker`` instead of a silent reschedule (an external scheduler may reschedule silently
+under its own setting; such reschedules cannot be counted here, and are never stored twice).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from hpea_analysis.study.plan import code_version, plan
+from hpea_analysis.study.spec import StudySpec
+from hpea_analysis.study.store import StudyStore
+
+__all__ = ["StudyOutcome", "run_study", "MAX_RESUBMITS", "SUMMARY_NAME", "ROWS_CSV", "ROWS_JSON"]
+
+#: Resubmissions of one task lost to dead workers before the study gives up on it.
+MAX_RESUBMITS = 3
+SUMMARY_NAME = "summary.json"
+ROWS_CSV = "rows.csv"
+ROWS_JSON = "rows.json"
+
+
+@dataclass(frozen=True)
+class StudyOutcome:
+    """What one ``run_study`` call did (counts of runs)."""
+
+    planned: int
+    already_stored: int
+    computed: int
+    duplicates: int
+    lost_retried: int
+    task_errors: int
+    run_errors: int
+    incomplete: int
+    workers: int
+    wall_s: float
+
+    @property
+    def runs_per_s(self) -> float:
+        return self.computed / self.wall_s if self.wall_s > 0 and self.computed else float("nan")
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["runs_per_s"] = self.runs_per_s
+        return d
+
+
+def _progress(total: int, name: str, enabled: bool):
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=f"study {name}", file=sys.stderr, disable=not enabled,
+                unit="run", dynamic_ncols=True, mininterval=0.5)
+
+
+def run_study(spec: StudySpec, out: str | Path, scheduler: str | None = None,
+              workers: int | None = None, batch: int = 1, progress: bool = True,
+              log=None) -> StudyOutcome:
+    """Run the runs of ``spec`` missing from ``out``'s store; write the exports and summary.
+
+    Parameters
+    ----------
+    spec : StudySpec
+    out : path
+        The study folder (created): ``study.sqlite``, ``rows.csv``, ``rows.json``, ``summary.json``.
+    scheduler : str, optional
+        Address of an existing Dask scheduler; default an embedded ``LocalCluster``.
+    workers : int, optional
+        Worker processes of the embedded cluster (default: the number of cores).
+    batch : int
+        Runs per Dask task.
+    progress : bool
+        A progress bar (done / total, ETA) on stderr.
+    log : callable, optional
+        Where one-line messages go (default: stderr).
+    """
+    from hpea_analysis.study.summary import write_summary
+
+    log = log or (lambda m: print(m, file=sys.stderr, flush=True))
+    if batch < 1:
+        raise ValueError(f"batch = {batch!r}: must be >= 1")
+    t0 = time.perf_counter()
+    runs = plan(spec)  # validates everything before any cluster starts
+    version = code_version()
+    out = Path(out)
+    counts = dict(computed=0, lost_retried=0, task_errors=0)
+    n_workers = 0
+    with StudyStore(out) as store:
+        store.set_meta("study", spec.to_dict())
+        store.set_meta("code_version", version)
+        done = store.keys()
+        missing = [r for r in runs if r.key not in done]
+        already = len(runs) - len(missing)
+        log(f"study {spec.name}: {len(runs)} runs planned, {already} already stored, "
+            f"{len(missing)} to compute")
+        if missing:
+            n_workers = _compute(missing, store, version, scheduler, workers, batch, progress,
+                                 spec.name, counts, log)
+        keys = [r.key for r in runs]
+        store.export_csv(out / ROWS_CSV, keys)
+        store.export_json(out / ROWS_JSON, keys)
+        rows = store.rows(keys)
+        duplicates = store.duplicates
+    write_summary(spec, rows, out / SUMMARY_NAME)
+    run_errors = sum(1 for r in rows if r["row"].get("error"))
+    incomplete = sum(1 for r in rows if not r["row"].get("completed", False))
+    return StudyOutcome(planned=len(runs), already_stored=already, computed=counts["computed"],
+                        duplicates=duplicates, lost_retried=counts["lost_retried"],
+                        task_errors=counts["task_errors"], run_errors=run_errors,
+                        incomplete=incomplete, workers=n_workers, wall_s=time.perf_counter() - t0)
+
+
+def _compute(missing, store, version, scheduler, workers, batch, progress, name, counts, log) -> int:
+    import dask
+    from distributed import Client, LocalCluster, as_completed
+    from distributed.scheduler import KilledWorker
+
+    from hpea_analysis.study.run import run_batch
+
+    cluster = None
+    client = None
+    futures: dict = {}
+    try:
+        if scheduler is None:
+            n = int(workers or os.cpu_count() or 1)
+            with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                       host="127.0.0.1", dashboard_address=None)
+                client = Client(cluster)
+        else:
+            client = Client(scheduler)
+        info = client.scheduler_info()
+        n_workers = len(info.get("workers", {}))
+        link = _dashboard_link(client)
+        if link:
+            log(f"dask dashboard: {link}")
+        log(f"dask: {n_workers} workers at {client.scheduler.address}")
+        chunks = [missing[i:i + batch] for i in range(0, len(missing), batch)]
+        ac = as_completed()
+        for chunk in chunks:
+            f = client.submit(run_batch, chunk, key=f"hpea-run-{chunk[0].key[:24]}-0", pure=False)
+            futures[f] = (chunk, 0)
+            ac.add(f)
+        bar = _progress(len(missing), name, progress)
+        try:
+            for f in ac:
+                chunk, attempt = futures.pop(f)
+                if f.status == "error":
+                    exc = f.exception()
+                    if isinstance(exc, KilledWorker) and attempt < MAX_RESUBMITS:
+                        counts["lost_retried"] += len(chunk)
+                        g = client.submit(run_batch, chunk, pure=False,
+                                          key=f"hpea-run-{chunk[0].key[:24]}-{attempt + 1}")
+                        futures[g] = (chunk, attempt + 1)
+                        ac.add(g)
+                        log(f"study {name}: {len(chunk)} run(s) lost to a dead worker, resubmitted")
+                    else:
+                        counts["task_errors"] += len(chunk)
+                        log(f"study {name}: task failed ({type(exc).__name__}: {exc}); "
+                            f"{len(chunk)} run(s) not stored")
+                    continue
+                for res in f.result():
+                    if store.put(res, version):
+                        counts["computed"] += 1
+                    bar.update(1)
+        finally:
+            bar.close()
+        return n_workers
+    finally:
+        for f in list(futures):
+            f.cancel()
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _dashboard_link(client) -> str:
+    """The dashboard address when the scheduler serves one ("" otherwise)."""
+    services = client.scheduler_info().get("services", {})
+    return client.dashboard_link if "dashboard" in services else ""

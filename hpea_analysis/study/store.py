@@ -1,0 +1,152 @@
+"""The study store: one SQLite database in the study folder (stdlib ``sqlite3``, WAL mode).
+
+One row per finished run, keyed by the run's key (SHA-256 of its inputs and the code version,
+:func:`hpea_analysis.study.plan.run_key`) and unique by (case, controller, code version);
+committed as each result arrives, so an interrupted study loses at most the runs in flight. A
+row is inserted once: a second result for the same key (a run computed twice after a lost
+worker) is ignored and counted, never stored twice. ``row_json`` holds the deterministic
+figures, ``timing_json`` the wall-clock ones (V26 compares stores without the latter).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import sqlite3
+from pathlib import Path
+from typing import Any, Iterable
+
+from hpea_analysis.files import write_json
+from hpea_analysis.formatting import jsonable
+
+__all__ = ["StudyStore", "STORE_NAME"]
+
+STORE_NAME = "study.sqlite"
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS runs (
+    key TEXT PRIMARY KEY,
+    case_index INTEGER NOT NULL,
+    controller TEXT NOT NULL,
+    code_version TEXT NOT NULL,
+    factors_json TEXT NOT NULL,
+    row_json TEXT NOT NULL,
+    timing_json TEXT NOT NULL,
+    UNIQUE (case_index, controller, code_version)
+);
+CREATE TABLE IF NOT EXISTS meta (name TEXT PRIMARY KEY, value TEXT NOT NULL);
+"""
+
+
+def _dumps(o) -> str:
+    return json.dumps(jsonable(o), sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+class StudyStore:
+    """The SQLite store of one study folder (``<folder>/study.sqlite``)."""
+
+    def __init__(self, folder: str | Path):
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.path = self.folder / STORE_NAME
+        self.con = sqlite3.connect(self.path, timeout=30.0)
+        self.con.execute("PRAGMA journal_mode=WAL")
+        self.con.execute("PRAGMA synchronous=NORMAL")
+        self.con.executescript(_SCHEMA)
+        self.con.commit()
+        self.duplicates = 0  # results received for a key already stored
+
+    def close(self) -> None:
+        self.con.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def set_meta(self, name: str, value: Any) -> None:
+        self.con.execute("INSERT OR REPLACE INTO meta (name, value) VALUES (?, ?)", (name, _dumps(value)))
+        self.con.commit()
+
+    def meta(self) -> dict[str, Any]:
+        return {n: json.loads(v) for n, v in self.con.execute("SELECT name, value FROM meta")}
+
+    def keys(self) -> set[str]:
+        return {k for (k,) in self.con.execute("SELECT key FROM runs")}
+
+    def put(self, result: dict, code_version: str) -> bool:
+        """Store one result of :func:`hpea_analysis.study.run.run_one` and commit; False (and
+        counted in ``duplicates``) when its key is already stored."""
+        cur = self.con.execute(
+            "INSERT OR IGNORE INTO runs (key, case_index, controller, code_version, factors_json, "
+            "row_json, timing_json) VALUES (?, ?, ?, ?, ?, ?, ?)",
+            (result["key"], int(result["case"]), result["controller"], code_version,
+             _dumps(result["factors"]), _dumps(result["row"]), _dumps(result["timing"])))
+        self.con.commit()
+        if cur.rowcount == 0:
+            self.duplicates += 1
+            return False
+        return True
+
+    def rows(self, keys: Iterable[str] | None = None) -> list[dict]:
+        """Every stored row (or those of ``keys``), ordered by case then controller:
+        ``{"key", "case", "controller", "code_version", "factors", "row", "timing"}``."""
+        want = None if keys is None else set(keys)
+        out = []
+        for k, c, n, v, f, r, t in self.con.execute(
+                "SELECT key, case_index, controller, code_version, factors_json, row_json, "
+                "timing_json FROM runs ORDER BY case_index, controller"):
+            if want is None or k in want:
+                out.append({"key": k, "case": c, "controller": n, "code_version": v,
+                            "factors": json.loads(f), "row": json.loads(r), "timing": json.loads(t)})
+        return out
+
+    def count(self) -> int:
+        return int(self.con.execute("SELECT COUNT(*) FROM runs").fetchone()[0])
+
+    def deterministic_dump(self) -> list[tuple]:
+        """The store without its timing fields (V26: equal for equal studies)."""
+        return [tuple(r) for r in self.con.execute(
+            "SELECT key, case_index, controller, code_version, factors_json, row_json FROM runs "
+            "ORDER BY key")]
+
+    # ------------------------------------------------------------------ exports
+
+    def flat_rows(self, keys: Iterable[str] | None = None) -> list[dict]:
+        """One flat dict per row (nested figures as ``a.b`` columns) for CSV."""
+        out = []
+        for r in self.rows(keys):
+            d = {"key": r["key"], "case": r["case"], "controller": r["controller"],
+                 "code_version": r["code_version"]}
+            for part in ("factors", "row", "timing"):
+                for k, v in r[part].items():
+                    if isinstance(v, dict):
+                        for kk, vv in v.items():
+                            d[f"{k}.{kk}"] = vv
+                    else:
+                        d[k] = v
+            out.append(d)
+        return out
+
+    def export_csv(self, path: str | Path, keys: Iterable[str] | None = None) -> None:
+        rows = self.flat_rows(keys)
+        cols: list[str] = []
+        for r in rows:
+            cols += [c for c in r if c not in cols]
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
+        w.writeheader()
+        for r in rows:
+            w.writerow(r)
+        _atomic_write(Path(path), buf.getvalue())
+
+    def export_json(self, path: str | Path, keys: Iterable[str] | None = None) -> None:
+        write_json(Path(path), jsonable(self.rows(keys)))
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)
