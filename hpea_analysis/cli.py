@@ -74,6 +74,18 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--workers", type=int, default=2, help="processes (default 2)")
     i.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None)
 
+    st = sub.add_parser("study", help="a study: many closed-loop runs on Dask, resumable, stored in "
+                        "DIR/study.sqlite with rows.csv, rows.json and summary.json (issue 15)")
+    st.add_argument("study", type=Path, metavar="STUDY.toml")
+    st.add_argument("--out", type=Path, required=True, metavar="DIR", help="study folder")
+    st.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="an existing Dask scheduler (default: an embedded LocalCluster)")
+    st.add_argument("--workers", type=int, default=None, metavar="N",
+                    help="worker processes of the embedded cluster (default: one per core)")
+    st.add_argument("--batch", type=int, default=1, metavar="N", help="runs per Dask task (default 1)")
+    st.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                    help="progress bar on stderr (default: on a terminal)")
+
     v = sub.add_parser("verify", help="run the quick verification checks; exit 1 if any fails")
     _add_params(v)
     v.add_argument("--out", type=Path, default=None, help="write verification.json here")
@@ -207,6 +219,7 @@ COMMANDS = {
     "verify": "hpea_analysis.verification:cli_verify",
     "bench": "hpea_analysis.bench.command:cli_bench",
     "identify": "hpea_analysis.analysis.identify:cli_identify",
+    "study": "hpea_analysis.study.command:cli_study",
 }
 
 

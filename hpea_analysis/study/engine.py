@@ -140,7 +140,7 @@ def _compute(missing, store, version, scheduler, workers, batch, progress, name,
             n = int(workers or os.cpu_count() or 1)
             with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
                 cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                       host="127.0.0.1", dashboard_address=None)
+                                       host="127.0.0.1", dashboard_address=":0")
                 client = Client(cluster)
         else:
             client = Client(scheduler)
@@ -192,5 +192,9 @@ def _compute(missing, store, version, scheduler, workers, batch, progress, name,
 
 def _dashboard_link(client) -> str:
     """The dashboard address when the scheduler serves one ("" otherwise)."""
+    import importlib.util
+
     services = client.scheduler_info().get("services", {})
-    return client.dashboard_link if "dashboard" in services else ""
+    if "dashboard" not in services or importlib.util.find_spec("bokeh") is None:
+        return ""
+    return client.dashboard_link
