@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 export MPLBACKEND ?= Agg
 
-.PHONY: report test fuzz bench codegen golden notebooks browser clean
+.PHONY: report test fuzz bench codegen golden notebooks browser clean study
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -29,6 +29,12 @@ fuzz: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/hpea bench --out reports/bench.json
+
+# the shipped studies (issue 15; resumable: a rerun computes only the missing runs)
+study: $(STAMP)
+	$(BIN)/hpea study studies/small.toml --out studies/small
+	$(BIN)/hpea study studies/trajectory_family.toml --out studies/trajectory_family
+	$(BIN)/hpea study studies/monte_carlo.toml --out studies/monte_carlo
 
 codegen: $(STAMP)
 	$(BIN)/python -m hpea_analysis.model.codegen --write

@@ -48,6 +48,7 @@ SECTION_BUILDERS: list[tuple[str, str]] = [
     ("table2", "hpea_analysis.report.sections.closed_loop:table2_section"),
     ("figures", "hpea_analysis.report.sections.closed_loop:figures_section"),
     ("sensitivity", "hpea_analysis.report.sections.closed_loop:sensitivity_section"),
+    ("study", "hpea_analysis.report.sections.study:study_section"),
     ("verification", "hpea_analysis.report.sections.verification:verification_section"),
     ("performance", "hpea_analysis.report.sections.performance:performance_section"),
     ("reproducibility", "hpea_analysis.report.sections.reproducibility:reproducibility_section"),

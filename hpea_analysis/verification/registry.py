@@ -1,6 +1,6 @@
 """The registry of the verification matrix (docs/VERIFICATION.md): one :class:`CheckSpec` per row.
 
-:data:`REGISTRY` holds one entry per row (V1..V24, V31): what is checked, how, the pass condition as
+:data:`REGISTRY` holds one entry per row (V1..V24, V26, V27, V31): what is checked, how, the pass condition as
 printed (``(*)`` marks our own engineering thresholds), the pytest nodes that back it, and the
 key of the measurer (:data:`hpea_analysis.verification.measurers.MEASURERS`) that measures it.
 :func:`parse_verification_md` reads the matrix's table, so a test can compare the two. The
@@ -208,6 +208,17 @@ REGISTRY: tuple[CheckSpec, ...] = (
                                 "section measures V24 against the previous report in the output "
                                 "folder (run `make report` twice); tests/test_report.py compares "
                                 "repeated quick reports"),
+    CheckSpec("V26", "Study determinism", "the same study on 1 and on 2 Dask workers; rerun of a finished study",
+              "identical stores except timing fields; a rerun computes nothing", False,
+              ("tests/test_study_engine.py::test_v26_one_and_two_workers_identical_and_rerun_computes_nothing",),
+              unmeasured_reason="starts Dask clusters (minutes): tests/test_study_engine.py measures "
+                                "it; a report run does not"),
+    CheckSpec("V27", "Study fault tolerance", "a worker killed mid-study; the client interrupted mid-study, then rerun",
+              "every planned run stored exactly once, equal to an uninterrupted run", False,
+              ("tests/test_study_engine.py::test_v27_worker_killed_mid_study",
+               "tests/test_study_engine.py::test_v27_client_interrupted_then_rerun"),
+              unmeasured_reason="kills Dask workers and clients: tests/test_study_engine.py measures "
+                                "it; a report run does not"),
     CheckSpec("V31", "Expected findings are strict",
               "each documented finding about the paper (V3, V4, V16-T1, ...) re-measured",
               "reproduces within its band; a finding that vanishes or moves fails `hpea verify`", False,
