@@ -195,7 +195,7 @@ def test_verification_section_uses_the_other_sections_and_measures_the_rest(monk
     assert table.columns[:2] == ["id", "check"] and all(r[1] for r in table.rows)
     assert {r[4] for r in table.rows} == {"pass", "finding", "fail"}
     assert by["V24"]["passed"] is False and by["V24"]["figure"].startswith("not measured")
-    assert sec.results["not_measured"] == ["V24"]
+    assert sec.results["not_measured"] == ["V24", "V26", "V27"]  # V26, V27: tests/test_study_engine.py
     # the summary counts this section's own and not-measured records
     assert {c.id for c in sec.checks} >= {"V6", "V19", "V20", "V21", "V24"}
     assert json.dumps(doc, allow_nan=False, sort_keys=True)
