@@ -132,3 +132,25 @@ def test_wilson_interval_values():
     lo, hi = wilson_interval(5, 10)
     assert (lo, hi) == pytest.approx((0.2366, 0.7634), abs=1e-4)
     assert all(math.isnan(v) for v in wilson_interval(0, 0))
+
+
+def test_report_section_renders_a_study_folder_and_says_when_there_is_none(tmp_path):
+    from hpea_analysis.report import ReportContext
+    from hpea_analysis.report.render import render_markdown
+    from hpea_analysis.report.sections.study import study_section
+    from hpea_analysis.study.store import StudyStore
+    from hpea_analysis.study.summary import write_summary
+
+    none = study_section(ReportContext(), folders=[])
+    assert "No study results found" in render_markdown([none])
+    spec = study_from_mapping(_with(controllers=["linear", "mpc3"], runs=2, name="sec"))
+    folder = tmp_path / "sec"
+    with StudyStore(folder) as st:
+        for ri in plan(spec):
+            st.put(run_one(ri), "test")
+        rows = st.rows()
+    write_summary(spec, rows, folder / "summary.json")
+    sec = study_section(ReportContext(), folders=[folder])
+    md = render_markdown([sec])
+    assert "Study `sec`" in md and "MPC3 RMSE 55 % below Linear" in md
+    assert sec.results["studies"]["sec"]["complete_cases"] == 2
