@@ -148,6 +148,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from hpea_analysis.analysis.metrics import summary, timing_counts
     from hpea_analysis.control.registry import build
     from hpea_analysis.control.settings import load_config
+    from hpea_analysis.control.warmup import warm_up
     from hpea_analysis.model.plant import Plant
     from hpea_analysis.params import params_hash
     from hpea_analysis.sim.loop import SimOptions, check_in_stroke, simulate
@@ -167,7 +168,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         _check_out(args.timeseries, "--timeseries")
     ref = as_reference(source, params.dt_plant)
     check_in_stroke(ref, params)
-    controller = build(args.controller, params, config.settings.get(args.controller))
+    settings = config.settings.get(args.controller)
+    warm_up(args.controller, params, settings)  # throw-away objects: compile before the timed loop
+    controller = build(args.controller, params, settings)
     result = simulate(Plant(params), controller, ref, SimOptions())
     out = summary(result)
     out.update(timing_counts(result))

@@ -27,7 +27,7 @@ from hpea_analysis.params import Params
 
 __all__ = [
     "rmse_mm", "max_abs_error_mm", "mean_abs_fp_N", "mean_abs_fe_N", "calc_avg_ms", "calc_max_ms",
-    "calc_first_ms", "calc_max_warm_ms", "calc_p99_ms", "pi_calc_avg_us", "pi_calc_max_us", "segment_rmse_mm", "segment_share_of_mse",
+    "calc_first_ms", "calc_max_warm_ms", "calc_median_ms", "calc_p99_ms", "calc_p999_ms", "pi_calc_avg_us", "pi_calc_max_us", "segment_rmse_mm", "segment_share_of_mse",
     "timing_counts", "force_tracking_rms_N", "force_lag_fit", "step_overshoot_mm",
     "segment_peak_error_mm", "saturation_fractions",
     "total_variation_per_s", "summary", "SUMMARY_KEYS", "PAPER_TABLE2", "PAPER_SOURCE",
@@ -94,8 +94,21 @@ def calc_max_warm_ms(r) -> float:
     return float(np.max(r.calc_ns[1:]) * 1e-6) if len(r.calc_ns) > 1 else float("nan")
 
 
+def calc_median_ms(r) -> float:
+    """Median wall-clock time of one controller call [ms]: unlike the mean, not moved by a few
+    slow calls (a cold start, an operating-system stall)."""
+    return float(np.median(r.calc_ns) * 1e-6) if len(r.calc_ns) else float("nan")
+
+
 def calc_p99_ms(r) -> float:
+    """99th percentile of the controller call times [ms] (numpy's linear interpolation)."""
     return float(np.percentile(r.calc_ns, 99) * 1e-6) if len(r.calc_ns) else float("nan")
+
+
+def calc_p999_ms(r) -> float:
+    """99.9th percentile of the controller call times [ms] (numpy's linear interpolation; with
+    fewer than 1,000 calls it lies between the two slowest)."""
+    return float(np.percentile(r.calc_ns, 99.9) * 1e-6) if len(r.calc_ns) else float("nan")
 
 
 def pi_calc_avg_us(r) -> float:
@@ -151,7 +164,11 @@ def total_variation_per_s(r) -> dict[str, float]:
 
 def timing_counts(r) -> dict:
     """Counts that depend on the wall clock (kept out of :func:`summary` so that two report
-    runs give identical JSON apart from ``*_ms`` fields, V24): calls longer than their period."""
+    runs give identical JSON apart from ``*_ms`` fields, V24): calls longer than their period.
+
+    ``budget_overruns`` is the number of controller samples whose call took longer than the
+    controller's T_s (counted by the closed loop); ``pi_budget_overruns`` the same for the
+    inner PI loop against its period."""
     c = r.counters
     return {"budget_overruns": int(c["budget_overruns"]),
             "pi_budget_overruns": int(c["pi_budget_overruns"])}
@@ -225,7 +242,9 @@ def summary(r) -> dict:
         "calc_max_ms": calc_max_ms(r),
         "calc_first_ms": calc_first_ms(r),
         "calc_max_warm_ms": calc_max_warm_ms(r),
+        "calc_median_ms": calc_median_ms(r),
         "calc_p99_ms": calc_p99_ms(r),
+        "calc_p999_ms": calc_p999_ms(r),
         "pi_calc_avg_ms": pi_calc_avg_us(r) * 1e-3,
         "pi_calc_max_ms": pi_calc_max_us(r) * 1e-3,
         "solver_failures": int(c["solver_failures"]),

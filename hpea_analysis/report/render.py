@@ -59,7 +59,7 @@ SECTION_BUILDERS: list[tuple[str, str]] = [
 BUILD_LAST: tuple[str, ...] = ("reproducibility", "verification", "environment")
 
 #: Keys of fields holding wall-clock measurements; every other JSON field is deterministic (V24).
-TIMING_KEY = re.compile(r"(_ms|_us|wall_s|_per_s|realtime_factor|_time_s)$")
+TIMING_KEY = re.compile(r"(_ms|_us|wall_s|_per_s|realtime_factor|_time_s|_overruns)$")
 SUMMARY_BUILDER = "hpea_analysis.report.sections.model:summary_section"
 
 

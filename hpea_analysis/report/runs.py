@@ -7,6 +7,7 @@ They take a report context, so they live in the report (the loop knows nothing o
 from __future__ import annotations
 
 from hpea_analysis.control.registry import CONTROLLER_NAMES
+from hpea_analysis.control.warmup import warm_up
 from hpea_analysis.sim.loop import ClosedLoopResult, SimOptions, run
 from hpea_analysis.sim.scenarios import Scenario, load_scenario, paper_scenario
 
@@ -39,6 +40,7 @@ def closed_loop_runs(ctx) -> dict[str, ClosedLoopResult]:
         bar = ctx.progress.stage("closed loop: four controllers", total=len(CONTROLLER_NAMES))
         with bar:
             for name in CONTROLLER_NAMES:
+                warm_up(name, ctx.params)  # throw-away objects: no compilation in the timed run
                 out[name] = run(name, source, ctx.params, SimOptions())
                 bar.update(1)
         return out

@@ -98,18 +98,28 @@ def table2_section(ctx) -> Section:
 
     rob_rows = []
     for n in CONTROLLER_NAMES:
-        s, c = summ[n], runs[n].counters
+        s = summ[n]
         rob_rows.append([LABEL[n], s["n_ctrl_samples"], s["solver_failures"], s["fallbacks"],
                          s["bound_violations"], s["rate_violations"], s["nonfinite_commands"],
-                         s["applied_out_of_bounds"], c["budget_overruns"],
-                         round(s["calc_p99_ms"], 4), s["status_counts"],
+                         s["applied_out_of_bounds"], s["status_counts"],
                          round(100 * s["saturation"]["valve_at_1"], 1), s["saturation"]["F_e_saturation_events"],
                          round(s["smoothness"]["F_e_tv_N_per_sec"], 1)])
     rob = Table(["Controller", "samples", "solver failures", "fallbacks", "bound violations",
                  "rate violations (V8)", "unusable commands", "applied out of bounds",
-                 "calls > T_s (wall clock)", "p99 calc [ms]", "statuses", "time with a valve at 1 [%]",
+                 "statuses", "time with a valve at 1 [%]",
                  "F_e saturation events", "F_e variation [N/s]"], rob_rows,
                 caption="Robustness and saturation: every count of the closed loop (never hidden)")
+
+    tim_rows = []
+    for n in CONTROLLER_NAMES:
+        s, tc = summ[n], M.timing_counts(runs[n])
+        tim_rows.append([LABEL[n], s["Ts_ms"], s["n_ctrl_samples"], round(s["calc_avg_ms"], 4),
+                         round(s["calc_median_ms"], 4), round(s["calc_p99_ms"], 4), round(s["calc_p999_ms"], 4),
+                         round(s["calc_max_ms"], 4), round(s["calc_first_ms"], 4), tc["budget_overruns"]])
+    timing_tab = Table(["Controller", "T_s [ms]", "samples", "mean [ms]", "median [ms]", "p99 [ms]",
+                        "p99.9 [ms]", "max [ms]", "first call [ms]", "samples above T_s"], tim_rows,
+                       caption="Calculation time per sample (wall clock, after the warm-up): the maxima "
+                       "include the operating system's stalls on this shared machine")
 
     dem = M.reference_demand(ref, ctx.params)
     dem_rows = [[d["segment"], round(d["peak_v_mps"], 3), round(d["peak_a_mps2"], 2),
@@ -146,11 +156,15 @@ def table2_section(ctx) -> Section:
         f"Ranking by RMSE, ours: {ours_rank}; the paper's: {paper_rank}.",
         "Calculation times are wall-clock times of Python + PIQP (dense interior point) on this "
         "machine, against MATLAB + YALMIP in the paper: only their order of magnitude and their "
-        "ranking are comparable, and the maxima are sensitive to whatever else the machine runs. "
-        "Each maximum includes the run's first call (first call / largest of the rest, ms): "
+        "ranking are comparable. Every kernel is compiled and warmed on throw-away objects before "
+        "the timed runs (hpea_analysis.control.warmup), so no compilation lands in a run's first "
+        "call (first call / largest of the rest, ms): "
         + "; ".join(f"{LABEL[n]} {summ[n]['calc_first_ms']:.2g} / {summ[n]['calc_max_warm_ms']:.2g}"
-                    for n in CONTROLLER_NAMES) + "; `make bench` times 11,000 warm samples per "
-        "controller under a real-time policy.",
+                    for n in CONTROLLER_NAMES) + ". The timing table below gives p99.9, the maximum "
+        "and the count of samples above T_s; wall-clock maxima on a shared machine include the "
+        "operating system's stalls (another process, an interrupt, a page fault), so a single "
+        "sample above T_s says more about the machine than about the controller; `make bench` "
+        "times 11,000 warm samples per controller under a real-time policy.",
         "The MPCs use the previewed reference x_d(k+1..k+N_p) (the trajectory is pre-planned; the "
         "paper does not say whether its MPCs did), so they move before a step: RMSE in the "
         f"'{first_lab}' segment before the first step: {rest_err}.",
@@ -215,14 +229,15 @@ def table2_section(ctx) -> Section:
         seg_tab,
         Bullets(why),
         rob,
+        timing_tab,
         dem_tab,
         Text("Choices where the paper is silent:"),
         Bullets(choices),
     ]
     table2_json = {}
     for n in CONTROLLER_NAMES:
-        s = dict(summ[n])
-        table2_json[n] = s
+        # the wall-clock counts too (timing fields, excluded from the V24 comparison)
+        table2_json[n] = {**summ[n], **M.timing_counts(runs[n])}
     comparison = {"paper": M.PAPER_TABLE2, "paper_source": M.PAPER_SOURCE, "claims": claims,
                   "ranking_ours": M.ranking(summ), "ranking_paper": M.ranking(M.PAPER_TABLE2),
                   "scenario": {"name": sc.name, "description": sc.description, "duration_s": ref.duration},
@@ -234,7 +249,9 @@ def table2_section(ctx) -> Section:
     results["ranking"] = M.ranking(summ)
     timings = {n: {"calc_avg_ms": summ[n]["calc_avg_ms"], "calc_max_ms": summ[n]["calc_max_ms"],
                    "calc_first_ms": summ[n]["calc_first_ms"],
-                   "calc_max_warm_ms": summ[n]["calc_max_warm_ms"], "calc_p99_ms": summ[n]["calc_p99_ms"], "pi_calc_avg_ms": summ[n]["pi_calc_avg_ms"],
+                   "calc_max_warm_ms": summ[n]["calc_max_warm_ms"], "calc_median_ms": summ[n]["calc_median_ms"],
+                   "calc_p99_ms": summ[n]["calc_p99_ms"], "calc_p999_ms": summ[n]["calc_p999_ms"],
+                   "pi_calc_avg_ms": summ[n]["pi_calc_avg_ms"],
                    **M.timing_counts(runs[n])} for n in CONTROLLER_NAMES}
     checks = CL.closed_loop_checks(runs, studies, golden)
     return Section("table2", "Table 2: the four controllers compared", blocks,
