@@ -40,7 +40,8 @@ def closed_loop_runs(ctx) -> dict[str, ClosedLoopResult]:
         bar = ctx.progress.stage("closed loop: four controllers", total=len(CONTROLLER_NAMES))
         with bar:
             for name in CONTROLLER_NAMES:
-                warm_up(name, ctx.params)  # throw-away objects: no compilation in the timed run
+                # throw-away objects: no compilation in the timed run; kept for the Table 2 text
+                ctx.cache.setdefault("warm_ups", {})[name] = warm_up(name, ctx.params)
                 out[name] = run(name, source, ctx.params, SimOptions())
                 bar.update(1)
         return out

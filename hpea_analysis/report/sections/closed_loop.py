@@ -164,7 +164,10 @@ def table2_section(ctx) -> Section:
         "and the count of samples above T_s; wall-clock maxima on a shared machine include the "
         "operating system's stalls (another process, an interrupt, a page fault), so a single "
         "sample above T_s says more about the machine than about the controller; `make bench` "
-        "times 11,000 warm samples per controller under a real-time policy.",
+        "times 11,000 warm samples per controller under a real-time policy. Warm-up calls "
+        "(throw-away, statuses counted): " + "; ".join(
+            f"{LABEL[n]} {w.samples} ({', '.join(f'{k} {v}' for k, v in sorted(w.statuses.items()))})"
+            for n, w in ctx.cache.get("warm_ups", {}).items()) + ".",
         "The MPCs use the previewed reference x_d(k+1..k+N_p) (the trajectory is pre-planned; the "
         "paper does not say whether its MPCs did), so they move before a step: RMSE in the "
         f"'{first_lab}' segment before the first step: {rest_err}.",
@@ -252,6 +255,7 @@ def table2_section(ctx) -> Section:
                    "calc_max_warm_ms": summ[n]["calc_max_warm_ms"], "calc_median_ms": summ[n]["calc_median_ms"],
                    "calc_p99_ms": summ[n]["calc_p99_ms"], "calc_p999_ms": summ[n]["calc_p999_ms"],
                    "pi_calc_avg_ms": summ[n]["pi_calc_avg_ms"],
+                   "warm_up": ctx.cache["warm_ups"][n].to_json() if n in ctx.cache.get("warm_ups", {}) else None,
                    **M.timing_counts(runs[n])} for n in CONTROLLER_NAMES}
     checks = CL.closed_loop_checks(runs, studies, golden)
     return Section("table2", "Table 2: the four controllers compared", blocks,
