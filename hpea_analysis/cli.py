@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hpea_analysis import __version__
 from hpea_analysis.files import OutputPathError
 from hpea_analysis.params import HPEAInputError
 
@@ -27,6 +28,7 @@ def _add_params(ap):
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="hpea", description="HPEA analysis and verification suite "
                                  "(Rouzbeh & Bone, Actuators 2020).")
+    ap.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = ap.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("report", help="write the full report (HTML, Markdown, figures, JSON)")
@@ -41,9 +43,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("params", help="validate a parameter file and print the parameter table")
     _add_params(p)
 
-    a = sub.add_parser("audit", help="Appendix A audit: print the discrepancy table, write JSON")
+    sub.add_parser("scenarios", help="list the shipped scenarios (hpea_analysis/data/scenarios) with "
+                   "their segments")
+
+    a = sub.add_parser("audit", help="Appendix A audit: print the discrepancy table (and write JSON "
+                       "with --out)")
     _add_params(a)
-    a.add_argument("--out", type=Path, default=Path("reports"), help="folder for appendix_a.json")
+    a.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="folder for appendix_a.json (default: print only, write nothing)")
 
     s = sub.add_parser("simulate", help="closed-loop run of one controller on the nonlinear plant")
     s.add_argument("--controller", required=True, metavar="NAME",
@@ -55,6 +62,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_params(s)
     s.add_argument("--out", type=Path, required=True, metavar="result.json")
     s.add_argument("--timeseries", type=Path, default=None, metavar="FILE.csv")
+    s.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="progress bar on stderr for runs longer than a few seconds (default: on a "
+                        "terminal, off in CI)")
 
     from hpea_analysis.bench.command import add_arguments as _bench_arguments
 
@@ -121,14 +131,91 @@ def cmd_params(args) -> int:
     config = load_config(args.params)
 
     def show(rows):
+        print(f"{'name':<18} {'value':<32} {'unit':<18} {'source':<16} description")
         for row in rows:
-            print(f"{row['name']:<18} {str(row['value']):<32} {row['unit']:<18} {row['source']}")
+            print(f"{row['name']:<18} {str(row['value']):<32} {row['unit']:<18} {row['source']:<16} "
+                  f"{row['description']}")
 
     show(param_table(config.params))
     for name, settings in config.settings.items():
         print(f"\n[{name}]")
         show(settings_table(settings))
     return 0
+
+
+def shipped_scenarios() -> list[Path]:
+    """The scenario files shipped with the package (``hpea_analysis/data/scenarios/*.toml``)."""
+    from importlib import resources
+
+    folder = resources.files("hpea_analysis") / "data" / "scenarios"
+    return sorted(Path(str(f)) for f in folder.iterdir() if f.name.endswith(".toml"))
+
+
+def _segment_text(seg) -> str:
+    what = {"hold": "hold", "step": f"step to {seg.to * 1e3:g} mm",
+            "sine": f"sine {seg.amplitude * 1e3:g} mm at {seg.frequency:g} Hz"}[seg.kind]
+    return f"{seg.duration:g} s {what}" + (f" ({seg.label})" if seg.label else "")
+
+
+def cmd_scenarios(args) -> int:
+    """``hpea scenarios``: each shipped scenario file, its description and its segments."""
+    from hpea_analysis.sim.scenarios import load_scenario
+
+    for path in shipped_scenarios():
+        sc = load_scenario(path)
+        total = sum(seg.duration for seg in sc.segments)
+        print(f"{path.stem}: {sc.description or sc.name} ({len(sc.segments)} segments, {total:g} s, "
+              f"start {sc.start * 1e3:g} mm)")
+        for k, seg in enumerate(sc.segments, 1):
+            print(f"  {k:>2}. {_segment_text(seg)}")
+        print(f"  file: {path}")
+    return 0
+
+
+class ProgressController:
+    """A controller that counts its samples on a progress bar and otherwise is ``inner``.
+
+    The closed loop sees ``inner``'s every attribute (command space, period, previous input,
+    stats) through this wrapper and gets ``inner``'s commands unchanged, so a run with a bar
+    gives the same results as one without. The bar (tqdm on stderr) appears only when the run
+    takes longer than ``delay_s`` and is advanced every ``every`` samples; its refresh (at
+    most every 0.5 s) runs inside a timed call, so timing-critical runs use ``--no-progress``.
+    """
+
+    def __init__(self, inner, total: int, enabled: bool, delay_s: float = 3.0, stream=None):
+        from tqdm.auto import tqdm
+
+        self._inner = inner
+        self._every = max(1, total // 200)
+        self._n = 0
+        self._bar = tqdm(total=total, desc=f"simulate {getattr(inner, 'name', '')}", unit="sample",
+                         file=stream or sys.stderr, disable=not enabled, delay=delay_s, mininterval=0.5,
+                         leave=False, dynamic_ncols=True)
+
+    def __getattr__(self, name):
+        return getattr(self._inner, name)
+
+    def reset(self) -> None:
+        self._n = 0
+        self._inner.reset()
+
+    def step(self, obs):
+        cmd = self._inner.step(obs)
+        self._n += 1
+        if self._n % self._every == 0:
+            self._bar.update(self._every)
+        return cmd
+
+    def close(self) -> None:
+        self._bar.close()
+
+
+def _progress_enabled(flag) -> bool:
+    if flag is not None:
+        return bool(flag)
+    import os
+
+    return sys.stderr.isatty() and not os.environ.get("CI")
 
 
 def _check_out(path: Path, what: str):
@@ -171,7 +258,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     settings = config.settings.get(args.controller)
     warm_up(args.controller, params, settings)  # throw-away objects: compile before the timed loop
     controller = build(args.controller, params, settings)
-    result = simulate(Plant(params), controller, ref, SimOptions())
+    n_ctrl = max(1, int(round(controller.Ts / params.dt_plant)))
+    wrapped = ProgressController(controller, (ref.n_samples - 1 + n_ctrl - 1) // n_ctrl,
+                                 _progress_enabled(getattr(args, "progress", None)))
+    try:
+        result = simulate(Plant(params), wrapped, ref, SimOptions())
+    finally:
+        wrapped.close()
     out = summary(result)
     out.update(timing_counts(result))
     out["params_hash"] = params_hash(params)
@@ -205,6 +298,7 @@ def _json_clean(o):
 COMMANDS = {
     "report": cmd_report,
     "params": cmd_params,
+    "scenarios": cmd_scenarios,
     "audit": "hpea_analysis.analysis.appendix_a:cli_audit",
     "simulate": "hpea_analysis.cli:cmd_simulate",
     "verify": "hpea_analysis.verification:cli_verify",
