@@ -256,7 +256,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     ref = as_reference(source, params.dt_plant)
     check_in_stroke(ref, params)
     settings = config.settings.get(args.controller)
-    warm_up(args.controller, params, settings)  # throw-away objects: compile before the timed loop
+    warm = warm_up(args.controller, params, settings)  # throw-away objects: compile before the timed loop
     controller = build(args.controller, params, settings)
     n_ctrl = max(1, int(round(controller.Ts / params.dt_plant)))
     wrapped = ProgressController(controller, (ref.n_samples - 1 + n_ctrl - 1) // n_ctrl,
@@ -267,6 +267,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         wrapped.close()
     out = summary(result)
     out.update(timing_counts(result))
+    out["warm_up"] = warm.to_json()
     out["params_hash"] = params_hash(params)
     out["reference"] = ref.source
     text = json.dumps(_json_clean(out), indent=2, sort_keys=True, allow_nan=False) + "\n"

@@ -171,3 +171,18 @@ def test_simulate_old_flat_name_exits_2(tmp_path, scen, capsys):
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "Ts_linear moved: write it as Ts in table [linear]" in err
     assert not out.exists()
+
+
+def test_simulate_reports_warm_up_and_tail_timings(tmp_path, scen):
+    """result.json holds the warm-up (throw-away calls and their statuses, counted), p99.9,
+    the median and the count of samples above T_s (issue 12 item 5)."""
+    from hpea_analysis.control.warmup import WARMUP_SAMPLES
+
+    out = tmp_path / "r.json"
+    assert main(["simulate", "--controller", "mpc3", "--scenario", str(scen), "--out", str(out),
+                 "--no-progress"]) == 0
+    res = json.loads(out.read_text())
+    assert res["warm_up"]["samples"] == WARMUP_SAMPLES
+    assert sum(res["warm_up"]["statuses"].values()) == WARMUP_SAMPLES
+    assert res["calc_median_ms"] <= res["calc_p99_ms"] <= res["calc_p999_ms"] <= res["calc_max_ms"]
+    assert 0 <= res["budget_overruns"] <= res["n_ctrl_samples"]
