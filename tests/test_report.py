@@ -163,3 +163,90 @@ def test_compare_reports_tool_finds_only_non_timing_differences(tmp_path):
     (a / "only_a.json").write_text("{}")
     assert mod.compare(a, b) == [("only_a.json", f"(missing in {b})"), ("x.json", "/n/v")]
     assert mod.compare(a, a) == []
+
+
+def _v24(ctx):
+    from hpea_analysis.report.sections.reproducibility import reproducibility_section
+
+    sec = reproducibility_section(ctx)
+    return sec, next(c for c in sec.checks if c.id == "V24")
+
+
+def _previous(tmp_path, ctx, **changed):
+    """A previous report folder whose manifest records this report's inputs, with ``changed``."""
+    from hpea_analysis.report.sections.reproducibility import report_inputs
+
+    prev = tmp_path / "prev"
+    prev.mkdir()
+    inputs = {**report_inputs(ctx), **changed}
+    (prev / "manifest.json").write_text(json.dumps({"inputs": inputs}), encoding="utf-8")
+    return prev
+
+
+def test_v24_other_inputs_are_not_comparable_not_failed(tmp_path):
+    """`make bench` between two reports changes an input (the bench hash): V24 says "not
+    comparable", names the input, compares nothing, and its verdict is not a failure."""
+    from hpea_analysis.checks import Verdict
+    from hpea_analysis.verification.verdicts import judge
+
+    ctx = ReportContext(progress=Progress(False), quick=True)
+    ctx.previous_dir = _previous(tmp_path, ctx, bench_hash="0" * 64)
+    sec, c = _v24(ctx)
+    assert c.passed and c.figure == "not comparable: inputs differ (bench_hash)"
+    assert c.details == {"comparable": False, "inputs_differ": ["bench_hash"]}
+    assert judge(c).verdict is Verdict.PASS
+    assert sec.results["comparable"] is False
+
+
+def test_v24_same_inputs_compares_and_excludes_timing_derived(tmp_path):
+    """Same inputs: a differing deterministic item fails V24; the performance section (every
+    item timing-derived) is excluded, whatever it holds."""
+    from hpea_analysis.report.blocks import Section
+
+    ctx = ReportContext(progress=Progress(False), quick=True)
+    ctx.previous_dir = prev = _previous(tmp_path, ctx)
+    (prev / "results.json").write_text(json.dumps({"table2": {"rmse_mm": 1.0, "ranking": ["mpc3"]},
+                                                   "performance": {"bench_used": False}}), encoding="utf-8")
+    ctx.cache["sections"] = [Section("table2", "t", results={"rmse_mm": 2.0, "ranking": ["mpc3"]}),
+                             Section("performance", "p", results={"bench_used": True})]
+    _, c = _v24(ctx)
+    assert not c.passed and c.figure == 1.0
+    assert c.details["differ"] == ["results.json[table2]"]
+    assert c.details["excluded"] == ["results.json[performance]"]
+    ctx.cache["sections"][0] = Section("table2", "t", results={"rmse_mm": 1.0, "ranking": ["mpc3"]})
+    _, c = _v24(ctx)
+    assert c.passed and c.figure == 0.0 and c.details["compared"] == 1
+
+
+def test_parameters_section_shows_every_controllers_settings(tmp_path):
+    """parameters.json and the section hold each controller's settings table beside the plant
+    table; a parameter file's table the report does not apply is named."""
+    from hpea_analysis.control.settings import default_settings_for, settings_table
+    from hpea_analysis.report.sections.model import parameters_section
+
+    f = tmp_path / "p.toml"
+    f.write_text("[mpc2]\nN_p = 10\n", encoding="utf-8")
+    sec = parameters_section(ReportContext(progress=Progress(False), params_path=f))
+    pj = sec.json_files["parameters.json"]
+    assert set(pj["settings"]) == {"mpc1", "mpc2", "mpc3", "linear"}
+    for name, rows in pj["settings"].items():
+        assert rows == settings_table(default_settings_for(name))
+        assert {"name", "value", "unit", "source", "description"} <= set(rows[0])
+    assert pj["settings_not_applied"] == ["mpc2"]
+    captions = [b.caption for b in sec.blocks if getattr(b, "caption", None)]
+    assert sum(c.startswith("[") for c in captions) == 4
+
+
+def test_table2_reports_tail_timings_and_stalls(two_reports):
+    """Table 2's timing table and table2.json: p99.9, max and the samples above T_s, and the
+    text's note on operating-system stalls (issue 12 item 5)."""
+    from hpea_analysis.report.blocks import Bullets, Table
+
+    sections = two_reports[0]
+    t2 = next(s for s in sections if s.key == "table2")
+    tab = next(b for b in t2.blocks if isinstance(b, Table) and "p99.9 [ms]" in b.columns)
+    assert {"max [ms]", "samples above T_s"} <= set(tab.columns) and len(tab.rows) == 4
+    for rec in t2.json_files["table2.json"].values():
+        assert {"calc_p999_ms", "calc_max_ms", "budget_overruns"} <= set(rec)
+    text = " ".join(i for b in t2.blocks if isinstance(b, Bullets) for i in b.items)
+    assert "operating system's stalls" in text and "Warm-up calls" in text
