@@ -43,6 +43,7 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 
 from hpea_analysis.params import HPEAInputError, read_toml
+from hpea_analysis.sim.limits import MAX_DURATION_S
 
 __all__ = [
     "ScenarioError",
@@ -58,6 +59,12 @@ __all__ = [
     "scenario_from_mapping",
     "scenario_to_toml",
     "load_reference_csv",
+    "reference_csv_text",
+    "scenario_breakpoints",
+    "check_bandwidth",
+    "JUMP_SPEED_M_S",
+    "ALIAS_TOL_M",
+    "NYQUIST_TOL_M",
     "as_reference",
 ]
 
@@ -372,6 +379,14 @@ class Scenario:
         The sample at a segment boundary belongs to the later segment (a step is applied at its
         start time); the final sample ``t = duration`` takes the last segment's end value.
         """
+        if self.duration > MAX_DURATION_S:
+            i = max(range(len(self.segments)), key=lambda j: self.segments[j].duration)
+            seg = self.segments[i]
+            raise ScenarioError(f"scenario {self.name!r}: segment {i + 1} ({seg.name!r}): duration_s = "
+                                f"{seg.duration:g}: the scenario lasts {self.duration:g} s, beyond "
+                                f"the longest run allowed, {MAX_DURATION_S:g} s "
+                                "(hpea_analysis.sim.limits.MAX_DURATION_S)")
+        check_bandwidth(self, dt, "plant grid")
         n = _sample_count(self.duration, dt, f"scenario {self.name!r}")
         t = np.arange(n + 1) * dt
         bnd = self.boundaries
@@ -566,14 +581,45 @@ _CSV_REQUIRED = ("t", "x_d")
 _CSV_OPTIONAL = ("v_d", "a_d")
 
 
+#: A change between two consecutive CSV rows faster than this is a jump (a step), not a
+#: motion [m/s]: 2.5x the terminal velocity (F_p_max + F_e_max) / C_v = 4.0 m/s of the Table 1
+#: plant, so no motion the actuator can make is mistaken for a step, while a step written as
+#: two rows (0.1 ms apart: 500 m/s; one row per plant step: 100 m/s for a 50 mm step) is one.
+JUMP_SPEED_M_S = 10.0
+#: Largest deviation [m] between a CSV's rows and the reference read back from the plant grid
+#: (linear between grid samples) before the rows count as aliased (content the grid cannot hold):
+#: 10 um, two orders below the tracking errors the suite measures (mm).
+ALIAS_TOL_M = 1e-5
+#: Largest amplitude [m] of a CSV reference's content at or above a controller's Nyquist
+#: frequency 1/(2 T_s) (FFT of each smooth piece of the plant-grid x_d, linear trend removed)
+#: before it is refused as aliased: the same 10 um as :data:`ALIAS_TOL_M`.
+NYQUIST_TOL_M = ALIAS_TOL_M
+
+
 @dataclass(frozen=True, eq=False)
 class TabulatedReference:
-    """A reference given at arbitrary increasing times (a CSV).
+    """A reference given at arbitrary increasing times (a CSV); how it is read onto the grid.
 
-    ``v_d`` and ``a_d`` are derived from ``x_d`` by second-order finite differences
-    (``numpy.gradient`` on the CSV's own time grid) unless the CSV gives them. A step in the
-    CSV therefore produces a velocity spike of about ``jump / dt``; give ``v_d``/``a_d``
-    columns, or use a scenario file, when that is not wanted.
+    The rows are breakpoints of ``x_d(t)``, read onto the plant grid ``t = k dt`` so that a step
+    in a CSV behaves like a step in a scenario:
+
+    1. **Jumps.** Two consecutive rows whose change is faster than :data:`JUMP_SPEED_M_S`
+       (``|x_{i+1} - x_i| > JUMP_SPEED_M_S (t_{i+1} - t_i)``) are a step at ``t_{i+1}``: grid
+       samples before ``t_{i+1}`` hold ``x_i``, the sample at ``t_{i+1}`` has the new value
+       (as a scenario step applies at its start time), and ``v_d = a_d = 0`` over the gap (the
+       impulse of a step is not fed forward, as for a ``step`` segment).
+    2. **Smooth pieces.** Between jumps, ``x_d`` is the modified Akima interpolant of the rows
+       (``scipy.interpolate.Akima1DInterpolator(method="makima")``: C1, exact on straight
+       lines and flat holds with no overshoot at their corners, third order on smooth data);
+       ``v_d`` and ``a_d`` are its first and second derivatives at the grid times. A piece of
+       two rows is a straight line (``a_d = 0``), a single row a constant.
+    3. **Given columns override.** A ``v_d`` or ``a_d`` column is read as given (linear
+       interpolation between rows); with ``v_d`` given and no ``a_d``, ``a_d`` is the
+       derivative of the Akima interpolant of ``v_d``.
+
+    ``t_end`` is rounded to the grid (``round(t_end / dt)`` steps). Rows denser than the grid
+    whose content the grid cannot hold (the rows differ by more than :data:`ALIAS_TOL_M` from
+    the grid samples read back linearly) are refused naming the row (:meth:`reference`).
     """
 
     t: np.ndarray
@@ -581,80 +627,164 @@ class TabulatedReference:
     v_d: np.ndarray | None = None
     a_d: np.ndarray | None = None
     source: str = "reference"
+    lines: np.ndarray | None = None  # file line of each row (for messages); None: row numbers
 
     @property
     def duration(self) -> float:
         return float(self.t[-1])
 
-    def derivatives(self):
-        """``(v_d, a_d)`` on the table's own grid (given, or finite differences)."""
+    def _row(self, i: int) -> str:
+        if self.lines is not None:
+            return f"line {int(self.lines[i])}"
+        return f"row {i + 1}"
+
+    def jumps(self) -> np.ndarray:
+        """Indices ``i`` of the row gaps ``(t_i, t_{i+1})`` that are jumps (see the class doc)."""
         t = np.asarray(self.t, dtype=float)
-        v = np.gradient(self.x_d, t) if self.v_d is None else np.asarray(self.v_d, float)
-        a = np.gradient(v, t) if self.a_d is None else np.asarray(self.a_d, float)
-        return v, a
+        x = np.asarray(self.x_d, dtype=float)
+        return np.flatnonzero(np.abs(np.diff(x)) > JUMP_SPEED_M_S * np.diff(t))
+
+    def pieces(self) -> list[tuple[int, int]]:
+        """``(first row, last row + 1)`` of each smooth piece between jumps."""
+        cuts = [0] + [int(i) + 1 for i in self.jumps()] + [len(self.t)]
+        return [(a, b) for a, b in zip(cuts[:-1], cuts[1:])]
 
     def reference(self, dt: float) -> Reference:
-        """Linear interpolation of x_d, v_d, a_d onto ``t = k dt``, k = 0..round(t_end/dt)."""
+        """The reference on ``t = k dt``, k = 0..round(t_end/dt) (rules in the class doc).
+
+        Raises
+        ------
+        ScenarioError
+            The rows alias on the grid (naming the row), or the grid is invalid.
+        """
+        from scipy.interpolate import Akima1DInterpolator
+
         n = _sample_count(self.duration, dt, str(self.source))
         tg = np.minimum(np.arange(n + 1) * dt, self.duration)
-        v, a = self.derivatives()
-        x = np.interp(tg, self.t, self.x_d)
-        return Reference(float(dt), x, np.interp(tg, self.t, v), np.interp(tg, self.t, a),
-                         np.zeros(n + 1, dtype=np.int64), ("reference",), self.source)
+        t = np.asarray(self.t, dtype=float)
+        xr = np.asarray(self.x_d, dtype=float)
+        x = np.empty(n + 1); v = np.zeros(n + 1); a = np.zeros(n + 1)
+        # the row piece each grid sample reads: the last row at or before it (a sample inside a
+        # jump gap holds the value before the jump)
+        row = np.clip(np.searchsorted(t, tg + _T_EPS * dt, side="right") - 1, 0, len(t) - 1)
+        for lo, hi in self.pieces():
+            m = (row >= lo) & (row < hi)
+            if not np.any(m):
+                continue
+            tp, xp = t[lo:hi], xr[lo:hi]
+            tq = np.minimum(tg[m], tp[-1])  # grid samples in the gap after the piece: its end
+            if hi - lo == 1:
+                x[m] = xp[0]
+            elif hi - lo == 2:
+                s = (xp[1] - xp[0]) / (tp[1] - tp[0])
+                x[m] = xp[0] + s * (tq - tp[0])
+                v[m] = np.where(tg[m] <= tp[-1] + _T_EPS * dt, s, 0.0)
+            else:
+                f = Akima1DInterpolator(tp, xp, method="makima")
+                inside = tg[m] <= tp[-1] + _T_EPS * dt
+                x[m] = f(tq)
+                v[m] = np.where(inside, f(tq, 1), 0.0)
+                a[m] = np.where(inside, f(tq, 2), 0.0)
+        if self.v_d is not None:
+            vr = np.asarray(self.v_d, dtype=float)
+            v = np.interp(tg, t, vr)
+            if self.a_d is None:
+                a = (Akima1DInterpolator(t, vr, method="makima")(tg, 1) if len(t) > 2
+                     else np.full(n + 1, (vr[-1] - vr[0]) / (t[-1] - t[0])))
+        if self.a_d is not None:
+            a = np.interp(tg, t, np.asarray(self.a_d, dtype=float))
+        self._check_alias(tg, x, dt)
+        return Reference(float(dt), x, v, a, np.zeros(n + 1, dtype=np.int64), ("reference",),
+                         self.source)
+
+    def _check_alias(self, tg: np.ndarray, xg: np.ndarray, dt: float) -> None:
+        """Refuse rows whose content the grid cannot hold (plant Nyquist, V29)."""
+        t = np.asarray(self.t, dtype=float)
+        xr = np.asarray(self.x_d, dtype=float)
+        keep = np.ones(len(t), dtype=bool)
+        for i in self.jumps():  # the rows of a jump are a step, not content to resolve
+            keep[i] = keep[i + 1] = False
+        dev = np.abs(np.interp(t, tg, xg) - xr)
+        dev[~keep] = 0.0
+        i = int(np.argmax(dev)) if len(dev) else 0
+        if len(dev) and dev[i] > ALIAS_TOL_M:
+            raise ScenarioError(
+                f"{self.source}: {self._row(i)}: x_d = {float(xr[i])!r} m at t = {float(t[i])!r} s "
+                f"varies faster than the plant grid can hold (dt_plant = {dt:g} s, Nyquist "
+                f"{0.5 / dt:g} Hz): read back from the grid it is {float(dev[i]):.3g} m off "
+                f"(limit {ALIAS_TOL_M:g} m); low-pass filter or resample the reference")
 
 
-def _parse_rows(rows: Iterable[list[str]], origin: str):
+def _cell(c: str, col: str, lineno: int, origin: str) -> float:
+    """One CSV cell as a finite float; the message names the line, column and text."""
+    c = c.strip()
+    try:
+        if "_" in c:  # Python's float() reads "1_0" as 10: not a number in a CSV
+            raise ValueError(c)
+        x = float(c)
+    except ValueError:
+        raise ScenarioError(f"{origin}: line {lineno}: column {col!r} = {c!r} is not a number") from None
+    if not math.isfinite(x):
+        raise ScenarioError(f"{origin}: line {lineno}: column {col!r} = {c!r} is not finite")
+    return x
+
+
+def _read_columns(reader, origin: str):
+    """Header and one ``array('d')`` per column (8 bytes a value: bounded memory for large
+    files), and the file line of each data row."""
+    from array import array
+
     header = None
-    data: list[list[float]] = []
-    line_of: list[int] = []
-    for lineno, row in rows:
+    cols: list = []
+    lines = array("q")
+    for lineno, row in enumerate(reader, start=1):
         if not row or all(c.strip() == "" for c in row) or row[0].lstrip().startswith("#"):
             continue
-        cells = [c.strip() for c in row]
         if header is None:
-            header = cells
+            header = [c.strip() for c in row]
+            cols = [array("d") for _ in header]
             continue
-        if len(cells) != len(header):
-            raise ScenarioError(f"{origin}: line {lineno}: {len(cells)} values for {len(header)} "
+        if len(row) != len(header):
+            raise ScenarioError(f"{origin}: line {lineno}: {len(row)} values for {len(header)} "
                                 f"columns {header}")
-        vals = []
-        for col, c in zip(header, cells):
-            try:
-                x = float(c)
-            except ValueError:
-                raise ScenarioError(f"{origin}: line {lineno}: column {col!r} = {c!r} is not a number") from None
-            if not math.isfinite(x):
-                raise ScenarioError(f"{origin}: line {lineno}: column {col!r} = {c!r} is not finite")
-            vals.append(x)
-        data.append(vals)
-        line_of.append(lineno)
-    return header, data, line_of
+        for j, (col, c) in enumerate(zip(header, row)):
+            cols[j].append(_cell(c, col, lineno, origin))
+        if cols[0][-1] > MAX_DURATION_S:
+            raise ScenarioError(f"{origin}: line {lineno}: column {header[0]!r} = {row[0].strip()!r} s "
+                                f"is beyond the longest run allowed, {MAX_DURATION_S:g} s "
+                                "(hpea_analysis.sim.limits.MAX_DURATION_S)")
+        lines.append(lineno)
+    return header, cols, lines
 
 
 def load_reference_csv(path: str | Path) -> TabulatedReference:
     """Read a reference CSV with a header row ``t, x_d`` (optional ``v_d``, ``a_d``).
 
     Units: ``t`` [s], ``x_d`` [m], ``v_d`` [m/s], ``a_d`` [m/s^2]. Lines starting with ``#``
-    are comments. Time must start at 0 and increase strictly.
+    are comments; a UTF-8 byte-order mark is accepted. Time must start at 0, increase
+    strictly and stay within :data:`hpea_analysis.sim.limits.MAX_DURATION_S`. The file is read
+    row by row into 8-byte columns (memory about 8 bytes a value plus the line numbers, below
+    the file's own size for ordinary number widths). How the rows become the plant-grid
+    reference is :class:`TabulatedReference`.
 
     Raises
     ------
     ScenarioError
-        Unreadable file, missing or unknown column, no data rows, a non-numeric or non-finite
-        value, time not starting at 0 or not strictly increasing (naming the line and values).
+        Unreadable file, missing or unknown column, no data rows, a non-numeric (``1_0``
+        included) or non-finite value, time not starting at 0, not strictly increasing or
+        beyond the longest run (naming the line and values).
     """
     path = Path(path)
     origin = str(path)
     try:
-        with path.open(newline="", encoding="utf-8") as fh:
-            rows = list(enumerate(csv.reader(fh), start=1))
+        with path.open(newline="", encoding="utf-8-sig") as fh:
+            header, cols, lines = _read_columns(csv.reader(fh), origin)
     except OSError as exc:
         raise ScenarioError(f"cannot read reference file {origin!r}: {exc.strerror}") from None
     except UnicodeDecodeError:
         raise ScenarioError(f"{origin}: not a UTF-8 text file") from None
     except csv.Error as exc:
         raise ScenarioError(f"{origin}: not a valid CSV file ({exc})") from None
-    header, data, line_of = _parse_rows(rows, origin)
     if header is None:
         raise ScenarioError(f"{origin}: empty file (expected a header row 't,x_d' and data rows)")
     if len(set(header)) != len(header):
@@ -666,22 +796,98 @@ def load_reference_csv(path: str | Path) -> TabulatedReference:
     for c in _CSV_REQUIRED:
         if c not in header:
             raise ScenarioError(f"{origin}: missing column {c!r} (header is {header})")
-    if len(data) == 0:
+    n_rows = len(lines)
+    if n_rows == 0:
         raise ScenarioError(f"{origin}: no data rows (only a header)")
-    if len(data) < 2:
-        raise ScenarioError(f"{origin}: needs at least two data rows, got {len(data)}")
-    arr = np.array(data, dtype=float)
-    col = {c: arr[:, i] for i, c in enumerate(header)}
+    if n_rows < 2:
+        raise ScenarioError(f"{origin}: needs at least two data rows, got {n_rows}")
+    col = {c: np.frombuffer(cols[i], dtype=float) for i, c in enumerate(header)}
+    line_of = np.frombuffer(lines, dtype=np.int64)
     t = col["t"]
     if t[0] != 0.0:
         raise ScenarioError(f"{origin}: line {line_of[0]}: t = {float(t[0])!r} s; the reference must start at t = 0")
-    dt = np.diff(t)
-    bad = np.flatnonzero(dt <= 0)
+    bad = np.flatnonzero(t[1:] <= t[:-1])
     if bad.size:
         i = int(bad[0])
         raise ScenarioError(f"{origin}: line {line_of[i + 1]}: time not strictly increasing "
                             f"(t = {float(t[i + 1])!r} s after t = {float(t[i])!r} s)")
-    return TabulatedReference(t, col["x_d"], col.get("v_d"), col.get("a_d"), origin)
+    return TabulatedReference(t, col["x_d"], col.get("v_d"), col.get("a_d"), origin, line_of)
+
+
+def reference_csv_text(t, x_d, v_d=None, a_d=None) -> str:
+    """CSV text of a tabulated reference (header ``t,x_d[,v_d,a_d]``, full float precision):
+    the inverse of :func:`load_reference_csv`."""
+    cols = [("t", t), ("x_d", x_d)] + [(n, c) for n, c in (("v_d", v_d), ("a_d", a_d)) if c is not None]
+    rows = [",".join(n for n, _ in cols)]
+    arrs = [np.asarray(c, dtype=float) for _, c in cols]
+    rows += [",".join(repr(float(a[i])) for a in arrs) for i in range(len(arrs[0]))]
+    return "\n".join(rows) + "\n"
+
+
+def scenario_breakpoints(sc: Scenario, rows_per_cycle: int = 16,
+                         jump_s: float = 1e-6) -> TabulatedReference:
+    """A scenario as sparse breakpoints (positions only): each ``step``/``hold`` by its first
+    and last value, each ``sine`` by ``rows_per_cycle`` rows a cycle, a step as two rows
+    ``jump_s`` apart (a jump, :data:`JUMP_SPEED_M_S`). Read back by
+    :class:`TabulatedReference`, it is the scenario up to the interpolation error of the sines."""
+    t, x = [], []
+    bnd = sc.boundaries
+    level = sc.start
+    for i, seg in enumerate(sc.segments):
+        t0 = float(bnd[i])
+        if seg.kind == "sine":
+            n = max(2, int(math.ceil(seg.duration * seg.frequency * rows_per_cycle)))
+            tau = np.arange(n) * (seg.duration / n)
+        else:
+            tau = np.array([0.0, seg.duration - jump_s])
+        xs = seg.evaluate(tau, level)[0]
+        t += list(t0 + tau); x += list(xs)
+        level = seg.end_level(level)
+    t.append(float(bnd[-1])); x.append(level)
+    return TabulatedReference(np.array(t), np.array(x), source=f"{sc.name} (breakpoints)")
+
+
+def check_bandwidth(source, Ts: float, who: str = "controller") -> None:
+    """Refuse a reference with content at or above the Nyquist frequency ``1/(2 Ts)`` of a
+    loop sampled every ``Ts`` [s] (V29): a scenario's ``sine`` segment (naming it), or a CSV
+    whose smooth pieces (between jumps) have an FFT amplitude above :data:`NYQUIST_TOL_M`
+    there (naming the rows). The plant grid's own Nyquist is checked when a reference is
+    sampled (:meth:`Scenario.reference`, :meth:`TabulatedReference.reference`).
+
+    Raises
+    ------
+    ScenarioError
+    """
+    f_n = 0.5 / Ts
+    if isinstance(source, Scenario):
+        for i, seg in enumerate(source.segments, start=1):
+            if seg.kind == "sine" and seg.frequency >= f_n:
+                raise ScenarioError(
+                    f"scenario {source.name!r}: segment {i} ({seg.name!r}): frequency_hz = "
+                    f"{seg.frequency!r} is at or above the {who}'s Nyquist frequency {f_n:g} Hz "
+                    f"(T_s = {Ts:g} s): it would alias")
+        return
+    if not isinstance(source, TabulatedReference):
+        return
+    dt = Ts / 2.0 if Ts > 0 else Ts
+    for lo, hi in source.pieces():
+        t = np.asarray(source.t[lo:hi], dtype=float)
+        if hi - lo < 4 or t[-1] - t[0] < 2 * Ts:
+            continue
+        tg = np.arange(t[0], t[-1], min(dt, float(np.min(np.diff(t)))))
+        if len(tg) > 1 << 22:
+            continue  # too long for one FFT: the grid check still holds (documented limit)
+        xg = np.interp(tg, t, np.asarray(source.x_d[lo:hi], dtype=float))
+        xg = xg - np.linspace(xg[0], xg[-1], len(xg))
+        amp = 2.0 * np.abs(np.fft.rfft(xg)) / len(xg)
+        f = np.fft.rfftfreq(len(xg), tg[1] - tg[0])
+        hiband = f >= f_n
+        if np.any(hiband) and float(np.max(amp[hiband])) > NYQUIST_TOL_M:
+            k = int(np.flatnonzero(hiband)[np.argmax(amp[hiband])])
+            raise ScenarioError(
+                f"{source.source}: {source._row(lo)} to {source._row(hi - 1)}: content of "
+                f"{float(amp[k]):.3g} m at {float(f[k]):g} Hz, at or above the {who}'s Nyquist "
+                f"frequency {f_n:g} Hz (T_s = {Ts:g} s; limit {NYQUIST_TOL_M:g} m): it would alias")
 
 
 def as_reference(source, dt: float) -> Reference:
