@@ -10,6 +10,7 @@ import argparse
 import importlib
 import json
 import math
+import re
 import sys
 from pathlib import Path
 
@@ -142,8 +143,13 @@ def _check_out(path: Path, what: str):
 def cmd_simulate(args: argparse.Namespace) -> int:
     """``hpea simulate``: validate every input, run one closed loop, write result.json (+ CSV).
 
-    All inputs (parameters, scenario or reference, output paths) are validated before the run;
-    an invalid one raises an :class:`HPEAInputError` (exit 2) and nothing is written.
+    All inputs (parameters, scenario or reference, output paths, the run's size against
+    :mod:`hpea_analysis.sim.limits`, the reference's bandwidth against the controller's
+    Nyquist frequency) are validated before the run; an invalid one raises an
+    :class:`HPEAInputError` (exit 2) and nothing is written. A horizon whose QP is not expected
+    to fit in T_s is a warning on stderr (the run counts its ``budget_overruns``). A run the
+    plant ends (diverging or non-finite state) writes its partial result and ends with one line
+    ``hpea: error: ...`` giving the recorded abort reason, exit 1.
     """
     from hpea_analysis.analysis.metrics import summary, timing_counts
     from hpea_analysis.control.registry import build
@@ -152,7 +158,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from hpea_analysis.params import params_hash
     from hpea_analysis.sim.loop import SimOptions, check_in_stroke, simulate
     from hpea_analysis.sim.result import write_timeseries_csv
-    from hpea_analysis.sim.scenarios import as_reference, load_reference_csv, load_scenario, paper_scenario
+    from hpea_analysis.sim.limits import check_run
+    from hpea_analysis.sim.scenarios import (as_reference, check_bandwidth, load_reference_csv,
+                                             load_scenario, paper_scenario)
 
     config = load_config(getattr(args, "params", None))
     params = config.params
@@ -163,25 +171,44 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     else:
         source = paper_scenario()
     _check_out(args.out, "--out")
-    if getattr(args, "timeseries", None) is not None:
-        _check_out(args.timeseries, "--timeseries")
+    timeseries = getattr(args, "timeseries", None)
+    if timeseries is not None:
+        _check_out(timeseries, "--timeseries")
+        if Path(timeseries).resolve() == Path(args.out).resolve():
+            raise OutputPathError(f"--out and --timeseries name the same file {str(args.out)!r}")
+    settings = config.settings.get(args.controller)
+    where = str(getattr(args, "reference", None) or getattr(args, "scenario", None) or "paper scenario")
+    if settings is not None:  # sizes bounded before any work (the reference is not sampled yet)
+        _, warnings = check_run(source.duration, params.dt_plant, settings, args.controller,
+                                timeseries is not None, where)
     ref = as_reference(source, params.dt_plant)
     check_in_stroke(ref, params)
-    controller = build(args.controller, params, config.settings.get(args.controller))
+    controller = build(args.controller, params, settings)
+    if settings is None:
+        _, warnings = check_run(ref.duration, params.dt_plant, controller, args.controller,
+                                timeseries is not None, where)
+    check_bandwidth(source, controller.Ts, f"{args.controller} controller")
+    for w in warnings:
+        print(f"hpea: warning: {w}", file=sys.stderr)
     result = simulate(Plant(params), controller, ref, SimOptions())
     out = summary(result)
     out.update(timing_counts(result))
     out["params_hash"] = params_hash(params)
     out["reference"] = ref.source
     text = json.dumps(_json_clean(out), indent=2, sort_keys=True, allow_nan=False) + "\n"
-    if getattr(args, "timeseries", None) is not None:
-        write_timeseries_csv(result, args.timeseries)
+    if timeseries is not None:
+        write_timeseries_csv(result, timeseries)
     Path(args.out).write_text(text, encoding="utf-8")
+    if not result.completed:
+        reason = re.sub(r"np\.float64\(([^()]*)\)", r"\1", result.abort_reason)
+        print(f"hpea: error: {result.controller}: run aborted at {reason} (partial result "
+              f"written to {args.out})", file=sys.stderr)
+        return 1
     print(f"{result.controller}: RMSE {out['rmse_mm']:.2f} mm, mean|F_p| {out['mean_abs_fp_N']:.2f} N, "
           f"mean|F_e| {out['mean_abs_fe_N']:.2f} N, calc avg {out['calc_avg_ms']:.4f} ms, "
           f"max {out['calc_max_ms']:.4f} ms (first call {out['calc_first_ms']:.4f} ms, max of the "
           f"rest {out['calc_max_warm_ms']:.4f} ms) -> {args.out}")
-    return 0 if result.completed else 1
+    return 0
 
 
 def _json_clean(o):

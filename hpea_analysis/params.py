@@ -168,6 +168,18 @@ def _validate(p: Params) -> None:
         raise ParameterError(
             f"F_kf = {p.F_kf!r} N must not exceed F_sf = {p.F_sf!r} N (kinetic <= static friction)")
     check_period("Ts_pi", p.Ts_pi, p.dt_plant)
+    limit = STABILITY_LIMIT[p.integrator]
+    if p.dt_plant > limit * p.tau_v:
+        raise ParameterError(
+            f"tau_v = {p.tau_v!r} s: the valve spool lag (8) is unstable under {p.integrator} at "
+            f"dt_plant = {p.dt_plant!r} s (needs dt_plant <= {limit:g} tau_v, i.e. tau_v >= "
+            f"{p.dt_plant / limit:.4g} s); the plant would diverge")
+
+
+#: Largest ``dt * |lambda|`` on the negative real axis for which the fixed-step scheme is
+#: stable: explicit Euler 2; classical RK4 2.785 (the real root of |1 + z + z^2/2 + z^3/6 +
+#: z^4/24| = 1, z = -2.78529). Applied to the valve spool's first-order lag (8), lambda = -1/tau_v.
+STABILITY_LIMIT = {"euler": 2.0, "rk4": 2.785}
 
 
 def check_period(name: str, Ts: float, dt_plant: float, where: str = "") -> None:

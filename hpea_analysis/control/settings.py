@@ -43,6 +43,8 @@ class _Settings:
     """Shared behaviour: validation with the table name, model factors, dict form."""
 
     table: str = ""
+    #: The controller commands F_p,d through the inner PI pressure loop (20)-(22).
+    uses_pi: bool = False
 
     def __post_init__(self):
         for f in fields(self):
@@ -72,8 +74,15 @@ class _Settings:
         return out
 
     def check_against(self, params: Params) -> None:
-        """Checks that need the plant: the period is a whole multiple of the plant step."""
+        """Checks that need the plant: the period is a whole multiple of the plant step and,
+        for a controller behind the inner PI loop, not shorter than its period ``Ts_pi`` (a
+        force command faster than the loop that delivers it would be dropped unseen)."""
         check_period("Ts", self.Ts, params.dt_plant, f"[{self.table}] ")
+        if self.uses_pi and self.Ts < params.Ts_pi * (1.0 - 1e-9):
+            raise ParameterError(
+                f"[{self.table}] Ts = {self.Ts!r} s is shorter than the inner PI loop's period "
+                f"Ts_pi = {params.Ts_pi!r} s: the force commands between PI samples would never "
+                "reach the valves")
 
     def replace(self, **changes):
         """Copy with fields changed (validated)."""
@@ -109,6 +118,7 @@ class MPC2Settings(_Settings):
     """MPC2 (Section 3.2): F_p,d and F_e on the payload model, rate bounds (19)."""
 
     table = "mpc2"
+    uses_pi = True
     Ts: float = _p(0.01, "s", "Table 2", "MPC sampling period")
     N_p: int = _p(15, "samples", "Table 1", "prediction horizon", POSINT)
     Q: tuple = _p((1e6,), "1/m^2", "Table 1", "output weight", NONNEG, length=1)
@@ -136,6 +146,7 @@ class MPC3Settings(_Settings):
     """MPC3 (Section 3.3): MPC2's model with the first-order force lag (24)."""
 
     table = "mpc3"
+    uses_pi = True
     Ts: float = _p(0.01, "s", "Table 2", "MPC sampling period")
     N_p: int = _p(15, "samples", "Table 1", "prediction horizon", POSINT)
     Q: tuple = _p((1e6,), "1/m^2", "Table 1", "output weight", NONNEG, length=1)
@@ -156,6 +167,7 @@ class LinearPDSettings(_Settings):
     """The linear two-loop controller, eqs. (26)-(27) (Section 3.4)."""
 
     table = "linear"
+    uses_pi = True
     Ts: float = _p(0.001, "s", "Table 2", "sampling period of the linear controller")
     K_Pc: float = _p(2000.0, "N/m", "Table 1", "pneumatic PD proportional gain, eq. (26)", NONNEG)
     K_Dc: float = _p(30.0, "N s/m", "Table 1", "pneumatic PD derivative gain, eq. (26)", NONNEG)
