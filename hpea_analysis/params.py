@@ -321,10 +321,11 @@ def load_params(path: str | Path | None = None, base: Params = TABLE1) -> Params
 
 
 def read_toml(path: str | Path, error: type[HPEAInputError], what: str) -> dict:
-    """Read a UTF-8 TOML file; any failure raises ``error`` with a one-line message naming it."""
+    """Read a UTF-8 TOML file (a byte-order mark is accepted); any failure raises ``error``
+    with a one-line message naming it."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # a UTF-8 byte-order mark is accepted
     except OSError as exc:
         raise error(f"cannot read {what} {str(path)!r}: {exc.strerror}") from None
     except UnicodeDecodeError:
