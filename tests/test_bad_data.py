@@ -47,6 +47,10 @@ def test_mutations_cover_every_field():
     # every Params field has mutations; every scenario segment type and CSV column too
     named = {m.needles[0] for m in PARAM_MUTATIONS}
     assert {f.name for f in fields(P)} <= named
+    # every field of every controller settings table ([mpc1] .. [linear]) too, by table
+    from hpea_analysis.control.settings import SETTINGS_CLASSES
+    in_tables = {m.needles[:2] for m in PARAM_MUTATIONS if m.needles[0].startswith("[")}
+    assert {(f"[{t}]", f.name) for t, cls in SETTINGS_CLASSES.items() for f in fields(cls)} <= in_tables
     assert {"to_m", "duration_s", "amplitude_m", "frequency_hz", "segment type", "missing 'type'", "start_m"} <= {
         n for m in SCENARIO_MUTATIONS for n in m.needles}
     assert {"column 't'", "column 'x_d'", "column 'v_d'", "column 'a_d'"} <= {

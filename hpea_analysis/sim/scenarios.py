@@ -629,6 +629,31 @@ class TabulatedReference:
     source: str = "reference"
     lines: np.ndarray | None = None  # file line of each row (for messages); None: row numbers
 
+    def validate(self) -> None:
+        """Shapes, finiteness and increasing time (checked when the table is sampled, so an
+        invalid table is refused before any run; the CSV reader names the file's lines)."""
+        n = len(self.t)
+        for name in ("t", "x_d", "v_d", "a_d"):
+            a = getattr(self, name)
+            if a is None:
+                continue
+            a = np.asarray(a, dtype=float)
+            if a.ndim != 1 or len(a) != n:
+                raise ScenarioError(f"reference {self.source!r}: {name} must be 1-D of length {n}")
+            bad = np.flatnonzero(~np.isfinite(a))
+            if bad.size:
+                i = int(bad[0])
+                raise ScenarioError(f"reference {self.source!r}: {name} is not finite at sample {i} "
+                                    f"({self._row(i)}): {float(a[i])!r}")
+        if n < 2:
+            raise ScenarioError(f"reference {self.source!r}: needs at least two rows, got {n}")
+        t = np.asarray(self.t, dtype=float)
+        bad = np.flatnonzero(t[1:] <= t[:-1])
+        if bad.size:
+            i = int(bad[0]) + 1
+            raise ScenarioError(f"reference {self.source!r}: {self._row(i)}: time not strictly "
+                                f"increasing (t = {float(t[i])!r} s after t = {float(t[i - 1])!r} s)")
+
     @property
     def duration(self) -> float:
         return float(self.t[-1])
@@ -659,6 +684,7 @@ class TabulatedReference:
         """
         from scipy.interpolate import Akima1DInterpolator
 
+        self.validate()
         n = _sample_count(self.duration, dt, str(self.source))
         tg = np.minimum(np.arange(n + 1) * dt, self.duration)
         t = np.asarray(self.t, dtype=float)
@@ -869,7 +895,8 @@ def check_bandwidth(source, Ts: float, who: str = "controller") -> None:
         return
     if not isinstance(source, TabulatedReference):
         return
-    dt = Ts / 2.0 if Ts > 0 else Ts
+    source.validate()
+    dt = Ts / 2.0
     for lo, hi in source.pieces():
         t = np.asarray(source.t[lo:hi], dtype=float)
         if hi - lo < 4 or t[-1] - t[0] < 2 * Ts:

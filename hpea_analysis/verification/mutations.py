@@ -16,7 +16,8 @@ from typing import Any
 from hpea_analysis.control.settings import MPC2Settings, load_config
 from hpea_analysis.params import TABLE1, Params
 
-__all__ = ["Mutation", "params_to_toml", "parameter_mutations", "scenario_mutations", "BASE_CSV",
+__all__ = ["Mutation", "params_to_toml", "parameter_mutations", "settings_mutations",
+           "scenario_mutations", "BASE_CSV",
            "reference_csv_mutations", "write_mutation", "load_mutation", "run_cli", "cli_rejects"]
 
 
@@ -100,9 +101,10 @@ def parameter_mutations(p: Params = TABLE1) -> list[Mutation]:
     field: wrong length, a scalar, a NaN, a string or a negative element. Then the
     cross-field conditions (P_s <= P_atm, F_kf > F_sf, Delta-u signs, periods not multiples
     of the plant step), unknown and misspelled keys, a key given twice, broken TOML and a file
-    that is not UTF-8.
+    that is not UTF-8; a valve lag tau_v below the integrator's stability limit; and every
+    controller settings table's mutations (:func:`settings_mutations`).
     """
-    from hpea_analysis.params import FINITE, NONNEG, POS
+    from hpea_analysis.params import STABILITY_LIMIT
 
     base = params_to_toml(p)
     lines = base.splitlines()
@@ -115,26 +117,8 @@ def parameter_mutations(p: Params = TABLE1) -> list[Mutation]:
         return "\n".join(new) + "\n"
 
     for f in fields(p):
-        m = f.metadata
-        kind = m["kind"]
-        default = getattr(p, f.name)
-        if "length" in m:
-            n = m["length"]
-            good = list(default)
-            cases = [(good + [good[-1]], ()), (float(good[0]), (_rep(float(good[0])),)),
-                     ([float("nan")] + good[1:], ("nan",)), (["a"] + good[1:], ("'a'",))]
-            if n > 1:
-                cases.append((good[:-1], ()))
-            if kind in (POS, NONNEG):
-                cases.append(([-1.0] + good[1:], ("-1.0",)))
-            if kind == FINITE:
-                cases.append(([float("inf")] + good[1:], ("inf",)))
-            for v, vals in cases:
-                out.append(Mutation("params", f"{f.name} = {_toml_value(v)}", (f.name,) + vals,
-                                    with_line(f.name, _toml_value(v))))
-            continue
-        for v, rep in _bad_values(kind, default):
-            out.append(Mutation("params", f"{f.name} = {_toml_value(v)}", (f.name, rep),
+        for v, vals in _field_cases(f, getattr(p, f.name)):
+            out.append(Mutation("params", f"{f.name} = {_toml_value(v)}", (f.name,) + vals,
                                 with_line(f.name, _toml_value(v))))
     # cross-field conditions
     out.append(Mutation("params", "P_s = P_atm", ("P_s", repr(float(p.P_atm))),
@@ -147,9 +131,10 @@ def parameter_mutations(p: Params = TABLE1) -> list[Mutation]:
     du = [abs(s2.du_min[0])] + list(s2.du_min[1:])
     out.append(Mutation("params", "[mpc2] du_min > 0", ("du_min",),
                         base + f"\n[mpc2]\ndu_min = {_toml_value([float(x) for x in du])}\n"))
-    bad_ts = s2.Ts + 0.3 * p.dt_plant
-    out.append(Mutation("params", "[mpc2] Ts not a multiple of dt_plant", ("Ts", repr(bad_ts)),
-                        base + f"\n[mpc2]\nTs = {bad_ts!r}\n"))
+    unstable = 0.5 * p.dt_plant / STABILITY_LIMIT[p.integrator]
+    out.append(Mutation("params", "tau_v below the integrator's stability limit",
+                        ("tau_v", repr(unstable), "unstable"), with_line("tau_v", repr(unstable))))
+    out += settings_mutations(p, base)
     # keys and syntax
     out.append(Mutation("params", "unknown key", ("bogus_key", "unknown parameter"), base + "bogus_key = 1.0\n"))
     out.append(Mutation("params", "misspelled key", ("M_L", "m_L"), base.replace("\nm_L =", "\nM_L =", 1)))
@@ -160,6 +145,56 @@ def parameter_mutations(p: Params = TABLE1) -> list[Mutation]:
     out.append(Mutation("params", "broken TOML", ("not valid TOML", f"line {idx['m_L'] + 1}"),
                         "\n".join(broken) + "\n"))
     out.append(Mutation("params", "not UTF-8", ("UTF-8",), base.encode("utf-8") + b"\n# \xff\xfe\n"))
+    return out
+
+
+def _field_cases(f, default) -> list[tuple[Any, tuple]]:
+    """(bad value, strings the message must hold) for one field, by its validation kind (the
+    same cases for a Params field and a settings field)."""
+    from hpea_analysis.params import FINITE, NONNEG, POS
+
+    m = f.metadata
+    kind = m["kind"]
+    if "length" not in m:
+        return [(v, (rep,)) for v, rep in _bad_values(kind, default)]
+    good = list(default)
+    cases = [(good + [good[-1]], ()), (float(good[0]), (_rep(float(good[0])),)),
+             ([float("nan")] + good[1:], ("nan",)), (["a"] + good[1:], ("'a'",))]
+    if m["length"] > 1:
+        cases.append((good[:-1], ()))
+    if kind in (POS, NONNEG):
+        cases.append(([-1.0] + good[1:], ("-1.0",)))
+    if kind == FINITE:
+        cases.append(([float("inf")] + good[1:], ("inf",)))
+    return cases
+
+
+def settings_mutations(p: Params = TABLE1, base: str | None = None) -> list[Mutation]:
+    """Every single-field mutation of each controller's settings table (``[mpc1]``, ``[mpc2]``,
+    ``[mpc3]``, ``[linear]``) appended to the complete parameter file of ``p`` (V21): the same
+    cases by validation kind as :func:`parameter_mutations` gives a Params field; then per
+    table a period that is not a whole multiple of the plant step and, for the controllers
+    behind the inner PI loop, a period below ``Ts_pi``. The message names the table, the
+    field and the value."""
+    from hpea_analysis.control.settings import SETTINGS_CLASSES
+
+    base = params_to_toml(p) if base is None else base
+    out: list[Mutation] = []
+    for table, cls in SETTINGS_CLASSES.items():
+        defaults = cls()
+        for f in fields(cls):
+            for v, vals in _field_cases(f, getattr(defaults, f.name)):
+                out.append(Mutation("params", f"[{table}] {f.name} = {_toml_value(v)}",
+                                    (f"[{table}]", f.name) + vals,
+                                    base + f"\n[{table}]\n{f.name} = {_toml_value(v)}\n"))
+        bad_ts = defaults.Ts + 0.3 * p.dt_plant
+        out.append(Mutation("params", f"[{table}] Ts not a multiple of dt_plant",
+                            (f"[{table}]", "Ts", repr(bad_ts)), base + f"\n[{table}]\nTs = {bad_ts!r}\n"))
+        if cls.uses_pi:
+            below = p.Ts_pi - p.dt_plant
+            out.append(Mutation("params", f"[{table}] Ts below Ts_pi",
+                                (f"[{table}]", "Ts", repr(below), "Ts_pi"),
+                                base + f"\n[{table}]\nTs = {below!r}\n"))
     return out
 
 
