@@ -591,9 +591,11 @@ JUMP_SPEED_M_S = 10.0
 #: 10 um, two orders below the tracking errors the suite measures (mm).
 ALIAS_TOL_M = 1e-5
 #: Largest amplitude [m] of a CSV reference's content at or above a controller's Nyquist
-#: frequency 1/(2 T_s) (FFT of each smooth piece of the plant-grid x_d, linear trend removed)
-#: before it is refused as aliased: the same 10 um as :data:`ALIAS_TOL_M`.
-NYQUIST_TOL_M = ALIAS_TOL_M
+#: frequency 1/(2 T_s) (Hann-windowed FFT of each smooth piece as read, linear trend removed)
+#: before it is refused as aliased: 0.1 mm, an order below the tracking errors (mm) and an
+#: order above the interpolant's own corners (1.1e-5 m measured at 60 Hz for the paper
+#: scenario's 4 Hz sine given by 16 rows a cycle, :func:`scenario_breakpoints`).
+NYQUIST_TOL_M = 1e-4
 
 
 @dataclass(frozen=True, eq=False)
@@ -608,14 +610,19 @@ class TabulatedReference:
        samples before ``t_{i+1}`` hold ``x_i``, the sample at ``t_{i+1}`` has the new value
        (as a scenario step applies at its start time), and ``v_d = a_d = 0`` over the gap (the
        impulse of a step is not fed forward, as for a ``step`` segment).
-    2. **Smooth pieces.** Between jumps, ``x_d`` is the modified Akima interpolant of the rows
-       (``scipy.interpolate.Akima1DInterpolator(method="makima")``: C1, exact on straight
-       lines and flat holds with no overshoot at their corners, third order on smooth data);
-       ``v_d`` and ``a_d`` are its first and second derivatives at the grid times. A piece of
-       two rows is a straight line (``a_d = 0``), a single row a constant.
+    2. **Smooth pieces.** Between jumps, ``x_d`` is the shape-preserving piecewise cubic
+       Hermite interpolant of the rows (PCHIP, ``scipy.interpolate.PchipInterpolator``: C1,
+       exact on straight lines, monotone between monotone rows, so flat holds stay flat and
+       a corner into or out of a hold never overshoots what the rows say); ``v_d`` and
+       ``a_d`` are its first and second derivatives at the grid times. A single row between
+       two jumps is a constant. The price of shape preservation: at a sampled extremum PCHIP
+       sets the slope to zero, so on smooth oscillating rows ``a_d`` is off near the
+       extrema (measured on a 1 Hz sine from 1 kHz rows: ``x_d`` within 1e-7 m, ``v_d``
+       within 2e-3 of its amplitude, ``a_d`` up to 1.25 times its amplitude within one row
+       of a peak); give an ``a_d`` column where the feedforward of (26) matters.
     3. **Given columns override.** A ``v_d`` or ``a_d`` column is read as given (linear
        interpolation between rows); with ``v_d`` given and no ``a_d``, ``a_d`` is the
-       derivative of the Akima interpolant of ``v_d``.
+       derivative of the PCHIP interpolant of ``v_d``.
 
     ``t_end`` is rounded to the grid (``round(t_end / dt)`` steps). Rows denser than the grid
     whose content the grid cannot hold (the rows differ by more than :data:`ALIAS_TOL_M` from
@@ -682,7 +689,7 @@ class TabulatedReference:
         ScenarioError
             The rows alias on the grid (naming the row), or the grid is invalid.
         """
-        from scipy.interpolate import Akima1DInterpolator
+        from scipy.interpolate import PchipInterpolator
 
         self.validate()
         n = _sample_count(self.duration, dt, str(self.source))
@@ -701,22 +708,17 @@ class TabulatedReference:
             tq = np.minimum(tg[m], tp[-1])  # grid samples in the gap after the piece: its end
             if hi - lo == 1:
                 x[m] = xp[0]
-            elif hi - lo == 2:
-                s = (xp[1] - xp[0]) / (tp[1] - tp[0])
-                x[m] = xp[0] + s * (tq - tp[0])
-                v[m] = np.where(tg[m] <= tp[-1] + _T_EPS * dt, s, 0.0)
-            else:
-                f = Akima1DInterpolator(tp, xp, method="makima")
-                inside = tg[m] <= tp[-1] + _T_EPS * dt
-                x[m] = f(tq)
-                v[m] = np.where(inside, f(tq, 1), 0.0)
-                a[m] = np.where(inside, f(tq, 2), 0.0)
+                continue
+            f = PchipInterpolator(tp, xp)
+            inside = tg[m] <= tp[-1] + _T_EPS * dt
+            x[m] = f(tq)
+            v[m] = np.where(inside, f(tq, 1), 0.0)
+            a[m] = np.where(inside, f(tq, 2), 0.0)
         if self.v_d is not None:
             vr = np.asarray(self.v_d, dtype=float)
             v = np.interp(tg, t, vr)
             if self.a_d is None:
-                a = (Akima1DInterpolator(t, vr, method="makima")(tg, 1) if len(t) > 2
-                     else np.full(n + 1, (vr[-1] - vr[0]) / (t[-1] - t[0])))
+                a = PchipInterpolator(t, vr)(tg, 1)
         if self.a_d is not None:
             a = np.interp(tg, t, np.asarray(self.a_d, dtype=float))
         self._check_alias(tg, x, dt)
@@ -876,7 +878,8 @@ def scenario_breakpoints(sc: Scenario, rows_per_cycle: int = 16,
 def check_bandwidth(source, Ts: float, who: str = "controller") -> None:
     """Refuse a reference with content at or above the Nyquist frequency ``1/(2 Ts)`` of a
     loop sampled every ``Ts`` [s] (V29): a scenario's ``sine`` segment (naming it), or a CSV
-    whose smooth pieces (between jumps) have an FFT amplitude above :data:`NYQUIST_TOL_M`
+    whose smooth pieces (between jumps) have a Hann-windowed FFT amplitude above
+    :data:`NYQUIST_TOL_M`
     there (naming the rows). The plant grid's own Nyquist is checked when a reference is
     sampled (:meth:`Scenario.reference`, :meth:`TabulatedReference.reference`).
 
@@ -895,6 +898,8 @@ def check_bandwidth(source, Ts: float, who: str = "controller") -> None:
         return
     if not isinstance(source, TabulatedReference):
         return
+    from scipy.interpolate import PchipInterpolator
+
     source.validate()
     dt = Ts / 2.0
     for lo, hi in source.pieces():
@@ -904,9 +909,10 @@ def check_bandwidth(source, Ts: float, who: str = "controller") -> None:
         tg = np.arange(t[0], t[-1], min(dt, float(np.min(np.diff(t)))))
         if len(tg) > 1 << 22:
             continue  # too long for one FFT: the grid check still holds (documented limit)
-        xg = np.interp(tg, t, np.asarray(source.x_d[lo:hi], dtype=float))
+        xg = PchipInterpolator(t, np.asarray(source.x_d[lo:hi], dtype=float))(tg)  # as read
         xg = xg - np.linspace(xg[0], xg[-1], len(xg))
-        amp = 2.0 * np.abs(np.fft.rfft(xg)) / len(xg)
+        win = np.hanning(len(xg))  # the piece's ends leak into every bin without a window
+        amp = 2.0 * np.abs(np.fft.rfft(xg * win)) / np.sum(win)
         f = np.fft.rfftfreq(len(xg), tg[1] - tg[0])
         hiband = f >= f_n
         if np.any(hiband) and float(np.max(amp[hiband])) > NYQUIST_TOL_M:
