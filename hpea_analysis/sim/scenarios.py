@@ -730,8 +730,8 @@ class TabulatedReference:
         t = np.asarray(self.t, dtype=float)
         xr = np.asarray(self.x_d, dtype=float)
         keep = np.ones(len(t), dtype=bool)
-        for i in self.jumps():  # the rows of a jump are a step, not content to resolve
-            keep[i] = keep[i + 1] = False
+        for i in self.jumps():  # a jump is a step, not content to resolve: the rows within one
+            keep[(t > t[i] - dt) & (t < t[i + 1] + dt)] = False  # grid step of it are not read back
         dev = np.abs(np.interp(t, tg, xg) - xr)
         dev[~keep] = 0.0
         i = int(np.argmax(dev)) if len(dev) else 0
