@@ -140,6 +140,11 @@ def _check_out(path: Path, what: str):
         raise OutputPathError(f"{what} {str(path)!r}: folder {str(path.parent)!r} does not exist")
 
 
+#: Fewest recorded plant steps for which :func:`hpea_analysis.analysis.metrics.summary` is
+#: defined (its force-lag fit differentiates F_p, which needs two samples).
+_MIN_STEPS_FOR_METRICS = 2
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     """``hpea simulate``: validate every input, run one closed loop, write result.json (+ CSV).
 
@@ -191,8 +196,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     for w in warnings:
         print(f"hpea: warning: {w}", file=sys.stderr)
     result = simulate(Plant(params), controller, ref, SimOptions())
-    out = summary(result)
-    out.update(timing_counts(result))
+    if result.n_steps >= _MIN_STEPS_FOR_METRICS:
+        out = summary(result)
+        out.update(timing_counts(result))
+    else:  # aborted in its first plant step: no metric is defined, the abort is the result
+        out = {"controller": result.controller, "completed": result.completed,
+               "abort_reason": result.abort_reason, "n_steps": result.n_steps}
     out["params_hash"] = params_hash(params)
     out["reference"] = ref.source
     text = json.dumps(_json_clean(out), indent=2, sort_keys=True, allow_nan=False) + "\n"

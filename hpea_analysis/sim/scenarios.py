@@ -348,6 +348,13 @@ class Scenario:
                 raise ScenarioError(f"scenario {self.name!r}: {s!r} is not a Segment")
         if not _finite_number(self.start):
             raise ScenarioError(f"scenario {self.name!r}: start = {self.start!r} must be a finite number")
+        if self.duration > MAX_DURATION_S:
+            i = max(range(len(self.segments)), key=lambda j: self.segments[j].duration)
+            seg = self.segments[i]
+            raise ScenarioError(f"scenario {self.name!r}: segment {i + 1} ({seg.name!r}): duration_s = "
+                                f"{seg.duration:g}: the scenario lasts {self.duration:g} s, beyond "
+                                f"the longest run allowed, {MAX_DURATION_S:g} s "
+                                "(hpea_analysis.sim.limits.MAX_DURATION_S)")
 
     @property
     def duration(self) -> float:
@@ -379,13 +386,6 @@ class Scenario:
         The sample at a segment boundary belongs to the later segment (a step is applied at its
         start time); the final sample ``t = duration`` takes the last segment's end value.
         """
-        if self.duration > MAX_DURATION_S:
-            i = max(range(len(self.segments)), key=lambda j: self.segments[j].duration)
-            seg = self.segments[i]
-            raise ScenarioError(f"scenario {self.name!r}: segment {i + 1} ({seg.name!r}): duration_s = "
-                                f"{seg.duration:g}: the scenario lasts {self.duration:g} s, beyond "
-                                f"the longest run allowed, {MAX_DURATION_S:g} s "
-                                "(hpea_analysis.sim.limits.MAX_DURATION_S)")
         check_bandwidth(self, dt, "plant grid")
         n = _sample_count(self.duration, dt, f"scenario {self.name!r}")
         t = np.arange(n + 1) * dt
