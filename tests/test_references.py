@@ -18,7 +18,7 @@ from hpea_analysis.params import TABLE1
 from hpea_analysis.sim.loop import run
 from hpea_analysis.sim.scenarios import (ALIAS_TOL_M, JUMP_SPEED_M_S, Scenario, ScenarioError, Segment,
                                          TabulatedReference, check_bandwidth, load_reference_csv,
-                                         paper_scenario, reference_csv_text, scenario_breakpoints)
+                                         paper_scenario, reference_csv_text, reference_exports)
 from hpea_analysis.verification.mutations import run_cli
 
 DT = TABLE1.dt_plant
@@ -37,13 +37,10 @@ def _csv(tmp_path, name, tab: TabulatedReference):
 
 
 def _exports(tmp_path):
-    """The scenario exported to CSV (positions only) at the plant step, at 1 kHz and as sparse
-    breakpoints (16 rows a sine cycle, each step as two rows 1 us apart)."""
-    at_dt = SHORT_PAPER.reference(DT)
-    at_1k = SHORT_PAPER.reference(1e-3)
-    return {"plant step": _csv(tmp_path, "dt.csv", TabulatedReference(at_dt.t, at_dt.x_d)),
-            "1 kHz": _csv(tmp_path, "1k.csv", TabulatedReference(at_1k.t, at_1k.x_d)),
-            "breakpoints": _csv(tmp_path, "bp.csv", scenario_breakpoints(SHORT_PAPER))}
+    """The scenario's V29 exports (plant step, 1 kHz, sparse breakpoints: 16 rows a sine cycle,
+    each step as two rows 1 us apart), each written to a CSV file and read back."""
+    return {how: _csv(tmp_path, f"{i}.csv", tab)
+            for i, (how, tab) in enumerate(reference_exports(SHORT_PAPER, DT).items())}
 
 
 # ---------------------------------------------------------------------------- the rules

@@ -61,6 +61,7 @@ __all__ = [
     "load_reference_csv",
     "reference_csv_text",
     "scenario_breakpoints",
+    "reference_exports",
     "check_bandwidth",
     "JUMP_SPEED_M_S",
     "ALIAS_TOL_M",
@@ -873,6 +874,16 @@ def scenario_breakpoints(sc: Scenario, rows_per_cycle: int = 16,
         level = seg.end_level(level)
     t.append(float(bnd[-1])); x.append(level)
     return TabulatedReference(np.array(t), np.array(x), source=f"{sc.name} (breakpoints)")
+
+
+def reference_exports(sc: Scenario, dt: float) -> dict[str, TabulatedReference]:
+    """V29's three tabulated forms of a scenario (positions only, the derivatives left to
+    :class:`TabulatedReference`): sampled at the plant step ``dt``, at 1 kHz, and as sparse
+    breakpoints (:func:`scenario_breakpoints`)."""
+    at_dt, at_1k = sc.reference(dt), sc.reference(1e-3)
+    return {"plant step": TabulatedReference(at_dt.t, at_dt.x_d, source=f"{sc.name} at dt"),
+            "1 kHz": TabulatedReference(at_1k.t, at_1k.x_d, source=f"{sc.name} at 1 kHz"),
+            "breakpoints": scenario_breakpoints(sc)}
 
 
 def check_bandwidth(source, Ts: float, who: str = "controller") -> None:

@@ -747,6 +747,41 @@ def measure_accuracy(p: Params = TABLE1, quick: bool = True) -> list[CheckResult
 
 
 #: Measurer key -> function ``(params, quick) -> list[CheckResult]``.
+def measure_references(p: Params = TABLE1, quick: bool = True) -> list[CheckResult]:
+    """V29: the paper scenario (durations x 0.1 quick, x 0.25 otherwise: every segment type
+    still appears) run from its three tabulated exports
+    (:func:`hpea_analysis.sim.scenarios.reference_exports`) by every controller against the
+    scenario run; the figure is the largest relative RMSE difference. Plus the refusals: a
+    sine at the plant grid's and at an MPC's Nyquist frequency."""
+    from hpea_analysis.analysis.metrics import summary
+    from hpea_analysis.control.registry import CONTROLLER_NAMES
+    from hpea_analysis.sim.loop import run
+    from hpea_analysis.sim.scenarios import (Scenario, ScenarioError, Segment, check_bandwidth,
+                                             paper_scenario, reference_exports)
+
+    sc = paper_scenario().time_scaled(0.1 if quick else 0.25)
+    worst, det = 0.0, {}
+    for name in CONTROLLER_NAMES:
+        base = summary(run(name, sc, p))["rmse_mm"]
+        for how, tab in reference_exports(sc, p.dt_plant).items():
+            rel = abs(summary(run(name, tab, p))["rmse_mm"] / base - 1.0)
+            det[f"{name} {how}"] = rel
+            worst = max(worst, rel)
+    refused = {}
+    for label, f, Ts in (("plant grid", 0.5 / p.dt_plant, p.dt_plant), ("mpc2", 60.0, 0.01)):
+        sine = Scenario((Segment("sine", 0.2, amplitude=1e-3, frequency=f),))
+        try:
+            check_bandwidth(sine, Ts)
+            refused[label] = False
+        except ScenarioError:
+            refused[label] = True
+    det["refused above Nyquist"] = refused
+    ok = worst <= 0.02 and all(refused.values())
+    return [CheckResult("V29", "tabulated references: largest relative RMSE difference to the "
+                        "scenario run", worst, "<= 0.02; content above Nyquist refused", ok,
+                        ", ".join(REGISTRY_BY_ID["V29"].tests), details=det)]
+
+
 MEASURERS: dict[str, Callable[..., list[CheckResult]]] = {
     "hessians": measure_hessians,
     "unconstrained_law": measure_unconstrained_law,
@@ -761,6 +796,7 @@ MEASURERS: dict[str, Callable[..., list[CheckResult]]] = {
     "loops": measure_loops,
     "audit": measure_audit,
     "accuracy": measure_accuracy,
+    "references": measure_references,
 }
 
 

@@ -1,6 +1,6 @@
 """The registry of the verification matrix (docs/VERIFICATION.md): one :class:`CheckSpec` per row.
 
-:data:`REGISTRY` holds one entry per row (V1..V24, V31): what is checked, how, the pass condition as
+:data:`REGISTRY` holds one entry per row (V1..V24, V29, V31): what is checked, how, the pass condition as
 printed (``(*)`` marks our own engineering thresholds), the pytest nodes that back it, and the
 key of the measurer (:data:`hpea_analysis.verification.measurers.MEASURERS`) that measures it.
 :func:`parse_verification_md` reads the matrix's table, so a test can compare the two. The
@@ -22,7 +22,7 @@ class CheckSpec:
     Parameters
     ----------
     id : str
-        ``"V1"`` .. ``"V24"``, ``"V31"``.
+        ``"V1"`` .. ``"V24"``, ``"V29"``, ``"V31"``.
     check, how, threshold : str
         The "Check", "How" and "Pass" columns as printed.
     own_threshold : bool
@@ -70,6 +70,7 @@ _T_FAULT = "tests/test_faults.py::"
 _T_BAD = "tests/test_bad_data.py::"
 _T_VER = "tests/test_verification.py::"
 _T_FIND = "tests/test_findings.py::"
+_T_REF = "tests/test_references.py::"
 
 REGISTRY: tuple[CheckSpec, ...] = (
     CheckSpec("V1", "QP well-posed", "eigenvalues of each MPC's condensed Hessian",
@@ -208,6 +209,16 @@ REGISTRY: tuple[CheckSpec, ...] = (
                                 "section measures V24 against the previous report in the output "
                                 "folder (run `make report` twice); tests/test_report.py compares "
                                 "repeated quick reports"),
+    CheckSpec("V29", "Tabulated references",
+              "a scenario exported to CSV at the plant step, at 1 kHz and as sparse breakpoints",
+              "same RMSE as the scenario run within 2 %; content above Nyquist refused", False,
+              (_T_REF + "test_v29_exports_give_the_scenario_rmse",
+               _T_REF + "test_v29_exports_are_within_every_controllers_bandwidth",
+               _T_REF + "test_v29_sine_above_the_plant_nyquist_is_refused",
+               _T_REF + "test_v29_sine_above_the_controller_nyquist_is_refused",
+               _T_REF + "test_v29_csv_rows_that_alias_on_the_plant_grid_are_refused",
+               _T_REF + "test_v29_csv_above_the_controller_nyquist_is_refused"),
+              measure="references", quick=True),
     CheckSpec("V31", "Expected findings are strict",
               "each documented finding about the paper (V3, V4, V16-T1, ...) re-measured",
               "reproduces within its band; a finding that vanishes or moves fails `hpea verify`", False,
