@@ -1,21 +1,22 @@
 """The ``hpea`` command line.
 
 Every user-input error (:class:`~hpea_analysis.params.HPEAInputError`) becomes one line on
-stderr, ``hpea: error: ...``, and exit status 2, with no traceback and no output written.
+stderr, ``hpea: error: ...``, and exit status 2, with no traceback and no output written; the
+output paths are among the inputs checked before any work (writable folder, file or folder as
+the option expects). An IO error while writing (full disk, file-size limit, a folder made
+read-only meanwhile) becomes one line naming the path and exit status 74 (``EX_IOERR``);
+Ctrl-C becomes one line and exit status 130. Every output is written atomically
+(:mod:`hpea_analysis.files`), so neither leaves a partial or truncated file (V28).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
-import json
-import math
 import sys
 from pathlib import Path
 
-import numpy as np
-
-from hpea_analysis.files import OutputPathError
+from hpea_analysis.files import AtomicGroup, check_output_dir, check_output_file
 from hpea_analysis.params import HPEAInputError
 
 
@@ -99,6 +100,7 @@ def cmd_report(args) -> int:
     from hpea_analysis.report import Progress, ReportContext, build_report, write_report
 
     params = _load_plant(args.params)
+    check_output_dir(args.out, "--out")
     if args.scenario is not None:
         # validate before any simulation (no partial output)
         from hpea_analysis.sim.scenarios import load_scenario
@@ -132,11 +134,7 @@ def cmd_params(args) -> int:
 
 
 def _check_out(path: Path, what: str):
-    path = Path(path)
-    if path.exists() and path.is_dir():
-        raise OutputPathError(f"{what} {str(path)!r} is a folder, expected a file path")
-    if not path.parent.exists() or not path.parent.is_dir():
-        raise OutputPathError(f"{what} {str(path)!r}: folder {str(path.parent)!r} does not exist")
+    check_output_file(path, what)
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -173,30 +171,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     out.update(timing_counts(result))
     out["params_hash"] = params_hash(params)
     out["reference"] = ref.source
-    text = json.dumps(_json_clean(out), indent=2, sort_keys=True, allow_nan=False) + "\n"
-    if getattr(args, "timeseries", None) is not None:
-        write_timeseries_csv(result, args.timeseries)
-    Path(args.out).write_text(text, encoding="utf-8")
+    with AtomicGroup() as group:  # result and timeseries: both new or both old
+        group.write_json(args.out, out)
+        if getattr(args, "timeseries", None) is not None:
+            write_timeseries_csv(result, args.timeseries, group)
     print(f"{result.controller}: RMSE {out['rmse_mm']:.2f} mm, mean|F_p| {out['mean_abs_fp_N']:.2f} N, "
           f"mean|F_e| {out['mean_abs_fe_N']:.2f} N, calc avg {out['calc_avg_ms']:.4f} ms, "
           f"max {out['calc_max_ms']:.4f} ms (first call {out['calc_first_ms']:.4f} ms, max of the "
           f"rest {out['calc_max_warm_ms']:.4f} ms) -> {args.out}")
     return 0 if result.completed else 1
-
-
-def _json_clean(o):
-    if isinstance(o, dict):
-        return {str(k): _json_clean(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_json_clean(v) for v in o]
-    if isinstance(o, (np.floating, float)):
-        f = float(o)
-        return f if math.isfinite(f) else str(f)
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, np.bool_):
-        return bool(o)
-    return o
 
 
 COMMANDS = {
@@ -210,6 +193,21 @@ COMMANDS = {
 }
 
 
+#: Exit status of an IO error while writing (sysexits ``EX_IOERR``).
+EXIT_IOERR = 74
+#: Exit status after Ctrl-C (128 + SIGINT, as a shell reports it).
+EXIT_INTERRUPTED = 130
+
+
+def _io_message(exc: OSError) -> str:
+    """One line for an IO error, naming the path (and the second path of a rename)."""
+    what = exc.strerror or str(exc)
+    if exc.filename is None:
+        return f"IO error: {what}"
+    where = str(exc.filename) + (f" -> {exc.filename2}" if exc.filename2 else "")
+    return f"IO error on {where!r}: {what}"
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     target = COMMANDS[args.command]
@@ -218,6 +216,12 @@ def main(argv=None) -> int:
     except HPEAInputError as exc:
         print(f"hpea: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("hpea: interrupted (no output written)", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except OSError as exc:  # the one place IO errors become a message (issue 12 item 2)
+        print(f"hpea: error: {_io_message(exc)}", file=sys.stderr)
+        return EXIT_IOERR
 
 
 if __name__ == "__main__":

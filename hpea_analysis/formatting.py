@@ -1,19 +1,17 @@
-"""How figures are printed and cleaned for JSON, shared by verification and the report.
+"""How figures are printed, shared by verification and the report.
 
 A bottom module (it imports only numpy): :func:`fmt_figure` is the number format of the
-report's tables and of ``hpea verify``; :func:`jsonable` turns numpy scalars, arrays, paths
-and objects with ``to_json()`` into plain JSON values (non-finite floats as strings, so the
-JSON can be written with ``allow_nan=False``).
+report's tables and of ``hpea verify``. JSON is cleaned and written by
+:mod:`hpea_analysis.files` only (:func:`~hpea_analysis.files.json_clean`).
 """
 
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 
-__all__ = ["fmt_figure", "jsonable"]
+__all__ = ["fmt_figure"]
 
 
 def fmt_figure(v) -> str:
@@ -33,26 +31,3 @@ def fmt_figure(v) -> str:
         return "[" + ", ".join(fmt_figure(x) for x in v) + "]"
     return str(v)
 
-
-def jsonable(obj):
-    """``obj`` with every value JSON can hold: dict keys as strings, tuples as lists, numpy
-    scalars and arrays as Python values, non-finite floats as ``"nan"``/``"inf"``/``"-inf"``,
-    paths as strings, objects with ``to_json()`` by their JSON."""
-    if isinstance(obj, dict):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [jsonable(v) for v in obj]
-    if hasattr(obj, "to_json"):
-        return jsonable(obj.to_json())
-    if isinstance(obj, np.ndarray):
-        return jsonable(obj.tolist())
-    if isinstance(obj, (np.floating, float)):
-        f = float(obj)
-        return f if math.isfinite(f) else str(f)
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj

@@ -1,16 +1,14 @@
-"""The bottom modules shared by verification and the report: figure format, JSON cleaner,
-named tolerances (issue 9: one of each)."""
+"""The bottom modules shared by verification and the report: figure format and named
+tolerances (issue 9: one of each). The JSON cleaner is tested in ``test_strict_json.py``."""
 
 from __future__ import annotations
 
-import json
 import math
-from pathlib import Path
 
 import numpy as np
 
 from hpea_analysis import tolerances as T
-from hpea_analysis.formatting import fmt_figure, jsonable
+from hpea_analysis.formatting import fmt_figure
 
 
 def test_fmt_figure_as_the_tables_print_it():
@@ -22,17 +20,6 @@ def test_fmt_figure_as_the_tables_print_it():
     assert fmt_figure(math.nan) == "nan" and fmt_figure(-math.inf) == "-inf"
     assert fmt_figure(True) == "True" and fmt_figure(None) == "None" and fmt_figure(3) == "3"
     assert fmt_figure([0.5, (1e7, "x")]) == "[0.5, [1.000e+07, x]]"
-
-
-def test_jsonable_gives_plain_json():
-    class Obj:
-        def to_json(self):
-            return {"a": np.float32(0.5)}
-
-    doc = jsonable({1: (np.int64(2), np.bool_(True)), "arr": np.array([1.0, np.nan]),
-                    "p": Path("/x"), "o": Obj(), "inf": -math.inf})
-    assert doc == {"1": [2, True], "arr": [1.0, "nan"], "p": "/x", "o": {"a": 0.5}, "inf": "-inf"}
-    assert json.dumps(doc, allow_nan=False)
 
 
 def test_tolerances_are_the_printed_thresholds():

@@ -675,12 +675,16 @@ def format_table(records) -> str:
 def cli_audit(args) -> int:
     """``hpea audit [--params FILE] [--out DIR]``: print the element table and discrepancies,
     write ``DIR/appendix_a.json``. Bad parameters raise before anything is written."""
-    from hpea_analysis.files import write_json
-    from hpea_analysis.sim.scenarios import paper_scenario
+    from pathlib import Path
 
     from hpea_analysis.control.settings import load_config
+    from hpea_analysis.files import check_output_dir, write_json
+    from hpea_analysis.sim.scenarios import paper_scenario
 
     p = load_config(getattr(args, "params", None)).params
+    out = getattr(args, "out", None)
+    if out is not None:
+        out = check_output_dir(Path(out), "--out")
     data = audit_json(p, paper_scenario())
     res_records = [AuditRecord(**r) for r in data["elements"]]
     print("Appendix A audit: (A1)-(A9) as printed vs the derivation (continuous brackets of (13)).")
@@ -707,13 +711,9 @@ def cli_audit(args) -> int:
               f"{cl['printed']['rmse_mm']:.2f} mm (printed matrices).")
     else:
         print(f"MPC1 closed loop on the printed matrices: pending ({cl['reason']}).")
-    out = getattr(args, "out", None)
     if out is not None:
-        from pathlib import Path
-
-        out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
-        write_json(out / "appendix_a.json", data)  # plain JSON data already
+        write_json(out / "appendix_a.json", data)
         print(f"\nwrote {out / 'appendix_a.json'}")
     return 0
 

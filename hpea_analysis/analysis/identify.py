@@ -575,11 +575,11 @@ def _parse_bound(text: str) -> tuple:
 
 def cli_identify(args) -> int:
     """``hpea identify``: regenerate the identified scenario, the matching set and its summary."""
-    import json
     import shlex
     from pathlib import Path
 
     from hpea_analysis.control.settings import load_config
+    from hpea_analysis.files import AtomicGroup, check_output_dir
     from hpea_analysis.params import HPEAInputError
     from hpea_analysis.sim.family import TrajectoryFamily
 
@@ -596,9 +596,7 @@ def cli_identify(args) -> int:
         raise IdentifyInputError(f"--seed {args.seed}: must be >= 0")
     if args.table2_members < 0:
         raise IdentifyInputError(f"--table2-members {args.table2_members}: must be >= 0")
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise IdentifyInputError(f"--out {str(out)!r} is not a folder")
+    out = check_output_dir(Path(args.out), "--out")
     cmd = "hpea identify " + " ".join(shlex.quote(a) for a in
                                       ["--out", "DIR", "--seed", str(args.seed), "--budget", str(args.budget),
                                        "--table2-members", str(args.table2_members)]
@@ -611,24 +609,12 @@ def cli_identify(args) -> int:
                                   args.table2_members, args.workers, args.progress)
     for rel in (SCENARIO_FILE, MATCHING_SET_FILE):
         (out / rel).parent.mkdir(parents=True, exist_ok=True)
-    (out / SCENARIO_FILE).write_text(identified_scenario_toml(res, cmd), encoding="utf-8")
-    (out / MATCHING_SET_FILE).write_text(matching_set_toml(res, cmd, t2), encoding="utf-8")
     summary = {"identify": res.to_dict(), "table2": None if t2 is None else t2.to_dict(), "command": cmd}
-    (out / SUMMARY_FILE).write_text(json.dumps(_json_ready(summary), indent=2, sort_keys=True) + "\n",
-                                    encoding="utf-8")
+    with AtomicGroup() as group:  # the scenario, its matching set and their summary belong together
+        group.write_text(out / SCENARIO_FILE, identified_scenario_toml(res, cmd))
+        group.write_text(out / MATCHING_SET_FILE, matching_set_toml(res, cmd, t2))
+        group.write_json(out / SUMMARY_FILE, summary)
     print(f"{len(res.members)} matching trajectories of {res.n_evaluations} runs; best misfit "
           f"{res.best.misfit(res.target, res.tol):.3f} (<= 1 within {100 * res.tol:g} %); "
           f"written under {out.resolve()}")
     return 0
-
-
-def _json_ready(o):
-    if isinstance(o, Mapping):
-        return {str(k): _json_ready(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_json_ready(v) for v in o]
-    if isinstance(o, (np.floating, float)):
-        return float(o) if math.isfinite(o) else None
-    if isinstance(o, np.integer):
-        return int(o)
-    return o

@@ -32,7 +32,6 @@ reproduce the closed loop; unmet goals are printed with their verdicts and give 
 from __future__ import annotations
 
 import datetime as _dt
-import json
 import math
 import os
 import subprocess
@@ -40,14 +39,13 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from hpea_analysis.bench.goals import V18_MIN_SAMPLES, v18_checks
 from hpea_analysis.bench.names import CONTROLLERS, LABEL
 from hpea_analysis.bench.peers import PEER_NAMES
 from hpea_analysis.bench.run import default_bench_path, run_benchmark
 from hpea_analysis.bench.tables import goals_table_rows, peer_agreement_rows
 from hpea_analysis.control.settings import load_config
+from hpea_analysis.files import check_output_file, write_json
 from hpea_analysis.params import HPEAInputError
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -77,32 +75,6 @@ def _set_sched(mode: str) -> str:
 def _log(msg: str) -> None:
     """Progress lines of the benchmark, on stderr."""
     print(msg, file=sys.stderr, flush=True)
-
-
-def _json_value(obj):
-    """``obj`` with numpy values as Python ones and non-finite floats as strings ("nan", "inf")."""
-    if isinstance(obj, dict):
-        return {str(k): _json_value(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_value(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _json_value(obj.tolist())
-    if isinstance(obj, (np.floating, float)):
-        f = float(obj)
-        return f if math.isfinite(f) else str(f)
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    return obj
-
-
-def write_json(doc: dict, path: Path) -> None:
-    """Write the bench document as canonical JSON (sorted keys, non-finite floats as strings).
-
-    Local until the project has one JSON writer (issue 9, item 8)."""
-    path.write_text(json.dumps(_json_value(doc), indent=2, sort_keys=True, allow_nan=False) + "\n",
-                    encoding="utf-8")
 
 
 def _f(v, nd=3):
@@ -241,8 +213,7 @@ def cli_bench(args) -> int:
     if args.peer_samples is not None and args.peer_samples < 1:
         raise HPEAInputError(f"--peer-samples must be >= 1, got {args.peer_samples}")
     out = default_bench_path("reports") if args.out is None else Path(args.out)
-    if not out.parent.is_dir():
-        raise HPEAInputError(f"--out folder {str(out.parent)!r} does not exist")
+    check_output_file(out, "--out")
     params = load_config(args.params).params
     t0 = time.perf_counter()
     sched = _set_sched(args.sched)
@@ -255,7 +226,7 @@ def cli_bench(args) -> int:
     doc["v18"] = [c.to_json() for c in v18_checks(doc, "bench")]
     doc["problems"] = problems(doc)
     doc["peer_findings"] = findings(doc)
-    write_json(doc, out)
+    write_json(out, doc)
     print_report(doc)
     print(f"\nwritten: {out} ({doc['bench_wall_s']:.0f} s)")
     if doc["peer_findings"]:

@@ -25,9 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hpea_analysis.formatting import fmt_figure, jsonable
-
-from hpea_analysis.files import write_json
+from hpea_analysis.files import AtomicGroup, canonical_json, write_json
+from hpea_analysis.formatting import fmt_figure
 from hpea_analysis.report.blocks import Bullets, Code, Figure, Math, Section, Table, Text
 from hpea_analysis.report.context import ReportContext
 
@@ -59,7 +58,7 @@ SECTION_BUILDERS: list[tuple[str, str]] = [
 BUILD_LAST: tuple[str, ...] = ("reproducibility", "verification", "environment")
 
 #: Keys of fields holding wall-clock measurements; every other JSON field is deterministic (V24).
-TIMING_KEY = re.compile(r"(_ms|_us|wall_s|_per_s|realtime_factor|_time_s)$")
+TIMING_KEY = re.compile(r"(_ms|_us|wall_s|_per_s|realtime_factor|_time_s)(_reason)?$")
 SUMMARY_BUILDER = "hpea_analysis.report.sections.model:summary_section"
 
 
@@ -113,14 +112,16 @@ def strip_timing(obj):
 
 def _as_written(obj):
     """The JSON value ``obj`` becomes in a file (what :func:`dump_json` writes)."""
-    return json.loads(json.dumps(jsonable(obj), sort_keys=True, allow_nan=False))
+    return json.loads(canonical_json(obj))
 
 
 # ---------------------------------------------------------------------------- rendering
 
-def dump_json(obj, path: Path):
-    """Write canonical JSON (sorted keys, NaN/inf as strings) for byte-stable output."""
-    write_json(path, jsonable(obj))
+def dump_json(obj, path: Path, group: AtomicGroup | None = None):
+    """Write strict canonical JSON (:func:`hpea_analysis.files.canonical_json`: sorted keys,
+    NaN/inf as ``null`` with a ``KEY_reason`` sibling) for byte-stable output, atomically; with
+    ``group``, as a member of that :class:`~hpea_analysis.files.AtomicGroup`."""
+    (write_json if group is None else group.write_json)(path, obj)
 
 
 def _inline_html(s: str) -> str:
@@ -225,7 +226,12 @@ def _png(fig) -> bytes:
 
 
 def write_report(sections: list[Section], out_dir: Path) -> Path:
-    """Write index.html, report.md, PNGs and JSON files into ``out_dir``; returns index path."""
+    """Write index.html, report.md, PNGs and JSON files into ``out_dir``; returns index path.
+
+    The files are one :class:`~hpea_analysis.files.AtomicGroup`: all are rendered and staged
+    in temporary files first and renamed into place together, so a failed or interrupted
+    write leaves the previous report as it was (V28).
+    """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     pngs = {}
@@ -236,19 +242,20 @@ def write_report(sections: list[Section], out_dir: Path) -> Path:
                     raise ValueError(f"duplicate figure name {b.name!r}")
                 pngs[b.name] = _png(b.fig)
     results, timings, checks = {}, {}, []
-    for s in sections:
-        for name, obj in s.json_files.items():
-            dump_json(obj, out_dir / name)
-        if s.results:
-            results[s.key] = s.results
-        if s.timings:
-            timings[s.key] = s.timings
-        checks += list(s.checks)
-    for name, data in pngs.items():
-        (out_dir / f"{name}.png").write_bytes(data)
-    dump_json(results, out_dir / "results.json")
-    dump_json(timings, out_dir / "timings.json")
-    (out_dir / "report.md").write_text(render_markdown(sections), encoding="utf-8")
     index = out_dir / "index.html"
-    index.write_text(render_html(sections, pngs), encoding="utf-8")
+    with AtomicGroup() as group:
+        for s in sections:
+            for name, obj in s.json_files.items():
+                dump_json(obj, out_dir / name, group)
+            if s.results:
+                results[s.key] = s.results
+            if s.timings:
+                timings[s.key] = s.timings
+            checks += list(s.checks)
+        for name, data in pngs.items():
+            group.write_bytes(out_dir / f"{name}.png", data)
+        dump_json(results, out_dir / "results.json", group)
+        dump_json(timings, out_dir / "timings.json", group)
+        group.write_text(out_dir / "report.md", render_markdown(sections))
+        group.write_text(index, render_html(sections, pngs))
     return index

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hpea_analysis.files import write_text
 from hpea_analysis.params import Params
 
 __all__ = ["ClosedLoopResult", "timeseries_columns", "write_timeseries_csv"]
@@ -101,11 +102,13 @@ def timeseries_columns(r: ClosedLoopResult) -> tuple[list[str], np.ndarray]:
     return names, data
 
 
-def write_timeseries_csv(r: ClosedLoopResult, path: Path) -> None:
+def write_timeseries_csv(r: ClosedLoopResult, path: Path, group=None) -> None:
+    """Write the per-step columns (:func:`timeseries_columns`) as CSV, atomically; with
+    ``group`` (an :class:`~hpea_analysis.files.AtomicGroup`), as one of its members."""
     names, data = timeseries_columns(r)
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(names)
     for row in data:
         w.writerow([repr(float(v)) for v in row])
-    Path(path).write_text(buf.getvalue(), encoding="utf-8")
+    (write_text if group is None else group.write_text)(path, buf.getvalue())

@@ -7,17 +7,13 @@ from ``hpea_analysis/data/findings.toml`` or ``--findings FILE`` (V31).
 
 from __future__ import annotations
 
-import contextlib
-import json
-import os
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
 
 from hpea_analysis.checks import Verdict
-from hpea_analysis.formatting import jsonable
 from hpea_analysis.control.settings import load_config
+from hpea_analysis.files import OutputPathError, canonical_json, check_output_dir, check_output_file, write_text
 from hpea_analysis.params import Params
 from hpea_analysis.verification.findings import Finding, load_findings
 from hpea_analysis.verification.measurers import quick_checks
@@ -30,35 +26,19 @@ __all__ = ["verify_document", "print_table", "cli_verify"]
 def _verify_out(path) -> Path | None:
     """Where ``hpea verify --out`` writes: a ``.json`` file path (its folder must exist), or a
     folder (existing, or to be created in an existing parent) that receives ``verification.json``."""
-    from hpea_analysis.files import OutputPathError
-
     if path is None:
         return None
     path = Path(path)
     if path.is_dir():
-        return path / "verification.json"
+        return check_output_file(path / "verification.json", "--out")
     if path.suffix == ".json":
-        if not path.parent.is_dir():
-            raise OutputPathError(f"--out {str(path)!r}: folder {str(path.parent)!r} does not exist")
-        return path
+        return check_output_file(path, "--out")
     if path.exists():
         raise OutputPathError(f"--out {str(path)!r} is a file without the .json suffix")
     if not path.parent.is_dir():
         raise OutputPathError(f"--out {str(path)!r}: folder {str(path.parent)!r} does not exist")
+    check_output_dir(path, "--out")
     return path / "verification.json"
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=False, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".verification-", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
 
 
 def verify_document(rows: list[Row], p: Params, findings: tuple[Finding, ...] = ()) -> dict[str, Any]:
@@ -138,12 +118,13 @@ def cli_verify(args) -> int:
     as_json = bool(getattr(args, "json", False))
     rows, wall = quick_checks(p, findings=findings)
     doc = verify_document(rows, p, findings)
-    text = json.dumps(jsonable(doc), indent=2, sort_keys=True, allow_nan=False) + "\n"
+    text = canonical_json(doc)
     if as_json:
         sys.stdout.write(text)
     else:
         print_table(rows, doc, wall)
     if out is not None:
-        _write_atomic(out, text)
+        out.parent.mkdir(parents=False, exist_ok=True)
+        write_text(out, text)
         print(f"written: {out}", file=sys.stderr if as_json else sys.stdout)
     return 0 if not doc["summary"]["failed"] else 1
