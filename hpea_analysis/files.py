@@ -12,8 +12,8 @@ Strict JSON
     non-finite gains the sibling ``KEY_reason`` (:data:`REASON_SUFFIX`) holding the producer's
     own reason when the dict already has that key (e.g. ``"calc_max_ms": null,
     "calc_max_ms_reason": "no samples"``), else the generic :data:`NONFINITE_REASONS` text of
-    the value ("not a number", "+infinity", "-infinity"). A non-finite element of a list is a
-    bare ``null`` (a list has no place for a sibling). :func:`canonical_json` is the text of a
+    the value ("not a number", "positive infinity", "negative infinity"). A non-finite element
+    of a list is a bare ``null`` (a list has no place for a sibling). :func:`canonical_json` is the text of a
     file: indent 2, sorted keys, trailing newline, ``allow_nan=False``.
 
 Atomic writes
@@ -61,7 +61,7 @@ __all__ = ["OutputPathError", "REASON_SUFFIX", "NONFINITE_REASONS", "json_clean"
 REASON_SUFFIX = "_reason"
 
 #: Generic reasons for a non-finite float written as ``null`` (when the producer gave none).
-NONFINITE_REASONS = {"nan": "not a number", "inf": "+infinity", "-inf": "-infinity"}
+NONFINITE_REASONS = {"nan": "not a number", "inf": "positive infinity", "-inf": "negative infinity"}
 
 #: Prefix and suffix of the temporary files of this module (see :func:`temp_files`).
 TEMP_PREFIX = "."
