@@ -47,7 +47,7 @@ __all__ = ["measure_hessians", "measure_unconstrained_law", "measure_qp_properti
            "V9_COUNTEREXAMPLES", "conflicting_settings", "measure_faults", "measure_nonfinite",
            "measure_invalid_inputs", "jacobian_errors", "measure_jacobians", "measure_golden",
            "measure_plant", "measure_real_time", "measure_loops", "measure_audit",
-           "measure_accuracy", "MEASURERS", "run_measurers", "quick_checks", "ReportTable",
+           "measure_accuracy", "measure_atomic_outputs", "MEASURERS", "run_measurers", "quick_checks", "ReportTable",
            "report_measurements", "report_table"]
 
 
@@ -747,6 +747,47 @@ def measure_accuracy(p: Params = TABLE1, quick: bool = True) -> list[CheckResult
 
 
 #: Measurer key -> function ``(params, quick) -> list[CheckResult]``.
+def measure_atomic_outputs(p: Params = TABLE1, quick: bool = True) -> list[CheckResult]:
+    """V28, in-process: writes that fail for real half-way through a group of files
+    (:class:`hpea_analysis.files.AtomicGroup`) or are interrupted (KeyboardInterrupt) leave the
+    previous files byte-identical and no temporary file. The subprocess cases (file-size
+    limit, read-only folder, SIGINT, the one-line message and exit status) are the row's tests."""
+    from hpea_analysis.files import AtomicGroup, temp_files
+
+    class Interrupt(BaseException):
+        """Stands for Ctrl-C (the group treats every BaseException alike)."""
+
+    spec = REGISTRY_BY_ID["V28"]
+    cases: dict[str, bool] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        old = {folder / "result.json": b'{"old": 1}\n', folder / "ts.csv": b"old\n"}
+        (folder / "a_file").write_bytes(b"")
+
+        def failing_group(second: Path, interrupt: bool) -> None:
+            with AtomicGroup() as g:
+                g.write_json(folder / "result.json", {"new": 1})
+                if interrupt:
+                    raise Interrupt
+                g.write_text(second, "new\n")  # fails: its folder is a file (ENOTDIR)
+
+        for name, second, interrupt in (("folder is a file", folder / "a_file" / "ts.csv", False),
+                                        ("interrupted", folder / "ts.csv", True)):
+            for path, data in old.items():
+                path.write_bytes(data)
+            try:
+                failing_group(second, interrupt)
+                failed = False
+            except (OSError, Interrupt):
+                failed = True
+            cases[name] = failed and all(path.read_bytes() == data for path, data in old.items()) \
+                and not temp_files(folder)
+    lost = float(sum(not ok for ok in cases.values()))
+    return [CheckResult("V28", "failed or interrupted group writes that changed a previous file or left a "
+                        "temporary file", lost, spec.threshold, lost == 0, ", ".join(spec.tests),
+                        details={"cases": cases})]
+
+
 MEASURERS: dict[str, Callable[..., list[CheckResult]]] = {
     "hessians": measure_hessians,
     "unconstrained_law": measure_unconstrained_law,
@@ -761,6 +802,7 @@ MEASURERS: dict[str, Callable[..., list[CheckResult]]] = {
     "loops": measure_loops,
     "audit": measure_audit,
     "accuracy": measure_accuracy,
+    "atomic_outputs": measure_atomic_outputs,
 }
 
 

@@ -1,6 +1,6 @@
 """The registry of the verification matrix (docs/VERIFICATION.md): one :class:`CheckSpec` per row.
 
-:data:`REGISTRY` holds one entry per row (V1..V24, V31): what is checked, how, the pass condition as
+:data:`REGISTRY` holds one entry per row (V1..V24, V28, V31): what is checked, how, the pass condition as
 printed (``(*)`` marks our own engineering thresholds), the pytest nodes that back it, and the
 key of the measurer (:data:`hpea_analysis.verification.measurers.MEASURERS`) that measures it.
 :func:`parse_verification_md` reads the matrix's table, so a test can compare the two. The
@@ -22,7 +22,7 @@ class CheckSpec:
     Parameters
     ----------
     id : str
-        ``"V1"`` .. ``"V24"``, ``"V31"``.
+        ``"V1"`` .. ``"V24"``, ``"V28"``, ``"V31"``.
     check, how, threshold : str
         The "Check", "How" and "Pass" columns as printed.
     own_threshold : bool
@@ -70,6 +70,7 @@ _T_FAULT = "tests/test_faults.py::"
 _T_BAD = "tests/test_bad_data.py::"
 _T_VER = "tests/test_verification.py::"
 _T_FIND = "tests/test_findings.py::"
+_T_ATOM = "tests/test_atomic_outputs.py::"
 
 REGISTRY: tuple[CheckSpec, ...] = (
     CheckSpec("V1", "QP well-posed", "eigenvalues of each MPC's condensed Hessian",
@@ -208,6 +209,19 @@ REGISTRY: tuple[CheckSpec, ...] = (
                                 "section measures V24 against the previous report in the output "
                                 "folder (run `make report` twice); tests/test_report.py compares "
                                 "repeated quick reports"),
+    CheckSpec("V28", "Atomic outputs",
+              "writes that fail half-way (file-size limit, read-only folder, full disk), Ctrl-C",
+              "previous files intact; no partial file; one-line message, non-zero exit", False,
+              (_T_ATOM + "test_write_failing_half_way_keeps_result_and_timeseries",
+               _T_ATOM + "test_failed_write_keeps_the_previous_file",
+               _T_ATOM + "test_read_only_folder_is_refused_before_any_work",
+               _T_ATOM + "test_wrong_kind_of_output_path",
+               _T_ATOM + "test_ctrl_c_exits_130_with_one_line_and_no_partial_file",
+               _T_ATOM + "test_group_interrupted_inside_changes_nothing",
+               _T_ATOM + "test_group_failed_rename_rolls_back",
+               "tests/test_strict_json.py::test_every_report_json_file_is_strict",
+               "tests/test_strict_json.py::test_simulate_result_is_strict_json_with_reasons"),
+              measure="atomic_outputs", quick=True),
     CheckSpec("V31", "Expected findings are strict",
               "each documented finding about the paper (V3, V4, V16-T1, ...) re-measured",
               "reproduces within its band; a finding that vanishes or moves fails `hpea verify`", False,
