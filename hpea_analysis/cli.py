@@ -217,7 +217,7 @@ def main(argv=None) -> int:
         print(f"hpea: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("hpea: interrupted (no output written)", file=sys.stderr)
+        print("hpea: interrupted (no partial file written)", file=sys.stderr)
         return EXIT_INTERRUPTED
     except OSError as exc:  # the one place IO errors become a message (issue 12 item 2)
         print(f"hpea: error: {_io_message(exc)}", file=sys.stderr)

@@ -266,6 +266,6 @@ def test_ctrl_c_exits_130_with_one_line_and_no_partial_file(tmp_path):
             proc.communicate()
     assert proc.returncode == 130, stderr[-2000:]
     lines = stderr.strip().splitlines()
-    assert lines == ["hpea: interrupted (no output written)"], stderr[-2000:]
+    assert lines == ["hpea: interrupted (no partial file written)"], stderr[-2000:]
     assert stdout == ""
     _intact(out, ts)
