@@ -66,6 +66,10 @@ PINNED_REL_SPAN = 0.25
 #: Finite-difference step of least_squares in unit coordinates (2 % of each interval): large
 #: against the 0.5 ms sampling of the durations (a smaller step sees a staircase).
 DIFF_STEP = 0.02
+#: Default linear runs per least-squares start, in Jacobians (d + 1 runs each): the default
+#: number of starts is the descent budget over this many Jacobians, so a larger budget buys
+#: more independent descents rather than longer ones (four long descents cluster the set).
+JACOBIANS_PER_START = 8
 #: The three Table 2 figures matched.
 FIGURE_KEYS = ("rmse_mm", "mean_abs_fp_N", "mean_abs_fe_N")
 #: Controllers of Table 2, in its column order.
@@ -123,11 +127,14 @@ class Evaluation:
     """One family member and its linear-controller figures.
 
     ``theta`` is a tuple of ``(name, value)`` pairs in :data:`FAMILY_PARAMETERS` order;
-    ``figures`` holds the keys of :func:`_run_controller`.
+    ``figures`` holds the keys of :func:`_run_controller`; ``origin`` says which part of the
+    search made the run (``"sobol"``, ``"start K"`` for the K-th least-squares descent,
+    ``"profile"``).
     """
 
     theta: tuple
     figures: Mapping
+    origin: str = ""
 
     @property
     def theta_dict(self) -> dict[str, float]:
@@ -138,24 +145,25 @@ class Evaluation:
         return float(np.max(np.abs(residuals(self.figures, target, tol))))
 
 
-def _evaluate(params, theta: Mapping[str, float]) -> Evaluation:
+def _evaluate(params, theta: Mapping[str, float], origin: str = "") -> Evaluation:
     th = tuple((k, float(theta[k])) for k in FAMILY_PARAMETERS)
-    return Evaluation(th, linear_figures(dict(th), params))
+    return Evaluation(th, linear_figures(dict(th), params), origin)
 
 
 def _eval_batch(params, family: TrajectoryFamily, units) -> list:
-    return [_evaluate(params, family.theta_from_unit(u)) for u in units]
+    return [_evaluate(params, family.theta_from_unit(u), "sobol") for u in units]
 
 
 def _eval_thetas(params, thetas) -> list:
-    return [_evaluate(params, th) for th in thetas]
+    return [_evaluate(params, th, "profile") for th in thetas]
 
 
 class _BudgetSpent(Exception):
     pass
 
 
-def _least_squares_start(params, family: TrajectoryFamily, u0, target, tol, max_evals: int) -> list:
+def _least_squares_start(params, family: TrajectoryFamily, u0, target, tol, max_evals: int,
+                         origin: str = "") -> list:
     """One least-squares descent from ``u0``; every evaluation it made (at most ``max_evals``)."""
     from scipy.optimize import least_squares
 
@@ -164,7 +172,7 @@ def _least_squares_start(params, family: TrajectoryFamily, u0, target, tol, max_
     def fun(u):
         if len(done) >= max_evals:
             raise _BudgetSpent
-        ev = _evaluate(params, family.theta_from_unit(np.clip(u, 0.0, 1.0)))
+        ev = _evaluate(params, family.theta_from_unit(np.clip(u, 0.0, 1.0)), origin)
         done.append(ev)
         return residuals(ev.figures, target, tol)
 
@@ -194,6 +202,8 @@ class IdentifyResult:
         Sobol seed; number of linear runs allowed for the search.
     n_evaluations : int
         Linear runs made by the search (the profile's runs excluded).
+    n_starts : int
+        Least-squares descents made.
     best : Evaluation
         The smallest misfit of all runs (a match when ``members`` is not empty).
     members : tuple of Evaluation
@@ -208,19 +218,31 @@ class IdentifyResult:
     seed: int
     budget: int
     n_evaluations: int
+    n_starts: int
     best: Evaluation
     members: tuple
     identifiability: Mapping
+
+    @property
+    def member_origins(self) -> dict[str, int]:
+        """Members per origin (``"sobol"``, ``"start K"``): how many independent parts of the
+        search reached the matching set."""
+        out: dict[str, int] = {}
+        for m in self.members:
+            out[m.origin] = out.get(m.origin, 0) + 1
+        return out
 
     def to_dict(self) -> dict:
         """JSON-able form."""
         return {"target": dict(self.target), "tol_rel": self.tol, "seed": self.seed,
                 "budget": self.budget, "n_evaluations": self.n_evaluations,
+                "n_starts": self.n_starts, "member_origins": self.member_origins,
                 "family_bounds": self.family.describe(),
                 "best": {"theta": self.best.theta_dict, "figures": dict(self.best.figures),
                          "misfit": self.best.misfit(self.target, self.tol),
                          "is_match": is_match(self.best.figures, self.target, self.tol)},
-                "members": [{"theta": m.theta_dict, "figures": dict(m.figures)} for m in self.members],
+                "members": [{"theta": m.theta_dict, "figures": dict(m.figures), "origin": m.origin}
+                            for m in self.members],
                 "identifiability": self.identifiability}
 
 
@@ -268,7 +290,7 @@ def _distinct_starts(units: np.ndarray, order: np.ndarray, n: int, min_dist: flo
 
 def identify(family: TrajectoryFamily, params: Params = TABLE1, target: Mapping | None = None,
              tol: float = TOL_REL, seed: int = 0, budget: int = 1200, workers: int = 2,
-             n_starts: int | None = None, profile_points: int = 5, progress=None) -> IdentifyResult:
+             n_starts: int | None = None, profile_points: int = 9, progress=None) -> IdentifyResult:
     """Find the family members whose linear run matches ``target`` (default: the paper's).
 
     Parameters
@@ -289,7 +311,8 @@ def identify(family: TrajectoryFamily, params: Params = TABLE1, target: Mapping 
     workers : int
         Processes (``ProcessPoolExecutor``); 1 runs in this process.
     n_starts : int, optional
-        Least-squares starts (default ``2 * workers``, at least 2).
+        Least-squares starts (default: the descent budget over :data:`JACOBIANS_PER_START`
+        Jacobians, at least 2), from the best mutually distant Sobol points.
     profile_points : int
         Points per parameter of the misfit slice through the best run (0: none).
     progress : bool or None
@@ -303,10 +326,10 @@ def identify(family: TrajectoryFamily, params: Params = TABLE1, target: Mapping 
     if d == 0:
         ev = _evaluate(params, family.theta_from_unit([]))
         members = (ev,) if is_match(ev.figures, target, tol) else ()
-        return IdentifyResult(family, target, tol, seed, budget, 1, ev, members,
+        return IdentifyResult(family, target, tol, seed, budget, 1, 0, ev, members,
                               identifiability(family, members, [], ev, target, tol))
-    n_starts = n_starts or max(2, 2 * workers)
     n_screen = 2 ** int(math.floor(math.log2(max(4, 0.4 * budget))))
+    n_starts = n_starts or max(2, (budget - n_screen) // (JACOBIANS_PER_START * (d + 1)))
     per_start = max(2 * (d + 1), (budget - n_screen) // n_starts)
     units = qmc.Sobol(d, scramble=True, seed=seed).random(n_screen)
     chunk = 8
@@ -317,7 +340,8 @@ def identify(family: TrajectoryFamily, params: Params = TABLE1, target: Mapping 
     mis = np.array([ev.misfit(target, tol) for ev in screened])
     starts = _distinct_starts(units, np.argsort(mis, kind="stable"), n_starts)
     descents = _map(_least_squares_start,
-                    [(params, family, units[i], target, tol, per_start) for i in starts], workers,
+                    [(params, family, units[i], target, tol, per_start, f"start {k}")
+                     for k, i in enumerate(starts)], workers,
                     "identify: least squares", progress)
     evals = screened + [ev for dsc in descents for ev in dsc]
     best = min(evals, key=lambda e: e.misfit(target, tol))
@@ -330,8 +354,9 @@ def identify(family: TrajectoryFamily, params: Params = TABLE1, target: Mapping 
         seen.add(key)
         members.append(ev)
     prof = _profile(family, params, best, target, tol, profile_points, workers, progress)
-    return IdentifyResult(family, target, tol, seed, budget, len(evals), best, tuple(members),
-                          identifiability(family, members, prof, best, target, tol))
+    return IdentifyResult(family, target, tol, seed, budget, len(evals), len(starts), best,
+                          tuple(members),
+                          identifiability(family, members, prof, best, target, tol, evals))
 
 
 def _profile(family, params, best, target, tol, points, workers, progress) -> list:
@@ -353,11 +378,36 @@ def _profile(family, params, best, target, tol, points, workers, progress) -> li
              "is_match": is_match(ev.figures, target, tol)} for (n, v), ev in zip(where, evs)]
 
 
+#: Bins per parameter of the misfit envelope (:func:`identifiability`).
+ENVELOPE_BINS = 10
+
+
+def _envelope(b, evaluations: Sequence[Evaluation], target, tol) -> list:
+    """Smallest misfit of all runs in each of :data:`ENVELOPE_BINS` bins of parameter ``b``."""
+    if not evaluations:
+        return []
+    v = np.array([e.theta_dict[b.name] for e in evaluations])
+    mis = np.array([e.misfit(target, tol) for e in evaluations])
+    edges = np.linspace(b.lower, b.upper, ENVELOPE_BINS + 1)
+    idx = np.clip(np.searchsorted(edges, v, side="right") - 1, 0, ENVELOPE_BINS - 1)
+    out = []
+    for k in range(ENVELOPE_BINS):
+        sel = idx == k
+        out.append({"lower": float(edges[k]), "upper": float(edges[k + 1]), "n_runs": int(sel.sum()),
+                    "min_misfit": float(mis[sel].min()) if sel.any() else None})
+    return out
+
+
 def identifiability(family: TrajectoryFamily, members: Sequence[Evaluation], profile: list,
-                    best: Evaluation, target, tol) -> dict:
-    """Which parameters the data pin down: per free parameter the matching set's min and max,
-    their span relative to the family interval, ``pinned`` (span <= :data:`PINNED_REL_SPAN`),
-    and the misfit slice through the best run (``profile``: value, misfit, is_match)."""
+                    best: Evaluation, target, tol, evaluations: Sequence[Evaluation] = ()) -> dict:
+    """Which parameters the data pin down.
+
+    Per free parameter: the matching set's min and max, their span relative to the family
+    interval (``rel_span``), ``pinned`` (``rel_span`` <= :data:`PINNED_REL_SPAN`); the misfit
+    slice through the best run (``profile``: value, misfit, is_match, the other parameters
+    held); and the misfit envelope over every run of the search (``envelope``: per bin of the
+    interval the smallest misfit found there, ``None`` where no run fell; misfit <= 1 is a
+    match in the figures, the saturation condition aside)."""
     out = {}
     for b in family.bounds:
         if not b.free:
@@ -374,6 +424,7 @@ def identifiability(family: TrajectoryFamily, members: Sequence[Evaluation], pro
             rec.update({"min": None, "max": None, "rel_span": None, "pinned": None})
         rec["profile"] = [{"value": p["value"], "misfit": p["misfit"], "is_match": p["is_match"]}
                           for p in profile if p["parameter"] == b.name]
+        rec["envelope"] = _envelope(b, evaluations, target, tol)
         out[b.name] = rec
     return out
 
@@ -500,7 +551,8 @@ def _member_row(ev: Evaluation) -> dict:
     return {**ev.theta_dict, **{k: f[k] for k in FIGURE_KEYS},
             "valve_saturation_events": int(f["valve_saturation_events"]),
             "F_e_saturation_events": int(f["F_e_saturation_events"]),
-            "valve_at_1": float(f["valve_at_1"]), "F_e_at_limit": float(f["F_e_at_limit"])}
+            "valve_at_1": float(f["valve_at_1"]), "F_e_at_limit": float(f["F_e_at_limit"]),
+            "origin": ev.origin}
 
 
 def _figures_comment(f: Mapping, target: Mapping) -> list:
@@ -517,10 +569,13 @@ def matching_set_toml(res: IdentifyResult, command: str, table2: Table2Result | 
              "# Format: [meta]; [meta.target] the matched figures; [meta.bounds.NAME] the family",
              "# interval of each parameter; [meta.identifiability.NAME] the set's spread; [best] the",
              "# best match; [[member]] one table per member: the family parameters (m, s) and the",
-             "# linear figures (rmse_mm [mm], mean_abs_fp_N, mean_abs_fe_N [N], saturation counts).",
+             "# linear figures (rmse_mm [mm], mean_abs_fp_N, mean_abs_fe_N [N], saturation counts)",
+             "# and origin (the part of the search that made the run: sobol, or start K for the",
+             "# K-th least-squares descent).",
              f"# Regenerate: {command}"]
     meta = {"tolerance_rel": res.tol, "seed": res.seed, "budget": res.budget,
-            "n_evaluations": res.n_evaluations, "n_members": len(res.members),
+            "n_evaluations": res.n_evaluations, "n_starts": res.n_starts,
+            "n_members": len(res.members), "n_member_origins": len(res.member_origins),
             "min_saturation_events": MIN_SATURATION_EVENTS, "pinned_rel_span": PINNED_REL_SPAN,
             "free": list(res.family.free_names), "command": command,
             "summary_json": SUMMARY_FILE.split("/")[-1]}
@@ -533,7 +588,7 @@ def matching_set_toml(res: IdentifyResult, command: str, table2: Table2Result | 
         _table(lines, f"[meta.bounds.{b['name']}]", {k: b[k] for k in ("lower", "upper", "unit", "free", "reason")})
     for name, rec in res.identifiability.items():
         _table(lines, f"[meta.identifiability.{name}]",
-               {k: v for k, v in rec.items() if k != "profile"})
+               {k: v for k, v in rec.items() if k not in ("profile", "envelope")})
     _table(lines, "[best]", _member_row(res.best))
     for m in res.members:
         _table(lines, "[[member]]", _member_row(m))
