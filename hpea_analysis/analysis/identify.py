@@ -54,6 +54,8 @@ __all__ = [
     "identify",
     "identifiability",
     "table2_on_identified",
+    "shipped_root",
+    "load_shipped",
 ]
 
 #: Relative tolerance on each of the three linear figures (see the module docstring).
@@ -526,6 +528,38 @@ def table2_on_identified(best_theta: Mapping[str, float], member_thetas: Sequenc
 SCENARIO_FILE = "scenarios/paper_identified.toml"
 MATCHING_SET_FILE = "studies/paper_matching_set.toml"
 SUMMARY_FILE = "studies/paper_matching_set_summary.json"
+
+
+def shipped_root() -> "Path":
+    """The repository folder holding the shipped files (:data:`SCENARIO_FILE` etc.)."""
+    from pathlib import Path
+
+    return Path(__file__).resolve().parents[2]
+
+
+def load_shipped(root=None) -> dict:
+    """The shipped identification: ``summary`` (the JSON of :data:`SUMMARY_FILE`),
+    ``matching_set`` (the TOML of :data:`MATCHING_SET_FILE`) and ``scenario_path``.
+
+    Raises
+    ------
+    FileNotFoundError
+        A shipped file is missing (one line naming it and how to regenerate).
+    """
+    import json
+    import tomllib
+    from pathlib import Path
+
+    root = Path(root) if root is not None else shipped_root()
+    paths = {k: root / rel for k, rel in (("summary", SUMMARY_FILE), ("matching_set", MATCHING_SET_FILE),
+                                          ("scenario_path", SCENARIO_FILE))}
+    for k, pth in paths.items():
+        if not pth.is_file():
+            raise FileNotFoundError(f"{pth}: the shipped identification is missing; regenerate it with "
+                                    "hpea identify --out . (see the README)")
+    return {"summary": json.loads(paths["summary"].read_text(encoding="utf-8")),
+            "matching_set": tomllib.loads(paths["matching_set"].read_text(encoding="utf-8")),
+            "scenario_path": paths["scenario_path"]}
 
 
 def _toml_value(v) -> str:

@@ -45,6 +45,7 @@ SECTION_BUILDERS: list[tuple[str, str]] = [
     ("accuracy", "hpea_analysis.report.sections.accuracy:accuracy_section"),
     ("loops", "hpea_analysis.report.sections.loops:loops_section"),
     ("mpc_design", "hpea_analysis.report.sections.mpc_design:mpc_design_section"),
+    ("identified", "hpea_analysis.report.sections.identified:identified_section"),
     ("table2", "hpea_analysis.report.sections.closed_loop:table2_section"),
     ("figures", "hpea_analysis.report.sections.closed_loop:figures_section"),
     ("sensitivity", "hpea_analysis.report.sections.closed_loop:sensitivity_section"),

@@ -226,14 +226,17 @@ def _headline(res: dict) -> dict[str, list[str]]:
     """What was reproduced, what was not, what is wrong in the paper, from the sections' results."""
     from hpea_analysis.analysis.metrics import PAPER_TABLE2
 
-    rep, notrep, wrong = [], [], []
+    from hpea_analysis.report.sections.identified import headline
+
+    rep, notrep, wrong = headline(res.get("identified", {})), [], []
     t2 = res.get("table2", {})
     ctrls = [c for c in CONTROLLER_NAMES if isinstance(t2.get(c), dict)]
     if ctrls:
         ours = ", ".join(f"{c.upper()} {t2[c]['rmse_mm']:.1f} mm" for c in ctrls)
         paper = ", ".join(f"{c.upper()} {PAPER_TABLE2[c]['rmse_mm']:.1f} mm" for c in ctrls)
         notrep.append(f"Table 2 RMSE: ours {ours}; paper {paper}. The paper gives no trajectory amplitudes; "
-                      "ours are a documented choice, and no parameter was fitted to the paper's numbers.")
+                      "this scenario is a documented mild case (the headline above is on the identified "
+                      "trajectory), and no parameter was fitted to the paper's numbers.")
         rk = t2.get("ranking", [])
         if rk:
             line = f"Ranking by RMSE: ours {' < '.join(r.upper() for r in rk)}; paper MPC3 < MPC2 < MPC1 < LINEAR."
