@@ -228,7 +228,7 @@ def _headline(res: dict) -> dict[str, list[str]]:
 
     from hpea_analysis.report.sections.identified import headline
 
-    rep, notrep, wrong = headline(res.get("identified", {})), [], []
+    rep, notrep, wrong = [], [], []
     t2 = res.get("table2", {})
     ctrls = [c for c in CONTROLLER_NAMES if isinstance(t2.get(c), dict)]
     if ctrls:
@@ -270,7 +270,8 @@ def _headline(res: dict) -> dict[str, list[str]]:
         lo_k, hi_k = acc["kappa_identified_free_1_s"]
         notrep.append(f"kappa identified on the plant with the PI loop ranges {lo_k:.0f}-{hi_k:.0f} 1/s with the "
                       "step amplitude (Table 1: 70); (24) holds only for mid-size steps.")
-    return {"reproduced": rep, "not_reproduced": notrep, "paper_issues": wrong}
+    return {"headline": headline(res.get("identified", {})), "reproduced": rep, "not_reproduced": notrep,
+            "paper_issues": wrong}
 
 
 def summary_section(ctx: ReportContext, sections: list[Section]) -> Section:
@@ -279,6 +280,7 @@ def summary_section(ctx: ReportContext, sections: list[Section]) -> Section:
     n_pass = sum(c.passed for c in checks)
     findings = [f for s in sections for f in s.results.get("findings", [])]
     head = _headline({s.key: s.results for s in sections})
+    sec.blocks += [Text(f"**{line}**") for line in head["headline"]]
     for title, key in (("What we reproduced", "reproduced"), ("What we did not reproduce", "not_reproduced"),
                        ("What we found wrong or inconsistent in the paper", "paper_issues")):
         items = head[key] + (findings if key == "paper_issues" else [])
