@@ -99,3 +99,39 @@ def test_shipped_identified_trajectory_reproduces_its_figures():
         np.testing.assert_allclose(fresh[k], best[k], rtol=RTOL_RERUN)
     assert I.is_match(fresh, data["meta"]["target"], data["meta"]["tolerance_rel"])
     assert data["meta"]["n_members"] == len(data.get("member", []))
+
+
+def test_envelope_is_the_smallest_misfit_per_bin():
+    """Hand-made runs: bins of [0, 1] in tenths; misfit = max |figure / target - 1| / tol."""
+    fam = TrajectoryFamily.from_bounds({**{k: (v, v) for k, v in _TRUTH.items() if k != "sine4_s"},
+                                        "sine4_s": (0.5, 1.5)})
+    (b,) = [x for x in fam.bounds if x.free]
+    target = {k: 10.0 for k in I.FIGURE_KEYS}
+
+    def ev(s, rel):  # a run at sine4_s = s whose figures are off by rel (misfit rel / TOL_REL)
+        th = tuple((k, s if k == "sine4_s" else _TRUTH[k]) for k in FAMILY_PARAMETERS)
+        return I.Evaluation(th, {k: 10.0 * (1 + rel) for k in I.FIGURE_KEYS}, "sobol")
+
+    env = I._envelope(b, [ev(0.52, 0.10), ev(0.55, 0.02), ev(1.5, 0.05)], target, I.TOL_REL)
+    assert len(env) == I.ENVELOPE_BINS
+    assert env[0]["n_runs"] == 2 and env[0]["min_misfit"] == pytest.approx(0.02 / I.TOL_REL)
+    assert env[-1]["n_runs"] == 1 and env[-1]["min_misfit"] == pytest.approx(1.0)  # upper edge: last bin
+    assert all(e["min_misfit"] is None and e["n_runs"] == 0 for e in env[1:-1])
+
+
+@pytest.mark.skipif(not SHIPPED_SET.exists(), reason="no shipped matching set")
+def test_shipped_matching_set_agrees_with_its_summary():
+    """The TOML and the JSON are one run's output: same members, origins and spans."""
+    shipped = I.load_shipped()
+    data, summ = shipped["matching_set"], shipped["summary"]["identify"]
+    members = data.get("member", [])
+    assert [{k: m[k] for k in FAMILY_PARAMETERS} for m in members] == [m["theta"] for m in summ["members"]]
+    assert [m["origin"] for m in members] == [m["origin"] for m in summ["members"]]
+    assert data["meta"]["n_member_origins"] == len({m["origin"] for m in members})
+    assert data["meta"]["n_starts"] == summ["n_starts"]
+    for name, rec in data["meta"]["identifiability"].items():
+        if not rec["free"]:
+            continue
+        vals = [m[name] for m in members]
+        assert (rec["min"], rec["max"]) == (min(vals), max(vals))
+        assert rec["pinned"] == (rec["rel_span"] <= data["meta"]["pinned_rel_span"])

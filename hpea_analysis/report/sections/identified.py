@@ -8,8 +8,8 @@ paper's linear figures pin down (the matching set's span over each family interv
 misfit along each parameter); Table 2 of the four controllers on the best match and its
 min-max over the members; how often the paper's ranking holds; the abstract's claims.
 
-Nothing is rerun here, in the full report as in ``--quick``: the identification (about 1,700
-linear runs) and its Table 2 (four controllers on the best match and each member used) are
+Nothing is rerun here, in the full report as in ``--quick``: the identification (hundreds of
+linear runs, ``[meta] n_evaluations``) and its Table 2 (four controllers on the best match and each member used) are
 deterministic and already stored with the command that made them; reading them keeps the
 report's time unchanged. ``tests/test_identify.py`` reruns the best match and compares it
 with the stored figures.
