@@ -141,7 +141,7 @@ def identified_section(ctx) -> Section:
         "the eight-parameter family of `hpea_analysis.sim.family` for the members whose linear run matches "
         f"them within {100 * tol:g} % each and shows at least {ms['meta']['min_saturation_events']} valve and "
         f"F_e saturation events: {res['n_evaluations']} linear runs (a Sobol screening, then "
-        f"{res['n_starts']} least-squares descents from distant screened points) found "
+        f"{res['n_starts'] if res['n_starts'] is not None else 'the'} least-squares descents from distant screened points) found "
         f"**{res['n_members']} matching trajectories**, reached by {n_desc} of the descents"
         + (f" and {origins['sobol']} screening points" if origins.get("sobol") else "")
         + f". Nothing about the plant or the controllers was fitted. The best match (misfit "
@@ -229,9 +229,10 @@ def identified_section(ctx) -> Section:
                              "direction holds (best)", "direction holds (members)"], cl_rows,
                             caption="The abstract's claims on the identified trajectory"))
     sec.blocks.append(Text(
-        "The report's own scenario (Table 2 section below: steps of 50 mm, a 1 Hz sine of 50 mm, a 4 Hz sine "
-        "of 20 mm) is a documented mild case: it does not saturate the actuators as the paper's trajectory "
-        "did, and its RMSEs are several times smaller than the paper's."))
+        "The Table 2 section below runs the report's own scenario (by default the paper-like scenario of "
+        "`hpea_analysis.sim.scenarios.paper_scenario`: steps of 50 mm, a 1 Hz sine of 50 mm, a 4 Hz sine of "
+        "20 mm), a documented mild case: as issue 17 records, it does not show the saturations the paper "
+        "describes and its RMSEs are 3-5x smaller than the paper's."))
     sec.json_files["identified.json"] = res
     sec.results = res
     return sec
