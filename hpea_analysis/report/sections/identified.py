@@ -143,7 +143,8 @@ def identified_section(ctx) -> Section:
         f"F_e saturation events: {res['n_evaluations']} linear runs (a Sobol screening, then "
         f"{res['n_starts'] if res['n_starts'] is not None else 'the'} least-squares descents from distant screened points) found "
         f"**{res['n_members']} matching trajectories**, reached by {n_desc} of the descents"
-        + (f" and {origins['sobol']} screening points" if origins.get("sobol") else "")
+        + (f" and {origins['sobol']} screening point{'s' if origins['sobol'] != 1 else ''}"
+           if origins.get("sobol") else "")
         + f". Nothing about the plant or the controllers was fitted. The best match (misfit "
         f"{res['best_misfit']:.3f}; <= 1 is within tolerance) is shipped as `scenarios/paper_identified.toml`, "
         "the matching set as `studies/paper_matching_set.toml`. Regenerate: `"
@@ -252,4 +253,6 @@ def headline(res: dict) -> list[str]:
             f"({res['n_members']} matching trajectories; parameters pinned: {', '.join(res['pinned']) or 'none'}): "
             f"RMSE ours {ours}; paper {paper}; over {res['n_table2_members']} members {span} mm. Ranking "
             f"{_rank_text(res['best_ranking'])} on the best match; the paper's ranking holds on {n_hold} of "
-            f"{res['n_table2_members']} members."]
+            f"{res['n_table2_members']} members. The abstract's margins over the members: "
+            + "; ".join(f"{c['claim']}: ours {_fmt(c['min_pct'], 1)} to {_fmt(c['max_pct'], 1)} %"
+                        for c in res["claims_spread"]) + "."]
