@@ -255,6 +255,8 @@ def _headline(res: dict) -> dict[str, list[str]]:
     """What was reproduced, what was not, what is wrong in the paper, from the sections' results."""
     from hpea_analysis.analysis.metrics import PAPER_TABLE2
 
+    from hpea_analysis.report.sections.identified import headline
+
     rep, notrep, wrong = [], [], []
     t2 = res.get("table2", {})
     ctrls = [c for c in CONTROLLER_NAMES if isinstance(t2.get(c), dict)]
@@ -262,7 +264,8 @@ def _headline(res: dict) -> dict[str, list[str]]:
         ours = ", ".join(f"{c.upper()} {t2[c]['rmse_mm']:.1f} mm" for c in ctrls)
         paper = ", ".join(f"{c.upper()} {PAPER_TABLE2[c]['rmse_mm']:.1f} mm" for c in ctrls)
         notrep.append(f"Table 2 RMSE: ours {ours}; paper {paper}. The paper gives no trajectory amplitudes; "
-                      "ours are a documented choice, and no parameter was fitted to the paper's numbers.")
+                      "this scenario is a documented mild case (the headline above is on the identified "
+                      "trajectory), and no parameter was fitted to the paper's numbers.")
         rk = t2.get("ranking", [])
         if rk:
             line = f"Ranking by RMSE: ours {' < '.join(r.upper() for r in rk)}; paper MPC3 < MPC2 < MPC1 < LINEAR."
@@ -296,7 +299,8 @@ def _headline(res: dict) -> dict[str, list[str]]:
         lo_k, hi_k = acc["kappa_identified_free_1_s"]
         notrep.append(f"kappa identified on the plant with the PI loop ranges {lo_k:.0f}-{hi_k:.0f} 1/s with the "
                       "step amplitude (Table 1: 70); (24) holds only for mid-size steps.")
-    return {"reproduced": rep, "not_reproduced": notrep, "paper_issues": wrong}
+    return {"headline": headline(res.get("identified", {})), "reproduced": rep, "not_reproduced": notrep,
+            "paper_issues": wrong}
 
 
 def summary_section(ctx: ReportContext, sections: list[Section]) -> Section:
@@ -305,6 +309,7 @@ def summary_section(ctx: ReportContext, sections: list[Section]) -> Section:
     n_pass = sum(c.passed for c in checks)
     findings = [f for s in sections for f in s.results.get("findings", [])]
     head = _headline({s.key: s.results for s in sections})
+    sec.blocks += [Text(f"**{line}**") for line in head["headline"]]
     for title, key in (("What we reproduced", "reproduced"), ("What we did not reproduce", "not_reproduced"),
                        ("What we found wrong or inconsistent in the paper", "paper_issues")):
         items = head[key] + (findings if key == "paper_issues" else [])
