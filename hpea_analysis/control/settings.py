@@ -89,6 +89,14 @@ class MPC1Settings(_Settings):
     """MPC1 (Section 3.1): valves and F_e commanded directly, eqs. (14)-(17)."""
 
     table = "mpc1"
+    #: ``hpea tune`` search space (issue 16): field -> (lower, upper, scale), one per element of a
+    #: tuple field; scale "log" (a weight spanning decades), "linear" (holds Table 1's 0) or "int".
+    #: N_p <= 15: MPC1's QP (5 N_p variables, dense) has p99 2.4-2.8 ms at N_p = 15 (README,
+    #: `make bench`) and grows about as N_p^3, so N_p = 20 (x2.4) would exceed V18's 0.5 T_s = 5 ms.
+    tunable = {"Q": ((1e2, 1e7, "log"), (1e-6, 1.0, "log")),
+               "R1": ((1e-2, 1e2, "log"),) * 4 + ((1e-5, 1e-1, "log"),),
+               "R2": ((0.0, 1.0, "linear"),) * 4 + ((0.0, 1e-2, "linear"),),
+               "N_p": (5, 15, "int")}
     Ts: float = _p(0.01, "s", "Table 2", "MPC sampling period")
     N_p: int = _p(15, "samples", "Table 1", "prediction horizon", POSINT)
     Q: tuple = _p((1e4, 1e-3), "[1/m^2, 1/Pa^2]", "Table 1", "output weight diag", NONNEG, length=2)
@@ -109,6 +117,13 @@ class MPC2Settings(_Settings):
     """MPC2 (Section 3.2): F_p,d and F_e on the payload model, rate bounds (19)."""
 
     table = "mpc2"
+    #: ``hpea tune`` search space (see :attr:`MPC1Settings.tunable`); K_pp, K_Ip are the PI gains
+    #: of (21) (:class:`~hpea_analysis.params.Params` fields, the inner loop of this controller).
+    #: N_p <= 30: the QP has 2 N_p variables; at N_p = 15 the p99 is 227-257 us (README), at 30
+    #: about 8x that (~2 ms), inside V18's 0.5 T_s = 5 ms.
+    tunable = {"Q": ((1e4, 1e8, "log"),), "R1": ((1e-3, 10.0, "log"), (1e-2, 50.0, "log")),
+               "R2": ((1e-3, 10.0, "log"), (0.0, 1.0, "linear")), "N_p": (5, 30, "int"),
+               "K_pp": (1e-5, 2.5e-4, "log"), "K_Ip": (5e-5, 5e-3, "log")}
     Ts: float = _p(0.01, "s", "Table 2", "MPC sampling period")
     N_p: int = _p(15, "samples", "Table 1", "prediction horizon", POSINT)
     Q: tuple = _p((1e6,), "1/m^2", "Table 1", "output weight", NONNEG, length=1)
@@ -136,6 +151,12 @@ class MPC3Settings(_Settings):
     """MPC3 (Section 3.3): MPC2's model with the first-order force lag (24)."""
 
     table = "mpc3"
+    #: ``hpea tune`` search space: MPC2's (same QP size, :attr:`MPC2Settings.tunable`) and kappa
+    #: of the force lag (24) [1/s].
+    tunable = {"Q": ((1e4, 1e8, "log"),), "R1": ((1e-3, 10.0, "log"), (1e-2, 50.0, "log")),
+               "R2": ((1e-3, 10.0, "log"), (0.0, 1.0, "linear")), "N_p": (5, 30, "int"),
+               "kappa": (10.0, 500.0, "log"), "K_pp": (1e-5, 2.5e-4, "log"),
+               "K_Ip": (5e-5, 5e-3, "log")}
     Ts: float = _p(0.01, "s", "Table 2", "MPC sampling period")
     N_p: int = _p(15, "samples", "Table 1", "prediction horizon", POSINT)
     Q: tuple = _p((1e6,), "1/m^2", "Table 1", "output weight", NONNEG, length=1)
@@ -156,6 +177,11 @@ class LinearPDSettings(_Settings):
     """The linear two-loop controller, eqs. (26)-(27) (Section 3.4)."""
 
     table = "linear"
+    #: ``hpea tune`` search space: the PD gains of (26)-(27) a decade either side of Table 1, and
+    #: the PI gains of (21) (:class:`~hpea_analysis.params.Params` fields, its inner loop).
+    tunable = {"K_Pc": (200.0, 2e4, "log"), "K_Dc": (3.0, 300.0, "log"),
+               "K_Pm": (50.0, 5e3, "log"), "K_Dm": (5.0, 500.0, "log"),
+               "K_pp": (1e-5, 2.5e-4, "log"), "K_Ip": (5e-5, 5e-3, "log")}
     Ts: float = _p(0.001, "s", "Table 2", "sampling period of the linear controller")
     K_Pc: float = _p(2000.0, "N/m", "Table 1", "pneumatic PD proportional gain, eq. (26)", NONNEG)
     K_Dc: float = _p(30.0, "N s/m", "Table 1", "pneumatic PD derivative gain, eq. (26)", NONNEG)

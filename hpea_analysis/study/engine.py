@@ -17,12 +17,12 @@ under its own setting; such reschedules cannot be counted here, and are never st
 
 from __future__ import annotations
 
-import os
 import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from hpea_analysis.study.cluster import dask_client
 from hpea_analysis.study.plan import code_version, plan
 from hpea_analysis.study.spec import StudySpec
 from hpea_analysis.study.store import StudyStore
@@ -126,75 +126,45 @@ def run_study(spec: StudySpec, out: str | Path, scheduler: str | None = None,
 
 
 def _compute(missing, store, version, scheduler, workers, batch, progress, name, counts, log) -> int:
-    import dask
-    from distributed import Client, LocalCluster, as_completed
+    from distributed import as_completed
     from distributed.scheduler import KilledWorker
 
     from hpea_analysis.study.run import run_batch
 
-    cluster = None
-    client = None
     futures: dict = {}
-    try:
-        if scheduler is None:
-            n = int(workers or os.cpu_count() or 1)
-            with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
-                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                       host="127.0.0.1", dashboard_address=":0")
-                client = Client(cluster)
-        else:
-            client = Client(scheduler)
-        info = client.scheduler_info()
-        n_workers = len(info.get("workers", {}))
-        link = _dashboard_link(client)
-        if link:
-            log(f"dask dashboard: {link}")
-        log(f"dask: {n_workers} workers at {client.scheduler.address}")
-        chunks = [missing[i:i + batch] for i in range(0, len(missing), batch)]
-        ac = as_completed()
-        for chunk in chunks:
-            f = client.submit(run_batch, chunk, key=f"hpea-run-{chunk[0].key[:24]}-0", pure=False)
-            futures[f] = (chunk, 0)
-            ac.add(f)
-        bar = _progress(len(missing), name, progress)
+    with dask_client(scheduler, workers, log) as (client, n_workers):
         try:
-            for f in ac:
-                chunk, attempt = futures.pop(f)
-                if f.status == "error":
-                    exc = f.exception()
-                    if isinstance(exc, KilledWorker) and attempt < MAX_RESUBMITS:
-                        counts["lost_retried"] += len(chunk)
-                        g = client.submit(run_batch, chunk, pure=False,
-                                          key=f"hpea-run-{chunk[0].key[:24]}-{attempt + 1}")
-                        futures[g] = (chunk, attempt + 1)
-                        ac.add(g)
-                        log(f"study {name}: {len(chunk)} run(s) lost to a dead worker, resubmitted")
-                    else:
-                        counts["task_errors"] += len(chunk)
-                        log(f"study {name}: task failed ({type(exc).__name__}: {exc}); "
-                            f"{len(chunk)} run(s) not stored")
-                    continue
-                for res in f.result():
-                    if store.put(res, version):
-                        counts["computed"] += 1
-                    bar.update(1)
+            chunks = [missing[i:i + batch] for i in range(0, len(missing), batch)]
+            ac = as_completed()
+            for chunk in chunks:
+                f = client.submit(run_batch, chunk, key=f"hpea-run-{chunk[0].key[:24]}-0", pure=False)
+                futures[f] = (chunk, 0)
+                ac.add(f)
+            bar = _progress(len(missing), name, progress)
+            try:
+                for f in ac:
+                    chunk, attempt = futures.pop(f)
+                    if f.status == "error":
+                        exc = f.exception()
+                        if isinstance(exc, KilledWorker) and attempt < MAX_RESUBMITS:
+                            counts["lost_retried"] += len(chunk)
+                            g = client.submit(run_batch, chunk, pure=False,
+                                              key=f"hpea-run-{chunk[0].key[:24]}-{attempt + 1}")
+                            futures[g] = (chunk, attempt + 1)
+                            ac.add(g)
+                            log(f"study {name}: {len(chunk)} run(s) lost to a dead worker, resubmitted")
+                        else:
+                            counts["task_errors"] += len(chunk)
+                            log(f"study {name}: task failed ({type(exc).__name__}: {exc}); "
+                                f"{len(chunk)} run(s) not stored")
+                        continue
+                    for res in f.result():
+                        if store.put(res, version):
+                            counts["computed"] += 1
+                        bar.update(1)
+            finally:
+                bar.close()
+            return n_workers
         finally:
-            bar.close()
-        return n_workers
-    finally:
-        for f in list(futures):
-            f.cancel()
-        if client is not None:
-            client.close()
-        if cluster is not None:
-            cluster.close()
-
-
-def _dashboard_link(client) -> str:
-    """The dashboard address when the scheduler serves one ("" otherwise)."""
-    import importlib.util
-
-    services = client.scheduler_info().get("services", {})
-    if "dashboard" not in services or importlib.util.find_spec("bokeh") is None:
-        return ""
-    return client.dashboard_link
+            for f in list(futures):
+                f.cancel()
