@@ -86,6 +86,17 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                     help="progress bar on stderr (default: on a terminal)")
 
+    tu = sub.add_parser("tune", help="equal-budget tuning of the controllers with optuna on Dask, "
+                        "resumable, stored in DIR/tune.sqlite with DIR/tuning.json (issue 16)")
+    tu.add_argument("tune", type=Path, metavar="TUNE.toml")
+    tu.add_argument("--out", type=Path, required=True, metavar="DIR", help="tuning folder")
+    tu.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="an existing Dask scheduler (default: an embedded LocalCluster)")
+    tu.add_argument("--workers", type=int, default=None, metavar="N",
+                    help="worker processes of the embedded cluster (default: one per core)")
+    tu.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                    help="progress bar on stderr (default: on a terminal)")
+
     v = sub.add_parser("verify", help="run the quick verification checks; exit 1 if any fails")
     _add_params(v)
     v.add_argument("--out", type=Path, default=None, help="write verification.json here")
@@ -220,6 +231,7 @@ COMMANDS = {
     "bench": "hpea_analysis.bench.command:cli_bench",
     "identify": "hpea_analysis.analysis.identify:cli_identify",
     "study": "hpea_analysis.study.command:cli_study",
+    "tune": "hpea_analysis.study.tune:cli_tune",
 }
 
 

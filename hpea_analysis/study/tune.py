@@ -1,0 +1,536 @@
+"""Equal-budget tuning of the controllers with optuna on Dask (issue 16, ``hpea tune``).
+
+For every controller and every repeat, one optuna study (TPE, seeded) in the tuning folder's
+SQLite database (``tune.sqlite``, :class:`optuna.storages.RDBStorage`), all with the **same
+budget** of trials; a trial is one closed-loop evaluation of the objective: the mean position
+RMSE [mm] over the training scenarios (one :func:`hpea_analysis.study.run.run_one` row per
+scenario, the rows of one trial in one Dask task).
+
+Ask and tell, in batches: each study asks ``parallel`` trials, their tasks go to the cluster
+(every study's batch at once, so the workers stay busy), and when a batch is complete its trials
+are told in trial order before the next batch is asked. The sampler of each batch is seeded from
+``SeedSequence([seed, repeat, crc32(controller), first trial number])``: the trials do not
+depend on the number of workers or the order of completion, and a run interrupted between
+batches resumes exactly as if uninterrupted. Trials asked but not told when a run was interrupted
+(RUNNING in the database) are evaluated with their stored parameters on resume; a larger budget
+runs only the remaining trials.
+
+Infeasible, not penalised: a trial is *infeasible* when a run of it had a solver failure or a
+fallback, a bound violation (input, rate, applied command, non-finite), or a controller sample
+slower than its period T_s (the warm maximum, the first call excluded as setup); its RMSE is
+told with optuna constraints > 0 (``Trial.set_constraint``, read by TPE) and it can never be the best.
+A trial whose run did not complete (an exception, an abort) is told FAILED. Every kind is
+counted in ``tuning.json``. The timing criterion depends on the machine's load: it is the one
+part of a tuning run that is not reproducible, and is counted apart (``timing``).
+
+Afterwards the Table 1 settings and each repeat's best feasible trial are evaluated on the
+training and the held-out scenarios (rows cached in ``evaluations/study.sqlite``, a
+:class:`~hpea_analysis.study.store.StudyStore`; outside the budget, the same for every
+controller), and :func:`summarize_tuning` writes ``tuning.json``: tuned settings, RMSE before and
+after, the ranking with 95 % t-intervals over the repeats and whether MPC3 wins.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+import zlib
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hpea_analysis.files import write_json
+from hpea_analysis.formatting import jsonable
+from hpea_analysis.params import ParameterError
+from hpea_analysis.study.plan import RunInput, code_version, run_key
+from hpea_analysis.study.spec import NoiseSpec
+from hpea_analysis.study.tune_spec import TuneSpec, apply_values, load_tune
+
+__all__ = ["TuneOutcome", "run_tuning", "judge", "summarize_tuning", "study_name", "sampler_seed",
+           "trial_inputs", "cli_tune", "TUNE_DB", "TUNING_JSON", "EVAL_FOLDER",
+           "best_trial", "t_interval", "storage_for"]
+
+TUNE_DB = "tune.sqlite"
+TUNING_JSON = "tuning.json"
+EVAL_FOLDER = "evaluations"
+#: Constraint names of a trial (each a count; feasible when all are 0).
+CONSTRAINTS = ("solver", "bounds", "timing")
+
+
+def study_name(controller: str, repeat: int) -> str:
+    """The optuna study of ``controller`` in repeat ``repeat`` (from 0)."""
+    return f"{controller}-r{repeat}"
+
+
+def sampler_seed(spec: TuneSpec, controller: str, repeat: int, first_trial: int) -> int:
+    """Seed of the sampler that asks the batch starting at trial ``first_trial``."""
+    ss = np.random.SeedSequence([spec.seed, repeat, zlib.crc32(controller.encode()), first_trial])
+    return int(ss.generate_state(1)[0])
+
+
+def trial_inputs(spec: TuneSpec, controller: str, settings, params, scenarios) -> list[RunInput]:
+    """One :class:`RunInput` per scenario: the controller built on and run on ``params``, no
+    noise. ``case`` is a number taken from the run's key (a store's (case, controller) pairs are
+    unique)."""
+    version = code_version()
+    out = []
+    for sc in scenarios:
+        ri = RunInput(0, controller, settings, params, params, sc, NoiseSpec(), (0,), {})
+        key = run_key(ri, version)
+        out.append(RunInput(int(key[:15], 16), controller, settings, params, params, sc,
+                            NoiseSpec(), (0,), {}, key))
+    return out
+
+
+def judge(results: list[dict], Ts: float) -> dict[str, Any]:
+    """The objective and constraints of one trial from its :func:`run_one` results.
+
+    Returns ``{"rmse_mm": [...], "objective": mean RMSE [mm] or NaN, "completed": bool,
+    "constraints": {solver, bounds, timing}, "feasible": bool, "error": str}``."""
+    rows = [r["row"] for r in results]
+    timing = [r.get("timing", {}) for r in results]
+    completed = all(r.get("completed") and not r.get("error") for r in rows)
+    rmse = [float(r.get("rmse_mm", math.nan)) for r in rows]
+    completed = completed and all(math.isfinite(v) for v in rmse)
+    c = {"solver": sum(int(r.get("solver_failures", 0)) + int(r.get("fallbacks", 0)) for r in rows),
+         "bounds": sum(int(r.get(k, 0)) for r in rows for k in
+                       ("bound_violations", "rate_violations", "applied_out_of_bounds",
+                        "nonfinite_commands")),
+         "timing": sum(int(t.get("calc_max_warm_ms", 0.0) > Ts * 1e3) for t in timing)}
+    err = "; ".join(sorted({(r.get("error") or r.get("abort_reason") or "")[:200] for r in rows
+                            if r.get("error") or not r.get("completed")}))
+    return {"rmse_mm": rmse, "objective": float(np.mean(rmse)) if completed else math.nan,
+            "completed": bool(completed), "constraints": c,
+            "feasible": bool(completed and not any(c.values())), "error": err}
+
+
+@dataclass(frozen=True)
+class TuneOutcome:
+    """What one ``run_tuning`` call did (counts of trials and runs)."""
+
+    studies: int
+    budget: int
+    already_told: int
+    resumed_running: int
+    computed_trials: int
+    closed_loop_runs: int
+    lost_retried: int
+    task_errors: int
+    evaluation_runs: int
+    workers: int
+    wall_s: float
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _sampler(seed: int):
+    import optuna
+
+    return optuna.samplers.TPESampler(seed=seed, constant_liar=True)
+
+
+def _distributions(space) -> dict:
+    from optuna.distributions import FloatDistribution, IntDistribution
+
+    return {d.name: (IntDistribution(int(d.lower), int(d.upper)) if d.scale == "int"
+                     else FloatDistribution(d.lower, d.upper, log=d.scale == "log"))
+            for d in space}
+
+
+def storage_for(out: Path):
+    """optuna's RDB storage in ``out/tune.sqlite``."""
+    import optuna
+
+    return optuna.storages.RDBStorage(f"sqlite:///{(Path(out) / TUNE_DB).resolve()}",
+                                      engine_kwargs={"connect_args": {"timeout": 60}})
+
+
+class _Job:
+    """One optuna study (controller, repeat) and its batch in flight."""
+
+    def __init__(self, spec, storage, controller, repeat):
+        import optuna
+
+        self.spec, self.controller, self.repeat = spec, controller, repeat
+        self.name = study_name(controller, repeat)
+        self.study = optuna.create_study(study_name=self.name, storage=storage,
+                                         direction="minimize", load_if_exists=True)
+        self.dists = _distributions(spec.spaces[controller])
+        self.batch: dict[int, Any] = {}     # trial number -> optuna Trial
+        self.verdicts: dict[int, tuple] = {}  # trial number -> (state, verdict)
+
+    def trials(self):
+        return [t for t in self.study.get_trials(deepcopy=False) if t.number < self.spec.budget]
+
+    def running(self):
+        import optuna
+
+        return [t for t in self.trials() if t.state == optuna.trial.TrialState.RUNNING]
+
+    def n_told(self) -> int:
+        return sum(1 for t in self.trials() if t.state.is_finished())
+
+    def ask_batch(self) -> list:
+        """Trials of the next batch: the interrupted RUNNING ones first, else ``parallel`` new."""
+        import optuna
+
+        stale = self.running()
+        if stale:
+            trials = [optuna.trial.Trial(self.study, t._trial_id) for t in stale]
+        else:
+            n_all = len(self.study.get_trials(deepcopy=False))
+            n = min(self.spec.parallel, self.spec.budget - n_all)
+            if n <= 0:
+                return []
+            self.study.sampler = _sampler(sampler_seed(self.spec, self.controller, self.repeat, n_all))
+            trials = [self.study.ask(self.dists) for _ in range(n)]
+        self.batch = {t.number: t for t in trials}
+        self.verdicts = {}
+        return trials
+
+    def tell_batch(self, log) -> int:
+        """Tell the complete batch in trial order; returns the trials told."""
+        import optuna
+
+        for number in sorted(self.batch):
+            trial = self.batch[number]
+            state, v = self.verdicts[number]
+            trial.set_user_attr("constraints", v.get("constraints", {}))
+            trial.set_user_attr("rmse_mm", v.get("rmse_mm", []))
+            trial.set_user_attr("feasible", bool(v.get("feasible", False)))
+            trial.set_user_attr("error", v.get("error", ""))
+            trial.set_user_attr("code_version", code_version())
+            if state == "complete":
+                for k in CONSTRAINTS:  # TPE reads them (optuna >= 5: Trial.set_constraint)
+                    trial.set_constraint(k, float(v["constraints"][k]))
+                self.study.tell(trial, v["objective"])
+            else:
+                self.study.tell(trial, state=optuna.trial.TrialState.FAIL)
+        n = len(self.batch)
+        self.batch, self.verdicts = {}, {}
+        return n
+
+
+def _log_default(m):
+    print(m, file=sys.stderr, flush=True)
+
+
+def run_tuning(spec: TuneSpec, out: str | Path, scheduler: str | None = None,
+               workers: int | None = None, progress: bool = True, log=None) -> TuneOutcome:
+    """Run the trials of ``spec`` missing from ``out/tune.sqlite``, evaluate, write tuning.json.
+
+    Parameters
+    ----------
+    spec : TuneSpec
+    out : path
+        The tuning folder (created): ``tune.sqlite``, ``evaluations/study.sqlite``, ``tuning.json``.
+    scheduler : str, optional
+        Address of an existing Dask scheduler; default an embedded ``LocalCluster``.
+    workers : int, optional
+        Worker processes of the embedded cluster (default: the number of cores).
+    progress : bool
+        A progress bar on stderr.
+    log : callable, optional
+        Where one-line messages go (default: stderr).
+    """
+    import optuna
+
+    from hpea_analysis.study.cluster import dask_client
+
+    log = log or _log_default
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    t0 = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    storage = storage_for(out)
+    jobs = [_Job(spec, storage, c, r) for r in range(spec.repeats) for c in spec.controllers]
+    for j in jobs:
+        j.study.set_user_attr("spec", jsonable(spec.to_dict()))
+    told = sum(j.n_told() for j in jobs)
+    stale = sum(len(j.running()) for j in jobs)
+    total = len(jobs) * spec.budget
+    log(f"tune {spec.name}: {len(jobs)} studies x budget {spec.budget} = {total} trials, "
+        f"{told} already told, {stale} interrupted trials to re-evaluate")
+    counts = dict(trials=0, runs=0, lost_retried=0, task_errors=0, eval_runs=0)
+    n_workers = 0
+    if told < total:
+        with dask_client(scheduler, workers, log) as (client, n_workers):
+            _drive(jobs, client, spec, counts, progress, total - told, log)
+    evaluations = _evaluate(spec, jobs, out, scheduler, workers, counts, log)
+    summary = summarize_tuning(spec, jobs, evaluations)
+    summary["outcome"] = {"trials_computed": counts["trials"], "lost_retried": counts["lost_retried"],
+                          "task_errors": counts["task_errors"]}
+    write_json(out / TUNING_JSON, jsonable(summary))
+    return TuneOutcome(studies=len(jobs), budget=spec.budget, already_told=told,
+                       resumed_running=stale, computed_trials=counts["trials"],
+                       closed_loop_runs=counts["runs"], lost_retried=counts["lost_retried"],
+                       task_errors=counts["task_errors"], evaluation_runs=counts["eval_runs"],
+                       workers=n_workers, wall_s=time.perf_counter() - t0)
+
+
+def _submit(client, ris, tag, attempt):
+    from hpea_analysis.study.run import run_batch
+
+    return client.submit(run_batch, ris, key=f"hpea-tune-{tag}-{ris[0].key[:16]}-{attempt}", pure=False)
+
+
+def _drive(jobs, client, spec, counts, progress, n_todo, log) -> None:
+    """The ask/tell loop over every study's batches on the cluster."""
+    from distributed import as_completed
+    from distributed.scheduler import KilledWorker
+    from tqdm.auto import tqdm
+
+    from hpea_analysis.study.engine import MAX_RESUBMITS
+
+    ac = as_completed()
+    futures: dict = {}
+    bar = tqdm(total=n_todo, desc=f"tune {spec.name}", file=sys.stderr, disable=not progress,
+               unit="trial", dynamic_ncols=True, mininterval=0.5)
+
+    def start(job) -> None:
+        for trial in job.ask_batch():
+            base = spec.settings[job.controller]
+            try:
+                settings, params = apply_values(base, spec.nominal, spec.spaces[job.controller],
+                                                trial.params)
+                settings.check_against(params)
+            except ParameterError as exc:  # counted: a failed trial, never a silent penalty
+                job.verdicts[trial.number] = ("fail", {"error": f"invalid settings: {exc}"})
+                continue
+            ris = trial_inputs(spec, job.controller, settings, params, spec.training)
+            f = _submit(client, ris, job.name, 0)
+            futures[f] = (job, trial.number, ris, settings.Ts, 0)
+            ac.add(f)
+        finish_if_done(job)
+
+    def finish_if_done(job) -> None:
+        if job.batch and len(job.verdicts) == len(job.batch):
+            n = job.tell_batch(log)
+            counts["trials"] += n
+            bar.update(n)
+            start(job)
+
+    try:
+        for job in jobs:
+            start(job)
+        for f in ac:
+            job, number, ris, Ts, attempt = futures.pop(f)
+            if f.status == "error":
+                exc = f.exception()
+                if isinstance(exc, KilledWorker) and attempt < MAX_RESUBMITS:
+                    counts["lost_retried"] += 1
+                    g = _submit(client, ris, job.name, attempt + 1)
+                    futures[g] = (job, number, ris, Ts, attempt + 1)
+                    ac.add(g)
+                    log(f"tune {spec.name}: trial {job.name}#{number} lost to a dead worker, resubmitted")
+                    continue
+                counts["task_errors"] += 1
+                job.verdicts[number] = ("fail", {"error": f"task error: {type(exc).__name__}: {exc}"})
+            else:
+                results = f.result()
+                counts["runs"] += len(results)
+                v = judge(results, Ts)
+                job.verdicts[number] = ("complete" if v["completed"] else "fail", v)
+            finish_if_done(job)
+    finally:
+        bar.close()
+        for f in list(futures):
+            f.cancel()
+
+
+def best_trial(job):
+    """The best feasible COMPLETE trial of ``job`` (lowest objective, then lowest number), or None."""
+    import optuna
+
+    ok = [t for t in job.trials() if t.state == optuna.trial.TrialState.COMPLETE
+          and t.user_attrs.get("feasible")]
+    return min(ok, key=lambda t: (t.value, t.number)) if ok else None
+
+
+def _trial_counts(job) -> dict[str, int]:
+    import optuna
+
+    ts = job.trials()
+    done = [t for t in ts if t.state == optuna.trial.TrialState.COMPLETE]
+    out = {"trials": len(ts), "complete": len(done),
+           "feasible": sum(1 for t in done if t.user_attrs.get("feasible")),
+           "failed": sum(1 for t in ts if t.state == optuna.trial.TrialState.FAIL),
+           "running": sum(1 for t in ts if t.state == optuna.trial.TrialState.RUNNING)}
+    for k in CONSTRAINTS:
+        out[f"infeasible_{k}"] = sum(1 for t in done if t.user_attrs.get("constraints", {}).get(k, 0) > 0)
+    return out
+
+
+def _variants(spec, jobs):
+    """(controller, variant, settings, params): "table1" and "r<k>" per repeat with a best trial."""
+    out = []
+    for c in spec.controllers:
+        out.append((c, "table1", spec.settings[c], spec.nominal))
+    for j in jobs:
+        bt = best_trial(j)
+        if bt is not None:
+            s, p = apply_values(spec.settings[j.controller], spec.nominal,
+                                spec.spaces[j.controller], bt.params)
+            out.append((j.controller, f"r{j.repeat}", s, p))
+    return out
+
+
+def _evaluate(spec, jobs, out, scheduler, workers, counts, log) -> dict:
+    """Rows of every variant on the training and held-out scenarios (cached in a StudyStore)."""
+    from hpea_analysis.study.cluster import dask_client
+    from hpea_analysis.study.run import run_batch
+    from hpea_analysis.study.store import StudyStore
+
+    plan = []
+    for c, variant, s, p in _variants(spec, jobs):
+        for which, scs in (("training", spec.training), ("heldout", spec.heldout)):
+            for ri in trial_inputs(spec, c, s, p, scs):
+                plan.append((c, variant, which, s.Ts, ri))
+    version = code_version()
+    with StudyStore(Path(out) / EVAL_FOLDER) as store:
+        missing = [x[4] for x in plan if x[4].key not in store.keys()]
+        if missing:
+            log(f"tune {spec.name}: {len(missing)} evaluation runs (Table 1 and tuned settings)")
+            with dask_client(scheduler, workers, log) as (client, _):
+                for res in client.gather(client.map(run_batch, [[ri] for ri in missing], pure=False)):
+                    store.put(res[0], version)
+                    counts["eval_runs"] += 1
+        rows = {r["key"]: r for r in store.rows([x[4].key for x in plan])}
+    ev: dict = {}
+    for c, variant, which, Ts, ri in plan:
+        ev.setdefault(c, {}).setdefault(variant, {}).setdefault(which, []).append(
+            (ri.scenario.name, rows.get(ri.key), Ts))
+    return ev
+
+
+def t_interval(values) -> dict[str, Any]:
+    """Mean and two-sided 95 % Student-t interval of ``values`` (NaN bounds for fewer than 2)."""
+    from scipy.stats import t as student_t
+
+    a = np.asarray([v for v in values if math.isfinite(v)], dtype=float)
+    if a.size == 0:
+        return {"n": 0, "mean": math.nan, "ci95": [math.nan, math.nan], "values": []}
+    m = float(a.mean())
+    if a.size < 2:
+        return {"n": 1, "mean": m, "ci95": [math.nan, math.nan], "values": a.tolist()}
+    h = float(student_t.ppf(0.975, a.size - 1) * a.std(ddof=1) / math.sqrt(a.size))
+    return {"n": int(a.size), "mean": m, "ci95": [m - h, m + h], "values": a.tolist()}
+
+
+def _figures(entries) -> dict[str, Any]:
+    """Per-scenario RMSE, their mean, feasibility of the rows of one (variant, set)."""
+    results = [{"row": r["row"], "timing": r.get("timing", {})} if r else
+               {"row": {"completed": False, "error": "missing"}} for _, r, _ in entries]
+    Ts = entries[0][2]
+    v = judge(results, Ts)
+    return {"rmse_mm": {n: x for (n, _, _), x in zip(entries, v["rmse_mm"])},
+            "mean_rmse_mm": float(np.mean(v["rmse_mm"])) if v["completed"] else math.nan,
+            "feasible": v["feasible"], "constraints": v["constraints"], "error": v["error"]}
+
+
+def summarize_tuning(spec: TuneSpec, jobs, evaluations) -> dict[str, Any]:
+    """The data of ``tuning.json`` (see the module docstring)."""
+    import optuna
+
+    per: dict[str, Any] = {}
+    for c in spec.controllers:
+        ev = evaluations.get(c, {})
+        table1 = {d.name: _value(spec.settings[c], spec.nominal, d) for d in spec.spaces[c]}
+        before = {w: _figures(ev["table1"][w]) for w in ("training", "heldout")}
+        reps = []
+        for j in (j for j in jobs if j.controller == c):
+            bt = best_trial(j)
+            rec = {"repeat": j.repeat, "study": j.name, "counts": _trial_counts(j),
+                   "closed_loop_evaluations": _trial_counts(j)["trials"] * len(spec.training),
+                   "best_trial": None if bt is None else bt.number,
+                   "best_objective_mm": None if bt is None else bt.value,
+                   "values": None if bt is None else {d.name: bt.params[d.name] for d in spec.spaces[c]},
+                   "after": None}
+            if bt is not None and f"r{j.repeat}" in ev:
+                rec["after"] = {w: _figures(ev[f"r{j.repeat}"][w]) for w in ("training", "heldout")}
+            reps.append(rec)
+        after = {w: t_interval([r["after"][w]["mean_rmse_mm"] for r in reps if r["after"]])
+                 for w in ("training", "heldout")}
+        per[c] = {"space": [d.to_dict() for d in spec.spaces[c]], "table1": table1,
+                  "before": before, "repeats": reps, "after": after}
+    rank = sorted(spec.controllers, key=lambda c: (_nan_last(per[c]["after"]["heldout"]["mean"]), c))
+    rank_before = sorted(spec.controllers,
+                         key=lambda c: (_nan_last(per[c]["before"]["heldout"]["mean_rmse_mm"]), c))
+    first_per_repeat = []
+    for r in range(spec.repeats):
+        vals = {c: per[c]["repeats"][r]["after"]["heldout"]["mean_rmse_mm"]
+                for c in spec.controllers if per[c]["repeats"][r]["after"]}
+        vals = {c: v for c, v in vals.items() if math.isfinite(v)}
+        first_per_repeat.append(min(vals, key=lambda c: (vals[c], c)) if len(vals) == len(spec.controllers) else None)
+    trials = {c: [r["counts"]["trials"] for r in per[c]["repeats"]] for c in spec.controllers}
+    return {"name": spec.name, "description": spec.description, "seed": spec.seed,
+            "budget": spec.budget, "repeats": spec.repeats, "parallel": spec.parallel,
+            "sampler": f"optuna {optuna.__version__} TPESampler (constant_liar, constraints), "
+                       "seeded per batch",
+            "objective": "mean position RMSE over the training scenarios [mm]",
+            "controllers": list(spec.controllers),
+            "training": [sc.name for sc in spec.training], "heldout": [sc.name for sc in spec.heldout],
+            "training_time_scale": spec.training_time_scale,
+            "heldout_time_scale": spec.heldout_time_scale,
+            "trials_per_study": trials,
+            "equal_budget": len({n for v in trials.values() for n in v}) == 1,
+            "per_controller": per,
+            "ranking_after_heldout": rank, "ranking_before_heldout": rank_before,
+            "first_per_repeat": first_per_repeat,
+            "answer": _answer(spec, per, rank, first_per_repeat)}
+
+
+def _nan_last(v) -> float:
+    return v if isinstance(v, float) and math.isfinite(v) else math.inf
+
+
+def _value(settings, params, d):
+    obj = params if d.target == "params" else settings
+    v = getattr(obj, d.field)
+    return v[d.index] if d.index >= 0 else v
+
+
+def _answer(spec, per, rank, first_per_repeat) -> dict[str, Any]:
+    """Does MPC3 win (lowest held-out mean RMSE after equal tuning), and how surely?"""
+    if "mpc3" not in spec.controllers or len(spec.controllers) < 2:
+        return {"asked": False, "text": "MPC3 and another controller are not both tuned here."}
+    wins = sum(1 for f in first_per_repeat if f == "mpc3")
+    first = rank[0]
+    m3 = per["mpc3"]["after"]["heldout"]
+    others = [c for c in spec.controllers if c != "mpc3"]
+    separated = all(math.isfinite(m3["ci95"][1]) and math.isfinite(per[o]["after"]["heldout"]["ci95"][0])
+                    and m3["ci95"][1] < per[o]["after"]["heldout"]["ci95"][0] for o in others)
+    mpc3_first = first == "mpc3" and math.isfinite(m3["mean"])
+    if mpc3_first:
+        text = (f"yes: after equal tuning MPC3 has the lowest mean held-out RMSE ({m3['mean']:.2f} mm), "
+                f"first in {wins} of {spec.repeats} repeats; "
+                + ("its 95 % interval is apart from every other controller's."
+                   if separated else "but its 95 % interval overlaps another controller's."))
+    else:
+        fm = per[first]["after"]["heldout"]["mean"]
+        text = (f"no: after equal tuning {first} has the lowest mean held-out RMSE ({fm:.2f} mm) "
+                f"against MPC3's {m3['mean']:.2f} mm; MPC3 is first in {wins} of {spec.repeats} repeats.")
+    return {"asked": True, "mpc3_first": bool(mpc3_first), "mpc3_first_repeats": wins,
+            "separated": bool(separated), "first": first, "text": text}
+
+
+def cli_tune(args) -> int:
+    """``hpea tune``: validate the tuning file (exit 2 on a bad field, nothing run), run the
+    missing trials, evaluate, write ``tuning.json``; exit 1 when a task was lost, else 0."""
+    spec = load_tune(args.tune)
+    if args.workers is not None and args.workers < 1:
+        raise ParameterError(f"--workers {args.workers}: must be >= 1")
+    if args.scheduler is not None and args.workers is not None:
+        raise ParameterError("--workers applies to the embedded cluster, not with --scheduler")
+    progress = sys.stderr.isatty() if args.progress is None else args.progress
+    o = run_tuning(spec, args.out, scheduler=args.scheduler, workers=args.workers, progress=progress)
+    print(f"tune {spec.name}: {o.studies} studies x budget {o.budget}; {o.already_told} trials "
+          f"already told, {o.resumed_running} interrupted re-evaluated, {o.computed_trials} computed "
+          f"({o.closed_loop_runs} closed-loop runs), {o.evaluation_runs} evaluation runs, "
+          f"{o.lost_retried} lost and retried, {o.task_errors} task errors, {o.wall_s:.1f} s "
+          f"-> {Path(args.out) / TUNING_JSON}")
+    return 1 if o.task_errors else 0
