@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 export MPLBACKEND ?= Agg
 
-.PHONY: report test fuzz bench codegen golden notebooks browser clean study
+.PHONY: report test fuzz bench codegen golden notebooks browser clean study tune
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -35,6 +35,10 @@ study: $(STAMP)
 	$(BIN)/hpea study studies/small.toml --out studies/small
 	$(BIN)/hpea study studies/trajectory_family.toml --out studies/trajectory_family
 	$(BIN)/hpea study studies/monte_carlo.toml --out studies/monte_carlo
+
+# the shipped small equal-budget tuning (issue 16; resumable); studies/tune_full.toml is the full one
+tune: $(STAMP)
+	$(BIN)/hpea tune studies/tune_small.toml --out studies/tune_small
 
 codegen: $(STAMP)
 	$(BIN)/python -m hpea_analysis.model.codegen --write

@@ -17,7 +17,9 @@ runs only the remaining trials.
 
 Infeasible, not penalised: a trial is *infeasible* when a run of it had a solver failure or a
 fallback, a bound violation (input, rate, applied command, non-finite), or a controller sample
-slower than its period T_s (the warm maximum, the first call excluded as setup); its RMSE is
+slower than its period T_s (``timing = "max"``: the slowest sample after the first, which is
+setup; ``"p99"``: the 99th percentile, for a loaded machine where the maximum measures the
+operating system's preemption rather than the controller); its RMSE is
 told with optuna constraints > 0 (``Trial.set_constraint``, read by TPE) and it can never be the best.
 A trial whose run did not complete (an exception, an abort) is told FAILED. Every kind is
 counted in ``tuning.json``. The timing criterion depends on the machine's load: it is the one
@@ -36,6 +38,7 @@ import math
 import sys
 import time
 import zlib
+from contextlib import ExitStack
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -58,6 +61,8 @@ TUNING_JSON = "tuning.json"
 EVAL_FOLDER = "evaluations"
 #: Constraint names of a trial (each a count; feasible when all are 0).
 CONSTRAINTS = ("solver", "bounds", "timing")
+#: The timing figure of a run each timing rule compares with T_s [ms].
+TIMING_FIELD = {"max": "calc_max_warm_ms", "p99": "calc_p99_ms"}
 
 
 def study_name(controller: str, repeat: int) -> str:
@@ -85,8 +90,11 @@ def trial_inputs(spec: TuneSpec, controller: str, settings, params, scenarios) -
     return out
 
 
-def judge(results: list[dict], Ts: float) -> dict[str, Any]:
+def judge(results: list[dict], Ts: float, timing_rule: str = "max") -> dict[str, Any]:
     """The objective and constraints of one trial from its :func:`run_one` results.
+
+    ``timing_rule`` ``"max"``: a run is too slow when its slowest warm sample exceeds ``Ts``;
+    ``"p99"``: when its 99th percentile does (:data:`~hpea_analysis.study.tune_spec.TIMING_RULES`).
 
     Returns ``{"rmse_mm": [...], "objective": mean RMSE [mm] or NaN, "completed": bool,
     "constraints": {solver, bounds, timing}, "feasible": bool, "error": str}``."""
@@ -99,7 +107,7 @@ def judge(results: list[dict], Ts: float) -> dict[str, Any]:
          "bounds": sum(int(r.get(k, 0)) for r in rows for k in
                        ("bound_violations", "rate_violations", "applied_out_of_bounds",
                         "nonfinite_commands")),
-         "timing": sum(int(t.get("calc_max_warm_ms", 0.0) > Ts * 1e3) for t in timing)}
+         "timing": sum(int(t.get(TIMING_FIELD[timing_rule], 0.0) > Ts * 1e3) for t in timing)}
     err = "; ".join(sorted({(r.get("error") or r.get("abort_reason") or "")[:200] for r in rows
                             if r.get("error") or not r.get("completed")}))
     return {"rmse_mm": rmse, "objective": float(np.mean(rmse)) if completed else math.nan,
@@ -256,11 +264,19 @@ def run_tuning(spec: TuneSpec, out: str | Path, scheduler: str | None = None,
     log(f"tune {spec.name}: {len(jobs)} studies x budget {spec.budget} = {total} trials, "
         f"{told} already told, {stale} interrupted trials to re-evaluate")
     counts = dict(trials=0, runs=0, lost_retried=0, task_errors=0, eval_runs=0)
-    n_workers = 0
-    if told < total:
-        with dask_client(scheduler, workers, log) as (client, n_workers):
-            _drive(jobs, client, spec, counts, progress, total - told, log)
-    evaluations = _evaluate(spec, jobs, out, scheduler, workers, counts, log)
+    cluster: dict = {"workers": 0}
+    with ExitStack() as stack:
+
+        def client():  # one cluster for the trials and the evaluations, started only if needed
+            if "client" not in cluster:
+                cluster["client"], cluster["workers"] = stack.enter_context(
+                    dask_client(scheduler, workers, log))
+            return cluster["client"]
+
+        if told < total:
+            _drive(jobs, client(), spec, counts, progress, total - told, log)
+        evaluations = _evaluate(spec, jobs, out, client, counts, log)
+    n_workers = cluster["workers"]
     summary = summarize_tuning(spec, jobs, evaluations)
     summary["outcome"] = {"trials_computed": counts["trials"], "lost_retried": counts["lost_retried"],
                           "task_errors": counts["task_errors"]}
@@ -333,7 +349,7 @@ def _drive(jobs, client, spec, counts, progress, n_todo, log) -> None:
             else:
                 results = f.result()
                 counts["runs"] += len(results)
-                v = judge(results, Ts)
+                v = judge(results, Ts, spec.timing_rule)
                 job.verdicts[number] = ("complete" if v["completed"] else "fail", v)
             finish_if_done(job)
     finally:
@@ -379,9 +395,9 @@ def _variants(spec, jobs):
     return out
 
 
-def _evaluate(spec, jobs, out, scheduler, workers, counts, log) -> dict:
-    """Rows of every variant on the training and held-out scenarios (cached in a StudyStore)."""
-    from hpea_analysis.study.cluster import dask_client
+def _evaluate(spec, jobs, out, client, counts, log) -> dict:
+    """Rows of every variant on the training and held-out scenarios (cached in a StudyStore);
+    ``client()`` gives the Dask client."""
     from hpea_analysis.study.run import run_batch
     from hpea_analysis.study.store import StudyStore
 
@@ -395,10 +411,10 @@ def _evaluate(spec, jobs, out, scheduler, workers, counts, log) -> dict:
         missing = [x[4] for x in plan if x[4].key not in store.keys()]
         if missing:
             log(f"tune {spec.name}: {len(missing)} evaluation runs (Table 1 and tuned settings)")
-            with dask_client(scheduler, workers, log) as (client, _):
-                for res in client.gather(client.map(run_batch, [[ri] for ri in missing], pure=False)):
-                    store.put(res[0], version)
-                    counts["eval_runs"] += 1
+            c = client()
+            for res in c.gather(c.map(run_batch, [[ri] for ri in missing], pure=False)):
+                store.put(res[0], version)
+                counts["eval_runs"] += 1
         rows = {r["key"]: r for r in store.rows([x[4].key for x in plan])}
     ev: dict = {}
     for c, variant, which, Ts, ri in plan:
@@ -421,12 +437,12 @@ def t_interval(values) -> dict[str, Any]:
     return {"n": int(a.size), "mean": m, "ci95": [m - h, m + h], "values": a.tolist()}
 
 
-def _figures(entries) -> dict[str, Any]:
+def _figures(entries, timing_rule) -> dict[str, Any]:
     """Per-scenario RMSE, their mean, feasibility of the rows of one (variant, set)."""
     results = [{"row": r["row"], "timing": r.get("timing", {})} if r else
                {"row": {"completed": False, "error": "missing"}} for _, r, _ in entries]
     Ts = entries[0][2]
-    v = judge(results, Ts)
+    v = judge(results, Ts, timing_rule)
     return {"rmse_mm": {n: x for (n, _, _), x in zip(entries, v["rmse_mm"])},
             "mean_rmse_mm": float(np.mean(v["rmse_mm"])) if v["completed"] else math.nan,
             "feasible": v["feasible"], "constraints": v["constraints"], "error": v["error"]}
@@ -440,7 +456,7 @@ def summarize_tuning(spec: TuneSpec, jobs, evaluations) -> dict[str, Any]:
     for c in spec.controllers:
         ev = evaluations.get(c, {})
         table1 = {d.name: _value(spec.settings[c], spec.nominal, d) for d in spec.spaces[c]}
-        before = {w: _figures(ev["table1"][w]) for w in ("training", "heldout")}
+        before = {w: _figures(ev["table1"][w], spec.timing_rule) for w in ("training", "heldout")}
         reps = []
         for j in (j for j in jobs if j.controller == c):
             bt = best_trial(j)
@@ -451,7 +467,7 @@ def summarize_tuning(spec: TuneSpec, jobs, evaluations) -> dict[str, Any]:
                    "values": None if bt is None else {d.name: bt.params[d.name] for d in spec.spaces[c]},
                    "after": None}
             if bt is not None and f"r{j.repeat}" in ev:
-                rec["after"] = {w: _figures(ev[f"r{j.repeat}"][w]) for w in ("training", "heldout")}
+                rec["after"] = {w: _figures(ev[f"r{j.repeat}"][w], spec.timing_rule) for w in ("training", "heldout")}
             reps.append(rec)
         after = {w: t_interval([r["after"][w]["mean_rmse_mm"] for r in reps if r["after"]])
                  for w in ("training", "heldout")}
@@ -472,6 +488,7 @@ def summarize_tuning(spec: TuneSpec, jobs, evaluations) -> dict[str, Any]:
             "sampler": f"optuna {optuna.__version__} TPESampler (constant_liar, constraints), "
                        "seeded per batch",
             "objective": "mean position RMSE over the training scenarios [mm]",
+            "timing_rule": spec.timing_rule,
             "controllers": list(spec.controllers),
             "training": [sc.name for sc in spec.training], "heldout": [sc.name for sc in spec.heldout],
             "training_time_scale": spec.training_time_scale,

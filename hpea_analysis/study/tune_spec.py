@@ -9,6 +9,8 @@ A tuning file is TOML::
                                    # the SAME for every controller
     repeats = 3                    # independent tunings with different seeds
     parallel = 4                   # trials asked per batch of one tuning (evaluated in parallel)
+    timing = "max"                 # a trial is too slow when a sample's time > T_s: "max" (the
+                                   # slowest warm sample) or "p99" (its 99th percentile)
     controllers = ["mpc1", "mpc2", "mpc3", "linear"]
     params = "plant.toml"          # optional: plant and Table 1 settings overrides (hpea params)
 
@@ -50,16 +52,18 @@ from hpea_analysis.params import HPEAInputError, Params, read_toml
 from hpea_analysis.study.spec import REPO_ROOT, StudyError, _resolve, _scenario
 
 __all__ = ["TuneError", "Dimension", "TuneSpec", "load_tune", "tune_from_mapping", "search_space",
-           "apply_values", "MATCHING_SET", "SCALES", "MAX_BUDGET"]
+           "apply_values", "MATCHING_SET", "SCALES", "MAX_BUDGET", "TIMING_RULES"]
 
 #: The trajectory family's matching set (issue 17): ``member:K`` scenarios.
 MATCHING_SET = REPO_ROOT / "studies" / "paper_matching_set.toml"
 SCALES = ("log", "linear", "int")
+#: How a trial's controller-time figure is compared with T_s (see :func:`hpea_analysis.study.tune.judge`).
+TIMING_RULES = ("max", "p99")
 #: Largest budget accepted (trials per controller and repeat).
 MAX_BUDGET = 100_000
 _PI_FIELDS = ("K_pp", "K_Ip")
 _TOP = {"name", "description", "seed", "budget", "repeats", "parallel", "controllers", "params",
-        "training", "heldout", "space"}
+        "training", "heldout", "space", "timing"}
 _MEMBER = re.compile(r"^member:(\d+)$")
 
 
@@ -230,6 +234,7 @@ class TuneSpec:
     heldout: tuple
     training_time_scale: float
     heldout_time_scale: float
+    timing_rule: str = "max"
     source: str = ""
 
     def to_dict(self) -> dict[str, Any]:
@@ -242,7 +247,7 @@ class TuneSpec:
                 "training": [sc.to_mapping() for sc in self.training],
                 "heldout": [sc.to_mapping() for sc in self.heldout],
                 "training_time_scale": self.training_time_scale,
-                "heldout_time_scale": self.heldout_time_scale}
+                "heldout_time_scale": self.heldout_time_scale, "timing": self.timing_rule}
 
 
 def load_tune(path: str | Path) -> TuneSpec:
@@ -333,6 +338,9 @@ def tune_from_mapping(data: Mapping[str, Any], origin: str = "tune",
     budget = _int(data, "budget", None, 1, MAX_BUDGET, err)
     repeats = _int(data, "repeats", 3, 1, 100, err)
     parallel = _int(data, "parallel", 4, 1, 1000, err)
+    timing = data.get("timing", "max")
+    if timing not in TIMING_RULES:
+        raise err(f"timing = {timing!r}: expected one of {list(TIMING_RULES)}")
 
     ppath = data.get("params")
     if ppath is not None and not isinstance(ppath, str):
@@ -380,4 +388,4 @@ def tune_from_mapping(data: Mapping[str, Any], origin: str = "tune",
                     repeats=repeats, parallel=parallel, controllers=tuple(ctrls),
                     nominal=config.params, settings=settings, spaces=spaces, training=training,
                     heldout=heldout, training_time_scale=ts_train, heldout_time_scale=ts_held,
-                    source=origin)
+                    timing_rule=timing, source=origin)
