@@ -49,6 +49,7 @@ SECTION_BUILDERS: list[tuple[str, str]] = [
     ("figures", "hpea_analysis.report.sections.closed_loop:figures_section"),
     ("sensitivity", "hpea_analysis.report.sections.closed_loop:sensitivity_section"),
     ("study", "hpea_analysis.report.sections.study:study_section"),
+    ("tuning", "hpea_analysis.report.sections.tuning:tuning_section"),
     ("verification", "hpea_analysis.report.sections.verification:verification_section"),
     ("performance", "hpea_analysis.report.sections.performance:performance_section"),
     ("reproducibility", "hpea_analysis.report.sections.reproducibility:reproducibility_section"),
