@@ -177,3 +177,15 @@ def test_bad_declarations_refused():
         search_space("x", Unknown)
     with pytest.raises(TuneError, match="1 ranges for a field of 2"):
         search_space("x", WrongLength)
+
+
+def test_shipped_tuning_files_are_valid_with_equal_budgets():
+    root = Path(__file__).resolve().parents[1] / "studies"
+    from hpea_analysis.study.tune_spec import load_tune
+
+    files = sorted(root.glob("tune_*.toml"))
+    assert [p.name for p in files] == ["tune_full.toml", "tune_small.toml"]
+    for p in files:
+        spec = load_tune(p)
+        assert spec.controllers == ("mpc1", "mpc2", "mpc3", "linear") and spec.repeats == 3
+    assert load_tune(root / "tune_full.toml").budget == 300  # issue 16's example budget
