@@ -189,3 +189,10 @@ def test_shipped_tuning_files_are_valid_with_equal_budgets():
         spec = load_tune(p)
         assert spec.controllers == ("mpc1", "mpc2", "mpc3", "linear") and spec.repeats == 3
     assert load_tune(root / "tune_full.toml").budget == 300  # issue 16's example budget
+
+
+def test_timing_rule_count_reports_but_does_not_constrain():
+    res = _linear_result()
+    res["timing"].update(calc_max_warm_ms=5.0)  # [ms] against Ts = 1 ms
+    v = judge([res], 1e-3, "count")
+    assert v["constraints"]["timing"] == 1 and v["feasible"]

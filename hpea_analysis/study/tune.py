@@ -19,7 +19,9 @@ Infeasible, not penalised: a trial is *infeasible* when a run of it had a solver
 fallback, a bound violation (input, rate, applied command, non-finite), or a controller sample
 slower than its period T_s (``timing = "max"``: the slowest sample after the first, which is
 setup; ``"p99"``: the 99th percentile, for a loaded machine where the maximum measures the
-operating system's preemption rather than the controller); its RMSE is
+operating system's preemption rather than the controller; ``"count"``: counted and reported, not
+a constraint, for a machine too loaded to judge real time, where V18 and ``make bench`` on a
+quiet machine are the real-time check); its RMSE is
 told with optuna constraints > 0 (``Trial.set_constraint``, read by TPE) and it can never be the best.
 A trial whose run did not complete (an exception, an abort) is told FAILED. Every kind is
 counted in ``tuning.json``. The timing criterion depends on the machine's load: it is the one
@@ -62,7 +64,7 @@ EVAL_FOLDER = "evaluations"
 #: Constraint names of a trial (each a count; feasible when all are 0).
 CONSTRAINTS = ("solver", "bounds", "timing")
 #: The timing figure of a run each timing rule compares with T_s [ms].
-TIMING_FIELD = {"max": "calc_max_warm_ms", "p99": "calc_p99_ms"}
+TIMING_FIELD = {"max": "calc_max_warm_ms", "p99": "calc_p99_ms", "count": "calc_max_warm_ms"}
 
 
 def study_name(controller: str, repeat: int) -> str:
@@ -94,7 +96,9 @@ def judge(results: list[dict], Ts: float, timing_rule: str = "max") -> dict[str,
     """The objective and constraints of one trial from its :func:`run_one` results.
 
     ``timing_rule`` ``"max"``: a run is too slow when its slowest warm sample exceeds ``Ts``;
-    ``"p99"``: when its 99th percentile does (:data:`~hpea_analysis.study.tune_spec.TIMING_RULES`).
+    ``"p99"``: when its 99th percentile does; ``"count"``: the slowest warm samples over ``Ts``
+    are counted and reported but do not make the trial infeasible
+    (:data:`~hpea_analysis.study.tune_spec.TIMING_RULES`).
 
     Returns ``{"rmse_mm": [...], "objective": mean RMSE [mm] or NaN, "completed": bool,
     "constraints": {solver, bounds, timing}, "feasible": bool, "error": str}``."""
@@ -108,11 +112,17 @@ def judge(results: list[dict], Ts: float, timing_rule: str = "max") -> dict[str,
                        ("bound_violations", "rate_violations", "applied_out_of_bounds",
                         "nonfinite_commands")),
          "timing": sum(int(t.get(TIMING_FIELD[timing_rule], 0.0) > Ts * 1e3) for t in timing)}
+    constrained = constrained_keys(timing_rule)
     err = "; ".join(sorted({(r.get("error") or r.get("abort_reason") or "")[:200] for r in rows
                             if r.get("error") or not r.get("completed")}))
     return {"rmse_mm": rmse, "objective": float(np.mean(rmse)) if completed else math.nan,
             "completed": bool(completed), "constraints": c,
-            "feasible": bool(completed and not any(c.values())), "error": err}
+            "feasible": bool(completed and not any(c[k] for k in constrained)), "error": err}
+
+
+def constrained_keys(timing_rule: str) -> tuple:
+    """The counts of :data:`CONSTRAINTS` that make a trial infeasible under ``timing_rule``."""
+    return CONSTRAINTS if timing_rule != "count" else tuple(k for k in CONSTRAINTS if k != "timing")
 
 
 @dataclass(frozen=True)
@@ -213,7 +223,7 @@ class _Job:
             trial.set_user_attr("error", v.get("error", ""))
             trial.set_user_attr("code_version", code_version())
             if state == "complete":
-                for k in CONSTRAINTS:  # TPE reads them (optuna >= 5: Trial.set_constraint)
+                for k in constrained_keys(self.spec.timing_rule):  # TPE reads them (optuna >= 5)
                     trial.set_constraint(k, float(v["constraints"][k]))
                 self.study.tell(trial, v["objective"])
             else:

@@ -10,7 +10,8 @@ A tuning file is TOML::
     repeats = 3                    # independent tunings with different seeds
     parallel = 4                   # trials asked per batch of one tuning (evaluated in parallel)
     timing = "max"                 # a trial is too slow when a sample's time > T_s: "max" (the
-                                   # slowest warm sample) or "p99" (its 99th percentile)
+                                   # slowest warm sample) or "p99" (its 99th percentile);
+                                   # "count": counted and reported, not a constraint
     controllers = ["mpc1", "mpc2", "mpc3", "linear"]
     params = "plant.toml"          # optional: plant and Table 1 settings overrides (hpea params)
 
@@ -58,7 +59,7 @@ __all__ = ["TuneError", "Dimension", "TuneSpec", "load_tune", "tune_from_mapping
 MATCHING_SET = REPO_ROOT / "studies" / "paper_matching_set.toml"
 SCALES = ("log", "linear", "int")
 #: How a trial's controller-time figure is compared with T_s (see :func:`hpea_analysis.study.tune.judge`).
-TIMING_RULES = ("max", "p99")
+TIMING_RULES = ("max", "p99", "count")
 #: Largest budget accepted (trials per controller and repeat).
 MAX_BUDGET = 100_000
 _PI_FIELDS = ("K_pp", "K_Ip")

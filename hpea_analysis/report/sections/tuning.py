@@ -112,6 +112,8 @@ def tuning_section(ctx, folders=None):
         blocks.append(Table(["rank", "controller", "held-out RMSE after tuning [mm]",
                              "rank with Table 1 settings"], rank,
                             caption="Ranking by the mean held-out RMSE after equal tuning"))
+        timing_head = ("infeasible: timing" if s["timing_rule"] != "count"
+                       else "slower than T_s (counted, not a constraint)")
         count_rows = []
         for c in s["controllers"]:
             for r in per[c]["repeats"]:
@@ -121,7 +123,7 @@ def tuning_section(ctx, folders=None):
                                    k["infeasible_timing"], k["failed"], _g(r["best_trial"]),
                                    _g(r["best_objective_mm"])])
         blocks.append(Table(["controller", "repeat", "trials", "closed-loop runs", "feasible",
-                             "infeasible: solver", "infeasible: bounds", "infeasible: timing",
+                             "infeasible: solver", "infeasible: bounds", timing_head,
                              "failed", "best trial", "best training RMSE [mm]"], count_rows,
                             caption="Trials per study: every infeasible or failed trial counted"))
         for c in s["controllers"]:
