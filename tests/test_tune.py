@@ -71,6 +71,18 @@ def test_tiny_budget_stores_trials_equal_budgets_and_resumes_only_the_rest(tmp_p
     assert _states(out) == {"COMPLETE": 16}
     o3 = run_tuning(spec8, out, scheduler=cluster.scheduler_address, progress=False, log=lambda m: None)
     assert (o3.computed_trials, o3.evaluation_runs, o3.workers) == (0, 0, 0)  # nothing, no cluster
+    # the report section renders the folder; its answer is the summary's
+    import json
+
+    from hpea_analysis.report.sections.tuning import tuning_section
+
+    summary = json.loads((out / TUNING_JSON).read_text(encoding="utf-8"))
+    assert summary["trials_per_study"] == {"linear": [8], "mpc2": [8]}
+    assert summary["answer"] == {"asked": False,
+                                 "text": "MPC3 and another controller are not both tuned here."}
+    sec = tuning_section(None, folders=[out])
+    assert sec.key == "tuning" and sec.results["tunings"]["tune_test"]["budget"] == 8
+    assert "no tuning results" in str(tuning_section(None, folders=[]).blocks[1].text).lower()
 
 
 def _linear_result(**row_changes):
