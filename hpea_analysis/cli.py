@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from hpea_analysis.files import OutputPathError
-from hpea_analysis.params import HPEAInputError
+from hpea_analysis.constants import BACKENDS
+from hpea_analysis.params import HPEAInputError, ParameterError
 
 
 def _add_params(ap):
@@ -55,6 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_params(s)
     s.add_argument("--out", type=Path, required=True, metavar="result.json")
     s.add_argument("--timeseries", type=Path, default=None, metavar="FILE.csv")
+    s.add_argument("--solver", default=None, metavar="{" + ",".join(BACKENDS) + "}",
+                   help="QP backend of an MPC behind the guard (default: the [mpcN] table's "
+                        "backend, else piqp); overrides that setting")
 
     from hpea_analysis.bench.command import add_arguments as _bench_arguments
 
@@ -167,7 +171,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         _check_out(args.timeseries, "--timeseries")
     ref = as_reference(source, params.dt_plant)
     check_in_stroke(ref, params)
-    controller = build(args.controller, params, config.settings.get(args.controller))
+    settings = config.settings.get(args.controller)
+    if getattr(args, "solver", None) is not None:
+        if args.solver not in BACKENDS:
+            raise ParameterError(f"--solver {args.solver!r}: must be one of {list(BACKENDS)}")
+        if not hasattr(settings, "backend"):
+            raise ParameterError(f"--solver {args.solver}: controller {args.controller!r} solves no QP")
+        settings = settings.replace(backend=args.solver)
+    controller = build(args.controller, params, settings)
     result = simulate(Plant(params), controller, ref, SimOptions())
     out = summary(result)
     out.update(timing_counts(result))

@@ -25,6 +25,7 @@ counted, never applied); of the 781 it solved, 99 first inputs differ from PIQP'
 
 from __future__ import annotations
 
+import json
 import math
 import re
 
@@ -313,3 +314,75 @@ def test_property_backends_mpc1_accepted_answers_agree(s):
     the paper scenario), never silently: every DAQP refusal has a failure status and a message;
     every DAQP answer the certificate accepts agrees with PIQP's within the certified tolerance."""
     _compare("mpc1", *_sample("mpc1", s))
+
+
+# ---------------------------------------------------------------------------- the setting
+
+SHORT_SCENARIO = """name = "backend"
+[[segment]]
+type = "hold"
+duration_s = 0.05
+[[segment]]
+type = "step"
+to_m = 0.01
+duration_s = 0.15
+"""
+
+
+@pytest.mark.parametrize("name", MPC_NAMES)
+def test_backend_setting_from_toml_reaches_the_guard(name):
+    """``[mpcN] backend = "daqp"`` reaches both guarded QPs with DAQP's settings; the default
+    (no key) is PIQP with the controller's PIQP settings, as before (golden runs)."""
+    from hpea_analysis.control.qp import SolverSettings
+    from hpea_analysis.control.registry import build
+    from hpea_analysis.control.settings import config_from_mapping
+
+    cfg = config_from_mapping({name: {"backend": "daqp"}})
+    assert cfg.settings_for(name).backend == "daqp"
+    for other in set(MPC_NAMES) - {name}:
+        assert cfg.settings_for(other).backend == "piqp"
+    m = build(name, cfg.params, cfg.settings_for(name))
+    assert m.settings.backend == "daqp" and isinstance(m.settings.solver, DAQPSettings)
+    assert m.session.backend == "daqp" and isinstance(m.session._session, DAQPSession)
+    assert m.hard_qp()[1].backend == "daqp"
+    d = build(name, TABLE1, None)
+    assert d.session.backend == "piqp" and isinstance(d.settings.solver, SolverSettings)
+    assert isinstance(d.session._session, PIQPSession)
+
+
+def test_backend_setting_refused_on_one_line():
+    from hpea_analysis.control.mpc import MPCSettingsError
+    from hpea_analysis.control.settings import MPC3Settings, config_from_mapping
+    from hpea_analysis.params import ParameterError
+
+    with pytest.raises(ParameterError, match=r"^\[mpc2\] backend = 'osqp': must be one of \['piqp', 'daqp'\]$"):
+        config_from_mapping({"mpc2": {"backend": "osqp"}})
+    with pytest.raises(MPCSettingsError, match=r"PIQP setting\(s\) \['eps_abs'\] given with backend 'daqp'"):
+        build_mpc("mpc3", TABLE1, settings=MPC3Settings(backend="daqp"), eps_abs=1e-9)
+
+
+def test_cli_solver_flag(tmp_path, capsys):
+    """``hpea simulate --solver daqp`` runs MPC3 on DAQP (same RMSE as PIQP to round-off, the
+    differential tests above); an unknown backend or --solver on the linear controller is one
+    line on stderr, exit 2, nothing written."""
+    from hpea_analysis.cli import main
+
+    scen = tmp_path / "s.toml"
+    scen.write_text(SHORT_SCENARIO, encoding="utf-8")
+    res = {}
+    for b in BACKENDS:
+        out = tmp_path / f"{b}.json"
+        assert main(["simulate", "--controller", "mpc3", "--solver", b, "--scenario", str(scen),
+                     "--out", str(out)]) == 0
+        res[b] = json.loads(out.read_text())
+        assert res[b]["solver_failures"] == 0 and res[b]["fallbacks"] == 0
+    # 20 samples, answers certified within ~1e-5 of a scale each (module docstring): the RMSE
+    # of the two runs agrees far below a micrometre
+    assert abs(res["piqp"]["rmse_mm"] - res["daqp"]["rmse_mm"]) <= 1e-6
+    capsys.readouterr()
+    for args, needle in ((["--controller", "mpc3", "--solver", "osqp"], "--solver 'osqp': must be one of"),
+                         (["--controller", "linear", "--solver", "daqp"], "'linear' solves no QP")):
+        out = tmp_path / "bad.json"
+        assert main(["simulate", *args, "--scenario", str(scen), "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert needle in err and err.count("\n") == 1 and not out.exists()

@@ -109,8 +109,8 @@ from hpea_analysis.params import TABLE1, ParameterError, Params
 from hpea_analysis.control.base import (MPC_NAMES, FALLBACK_HOLD, FALLBACK_NONE, FALLBACK_SHIFT, KIND_FORCE, KIND_VALVES, Command,
                                         CommandInfo, CommandSpace, ControllerStats, Observation)
 from hpea_analysis.control.settings import SETTINGS_CLASSES, MPC2Settings, default_settings_for, model_for
-from hpea_analysis.control.qp import (STATUS_SOLVED, GuardedQP, QPDataError, QPProblem, QPSolution, SolverSession,
-                 SolverSettings, VerifyTolerances)
+from hpea_analysis.control.qp import (BACKENDS, STATUS_SOLVED, DAQPSettings, GuardedQP, QPDataError, QPProblem, QPSolution,
+                 SolverSession, SolverSettings, VerifyTolerances)
 
 __all__ = ["MPC_NAMES", "MPCSettingsError", "MPCSettings", "CondensedQP", "UnconstrainedLaw",
            "MPCSolution", "MPC", "build_mpc", "default_settings", "MPC1_SLACK_PENALTY",
@@ -215,8 +215,9 @@ class MPCSettings:
         Absolute input assumed applied before the first sample (must lie within the bounds).
     time_budget_s : float
         Per-sample wall-time budget [s].
-    solver : SolverSettings
-        PIQP settings.
+    solver : SolverSettings or DAQPSettings
+        Settings of the QP backend: PIQP's (:class:`SolverSettings`) or DAQP's
+        (:class:`DAQPSettings`), matching ``backend``.
     tol : VerifyTolerances
         Acceptance tolerances of every QP answer.
     verify_kkt, resetup_after_failure : bool
@@ -225,6 +226,9 @@ class MPCSettings:
         Give PIQP a fresh ``setup()`` every sample instead of ``update()``: each sample's
         answer is then a function of that sample's data alone. On for MPC1 (see
         :data:`MPC1_SETUP_EACH_SAMPLE`), off for MPC2/MPC3.
+    backend : {"piqp", "daqp"}
+        The QP solver behind the guard (:data:`hpea_analysis.constants.BACKENDS`; the user
+        setting ``backend`` of ``MPC1Settings``/``MPC2Settings``/``MPC3Settings``).
     allow_beyond_actuator : bool
         Accept input bounds beyond what the actuators deliver (valves [0, 1], |F_e| <= F_e_max,
         F_p,d in [F_p_min, F_p_max]). Off: such bounds conflict with the plant (it would clip
@@ -254,12 +258,13 @@ class MPCSettings:
     resetup_after_failure: bool = True
     allow_beyond_actuator: bool = False
     setup_each_sample: bool = False
+    backend: str = "piqp"
 
     def to_json(self) -> dict:
         out = {}
         for f in fields(self):
             v = getattr(self, f.name)
-            if isinstance(v, SolverSettings):
+            if isinstance(v, (SolverSettings, DAQPSettings)):
                 v = dict(v.items())
             elif isinstance(v, VerifyTolerances):
                 v = {"bound": v.bound, "kkt": v.kkt}
@@ -312,12 +317,15 @@ def default_settings(name: str, params: Params = TABLE1, model: LinearModel | No
         penalty = MPC1_SLACK_PENALTY
     u_init = tuple(float(np.clip(0.0, a, b)) for a, b in zip(u_min, u_max))
     solver = MPC1_SOLVER if name == "mpc1" else MPC23_SOLVER
+    if cs.backend == "daqp":
+        solver = DAQPSettings()
     return MPCSettings(name=name, N_p=cs.N_p, Q=tuple(Q), R1=tuple(R1), R2=tuple(R2),
                        u_min=tuple(u_min), u_max=tuple(u_max), du_min=du[0], du_max=du[1],
                        x_min=xb[0], x_max=xb[1], slack_penalty=penalty,
                        slack_weight=MPC_SLACK_WEIGHT, input_scale=tuple(scale), u_init=u_init,
                        time_budget_s=0.5 * model.Ts, solver=solver,
-                       setup_each_sample=MPC1_SETUP_EACH_SAMPLE if name == "mpc1" else False)
+                       setup_each_sample=MPC1_SETUP_EACH_SAMPLE if name == "mpc1" else False,
+                       backend=cs.backend)
 
 
 _SOLVER_KEYS = {f.name for f in fields(SolverSettings)}
@@ -347,11 +355,14 @@ def _apply_overrides(s: MPCSettings, p: Params, model: LinearModel, kw: dict, us
             if s.x_min is None or s.x_max is None:
                 lo, hi = _state_bounds_abs(p, model.state_names)
                 s = replace(s, x_min=s.x_min or lo, x_max=s.x_max or hi)
-            if s.name != "mpc1" and "solver" not in kw:
+            if s.name != "mpc1" and "solver" not in kw and s.backend == "piqp":
                 s = replace(s, solver=MPC23_SOFT_SOLVER)
         else:
             s = replace(s, x_min=None, x_max=None)
     solver_kw = {k: kw[k] for k in kw if k in _SOLVER_KEYS}
+    if solver_kw and not isinstance(s.solver, SolverSettings):
+        raise MPCSettingsError(f"{s.name}: PIQP setting(s) {sorted(solver_kw)} given with backend "
+                               f"{s.backend!r}; give solver=DAQPSettings(...) instead")
     if solver_kw:
         try:
             s = replace(s, solver=replace(s.solver, **solver_kw))
@@ -380,6 +391,12 @@ def _arr(name, v, n, allow_inf=False) -> np.ndarray:
 
 def _validate(s: MPCSettings, model: LinearModel) -> None:
     nx, nu, ny = model.A.shape[0], model.B.shape[1], model.C.shape[0]
+    want = {"piqp": SolverSettings, "daqp": DAQPSettings}.get(s.backend)
+    if want is None:
+        raise MPCSettingsError(f"backend = {s.backend!r}: must be one of {list(BACKENDS)}")
+    if not isinstance(s.solver, want):
+        raise MPCSettingsError(f"backend {s.backend!r} needs solver settings {want.__name__}, "
+                               f"got {type(s.solver).__name__}")
     if not isinstance(s.N_p, (int, np.integer)) or isinstance(s.N_p, bool) or s.N_p < 1:
         raise MPCSettingsError(f"N_p = {s.N_p!r}: must be a positive integer")
     for name, v, n in (("Q", s.Q, ny), ("R1", s.R1, nu), ("R2", s.R2, nu)):
@@ -893,7 +910,8 @@ class MPC:
         problem = QPProblem(P=q.H, c=c, G=q.G if q.m else None, h_l=hl if q.m else None,
                             h_u=hu if q.m else None, x_l=q.x_l, x_u=q.x_u)
         self.session = GuardedQP(problem, settings.solver, session_factory, settings.tol,
-                                 settings.verify_kkt, settings.resetup_after_failure)
+                                 settings.verify_kkt, settings.resetup_after_failure,
+                                 backend=settings.backend)
         self._hard = None
         # observation maps
         self._state_src = []
@@ -1084,9 +1102,11 @@ class MPC:
             c, hl, hu = q.vectors(q.theta(np.zeros(q.nx), np.zeros(q.N * q.ny), self._u_init_model))
             problem = QPProblem(P=q.H, c=c, G=q.G if q.m else None, h_l=hl if q.m else None,
                                 h_u=hu if q.m else None, x_l=q.x_l, x_u=q.x_u)
-            self._hard = (q, GuardedQP(problem, SolverSettings(), self._session_factory,
+            defaults = DAQPSettings() if self.settings.backend == "daqp" else SolverSettings()
+            self._hard = (q, GuardedQP(problem, defaults, self._session_factory,
                                        self.settings.tol, self.settings.verify_kkt,
-                                       self.settings.resetup_after_failure))
+                                       self.settings.resetup_after_failure,
+                                       backend=self.settings.backend))
         return self._hard
 
     def solve_hard_qp(self, x, r_stack, u_prev) -> MPCSolution:
@@ -1254,7 +1274,10 @@ class MPC:
                                                 f"preconditioner_iter {s.solver.preconditioner_iter}, "
                                                 f"retry {dict(s.solver.retry) if s.solver.retry else 'none'}",
              "why": "MPC1: accuracy vs. robustness measured (MPC1_SOLVER); MPC2/MPC3: PIQP's defaults "
-                    "without Ruiz preconditioning (fewer iterations, same accuracy; MPC23_SOLVER)"},
+                    "without Ruiz preconditioning (fewer iterations, same accuracy; MPC23_SOLVER)"}
+            if s.backend == "piqp" else
+            {"choice": "DAQP settings", "value": ", ".join(f"{k} {v:g}" for k, v in s.solver.items()),
+             "why": "DAQP's defaults, primal_tol 1e-9 below the guard's 1e-6 (DAQPSettings)"},
             {"choice": "affine term", "value": "T_s f(x_op, u_op) kept in the predictions",
              "why": "(17); ~1e-17 at (16), used by models about other points"},
             {"choice": "bounds beyond the actuator", "value": "rejected at build",

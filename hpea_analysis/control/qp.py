@@ -46,6 +46,7 @@ from typing import Callable, Protocol
 import numba
 import numpy as np
 
+from hpea_analysis.constants import BACKENDS
 from hpea_analysis.tolerances import BOUND_TOL, KKT_TOL
 
 __all__ = [
@@ -107,8 +108,6 @@ FAILURE_STATUSES = tuple(s for s in PIQP_STATUS_TEXT.values() if s != STATUS_SOL
     "rejected_data", "solver_exception") + tuple(
     s for s in DAQP_STATUS_TEXT.values() if s not in PIQP_STATUS_TEXT.values())
 
-#: The QP backends a :class:`GuardedQP` can drive (``backend=``); PIQP is the default.
-BACKENDS = ("piqp", "daqp")
 
 #: PIQP treats bounds of magnitude >= 1e30 as absent; we require finite bounds below this.
 PIQP_INF = 1e30

@@ -11,6 +11,8 @@ a controller) and each controller's settings in a table named after it::
     N_p = 10
     Q = [2e6]
 
+    backend = "daqp"      # the QP solver behind the guard (default "piqp")
+
     [linear]              # LinearPDSettings
     K_Pc = 2500.0
 
@@ -26,8 +28,9 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Mapping
 
+from hpea_analysis.constants import BACKENDS
 from hpea_analysis.control.base import CONTROLLER_NAMES
-from hpea_analysis.params import (FINITE, NONNEG, POSINT, TABLE1, ParameterError, Params, _is_real,
+from hpea_analysis.params import (CHOICE, FINITE, NONNEG, POSINT, TABLE1, ParameterError, Params, _is_real,
                                   check_field, check_period, param_field as _p, params_from_mapping,
                                   read_toml)
 
@@ -37,6 +40,12 @@ __all__ = ["MPC1Settings", "MPC2Settings", "MPC3Settings", "LinearPDSettings", "
 
 _CV_HAT = ("C_v_hat_factor", 0.8, "1", "Section 4", "model friction C_v_hat = factor * C_v")
 _ML_HAT = ("m_L_hat_factor", 1.0, "1", "choice", "model mass m_L_hat = factor * m_L (paper: exact)")
+#: The ``backend`` field of each MPC: the QP solver behind the guard (issue 14 item 3). TOML key
+#: ``backend`` in the controller's table (``[mpc2] backend = "daqp"``), ``hpea simulate --solver``
+#: on the command line. Named ``backend`` (not ``solver``) because ``solver`` already names the
+#: PIQP settings of :class:`hpea_analysis.control.mpc.MPCSettings` and ``build_mpc(solver=...)``.
+_BACKEND = ("backend", BACKENDS[0], "-", "choice",
+            f"QP backend behind the guard, one of {', '.join(BACKENDS)} (issue 14)")
 
 
 class _Settings:
@@ -98,6 +107,7 @@ class MPC1Settings(_Settings):
                    "input-rate weight diag (Table 1: 0)", NONNEG, length=5)
     C_v_hat_factor: float = _p(*_CV_HAT[1:])
     m_L_hat_factor: float = _p(*_ML_HAT[1:])
+    backend: str = _p(*_BACKEND[1:], CHOICE, choices=BACKENDS)
 
     def model_args(self, params: Params) -> dict[str, float]:
         """Keyword arguments of :func:`hpea_analysis.model.linear.mpc1_model`."""
@@ -118,6 +128,7 @@ class MPC2Settings(_Settings):
     du_max: tuple = _p((30.0, 60.0), "N", "Table 1", "rate bound, upper (19)", FINITE, length=2)
     C_v_hat_factor: float = _p(*_CV_HAT[1:])
     m_L_hat_factor: float = _p(*_ML_HAT[1:])
+    backend: str = _p(*_BACKEND[1:], CHOICE, choices=BACKENDS)
 
     def _check(self) -> None:
         for a, b in zip(self.du_min, self.du_max):
@@ -144,6 +155,7 @@ class MPC3Settings(_Settings):
     kappa: float = _p(70.0, "1/s", "Table 1", "pneumatic force time constant inverse, eq. (24)")
     C_v_hat_factor: float = _p(*_CV_HAT[1:])
     m_L_hat_factor: float = _p(*_ML_HAT[1:])
+    backend: str = _p(*_BACKEND[1:], CHOICE, choices=BACKENDS)
 
     def model_args(self, params: Params) -> dict[str, float]:
         """Keyword arguments of :func:`hpea_analysis.model.linear.mpc3_model`."""
