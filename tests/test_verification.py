@@ -41,7 +41,7 @@ def _md_text():
 # ---------------------------------------------------------------------------- registry
 
 #: The rows of docs/VERIFICATION.md built so far (V25-V30 join as their capabilities are built).
-ROW_IDS = [f"V{i}" for i in range(1, 25)] + ["V31"]
+ROW_IDS = [f"V{i}" for i in range(1, 26)] + ["V31"]
 
 
 def test_registry_ids_are_v1_to_v24_and_v31_in_order():

@@ -2,7 +2,7 @@
 
 Modules, from the bottom up:
 
-* :mod:`~hpea_analysis.verification.registry`: :class:`CheckSpec`, one per row V1..V24, V31
+* :mod:`~hpea_analysis.verification.registry`: :class:`CheckSpec`, one per row V1..V25, V31
   (:data:`REGISTRY`), and :func:`parse_verification_md`;
 * :mod:`~hpea_analysis.verification.findings`: the expected findings about the paper
   (``hpea_analysis/data/findings.toml``, :func:`load_findings`, :class:`Finding`);
@@ -15,6 +15,8 @@ Modules, from the bottom up:
   testing module);
 * :mod:`~hpea_analysis.verification.draws` and :mod:`~hpea_analysis.verification.runs`: seeded
   samples, cases and closed-loop runs;
+* :mod:`~hpea_analysis.verification.backends`: V25, the QP backends compared on the same QPs
+  (:func:`certified_error`, :func:`compare_backends`, :func:`measure_backends`);
 * :mod:`~hpea_analysis.verification.measurers`: the ``measure_*`` functions, :data:`MEASURERS`,
   :func:`run_measurers`, :func:`quick_checks`;
 * :mod:`~hpea_analysis.verification.command`: ``hpea verify`` (:func:`cli_verify`).

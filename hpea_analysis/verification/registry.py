@@ -1,6 +1,6 @@
 """The registry of the verification matrix (docs/VERIFICATION.md): one :class:`CheckSpec` per row.
 
-:data:`REGISTRY` holds one entry per row (V1..V24, V31): what is checked, how, the pass condition as
+:data:`REGISTRY` holds one entry per row (V1..V25, V31): what is checked, how, the pass condition as
 printed (``(*)`` marks our own engineering thresholds), the pytest nodes that back it, and the
 key of the measurer (:data:`hpea_analysis.verification.measurers.MEASURERS`) that measures it.
 :func:`parse_verification_md` reads the matrix's table, so a test can compare the two. The
@@ -22,7 +22,7 @@ class CheckSpec:
     Parameters
     ----------
     id : str
-        ``"V1"`` .. ``"V24"``, ``"V31"``.
+        ``"V1"`` .. ``"V25"``, ``"V31"``.
     check, how, threshold : str
         The "Check", "How" and "Pass" columns as printed.
     own_threshold : bool
@@ -70,6 +70,7 @@ _T_FAULT = "tests/test_faults.py::"
 _T_BAD = "tests/test_bad_data.py::"
 _T_VER = "tests/test_verification.py::"
 _T_FIND = "tests/test_findings.py::"
+_T_BACK = "tests/test_backends.py::"
 
 REGISTRY: tuple[CheckSpec, ...] = (
     CheckSpec("V1", "QP well-posed", "eigenvalues of each MPC's condensed Hessian",
@@ -208,6 +209,18 @@ REGISTRY: tuple[CheckSpec, ...] = (
                                 "section measures V24 against the previous report in the output "
                                 "folder (run `make report` twice); tests/test_report.py compares "
                                 "repeated quick reports"),
+    CheckSpec("V25", "Backends agree (differential)",
+              "every property of V6-V10 for each QP backend (PIQP, DAQP); first inputs of both on "
+              "replayed closed-loop samples and hypothesis states",
+              "within the certified tolerance; same verdicts", False,
+              (_T_PROP + "test_property_backends_agree",
+               _T_BACK + "test_replayed_samples_backends_agree",
+               _T_BACK + "test_property_backends_same_verdict_and_agree",
+               _T_BACK + "test_property_backends_mpc1_accepted_answers_agree",
+               _T_PROP + "test_property_qp_certificate_and_bounds",
+               _T_PROP + "test_property_soft_constraints_exact",
+               _T_PROP + "test_property_closed_loop_inputs_usable_and_in_bounds"),
+              measure="backends", quick=True),
     CheckSpec("V31", "Expected findings are strict",
               "each documented finding about the paper (V3, V4, V16-T1, ...) re-measured",
               "reproduces within its band; a finding that vanishes or moves fails `hpea verify`", False,
