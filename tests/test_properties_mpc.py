@@ -11,12 +11,19 @@ inputs and plant-parameter perturbations (load mass, friction, supply pressure):
   states, references and previous inputs on perturbed plants (V7 applied, V8 applied, V10);
   settings that conflict are rejected when the controller is built (V10).
 
+Every property of V6-V10 runs once per QP backend (PIQP, DAQP; V25), and
+:func:`test_property_backends_agree` compares the two backends' verdicts and first inputs on the
+same draws. MPC1 on DAQP (Hessian condition 5.3e9, issue 14 item 4): DAQP refuses a share of
+MPC1's QPs ("inexact", "cycling"); there the properties assert what is true: every refusal has
+a failure status and a message and is counted, a refused answer is never applied (the sample
+takes a fallback, within the bounds), and every answer the certificate accepts meets V6-V8.
+
 Complementary to tests/test_mpc.py (nominal parameters, the QP in model coordinates): here the
 data go through the controllers' own observation maps, the plant is perturbed and the draws
 include the edges of the envelope. Every failure hypothesis found is kept as an @example.
 
-Run lengths are chosen for the CI budget (ci profile, 500 examples each); the fuzz profile
-(`make fuzz`) runs 20,000.
+Run lengths are chosen for the CI budget (ci profile, 500 examples per property and backend);
+the fuzz profile (`make fuzz`) runs 20,000 each.
 """
 
 from __future__ import annotations
@@ -33,8 +40,11 @@ from hypothesis import strategies as st
 import hpea_analysis.control.pressure as pressure_mod
 from hpea_analysis import verification as V
 from hpea_analysis.control.base import Observation
-from hpea_analysis.control.settings import MPC2Settings, nominal_model_settings
+from hpea_analysis.constants import BACKENDS
+from hpea_analysis.control.qp import FAILURE_STATUSES
+from hpea_analysis.control.settings import MPC1Settings, MPC2Settings, MPC3Settings, nominal_model_settings
 from hpea_analysis.control.mpc import MPC1_SLACK_PENALTY, MPCSettingsError, build_mpc
+from hpea_analysis.verification.backends import compare_backends
 from hpea_analysis.params import TABLE1
 
 P = TABLE1
@@ -71,14 +81,28 @@ def _cached_pressure_laws():
 
 
 @functools.lru_cache(maxsize=None)
-def controller(name: str, variant: str, **kw):
+def controller(name: str, variant: str, backend: str = "piqp", **kw):
     pp = variant_params(variant)  # the model keeps the nominal mass and friction
-    return build_mpc(name, pp, settings=nominal_model_settings(name, P, pp), **kw)
+    return build_mpc(name, pp, settings=nominal_model_settings(name, P, pp).replace(backend=backend), **kw)
 
 
 @functools.lru_cache(maxsize=None)
-def soft_controller(label: str):
-    return build_mpc("mpc1", P) if label == "mpc1" else build_mpc("mpc3", P, soft_state_bounds=True)
+def soft_controller(label: str, backend: str = "piqp"):
+    if label == "mpc1":
+        return build_mpc("mpc1", P, settings=MPC1Settings(backend=backend))
+    return build_mpc("mpc3", P, settings=MPC3Settings(backend=backend), soft_state_bounds=True)
+
+
+def daqp_may_refuse(name: str, backend: str) -> bool:
+    """MPC1 on DAQP: refusals are expected (module docstring), counted, never applied."""
+    return name == "mpc1" and backend == "daqp"
+
+
+def assert_counted_refusal(m, sol) -> None:
+    """A refused QP: a failure status, a message, counted by the guard (never a silent answer)."""
+    assert sol.status in FAILURE_STATUSES and not sol.ok and sol.qp.message, sol.status
+    assert m.session.counts["solves"] > m.session.counts["solved"]
+    event(f"{m.name} on {m.settings.backend}: refused ({sol.status}), counted")
 
 
 unit = st.floats(0.0, 1.0)
@@ -119,21 +143,48 @@ def qp_sample(draw, m, p):
 
 # ---------------------------------------------------------------------------- V6, V7, V8
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("name", V.MPC_NAMES)
 @given(data=st.data(), variant=st.sampled_from(sorted(VARIANTS)))
-def test_property_qp_certificate_and_bounds(name, data, variant):
-    """V6, V7, V8: every QP answer solved, certified, within its input and rate bounds."""
+def test_property_qp_certificate_and_bounds(name, backend, data, variant):
+    """V6, V7, V8 (each backend, V25): every QP answer solved, certified, within its input and
+    rate bounds (MPC1 on DAQP: every answer accepted is, every refusal is counted)."""
     p = variant_params(variant)
-    m = controller(name, variant)
+    m = controller(name, variant, backend)
     obs, u_prev = data.draw(qp_sample(m, p))
     x, r, up = V.model_data(m, obs, u_prev)
     sol = m.solve_qp(x, r, up)
+    if daqp_may_refuse(name, backend) and not sol.ok:
+        assert_counted_refusal(m, sol)
+        return
     assert sol.status == "solved", sol.qp.message  # every sample's soft QP is feasible
     assert sol.qp.kkt_max_rel <= TOL_KKT  # V6, our own certificate (qp.kkt_residuals)
     assert sol.qp.max_bound_violation <= TOL_BOUND  # V7 in the QP's variables
     ex_u, ex_d = V.plan_excess(m, sol, u_prev)
     assert ex_u <= TOL_BOUND  # V7: the plan in input units, fractions of each input's scale
     assert ex_d <= TOL_RATE  # V8: (19) against the previous input, in N (0 without rate bounds)
+
+
+@pytest.mark.parametrize("name", V.MPC_NAMES)
+@given(data=st.data(), variant=st.sampled_from(sorted(VARIANTS)))
+def test_property_backends_agree(name, data, variant):
+    """V25, differential: the same QP (the V6 draws, perturbed plants) on PIQP and on DAQP.
+    Both certified with first inputs within the certified tolerance
+    (:func:`hpea_analysis.verification.backends.certified_error`, derived there); MPC2/MPC3:
+    the same verdict on every draw. MPC1: PIQP certifies every draw, DAQP's refusals are
+    counted (measured 31 of 40 envelope samples, ``measure_backends``), its accepted answers
+    agree."""
+    p = variant_params(variant)
+    pair = {b: controller(name, variant, b) for b in BACKENDS}
+    obs, u_prev = data.draw(qp_sample(pair["piqp"], p))
+    comp, sols = compare_backends(pair, *V.model_data(pair["piqp"], obs, u_prev))
+    assert sols["piqp"].ok, sols["piqp"].qp.message
+    if comp.both_solved:
+        assert comp.agree, (comp.first_input_diff, comp.certified_tol)
+        event("V25: both certified, first inputs agree")
+        return
+    assert daqp_may_refuse(name, "daqp"), (comp.piqp_status, comp.daqp_status)  # same verdicts
+    assert_counted_refusal(pair["daqp"], sols["daqp"])
 
 
 def test_kkt_certificate_agrees_with_an_independent_solver():
@@ -217,17 +268,18 @@ def test_unconstrained_law_samples_are_found():
 
 # ---------------------------------------------------------------------------- V9
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("label", ["mpc1", "mpc3_soft"])
 @given(data=st.data())
 @example(data=None)  # x_p = 0.1499985 m at P_s: the hard QP is feasible, PIQP hits its limit
-def test_property_soft_constraints_exact(label, data):
+def test_property_soft_constraints_exact(label, backend, data):
     """V9 where the exact-penalty condition holds: wherever the hard-constrained QP is
     feasible (decided by scipy's HiGHS LP on its rows), a slack above 1e-6 appears only on a
     state whose hard-QP multipliers exceed the slack penalty rho (the L-infinity exact penalty
     is exact iff rho exceeds the L1 norm of those multipliers). A slack with multipliers below
     rho would be a defect of the soft formulation. The strict V9 statement (no slack whenever
     feasible) fails near the stops: test_v9_strict_at_the_found_counterexample."""
-    m = soft_controller(label)
+    m = soft_controller(label, backend)
     if data is None:
         obs = Observation.from_state(P, (0.1499985, 6.914572833332546e-05, P.P_s, P.P_s), np.full(m.horizon + 1, 0.1425))
         lo, hi = np.asarray(m.settings.u_min, float), np.asarray(m.settings.u_max, float)
@@ -238,6 +290,9 @@ def test_property_soft_constraints_exact(label, data):
     feasible = V.hard_qp_feasible(m, x, r, up)
     assert feasible is not None  # the LP oracle gives a verdict
     soft = m.solve_qp(x, r, up)
+    if daqp_may_refuse(m.name, backend) and not soft.ok:
+        assert_counted_refusal(m, soft)
+        return
     assert soft.ok, soft.qp.message  # the controller's (soft) QP is always solved
     if not feasible or soft.slack_max <= TOL_SLACK:
         return
@@ -246,9 +301,13 @@ def test_property_soft_constraints_exact(label, data):
     hard = m.solve_hard_qp(x, r, up)
     if not hard.ok:
         # only PIQP's iteration limit is accepted, on hard problems at the very edge of
-        # feasibility (their multipliers grow without bound); counted, not hidden
-        assert hard.status == "max_iter_reached", hard.qp.message
-        event("V9: hard QP at the edge of feasibility not solved by PIQP (iteration limit)")
+        # feasibility (their multipliers grow without bound); counted, not hidden. DAQP on MPC1
+        # may refuse any of MPC1's QPs (module docstring), the hard one too.
+        if daqp_may_refuse(m.name, backend):
+            assert hard.status in FAILURE_STATUSES and hard.qp.message, hard.status
+        else:
+            assert hard.status == "max_iter_reached", hard.qp.message
+        event(f"V9: hard QP at the edge of feasibility not solved by {backend} ({hard.status})")
         return
     event("V9: slack > 1e-6 while the hard QP is feasible (strict V9 fails)")
     sums = m.state_row_multiplier_sums(hard)
@@ -286,24 +345,31 @@ run_cases = st.builds(
     v0=st.floats(-0.3, 0.3), pA=unit, pB=unit, u0=st.tuples(unit, unit, unit, unit, unit))
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("name", V.MPC_NAMES)
 @given(case=run_cases, variant=st.sampled_from(sorted(VARIANTS)))
 @example(case=V.RunCase(start=0.6, target=-0.8, amp=1.0, freq=4.0, t1=0.2, v0=-0.3, pA=0.0, pB=1.0,
                         u0=(1.0, 0.0, 1.0, 0.0, 0.0)), variant="light_slippery")
-def test_property_closed_loop_inputs_usable_and_in_bounds(name, case, variant):
-    """V7 (applied), V8 (applied), V10: random initial state, reference and previous input on a
-    perturbed plant; every sample's input is usable (finite, within bounds, no loop hold), the
-    plant never sees an input beyond its bounds, MPC2's changes respect (19), every QP solved
-    and certified."""
+def test_property_closed_loop_inputs_usable_and_in_bounds(name, backend, case, variant):
+    """V7 (applied), V8 (applied), V10 (each backend, V25): random initial state, reference and
+    previous input on a perturbed plant; every sample's input is usable (finite, within bounds,
+    no loop hold), the plant never sees an input beyond its bounds, MPC2's changes respect (19),
+    every QP solved and certified (MPC1 on DAQP: every refusal is a counted failure answered by
+    a fallback in the same sample, never applied)."""
     p = variant_params(variant)
-    r, rec, ctrl = V.run_case(name, p, case, N_SAMPLES, ctrl=controller(name, variant))
+    r, rec, ctrl = V.run_case(name, p, case, N_SAMPLES, ctrl=controller(name, variant, backend))
     f = V.closed_loop_figures(r, rec, ctrl, p)
     assert f["completed"] and f["samples"] == N_SAMPLES
     assert f["unusable_samples"] == 0
     assert f["applied_out_of_bounds"] == 0
     assert f["max_command_excess_scaled"] == 0.0  # the applied command is clipped, never beyond
     assert f["rate_violations"] == 0 and f["max_rate_excess_N"] <= TOL_RATE
-    assert f["solver_failures"] == 0 and f["fallbacks"] == 0
+    if daqp_may_refuse(name, backend):
+        refused = sum(status != "solved" for status, _, _ in rec.log)
+        assert f["solver_failures"] == f["fallbacks"] == refused
+        event(f"mpc1 on daqp: {refused} of {N_SAMPLES} samples refused, each a fallback")
+    else:
+        assert f["solver_failures"] == 0 and f["fallbacks"] == 0
     assert f["max_kkt_rel"] <= TOL_KKT and f["max_qp_bound_violation"] <= TOL_BOUND
 
 
@@ -324,12 +390,13 @@ def test_conflicting_settings_rejected_at_build(label, name, kw):
         build_mpc(name, P, **kw)
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @given(lo=st.floats(-30.0, 10.0), hi=st.floats(-10.0, 30.0), dlo=st.floats(-40.0, 5.0),
        dhi=st.floats(-5.0, 40.0), u0=st.floats(-35.0, 35.0), target=st.floats(-0.1, 0.1))
 @example(lo=-1.0, hi=-2.0, dlo=-30.0, dhi=30.0, u0=0.0, target=0.05)  # empty F_e range
 @example(lo=-30.0, hi=30.0, dlo=0.0, dhi=30.0, u0=0.0, target=0.05)  # holding the input infeasible
 @example(lo=0.0, hi=30.0, dlo=-6.0, dhi=10.0, u0=1.0, target=0.0)
-def test_property_settings_rejected_at_build_or_feasible(lo, hi, dlo, dhi, u0, target):
+def test_property_settings_rejected_at_build_or_feasible(backend, lo, hi, dlo, dhi, u0, target):
     """V10: MPC2 with drawn F_e bounds (within the actuator's +/-F_e_max), F_e rate bounds and
     initial F_e. Either the settings conflict and are rejected when the controller is built
     (MPCSettingsError), or every sample of a run towards a step is solved, and its inputs are
@@ -338,7 +405,7 @@ def test_property_settings_rejected_at_build_or_feasible(lo, hi, dlo, dhi, u0, t
               du_max=(MPC2Settings().du_max[0], dhi), u_init=(0.0, u0))
     conflicting = not (lo < hi and dlo < 0 < dhi and lo <= u0 <= hi)
     try:
-        m = build_mpc("mpc2", P, **kw)
+        m = build_mpc("mpc2", P, settings=MPC2Settings(backend=backend), **kw)
     except MPCSettingsError:
         assert conflicting
         return
