@@ -1,7 +1,8 @@
 """Both QP backends (PIQP, DAQP) behind one guard: known answers, the project's MPC QPs,
-differential properties (V25) and the sharp edges of the raw sessions.
+differential properties (V25), the sharp edges of the raw sessions, the per-controller setting.
 
-The certified tolerance (used by every agreement check here). For a strongly convex QP
+The certified tolerance (used by every agreement check here; computed by
+:func:`hpea_analysis.verification.backends.certified_error`). For a strongly convex QP
 (``lambda_min(P) > 0``) and a feasible ``x`` with multipliers ``z >= 0`` whose stationarity
 residual is ``r`` and whose duality gap is ``g``, weak duality gives
 ``f(x) - f(x*) <= g + |r|_2^2 / (2 lambda_min)``, and strong convexity on the feasible set gives
@@ -26,7 +27,6 @@ counted, never applied); of the 781 it solved, 99 first inputs differ from PIQP'
 from __future__ import annotations
 
 import json
-import math
 import re
 
 import numpy as np
@@ -41,6 +41,7 @@ from hpea_analysis.control.qp import (
 )
 from hpea_analysis.params import TABLE1
 from hpea_analysis.control.base import Observation
+from hpea_analysis.verification.backends import backend_pair, compare_backends
 from hpea_analysis.verification.draws import model_data
 
 MPC_NAMES = ("mpc1", "mpc2", "mpc3")
@@ -211,30 +212,19 @@ _MPCS: dict = {}
 
 
 def _pair(name):
-    """(PIQP MPC, DAQP MPC) built once per name, same settings (``build_mpc(name, TABLE1)``)."""
+    """(PIQP MPC, DAQP MPC) built once per name, Table 1 settings except ``backend``."""
     if name not in _MPCS:
-        _MPCS[name] = (build_mpc(name, TABLE1),
-                       build_mpc(name, TABLE1, session_factory=session_factory_for("daqp")))
+        pair = backend_pair(name, TABLE1)
+        _MPCS[name] = (pair["piqp"], pair["daqp"])
     return _MPCS[name]
-
-
-def certified_error(mpc, sol) -> float:
-    """``e(answer)`` of the module docstring (distance to the optimum, scaled QP units)."""
-    k = sol.kkt
-    lmin = float(mpc.hessian_eigenvalues[0])
-    n = mpc.qp.n
-    return math.sqrt(2.0 * (k.gap_abs + n * k.dual_abs ** 2 / (2.0 * lmin)) / lmin)
 
 
 def _compare(name, x, r, u_prev):
     mp, md = _pair(name)
-    a = mp.solve_qp(x, r, u_prev)
-    b = md.solve_qp(x, r, u_prev)
-    nu = mp.qp.nu
-    if a.ok and b.ok:
-        d = float(np.max(np.abs(a.z[:nu] - b.z[:nu])))
-        tol = certified_error(mp, a.qp) + certified_error(md, b.qp)
-        assert d <= tol, (name, d, tol)
+    comp, sols = compare_backends({"piqp": mp, "daqp": md}, x, r, u_prev)
+    if comp.both_solved:
+        assert comp.agree, (name, comp.first_input_diff, comp.certified_tol)
+    a, b = sols["piqp"], sols["daqp"]
     for s in (a, b):
         if not s.ok:
             assert s.status in FAILURE_STATUSES and s.qp.message

@@ -25,10 +25,10 @@ from hpea_analysis.bench.timing import Rest, timing_stats
 
 __all__ = ["PEER_NAMES", "PEER_TOLERANCES", "OSQP_SETTINGS", "PEER_BUDGET_S", "PEER_FEAS_TOL",
            "PEER_COST_TOL", "qp_thetas", "scaled_first_inputs", "OurAnswers", "our_answers",
-           "qp_cost_and_violation", "PeerAnswer", "PIQPSparsePeer", "PIQPDensePeer", "OSQPPeer",
+           "qp_cost_and_violation", "PeerAnswer", "PIQPSparsePeer", "PIQPDensePeer", "DAQPPeer", "OSQPPeer",
            "CvxpyPeer", "build_peers", "PeerRun", "run_peer", "peer_record"]
 
-PEER_NAMES = ("piqp_dense", "piqp_sparse", "osqp", "cvxpy")
+PEER_NAMES = ("piqp_dense", "piqp_sparse", "daqp", "osqp", "cvxpy")
 
 #: Largest accepted difference between a peer's first input and ours, in the QP's scaled
 #: units (input / input_scale: valve commands as they are, forces as fractions of F_e_max or
@@ -44,6 +44,11 @@ PEER_NAMES = ("piqp_dense", "piqp_sparse", "osqp", "cvxpy")
 #:   sums in another order): MPC2/MPC3 must agree to 1e-9; MPC1's Hessian condition (5.3e9)
 #:   turns that last-digit difference in ``c`` into up to 2.2e-8 in the first input (measured on
 #:   the paper scenario's QPs), hence 1e-6 (its V2 accuracy).
+#: * DAQP (dual active set, exact on its final working set) without our guard, with the
+#:   settings our DAQP backend uses (``DAQPSettings``): on MPC2/MPC3 it returns the optimum to
+#:   round-off (measured 1e-8 against our PIQP answers on envelope samples, V25), 1e-6 is the
+#:   V2/V6 accuracy of our PIQP answer it is compared with; on MPC1 our PIQP answer is itself
+#:   resolved only to ~1e-5..1e-3 along its weak directions, hence 1e-2 as for PIQP sparse.
 #: * OSQP is first-order (ADMM) with solution polishing; a polished answer is exact on its
 #:   active set (~1e-9), an unpolished one only to ``eps`` scaled by the problem: 1e-4 on
 #:   MPC2/MPC3; on MPC1 ADMM does not reach the interior-point accuracy at all in a
@@ -51,6 +56,7 @@ PEER_NAMES = ("piqp_dense", "piqp_sparse", "osqp", "cvxpy")
 PEER_TOLERANCES = {
     "piqp_dense": {"mpc1": 1e-6, "mpc2": 1e-9, "mpc3": 1e-9},
     "piqp_sparse": {"mpc1": 1e-2, "mpc2": 1e-6, "mpc3": 1e-6},
+    "daqp": {"mpc1": 1e-2, "mpc2": 1e-6, "mpc3": 1e-6},
     "osqp": {"mpc1": 5e-2, "mpc2": 1e-4, "mpc3": 1e-4},
     "cvxpy": {"mpc1": 1e-2, "mpc2": 1e-6, "mpc3": 1e-6},
 }
@@ -361,8 +367,50 @@ class CvxpyPeer:
                           np.array(z) if ok else None)
 
 
-_PEER_CLASSES = {"piqp_dense": PIQPDensePeer, "piqp_sparse": PIQPSparsePeer, "osqp": OSQPPeer,
-                 "cvxpy": CvxpyPeer}
+class DAQPPeer(_CondensedPeer):
+    """DAQP (``daqp.solve``) on the same condensed QP without our guard: DAQP's
+    ``blower <= [I; G] z <= bupper`` built once, the bound vectors refilled per sample (DAQP
+    re-reads a long vector and drops a NaN silently: sizes and NaN are checked first), the
+    settings of our DAQP backend (:class:`~hpea_analysis.control.qp.DAQPSettings`), only the
+    exit flag checked (1: optimal). Cold: DAQP keeps no state between calls from Python."""
+
+    name = "daqp"
+
+    def __init__(self, mpc):
+        import daqp
+
+        from hpea_analysis.control.qp import DAQPSettings
+
+        super().__init__(mpc)
+        q = self.q
+        self._solve = daqp.solve
+        self._kw = dict(DAQPSettings().items())
+        self._H = np.ascontiguousarray(q.H, dtype=np.float64)
+        self._A = np.ascontiguousarray(q.G if q.m else np.zeros((0, self.n)), dtype=np.float64)
+        self._bu = np.concatenate([q.x_u, np.zeros(self.m)])
+        self._bl = np.concatenate([q.x_l, np.zeros(self.m)])
+        self._sense = np.zeros(self.n + self.m, dtype=np.intc)
+
+    def solve(self, theta) -> PeerAnswer:
+        c, hl, hu = self._vectors(theta)
+        if not (c.shape == (self.n,) and np.isfinite(c).all()):
+            return PeerAnswer(None, "rejected_data", False)
+        if self.m:
+            if not (hl.shape == (self.m,) and hu.shape == (self.m,)) or np.isnan(hl).any() \
+                    or np.isnan(hu).any():
+                return PeerAnswer(None, "rejected_data", False)
+            self._bl[self.n:] = hl
+            self._bu[self.n:] = hu
+        x, _f, flag, info = self._solve(self._H, c, self._A, self._bu, self._bl, self._sense,
+                                        **self._kw)
+        ok = int(flag) == 1 and np.isfinite(x).all()
+        return PeerAnswer(np.array(x[:self.nu]) if ok else None, f"DAQP_EXITFLAG_{int(flag)}", bool(ok),
+                          1e6 * (float(info["setup_time"]) + float(info["solve_time"])),
+                          np.array(x) if ok else None)
+
+
+_PEER_CLASSES = {"piqp_dense": PIQPDensePeer, "piqp_sparse": PIQPSparsePeer, "daqp": DAQPPeer,
+                 "osqp": OSQPPeer, "cvxpy": CvxpyPeer}
 
 
 def build_peers(mpc, names=PEER_NAMES) -> dict[str, Any]:

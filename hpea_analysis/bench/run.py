@@ -17,6 +17,7 @@ import numpy as np
 from hpea_analysis.analysis.metrics import PAPER_TABLE2
 from hpea_analysis.bench.goals import V18_MIN_SAMPLES, evaluate_goals, v18_checks
 from hpea_analysis.bench.names import CONTROLLERS, LABEL, MPCS
+from hpea_analysis.constants import BACKENDS
 from hpea_analysis.bench.peers import (PEER_NAMES, build_peers, our_answers, peer_record, qp_thetas,
                                        run_peer)
 from hpea_analysis.bench.samples import samples_from_run
@@ -25,25 +26,26 @@ from hpea_analysis.bench.timing import TimingRun, distribution, make_bench_contr
     time_controller, timing_stats
 from hpea_analysis.params import TABLE1, Params, params_hash
 
-__all__ = ["closed_loop_throughput", "controller_record", "run_benchmark", "machine_info",
+__all__ = ["closed_loop_throughput", "controller_record", "backend_record", "run_benchmark", "machine_info",
            "default_bench_path", "load_bench", "INREPORT_SAMPLES", "INREPORT_PEER_SAMPLES",
            "inreport_benchmark"]
 
 
-def closed_loop_throughput(params: Params, source, name: str, warm: bool = True):
+def closed_loop_throughput(params: Params, source, name: str, warm: bool = True, settings=None):
     """Run the whole scenario once for ``name`` and time it.
 
     Returns ``(result, figures)`` with ``wall_s``, ``simulated_s``, ``realtime_factor``,
     ``plant_steps_per_s`` and the in-loop per-sample controller times (``calc_*_us``: the
     loop's own ``perf_counter_ns`` around each ``step``, the plant running in between) and
     PIQP's median solve time there. ``warm`` first runs 0.2 s untimed (numba compilation).
+    ``settings``: the controller's settings (default Table 1's; e.g. another QP backend).
     """
     from hpea_analysis.sim.loop import SimOptions, run
 
     if warm:
-        run(name, source, params, SimOptions(duration=0.2))
+        run(name, source, params, SimOptions(duration=0.2), settings)
     t0 = time.perf_counter()
-    r = run(name, source, params, SimOptions())
+    r = run(name, source, params, SimOptions(), settings)
     wall = time.perf_counter() - t0
     calc = timing_stats(np.asarray(r.calc_ns, float) / 1e3)
     st = np.asarray(r.solve_time_us, float)
@@ -90,6 +92,39 @@ def controller_record(tr: TimingRun, Ts: float) -> dict[str, Any]:
     }
     rec.update(distribution(tr.step_us))
     return rec
+
+
+def backend_record(name: str, params: Params, source, samples, n_samples: int, backend: str,
+                   pause_gc: bool = True, progress: Callable[[str], None] | None = None,
+                   closed_loop: bool = True) -> dict[str, Any]:
+    """One row of ``bench.json``'s ``backends`` table: MPC ``name`` (Table 1 settings, QP
+    backend ``backend``) timed on the replayed ``samples`` like the default controller, and
+    (``closed_loop``) its own closed loop on ``source`` timed.
+
+    Keys: ``median_us``, ``p99_us``, ``max_us`` (measurement to command), ``solver_median_us``
+    (the backend's own time, update + solve), ``realtime_factor`` (NaN without the closed
+    loop), the statuses and fallbacks of the timed samples (refusals counted, never hidden),
+    and the closed loop's ``solver_failures`` and ``fallbacks``.
+    """
+    from hpea_analysis.control.registry import build
+    from hpea_analysis.control.settings import default_settings_for
+
+    settings = default_settings_for(name).replace(backend=backend)
+    if progress is not None:
+        progress(f"[bench] {LABEL[name]}: backend {backend} ...")
+    make = lambda: build(name, params, settings)  # noqa: E731
+    ctrl = make()
+    tr = time_controller(ctrl, samples, n_samples, pause_gc=pause_gc, warmup_controller=make())
+    st, run_us = timing_stats(tr.step_us), timing_stats(tr.piqp_run_us)
+    row = {"backend": backend, "n_samples": tr.n, "median_us": st["median_us"], "p99_us": st["p99_us"],
+           "max_us": st["max_us"], "solver_median_us": run_us["median_us"],
+           "statuses": dict(sorted(tr.statuses.items())), "fallbacks": int(tr.fallbacks),
+           "realtime_factor": math.nan}
+    if closed_loop:
+        _, cl = closed_loop_throughput(params, source, name, settings=settings)
+        row.update(realtime_factor=cl["realtime_factor"], closed_loop_solver_failures=cl["solver_failures"],
+                   closed_loop_fallbacks=cl["fallbacks"])
+    return row
 
 
 def run_benchmark(params: Params = TABLE1, source=None, n_samples: int = V18_MIN_SAMPLES,
@@ -144,6 +179,17 @@ def run_benchmark(params: Params = TABLE1, source=None, n_samples: int = V18_MIN
             rec["closed_loop"] = cl
             rec["realtime_factor"] = cl["realtime_factor"]
         rec["peers"] = {}
+        if name in MPCS:
+            # the same replayed samples on every QP backend behind our guard (issue 14 item 6);
+            # the default (PIQP) row is the controller timed above
+            rec["backends"] = {BACKENDS[0]: {
+                "backend": BACKENDS[0], "n_samples": rec["n_samples"], "median_us": rec["median_us"],
+                "p99_us": rec["p99_us"], "max_us": rec["max_us"],
+                "solver_median_us": rec["piqp_median_us"], "statuses": rec["statuses"],
+                "fallbacks": rec["fallbacks"], "realtime_factor": rec.get("realtime_factor", math.nan)}}
+            for b in BACKENDS[1:]:
+                rec["backends"][b] = backend_record(name, params, source, samples, n_samples, b,
+                                                    pause_gc, progress, closed_loop=cl is not None)
         if name in MPCS and peers:
             thetas = qp_thetas(ctrl, samples)
             ours = our_answers(make_bench_controller(name, params), thetas)
