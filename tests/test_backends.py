@@ -376,3 +376,24 @@ def test_cli_solver_flag(tmp_path, capsys):
         assert main(["simulate", *args, "--scenario", str(scen), "--out", str(out)]) == 2
         err = capsys.readouterr().err
         assert needle in err and err.count("\n") == 1 and not out.exists()
+
+
+def test_table2_backend_comparison_agrees(tmp_path):
+    """The report's Table 2 on DAQP beside PIQP (analysis.closed_loop.backend_comparison) on a
+    short scenario: no failures on either backend, and every figure equal to 1e-6 mm / N: each
+    of the 20 samples' first inputs agrees within the certified tolerance (<= 1e-5 of a scale,
+    module docstring; measured 1e-8), far below what moves an RMSE in mm by 1e-6."""
+    from hpea_analysis.analysis.closed_loop import backend_comparison
+    from hpea_analysis.analysis.metrics import summary
+    from hpea_analysis.sim.loop import run
+    from hpea_analysis.sim.scenarios import load_scenario
+
+    scen = tmp_path / "s.toml"
+    scen.write_text(SHORT_SCENARIO, encoding="utf-8")
+    sc = load_scenario(scen)
+    base = {"mpc3": summary(run("mpc3", sc, TABLE1))}
+    bk = backend_comparison(TABLE1, sc, base, names=("mpc3",))
+    assert bk["backend"] == "daqp" and bk["mpc3"]["summary"]["controller"] == "mpc3"
+    assert bk["mpc3"]["abs_diff"]["solver_failures"] == bk["mpc3"]["abs_diff"]["fallbacks"] == 0
+    assert bk["mpc3"]["summary"]["solver_failures"] == 0
+    assert bk["largest_abs_diff"] <= 1e-6

@@ -30,7 +30,7 @@ __all__ = ["AMPLITUDE_FACTORS", "AMPLITUDE_FACTORS_QUICK", "TS_PI_VALUES_S", "TS
            "input_bounds_check", "rate_bounds_check", "feasibility_check", "golden_check",
            "closed_loop_checks", "rel_change_pct", "AmplitudeFamily", "amplitude_family",
            "TsPiStudy", "ts_pi_study", "velocity_study", "TS_PI_FIELDS", "section4_statements",
-           "MUCH_FASTER_FACTOR"]
+           "MUCH_FASTER_FACTOR", "BACKEND_METRICS", "backend_comparison"]
 
 #: Amplitude family: factors on the scenario's positions (paper default: A = 10 ... 100 mm).
 AMPLITUDE_FACTORS = (0.2, 0.5, 1.0, 1.5, 2.0)
@@ -42,6 +42,38 @@ TS_PI_VALUES_QUICK_S = (0.001, 0.005)
 QP_BOUND_TOL = BOUND_TOL
 #: Two inner PI periods closer than this are the same period [s].
 TS_MATCH_TOL_S = 1e-12
+
+
+# ---------------------------------------------------------------------------- QP backends
+
+#: Table 2 figures compared between the QP backends (the calculation times differ by design).
+BACKEND_METRICS = ("rmse_mm", "mean_abs_fp_N", "mean_abs_fe_N", "solver_failures", "fallbacks",
+                   "bound_violations")
+
+
+def backend_comparison(p: Params, source, summaries: dict, names=("mpc2", "mpc3"),
+                       backend: str = "daqp") -> dict:
+    """Table 2's closed loops of ``names`` re-run with QP backend ``backend`` (issue 14 item 3).
+
+    ``summaries`` are the default (PIQP) runs' :func:`~hpea_analysis.analysis.metrics.summary`
+    records of the same ``source``. Returns ``{name: {"summary": ..., "abs_diff": {metric:
+    |backend - default|}}}`` over :data:`BACKEND_METRICS` and ``"largest_abs_diff"`` (the
+    largest over the non-count metrics, in their units: mm or N). Both backends' answers are
+    certified by the same guard, so the runs agree to the certified tolerance (V25).
+    """
+    from hpea_analysis.control.settings import default_settings_for
+
+    out: dict = {}
+    largest = 0.0
+    for n in names:
+        r = run(n, source, p, SimOptions(), default_settings_for(n).replace(backend=backend))
+        s = M.summary(r)
+        d = {k: abs(float(s[k]) - float(summaries[n][k])) for k in BACKEND_METRICS}
+        largest = max([largest] + [d[k] for k in ("rmse_mm", "mean_abs_fp_N", "mean_abs_fe_N")])
+        out[n] = {"summary": s, "abs_diff": d, "calc_avg_ms": s["calc_avg_ms"]}
+    out["largest_abs_diff"] = largest
+    out["backend"] = backend
+    return out
 
 
 # ---------------------------------------------------------------------------- study runs

@@ -82,6 +82,18 @@ def table2_section(ctx) -> Section:
     n_order = sum(c["ordering_holds"] for c in claims)
     ours_rank, paper_rank = _ranking_text(summ)
 
+    bk = ctx.get("closed_loop_backends", lambda: CL.backend_comparison(ctx.params, sc, summ))
+    bk_names = [n for n in bk if n in CONTROLLER_NAMES]
+    bk_rows = [[key, unit] + [v for n in bk_names for v in (
+                   summ[n][key], bk[n]["summary"][key],
+                   f"{bk[n]['abs_diff'][key]:.2g}" if key in bk[n]["abs_diff"] else "by design")]
+               for key, unit in (("rmse_mm", "mm"), ("mean_abs_fp_N", "N"), ("mean_abs_fe_N", "N"),
+                                 ("calc_avg_ms", "ms"), ("solver_failures", "1"), ("fallbacks", "1"))]
+    bk_tab = Table(["Row", "Unit"] + [f"{LABEL[n]} {h}" for n in bk_names for h in ("PIQP", "DAQP", "|diff|")],
+                   bk_rows, caption="Table 2 on both QP backends (MPC2, MPC3; same guard and certificate, "
+                   f"V25): the largest difference of a figure is {bk['largest_abs_diff']:.2g} (mm or N); "
+                   "calculation times differ by design")
+
     seg_labels = list(runs[CONTROLLER_NAMES[0]].labels)
     seg_rows = []
     for lab in seg_labels:
@@ -213,6 +225,7 @@ def table2_section(ctx) -> Section:
         Text(verdict),
         qual_tab,
         seg_tab,
+        bk_tab,
         Bullets(why),
         rob,
         dem_tab,
@@ -223,7 +236,10 @@ def table2_section(ctx) -> Section:
     for n in CONTROLLER_NAMES:
         s = dict(summ[n])
         table2_json[n] = s
-    comparison = {"paper": M.PAPER_TABLE2, "paper_source": M.PAPER_SOURCE, "claims": claims,
+    comparison = {"backends": {k: ({"abs_diff": v["abs_diff"], "daqp_summary": {m: v["summary"][m] for m in
+                                   (*CL.BACKEND_METRICS, "calc_avg_ms")}} if isinstance(v, dict) else v)
+                               for k, v in bk.items()},
+                  "paper": M.PAPER_TABLE2, "paper_source": M.PAPER_SOURCE, "claims": claims,
                   "ranking_ours": M.ranking(summ), "ranking_paper": M.ranking(M.PAPER_TABLE2),
                   "scenario": {"name": sc.name, "description": sc.description, "duration_s": ref.duration},
                   "reference_demand": dem}
