@@ -98,6 +98,12 @@ def test_peer_returns_our_first_input(states, name, peer_name):
         assert pr.disagreements == pr.peer_worse
         assert all("maximum iterations" in k or "inaccurate" in k for k in pr.failures)
         return
+    if (name, peer_name) == ("mpc1", "daqp"):
+        # documented exception (issue 14 item 4, condition 5.3e9): DAQP refuses part of MPC1's
+        # QPs, exit flags 4 (inexact) and -2 (cycling), counted; its accepted answers agree
+        assert set(pr.failures) <= {"DAQP_EXITFLAG_4", "DAQP_EXITFLAG_-2"}
+        assert pr.disagreements == 0 and pr.compared == len(th) - sum(pr.failures.values())
+        return
     assert pr.failures == {}
     assert pr.compared == len(th)
     assert pr.max_first_input_diff <= BP.PEER_TOLERANCES[peer_name][name]
