@@ -19,7 +19,8 @@ from pathlib import Path
 
 from hpea_analysis import __version__
 from hpea_analysis.files import AtomicGroup, OutputPathError, check_output_dir, check_output_file
-from hpea_analysis.params import HPEAInputError
+from hpea_analysis.constants import BACKENDS
+from hpea_analysis.params import HPEAInputError, ParameterError
 
 
 def _add_params(ap):
@@ -64,6 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_params(s)
     s.add_argument("--out", type=Path, required=True, metavar="result.json")
     s.add_argument("--timeseries", type=Path, default=None, metavar="FILE.csv")
+    s.add_argument("--solver", default=None, metavar="{" + ",".join(BACKENDS) + "}",
+                   help="QP backend of an MPC behind the guard (default: the [mpcN] table's "
+                        "backend, else piqp); overrides that setting")
     s.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar on stderr for runs longer than a few seconds (default: on a "
                         "terminal, off in CI)")
@@ -297,6 +301,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                                 timeseries is not None, where)
     ref = as_reference(source, params.dt_plant)
     check_in_stroke(ref, params)
+    if getattr(args, "solver", None) is not None:
+        if args.solver not in BACKENDS:
+            raise ParameterError(f"--solver {args.solver!r}: must be one of {list(BACKENDS)}")
+        if not hasattr(settings, "backend"):
+            raise ParameterError(f"--solver {args.solver}: controller {args.controller!r} solves no QP")
+        settings = settings.replace(backend=args.solver)
     controller = build(args.controller, params, settings)
     if settings is None:
         _, warnings = check_run(ref.duration, params.dt_plant, controller, args.controller,

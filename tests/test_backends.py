@@ -1,7 +1,8 @@
 """Both QP backends (PIQP, DAQP) behind one guard: known answers, the project's MPC QPs,
-differential properties (V25) and the sharp edges of the raw sessions.
+differential properties (V25), the sharp edges of the raw sessions, the per-controller setting.
 
-The certified tolerance (used by every agreement check here). For a strongly convex QP
+The certified tolerance (used by every agreement check here; computed by
+:func:`hpea_analysis.verification.backends.certified_error`). For a strongly convex QP
 (``lambda_min(P) > 0``) and a feasible ``x`` with multipliers ``z >= 0`` whose stationarity
 residual is ``r`` and whose duality gap is ``g``, weak duality gives
 ``f(x) - f(x*) <= g + |r|_2^2 / (2 lambda_min)``, and strong convexity on the feasible set gives
@@ -25,7 +26,7 @@ counted, never applied); of the 781 it solved, 99 first inputs differ from PIQP'
 
 from __future__ import annotations
 
-import math
+import json
 import re
 
 import numpy as np
@@ -40,6 +41,7 @@ from hpea_analysis.control.qp import (
 )
 from hpea_analysis.params import TABLE1
 from hpea_analysis.control.base import Observation
+from hpea_analysis.verification.backends import backend_pair, compare_backends
 from hpea_analysis.verification.draws import model_data
 
 MPC_NAMES = ("mpc1", "mpc2", "mpc3")
@@ -210,30 +212,19 @@ _MPCS: dict = {}
 
 
 def _pair(name):
-    """(PIQP MPC, DAQP MPC) built once per name, same settings (``build_mpc(name, TABLE1)``)."""
+    """(PIQP MPC, DAQP MPC) built once per name, Table 1 settings except ``backend``."""
     if name not in _MPCS:
-        _MPCS[name] = (build_mpc(name, TABLE1),
-                       build_mpc(name, TABLE1, session_factory=session_factory_for("daqp")))
+        pair = backend_pair(name, TABLE1)
+        _MPCS[name] = (pair["piqp"], pair["daqp"])
     return _MPCS[name]
-
-
-def certified_error(mpc, sol) -> float:
-    """``e(answer)`` of the module docstring (distance to the optimum, scaled QP units)."""
-    k = sol.kkt
-    lmin = float(mpc.hessian_eigenvalues[0])
-    n = mpc.qp.n
-    return math.sqrt(2.0 * (k.gap_abs + n * k.dual_abs ** 2 / (2.0 * lmin)) / lmin)
 
 
 def _compare(name, x, r, u_prev):
     mp, md = _pair(name)
-    a = mp.solve_qp(x, r, u_prev)
-    b = md.solve_qp(x, r, u_prev)
-    nu = mp.qp.nu
-    if a.ok and b.ok:
-        d = float(np.max(np.abs(a.z[:nu] - b.z[:nu])))
-        tol = certified_error(mp, a.qp) + certified_error(md, b.qp)
-        assert d <= tol, (name, d, tol)
+    comp, sols = compare_backends({"piqp": mp, "daqp": md}, x, r, u_prev)
+    if comp.both_solved:
+        assert comp.agree, (name, comp.first_input_diff, comp.certified_tol)
+    a, b = sols["piqp"], sols["daqp"]
     for s in (a, b):
         if not s.ok:
             assert s.status in FAILURE_STATUSES and s.qp.message
@@ -313,3 +304,96 @@ def test_property_backends_mpc1_accepted_answers_agree(s):
     the paper scenario), never silently: every DAQP refusal has a failure status and a message;
     every DAQP answer the certificate accepts agrees with PIQP's within the certified tolerance."""
     _compare("mpc1", *_sample("mpc1", s))
+
+
+# ---------------------------------------------------------------------------- the setting
+
+SHORT_SCENARIO = """name = "backend"
+[[segment]]
+type = "hold"
+duration_s = 0.05
+[[segment]]
+type = "step"
+to_m = 0.01
+duration_s = 0.15
+"""
+
+
+@pytest.mark.parametrize("name", MPC_NAMES)
+def test_backend_setting_from_toml_reaches_the_guard(name):
+    """``[mpcN] backend = "daqp"`` reaches both guarded QPs with DAQP's settings; the default
+    (no key) is PIQP with the controller's PIQP settings, as before (golden runs)."""
+    from hpea_analysis.control.qp import SolverSettings
+    from hpea_analysis.control.registry import build
+    from hpea_analysis.control.settings import config_from_mapping
+
+    cfg = config_from_mapping({name: {"backend": "daqp"}})
+    assert cfg.settings_for(name).backend == "daqp"
+    for other in set(MPC_NAMES) - {name}:
+        assert cfg.settings_for(other).backend == "piqp"
+    m = build(name, cfg.params, cfg.settings_for(name))
+    assert m.settings.backend == "daqp" and isinstance(m.settings.solver, DAQPSettings)
+    assert m.session.backend == "daqp" and isinstance(m.session._session, DAQPSession)
+    assert m.hard_qp()[1].backend == "daqp"
+    d = build(name, TABLE1, None)
+    assert d.session.backend == "piqp" and isinstance(d.settings.solver, SolverSettings)
+    assert isinstance(d.session._session, PIQPSession)
+
+
+def test_backend_setting_refused_on_one_line():
+    from hpea_analysis.control.mpc import MPCSettingsError
+    from hpea_analysis.control.settings import MPC3Settings, config_from_mapping
+    from hpea_analysis.params import ParameterError
+
+    with pytest.raises(ParameterError, match=r"^\[mpc2\] backend = 'osqp': must be one of \['piqp', 'daqp'\]$"):
+        config_from_mapping({"mpc2": {"backend": "osqp"}})
+    with pytest.raises(MPCSettingsError, match=r"PIQP setting\(s\) \['eps_abs'\] given with backend 'daqp'"):
+        build_mpc("mpc3", TABLE1, settings=MPC3Settings(backend="daqp"), eps_abs=1e-9)
+
+
+def test_cli_solver_flag(tmp_path, capsys):
+    """``hpea simulate --solver daqp`` runs MPC3 on DAQP (same RMSE as PIQP to round-off, the
+    differential tests above); an unknown backend or --solver on the linear controller is one
+    line on stderr, exit 2, nothing written."""
+    from hpea_analysis.cli import main
+
+    scen = tmp_path / "s.toml"
+    scen.write_text(SHORT_SCENARIO, encoding="utf-8")
+    res = {}
+    for b in BACKENDS:
+        out = tmp_path / f"{b}.json"
+        assert main(["simulate", "--controller", "mpc3", "--solver", b, "--scenario", str(scen),
+                     "--out", str(out)]) == 0
+        res[b] = json.loads(out.read_text())
+        assert res[b]["solver_failures"] == 0 and res[b]["fallbacks"] == 0
+    # 20 samples, answers certified within ~1e-5 of a scale each (module docstring): the RMSE
+    # of the two runs agrees far below a micrometre
+    assert abs(res["piqp"]["rmse_mm"] - res["daqp"]["rmse_mm"]) <= 1e-6
+    capsys.readouterr()
+    for args, needle in ((["--controller", "mpc3", "--solver", "osqp"], "--solver 'osqp': must be one of"),
+                         (["--controller", "linear", "--solver", "daqp"], "'linear' solves no QP")):
+        out = tmp_path / "bad.json"
+        assert main(["simulate", *args, "--scenario", str(scen), "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert needle in err and err.count("\n") == 1 and not out.exists()
+
+
+def test_table2_backend_comparison_agrees(tmp_path):
+    """The report's Table 2 on DAQP beside PIQP (analysis.closed_loop.backend_comparison) on a
+    short scenario: no failures on either backend, and every figure equal to 1e-6 mm / N: each
+    of the 20 samples' first inputs agrees within the certified tolerance (<= 1e-5 of a scale,
+    module docstring; measured 1e-8), far below what moves an RMSE in mm by 1e-6."""
+    from hpea_analysis.analysis.closed_loop import backend_comparison
+    from hpea_analysis.analysis.metrics import summary
+    from hpea_analysis.sim.loop import run
+    from hpea_analysis.sim.scenarios import load_scenario
+
+    scen = tmp_path / "s.toml"
+    scen.write_text(SHORT_SCENARIO, encoding="utf-8")
+    sc = load_scenario(scen)
+    base = {"mpc3": summary(run("mpc3", sc, TABLE1))}
+    bk = backend_comparison(TABLE1, sc, base, names=("mpc3",))
+    assert bk["backend"] == "daqp" and bk["mpc3"]["summary"]["controller"] == "mpc3"
+    assert bk["mpc3"]["abs_diff"]["solver_failures"] == bk["mpc3"]["abs_diff"]["fallbacks"] == 0
+    assert bk["mpc3"]["summary"]["solver_failures"] == 0
+    assert bk["largest_abs_diff"] <= 1e-6
