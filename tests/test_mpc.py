@@ -674,34 +674,32 @@ def test_design_section_reports_the_qps_as_built():
     assert len(tables[0].rows) == 3 and "mpc_design.json" in sec.json_files
 
 
-def test_mpc1_degenerate_stop_state_solved_by_one_tolerance_retry():
+def test_mpc1_degenerate_stop_state_is_solved_without_a_retry():
     """Found by the fuzz profile (test_property_qp_certificate_and_bounds[mpc1], variant
     heavy_low_supply): at the stop x_p = -0.15 m, v = -6e-8 m/s, both chambers at P_atm,
-    F_e,prev = -30 N, PIQP stalls at MPC1's 1e-10/1e-12 (iteration limit, even at 1000). One
-    retry at ``RETRY_EPS`` (``MPC1_SOLVER.retry``) solves it; the answer is verified as usual
-    and the retry is counted."""
+    F_e,prev = -30 N. Euler's x_p(k+1) = x_p + T_s v lies 6e-10 m beyond the stop whatever the
+    inputs: a predetermined state row. It used to force a slack of 2e-9 under the 1e9 penalty,
+    where PIQP stalled (iteration limit at 1e-10/1e-12 and at 1000 iterations) and only a retry
+    at ``RETRY_EPS`` solved it. Made inactive (``CondensedQP.fixed_rows``), the QP is solved at
+    MPC1's own tolerances without a retry, certified, and the removed violation is counted."""
     from hpea_analysis import verification as V
 
     base = TABLE1
     m_L, C_v, F_sf = base.m_L * 1.4, base.C_v * 0.8, base.F_sf * 1.2
     p = base.replace(m_L=m_L, C_v=C_v, F_sf=F_sf, F_kf=0.72 * F_sf, P_s=3.6e5)
     m = build_mpc("mpc1", p, settings=nominal_model_settings("mpc1", base, p))
+    assert m.qp.fixed_rows.size == 2  # x_p(k+1) upper and lower rows (Euler, (13))
     obs = Observation.from_state(p, (-0.15, -5.960464477539063e-08, 101000.0, 101000.0),
-                         np.full(m.horizon + 1, -0.1425))
+                                 np.full(m.horizon + 1, -0.1425))
     x, r, up = V.model_data(m, obs, np.array([0.0, 0.0, 0.0, 0.0, -30.0]))
-    before = m.stats().qp_retries
     sol = m.solve_qp(x, r, up)
-    assert sol.status == "solved" and sol.ok and sol.qp.retried
+    assert sol.status == "solved" and sol.ok and not sol.qp.retried, sol.qp.message
     assert sol.qp.kkt_max_rel <= 1e-6  # V6 tolerance of the guard
-    assert m.stats().qp_retries == before + 1
-    # without the retry the same QP is a counted solver failure (not a wrong answer)
-    from dataclasses import replace
-
-    from hpea_analysis.control.mpc import MPC1_SOLVER
-
-    m0 = build_mpc("mpc1", p, solver=replace(MPC1_SOLVER, retry=None))
-    x0, r0, up0 = V.model_data(m0, obs, np.array([0.0, 0.0, 0.0, 0.0, -30.0]))
-    assert m0.solve_qp(x0, r0, up0).status == "max_iter_reached"
+    assert sol.slack_max <= 1e-6 and sol.stage == ""  # V9: nothing forced, no hard stage
+    m.reset()
+    cmd = m.step(obs)
+    assert cmd.status == "solved" and not cmd.info.retried
+    assert m.counters["predetermined_violations"] == 1
 
 
 def test_applied_input_is_clipped_into_the_rate_bounds():

@@ -200,6 +200,10 @@ class CommandInfo:
         The control law's output was saturated at the actuator limits.
     F_pd_unsat, F_e_unsat : float or None
         Unsaturated law outputs [N] (linear controller).
+    state_bound_stage : str
+        Soft state bounds (MPC): "" the soft QP's slack was zero; "hard" it was not and the
+        hard-bounded QP's answer was applied; "soft" the hard QP was not solved (infeasible)
+        and the soft answer was applied.
     """
 
     qp_status: str = ""
@@ -220,6 +224,7 @@ class CommandInfo:
     saturated: bool = False
     F_pd_unsat: float | None = None
     F_e_unsat: float | None = None
+    state_bound_stage: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         """The fields by name (for logs and JSON)."""

@@ -111,6 +111,7 @@ from hpea_analysis.control.base import (MPC_NAMES, FALLBACK_HOLD, FALLBACK_NONE,
 from hpea_analysis.control.settings import SETTINGS_CLASSES, MPC2Settings, default_settings_for, model_for
 from hpea_analysis.control.qp import (STATUS_SOLVED, GuardedQP, QPDataError, QPProblem, QPSolution, SolverSession,
                  SolverSettings, VerifyTolerances)
+from hpea_analysis.tolerances import SLACK_TOL
 
 __all__ = ["MPC_NAMES", "MPCSettingsError", "MPCSettings", "CondensedQP", "UnconstrainedLaw",
            "MPCSolution", "MPC", "build_mpc", "default_settings", "MPC1_SLACK_PENALTY",
@@ -511,6 +512,13 @@ class CondensedQP:
         Model state index of each slack.
     n_rate_rows : int
         Number of rate rows at the top of ``G``.
+    fixed_rows : (k,) ndarray of int
+        State rows no input of the horizon influences (their input part of ``G`` is exactly
+        zero: ``x_p(k+1) = x_p(k) + T_s v(k)`` under Euler (13)). Their value is data, not a
+        decision: a violated one is made inactive (:func:`_clamp_fixed`), counted, and never
+        forces a slack (module docstring, "Predetermined state rows").
+    row_state : (m - n_rate_rows,) ndarray of int
+        Bounded-state index (position in ``slack_states`` order) of each state row.
     """
 
     H: np.ndarray
@@ -535,6 +543,8 @@ class CondensedQP:
     n_rate_rows: int
     M: np.ndarray = field(repr=False, default=None)  # [F; Hl; Hu] stacked
     m0: np.ndarray = field(repr=False, default=None)
+    fixed_rows: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0, np.int64))
+    row_state: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0, np.int64))
 
     @property
     def n(self) -> int:
@@ -578,6 +588,8 @@ class CondensedQP:
         out = np.empty(self.M.shape[0])
         if not _qp_vectors(self.M, self.m0, np.ascontiguousarray(theta, dtype=np.float64), out):
             out[:] = np.nan
+        else:
+            _clamp_fixed(out, self.n, self.m, self.fixed_rows)
         return out
 
     def vectors(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -592,6 +604,17 @@ class CondensedQP:
 
     def slacks(self, z) -> np.ndarray:
         return np.asarray(z)[self.n_u:]
+
+    def state_row_excess(self, z, h_l, h_u, n_states: int) -> np.ndarray:
+        """Per bounded state, the largest excess of the inputs ``z[:n_u]`` beyond its state
+        rows (fractions of the state's range, slack columns ignored): the slack the plan
+        needs. 0 where every row holds."""
+        r0 = self.n_rate_rows
+        g = self.G[r0:, :self.n_u] @ np.asarray(z, float)[:self.n_u]
+        ex = np.maximum(np.maximum(g - h_u[r0:], h_l[r0:] - g), 0.0)
+        out = np.zeros(n_states)
+        np.maximum.at(out, self.row_state, ex)
+        return out
 
     def predict(self, x, U) -> np.ndarray:
         """Predicted model states ``x(k+1..k+N)`` as ``(N, nx)`` for inputs ``U`` ``(N, nu)``."""
@@ -706,10 +729,13 @@ def condense(model: LinearModel, s: MPCSettings, soft: bool = True) -> Condensed
     hu0 = np.concatenate(hu_rows) if hu_rows else np.zeros(0)
     M = np.ascontiguousarray(np.vstack([F, Hl, Hu]))
     m0 = np.concatenate([f0, hl0, hu0])
+    # state rows no input influences (exact zeros: the model's structure, e.g. Euler's x_p(k+1))
+    fixed = np.flatnonzero(np.all(G[n_rate:, :N * nu] == 0.0, axis=1)) + n_rate
     return CondensedQP(H=H, F=F, f0=f0, G=G, Hl=Hl, hl0=hl0, Hu=Hu, hu0=hu0, x_l=x_l, x_u=x_u,
                        scale=sc, Phi=Phi, Gam=Gam, W=W, N=N, nx=nx, nu=nu, ny=ny,
                        slack_states=tuple(slack_states) if soft else (), n_rate_rows=n_rate,
-                       M=M, m0=m0)
+                       M=M, m0=m0, fixed_rows=fixed.astype(np.int64),
+                       row_state=np.array([g for g, _ in state_slack_cols], dtype=np.int64))
 
 
 _jit = numba.njit(cache=True, nogil=True)
@@ -778,13 +804,37 @@ def _qp_vectors(M, m0, theta, vec):  # pragma: no cover
 
 
 @_jit
-def _sample_qp(xv, x_op, xd, out_pos, r_const, u_prev, N, M, m0, theta, vec):  # pragma: no cover
+def _clamp_fixed(vec, n, m, rows):  # pragma: no cover
+    """Make the predetermined state rows ``rows`` of ``vec = [c, h_l, h_u]`` inactive where
+    the data violate them: ``h_l <= 0 <= h_u`` (their input part is zero, so the row reads
+    ``h_l <= +/- s <= h_u`` with ``s >= 0`` the slack, or ``h_l <= 0 <= h_u`` in the hard
+    QP). Returns the largest violation removed (0.0 when none)."""
+    worst = 0.0
+    for k in range(rows.shape[0]):
+        r = rows[k]
+        lo = vec[n + r]
+        hi = vec[n + m + r]
+        if lo > 0.0:
+            worst = max(worst, lo)
+            vec[n + r] = 0.0
+        if hi < 0.0:
+            worst = max(worst, -hi)
+            vec[n + m + r] = 0.0
+    return worst
+
+
+@_jit
+def _sample_qp(xv, x_op, xd, out_pos, r_const, u_prev, N, M, m0, theta, vec, n, m,
+               fixed_rows, fixed):  # pragma: no cover
     """One sample's QP data in one compiled call: :func:`_sample_theta` into ``theta``, then
-    :func:`_qp_vectors` into ``vec`` (left unset when ``theta`` is not finite). Returns
+    :func:`_qp_vectors` into ``vec`` (left unset when ``theta`` is not finite), then
+    :func:`_clamp_fixed` (the violation it removed in ``fixed[0]``). Returns
     :func:`_sample_theta`'s code (1: reference padded; + 2: non-finite data)."""
     code = _sample_theta(xv, x_op, xd, out_pos, r_const, u_prev, N, theta)
+    fixed[0] = 0.0
     if code < 2:
         _qp_vectors(M, m0, theta, vec)
+        fixed[0] = _clamp_fixed(vec, n, m, fixed_rows)
     return code
 
 
@@ -829,6 +879,7 @@ class MPCSolution:
     qp: QPSolution
     theta: np.ndarray
     u_prev_clipped: bool = False
+    stage: str = ""
 
     @property
     def kkt(self):
@@ -845,7 +896,8 @@ def _new_counters() -> dict:
     return {"samples": 0, "solved": 0, "failures": {}, "fallback_shifted_plan": 0,
             "fallback_hold": 0, "overruns": 0, "nonfinite_observations": 0,
             "reference_padded": 0, "u_prev_clipped": 0, "slack_active": 0,
-            "fallback_rejected": 0, "applied_clip_events": 0}
+            "fallback_rejected": 0, "applied_clip_events": 0, "hard_stage_used": 0,
+            "hard_stage_unsolved": {}, "predetermined_violations": 0}
 
 
 class MPC:
@@ -922,6 +974,9 @@ class MPC:
         self._dh_arr = self._dh if self._dh is not None else np.zeros(len(settings.u_min))
         self._scale_tol = settings.tol.bound * np.asarray(settings.input_scale, float)
         self._ones = np.ones(self.qp.nu)
+        self._fixed_buf = np.zeros(1)
+        if q.slack_states:
+            self.hard_qp()  # built now, so its setup never falls inside a timed sample
         if self.kind == KIND_VALVES:
             self._command_space = CommandSpace.valves(params)
         else:
@@ -1040,24 +1095,22 @@ class MPC:
         c = np.minimum(np.maximum(u, self._ul), self._uh)  # NaN stays NaN (rejected later)
         return c, bool((c < u).any() or (c > u).any())
 
-    def _solve_theta(self, session: GuardedQP, q: CondensedQP, theta, fresh: bool) -> QPSolution:
-        """The guarded solve for ``theta``; non-finite data is rejected before PIQP
-        (status ``"rejected_data"``)."""
-        # NaN when theta is not finite: the guard rejects it
-        return session.solve_stacked(q.stacked_vectors(theta), fresh)
-
     def _solve_on(self, session: GuardedQP, q: CondensedQP, x, r_stack, u_prev,
-                  fresh: bool = True) -> MPCSolution:
+                  fresh: bool = True, exact: bool = False) -> MPCSolution:
         u_prev, clipped = self._clip_u_prev(u_prev)
         theta = q.theta(x, r_stack, u_prev)
-        sol = self._solve_theta(session, q, theta, fresh)
-        if sol.x is not None:
-            U = q.inputs(sol.x)
-            sl = q.slacks(sol.x)
+        vec = q.stacked_vectors(theta)
+        sol = session.solve_stacked(vec, fresh)  # NaN when theta is not finite: rejected
+        z, stage = sol.x, ""
+        if exact and sol.ok and q.n_s and float(sol.x[q.n_u:].max()) > SLACK_TOL:
+            sol, z, _, stage = self._hard_stage(sol, vec, None)
+        if z is not None:
+            U = q.inputs(z)
+            sl = q.slacks(z)
         else:
             U, sl = None, np.zeros(q.n_s)
-        return MPCSolution(sol.status, sol.qp_status, sol.ok, U, sol.x,
-                           np.asarray(sl, float), sol, theta, clipped)
+        return MPCSolution(sol.status, sol.qp_status, sol.ok, U, z,
+                           np.asarray(sl, float), sol, theta, clipped, stage)
 
     def solve_qp(self, x, r_stack, u_prev) -> MPCSolution:
         """Solve the MPC QP for model-coordinate ``x``, ``r_stack``, ``u_prev``.
@@ -1066,9 +1119,11 @@ class MPC:
         function of the arguments alone (not of what was solved before), and leaves the
         controller's fallback state (plan, previous input, counters) untouched. ``u_prev``
         outside the input bounds is clipped (``u_prev_clipped`` in the answer). Non-finite
-        data is rejected before PIQP (status ``"rejected_data"``).
+        data is rejected before PIQP (status ``"rejected_data"``). With soft state bounds the
+        exact stage applies as in :meth:`step` (``stage`` of the answer: "" none, "hard" the
+        hard QP's answer, "soft" the hard QP unsolved and the soft answer kept).
         """
-        return self._solve_on(self.session, self.qp, x, r_stack, u_prev)
+        return self._solve_on(self.session, self.qp, x, r_stack, u_prev, exact=True)
 
     def hard_qp(self) -> tuple[CondensedQP, GuardedQP]:
         """The same QP with the state rows hard (no slacks), built on first use (V9).
@@ -1140,6 +1195,32 @@ class MPC:
                 return False
         return True
 
+    def _hard_stage(self, soft: QPSolution, vec: np.ndarray, cnt: dict | None):
+        """The exact stage of the soft state bounds (module docstring, "Soft state bounds
+        exact"): the soft answer ``soft`` has a slack above :data:`SLACK_TOL`, so the hard QP
+        of the same sample (``vec = [c, h_l, h_u]`` of the soft QP; the hard QP's are its input
+        part and the same rows) is solved from a fresh setup. Its certified answer replaces
+        the soft one (slack: its own state-row excess, at most the guard's 1e-6); when it is
+        not solved (infeasible: the bounds cannot be met) the soft answer stands. Counted in
+        ``cnt`` (the controller's counters; None: not counted).
+
+        Returns ``(solution, z, slack_max, stage)`` with ``z`` over the soft QP's variables
+        (slacks set to the hard answer's row excess) and ``stage`` "hard" or "soft".
+        """
+        q = self.qp
+        cnt = _new_counters() if cnt is None else cnt
+        cnt["slack_active"] += 1
+        hq, hs = self.hard_qp()
+        hvec = np.concatenate((vec[:q.n_u], vec[q.n:]))
+        hard = hs.solve_stacked(hvec, True)
+        if not hard.ok:
+            cnt["hard_stage_unsolved"][hard.status] = cnt["hard_stage_unsolved"].get(hard.status, 0) + 1
+            return soft, soft.x, float(soft.x[q.n_u:].max()), "soft"
+        cnt["hard_stage_used"] += 1
+        m = q.m
+        ex = hq.state_row_excess(hard.x, hvec[q.n_u:q.n_u + m], hvec[q.n_u + m:], q.n_s)
+        return hard, np.concatenate((hard.x, ex)), float(ex.max()), "hard"
+
     def step(self, obs: Observation) -> Command:
         """One controller sample: solve, verify, fall back if needed; never a non-finite input.
 
@@ -1157,11 +1238,15 @@ class MPC:
         message = ""
         padded = False
         vec = np.empty(q.M.shape[0])
+        fixed = self._fixed_buf
         try:
             xv = np.array(self._get_state(obs), dtype=np.float64)
             code = _sample_qp(xv, self._x_op, self._preview(obs), self._out_pos, self._r_const,
-                              self._u_prev, q.N, q.M, q.m0, np.empty(q.n_theta), vec)
+                              self._u_prev, q.N, q.M, q.m0, np.empty(q.n_theta), vec, q.n, q.m,
+                              q.fixed_rows, fixed)
             padded, ok_data = bool(code & 1), code < 2
+            if fixed[0] > 0.0:
+                cnt["predetermined_violations"] += 1
         except (TypeError, ValueError) as exc:
             ok_data, message = False, f"invalid observation: {exc}"
         cnt["reference_padded"] += padded
@@ -1175,16 +1260,20 @@ class MPC:
         fallback = FALLBACK_NONE
         slack_max = 0.0
         nu = q.nu
+        stage = ""
+        iters, times = 0, (0.0, 0.0, 0.0)
         if sol is not None and sol.ok:
             cnt["solved"] += 1
-            self._plan_z = u = sol.x  # first input: u[:nu] * scale (applied below)
+            u = sol.x  # first input: u[:nu] * scale (applied below)
             scale = q.scale
             self._plan_idx = 0
             self._on_plan = True
             if q.slack_states:
                 slack_max = float(u[q.N * nu:].max())
-                if slack_max > self.settings.tol.bound:
-                    cnt["slack_active"] += 1
+                if slack_max > SLACK_TOL:
+                    iters, times = sol.iterations, (sol.solve_time_us, sol.update_time_us, sol.run_time_us)
+                    sol, u, slack_max, stage = self._hard_stage(sol, vec, cnt)
+            self._plan_z = u
         else:
             cnt["failures"][status] = cnt["failures"].get(status, 0) + 1
             u = None
@@ -1217,12 +1306,12 @@ class MPC:
         plan_index = self._plan_idx if self._on_plan else -1
         if sol is not None:
             info = CommandInfo(
-                iterations=sol.iterations, solve_time_us=sol.solve_time_us,
-                update_time_us=sol.update_time_us, run_time_us=sol.run_time_us,
+                iterations=sol.iterations + iters, solve_time_us=sol.solve_time_us + times[0],
+                update_time_us=sol.update_time_us + times[1], run_time_us=sol.run_time_us + times[2],
                 max_bound_violation=sol.max_bound_violation, slack_max=slack_max,
                 qp_status=sol.qp_status, kkt_max_rel=sol.kkt_max_rel, message=sol.message,
                 retried=sol.retried, reference_padded=padded, plan_index=plan_index,
-                applied_clip=clip, step_time_us=1e6 * dt, overrun=over)
+                applied_clip=clip, step_time_us=1e6 * dt, overrun=over, state_bound_stage=stage)
         else:
             info = CommandInfo(
                 iterations=0, solve_time_us=math.nan, update_time_us=math.nan, run_time_us=math.nan,
