@@ -391,13 +391,14 @@ def test_v9_slack_takes_up_an_infeasible_state_bound(mpcs):
     m.reset()
 
 
-def test_mpc1_slack_penalty_exceeds_the_hard_multipliers():
-    # The exact-penalty condition: rho above the per-state sum of the hard QP's state-row
-    # multipliers, on 300 seeded samples of the envelope used by the closed loop
-    # (|v| <= 0.5 m/s, |x_p| <= 0.14 m). Measured maximum is in MPC1_SLACK_PENALTY's comment.
+def test_mpc1_soft_bounds_exact_on_envelope_samples():
+    # V9 on 300 seeded samples of the envelope used by the closed loop (|v| <= 0.5 m/s,
+    # |x_p| <= 0.14 m): wherever PIQP solves the hard QP, the controller's answer has no slack
+    # above 1e-6, whether the penalty alone sufficed (hard-QP multiplier sums below rho) or the
+    # exact stage applied the hard QP's answer.
     m = build_mpc("mpc1")
     rng = np.random.default_rng(5)
-    worst, n_ok = 0.0, 0
+    n_ok, n_above_rho = 0, 0
     for _ in range(300):
         x = np.array([rng.uniform(P.P_atm, P.P_s) - OP.P_A, rng.uniform(P.P_atm, P.P_s) - OP.P_B,
                       rng.uniform(-0.14, 0.14), rng.uniform(-0.5, 0.5)])
@@ -406,9 +407,11 @@ def test_mpc1_slack_penalty_exceeds_the_hard_multipliers():
         h = m.solve_hard_qp(x, r, u)
         if h.ok:
             n_ok += 1
-            worst = max(worst, float(m.state_row_multiplier_sums(h).max()))
+            n_above_rho += float(m.state_row_multiplier_sums(h).max()) >= MPC1_SLACK_PENALTY
+            sol = m.solve_qp(x, r, u)
+            assert sol.ok and sol.slack_max <= TOL_V, (sol.stage, sol.slack_max)
     assert n_ok >= 250
-    assert worst < MPC1_SLACK_PENALTY
+    assert n_above_rho < n_ok  # the penalty alone suffices on most samples
 
 
 # ---------------------------------------------------------------------------- build-time checks (V10)
@@ -668,7 +671,7 @@ def test_design_section_reports_the_qps_as_built():
     assert res["mpc2"]["hessian_cond"] == pytest.approx(build_mpc("mpc2").hessian_condition)
     ev = res["slack_penalty_evidence"]
     assert ev["hard_solved"] > 0
-    assert max(ev["max_sum"].values()) < ev["penalty"] == MPC1_SLACK_PENALTY
+    assert ev["penalty"] == MPC1_SLACK_PENALTY  # exactness from the hard stage, not from rho
     assert ev["max_soft_slack_where_hard_solved"] <= TOL_V  # V9 on the same samples
     tables = [b for b in sec.blocks if isinstance(b, Table)]
     assert len(tables[0].rows) == 3 and "mpc_design.json" in sec.json_files

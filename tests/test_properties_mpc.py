@@ -34,7 +34,7 @@ import hpea_analysis.control.pressure as pressure_mod
 from hpea_analysis import verification as V
 from hpea_analysis.control.base import Observation
 from hpea_analysis.control.settings import MPC2Settings, nominal_model_settings
-from hpea_analysis.control.mpc import MPC1_SLACK_PENALTY, MPCSettingsError, build_mpc
+from hpea_analysis.control.mpc import MPCSettingsError, build_mpc
 from hpea_analysis.params import TABLE1
 
 P = TABLE1
@@ -217,65 +217,90 @@ def test_unconstrained_law_samples_are_found():
 
 # ---------------------------------------------------------------------------- V9
 
+#: Stop states found by the fuzz profile (seed 20261212; issue 14 item 4): (label, x_p, v, P_A,
+#: P_B, reference shape, u_prev). At 0.1499985 m at P_s the hard QP is feasible and PIQP hit its
+#: iteration limit on it; the other three made the soft QP reach PIQP's iteration limit (a
+#: violated predetermined x_p(k+1) row forcing a slack, or the former 1e9 penalty).
+V9_STOP_EXAMPLES = [
+    ("mpc1", 0.1499985, 6.914572833332546e-05, P.P_s, P.P_s, "constant", "F_e_min"),
+    ("mpc1", 0.1499985, 1e-4, P.P_atm, 400.7e3, "constant", "F_e_min"),
+    ("mpc1", 0.15, 1e-6, P.P_atm, 404000.0, "ramp_out", "F_e_min"),
+    ("mpc3_soft", -0.1499985, -6.1e-5, P.P_s, P.P_s, "constant", (-56.5, -30.0)),
+]
+
+
+def _stop_sample(m, label, x_p, v, P_A, P_B, shape, u_prev, p=P):
+    """Observation and previous input (absolute) of one stop example: reference 0.1425 m on
+    the side of the stop (constant, or moving out at 0.4 m/s, clipped to the stroke)."""
+    N = m.horizon
+    side = math.copysign(1.0, x_p)
+    x_d = side * 0.1425 + (side * 0.4 * np.arange(N + 1) * m.Ts if shape == "ramp_out" else 0.0)
+    obs = Observation.from_state(p, (x_p, v, P_A, P_B), np.clip(x_d, -0.5 * p.L_S, 0.5 * p.L_S))
+    lo = np.asarray(m.settings.u_min, float)
+    up = np.where(np.arange(lo.size) == lo.size - 1, lo, 0.0) if u_prev == "F_e_min" else np.array(u_prev)
+    return obs, up
+
+
 @pytest.mark.parametrize("label", ["mpc1", "mpc3_soft"])
 @given(data=st.data())
-@example(data=None)  # x_p = 0.1499985 m at P_s: the hard QP is feasible, PIQP hits its limit
+@example(data=0)
+@example(data=1)
+@example(data=2)
+@example(data=3)
+@example(data=4)
 def test_property_soft_constraints_exact(label, data):
-    """V9 where the exact-penalty condition holds: wherever the hard-constrained QP is
-    feasible (decided by scipy's HiGHS LP on its rows), a slack above 1e-6 appears only on a
-    state whose hard-QP multipliers exceed the slack penalty rho (the L-infinity exact penalty
-    is exact iff rho exceeds the L1 norm of those multipliers). A slack with multipliers below
-    rho would be a defect of the soft formulation. The strict V9 statement (no slack whenever
-    feasible) fails near the stops: test_v9_strict_at_the_found_counterexample."""
+    """V9 (VERIFICATION.md, strict): wherever the hard-constrained QP is feasible (decided by
+    scipy's HiGHS LP on its rows), the controller's answer has no slack above 1e-6 (the exact
+    stage: a slacked soft answer is replaced by the hard QP's). Where the hard QP is
+    infeasible, the soft answer takes up the violation. @examples: the fuzz-found stop states
+    (V9_STOP_EXAMPLES; 4 is the counterexample of the former exact penalty,
+    V9_COUNTEREXAMPLES[0])."""
     m = soft_controller(label)
-    if data is None:
-        obs = Observation.from_state(P, (0.1499985, 6.914572833332546e-05, P.P_s, P.P_s), np.full(m.horizon + 1, 0.1425))
-        lo, hi = np.asarray(m.settings.u_min, float), np.asarray(m.settings.u_max, float)
-        u_prev = np.where(np.arange(lo.size) == lo.size - 1, lo, 0.0) if label == "mpc1" else 0.5 * (lo + hi)
+    if isinstance(data, int):
+        if data == 4:
+            c = V.V9_COUNTEREXAMPLES[0]
+            if label != c["mpc"]:
+                return
+            obs = Observation.from_state(P, (c["x_p"], c["v"], c["P_A"], c["P_B"]), np.full(m.horizon + 1, c["x_p"]))
+            u_prev = np.asarray(m.settings.u_init, float)
+        else:
+            ex = [e for e in V9_STOP_EXAMPLES if e[0] == label]
+            if data >= len(ex):
+                return
+            obs, u_prev = _stop_sample(m, *ex[data])
     else:
         obs, u_prev = data.draw(qp_sample(m, P))
     x, r, up = V.model_data(m, obs, u_prev)
     feasible = V.hard_qp_feasible(m, x, r, up)
     assert feasible is not None  # the LP oracle gives a verdict
-    soft = m.solve_qp(x, r, up)
-    assert soft.ok, soft.qp.message  # the controller's (soft) QP is always solved
-    if not feasible or soft.slack_max <= TOL_SLACK:
-        return
-    # a slack where the hard QP is feasible: by the exact-penalty theorem the hard QP's
-    # multipliers of that state must exceed rho; check it on the hard QP's own answer
-    hard = m.solve_hard_qp(x, r, up)
-    if not hard.ok:
-        # only PIQP's iteration limit is accepted, on hard problems at the very edge of
-        # feasibility (their multipliers grow without bound); counted, not hidden
-        assert hard.status == "max_iter_reached", hard.qp.message
-        event("V9: hard QP at the edge of feasibility not solved by PIQP (iteration limit)")
-        return
-    event("V9: slack > 1e-6 while the hard QP is feasible (strict V9 fails)")
-    sums = m.state_row_multiplier_sums(hard)
-    for g, s_g in enumerate(soft.slack):
-        if s_g > TOL_SLACK:
-            assert sums[g] >= 0.999 * m.settings.slack_penalty, (g, s_g, sums[g])
+    sol = m.solve_qp(x, r, up)
+    assert sol.ok, sol.qp.message  # the controller's QP is always solved
+    assert sol.qp.kkt_max_rel <= TOL_KKT and sol.qp.max_bound_violation <= TOL_BOUND
+    event(f"V9: hard QP {'feasible' if feasible else 'infeasible'}, stage {sol.stage or 'soft only'}")
+    if feasible:
+        assert sol.slack_max <= TOL_SLACK, (sol.stage, sol.slack_max)  # VERIFICATION.md V9
+        assert sol.stage in ("", "hard")
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="V9 as stated fails near an end stop: x_p = 0.146 m moving out at 0.16 m/s, "
-                   "both chambers at P_s: the hard QP is feasible but its x_p-row multipliers (3.25e9) "
-                   "exceed rho = 1e9, slack 8.5e-4 of the stroke; reported failing")
 def test_v9_strict_at_the_found_counterexample():
+    """The former exact penalty's counterexample (x_p = 0.146 m moving out at 0.16 m/s, both
+    chambers at P_s: hard QP feasible, its x_p-row multipliers 3.25e9 above the penalty, soft
+    slack 8.5e-4 of the stroke): the exact stage applies the hard QP's answer, slack 0."""
     c = V.V9_COUNTEREXAMPLES[0]
     m = soft_controller(c["mpc"])
     obs = Observation.from_state(P, (c["x_p"], c["v"], c["P_A"], c["P_B"]), np.full(m.horizon + 1, c["x_p"]))
     x, r, up = V.model_data(m, obs, np.asarray(m.settings.u_init, float))
-    # preconditions raise RuntimeError (a real failure, not the expected one): the hard QP is
-    # feasible and solved; only the V9 assertion itself is expected to fail
-    if V.hard_qp_feasible(m, x, r, up) is not True or not m.solve_hard_qp(x, r, up).ok:
-        raise RuntimeError("the counterexample's hard QP is no longer feasible and solved")
+    assert V.hard_qp_feasible(m, x, r, up) is True
+    soft_only = m._solve_on(m.session, m.qp, x, r, up)  # the soft QP alone: the slack is there
+    assert soft_only.ok and soft_only.slack_max > TOL_SLACK
+    sol = m.solve_qp(x, r, up)
+    assert sol.ok and sol.stage == "hard" and sol.slack_max <= TOL_SLACK  # VERIFICATION.md V9
     hard = m.solve_hard_qp(x, r, up)
-    sums = m.state_row_multiplier_sums(hard)
-    slack = m.solve_qp(x, r, up).slack_max
-    # VERIFICATION.md V9; fails today (8.5e-4) because sums[2] = 3.25e9 > rho; passes once rho
-    # exceeds the multipliers (then this strict xfail turns into a failure to update)
-    assert slack <= TOL_SLACK, f"slack {slack:.3g}, x_p-row multipliers {sums[2]:.3g}, rho {MPC1_SLACK_PENALTY:g}"
+    np.testing.assert_array_equal(sol.u_plan, hard.u_plan)  # the hard QP's own answer
+    m.reset()
+    cmd = m.step(obs)
+    assert cmd.info.state_bound_stage == "hard" and cmd.info.slack_max <= TOL_SLACK
+    assert m.counters["slack_active"] == 1 and m.counters["hard_stage_used"] == 1
 
 
 # ---------------------------------------------------------------------------- V7/V8/V10 closed loop
@@ -356,8 +381,8 @@ def test_property_settings_rejected_at_build_or_feasible(lo, hi, dlo, dhi, u0, t
 # ---------------------------------------------------------------------------- the measurement
 
 def test_measured_v6_to_v10_records():
-    """The report's V6-V10 figures (seeded draws, quick): each record is the row's figure, and
-    V9 fails by the counterexample above (never hidden)."""
+    """The report's V6-V10 figures (seeded draws, quick): each record is the row's figure; V9
+    passes, the former counterexample included."""
     recs = {c.id: c for c in V.measure_qp_properties(P, quick=True)}
     assert set(recs) == {"V6", "V7", "V8", "V9", "V10"}
     assert recs["V6"].passed and recs["V6"].figure <= TOL_KKT
@@ -369,7 +394,7 @@ def test_measured_v6_to_v10_records():
     assert recs["V10"].details["unusable_samples"] == 0
     # the injected failures of one run per MPC went through fallbacks (fallbacks included)
     assert recs["V10"].details["closed_loop_fallbacks_incl_injected"] >= 3 * 3
-    assert not recs["V9"].passed and recs["V9"].figure > TOL_SLACK
+    assert recs["V9"].passed and recs["V9"].figure <= TOL_SLACK  # the exact stage (V9 strict)
     assert recs["V9"].details["feasible"] > 0 and recs["V9"].details["infeasible"] > 0
     assert math.isfinite(recs["V9"].figure)
 

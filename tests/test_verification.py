@@ -270,9 +270,9 @@ def test_real_verify_run_is_consistent(tmp_path):
     by = {r["id"]: r for r in run}
     for i in ("V6", "V7", "V8", "V19", "V20", "V21"):
         assert by[i]["passed"], i
-    assert by["V9"]["passed"] is False  # V9_COUNTEREXAMPLES: the exact penalty is not exact near a stop
+    assert by["V9"]["passed"] is True  # the exact stage of the soft state bounds (V9_COUNTEREXAMPLES included)
     assert by["V10"]["passed"] is True  # build_mpc rejects input bounds beyond the actuator (fixed)
-    assert by["V9"]["verdict"] == "fail"  # ours to meet: never a finding
+    assert by["V9"]["verdict"] == "pass"  # ours to meet: never a finding
     for i in ("V3", "V4"):  # findings when the analysis functions measure them, else not measured
         assert by[i]["verdict"] == ("finding" if by[i]["measured"] else "fail"), i
 

@@ -52,11 +52,23 @@ Choices where the paper is silent (numbers measured in tests/test_mpc.py and the
 * **MPC1 state bounds (17)**, soft: ``P_A, P_B`` in [P_atm, P_s], ``x_p`` in [-L_S/2, L_S/2],
   ``v`` unbounded. One slack per bounded state over the whole horizon (3 slacks: an L-infinity
   exact penalty per state), each row normalized by the state's range so a slack is a fraction
-  of that range. Penalty ``rho * s + (slack_weight/2) s^2``: exact (``s = 0`` whenever the hard
-  QP is feasible) when ``rho`` exceeds the sum of the hard QP's row multipliers of that state;
+  of that range. Penalty ``rho * s + (slack_weight/2) s^2``; ``s = 0`` when ``rho`` exceeds
+  the sum of the hard QP's row multipliers of that state;
   the quadratic term (weight 10, :data:`MPC_SLACK_WEIGHT`) keeps H positive definite without
   raising its condition number.
   ``rho`` default :data:`MPC1_SLACK_PENALTY`; see its comment for the measurement behind it.
+* **Soft state bounds exact (V9).** Where the soft answer has a slack above
+  :data:`~hpea_analysis.tolerances.SLACK_TOL`, the hard-bounded QP of the same sample is solved
+  (fresh setup, PIQP's default tolerances, :meth:`MPC.hard_qp`); its certified answer is
+  applied, so the slack is zero whenever PIQP solves the hard QP; when it does not (the bounds
+  cannot be met: primal infeasible) the soft answer is applied. Counted
+  (``slack_active``, ``hard_stage_used``, ``hard_stage_unsolved`` by status) and reported per
+  sample (``CommandInfo.state_bound_stage``); iterations and times are those of both solves.
+* **Predetermined state rows.** A state row whose input part is exactly zero (no input of the
+  horizon reaches it: ``x_p(k+1) = x_p(k) + T_s v(k)`` under Euler (13)) constrains data, not
+  decisions. Where the sample's data violate it (at a stop, moving out), it is made inactive
+  (``h_l <= 0 <= h_u``; :func:`_clamp_fixed`) and counted (``predetermined_violations``): it
+  no longer forces a slack, which at the 1e9 penalty used before stalled PIQP (fuzz profile).
   MPC2/MPC3 state bounds are off by default (the paper gives no values; ``soft_state_bounds``).
 * **Affine term.** MPC1 keeps ``w = T_s f(x_op, u_op)`` in the predictions (it is ~1e-17 at (16)
   because the valves are closed and the forces balance; a model about another point uses it).
@@ -118,16 +130,16 @@ __all__ = ["MPC_NAMES", "MPCSettingsError", "MPCSettings", "CondensedQP", "Uncon
            "MPC_SLACK_WEIGHT"]
 
 
-#: Linear exact-penalty weight of MPC1's state-bound slacks [units of J per unit of normalized
-#: violation]. Exactness needs it above the per-state sum of the hard QP's state-row
-#: multipliers. Measured: along the closed loop of the paper-like trajectory the largest sum is
-#: 1.3e2; over 3000 random samples of the envelope (pressures in [P_atm, P_s], |x_p| <= 0.15 m,
-#: |v| <= 1 m/s, random previews and previous inputs) the 99th percentile is 2.0e3 (P_A),
-#: 1.7e3 (P_B), 88 (x_p) and the maximum 9.8e8, at a sample next to infeasibility (x_p near a
-#: stroke end, moving out fast: multipliers grow without bound there). A larger penalty costs
-#: accuracy, because PIQP's relative tolerance scales with |c|: at 1e10 the median iterations
-#: rose from 22 to 26 and the soft answer moved up to 0.76 (in input units) from the hard one.
-MPC1_SLACK_PENALTY = 1e9
+#: Linear penalty weight of the state-bound slacks (MPC1; MPC2/MPC3 with soft bounds) [units of
+#: J per unit of normalized violation]. Exactness (V9) does not rest on it: a slack above
+#: SLACK_TOL sends the sample to the hard QP (``MPC._hard_stage``). It only decides how often
+#: that happens: the slack stays zero where the hard QP's per-state multiplier sums are below
+#: it -- along the paper-like trajectory at most 1.3e2, over 3000 envelope samples p99 2.0e3
+#: (P_A), 1.7e3 (P_B), 88 (x_p), unbounded next to infeasibility. It was 1e9 (an attempt at an
+#: exact penalty): PIQP's tolerances scale with |c|, and the fuzz profile found stop states
+#: where the soft QP reached the iteration limit at 1e9 (even after the retry) and solves in
+#: 11-16 iterations at 1e5 (tests/test_properties_mpc.py, @examples of V6 and V9).
+MPC1_SLACK_PENALTY = 1e5
 #: Quadratic slack weight [J per unit^2]: inside MPC1's Hessian eigenvalue range [1.8, 9.5e9],
 #: so it does not raise the condition number.
 MPC_SLACK_WEIGHT = 10.0
@@ -170,7 +182,7 @@ MPC1_SETUP_EACH_SAMPLE = True
 MPC23_SOLVER = SolverSettings(eps_abs=1e-10, eps_rel=1e-11, preconditioner_iter=0,
                               retry=(("preconditioner_iter", 10), ("eps_abs", 1e-8),
                                      ("eps_rel", 1e-9)))
-#: MPC2/MPC3 with soft state bounds (a non-default option): the slack penalty (1e9) makes the
+#: MPC2/MPC3 with soft state bounds (a non-default option): the slack penalty (then 1e9) made the
 #: linear term dominate, so PIQP keeps its preconditioner, and one verified retry with cost
 #: scaling follows an iteration limit. The fuzz profile found two stop states where PIQP
 #: reaches its limit at every tolerance (1e-8 .. 1e-5, up to 2000 iterations) without cost
@@ -1336,7 +1348,8 @@ class MPC:
             {"choice": "soft state bounds", "value": "off" if s.x_min is None else f"{list(s.x_min)} .. {list(s.x_max)}",
              "why": "exact L-inf penalty per state, rows normalized by the state's range"},
             {"choice": "slack penalty", "value": f"rho = {s.slack_penalty:g}, quadratic {s.slack_weight:g}",
-             "why": "rho above the largest observed per-state sum of hard-QP multipliers"},
+             "why": "above the per-state hard-QP multiplier sums of normal operation; a slack > 1e-6 "
+                    "sends the sample to the hard QP (exact, V9)"},
             {"choice": "input scaling", "value": f"{list(s.input_scale)}",
              "why": f"Hessian condition {self.hessian_condition:.3g}"},
             {"choice": "PIQP settings", "value": f"eps_abs {s.solver.eps_abs:g}, eps_rel {s.solver.eps_rel:g}, "
