@@ -400,8 +400,9 @@ def test_measured_v6_to_v10_records():
 
 
 #: Found by the fuzz profile: MPC3 with soft state bounds (a non-default option) at the stops,
-#: where PIQP reaches its iteration limit at every tolerance tried (1e-8 .. 1e-5, up to 2000
-#: iterations) without cost scaling. (x_p, v, P_A, P_B, x_d, u_prev)
+#: where PIQP reached its iteration limit at every tolerance tried (1e-8 .. 1e-5, up to 2000
+#: iterations) without cost scaling, at the former slack penalty 1e9. (x_p, v, P_A, P_B, x_d,
+#: u_prev)
 MPC3_SOFT_PIQP_FAILURES = [
     (-0.1499985, -0.0, 94410.55855307722, 101000.0, -0.1425, (-124.9269, -30.0)),
     (0.15, 0.15897638610149364, 101000.0, 103958.984375, 0.1425, (148.7427, -30.0)),
@@ -410,11 +411,9 @@ MPC3_SOFT_PIQP_FAILURES = [
 
 @pytest.mark.parametrize("case", MPC3_SOFT_PIQP_FAILURES)
 def test_mpc3_soft_degenerate_stop_state_is_solved(case):
-    """The two fuzz-found states are solved by MPC23_SOFT_SOLVER's one retry with PIQP's cost
-    scaling (measured 14-15 iterations), verified by our certificate and counted; without the
-    retry the same QP is a counted iteration-limit failure, not a wrong answer."""
-    from dataclasses import replace
-
+    """The two fuzz-found states are solved at MPC23_SOFT_SOLVER's first attempt since the
+    penalty is 1e5 (they needed its cost-scaling retry at 1e9), verified by our certificate;
+    no retry is counted."""
     from hpea_analysis.control.mpc import MPC23_SOFT_SOLVER
 
     x_p, v, P_A, P_B, x_d, u_prev = case
@@ -423,8 +422,6 @@ def test_mpc3_soft_degenerate_stop_state_is_solved(case):
     obs = Observation.from_state(P, (x_p, v, P_A, P_B), np.full(m.horizon + 1, x_d))
     x, r, up = V.model_data(m, obs, np.array(u_prev))
     sol = m.solve_qp(x, r, up)
-    assert sol.ok and sol.qp.retried, sol.qp.message
+    assert sol.ok and not sol.qp.retried, sol.qp.message
     assert sol.qp.kkt_max_rel <= TOL_KKT and sol.qp.max_bound_violation <= TOL_BOUND
-    assert m.stats().qp_retries == 1
-    m0 = build_mpc("mpc3", P, soft_state_bounds=True, solver=replace(MPC23_SOFT_SOLVER, retry=None))
-    assert m0.solve_qp(x, r, up).status == "max_iter_reached"
+    assert m.stats().qp_retries == 0
