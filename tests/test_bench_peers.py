@@ -132,12 +132,12 @@ def test_comparison_detects_a_wrong_answer(states):
 
 
 def test_cost_ignores_slack_below_its_bound(states):
-    # MPC1's slacks carry a linear penalty of 1e9 (mpc.MPC1_SLACK_PENALTY): a slack of -1e-7
+    # MPC1's slacks carry a linear penalty (mpc.MPC1_SLACK_PENALTY, 1e5): a slack of -1e-7
     # must not look like a cheaper answer; the cost is evaluated on the projection
     ctrl, _, th, ours = states["mpc1"]
     q = ctrl.qp
     z = ours.z[0].copy()
-    z[q.n_u:] = 0.0  # the interior-point slacks are ~1e-10 > 0, worth ~0.1 of cost at 1e9
+    z[q.n_u:] = 0.0  # the interior-point slacks are ~1e-10 > 0, worth ~1e-5 of cost at 1e5
     J0, v0 = BP.qp_cost_and_violation(q, th[0], z)
     z[q.n_u:] = -1e-7
     J1, v1 = BP.qp_cost_and_violation(q, th[0], z)

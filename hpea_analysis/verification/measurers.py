@@ -254,7 +254,8 @@ def measure_qp_properties(p: Params = TABLE1, quick: bool = True, seed: int = 6)
 
 #: Samples found by the V9 measurement and the property tests where the hard QP is feasible
 #: (scipy HiGHS) yet the soft QP's slack is not zero: near an end stop, moving towards it,
-#: the hard QP's x_p-row multipliers (3.25e9) exceed MPC1's slack penalty (1e9). Reference
+#: the hard QP's x_p-row multipliers (3.25e9) exceed MPC1's slack penalty. The exact stage
+#: (mpc.MPC._hard_stage) applies the hard QP's answer there; kept as a V9 sample. Reference
 #: x_d = x_p over the horizon, previous input u_init.
 V9_COUNTEREXAMPLES = (
     {"mpc": "mpc1", "x_p": 0.146, "v": 0.16, "P_A": 404000.0, "P_B": 404000.0},
