@@ -52,11 +52,23 @@ Choices where the paper is silent (numbers measured in tests/test_mpc.py and the
 * **MPC1 state bounds (17)**, soft: ``P_A, P_B`` in [P_atm, P_s], ``x_p`` in [-L_S/2, L_S/2],
   ``v`` unbounded. One slack per bounded state over the whole horizon (3 slacks: an L-infinity
   exact penalty per state), each row normalized by the state's range so a slack is a fraction
-  of that range. Penalty ``rho * s + (slack_weight/2) s^2``: exact (``s = 0`` whenever the hard
-  QP is feasible) when ``rho`` exceeds the sum of the hard QP's row multipliers of that state;
+  of that range. Penalty ``rho * s + (slack_weight/2) s^2``; ``s = 0`` when ``rho`` exceeds
+  the sum of the hard QP's row multipliers of that state;
   the quadratic term (weight 10, :data:`MPC_SLACK_WEIGHT`) keeps H positive definite without
   raising its condition number.
   ``rho`` default :data:`MPC1_SLACK_PENALTY`; see its comment for the measurement behind it.
+* **Soft state bounds exact (V9).** Where the soft answer has a slack above
+  :data:`~hpea_analysis.tolerances.SLACK_TOL`, the hard-bounded QP of the same sample is solved
+  (fresh setup, PIQP's default tolerances, :meth:`MPC.hard_qp`); its certified answer is
+  applied, so the slack is zero whenever PIQP solves the hard QP; when it does not (the bounds
+  cannot be met: primal infeasible) the soft answer is applied. Counted
+  (``slack_active``, ``hard_stage_used``, ``hard_stage_unsolved`` by status) and reported per
+  sample (``CommandInfo.state_bound_stage``); iterations and times are those of both solves.
+* **Predetermined state rows.** A state row whose input part is exactly zero (no input of the
+  horizon reaches it: ``x_p(k+1) = x_p(k) + T_s v(k)`` under Euler (13)) constrains data, not
+  decisions. Where the sample's data violate it (at a stop, moving out), it is made inactive
+  (``h_l <= 0 <= h_u``; :func:`_clamp_fixed`) and counted (``predetermined_violations``): it
+  no longer forces a slack, which at the 1e9 penalty used before stalled PIQP (fuzz profile).
   MPC2/MPC3 state bounds are off by default (the paper gives no values; ``soft_state_bounds``).
 * **Affine term.** MPC1 keeps ``w = T_s f(x_op, u_op)`` in the predictions (it is ~1e-17 at (16)
   because the valves are closed and the forces balance; a model about another point uses it).
@@ -111,22 +123,23 @@ from hpea_analysis.control.base import (MPC_NAMES, FALLBACK_HOLD, FALLBACK_NONE,
 from hpea_analysis.control.settings import SETTINGS_CLASSES, MPC2Settings, default_settings_for, model_for
 from hpea_analysis.control.qp import (BACKENDS, STATUS_SOLVED, DAQPSettings, GuardedQP, QPDataError, QPProblem, QPSolution,
                  SolverSession, SolverSettings, VerifyTolerances)
+from hpea_analysis.tolerances import SLACK_TOL
 
 __all__ = ["MPC_NAMES", "MPCSettingsError", "MPCSettings", "CondensedQP", "UnconstrainedLaw",
            "MPCSolution", "MPC", "build_mpc", "default_settings", "MPC1_SLACK_PENALTY",
            "MPC_SLACK_WEIGHT"]
 
 
-#: Linear exact-penalty weight of MPC1's state-bound slacks [units of J per unit of normalized
-#: violation]. Exactness needs it above the per-state sum of the hard QP's state-row
-#: multipliers. Measured: along the closed loop of the paper-like trajectory the largest sum is
-#: 1.3e2; over 3000 random samples of the envelope (pressures in [P_atm, P_s], |x_p| <= 0.15 m,
-#: |v| <= 1 m/s, random previews and previous inputs) the 99th percentile is 2.0e3 (P_A),
-#: 1.7e3 (P_B), 88 (x_p) and the maximum 9.8e8, at a sample next to infeasibility (x_p near a
-#: stroke end, moving out fast: multipliers grow without bound there). A larger penalty costs
-#: accuracy, because PIQP's relative tolerance scales with |c|: at 1e10 the median iterations
-#: rose from 22 to 26 and the soft answer moved up to 0.76 (in input units) from the hard one.
-MPC1_SLACK_PENALTY = 1e9
+#: Linear penalty weight of the state-bound slacks (MPC1; MPC2/MPC3 with soft bounds) [units of
+#: J per unit of normalized violation]. Exactness (V9) does not rest on it: a slack above
+#: SLACK_TOL sends the sample to the hard QP (``MPC._hard_stage``). It only decides how often
+#: that happens: the slack stays zero where the hard QP's per-state multiplier sums are below
+#: it -- along the paper-like trajectory at most 1.3e2, over 3000 envelope samples p99 2.0e3
+#: (P_A), 1.7e3 (P_B), 88 (x_p), unbounded next to infeasibility. It was 1e9 (an attempt at an
+#: exact penalty): PIQP's tolerances scale with |c|, and the fuzz profile found stop states
+#: where the soft QP reached the iteration limit at 1e9 (even after the retry) and solves in
+#: 11-16 iterations at 1e5 (tests/test_properties_mpc.py, @examples of V6 and V9).
+MPC1_SLACK_PENALTY = 1e5
 #: Quadratic slack weight [J per unit^2]: inside MPC1's Hessian eigenvalue range [1.8, 9.5e9],
 #: so it does not raise the condition number.
 MPC_SLACK_WEIGHT = 10.0
@@ -169,7 +182,7 @@ MPC1_SETUP_EACH_SAMPLE = True
 MPC23_SOLVER = SolverSettings(eps_abs=1e-10, eps_rel=1e-11, preconditioner_iter=0,
                               retry=(("preconditioner_iter", 10), ("eps_abs", 1e-8),
                                      ("eps_rel", 1e-9)))
-#: MPC2/MPC3 with soft state bounds (a non-default option): the slack penalty (1e9) makes the
+#: MPC2/MPC3 with soft state bounds (a non-default option): the slack penalty (then 1e9) made the
 #: linear term dominate, so PIQP keeps its preconditioner, and one verified retry with cost
 #: scaling follows an iteration limit. The fuzz profile found two stop states where PIQP
 #: reaches its limit at every tolerance (1e-8 .. 1e-5, up to 2000 iterations) without cost
@@ -528,6 +541,13 @@ class CondensedQP:
         Model state index of each slack.
     n_rate_rows : int
         Number of rate rows at the top of ``G``.
+    fixed_rows : (k,) ndarray of int
+        State rows no input of the horizon influences (their input part of ``G`` is exactly
+        zero: ``x_p(k+1) = x_p(k) + T_s v(k)`` under Euler (13)). Their value is data, not a
+        decision: a violated one is made inactive (:func:`_clamp_fixed`), counted, and never
+        forces a slack (module docstring, "Predetermined state rows").
+    row_state : (m - n_rate_rows,) ndarray of int
+        Bounded-state index (position in ``slack_states`` order) of each state row.
     """
 
     H: np.ndarray
@@ -552,6 +572,8 @@ class CondensedQP:
     n_rate_rows: int
     M: np.ndarray = field(repr=False, default=None)  # [F; Hl; Hu] stacked
     m0: np.ndarray = field(repr=False, default=None)
+    fixed_rows: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0, np.int64))
+    row_state: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0, np.int64))
 
     @property
     def n(self) -> int:
@@ -595,6 +617,8 @@ class CondensedQP:
         out = np.empty(self.M.shape[0])
         if not _qp_vectors(self.M, self.m0, np.ascontiguousarray(theta, dtype=np.float64), out):
             out[:] = np.nan
+        else:
+            _clamp_fixed(out, self.n, self.m, self.fixed_rows)
         return out
 
     def vectors(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -609,6 +633,17 @@ class CondensedQP:
 
     def slacks(self, z) -> np.ndarray:
         return np.asarray(z)[self.n_u:]
+
+    def state_row_excess(self, z, h_l, h_u, n_states: int) -> np.ndarray:
+        """Per bounded state, the largest excess of the inputs ``z[:n_u]`` beyond its state
+        rows (fractions of the state's range, slack columns ignored): the slack the plan
+        needs. 0 where every row holds."""
+        r0 = self.n_rate_rows
+        g = self.G[r0:, :self.n_u] @ np.asarray(z, float)[:self.n_u]
+        ex = np.maximum(np.maximum(g - h_u[r0:], h_l[r0:] - g), 0.0)
+        out = np.zeros(n_states)
+        np.maximum.at(out, self.row_state, ex)
+        return out
 
     def predict(self, x, U) -> np.ndarray:
         """Predicted model states ``x(k+1..k+N)`` as ``(N, nx)`` for inputs ``U`` ``(N, nu)``."""
@@ -723,10 +758,13 @@ def condense(model: LinearModel, s: MPCSettings, soft: bool = True) -> Condensed
     hu0 = np.concatenate(hu_rows) if hu_rows else np.zeros(0)
     M = np.ascontiguousarray(np.vstack([F, Hl, Hu]))
     m0 = np.concatenate([f0, hl0, hu0])
+    # state rows no input influences (exact zeros: the model's structure, e.g. Euler's x_p(k+1))
+    fixed = np.flatnonzero(np.all(G[n_rate:, :N * nu] == 0.0, axis=1)) + n_rate
     return CondensedQP(H=H, F=F, f0=f0, G=G, Hl=Hl, hl0=hl0, Hu=Hu, hu0=hu0, x_l=x_l, x_u=x_u,
                        scale=sc, Phi=Phi, Gam=Gam, W=W, N=N, nx=nx, nu=nu, ny=ny,
                        slack_states=tuple(slack_states) if soft else (), n_rate_rows=n_rate,
-                       M=M, m0=m0)
+                       M=M, m0=m0, fixed_rows=fixed.astype(np.int64),
+                       row_state=np.array([g for g, _ in state_slack_cols], dtype=np.int64))
 
 
 _jit = numba.njit(cache=True, nogil=True)
@@ -795,13 +833,37 @@ def _qp_vectors(M, m0, theta, vec):  # pragma: no cover
 
 
 @_jit
-def _sample_qp(xv, x_op, xd, out_pos, r_const, u_prev, N, M, m0, theta, vec):  # pragma: no cover
+def _clamp_fixed(vec, n, m, rows):  # pragma: no cover
+    """Make the predetermined state rows ``rows`` of ``vec = [c, h_l, h_u]`` inactive where
+    the data violate them: ``h_l <= 0 <= h_u`` (their input part is zero, so the row reads
+    ``h_l <= +/- s <= h_u`` with ``s >= 0`` the slack, or ``h_l <= 0 <= h_u`` in the hard
+    QP). Returns the largest violation removed (0.0 when none)."""
+    worst = 0.0
+    for k in range(rows.shape[0]):
+        r = rows[k]
+        lo = vec[n + r]
+        hi = vec[n + m + r]
+        if lo > 0.0:
+            worst = max(worst, lo)
+            vec[n + r] = 0.0
+        if hi < 0.0:
+            worst = max(worst, -hi)
+            vec[n + m + r] = 0.0
+    return worst
+
+
+@_jit
+def _sample_qp(xv, x_op, xd, out_pos, r_const, u_prev, N, M, m0, theta, vec, n, m,
+               fixed_rows, fixed):  # pragma: no cover
     """One sample's QP data in one compiled call: :func:`_sample_theta` into ``theta``, then
-    :func:`_qp_vectors` into ``vec`` (left unset when ``theta`` is not finite). Returns
+    :func:`_qp_vectors` into ``vec`` (left unset when ``theta`` is not finite), then
+    :func:`_clamp_fixed` (the violation it removed in ``fixed[0]``). Returns
     :func:`_sample_theta`'s code (1: reference padded; + 2: non-finite data)."""
     code = _sample_theta(xv, x_op, xd, out_pos, r_const, u_prev, N, theta)
+    fixed[0] = 0.0
     if code < 2:
         _qp_vectors(M, m0, theta, vec)
+        fixed[0] = _clamp_fixed(vec, n, m, fixed_rows)
     return code
 
 
@@ -846,6 +908,7 @@ class MPCSolution:
     qp: QPSolution
     theta: np.ndarray
     u_prev_clipped: bool = False
+    stage: str = ""
 
     @property
     def kkt(self):
@@ -862,7 +925,8 @@ def _new_counters() -> dict:
     return {"samples": 0, "solved": 0, "failures": {}, "fallback_shifted_plan": 0,
             "fallback_hold": 0, "overruns": 0, "nonfinite_observations": 0,
             "reference_padded": 0, "u_prev_clipped": 0, "slack_active": 0,
-            "fallback_rejected": 0, "applied_clip_events": 0}
+            "fallback_rejected": 0, "applied_clip_events": 0, "hard_stage_used": 0,
+            "hard_stage_unsolved": {}, "predetermined_violations": 0}
 
 
 class MPC:
@@ -940,6 +1004,9 @@ class MPC:
         self._dh_arr = self._dh if self._dh is not None else np.zeros(len(settings.u_min))
         self._scale_tol = settings.tol.bound * np.asarray(settings.input_scale, float)
         self._ones = np.ones(self.qp.nu)
+        self._fixed_buf = np.zeros(1)
+        if q.slack_states:
+            self.hard_qp()  # built now, so its setup never falls inside a timed sample
         if self.kind == KIND_VALVES:
             self._command_space = CommandSpace.valves(params)
         else:
@@ -1058,24 +1125,22 @@ class MPC:
         c = np.minimum(np.maximum(u, self._ul), self._uh)  # NaN stays NaN (rejected later)
         return c, bool((c < u).any() or (c > u).any())
 
-    def _solve_theta(self, session: GuardedQP, q: CondensedQP, theta, fresh: bool) -> QPSolution:
-        """The guarded solve for ``theta``; non-finite data is rejected before PIQP
-        (status ``"rejected_data"``)."""
-        # NaN when theta is not finite: the guard rejects it
-        return session.solve_stacked(q.stacked_vectors(theta), fresh)
-
     def _solve_on(self, session: GuardedQP, q: CondensedQP, x, r_stack, u_prev,
-                  fresh: bool = True) -> MPCSolution:
+                  fresh: bool = True, exact: bool = False) -> MPCSolution:
         u_prev, clipped = self._clip_u_prev(u_prev)
         theta = q.theta(x, r_stack, u_prev)
-        sol = self._solve_theta(session, q, theta, fresh)
-        if sol.x is not None:
-            U = q.inputs(sol.x)
-            sl = q.slacks(sol.x)
+        vec = q.stacked_vectors(theta)
+        sol = session.solve_stacked(vec, fresh)  # NaN when theta is not finite: rejected
+        z, stage = sol.x, ""
+        if exact and sol.ok and q.n_s and float(sol.x[q.n_u:].max()) > SLACK_TOL:
+            sol, z, _, stage = self._hard_stage(sol, vec, None)
+        if z is not None:
+            U = q.inputs(z)
+            sl = q.slacks(z)
         else:
             U, sl = None, np.zeros(q.n_s)
-        return MPCSolution(sol.status, sol.qp_status, sol.ok, U, sol.x,
-                           np.asarray(sl, float), sol, theta, clipped)
+        return MPCSolution(sol.status, sol.qp_status, sol.ok, U, z,
+                           np.asarray(sl, float), sol, theta, clipped, stage)
 
     def solve_qp(self, x, r_stack, u_prev) -> MPCSolution:
         """Solve the MPC QP for model-coordinate ``x``, ``r_stack``, ``u_prev``.
@@ -1084,9 +1149,11 @@ class MPC:
         function of the arguments alone (not of what was solved before), and leaves the
         controller's fallback state (plan, previous input, counters) untouched. ``u_prev``
         outside the input bounds is clipped (``u_prev_clipped`` in the answer). Non-finite
-        data is rejected before PIQP (status ``"rejected_data"``).
+        data is rejected before PIQP (status ``"rejected_data"``). With soft state bounds the
+        exact stage applies as in :meth:`step` (``stage`` of the answer: "" none, "hard" the
+        hard QP's answer, "soft" the hard QP unsolved and the soft answer kept).
         """
-        return self._solve_on(self.session, self.qp, x, r_stack, u_prev)
+        return self._solve_on(self.session, self.qp, x, r_stack, u_prev, exact=True)
 
     def hard_qp(self) -> tuple[CondensedQP, GuardedQP]:
         """The same QP with the state rows hard (no slacks), built on first use (V9).
@@ -1160,6 +1227,32 @@ class MPC:
                 return False
         return True
 
+    def _hard_stage(self, soft: QPSolution, vec: np.ndarray, cnt: dict | None):
+        """The exact stage of the soft state bounds (module docstring, "Soft state bounds
+        exact"): the soft answer ``soft`` has a slack above :data:`SLACK_TOL`, so the hard QP
+        of the same sample (``vec = [c, h_l, h_u]`` of the soft QP; the hard QP's are its input
+        part and the same rows) is solved from a fresh setup. Its certified answer replaces
+        the soft one (slack: its own state-row excess, at most the guard's 1e-6); when it is
+        not solved (infeasible: the bounds cannot be met) the soft answer stands. Counted in
+        ``cnt`` (the controller's counters; None: not counted).
+
+        Returns ``(solution, z, slack_max, stage)`` with ``z`` over the soft QP's variables
+        (slacks set to the hard answer's row excess) and ``stage`` "hard" or "soft".
+        """
+        q = self.qp
+        cnt = _new_counters() if cnt is None else cnt
+        cnt["slack_active"] += 1
+        hq, hs = self.hard_qp()
+        hvec = np.concatenate((vec[:q.n_u], vec[q.n:]))
+        hard = hs.solve_stacked(hvec, True)
+        if not hard.ok:
+            cnt["hard_stage_unsolved"][hard.status] = cnt["hard_stage_unsolved"].get(hard.status, 0) + 1
+            return soft, soft.x, float(soft.x[q.n_u:].max()), "soft"
+        cnt["hard_stage_used"] += 1
+        m = q.m
+        ex = hq.state_row_excess(hard.x, hvec[q.n_u:q.n_u + m], hvec[q.n_u + m:], q.n_s)
+        return hard, np.concatenate((hard.x, ex)), float(ex.max()), "hard"
+
     def step(self, obs: Observation) -> Command:
         """One controller sample: solve, verify, fall back if needed; never a non-finite input.
 
@@ -1177,11 +1270,15 @@ class MPC:
         message = ""
         padded = False
         vec = np.empty(q.M.shape[0])
+        fixed = self._fixed_buf
         try:
             xv = np.array(self._get_state(obs), dtype=np.float64)
             code = _sample_qp(xv, self._x_op, self._preview(obs), self._out_pos, self._r_const,
-                              self._u_prev, q.N, q.M, q.m0, np.empty(q.n_theta), vec)
+                              self._u_prev, q.N, q.M, q.m0, np.empty(q.n_theta), vec, q.n, q.m,
+                              q.fixed_rows, fixed)
             padded, ok_data = bool(code & 1), code < 2
+            if fixed[0] > 0.0:
+                cnt["predetermined_violations"] += 1
         except (TypeError, ValueError) as exc:
             ok_data, message = False, f"invalid observation: {exc}"
         cnt["reference_padded"] += padded
@@ -1195,16 +1292,20 @@ class MPC:
         fallback = FALLBACK_NONE
         slack_max = 0.0
         nu = q.nu
+        stage = ""
+        iters, times = 0, (0.0, 0.0, 0.0)
         if sol is not None and sol.ok:
             cnt["solved"] += 1
-            self._plan_z = u = sol.x  # first input: u[:nu] * scale (applied below)
+            u = sol.x  # first input: u[:nu] * scale (applied below)
             scale = q.scale
             self._plan_idx = 0
             self._on_plan = True
             if q.slack_states:
                 slack_max = float(u[q.N * nu:].max())
-                if slack_max > self.settings.tol.bound:
-                    cnt["slack_active"] += 1
+                if slack_max > SLACK_TOL:
+                    iters, times = sol.iterations, (sol.solve_time_us, sol.update_time_us, sol.run_time_us)
+                    sol, u, slack_max, stage = self._hard_stage(sol, vec, cnt)
+            self._plan_z = u
         else:
             cnt["failures"][status] = cnt["failures"].get(status, 0) + 1
             u = None
@@ -1237,12 +1338,12 @@ class MPC:
         plan_index = self._plan_idx if self._on_plan else -1
         if sol is not None:
             info = CommandInfo(
-                iterations=sol.iterations, solve_time_us=sol.solve_time_us,
-                update_time_us=sol.update_time_us, run_time_us=sol.run_time_us,
+                iterations=sol.iterations + iters, solve_time_us=sol.solve_time_us + times[0],
+                update_time_us=sol.update_time_us + times[1], run_time_us=sol.run_time_us + times[2],
                 max_bound_violation=sol.max_bound_violation, slack_max=slack_max,
                 qp_status=sol.qp_status, kkt_max_rel=sol.kkt_max_rel, message=sol.message,
                 retried=sol.retried, reference_padded=padded, plan_index=plan_index,
-                applied_clip=clip, step_time_us=1e6 * dt, overrun=over)
+                applied_clip=clip, step_time_us=1e6 * dt, overrun=over, state_bound_stage=stage)
         else:
             info = CommandInfo(
                 iterations=0, solve_time_us=math.nan, update_time_us=math.nan, run_time_us=math.nan,
@@ -1267,7 +1368,8 @@ class MPC:
             {"choice": "soft state bounds", "value": "off" if s.x_min is None else f"{list(s.x_min)} .. {list(s.x_max)}",
              "why": "exact L-inf penalty per state, rows normalized by the state's range"},
             {"choice": "slack penalty", "value": f"rho = {s.slack_penalty:g}, quadratic {s.slack_weight:g}",
-             "why": "rho above the largest observed per-state sum of hard-QP multipliers"},
+             "why": "above the per-state hard-QP multiplier sums of normal operation; a slack > 1e-6 "
+                    "sends the sample to the hard QP (exact, V9)"},
             {"choice": "input scaling", "value": f"{list(s.input_scale)}",
              "why": f"Hessian condition {self.hessian_condition:.3g}"},
             {"choice": "PIQP settings", "value": f"eps_abs {s.solver.eps_abs:g}, eps_rel {s.solver.eps_rel:g}, "
