@@ -30,7 +30,7 @@ from typing import Any, Mapping
 
 from hpea_analysis.constants import BACKENDS
 from hpea_analysis.control.base import CONTROLLER_NAMES
-from hpea_analysis.params import (CHOICE, FINITE, NONNEG, POSINT, TABLE1, ParameterError, Params, _is_real,
+from hpea_analysis.params import (CHOICE, FINITE, NONNEG, POSINT, TABLE1, ParameterError, Params, _is_real, param_table,
                                   check_field, check_period, param_field as _p, params_from_mapping,
                                   read_toml)
 
@@ -320,11 +320,6 @@ def load_config(path: str | Path | None = None, base: Params = TABLE1) -> RunCon
 
 
 def settings_table(settings) -> list[dict[str, Any]]:
-    """One record per settings field: name, value, unit, source, description."""
-    rows = []
-    for f in fields(settings):
-        v = getattr(settings, f.name)
-        rows.append({"name": f.name, "value": list(v) if isinstance(v, tuple) else v,
-                     "unit": f.metadata["unit"], "source": f.metadata["source"],
-                     "description": f.metadata["doc"]})
-    return rows
+    """One record per settings field: name, value, unit, source, description (the same
+    records as :func:`hpea_analysis.params.param_table`: the fields carry the same metadata)."""
+    return param_table(settings)

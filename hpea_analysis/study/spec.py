@@ -196,6 +196,25 @@ def load_study(path: str | Path) -> StudySpec:
     return study_from_mapping(data, origin=str(path), folder=path.parent)
 
 
+def header_fields(data: Mapping[str, Any], origin: str, keys, err) -> tuple[str, str, int]:
+    """The keys every study or tuning file shares: no key outside ``keys``, ``name`` (default:
+    the file's stem), ``description`` and the required non-negative integer ``seed``.
+    ``err(msg)`` makes the one-line error to raise."""
+    for k in data:
+        if k not in keys:
+            raise err(f"unknown key {k!r} (keys: {', '.join(sorted(keys))})")
+    name = data.get("name", Path(origin).stem)
+    if not isinstance(name, str) or not re.match(r"^[A-Za-z0-9_.-]+$", name):
+        raise err(f"name = {name!r}: expected letters, digits, '_', '-', '.'")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise err(f"description = {description!r}: expected a string")
+    seed = data.get("seed")
+    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+        raise err(f"seed = {seed!r}: expected a non-negative integer (the seed is required)")
+    return name, description, seed
+
+
 def study_from_mapping(data: Mapping[str, Any], origin: str = "study",
                        folder: Path | None = None) -> StudySpec:
     """Validate a study document (see the module docstring for its form)."""
@@ -207,18 +226,7 @@ def study_from_mapping(data: Mapping[str, Any], origin: str = "study",
     def err(msg):
         return StudyError(f"{origin}: {msg}")
 
-    for k in data:
-        if k not in _TOP:
-            raise err(f"unknown key {k!r} (keys: {', '.join(sorted(_TOP))})")
-    name = data.get("name", Path(origin).stem)
-    if not isinstance(name, str) or not re.match(r"^[A-Za-z0-9_.-]+$", name):
-        raise err(f"name = {name!r}: expected letters, digits, '_', '-', '.'")
-    description = data.get("description", "")
-    if not isinstance(description, str):
-        raise err(f"description = {description!r}: expected a string")
-    seed = data.get("seed")
-    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
-        raise err(f"seed = {seed!r}: expected a non-negative integer (the study seed is required)")
+    name, description, seed = header_fields(data, origin, _TOP, err)
     runs = data.get("runs", 1)
     if not isinstance(runs, int) or isinstance(runs, bool) or not 1 <= runs <= _MAX_RUNS:
         raise err(f"runs = {runs!r}: expected an integer in [1, {_MAX_RUNS}]")

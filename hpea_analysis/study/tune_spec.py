@@ -316,24 +316,14 @@ def tune_from_mapping(data: Mapping[str, Any], origin: str = "tune",
     """Validate a tuning document (see the module docstring for its form)."""
     from hpea_analysis.control.registry import registered_names
     from hpea_analysis.control.settings import load_config
+    from hpea_analysis.study.spec import header_fields
 
     folder = Path(".") if folder is None else folder
 
     def err(msg):
         return TuneError(f"{origin}: {msg}")
 
-    for k in data:
-        if k not in _TOP:
-            raise err(f"unknown key {k!r} (keys: {', '.join(sorted(_TOP))})")
-    name = data.get("name", Path(origin).stem)
-    if not isinstance(name, str) or not re.match(r"^[A-Za-z0-9_.-]+$", name):
-        raise err(f"name = {name!r}: expected letters, digits, '_', '-', '.'")
-    description = data.get("description", "")
-    if not isinstance(description, str):
-        raise err(f"description = {description!r}: expected a string")
-    seed = data.get("seed")
-    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
-        raise err(f"seed = {seed!r}: expected a non-negative integer (the seed is required)")
+    name, description, seed = header_fields(data, origin, _TOP, err)
     if "budget" not in data:
         raise err("budget: required (closed-loop evaluations per controller and repeat)")
     budget = _int(data, "budget", None, 1, MAX_BUDGET, err)

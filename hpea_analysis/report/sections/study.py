@@ -21,19 +21,24 @@ from hpea_analysis.study.store import STORE_NAME, StudyStore
 __all__ = ["study_section", "study_folders"]
 
 
-def study_folders(roots=None) -> list[Path]:
-    """Study folders (``summary.json`` and ``study.sqlite`` present) under ``studies/`` of the
-    working directory and of the repository, sorted by name."""
+def result_folders(files: tuple[str, ...], roots=None) -> list[Path]:
+    """Folders holding every one of ``files`` under ``studies/`` of the working directory and of
+    the repository (each once), sorted by name."""
     roots = [Path.cwd() / "studies", REPO_ROOT / "studies"] if roots is None else roots
     seen, out = set(), []
     for root in roots:
         if not Path(root).is_dir():
             continue
         for d in sorted(Path(root).iterdir()):
-            if (d / SUMMARY_NAME).is_file() and (d / STORE_NAME).is_file() and d.resolve() not in seen:
+            if all((d / f).is_file() for f in files) and d.resolve() not in seen:
                 seen.add(d.resolve())
                 out.append(d)
     return out
+
+
+def study_folders(roots=None) -> list[Path]:
+    """Study folders (``summary.json`` and ``study.sqlite`` present), sorted by name."""
+    return result_folders((SUMMARY_NAME, STORE_NAME), roots)
 
 
 def _range(d) -> str:

@@ -15,25 +15,15 @@ import math
 from pathlib import Path
 
 from hpea_analysis.report.blocks import Bullets, Section, Table, Text
-from hpea_analysis.study.spec import REPO_ROOT
+from hpea_analysis.report.sections.study import result_folders
 from hpea_analysis.study.tune import TUNE_DB, TUNING_JSON
 
 __all__ = ["tuning_section", "tuning_folders"]
 
 
 def tuning_folders(roots=None) -> list[Path]:
-    """Tuning folders (``tuning.json`` and ``tune.sqlite`` present) under ``studies/`` of the
-    working directory and of the repository, sorted by name."""
-    roots = [Path.cwd() / "studies", REPO_ROOT / "studies"] if roots is None else roots
-    seen, out = set(), []
-    for root in roots:
-        if not Path(root).is_dir():
-            continue
-        for d in sorted(Path(root).iterdir()):
-            if (d / TUNING_JSON).is_file() and (d / TUNE_DB).is_file() and d.resolve() not in seen:
-                seen.add(d.resolve())
-                out.append(d)
-    return out
+    """Tuning folders (``tuning.json`` and ``tune.sqlite`` present), sorted by name."""
+    return result_folders((TUNING_JSON, TUNE_DB), roots)
 
 
 def _num(v) -> float:
