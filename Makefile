@@ -16,8 +16,10 @@ $(STAMP): pyproject.toml
 report: $(STAMP)
 	$(BIN)/hpea report --out reports
 
+# the suite over TEST_JOBS processes (pytest-xdist; CI has 2 cores)
+TEST_JOBS ?= 2
 test: $(STAMP)
-	HYPOTHESIS_PROFILE=$${HYPOTHESIS_PROFILE:-ci} $(BIN)/python -m pytest
+	HYPOTHESIS_PROFILE=$${HYPOTHESIS_PROFILE:-ci} $(BIN)/python -m pytest -n $(TEST_JOBS)
 
 # every @given test (hypothesis marks them `hypothesis`), nothing else, under the long profile;
 # seeded (FUZZ_SEED) so a run can be repeated, spread over FUZZ_JOBS processes (pytest-xdist)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import re
 import sys
 from pathlib import Path
@@ -253,8 +254,8 @@ def _check_out(path: Path, what: str):
 
 
 #: Fewest recorded plant steps for which :func:`hpea_analysis.analysis.metrics.summary` is
-#: defined (its force-lag fit differentiates F_p, which needs two samples).
-_MIN_STEPS_FOR_METRICS = 2
+#: defined (a run the plant ends in its first step records none).
+_MIN_STEPS_FOR_METRICS = 1
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -365,6 +366,8 @@ COMMANDS = {
 EXIT_IOERR = 74
 #: Exit status after Ctrl-C (128 + SIGINT, as a shell reports it).
 EXIT_INTERRUPTED = 130
+#: Exit status when stdout's reader closed the pipe (128 + SIGPIPE, as a shell reports it).
+EXIT_BROKEN_PIPE = 141
 
 
 def _io_message(exc: OSError) -> str:
@@ -387,6 +390,10 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("hpea: interrupted (no partial file written)", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except BrokenPipeError:  # `hpea scenarios | head`: the reader left; say nothing more
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return EXIT_BROKEN_PIPE
     except OSError as exc:  # the one place IO errors become a message (issue 12 item 2)
         print(f"hpea: error: {_io_message(exc)}", file=sys.stderr)
         return EXIT_IOERR

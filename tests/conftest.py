@@ -21,3 +21,15 @@ settings.register_profile("ci", derandomize=True, database=None, max_examples=50
 settings.register_profile("fuzz", max_examples=20_000, **_common)
 settings.register_profile("dev", max_examples=50, **_common)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+
+import matplotlib.pyplot as plt  # noqa: E402
+import pytest  # noqa: E402
+
+
+@pytest.fixture(autouse=True)
+def _close_figures():
+    """Close every matplotlib figure a test left open (a report builds dozens; matplotlib warns
+    beyond 20 open figures, and warnings are errors here)."""
+    yield
+    plt.close("all")

@@ -187,7 +187,7 @@ def force_lag_fit(r) -> dict[str, float]:
     """Least-squares first-order fit dF_p/dt = kappa_eff (F_p,d - F_p) over the run: the lag the
     inner pressure loop actually shows, against MPC3's model (24) with Table 1's kappa. dF_p/dt
     by second-order differences of the recorded F_p. NaN for MPC1 (no F_p,d)."""
-    if not np.all(np.isfinite(r.F_pd)):
+    if not np.all(np.isfinite(r.F_pd)) or len(r.F_p) < 2:  # MPC1, or no derivative to fit
         return {"kappa_eff_per_s": float("nan"), "r2": float("nan")}
     dF = np.gradient(r.F_p, r.dt_plant)
     e = r.F_pd - r.F_p

@@ -110,6 +110,10 @@ def check_in_stroke(ref, params: Params) -> None:
     """Raise :class:`ScenarioError` when the sampled reference leaves the stroke |x_d| <= L_S/2."""
     dt = params.dt_plant
     half = 0.5 * params.L_S
+    rest = float(ref.rest_position)
+    if abs(rest) > half:  # the plant starts there: name it, not a sample of x_d
+        raise ScenarioError(f"reference {ref.source!r}: rest position x_d = {rest:g} m (the start) "
+                            f"is outside the stroke +/-{half:g} m")
     xmax = ref.max_abs_position()
     if xmax > half:
         i = int(np.argmax(np.abs(ref.x_d)))
