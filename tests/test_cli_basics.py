@@ -91,3 +91,43 @@ def test_progress_wrapper_changes_no_result():
     for field in ("x_p", "F_p", "F_e", "u_v"):
         np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)
     assert b.controller == "linear"
+
+
+def test_closed_pipe_ends_quietly():
+    """``hpea scenarios | head``: the reader has left before hpea writes (its end of the pipe is
+    closed before the process starts, so the first write fails with EPIPE); hpea ends with 141
+    (128 + SIGPIPE, what a shell reports) and no traceback on stderr."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    r, w = os.pipe()
+    os.close(r)  # nobody will read
+    try:
+        proc = subprocess.run([sys.executable, "-m", "hpea_analysis", "scenarios"], stdout=w,
+                              stderr=subprocess.PIPE, env=env, timeout=120)
+    finally:
+        os.close(w)
+    err = proc.stderr.decode()
+    assert proc.returncode == 141, err
+    assert "Traceback" not in err and err == ""
+
+
+def test_start_outside_the_stroke_names_the_start(tmp_path, capsys):
+    """A scenario starting at 0.2 m (the stroke is +/-0.15 m, Table 1 L_S = 0.3 m): the message
+    names the rest position, not a sample of x_d."""
+    sc = tmp_path / "s.toml"
+    sc.write_text('name = "outside"\nstart_m = 0.2\n[[segment]]\ntype = "hold"\nduration_s = 0.1\n')
+    assert main(["simulate", "--controller", "linear", "--scenario", str(sc), "--out", str(tmp_path / "r.json")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "rest position x_d = 0.2 m" in err
+    assert not (tmp_path / "r.json").exists()
+
+
+def test_one_step_run_has_metrics(tmp_path):
+    """A scenario of one plant step (0.5 ms, Table 1 dt_plant): the run completes, its metrics are
+    defined (zero error at rest), exit 0."""
+    sc = tmp_path / "s.toml"
+    sc.write_text('[[segment]]\ntype = "hold"\nduration_s = 0.0005\n')
+    out = tmp_path / "r.json"
+    assert main(["simulate", "--controller", "linear", "--scenario", str(sc), "--out", str(out)]) == 0
+    import json
+    doc = json.loads(out.read_text())
+    assert doc["rmse_mm"] == 0.0 and doc["completed"] is True
