@@ -1,1 +1,1 @@
-"""analysis"""
+"""Figures of merit and verdicts as data: metrics, loop analysis, accuracy, Appendix A, closed-loop checks, identification."""

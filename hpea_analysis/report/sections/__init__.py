@@ -1,1 +1,1 @@
-"""report/sections"""
+"""The report sections: each renders data computed in analysis, verification, bench or study; none decides anything."""
