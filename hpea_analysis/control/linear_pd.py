@@ -5,8 +5,11 @@ Outer loop at ``settings.Ts`` (:class:`~hpea_analysis.control.settings.LinearPDS
 force (26) and PD for the electric force (27); the closed loop runs the inner PI pressure loop
 (20)-(22) on F_p,d (``kind = "force"``, like MPC2/MPC3).
 
-(26)-(27) are typed once, in :func:`hpea_analysis.model.symbolic.linear_laws`, and lambdified here
-with the parameter values substituted.
+(26)-(27) are typed once, in :func:`hpea_analysis.model.symbolic.linear_laws`, and compiled here
+with the parameter values substituted (:func:`hpea_analysis.model.codegen.numeric_kernel`,
+bit-identical to their lambdified form). The compiled step with its saturation
+(:attr:`LinearPD.compiled_law`) serves both :meth:`LinearPD.step` and the compiled closed loop,
+which runs a whole linear-controller run in one call.
 
 Choices where the paper is silent:
 
@@ -27,28 +30,76 @@ import math
 from dataclasses import dataclass
 from functools import lru_cache
 
+import numba
 import numpy as np
-import sympy as sp
 
 from hpea_analysis.model import symbolic as S
+from hpea_analysis.model.codegen import numeric_kernel
 from hpea_analysis.params import TABLE1, Params
 from hpea_analysis.control.settings import LinearPDSettings
 from hpea_analysis.control.base import (KIND_FORCE, Command, CommandInfo, CommandSpace, ControllerStats,
                                         Observation)
 
-__all__ = ["LinearPD", "linear_laws", "x_pd", "v_pd", "a_pd"]
+__all__ = ["LinearPD", "CompiledLaw", "linear_laws", "x_pd", "v_pd", "a_pd"]
 
 # (26)-(27) live in the sympy model with the rest of the equations; re-exported here.
 x_pd, v_pd, a_pd, linear_laws = S.x_pd, S.v_pd, S.a_pd, S.linear_laws
 
 
 @lru_cache(maxsize=64)
-def _lambdified_law(params: Params, settings: LinearPDSettings):
-    """(26)-(27) lambdified once per parameter set and settings (the sympy work takes ~0.05 s,
+def _compiled_law(params: Params, settings: LinearPDSettings):
+    """(26)-(27) compiled once per parameter set and settings (the sympy work takes ~0.05 s,
     more than the controller's whole share of an 11 s closed-loop run)."""
     subs = S.param_subs(params, settings.symbol_values(params))
     F_pd, F_e = (e.subs(subs) for e in linear_laws())
-    return sp.lambdify([S.x_p, S.v, x_pd, v_pd, a_pd], [F_pd, F_e], "math")
+    kernel, c, _ = numeric_kernel([S.x_p, S.v, x_pd, v_pd, a_pd], (F_pd, F_e))
+    step = _step_kernel(kernel)
+    z = np.zeros(2)
+    step(0.0, 0.0, 0.0, 0.0, 0.0, c, z, z, True, np.empty(4))  # compile now, not in a timed sample
+    return step, c
+
+
+@lru_cache(maxsize=16)
+def _step_kernel(law):
+    """The compiled sample of (26)-(27) with its saturation, for one structure of the law."""
+
+    @numba.njit(nogil=True)
+    def linear_step(x_p, v, x_d, v_d, a_d, c, lower, upper, saturate, out):  # pragma: no cover
+        F_pd, F_e = law(x_p, v, x_d, v_d, a_d, c)
+        out[2] = F_pd
+        out[3] = F_e
+        outside = F_pd < lower[0] or F_pd > upper[0] or F_e < lower[1] or F_e > upper[1]
+        if saturate and outside:
+            out[0] = min(max(F_pd, lower[0]), upper[0])
+            out[1] = min(max(F_e, lower[1]), upper[1])
+        else:
+            out[0] = F_pd
+            out[1] = F_e
+        return outside
+
+    return linear_step
+
+
+@dataclass(frozen=True)
+class CompiledLaw:
+    """A controller's law as a compiled kernel the closed loop can run without Python.
+
+    The loop recognises a controller with a ``compiled_law`` attribute of this type (by
+    protocol, not by name) and then evaluates the law inside its compiled loop; the
+    controller's :meth:`step` must call the same kernel, so both paths give the same bits.
+
+    ``kernel(x_p, v, x_d, v_d, a_d, c, lower, upper, saturate, out) -> saturated`` writes
+    ``out = [u_0, u_1, u_0_unsat, u_1_unsat]`` (the command of the ``force`` space
+    ``[F_p,d, F_e]`` [N] and the law before saturation) from the measured position [m] and
+    velocity [m/s] and the reference sample (x_d [m], v_d [m/s], a_d [m/s^2]) at the sample
+    time; ``c`` are its constants, ``lower``/``upper`` the command bounds.
+    """
+
+    kernel: object
+    c: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    saturate: bool
 
 
 @dataclass
@@ -85,13 +136,15 @@ class LinearPD:
             self.Ts = self.settings.Ts
         if not (isinstance(self.Ts, (int, float)) and math.isfinite(self.Ts) and self.Ts > 0):
             raise ValueError(f"Ts = {self.Ts!r} s must be a positive number")
-        self._law = _lambdified_law(self.params, self.settings)
+        kernel, c = _compiled_law(self.params, self.settings)
         space = CommandSpace.force(self.params)
         self.lower, self.upper = space.lower, space.upper
         self._space = space
-        self._bounds = (tuple(float(v) for v in self.lower), tuple(float(v) for v in self.upper))
+        self.compiled_law = CompiledLaw(kernel, c, np.ascontiguousarray(self.lower, dtype=np.float64),
+                                        np.ascontiguousarray(self.upper, dtype=np.float64),
+                                        bool(self.saturate))
 
-    def __getstate__(self):  # the lambdified law is rebuilt on unpickling
+    def __getstate__(self):  # the compiled law is rebuilt on unpickling
         return {"params": self.params, "settings": self.settings, "Ts": self.Ts,
                 "saturate": self.saturate}
 
@@ -118,19 +171,22 @@ class LinearPD:
 
     def law(self, x_p: float, v: float, x_d: float, v_d: float, a_d: float) -> tuple[float, float]:
         """Unsaturated ``(F_p,d, F_e)`` [N] of (26)-(27)."""
-        a, b = self._law(float(x_p), float(v), float(x_d), float(v_d), float(a_d))
-        return float(a), float(b)
+        out = self._evaluate(x_p, v, x_d, v_d, a_d)[1]
+        return float(out[2]), float(out[3])
+
+    def _evaluate(self, x_p, v, x_d, v_d, a_d):
+        cl = self.compiled_law
+        out = np.empty(4)
+        outside = cl.kernel(float(x_p), float(v), float(x_d), float(v_d), float(a_d), cl.c,
+                            cl.lower, cl.upper, cl.saturate, out)
+        return bool(outside), out
 
     def step(self, obs: Observation) -> Command:
         """One sample: (26)-(27) at the current reference sample, saturated if configured."""
-        F_pd, F_e = self.law(obs.x_p, obs.v, obs.x_d[0], obs.v_d[0], obs.a_d[0])
+        outside, out = self._evaluate(obs.x_p, obs.v, obs.x_d[0], obs.v_d[0], obs.a_d[0])
+        F_pd, F_e = float(out[2]), float(out[3])
         if not (math.isfinite(F_pd) and math.isfinite(F_e)):
             raise ValueError(f"linear controller: non-finite command {[F_pd, F_e]} from observation {obs}")
-        (lo0, lo1), (hi0, hi1) = self._bounds
-        outside = F_pd < lo0 or F_pd > hi0 or F_e < lo1 or F_e > hi1
-        if self.saturate and outside:
-            u = np.array([min(max(F_pd, lo0), hi0), min(max(F_e, lo1), hi1)])
-        else:
-            u = np.array([F_pd, F_e])
+        u = out[:2].copy()
         return Command(u=u, kind=KIND_FORCE, status="n/a",
                        info=CommandInfo(F_pd_unsat=F_pd, F_e_unsat=F_e, saturated=outside))

@@ -9,8 +9,14 @@ sympy model stays the single source. Regenerate with ``make codegen``.
 from __future__ import annotations
 
 import argparse
+import inspect
+import re
 import sys
+from functools import lru_cache
 from pathlib import Path
+
+import numba
+import numpy as np
 
 import sympy as sp
 from sympy.printing.pycode import PythonCodePrinter
@@ -98,6 +104,57 @@ def generate() -> str:
         "valve_flows", ["x", "p"], "Mass flows of valves 1-4 [kg/s], eqs. (6)-(7), (9).",
         list(S.valve_flows(S.orifice_area)), names_v))
     return "\n\n".join(src)
+
+
+# ---------------------------------------------------------------------------- runtime kernels
+
+#: A float literal in lambdify's source (not a digit inside a name such as ``lambda_1``).
+_FLOAT_LITERAL = re.compile(r"(?<![\w.])(\d+\.\d*(?:[eE][-+]?\d+)?|\d+[eE][-+]?\d+)")
+
+
+@lru_cache(maxsize=64)
+def _compile_template(template: str, globals_key: tuple):
+    """njit the templated source once per structure (the constants are an argument)."""
+    namespace = dict(globals_key)
+    exec(compile(template, "<hpea_analysis.model.codegen numeric_kernel>", "exec"), namespace)
+    return numba.njit(nogil=True)(namespace["_kernel"])
+
+
+def numeric_kernel(args, exprs) -> tuple:
+    """A numba kernel that evaluates ``exprs`` exactly as ``sympy.lambdify(args, exprs, "math")``.
+
+    The expressions have their parameter values substituted (as the controllers' laws do);
+    lambdify prints them, and every float literal of the printed source is lifted into a
+    constant vector ``c``, so the kernel ``f(*args, c)`` depends only on the *structure* of the
+    expressions: parameter sets with the same structure share one compilation. Every operation
+    is evaluated in lambdify's order on the same double constants (``float`` of the printed
+    literal), so the kernel is bit-identical to the lambdified function (tested).
+
+    Parameters
+    ----------
+    args : sequence of sympy.Symbol
+    exprs : tuple of sympy expressions
+
+    Returns
+    -------
+    (kernel, c, lambdified)
+        The numba dispatcher ``kernel(*args, c) -> tuple``, the float64 constant vector ``c``
+        and the lambdified Python function it reproduces.
+    """
+    fn = sp.lambdify(list(args), tuple(exprs), "math")
+    src = inspect.getsource(fn)
+    consts: list[float] = []
+
+    def lift(m):
+        consts.append(float(m.group(1)))
+        return f"c[{len(consts) - 1}]"
+
+    head, body = src.split("\n", 1)
+    head = re.sub(r"^def _lambdifygenerated\((.*)\):$", r"def _kernel(\1, c):", head)
+    template = head + "\n" + _FLOAT_LITERAL.sub(lift, body)
+    names = sorted(set(re.findall(r"[A-Za-z_]\w*", body)) & set(fn.__globals__))
+    globals_key = tuple((n, fn.__globals__[n]) for n in names)
+    return _compile_template(template, globals_key), np.array(consts, dtype=np.float64), fn
 
 
 def main(argv=None) -> int:
