@@ -29,7 +29,7 @@ import numpy as np
 from hpea_analysis.model import _generated as G
 from hpea_analysis.params import TABLE1, Params
 
-__all__ = ["Plant", "PlantError", "equilibrium_state", "param_vector", "inputs_in_bounds",
+__all__ = ["Plant", "PlantError", "domain_error", "advance_ws", "WORK_ROWS", "OK", "pneumatic_force_kernel", "equilibrium_state", "param_vector", "inputs_in_bounds",
            "N_STATES", "N_INPUTS", "STATE_NAMES", "INPUT_NAMES"]
 
 STATE_NAMES = G.STATE_NAMES
@@ -44,6 +44,9 @@ _pneumatic_force = _jit(G.pneumatic_force)
 _chamber_masses = _jit(G.chamber_masses)
 _valve_flows = _jit(G.valve_flows)
 
+#: F_p of (3) as a compiled kernel ``f(x, pvec)`` (for compiled callers such as the closed loop).
+pneumatic_force_kernel = _pneumatic_force
+
 _IX = {n: i for i, n in enumerate(G.PARAM_NAMES)}
 _I_FSF, _I_LS, _I_VSTICK, _I_FEMAX = _IX["F_sf"], _IX["L_S"], _IX["v_stick"], _IX["F_e_max"]
 
@@ -53,6 +56,11 @@ OK, NONFINITE = 0, 1
 
 class PlantError(RuntimeError):
     """The plant left the physical domain (non-finite state or non-positive pressure)."""
+
+
+def domain_error(out) -> PlantError:
+    """The :class:`PlantError` for the offending state ``out`` (the kernels returned NONFINITE)."""
+    return PlantError(f"plant state left the physical domain: {dict(zip(STATE_NAMES, out))}")
 
 
 def param_vector(p: Params) -> np.ndarray:
@@ -170,25 +178,36 @@ def _clip_inputs(u, p, uc):
     return uc
 
 
-@_jit
-def _advance(x, u, p, dt, n_steps, rk4, out, flows, track):
-    """Integrate ``n_steps`` fixed steps with the input held; result into ``out``.
+#: Rows of the work array of :func:`advance_ws`: current, next, k1..k4, stage state.
+WORK_ROWS = 7
 
-    With ``track``, the mass [kg] through valves 1-4 is added to ``flows``."""
-    n = x.shape[0]
-    uc = np.empty(5)
+
+@_jit
+def advance_ws(x, u, p, dt, n_steps, rk4, out, flows, track, uc, ws):
+    """Integrate ``n_steps`` fixed steps with the input held; result into ``out`` (may be ``x``).
+
+    With ``track``, the mass [kg] through valves 1-4 is added to ``flows``. ``uc`` (5) and
+    ``ws`` (``WORK_ROWS`` x 8) are work arrays (the compiled closed loop allocates them once).
+    Returns ``OK`` or ``NONFINITE`` (then ``out`` holds the offending state)."""
     _clip_inputs(u, p, uc)
-    cur = x.copy()
-    k1 = np.empty(n); k2 = np.empty(n); k3 = np.empty(n); k4 = np.empty(n); xs = np.empty(n)
-    nxt = np.empty(n)
+    cur = ws[0]
+    nxt = ws[1]
+    cur[:] = x
     for _ in range(n_steps):
-        st = _step(cur, uc, p, dt, rk4, nxt, k1, k2, k3, k4, xs, flows, track)
+        st = _step(cur, uc, p, dt, rk4, nxt, ws[2], ws[3], ws[4], ws[5], ws[6], flows, track)
         if st != OK:
             out[:] = nxt
             return st
         cur[:] = nxt
     out[:] = cur
     return OK
+
+
+@_jit
+def _advance(x, u, p, dt, n_steps, rk4, out, flows, track):
+    """:func:`advance_ws` with fresh work arrays."""
+    return advance_ws(x, u, p, dt, n_steps, rk4, out, flows, track, np.empty(5),
+                      np.empty((WORK_ROWS, x.shape[0])))
 
 
 @_jit
@@ -267,8 +286,13 @@ class Plant:
         st = _advance(x, u, self._p if pvec is None else pvec, self.step_size, n_steps,
                       self._rk4, out, acc, track)
         if st != OK:
-            raise PlantError(f"plant state left the physical domain: {dict(zip(STATE_NAMES, out))}")
+            raise domain_error(out)
         return out
+
+    @property
+    def kernel_args(self) -> tuple[np.ndarray, float, bool]:
+        """``(pvec, dt, rk4)`` for :func:`advance_ws` (compiled callers)."""
+        return self._p, self.step_size, self._rk4
 
     @cached_property
     def _rk4(self) -> bool:
@@ -288,7 +312,7 @@ class Plant:
             If the state becomes non-finite or a pressure non-positive.
         """
         if _advance(x, u, self._p, self.step_size, n_steps, self._rk4, out, flows, True) != OK:
-            raise PlantError(f"plant state left the physical domain: {dict(zip(STATE_NAMES, out))}")
+            raise domain_error(out)
         return out
 
     def run(self, x0, U, hold: float | None = None, with_mass: bool = False):

@@ -45,9 +45,11 @@ pneumatic force (3), and the input applied over [t_k, t_k + dt_plant).
 
 from __future__ import annotations
 
+import ctypes
 import math
 import time
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
 import numba
@@ -56,7 +58,8 @@ import numpy as np
 from hpea_analysis.control.base import FALLBACK_NONE, KIND_FORCE, KIND_VALVES, CommandInfo, Controller, Observation
 from hpea_analysis.control.pressure import PressureController
 from hpea_analysis.params import TABLE1, ParameterError, Params
-from hpea_analysis.model.plant import Plant, PlantError, equilibrium_state, inputs_in_bounds
+from hpea_analysis.model.plant import (OK, WORK_ROWS, Plant, advance_ws, domain_error, equilibrium_state,
+                                       inputs_in_bounds, pneumatic_force_kernel)
 from hpea_analysis.sim.result import ClosedLoopResult
 from hpea_analysis.tolerances import RATE_TOL  # V8, re-used by the loop's rate check
 from hpea_analysis.sim.scenarios import ScenarioError, as_reference
@@ -117,11 +120,210 @@ def check_in_stroke(ref, params: Params) -> None:
                             f"is outside the stroke +/-{half:g} m")
 
 
+# ---------------------------------------------------------------------------- compiled parts
+
+# counters as a float vector inside the compiled code (turned into the dict at the end)
+_COUNTER_NAMES = ("solver_failures", "fallbacks", "controller_fallbacks", "loop_holds",
+                  "bound_violations", "max_bound_excess", "nonfinite_commands", "budget_overruns",
+                  "pi_budget_overruns", "rate_violations", "max_rate_excess",
+                  "applied_out_of_bounds", "n_ctrl_samples", "n_pi_samples")
+_C = {n: i for i, n in enumerate(_COUNTER_NAMES)}
+_C_FB, _C_HOLDS, _C_BV, _C_MBE, _C_NONFIN, _C_BUDGET = (_C["fallbacks"], _C["loop_holds"],
+                                                        _C["bound_violations"], _C["max_bound_excess"],
+                                                        _C["nonfinite_commands"], _C["budget_overruns"])
+_C_PIBUDGET, _C_RATE, _C_MRE, _C_AOOB = (_C["pi_budget_overruns"], _C["rate_violations"],
+                                         _C["max_rate_excess"], _C["applied_out_of_bounds"])
+_FLOAT_COUNTERS = ("max_bound_excess", "max_rate_excess")
+# loop actions, as codes inside the compiled code
+_ACTIONS = ("", "clipped", "held")
+_ACT_NONE, _ACT_CLIPPED, _ACT_HELD = 0, 1, 2
+# segment status codes
+_SEG_OK, _SEG_PLANT, _SEG_PI_INPUT, _SEG_LAW = 0, 1, 2, 3
+
+# CLOCK_MONOTONIC through libc, the clock time.perf_counter_ns reads on Linux: the compiled
+# loop times each PI call and each compiled controller call with it
+_libc = ctypes.CDLL(None)
+_clock_gettime = _libc.clock_gettime
+_clock_gettime.argtypes = [ctypes.c_int, ctypes.c_void_p]
+_clock_gettime.restype = ctypes.c_int
+_CLOCK_MONOTONIC = 1
+
+
+@numba.njit(nogil=True)
+def _now_ns(ts):  # pragma: no cover
+    _clock_gettime(_CLOCK_MONOTONIC, ts.ctypes.data)
+    return ts[0] * 1_000_000_000 + ts[1]
+
+
+@numba.njit(cache=True, nogil=True)
+def _excess(u, lower, upper):  # pragma: no cover
+    """Largest excess of ``u`` beyond ``[lower, upper]`` (0 when within; NaN entries give 0,
+    so check finiteness first)."""
+    e = 0.0
+    for i in range(u.shape[0]):
+        e = max(e, u[i] - upper[i], lower[i] - u[i])
+    return e
+
+
+@numba.njit(cache=True, nogil=True)
+def _all_finite(u):  # pragma: no cover
+    for i in range(u.shape[0]):
+        if not math.isfinite(u[i]):
+            return False
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def _vet_numeric(u, lower, upper, held, has_rate, rate_lower, rate_upper, prev, applied, cnt
+                 ):  # pragma: no cover
+    """The numeric vetting of one command of the right shape and kind: finite, within bounds
+    (else counted and projected onto them), its change against the rate bounds (counted).
+
+    Writes the command to apply into ``applied`` (``held`` when not finite) and returns the
+    loop's action code (``_ACT_*``)."""
+    if not _all_finite(u):
+        cnt[_C_NONFIN] += 1
+        applied[:] = held
+        action = _ACT_HELD
+    else:
+        excess = _excess(u, lower, upper)
+        if excess > 0.0:
+            cnt[_C_BV] += 1
+            cnt[_C_MBE] = max(cnt[_C_MBE], excess)
+            for i in range(u.shape[0]):
+                applied[i] = min(max(u[i], lower[i]), upper[i])
+            action = _ACT_CLIPPED
+        else:
+            applied[:] = u
+            action = _ACT_NONE
+    if has_rate:
+        ex = _excess(applied - prev, rate_lower, rate_upper)
+        cnt[_C_MRE] = max(cnt[_C_MRE], ex)
+        if ex > RATE_TOL:
+            cnt[_C_RATE] += 1
+    return action
+
+
+@lru_cache(maxsize=16)
+def _segment_kernel(pi_step):
+    """The compiled stretch between two controller samples, for one compiled PI step."""
+
+    @numba.njit(nogil=True)
+    def segment(k0, k1, force, x, held, u_plant, n_pi, q, h_pi, pi_st, cd, cp, co, uv, pvec, dt,
+                rk4, F_e_max, flows, uc, ws, X, U, Fp, Fpd, pi_ns, pi_budget_ns, cnt, ts
+                ):  # pragma: no cover
+        """Plant steps k0..k1-1 (k0 a controller sample): PI loop (20)-(22) every ``n_pi``
+        steps on the held F_p,d, the applied-input check, the per-step records, RK4.
+
+        Returns ``(status, k_done, q)``: ``_SEG_OK``, ``_SEG_PLANT`` (``x`` holds the state
+        that left the domain) or ``_SEG_PI_INPUT`` (non-finite PI input)."""
+        for k in range(k0, k1):
+            if force and k % n_pi == 0:
+                if not (math.isfinite(held[0]) and math.isfinite(x[2]) and math.isfinite(x[3])):
+                    return _SEG_PI_INPUT, k, q
+                t0 = _now_ns(ts)
+                pi_step(held[0], x[2], x[3], h_pi, pi_st, cd, cp, co, uv)
+                t1 = _now_ns(ts)
+                pi_ns[q] = t1 - t0
+                if t1 - t0 > pi_budget_ns:
+                    cnt[_C_PIBUDGET] += 1
+                q += 1
+                u_plant[0] = uv[0]
+                u_plant[1] = uv[1]
+                u_plant[2] = uv[2]
+                u_plant[3] = uv[3]
+                u_plant[4] = held[1]
+            if k == k0 or (force and k % n_pi == 0):
+                if not inputs_in_bounds(u_plant, F_e_max):
+                    cnt[_C_AOOB] += 1
+                    for i in range(4):
+                        ui = 0.0 if math.isnan(u_plant[i]) else u_plant[i]
+                        u_plant[i] = min(max(ui, 0.0), 1.0)
+                    u4 = 0.0 if math.isnan(u_plant[4]) else u_plant[4]  # +/-inf: clipped below
+                    u_plant[4] = min(F_e_max, max(-F_e_max, u4))
+            X[k] = x
+            U[k] = u_plant
+            if force:
+                Fpd[k] = held[0]
+            Fp[k] = pneumatic_force_kernel(x, pvec)
+            if advance_ws(x, u_plant, pvec, dt, 1, rk4, x, flows, True, uc, ws) != OK:
+                return _SEG_PLANT, k + 1, q
+        return _SEG_OK, k1, q
+
+    return segment
+
+
+@lru_cache(maxsize=16)
+def _compiled_run_kernel(segment, law):
+    """A whole closed loop of a controller with a compiled law, in one compiled call."""
+
+    @numba.njit(nogil=True)
+    def run_all(N, n_ctrl, Ts, backward, xd, vd, ad, c, lower, upper, saturate, has_rate,
+                rate_lower, rate_upper, prev, budget_ns, calc_ns, cmd_raw, cmd_app, actions,
+                saturated, x, held, u_plant, n_pi, h_pi, pi_st, cd, cp, co, pvec, dt, rk4,
+                F_e_max, flows, X, U, Fp, Fpd, pi_ns, pi_budget_ns, cnt, ts):  # pragma: no cover
+        """Returns ``(status, k_done, j, q)`` (``_SEG_LAW``: the law returned a non-finite
+        command at sample ``j``)."""
+        out = np.empty(4)
+        applied = np.empty(held.shape[0])
+        uv = np.empty(4)
+        uc = np.empty(5)
+        ws = np.empty((WORK_ROWS, x.shape[0]))
+        x_prev = x[0]
+        q = 0
+        j = 0
+        k = 0
+        while k < N:
+            if backward and j > 0:
+                v_meas = (x[0] - x_prev) / Ts
+            else:
+                v_meas = x[1]
+            x_prev = x[0]
+            t0 = _now_ns(ts)
+            outside = law(x[0], v_meas, xd[k], vd[k], ad[k], c, lower, upper, saturate, out)
+            t1 = _now_ns(ts)
+            calc_ns[j] = t1 - t0
+            if t1 - t0 > budget_ns:
+                cnt[_C_BUDGET] += 1
+            if not (math.isfinite(out[2]) and math.isfinite(out[3])):
+                return _SEG_LAW, k, j, q
+            cmd_raw[j, 0] = out[0]
+            cmd_raw[j, 1] = out[1]
+            act = _vet_numeric(out[:2], lower, upper, held, has_rate, rate_lower, rate_upper,
+                               prev, applied, cnt)
+            actions[j] = act
+            if act == _ACT_HELD:
+                cnt[_C_HOLDS] += 1
+                cnt[_C_FB] += 1
+            saturated[j] = outside
+            held[:] = applied
+            prev[:] = applied
+            cmd_app[j] = applied
+            j += 1
+            st, k_done, q = segment(k, min(k + n_ctrl, N), True, x, held, u_plant, n_pi, q, h_pi,
+                                    pi_st, cd, cp, co, uv, pvec, dt, rk4, F_e_max, flows, uc, ws,
+                                    X, U, Fp, Fpd, pi_ns, pi_budget_ns, cnt, ts)
+            if st != _SEG_OK:
+                return st, k_done, j, q
+            k = k_done
+        return _SEG_OK, k, j, q
+
+    return run_all
+
+
 # ---------------------------------------------------------------------------- the loop
 
 def simulate(plant: Plant, controller: Controller, reference, options: SimOptions | None = None
              ) -> ClosedLoopResult:
     """Run one closed loop on the nonlinear plant.
+
+    Everything between two controller samples (plant RK4 steps, the PI loop (20)-(22) at its
+    own rate, the applied-input check, the per-step records) runs in one compiled call; Python
+    is touched once per controller sample (the controller's ``step``, timed alone, and the
+    checks of its command). A controller that declares a compiled law (an attribute
+    ``compiled_law`` with ``kernel``, ``c``, ``lower``, ``upper``, ``saturate``, as
+    :class:`hpea_analysis.control.linear_pd.CompiledLaw`; force command space) runs the whole
+    loop in one compiled call, its law timed alone inside it.
 
     Parameters
     ----------
@@ -162,13 +364,17 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
     if kind not in (KIND_VALVES, KIND_FORCE):
         raise ValueError(f"unknown controller kind {kind!r}")
     force = kind == KIND_FORCE
-    lower, upper = space.lower, space.upper
+    lower = np.ascontiguousarray(space.lower, dtype=np.float64)
+    upper = np.ascontiguousarray(space.upper, dtype=np.float64)
     n_ctrl = _steps_of(ctrl.Ts, dt, f"{ctrl.name} sampling period Ts")
     Ts_pi = (p.Ts_pi if options.Ts_pi is None else options.Ts_pi) if force else float("nan")
-    n_pi = _steps_of(Ts_pi, dt, "Ts_pi") if force else 0
-    pi = PressureController(p, Ts_pi) if force else None
+    n_pi = _steps_of(Ts_pi, dt, "Ts_pi") if force else 1
+    pi = PressureController(p, Ts_pi if force else None)
     n_prev = int(ctrl.horizon) + 1
-    rate_bounds = (space.rate_lower, space.rate_upper) if space.has_rate_bounds else None
+    has_rate = bool(space.has_rate_bounds)
+    m = len(lower)
+    rate_lower = np.ascontiguousarray(space.rate_lower if has_rate else np.zeros(m), dtype=np.float64)
+    rate_upper = np.ascontiguousarray(space.rate_upper if has_rate else np.zeros(m), dtype=np.float64)
 
     N = ref.n_samples - 1
     if options.duration is not None:
@@ -177,7 +383,6 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
         raise ScenarioError(f"reference {ref.source!r}: nothing to simulate ({N} plant steps)")
     M = (N + n_ctrl - 1) // n_ctrl
     n_pi_samples = (N + n_pi - 1) // n_pi if force else 0
-    m = len(lower)
 
     if options.x0 is None:
         x = equilibrium_state(p, float(ref.rest_position))
@@ -202,15 +407,12 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
     solve_us = np.full(M, np.nan)
     cmd_raw = np.full((M, m), np.nan)
     cmd_app = np.full((M, m), np.nan)
-    loop_action: list[str] = []
+    actions = np.zeros(M, dtype=np.int64)
     saturated = np.zeros(M, dtype=bool)
     qp_bv = np.full(M, np.nan)
-    pi_ns = np.zeros(n_pi_samples, dtype=np.int64)
+    pi_ns = np.zeros(max(n_pi_samples, 1), dtype=np.int64)
 
-    c = dict(solver_failures=0, fallbacks=0, controller_fallbacks=0, loop_holds=0,
-             bound_violations=0, max_bound_excess=0.0, nonfinite_commands=0, budget_overruns=0,
-             pi_budget_overruns=0, rate_violations=0, max_rate_excess=0.0,
-             applied_out_of_bounds=0, n_ctrl_samples=0, n_pi_samples=0)
+    cnt = np.zeros(len(_COUNTER_NAMES))
     budget_ns = ctrl.Ts * 1e9
     pi_budget_ns = Ts_pi * 1e9 if force else math.inf
 
@@ -219,14 +421,37 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
     # input (its u_init), not from the zero command held before the first sample
     prev_applied = np.array(ctrl.previous_input, dtype=float)
     u_plant = np.zeros(5)
-    x_prev_sample = float(x[0])
-    j = 0  # controller sample index
-    q = 0  # PI sample index
+    pvec, _, rk4 = plant.kernel_args
+    cd, cp, co = pi.laws.constants
+    segment = _segment_kernel(pi.laws.step_kernel)
+    h_pi = 0.5 * pi.Ts
+    ts = np.zeros(2, dtype=np.int64)
+    pi_st = pi.state
+    F_e_max = float(p.F_e_max)
     completed, reason = True, ""
-    k_done = 0
-    perf = time.perf_counter_ns
-    for k in range(N):
-        if k % n_ctrl == 0:
+    law = getattr(ctrl, "compiled_law", None)
+    if law is not None and force and m == 2:
+        seg_status, k_done, j, q = _compiled_run_kernel(segment, law.kernel)(
+            N, n_ctrl, float(ctrl.Ts), options.velocity == "backward_difference", ref.x_d, ref.v_d,
+            ref.a_d, law.c, law.lower, law.upper, law.saturate, has_rate, rate_lower, rate_upper,
+            prev_applied, budget_ns, calc_ns, cmd_raw, cmd_app, actions, saturated, x, held,
+            u_plant, n_pi, h_pi, pi_st, cd, cp, co, pvec, dt, rk4, F_e_max, flows, X, U, Fp,
+            Fpd_rec, pi_ns, pi_budget_ns, cnt, ts)
+        if seg_status == _SEG_LAW:
+            raise ValueError(f"{ctrl.name}: non-finite command from the compiled law at "
+                             f"t = {k_done * dt:g} s, state {x.tolist()}")
+        status = ["n/a"] * j
+        qp_status = [str(_NO_INFO.qp_status)] * j
+        fallback = [LOOP_HOLD if a == _ACT_HELD else "" for a in actions[:j]]
+    else:
+        seg_status, k_done, j, q = _SEG_OK, 0, 0, 0
+        uv = np.empty(4)
+        uc = np.empty(5)
+        ws = np.empty((WORK_ROWS, 8))
+        applied = np.empty(m)
+        x_prev_sample = float(x[0])
+        perf = time.perf_counter_ns
+        for k in range(0, N, n_ctrl):
             if options.velocity == "state" or j == 0:
                 v_meas = float(x[1])
             else:
@@ -240,20 +465,25 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
             t1 = perf()
             calc_ns[j] = t1 - t0
             if t1 - t0 > budget_ns:
-                c["budget_overruns"] += 1
-            applied, action = _vet(cmd, kind, m, lower, upper, held, c, cmd_raw, j)
+                cnt[_C_BUDGET] += 1
+            u, raw = _usable(cmd, kind, m)
+            if raw is not None:
+                cmd_raw[j] = raw
+            action = _vet_numeric(u, lower, upper, held, has_rate, rate_lower, rate_upper,
+                                  prev_applied, applied, cnt)
+            actions[j] = action
             status.append(str(getattr(cmd, "status", "missing")))
             fb = str(getattr(cmd, "fallback", FALLBACK_NONE) or "")
-            if action == "held":
+            if action == _ACT_HELD:
                 fb = fb or LOOP_HOLD
-                c["loop_holds"] += 1
+                cnt[_C_HOLDS] += 1
             fallback.append(fb)
             if status[-1] not in _OK_STATUS:
-                c["solver_failures"] += 1
+                cnt[_C["solver_failures"]] += 1
             if getattr(cmd, "fallback", FALLBACK_NONE):
-                c["controller_fallbacks"] += 1
+                cnt[_C["controller_fallbacks"]] += 1
             if fb:
-                c["fallbacks"] += 1
+                cnt[_C_FB] += 1
             info = getattr(cmd, "info", None) or _NO_INFO
             qp_status.append(str(info.qp_status))
             if info.iterations is not None:
@@ -263,45 +493,23 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
             if info.max_bound_violation is not None:
                 qp_bv[j] = float(info.max_bound_violation)
             saturated[j] = bool(info.saturated)
-            loop_action.append(action)
-            if rate_bounds is not None:
-                ex = _excess(applied - prev_applied, rate_bounds[0], rate_bounds[1])
-                c["max_rate_excess"] = max(c["max_rate_excess"], ex)
-                if ex > RATE_TOL:
-                    c["rate_violations"] += 1
-            prev_applied = applied
-            held = applied
+            prev_applied = applied.copy()
+            held = applied.copy()
             cmd_app[j] = applied
             j += 1
             if not force:
-                u_plant = applied.copy()
-        if force and k % n_pi == 0:
-            t0 = perf()
-            uv = pi.step(float(held[0]), float(x[2]), float(x[3]))
-            t1 = perf()
-            pi_ns[q] = t1 - t0
-            if t1 - t0 > pi_budget_ns:
-                c["pi_budget_overruns"] += 1
-            q += 1
-            u_plant = np.array([uv[0], uv[1], uv[2], uv[3], held[1]])
-        if k % n_ctrl == 0 or (force and k % n_pi == 0):
-            if not inputs_in_bounds(u_plant, p.F_e_max):
-                c["applied_out_of_bounds"] += 1
-                u_plant = np.nan_to_num(u_plant, nan=0.0)
-                u_plant[:4] = np.clip(u_plant[:4], 0.0, 1.0)
-                u_plant[4] = min(p.F_e_max, max(-p.F_e_max, u_plant[4]))
-        X[k] = x
-        U[k] = u_plant
-        if force:
-            Fpd_rec[k] = held[0]
-        Fp[k] = plant.pneumatic_force(x)
-        try:
-            x = plant.advance_into(x, u_plant, x, flows)  # u_plant vetted above
-        except PlantError as exc:
-            completed, reason = False, f"t = {(k + 1) * dt:g} s: {exc}"
-            k_done = k + 1
-            break
-        k_done = k + 1
+                u_plant[:] = applied
+            seg_status, k_done, q = segment(k, min(k + n_ctrl, N), force, x, held, u_plant, n_pi, q,
+                                            h_pi, pi_st, cd, cp, co, uv, pvec, dt, rk4, F_e_max,
+                                            flows, uc, ws, X, U, Fp, Fpd_rec, pi_ns, pi_budget_ns,
+                                            cnt, ts)
+            if seg_status != _SEG_OK:
+                break
+    if seg_status == _SEG_PLANT:
+        completed, reason = False, f"t = {k_done * dt:g} s: {domain_error(x)}"
+    elif seg_status == _SEG_PI_INPUT:
+        raise ValueError(f"non-finite input to the pressure loop: F_pd={held[0]}, P_A={x[2]}, P_B={x[3]}")
+    c = {n: (float(v) if n in _FLOAT_COUNTERS else int(v)) for n, v in zip(_COUNTER_NAMES, cnt)}
     c["n_ctrl_samples"] = j
     c["qp_retries"] = ctrl.stats().qp_retries - retries0
     c["n_pi_samples"] = q
@@ -315,71 +523,24 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
         u_v=U[:n, :4].copy(), F_pd=Fpd_rec[:n].copy(),
         t_ctrl=t_ctrl[:j], calc_ns=calc_ns[:j], status=tuple(status), fallback=tuple(fallback),
         qp_status=tuple(qp_status), iterations=iterations[:j], solve_time_us=solve_us[:j],
-        cmd=cmd_raw[:j], cmd_applied=cmd_app[:j], loop_action=tuple(loop_action),
+        cmd=cmd_raw[:j], cmd_applied=cmd_app[:j], loop_action=tuple(_ACTIONS[a] for a in actions[:j]),
         saturated=saturated[:j], qp_bound_violation=qp_bv[:j], pi_calc_ns=pi_ns[:q], counters=c,
         air_mass_kg=flows.copy(), completed=completed, abort_reason=reason)
 
 
-@numba.njit(cache=True, nogil=True)
-def _excess(u, lower, upper):  # pragma: no cover
-    """Largest excess of ``u`` beyond ``[lower, upper]`` (0 when within; NaN entries give 0,
-    so check finiteness first)."""
-    e = 0.0
-    for i in range(u.shape[0]):
-        e = max(e, u[i] - upper[i], lower[i] - u[i])
-    return e
-
-
-@numba.njit(cache=True, nogil=True)
-def _all_finite(u):  # pragma: no cover
-    for i in range(u.shape[0]):
-        if not math.isfinite(u[i]):
-            return False
-    return True
-
-
-def _vet(cmd, kind, m, lower, upper, held, c, cmd_raw, j):
-    """Check a command: usable (finite, right kind and shape) and within bounds.
-
-    Returns the command to apply and the loop's action: "" (as returned), "clipped" (a bound
-    was exceeded: counted, projected onto the bound) or "held" (unusable: previous command)."""
+def _usable(cmd, kind, m):
+    """``(u, raw)``: the command's ``u`` as a float vector of shape (m,), NaN when it is
+    unusable (wrong kind or shape: the vetting then holds the previous command and counts a
+    non-finite command), and what is recorded as returned (None when not of shape (m,))."""
     u = getattr(cmd, "u", None)
     try:
         u = np.asarray(u, dtype=float).reshape(-1)
     except (TypeError, ValueError):
-        u = None
-    if (u is None or u.shape != (m,) or getattr(cmd, "kind", kind) != kind
-            or not _all_finite(u)):
-        c["nonfinite_commands"] += 1
-        if u is not None and u.shape == (m,):
-            cmd_raw[j] = u
-        return held.copy(), "held"
-    cmd_raw[j] = u
-    excess = _excess(u, lower, upper)
-    if excess > 0.0:
-        c["bound_violations"] += 1
-        c["max_bound_excess"] = max(c["max_bound_excess"], excess)
-        return np.clip(u, lower, upper), "clipped"
-    return u.copy(), ""
+        return np.full(m, np.nan), None
+    if u.shape != (m,):
+        return np.full(m, np.nan), None
+    if getattr(cmd, "kind", kind) != kind:
+        return np.full(m, np.nan), u
+    return np.ascontiguousarray(u), u
 
 
-# ---------------------------------------------------------------------------- the common case
-
-def run(controller, reference, params: Params = TABLE1, options: SimOptions | None = None,
-        settings=None, **build_options) -> ClosedLoopResult:
-    """The common case: ``simulate(Plant(params), build(controller, params, settings,
-    **build_options), reference, options)``.
-
-    ``controller`` is a registered name (:mod:`hpea_analysis.control.registry`; ``settings``
-    an instance of its settings class, default Table 1) or a controller object (then no
-    settings). The reference is checked against the stroke before any controller is built.
-    """
-    from hpea_analysis.control.registry import build
-
-    plant = Plant(params)
-    if isinstance(controller, str):
-        check_in_stroke(as_reference(reference, params.dt_plant), params)
-        controller = build(controller, params, settings, **build_options)
-    elif settings is not None or build_options:
-        raise ParameterError("settings given with a controller object")
-    return simulate(plant, controller, reference, options)
