@@ -544,3 +544,23 @@ def _usable(cmd, kind, m):
     return np.ascontiguousarray(u), u
 
 
+# ---------------------------------------------------------------------------- the common case
+
+def run(controller, reference, params: Params = TABLE1, options: SimOptions | None = None,
+        settings=None, **build_options) -> ClosedLoopResult:
+    """The common case: ``simulate(Plant(params), build(controller, params, settings,
+    **build_options), reference, options)``.
+
+    ``controller`` is a registered name (:mod:`hpea_analysis.control.registry`; ``settings``
+    an instance of its settings class, default Table 1) or a controller object (then no
+    settings). The reference is checked against the stroke before any controller is built.
+    """
+    from hpea_analysis.control.registry import build
+
+    plant = Plant(params)
+    if isinstance(controller, str):
+        check_in_stroke(as_reference(reference, params.dt_plant), params)
+        controller = build(controller, params, settings, **build_options)
+    elif settings is not None or build_options:
+        raise ParameterError("settings given with a controller object")
+    return simulate(plant, controller, reference, options)
