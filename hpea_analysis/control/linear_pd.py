@@ -5,11 +5,12 @@ Outer loop at ``settings.Ts`` (:class:`~hpea_analysis.control.settings.LinearPDS
 force (26) and PD for the electric force (27); the closed loop runs the inner PI pressure loop
 (20)-(22) on F_p,d (``kind = "force"``, like MPC2/MPC3).
 
-(26)-(27) are typed once, in :func:`hpea_analysis.model.symbolic.linear_laws`, and compiled here
-with the parameter values substituted (:func:`hpea_analysis.model.codegen.numeric_kernel`,
-bit-identical to their lambdified form). The compiled step with its saturation
-(:attr:`LinearPD.compiled_law`) serves both :meth:`LinearPD.step` and the compiled closed loop,
-which runs a whole linear-controller run in one call.
+(26)-(27) are typed once, in :func:`hpea_analysis.model.symbolic.linear_laws`, and evaluated here
+with the parameter values substituted, as a term table
+(:func:`hpea_analysis.model.codegen.affine_table`, bit-identical to their lambdified form) read
+by one module-level compiled kernel, :func:`linear_step` (its compiled code cached on disk).
+The step with its saturation (:attr:`LinearPD.compiled_law`) serves both :meth:`LinearPD.step`
+and the compiled closed loop, which runs a whole linear-controller run in one call.
 
 Choices where the paper is silent:
 
@@ -34,69 +35,75 @@ import numba
 import numpy as np
 
 from hpea_analysis.model import symbolic as S
-from hpea_analysis.model.codegen import numeric_kernel
+from hpea_analysis.model.codegen import affine_table, affine_value
 from hpea_analysis.params import TABLE1, Params
 from hpea_analysis.control.settings import LinearPDSettings
 from hpea_analysis.control.base import (KIND_FORCE, Command, CommandInfo, CommandSpace, ControllerStats,
                                         Observation)
 
-__all__ = ["LinearPD", "CompiledLaw", "linear_laws", "x_pd", "v_pd", "a_pd"]
+__all__ = ["LinearPD", "AffineLaw", "linear_step", "linear_laws", "x_pd", "v_pd", "a_pd"]
 
 # (26)-(27) live in the sympy model with the rest of the equations; re-exported here.
 x_pd, v_pd, a_pd, linear_laws = S.x_pd, S.v_pd, S.a_pd, S.linear_laws
 
 
 @lru_cache(maxsize=64)
-def _compiled_law(params: Params, settings: LinearPDSettings):
-    """(26)-(27) compiled once per parameter set and settings (the sympy work takes ~0.05 s,
-    more than the controller's whole share of an 11 s closed-loop run)."""
+def _law_table(params: Params, settings: LinearPDSettings) -> np.ndarray:
+    """The term table of (26)-(27), once per parameter set and settings (the sympy work takes
+    ~0.05 s, more than the controller's whole share of an 11 s closed-loop run)."""
     subs = S.param_subs(params, settings.symbol_values(params))
-    F_pd, F_e = (e.subs(subs) for e in linear_laws())
-    kernel, c, _ = numeric_kernel([S.x_p, S.v, x_pd, v_pd, a_pd], (F_pd, F_e))
-    step = _step_kernel(kernel)
+    table = affine_table([S.x_p, S.v, x_pd, v_pd, a_pd], tuple(e.subs(subs) for e in linear_laws()),
+                         "(26)-(27)")
+    table.setflags(write=False)
     z = np.zeros(2)
-    step(0.0, 0.0, 0.0, 0.0, 0.0, c, z, z, True, np.empty(4))  # compile now, not in a timed sample
-    return step, c
+    linear_step(0.0, 0.0, 0.0, 0.0, 0.0, table, z, z, True, np.empty(4))  # compile (or load) now,
+    return table                                                          # not in a timed sample
 
 
-@lru_cache(maxsize=16)
-def _step_kernel(law):
-    """The compiled sample of (26)-(27) with its saturation, for one structure of the law."""
+@numba.njit(cache=True, nogil=True)
+def linear_step(x_p, v, x_d, v_d, a_d, table, lower, upper, saturate, out):  # pragma: no cover
+    """One sample of (26)-(27) with its saturation, compiled (:class:`AffineLaw`).
 
-    @numba.njit(nogil=True)
-    def linear_step(x_p, v, x_d, v_d, a_d, c, lower, upper, saturate, out):  # pragma: no cover
-        F_pd, F_e = law(x_p, v, x_d, v_d, a_d, c)
-        out[2] = F_pd
-        out[3] = F_e
-        outside = F_pd < lower[0] or F_pd > upper[0] or F_e < lower[1] or F_e > upper[1]
-        if saturate and outside:
-            out[0] = min(max(F_pd, lower[0]), upper[0])
-            out[1] = min(max(F_e, lower[1]), upper[1])
-        else:
-            out[0] = F_pd
-            out[1] = F_e
-        return outside
-
-    return linear_step
+    Writes ``out = [F_p,d, F_e, F_p,d unsaturated, F_e unsaturated]`` [N] from the measured
+    position [m] and velocity [m/s] and the reference sample (x_d [m], v_d [m/s],
+    a_d [m/s^2]); returns whether the law left ``[lower, upper]``.
+    """
+    args = np.empty(5)
+    args[0] = x_p
+    args[1] = v
+    args[2] = x_d
+    args[3] = v_d
+    args[4] = a_d
+    F_pd = affine_value(table, 0, args)
+    F_e = affine_value(table, 1, args)
+    out[2] = F_pd
+    out[3] = F_e
+    outside = F_pd < lower[0] or F_pd > upper[0] or F_e < lower[1] or F_e > upper[1]
+    if saturate and outside:
+        out[0] = min(max(F_pd, lower[0]), upper[0])
+        out[1] = min(max(F_e, lower[1]), upper[1])
+    else:
+        out[0] = F_pd
+        out[1] = F_e
+    return outside
 
 
 @dataclass(frozen=True)
-class CompiledLaw:
-    """A controller's law as a compiled kernel the closed loop can run without Python.
+class AffineLaw:
+    """A controller's law, affine in the measurement and the reference sample, as data the
+    closed loop evaluates without Python (:func:`linear_step`).
 
     The loop recognises a controller with a ``compiled_law`` attribute of this type (by
-    protocol, not by name) and then evaluates the law inside its compiled loop; the
-    controller's :meth:`step` must call the same kernel, so both paths give the same bits.
+    protocol: the attributes below) and then runs the whole closed loop in one compiled call;
+    the controller's :meth:`step` calls the same kernel, so both paths give the same bits.
 
-    ``kernel(x_p, v, x_d, v_d, a_d, c, lower, upper, saturate, out) -> saturated`` writes
-    ``out = [u_0, u_1, u_0_unsat, u_1_unsat]`` (the command of the ``force`` space
-    ``[F_p,d, F_e]`` [N] and the law before saturation) from the measured position [m] and
-    velocity [m/s] and the reference sample (x_d [m], v_d [m/s], a_d [m/s^2]) at the sample
-    time; ``c`` are its constants, ``lower``/``upper`` the command bounds.
+    ``table`` is the term table (:func:`hpea_analysis.model.codegen.affine_table`) of
+    ``(F_p,d, F_e)`` [N] in the arguments ``(x_p, v, x_d, v_d, a_d)`` (m, m/s, m, m/s, m/s^2);
+    ``lower``/``upper`` are the command bounds [N], ``saturate`` whether the law saturates at
+    them.
     """
 
-    kernel: object
-    c: np.ndarray
+    table: np.ndarray
     lower: np.ndarray
     upper: np.ndarray
     saturate: bool
@@ -136,13 +143,13 @@ class LinearPD:
             self.Ts = self.settings.Ts
         if not (isinstance(self.Ts, (int, float)) and math.isfinite(self.Ts) and self.Ts > 0):
             raise ValueError(f"Ts = {self.Ts!r} s must be a positive number")
-        kernel, c = _compiled_law(self.params, self.settings)
+        table = _law_table(self.params, self.settings)
         space = CommandSpace.force(self.params)
         self.lower, self.upper = space.lower, space.upper
         self._space = space
-        self.compiled_law = CompiledLaw(kernel, c, np.ascontiguousarray(self.lower, dtype=np.float64),
-                                        np.ascontiguousarray(self.upper, dtype=np.float64),
-                                        bool(self.saturate))
+        self.compiled_law = AffineLaw(table, np.ascontiguousarray(self.lower, dtype=np.float64),
+                                      np.ascontiguousarray(self.upper, dtype=np.float64),
+                                      bool(self.saturate))
 
     def __getstate__(self):  # the compiled law is rebuilt on unpickling
         return {"params": self.params, "settings": self.settings, "Ts": self.Ts,
@@ -177,8 +184,8 @@ class LinearPD:
     def _evaluate(self, x_p, v, x_d, v_d, a_d):
         cl = self.compiled_law
         out = np.empty(4)
-        outside = cl.kernel(float(x_p), float(v), float(x_d), float(v_d), float(a_d), cl.c,
-                            cl.lower, cl.upper, cl.saturate, out)
+        outside = linear_step(float(x_p), float(v), float(x_d), float(v_d), float(a_d), cl.table,
+                              cl.lower, cl.upper, cl.saturate, out)
         return bool(outside), out
 
     def step(self, obs: Observation) -> Command:

@@ -49,14 +49,16 @@ import ctypes
 import math
 import time
 from dataclasses import dataclass
-from functools import lru_cache
 from typing import Any
 
+import llvmlite.binding as llvm
 import numba
 import numpy as np
+from numba import types
 
 from hpea_analysis.control.base import FALLBACK_NONE, KIND_FORCE, KIND_VALVES, CommandInfo, Controller, Observation
-from hpea_analysis.control.pressure import PressureController
+from hpea_analysis.control.linear_pd import linear_step
+from hpea_analysis.control.pressure import PressureController, pi_step
 from hpea_analysis.params import TABLE1, ParameterError, Params
 from hpea_analysis.model.plant import (OK, WORK_ROWS, Plant, advance_ws, domain_error, equilibrium_state,
                                        inputs_in_bounds, pneumatic_force_kernel)
@@ -141,16 +143,16 @@ _ACT_NONE, _ACT_CLIPPED, _ACT_HELD = 0, 1, 2
 _SEG_OK, _SEG_PLANT, _SEG_PI_INPUT, _SEG_LAW = 0, 1, 2, 3
 
 # CLOCK_MONOTONIC through libc, the clock time.perf_counter_ns reads on Linux: the compiled
-# loop times each PI call and each compiled controller call with it
-_libc = ctypes.CDLL(None)
-_clock_gettime = _libc.clock_gettime
-_clock_gettime.argtypes = [ctypes.c_int, ctypes.c_void_p]
-_clock_gettime.restype = ctypes.c_int
+# loop times each PI call and each compiled controller call with it. The compiled code calls
+# the symbol by name (resolved when the code is loaded, so it can be cached on disk).
+llvm.add_symbol("clock_gettime", ctypes.cast(ctypes.CDLL(None).clock_gettime, ctypes.c_void_p).value)
+_clock_gettime = types.ExternalFunction("clock_gettime", types.int32(types.int32, types.voidptr))
 _CLOCK_MONOTONIC = 1
 
 
-@numba.njit(nogil=True)
+@numba.njit(cache=True, nogil=True)
 def _now_ns(ts):  # pragma: no cover
+    """Monotonic time [ns]; ``ts`` is an int64 work array of 2 (struct timespec)."""
     _clock_gettime(_CLOCK_MONOTONIC, ts.ctypes.data)
     return ts[0] * 1_000_000_000 + ts[1]
 
@@ -204,111 +206,103 @@ def _vet_numeric(u, lower, upper, held, has_rate, rate_lower, rate_upper, prev, 
     return action
 
 
-@lru_cache(maxsize=16)
-def _segment_kernel(pi_step):
-    """The compiled stretch between two controller samples, for one compiled PI step."""
+@numba.njit(cache=True, nogil=True)
+def _segment(k0, k1, force, x, held, u_plant, n_pi, q, h_pi, pi_st, cd, cp, as_printed, co, uv,
+             pvec, dt, rk4, F_e_max, flows, uc, ws, X, U, Fp, Fpd, pi_ns, pi_budget_ns, cnt, ts
+             ):  # pragma: no cover
+    """Plant steps k0..k1-1 (k0 a controller sample): PI loop (20)-(22) every ``n_pi``
+    steps on the held F_p,d, the applied-input check, the per-step records, RK4.
 
-    @numba.njit(nogil=True)
-    def segment(k0, k1, force, x, held, u_plant, n_pi, q, h_pi, pi_st, cd, cp, co, uv, pvec, dt,
-                rk4, F_e_max, flows, uc, ws, X, U, Fp, Fpd, pi_ns, pi_budget_ns, cnt, ts
-                ):  # pragma: no cover
-        """Plant steps k0..k1-1 (k0 a controller sample): PI loop (20)-(22) every ``n_pi``
-        steps on the held F_p,d, the applied-input check, the per-step records, RK4.
-
-        Returns ``(status, k_done, q)``: ``_SEG_OK``, ``_SEG_PLANT`` (``x`` holds the state
-        that left the domain) or ``_SEG_PI_INPUT`` (non-finite PI input)."""
-        for k in range(k0, k1):
-            if force and k % n_pi == 0:
-                if not (math.isfinite(held[0]) and math.isfinite(x[2]) and math.isfinite(x[3])):
-                    return _SEG_PI_INPUT, k, q
-                t0 = _now_ns(ts)
-                pi_step(held[0], x[2], x[3], h_pi, pi_st, cd, cp, co, uv)
-                t1 = _now_ns(ts)
-                pi_ns[q] = t1 - t0
-                if t1 - t0 > pi_budget_ns:
-                    cnt[_C_PIBUDGET] += 1
-                q += 1
-                u_plant[0] = uv[0]
-                u_plant[1] = uv[1]
-                u_plant[2] = uv[2]
-                u_plant[3] = uv[3]
-                u_plant[4] = held[1]
-            if k == k0 or (force and k % n_pi == 0):
-                if not inputs_in_bounds(u_plant, F_e_max):
-                    cnt[_C_AOOB] += 1
-                    for i in range(4):
-                        ui = 0.0 if math.isnan(u_plant[i]) else u_plant[i]
-                        u_plant[i] = min(max(ui, 0.0), 1.0)
-                    u4 = 0.0 if math.isnan(u_plant[4]) else u_plant[4]  # +/-inf: clipped below
-                    u_plant[4] = min(F_e_max, max(-F_e_max, u4))
-            X[k] = x
-            U[k] = u_plant
-            if force:
-                Fpd[k] = held[0]
-            Fp[k] = pneumatic_force_kernel(x, pvec)
-            if advance_ws(x, u_plant, pvec, dt, 1, rk4, x, flows, True, uc, ws) != OK:
-                return _SEG_PLANT, k + 1, q
-        return _SEG_OK, k1, q
-
-    return segment
-
-
-@lru_cache(maxsize=16)
-def _compiled_run_kernel(segment, law):
-    """A whole closed loop of a controller with a compiled law, in one compiled call."""
-
-    @numba.njit(nogil=True)
-    def run_all(N, n_ctrl, Ts, backward, xd, vd, ad, c, lower, upper, saturate, has_rate,
-                rate_lower, rate_upper, prev, budget_ns, calc_ns, cmd_raw, cmd_app, actions,
-                saturated, x, held, u_plant, n_pi, h_pi, pi_st, cd, cp, co, pvec, dt, rk4,
-                F_e_max, flows, X, U, Fp, Fpd, pi_ns, pi_budget_ns, cnt, ts):  # pragma: no cover
-        """Returns ``(status, k_done, j, q)`` (``_SEG_LAW``: the law returned a non-finite
-        command at sample ``j``)."""
-        out = np.empty(4)
-        applied = np.empty(held.shape[0])
-        uv = np.empty(4)
-        uc = np.empty(5)
-        ws = np.empty((WORK_ROWS, x.shape[0]))
-        x_prev = x[0]
-        q = 0
-        j = 0
-        k = 0
-        while k < N:
-            if backward and j > 0:
-                v_meas = (x[0] - x_prev) / Ts
-            else:
-                v_meas = x[1]
-            x_prev = x[0]
+    Returns ``(status, k_done, q)``: ``_SEG_OK``, ``_SEG_PLANT`` (``x`` holds the state
+    that left the domain) or ``_SEG_PI_INPUT`` (non-finite PI input)."""
+    for k in range(k0, k1):
+        if force and k % n_pi == 0:
+            if not (math.isfinite(held[0]) and math.isfinite(x[2]) and math.isfinite(x[3])):
+                return _SEG_PI_INPUT, k, q
             t0 = _now_ns(ts)
-            outside = law(x[0], v_meas, xd[k], vd[k], ad[k], c, lower, upper, saturate, out)
+            pi_step(held[0], x[2], x[3], h_pi, pi_st, cd, cp, as_printed, co, uv)
             t1 = _now_ns(ts)
-            calc_ns[j] = t1 - t0
-            if t1 - t0 > budget_ns:
-                cnt[_C_BUDGET] += 1
-            if not (math.isfinite(out[2]) and math.isfinite(out[3])):
-                return _SEG_LAW, k, j, q
-            cmd_raw[j, 0] = out[0]
-            cmd_raw[j, 1] = out[1]
-            act = _vet_numeric(out[:2], lower, upper, held, has_rate, rate_lower, rate_upper,
-                               prev, applied, cnt)
-            actions[j] = act
-            if act == _ACT_HELD:
-                cnt[_C_HOLDS] += 1
-                cnt[_C_FB] += 1
-            saturated[j] = outside
-            held[:] = applied
-            prev[:] = applied
-            cmd_app[j] = applied
-            j += 1
-            st, k_done, q = segment(k, min(k + n_ctrl, N), True, x, held, u_plant, n_pi, q, h_pi,
-                                    pi_st, cd, cp, co, uv, pvec, dt, rk4, F_e_max, flows, uc, ws,
-                                    X, U, Fp, Fpd, pi_ns, pi_budget_ns, cnt, ts)
-            if st != _SEG_OK:
-                return st, k_done, j, q
-            k = k_done
-        return _SEG_OK, k, j, q
+            pi_ns[q] = t1 - t0
+            if t1 - t0 > pi_budget_ns:
+                cnt[_C_PIBUDGET] += 1
+            q += 1
+            u_plant[0] = uv[0]
+            u_plant[1] = uv[1]
+            u_plant[2] = uv[2]
+            u_plant[3] = uv[3]
+            u_plant[4] = held[1]
+        if k == k0 or (force and k % n_pi == 0):
+            if not inputs_in_bounds(u_plant, F_e_max):
+                cnt[_C_AOOB] += 1
+                for i in range(4):
+                    ui = 0.0 if math.isnan(u_plant[i]) else u_plant[i]
+                    u_plant[i] = min(max(ui, 0.0), 1.0)
+                u4 = 0.0 if math.isnan(u_plant[4]) else u_plant[4]  # +/-inf: clipped below
+                u_plant[4] = min(F_e_max, max(-F_e_max, u4))
+        X[k] = x
+        U[k] = u_plant
+        if force:
+            Fpd[k] = held[0]
+        Fp[k] = pneumatic_force_kernel(x, pvec)
+        if advance_ws(x, u_plant, pvec, dt, 1, rk4, x, flows, True, uc, ws) != OK:
+            return _SEG_PLANT, k + 1, q
+    return _SEG_OK, k1, q
 
-    return run_all
+
+@numba.njit(cache=True, nogil=True)
+def _run_affine(N, n_ctrl, Ts, backward, xd, vd, ad, table, lower, upper, saturate, has_rate,
+                rate_lower, rate_upper, prev, budget_ns, calc_ns, cmd_raw, cmd_app, actions,
+                saturated, x, held, u_plant, n_pi, h_pi, pi_st, cd, cp, as_printed, co, pvec, dt,
+                rk4, F_e_max, flows, X, U, Fp, Fpd, pi_ns, pi_budget_ns, cnt, ts
+                ):  # pragma: no cover
+    """A whole closed loop of a controller with an affine law
+    (:class:`hpea_analysis.control.linear_pd.AffineLaw`), in one compiled call.
+
+    Returns ``(status, k_done, j, q)`` (``_SEG_LAW``: the law returned a non-finite command at
+    sample ``j``)."""
+    out = np.empty(4)
+    applied = np.empty(held.shape[0])
+    uv = np.empty(4)
+    uc = np.empty(5)
+    ws = np.empty((WORK_ROWS, x.shape[0]))
+    x_prev = x[0]
+    q = 0
+    j = 0
+    k = 0
+    while k < N:
+        if backward and j > 0:
+            v_meas = (x[0] - x_prev) / Ts
+        else:
+            v_meas = x[1]
+        x_prev = x[0]
+        t0 = _now_ns(ts)
+        outside = linear_step(x[0], v_meas, xd[k], vd[k], ad[k], table, lower, upper, saturate, out)
+        t1 = _now_ns(ts)
+        calc_ns[j] = t1 - t0
+        if t1 - t0 > budget_ns:
+            cnt[_C_BUDGET] += 1
+        if not (math.isfinite(out[2]) and math.isfinite(out[3])):
+            return _SEG_LAW, k, j, q
+        cmd_raw[j, 0] = out[0]
+        cmd_raw[j, 1] = out[1]
+        act = _vet_numeric(out[:2], lower, upper, held, has_rate, rate_lower, rate_upper,
+                           prev, applied, cnt)
+        actions[j] = act
+        if act == _ACT_HELD:
+            cnt[_C_HOLDS] += 1
+            cnt[_C_FB] += 1
+        saturated[j] = outside
+        held[:] = applied
+        prev[:] = applied
+        cmd_app[j] = applied
+        j += 1
+        st, k_done, q = _segment(k, min(k + n_ctrl, N), True, x, held, u_plant, n_pi, q, h_pi,
+                                 pi_st, cd, cp, as_printed, co, uv, pvec, dt, rk4, F_e_max,
+                                 flows, uc, ws, X, U, Fp, Fpd, pi_ns, pi_budget_ns, cnt, ts)
+        if st != _SEG_OK:
+            return st, k_done, j, q
+        k = k_done
+    return _SEG_OK, k, j, q
 
 
 # ---------------------------------------------------------------------------- the loop
@@ -320,10 +314,11 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
     Everything between two controller samples (plant RK4 steps, the PI loop (20)-(22) at its
     own rate, the applied-input check, the per-step records) runs in one compiled call; Python
     is touched once per controller sample (the controller's ``step``, timed alone, and the
-    checks of its command). A controller that declares a compiled law (an attribute
-    ``compiled_law`` with ``kernel``, ``c``, ``lower``, ``upper``, ``saturate``, as
-    :class:`hpea_analysis.control.linear_pd.CompiledLaw`; force command space) runs the whole
-    loop in one compiled call, its law timed alone inside it.
+    checks of its command). A controller that declares an affine law (an attribute
+    ``compiled_law`` with ``table``, ``lower``, ``upper``, ``saturate``, as
+    :class:`hpea_analysis.control.linear_pd.AffineLaw`; force command space) runs the whole
+    loop in one compiled call, its law timed alone inside it. Every compiled kernel is a
+    module-level function whose machine code numba caches on disk.
 
     Parameters
     ----------
@@ -422,8 +417,7 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
     prev_applied = np.array(ctrl.previous_input, dtype=float)
     u_plant = np.zeros(5)
     pvec, _, rk4 = plant.kernel_args
-    cd, cp, co = pi.laws.constants
-    segment = _segment_kernel(pi.laws.step_kernel)
+    cd, cp, as_printed, co = pi.laws.kernel_args
     h_pi = 0.5 * pi.Ts
     ts = np.zeros(2, dtype=np.int64)
     pi_st = pi.state
@@ -431,12 +425,12 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
     completed, reason = True, ""
     law = getattr(ctrl, "compiled_law", None)
     if law is not None and force and m == 2:
-        seg_status, k_done, j, q = _compiled_run_kernel(segment, law.kernel)(
+        seg_status, k_done, j, q = _run_affine(
             N, n_ctrl, float(ctrl.Ts), options.velocity == "backward_difference", ref.x_d, ref.v_d,
-            ref.a_d, law.c, law.lower, law.upper, law.saturate, has_rate, rate_lower, rate_upper,
-            prev_applied, budget_ns, calc_ns, cmd_raw, cmd_app, actions, saturated, x, held,
-            u_plant, n_pi, h_pi, pi_st, cd, cp, co, pvec, dt, rk4, F_e_max, flows, X, U, Fp,
-            Fpd_rec, pi_ns, pi_budget_ns, cnt, ts)
+            ref.a_d, law.table, law.lower, law.upper, law.saturate, has_rate, rate_lower,
+            rate_upper, prev_applied, budget_ns, calc_ns, cmd_raw, cmd_app, actions, saturated, x,
+            held, u_plant, n_pi, h_pi, pi_st, cd, cp, as_printed, co, pvec, dt, rk4, F_e_max,
+            flows, X, U, Fp, Fpd_rec, pi_ns, pi_budget_ns, cnt, ts)
         if seg_status == _SEG_LAW:
             raise ValueError(f"{ctrl.name}: non-finite command from the compiled law at "
                              f"t = {k_done * dt:g} s, state {x.tolist()}")
@@ -499,10 +493,10 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
             j += 1
             if not force:
                 u_plant[:] = applied
-            seg_status, k_done, q = segment(k, min(k + n_ctrl, N), force, x, held, u_plant, n_pi, q,
-                                            h_pi, pi_st, cd, cp, co, uv, pvec, dt, rk4, F_e_max,
-                                            flows, uc, ws, X, U, Fp, Fpd_rec, pi_ns, pi_budget_ns,
-                                            cnt, ts)
+            seg_status, k_done, q = _segment(k, min(k + n_ctrl, N), force, x, held, u_plant, n_pi,
+                                             q, h_pi, pi_st, cd, cp, as_printed, co, uv, pvec, dt,
+                                             rk4, F_e_max, flows, uc, ws, X, U, Fp, Fpd_rec, pi_ns,
+                                             pi_budget_ns, cnt, ts)
             if seg_status != _SEG_OK:
                 break
     if seg_status == _SEG_PLANT:
