@@ -1,7 +1,7 @@
 """The compiled closed loop (issue 14 item 1): same bits as the per-sample Python path.
 
 Expected values come from the other path of the same code: the lambdified sympy laws for the
-compiled laws, and the per-sample Python path (a controller without ``compiled_law``) for the
+generated laws (:mod:`hpea_analysis.model._laws`) and the affine term table of (26)-(27), and the per-sample Python path (a controller without ``compiled_law``) for the
 whole-run compiled call of the linear controller. Both are bit-identical by construction (the
 same double operations in the same order), so the comparisons are exact.
 """
@@ -11,10 +11,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from hpea_analysis.control import pressure as pressure_mod
 from hpea_analysis.control.linear_pd import LinearPD
-from hpea_analysis.control.pressure import PressureLaws
+from hpea_analysis.control.settings import LinearPDSettings
 from hpea_analysis.model import symbolic as S
-from hpea_analysis.model.codegen import numeric_kernel
+from hpea_analysis.model.codegen import affine_table, affine_value, law_constants, law_expressions, lift_literals
 from hpea_analysis.model.plant import Plant
 from hpea_analysis.params import TABLE1
 from hpea_analysis.sim.golden import golden_scenario
@@ -36,26 +37,58 @@ class _PythonPath:
         return getattr(self._c, name)
 
 
-def test_numeric_kernel_is_bit_identical_to_lambdify():
+# parameter sets the laws are checked on: Table 1, and others that change every constant
+_PARAMS = [TABLE1, TABLE1.replace(P_s=TABLE1.P_s * 1.1, A_B=TABLE1.A_B * 0.7, K_pp=1.0, K_Ip=3.3e-4,
+                                  Gamma=1234.5678901234567, gamma_mode="as_printed"),
+           TABLE1.replace(P_atm=97_000.0, A_A=TABLE1.A_A * 1.3, Gamma=1e-3)]
+
+
+@pytest.mark.parametrize("params", _PARAMS, ids=["table1", "changed", "changed2"])
+def test_generated_laws_are_bit_identical_to_lambdify(params):
+    # the expected values: sympy.lambdify of the same substituted expressions (the form the
+    # controllers evaluated before the laws were compiled)
     rng = np.random.default_rng(14)
-    subs = S.param_subs(TABLE1)
-    PAd, PBd = S.pressure_distributor()
-    cases = [([S.F_pd], (PAd.subs(subs), PBd.subs(subs)), 1e3),
-             ([S.e_sym, S.I_sym], (S.pi_law().subs(subs),), 1e5),
-             ([S.eps_sym], tuple(S.valve_distributor()), 2.0)]
-    for args, exprs, scale in cases:
-        kernel, c, fn = numeric_kernel(args, exprs)
+    kernels = {"pressure_distributor": (pressure_mod._distribute, 1e3),
+               "pi_law_error_integral": (pressure_mod._pi_error_integral, 1e5),
+               "pi_law_as_printed": (pressure_mod._pi_as_printed, 1e5),
+               "valve_distributor": (pressure_mod._omega, 2.0)}
+    for name, (args, exprs) in law_expressions(params).items():
+        kernel, scale = kernels[name]
+        c = law_constants(name, args, exprs)
+        fn = lift_literals(name, args, exprs)[2]
         for z in rng.normal(scale=scale, size=(2000, len(args))):
-            got = kernel(*z, c)
-            want = fn(*z)
-            assert [float(g) for g in got] == [float(w) for w in want]
+            assert [float(g) for g in kernel(*z, c)] == [float(w) for w in fn(*z)], name
 
 
-def test_pressure_laws_share_one_compilation_per_structure():
-    # a different supply pressure changes the constants of (20), not its structure
-    a, b = PressureLaws(TABLE1), PressureLaws(TABLE1.replace(P_s=TABLE1.P_s * 1.1))
-    assert a.step_kernel is b.step_kernel
-    assert not np.array_equal(a.constants[0], b.constants[0])
+def test_law_of_another_structure_is_refused():
+    # the generated kernel must not be used for expressions that print differently
+    args, exprs = law_expressions()["pi_law_error_integral"]
+    with pytest.raises(ValueError, match="structure other than the generated one"):
+        law_constants("pi_law_error_integral", args, (exprs[0] + S.I_sym ** 2,))
+
+
+_LINEAR_SETTINGS = [LinearPDSettings(), LinearPDSettings(K_Dc=0.0, K_Pm=0.0),
+                    LinearPDSettings(K_Pc=0.0, K_Dc=0.0, K_Pm=0.0, K_Dm=0.0),  # F_e = 0
+                    LinearPDSettings(K_Dc=TABLE1.C_v * 0.8)]  # the velocity terms of (26) cancel
+
+
+@pytest.mark.parametrize("settings", _LINEAR_SETTINGS, ids=["table1", "no_D_no_Pm", "all_zero", "cancel"])
+def test_affine_law_is_bit_identical_to_lambdify(settings):
+    # expected: sympy.lambdify of (26)-(27) substituted; zero gains drop printed terms
+    rng = np.random.default_rng(26)
+    args = [S.x_p, S.v, S.x_pd, S.v_pd, S.a_pd]
+    subs = S.param_subs(TABLE1, settings.symbol_values(TABLE1))
+    exprs = tuple(e.subs(subs) for e in S.linear_laws())
+    table = affine_table(args, exprs)
+    fn = lift_literals("linear", args, exprs)[2]
+    for z in rng.normal(scale=[0.1, 0.5, 0.1, 0.5, 5.0], size=(2000, 5)):
+        want = [float(w) for w in fn(*z)]
+        assert [affine_value(table, 0, z), affine_value(table, 1, z)] == want
+
+
+def test_affine_table_refuses_a_non_affine_law():
+    with pytest.raises(ValueError, match="not a term of an affine law"):
+        affine_table([S.x_p], (S.x_p ** 2 + 1.5 * S.x_p,))
 
 
 @pytest.mark.parametrize("saturate", [True, False])
