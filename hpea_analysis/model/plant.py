@@ -29,7 +29,7 @@ import numpy as np
 from hpea_analysis.model import _generated as G
 from hpea_analysis.params import TABLE1, Params
 
-__all__ = ["Plant", "PlantError", "domain_error", "advance_ws", "WORK_ROWS", "OK", "pneumatic_force_kernel", "equilibrium_state", "param_vector", "inputs_in_bounds",
+__all__ = ["Plant", "PlantError", "domain_error", "advance_ws", "copy_into", "WORK_ROWS", "OK", "pneumatic_force_kernel", "equilibrium_state", "param_vector", "inputs_in_bounds",
            "N_STATES", "N_INPUTS", "STATE_NAMES", "INPUT_NAMES"]
 
 STATE_NAMES = G.STATE_NAMES
@@ -183,6 +183,14 @@ WORK_ROWS = 7
 
 
 @_jit
+def copy_into(dst, src):  # pragma: no cover
+    """``dst[i] = src[i]`` for every i of ``src`` (an element loop: slice assignment would
+    compile numba's broadcasting and its error formatting, seconds of cold start)."""
+    for i in range(src.shape[0]):
+        dst[i] = src[i]
+
+
+@_jit
 def advance_ws(x, u, p, dt, n_steps, rk4, out, flows, track, uc, ws):
     """Integrate ``n_steps`` fixed steps with the input held; result into ``out`` (may be ``x``).
 
@@ -192,14 +200,14 @@ def advance_ws(x, u, p, dt, n_steps, rk4, out, flows, track, uc, ws):
     _clip_inputs(u, p, uc)
     cur = ws[0]
     nxt = ws[1]
-    cur[:] = x
+    copy_into(cur, x)
     for _ in range(n_steps):
         st = _step(cur, uc, p, dt, rk4, nxt, ws[2], ws[3], ws[4], ws[5], ws[6], flows, track)
         if st != OK:
-            out[:] = nxt
+            copy_into(out, nxt)
             return st
-        cur[:] = nxt
-    out[:] = cur
+        copy_into(cur, nxt)
+    copy_into(out, cur)
     return OK
 
 

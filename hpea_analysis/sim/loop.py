@@ -60,8 +60,8 @@ from hpea_analysis.control.base import FALLBACK_NONE, KIND_FORCE, KIND_VALVES, C
 from hpea_analysis.control.linear_pd import linear_step
 from hpea_analysis.control.pressure import PressureController, pi_step
 from hpea_analysis.params import TABLE1, ParameterError, Params
-from hpea_analysis.model.plant import (OK, WORK_ROWS, Plant, advance_ws, domain_error, equilibrium_state,
-                                       inputs_in_bounds, pneumatic_force_kernel)
+from hpea_analysis.model.plant import (OK, WORK_ROWS, Plant, advance_ws, copy_into, domain_error,
+                                       equilibrium_state, inputs_in_bounds, pneumatic_force_kernel)
 from hpea_analysis.sim.result import ClosedLoopResult
 from hpea_analysis.tolerances import RATE_TOL  # V8, re-used by the loop's rate check
 from hpea_analysis.sim.scenarios import ScenarioError, as_reference
@@ -158,12 +158,13 @@ def _now_ns(ts):  # pragma: no cover
 
 
 @numba.njit(cache=True, nogil=True)
-def _excess(u, lower, upper):  # pragma: no cover
-    """Largest excess of ``u`` beyond ``[lower, upper]`` (0 when within; NaN entries give 0,
-    so check finiteness first)."""
+def _excess(u, ref, of_change, lower, upper):  # pragma: no cover
+    """Largest excess of ``u`` (with ``of_change``: of ``u - ref``) beyond ``[lower, upper]``
+    (0 when within; NaN entries give 0, so check finiteness first)."""
     e = 0.0
     for i in range(u.shape[0]):
-        e = max(e, u[i] - upper[i], lower[i] - u[i])
+        d = u[i] - ref[i] if of_change else u[i]
+        e = max(e, d - upper[i], lower[i] - d)
     return e
 
 
@@ -185,10 +186,10 @@ def _vet_numeric(u, lower, upper, held, has_rate, rate_lower, rate_upper, prev, 
     loop's action code (``_ACT_*``)."""
     if not _all_finite(u):
         cnt[_C_NONFIN] += 1
-        applied[:] = held
+        copy_into(applied, held)
         action = _ACT_HELD
     else:
-        excess = _excess(u, lower, upper)
+        excess = _excess(u, u, False, lower, upper)
         if excess > 0.0:
             cnt[_C_BV] += 1
             cnt[_C_MBE] = max(cnt[_C_MBE], excess)
@@ -196,10 +197,10 @@ def _vet_numeric(u, lower, upper, held, has_rate, rate_lower, rate_upper, prev, 
                 applied[i] = min(max(u[i], lower[i]), upper[i])
             action = _ACT_CLIPPED
         else:
-            applied[:] = u
+            copy_into(applied, u)
             action = _ACT_NONE
     if has_rate:
-        ex = _excess(applied - prev, rate_lower, rate_upper)
+        ex = _excess(applied, prev, True, rate_lower, rate_upper)
         cnt[_C_MRE] = max(cnt[_C_MRE], ex)
         if ex > RATE_TOL:
             cnt[_C_RATE] += 1
@@ -207,18 +208,66 @@ def _vet_numeric(u, lower, upper, held, has_rate, rate_lower, rate_upper, prev, 
 
 
 @numba.njit(cache=True, nogil=True)
-def _segment(k0, k1, force, x, held, u_plant, n_pi, q, h_pi, pi_st, cd, cp, as_printed, co, uv,
-             pvec, dt, rk4, F_e_max, flows, uc, ws, X, U, Fp, Fpd, pi_ns, pi_budget_ns, cnt, ts
-             ):  # pragma: no cover
-    """Plant steps k0..k1-1 (k0 a controller sample): PI loop (20)-(22) every ``n_pi``
-    steps on the held F_p,d, the applied-input check, the per-step records, RK4.
+def _loop(k0, k1, law_on, n_ctrl, j, Ts, backward, xd, vd, ad, table, lower, upper, saturate,
+          has_rate, rate_lower, rate_upper, prev, budget_ns, calc_ns, cmd_raw, cmd_app, actions,
+          saturated, force, x, held, u_plant, n_pi, q, h_pi, pi_st, cd, cp, as_printed, co, pvec,
+          dt, rk4, F_e_max, flows, X, U, Fp, Fpd, pi_ns, pi_budget_ns, cnt, ts):  # pragma: no cover
+    """Plant steps ``k0..k1-1`` of the closed loop in one compiled call.
 
-    Returns ``(status, k_done, q)``: ``_SEG_OK``, ``_SEG_PLANT`` (``x`` holds the state
-    that left the domain) or ``_SEG_PI_INPUT`` (non-finite PI input)."""
+    Every plant step: the PI loop (20)-(22) every ``n_pi`` steps on the held F_p,d (``force``),
+    the applied-input check (at controller and PI samples), the per-step records, RK4. With
+    ``law_on``, the controller is the affine law ``table`` (:func:`linear_step`, with its
+    saturation ``saturate``) and runs here at every controller sample (every ``n_ctrl`` steps:
+    measurement, timed law, vetting of its command by :func:`_vet_numeric`); without, ``k0`` is
+    a controller sample whose command the Python loop has vetted into ``held``/``u_plant``.
+    One kernel for both, so the plant code is compiled into one library (cold start).
+
+    Returns ``(status, k_done, j, q)``: ``_SEG_OK``, ``_SEG_PLANT`` (``x`` holds the state that
+    left the domain), ``_SEG_PI_INPUT`` (non-finite PI input) or ``_SEG_LAW`` (the law
+    returned a non-finite command at sample ``j``); ``j``, ``q`` count the controller and PI
+    samples taken.
+    """
+    out = np.empty(4)
+    u = np.empty(2)
+    applied = np.empty(held.shape[0])
+    uv = np.empty(4)
+    uc = np.empty(5)
+    ws = np.empty((WORK_ROWS, x.shape[0]))
+    x_prev = x[0]
     for k in range(k0, k1):
+        if law_on and k % n_ctrl == 0:
+            if backward and j > 0:
+                v_meas = (x[0] - x_prev) / Ts
+            else:
+                v_meas = x[1]
+            x_prev = x[0]
+            t0 = _now_ns(ts)
+            outside = linear_step(x[0], v_meas, xd[k], vd[k], ad[k], table, lower, upper, saturate,
+                                  out)
+            t1 = _now_ns(ts)
+            calc_ns[j] = t1 - t0
+            if t1 - t0 > budget_ns:
+                cnt[_C_BUDGET] += 1
+            if not (math.isfinite(out[2]) and math.isfinite(out[3])):
+                return _SEG_LAW, k, j, q
+            u[0] = out[0]
+            u[1] = out[1]
+            cmd_raw[j, 0] = out[0]
+            cmd_raw[j, 1] = out[1]
+            act = _vet_numeric(u, lower, upper, held, has_rate, rate_lower, rate_upper, prev,
+                               applied, cnt)
+            actions[j] = act
+            if act == _ACT_HELD:
+                cnt[_C_HOLDS] += 1
+                cnt[_C_FB] += 1
+            saturated[j] = outside
+            copy_into(held, applied)
+            copy_into(prev, applied)
+            copy_into(cmd_app[j], applied)
+            j += 1
         if force and k % n_pi == 0:
             if not (math.isfinite(held[0]) and math.isfinite(x[2]) and math.isfinite(x[3])):
-                return _SEG_PI_INPUT, k, q
+                return _SEG_PI_INPUT, k, j, q
             t0 = _now_ns(ts)
             pi_step(held[0], x[2], x[3], h_pi, pi_st, cd, cp, as_printed, co, uv)
             t1 = _now_ns(ts)
@@ -231,7 +280,7 @@ def _segment(k0, k1, force, x, held, u_plant, n_pi, q, h_pi, pi_st, cd, cp, as_p
             u_plant[2] = uv[2]
             u_plant[3] = uv[3]
             u_plant[4] = held[1]
-        if k == k0 or (force and k % n_pi == 0):
+        if k % n_ctrl == 0 or (force and k % n_pi == 0):
             if not inputs_in_bounds(u_plant, F_e_max):
                 cnt[_C_AOOB] += 1
                 for i in range(4):
@@ -239,70 +288,24 @@ def _segment(k0, k1, force, x, held, u_plant, n_pi, q, h_pi, pi_st, cd, cp, as_p
                     u_plant[i] = min(max(ui, 0.0), 1.0)
                 u4 = 0.0 if math.isnan(u_plant[4]) else u_plant[4]  # +/-inf: clipped below
                 u_plant[4] = min(F_e_max, max(-F_e_max, u4))
-        X[k] = x
-        U[k] = u_plant
+        copy_into(X[k], x)
+        copy_into(U[k], u_plant)
         if force:
             Fpd[k] = held[0]
         Fp[k] = pneumatic_force_kernel(x, pvec)
         if advance_ws(x, u_plant, pvec, dt, 1, rk4, x, flows, True, uc, ws) != OK:
-            return _SEG_PLANT, k + 1, q
-    return _SEG_OK, k1, q
+            return _SEG_PLANT, k + 1, j, q
+    return _SEG_OK, k1, j, q
 
 
-@numba.njit(cache=True, nogil=True)
-def _run_affine(N, n_ctrl, Ts, backward, xd, vd, ad, table, lower, upper, saturate, has_rate,
-                rate_lower, rate_upper, prev, budget_ns, calc_ns, cmd_raw, cmd_app, actions,
-                saturated, x, held, u_plant, n_pi, h_pi, pi_st, cd, cp, as_printed, co, pvec, dt,
-                rk4, F_e_max, flows, X, U, Fp, Fpd, pi_ns, pi_budget_ns, cnt, ts
-                ):  # pragma: no cover
-    """A whole closed loop of a controller with an affine law
-    (:class:`hpea_analysis.control.linear_pd.AffineLaw`), in one compiled call.
+def _readonly(a: np.ndarray) -> np.ndarray:
+    """A read-only float64 view (one compiled signature of :func:`_loop` for every table)."""
+    v = np.ascontiguousarray(a, dtype=np.float64).view()
+    v.flags.writeable = False
+    return v
 
-    Returns ``(status, k_done, j, q)`` (``_SEG_LAW``: the law returned a non-finite command at
-    sample ``j``)."""
-    out = np.empty(4)
-    applied = np.empty(held.shape[0])
-    uv = np.empty(4)
-    uc = np.empty(5)
-    ws = np.empty((WORK_ROWS, x.shape[0]))
-    x_prev = x[0]
-    q = 0
-    j = 0
-    k = 0
-    while k < N:
-        if backward and j > 0:
-            v_meas = (x[0] - x_prev) / Ts
-        else:
-            v_meas = x[1]
-        x_prev = x[0]
-        t0 = _now_ns(ts)
-        outside = linear_step(x[0], v_meas, xd[k], vd[k], ad[k], table, lower, upper, saturate, out)
-        t1 = _now_ns(ts)
-        calc_ns[j] = t1 - t0
-        if t1 - t0 > budget_ns:
-            cnt[_C_BUDGET] += 1
-        if not (math.isfinite(out[2]) and math.isfinite(out[3])):
-            return _SEG_LAW, k, j, q
-        cmd_raw[j, 0] = out[0]
-        cmd_raw[j, 1] = out[1]
-        act = _vet_numeric(out[:2], lower, upper, held, has_rate, rate_lower, rate_upper,
-                           prev, applied, cnt)
-        actions[j] = act
-        if act == _ACT_HELD:
-            cnt[_C_HOLDS] += 1
-            cnt[_C_FB] += 1
-        saturated[j] = outside
-        held[:] = applied
-        prev[:] = applied
-        cmd_app[j] = applied
-        j += 1
-        st, k_done, q = _segment(k, min(k + n_ctrl, N), True, x, held, u_plant, n_pi, q, h_pi,
-                                 pi_st, cd, cp, as_printed, co, uv, pvec, dt, rk4, F_e_max,
-                                 flows, uc, ws, X, U, Fp, Fpd, pi_ns, pi_budget_ns, cnt, ts)
-        if st != _SEG_OK:
-            return st, k_done, j, q
-        k = k_done
-    return _SEG_OK, k, j, q
+
+_NO_TABLE = _readonly(np.zeros((2, 1, 4)))  # the table argument when the Python loop drives
 
 
 # ---------------------------------------------------------------------------- the loop
@@ -425,12 +428,12 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
     completed, reason = True, ""
     law = getattr(ctrl, "compiled_law", None)
     if law is not None and force and m == 2:
-        seg_status, k_done, j, q = _run_affine(
-            N, n_ctrl, float(ctrl.Ts), options.velocity == "backward_difference", ref.x_d, ref.v_d,
-            ref.a_d, law.table, law.lower, law.upper, law.saturate, has_rate, rate_lower,
-            rate_upper, prev_applied, budget_ns, calc_ns, cmd_raw, cmd_app, actions, saturated, x,
-            held, u_plant, n_pi, h_pi, pi_st, cd, cp, as_printed, co, pvec, dt, rk4, F_e_max,
-            flows, X, U, Fp, Fpd_rec, pi_ns, pi_budget_ns, cnt, ts)
+        seg_status, k_done, j, q = _loop(
+            0, N, True, n_ctrl, 0, float(ctrl.Ts), options.velocity == "backward_difference",
+            ref.x_d, ref.v_d, ref.a_d, _readonly(law.table), law.lower, law.upper, law.saturate,
+            has_rate, rate_lower, rate_upper, prev_applied, budget_ns, calc_ns, cmd_raw, cmd_app,
+            actions, saturated, True, x, held, u_plant, n_pi, 0, h_pi, pi_st, cd, cp, as_printed,
+            co, pvec, dt, rk4, F_e_max, flows, X, U, Fp, Fpd_rec, pi_ns, pi_budget_ns, cnt, ts)
         if seg_status == _SEG_LAW:
             raise ValueError(f"{ctrl.name}: non-finite command from the compiled law at "
                              f"t = {k_done * dt:g} s, state {x.tolist()}")
@@ -439,9 +442,6 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
         fallback = [LOOP_HOLD if a == _ACT_HELD else "" for a in actions[:j]]
     else:
         seg_status, k_done, j, q = _SEG_OK, 0, 0, 0
-        uv = np.empty(4)
-        uc = np.empty(5)
-        ws = np.empty((WORK_ROWS, 8))
         applied = np.empty(m)
         x_prev_sample = float(x[0])
         perf = time.perf_counter_ns
@@ -493,10 +493,12 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
             j += 1
             if not force:
                 u_plant[:] = applied
-            seg_status, k_done, q = _segment(k, min(k + n_ctrl, N), force, x, held, u_plant, n_pi,
-                                             q, h_pi, pi_st, cd, cp, as_printed, co, uv, pvec, dt,
-                                             rk4, F_e_max, flows, uc, ws, X, U, Fp, Fpd_rec, pi_ns,
-                                             pi_budget_ns, cnt, ts)
+            seg_status, k_done, _, q = _loop(
+                k, min(k + n_ctrl, N), False, n_ctrl, j, float(ctrl.Ts), False, ref.x_d, ref.v_d,
+                ref.a_d, _NO_TABLE, lower, upper, False, has_rate, rate_lower, rate_upper,
+                prev_applied, budget_ns, calc_ns, cmd_raw, cmd_app, actions, saturated, force, x,
+                held, u_plant, n_pi, q, h_pi, pi_st, cd, cp, as_printed, co, pvec, dt, rk4, F_e_max,
+                flows, X, U, Fp, Fpd_rec, pi_ns, pi_budget_ns, cnt, ts)
             if seg_status != _SEG_OK:
                 break
     if seg_status == _SEG_PLANT:
