@@ -125,3 +125,20 @@ def test_unusable_command_is_held_and_counted_on_the_python_path():
     assert r.counters["nonfinite_commands"] == r.counters["loop_holds"] == r.counters["n_ctrl_samples"]
     assert set(r.loop_action) == {"held"} and set(r.fallback) == {"loop_hold"}
     np.testing.assert_array_equal(r.cmd_applied, 0.0)  # the zero command held before the first sample
+
+
+def test_every_compiled_kernel_is_cached_on_disk():
+    # a kernel made by a factory (a closure) or without cache=True is compiled again in every
+    # new process (CLI call, xdist worker, notebook, Dask worker): tens of seconds each
+    from numba.core.caching import FunctionCache
+    from numba.core.registry import CPUDispatcher
+
+    from hpea_analysis.control import linear_pd
+    from hpea_analysis.model import codegen, plant
+    from hpea_analysis.sim import loop
+
+    kernels = {f"{m.__name__}.{n}": d for m in (loop, pressure_mod, linear_pd, codegen, plant)
+               for n, d in vars(m).items() if isinstance(d, CPUDispatcher)}
+    assert {"hpea_analysis.sim.loop._loop", "hpea_analysis.control.pressure.pi_step",
+            "hpea_analysis.control.linear_pd.linear_step", "hpea_analysis.model.plant.advance_ws"} <= set(kernels)
+    assert [n for n, d in kernels.items() if not isinstance(d._cache, FunctionCache)] == []

@@ -84,9 +84,9 @@ def pi_step(F_pd, P_A, P_B, h, st, c_dist, c_pi, as_printed, c_omega, out):  # p
 @lru_cache(maxsize=64)
 def _law_args(params: Params):
     """The constants of (20), (21), (22) for one parameter set (the sympy work takes ~0.1 s)."""
-    laws = law_expressions(params)
     pi_name = {"error_integral": "pi_law_error_integral", "as_printed": "pi_law_as_printed"}[params.gamma_mode]
-    c = {n: law_constants(n, *laws[n]) for n in ("pressure_distributor", pi_name, "valve_distributor")}
+    laws = law_expressions(params, ("pressure_distributor", pi_name, "valve_distributor"))
+    c = {n: law_constants(n, *e) for n, e in laws.items()}
     return (c["pressure_distributor"], c[pi_name], params.gamma_mode == "as_printed",
             c["valve_distributor"])
 

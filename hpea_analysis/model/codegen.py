@@ -150,18 +150,23 @@ _LAW_DOCS = {
 }
 
 
-def law_expressions(params: Params = TABLE1) -> dict[str, tuple]:
-    """The laws (20), (21) (both ``gamma_mode`` values) and (22) with the values of ``params``
-    substituted, by generated name: ``{name: (args, exprs)}``."""
+#: The generated laws, in the order of ``_laws.py``.
+LAW_NAMES = ("pressure_distributor", "pi_law_error_integral", "pi_law_as_printed",
+             "valve_distributor")
+
+
+def law_expressions(params: Params = TABLE1, names=LAW_NAMES) -> dict[str, tuple]:
+    """The laws ``names`` of (20), (21) (one name per ``gamma_mode``) and (22) with the values
+    of ``params`` substituted: ``{name: (args, exprs)}`` (only those asked for: each
+    substitution is sympy work)."""
     subs = S.param_subs(params)
-    PAd, PBd = S.pressure_distributor()
-    pi_args = [S.e_sym, S.I_sym]
-    return {
-        "pressure_distributor": ([S.F_pd], (PAd.subs(subs), PBd.subs(subs))),
-        "pi_law_error_integral": (pi_args, (S.pi_law(mode="error_integral").subs(subs),)),
-        "pi_law_as_printed": (pi_args, (S.pi_law(mode="as_printed").subs(subs),)),
-        "valve_distributor": ([S.eps_sym], tuple(e.subs(subs) for e in S.valve_distributor())),
+    laws = {
+        "pressure_distributor": lambda: ([S.F_pd], tuple(e.subs(subs) for e in S.pressure_distributor())),
+        "pi_law_error_integral": lambda: ([S.e_sym, S.I_sym], (S.pi_law(mode="error_integral").subs(subs),)),
+        "pi_law_as_printed": lambda: ([S.e_sym, S.I_sym], (S.pi_law(mode="as_printed").subs(subs),)),
+        "valve_distributor": lambda: ([S.eps_sym], tuple(e.subs(subs) for e in S.valve_distributor())),
     }
+    return {n: laws[n]() for n in names}
 
 
 def lift_literals(name: str, args, exprs) -> tuple[str, np.ndarray, object]:
