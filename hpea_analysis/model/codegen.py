@@ -66,6 +66,36 @@ def _function(name, args, doc, outputs, names, out_array=False):
     return "\n".join(lines) + "\n"
 
 
+def _fused_function(name, doc, rhs_src, flows_src):
+    """Source of ``name(x, u, F_f, p, out, m)``: the bodies of the generated ``rhs`` and
+    ``valve_flows`` in one function, ``out`` = dx/dt and ``m`` = the valve flows.
+
+    The two bodies are kept as generated (the same expressions, each with its own CSE, so the
+    results are bit-identical to calling both); only their names change: the temporaries get
+    a prefix per body, the state is read once into locals and every output is written at the
+    end. With all loads before all stores, the compiler can evaluate the computations the two
+    bodies share (the flows of (6)-(7) inside (4)-(5): tanh, powers, roots) once.
+    """
+    def body(src, prefix):
+        lines = src.rstrip("\n").split("\n")[2:]  # after the def line and the docstring
+        text = "\n".join(lines)
+        text = re.sub(r"\bt(\d+)\b", prefix + r"\1", text)
+        return re.sub(r"\bx\[(\d+)\]", r"x_\1", text)
+
+    n_x = len(S.STATES)
+    rhs = body(rhs_src, "r").replace("    return out", "")
+    rhs = re.sub(r"^    out\[(\d+)\] = ", r"    o_\1 = ", rhs, flags=re.M)
+    flows = body(flows_src, "f")
+    n_m = len(S.valve_flows(S.orifice_area))
+    flows = flows.replace("    return ", "    " + ", ".join(f"m_{i}" for i in range(n_m)) + " = ", 1)
+    lines = [f"def {name}(x, u, F_f, p, out, m):", f'    """{doc}"""']
+    lines += [f"    x_{i} = x[{i}]" for i in range(n_x)]
+    lines += [flows, rhs.rstrip("\n")]
+    lines += [f"    out[{i}] = o_{i}" for i in range(n_x)]
+    lines += [f"    m[{i}] = m_{i}" for i in range(n_m)]
+    return "\n".join(lines) + "\n"
+
+
 def _names(with_inputs=True):
     names = {S.P[n]: f"p[{i}]" for i, n in enumerate(S.PARAM_NAMES)}
     for i, s in enumerate(S.STATES):
@@ -106,6 +136,9 @@ def generate() -> str:
     src.append(_function(
         "valve_flows", ["x", "p"], "Mass flows of valves 1-4 [kg/s], eqs. (6)-(7), (9).",
         list(S.valve_flows(S.orifice_area)), names_v))
+    src.append(_fused_function(
+        "rhs_flows", "rhs (into out) and valve_flows (into m) at one state, bit-identical to both.",
+        src[1], src[-1]))
     return "\n\n".join(src)
 
 

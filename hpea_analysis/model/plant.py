@@ -43,6 +43,7 @@ _friction = _jit(G.friction)
 _pneumatic_force = _jit(G.pneumatic_force)
 _chamber_masses = _jit(G.chamber_masses)
 _valve_flows = _jit(G.valve_flows)
+_rhs_flows = _jit(G.rhs_flows)
 
 #: F_p of (3) as a compiled kernel ``f(x, pvec)`` (for compiled callers such as the closed loop).
 pneumatic_force_kernel = _pneumatic_force
@@ -69,30 +70,32 @@ def param_vector(p: Params) -> np.ndarray:
 
 
 @_jit
-def _deriv(x, u, p, hold, out):
-    """Stage derivative: friction (2) at the stage velocity, or a held (stuck) load."""
+def _deriv(x, u, p, hold, out, track, m):
+    """Stage derivative: friction (2) at the stage velocity, or a held (stuck) load; with
+    ``track``, also the valve flows (6)-(7) at ``x`` into ``m`` (one fused kernel)."""
     Fa = _pneumatic_force(x, p) + u[4]
+    F_f = -Fa if hold else _friction(x[1], Fa, p)
+    if track:
+        _rhs_flows(x, u, F_f, p, out, m)
+    else:
+        _rhs(x, u, F_f, p, out)
     if hold:
-        _rhs(x, u, -Fa, p, out)
         out[0] = 0.0
         out[1] = 0.0
-    else:
-        _rhs(x, u, _friction(x[1], Fa, p), p, out)
     return out
 
 
 @_jit
-def _add_flows(xs, p, w, acc):
-    """acc += w * valve flows at stage state xs (for the integrated air mass through each valve)."""
-    m1, m2, m3, m4 = _valve_flows(xs, p)
-    acc[0] += w * m1
-    acc[1] += w * m2
-    acc[2] += w * m3
-    acc[3] += w * m4
+def _add_flows(m, w, acc):
+    """acc += w * valve flows m (for the integrated air mass through each valve)."""
+    acc[0] += w * m[0]
+    acc[1] += w * m[1]
+    acc[2] += w * m[2]
+    acc[3] += w * m[3]
 
 
 @_jit
-def _step(x, u, p, dt, rk4, xn, k1, k2, k3, k4, xs, flows, track):
+def _step(x, u, p, dt, rk4, xn, k1, k2, k3, k4, xs, flows, track, mf):
     """One fixed step; if ``track``, adds the step's valve mass throughput [kg] to ``flows``
     using the same quadrature weights as the state update (so mass balance closes)."""
     n = x.shape[0]
@@ -106,30 +109,30 @@ def _step(x, u, p, dt, rk4, xn, k1, k2, k3, k4, xs, flows, track):
         elif (x[0] >= half and Fa > 0.0) or (x[0] <= -half and Fa < 0.0):
             hold = True  # pushed into an end stop: the stop reacts
     if rk4:
-        _deriv(x, u, p, hold, k1)
+        _deriv(x, u, p, hold, k1, track, mf)
         if track:
-            _add_flows(x, p, dt / 6.0, flows)
+            _add_flows(mf, dt / 6.0, flows)
         for i in range(n):
             xs[i] = x[i] + 0.5 * dt * k1[i]
-        _deriv(xs, u, p, hold, k2)
+        _deriv(xs, u, p, hold, k2, track, mf)
         if track:
-            _add_flows(xs, p, dt / 3.0, flows)
+            _add_flows(mf, dt / 3.0, flows)
         for i in range(n):
             xs[i] = x[i] + 0.5 * dt * k2[i]
-        _deriv(xs, u, p, hold, k3)
+        _deriv(xs, u, p, hold, k3, track, mf)
         if track:
-            _add_flows(xs, p, dt / 3.0, flows)
+            _add_flows(mf, dt / 3.0, flows)
         for i in range(n):
             xs[i] = x[i] + dt * k3[i]
-        _deriv(xs, u, p, hold, k4)
+        _deriv(xs, u, p, hold, k4, track, mf)
         if track:
-            _add_flows(xs, p, dt / 6.0, flows)
+            _add_flows(mf, dt / 6.0, flows)
         for i in range(n):
             xn[i] = x[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
     else:
-        _deriv(x, u, p, hold, k1)
+        _deriv(x, u, p, hold, k1, track, mf)
         if track:
-            _add_flows(x, p, dt, flows)
+            _add_flows(mf, dt, flows)
         for i in range(n):
             xn[i] = x[i] + dt * k1[i]
     if not hold:
@@ -178,8 +181,8 @@ def _clip_inputs(u, p, uc):
     return uc
 
 
-#: Rows of the work array of :func:`advance_ws`: current, next, k1..k4, stage state.
-WORK_ROWS = 7
+#: Rows of the work array of :func:`advance_ws`: current, next, k1..k4, stage state, flows.
+WORK_ROWS = 8
 
 
 @_jit
@@ -202,7 +205,7 @@ def advance_ws(x, u, p, dt, n_steps, rk4, out, flows, track, uc, ws):
     nxt = ws[1]
     copy_into(cur, x)
     for _ in range(n_steps):
-        st = _step(cur, uc, p, dt, rk4, nxt, ws[2], ws[3], ws[4], ws[5], ws[6], flows, track)
+        st = _step(cur, uc, p, dt, rk4, nxt, ws[2], ws[3], ws[4], ws[5], ws[6], flows, track, ws[7])
         if st != OK:
             copy_into(out, nxt)
             return st
