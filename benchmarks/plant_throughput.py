@@ -1,4 +1,4 @@
-"""Plant steps per second on one core (issue 2 goal: >= 100,000 steps/s).
+"""Plant steps per second on one core (issue 14 goal: >= 1,000,000 RK4 steps/s; issue 2 asked 100,000).
 
 Run: .venv/bin/python benchmarks/plant_throughput.py [--steps N] [--repeats R]
 Prints the median over R runs and the real-time factor at the paper's 0.5 ms step.
@@ -10,7 +10,7 @@ import json
 from hpea_analysis.bench.throughput import plant_throughput
 from hpea_analysis.params import TABLE1
 
-GOAL_STEPS_PER_S = 100_000
+GOAL_STEPS_PER_S = 1_000_000  # issue 14, "Goals": plant >= 1,000,000 RK4 steps/s on one core
 
 
 def main(argv=None):
