@@ -29,7 +29,7 @@ import numpy as np
 from hpea_analysis.model import _generated as G
 from hpea_analysis.params import TABLE1, Params
 
-__all__ = ["Plant", "PlantError", "equilibrium_state", "param_vector", "inputs_in_bounds",
+__all__ = ["Plant", "PlantError", "domain_error", "advance_ws", "copy_into", "WORK_ROWS", "OK", "pneumatic_force_kernel", "equilibrium_state", "param_vector", "inputs_in_bounds",
            "N_STATES", "N_INPUTS", "STATE_NAMES", "INPUT_NAMES"]
 
 STATE_NAMES = G.STATE_NAMES
@@ -43,6 +43,10 @@ _friction = _jit(G.friction)
 _pneumatic_force = _jit(G.pneumatic_force)
 _chamber_masses = _jit(G.chamber_masses)
 _valve_flows = _jit(G.valve_flows)
+_rhs_flows = _jit(G.rhs_flows)
+
+#: F_p of (3) as a compiled kernel ``f(x, pvec)`` (for compiled callers such as the closed loop).
+pneumatic_force_kernel = _pneumatic_force
 
 _IX = {n: i for i, n in enumerate(G.PARAM_NAMES)}
 _I_FSF, _I_LS, _I_VSTICK, _I_FEMAX = _IX["F_sf"], _IX["L_S"], _IX["v_stick"], _IX["F_e_max"]
@@ -55,36 +59,43 @@ class PlantError(RuntimeError):
     """The plant left the physical domain (non-finite state or non-positive pressure)."""
 
 
+def domain_error(out) -> PlantError:
+    """The :class:`PlantError` for the offending state ``out`` (the kernels returned NONFINITE)."""
+    return PlantError(f"plant state left the physical domain: {dict(zip(STATE_NAMES, out))}")
+
+
 def param_vector(p: Params) -> np.ndarray:
     """Parameters in the order the generated kernels expect (``PARAM_NAMES``)."""
     return np.array([float(getattr(p, n)) for n in G.PARAM_NAMES], dtype=np.float64)
 
 
 @_jit
-def _deriv(x, u, p, hold, out):
-    """Stage derivative: friction (2) at the stage velocity, or a held (stuck) load."""
+def _deriv(x, u, p, hold, out, track, m):
+    """Stage derivative: friction (2) at the stage velocity, or a held (stuck) load; with
+    ``track``, also the valve flows (6)-(7) at ``x`` into ``m`` (one fused kernel)."""
     Fa = _pneumatic_force(x, p) + u[4]
+    F_f = -Fa if hold else _friction(x[1], Fa, p)
+    if track:
+        _rhs_flows(x, u, F_f, p, out, m)
+    else:
+        _rhs(x, u, F_f, p, out)
     if hold:
-        _rhs(x, u, -Fa, p, out)
         out[0] = 0.0
         out[1] = 0.0
-    else:
-        _rhs(x, u, _friction(x[1], Fa, p), p, out)
     return out
 
 
 @_jit
-def _add_flows(xs, p, w, acc):
-    """acc += w * valve flows at stage state xs (for the integrated air mass through each valve)."""
-    m1, m2, m3, m4 = _valve_flows(xs, p)
-    acc[0] += w * m1
-    acc[1] += w * m2
-    acc[2] += w * m3
-    acc[3] += w * m4
+def _add_flows(m, w, acc):
+    """acc += w * valve flows m (for the integrated air mass through each valve)."""
+    acc[0] += w * m[0]
+    acc[1] += w * m[1]
+    acc[2] += w * m[2]
+    acc[3] += w * m[3]
 
 
 @_jit
-def _step(x, u, p, dt, rk4, xn, k1, k2, k3, k4, xs, flows, track):
+def _step(x, u, p, dt, rk4, xn, k1, k2, k3, k4, xs, flows, track, mf):
     """One fixed step; if ``track``, adds the step's valve mass throughput [kg] to ``flows``
     using the same quadrature weights as the state update (so mass balance closes)."""
     n = x.shape[0]
@@ -98,30 +109,30 @@ def _step(x, u, p, dt, rk4, xn, k1, k2, k3, k4, xs, flows, track):
         elif (x[0] >= half and Fa > 0.0) or (x[0] <= -half and Fa < 0.0):
             hold = True  # pushed into an end stop: the stop reacts
     if rk4:
-        _deriv(x, u, p, hold, k1)
+        _deriv(x, u, p, hold, k1, track, mf)
         if track:
-            _add_flows(x, p, dt / 6.0, flows)
+            _add_flows(mf, dt / 6.0, flows)
         for i in range(n):
             xs[i] = x[i] + 0.5 * dt * k1[i]
-        _deriv(xs, u, p, hold, k2)
+        _deriv(xs, u, p, hold, k2, track, mf)
         if track:
-            _add_flows(xs, p, dt / 3.0, flows)
+            _add_flows(mf, dt / 3.0, flows)
         for i in range(n):
             xs[i] = x[i] + 0.5 * dt * k2[i]
-        _deriv(xs, u, p, hold, k3)
+        _deriv(xs, u, p, hold, k3, track, mf)
         if track:
-            _add_flows(xs, p, dt / 3.0, flows)
+            _add_flows(mf, dt / 3.0, flows)
         for i in range(n):
             xs[i] = x[i] + dt * k3[i]
-        _deriv(xs, u, p, hold, k4)
+        _deriv(xs, u, p, hold, k4, track, mf)
         if track:
-            _add_flows(xs, p, dt / 6.0, flows)
+            _add_flows(mf, dt / 6.0, flows)
         for i in range(n):
             xn[i] = x[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
     else:
-        _deriv(x, u, p, hold, k1)
+        _deriv(x, u, p, hold, k1, track, mf)
         if track:
-            _add_flows(x, p, dt, flows)
+            _add_flows(mf, dt, flows)
         for i in range(n):
             xn[i] = x[i] + dt * k1[i]
     if not hold:
@@ -170,25 +181,44 @@ def _clip_inputs(u, p, uc):
     return uc
 
 
+#: Rows of the work array of :func:`advance_ws`: current, next, k1..k4, stage state, flows.
+WORK_ROWS = 8
+
+
+@_jit
+def copy_into(dst, src):  # pragma: no cover
+    """``dst[i] = src[i]`` for every i of ``src`` (an element loop: slice assignment would
+    compile numba's broadcasting and its error formatting, seconds of cold start)."""
+    for i in range(src.shape[0]):
+        dst[i] = src[i]
+
+
+@_jit
+def advance_ws(x, u, p, dt, n_steps, rk4, out, flows, track, uc, ws):
+    """Integrate ``n_steps`` fixed steps with the input held; result into ``out`` (may be ``x``).
+
+    With ``track``, the mass [kg] through valves 1-4 is added to ``flows``. ``uc`` (5) and
+    ``ws`` (``WORK_ROWS`` x 8) are work arrays (the compiled closed loop allocates them once).
+    Returns ``OK`` or ``NONFINITE`` (then ``out`` holds the offending state)."""
+    _clip_inputs(u, p, uc)
+    cur = ws[0]
+    nxt = ws[1]
+    copy_into(cur, x)
+    for _ in range(n_steps):
+        st = _step(cur, uc, p, dt, rk4, nxt, ws[2], ws[3], ws[4], ws[5], ws[6], flows, track, ws[7])
+        if st != OK:
+            copy_into(out, nxt)
+            return st
+        copy_into(cur, nxt)
+    copy_into(out, cur)
+    return OK
+
+
 @_jit
 def _advance(x, u, p, dt, n_steps, rk4, out, flows, track):
-    """Integrate ``n_steps`` fixed steps with the input held; result into ``out``.
-
-    With ``track``, the mass [kg] through valves 1-4 is added to ``flows``."""
-    n = x.shape[0]
-    uc = np.empty(5)
-    _clip_inputs(u, p, uc)
-    cur = x.copy()
-    k1 = np.empty(n); k2 = np.empty(n); k3 = np.empty(n); k4 = np.empty(n); xs = np.empty(n)
-    nxt = np.empty(n)
-    for _ in range(n_steps):
-        st = _step(cur, uc, p, dt, rk4, nxt, k1, k2, k3, k4, xs, flows, track)
-        if st != OK:
-            out[:] = nxt
-            return st
-        cur[:] = nxt
-    out[:] = cur
-    return OK
+    """:func:`advance_ws` with fresh work arrays."""
+    return advance_ws(x, u, p, dt, n_steps, rk4, out, flows, track, np.empty(5),
+                      np.empty((WORK_ROWS, x.shape[0])))
 
 
 @_jit
@@ -267,8 +297,13 @@ class Plant:
         st = _advance(x, u, self._p if pvec is None else pvec, self.step_size, n_steps,
                       self._rk4, out, acc, track)
         if st != OK:
-            raise PlantError(f"plant state left the physical domain: {dict(zip(STATE_NAMES, out))}")
+            raise domain_error(out)
         return out
+
+    @property
+    def kernel_args(self) -> tuple[np.ndarray, float, bool]:
+        """``(pvec, dt, rk4)`` for :func:`advance_ws` (compiled callers)."""
+        return self._p, self.step_size, self._rk4
 
     @cached_property
     def _rk4(self) -> bool:
@@ -288,7 +323,7 @@ class Plant:
             If the state becomes non-finite or a pressure non-positive.
         """
         if _advance(x, u, self._p, self.step_size, n_steps, self._rk4, out, flows, True) != OK:
-            raise PlantError(f"plant state left the physical domain: {dict(zip(STATE_NAMES, out))}")
+            raise domain_error(out)
         return out
 
     def run(self, x0, U, hold: float | None = None, with_mass: bool = False):

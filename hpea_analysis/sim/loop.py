@@ -45,18 +45,23 @@ pneumatic force (3), and the input applied over [t_k, t_k + dt_plant).
 
 from __future__ import annotations
 
+import ctypes
 import math
 import time
 from dataclasses import dataclass
 from typing import Any
 
+import llvmlite.binding as llvm
 import numba
 import numpy as np
+from numba import types
 
 from hpea_analysis.control.base import FALLBACK_NONE, KIND_FORCE, KIND_VALVES, CommandInfo, Controller, Observation
-from hpea_analysis.control.pressure import PressureController
+from hpea_analysis.control.linear_pd import linear_step
+from hpea_analysis.control.pressure import PressureController, pi_step
 from hpea_analysis.params import TABLE1, ParameterError, Params
-from hpea_analysis.model.plant import Plant, PlantError, equilibrium_state, inputs_in_bounds
+from hpea_analysis.model.plant import (OK, WORK_ROWS, Plant, advance_ws, copy_into, domain_error,
+                                       equilibrium_state, inputs_in_bounds, pneumatic_force_kernel)
 from hpea_analysis.sim.result import ClosedLoopResult
 from hpea_analysis.tolerances import RATE_TOL  # V8, re-used by the loop's rate check
 from hpea_analysis.sim.scenarios import ScenarioError, as_reference
@@ -121,11 +126,206 @@ def check_in_stroke(ref, params: Params) -> None:
                             f"is outside the stroke +/-{half:g} m")
 
 
+# ---------------------------------------------------------------------------- compiled parts
+
+# counters as a float vector inside the compiled code (turned into the dict at the end)
+_COUNTER_NAMES = ("solver_failures", "fallbacks", "controller_fallbacks", "loop_holds",
+                  "bound_violations", "max_bound_excess", "nonfinite_commands", "budget_overruns",
+                  "pi_budget_overruns", "rate_violations", "max_rate_excess",
+                  "applied_out_of_bounds", "n_ctrl_samples", "n_pi_samples")
+_C = {n: i for i, n in enumerate(_COUNTER_NAMES)}
+_C_FB, _C_HOLDS, _C_BV, _C_MBE, _C_NONFIN, _C_BUDGET = (_C["fallbacks"], _C["loop_holds"],
+                                                        _C["bound_violations"], _C["max_bound_excess"],
+                                                        _C["nonfinite_commands"], _C["budget_overruns"])
+_C_PIBUDGET, _C_RATE, _C_MRE, _C_AOOB = (_C["pi_budget_overruns"], _C["rate_violations"],
+                                         _C["max_rate_excess"], _C["applied_out_of_bounds"])
+_FLOAT_COUNTERS = ("max_bound_excess", "max_rate_excess")
+# loop actions, as codes inside the compiled code
+_ACTIONS = ("", "clipped", "held")
+_ACT_NONE, _ACT_CLIPPED, _ACT_HELD = 0, 1, 2
+# segment status codes
+_SEG_OK, _SEG_PLANT, _SEG_PI_INPUT, _SEG_LAW = 0, 1, 2, 3
+
+# CLOCK_MONOTONIC through libc, the clock time.perf_counter_ns reads on Linux: the compiled
+# loop times each PI call and each compiled controller call with it. The compiled code calls
+# the symbol by name (resolved when the code is loaded, so it can be cached on disk).
+llvm.add_symbol("clock_gettime", ctypes.cast(ctypes.CDLL(None).clock_gettime, ctypes.c_void_p).value)
+_clock_gettime = types.ExternalFunction("clock_gettime", types.int32(types.int32, types.voidptr))
+_CLOCK_MONOTONIC = 1
+
+
+@numba.njit(cache=True, nogil=True)
+def _now_ns(ts):  # pragma: no cover
+    """Monotonic time [ns]; ``ts`` is an int64 work array of 2 (struct timespec)."""
+    _clock_gettime(_CLOCK_MONOTONIC, ts.ctypes.data)
+    return ts[0] * 1_000_000_000 + ts[1]
+
+
+@numba.njit(cache=True, nogil=True)
+def _excess(u, ref, of_change, lower, upper):  # pragma: no cover
+    """Largest excess of ``u`` (with ``of_change``: of ``u - ref``) beyond ``[lower, upper]``
+    (0 when within; NaN entries give 0, so check finiteness first)."""
+    e = 0.0
+    for i in range(u.shape[0]):
+        d = u[i] - ref[i] if of_change else u[i]
+        e = max(e, d - upper[i], lower[i] - d)
+    return e
+
+
+@numba.njit(cache=True, nogil=True)
+def _all_finite(u):  # pragma: no cover
+    for i in range(u.shape[0]):
+        if not math.isfinite(u[i]):
+            return False
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def _vet_numeric(u, lower, upper, held, has_rate, rate_lower, rate_upper, prev, applied, cnt
+                 ):  # pragma: no cover
+    """The numeric vetting of one command of the right shape and kind: finite, within bounds
+    (else counted and projected onto them), its change against the rate bounds (counted).
+
+    Writes the command to apply into ``applied`` (``held`` when not finite) and returns the
+    loop's action code (``_ACT_*``)."""
+    if not _all_finite(u):
+        cnt[_C_NONFIN] += 1
+        copy_into(applied, held)
+        action = _ACT_HELD
+    else:
+        excess = _excess(u, u, False, lower, upper)
+        if excess > 0.0:
+            cnt[_C_BV] += 1
+            cnt[_C_MBE] = max(cnt[_C_MBE], excess)
+            for i in range(u.shape[0]):
+                applied[i] = min(max(u[i], lower[i]), upper[i])
+            action = _ACT_CLIPPED
+        else:
+            copy_into(applied, u)
+            action = _ACT_NONE
+    if has_rate:
+        ex = _excess(applied, prev, True, rate_lower, rate_upper)
+        cnt[_C_MRE] = max(cnt[_C_MRE], ex)
+        if ex > RATE_TOL:
+            cnt[_C_RATE] += 1
+    return action
+
+
+@numba.njit(cache=True, nogil=True)
+def _loop(k0, k1, law_on, n_ctrl, j, Ts, backward, xd, vd, ad, table, lower, upper, saturate,
+          has_rate, rate_lower, rate_upper, prev, budget_ns, calc_ns, cmd_raw, cmd_app, actions,
+          saturated, force, x, held, u_plant, n_pi, q, h_pi, pi_st, cd, cp, as_printed, co, pvec,
+          dt, rk4, F_e_max, flows, X, U, Fp, Fpd, pi_ns, pi_budget_ns, cnt, ts):  # pragma: no cover
+    """Plant steps ``k0..k1-1`` of the closed loop in one compiled call.
+
+    Every plant step: the PI loop (20)-(22) every ``n_pi`` steps on the held F_p,d (``force``),
+    the applied-input check (at controller and PI samples), the per-step records, RK4. With
+    ``law_on``, the controller is the affine law ``table`` (:func:`linear_step`, with its
+    saturation ``saturate``) and runs here at every controller sample (every ``n_ctrl`` steps:
+    measurement, timed law, vetting of its command by :func:`_vet_numeric`); without, ``k0`` is
+    a controller sample whose command the Python loop has vetted into ``held``/``u_plant``.
+    One kernel for both, so the plant code is compiled into one library (cold start).
+
+    Returns ``(status, k_done, j, q)``: ``_SEG_OK``, ``_SEG_PLANT`` (``x`` holds the state that
+    left the domain), ``_SEG_PI_INPUT`` (non-finite PI input) or ``_SEG_LAW`` (the law
+    returned a non-finite command at sample ``j``); ``j``, ``q`` count the controller and PI
+    samples taken.
+    """
+    out = np.empty(4)
+    u = np.empty(2)
+    applied = np.empty(held.shape[0])
+    uv = np.empty(4)
+    uc = np.empty(5)
+    ws = np.empty((WORK_ROWS, x.shape[0]))
+    x_prev = x[0]
+    for k in range(k0, k1):
+        if law_on and k % n_ctrl == 0:
+            if backward and j > 0:
+                v_meas = (x[0] - x_prev) / Ts
+            else:
+                v_meas = x[1]
+            x_prev = x[0]
+            t0 = _now_ns(ts)
+            outside = linear_step(x[0], v_meas, xd[k], vd[k], ad[k], table, lower, upper, saturate,
+                                  out)
+            t1 = _now_ns(ts)
+            calc_ns[j] = t1 - t0
+            if t1 - t0 > budget_ns:
+                cnt[_C_BUDGET] += 1
+            if not (math.isfinite(out[2]) and math.isfinite(out[3])):
+                return _SEG_LAW, k, j, q
+            u[0] = out[0]
+            u[1] = out[1]
+            cmd_raw[j, 0] = out[0]
+            cmd_raw[j, 1] = out[1]
+            act = _vet_numeric(u, lower, upper, held, has_rate, rate_lower, rate_upper, prev,
+                               applied, cnt)
+            actions[j] = act
+            if act == _ACT_HELD:
+                cnt[_C_HOLDS] += 1
+                cnt[_C_FB] += 1
+            saturated[j] = outside
+            copy_into(held, applied)
+            copy_into(prev, applied)
+            copy_into(cmd_app[j], applied)
+            j += 1
+        if force and k % n_pi == 0:
+            if not (math.isfinite(held[0]) and math.isfinite(x[2]) and math.isfinite(x[3])):
+                return _SEG_PI_INPUT, k, j, q
+            t0 = _now_ns(ts)
+            pi_step(held[0], x[2], x[3], h_pi, pi_st, cd, cp, as_printed, co, uv)
+            t1 = _now_ns(ts)
+            pi_ns[q] = t1 - t0
+            if t1 - t0 > pi_budget_ns:
+                cnt[_C_PIBUDGET] += 1
+            q += 1
+            u_plant[0] = uv[0]
+            u_plant[1] = uv[1]
+            u_plant[2] = uv[2]
+            u_plant[3] = uv[3]
+            u_plant[4] = held[1]
+        if k % n_ctrl == 0 or (force and k % n_pi == 0):
+            if not inputs_in_bounds(u_plant, F_e_max):
+                cnt[_C_AOOB] += 1
+                for i in range(4):
+                    ui = 0.0 if math.isnan(u_plant[i]) else u_plant[i]
+                    u_plant[i] = min(max(ui, 0.0), 1.0)
+                u4 = 0.0 if math.isnan(u_plant[4]) else u_plant[4]  # +/-inf: clipped below
+                u_plant[4] = min(F_e_max, max(-F_e_max, u4))
+        copy_into(X[k], x)
+        copy_into(U[k], u_plant)
+        if force:
+            Fpd[k] = held[0]
+        Fp[k] = pneumatic_force_kernel(x, pvec)
+        if advance_ws(x, u_plant, pvec, dt, 1, rk4, x, flows, True, uc, ws) != OK:
+            return _SEG_PLANT, k + 1, j, q
+    return _SEG_OK, k1, j, q
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    """A read-only float64 view (one compiled signature of :func:`_loop` for every table)."""
+    v = np.ascontiguousarray(a, dtype=np.float64).view()
+    v.flags.writeable = False
+    return v
+
+
+_NO_TABLE = _readonly(np.zeros((2, 1, 4)))  # the table argument when the Python loop drives
+
+
 # ---------------------------------------------------------------------------- the loop
 
 def simulate(plant: Plant, controller: Controller, reference, options: SimOptions | None = None
              ) -> ClosedLoopResult:
     """Run one closed loop on the nonlinear plant.
+
+    Everything between two controller samples (plant RK4 steps, the PI loop (20)-(22) at its
+    own rate, the applied-input check, the per-step records) runs in one compiled call; Python
+    is touched once per controller sample (the controller's ``step``, timed alone, and the
+    checks of its command). A controller that declares an affine law (an attribute
+    ``compiled_law`` with ``table``, ``lower``, ``upper``, ``saturate``, as
+    :class:`hpea_analysis.control.linear_pd.AffineLaw`; force command space) runs the whole
+    loop in one compiled call, its law timed alone inside it. Every compiled kernel is a
+    module-level function whose machine code numba caches on disk.
 
     Parameters
     ----------
@@ -166,13 +366,17 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
     if kind not in (KIND_VALVES, KIND_FORCE):
         raise ValueError(f"unknown controller kind {kind!r}")
     force = kind == KIND_FORCE
-    lower, upper = space.lower, space.upper
+    lower = np.ascontiguousarray(space.lower, dtype=np.float64)
+    upper = np.ascontiguousarray(space.upper, dtype=np.float64)
     n_ctrl = _steps_of(ctrl.Ts, dt, f"{ctrl.name} sampling period Ts")
     Ts_pi = (p.Ts_pi if options.Ts_pi is None else options.Ts_pi) if force else float("nan")
-    n_pi = _steps_of(Ts_pi, dt, "Ts_pi") if force else 0
-    pi = PressureController(p, Ts_pi) if force else None
+    n_pi = _steps_of(Ts_pi, dt, "Ts_pi") if force else 1
+    pi = PressureController(p, Ts_pi if force else None)
     n_prev = int(ctrl.horizon) + 1
-    rate_bounds = (space.rate_lower, space.rate_upper) if space.has_rate_bounds else None
+    has_rate = bool(space.has_rate_bounds)
+    m = len(lower)
+    rate_lower = np.ascontiguousarray(space.rate_lower if has_rate else np.zeros(m), dtype=np.float64)
+    rate_upper = np.ascontiguousarray(space.rate_upper if has_rate else np.zeros(m), dtype=np.float64)
 
     N = ref.n_samples - 1
     if options.duration is not None:
@@ -181,7 +385,6 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
         raise ScenarioError(f"reference {ref.source!r}: nothing to simulate ({N} plant steps)")
     M = (N + n_ctrl - 1) // n_ctrl
     n_pi_samples = (N + n_pi - 1) // n_pi if force else 0
-    m = len(lower)
 
     if options.x0 is None:
         x = equilibrium_state(p, float(ref.rest_position))
@@ -206,15 +409,12 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
     solve_us = np.full(M, np.nan)
     cmd_raw = np.full((M, m), np.nan)
     cmd_app = np.full((M, m), np.nan)
-    loop_action: list[str] = []
+    actions = np.zeros(M, dtype=np.int64)
     saturated = np.zeros(M, dtype=bool)
     qp_bv = np.full(M, np.nan)
-    pi_ns = np.zeros(n_pi_samples, dtype=np.int64)
+    pi_ns = np.zeros(max(n_pi_samples, 1), dtype=np.int64)
 
-    c = dict(solver_failures=0, fallbacks=0, controller_fallbacks=0, loop_holds=0,
-             bound_violations=0, max_bound_excess=0.0, nonfinite_commands=0, budget_overruns=0,
-             pi_budget_overruns=0, rate_violations=0, max_rate_excess=0.0,
-             applied_out_of_bounds=0, n_ctrl_samples=0, n_pi_samples=0)
+    cnt = np.zeros(len(_COUNTER_NAMES))
     budget_ns = ctrl.Ts * 1e9
     pi_budget_ns = Ts_pi * 1e9 if force else math.inf
 
@@ -223,14 +423,33 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
     # input (its u_init), not from the zero command held before the first sample
     prev_applied = np.array(ctrl.previous_input, dtype=float)
     u_plant = np.zeros(5)
-    x_prev_sample = float(x[0])
-    j = 0  # controller sample index
-    q = 0  # PI sample index
+    pvec, _, rk4 = plant.kernel_args
+    cd, cp, as_printed, co = pi.laws.kernel_args
+    h_pi = 0.5 * pi.Ts
+    ts = np.zeros(2, dtype=np.int64)
+    pi_st = pi.state
+    F_e_max = float(p.F_e_max)
     completed, reason = True, ""
-    k_done = 0
-    perf = time.perf_counter_ns
-    for k in range(N):
-        if k % n_ctrl == 0:
+    law = getattr(ctrl, "compiled_law", None)
+    if law is not None and force and m == 2:
+        seg_status, k_done, j, q = _loop(
+            0, N, True, n_ctrl, 0, float(ctrl.Ts), options.velocity == "backward_difference",
+            ref.x_d, ref.v_d, ref.a_d, _readonly(law.table), law.lower, law.upper, law.saturate,
+            has_rate, rate_lower, rate_upper, prev_applied, budget_ns, calc_ns, cmd_raw, cmd_app,
+            actions, saturated, True, x, held, u_plant, n_pi, 0, h_pi, pi_st, cd, cp, as_printed,
+            co, pvec, dt, rk4, F_e_max, flows, X, U, Fp, Fpd_rec, pi_ns, pi_budget_ns, cnt, ts)
+        if seg_status == _SEG_LAW:
+            raise ValueError(f"{ctrl.name}: non-finite command from the compiled law at "
+                             f"t = {k_done * dt:g} s, state {x.tolist()}")
+        status = ["n/a"] * j
+        qp_status = [str(_NO_INFO.qp_status)] * j
+        fallback = [LOOP_HOLD if a == _ACT_HELD else "" for a in actions[:j]]
+    else:
+        seg_status, k_done, j, q = _SEG_OK, 0, 0, 0
+        applied = np.empty(m)
+        x_prev_sample = float(x[0])
+        perf = time.perf_counter_ns
+        for k in range(0, N, n_ctrl):
             if options.velocity == "state" or j == 0:
                 v_meas = float(x[1])
             else:
@@ -244,20 +463,25 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
             t1 = perf()
             calc_ns[j] = t1 - t0
             if t1 - t0 > budget_ns:
-                c["budget_overruns"] += 1
-            applied, action = _vet(cmd, kind, m, lower, upper, held, c, cmd_raw, j)
+                cnt[_C_BUDGET] += 1
+            u, raw = _usable(cmd, kind, m)
+            if raw is not None:
+                cmd_raw[j] = raw
+            action = _vet_numeric(u, lower, upper, held, has_rate, rate_lower, rate_upper,
+                                  prev_applied, applied, cnt)
+            actions[j] = action
             status.append(str(getattr(cmd, "status", "missing")))
             fb = str(getattr(cmd, "fallback", FALLBACK_NONE) or "")
-            if action == "held":
+            if action == _ACT_HELD:
                 fb = fb or LOOP_HOLD
-                c["loop_holds"] += 1
+                cnt[_C_HOLDS] += 1
             fallback.append(fb)
             if status[-1] not in _OK_STATUS:
-                c["solver_failures"] += 1
+                cnt[_C["solver_failures"]] += 1
             if getattr(cmd, "fallback", FALLBACK_NONE):
-                c["controller_fallbacks"] += 1
+                cnt[_C["controller_fallbacks"]] += 1
             if fb:
-                c["fallbacks"] += 1
+                cnt[_C_FB] += 1
             info = getattr(cmd, "info", None) or _NO_INFO
             qp_status.append(str(info.qp_status))
             if info.iterations is not None:
@@ -267,45 +491,25 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
             if info.max_bound_violation is not None:
                 qp_bv[j] = float(info.max_bound_violation)
             saturated[j] = bool(info.saturated)
-            loop_action.append(action)
-            if rate_bounds is not None:
-                ex = _excess(applied - prev_applied, rate_bounds[0], rate_bounds[1])
-                c["max_rate_excess"] = max(c["max_rate_excess"], ex)
-                if ex > RATE_TOL:
-                    c["rate_violations"] += 1
-            prev_applied = applied
-            held = applied
+            prev_applied = applied.copy()
+            held = applied.copy()
             cmd_app[j] = applied
             j += 1
             if not force:
-                u_plant = applied.copy()
-        if force and k % n_pi == 0:
-            t0 = perf()
-            uv = pi.step(float(held[0]), float(x[2]), float(x[3]))
-            t1 = perf()
-            pi_ns[q] = t1 - t0
-            if t1 - t0 > pi_budget_ns:
-                c["pi_budget_overruns"] += 1
-            q += 1
-            u_plant = np.array([uv[0], uv[1], uv[2], uv[3], held[1]])
-        if k % n_ctrl == 0 or (force and k % n_pi == 0):
-            if not inputs_in_bounds(u_plant, p.F_e_max):
-                c["applied_out_of_bounds"] += 1
-                u_plant = np.nan_to_num(u_plant, nan=0.0)
-                u_plant[:4] = np.clip(u_plant[:4], 0.0, 1.0)
-                u_plant[4] = min(p.F_e_max, max(-p.F_e_max, u_plant[4]))
-        X[k] = x
-        U[k] = u_plant
-        if force:
-            Fpd_rec[k] = held[0]
-        Fp[k] = plant.pneumatic_force(x)
-        try:
-            x = plant.advance_into(x, u_plant, x, flows)  # u_plant vetted above
-        except PlantError as exc:
-            completed, reason = False, f"t = {(k + 1) * dt:g} s: {exc}"
-            k_done = k + 1
-            break
-        k_done = k + 1
+                u_plant[:] = applied
+            seg_status, k_done, _, q = _loop(
+                k, min(k + n_ctrl, N), False, n_ctrl, j, float(ctrl.Ts), False, ref.x_d, ref.v_d,
+                ref.a_d, _NO_TABLE, lower, upper, False, has_rate, rate_lower, rate_upper,
+                prev_applied, budget_ns, calc_ns, cmd_raw, cmd_app, actions, saturated, force, x,
+                held, u_plant, n_pi, q, h_pi, pi_st, cd, cp, as_printed, co, pvec, dt, rk4, F_e_max,
+                flows, X, U, Fp, Fpd_rec, pi_ns, pi_budget_ns, cnt, ts)
+            if seg_status != _SEG_OK:
+                break
+    if seg_status == _SEG_PLANT:
+        completed, reason = False, f"t = {k_done * dt:g} s: {domain_error(x)}"
+    elif seg_status == _SEG_PI_INPUT:
+        raise ValueError(f"non-finite input to the pressure loop: F_pd={held[0]}, P_A={x[2]}, P_B={x[3]}")
+    c = {n: (float(v) if n in _FLOAT_COUNTERS else int(v)) for n, v in zip(_COUNTER_NAMES, cnt)}
     c["n_ctrl_samples"] = j
     c["qp_retries"] = ctrl.stats().qp_retries - retries0
     c["n_pi_samples"] = q
@@ -319,52 +523,25 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
         u_v=U[:n, :4].copy(), F_pd=Fpd_rec[:n].copy(),
         t_ctrl=t_ctrl[:j], calc_ns=calc_ns[:j], status=tuple(status), fallback=tuple(fallback),
         qp_status=tuple(qp_status), iterations=iterations[:j], solve_time_us=solve_us[:j],
-        cmd=cmd_raw[:j], cmd_applied=cmd_app[:j], loop_action=tuple(loop_action),
+        cmd=cmd_raw[:j], cmd_applied=cmd_app[:j], loop_action=tuple(_ACTIONS[a] for a in actions[:j]),
         saturated=saturated[:j], qp_bound_violation=qp_bv[:j], pi_calc_ns=pi_ns[:q], counters=c,
         air_mass_kg=flows.copy(), completed=completed, abort_reason=reason)
 
 
-@numba.njit(cache=True, nogil=True)
-def _excess(u, lower, upper):  # pragma: no cover
-    """Largest excess of ``u`` beyond ``[lower, upper]`` (0 when within; NaN entries give 0,
-    so check finiteness first)."""
-    e = 0.0
-    for i in range(u.shape[0]):
-        e = max(e, u[i] - upper[i], lower[i] - u[i])
-    return e
-
-
-@numba.njit(cache=True, nogil=True)
-def _all_finite(u):  # pragma: no cover
-    for i in range(u.shape[0]):
-        if not math.isfinite(u[i]):
-            return False
-    return True
-
-
-def _vet(cmd, kind, m, lower, upper, held, c, cmd_raw, j):
-    """Check a command: usable (finite, right kind and shape) and within bounds.
-
-    Returns the command to apply and the loop's action: "" (as returned), "clipped" (a bound
-    was exceeded: counted, projected onto the bound) or "held" (unusable: previous command)."""
+def _usable(cmd, kind, m):
+    """``(u, raw)``: the command's ``u`` as a float vector of shape (m,), NaN when it is
+    unusable (wrong kind or shape: the vetting then holds the previous command and counts a
+    non-finite command), and what is recorded as returned (None when not of shape (m,))."""
     u = getattr(cmd, "u", None)
     try:
         u = np.asarray(u, dtype=float).reshape(-1)
     except (TypeError, ValueError):
-        u = None
-    if (u is None or u.shape != (m,) or getattr(cmd, "kind", kind) != kind
-            or not _all_finite(u)):
-        c["nonfinite_commands"] += 1
-        if u is not None and u.shape == (m,):
-            cmd_raw[j] = u
-        return held.copy(), "held"
-    cmd_raw[j] = u
-    excess = _excess(u, lower, upper)
-    if excess > 0.0:
-        c["bound_violations"] += 1
-        c["max_bound_excess"] = max(c["max_bound_excess"], excess)
-        return np.clip(u, lower, upper), "clipped"
-    return u.copy(), ""
+        return np.full(m, np.nan), None
+    if u.shape != (m,):
+        return np.full(m, np.nan), None
+    if getattr(cmd, "kind", kind) != kind:
+        return np.full(m, np.nan), u
+    return np.ascontiguousarray(u), u
 
 
 # ---------------------------------------------------------------------------- the common case
