@@ -224,6 +224,10 @@ class ProgressController:
                          leave=False, dynamic_ncols=True)
 
     def __getattr__(self, name):
+        if name == "compiled_law":
+            # a compiled whole run has no per-sample hook to count; hiding the law makes the loop
+            # take its per-sample path, which gives bit-identical results (tests/test_compiled_loop.py)
+            return None
         return getattr(self._inner, name)
 
     def reset(self) -> None:
@@ -316,13 +320,17 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     for w in warnings:
         print(f"hpea: warning: {w}", file=sys.stderr)
     warm = warm_up(args.controller, params, settings)  # throw-away objects: compile before the timed loop
-    n_ctrl = max(1, int(round(controller.Ts / params.dt_plant)))
-    wrapped = ProgressController(controller, (ref.n_samples - 1 + n_ctrl - 1) // n_ctrl,
-                                 _progress_enabled(getattr(args, "progress", None)))
-    try:
-        result = simulate(Plant(params), wrapped, ref, SimOptions())
-    finally:
-        wrapped.close()
+    if getattr(controller, "compiled_law", None) is not None:
+        # the whole run is one compiled call (the linear controller: ~250x real time); no bar
+        result = simulate(Plant(params), controller, ref, SimOptions())
+    else:
+        n_ctrl = max(1, int(round(controller.Ts / params.dt_plant)))
+        wrapped = ProgressController(controller, (ref.n_samples - 1 + n_ctrl - 1) // n_ctrl,
+                                     _progress_enabled(getattr(args, "progress", None)))
+        try:
+            result = simulate(Plant(params), wrapped, ref, SimOptions())
+        finally:
+            wrapped.close()
     if result.n_steps >= _MIN_STEPS_FOR_METRICS:
         out = summary(result)
         out.update(timing_counts(result))

@@ -148,7 +148,8 @@ def test_cost_ignores_slack_below_its_bound(states):
     z[q.n_u:] = -1e-7
     J1, v1 = BP.qp_cost_and_violation(q, th[0], z)
     assert J1 == pytest.approx(J0, rel=1e-12, abs=1e-9)
-    assert v1 == pytest.approx(1e-7, rel=1e-6) and v0 == 0.0
+    # v0: the rows at zero slack, evaluated in double precision (round-off, measured 3e-16)
+    assert v1 == pytest.approx(1e-7, rel=1e-6) and v0 <= 1e-12
 
 
 def test_replay_reproduces_the_closed_loop(states):

@@ -40,6 +40,10 @@ duration_s = 0.5
 """
 #: Issue 12 item 5: a fresh clone's first calculation times within 1.5x of a second run's.
 COLD_WARM_RATIO = 1.5
+#: Absolute allowance [ms] on the first call: a compilation inside the timed loop costs
+#: milliseconds to seconds; below 10 us the first call differs from the warm maximum by cache and
+#: timer effects only (the compiled linear law takes ~1 us a call).
+COLD_ABS_FLOOR_MS = 0.01
 
 
 def test_timing_statistics_follow_their_definitions():
@@ -101,4 +105,4 @@ def test_cold_start_times_like_a_second_run(name, tmp_path):
     assert any(cache.rglob("*.nbi")), "the cold run filled the empty numba cache"
     assert cold["rmse_mm"] == warm["rmse_mm"]
     assert cold["calc_median_ms"] <= COLD_WARM_RATIO * warm["calc_median_ms"], (cold, warm)
-    assert cold["calc_first_ms"] <= COLD_WARM_RATIO * warm["calc_max_warm_ms"], (cold, warm)
+    assert cold["calc_first_ms"] <= COLD_WARM_RATIO * warm["calc_max_warm_ms"] + COLD_ABS_FLOOR_MS, (cold, warm)

@@ -17,8 +17,7 @@ import sqlite3
 from pathlib import Path
 from typing import Any, Iterable
 
-from hpea_analysis.files import write_json
-from hpea_analysis.formatting import jsonable
+from hpea_analysis.files import json_clean, write_json
 
 __all__ = ["StudyStore", "STORE_NAME"]
 
@@ -40,7 +39,7 @@ CREATE TABLE IF NOT EXISTS meta (name TEXT PRIMARY KEY, value TEXT NOT NULL);
 
 
 def _dumps(o) -> str:
-    return json.dumps(jsonable(o), sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return json.dumps(json_clean(o), sort_keys=True, separators=(",", ":"), allow_nan=False)
 
 
 class StudyStore:
@@ -143,7 +142,7 @@ class StudyStore:
         _atomic_write(Path(path), buf.getvalue())
 
     def export_json(self, path: str | Path, keys: Iterable[str] | None = None) -> None:
-        write_json(Path(path), jsonable(self.rows(keys)))
+        write_json(Path(path), self.rows(keys))
 
 
 def _atomic_write(path: Path, text: str) -> None:

@@ -22,7 +22,6 @@ import numpy as np
 from hpea_analysis.analysis.metrics import PAPER_CLAIMS, claims_table, ranking
 from hpea_analysis.constants import CONTROLLER_NAMES
 from hpea_analysis.files import write_json
-from hpea_analysis.formatting import jsonable
 from hpea_analysis.study.run import ENERGY_NOTE, ROW_FIGURES
 
 __all__ = ["summarize", "write_summary", "wilson_interval", "PAPER_RANKING", "WILSON_Z", "N_WORST"]
@@ -136,5 +135,5 @@ def summarize(spec, rows: list[dict]) -> dict[str, Any]:
 def write_summary(spec, rows: list[dict], path: str | Path) -> dict[str, Any]:
     """:func:`summarize` written as JSON to ``path``; returns the summary."""
     s = summarize(spec, rows)
-    write_json(Path(path), jsonable(s))
+    write_json(Path(path), s)
     return s

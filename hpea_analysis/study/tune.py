@@ -47,8 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from hpea_analysis.files import write_json
-from hpea_analysis.formatting import jsonable
+from hpea_analysis.files import json_clean, write_json
 from hpea_analysis.params import ParameterError
 from hpea_analysis.study.plan import RunInput, code_version, run_key
 from hpea_analysis.study.spec import NoiseSpec
@@ -267,7 +266,7 @@ def run_tuning(spec: TuneSpec, out: str | Path, scheduler: str | None = None,
     storage = storage_for(out)
     jobs = [_Job(spec, storage, c, r) for r in range(spec.repeats) for c in spec.controllers]
     for j in jobs:
-        j.study.set_user_attr("spec", jsonable(spec.to_dict()))
+        j.study.set_user_attr("spec", json_clean(spec.to_dict()))
     told = sum(j.n_told() for j in jobs)
     stale = sum(len(j.running()) for j in jobs)
     total = len(jobs) * spec.budget
@@ -290,7 +289,7 @@ def run_tuning(spec: TuneSpec, out: str | Path, scheduler: str | None = None,
     summary = summarize_tuning(spec, jobs, evaluations)
     summary["outcome"] = {"trials_computed": counts["trials"], "lost_retried": counts["lost_retried"],
                           "task_errors": counts["task_errors"]}
-    write_json(out / TUNING_JSON, jsonable(summary))
+    write_json(out / TUNING_JSON, summary)
     return TuneOutcome(studies=len(jobs), budget=spec.budget, already_told=told,
                        resumed_running=stale, computed_trials=counts["trials"],
                        closed_loop_runs=counts["runs"], lost_retried=counts["lost_retried"],
