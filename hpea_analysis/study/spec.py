@@ -215,23 +215,13 @@ def header_fields(data: Mapping[str, Any], origin: str, keys, err) -> tuple[str,
     return name, description, seed
 
 
-def study_from_mapping(data: Mapping[str, Any], origin: str = "study",
-                       folder: Path | None = None) -> StudySpec:
-    """Validate a study document (see the module docstring for its form)."""
+def config_and_controllers(data: Mapping[str, Any], folder: Path, err):
+    """The ``params`` file (the nominal plant and the controllers' settings, read by
+    :func:`~hpea_analysis.control.settings.load_config`) and the ``controllers`` list (registry
+    names, none repeated) shared by study and tuning files: ``(config, names, registered)``."""
     from hpea_analysis.control.registry import registered_names
-    from hpea_analysis.control.settings import load_config, settings_from_mapping
+    from hpea_analysis.control.settings import load_config
 
-    folder = Path(".") if folder is None else folder
-
-    def err(msg):
-        return StudyError(f"{origin}: {msg}")
-
-    name, description, seed = header_fields(data, origin, _TOP, err)
-    runs = data.get("runs", 1)
-    if not isinstance(runs, int) or isinstance(runs, bool) or not 1 <= runs <= _MAX_RUNS:
-        raise err(f"runs = {runs!r}: expected an integer in [1, {_MAX_RUNS}]")
-
-    # the nominal plant and the controllers' settings
     ppath = data.get("params")
     if ppath is not None and not isinstance(ppath, str):
         raise err(f"params = {ppath!r}: expected a path")
@@ -245,6 +235,26 @@ def study_from_mapping(data: Mapping[str, Any], origin: str = "study",
         raise err(f"controllers = {ctrls!r}: expected a non-empty list of names ({', '.join(known)})")
     if len(set(ctrls)) != len(ctrls):
         raise err(f"controllers = {ctrls!r}: a name is repeated")
+    return config, ctrls, known
+
+
+def study_from_mapping(data: Mapping[str, Any], origin: str = "study",
+                       folder: Path | None = None) -> StudySpec:
+    """Validate a study document (see the module docstring for its form)."""
+    from hpea_analysis.control.settings import settings_from_mapping
+
+    folder = Path(".") if folder is None else folder
+
+    def err(msg):
+        return StudyError(f"{origin}: {msg}")
+
+    name, description, seed = header_fields(data, origin, _TOP, err)
+    runs = data.get("runs", 1)
+    if not isinstance(runs, int) or isinstance(runs, bool) or not 1 <= runs <= _MAX_RUNS:
+        raise err(f"runs = {runs!r}: expected an integer in [1, {_MAX_RUNS}]")
+
+    # the nominal plant and the controllers' settings
+    config, ctrls, known = config_and_controllers(data, folder, err)
     for c in ctrls:
         if c not in known:
             raise err(f"controllers: unknown controller {c!r} (registered: {', '.join(known)})")

@@ -50,7 +50,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from hpea_analysis.params import HPEAInputError, Params, read_toml
-from hpea_analysis.study.spec import REPO_ROOT, StudyError, _resolve, _scenario
+from hpea_analysis.study.spec import REPO_ROOT, StudyError, _scenario
 
 __all__ = ["TuneError", "Dimension", "TuneSpec", "load_tune", "tune_from_mapping", "search_space",
            "apply_values", "MATCHING_SET", "SCALES", "MAX_BUDGET", "TIMING_RULES"]
@@ -314,9 +314,7 @@ def _scenarios(data, key, folder, err, params):
 def tune_from_mapping(data: Mapping[str, Any], origin: str = "tune",
                       folder: Path | None = None) -> TuneSpec:
     """Validate a tuning document (see the module docstring for its form)."""
-    from hpea_analysis.control.registry import registered_names
-    from hpea_analysis.control.settings import load_config
-    from hpea_analysis.study.spec import header_fields
+    from hpea_analysis.study.spec import config_and_controllers, header_fields
 
     folder = Path(".") if folder is None else folder
 
@@ -333,19 +331,7 @@ def tune_from_mapping(data: Mapping[str, Any], origin: str = "tune",
     if timing not in TIMING_RULES:
         raise err(f"timing = {timing!r}: expected one of {list(TIMING_RULES)}")
 
-    ppath = data.get("params")
-    if ppath is not None and not isinstance(ppath, str):
-        raise err(f"params = {ppath!r}: expected a path")
-    try:
-        config = load_config(None if ppath is None else _resolve(ppath, folder))
-    except HPEAInputError as exc:
-        raise err(f"params: {exc}") from None
-    ctrls = data.get("controllers")
-    known = registered_names()
-    if not isinstance(ctrls, list) or not ctrls or not all(isinstance(c, str) for c in ctrls):
-        raise err(f"controllers = {ctrls!r}: expected a non-empty list of names ({', '.join(known)})")
-    if len(set(ctrls)) != len(ctrls):
-        raise err(f"controllers = {ctrls!r}: a name is repeated")
+    config, ctrls, known = config_and_controllers(data, folder, err)
     space_tab = data.get("space", {})
     if not isinstance(space_tab, Mapping):
         raise err(f"space = {space_tab!r}: expected tables [space.NAME]")
