@@ -33,3 +33,18 @@ def _close_figures():
     beyond 20 open figures, and warnings are errors here)."""
     yield
     plt.close("all")
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """A real two-worker Dask ``LocalCluster`` on loopback (one single-threaded process per
+    worker, dashboard on a free port), closed after the module. allowed-failures 0: a run lost
+    to a killed worker reaches the client, which counts and resubmits it (V27)."""
+    import dask
+    from distributed import LocalCluster
+
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        c = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                         dashboard_address=":0")
+    yield c
+    c.close()

@@ -15,9 +15,8 @@ import threading
 import time
 from pathlib import Path
 
-import dask
 import pytest
-from distributed import Client, LocalCluster
+from distributed import Client
 
 from hpea_analysis.study.engine import run_study
 from hpea_analysis.study.plan import plan
@@ -48,16 +47,6 @@ def _toml(path: Path) -> Path:
         '[noise]\nposition_sigma_m = 1e-5\npressure_sigma_Pa = 500.0\ndelay_samples = 1\n',
         encoding="utf-8")
     return path
-
-
-@pytest.fixture(scope="module")
-def cluster():
-    # allowed-failures 0: a run lost to a killed worker reaches the client (counted, resubmitted)
-    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
-        c = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                         dashboard_address=":0")
-    yield c
-    c.close()
 
 
 @pytest.fixture(scope="module")

@@ -11,10 +11,8 @@ import math
 import sqlite3
 from pathlib import Path
 
-import dask
 import optuna
 import pytest
-from distributed import LocalCluster
 
 from hpea_analysis.cli import main
 from hpea_analysis.control.settings import SETTINGS_CLASSES, LinearPDSettings, MPC3Settings
@@ -35,15 +33,6 @@ def _doc(**changes):
            "heldout": {"scenarios": ["member:3"], "time_scale": TIME_SCALE}}
     doc.update(changes)
     return doc
-
-
-@pytest.fixture(scope="module")
-def cluster():
-    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
-        c = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                         dashboard_address=":0")
-    yield c
-    c.close()
 
 
 def _states(folder: Path) -> dict:
