@@ -40,10 +40,14 @@ duration_s = 0.5
 """
 #: Issue 12 item 5: a fresh clone's first calculation times within 1.5x of a second run's.
 COLD_WARM_RATIO = 1.5
-#: Absolute allowance [ms] on the first call: a compilation inside the timed loop costs
-#: milliseconds to seconds; below 10 us the first call differs from the warm maximum by cache and
-#: timer effects only (the compiled linear law takes ~1 us a call).
-COLD_ABS_FLOOR_MS = 0.01
+#: Absolute allowance [ms] on the first call. What the test must catch is a numba compilation
+#: inside the timed loop: the issue measured MPC3's first call at 1,162 ms on a fresh clone, and a
+#: compilation of even one small kernel costs well over 100 ms. What it must not catch is the
+#: machine: CI ran this test beside another pytest worker on 2 cores and the cold first MPC3 call
+#: took 0.43 ms against a warm maximum of 0.26 ms (an operating-system stall or a cold CPU cache in
+#: the new process, not a compilation). 20 ms sits far below any compilation and far above such
+#: stalls; the earlier 10 us allowance failed CI on exactly that case.
+COLD_ABS_FLOOR_MS = 20.0
 
 
 def test_timing_statistics_follow_their_definitions():
@@ -90,9 +94,10 @@ def test_cold_start_times_like_a_second_run(name, tmp_path):
 
     Statistics (stated, as the machine is shared): the median per-sample time, which a slow
     call or an operating-system stall cannot move, within 1.5x; and the cold run's first call
-    against the largest warm-run call after its first: a cold start (numba compilation, about
-    1-5 s per controller without the warm-up) lands in the first call, while a stall of the
-    machine can only raise the warm maximum, i.e. make this comparison easier, never fail it.
+    against the largest warm-run call after its first, plus COLD_ABS_FLOOR_MS: a cold start
+    (numba compilation, about 1-5 s per controller without the warm-up) lands in the first call
+    and is hundreds of milliseconds at least, while a stall of the shared machine, which can land
+    in any call of either run, is well under the allowance.
     The mean and the plain maximum are not compared: on this shared machine the same warm
     MPC1 run gave means of 1.4-6.7 ms within minutes.
     """
