@@ -156,3 +156,16 @@ def test_report_section_renders_a_study_folder_and_says_when_there_is_none(tmp_p
     md = render_markdown([sec])
     assert "Study `sec`" in md and "MPC3 RMSE 55 % below Linear" in md
     assert sec.results["studies"]["sec"]["complete_cases"] == 2
+
+
+def test_outcome_line_states_a_rate_only_when_runs_were_computed():
+    """A rerun that computes nothing printed "nan runs/s on 0 workers" (seen with
+    `hpea study --scheduler` on a complete store); now it states no rate, and the worker count
+    is in the right number."""
+    from types import SimpleNamespace
+
+    from hpea_analysis.study.command import _rate
+
+    assert _rate(SimpleNamespace(computed=0, runs_per_s=float("nan"), workers=0)) == ""
+    assert _rate(SimpleNamespace(computed=4, runs_per_s=0.64, workers=1)) == " (0.64 runs/s on 1 worker)"
+    assert _rate(SimpleNamespace(computed=4, runs_per_s=1.2, workers=2)) == " (1.20 runs/s on 2 workers)"

@@ -25,7 +25,14 @@ def cli_study(args) -> int:
     o = run_study(spec, args.out, scheduler=args.scheduler, workers=args.workers, batch=args.batch,
                   progress=progress)
     print(f"study {spec.name}: {o.planned} runs planned, {o.already_stored} already stored, "
-          f"{o.computed} computed ({o.runs_per_s:.2f} runs/s on {o.workers} workers), "
+          f"{o.computed} computed{_rate(o)}, "
           f"{o.lost_retried} lost to dead workers and retried, {o.task_errors} task errors, "
           f"{o.run_errors} runs with an error, {o.incomplete} incomplete -> {args.out}")
     return 1 if (o.task_errors or o.run_errors) else 0
+
+
+def _rate(o) -> str:
+    """" (R runs/s on W worker(s))", or nothing when no run was computed (no rate exists)."""
+    if not o.computed:
+        return ""
+    return f" ({o.runs_per_s:.2f} runs/s on {o.workers} worker{'s' if o.workers != 1 else ''})"
