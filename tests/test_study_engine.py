@@ -138,3 +138,48 @@ def test_plan_keys_do_not_depend_on_order_or_workers():
     a, b = plan(_spec()), plan(_spec())
     assert [r.key for r in a] == [r.key for r in b]
     assert len({r.key for r in a}) == len(a) == 16
+
+
+@pytest.mark.slow
+def test_worker_with_other_code_version_stores_nothing(tmp_path):
+    """A `dask worker` started on another copy of the package (one comment added to a module the
+    result depends on, so its code version differs) computes runs, but the client refuses them:
+    every run is counted as a task error and the store stays empty. Without the check its rows
+    were stored under the client's version, i.e. silently mixed versions. Real processes: a
+    scheduler from LocalCluster(n_workers=0) and a `dask worker` subprocess whose PYTHONPATH puts
+    the copy first (the test checks the worker really imported the copy)."""
+    import shutil
+
+    import dask
+    from distributed import LocalCluster
+
+    other = tmp_path / "other"
+    shutil.copytree(ROOT / "hpea_analysis", other / "hpea_analysis",
+                    ignore=shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc"))
+    with open(other / "hpea_analysis" / "sim" / "result.py", "a", encoding="utf-8") as fh:
+        fh.write("\n# another version of the code\n")
+    spec = study_from_mapping({"name": "versions", "seed": 3, "runs": 2, "controllers": ["linear"],
+                               "scenario": {"base": "paper", "time_scale": 0.05}}, origin="versions")
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        cl = LocalCluster(n_workers=0, processes=True, host="127.0.0.1", dashboard_address=None)
+    env = dict(os.environ, PYTHONPATH=str(other))
+    worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", cl.scheduler_address,
+                               "--nworkers", "1", "--nthreads", "1", "--no-dashboard"], env=env,
+                              cwd=tmp_path,  # `python -m` puts its working directory first on sys.path
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        with Client(cl.scheduler_address) as c:
+            c.wait_for_workers(1, timeout=WAIT_S)
+            where = c.run(lambda: __import__("hpea_analysis").__file__)
+            assert all(str(other) in f for f in where.values()), where
+        messages = []
+        o = run_study(spec, tmp_path / "out", scheduler=cl.scheduler_address, progress=False,
+                      log=messages.append)
+        assert o.planned == 2 and o.computed == 0 and o.task_errors == 2
+        assert any("code version" in m and "not stored" in m for m in messages), messages
+        with StudyStore(tmp_path / "out") as s:
+            assert s.count() == 0
+    finally:
+        worker.terminate()
+        worker.wait(60)
+        cl.close()

@@ -27,7 +27,8 @@ from hpea_analysis.study.plan import code_version, plan
 from hpea_analysis.study.spec import StudySpec
 from hpea_analysis.study.store import StudyStore
 
-__all__ = ["StudyOutcome", "run_study", "MAX_RESUBMITS", "SUMMARY_NAME", "ROWS_CSV", "ROWS_JSON"]
+__all__ = ["StudyOutcome", "run_study", "versioned_batch", "versioned_rows", "CodeVersionMismatch", "MAX_RESUBMITS", "SUMMARY_NAME", "ROWS_CSV",
+           "ROWS_JSON"]
 
 #: Resubmissions of one task lost to dead workers before the study gives up on it.
 MAX_RESUBMITS = 3
@@ -125,11 +126,33 @@ def run_study(spec: StudySpec, out: str | Path, scheduler: str | None = None,
                         incomplete=incomplete, workers=n_workers, wall_s=time.perf_counter() - t0)
 
 
+class CodeVersionMismatch(RuntimeError):
+    """A worker computed with another version of the code than the client's."""
+
+
+def versioned_batch(chunk) -> tuple[str, list]:
+    """Run ``chunk`` on a worker and return (the worker's code version, the rows).
+
+    A worker on another machine may hold another version of the package; its rows would be
+    stored under the client's version. :func:`versioned_rows` refuses them."""
+    from hpea_analysis.study.run import run_batch
+
+    return code_version(), run_batch(chunk)
+
+
+def versioned_rows(result: tuple[str, list], version: str) -> list:
+    """The rows of a :func:`versioned_batch` result, or :class:`CodeVersionMismatch` when the
+    worker's code version is not ``version`` (the caller counts those runs as task errors)."""
+    worker_version, rows = result
+    if worker_version != version:
+        raise CodeVersionMismatch(f"a worker runs code version {worker_version}, this client {version}: "
+                                  f"install the same version of hpea_analysis on every worker")
+    return rows
+
+
 def _compute(missing, store, version, scheduler, workers, batch, progress, name, counts, log) -> int:
     from distributed import as_completed
     from distributed.scheduler import KilledWorker
-
-    from hpea_analysis.study.run import run_batch
 
     futures: dict = {}
     with dask_client(scheduler, workers, log) as (client, n_workers):
@@ -137,7 +160,7 @@ def _compute(missing, store, version, scheduler, workers, batch, progress, name,
             chunks = [missing[i:i + batch] for i in range(0, len(missing), batch)]
             ac = as_completed()
             for chunk in chunks:
-                f = client.submit(run_batch, chunk, key=f"hpea-run-{chunk[0].key[:24]}-0", pure=False)
+                f = client.submit(versioned_batch, chunk, key=f"hpea-run-{chunk[0].key[:24]}-0", pure=False)
                 futures[f] = (chunk, 0)
                 ac.add(f)
             bar = _progress(len(missing), name, progress)
@@ -148,7 +171,7 @@ def _compute(missing, store, version, scheduler, workers, batch, progress, name,
                         exc = f.exception()
                         if isinstance(exc, KilledWorker) and attempt < MAX_RESUBMITS:
                             counts["lost_retried"] += len(chunk)
-                            g = client.submit(run_batch, chunk, pure=False,
+                            g = client.submit(versioned_batch, chunk, pure=False,
                                               key=f"hpea-run-{chunk[0].key[:24]}-{attempt + 1}")
                             futures[g] = (chunk, attempt + 1)
                             ac.add(g)
@@ -158,7 +181,14 @@ def _compute(missing, store, version, scheduler, workers, batch, progress, name,
                             log(f"study {name}: task failed ({type(exc).__name__}: {exc}); "
                                 f"{len(chunk)} run(s) not stored")
                         continue
-                    for res in f.result():
+                    try:
+                        results = versioned_rows(f.result(), version)
+                    except CodeVersionMismatch as exc:
+                        counts["task_errors"] += len(chunk)
+                        log(f"study {name}: {exc}; {len(chunk)} run(s) not stored")
+                        bar.update(len(chunk))
+                        continue
+                    for res in results:
                         if store.put(res, version):
                             counts["computed"] += 1
                         bar.update(1)

@@ -298,9 +298,9 @@ def run_tuning(spec: TuneSpec, out: str | Path, scheduler: str | None = None,
 
 
 def _submit(client, ris, tag, attempt):
-    from hpea_analysis.study.run import run_batch
+    from hpea_analysis.study.engine import versioned_batch
 
-    return client.submit(run_batch, ris, key=f"hpea-tune-{tag}-{ris[0].key[:16]}-{attempt}", pure=False)
+    return client.submit(versioned_batch, ris, key=f"hpea-tune-{tag}-{ris[0].key[:16]}-{attempt}", pure=False)
 
 
 def _drive(jobs, client, spec, counts, progress, n_todo, log) -> None:
@@ -309,7 +309,7 @@ def _drive(jobs, client, spec, counts, progress, n_todo, log) -> None:
     from distributed.scheduler import KilledWorker
     from tqdm.auto import tqdm
 
-    from hpea_analysis.study.engine import MAX_RESUBMITS
+    from hpea_analysis.study.engine import MAX_RESUBMITS, CodeVersionMismatch, versioned_rows
 
     ac = as_completed()
     futures: dict = {}
@@ -356,7 +356,13 @@ def _drive(jobs, client, spec, counts, progress, n_todo, log) -> None:
                 counts["task_errors"] += 1
                 job.verdicts[number] = ("fail", {"error": f"task error: {type(exc).__name__}: {exc}"})
             else:
-                results = f.result()
+                try:
+                    results = versioned_rows(f.result(), code_version())
+                except CodeVersionMismatch as exc:  # counted, the trial fails: nothing stored
+                    counts["task_errors"] += 1
+                    job.verdicts[number] = ("fail", {"error": str(exc)})
+                    finish_if_done(job)
+                    continue
                 counts["runs"] += len(results)
                 v = judge(results, Ts, spec.timing_rule)
                 job.verdicts[number] = ("complete" if v["completed"] else "fail", v)
@@ -407,7 +413,7 @@ def _variants(spec, jobs):
 def _evaluate(spec, jobs, out, client, counts, log) -> dict:
     """Rows of every variant on the training and held-out scenarios (cached in a StudyStore);
     ``client()`` gives the Dask client."""
-    from hpea_analysis.study.run import run_batch
+    from hpea_analysis.study.engine import versioned_batch, versioned_rows
     from hpea_analysis.study.store import StudyStore
 
     plan = []
@@ -421,8 +427,8 @@ def _evaluate(spec, jobs, out, client, counts, log) -> dict:
         if missing:
             log(f"tune {spec.name}: {len(missing)} evaluation runs (Table 1 and tuned settings)")
             c = client()
-            for res in c.gather(c.map(run_batch, [[ri] for ri in missing], pure=False)):
-                store.put(res[0], version)
+            for res in c.gather(c.map(versioned_batch, [[ri] for ri in missing], pure=False)):
+                store.put(versioned_rows(res, version)[0], version)  # a mismatch stops the evaluation
                 counts["eval_runs"] += 1
         rows = {r["key"]: r for r in store.rows([x[4].key for x in plan])}
     ev: dict = {}
