@@ -138,7 +138,11 @@ def _dispatch(spec: str, args) -> int:
 def cmd_report(args) -> int:
     from hpea_analysis.report import Progress, ReportContext, build_report, write_report
 
-    params = _load_plant(args.params)
+    from hpea_analysis.control.settings import load_config
+    from hpea_analysis.report.context import changed_settings
+
+    config = load_config(args.params)  # the plant and every controller table, validated
+    params = config.params
     check_output_dir(args.out, "--out")
     if args.scenario is not None:
         # validate before any simulation (no partial output)
@@ -146,7 +150,8 @@ def cmd_report(args) -> int:
 
         load_scenario(args.scenario)
     ctx = ReportContext(params=params, scenario_path=args.scenario, params_path=args.params,
-                        progress=Progress(args.progress), quick=args.quick, previous_dir=args.out)
+                        progress=Progress(args.progress), quick=args.quick, previous_dir=args.out,
+                        settings=changed_settings(config))
     sections = build_report(ctx)
     index = write_report(sections, args.out)
     print(f"report written: {index.resolve()}")

@@ -3,12 +3,12 @@ match the sections, and two runs give identical JSON except timing fields (V24).
 
 import json
 import re
+import shutil
 from html.parser import HTMLParser
 from pathlib import Path
 
+import numpy as np
 import pytest
-
-import shutil
 
 from hpea_analysis.report import Progress, ReportContext, build_report, write_report
 from hpea_analysis.report.render import SECTION_BUILDERS, strip_timing
@@ -220,21 +220,56 @@ def test_v24_same_inputs_compares_and_excludes_timing_derived(tmp_path):
 
 def test_parameters_section_shows_every_controllers_settings(tmp_path):
     """parameters.json and the section hold each controller's settings table beside the plant
-    table; a parameter file's table the report does not apply is named."""
-    from hpea_analysis.control.settings import default_settings_for, settings_table
+    table, as the Table 2 runs use them; a parameter file's table that changes them is named and
+    shown (it was validated but not applied before; a user's [mpc2] table now reaches the run)."""
+    from hpea_analysis.control.settings import default_settings_for, load_config, settings_table
+    from hpea_analysis.report.context import changed_settings
     from hpea_analysis.report.sections.model import parameters_section
 
     f = tmp_path / "p.toml"
     f.write_text("[mpc2]\nN_p = 10\n", encoding="utf-8")
-    sec = parameters_section(ReportContext(progress=Progress(False), params_path=f))
+    cfg = load_config(f)
+    ctx = ReportContext(progress=Progress(False), params_path=f, settings=changed_settings(cfg))
+    sec = parameters_section(ctx)
     pj = sec.json_files["parameters.json"]
     assert set(pj["settings"]) == {"mpc1", "mpc2", "mpc3", "linear"}
     for name, rows in pj["settings"].items():
-        assert rows == settings_table(default_settings_for(name))
+        expected = cfg.settings["mpc2"] if name == "mpc2" else default_settings_for(name)
+        assert rows == settings_table(expected)
         assert {"name", "value", "unit", "source", "description"} <= set(rows[0])
-    assert pj["settings_not_applied"] == ["mpc2"]
+    assert next(r["value"] for r in pj["settings"]["mpc2"] if r["name"] == "N_p") == 10
+    assert pj["settings_changed_from_table1"] == ["mpc2"]
     captions = [b.caption for b in sec.blocks if getattr(b, "caption", None)]
     assert sum(c.startswith("[") for c in captions) == 4
+
+
+def test_table2_runs_use_the_parameter_files_controller_tables(tmp_path):
+    """The report's Table 2 runs (report.runs.closed_loop_runs) with a parameter file's [mpc3] and
+    [linear] tables equal plain runs with those settings, and differ from Table 1's runs; the
+    other controllers keep Table 1's. A 0.3 s scenario keeps it short."""
+    from hpea_analysis.control.settings import load_config
+    from hpea_analysis.report.context import changed_settings
+    from hpea_analysis.report.runs import closed_loop_runs
+    from hpea_analysis.sim.loop import SimOptions, run
+    from hpea_analysis.sim.scenarios import load_scenario
+
+    f = tmp_path / "p.toml"
+    f.write_text("[mpc3]\nN_p = 8\n[linear]\nK_Pm = 1000.0\n", encoding="utf-8")
+    sc = tmp_path / "s.toml"
+    sc.write_text('name = "short"\n[[segment]]\ntype = "hold"\nduration_s = 0.05\n'
+                  '[[segment]]\ntype = "step"\nto_m = 0.02\nduration_s = 0.25\n', encoding="utf-8")
+    cfg = load_config(f)
+    ctx = ReportContext(progress=Progress(False), params_path=f, scenario_path=sc,
+                        settings=changed_settings(cfg))
+    assert sorted(ctx.settings) == ["linear", "mpc3"]
+    runs = closed_loop_runs(ctx)
+    source = load_scenario(sc)
+    for name in ("mpc3", "linear", "mpc2"):
+        own = run(name, source, cfg.params, SimOptions(), cfg.settings[name])
+        np.testing.assert_array_equal(runs[name].x_p, own.x_p, err_msg=name)
+        if name != "mpc2":
+            paper = run(name, source, cfg.params, SimOptions())
+            assert np.max(np.abs(runs[name].x_p - paper.x_p)) > 1e-6, name
 
 
 def test_table2_reports_tail_timings_and_stalls(two_reports):

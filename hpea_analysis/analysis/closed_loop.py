@@ -52,11 +52,12 @@ BACKEND_METRICS = ("rmse_mm", "mean_abs_fp_N", "mean_abs_fe_N", "solver_failures
 
 
 def backend_comparison(p: Params, source, summaries: dict, names=("mpc2", "mpc3"),
-                       backend: str = "daqp") -> dict:
+                       backend: str = "daqp", settings=None) -> dict:
     """Table 2's closed loops of ``names`` re-run with QP backend ``backend`` (issue 14 item 3).
 
     ``summaries`` are the default (PIQP) runs' :func:`~hpea_analysis.analysis.metrics.summary`
-    records of the same ``source``. Returns ``{name: {"summary": ..., "abs_diff": {metric:
+    records of the same ``source``, run with ``settings`` (``{name: settings}``; a name
+    missing from it runs with Table 1's). Returns ``{name: {"summary": ..., "abs_diff": {metric:
     |backend - default|}}}`` over :data:`BACKEND_METRICS` and ``"largest_abs_diff"`` (the
     largest over the non-count metrics, in their units: mm or N). Both backends' answers are
     certified by the same guard, so the runs agree to the certified tolerance (V25).
@@ -66,7 +67,8 @@ def backend_comparison(p: Params, source, summaries: dict, names=("mpc2", "mpc3"
     out: dict = {}
     largest = 0.0
     for n in names:
-        r = run(n, source, p, SimOptions(), default_settings_for(n).replace(backend=backend))
+        base = (settings or {}).get(n) or default_settings_for(n)
+        r = run(n, source, p, SimOptions(), base.replace(backend=backend))
         s = M.summary(r)
         d = {k: abs(float(s[k]) - float(summaries[n][k])) for k in BACKEND_METRICS}
         largest = max([largest] + [d[k] for k in ("rmse_mm", "mean_abs_fp_N", "mean_abs_fe_N")])

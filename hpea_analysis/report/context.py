@@ -7,11 +7,11 @@ import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 from hpea_analysis.params import TABLE1, Params
 
-__all__ = ["ReportContext", "Progress"]
+__all__ = ["ReportContext", "Progress", "changed_settings"]
 
 
 class Progress:
@@ -44,9 +44,29 @@ class ReportContext:
     cache: dict = field(default_factory=dict)
     quick: bool = False
     previous_dir: Path | None = None  # an earlier report in the output folder, for V24
+    #: Controller settings of the parameter file that differ from Table 1's ({name: settings});
+    #: the Table 2 runs use them, the verification of the paper's design does not.
+    settings: Mapping[str, Any] = field(default_factory=dict)
+
+    def settings_for(self, name: str):
+        """The settings Table 2's run of controller ``name`` uses."""
+        from hpea_analysis.control.settings import default_settings_for
+
+        return self.settings.get(name) or default_settings_for(name)
 
     def get(self, key: str, compute: Callable[[], Any]):
         """Compute ``key`` once per report."""
         if key not in self.cache:
             self.cache[key] = compute()
         return self.cache[key]
+
+
+def changed_settings(config) -> dict[str, Any]:
+    """The controller settings of a parameter file (a
+    :class:`~hpea_analysis.control.settings.RunConfig`) that differ from Table 1's, for
+    :attr:`ReportContext.settings`: ``{name: settings}`` over the paper's four controllers."""
+    from hpea_analysis.constants import CONTROLLER_NAMES
+    from hpea_analysis.control.settings import default_settings_for
+
+    return {n: s for n, s in config.settings.items()
+            if n in CONTROLLER_NAMES and s != default_settings_for(n)}

@@ -41,8 +41,9 @@ def closed_loop_runs(ctx) -> dict[str, ClosedLoopResult]:
         with bar:
             for name in CONTROLLER_NAMES:
                 # throw-away objects: no compilation in the timed run; kept for the Table 2 text
-                ctx.cache.setdefault("warm_ups", {})[name] = warm_up(name, ctx.params)
-                out[name] = run(name, source, ctx.params, SimOptions())
+                settings = ctx.settings_for(name)  # the parameter file's table, else Table 1's
+                ctx.cache.setdefault("warm_ups", {})[name] = warm_up(name, ctx.params, settings)
+                out[name] = run(name, source, ctx.params, SimOptions(), settings)
                 bar.update(1)
         return out
 

@@ -73,8 +73,11 @@ def table2_section(ctx) -> Section:
     cols = ["Row", "Unit"]
     for n in CONTROLLER_NAMES:
         cols += [f"{LABEL[n]} paper", f"{LABEL[n]} ours"]
+    changed = [LABEL[n] for n in CONTROLLER_NAMES if n in getattr(ctx, "settings", {})]
     t2 = Table(cols, M.table2_rows(summ), caption="Table 2: the paper's numbers and ours side by "
-               "side (ours: Python + PIQP on this machine; paper: MATLAB + YALMIP, Intel Core i5)")
+               "side (ours: Python + PIQP on this machine; paper: MATLAB + YALMIP, Intel Core i5)"
+               + (f"; ours with the parameter file's settings for {', '.join(changed)}, not the paper's"
+                  if changed else ""))
     claims = M.claims_table(summ)
     claim_rows = [[c["claim"], c["paper_pct"], round(c["paper_table2_pct"], 1), _fmt_pct(c["ours_pct"]),
                    "yes" if c["ordering_holds"] else "NO", "yes" if c["within_10_points"] else "no"]
@@ -82,7 +85,8 @@ def table2_section(ctx) -> Section:
     n_order = sum(c["ordering_holds"] for c in claims)
     ours_rank, paper_rank = _ranking_text(summ)
 
-    bk = ctx.get("closed_loop_backends", lambda: CL.backend_comparison(ctx.params, sc, summ))
+    bk = ctx.get("closed_loop_backends", lambda: CL.backend_comparison(ctx.params, sc, summ,
+                                                                       settings=ctx.settings))
     bk_names = [n for n in bk if n in CONTROLLER_NAMES]
     bk_rows = [[key, unit] + [v for n in bk_names for v in (
                    summ[n][key], bk[n]["summary"][key],

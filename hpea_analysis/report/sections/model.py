@@ -13,7 +13,7 @@ import numpy as np
 from hpea_analysis.analysis import plant_checks as PC
 from hpea_analysis.constants import CONTROLLER_NAMES
 from hpea_analysis.bench.throughput import plant_throughput
-from hpea_analysis.control.settings import default_settings_for, load_config, settings_table
+from hpea_analysis.control.settings import settings_table
 from hpea_analysis.model import symbolic as S
 from hpea_analysis.params import param_table, params_hash
 from hpea_analysis.report.blocks import Bullets, Figure, Math, Section, Table, Text
@@ -27,15 +27,11 @@ __all__ = ["parameters_section", "modelling_section", "derivation_section",
 
 
 def _report_settings(ctx: ReportContext) -> tuple[dict[str, list[dict]], list[str]]:
-    """Each controller's settings table as the report's runs use them (the Table 1 defaults of
-    :func:`~hpea_analysis.control.settings.default_settings_for`), and the controllers whose
-    table in ``ctx.params_path`` differs from them."""
-    used = {n: default_settings_for(n) for n in CONTROLLER_NAMES}
-    ignored = []
-    if ctx.params_path:
-        given = load_config(ctx.params_path).settings
-        ignored = [n for n in CONTROLLER_NAMES if given.get(n, used[n]) != used[n]]
-    return {n: settings_table(s) for n, s in used.items()}, ignored
+    """Each controller's settings table as the report's Table 2 runs use them
+    (:meth:`ReportContext.settings_for`: the parameter file's table, else Table 1's), and the
+    controllers whose settings differ from Table 1's."""
+    used = {n: ctx.settings_for(n) for n in CONTROLLER_NAMES}
+    return {n: settings_table(s) for n, s in used.items()}, [n for n in CONTROLLER_NAMES if n in ctx.settings]
 
 
 def parameters_section(ctx: ReportContext) -> Section:
@@ -54,19 +50,20 @@ def parameters_section(ctx: ReportContext) -> Section:
     sec.blocks.append(Table(["item", "equation", "expected", "Table 1", "consistent", "note"],
                             [[d.item, d.equation, d.expected, d.table1,
                               "yes" if d.consistent else "NO", d.note] for d in dims]))
-    settings, ignored = _report_settings(ctx)
+    settings, changed = _report_settings(ctx)
     sec.blocks.append(Text("**Controller settings.** Each controller's settings (the TOML table named after it, "
-                           "`hpea_analysis.control.settings`), as the report's closed-loop runs use them: value "
-                           "in SI, unit, source and meaning." + (
-                               " The parameter file's tables " + ", ".join(f"`[{n}]`" for n in ignored)
-                               + " differ from these and are validated but not applied by the report."
-                               if ignored else "")))
+                           "`hpea_analysis.control.settings`), as the report's Table 2 runs and their figures use "
+                           "them: value in SI, unit, source and meaning." + (
+                               " The parameter file's tables " + ", ".join(f"`[{n}]`" for n in changed)
+                               + " change these from the paper's (Table 1); the verification rows, the loop "
+                               "analysis and the Appendix A audit check the paper's settings."
+                               if changed else "")))
     for name, srows in settings.items():
         sec.blocks.append(Table(["name", "value", "unit", "source", "description"],
                                 [[r["name"], repr(r["value"]), r["unit"], r["source"], r["description"]]
                                  for r in srows], caption=f"[{name}]: {LABEL[name]}"))
     sec.json_files["parameters.json"] = {"params": rows, "hash": params_hash(ctx.params),
-                                         "settings": settings, "settings_not_applied": ignored,
+                                         "settings": settings, "settings_changed_from_table1": changed,
                                          "dimensional_checks": [d.__dict__ for d in dims]}
     ev = PC.modelling_evidence(ctx.params)
     jump = next(c for c in PC.flow_continuity(ctx.params) if c.id == "V16-T1").figure
