@@ -165,6 +165,19 @@ def test_v29_sine_above_the_controller_nyquist_is_refused(tmp_path):
     assert not (tmp_path / "r.json").exists()
 
 
+def test_v29_library_run_refuses_a_sine_above_the_controller_nyquist():
+    """sim.run / simulate check the controller's Nyquist too (it was `hpea simulate` only): the
+    same 60 Hz segment as above, refused for MPC2 (T_s = 10 ms -> 50 Hz) before any step, and
+    run by the linear controller (500 Hz) to completion."""
+    from hpea_analysis.params import TABLE1
+    from hpea_analysis.sim.loop import run
+
+    sc = Scenario((Segment("sine", 0.2, amplitude=1e-3, frequency=60.0),), name="sixty")
+    with pytest.raises(ScenarioError, match=r"segment 1 \('sine 60 Hz'\).*mpc2 controller's Nyquist frequency 50 Hz"):
+        run("mpc2", sc, TABLE1)
+    assert run("linear", sc, TABLE1).completed
+
+
 def test_v29_csv_rows_that_alias_on_the_plant_grid_are_refused(tmp_path):
     # a 1 mm, 1.5 kHz sine at 20 kHz rows: the 2 kHz plant grid cannot hold it; the message
     # names a line of the file

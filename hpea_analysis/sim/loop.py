@@ -64,7 +64,7 @@ from hpea_analysis.model.plant import (OK, WORK_ROWS, Plant, advance_ws, copy_in
                                        equilibrium_state, inputs_in_bounds, pneumatic_force_kernel)
 from hpea_analysis.sim.result import ClosedLoopResult
 from hpea_analysis.tolerances import RATE_TOL  # V8, re-used by the loop's rate check
-from hpea_analysis.sim.scenarios import ScenarioError, as_reference
+from hpea_analysis.sim.scenarios import ScenarioError, as_reference, check_bandwidth
 
 __all__ = ["SimOptions", "simulate", "run", "check_in_stroke", "LOOP_HOLD", "RATE_TOL"]
 
@@ -347,7 +347,9 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
     Raises
     ------
     ScenarioError
-        If the reference leaves the stroke ``|x_d| <= L_S/2``.
+        If the reference leaves the stroke ``|x_d| <= L_S/2``, or has content at or above the
+        controller's Nyquist frequency ``1/(2 T_s)`` (V29,
+        :func:`~hpea_analysis.sim.scenarios.check_bandwidth`).
     ParameterError
         If a period is not a whole multiple of the plant step or an option is invalid.
     """
@@ -359,6 +361,9 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
     ref = as_reference(reference, dt)
     check_in_stroke(ref, p)
     ctrl = controller
+    # a scenario's sine or a CSV's content at or above the controller's Nyquist frequency is
+    # refused here, for every caller (it was checked by `hpea simulate` only)
+    check_bandwidth(reference, float(ctrl.Ts), f"{ctrl.name} controller")
     ctrl.reset()
     retries0 = ctrl.stats().qp_retries
     space = ctrl.command_space
