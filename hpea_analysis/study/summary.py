@@ -2,132 +2,110 @@
 
 Per controller, every figure of :data:`hpea_analysis.study.run.ROW_FIGURES` as median, 5 % and
 95 % quantiles, mean and count over its completed runs. Over the *complete cases* (every
-controller of the study finished the case without error) each case is judged as the paper
-would: who ranks first by RMSE, whether the paper's ranking holds (MPC3 < MPC2 < MPC1 < linear
-by RMSE, restricted to the study's controllers), whether each abstract claim
-(:data:`hpea_analysis.analysis.metrics.PAPER_CLAIMS`, :func:`~hpea_analysis.analysis.metrics.claims_table`)
-holds, and the probability that MPC3 beats each other controller with a Wilson 95 % interval.
+controller of the study finished the case without error, :mod:`hpea_analysis.study.cases`)
+each case is judged as the paper would (:func:`hpea_analysis.study.judge.judge`): who ranks
+first by RMSE, whether the paper's ranking holds (MPC3 < MPC2 < MPC1 < linear by RMSE,
+restricted to the study's controllers), whether each abstract claim
+(:data:`hpea_analysis.analysis.metrics.PAPER_CLAIMS`) and the energy claim
+(:data:`hpea_analysis.study.judge.ENERGY_CLAIMS`) holds, and the probability that MPC3 beats
+each other controller, each with a Wilson 95 % interval. Further:
+
+* ``saturation_region``: the cases where every controller saturates the valves and F_e at least
+  twice each (:func:`hpea_analysis.study.region.saturation_region`), their factor ranges, RMSE
+  and ranking there beside Table 2;
+* ``sensitivity``: which factors move each RMSE and MPC3's margins
+  (:func:`hpea_analysis.study.sensitivity.sensitivity`; "not enough cases" below its minimum).
+
 Failures are counted, never dropped silently: runs with an error, incomplete runs, solver
-failures and fallbacks.
+failures and fallbacks. :func:`summarize_rows` makes the same summary from the study's header
+(name, seed, controllers, ...) and its stored rows, so the report can remake it from a store.
 """
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
-import numpy as np
-
-from hpea_analysis.analysis.metrics import PAPER_CLAIMS, claims_table, ranking
 from hpea_analysis.constants import CONTROLLER_NAMES
 from hpea_analysis.files import write_json
+from hpea_analysis.study.cases import complete_cases, row_ok, rows_digest
+from hpea_analysis.study.judge import PAPER_RANKING, WILSON_Z, distribution, judge, wilson_interval
+from hpea_analysis.study.region import saturation_region
 from hpea_analysis.study.run import ENERGY_NOTE, ROW_FIGURES
+from hpea_analysis.study.sensitivity import sensitivity
 
-__all__ = ["summarize", "write_summary", "wilson_interval", "PAPER_RANKING", "WILSON_Z", "N_WORST"]
+__all__ = ["summarize", "summarize_rows", "study_header", "write_summary", "wilson_interval",
+           "PAPER_RANKING", "WILSON_Z", "N_WORST", "HEADER_KEYS"]
 
-#: The paper's ranking by RMSE, best first (Table 2).
-PAPER_RANKING = ("mpc3", "mpc2", "mpc1", "linear")
-#: Normal quantile of a two-sided 95 % interval.
-WILSON_Z = 1.959963984540054
 #: Worst cases listed per controller.
 N_WORST = 3
+#: What a summary needs to know of its study besides the rows.
+HEADER_KEYS = ("study", "description", "seed", "controllers", "factors", "noise", "scenario")
 
 
-def wilson_interval(k: int, n: int, z: float = WILSON_Z) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion k/n (NaN, NaN when n = 0)."""
-    if n == 0:
-        return float("nan"), float("nan")
-    p = k / n
-    d = 1.0 + z * z / n
-    c = (p + z * z / (2 * n)) / d
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return (0.0 if k == 0 else max(0.0, c - h)), (1.0 if k == n else min(1.0, c + h))
-
-
-def _dist(values) -> dict[str, float]:
-    a = np.asarray([v for v in values if isinstance(v, (int, float)) and math.isfinite(v)], dtype=float)
-    if a.size == 0:
-        return {"n": 0, "median": float("nan"), "p5": float("nan"), "p95": float("nan"), "mean": float("nan")}
-    return {"n": int(a.size), "median": float(np.median(a)), "p5": float(np.percentile(a, 5)),
-            "p95": float(np.percentile(a, 95)), "mean": float(np.mean(a))}
-
-
-def _ok(r) -> bool:
-    return bool(r["row"].get("completed")) and not r["row"].get("error")
+def study_header(spec) -> dict[str, Any]:
+    """The :data:`HEADER_KEYS` of a :class:`~hpea_analysis.study.spec.StudySpec`."""
+    return {"study": spec.name, "description": spec.description, "seed": spec.seed,
+            "controllers": list(spec.controllers), "factors": [f.to_dict() for f in spec.factors],
+            "noise": spec.noise.to_dict(), "scenario": spec.scenario.name}
 
 
 def summarize(spec, rows: list[dict]) -> dict[str, Any]:
     """The summary of a study's stored ``rows`` (:meth:`StudyStore.rows`) as JSON-able data."""
-    ctrls = list(spec.controllers)
-    per: dict[str, Any] = {}
-    for c in ctrls:
-        mine = [r for r in rows if r["controller"] == c]
-        good = [r for r in mine if _ok(r)]
-        per[c] = {
-            "runs": len(mine), "completed": len(good),
-            "errors": sum(1 for r in mine if r["row"].get("error")),
-            "incomplete": sum(1 for r in mine if not r["row"].get("completed")),
-            "solver_failures": int(sum(r["row"].get("solver_failures", 0) for r in mine)),
-            "fallbacks": int(sum(r["row"].get("fallbacks", 0) for r in mine)),
-            "figures": {k: _dist(r["row"].get(k) for r in good) for k in ROW_FIGURES},
-            "segment_rmse_mm": {lab: _dist(r["row"]["segment_rmse_mm"].get(lab) for r in good)
-                                for lab in (good[0]["row"]["segment_rmse_mm"] if good else {})},
-            "worst_rmse": [{"case": r["case"], "rmse_mm": r["row"]["rmse_mm"], "factors": r["factors"]}
-                           for r in sorted(good, key=lambda r: -r["row"]["rmse_mm"])[:N_WORST]],
-        }
-    by_case: dict[int, dict[str, dict]] = {}
-    for r in rows:
-        by_case.setdefault(r["case"], {})[r["controller"]] = r
-    complete = {i: cs for i, cs in sorted(by_case.items())
-                if all(c in cs and _ok(cs[c]) for c in ctrls)}
-    n = len(complete)
-    first = {c: 0 for c in ctrls}
-    order = [c for c in PAPER_RANKING if c in ctrls]
-    paper_order = 0
-    claim_hits = {cl.text: {"ordering": 0, "within_10": 0, "ours": []} for cl in PAPER_CLAIMS
-                  if cl.subject in ctrls and cl.other in ctrls}
-    beats = {o: 0 for o in ctrls if o != "mpc3"} if "mpc3" in ctrls else {}
-    for cs in complete.values():
-        summ = {c: cs[c]["row"] for c in ctrls}
-        rk = ranking(summ, "rmse_mm")
-        first[rk[0]] += 1
-        if [c for c in rk if c in order] == order and len(order) >= 2:
-            paper_order += 1
-        for ct in claims_table(summ):
-            if ct["claim"] in claim_hits:
-                h = claim_hits[ct["claim"]]
-                h["ordering"] += int(ct["ordering_holds"])
-                h["within_10"] += int(ct["within_10_points"])
-                h["ours"].append(ct["ours_pct"])
-        for o in beats:
-            beats[o] += int(summ["mpc3"]["rmse_mm"] < summ[o]["rmse_mm"])
-    claims = []
-    for cl in PAPER_CLAIMS:
-        if cl.text not in claim_hits:
-            continue
-        h = claim_hits[cl.text]
-        lo, hi = wilson_interval(h["ordering"], n)
-        claims.append({"claim": cl.text, "metric": cl.metric, "subject": cl.subject, "other": cl.other,
-                       "paper_pct": cl.pct, "cases": n,
-                       "ordering_holds_fraction": h["ordering"] / n if n else float("nan"),
-                       "ordering_holds_ci95": [lo, hi],
-                       "within_10_points_fraction": h["within_10"] / n if n else float("nan"),
-                       "ours_pct": _dist(h["ours"])})
-    lo, hi = wilson_interval(paper_order, n)
+    return summarize_rows(study_header(spec), rows)
+
+
+def _per_controller(c: str, rows: list[dict]) -> dict[str, Any]:
+    mine = [r for r in rows if r["controller"] == c]
+    good = [r for r in mine if row_ok(r)]
     return {
-        "study": spec.name, "description": spec.description, "seed": spec.seed,
-        "controllers": ctrls, "factors": [f.to_dict() for f in spec.factors],
-        "noise": spec.noise.to_dict(), "scenario": spec.scenario.name,
-        "cases_planned": len(by_case) if by_case else 0, "complete_cases": n,
-        "rows": len(rows), "energy_note": ENERGY_NOTE,
+        "runs": len(mine), "completed": len(good),
+        "errors": sum(1 for r in mine if r["row"].get("error")),
+        "incomplete": sum(1 for r in mine if not r["row"].get("completed")),
+        "solver_failures": int(sum(r["row"].get("solver_failures", 0) for r in mine)),
+        "fallbacks": int(sum(r["row"].get("fallbacks", 0) for r in mine)),
+        "figures": {k: distribution(r["row"].get(k) for r in good) for k in ROW_FIGURES},
+        "segment_rmse_mm": {lab: distribution(r["row"]["segment_rmse_mm"].get(lab) for r in good)
+                            for lab in (good[0]["row"]["segment_rmse_mm"] if good else {})},
+        "worst_rmse": [{"case": r["case"], "rmse_mm": r["row"]["rmse_mm"], "factors": r["factors"]}
+                       for r in sorted(good, key=lambda r: -r["row"]["rmse_mm"])[:N_WORST]],
+    }
+
+
+def _claim_record(cl: Mapping[str, Any]) -> dict[str, Any]:
+    w = cl["within_10_points"]
+    return {"claim": cl["claim"], "metric": cl["metric"], "subject": cl["subject"], "other": cl["other"],
+            "paper_pct": cl["paper_pct"], "measured": cl["measured"], "cases": cl["cases"],
+            "holds_fraction": cl["holds"]["fraction"], "holds_ci95": cl["holds"]["ci95"],
+            "ordering_holds_fraction": cl["ordering"]["fraction"],
+            "ordering_holds_ci95": cl["ordering"]["ci95"],
+            "within_10_points_fraction": None if w is None else w["fraction"],
+            "ours_pct": cl["ours_pct"]}
+
+
+def summarize_rows(header: Mapping[str, Any], rows: list[dict]) -> dict[str, Any]:
+    """The summary of ``rows`` for the study described by ``header`` (:data:`HEADER_KEYS`)."""
+    ctrls = list(header["controllers"])
+    per = {c: _per_controller(c, rows) for c in ctrls}
+    planned = len({r["case"] for r in rows})
+    complete = complete_cases(rows, ctrls)
+    n = len(complete)
+    j = judge([{c: cs[c]["row"] for c in ctrls} for cs in complete.values()], ctrls)
+    rk = j["ranking"]
+    return {
+        **{k: header[k] for k in HEADER_KEYS},
+        "cases_planned": planned, "complete_cases": n, "rows": len(rows),
+        "rows_digest": rows_digest(rows), "energy_note": ENERGY_NOTE,
         "per_controller": per,
-        "rank_first_fraction": {c: (first[c] / n if n else float("nan")) for c in ctrls},
-        "paper_ranking": {"order": order, "holds_fraction": paper_order / n if n else float("nan"),
-                          "ci95": [lo, hi]},
-        "mpc3_beats": {o: {"fraction": k / n if n else float("nan"),
-                           "ci95": list(wilson_interval(k, n))} for o, k in beats.items()},
-        "claims": claims,
+        "rank_first_fraction": rk["rank_first"],
+        "paper_ranking": {"order": rk["order"], "holds_fraction": rk["holds"]["fraction"],
+                          "ci95": rk["holds"]["ci95"], "rankings": rk["rankings"]},
+        "mpc3_beats": {o: {"fraction": b["fraction"], "ci95": b["ci95"], "cases": b["cases"]}
+                       for o, b in j["mpc3_beats"].items()},
+        "claims": [_claim_record(cl) for cl in j["claims"]],
+        "judged": j,
+        "saturation_region": saturation_region(complete, ctrls),
+        "sensitivity": sensitivity(complete, ctrls, int(header["seed"])),
         "paper_controllers": list(CONTROLLER_NAMES),
     }
 
