@@ -119,7 +119,7 @@ def judge(cases: Sequence[Mapping[str, Mapping[str, float]]], controllers: Seque
     -------
     dict
         ``ranking`` (``order``, the paper's restricted to ``controllers``; ``holds`` a
-        fraction record ``{cases, count, fraction, ci95}``; ``rank_first`` per controller;
+        fraction record ``{cases, count, fraction, ci95}``; ``rank_first`` per controller (``first``: as fraction records);
         ``rankings`` the count of each observed ranking), ``mpc3_beats`` (per other controller a
         fraction record) and ``claims`` (one record per claim of
         :data:`~hpea_analysis.analysis.metrics.PAPER_CLAIMS` and :data:`ENERGY_CLAIMS` whose two
@@ -148,6 +148,7 @@ def judge(cases: Sequence[Mapping[str, Mapping[str, float]]], controllers: Seque
             beats[o][1] += 1
     ranking = {"order": order, "holds": _fraction(rank_hits, n_rank) if len(order) >= 2 else _fraction(0, 0),
                "rank_first": {c: (first[c] / n_rank if n_rank else float("nan")) for c in ctrls},
+               "first": {c: _fraction(first[c], n_rank) for c in ctrls},
                "rankings": dict(sorted(seen.items(), key=lambda kv: -kv[1]))}
     claims = []
     for cl in (*PAPER_CLAIMS, *ENERGY_CLAIMS):
