@@ -43,7 +43,7 @@ import numpy as np
 from hpea_analysis.study.cases import case_factors, varying_factors
 
 __all__ = ["sensitivity", "MIN_CASES", "RBD_HARMONICS", "RESAMPLES", "PAWN_SLICES", "METHOD",
-           "not_enough_text"]
+           "CONSTANT_RTOL", "not_enough_text"]
 
 #: Fewest complete cases a sensitivity is computed from (see the module docstring).
 MIN_CASES = 200
@@ -53,6 +53,10 @@ RBD_HARMONICS = 10
 RESAMPLES = 100
 #: PAWN's conditioning slices (SALib's default).
 PAWN_SLICES = 10
+#: An output whose spread is at most this fraction of its magnitude is constant (round-off of a
+#: difference of RMSEs, e.g. two controllers whose RMSEs differ by a constant); SALib would
+#: return indices of noise for it.
+CONSTANT_RTOL = 1e-9
 #: What is computed, in one line (for the report and the JSON).
 METHOD = ("first-order index S1 by RBD-FAST on the given sample (SALib rbd_fast: EASI, Plischke "
           "2010; bias-corrected, Tissot & Prieur 2012) with SALib's 95 % bootstrap interval; "
@@ -136,8 +140,9 @@ def sensitivity(cases: Mapping[int, Mapping[str, dict]], controllers: Sequence[s
         if X.shape[0] < min_cases:
             rec["note"] = not_enough_text(int(X.shape[0]), min_cases)
             continue
-        if np.ptp(Y) == 0.0:
-            rec["note"] = "the output is constant over the cases: nothing to attribute"
+        if np.ptp(Y) <= CONSTANT_RTOL * max(1.0, float(np.max(np.abs(Y)))):
+            rec["note"] = (f"the output is constant over the cases (spread {np.ptp(Y):.2g} mm, "
+                           "round-off): nothing to attribute")
             continue
         rng = np.random.default_rng(np.random.SeedSequence([int(seed), j]))
         with warnings.catch_warnings(record=True) as caught:

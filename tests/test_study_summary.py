@@ -1,0 +1,246 @@
+"""The study summary's judgements on hand-made rows whose answers are known (issue 15 section 3):
+the sensitivity, the saturation region, the claims and the consolidated "Do the paper's
+conclusions hold?" table; and the report section rendered on the shipped ``studies/small``."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from hpea_analysis.study.cases import complete_cases, varying_factors
+from hpea_analysis.study.conclusions import cell_text, conclusions, paper_case, tuning_cases
+from hpea_analysis.study.judge import judge, wilson_interval
+from hpea_analysis.study.region import saturation_region
+from hpea_analysis.study.sensitivity import MIN_CASES, sensitivity
+from hpea_analysis.study.summary import HEADER_KEYS, summarize_rows
+
+ROOT = Path(__file__).resolve().parents[1]
+CTRLS = ["mpc1", "mpc2", "mpc3", "linear"]
+
+
+def _row(case, ctrl, factors, **figures):
+    row = {"completed": True, "error": "", "rmse_mm": 10.0, "valve_saturation_events": 0,
+           "fe_saturation_events": 0, "segment_rmse_mm": {}}
+    row.update(figures)
+    return {"key": f"{case}-{ctrl}", "case": case, "controller": ctrl, "factors": dict(factors),
+            "row": row, "timing": {}}
+
+
+def _linear_rows(n, seed=1):
+    """``n`` cases: RMSE = a_c + b_c m_L exactly (m_L alone decides every RMSE), C_v drawn but
+    without effect, scenario.scale constant."""
+    rng = np.random.default_rng(seed)
+    a = {"mpc1": 5.0, "mpc2": 3.0, "mpc3": 2.0, "linear": 8.0}
+    b = {"mpc1": 1.0, "mpc2": 0.5, "mpc3": 1.0, "linear": 2.0}  # mpc3 - mpc1 is a constant -3 mm
+    rows = []
+    for i in range(n):
+        f = {"plant.m_L": float(rng.uniform(8, 12)), "plant.C_v": float(rng.uniform(33, 55)),
+             "scenario.scale": 1.0}
+        rows += [_row(i, c, f, rmse_mm=a[c] + b[c] * f["plant.m_L"]) for c in CTRLS]
+    return rows
+
+
+# ---------------------------------------------------------------------------- sensitivity
+
+def test_a_factor_that_alone_determines_rmse_ranks_first_and_a_constant_one_is_excluded():
+    cases = complete_cases(_linear_rows(300), CTRLS)
+    s = sensitivity(cases, CTRLS, seed=7)
+    assert s["enough"] and s["cases"] == 300 and s["note"] == ""
+    assert s["factors"] == ["plant.C_v", "plant.m_L"]
+    assert s["constant_factors"] == ["scenario.scale"]
+    outs = {o["output"]: o for o in s["outputs"]}
+    # four RMSEs and the three margins of MPC3
+    assert set(outs) == {"rmse_mm.mpc1", "rmse_mm.mpc2", "rmse_mm.mpc3", "rmse_mm.linear",
+                         "margin_mm.mpc3-mpc1", "margin_mm.mpc3-mpc2", "margin_mm.mpc3-linear"}
+    for name in ("rmse_mm.mpc1", "rmse_mm.linear", "margin_mm.mpc3-mpc2", "margin_mm.mpc3-linear"):
+        idx = outs[name]["indices"]
+        # Y = f(m_L) alone: S1(m_L) = Var(E[Y|m_L]) / Var(Y) = 1 by definition, S1(C_v) = 0
+        assert [d["factor"] for d in idx] == ["plant.m_L", "plant.C_v"], name
+        assert idx[0]["S1"] > 0.9 and idx[0]["S1_excludes_zero"], (name, idx[0])
+        assert abs(idx[1]["S1"]) < 0.1, (name, idx[1])
+        assert idx[0]["S1_ci95"][0] < idx[0]["S1"] < idx[0]["S1_ci95"][1]
+        assert idx[0]["pawn_median"] > idx[1]["pawn_median"]
+        assert "scenario.scale" not in {d["factor"] for d in idx}
+    # equal slopes: RMSE(mpc3) - RMSE(mpc1) = -3 mm in every case, nothing to attribute
+    const = outs["margin_mm.mpc3-mpc1"]
+    assert const["indices"] == [] and "constant" in const["note"]
+
+
+def test_sensitivity_is_deterministic():
+    cases = complete_cases(_linear_rows(250, seed=3), CTRLS)
+    assert sensitivity(cases, CTRLS, seed=11) == sensitivity(cases, CTRLS, seed=11)
+
+
+def test_too_few_cases_give_no_number():
+    cases = complete_cases(_linear_rows(12), CTRLS)
+    s = sensitivity(cases, CTRLS, seed=7)
+    assert not s["enough"] and s["outputs"] == []
+    assert s["note"] == f"not enough cases: n = 12 < {MIN_CASES} (complete cases needed for a sensitivity)"
+
+
+# ---------------------------------------------------------------------------- saturation region
+
+def test_saturation_region_by_hand_from_six_rows():
+    # three cases x two controllers; events (valve, F_e): case 0 both (3, 2) and (2, 4): in;
+    # case 1 mpc3 has one F_e event: out; case 2 both (5, 5), (2, 2): in.
+    f = [{"scenario.step_scale": 0.5, "scenario.sine4hz_amp_m": 0.02},
+         {"scenario.step_scale": 1.0, "scenario.sine4hz_amp_m": 0.04},
+         {"scenario.step_scale": 2.0, "scenario.sine4hz_amp_m": 0.08}]
+    rows = [_row(0, "mpc3", f[0], rmse_mm=20.0, valve_saturation_events=3, fe_saturation_events=2),
+            _row(0, "linear", f[0], rmse_mm=30.0, valve_saturation_events=2, fe_saturation_events=4),
+            _row(1, "mpc3", f[1], rmse_mm=5.0, valve_saturation_events=9, fe_saturation_events=1),
+            _row(1, "linear", f[1], rmse_mm=6.0, valve_saturation_events=9, fe_saturation_events=9),
+            _row(2, "mpc3", f[2], rmse_mm=40.0, valve_saturation_events=5, fe_saturation_events=5),
+            _row(2, "linear", f[2], rmse_mm=35.0, valve_saturation_events=2, fe_saturation_events=2)]
+    reg = saturation_region(complete_cases(rows, ["mpc3", "linear"]), ["mpc3", "linear"])
+    assert reg["cases"] == 2 and reg["cases_total"] == 3 and reg["case_ids"] == [0, 2]
+    assert reg["factor_ranges"] == {"scenario.sine4hz_amp_m": [0.02, 0.08], "scenario.step_scale": [0.5, 2.0]}
+    # medians by hand: mpc3 (20 + 40) / 2 = 30, linear (30 + 35) / 2 = 32.5
+    assert reg["rmse_median_mm"] == {"mpc3": 30.0, "linear": 32.5}
+    assert reg["ranking_by_median"] == ["mpc3", "linear"]
+    assert reg["paper_rmse_mm"] == {"mpc3": 23.9, "linear": 53.0}  # Table 2
+    # per case: MPC3 first in case 0 (20 < 30), not in case 2 (40 > 35)
+    assert reg["judged"]["ranking"]["holds"]["count"] == 1 and reg["judged"]["ranking"]["holds"]["cases"] == 2
+
+
+def test_incomplete_case_is_left_out_and_constant_factor_found():
+    rows = [_row(0, "mpc3", {"plant.m_L": 10.0}), _row(0, "linear", {"plant.m_L": 10.0}),
+            _row(1, "mpc3", {"plant.m_L": 10.0}), _row(1, "linear", {"plant.m_L": 10.0}, completed=False)]
+    cases = complete_cases(rows, ["mpc3", "linear"])
+    assert list(cases) == [0]
+    assert varying_factors(cases) == ([], ["plant.m_L"])
+
+
+# ---------------------------------------------------------------------------- claims, verdicts
+
+def _case(rmse, fe=None, fp=None, air=None, work=None):
+    out = {}
+    for c, v in rmse.items():
+        d = {"rmse_mm": v}
+        for key, src in (("mean_abs_fe_N", fe), ("mean_abs_fp_N", fp), ("air_g", air), ("work_pos_fe_J", work)):
+            if src is not None:
+                d[key] = src[c]
+        out[c] = d
+    return out
+
+
+# the paper's Table 2 itself: RMSE 44.7, 29.9, 23.9, 53.0 mm; |F_e| 11.74, 7.78, 11.12, 12.24 N;
+# |F_p| 29.73, 28.11, 28.81, 33.58 N. Its own reductions: 46.5, 20.1, 54.9 % (RMSE), 9.2 % (F_e),
+# 14.2 % (F_p): every claim holds on it.
+PAPER = _case({"mpc1": 44.7, "mpc2": 29.9, "mpc3": 23.9, "linear": 53.0},
+              fe={"mpc1": 11.74, "mpc2": 7.78, "mpc3": 11.12, "linear": 12.24},
+              fp={"mpc1": 29.73, "mpc2": 28.11, "mpc3": 28.81, "linear": 33.58},
+              air={"mpc1": 2.0, "mpc2": 1.5, "mpc3": 1.0, "linear": 2.0},
+              work={"mpc1": 5.0, "mpc2": 4.0, "mpc3": 3.0, "linear": 4.0})
+# MPC2 best (as on our paper scenario): MPC3 20 % above MPC2, 10 % below MPC1, air above linear
+OURS = _case({"mpc1": 10.0, "mpc2": 7.5, "mpc3": 9.0, "linear": 20.0},
+             fe={"mpc1": 3.0, "mpc2": 2.0, "mpc3": 2.0, "linear": 4.0},
+             fp={"mpc1": 20.0, "mpc2": 20.0, "mpc3": 20.0, "linear": 25.0},
+             air={"mpc1": 2.0, "mpc2": 1.5, "mpc3": 2.5, "linear": 2.0},
+             work={"mpc1": 5.0, "mpc2": 4.0, "mpc3": 3.0, "linear": 4.0})
+
+
+def _claim(j, text):
+    return next(c for c in j["claims"] if c["claim"].startswith(text))
+
+
+def test_judge_on_the_papers_table2_and_on_a_case_where_mpc2_wins():
+    j = judge([PAPER], CTRLS)
+    assert j["ranking"]["holds"]["count"] == 1
+    assert all(c["holds"]["count"] == 1 for c in j["claims"])  # every claim holds on Table 2
+    assert _claim(j, "MPC3 RMSE 46 %")["ours_pct"]["median"] == pytest.approx(100 * (1 - 23.9 / 44.7))
+    j = judge([OURS], CTRLS)
+    assert j["ranking"]["holds"]["count"] == 0 and j["ranking"]["rankings"] == {"mpc2 < mpc3 < mpc1 < linear": 1}
+    c = _claim(j, "MPC3 RMSE 46 %")  # 10 % below MPC1: the ordering holds, 36 points off
+    assert c["ordering"]["count"] == 1 and c["holds"]["count"] == 0
+    assert _claim(j, "MPC3 RMSE 20 %")["ordering"]["count"] == 0  # 1 - 9 / 7.5 = -20 %
+    assert _claim(j, "reduced energy consumption (air)")["holds"]["count"] == 0  # 2.5 g > 2.0 g
+    assert _claim(j, "reduced energy consumption (electric)")["holds"]["count"] == 1  # 3 J < 4 J
+
+
+def test_consolidated_verdicts_from_hand_made_cases():
+    inputs = {"paper": {"cases": [OURS], "source": "hand-made"},
+              "family": {"cases": [PAPER, OURS], "source": "hand-made"},
+              "tuning": {"cases": [{c: {"rmse_mm": v["rmse_mm"]} for c, v in PAPER.items()}], "source": "t"},
+              "region": {"missing": "no case of 2", "verdict": "no case"}}
+    t = conclusions(inputs, CTRLS)
+    rows = {r["claim"]: r["cells"] for r in t["rows"]}
+    rank = rows["ranking MPC3 < MPC2 < MPC1 < Linear by RMSE"]
+    assert rank["paper"]["verdict"] == "does not hold" and "mpc2 < mpc3 < mpc1 < linear" in rank["paper"]["figure"]
+    # 1 of 2 cases: Wilson 95 % interval [0.0945, 0.9055] (p = 0.5, n = 2, z = 1.96)
+    lo, hi = wilson_interval(1, 2)
+    assert (lo, hi) == pytest.approx((0.0945, 0.9055), abs=1e-4)
+    assert rank["family"]["verdict"] == "holds in 50 % [9 % - 91 %]"
+    assert rank["tuning"]["verdict"] == "holds"
+    assert rank["region"]["verdict"] == "no case" and rank["uncertainty"]["verdict"] == "not run"
+    c46 = rows["MPC3 RMSE 46 % below MPC1"]
+    assert c46["paper"]["verdict"] == "does not hold"
+    assert "reduction +10 % (paper +46 %); the ordering holds, the size does not" == c46["paper"]["figure"]
+    # the tuning has RMSEs only: the force and energy claims are not measured there
+    assert rows["MPC3 mean |F_e| 9 % below Linear"]["tuning"]["verdict"] == "not measured"
+    air = rows["reduced energy consumption (air): MPC3 consumes less air than Linear"]
+    assert air["paper"]["verdict"] == "does not hold" and air["family"]["verdict"] == "holds in 50 % [9 % - 91 %]"
+    assert cell_text(air["uncertainty"]) == "not run: not run"
+    assert len(t["rows"]) == 2 + 5 + 2  # ranking, MPC3 best, five abstract claims, two energy rows
+
+
+def test_paper_case_takes_the_cached_runs_without_rerunning():
+    summ = {"mpc3": {"rmse_mm": 8.7, "mean_abs_fp_N": 20.0, "mean_abs_fe_N": 3.0, "air_mass_g": 1.25}}
+    run = SimpleNamespace(F_e=np.array([2.0, 2.0, 2.0]), v=np.array([1.0, -1.0, 1.0]), dt_plant=0.5)
+    case = paper_case(summ, {"mpc3": run})
+    # positive work of F_e by hand: 2 N x 1 m/s x 0.5 s twice = 2 J; air = the summary's air_mass_g
+    assert case == {"mpc3": {"rmse_mm": 8.7, "mean_abs_fp_N": 20.0, "mean_abs_fe_N": 3.0, "air_g": 1.25,
+                             "work_pos_fe_J": 2.0}}
+
+
+def test_tuning_cases_pair_repeats_and_skip_an_unfinished_one():
+    def per(vals):
+        return {"repeats": [{"after": None if v is None else {"heldout": {"mean_rmse_mm": v}}} for v in vals]}
+
+    t = {"controllers": ["mpc2", "mpc3"], "repeats": 3,
+         "per_controller": {"mpc2": per([10.0, 11.0, 9.0]), "mpc3": per([9.0, None, 9.5])}}
+    assert tuning_cases(t) == [{"mpc2": {"rmse_mm": 10.0}, "mpc3": {"rmse_mm": 9.0}},
+                               {"mpc2": {"rmse_mm": 9.0}, "mpc3": {"rmse_mm": 9.5}}]
+
+
+def test_summarize_rows_counts_and_keeps_the_old_keys():
+    rows = _linear_rows(4) + [_row(4, "mpc1", {"plant.m_L": 9.0}, completed=False, error="boom")]
+    header = {"study": "t", "description": "", "seed": 1, "controllers": CTRLS, "factors": [],
+              "noise": {}, "scenario": "paper"}
+    s = summarize_rows(header, rows)
+    assert set(HEADER_KEYS) <= set(s)
+    assert s["complete_cases"] == 4 and s["cases_planned"] == 5 and s["per_controller"]["mpc1"]["errors"] == 1
+    # a = (5, 3, 2, 8), b = (1, .5, 1, 2), m_L in [8, 12]: mpc2 < mpc3 < mpc1 < linear in every case
+    assert s["paper_ranking"]["holds_fraction"] == 0.0 and s["rank_first_fraction"]["mpc2"] == 1.0
+    assert s["mpc3_beats"]["mpc1"]["fraction"] == 1.0 and s["mpc3_beats"]["mpc2"]["fraction"] == 0.0
+    assert s["sensitivity"]["note"].startswith("not enough cases: n = 4 <")
+    assert len(s["claims"]) == 7 and s["claims"][-1]["within_10_points_fraction"] is None
+
+
+# ---------------------------------------------------------------------------- report section
+
+def test_section_renders_on_the_shipped_small_study(tmp_path):
+    from hpea_analysis.report import ReportContext
+    from hpea_analysis.report.render import render_markdown
+    from hpea_analysis.report.sections.study import study_section
+
+    small = ROOT / "studies" / "small"
+    ctx = ReportContext()
+    # the paper-scenario column reads the report's cached Table 2 summaries (here: Table 2's own)
+    ctx.cache["closed_loop_summaries"] = {c: dict(v, air_mass_g=v["air_g"]) for c, v in PAPER.items()}
+    sec = study_section(ctx, folders=[small], tuning_roots=[tmp_path])
+    md = render_markdown([sec])
+    assert md.index("Do the paper's conclusions hold? (reduction") < md.index("**Study `small`**")
+    conc = sec.results["conclusions"]
+    assert [c["key"] for c in conc["columns"]] == ["paper", "family", "region", "uncertainty", "tuning"]
+    rank = conc["rows"][0]["cells"]
+    assert rank["paper"]["verdict"] == "holds"  # Table 2's own figures
+    assert rank["uncertainty"]["cases"] == sec.results["studies"]["small"]["complete_cases"] == 12
+    assert rank["tuning"]["verdict"] == "not run" and rank["family"]["verdict"] == "not run"
+    assert "not enough cases: n = 12 < 200" in md
+    assert "Saturation region of `small`" in md
+    assert math.isfinite(sec.results["studies"]["small"]["mpc3_beats"]["linear"]["fraction"])
