@@ -102,6 +102,7 @@ def test_saturation_region_by_hand_from_six_rows():
     # medians by hand: mpc3 (20 + 40) / 2 = 30, linear (30 + 35) / 2 = 32.5
     assert reg["rmse_median_mm"] == {"mpc3": 30.0, "linear": 32.5}
     assert reg["ranking_by_median"] == ["mpc3", "linear"]
+    assert reg["cases_per_controller"] == {"mpc3": 2, "linear": 3}  # linear saturates both in case 1 too
     assert reg["paper_rmse_mm"] == {"mpc3": 23.9, "linear": 53.0}  # Table 2
     # per case: MPC3 first in case 0 (20 < 30), not in case 2 (40 > 35)
     assert reg["judged"]["ranking"]["holds"]["count"] == 1 and reg["judged"]["ranking"]["holds"]["cases"] == 2
@@ -244,3 +245,35 @@ def test_section_renders_on_the_shipped_small_study(tmp_path):
     assert "not enough cases: n = 12 < 200" in md
     assert "Saturation region of `small`" in md
     assert math.isfinite(sec.results["studies"]["small"]["mpc3_beats"]["linear"]["fraction"])
+
+
+def test_section_with_a_study_large_enough_for_a_sensitivity(tmp_path):
+    """A hand-made store of 250 cases named monte_carlo: the uncertainty column uses it and the
+    sensitivity figure is drawn (m_L decides every RMSE, as in the first test)."""
+    import io
+    import json
+
+    from hpea_analysis.report import ReportContext
+    from hpea_analysis.report.blocks import Figure
+    from hpea_analysis.report.sections.study import study_section
+    from hpea_analysis.study.store import StudyStore
+
+    folder = tmp_path / "monte_carlo"
+    with StudyStore(folder) as st:
+        for r in _linear_rows(250):
+            st.put(r, "test")
+    header = {"study": "monte_carlo", "description": "hand-made", "seed": 3, "controllers": CTRLS,
+              "factors": [], "noise": {}, "scenario": "paper"}
+    (folder / "summary.json").write_text(json.dumps(header), encoding="utf-8")
+    sec = study_section(ReportContext(), folders=[folder], tuning_roots=[tmp_path / "none"])
+    figs = {b.name: b for b in sec.blocks if isinstance(b, Figure)}
+    assert "study_monte_carlo_sensitivity" in figs and "study_conclusions_mpc3_beats" in figs
+    for f in figs.values():
+        f.fig.savefig(io.BytesIO(), format="png")
+    s = sec.results["studies"]["monte_carlo"]
+    assert s["sensitivity"]["enough"]
+    first = {o["output"]: o["indices"][0]["factor"] for o in s["sensitivity"]["outputs"] if o["indices"]}
+    assert set(first.values()) == {"plant.m_L"}
+    unc = sec.results["conclusions"]["rows"][0]["cells"]["uncertainty"]
+    # mpc2 is first in every case; Wilson upper bound of 0 of 250: z^2 / (n + z^2) = 1.5 %
+    assert unc["cases"] == 250 and unc["verdict"] == "holds in 0 % [0 % - 2 %]"

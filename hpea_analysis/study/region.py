@@ -38,7 +38,8 @@ def saturation_region(cases: Mapping[int, Mapping[str, dict]], controllers: Sequ
     Returns
     -------
     dict
-        ``min_events``, ``cases_total``, ``cases`` (in the region), ``case_ids``,
+        ``min_events``, ``cases_total``, ``cases`` (in the region), ``cases_per_controller``
+        (the cases where that controller alone saturates both as required), ``case_ids``,
         ``factor_ranges`` (per factor varying over all cases: ``[min, max]`` over the region),
         ``rmse_median_mm`` and ``rmse_mm`` (distribution) per controller, ``ranking_by_median``
         (best first), ``paper_rmse_mm`` (Table 2), ``judged`` (:func:`~hpea_analysis.study.judge.judge`
@@ -55,7 +56,9 @@ def saturation_region(cases: Mapping[int, Mapping[str, dict]], controllers: Sequ
            for c in ctrls}
     rank = sorted(ctrls, key=lambda c: med[c]) if hit else []
     judged = judge([{c: cs[c]["row"] for c in ctrls} for cs in hit.values()], ctrls)
+    alone = {c: sum(1 for cs in cases.values() if in_region(cs, [c], min_events)) for c in ctrls}
     return {"min_events": int(min_events), "cases_total": len(cases), "cases": len(hit),
+            "cases_per_controller": alone,
             "case_ids": sorted(hit), "factor_ranges": ranges, "rmse_median_mm": med,
             "ranking_by_median": rank,
             "paper_rmse_mm": {c: PAPER_TABLE2[c]["rmse_mm"] for c in ctrls if c in PAPER_TABLE2},

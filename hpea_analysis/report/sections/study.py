@@ -240,7 +240,9 @@ def _region_blocks(s: dict) -> list:
     reg = s["saturation_region"]
     head = (f"Saturation region of `{s['study']}`: {reg['cases']} of {reg['cases_total']} complete "
             f"cases where every controller has at least {reg['min_events']} valve saturation events "
-            f"(a command at 1) and {reg['min_events']} F_e saturation events (F_e at +-F_e,max).")
+            f"(a command at 1) and {reg['min_events']} F_e saturation events (F_e at +-F_e,max); "
+            "cases where each controller alone does: "
+            + ", ".join(f"{c} {k}" for c, k in reg["cases_per_controller"].items()) + ".")
     if not reg["cases"]:
         return [Text(head)]
     ranges = "; ".join(f"{f} {v[0]:.4g} - {v[1]:.4g}" for f, v in reg["factor_ranges"].items() if v)
