@@ -170,7 +170,10 @@ def _inputs(ctx, studies: dict, tunings: dict) -> dict:
     summ = ctx.cache.get("closed_loop_summaries")
     if summ:
         case = paper_case(summ, ctx.cache.get("closed_loop_runs"))
-        inputs["paper"] = {"cases": [case], "source": "the report's Table 2 runs (section Table 2)"}
+        from hpea_analysis.report.runs import report_scenario
+
+        inputs["paper"] = {"cases": [case], "source": f"the report's Table 2 runs on scenario "
+                                                      f"`{report_scenario(ctx).name}` (section Table 2)"}
     else:
         inputs["paper"] = {"missing": "the Table 2 runs are not part of this report"}
     fam = studies.get(FAMILY_STUDY)
