@@ -277,3 +277,43 @@ def test_section_with_a_study_large_enough_for_a_sensitivity(tmp_path):
     unc = sec.results["conclusions"]["rows"][0]["cells"]["uncertainty"]
     # mpc2 is first in every case; Wilson upper bound of 0 of 250: z^2 / (n + z^2) = 1.5 %
     assert unc["cases"] == 250 and unc["verdict"] == "holds in 0 % [0 % - 2 %]"
+
+
+def test_section_uses_the_rows_of_one_code_version_and_says_when_they_are_old(tmp_path):
+    """A store keeps the rows of every code version it ran with (a rerun after a code change adds
+    rows under new keys): the report takes those of the current code when present (250 cases,
+    not 500), else the last run's, and then says the study is from an older code version."""
+    import json
+
+    from hpea_analysis.report import ReportContext
+    from hpea_analysis.report.render import render_markdown
+    from hpea_analysis.report.sections.study import study_section
+    from hpea_analysis.study.plan import code_version
+    from hpea_analysis.study.store import StudyStore
+
+    header = {"study": "monte_carlo", "description": "hand-made", "seed": 3, "controllers": CTRLS,
+              "factors": [], "noise": {}, "scenario": "paper"}
+    old = tmp_path / "old" / "monte_carlo"
+    with StudyStore(old) as st:
+        for r in _linear_rows(250, seed=1):
+            st.put(dict(r, key="old-" + r["key"]), "0123456789abcdef")
+        st.set_meta("code_version", "0123456789abcdef")
+    (old / "summary.json").write_text(json.dumps(header), encoding="utf-8")
+    sec = study_section(ReportContext(), folders=[old], tuning_roots=[tmp_path / "none"])
+    s = sec.results["studies"]["monte_carlo"]
+    assert s["complete_cases"] == 250 and s["current_code"] is False
+    assert "computed by an older code version, 0123456789abcdef" in render_markdown([sec])
+
+    both = tmp_path / "both" / "monte_carlo"
+    both.mkdir(parents=True)
+    (both / "summary.json").write_text(json.dumps(header), encoding="utf-8")
+    with StudyStore(both) as st:
+        for r in _linear_rows(250, seed=1):
+            st.put(dict(r, key="old-" + r["key"]), "0123456789abcdef")
+        for r in _linear_rows(250, seed=2):
+            st.put(dict(r, key="new-" + r["key"]), code_version())
+        st.set_meta("code_version", code_version())
+    sec = study_section(ReportContext(), folders=[both], tuning_roots=[tmp_path / "none"])
+    s = sec.results["studies"]["monte_carlo"]
+    assert s["complete_cases"] == 250 and s["current_code"] is True
+    assert "older code version" not in render_markdown([sec])

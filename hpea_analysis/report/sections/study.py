@@ -26,8 +26,9 @@ from pathlib import Path
 
 from hpea_analysis.report.blocks import Bullets, Figure, Section, Table, Text
 from hpea_analysis.report.labels import COLOR, LABEL
-from hpea_analysis.study.conclusions import COLUMNS, cell_text, conclusions, paper_case, tuning_cases
+from hpea_analysis.study.conclusions import cell_text, conclusions, paper_case, tuning_cases
 from hpea_analysis.study.engine import SUMMARY_NAME
+from hpea_analysis.study.plan import code_version
 from hpea_analysis.study.spec import REPO_ROOT
 from hpea_analysis.study.store import STORE_NAME, StudyStore
 from hpea_analysis.study.summary import HEADER_KEYS, summarize_rows
@@ -158,11 +159,37 @@ def _sensitivity_figure(s: dict):
 
 
 def _load(folder: Path) -> tuple[dict, list[dict]]:
-    """The summary remade from the store (and its rows)."""
+    """The summary remade from the store's rows of ONE code version (and those rows).
+
+    A store keeps the rows of every code version it was run with (a rerun after a code change
+    adds rows under new keys), so taking them all would count a case twice. The rows of the
+    current code are used when there are any, else those of the last run (the store's meta); the
+    summary says which (``code_version``) and whether it is the current code (``current_code``)."""
     old = json.loads((folder / SUMMARY_NAME).read_text(encoding="utf-8"))
     with StudyStore(folder) as st:
         rows = st.rows()
-    return summarize_rows({k: old[k] for k in HEADER_KEYS}, rows), rows
+        last = st.meta().get("code_version")
+    current = code_version()
+    stored = {r["code_version"] for r in rows}
+    if current in stored:
+        use = current
+    elif last in stored:
+        use = last
+    else:  # no meta (a store written by hand): its most frequent version
+        use = max(sorted(stored, key=str), key=lambda v: sum(r["code_version"] == v for r in rows), default=None)
+    rows = [r for r in rows if r["code_version"] == use]
+    s = summarize_rows({k: old[k] for k in HEADER_KEYS}, rows)
+    s["code_version"] = use
+    s["current_code"] = use == current
+    return s, rows
+
+
+def _stale(s: dict) -> str:
+    """'' for a study of the current code, else a note that says so and how to refresh it."""
+    if s.get("current_code", True):
+        return ""
+    return (f" (computed by an older code version, {s.get('code_version')}, not the current "
+            f"{code_version()}: `make study` recomputes it)")
 
 
 def _inputs(ctx, studies: dict, tunings: dict) -> dict:
@@ -179,13 +206,13 @@ def _inputs(ctx, studies: dict, tunings: dict) -> dict:
     fam = studies.get(FAMILY_STUDY)
     if fam:
         inputs["family"] = {"judged": fam["judged"],
-                            "source": f"study {FAMILY_STUDY}: {fam['complete_cases']} complete cases"}
+                            "source": f"study {FAMILY_STUDY}: {fam['complete_cases']} complete cases{_stale(fam)}"}
         reg = fam["saturation_region"]
         if reg["cases"]:
             inputs["region"] = {"judged": reg["judged"],
                                 "source": f"study {FAMILY_STUDY}: {reg['cases']} of {reg['cases_total']} "
                                           f"cases where every controller has >= {reg['min_events']} valve "
-                                          f"and F_e saturation events"}
+                                          f"and F_e saturation events{_stale(fam)}"}
         else:
             inputs["region"] = {"verdict": "no case",
                                 "missing": f"no case of {reg['cases_total']} where every controller has "
@@ -195,7 +222,7 @@ def _inputs(ctx, studies: dict, tunings: dict) -> dict:
     unc = next((studies[n] for n in UNCERTAINTY_STUDIES if n in studies), None)
     if unc:
         inputs["uncertainty"] = {"judged": unc["judged"],
-                                 "source": f"study {unc['study']}: {unc['complete_cases']} complete cases"}
+                                 "source": f"study {unc['study']}: {unc['complete_cases']} complete cases{_stale(unc)}"}
     else:
         inputs["uncertainty"] = {"missing": "no study monte_carlo or small found (make study)"}
     name = next((n for n in TUNING_PREFERENCE if n in tunings), next(iter(sorted(tunings)), None))
@@ -312,7 +339,7 @@ def study_section(ctx, folders=None, tuning_roots=None):
                          _pct(s["rank_first_fraction"][c]), per[c]["solver_failures"],
                          per[c]["fallbacks"], per[c]["errors"] + per[c]["incomplete"]])
         blocks.append(Text(f"**Study `{s['study']}`**: {s['description']} "
-                           f"({s['complete_cases']} complete cases, {s['rows']} runs)."))
+                           f"({s['complete_cases']} complete cases, {s['rows']} runs){_stale(s)}."))
         blocks.append(Table(["controller", "completed", "runs", "RMSE [mm]", "mean |F_p| [N]",
                              "mean |F_e| [N]", "air [std L]", "ranks first", "solver failures",
                              "fallbacks", "errors + incomplete"], rows,
