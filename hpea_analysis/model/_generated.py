@@ -12,56 +12,67 @@ INPUT_NAMES = ('u_v1', 'u_v2', 'u_v3', 'u_v4', 'F_e')
 
 def rhs(x, u, F_f, p, out):
     """dx/dt of the full plant, eqs. (1), (3)-(9); friction F_f given."""
-    t0 = -p[8]
-    t1 = 2*x[0]
-    t2 = 2*p[7] + p[6]
-    t3 = p[15]*p[26]/math.sqrt(p[11])
-    t4 = p[13]*t3
-    t5 = x[2]*t4
-    t6 = abs(x[5])
-    t7 = x[5]**2
-    t8 = (1 - math.tanh(p[22]*t6 + p[23]))*(p[17] + p[18]*t6 + p[19]*t7 + p[20]*t6*t7 + p[21]*x[5]**4)*(0.0 if x[5] == 0 else math.copysign(1, x[5]))
-    t9 = 1/x[2]
-    t10 = p[8]*t9
-    t11 = 1/p[12]
-    t12 = t11*(p[12] - 1)
-    t13 = p[14]*t3
-    t14 = t13*t8
-    t15 = p[8]*t4
-    t16 = 1/p[8]
-    t17 = x[2]*t16
-    t18 = p[9]*t4
-    t19 = abs(x[4])
-    t20 = x[4]**2
-    t21 = (1 - math.tanh(p[22]*t19 + p[23]))*(p[17] + p[18]*t19 + p[19]*t20 + p[20]*t19*t20 + p[21]*x[4]**4)*(0.0 if x[4] == 0 else math.copysign(1, x[4]))
-    t22 = 1/p[9]
-    t23 = x[2]*t22
-    t24 = t13*t21
-    t25 = p[9]*t9
-    t26 = p[10]*p[11]
-    t27 = x[3]*t4
-    t28 = abs(x[7])
-    t29 = x[7]**2
-    t30 = (math.tanh(p[22]*t28 + p[23]) - 1)*(p[17] + p[18]*t28 + p[19]*t29 + p[20]*t28*t29 + p[21]*x[7]**4)*(0.0 if x[7] == 0 else math.copysign(1, x[7]))
-    t31 = 1/x[3]
-    t32 = p[8]*t31
-    t33 = t13*t30
-    t34 = x[3]*t16
-    t35 = abs(x[6])
-    t36 = x[6]**2
-    t37 = (math.tanh(p[22]*t35 + p[23]) - 1)*(p[17] + p[18]*t35 + p[19]*t36 + p[20]*t35*t36 + p[21]*x[6]**4)*(0.0 if x[6] == 0 else math.copysign(1, x[6]))
-    t38 = x[3]*t22
-    t39 = t13*t37
-    t40 = p[9]*t31
-    t41 = 1/p[27]
-    out[0] = x[1]
-    out[1] = (p[4]*(x[2] + t0) - p[5]*(x[3] + t0) + u[4] + F_f)/p[0]
-    out[2] = -2*(x[2]*x[1] + t26*(((0) if (x[2] == p[8]) else (((t5*t8) if (p[16] >= t10) else (x[2]*t10**t11*t14*math.sqrt(max(0, 1 - t10**t12))))) if (x[2] > p[8]) else (-((t15*t8) if (p[16] >= t17) else (p[8]*t14*t17**t11*math.sqrt(max(0, 1 - t17**t12)))))) - ((0) if (x[2] == p[9]) else (((t18*t21) if (p[16] >= t23) else (p[9]*t23**t11*t24*math.sqrt(max(0, 1 - t23**t12))))) if (x[2] < p[9]) else (-((t21*t5) if (p[16] >= t25) else (x[2]*t24*t25**t11*math.sqrt(max(0, 1 - t25**t12)))))))/p[4])/(t1 + t2)
-    out[3] = 2*(x[3]*x[1] - t26*(((0) if (x[3] == p[8]) else (((-t27*t30) if (p[16] >= t32) else (-x[3]*t32**t11*t33*math.sqrt(max(0, 1 - t32**t12))))) if (x[3] > p[8]) else (-((-t15*t30) if (p[16] >= t34) else (-p[8]*t33*t34**t11*math.sqrt(max(0, 1 - t34**t12)))))) - ((0) if (x[3] == p[9]) else (((-t18*t37) if (p[16] >= t38) else (-p[9]*t38**t11*t39*math.sqrt(max(0, 1 - t38**t12))))) if (x[3] < p[9]) else (-((-t27*t37) if (p[16] >= t40) else (-x[3]*t39*t40**t11*math.sqrt(max(0, 1 - t40**t12)))))))/p[5])/(-t1 + t2)
-    out[4] = t41*(u[0] - x[4])
-    out[5] = t41*(u[1] - x[5])
-    out[6] = t41*(u[2] - x[6])
-    out[7] = t41*(u[3] - x[7])
+    x_0 = x[0]
+    x_1 = x[1]
+    x_2 = x[2]
+    x_3 = x[3]
+    x_4 = x[4]
+    x_5 = x[5]
+    x_6 = x[6]
+    x_7 = x[7]
+    t0 = p[15]*p[26]/math.sqrt(p[11])
+    t1 = p[13]*t0
+    t2 = p[9]*t1
+    t3 = abs(x_4)
+    t4 = x_4**2
+    t5 = (math.tanh(p[22]*t3 + p[23]) - 1)*(p[17] + p[18]*t3 + p[19]*t4 + p[20]*t3*t4 + p[21]*x_4**4)*(0.0 if x_4 == 0 else math.copysign(1, x_4))
+    t6 = 1/p[9]
+    t7 = x_2*t6
+    t8 = 1/p[12]
+    t9 = t8*(p[12] - 1)
+    t10 = p[14]*t0
+    t11 = t10*t5
+    t12 = x_2*t1
+    t13 = 1/x_2
+    t14 = p[9]*t13
+    t15 = abs(x_5)
+    t16 = x_5**2
+    t17 = (math.tanh(p[22]*t15 + p[23]) - 1)*(p[17] + p[18]*t15 + p[19]*t16 + p[20]*t15*t16 + p[21]*x_5**4)*(0.0 if x_5 == 0 else math.copysign(1, x_5))
+    t18 = p[8]*t13
+    t19 = t10*t17
+    t20 = p[8]*t1
+    t21 = 1/p[8]
+    t22 = x_2*t21
+    t23 = abs(x_6)
+    t24 = x_6**2
+    t25 = (math.tanh(p[22]*t23 + p[23]) - 1)*(p[17] + p[18]*t23 + p[19]*t24 + p[20]*t23*t24 + p[21]*x_6**4)*(0.0 if x_6 == 0 else math.copysign(1, x_6))
+    t26 = x_3*t6
+    t27 = t10*t25
+    t28 = x_3*t1
+    t29 = 1/x_3
+    t30 = p[9]*t29
+    t31 = abs(x_7)
+    t32 = x_7**2
+    t33 = (math.tanh(p[22]*t31 + p[23]) - 1)*(p[17] + p[18]*t31 + p[19]*t32 + p[20]*t31*t32 + p[21]*x_7**4)*(0.0 if x_7 == 0 else math.copysign(1, x_7))
+    t34 = p[8]*t29
+    t35 = t10*t33
+    t36 = x_3*t21
+    m_0 = ((0) if (x_2 == p[9]) else (((-t2*t5) if (p[16] >= t7) else (-p[9]*t11*t7**t8*math.sqrt(max(0, 1 - t7**t9))))) if (x_2 < p[9]) else (-((-t12*t5) if (p[16] >= t14) else (-x_2*t11*t14**t8*math.sqrt(max(0, 1 - t14**t9))))))
+    m_1 = ((0) if (x_2 == p[8]) else (((-t12*t17) if (p[16] >= t18) else (-x_2*t18**t8*t19*math.sqrt(max(0, 1 - t18**t9))))) if (x_2 > p[8]) else (-((-t17*t20) if (p[16] >= t22) else (-p[8]*t19*t22**t8*math.sqrt(max(0, 1 - t22**t9))))))
+    m_2 = ((0) if (x_3 == p[9]) else (((-t2*t25) if (p[16] >= t26) else (-p[9]*t26**t8*t27*math.sqrt(max(0, 1 - t26**t9))))) if (x_3 < p[9]) else (-((-t25*t28) if (p[16] >= t30) else (-x_3*t27*t30**t8*math.sqrt(max(0, 1 - t30**t9))))))
+    m_3 = ((0) if (x_3 == p[8]) else (((-t28*t33) if (p[16] >= t34) else (-x_3*t34**t8*t35*math.sqrt(max(0, 1 - t34**t9))))) if (x_3 > p[8]) else (-((-t20*t33) if (p[16] >= t36) else (-p[8]*t35*t36**t8*math.sqrt(max(0, 1 - t36**t9))))))
+    r0 = -p[8]
+    r1 = 2*x_0
+    r2 = 2*p[7] + p[6]
+    r3 = 1/p[27]
+    out[0] = x_1
+    out[1] = (p[4]*(x_2 + r0) - p[5]*(x_3 + r0) + u[4] + F_f)/p[0]
+    out[2] = 2*(-x_2*x_1 + p[10]*p[11]*(m_0 - m_1)/p[4])/(r1 + r2)
+    out[3] = 2*(x_3*x_1 + p[10]*p[11]*(m_2 - m_3)/p[5])/(-r1 + r2)
+    out[4] = r3*(u[0] - x_4)
+    out[5] = r3*(u[1] - x_5)
+    out[6] = r3*(u[2] - x_6)
+    out[7] = r3*(u[3] - x_7)
     return out
 
 
@@ -86,44 +97,56 @@ def chamber_masses(x, p):
 
 def valve_flows(x, p):
     """Mass flows of valves 1-4 [kg/s], eqs. (6)-(7), (9)."""
+    x_0 = x[0]
+    x_1 = x[1]
+    x_2 = x[2]
+    x_3 = x[3]
+    x_4 = x[4]
+    x_5 = x[5]
+    x_6 = x[6]
+    x_7 = x[7]
     t0 = p[15]*p[26]/math.sqrt(p[11])
     t1 = p[13]*t0
     t2 = p[9]*t1
-    t3 = abs(x[4])
-    t4 = x[4]**2
-    t5 = (math.tanh(p[22]*t3 + p[23]) - 1)*(p[17] + p[18]*t3 + p[19]*t4 + p[20]*t3*t4 + p[21]*x[4]**4)*(0.0 if x[4] == 0 else math.copysign(1, x[4]))
+    t3 = abs(x_4)
+    t4 = x_4**2
+    t5 = (math.tanh(p[22]*t3 + p[23]) - 1)*(p[17] + p[18]*t3 + p[19]*t4 + p[20]*t3*t4 + p[21]*x_4**4)*(0.0 if x_4 == 0 else math.copysign(1, x_4))
     t6 = 1/p[9]
-    t7 = x[2]*t6
+    t7 = x_2*t6
     t8 = 1/p[12]
     t9 = t8*(p[12] - 1)
     t10 = p[14]*t0
     t11 = t10*t5
-    t12 = x[2]*t1
-    t13 = 1/x[2]
+    t12 = x_2*t1
+    t13 = 1/x_2
     t14 = p[9]*t13
-    t15 = abs(x[5])
-    t16 = x[5]**2
-    t17 = (math.tanh(p[22]*t15 + p[23]) - 1)*(p[17] + p[18]*t15 + p[19]*t16 + p[20]*t15*t16 + p[21]*x[5]**4)*(0.0 if x[5] == 0 else math.copysign(1, x[5]))
+    t15 = abs(x_5)
+    t16 = x_5**2
+    t17 = (math.tanh(p[22]*t15 + p[23]) - 1)*(p[17] + p[18]*t15 + p[19]*t16 + p[20]*t15*t16 + p[21]*x_5**4)*(0.0 if x_5 == 0 else math.copysign(1, x_5))
     t18 = p[8]*t13
     t19 = t10*t17
     t20 = p[8]*t1
     t21 = 1/p[8]
-    t22 = x[2]*t21
-    t23 = abs(x[6])
-    t24 = x[6]**2
-    t25 = (math.tanh(p[22]*t23 + p[23]) - 1)*(p[17] + p[18]*t23 + p[19]*t24 + p[20]*t23*t24 + p[21]*x[6]**4)*(0.0 if x[6] == 0 else math.copysign(1, x[6]))
-    t26 = x[3]*t6
+    t22 = x_2*t21
+    t23 = abs(x_6)
+    t24 = x_6**2
+    t25 = (math.tanh(p[22]*t23 + p[23]) - 1)*(p[17] + p[18]*t23 + p[19]*t24 + p[20]*t23*t24 + p[21]*x_6**4)*(0.0 if x_6 == 0 else math.copysign(1, x_6))
+    t26 = x_3*t6
     t27 = t10*t25
-    t28 = x[3]*t1
-    t29 = 1/x[3]
+    t28 = x_3*t1
+    t29 = 1/x_3
     t30 = p[9]*t29
-    t31 = abs(x[7])
-    t32 = x[7]**2
-    t33 = (math.tanh(p[22]*t31 + p[23]) - 1)*(p[17] + p[18]*t31 + p[19]*t32 + p[20]*t31*t32 + p[21]*x[7]**4)*(0.0 if x[7] == 0 else math.copysign(1, x[7]))
+    t31 = abs(x_7)
+    t32 = x_7**2
+    t33 = (math.tanh(p[22]*t31 + p[23]) - 1)*(p[17] + p[18]*t31 + p[19]*t32 + p[20]*t31*t32 + p[21]*x_7**4)*(0.0 if x_7 == 0 else math.copysign(1, x_7))
     t34 = p[8]*t29
     t35 = t10*t33
-    t36 = x[3]*t21
-    return ((0) if (x[2] == p[9]) else (((-t2*t5) if (p[16] >= t7) else (-p[9]*t11*t7**t8*math.sqrt(max(0, 1 - t7**t9))))) if (x[2] < p[9]) else (-((-t12*t5) if (p[16] >= t14) else (-x[2]*t11*t14**t8*math.sqrt(max(0, 1 - t14**t9)))))), ((0) if (x[2] == p[8]) else (((-t12*t17) if (p[16] >= t18) else (-x[2]*t18**t8*t19*math.sqrt(max(0, 1 - t18**t9))))) if (x[2] > p[8]) else (-((-t17*t20) if (p[16] >= t22) else (-p[8]*t19*t22**t8*math.sqrt(max(0, 1 - t22**t9)))))), ((0) if (x[3] == p[9]) else (((-t2*t25) if (p[16] >= t26) else (-p[9]*t26**t8*t27*math.sqrt(max(0, 1 - t26**t9))))) if (x[3] < p[9]) else (-((-t25*t28) if (p[16] >= t30) else (-x[3]*t27*t30**t8*math.sqrt(max(0, 1 - t30**t9)))))), ((0) if (x[3] == p[8]) else (((-t28*t33) if (p[16] >= t34) else (-x[3]*t34**t8*t35*math.sqrt(max(0, 1 - t34**t9))))) if (x[3] > p[8]) else (-((-t20*t33) if (p[16] >= t36) else (-p[8]*t35*t36**t8*math.sqrt(max(0, 1 - t36**t9))))))
+    t36 = x_3*t21
+    m_0 = ((0) if (x_2 == p[9]) else (((-t2*t5) if (p[16] >= t7) else (-p[9]*t11*t7**t8*math.sqrt(max(0, 1 - t7**t9))))) if (x_2 < p[9]) else (-((-t12*t5) if (p[16] >= t14) else (-x_2*t11*t14**t8*math.sqrt(max(0, 1 - t14**t9))))))
+    m_1 = ((0) if (x_2 == p[8]) else (((-t12*t17) if (p[16] >= t18) else (-x_2*t18**t8*t19*math.sqrt(max(0, 1 - t18**t9))))) if (x_2 > p[8]) else (-((-t17*t20) if (p[16] >= t22) else (-p[8]*t19*t22**t8*math.sqrt(max(0, 1 - t22**t9))))))
+    m_2 = ((0) if (x_3 == p[9]) else (((-t2*t25) if (p[16] >= t26) else (-p[9]*t26**t8*t27*math.sqrt(max(0, 1 - t26**t9))))) if (x_3 < p[9]) else (-((-t25*t28) if (p[16] >= t30) else (-x_3*t27*t30**t8*math.sqrt(max(0, 1 - t30**t9))))))
+    m_3 = ((0) if (x_3 == p[8]) else (((-t28*t33) if (p[16] >= t34) else (-x_3*t34**t8*t35*math.sqrt(max(0, 1 - t34**t9))))) if (x_3 > p[8]) else (-((-t20*t33) if (p[16] >= t36) else (-p[8]*t35*t36**t8*math.sqrt(max(0, 1 - t36**t9))))))
+    return m_0, m_1, m_2, m_3
 
 
 def rhs_flows(x, u, F_f, p, out, m):
@@ -136,103 +159,61 @@ def rhs_flows(x, u, F_f, p, out, m):
     x_5 = x[5]
     x_6 = x[6]
     x_7 = x[7]
-    f0 = p[15]*p[26]/math.sqrt(p[11])
-    f1 = p[13]*f0
-    f2 = p[9]*f1
-    f3 = abs(x_4)
-    f4 = x_4**2
-    f5 = (math.tanh(p[22]*f3 + p[23]) - 1)*(p[17] + p[18]*f3 + p[19]*f4 + p[20]*f3*f4 + p[21]*x_4**4)*(0.0 if x_4 == 0 else math.copysign(1, x_4))
-    f6 = 1/p[9]
-    f7 = x_2*f6
-    f8 = 1/p[12]
-    f9 = f8*(p[12] - 1)
-    f10 = p[14]*f0
-    f11 = f10*f5
-    f12 = x_2*f1
-    f13 = 1/x_2
-    f14 = p[9]*f13
-    f15 = abs(x_5)
-    f16 = x_5**2
-    f17 = (math.tanh(p[22]*f15 + p[23]) - 1)*(p[17] + p[18]*f15 + p[19]*f16 + p[20]*f15*f16 + p[21]*x_5**4)*(0.0 if x_5 == 0 else math.copysign(1, x_5))
-    f18 = p[8]*f13
-    f19 = f10*f17
-    f20 = p[8]*f1
-    f21 = 1/p[8]
-    f22 = x_2*f21
-    f23 = abs(x_6)
-    f24 = x_6**2
-    f25 = (math.tanh(p[22]*f23 + p[23]) - 1)*(p[17] + p[18]*f23 + p[19]*f24 + p[20]*f23*f24 + p[21]*x_6**4)*(0.0 if x_6 == 0 else math.copysign(1, x_6))
-    f26 = x_3*f6
-    f27 = f10*f25
-    f28 = x_3*f1
-    f29 = 1/x_3
-    f30 = p[9]*f29
-    f31 = abs(x_7)
-    f32 = x_7**2
-    f33 = (math.tanh(p[22]*f31 + p[23]) - 1)*(p[17] + p[18]*f31 + p[19]*f32 + p[20]*f31*f32 + p[21]*x_7**4)*(0.0 if x_7 == 0 else math.copysign(1, x_7))
-    f34 = p[8]*f29
-    f35 = f10*f33
-    f36 = x_3*f21
-    m_0, m_1, m_2, m_3 = ((0) if (x_2 == p[9]) else (((-f2*f5) if (p[16] >= f7) else (-p[9]*f11*f7**f8*math.sqrt(max(0, 1 - f7**f9))))) if (x_2 < p[9]) else (-((-f12*f5) if (p[16] >= f14) else (-x_2*f11*f14**f8*math.sqrt(max(0, 1 - f14**f9)))))), ((0) if (x_2 == p[8]) else (((-f12*f17) if (p[16] >= f18) else (-x_2*f18**f8*f19*math.sqrt(max(0, 1 - f18**f9))))) if (x_2 > p[8]) else (-((-f17*f20) if (p[16] >= f22) else (-p[8]*f19*f22**f8*math.sqrt(max(0, 1 - f22**f9)))))), ((0) if (x_3 == p[9]) else (((-f2*f25) if (p[16] >= f26) else (-p[9]*f26**f8*f27*math.sqrt(max(0, 1 - f26**f9))))) if (x_3 < p[9]) else (-((-f25*f28) if (p[16] >= f30) else (-x_3*f27*f30**f8*math.sqrt(max(0, 1 - f30**f9)))))), ((0) if (x_3 == p[8]) else (((-f28*f33) if (p[16] >= f34) else (-x_3*f34**f8*f35*math.sqrt(max(0, 1 - f34**f9))))) if (x_3 > p[8]) else (-((-f20*f33) if (p[16] >= f36) else (-p[8]*f35*f36**f8*math.sqrt(max(0, 1 - f36**f9))))))
+    t0 = p[15]*p[26]/math.sqrt(p[11])
+    t1 = p[13]*t0
+    t2 = p[9]*t1
+    t3 = abs(x_4)
+    t4 = x_4**2
+    t5 = (math.tanh(p[22]*t3 + p[23]) - 1)*(p[17] + p[18]*t3 + p[19]*t4 + p[20]*t3*t4 + p[21]*x_4**4)*(0.0 if x_4 == 0 else math.copysign(1, x_4))
+    t6 = 1/p[9]
+    t7 = x_2*t6
+    t8 = 1/p[12]
+    t9 = t8*(p[12] - 1)
+    t10 = p[14]*t0
+    t11 = t10*t5
+    t12 = x_2*t1
+    t13 = 1/x_2
+    t14 = p[9]*t13
+    t15 = abs(x_5)
+    t16 = x_5**2
+    t17 = (math.tanh(p[22]*t15 + p[23]) - 1)*(p[17] + p[18]*t15 + p[19]*t16 + p[20]*t15*t16 + p[21]*x_5**4)*(0.0 if x_5 == 0 else math.copysign(1, x_5))
+    t18 = p[8]*t13
+    t19 = t10*t17
+    t20 = p[8]*t1
+    t21 = 1/p[8]
+    t22 = x_2*t21
+    t23 = abs(x_6)
+    t24 = x_6**2
+    t25 = (math.tanh(p[22]*t23 + p[23]) - 1)*(p[17] + p[18]*t23 + p[19]*t24 + p[20]*t23*t24 + p[21]*x_6**4)*(0.0 if x_6 == 0 else math.copysign(1, x_6))
+    t26 = x_3*t6
+    t27 = t10*t25
+    t28 = x_3*t1
+    t29 = 1/x_3
+    t30 = p[9]*t29
+    t31 = abs(x_7)
+    t32 = x_7**2
+    t33 = (math.tanh(p[22]*t31 + p[23]) - 1)*(p[17] + p[18]*t31 + p[19]*t32 + p[20]*t31*t32 + p[21]*x_7**4)*(0.0 if x_7 == 0 else math.copysign(1, x_7))
+    t34 = p[8]*t29
+    t35 = t10*t33
+    t36 = x_3*t21
+    m_0 = ((0) if (x_2 == p[9]) else (((-t2*t5) if (p[16] >= t7) else (-p[9]*t11*t7**t8*math.sqrt(max(0, 1 - t7**t9))))) if (x_2 < p[9]) else (-((-t12*t5) if (p[16] >= t14) else (-x_2*t11*t14**t8*math.sqrt(max(0, 1 - t14**t9))))))
+    m_1 = ((0) if (x_2 == p[8]) else (((-t12*t17) if (p[16] >= t18) else (-x_2*t18**t8*t19*math.sqrt(max(0, 1 - t18**t9))))) if (x_2 > p[8]) else (-((-t17*t20) if (p[16] >= t22) else (-p[8]*t19*t22**t8*math.sqrt(max(0, 1 - t22**t9))))))
+    m_2 = ((0) if (x_3 == p[9]) else (((-t2*t25) if (p[16] >= t26) else (-p[9]*t26**t8*t27*math.sqrt(max(0, 1 - t26**t9))))) if (x_3 < p[9]) else (-((-t25*t28) if (p[16] >= t30) else (-x_3*t27*t30**t8*math.sqrt(max(0, 1 - t30**t9))))))
+    m_3 = ((0) if (x_3 == p[8]) else (((-t28*t33) if (p[16] >= t34) else (-x_3*t34**t8*t35*math.sqrt(max(0, 1 - t34**t9))))) if (x_3 > p[8]) else (-((-t20*t33) if (p[16] >= t36) else (-p[8]*t35*t36**t8*math.sqrt(max(0, 1 - t36**t9))))))
     r0 = -p[8]
     r1 = 2*x_0
     r2 = 2*p[7] + p[6]
-    r3 = p[15]*p[26]/math.sqrt(p[11])
-    r4 = p[13]*r3
-    r5 = x_2*r4
-    r6 = abs(x_5)
-    r7 = x_5**2
-    r8 = (1 - math.tanh(p[22]*r6 + p[23]))*(p[17] + p[18]*r6 + p[19]*r7 + p[20]*r6*r7 + p[21]*x_5**4)*(0.0 if x_5 == 0 else math.copysign(1, x_5))
-    r9 = 1/x_2
-    r10 = p[8]*r9
-    r11 = 1/p[12]
-    r12 = r11*(p[12] - 1)
-    r13 = p[14]*r3
-    r14 = r13*r8
-    r15 = p[8]*r4
-    r16 = 1/p[8]
-    r17 = x_2*r16
-    r18 = p[9]*r4
-    r19 = abs(x_4)
-    r20 = x_4**2
-    r21 = (1 - math.tanh(p[22]*r19 + p[23]))*(p[17] + p[18]*r19 + p[19]*r20 + p[20]*r19*r20 + p[21]*x_4**4)*(0.0 if x_4 == 0 else math.copysign(1, x_4))
-    r22 = 1/p[9]
-    r23 = x_2*r22
-    r24 = r13*r21
-    r25 = p[9]*r9
-    r26 = p[10]*p[11]
-    r27 = x_3*r4
-    r28 = abs(x_7)
-    r29 = x_7**2
-    r30 = (math.tanh(p[22]*r28 + p[23]) - 1)*(p[17] + p[18]*r28 + p[19]*r29 + p[20]*r28*r29 + p[21]*x_7**4)*(0.0 if x_7 == 0 else math.copysign(1, x_7))
-    r31 = 1/x_3
-    r32 = p[8]*r31
-    r33 = r13*r30
-    r34 = x_3*r16
-    r35 = abs(x_6)
-    r36 = x_6**2
-    r37 = (math.tanh(p[22]*r35 + p[23]) - 1)*(p[17] + p[18]*r35 + p[19]*r36 + p[20]*r35*r36 + p[21]*x_6**4)*(0.0 if x_6 == 0 else math.copysign(1, x_6))
-    r38 = x_3*r22
-    r39 = r13*r37
-    r40 = p[9]*r31
-    r41 = 1/p[27]
-    o_0 = x_1
-    o_1 = (p[4]*(x_2 + r0) - p[5]*(x_3 + r0) + u[4] + F_f)/p[0]
-    o_2 = -2*(x_2*x_1 + r26*(((0) if (x_2 == p[8]) else (((r5*r8) if (p[16] >= r10) else (x_2*r10**r11*r14*math.sqrt(max(0, 1 - r10**r12))))) if (x_2 > p[8]) else (-((r15*r8) if (p[16] >= r17) else (p[8]*r14*r17**r11*math.sqrt(max(0, 1 - r17**r12)))))) - ((0) if (x_2 == p[9]) else (((r18*r21) if (p[16] >= r23) else (p[9]*r23**r11*r24*math.sqrt(max(0, 1 - r23**r12))))) if (x_2 < p[9]) else (-((r21*r5) if (p[16] >= r25) else (x_2*r24*r25**r11*math.sqrt(max(0, 1 - r25**r12)))))))/p[4])/(r1 + r2)
-    o_3 = 2*(x_3*x_1 - r26*(((0) if (x_3 == p[8]) else (((-r27*r30) if (p[16] >= r32) else (-x_3*r32**r11*r33*math.sqrt(max(0, 1 - r32**r12))))) if (x_3 > p[8]) else (-((-r15*r30) if (p[16] >= r34) else (-p[8]*r33*r34**r11*math.sqrt(max(0, 1 - r34**r12)))))) - ((0) if (x_3 == p[9]) else (((-r18*r37) if (p[16] >= r38) else (-p[9]*r38**r11*r39*math.sqrt(max(0, 1 - r38**r12))))) if (x_3 < p[9]) else (-((-r27*r37) if (p[16] >= r40) else (-x_3*r39*r40**r11*math.sqrt(max(0, 1 - r40**r12)))))))/p[5])/(-r1 + r2)
-    o_4 = r41*(u[0] - x_4)
-    o_5 = r41*(u[1] - x_5)
-    o_6 = r41*(u[2] - x_6)
-    o_7 = r41*(u[3] - x_7)
-    out[0] = o_0
-    out[1] = o_1
-    out[2] = o_2
-    out[3] = o_3
-    out[4] = o_4
-    out[5] = o_5
-    out[6] = o_6
-    out[7] = o_7
+    r3 = 1/p[27]
+    out[0] = x_1
+    out[1] = (p[4]*(x_2 + r0) - p[5]*(x_3 + r0) + u[4] + F_f)/p[0]
+    out[2] = 2*(-x_2*x_1 + p[10]*p[11]*(m_0 - m_1)/p[4])/(r1 + r2)
+    out[3] = 2*(x_3*x_1 + p[10]*p[11]*(m_2 - m_3)/p[5])/(-r1 + r2)
+    out[4] = r3*(u[0] - x_4)
+    out[5] = r3*(u[1] - x_5)
+    out[6] = r3*(u[2] - x_6)
+    out[7] = r3*(u[3] - x_7)
     m[0] = m_0
     m[1] = m_1
     m[2] = m_2
     m[3] = m_3
+    return out

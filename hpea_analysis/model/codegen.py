@@ -66,33 +66,78 @@ def _function(name, args, doc, outputs, names, out_array=False):
     return "\n".join(lines) + "\n"
 
 
-def _fused_function(name, doc, rhs_src, flows_src):
-    """Source of ``name(x, u, F_f, p, out, m)``: the bodies of the generated ``rhs`` and
-    ``valve_flows`` in one function, ``out`` = dx/dt and ``m`` = the valve flows.
+def _cse_lines(outputs, names, prefix):
+    """CSE of ``outputs``: ``(lines, reduced)``, the temporaries named ``prefix0, prefix1, ...``
+    assigned in ``lines`` (source text) and the reduced outputs (source text)."""
+    printer = _Printer({"fully_qualified_modules": True, "standard": "python3"})
+    printer._names = names
+    reps, reduced = sp.cse(list(outputs), symbols=sp.numbered_symbols(prefix), optimizations="basic")
+    lines = [f"    {sym} = {printer.doprint(expr)}" for sym, expr in reps]
+    return lines, [printer.doprint(e) for e in reduced]
 
-    The two bodies are kept as generated (the same expressions, each with its own CSE, so the
-    results are bit-identical to calling both); only their names change: the temporaries get
-    a prefix per body, the state is read once into locals and every output is written at the
-    end. With all loads before all stores, the compiler can evaluate the computations the two
-    bodies share (the flows of (6)-(7) inside (4)-(5): tanh, powers, roots) once.
+
+#: Symbols standing for the valve mass flows (6)-(7) of valves 1-4 in the generated plant
+#: right-hand side (their local names in the generated source).
+FLOW_SYMBOLS = sp.symbols("m_0:4", real=True)
+
+
+def plant_rhs_of_flows() -> sp.Matrix:
+    """:func:`~hpea_analysis.model.symbolic.plant_rhs` with the valve flows as the symbols
+    ``FLOW_SYMBOLS``: rows (4)-(5) are the pressure rates of the net chamber flows (9).
+
+    Raises
+    ------
+    RuntimeError
+        If substituting the valve flows (6)-(7) for the symbols does not give
+        ``plant_rhs()`` exactly (structural equality), i.e. the model changed its form.
     """
-    def body(src, prefix):
-        lines = src.rstrip("\n").split("\n")[2:]  # after the def line and the docstring
-        text = "\n".join(lines)
-        text = re.sub(r"\bt(\d+)\b", prefix + r"\1", text)
-        return re.sub(r"\bx\[(\d+)\]", r"x_\1", text)
+    m1, m2, m3, m4 = FLOW_SYMBOLS
+    full = S.plant_rhs()
+    rows = list(full)
+    rows[2] = S.pressure_rate_A(m1 - m2)
+    rows[3] = S.pressure_rate_B(m3 - m4)
+    of_flows = sp.Matrix(rows)
+    flows = S.valve_flows(S.orifice_area)
+    if of_flows.xreplace(dict(zip(FLOW_SYMBOLS, flows))) != full:
+        raise RuntimeError("plant_rhs is no longer the pressure rates (4)-(5) of the net valve "
+                           "flows (9); update codegen.plant_rhs_of_flows")
+    return of_flows
 
+
+def _plant_function(name, args, doc, write_out, write_m, return_m):
+    """Source of one plant kernel: the valve flows (6)-(7) once, then (with ``write_out``) the
+    right-hand side (1), (3)-(9) from those flows into ``out``, (with ``write_m``) the flows into
+    ``m``, (with ``return_m``) the flows returned.
+
+    The kernels ``rhs``, ``rhs_flows`` and ``valve_flows`` share this one body (the same
+    expressions, the same CSE, the same order), so they are bit-identical to each other; the
+    flows' transcendental functions (tanh of (7), the powers of (6)) are evaluated once per
+    state. The state is read into locals first and every output written at the end.
+    """
     n_x = len(S.STATES)
-    rhs = body(rhs_src, "r").replace("    return out", "")
-    rhs = re.sub(r"^    out\[(\d+)\] = ", r"    o_\1 = ", rhs, flags=re.M)
-    flows = body(flows_src, "f")
-    n_m = len(S.valve_flows(S.orifice_area))
-    flows = flows.replace("    return ", "    " + ", ".join(f"m_{i}" for i in range(n_m)) + " = ", 1)
-    lines = [f"def {name}(x, u, F_f, p, out, m):", f'    """{doc}"""']
+    names = _names()
+    names[S.F_f] = "F_f"
+    for i in range(n_x):
+        names[S.STATES[i]] = f"x_{i}"
+    flows = list(S.valve_flows(S.orifice_area))
+    n_m = len(flows)
+    lines = [f"def {name}({', '.join(args)}):", f'    """{doc}"""']
     lines += [f"    x_{i} = x[{i}]" for i in range(n_x)]
-    lines += [flows, rhs.rstrip("\n")]
-    lines += [f"    out[{i}] = o_{i}" for i in range(n_x)]
-    lines += [f"    m[{i}] = m_{i}" for i in range(n_m)]
+    f_lines, f_red = _cse_lines(flows, names, "t")
+    lines += f_lines
+    lines += [f"    m_{i} = {e}" for i, e in enumerate(f_red)]
+    if write_out:
+        for s in FLOW_SYMBOLS:
+            names[s] = str(s)
+        r_lines, r_red = _cse_lines(list(plant_rhs_of_flows()), names, "r")
+        lines += r_lines
+        lines += [f"    out[{i}] = {e}" for i, e in enumerate(r_red)]
+    if write_m:
+        lines += [f"    m[{i}] = m_{i}" for i in range(n_m)]
+    if return_m:
+        lines.append("    return " + ", ".join(f"m_{i}" for i in range(n_m)))
+    elif write_out:
+        lines.append("    return out")
     return "\n".join(lines) + "\n"
 
 
@@ -110,13 +155,10 @@ def generate() -> str:
     """Return the source text of the generated kernel module."""
     src = [HEADER.format(param_names=S.PARAM_NAMES, state_names=S.STATE_NAMES,
                          input_names=S.INPUT_NAMES)]
-    names = _names()
-    names[S.F_f] = "F_f"
-    src.append(_function(
+    src.append(_plant_function(
         "rhs", ["x", "u", "F_f", "p", "out"],
         "dx/dt of the full plant, eqs. (1), (3)-(9); friction F_f given.",
-        list(S.plant_rhs()), names, out_array=True))
-
+        write_out=True, write_m=False, return_m=False))
     names_f = _names(with_inputs=False)
     Fa = sp.Symbol("F_applied", real=True)
     vel = sp.Symbol("vel", real=True)
@@ -132,13 +174,13 @@ def generate() -> str:
     src.append(_function(
         "chamber_masses", ["x", "p"], "Air mass in chambers A and B, m = PV/(RT).",
         [S.chamber_air_mass("A"), S.chamber_air_mass("B")], _names(with_inputs=False)))
-    names_v = _names(with_inputs=False)
-    src.append(_function(
+    src.append(_plant_function(
         "valve_flows", ["x", "p"], "Mass flows of valves 1-4 [kg/s], eqs. (6)-(7), (9).",
-        list(S.valve_flows(S.orifice_area)), names_v))
-    src.append(_fused_function(
-        "rhs_flows", "rhs (into out) and valve_flows (into m) at one state, bit-identical to both.",
-        src[1], src[-1]))
+        write_out=False, write_m=False, return_m=True))
+    src.append(_plant_function(
+        "rhs_flows", ["x", "u", "F_f", "p", "out", "m"],
+        "rhs (into out) and valve_flows (into m) at one state, bit-identical to both.",
+        write_out=True, write_m=True, return_m=False))
     return "\n\n".join(src)
 
 
