@@ -11,7 +11,7 @@ INPUT_NAMES = ('u_v1', 'u_v2', 'u_v3', 'u_v4', 'F_e')
 
 
 def rhs(x, u, F_f, p, out):
-    """dx/dt of the full plant, eqs. (1), (3)-(9); friction F_f given."""
+    """dx/dt of the full plant, eqs. (1), (3)-(9), into out; friction F_f given."""
     x_0 = x[0]
     x_1 = x[1]
     x_2 = x[2]
@@ -73,7 +73,6 @@ def rhs(x, u, F_f, p, out):
     out[5] = r3*(u[1] - x_5)
     out[6] = r3*(u[2] - x_6)
     out[7] = r3*(u[3] - x_7)
-    return out
 
 
 def friction(vel, F_applied, p):
@@ -86,6 +85,12 @@ def pneumatic_force(x, p):
     """Pneumatic force F_p, eq. (3)."""
     t0 = -p[8]
     return p[4]*(x[2] + t0) - p[5]*(x[3] + t0)
+
+
+def pneumatic_force_row(w, ix, p):
+    """pneumatic_force of the state in row ix of w (bit-identical)."""
+    t0 = -p[8]
+    return p[4]*(w[ix, 2] + t0) - p[5]*(w[ix, 3] + t0)
 
 
 def chamber_masses(x, p):
@@ -149,16 +154,16 @@ def valve_flows(x, p):
     return m_0, m_1, m_2, m_3
 
 
-def rhs_flows(x, u, F_f, p, out, m):
-    """rhs (into out) and valve_flows (into m) at one state, bit-identical to both."""
-    x_0 = x[0]
-    x_1 = x[1]
-    x_2 = x[2]
-    x_3 = x[3]
-    x_4 = x[4]
-    x_5 = x[5]
-    x_6 = x[6]
-    x_7 = x[7]
+def rhs_flows_rows(w, ix, u, F_f, p, io, im):
+    """rhs and valve_flows (bit-identical to both) with the state in row ix of w, dx/dt into row io and the flows into row im."""
+    x_0 = w[ix, 0]
+    x_1 = w[ix, 1]
+    x_2 = w[ix, 2]
+    x_3 = w[ix, 3]
+    x_4 = w[ix, 4]
+    x_5 = w[ix, 5]
+    x_6 = w[ix, 6]
+    x_7 = w[ix, 7]
     t0 = p[15]*p[26]/math.sqrt(p[11])
     t1 = p[13]*t0
     t2 = p[9]*t1
@@ -204,16 +209,15 @@ def rhs_flows(x, u, F_f, p, out, m):
     r1 = 2*x_0
     r2 = 2*p[7] + p[6]
     r3 = 1/p[27]
-    out[0] = x_1
-    out[1] = (p[4]*(x_2 + r0) - p[5]*(x_3 + r0) + u[4] + F_f)/p[0]
-    out[2] = 2*(-x_2*x_1 + p[10]*p[11]*(m_0 - m_1)/p[4])/(r1 + r2)
-    out[3] = 2*(x_3*x_1 + p[10]*p[11]*(m_2 - m_3)/p[5])/(-r1 + r2)
-    out[4] = r3*(u[0] - x_4)
-    out[5] = r3*(u[1] - x_5)
-    out[6] = r3*(u[2] - x_6)
-    out[7] = r3*(u[3] - x_7)
-    m[0] = m_0
-    m[1] = m_1
-    m[2] = m_2
-    m[3] = m_3
-    return out
+    w[io, 0] = x_1
+    w[io, 1] = (p[4]*(x_2 + r0) - p[5]*(x_3 + r0) + u[4] + F_f)/p[0]
+    w[io, 2] = 2*(-x_2*x_1 + p[10]*p[11]*(m_0 - m_1)/p[4])/(r1 + r2)
+    w[io, 3] = 2*(x_3*x_1 + p[10]*p[11]*(m_2 - m_3)/p[5])/(-r1 + r2)
+    w[io, 4] = r3*(u[0] - x_4)
+    w[io, 5] = r3*(u[1] - x_5)
+    w[io, 6] = r3*(u[2] - x_6)
+    w[io, 7] = r3*(u[3] - x_7)
+    w[im, 0] = m_0
+    w[im, 1] = m_1
+    w[im, 2] = m_2
+    w[im, 3] = m_3

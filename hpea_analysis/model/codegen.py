@@ -104,15 +104,18 @@ def plant_rhs_of_flows() -> sp.Matrix:
     return of_flows
 
 
-def _plant_function(name, args, doc, write_out, write_m, return_m):
+def _plant_function(name, args, doc, write_out, write_m, return_m, rows=False):
     """Source of one plant kernel: the valve flows (6)-(7) once, then (with ``write_out``) the
     right-hand side (1), (3)-(9) from those flows into ``out``, (with ``write_m``) the flows into
     ``m``, (with ``return_m``) the flows returned.
 
-    The kernels ``rhs``, ``rhs_flows`` and ``valve_flows`` share this one body (the same
-    expressions, the same CSE, the same order), so they are bit-identical to each other; the
-    flows' transcendental functions (tanh of (7), the powers of (6)) are evaluated once per
-    state. The state is read into locals first and every output written at the end.
+    The kernels ``rhs``, ``rhs_flows_rows`` and ``valve_flows`` share this one
+    body (the same expressions, the same CSE, the same order), so they are bit-identical to each
+    other; the flows' transcendental functions (tanh of (7), the powers of (6)) are evaluated
+    once per state. The state is read into locals first and every output written at the end.
+    With ``rows``, the state, the derivative and the flows are rows ``ix``, ``io``, ``im`` of
+    one 2-D work array ``w`` (a compiled caller then makes no array views, whose reference
+    counting costs more than the arithmetic of a step).
     """
     n_x = len(S.STATES)
     names = _names()
@@ -121,8 +124,10 @@ def _plant_function(name, args, doc, write_out, write_m, return_m):
         names[S.STATES[i]] = f"x_{i}"
     flows = list(S.valve_flows(S.orifice_area))
     n_m = len(flows)
+    x_at, out_at, m_at = (("w[ix, {}]", "w[io, {}]", "w[im, {}]") if rows
+                          else ("x[{}]", "out[{}]", "m[{}]"))
     lines = [f"def {name}({', '.join(args)}):", f'    """{doc}"""']
-    lines += [f"    x_{i} = x[{i}]" for i in range(n_x)]
+    lines += [f"    x_{i} = {x_at.format(i)}" for i in range(n_x)]
     f_lines, f_red = _cse_lines(flows, names, "t")
     lines += f_lines
     lines += [f"    m_{i} = {e}" for i, e in enumerate(f_red)]
@@ -131,13 +136,11 @@ def _plant_function(name, args, doc, write_out, write_m, return_m):
             names[s] = str(s)
         r_lines, r_red = _cse_lines(list(plant_rhs_of_flows()), names, "r")
         lines += r_lines
-        lines += [f"    out[{i}] = {e}" for i, e in enumerate(r_red)]
+        lines += [f"    {out_at.format(i)} = {e}" for i, e in enumerate(r_red)]
     if write_m:
-        lines += [f"    m[{i}] = m_{i}" for i in range(n_m)]
+        lines += [f"    {m_at.format(i)} = m_{i}" for i in range(n_m)]
     if return_m:
         lines.append("    return " + ", ".join(f"m_{i}" for i in range(n_m)))
-    elif write_out:
-        lines.append("    return out")
     return "\n".join(lines) + "\n"
 
 
@@ -157,7 +160,7 @@ def generate() -> str:
                          input_names=S.INPUT_NAMES)]
     src.append(_plant_function(
         "rhs", ["x", "u", "F_f", "p", "out"],
-        "dx/dt of the full plant, eqs. (1), (3)-(9); friction F_f given.",
+        "dx/dt of the full plant, eqs. (1), (3)-(9), into out; friction F_f given.",
         write_out=True, write_m=False, return_m=False))
     names_f = _names(with_inputs=False)
     Fa = sp.Symbol("F_applied", real=True)
@@ -171,6 +174,11 @@ def generate() -> str:
     src.append(_function(
         "pneumatic_force", ["x", "p"], "Pneumatic force F_p, eq. (3).",
         [S.pneumatic_force()], _names(with_inputs=False)))
+    names_w = {**_names(with_inputs=False), **{s: f"w[ix, {i}]" for i, s in enumerate(S.STATES)}}
+    src.append(_function(
+        "pneumatic_force_row", ["w", "ix", "p"],
+        "pneumatic_force of the state in row ix of w (bit-identical).",
+        [S.pneumatic_force()], names_w))
     src.append(_function(
         "chamber_masses", ["x", "p"], "Air mass in chambers A and B, m = PV/(RT).",
         [S.chamber_air_mass("A"), S.chamber_air_mass("B")], _names(with_inputs=False)))
@@ -178,9 +186,10 @@ def generate() -> str:
         "valve_flows", ["x", "p"], "Mass flows of valves 1-4 [kg/s], eqs. (6)-(7), (9).",
         write_out=False, write_m=False, return_m=True))
     src.append(_plant_function(
-        "rhs_flows", ["x", "u", "F_f", "p", "out", "m"],
-        "rhs (into out) and valve_flows (into m) at one state, bit-identical to both.",
-        write_out=True, write_m=True, return_m=False))
+        "rhs_flows_rows", ["w", "ix", "u", "F_f", "p", "io", "im"],
+        "rhs and valve_flows (bit-identical to both) with the state in row ix of w, dx/dt into "
+        "row io and the flows into row im.",
+        write_out=True, write_m=True, return_m=False, rows=True))
     return "\n\n".join(src)
 
 

@@ -43,7 +43,8 @@ _friction = _jit(G.friction)
 _pneumatic_force = _jit(G.pneumatic_force)
 _chamber_masses = _jit(G.chamber_masses)
 _valve_flows = _jit(G.valve_flows)
-_rhs_flows = _jit(G.rhs_flows)
+_rhs_flows_rows = _jit(G.rhs_flows_rows)
+_pneumatic_force_row = _jit(G.pneumatic_force_row)
 
 #: F_p of (3) as a compiled kernel ``f(x, pvec)`` (for compiled callers such as the closed loop).
 pneumatic_force_kernel = _pneumatic_force
@@ -69,96 +70,104 @@ def param_vector(p: Params) -> np.ndarray:
     return np.array([float(getattr(p, n)) for n in G.PARAM_NAMES], dtype=np.float64)
 
 
+#: Rows of the work array ``w`` of :func:`_step`: current state, next state, RK4 stage
+#: derivatives k1..k4, stage state, stage valve flows (the hot loop indexes ``w`` by row and
+#: makes no array views: a view's reference counting costs more than a step's arithmetic).
+_CUR, _NXT, _K1, _K2, _K3, _K4, _XS, _MF = range(8)
+
+
 @_jit
-def _deriv(x, u, p, hold, out, track, m):
-    """Stage derivative: friction (2) at the stage velocity, or a held (stuck) load; with
-    ``track``, also the valve flows (6)-(7) at ``x`` into ``m`` (one fused kernel)."""
-    Fa = _pneumatic_force(x, p) + u[4]
-    F_f = -Fa if hold else _friction(x[1], Fa, p)
-    if track:
-        _rhs_flows(x, u, F_f, p, out, m)
-    else:
-        _rhs(x, u, F_f, p, out)
+def _deriv(w, ix, u, p, hold, io):
+    """Stage derivative of the state in row ``ix`` into row ``io``: friction (2) at the stage
+    velocity, or a held (stuck) load; the valve flows (6)-(7) at that state into row ``_MF``."""
+    Fa = _pneumatic_force_row(w, ix, p) + u[4]
+    F_f = -Fa if hold else _friction(w[ix, 1], Fa, p)
+    _rhs_flows_rows(w, ix, u, F_f, p, io, _MF)
     if hold:
-        out[0] = 0.0
-        out[1] = 0.0
-    return out
+        w[io, 0] = 0.0
+        w[io, 1] = 0.0
 
 
 @_jit
-def _add_flows(m, w, acc):
-    """acc += w * valve flows m (for the integrated air mass through each valve)."""
-    acc[0] += w * m[0]
-    acc[1] += w * m[1]
-    acc[2] += w * m[2]
-    acc[3] += w * m[3]
+def _add_flows(w, c, acc):
+    """acc += c * valve flows (row ``_MF`` of w, for the integrated air mass through each valve)."""
+    acc[0] += c * w[_MF, 0]
+    acc[1] += c * w[_MF, 1]
+    acc[2] += c * w[_MF, 2]
+    acc[3] += c * w[_MF, 3]
 
 
 @_jit
-def _step(x, u, p, dt, rk4, xn, k1, k2, k3, k4, xs, flows, track, mf):
-    """One fixed step; if ``track``, adds the step's valve mass throughput [kg] to ``flows``
-    using the same quadrature weights as the state update (so mass balance closes)."""
-    n = x.shape[0]
+def _stage_state(w, dt_k, row_k):
+    """Row ``_XS`` = row ``_CUR`` + dt_k * row ``row_k``."""
+    for i in range(w.shape[1]):
+        w[_XS, i] = w[_CUR, i] + dt_k * w[row_k, i]
+
+
+@_jit
+def _step(w, u, p, dt, rk4, flows, track):
+    """One fixed step from row ``_CUR`` of ``w`` into row ``_NXT``; if ``track``, adds the step's
+    valve mass throughput [kg] to ``flows`` using the same quadrature weights as the state
+    update (so mass balance closes)."""
+    n = w.shape[1]
     half = 0.5 * p[_I_LS]
-    Fa = _pneumatic_force(x, p) + u[4]
-    v0 = x[1]
+    Fa = _pneumatic_force_row(w, _CUR, p) + u[4]
+    v0 = w[_CUR, 1]
     hold = False
     if v0 == 0.0:
         if abs(Fa) <= p[_I_FSF]:
             hold = True
-        elif (x[0] >= half and Fa > 0.0) or (x[0] <= -half and Fa < 0.0):
+        elif (w[_CUR, 0] >= half and Fa > 0.0) or (w[_CUR, 0] <= -half and Fa < 0.0):
             hold = True  # pushed into an end stop: the stop reacts
     if rk4:
-        _deriv(x, u, p, hold, k1, track, mf)
+        _deriv(w, _CUR, u, p, hold, _K1)
         if track:
-            _add_flows(mf, dt / 6.0, flows)
-        for i in range(n):
-            xs[i] = x[i] + 0.5 * dt * k1[i]
-        _deriv(xs, u, p, hold, k2, track, mf)
+            _add_flows(w, dt / 6.0, flows)
+        _stage_state(w, 0.5 * dt, _K1)
+        _deriv(w, _XS, u, p, hold, _K2)
         if track:
-            _add_flows(mf, dt / 3.0, flows)
-        for i in range(n):
-            xs[i] = x[i] + 0.5 * dt * k2[i]
-        _deriv(xs, u, p, hold, k3, track, mf)
+            _add_flows(w, dt / 3.0, flows)
+        _stage_state(w, 0.5 * dt, _K2)
+        _deriv(w, _XS, u, p, hold, _K3)
         if track:
-            _add_flows(mf, dt / 3.0, flows)
-        for i in range(n):
-            xs[i] = x[i] + dt * k3[i]
-        _deriv(xs, u, p, hold, k4, track, mf)
+            _add_flows(w, dt / 3.0, flows)
+        _stage_state(w, dt, _K3)
+        _deriv(w, _XS, u, p, hold, _K4)
         if track:
-            _add_flows(mf, dt / 6.0, flows)
+            _add_flows(w, dt / 6.0, flows)
         for i in range(n):
-            xn[i] = x[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            w[_NXT, i] = w[_CUR, i] + dt / 6.0 * (w[_K1, i] + 2.0 * w[_K2, i] + 2.0 * w[_K3, i]
+                                                  + w[_K4, i])
     else:
-        _deriv(x, u, p, hold, k1, track, mf)
+        _deriv(w, _CUR, u, p, hold, _K1)
         if track:
-            _add_flows(mf, dt, flows)
+            _add_flows(w, dt, flows)
         for i in range(n):
-            xn[i] = x[i] + dt * k1[i]
+            w[_NXT, i] = w[_CUR, i] + dt * w[_K1, i]
     if not hold:
-        v1 = xn[1]
+        v1 = w[_NXT, 1]
         # stick events: velocity reversal within the step, or a break-away against the force
         if v0 != 0.0 and v1 * v0 < 0.0:
-            xn[1] = 0.0
+            w[_NXT, 1] = 0.0
         elif v0 == 0.0 and v1 * Fa < 0.0:
-            xn[1] = 0.0
+            w[_NXT, 1] = 0.0
         elif abs(v1) < p[_I_VSTICK]:
-            Fa1 = _pneumatic_force(xn, p) + u[4]
+            Fa1 = _pneumatic_force_row(w, _NXT, p) + u[4]
             if abs(Fa1) <= p[_I_FSF]:
-                xn[1] = 0.0
+                w[_NXT, 1] = 0.0
     # end stops (inelastic)
-    if xn[0] > half:
-        xn[0] = half
-        if xn[1] > 0.0:
-            xn[1] = 0.0
-    elif xn[0] < -half:
-        xn[0] = -half
-        if xn[1] < 0.0:
-            xn[1] = 0.0
+    if w[_NXT, 0] > half:
+        w[_NXT, 0] = half
+        if w[_NXT, 1] > 0.0:
+            w[_NXT, 1] = 0.0
+    elif w[_NXT, 0] < -half:
+        w[_NXT, 0] = -half
+        if w[_NXT, 1] < 0.0:
+            w[_NXT, 1] = 0.0
     for i in range(n):
-        if not np.isfinite(xn[i]):
+        if not np.isfinite(w[_NXT, i]):
             return NONFINITE
-    if xn[2] <= 0.0 or xn[3] <= 0.0:
+    if w[_NXT, 2] <= 0.0 or w[_NXT, 3] <= 0.0:
         return NONFINITE
     return OK
 
@@ -178,11 +187,10 @@ def _clip_inputs(u, p, uc):
         uc[i] = min(1.0, max(0.0, u[i]))
     fm = p[_I_FEMAX]
     uc[4] = min(fm, max(-fm, u[4]))
-    return uc
 
 
 #: Rows of the work array of :func:`advance_ws`: current, next, k1..k4, stage state, flows.
-WORK_ROWS = 8
+WORK_ROWS = _MF + 1
 
 
 @_jit
@@ -194,6 +202,20 @@ def copy_into(dst, src):  # pragma: no cover
 
 
 @_jit
+def _advance_rows(uc, p, dt, n_steps, rk4, flows, track, ws):
+    """``n_steps`` steps of :func:`_step` from row ``_CUR`` of ``ws``, the result in row
+    ``_CUR``; returns ``OK``, or ``NONFINITE`` with the offending state in row ``_NXT``."""
+    n = ws.shape[1]
+    for _ in range(n_steps):
+        st = _step(ws, uc, p, dt, rk4, flows, track)
+        if st != OK:
+            return st
+        for i in range(n):
+            ws[_CUR, i] = ws[_NXT, i]
+    return OK
+
+
+@_jit
 def advance_ws(x, u, p, dt, n_steps, rk4, out, flows, track, uc, ws):
     """Integrate ``n_steps`` fixed steps with the input held; result into ``out`` (may be ``x``).
 
@@ -201,17 +223,14 @@ def advance_ws(x, u, p, dt, n_steps, rk4, out, flows, track, uc, ws):
     ``ws`` (``WORK_ROWS`` x 8) are work arrays (the compiled closed loop allocates them once).
     Returns ``OK`` or ``NONFINITE`` (then ``out`` holds the offending state)."""
     _clip_inputs(u, p, uc)
-    cur = ws[0]
-    nxt = ws[1]
-    copy_into(cur, x)
-    for _ in range(n_steps):
-        st = _step(cur, uc, p, dt, rk4, nxt, ws[2], ws[3], ws[4], ws[5], ws[6], flows, track, ws[7])
-        if st != OK:
-            copy_into(out, nxt)
-            return st
-        copy_into(cur, nxt)
-    copy_into(out, cur)
-    return OK
+    n = x.shape[0]
+    for i in range(n):
+        ws[_CUR, i] = x[i]
+    st = _advance_rows(uc, p, dt, n_steps, rk4, flows, track, ws)
+    row = _CUR if st == OK else _NXT
+    for i in range(n):
+        out[i] = ws[row, i]
+    return st
 
 
 @_jit
@@ -224,16 +243,27 @@ def _advance(x, u, p, dt, n_steps, rk4, out, flows, track):
 @_jit
 def _run(x0, U, p, dt, substeps, rk4, X, M):
     """Open-loop run: input row k held for ``substeps`` steps; X[k] is the state after row k-1,
-    M[k] the cumulative mass [kg] through valves 1-4 up to then."""
+    M[k] the cumulative mass [kg] through valves 1-4 up to then. Returns the input row at which
+    the state left the domain (X[k + 1] then holds the offending state), else -1."""
     n = x0.shape[0]
-    X[0, :] = x0
-    M[0, :] = 0.0
-    out = np.empty(n)
+    ws = np.empty((WORK_ROWS, n))
+    uc = np.empty(U.shape[1])
     flows = np.zeros(4)
+    for i in range(n):
+        X[0, i] = x0[i]
+        ws[_CUR, i] = x0[i]
+    for i in range(4):
+        M[0, i] = 0.0
     for k in range(U.shape[0]):
-        st = _advance(X[k], U[k], p, dt, substeps, rk4, out, flows, True)
-        X[k + 1, :] = out
-        M[k + 1, :] = flows
+        for i in range(U.shape[1]):
+            uc[i] = U[k, i]
+        _clip_inputs(uc, p, uc)
+        st = _advance_rows(uc, p, dt, substeps, rk4, flows, True, ws)
+        row = _CUR if st == OK else _NXT
+        for i in range(n):
+            X[k + 1, i] = ws[row, i]
+        for i in range(4):
+            M[k + 1, i] = flows[i]
         if st != OK:
             return k
     return -1
@@ -364,5 +394,6 @@ class Plant:
     def rhs(self, x, u, F_f: float) -> np.ndarray:
         """dx/dt with friction ``F_f`` given (no input clipping)."""
         out = np.empty(N_STATES)
-        return _rhs(np.asarray(x, dtype=np.float64), np.asarray(u, dtype=np.float64),
-                    float(F_f), self._p, out)
+        _rhs(np.asarray(x, dtype=np.float64), np.asarray(u, dtype=np.float64), float(F_f), self._p,
+             out)
+        return out
