@@ -20,59 +20,87 @@ def rhs(x, u, F_f, p, out):
     x_5 = x[5]
     x_6 = x[6]
     x_7 = x[7]
-    t0 = p[15]*p[26]/math.sqrt(p[11])
-    t1 = p[13]*t0
-    t2 = p[9]*t1
+    p_0 = p[0]
+    p_4 = p[4]
+    p_5 = p[5]
+    p_6 = p[6]
+    p_7 = p[7]
+    p_8 = p[8]
+    p_9 = p[9]
+    p_10 = p[10]
+    p_11 = p[11]
+    p_12 = p[12]
+    p_13 = p[13]
+    p_14 = p[14]
+    p_15 = p[15]
+    p_16 = p[16]
+    p_17 = p[17]
+    p_18 = p[18]
+    p_19 = p[19]
+    p_20 = p[20]
+    p_21 = p[21]
+    p_22 = p[22]
+    p_23 = p[23]
+    p_26 = p[26]
+    p_27 = p[27]
+    u_0 = u[0]
+    u_1 = u[1]
+    u_2 = u[2]
+    u_3 = u[3]
+    u_4 = u[4]
+    t0 = p_15*p_26/math.sqrt(p_11)
+    t1 = p_13*t0
+    t2 = p_9*t1
     t3 = abs(x_4)
     t4 = x_4**2
-    t5 = (math.tanh(p[22]*t3 + p[23]) - 1)*(p[17] + p[18]*t3 + p[19]*t4 + p[20]*t3*t4 + p[21]*x_4**4)*(0.0 if x_4 == 0 else math.copysign(1, x_4))
-    t6 = 1/p[9]
+    t5 = (math.tanh(p_22*t3 + p_23) - 1)*(p_17 + p_18*t3 + p_19*t4 + p_20*t3*t4 + p_21*x_4**4)*(0.0 if x_4 == 0 else math.copysign(1, x_4))
+    t6 = 1/p_9
     t7 = x_2*t6
-    t8 = 1/p[12]
-    t9 = t8*(p[12] - 1)
-    t10 = p[14]*t0
+    t8 = 1/p_12
+    t9 = t8*(p_12 - 1)
+    t10 = p_14*t0
     t11 = t10*t5
     t12 = x_2*t1
     t13 = 1/x_2
-    t14 = p[9]*t13
+    t14 = p_9*t13
     t15 = abs(x_5)
     t16 = x_5**2
-    t17 = (math.tanh(p[22]*t15 + p[23]) - 1)*(p[17] + p[18]*t15 + p[19]*t16 + p[20]*t15*t16 + p[21]*x_5**4)*(0.0 if x_5 == 0 else math.copysign(1, x_5))
-    t18 = p[8]*t13
+    t17 = (math.tanh(p_22*t15 + p_23) - 1)*(p_17 + p_18*t15 + p_19*t16 + p_20*t15*t16 + p_21*x_5**4)*(0.0 if x_5 == 0 else math.copysign(1, x_5))
+    t18 = p_8*t13
     t19 = t10*t17
-    t20 = p[8]*t1
-    t21 = 1/p[8]
+    t20 = p_8*t1
+    t21 = 1/p_8
     t22 = x_2*t21
     t23 = abs(x_6)
     t24 = x_6**2
-    t25 = (math.tanh(p[22]*t23 + p[23]) - 1)*(p[17] + p[18]*t23 + p[19]*t24 + p[20]*t23*t24 + p[21]*x_6**4)*(0.0 if x_6 == 0 else math.copysign(1, x_6))
+    t25 = (math.tanh(p_22*t23 + p_23) - 1)*(p_17 + p_18*t23 + p_19*t24 + p_20*t23*t24 + p_21*x_6**4)*(0.0 if x_6 == 0 else math.copysign(1, x_6))
     t26 = x_3*t6
     t27 = t10*t25
     t28 = x_3*t1
     t29 = 1/x_3
-    t30 = p[9]*t29
+    t30 = p_9*t29
     t31 = abs(x_7)
     t32 = x_7**2
-    t33 = (math.tanh(p[22]*t31 + p[23]) - 1)*(p[17] + p[18]*t31 + p[19]*t32 + p[20]*t31*t32 + p[21]*x_7**4)*(0.0 if x_7 == 0 else math.copysign(1, x_7))
-    t34 = p[8]*t29
+    t33 = (math.tanh(p_22*t31 + p_23) - 1)*(p_17 + p_18*t31 + p_19*t32 + p_20*t31*t32 + p_21*x_7**4)*(0.0 if x_7 == 0 else math.copysign(1, x_7))
+    t34 = p_8*t29
     t35 = t10*t33
     t36 = x_3*t21
-    m_0 = ((0) if (x_2 == p[9]) else (((-t2*t5) if (p[16] >= t7) else (-p[9]*t11*t7**t8*math.sqrt(max(0, 1 - t7**t9))))) if (x_2 < p[9]) else (-((-t12*t5) if (p[16] >= t14) else (-x_2*t11*t14**t8*math.sqrt(max(0, 1 - t14**t9))))))
-    m_1 = ((0) if (x_2 == p[8]) else (((-t12*t17) if (p[16] >= t18) else (-x_2*t18**t8*t19*math.sqrt(max(0, 1 - t18**t9))))) if (x_2 > p[8]) else (-((-t17*t20) if (p[16] >= t22) else (-p[8]*t19*t22**t8*math.sqrt(max(0, 1 - t22**t9))))))
-    m_2 = ((0) if (x_3 == p[9]) else (((-t2*t25) if (p[16] >= t26) else (-p[9]*t26**t8*t27*math.sqrt(max(0, 1 - t26**t9))))) if (x_3 < p[9]) else (-((-t25*t28) if (p[16] >= t30) else (-x_3*t27*t30**t8*math.sqrt(max(0, 1 - t30**t9))))))
-    m_3 = ((0) if (x_3 == p[8]) else (((-t28*t33) if (p[16] >= t34) else (-x_3*t34**t8*t35*math.sqrt(max(0, 1 - t34**t9))))) if (x_3 > p[8]) else (-((-t20*t33) if (p[16] >= t36) else (-p[8]*t35*t36**t8*math.sqrt(max(0, 1 - t36**t9))))))
-    r0 = -p[8]
+    m_0 = ((0) if (x_2 == p_9) else (((-t2*t5) if (p_16 >= t7) else (-p_9*t11*t7**t8*math.sqrt(max(0, 1 - t7**t9))))) if (x_2 < p_9) else (-((-t12*t5) if (p_16 >= t14) else (-x_2*t11*t14**t8*math.sqrt(max(0, 1 - t14**t9))))))
+    m_1 = ((0) if (x_2 == p_8) else (((-t12*t17) if (p_16 >= t18) else (-x_2*t18**t8*t19*math.sqrt(max(0, 1 - t18**t9))))) if (x_2 > p_8) else (-((-t17*t20) if (p_16 >= t22) else (-p_8*t19*t22**t8*math.sqrt(max(0, 1 - t22**t9))))))
+    m_2 = ((0) if (x_3 == p_9) else (((-t2*t25) if (p_16 >= t26) else (-p_9*t26**t8*t27*math.sqrt(max(0, 1 - t26**t9))))) if (x_3 < p_9) else (-((-t25*t28) if (p_16 >= t30) else (-x_3*t27*t30**t8*math.sqrt(max(0, 1 - t30**t9))))))
+    m_3 = ((0) if (x_3 == p_8) else (((-t28*t33) if (p_16 >= t34) else (-x_3*t34**t8*t35*math.sqrt(max(0, 1 - t34**t9))))) if (x_3 > p_8) else (-((-t20*t33) if (p_16 >= t36) else (-p_8*t35*t36**t8*math.sqrt(max(0, 1 - t36**t9))))))
+    r0 = -p_8
     r1 = 2*x_0
-    r2 = 2*p[7] + p[6]
-    r3 = 1/p[27]
+    r2 = 2*p_7 + p_6
+    r3 = 1/p_27
     out[0] = x_1
-    out[1] = (p[4]*(x_2 + r0) - p[5]*(x_3 + r0) + u[4] + F_f)/p[0]
-    out[2] = 2*(-x_2*x_1 + p[10]*p[11]*(m_0 - m_1)/p[4])/(r1 + r2)
-    out[3] = 2*(x_3*x_1 + p[10]*p[11]*(m_2 - m_3)/p[5])/(-r1 + r2)
-    out[4] = r3*(u[0] - x_4)
-    out[5] = r3*(u[1] - x_5)
-    out[6] = r3*(u[2] - x_6)
-    out[7] = r3*(u[3] - x_7)
+    out[1] = (p_4*(x_2 + r0) - p_5*(x_3 + r0) + u_4 + F_f)/p_0
+    out[2] = 2*(-x_2*x_1 + p_10*p_11*(m_0 - m_1)/p_4)/(r1 + r2)
+    out[3] = 2*(x_3*x_1 + p_10*p_11*(m_2 - m_3)/p_5)/(-r1 + r2)
+    out[4] = r3*(u_0 - x_4)
+    out[5] = r3*(u_1 - x_5)
+    out[6] = r3*(u_2 - x_6)
+    out[7] = r3*(u_3 - x_7)
 
 
 def friction(vel, F_applied, p):
@@ -110,47 +138,63 @@ def valve_flows(x, p):
     x_5 = x[5]
     x_6 = x[6]
     x_7 = x[7]
-    t0 = p[15]*p[26]/math.sqrt(p[11])
-    t1 = p[13]*t0
-    t2 = p[9]*t1
+    p_8 = p[8]
+    p_9 = p[9]
+    p_11 = p[11]
+    p_12 = p[12]
+    p_13 = p[13]
+    p_14 = p[14]
+    p_15 = p[15]
+    p_16 = p[16]
+    p_17 = p[17]
+    p_18 = p[18]
+    p_19 = p[19]
+    p_20 = p[20]
+    p_21 = p[21]
+    p_22 = p[22]
+    p_23 = p[23]
+    p_26 = p[26]
+    t0 = p_15*p_26/math.sqrt(p_11)
+    t1 = p_13*t0
+    t2 = p_9*t1
     t3 = abs(x_4)
     t4 = x_4**2
-    t5 = (math.tanh(p[22]*t3 + p[23]) - 1)*(p[17] + p[18]*t3 + p[19]*t4 + p[20]*t3*t4 + p[21]*x_4**4)*(0.0 if x_4 == 0 else math.copysign(1, x_4))
-    t6 = 1/p[9]
+    t5 = (math.tanh(p_22*t3 + p_23) - 1)*(p_17 + p_18*t3 + p_19*t4 + p_20*t3*t4 + p_21*x_4**4)*(0.0 if x_4 == 0 else math.copysign(1, x_4))
+    t6 = 1/p_9
     t7 = x_2*t6
-    t8 = 1/p[12]
-    t9 = t8*(p[12] - 1)
-    t10 = p[14]*t0
+    t8 = 1/p_12
+    t9 = t8*(p_12 - 1)
+    t10 = p_14*t0
     t11 = t10*t5
     t12 = x_2*t1
     t13 = 1/x_2
-    t14 = p[9]*t13
+    t14 = p_9*t13
     t15 = abs(x_5)
     t16 = x_5**2
-    t17 = (math.tanh(p[22]*t15 + p[23]) - 1)*(p[17] + p[18]*t15 + p[19]*t16 + p[20]*t15*t16 + p[21]*x_5**4)*(0.0 if x_5 == 0 else math.copysign(1, x_5))
-    t18 = p[8]*t13
+    t17 = (math.tanh(p_22*t15 + p_23) - 1)*(p_17 + p_18*t15 + p_19*t16 + p_20*t15*t16 + p_21*x_5**4)*(0.0 if x_5 == 0 else math.copysign(1, x_5))
+    t18 = p_8*t13
     t19 = t10*t17
-    t20 = p[8]*t1
-    t21 = 1/p[8]
+    t20 = p_8*t1
+    t21 = 1/p_8
     t22 = x_2*t21
     t23 = abs(x_6)
     t24 = x_6**2
-    t25 = (math.tanh(p[22]*t23 + p[23]) - 1)*(p[17] + p[18]*t23 + p[19]*t24 + p[20]*t23*t24 + p[21]*x_6**4)*(0.0 if x_6 == 0 else math.copysign(1, x_6))
+    t25 = (math.tanh(p_22*t23 + p_23) - 1)*(p_17 + p_18*t23 + p_19*t24 + p_20*t23*t24 + p_21*x_6**4)*(0.0 if x_6 == 0 else math.copysign(1, x_6))
     t26 = x_3*t6
     t27 = t10*t25
     t28 = x_3*t1
     t29 = 1/x_3
-    t30 = p[9]*t29
+    t30 = p_9*t29
     t31 = abs(x_7)
     t32 = x_7**2
-    t33 = (math.tanh(p[22]*t31 + p[23]) - 1)*(p[17] + p[18]*t31 + p[19]*t32 + p[20]*t31*t32 + p[21]*x_7**4)*(0.0 if x_7 == 0 else math.copysign(1, x_7))
-    t34 = p[8]*t29
+    t33 = (math.tanh(p_22*t31 + p_23) - 1)*(p_17 + p_18*t31 + p_19*t32 + p_20*t31*t32 + p_21*x_7**4)*(0.0 if x_7 == 0 else math.copysign(1, x_7))
+    t34 = p_8*t29
     t35 = t10*t33
     t36 = x_3*t21
-    m_0 = ((0) if (x_2 == p[9]) else (((-t2*t5) if (p[16] >= t7) else (-p[9]*t11*t7**t8*math.sqrt(max(0, 1 - t7**t9))))) if (x_2 < p[9]) else (-((-t12*t5) if (p[16] >= t14) else (-x_2*t11*t14**t8*math.sqrt(max(0, 1 - t14**t9))))))
-    m_1 = ((0) if (x_2 == p[8]) else (((-t12*t17) if (p[16] >= t18) else (-x_2*t18**t8*t19*math.sqrt(max(0, 1 - t18**t9))))) if (x_2 > p[8]) else (-((-t17*t20) if (p[16] >= t22) else (-p[8]*t19*t22**t8*math.sqrt(max(0, 1 - t22**t9))))))
-    m_2 = ((0) if (x_3 == p[9]) else (((-t2*t25) if (p[16] >= t26) else (-p[9]*t26**t8*t27*math.sqrt(max(0, 1 - t26**t9))))) if (x_3 < p[9]) else (-((-t25*t28) if (p[16] >= t30) else (-x_3*t27*t30**t8*math.sqrt(max(0, 1 - t30**t9))))))
-    m_3 = ((0) if (x_3 == p[8]) else (((-t28*t33) if (p[16] >= t34) else (-x_3*t34**t8*t35*math.sqrt(max(0, 1 - t34**t9))))) if (x_3 > p[8]) else (-((-t20*t33) if (p[16] >= t36) else (-p[8]*t35*t36**t8*math.sqrt(max(0, 1 - t36**t9))))))
+    m_0 = ((0) if (x_2 == p_9) else (((-t2*t5) if (p_16 >= t7) else (-p_9*t11*t7**t8*math.sqrt(max(0, 1 - t7**t9))))) if (x_2 < p_9) else (-((-t12*t5) if (p_16 >= t14) else (-x_2*t11*t14**t8*math.sqrt(max(0, 1 - t14**t9))))))
+    m_1 = ((0) if (x_2 == p_8) else (((-t12*t17) if (p_16 >= t18) else (-x_2*t18**t8*t19*math.sqrt(max(0, 1 - t18**t9))))) if (x_2 > p_8) else (-((-t17*t20) if (p_16 >= t22) else (-p_8*t19*t22**t8*math.sqrt(max(0, 1 - t22**t9))))))
+    m_2 = ((0) if (x_3 == p_9) else (((-t2*t25) if (p_16 >= t26) else (-p_9*t26**t8*t27*math.sqrt(max(0, 1 - t26**t9))))) if (x_3 < p_9) else (-((-t25*t28) if (p_16 >= t30) else (-x_3*t27*t30**t8*math.sqrt(max(0, 1 - t30**t9))))))
+    m_3 = ((0) if (x_3 == p_8) else (((-t28*t33) if (p_16 >= t34) else (-x_3*t34**t8*t35*math.sqrt(max(0, 1 - t34**t9))))) if (x_3 > p_8) else (-((-t20*t33) if (p_16 >= t36) else (-p_8*t35*t36**t8*math.sqrt(max(0, 1 - t36**t9))))))
     return m_0, m_1, m_2, m_3
 
 
@@ -164,59 +208,87 @@ def rhs_flows_rows(w, ix, u, F_f, p, io, im):
     x_5 = w[ix, 5]
     x_6 = w[ix, 6]
     x_7 = w[ix, 7]
-    t0 = p[15]*p[26]/math.sqrt(p[11])
-    t1 = p[13]*t0
-    t2 = p[9]*t1
+    p_0 = p[0]
+    p_4 = p[4]
+    p_5 = p[5]
+    p_6 = p[6]
+    p_7 = p[7]
+    p_8 = p[8]
+    p_9 = p[9]
+    p_10 = p[10]
+    p_11 = p[11]
+    p_12 = p[12]
+    p_13 = p[13]
+    p_14 = p[14]
+    p_15 = p[15]
+    p_16 = p[16]
+    p_17 = p[17]
+    p_18 = p[18]
+    p_19 = p[19]
+    p_20 = p[20]
+    p_21 = p[21]
+    p_22 = p[22]
+    p_23 = p[23]
+    p_26 = p[26]
+    p_27 = p[27]
+    u_0 = u[0]
+    u_1 = u[1]
+    u_2 = u[2]
+    u_3 = u[3]
+    u_4 = u[4]
+    t0 = p_15*p_26/math.sqrt(p_11)
+    t1 = p_13*t0
+    t2 = p_9*t1
     t3 = abs(x_4)
     t4 = x_4**2
-    t5 = (math.tanh(p[22]*t3 + p[23]) - 1)*(p[17] + p[18]*t3 + p[19]*t4 + p[20]*t3*t4 + p[21]*x_4**4)*(0.0 if x_4 == 0 else math.copysign(1, x_4))
-    t6 = 1/p[9]
+    t5 = (math.tanh(p_22*t3 + p_23) - 1)*(p_17 + p_18*t3 + p_19*t4 + p_20*t3*t4 + p_21*x_4**4)*(0.0 if x_4 == 0 else math.copysign(1, x_4))
+    t6 = 1/p_9
     t7 = x_2*t6
-    t8 = 1/p[12]
-    t9 = t8*(p[12] - 1)
-    t10 = p[14]*t0
+    t8 = 1/p_12
+    t9 = t8*(p_12 - 1)
+    t10 = p_14*t0
     t11 = t10*t5
     t12 = x_2*t1
     t13 = 1/x_2
-    t14 = p[9]*t13
+    t14 = p_9*t13
     t15 = abs(x_5)
     t16 = x_5**2
-    t17 = (math.tanh(p[22]*t15 + p[23]) - 1)*(p[17] + p[18]*t15 + p[19]*t16 + p[20]*t15*t16 + p[21]*x_5**4)*(0.0 if x_5 == 0 else math.copysign(1, x_5))
-    t18 = p[8]*t13
+    t17 = (math.tanh(p_22*t15 + p_23) - 1)*(p_17 + p_18*t15 + p_19*t16 + p_20*t15*t16 + p_21*x_5**4)*(0.0 if x_5 == 0 else math.copysign(1, x_5))
+    t18 = p_8*t13
     t19 = t10*t17
-    t20 = p[8]*t1
-    t21 = 1/p[8]
+    t20 = p_8*t1
+    t21 = 1/p_8
     t22 = x_2*t21
     t23 = abs(x_6)
     t24 = x_6**2
-    t25 = (math.tanh(p[22]*t23 + p[23]) - 1)*(p[17] + p[18]*t23 + p[19]*t24 + p[20]*t23*t24 + p[21]*x_6**4)*(0.0 if x_6 == 0 else math.copysign(1, x_6))
+    t25 = (math.tanh(p_22*t23 + p_23) - 1)*(p_17 + p_18*t23 + p_19*t24 + p_20*t23*t24 + p_21*x_6**4)*(0.0 if x_6 == 0 else math.copysign(1, x_6))
     t26 = x_3*t6
     t27 = t10*t25
     t28 = x_3*t1
     t29 = 1/x_3
-    t30 = p[9]*t29
+    t30 = p_9*t29
     t31 = abs(x_7)
     t32 = x_7**2
-    t33 = (math.tanh(p[22]*t31 + p[23]) - 1)*(p[17] + p[18]*t31 + p[19]*t32 + p[20]*t31*t32 + p[21]*x_7**4)*(0.0 if x_7 == 0 else math.copysign(1, x_7))
-    t34 = p[8]*t29
+    t33 = (math.tanh(p_22*t31 + p_23) - 1)*(p_17 + p_18*t31 + p_19*t32 + p_20*t31*t32 + p_21*x_7**4)*(0.0 if x_7 == 0 else math.copysign(1, x_7))
+    t34 = p_8*t29
     t35 = t10*t33
     t36 = x_3*t21
-    m_0 = ((0) if (x_2 == p[9]) else (((-t2*t5) if (p[16] >= t7) else (-p[9]*t11*t7**t8*math.sqrt(max(0, 1 - t7**t9))))) if (x_2 < p[9]) else (-((-t12*t5) if (p[16] >= t14) else (-x_2*t11*t14**t8*math.sqrt(max(0, 1 - t14**t9))))))
-    m_1 = ((0) if (x_2 == p[8]) else (((-t12*t17) if (p[16] >= t18) else (-x_2*t18**t8*t19*math.sqrt(max(0, 1 - t18**t9))))) if (x_2 > p[8]) else (-((-t17*t20) if (p[16] >= t22) else (-p[8]*t19*t22**t8*math.sqrt(max(0, 1 - t22**t9))))))
-    m_2 = ((0) if (x_3 == p[9]) else (((-t2*t25) if (p[16] >= t26) else (-p[9]*t26**t8*t27*math.sqrt(max(0, 1 - t26**t9))))) if (x_3 < p[9]) else (-((-t25*t28) if (p[16] >= t30) else (-x_3*t27*t30**t8*math.sqrt(max(0, 1 - t30**t9))))))
-    m_3 = ((0) if (x_3 == p[8]) else (((-t28*t33) if (p[16] >= t34) else (-x_3*t34**t8*t35*math.sqrt(max(0, 1 - t34**t9))))) if (x_3 > p[8]) else (-((-t20*t33) if (p[16] >= t36) else (-p[8]*t35*t36**t8*math.sqrt(max(0, 1 - t36**t9))))))
-    r0 = -p[8]
+    m_0 = ((0) if (x_2 == p_9) else (((-t2*t5) if (p_16 >= t7) else (-p_9*t11*t7**t8*math.sqrt(max(0, 1 - t7**t9))))) if (x_2 < p_9) else (-((-t12*t5) if (p_16 >= t14) else (-x_2*t11*t14**t8*math.sqrt(max(0, 1 - t14**t9))))))
+    m_1 = ((0) if (x_2 == p_8) else (((-t12*t17) if (p_16 >= t18) else (-x_2*t18**t8*t19*math.sqrt(max(0, 1 - t18**t9))))) if (x_2 > p_8) else (-((-t17*t20) if (p_16 >= t22) else (-p_8*t19*t22**t8*math.sqrt(max(0, 1 - t22**t9))))))
+    m_2 = ((0) if (x_3 == p_9) else (((-t2*t25) if (p_16 >= t26) else (-p_9*t26**t8*t27*math.sqrt(max(0, 1 - t26**t9))))) if (x_3 < p_9) else (-((-t25*t28) if (p_16 >= t30) else (-x_3*t27*t30**t8*math.sqrt(max(0, 1 - t30**t9))))))
+    m_3 = ((0) if (x_3 == p_8) else (((-t28*t33) if (p_16 >= t34) else (-x_3*t34**t8*t35*math.sqrt(max(0, 1 - t34**t9))))) if (x_3 > p_8) else (-((-t20*t33) if (p_16 >= t36) else (-p_8*t35*t36**t8*math.sqrt(max(0, 1 - t36**t9))))))
+    r0 = -p_8
     r1 = 2*x_0
-    r2 = 2*p[7] + p[6]
-    r3 = 1/p[27]
+    r2 = 2*p_7 + p_6
+    r3 = 1/p_27
     w[io, 0] = x_1
-    w[io, 1] = (p[4]*(x_2 + r0) - p[5]*(x_3 + r0) + u[4] + F_f)/p[0]
-    w[io, 2] = 2*(-x_2*x_1 + p[10]*p[11]*(m_0 - m_1)/p[4])/(r1 + r2)
-    w[io, 3] = 2*(x_3*x_1 + p[10]*p[11]*(m_2 - m_3)/p[5])/(-r1 + r2)
-    w[io, 4] = r3*(u[0] - x_4)
-    w[io, 5] = r3*(u[1] - x_5)
-    w[io, 6] = r3*(u[2] - x_6)
-    w[io, 7] = r3*(u[3] - x_7)
+    w[io, 1] = (p_4*(x_2 + r0) - p_5*(x_3 + r0) + u_4 + F_f)/p_0
+    w[io, 2] = 2*(-x_2*x_1 + p_10*p_11*(m_0 - m_1)/p_4)/(r1 + r2)
+    w[io, 3] = 2*(x_3*x_1 + p_10*p_11*(m_2 - m_3)/p_5)/(-r1 + r2)
+    w[io, 4] = r3*(u_0 - x_4)
+    w[io, 5] = r3*(u_1 - x_5)
+    w[io, 6] = r3*(u_2 - x_6)
+    w[io, 7] = r3*(u_3 - x_7)
     w[im, 0] = m_0
     w[im, 1] = m_1
     w[im, 2] = m_2

@@ -126,8 +126,21 @@ def _plant_function(name, args, doc, write_out, write_m, return_m, rows=False):
     n_m = len(flows)
     x_at, out_at, m_at = (("w[ix, {}]", "w[io, {}]", "w[im, {}]") if rows
                           else ("x[{}]", "out[{}]", "m[{}]"))
+    used = set().union(*(e.free_symbols for e in flows))
+    if write_out:
+        used |= set().union(*(e.free_symbols for e in plant_rhs_of_flows()))
     lines = [f"def {name}({', '.join(args)}):", f'    """{doc}"""']
     lines += [f"    x_{i} = {x_at.format(i)}" for i in range(n_x)]
+    # every parameter and input read once, before any arithmetic (a compiled caller's reference
+    # counting of the arrays then pairs up within the first block and is pruned)
+    for i, n in enumerate(S.PARAM_NAMES):
+        if S.P[n] in used:
+            lines.append(f"    p_{i} = p[{i}]")
+            names[S.P[n]] = f"p_{i}"
+    for i, u_i in enumerate(S.INPUTS):
+        if u_i in used:
+            lines.append(f"    u_{i} = u[{i}]")
+            names[u_i] = f"u_{i}"
     f_lines, f_red = _cse_lines(flows, names, "t")
     lines += f_lines
     lines += [f"    m_{i} = {e}" for i, e in enumerate(f_red)]

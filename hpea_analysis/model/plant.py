@@ -77,38 +77,17 @@ _CUR, _NXT, _K1, _K2, _K3, _K4, _XS, _MF = range(8)
 
 
 @_jit
-def _deriv(w, ix, u, p, hold, io):
-    """Stage derivative of the state in row ``ix`` into row ``io``: friction (2) at the stage
-    velocity, or a held (stuck) load; the valve flows (6)-(7) at that state into row ``_MF``."""
-    Fa = _pneumatic_force_row(w, ix, p) + u[4]
-    F_f = -Fa if hold else _friction(w[ix, 1], Fa, p)
-    _rhs_flows_rows(w, ix, u, F_f, p, io, _MF)
-    if hold:
-        w[io, 0] = 0.0
-        w[io, 1] = 0.0
-
-
-@_jit
-def _add_flows(w, c, acc):
-    """acc += c * valve flows (row ``_MF`` of w, for the integrated air mass through each valve)."""
-    acc[0] += c * w[_MF, 0]
-    acc[1] += c * w[_MF, 1]
-    acc[2] += c * w[_MF, 2]
-    acc[3] += c * w[_MF, 3]
-
-
-@_jit
-def _stage_state(w, dt_k, row_k):
-    """Row ``_XS`` = row ``_CUR`` + dt_k * row ``row_k``."""
-    for i in range(w.shape[1]):
-        w[_XS, i] = w[_CUR, i] + dt_k * w[row_k, i]
-
-
-@_jit
 def _step(w, u, p, dt, rk4, flows, track):
     """One fixed step from row ``_CUR`` of ``w`` into row ``_NXT``; if ``track``, adds the step's
     valve mass throughput [kg] to ``flows`` using the same quadrature weights as the state
-    update (so mass balance closes)."""
+    update (so mass balance closes).
+
+    Stage ``s`` (four for RK4, one for Euler) evaluates friction (2) at the stage velocity, or
+    holds a stuck load, and the generated right-hand side with the valve flows (6)-(7) at the
+    stage state (row ``_CUR`` for the first stage, else ``_XS``) into row ``_K1 + s`` (flows
+    into ``_MF``). The stages are a loop in this one function on purpose: a helper taking the
+    arrays costs reference counts (atomic) per call, measured to be more than its arithmetic.
+    """
     n = w.shape[1]
     half = 0.5 * p[_I_LS]
     Fa = _pneumatic_force_row(w, _CUR, p) + u[4]
@@ -119,29 +98,30 @@ def _step(w, u, p, dt, rk4, flows, track):
             hold = True
         elif (w[_CUR, 0] >= half and Fa > 0.0) or (w[_CUR, 0] <= -half and Fa < 0.0):
             hold = True  # pushed into an end stop: the stop reacts
+    n_stages = 4 if rk4 else 1
+    for s in range(n_stages):
+        ix = _CUR if s == 0 else _XS
+        io = _K1 + s
+        Fa_s = _pneumatic_force_row(w, ix, p) + u[4]
+        F_f = -Fa_s if hold else _friction(w[ix, 1], Fa_s, p)
+        _rhs_flows_rows(w, ix, u, F_f, p, io, _MF)
+        if hold:
+            w[io, 0] = 0.0
+            w[io, 1] = 0.0
+        if track:
+            # quadrature weights of the state update: RK4 dt/6, dt/3, dt/3, dt/6; Euler dt
+            c = dt if not rk4 else (dt / 6.0 if (s == 0 or s == 3) else dt / 3.0)
+            for j in range(4):
+                flows[j] += c * w[_MF, j]
+        if rk4 and s < 3:
+            h = 0.5 * dt if s < 2 else dt
+            for i in range(n):
+                w[_XS, i] = w[_CUR, i] + h * w[io, i]
     if rk4:
-        _deriv(w, _CUR, u, p, hold, _K1)
-        if track:
-            _add_flows(w, dt / 6.0, flows)
-        _stage_state(w, 0.5 * dt, _K1)
-        _deriv(w, _XS, u, p, hold, _K2)
-        if track:
-            _add_flows(w, dt / 3.0, flows)
-        _stage_state(w, 0.5 * dt, _K2)
-        _deriv(w, _XS, u, p, hold, _K3)
-        if track:
-            _add_flows(w, dt / 3.0, flows)
-        _stage_state(w, dt, _K3)
-        _deriv(w, _XS, u, p, hold, _K4)
-        if track:
-            _add_flows(w, dt / 6.0, flows)
         for i in range(n):
             w[_NXT, i] = w[_CUR, i] + dt / 6.0 * (w[_K1, i] + 2.0 * w[_K2, i] + 2.0 * w[_K3, i]
                                                   + w[_K4, i])
     else:
-        _deriv(w, _CUR, u, p, hold, _K1)
-        if track:
-            _add_flows(w, dt, flows)
         for i in range(n):
             w[_NXT, i] = w[_CUR, i] + dt * w[_K1, i]
     if not hold:
