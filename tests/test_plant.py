@@ -215,3 +215,48 @@ def test_generated_friction_equals_piecewise(v, F):
     expr = S.friction(S.v, S.F_e).subs(S.param_subs(p))  # F_e stands for the applied force here
     ref = float(expr.subs({S.v: v, S.F_e: F}))
     assert PL.friction(v, F) == pytest.approx(ref, rel=1e-12, abs=1e-12)
+
+
+# ------------------------------------------------ the generated kernels' one body (issue 14 item 2)
+
+def test_unchoked_factor_one_power_within_round_off():
+    """(6)'s r**(1/K) sqrt(1 - r**((K-1)/K)) with one power (r**((K-1)/K) = r / r**(1/K)).
+
+    Reference: 40-digit mpmath of the same expression with the kernels' float exponents. Both
+    the one-power form and the two-power form it replaced lose accuracy only through the
+    cancellation in 1 - r**((K-1)/K); measured on these 25,000 seeded ratios the relative error
+    times (1 - r**((K-1)/K)) / eps is at most 0.46 (one power) and 0.27 (two powers). The bound
+    asserted is 2 eps / (1 - r**((K-1)/K)) + 4 eps: round-off, not a different law.
+    """
+    from hpea_analysis.model._generated import unchoked_factor
+
+    rng = np.random.default_rng(20261215)
+    ratios = np.concatenate([rng.uniform(p.P_cr, 1.0, 20_000), 1 - 10 ** rng.uniform(-15, -1, 5_000)])
+    a = 1 / p.K
+    b = a * (p.K - 1)
+    eps = np.finfo(float).eps
+    with mpmath.workdps(40):
+        for r in ratios:
+            R = mpmath.mpf(float(r))
+            c = 1 - R ** b
+            exact = R ** a * mpmath.sqrt(max(0, c))
+            got = unchoked_factor(float(r), a)
+            assert abs(got - exact) <= (2 * eps / float(c) + 4 * eps) * exact, r
+
+
+@given(states, inputs, st.floats(-60.0, 60.0))
+@example((0.0, 0.0, 239315.87688219664, 265684.12311780336, 0, 0, 0, 0), (0, 0, 0, 0, 0), 0.0)
+@example((0.1, 0.5, 404000.0, 101000.0, 1, 1, 1, 1), (1, 1, 1, 1, 30), -13.0)
+def test_step_kernel_equals_rhs_and_valve_flows_bit_for_bit(x, u, Ff):
+    """The kernel of the RK4 stages (state and result in rows of a work array) is the same
+    generated body as ``rhs`` and ``valve_flows`` (codegen._plant_function): equal bits."""
+    from hpea_analysis.model import plant as plant_mod
+
+    x = np.array(x)
+    u = np.array(u)
+    w = np.full((plant_mod.WORK_ROWS, 8), np.nan)
+    w[6] = x
+    plant_mod._rhs_flows_rows(w, 6, u, Ff, PL._p, 2, 7)
+    np.testing.assert_array_equal(w[2], PL.rhs(x, u, Ff))
+    np.testing.assert_array_equal(w[7, :4], PL.valve_flows(x))
+    np.testing.assert_array_equal(w[6], x)  # the state row is only read

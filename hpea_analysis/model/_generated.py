@@ -5,9 +5,18 @@ Parameter vector ``p`` follows ``PARAM_NAMES``; state ``x`` follows ``STATE_NAME
 """
 import math
 
+from numba.extending import register_jitable
+
 PARAM_NAMES = ('m_L', 'C_v', 'F_kf', 'F_sf', 'A_A', 'A_B', 'L_S', 'L_DV', 'P_atm', 'P_s', 'R', 'T', 'K', 'C_1', 'C_2', 'C_f', 'P_cr', 'lambda_1', 'lambda_2', 'lambda_3', 'lambda_4', 'lambda_5', 'lambda_6', 'lambda_7', 'lambda_8', 'lambda_9', 'orifice_fit_unit', 'tau_v', 'dt_plant', 'v_stick', 'F_e_max', 'K_pp', 'K_Ip', 'Gamma', 'Ts_pi')
 STATE_NAMES = ('x_p', 'v', 'P_A', 'P_B', 'z_1', 'z_2', 'z_3', 'z_4')
 INPUT_NAMES = ('u_v1', 'u_v2', 'u_v3', 'u_v4', 'F_e')
+
+
+@register_jitable(inline="always")
+def unchoked_factor(r, a):
+    """r**a * sqrt(max(0, 1 - r**(1 - a))) of (6) with one power: r**(1 - a) = r / r**a."""
+    q = r**a
+    return q*math.sqrt(max(0, 1 - r/q))
 
 
 def rhs(x, u, F_f, p, out):
@@ -57,38 +66,37 @@ def rhs(x, u, F_f, p, out):
     t6 = 1/p_9
     t7 = x_2*t6
     t8 = 1/p_12
-    t9 = t8*(p_12 - 1)
-    t10 = p_14*t0
-    t11 = t10*t5
-    t12 = x_2*t1
-    t13 = 1/x_2
-    t14 = p_9*t13
-    t15 = abs(x_5)
-    t16 = x_5**2
-    t17 = (math.tanh(p_22*t15 + p_23) - 1)*(p_17 + p_18*t15 + p_19*t16 + p_20*t15*t16 + p_21*x_5**4)*(0.0 if x_5 == 0 else math.copysign(1, x_5))
-    t18 = p_8*t13
-    t19 = t10*t17
-    t20 = p_8*t1
-    t21 = 1/p_8
-    t22 = x_2*t21
-    t23 = abs(x_6)
-    t24 = x_6**2
-    t25 = (math.tanh(p_22*t23 + p_23) - 1)*(p_17 + p_18*t23 + p_19*t24 + p_20*t23*t24 + p_21*x_6**4)*(0.0 if x_6 == 0 else math.copysign(1, x_6))
-    t26 = x_3*t6
-    t27 = t10*t25
-    t28 = x_3*t1
-    t29 = 1/x_3
-    t30 = p_9*t29
-    t31 = abs(x_7)
-    t32 = x_7**2
-    t33 = (math.tanh(p_22*t31 + p_23) - 1)*(p_17 + p_18*t31 + p_19*t32 + p_20*t31*t32 + p_21*x_7**4)*(0.0 if x_7 == 0 else math.copysign(1, x_7))
-    t34 = p_8*t29
-    t35 = t10*t33
-    t36 = x_3*t21
-    m_0 = ((0) if (x_2 == p_9) else (((-t2*t5) if (p_16 >= t7) else (-p_9*t11*t7**t8*math.sqrt(max(0, 1 - t7**t9))))) if (x_2 < p_9) else (-((-t12*t5) if (p_16 >= t14) else (-x_2*t11*t14**t8*math.sqrt(max(0, 1 - t14**t9))))))
-    m_1 = ((0) if (x_2 == p_8) else (((-t12*t17) if (p_16 >= t18) else (-x_2*t18**t8*t19*math.sqrt(max(0, 1 - t18**t9))))) if (x_2 > p_8) else (-((-t17*t20) if (p_16 >= t22) else (-p_8*t19*t22**t8*math.sqrt(max(0, 1 - t22**t9))))))
-    m_2 = ((0) if (x_3 == p_9) else (((-t2*t25) if (p_16 >= t26) else (-p_9*t26**t8*t27*math.sqrt(max(0, 1 - t26**t9))))) if (x_3 < p_9) else (-((-t25*t28) if (p_16 >= t30) else (-x_3*t27*t30**t8*math.sqrt(max(0, 1 - t30**t9))))))
-    m_3 = ((0) if (x_3 == p_8) else (((-t28*t33) if (p_16 >= t34) else (-x_3*t34**t8*t35*math.sqrt(max(0, 1 - t34**t9))))) if (x_3 > p_8) else (-((-t20*t33) if (p_16 >= t36) else (-p_8*t35*t36**t8*math.sqrt(max(0, 1 - t36**t9))))))
+    t9 = p_14*t0
+    t10 = t5*t9
+    t11 = x_2*t1
+    t12 = 1/x_2
+    t13 = p_9*t12
+    t14 = abs(x_5)
+    t15 = x_5**2
+    t16 = (math.tanh(p_22*t14 + p_23) - 1)*(p_17 + p_18*t14 + p_19*t15 + p_20*t14*t15 + p_21*x_5**4)*(0.0 if x_5 == 0 else math.copysign(1, x_5))
+    t17 = p_8*t12
+    t18 = t16*t9
+    t19 = p_8*t1
+    t20 = 1/p_8
+    t21 = x_2*t20
+    t22 = abs(x_6)
+    t23 = x_6**2
+    t24 = (math.tanh(p_22*t22 + p_23) - 1)*(p_17 + p_18*t22 + p_19*t23 + p_20*t22*t23 + p_21*x_6**4)*(0.0 if x_6 == 0 else math.copysign(1, x_6))
+    t25 = x_3*t6
+    t26 = t24*t9
+    t27 = x_3*t1
+    t28 = 1/x_3
+    t29 = p_9*t28
+    t30 = abs(x_7)
+    t31 = x_7**2
+    t32 = (math.tanh(p_22*t30 + p_23) - 1)*(p_17 + p_18*t30 + p_19*t31 + p_20*t30*t31 + p_21*x_7**4)*(0.0 if x_7 == 0 else math.copysign(1, x_7))
+    t33 = p_8*t28
+    t34 = t32*t9
+    t35 = x_3*t20
+    m_0 = ((0) if (x_2 == p_9) else (((-t2*t5) if (p_16 >= t7) else (-p_9*t10*unchoked_factor(t7, t8)))) if (x_2 < p_9) else (-((-t11*t5) if (p_16 >= t13) else (-x_2*t10*unchoked_factor(t13, t8)))))
+    m_1 = ((0) if (x_2 == p_8) else (((-t11*t16) if (p_16 >= t17) else (-x_2*t18*unchoked_factor(t17, t8)))) if (x_2 > p_8) else (-((-t16*t19) if (p_16 >= t21) else (-p_8*t18*unchoked_factor(t21, t8)))))
+    m_2 = ((0) if (x_3 == p_9) else (((-t2*t24) if (p_16 >= t25) else (-p_9*t26*unchoked_factor(t25, t8)))) if (x_3 < p_9) else (-((-t24*t27) if (p_16 >= t29) else (-x_3*t26*unchoked_factor(t29, t8)))))
+    m_3 = ((0) if (x_3 == p_8) else (((-t27*t32) if (p_16 >= t33) else (-x_3*t34*unchoked_factor(t33, t8)))) if (x_3 > p_8) else (-((-t19*t32) if (p_16 >= t35) else (-p_8*t34*unchoked_factor(t35, t8)))))
     r0 = -p_8
     r1 = 2*x_0
     r2 = 2*p_7 + p_6
@@ -163,38 +171,37 @@ def valve_flows(x, p):
     t6 = 1/p_9
     t7 = x_2*t6
     t8 = 1/p_12
-    t9 = t8*(p_12 - 1)
-    t10 = p_14*t0
-    t11 = t10*t5
-    t12 = x_2*t1
-    t13 = 1/x_2
-    t14 = p_9*t13
-    t15 = abs(x_5)
-    t16 = x_5**2
-    t17 = (math.tanh(p_22*t15 + p_23) - 1)*(p_17 + p_18*t15 + p_19*t16 + p_20*t15*t16 + p_21*x_5**4)*(0.0 if x_5 == 0 else math.copysign(1, x_5))
-    t18 = p_8*t13
-    t19 = t10*t17
-    t20 = p_8*t1
-    t21 = 1/p_8
-    t22 = x_2*t21
-    t23 = abs(x_6)
-    t24 = x_6**2
-    t25 = (math.tanh(p_22*t23 + p_23) - 1)*(p_17 + p_18*t23 + p_19*t24 + p_20*t23*t24 + p_21*x_6**4)*(0.0 if x_6 == 0 else math.copysign(1, x_6))
-    t26 = x_3*t6
-    t27 = t10*t25
-    t28 = x_3*t1
-    t29 = 1/x_3
-    t30 = p_9*t29
-    t31 = abs(x_7)
-    t32 = x_7**2
-    t33 = (math.tanh(p_22*t31 + p_23) - 1)*(p_17 + p_18*t31 + p_19*t32 + p_20*t31*t32 + p_21*x_7**4)*(0.0 if x_7 == 0 else math.copysign(1, x_7))
-    t34 = p_8*t29
-    t35 = t10*t33
-    t36 = x_3*t21
-    m_0 = ((0) if (x_2 == p_9) else (((-t2*t5) if (p_16 >= t7) else (-p_9*t11*t7**t8*math.sqrt(max(0, 1 - t7**t9))))) if (x_2 < p_9) else (-((-t12*t5) if (p_16 >= t14) else (-x_2*t11*t14**t8*math.sqrt(max(0, 1 - t14**t9))))))
-    m_1 = ((0) if (x_2 == p_8) else (((-t12*t17) if (p_16 >= t18) else (-x_2*t18**t8*t19*math.sqrt(max(0, 1 - t18**t9))))) if (x_2 > p_8) else (-((-t17*t20) if (p_16 >= t22) else (-p_8*t19*t22**t8*math.sqrt(max(0, 1 - t22**t9))))))
-    m_2 = ((0) if (x_3 == p_9) else (((-t2*t25) if (p_16 >= t26) else (-p_9*t26**t8*t27*math.sqrt(max(0, 1 - t26**t9))))) if (x_3 < p_9) else (-((-t25*t28) if (p_16 >= t30) else (-x_3*t27*t30**t8*math.sqrt(max(0, 1 - t30**t9))))))
-    m_3 = ((0) if (x_3 == p_8) else (((-t28*t33) if (p_16 >= t34) else (-x_3*t34**t8*t35*math.sqrt(max(0, 1 - t34**t9))))) if (x_3 > p_8) else (-((-t20*t33) if (p_16 >= t36) else (-p_8*t35*t36**t8*math.sqrt(max(0, 1 - t36**t9))))))
+    t9 = p_14*t0
+    t10 = t5*t9
+    t11 = x_2*t1
+    t12 = 1/x_2
+    t13 = p_9*t12
+    t14 = abs(x_5)
+    t15 = x_5**2
+    t16 = (math.tanh(p_22*t14 + p_23) - 1)*(p_17 + p_18*t14 + p_19*t15 + p_20*t14*t15 + p_21*x_5**4)*(0.0 if x_5 == 0 else math.copysign(1, x_5))
+    t17 = p_8*t12
+    t18 = t16*t9
+    t19 = p_8*t1
+    t20 = 1/p_8
+    t21 = x_2*t20
+    t22 = abs(x_6)
+    t23 = x_6**2
+    t24 = (math.tanh(p_22*t22 + p_23) - 1)*(p_17 + p_18*t22 + p_19*t23 + p_20*t22*t23 + p_21*x_6**4)*(0.0 if x_6 == 0 else math.copysign(1, x_6))
+    t25 = x_3*t6
+    t26 = t24*t9
+    t27 = x_3*t1
+    t28 = 1/x_3
+    t29 = p_9*t28
+    t30 = abs(x_7)
+    t31 = x_7**2
+    t32 = (math.tanh(p_22*t30 + p_23) - 1)*(p_17 + p_18*t30 + p_19*t31 + p_20*t30*t31 + p_21*x_7**4)*(0.0 if x_7 == 0 else math.copysign(1, x_7))
+    t33 = p_8*t28
+    t34 = t32*t9
+    t35 = x_3*t20
+    m_0 = ((0) if (x_2 == p_9) else (((-t2*t5) if (p_16 >= t7) else (-p_9*t10*unchoked_factor(t7, t8)))) if (x_2 < p_9) else (-((-t11*t5) if (p_16 >= t13) else (-x_2*t10*unchoked_factor(t13, t8)))))
+    m_1 = ((0) if (x_2 == p_8) else (((-t11*t16) if (p_16 >= t17) else (-x_2*t18*unchoked_factor(t17, t8)))) if (x_2 > p_8) else (-((-t16*t19) if (p_16 >= t21) else (-p_8*t18*unchoked_factor(t21, t8)))))
+    m_2 = ((0) if (x_3 == p_9) else (((-t2*t24) if (p_16 >= t25) else (-p_9*t26*unchoked_factor(t25, t8)))) if (x_3 < p_9) else (-((-t24*t27) if (p_16 >= t29) else (-x_3*t26*unchoked_factor(t29, t8)))))
+    m_3 = ((0) if (x_3 == p_8) else (((-t27*t32) if (p_16 >= t33) else (-x_3*t34*unchoked_factor(t33, t8)))) if (x_3 > p_8) else (-((-t19*t32) if (p_16 >= t35) else (-p_8*t34*unchoked_factor(t35, t8)))))
     return m_0, m_1, m_2, m_3
 
 
@@ -245,38 +252,37 @@ def rhs_flows_rows(w, ix, u, F_f, p, io, im):
     t6 = 1/p_9
     t7 = x_2*t6
     t8 = 1/p_12
-    t9 = t8*(p_12 - 1)
-    t10 = p_14*t0
-    t11 = t10*t5
-    t12 = x_2*t1
-    t13 = 1/x_2
-    t14 = p_9*t13
-    t15 = abs(x_5)
-    t16 = x_5**2
-    t17 = (math.tanh(p_22*t15 + p_23) - 1)*(p_17 + p_18*t15 + p_19*t16 + p_20*t15*t16 + p_21*x_5**4)*(0.0 if x_5 == 0 else math.copysign(1, x_5))
-    t18 = p_8*t13
-    t19 = t10*t17
-    t20 = p_8*t1
-    t21 = 1/p_8
-    t22 = x_2*t21
-    t23 = abs(x_6)
-    t24 = x_6**2
-    t25 = (math.tanh(p_22*t23 + p_23) - 1)*(p_17 + p_18*t23 + p_19*t24 + p_20*t23*t24 + p_21*x_6**4)*(0.0 if x_6 == 0 else math.copysign(1, x_6))
-    t26 = x_3*t6
-    t27 = t10*t25
-    t28 = x_3*t1
-    t29 = 1/x_3
-    t30 = p_9*t29
-    t31 = abs(x_7)
-    t32 = x_7**2
-    t33 = (math.tanh(p_22*t31 + p_23) - 1)*(p_17 + p_18*t31 + p_19*t32 + p_20*t31*t32 + p_21*x_7**4)*(0.0 if x_7 == 0 else math.copysign(1, x_7))
-    t34 = p_8*t29
-    t35 = t10*t33
-    t36 = x_3*t21
-    m_0 = ((0) if (x_2 == p_9) else (((-t2*t5) if (p_16 >= t7) else (-p_9*t11*t7**t8*math.sqrt(max(0, 1 - t7**t9))))) if (x_2 < p_9) else (-((-t12*t5) if (p_16 >= t14) else (-x_2*t11*t14**t8*math.sqrt(max(0, 1 - t14**t9))))))
-    m_1 = ((0) if (x_2 == p_8) else (((-t12*t17) if (p_16 >= t18) else (-x_2*t18**t8*t19*math.sqrt(max(0, 1 - t18**t9))))) if (x_2 > p_8) else (-((-t17*t20) if (p_16 >= t22) else (-p_8*t19*t22**t8*math.sqrt(max(0, 1 - t22**t9))))))
-    m_2 = ((0) if (x_3 == p_9) else (((-t2*t25) if (p_16 >= t26) else (-p_9*t26**t8*t27*math.sqrt(max(0, 1 - t26**t9))))) if (x_3 < p_9) else (-((-t25*t28) if (p_16 >= t30) else (-x_3*t27*t30**t8*math.sqrt(max(0, 1 - t30**t9))))))
-    m_3 = ((0) if (x_3 == p_8) else (((-t28*t33) if (p_16 >= t34) else (-x_3*t34**t8*t35*math.sqrt(max(0, 1 - t34**t9))))) if (x_3 > p_8) else (-((-t20*t33) if (p_16 >= t36) else (-p_8*t35*t36**t8*math.sqrt(max(0, 1 - t36**t9))))))
+    t9 = p_14*t0
+    t10 = t5*t9
+    t11 = x_2*t1
+    t12 = 1/x_2
+    t13 = p_9*t12
+    t14 = abs(x_5)
+    t15 = x_5**2
+    t16 = (math.tanh(p_22*t14 + p_23) - 1)*(p_17 + p_18*t14 + p_19*t15 + p_20*t14*t15 + p_21*x_5**4)*(0.0 if x_5 == 0 else math.copysign(1, x_5))
+    t17 = p_8*t12
+    t18 = t16*t9
+    t19 = p_8*t1
+    t20 = 1/p_8
+    t21 = x_2*t20
+    t22 = abs(x_6)
+    t23 = x_6**2
+    t24 = (math.tanh(p_22*t22 + p_23) - 1)*(p_17 + p_18*t22 + p_19*t23 + p_20*t22*t23 + p_21*x_6**4)*(0.0 if x_6 == 0 else math.copysign(1, x_6))
+    t25 = x_3*t6
+    t26 = t24*t9
+    t27 = x_3*t1
+    t28 = 1/x_3
+    t29 = p_9*t28
+    t30 = abs(x_7)
+    t31 = x_7**2
+    t32 = (math.tanh(p_22*t30 + p_23) - 1)*(p_17 + p_18*t30 + p_19*t31 + p_20*t30*t31 + p_21*x_7**4)*(0.0 if x_7 == 0 else math.copysign(1, x_7))
+    t33 = p_8*t28
+    t34 = t32*t9
+    t35 = x_3*t20
+    m_0 = ((0) if (x_2 == p_9) else (((-t2*t5) if (p_16 >= t7) else (-p_9*t10*unchoked_factor(t7, t8)))) if (x_2 < p_9) else (-((-t11*t5) if (p_16 >= t13) else (-x_2*t10*unchoked_factor(t13, t8)))))
+    m_1 = ((0) if (x_2 == p_8) else (((-t11*t16) if (p_16 >= t17) else (-x_2*t18*unchoked_factor(t17, t8)))) if (x_2 > p_8) else (-((-t16*t19) if (p_16 >= t21) else (-p_8*t18*unchoked_factor(t21, t8)))))
+    m_2 = ((0) if (x_3 == p_9) else (((-t2*t24) if (p_16 >= t25) else (-p_9*t26*unchoked_factor(t25, t8)))) if (x_3 < p_9) else (-((-t24*t27) if (p_16 >= t29) else (-x_3*t26*unchoked_factor(t29, t8)))))
+    m_3 = ((0) if (x_3 == p_8) else (((-t27*t32) if (p_16 >= t33) else (-x_3*t34*unchoked_factor(t33, t8)))) if (x_3 > p_8) else (-((-t19*t32) if (p_16 >= t35) else (-p_8*t34*unchoked_factor(t35, t8)))))
     r0 = -p_8
     r1 = 2*x_0
     r2 = 2*p_7 + p_6

@@ -1,7 +1,8 @@
 """Generate the numeric kernels from the sympy model.
 
 The generated modules are plain Python that numba compiles: ``_generated.py`` (the plant,
-``math`` only), compiled by :mod:`hpea_analysis.model.plant`, and ``_laws.py`` (the pressure
+``math`` and one helper marked ``register_jitable``, the one-power pressure-ratio factor of
+(6)), compiled by :mod:`hpea_analysis.model.plant`, and ``_laws.py`` (the pressure
 loop's laws (20)-(22) with their constants as a vector), compiled by
 :mod:`hpea_analysis.control.pressure`. They are committed so that numba can cache the compiled
 code on disk, and ``tests/test_codegen.py`` checks that they equal a fresh generation, so the
@@ -35,10 +36,65 @@ Parameter vector ``p`` follows ``PARAM_NAMES``; state ``x`` follows ``STATE_NAME
 """
 import math
 
+from numba.extending import register_jitable
+
 PARAM_NAMES = {param_names!r}
 STATE_NAMES = {state_names!r}
 INPUT_NAMES = {input_names!r}
 '''
+
+
+class UnchokedFactor(sp.Function):
+    """``r**a * sqrt(Max(0, 1 - r**(1 - a)))``, the pressure-ratio factor of the unchoked flow
+    (6) with ``a = 1/K``, printed as a call of the generated helper ``unchoked_factor``, which
+    evaluates one power: ``r**(1 - a) = r / r**a`` (exact in real arithmetic; in floating point
+    it differs from a second ``pow`` by round-off, a few units in the last place)."""
+
+    nargs = 2
+    is_real = True
+
+
+#: Source of the helper the printed ``UnchokedFactor`` calls (compiled by numba inline).
+UNCHOKED_HELPER = '''@register_jitable(inline="always")
+def unchoked_factor(r, a):
+    """r**a * sqrt(max(0, 1 - r**(1 - a))) of (6) with one power: r**(1 - a) = r / r**a."""
+    q = r**a
+    return q*math.sqrt(max(0, 1 - r/q))
+'''
+
+
+def _one_power_flows(expr):
+    """``expr`` with every unchoked factor ``r**(1/K) * sqrt(Max(0, 1 - r**((K-1)/K)))`` of (6)
+    replaced by :class:`UnchokedFactor` ``(r, 1/K)``.
+
+    Raises
+    ------
+    RuntimeError
+        If a power of a pressure ratio is left, or if writing the factors back as powers does
+        not give ``expr`` exactly (structural equality): the form of (6) changed.
+    """
+    K = S.P["K"]
+    a, b = 1 / K, (K - 1) / K
+
+    def target(e):
+        if not e.is_Mul:
+            return False
+        return any(f.is_Pow and f.exp == a and sp.sqrt(sp.Max(0, 1 - f.base ** b)) in e.args
+                   for f in e.args)
+
+    def replace(e):
+        f = next(f for f in e.args if f.is_Pow and f.exp == a
+                 and sp.sqrt(sp.Max(0, 1 - f.base ** b)) in e.args)
+        rest = [g for g in e.args if g != f and g != sp.sqrt(sp.Max(0, 1 - f.base ** b))]
+        return sp.Mul(*rest) * UnchokedFactor(f.base, a)
+
+    out = expr.replace(target, replace)
+    left = [e for e in out.atoms(sp.Pow) if e.exp in (a, b)]
+    if left:
+        raise RuntimeError(f"powers of (6) left after the one-power rewrite: {left}")
+    if out.replace(UnchokedFactor, lambda r, x: r ** x * sp.sqrt(sp.Max(0, 1 - r ** b))) != expr:
+        raise RuntimeError("the one-power rewrite of (6) does not give the model's flow back")
+    return out
 
 
 class _Printer(PythonCodePrinter):
@@ -46,6 +102,9 @@ class _Printer(PythonCodePrinter):
 
     def _print_Symbol(self, expr):
         return self._names.get(expr, super()._print_Symbol(expr))
+
+    def _print_UnchokedFactor(self, expr):
+        return f"unchoked_factor({self._print(expr.args[0])}, {self._print(expr.args[1])})"
 
 
 def _function(name, args, doc, outputs, names, out_array=False):
@@ -122,7 +181,7 @@ def _plant_function(name, args, doc, write_out, write_m, return_m, rows=False):
     names[S.F_f] = "F_f"
     for i in range(n_x):
         names[S.STATES[i]] = f"x_{i}"
-    flows = list(S.valve_flows(S.orifice_area))
+    flows = [_one_power_flows(e) for e in S.valve_flows(S.orifice_area)]
     n_m = len(flows)
     x_at, out_at, m_at = (("w[ix, {}]", "w[io, {}]", "w[im, {}]") if rows
                           else ("x[{}]", "out[{}]", "m[{}]"))
@@ -171,6 +230,7 @@ def generate() -> str:
     """Return the source text of the generated kernel module."""
     src = [HEADER.format(param_names=S.PARAM_NAMES, state_names=S.STATE_NAMES,
                          input_names=S.INPUT_NAMES)]
+    src.append(UNCHOKED_HELPER)
     src.append(_plant_function(
         "rhs", ["x", "u", "F_f", "p", "out"],
         "dx/dt of the full plant, eqs. (1), (3)-(9), into out; friction F_f given.",
