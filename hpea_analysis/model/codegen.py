@@ -190,8 +190,9 @@ def _plant_function(name, args, doc, write_out, write_m, return_m, rows=False):
         used |= set().union(*(e.free_symbols for e in plant_rhs_of_flows()))
     lines = [f"def {name}({', '.join(args)}):", f'    """{doc}"""']
     lines += [f"    x_{i} = {x_at.format(i)}" for i in range(n_x)]
-    # every parameter and input read once, before any arithmetic (a compiled caller's reference
-    # counting of the arrays then pairs up within the first block and is pruned)
+    # every parameter and input read once, before any arithmetic (the compiled kernel's
+    # reference counts of its array arguments p and u then pair up within its first block and
+    # numba prunes them; the values and the order of the arithmetic are unchanged)
     for i, n in enumerate(S.PARAM_NAMES):
         if S.P[n] in used:
             lines.append(f"    p_{i} = p[{i}]")
