@@ -1,7 +1,8 @@
 """Generate the numeric kernels from the sympy model.
 
 The generated modules are plain Python that numba compiles: ``_generated.py`` (the plant,
-``math`` only), compiled by :mod:`hpea_analysis.model.plant`, and ``_laws.py`` (the pressure
+``math`` and one helper marked ``register_jitable``, the one-power pressure-ratio factor of
+(6)), compiled by :mod:`hpea_analysis.model.plant`, and ``_laws.py`` (the pressure
 loop's laws (20)-(22) with their constants as a vector), compiled by
 :mod:`hpea_analysis.control.pressure`. They are committed so that numba can cache the compiled
 code on disk, and ``tests/test_codegen.py`` checks that they equal a fresh generation, so the
@@ -35,10 +36,65 @@ Parameter vector ``p`` follows ``PARAM_NAMES``; state ``x`` follows ``STATE_NAME
 """
 import math
 
+from numba.extending import register_jitable
+
 PARAM_NAMES = {param_names!r}
 STATE_NAMES = {state_names!r}
 INPUT_NAMES = {input_names!r}
 '''
+
+
+class UnchokedFactor(sp.Function):
+    """``r**a * sqrt(Max(0, 1 - r**(1 - a)))``, the pressure-ratio factor of the unchoked flow
+    (6) with ``a = 1/K``, printed as a call of the generated helper ``unchoked_factor``, which
+    evaluates one power: ``r**(1 - a) = r / r**a`` (exact in real arithmetic; in floating point
+    it differs from a second ``pow`` by round-off, a few units in the last place)."""
+
+    nargs = 2
+    is_real = True
+
+
+#: Source of the helper the printed ``UnchokedFactor`` calls (compiled by numba inline).
+UNCHOKED_HELPER = '''@register_jitable(inline="always")
+def unchoked_factor(r, a):
+    """r**a * sqrt(max(0, 1 - r**(1 - a))) of (6) with one power: r**(1 - a) = r / r**a."""
+    q = r**a
+    return q*math.sqrt(max(0, 1 - r/q))
+'''
+
+
+def _one_power_flows(expr):
+    """``expr`` with every unchoked factor ``r**(1/K) * sqrt(Max(0, 1 - r**((K-1)/K)))`` of (6)
+    replaced by :class:`UnchokedFactor` ``(r, 1/K)``.
+
+    Raises
+    ------
+    RuntimeError
+        If a power of a pressure ratio is left, or if writing the factors back as powers does
+        not give ``expr`` exactly (structural equality): the form of (6) changed.
+    """
+    K = S.P["K"]
+    a, b = 1 / K, (K - 1) / K
+
+    def target(e):
+        if not e.is_Mul:
+            return False
+        return any(f.is_Pow and f.exp == a and sp.sqrt(sp.Max(0, 1 - f.base ** b)) in e.args
+                   for f in e.args)
+
+    def replace(e):
+        f = next(f for f in e.args if f.is_Pow and f.exp == a
+                 and sp.sqrt(sp.Max(0, 1 - f.base ** b)) in e.args)
+        rest = [g for g in e.args if g != f and g != sp.sqrt(sp.Max(0, 1 - f.base ** b))]
+        return sp.Mul(*rest) * UnchokedFactor(f.base, a)
+
+    out = expr.replace(target, replace)
+    left = [e for e in out.atoms(sp.Pow) if e.exp in (a, b)]
+    if left:
+        raise RuntimeError(f"powers of (6) left after the one-power rewrite: {left}")
+    if out.replace(UnchokedFactor, lambda r, x: r ** x * sp.sqrt(sp.Max(0, 1 - r ** b))) != expr:
+        raise RuntimeError("the one-power rewrite of (6) does not give the model's flow back")
+    return out
 
 
 class _Printer(PythonCodePrinter):
@@ -46,6 +102,9 @@ class _Printer(PythonCodePrinter):
 
     def _print_Symbol(self, expr):
         return self._names.get(expr, super()._print_Symbol(expr))
+
+    def _print_UnchokedFactor(self, expr):
+        return f"unchoked_factor({self._print(expr.args[0])}, {self._print(expr.args[1])})"
 
 
 def _function(name, args, doc, outputs, names, out_array=False):
@@ -66,33 +125,95 @@ def _function(name, args, doc, outputs, names, out_array=False):
     return "\n".join(lines) + "\n"
 
 
-def _fused_function(name, doc, rhs_src, flows_src):
-    """Source of ``name(x, u, F_f, p, out, m)``: the bodies of the generated ``rhs`` and
-    ``valve_flows`` in one function, ``out`` = dx/dt and ``m`` = the valve flows.
+def _cse_lines(outputs, names, prefix):
+    """CSE of ``outputs``: ``(lines, reduced)``, the temporaries named ``prefix0, prefix1, ...``
+    assigned in ``lines`` (source text) and the reduced outputs (source text)."""
+    printer = _Printer({"fully_qualified_modules": True, "standard": "python3"})
+    printer._names = names
+    reps, reduced = sp.cse(list(outputs), symbols=sp.numbered_symbols(prefix), optimizations="basic")
+    lines = [f"    {sym} = {printer.doprint(expr)}" for sym, expr in reps]
+    return lines, [printer.doprint(e) for e in reduced]
 
-    The two bodies are kept as generated (the same expressions, each with its own CSE, so the
-    results are bit-identical to calling both); only their names change: the temporaries get
-    a prefix per body, the state is read once into locals and every output is written at the
-    end. With all loads before all stores, the compiler can evaluate the computations the two
-    bodies share (the flows of (6)-(7) inside (4)-(5): tanh, powers, roots) once.
+
+#: Symbols standing for the valve mass flows (6)-(7) of valves 1-4 in the generated plant
+#: right-hand side (their local names in the generated source).
+FLOW_SYMBOLS = sp.symbols("m_0:4", real=True)
+
+
+def plant_rhs_of_flows() -> sp.Matrix:
+    """:func:`~hpea_analysis.model.symbolic.plant_rhs` with the valve flows as the symbols
+    ``FLOW_SYMBOLS``: rows (4)-(5) are the pressure rates of the net chamber flows (9).
+
+    Raises
+    ------
+    RuntimeError
+        If substituting the valve flows (6)-(7) for the symbols does not give
+        ``plant_rhs()`` exactly (structural equality), i.e. the model changed its form.
     """
-    def body(src, prefix):
-        lines = src.rstrip("\n").split("\n")[2:]  # after the def line and the docstring
-        text = "\n".join(lines)
-        text = re.sub(r"\bt(\d+)\b", prefix + r"\1", text)
-        return re.sub(r"\bx\[(\d+)\]", r"x_\1", text)
+    m1, m2, m3, m4 = FLOW_SYMBOLS
+    full = S.plant_rhs()
+    rows = list(full)
+    rows[2] = S.pressure_rate_A(m1 - m2)
+    rows[3] = S.pressure_rate_B(m3 - m4)
+    of_flows = sp.Matrix(rows)
+    flows = S.valve_flows(S.orifice_area)
+    if of_flows.xreplace(dict(zip(FLOW_SYMBOLS, flows))) != full:
+        raise RuntimeError("plant_rhs is no longer the pressure rates (4)-(5) of the net valve "
+                           "flows (9); update codegen.plant_rhs_of_flows")
+    return of_flows
 
+
+def _plant_function(name, args, doc, write_out, write_m, return_m, rows=False):
+    """Source of one plant kernel: the valve flows (6)-(7) once, then (with ``write_out``) the
+    right-hand side (1), (3)-(9) from those flows into ``out``, (with ``write_m``) the flows into
+    ``m``, (with ``return_m``) the flows returned.
+
+    The kernels ``rhs``, ``rhs_flows_rows`` and ``valve_flows`` share this one
+    body (the same expressions, the same CSE, the same order), so they are bit-identical to each
+    other; the flows' transcendental functions (tanh of (7), the powers of (6)) are evaluated
+    once per state. The state is read into locals first and every output written at the end.
+    With ``rows``, the state, the derivative and the flows are rows ``ix``, ``io``, ``im`` of
+    one 2-D work array ``w`` (a compiled caller then makes no array views, whose reference
+    counting costs more than the arithmetic of a step).
+    """
     n_x = len(S.STATES)
-    rhs = body(rhs_src, "r").replace("    return out", "")
-    rhs = re.sub(r"^    out\[(\d+)\] = ", r"    o_\1 = ", rhs, flags=re.M)
-    flows = body(flows_src, "f")
-    n_m = len(S.valve_flows(S.orifice_area))
-    flows = flows.replace("    return ", "    " + ", ".join(f"m_{i}" for i in range(n_m)) + " = ", 1)
-    lines = [f"def {name}(x, u, F_f, p, out, m):", f'    """{doc}"""']
-    lines += [f"    x_{i} = x[{i}]" for i in range(n_x)]
-    lines += [flows, rhs.rstrip("\n")]
-    lines += [f"    out[{i}] = o_{i}" for i in range(n_x)]
-    lines += [f"    m[{i}] = m_{i}" for i in range(n_m)]
+    names = _names()
+    names[S.F_f] = "F_f"
+    for i in range(n_x):
+        names[S.STATES[i]] = f"x_{i}"
+    flows = [_one_power_flows(e) for e in S.valve_flows(S.orifice_area)]
+    n_m = len(flows)
+    x_at, out_at, m_at = (("w[ix, {}]", "w[io, {}]", "w[im, {}]") if rows
+                          else ("x[{}]", "out[{}]", "m[{}]"))
+    used = set().union(*(e.free_symbols for e in flows))
+    if write_out:
+        used |= set().union(*(e.free_symbols for e in plant_rhs_of_flows()))
+    lines = [f"def {name}({', '.join(args)}):", f'    """{doc}"""']
+    lines += [f"    x_{i} = {x_at.format(i)}" for i in range(n_x)]
+    # every parameter and input read once, before any arithmetic (the compiled kernel's
+    # reference counts of its array arguments p and u then pair up within its first block and
+    # numba prunes them; the values and the order of the arithmetic are unchanged)
+    for i, n in enumerate(S.PARAM_NAMES):
+        if S.P[n] in used:
+            lines.append(f"    p_{i} = p[{i}]")
+            names[S.P[n]] = f"p_{i}"
+    for i, u_i in enumerate(S.INPUTS):
+        if u_i in used:
+            lines.append(f"    u_{i} = u[{i}]")
+            names[u_i] = f"u_{i}"
+    f_lines, f_red = _cse_lines(flows, names, "t")
+    lines += f_lines
+    lines += [f"    m_{i} = {e}" for i, e in enumerate(f_red)]
+    if write_out:
+        for s in FLOW_SYMBOLS:
+            names[s] = str(s)
+        r_lines, r_red = _cse_lines(list(plant_rhs_of_flows()), names, "r")
+        lines += r_lines
+        lines += [f"    {out_at.format(i)} = {e}" for i, e in enumerate(r_red)]
+    if write_m:
+        lines += [f"    {m_at.format(i)} = m_{i}" for i in range(n_m)]
+    if return_m:
+        lines.append("    return " + ", ".join(f"m_{i}" for i in range(n_m)))
     return "\n".join(lines) + "\n"
 
 
@@ -110,13 +231,11 @@ def generate() -> str:
     """Return the source text of the generated kernel module."""
     src = [HEADER.format(param_names=S.PARAM_NAMES, state_names=S.STATE_NAMES,
                          input_names=S.INPUT_NAMES)]
-    names = _names()
-    names[S.F_f] = "F_f"
-    src.append(_function(
+    src.append(UNCHOKED_HELPER)
+    src.append(_plant_function(
         "rhs", ["x", "u", "F_f", "p", "out"],
-        "dx/dt of the full plant, eqs. (1), (3)-(9); friction F_f given.",
-        list(S.plant_rhs()), names, out_array=True))
-
+        "dx/dt of the full plant, eqs. (1), (3)-(9), into out; friction F_f given.",
+        write_out=True, write_m=False, return_m=False))
     names_f = _names(with_inputs=False)
     Fa = sp.Symbol("F_applied", real=True)
     vel = sp.Symbol("vel", real=True)
@@ -129,16 +248,22 @@ def generate() -> str:
     src.append(_function(
         "pneumatic_force", ["x", "p"], "Pneumatic force F_p, eq. (3).",
         [S.pneumatic_force()], _names(with_inputs=False)))
+    names_w = {**_names(with_inputs=False), **{s: f"w[ix, {i}]" for i, s in enumerate(S.STATES)}}
+    src.append(_function(
+        "pneumatic_force_row", ["w", "ix", "p"],
+        "pneumatic_force of the state in row ix of w (bit-identical).",
+        [S.pneumatic_force()], names_w))
     src.append(_function(
         "chamber_masses", ["x", "p"], "Air mass in chambers A and B, m = PV/(RT).",
         [S.chamber_air_mass("A"), S.chamber_air_mass("B")], _names(with_inputs=False)))
-    names_v = _names(with_inputs=False)
-    src.append(_function(
+    src.append(_plant_function(
         "valve_flows", ["x", "p"], "Mass flows of valves 1-4 [kg/s], eqs. (6)-(7), (9).",
-        list(S.valve_flows(S.orifice_area)), names_v))
-    src.append(_fused_function(
-        "rhs_flows", "rhs (into out) and valve_flows (into m) at one state, bit-identical to both.",
-        src[1], src[-1]))
+        write_out=False, write_m=False, return_m=True))
+    src.append(_plant_function(
+        "rhs_flows_rows", ["w", "ix", "u", "F_f", "p", "io", "im"],
+        "rhs and valve_flows (bit-identical to both) with the state in row ix of w, dx/dt into "
+        "row io and the flows into row im.",
+        write_out=True, write_m=True, return_m=False, rows=True))
     return "\n\n".join(src)
 
 
