@@ -1,4 +1,4 @@
-"""Controllers by name: the four built-ins and any an installed package adds.
+"""Controllers by name: the paper's four, our own (``ofmpc``) and any an installed package adds.
 
 A registry entry maps a name to a factory ``factory(params, settings=None, **options) ->
 Controller`` (an object following :class:`~hpea_analysis.control.base.Controller`) and the
@@ -24,12 +24,13 @@ from importlib import metadata
 from typing import Any, Callable
 
 from hpea_analysis.control.base import CONTROLLER_NAMES
-from hpea_analysis.control.settings import SETTINGS_CLASSES
+from hpea_analysis.control.settings import OWN_SETTINGS_CLASSES, SETTINGS_CLASSES
 from hpea_analysis.params import TABLE1, ParameterError, Params
 
 __all__ = ["CONTROLLER_NAMES", "ENTRY_POINT_GROUP", "ControllerEntry", "UnknownControllerError",
            "register", "unregister", "entry", "registered_names", "build", "load_entry_point",
-           "load_entry_points", "settings_classes", "build_mpc1", "build_mpc2", "build_mpc3", "build_linear"]
+           "load_entry_points", "settings_classes", "build_mpc1", "build_mpc2", "build_mpc3", "build_linear",
+           "build_ofmpc", "OWN_CONTROLLERS"]
 
 
 #: Entry-point group through which installed packages add controllers.
@@ -104,7 +105,7 @@ def register(name: str, factory: Callable[..., Any], settings_class: type | None
 
 def unregister(name: str) -> None:
     """Remove a controller added at run time (the built-ins cannot be removed)."""
-    if name in CONTROLLER_NAMES:
+    if name in CONTROLLER_NAMES or name in OWN_CONTROLLERS:
         raise ParameterError(f"controller {name!r} is built in and cannot be removed")
     _REGISTRY.pop(name, None)
 
@@ -115,6 +116,20 @@ build_linear = _build_linear
 for _n, _f in zip(CONTROLLER_NAMES, (build_mpc1, build_mpc2, build_mpc3, build_linear)):
     register(_n, _f, SETTINGS_CLASSES[_n], "built-in")
 del _n, _f
+
+
+def build_ofmpc(params: Params = TABLE1, settings=None, **options):
+    """Our offset-free MPC (``hpea_analysis.control.offset_free.build_ofmpc``)."""
+    from hpea_analysis.control.offset_free import build_ofmpc as _build
+
+    return _build(params, settings, **options)
+
+
+#: Controllers of our own, registered after the paper's four (never in CONTROLLER_NAMES: the
+#: paper's Table 2 and the report's comparisons iterate over those; :data:`OWN_CONTROLLERS`
+#: names ours, which tables show apart, labelled ``hpea_analysis.control.offset_free.LABEL``).
+OWN_CONTROLLERS: tuple[str, ...] = tuple(OWN_SETTINGS_CLASSES)
+register("ofmpc", build_ofmpc, OWN_SETTINGS_CLASSES["ofmpc"], "built-in")
 
 
 def load_entry_point(ep: metadata.EntryPoint, replace: bool = False) -> ControllerEntry:

@@ -34,7 +34,8 @@ from hpea_analysis.params import (CHOICE, FINITE, NONNEG, POSINT, TABLE1, Parame
                                   check_field, check_period, param_field as _p, params_from_mapping,
                                   read_toml)
 
-__all__ = ["MPC1Settings", "MPC2Settings", "MPC3Settings", "LinearPDSettings", "SETTINGS_CLASSES",
+__all__ = ["MPC1Settings", "MPC2Settings", "MPC3Settings", "LinearPDSettings", "OFMPCSettings",
+           "SETTINGS_CLASSES", "OWN_SETTINGS_CLASSES",
            "RunConfig", "load_config", "config_from_mapping", "settings_from_mapping",
            "settings_table", "default_settings_for", "model_for", "nominal_model_settings"]
 
@@ -216,9 +217,70 @@ class LinearPDSettings(_Settings):
 
 
 
+@dataclass(frozen=True)
+class OFMPCSettings(_Settings):
+    """Our offset-free MPC (issue 16 section 3; not one of the paper's controllers).
+
+    MPC3's model, weights and horizon (the paper's tuning: the same defaults as
+    :class:`MPC3Settings`), augmented with two integrating disturbances estimated by a
+    steady-state Kalman filter from the measured position and pneumatic force (the pressures,
+    eq. (3)): ``d_v``, a force on the load (friction, model mismatch), and ``d_p``, an offset of
+    the delivered pneumatic force (the inner loop). The noise figures below are the filter's
+    design covariances (standard deviations per controller sample), not properties of the
+    simulated sensors (which are exact). ``target``: ``"trajectory"`` computes the input target
+    from the disturbance estimate and the reference's velocity and acceleration preview (model
+    inversion); ``"static"`` from the disturbance estimate alone (zero offset at rest only).
+    See :mod:`hpea_analysis.control.offset_free`.
+    """
+
+    table = "ofmpc"
+    uses_pi = True
+    #: ``hpea tune`` search space: MPC3's (:attr:`MPC3Settings.tunable`) and the disturbance
+    #: random-walk figure of the filter (how fast the estimate follows) [N per sample].
+    tunable = {**MPC3Settings.tunable, "sigma_dv": (0.05, 20.0, "log")}
+    Ts: float = _p(0.01, "s", "Table 2", "MPC sampling period (MPC3's)")
+    N_p: int = _p(15, "samples", "Table 1", "prediction horizon (MPC3's)", POSINT)
+    Q: tuple = _p((1e6,), "1/m^2", "Table 1", "output weight (MPC3's)", NONNEG, length=1)
+    R1: tuple = _p((0.1, 0.5), "1/N^2", "Table 1",
+                   "weight of the input's deviation from its target (MPC3's R1)", NONNEG, length=2)
+    R2: tuple = _p((0.1, 0.0), "1/N^2", "Table 1", "input-rate weight diag (MPC3's)", NONNEG, length=2)
+    kappa: float = _p(70.0, "1/s", "Table 1", "pneumatic force time constant inverse, eq. (24)")
+    C_v_hat_factor: float = _p(*_CV_HAT[1:])
+    m_L_hat_factor: float = _p(*_ML_HAT[1:])
+    backend: str = _p(*_BACKEND[1:], CHOICE, choices=BACKENDS)
+    sigma_x: float = _p(1e-5, "m", "choice", "Kalman filter: position measurement noise (std)")
+    sigma_F: float = _p(0.5, "N", "choice", "Kalman filter: pneumatic force measurement noise (std)")
+    sigma_v: float = _p(1e-3, "m/s", "choice", "Kalman filter: velocity process noise (std per sample)")
+    sigma_Fp: float = _p(0.5, "N", "choice", "Kalman filter: pneumatic force process noise (std per sample)")
+    #: 3 N per sample: the paper scenario's RMSE 5.35 mm (1 N: 5.59, 10 N: 5.24; 0.3 N: 6.08);
+    #: a faster filter gains little and passes more measurement noise.
+    sigma_dv: float = _p(3.0, "N", "choice",
+                         "Kalman filter: load-force disturbance random walk (std per sample)")
+    sigma_dp: float = _p(0.5, "N", "choice",
+                         "Kalman filter: pneumatic-force offset random walk (std per sample)")
+    target: str = _p("trajectory", "-", "choice",
+                     "input target: trajectory (disturbance and reference feedforward) or static "
+                     "(disturbance only)", CHOICE, choices=("trajectory", "static"))
+
+    def model_args(self, params: Params) -> dict[str, float]:
+        """Keyword arguments of :func:`hpea_analysis.model.linear.mpc3_model` (MPC3's model)."""
+        return {"Ts": self.Ts, "m_L_hat": self.m_L_hat(params), "C_v_hat": self.C_v_hat(params),
+                "kappa": self.kappa}
+
+    def mpc3_settings(self) -> MPC3Settings:
+        """The MPC3 settings this controller shares (model, weights, horizon, backend)."""
+        return MPC3Settings(**{f.name: getattr(self, f.name) for f in fields(MPC3Settings)})
+
+
 #: Settings class of each built-in controller (the registry holds the same mapping).
 SETTINGS_CLASSES: dict[str, type] = dict(zip(CONTROLLER_NAMES, (MPC1Settings, MPC2Settings,
                                                                 MPC3Settings, LinearPDSettings)))
+
+
+#: Settings class of each controller of our own (registered beside the paper's four, never in
+#: :data:`SETTINGS_CLASSES` nor :data:`~hpea_analysis.constants.CONTROLLER_NAMES`: the paper's
+#: tables and the report iterate over those).
+OWN_SETTINGS_CLASSES: dict[str, type] = {"ofmpc": OFMPCSettings}
 
 
 def default_settings_for(name: str):
