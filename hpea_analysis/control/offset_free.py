@@ -256,11 +256,11 @@ class OffsetFreeMPC(MPC):
         self.session = GuardedQP(problem, s.solver, session_factory, s.tol, s.verify_kkt,
                                  s.resetup_after_failure, backend=s.backend)
         self._hard = None
+        self._ready = True
         if q.slack_states:
-            self.hard_qp()
+            self.hard_qp()  # built now, so its setup never falls inside a timed sample
         self._x_op = np.zeros(q.nx)
         self._get_state = self._estimate
-        self._ready = True
         # the filter
         A = self.model.A
         Cm = np.zeros((len(MEASURED), _N_EST))

@@ -256,7 +256,7 @@ class OFMPCSettings(_Settings):
     #: a faster filter gains little and passes more measurement noise.
     sigma_dv: float = _p(3.0, "N", "choice",
                          "Kalman filter: load-force disturbance random walk (std per sample)")
-    sigma_dp: float = _p(0.5, "N", "choice",
+    sigma_dp: float = _p(0.02, "N", "choice",
                          "Kalman filter: pneumatic-force offset random walk (std per sample)")
     target: str = _p("trajectory", "-", "choice",
                      "input target: trajectory (disturbance and reference feedforward) or static "
