@@ -62,6 +62,25 @@ problem of offset-free MPC in closed form); each component is clipped into the i
 estimated, the input ``u_s`` at ``x_p = r`` makes every term of J zero, so that state is the
 QP's answer and a closed-loop steady state has no offset (tests/test_offset_free.py runs it).
 
+Measured (``hpea simulate --controller NAME --no-progress``, Table 1 plant and tuning)
+-------------------------------------------------------------------------------------
+* paper scenario: RMSE 5.35 mm against MPC3's 8.69 mm (-38 %); golden scenario 5.47 against
+  7.52 mm (-27 %); median time per sample 0.096 / 0.101 ms (MPC3 0.056 / 0.061 ms); no solver
+  failure, fallback or bound violation. Eight perturbed plants (``perturbed_params``, seed
+  2026, the model at the nominal mass and friction): RMSE ratio to MPC3 0.55-0.76, median 0.66.
+* a 20 mm step held 4 s: MPC3 stays 5.4 mm short (static friction); here 0.73 mm remains at the
+  end of the run: with F_sf = 18 N the integrating estimate pushes the stuck load through,
+  it slips and sticks again (stick-slip hunting, period ~1.5 s) -- the remaining limit.
+  Without Coulomb/static friction and with a constant unknown force of 8 N the mean error over
+  the last second is 4 um (MPC3: 3.5 mm).
+* the identified paper trajectory (``scenarios/paper_identified.toml``): 44.7 mm against
+  MPC3's 43.4 mm. Its 4 Hz segment (123 mm at 4 Hz, several times the force the actuators
+  have) saturates both and dominates the RMSE (78 against 76 mm there); every other segment
+  is better here (1 Hz sine 2.4 against 8.2 mm).
+* noise figures: ``sigma_dp`` 0.02 N (0.5 N left a 4 Hz limit cycle of the d_p estimate on the
+  friction-free plant, +/-170 um); ``sigma_dv`` 3 N (paper scenario 1 N: 5.59 mm, 10 N: 5.24 mm).
+  The simulated measurements are exact; with sensor noise a slower filter may be needed.
+
 QP, guard and counting
 ----------------------
 The QP's variables, Hessian, bounds and rows are MPC3's (the targets and disturbances enter

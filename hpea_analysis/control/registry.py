@@ -125,6 +125,9 @@ def build_ofmpc(params: Params = TABLE1, settings=None, **options):
     return _build(params, settings, **options)
 
 
+build_ofmpc.settings_class = OWN_SETTINGS_CLASSES["ofmpc"]
+
+
 #: Controllers of our own, registered after the paper's four (never in CONTROLLER_NAMES: the
 #: paper's Table 2 and the report's comparisons iterate over those; :data:`OWN_CONTROLLERS`
 #: names ours, which tables show apart, labelled ``hpea_analysis.control.offset_free.LABEL``).
