@@ -247,12 +247,18 @@ def test_zero_steady_state_offset_under_a_constant_unmodelled_force():
 
 
 def test_static_friction_offset_is_reduced():
-    """On the Table 1 plant (static friction 18 N) the load sticks after the step: MPC3 stays
-    5.4 mm short (measured); the offset-free MPC's integrating estimate pushes through, and
-    its final error is at most a fifth of MPC3's (measured 0.73 mm: stick-slip, stated in the
-    module docstring as the remaining limit)."""
+    """On the Table 1 plant (static friction 18 N) the load sticks after a 20 mm step: MPC3
+    stays 5.4 mm short (measured); the offset-free MPC's integrating estimate pushes the load
+    through, it slips and sticks again (stick-slip, the remaining limit, module docstring). Mean
+    |error| over the last 2 s (longer than a measured hunting period, ~1.5 s): at most a fifth
+    of MPC3's (measured 0.68 mm against 5.37 mm)."""
     sc = Scenario((Segment("hold", 0.1), Segment("step", 4.0, to=0.02)), name="step 20 mm")
-    e = {n: abs(float((lambda r: r.x_d[-1] - r.x_p[-1])(run(n, sc, P)))) for n in ("ofmpc", "mpc3")}
+    last = int(round(2.0 / P.dt_plant))
+    e = {}
+    for n in ("ofmpc", "mpc3"):
+        r = run(n, sc, P)
+        assert r.completed and r.counters["solver_failures"] == 0 and r.counters["fallbacks"] == 0
+        e[n] = float(np.mean(np.abs(r.x_d - r.x_p)[-last:]))
     assert e["mpc3"] >= 4e-3
     assert e["ofmpc"] <= 0.2 * e["mpc3"]
 
