@@ -276,3 +276,14 @@ def test_rmse_on_the_paper_scenario_is_30_percent_below_mpc3():
             assert s[k] == 0, (name, k, s[k])
         out[name] = s["rmse_mm"]
     assert out["ofmpc"] <= 0.7 * out["mpc3"], out
+
+
+def test_tuning_search_space_is_mpc3s_and_the_filter_speed():
+    """``hpea tune`` reads the declared space: MPC3's dimensions (the same names and ranges,
+    from MPC3Settings.tunable) and sigma_dv."""
+    from hpea_analysis.study.tune_spec import search_space
+
+    ours = {d.name: (d.lower, d.upper, d.scale) for d in search_space(NAME, OFMPCSettings)}
+    mpc3 = {d.name: (d.lower, d.upper, d.scale) for d in search_space("mpc3", SETTINGS_CLASSES["mpc3"])}
+    assert {k: v for k, v in ours.items() if k != "sigma_dv"} == mpc3
+    assert ours["sigma_dv"] == (0.05, 20.0, "log")
