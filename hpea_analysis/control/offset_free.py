@@ -64,8 +64,8 @@ QP's answer and a closed-loop steady state has no offset (tests/test_offset_free
 
 Measured (``hpea simulate --controller NAME --no-progress``, Table 1 plant and tuning)
 -------------------------------------------------------------------------------------
-* paper scenario: RMSE 5.35 mm against MPC3's 8.69 mm (-38 %); golden scenario 5.47 against
-  7.52 mm (-27 %); median time per sample 0.096 / 0.101 ms (MPC3 0.056 / 0.061 ms); no solver
+* paper scenario: RMSE 5.40 mm against MPC3's 8.69 mm (-38 %); golden scenario 5.42 against
+  7.52 mm (-28 %); median time per sample 0.096 / 0.103 ms (MPC3 0.058 / 0.060 ms); no solver
   failure, fallback or bound violation. Eight perturbed plants (``perturbed_params``, seed
   2026, the model at the nominal mass and friction): RMSE ratio to MPC3 0.55-0.76, median 0.66.
 * a 20 mm step held 4 s: MPC3 stays 5.4 mm short (static friction); here 0.73 mm remains at the
@@ -78,7 +78,8 @@ Measured (``hpea simulate --controller NAME --no-progress``, Table 1 plant and t
   have) saturates both and dominates the RMSE (78 against 76 mm there); every other segment
   is better here (1 Hz sine 2.4 against 8.2 mm).
 * noise figures: ``sigma_dp`` 0.02 N (0.5 N left a 4 Hz limit cycle of the d_p estimate on the
-  friction-free plant, +/-170 um); ``sigma_dv`` 3 N (paper scenario 1 N: 5.59 mm, 10 N: 5.24 mm).
+  friction-free plant, +/-170 um); ``sigma_dv`` 3 N (paper scenario 0.3 N: 6.16 mm, 1 N: 5.64 mm,
+  10 N: 5.30 mm).
   The simulated measurements are exact; with sensor noise a slower filter may be needed.
 
 QP, guard and counting

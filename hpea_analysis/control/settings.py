@@ -252,10 +252,12 @@ class OFMPCSettings(_Settings):
     sigma_F: float = _p(0.5, "N", "choice", "Kalman filter: pneumatic force measurement noise (std)")
     sigma_v: float = _p(1e-3, "m/s", "choice", "Kalman filter: velocity process noise (std per sample)")
     sigma_Fp: float = _p(0.5, "N", "choice", "Kalman filter: pneumatic force process noise (std per sample)")
-    #: 3 N per sample: the paper scenario's RMSE 5.35 mm (1 N: 5.59, 10 N: 5.24; 0.3 N: 6.08);
+    #: 3 N per sample: the paper scenario's RMSE 5.40 mm (0.3 N: 6.16, 1 N: 5.64, 10 N: 5.30);
     #: a faster filter gains little and passes more measurement noise.
     sigma_dv: float = _p(3.0, "N", "choice",
                          "Kalman filter: load-force disturbance random walk (std per sample)")
+    #: 0.02 N per sample: at 0.5 N the d_p estimate kept a 4 Hz limit cycle (+/-170 um) on a
+    #: friction-free plant; at 0.02 N the loop settles (paper scenario 5.40 mm, 0.5 N: 5.35).
     sigma_dp: float = _p(0.02, "N", "choice",
                          "Kalman filter: pneumatic-force offset random walk (std per sample)")
     target: str = _p("trajectory", "-", "choice",
