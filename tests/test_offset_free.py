@@ -287,3 +287,29 @@ def test_tuning_search_space_is_mpc3s_and_the_filter_speed():
     mpc3 = {d.name: (d.lower, d.upper, d.scale) for d in search_space("mpc3", SETTINGS_CLASSES["mpc3"])}
     assert {k: v for k, v in ours.items() if k != "sigma_dv"} == mpc3
     assert ours["sigma_dv"] == (0.05, 20.0, "log")
+
+
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
+@pytest.mark.parametrize("fld, index", [("x_p", None), ("F_p", None), ("x_d", 3), ("v_d", 0), ("a_d", 15),
+                                        ("v", None), ("P_A", None), ("P_B", None)])
+def test_bad_observation_fields(fld, index, value):
+    """Each observation field the controller reads (x_p, F_p, the x_d / v_d / a_d previews)
+    made non-finite: the QP is not solved, the sample is a counted non-finite observation with
+    a fallback, the command finite and within bounds, the filter's estimate finite. The fields
+    it does not read (v is estimated; the pressures enter through F_p): the sample solves."""
+    from hpea_analysis.verification.draws import bad_observation
+
+    m = build_ofmpc(P)
+    m.reset()
+    xd = np.linspace(0.0, 0.01, m.horizon + 1)
+    good = Observation.from_state(P, (0.0, 0.0, P.P_atm, P.P_atm), xd, v_d=np.full(m.horizon + 1, 0.1))
+    assert m.step(good).status == "solved"
+    cmd = m.step(bad_observation(good, fld, value, index))
+    lo, hi = m.command_space.lower, m.command_space.upper
+    assert np.all(np.isfinite(cmd.u)) and np.all(cmd.u >= lo) and np.all(cmd.u <= hi)
+    assert np.all(np.isfinite(m.estimate))
+    if fld in ("v", "P_A", "P_B"):
+        assert cmd.status == "solved" and m.counters["nonfinite_observations"] == 0
+    else:
+        assert cmd.status == "nonfinite_observation" and cmd.fallback in ("shifted_plan", "hold")
+        assert m.counters["nonfinite_observations"] == 1 and m.counters["solved"] == 1

@@ -345,6 +345,8 @@ class OffsetFreeMPC(MPC):
             F = self._m_hat * _pad(obs.a_d, N + 1) + self._c_hat * _pad(obs.v_d, N + 1) - dv
         else:
             F = np.full(N + 1, -dv)
+        if not np.all(np.isfinite(F)):  # a non-finite preview (or estimate) is not clipped into
+            return np.full(N * 2, np.nan)  # a bound: the sample is a non-finite observation
         lo, hi = self._ulo, self._uhi
         Fe = np.clip((1.0 - self.split) * F, lo[1], hi[1])
         Fp = np.clip(F - Fe, lo[0], hi[0])
