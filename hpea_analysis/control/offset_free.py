@@ -80,7 +80,12 @@ Measured (``hpea simulate --controller NAME --no-progress``, Table 1 plant and t
 * noise figures: ``sigma_dp`` 0.02 N (0.5 N left a 4 Hz limit cycle of the d_p estimate on the
   friction-free plant, +/-170 um); ``sigma_dv`` 3 N (paper scenario 0.3 N: 6.16 mm, 1 N: 5.64 mm,
   10 N: 5.30 mm).
-  The simulated measurements are exact; with sensor noise a slower filter may be needed.
+* sensor noise (``hpea_analysis.study.noise``, seed 7; MPC3 reads the exact velocity, this
+  controller estimates it from the noisy position): position 10 um + 5 um encoder + 500 Pa:
+  RMSE 5.38 mm (MPC3 8.69), F_e total variation 133 N/s (noise-free 98; MPC3 37); 50 um +
+  10 um + 2000 Pa: 5.34 mm, 362 N/s (MPC3 40). With ``sigma_x = 5e-5`` m the filter trusts the
+  position less: noise-free 5.70 mm, under the two noises 5.70 / 5.66 mm at 95 / 144 N/s.
+  The default (1e-5 m) is for the paper's exact measurements; noisy sensors want the larger.
 
 QP, guard and counting
 ----------------------
