@@ -68,9 +68,11 @@ Measured (``hpea simulate --controller NAME --no-progress``, Table 1 plant and t
   7.52 mm (-28 %); median time per sample 0.096 / 0.103 ms (MPC3 0.058 / 0.060 ms); no solver
   failure, fallback or bound violation. Eight perturbed plants (``perturbed_params``, seed
   2026, the model at the nominal mass and friction): RMSE ratio to MPC3 0.55-0.76, median 0.66.
-* a 20 mm step held 4 s: MPC3 stays 5.4 mm short (static friction); here 0.73 mm remains at the
-  end of the run: with F_sf = 18 N the integrating estimate pushes the stuck load through,
-  it slips and sticks again (stick-slip hunting, period ~1.5 s) -- the remaining limit.
+* a 20 mm step held 4 s: MPC3 stays 5.4 mm short (static friction). Here, with F_sf = 18 N,
+  the integrating estimate pushes the stuck load through, it slips past the target and sticks
+  again: stick-slip hunting between about -0.73 and +0.73 mm, a slip every ~0.75 s (mean |error|
+  over the last 2 s 0.68 mm) -- the remaining limit (a friction model in the target would be
+  the next step).
   Without Coulomb/static friction and with a constant unknown force of 8 N the mean error over
   the last second is 4 um (MPC3: 3.5 mm).
 * the identified paper trajectory (``scenarios/paper_identified.toml``): 44.7 mm against
