@@ -88,6 +88,20 @@ def test_estimate_counts():
     assert est.step_time_s == L.QP_SECONDS_AT_N_P_15["mpc2"]
 
 
+def test_offset_free_mpc_has_a_qp_time_and_warns_at_a_long_horizon():
+    """The offset-free MPC (ours) is estimated like the paper's MPCs: 1.1e-4 s at N_p = 15 (its
+    measured 0.096-0.103 ms median), so N_p = 60 expects 1.1e-4 x 4^3 = 7.0 ms (no warning under
+    T_s = 10 ms) and N_p = 80 expects 1.1e-4 x (80/15)^3 = 16.7 ms (a warning)."""
+    from hpea_analysis.control.settings import OWN_SETTINGS_CLASSES
+
+    cls = OWN_SETTINGS_CLASSES["ofmpc"]
+    est = L.estimate_run(1.0, 5e-4, 0.01, 60, "ofmpc")
+    assert est.step_time_s == pytest.approx(1.1e-4 * 64, rel=1e-12)
+    assert L.check_run(1.0, TABLE1.dt_plant, cls(N_p=60), "ofmpc")[1] == []
+    _, warnings = L.check_run(1.0, TABLE1.dt_plant, cls(N_p=80), "ofmpc")
+    assert len(warnings) == 1 and "[ofmpc] N_p = 80" in warnings[0]
+
+
 def test_default_runs_are_within_the_limits_and_warn_nothing():
     for name, cls in ((n, c) for n, c in __import__("hpea_analysis.control.settings", fromlist=["x"])
                       .SETTINGS_CLASSES.items()):

@@ -57,8 +57,9 @@ TIMESERIES_MEMORY_PER_STEP = 2 * TIMESERIES_BYTES_PER_STEP + 13 * 8
 PLANT_STEPS_PER_S = 100_000.0
 #: Median controller time per sample [s] at N_p = 15 on this machine (README, ``make bench``
 #: of 2026-12-13, the upper ends of the ranges); the estimate scales it by (N_p / 15)^3 (a
-#: dense QP's factorisation).
-QP_SECONDS_AT_N_P_15 = {"mpc1": 1.6e-3, "mpc2": 1.3e-4, "mpc3": 7.0e-5}
+#: dense QP's factorisation). The offset-free MPC (ours) solves MPC3's QP plus its filter and
+#: targets: 0.096-0.103 ms median on the paper and golden scenarios (hpea simulate, 2026-12-15).
+QP_SECONDS_AT_N_P_15 = {"mpc1": 1.6e-3, "mpc2": 1.3e-4, "mpc3": 7.0e-5, "ofmpc": 1.1e-4}
 
 
 @dataclass(frozen=True)
