@@ -37,6 +37,7 @@ study: $(STAMP)
 	$(BIN)/hpea study studies/small.toml --out studies/small
 	$(BIN)/hpea study studies/trajectory_family.toml --out studies/trajectory_family
 	$(BIN)/hpea study studies/monte_carlo.toml --out studies/monte_carlo
+	$(BIN)/hpea study studies/monte_carlo_ofmpc.toml --out studies/monte_carlo_ofmpc
 
 # the shipped small equal-budget tuning (issue 16; resumable); studies/tune_full.toml is the full one
 tune: $(STAMP)
