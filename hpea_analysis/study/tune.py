@@ -1,6 +1,6 @@
 """Equal-budget tuning of the controllers with optuna on Dask (issue 16, ``hpea tune``).
 
-For every controller and every repeat, one optuna study (TPE, seeded) in the tuning folder's
+For every controller and every repeat, one optuna study (TPE or CMA-ES, seeded) in the tuning folder's
 SQLite database (``tune.sqlite``, :class:`optuna.storages.RDBStorage`), all with the **same
 budget** of trials; a trial is one closed-loop evaluation of the objective: the mean position
 RMSE [mm] over the training scenarios (one :func:`hpea_analysis.study.run.run_one` row per
@@ -8,12 +8,32 @@ scenario, the rows of one trial in one Dask task).
 
 Ask and tell, in batches: each study asks ``parallel`` trials, their tasks go to the cluster
 (every study's batch at once, so the workers stay busy), and when a batch is complete its trials
-are told in trial order before the next batch is asked. The sampler of each batch is seeded from
+are told in trial order before the next batch is asked. The sampler of each batch (the tuning
+file's ``sampler``, :func:`make_sampler`) is seeded from
 ``SeedSequence([seed, repeat, crc32(controller), first trial number])``: the trials do not
 depend on the number of workers or the order of completion, and a run interrupted between
 batches resumes exactly as if uninterrupted. Trials asked but not told when a run was interrupted
 (RUNNING in the database) are evaluated with their stored parameters on resume; a larger budget
 runs only the remaining trials.
+
+Trial 0 of every study is the controller's Table 1 (or params-file) tuning of its tunable
+settings, enqueued (``optuna.Study.enqueue_trial``, user attribute ``start = "table1"``) when
+the study is created and every value lies inside its search range (else one line says which
+value is outside and nothing is enqueued, never clipped). The best feasible trial is then never
+worse than Table 1 on the training set when Table 1 is feasible. A resumed study is never
+enqueued again (the storage holds the enqueued trial); a study stored before the enqueue existed
+is not given one afterwards (counted: ``table1_trial`` None with the reason).
+
+Samplers. ``"tpe"``: :class:`optuna.samplers.TPESampler` (``constant_liar``; reads the
+constraints), the default and the behaviour before the sampler choice existed (the same seeds
+give the same trials). ``"cmaes"``: :class:`optuna.samplers.CmaEsSampler` (package ``cmaes``),
+seeded the same way. The integer ``N_p`` is sampled by CMA-ES with margin (optuna's
+``with_margin``, documented for ``IntDistribution``) when the space has an integer dimension;
+the first trials, before one is complete, come from its independent sampler (optuna's
+``RandomSampler``, same seed), as do those of a space CMA-ES cannot take (categorical: none is
+declared): every trial's origin is counted (``sampled_by``). CmaEsSampler does not read optuna
+constraints: an infeasible trial is still recorded and never chosen best, but CMA-ES ranks it
+by its RMSE.
 
 Infeasible, not penalised: a trial is *infeasible* when a run of it had a solver failure or a
 fallback, a bound violation (input, rate, applied command, non-finite), or a controller sample
@@ -31,7 +51,9 @@ Afterwards the Table 1 settings and each repeat's best feasible trial are evalua
 training and the held-out scenarios (rows cached in ``evaluations/study.sqlite``, a
 :class:`~hpea_analysis.study.store.StudyStore`; outside the budget, the same for every
 controller), and :func:`summarize_tuning` writes ``tuning.json``: tuned settings, RMSE before and
-after, the ranking with 95 % t-intervals over the repeats and whether MPC3 wins.
+after, the ranking with 95 % t-intervals over the repeats and whether MPC3 wins. With a
+``[monte_carlo]`` table the same variants are run through that study's plan
+(:mod:`hpea_analysis.study.tune_mc`), summarized under ``monte_carlo``.
 """
 
 from __future__ import annotations
@@ -39,6 +61,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+import warnings
 import zlib
 from contextlib import ExitStack
 from dataclasses import asdict, dataclass
@@ -51,11 +74,12 @@ from hpea_analysis.files import json_clean, write_json
 from hpea_analysis.params import ParameterError
 from hpea_analysis.study.plan import RunInput, code_version, run_key
 from hpea_analysis.study.spec import NoiseSpec
-from hpea_analysis.study.tune_spec import TuneSpec, apply_values, load_tune
+from hpea_analysis.study.tune_spec import TuneError, TuneSpec, apply_values, load_tune, table1_start
 
 __all__ = ["TuneOutcome", "run_tuning", "judge", "summarize_tuning", "study_name", "sampler_seed",
            "trial_inputs", "cli_tune", "TUNE_DB", "TUNING_JSON", "EVAL_FOLDER",
-           "best_trial", "t_interval", "storage_for"]
+           "best_trial", "t_interval", "storage_for", "make_sampler", "table1_trial", "sampled_by",
+           "START_ATTR", "START_TABLE1"]
 
 TUNE_DB = "tune.sqlite"
 TUNING_JSON = "tuning.json"
@@ -64,6 +88,12 @@ EVAL_FOLDER = "evaluations"
 CONSTRAINTS = ("solver", "bounds", "timing")
 #: The timing figure of a run each timing rule compares with T_s [ms].
 TIMING_FIELD = {"max": "calc_max_warm_ms", "p99": "calc_p99_ms", "count": "calc_max_warm_ms"}
+#: User attribute of the enqueued start trial, and its value for Table 1's tuning.
+START_ATTR = "start"
+START_TABLE1 = "table1"
+#: The warning CmaEsSampler gives at every tell of a trial with constraints (stated in the
+#: module docstring and tuning.json instead of repeated per trial).
+_CMA_CONSTRAINT_WARNING = "Constraints have been set, but CmaEsSampler will not use them"
 
 
 def study_name(controller: str, repeat: int) -> str:
@@ -139,15 +169,27 @@ class TuneOutcome:
     evaluation_runs: int
     workers: int
     wall_s: float
+    monte_carlo_runs: int = 0
 
     def to_dict(self) -> dict:
         return asdict(self)
 
 
-def _sampler(seed: int):
+def make_sampler(kind: str, seed: int, space=()):
+    """The optuna sampler ``kind`` (:data:`~hpea_analysis.study.tune_spec.SAMPLERS`) seeded with
+    ``seed``: ``"tpe"`` TPESampler with constant liar; ``"cmaes"`` CmaEsSampler, with margin
+    when ``space`` has an integer dimension (its independent sampler: RandomSampler, same seed)."""
     import optuna
 
-    return optuna.samplers.TPESampler(seed=seed, constant_liar=True)
+    if kind == "tpe":
+        return optuna.samplers.TPESampler(seed=seed, constant_liar=True)
+    if kind == "cmaes":
+        with_margin = any(d.scale == "int" for d in space)
+        with warnings.catch_warnings():  # with_margin is marked experimental by optuna
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            return optuna.samplers.CmaEsSampler(seed=seed, with_margin=with_margin,
+                                                warn_independent_sampling=False)
+    raise TuneError(f"sampler = {kind!r}: expected one of ['tpe', 'cmaes']")
 
 
 def _distributions(space) -> dict:
@@ -177,6 +219,16 @@ class _Job:
         self.study = optuna.create_study(study_name=self.name, storage=storage,
                                          direction="minimize", load_if_exists=True)
         self.dists = _distributions(spec.spaces[controller])
+        stored = self.study.user_attrs.get("sampler")
+        if stored is None and self.study.get_trials(deepcopy=False):
+            stored = "tpe"  # a study stored before the sampler choice existed: TPE
+        if stored is not None and stored != spec.sampler:
+            raise TuneError(f"sampler = {spec.sampler!r}: study {self.name} in {TUNE_DB} was "
+                            f"sampled with {stored!r}; resume it with that sampler or use another --out")
+        if stored is None:
+            self.study.set_user_attr("sampler", spec.sampler)
+        self.start_values, self.start_outside = table1_start(
+            spec.settings[controller], spec.nominal, spec.spaces[controller])
         self.batch: dict[int, Any] = {}     # trial number -> optuna Trial
         self.verdicts: dict[int, tuple] = {}  # trial number -> (state, verdict)
 
@@ -191,6 +243,20 @@ class _Job:
     def n_told(self) -> int:
         return sum(1 for t in self.trials() if t.state.is_finished())
 
+    def enqueue_table1(self) -> str:
+        """Enqueue Table 1's tuning as trial 0 of a new study: ``"enqueued"``; ``"stored"`` when
+        the storage holds it already (a resumed study: never twice); otherwise the reason it is
+        not enqueued (a value outside its range; a study stored before the enqueue existed)."""
+        trials = self.study.get_trials(deepcopy=False)
+        if any(t.user_attrs.get(START_ATTR) == START_TABLE1 for t in trials):
+            return "stored"
+        if self.start_outside:
+            return "not enqueued: " + "; ".join(self.start_outside)
+        if trials:
+            return "not enqueued: the study has trials stored before the Table 1 start existed"
+        self.study.enqueue_trial(self.start_values, user_attrs={START_ATTR: START_TABLE1})
+        return "enqueued"
+
     def ask_batch(self) -> list:
         """Trials of the next batch: the interrupted RUNNING ones first, else ``parallel`` new."""
         import optuna
@@ -198,12 +264,15 @@ class _Job:
         stale = self.running()
         if stale:
             trials = [optuna.trial.Trial(self.study, t._trial_id) for t in stale]
-        else:
-            n_all = len(self.study.get_trials(deepcopy=False))
+        else:  # an enqueued (WAITING) trial is the first one asked; it is not started yet
+            n_all = sum(1 for t in self.study.get_trials(deepcopy=False)
+                        if t.state != optuna.trial.TrialState.WAITING)
             n = min(self.spec.parallel, self.spec.budget - n_all)
             if n <= 0:
                 return []
-            self.study.sampler = _sampler(sampler_seed(self.spec, self.controller, self.repeat, n_all))
+            self.study.sampler = make_sampler(
+                self.spec.sampler, sampler_seed(self.spec, self.controller, self.repeat, n_all),
+                self.spec.spaces[self.controller])
             trials = [self.study.ask(self.dists) for _ in range(n)]
         self.batch = {t.number: t for t in trials}
         self.verdicts = {}
@@ -221,12 +290,14 @@ class _Job:
             trial.set_user_attr("feasible", bool(v.get("feasible", False)))
             trial.set_user_attr("error", v.get("error", ""))
             trial.set_user_attr("code_version", code_version())
-            if state == "complete":
-                for k in constrained_keys(self.spec.timing_rule):  # TPE reads them (optuna >= 5)
-                    trial.set_constraint(k, float(v["constraints"][k]))
-                self.study.tell(trial, v["objective"])
-            else:
-                self.study.tell(trial, state=optuna.trial.TrialState.FAIL)
+            with warnings.catch_warnings():  # CmaEsSampler ignores constraints: stated once
+                warnings.filterwarnings("ignore", message=_CMA_CONSTRAINT_WARNING)
+                if state == "complete":
+                    for k in constrained_keys(self.spec.timing_rule):  # TPE reads them (optuna >= 5)
+                        trial.set_constraint(k, float(v["constraints"][k]))
+                    self.study.tell(trial, v["objective"])
+                else:
+                    self.study.tell(trial, state=optuna.trial.TrialState.FAIL)
         n = len(self.batch)
         self.batch, self.verdicts = {}, {}
         return n
@@ -265,14 +336,18 @@ def run_tuning(spec: TuneSpec, out: str | Path, scheduler: str | None = None,
     out.mkdir(parents=True, exist_ok=True)
     storage = storage_for(out)
     jobs = [_Job(spec, storage, c, r) for r in range(spec.repeats) for c in spec.controllers]
+    starts: dict[str, str] = {}
     for j in jobs:
         j.study.set_user_attr("spec", json_clean(spec.to_dict()))
+        starts[j.name] = j.enqueue_table1()
+        if starts[j.name] not in ("enqueued", "stored"):
+            log(f"tune {spec.name}: {j.name}: Table 1 start {starts[j.name]}")
     told = sum(j.n_told() for j in jobs)
     stale = sum(len(j.running()) for j in jobs)
     total = len(jobs) * spec.budget
     log(f"tune {spec.name}: {len(jobs)} studies x budget {spec.budget} = {total} trials, "
         f"{told} already told, {stale} interrupted trials to re-evaluate")
-    counts = dict(trials=0, runs=0, lost_retried=0, task_errors=0, eval_runs=0)
+    counts = dict(trials=0, runs=0, lost_retried=0, task_errors=0, eval_runs=0, mc_runs=0)
     cluster: dict = {"workers": 0}
     with ExitStack() as stack:
 
@@ -285,8 +360,15 @@ def run_tuning(spec: TuneSpec, out: str | Path, scheduler: str | None = None,
         if told < total:
             _drive(jobs, client(), spec, counts, progress, total - told, log)
         evaluations = _evaluate(spec, jobs, out, client, counts, log)
+        mc = None
+        if spec.monte_carlo is not None:
+            from hpea_analysis.study.tune_mc import run_monte_carlo
+
+            mc = run_monte_carlo(spec, _variants(spec, jobs), out, client, counts, log)
     n_workers = cluster["workers"]
     summary = summarize_tuning(spec, jobs, evaluations)
+    if mc is not None:
+        summary["monte_carlo"] = mc
     summary["outcome"] = {"trials_computed": counts["trials"], "lost_retried": counts["lost_retried"],
                           "task_errors": counts["task_errors"]}
     write_json(out / TUNING_JSON, summary)
@@ -294,7 +376,8 @@ def run_tuning(spec: TuneSpec, out: str | Path, scheduler: str | None = None,
                        resumed_running=stale, computed_trials=counts["trials"],
                        closed_loop_runs=counts["runs"], lost_retried=counts["lost_retried"],
                        task_errors=counts["task_errors"], evaluation_runs=counts["eval_runs"],
-                       workers=n_workers, wall_s=time.perf_counter() - t0)
+                       workers=n_workers, wall_s=time.perf_counter() - t0,
+                       monte_carlo_runs=counts["mc_runs"])
 
 
 def _submit(client, ris, tag, attempt):
@@ -380,6 +463,49 @@ def best_trial(job):
     ok = [t for t in job.trials() if t.state == optuna.trial.TrialState.COMPLETE
           and t.user_attrs.get("feasible")]
     return min(ok, key=lambda t: (t.value, t.number)) if ok else None
+
+
+def table1_trial(job):
+    """The stored Table 1 start trial of ``job`` (a FrozenTrial), or None."""
+    return next((t for t in job.trials() if t.user_attrs.get(START_ATTR) == START_TABLE1), None)
+
+
+def sampled_by(job) -> dict[str, int]:
+    """Where each stored trial's values came from: ``table1`` (the enqueued start) and, for TPE,
+    ``tpe``; for CMA-ES, ``cmaes`` (a trial CMA-ES sampled: its ``...:generation`` system
+    attribute) and ``independent`` (its independent RandomSampler: before a trial was complete,
+    or a parameter CMA-ES cannot take)."""
+    import optuna
+
+    ts = [t for t in job.trials() if t.state != optuna.trial.TrialState.WAITING]
+    start = sum(1 for t in ts if t.user_attrs.get(START_ATTR) == START_TABLE1)
+    rest = [t for t in ts if t.user_attrs.get(START_ATTR) != START_TABLE1]
+    if job.spec.sampler != "cmaes":
+        return {"table1": start, job.spec.sampler: len(rest)}
+    cma = sum(1 for t in rest if any(k.endswith(":generation") for k in t.system_attrs))
+    return {"table1": start, "cmaes": cma, "independent": len(rest) - cma}
+
+
+def _start_record(job, bt) -> dict[str, Any]:
+    """The Table 1 start of one study and how the best trial compares with it (training set)."""
+    import optuna
+
+    t1 = table1_trial(job)
+    done = t1 is not None and t1.state == optuna.trial.TrialState.COMPLETE
+    feasible = bool(done and t1.user_attrs.get("feasible"))
+    if t1 is not None:
+        status = "enqueued as trial 0"
+    elif job.start_outside:
+        status = "not enqueued: " + "; ".join(job.start_outside)
+    else:
+        status = "not enqueued: the study has trials stored before the Table 1 start existed"
+    return {"table1_trial": None if t1 is None else t1.number,
+            "table1_start": status,
+            "table1_objective_mm": t1.value if done else None,
+            "table1_feasible": None if t1 is None or not done else feasible,
+            "never_worse_than_table1": (bool(bt.value <= t1.value)
+                                        if feasible and bt is not None else None),
+            "sampled_by": sampled_by(job)}
 
 
 def _trial_counts(job) -> dict[str, int]:
@@ -480,14 +606,16 @@ def summarize_tuning(spec: TuneSpec, jobs, evaluations) -> dict[str, Any]:
                    "best_trial": None if bt is None else bt.number,
                    "best_objective_mm": None if bt is None else bt.value,
                    "values": None if bt is None else {d.name: bt.params[d.name] for d in spec.spaces[c]},
-                   "after": None}
+                   "after": None, **_start_record(j, bt)}
             if bt is not None and f"r{j.repeat}" in ev:
                 rec["after"] = {w: _figures(ev[f"r{j.repeat}"][w], spec.timing_rule) for w in ("training", "heldout")}
             reps.append(rec)
         after = {w: t_interval([r["after"][w]["mean_rmse_mm"] for r in reps if r["after"]])
                  for w in ("training", "heldout")}
+        _, outside = table1_start(spec.settings[c], spec.nominal, spec.spaces[c])
         per[c] = {"space": [d.to_dict() for d in spec.spaces[c]], "table1": table1,
-                  "before": before, "repeats": reps, "after": after}
+                  "before": before, "repeats": reps, "after": after,
+                  "table1_outside_range": outside}
     rank = sorted(spec.controllers, key=lambda c: (_nan_last(per[c]["after"]["heldout"]["mean"]), c))
     rank_before = sorted(spec.controllers,
                          key=lambda c: (_nan_last(per[c]["before"]["heldout"]["mean_rmse_mm"]), c))
@@ -500,8 +628,8 @@ def summarize_tuning(spec: TuneSpec, jobs, evaluations) -> dict[str, Any]:
     trials = {c: [r["counts"]["trials"] for r in per[c]["repeats"]] for c in spec.controllers}
     return {"name": spec.name, "description": spec.description, "seed": spec.seed,
             "budget": spec.budget, "repeats": spec.repeats, "parallel": spec.parallel,
-            "sampler": f"optuna {optuna.__version__} TPESampler (constant_liar, constraints), "
-                       "seeded per batch",
+            "sampler": _sampler_text(spec, optuna.__version__),
+            "sampler_kind": spec.sampler,
             "objective": "mean position RMSE over the training scenarios [mm]",
             "timing_rule": spec.timing_rule,
             "controllers": list(spec.controllers),
@@ -514,6 +642,17 @@ def summarize_tuning(spec: TuneSpec, jobs, evaluations) -> dict[str, Any]:
             "ranking_after_heldout": rank, "ranking_before_heldout": rank_before,
             "first_per_repeat": first_per_repeat,
             "answer": _answer(spec, per, rank, first_per_repeat)}
+
+
+def _sampler_text(spec, version: str) -> str:
+    if spec.sampler == "cmaes":
+        margin = any(d.scale == "int" for sp in spec.spaces.values() for d in sp)
+        return (f"optuna {version} CmaEsSampler ({'with margin for the integer N_p, ' if margin else ''}"
+                "independent RandomSampler before a trial is complete; it does not read the "
+                "constraints: infeasible trials are recorded, never best), seeded per batch, "
+                "Table 1 as trial 0")
+    return (f"optuna {version} TPESampler (constant_liar, constraints), seeded per batch, "
+            "Table 1 as trial 0")
 
 
 def _nan_last(v) -> float:

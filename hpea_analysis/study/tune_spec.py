@@ -12,6 +12,7 @@ A tuning file is TOML::
     timing = "max"                 # a trial is too slow when a sample's time > T_s: "max" (the
                                    # slowest warm sample) or "p99" (its 99th percentile);
                                    # "count": counted and reported, not a constraint
+    sampler = "tpe"                # "tpe" (optuna's TPESampler, default) or "cmaes" (CmaEsSampler)
     controllers = ["mpc1", "mpc2", "mpc3", "linear"]
     params = "plant.toml"          # optional: plant and Table 1 settings overrides (hpea params)
 
@@ -27,6 +28,16 @@ A tuning file is TOML::
     N_p = [5, 20]                  # inside the declared range (the settings class's ``tunable``)
     "Q[0]" = [1e5, 1e7]
     fixed = ["kappa"]              # stays at its Table 1 / params-file value
+
+    [monte_carlo]                  # optional: the tuned controllers under a study's Monte Carlo
+    study = "small.toml"           # a study file (relative to this file, the working directory or
+                                   # studies/): its scenario, factors, noise and seed
+    cases = 50                     # random draws (the study's ``runs``; x grid points if any)
+
+Trial 0 of every tuning study is the Table 1 (or params-file) tuning of the controller's
+tunable settings (``optuna.Study.enqueue_trial``), when each of its values lies inside the
+search range; :func:`table1_start` says which do not (the enqueue is then skipped, never
+clipped).
 
 A scenario is ``"paper"`` (:func:`~hpea_analysis.sim.scenarios.paper_scenario`),
 ``"identified"`` (``scenarios/paper_identified.toml``), ``"member:K"`` (the K-th member, from 0,
@@ -52,8 +63,9 @@ from typing import Any, Mapping
 from hpea_analysis.params import HPEAInputError, Params, read_toml
 from hpea_analysis.study.spec import REPO_ROOT, StudyError, _scenario
 
-__all__ = ["TuneError", "Dimension", "TuneSpec", "load_tune", "tune_from_mapping", "search_space",
-           "apply_values", "MATCHING_SET", "SCALES", "MAX_BUDGET", "TIMING_RULES"]
+__all__ = ["TuneError", "Dimension", "TuneSpec", "MonteCarloSpec", "load_tune", "tune_from_mapping",
+           "search_space", "apply_values", "table1_start", "MATCHING_SET", "SCALES", "MAX_BUDGET",
+           "TIMING_RULES", "SAMPLERS", "MAX_MC_CASES"]
 
 #: The trajectory family's matching set (issue 17): ``member:K`` scenarios.
 MATCHING_SET = REPO_ROOT / "studies" / "paper_matching_set.toml"
@@ -62,9 +74,13 @@ SCALES = ("log", "linear", "int")
 TIMING_RULES = ("max", "p99", "count")
 #: Largest budget accepted (trials per controller and repeat).
 MAX_BUDGET = 100_000
+#: The optuna samplers a tuning file may name (``sampler = ...``).
+SAMPLERS = ("tpe", "cmaes")
+#: Largest number of Monte Carlo cases accepted (``[monte_carlo] cases``).
+MAX_MC_CASES = 100_000
 _PI_FIELDS = ("K_pp", "K_Ip")
 _TOP = {"name", "description", "seed", "budget", "repeats", "parallel", "controllers", "params",
-        "training", "heldout", "space", "timing"}
+        "training", "heldout", "space", "timing", "sampler", "monte_carlo"}
 _MEMBER = re.compile(r"^member:(\d+)$")
 
 
@@ -217,6 +233,48 @@ def apply_values(settings, params: Params, space: tuple, values: Mapping[str, An
             params.replace(**p_changes) if p_changes else params)
 
 
+def table1_start(settings, params: Params, space: tuple) -> tuple[dict[str, Any], list[str]]:
+    """The values of ``settings`` and ``params`` (Table 1's, or a params file's) for the
+    dimensions of ``space`` (optuna parameter name -> value) and the list of those outside their
+    search range (``"N_p = 15 outside [5, 10] samples"``; empty: the start can be enqueued)."""
+    values: dict[str, Any] = {}
+    outside = []
+    for d in space:
+        v = getattr(params if d.target == "params" else settings, d.field)
+        v = v[d.index] if d.index >= 0 else v
+        values[d.name] = int(v) if d.scale == "int" else float(v)
+        if not d.lower <= values[d.name] <= d.upper:
+            outside.append(f"{d.name} = {values[d.name]:g} outside [{d.lower:g}, {d.upper:g}]"
+                           + (f" {d.unit}" if d.unit else ""))
+    return values, outside
+
+
+@dataclass(frozen=True)
+class MonteCarloSpec:
+    """The ``[monte_carlo]`` table: the tuned controllers run through a study's plan.
+
+    Parameters
+    ----------
+    study_file : str
+        The study file as written in the tuning file.
+    study : StudySpec
+        The validated study (its scenario, factors, noise, seed; ``runs`` = ``cases``). Its
+        controllers, nominal plant and settings are replaced per variant by the tuning's.
+    cases : int
+        Random draws (the study's ``runs``; times the grid points of a grid factor).
+    """
+
+    study_file: str
+    study: Any
+    cases: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"study": self.study_file, "cases": self.cases, "study_name": self.study.name,
+                "study_seed": self.study.seed, "scenario": self.study.scenario.to_mapping(),
+                "factors": [f.to_dict() for f in self.study.factors],
+                "noise": self.study.noise.to_dict()}
+
+
 @dataclass(frozen=True)
 class TuneSpec:
     """A validated tuning file (see the module docstring)."""
@@ -237,6 +295,8 @@ class TuneSpec:
     heldout_time_scale: float
     timing_rule: str = "max"
     source: str = ""
+    sampler: str = "tpe"
+    monte_carlo: MonteCarloSpec | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {"name": self.name, "description": self.description, "seed": self.seed,
@@ -248,7 +308,9 @@ class TuneSpec:
                 "training": [sc.to_mapping() for sc in self.training],
                 "heldout": [sc.to_mapping() for sc in self.heldout],
                 "training_time_scale": self.training_time_scale,
-                "heldout_time_scale": self.heldout_time_scale, "timing": self.timing_rule}
+                "heldout_time_scale": self.heldout_time_scale, "timing": self.timing_rule,
+                "sampler": self.sampler,
+                "monte_carlo": None if self.monte_carlo is None else self.monte_carlo.to_dict()}
 
 
 def load_tune(path: str | Path) -> TuneSpec:
@@ -331,6 +393,10 @@ def tune_from_mapping(data: Mapping[str, Any], origin: str = "tune",
     if timing not in TIMING_RULES:
         raise err(f"timing = {timing!r}: expected one of {list(TIMING_RULES)}")
 
+    sampler = data.get("sampler", "tpe")
+    if sampler not in SAMPLERS:
+        raise err(f"sampler = {sampler!r}: expected one of {list(SAMPLERS)}")
+
     config, ctrls, known = config_and_controllers(data, folder, err)
     space_tab = data.get("space", {})
     if not isinstance(space_tab, Mapping):
@@ -361,8 +427,53 @@ def tune_from_mapping(data: Mapping[str, Any], origin: str = "tune",
         if repr(sc.to_mapping()["segment"]) in train_keys:
             raise err(f"heldout.scenarios: {sc.name!r} is also a training scenario (held-out "
                       "scenarios must be ones the tuning never saw)")
+    mc = _monte_carlo(data, folder, err, config.params, ctrls[0])
     return TuneSpec(name=name, description=description, seed=int(seed), budget=budget,
                     repeats=repeats, parallel=parallel, controllers=tuple(ctrls),
                     nominal=config.params, settings=settings, spaces=spaces, training=training,
                     heldout=heldout, training_time_scale=ts_train, heldout_time_scale=ts_held,
-                    timing_rule=timing, source=origin)
+                    timing_rule=timing, source=origin, sampler=sampler, monte_carlo=mc)
+
+
+def _monte_carlo(data, folder, err, nominal: Params, controller: str) -> MonteCarloSpec | None:
+    """The ``[monte_carlo]`` table, validated: the study file (every bad field of it named), its
+    nominal plant equal to the tuning's, and its plan of ``cases`` (every drawn plant valid and
+    every scenario in the stroke) before anything runs."""
+    from dataclasses import replace
+
+    from hpea_analysis.study.plan import plan
+    from hpea_analysis.study.spec import StudyError, _resolve, load_study
+
+    if "monte_carlo" not in data:
+        return None
+    tab = data["monte_carlo"]
+    if not isinstance(tab, Mapping):
+        raise err(f"monte_carlo = {tab!r}: expected a table [monte_carlo] with study and cases")
+    for k in tab:
+        if k not in ("study", "cases"):
+            raise err(f"monte_carlo.{k}: unknown key (keys: cases, study)")
+    path = tab.get("study")
+    if not isinstance(path, str) or not path:
+        raise err(f"monte_carlo.study = {path!r}: expected the path of a study file")
+    cases = tab.get("cases")
+    if not isinstance(cases, int) or isinstance(cases, bool) or not 1 <= cases <= MAX_MC_CASES:
+        raise err(f"monte_carlo.cases = {cases!r}: expected an integer in [1, {MAX_MC_CASES}]")
+    resolved = _resolve(path, folder)
+    if not resolved.is_file():
+        raise err(f"monte_carlo.study = {path!r}: no such file")
+    try:
+        study = load_study(resolved)
+    except StudyError as exc:
+        raise err(f"monte_carlo.study: {exc}") from None
+    if study.nominal != nominal:
+        diff = sorted(k for k, v in study.nominal.to_dict().items() if nominal.to_dict().get(k) != v)
+        raise err(f"monte_carlo.study = {path!r}: its nominal plant differs from the tuning's in "
+                  f"{', '.join(diff)} (the tuned controllers are evaluated on the tuning's plant: "
+                  "give both files the same params)")
+    study = replace(study, runs=cases)
+    try:  # the plan of one controller: every case valid before anything runs
+        plan(replace(study, controllers=(controller,),
+                     settings={controller: study.settings.get(controller)}))
+    except StudyError as exc:
+        raise err(f"monte_carlo.study: {exc}") from None
+    return MonteCarloSpec(study_file=path, study=study, cases=cases)
