@@ -48,6 +48,12 @@ def test_tiny_budget_stores_trials_equal_budgets_and_resumes_only_the_rest(tmp_p
     assert (o.studies, o.already_told, o.computed_trials, o.closed_loop_runs) == (2, 0, 12, 12)
     assert o.task_errors == 0 and o.lost_retried == 0
     assert _states(out) == {"COMPLETE": 12}
+    # trial 0 of each study is Table 1's tuning (LinearPDSettings / MPC2Settings defaults and
+    # TABLE1's PI gains, the values printed in the paper's Table 1)
+    for c in ("linear", "mpc2"):
+        t0 = optuna.load_study(study_name=f"{c}-r0", storage=storage_for(out)).trials[0]
+        assert t0.user_attrs["start"] == "table1"
+        assert t0.params == {d.name: _table1_value(c, d) for d in spec.spaces[c]}
     s = (out / TUNING_JSON).read_text(encoding="utf-8")
     assert '"equal_budget": true' in s
     # interrupted: a batch asked (2 of a larger budget of 8) and never told, then resumed
@@ -58,6 +64,9 @@ def test_tiny_budget_stores_trials_equal_budgets_and_resumes_only_the_rest(tmp_p
     assert (o2.already_told, o2.resumed_running) == (12, 2)
     assert o2.computed_trials == 4  # the 2 interrupted linear trials + 2 new mpc2 ones: the rest
     assert _states(out) == {"COMPLETE": 16}
+    for c in ("linear", "mpc2"):  # resumed twice: the Table 1 start is still there once
+        trials = optuna.load_study(study_name=f"{c}-r0", storage=storage_for(out)).trials
+        assert [t.number for t in trials if t.user_attrs.get("start") == "table1"] == [0]
     o3 = run_tuning(spec8, out, scheduler=cluster.scheduler_address, progress=False, log=lambda m: None)
     assert (o3.computed_trials, o3.evaluation_runs, o3.workers) == (0, 0, 0)  # nothing, no cluster
     # the report section renders the folder; its answer is the summary's
@@ -72,6 +81,12 @@ def test_tiny_budget_stores_trials_equal_budgets_and_resumes_only_the_rest(tmp_p
     sec = tuning_section(None, folders=[out])
     assert sec.key == "tuning" and sec.results["tunings"]["tune_test"]["budget"] == 8
     assert "no tuning results" in str(tuning_section(None, folders=[]).blocks[1].text).lower()
+
+
+def _table1_value(controller, d):
+    obj = TABLE1 if d.target == "params" else SETTINGS_CLASSES[controller]()
+    v = getattr(obj, d.field)
+    return v[d.index] if d.index >= 0 else v
 
 
 def _linear_result(**row_changes):
@@ -144,7 +159,7 @@ _BASE = ('name = "t"\nseed = 1\nrepeats = 1\ncontrollers = ["linear"]\n'
     ("budget = 3\n", '[space.linear]\nfixed = ["K_Pc", "K_Dc", "K_Pm", "K_Dm", "K_pp", "K_Ip"]\n',
      "nothing to tune"),
     ("budget = 3\n", '[space.mpc3]\nN_p = [5, 10]\n', "not one of the controllers"),
-    ("budget = 3\nsampler = 'grid'\n", "", "unknown key 'sampler'"),
+    ("budget = 3\nsampler = 'grid'\n", "", "sampler = 'grid': expected one of ['tpe', 'cmaes']"),
     ("budget = 3\ntiming = 'mean'\n", "", "timing = 'mean'"),
 ])
 def test_bad_tuning_files_exit_2_with_one_line(tmp_path, capsys, top, tables, needle):
