@@ -91,10 +91,11 @@ def _variant_order(v: str) -> tuple:
     return (0, 0) if v == "table1" else (1, int(v[1:]) if v[1:].isdigit() else 0)
 
 
-def _mc_blocks(name: str, mc: dict) -> list:
-    """The Monte Carlo of the tuned controllers (``tuning.json``'s ``monte_carlo``)."""
+def _mc_blocks(name: str, mc: dict, controllers) -> list:
+    """The Monte Carlo of the tuned controllers (``tuning.json``'s ``monte_carlo``), the
+    controllers in the tuning file's order."""
     variants = sorted(mc["variants"], key=_variant_order)
-    ctrls = [c for c in mc["rmse_mm"]]
+    ctrls = [c for c in controllers if c in mc["rmse_mm"]]
     out = [Text(f"**Monte Carlo of `{name}`'s controllers**: study `{mc['study']}` "
                 f"({mc['study_name']}, seed {mc['seed']}, scenario {mc['scenario']}), "
                 f"{mc['cases']} cases per variant; {mc['runs_planned']} runs planned, "
@@ -232,7 +233,7 @@ def tuning_section(ctx, folders=None):
                                 + [f"tuned, repeat {r['repeat']}" for r in reps], srows,
                                 caption=f"{c}: tuned settings beside Table 1's"))
         if s.get("monte_carlo"):
-            blocks += _mc_blocks(s["name"], s["monte_carlo"])
+            blocks += _mc_blocks(s["name"], s["monte_carlo"], s["controllers"])
         blocks.append(Bullets([f"Does MPC3 win when every controller gets the same tuning effort? "
                                f"{s['answer']['text']}"]))
     return Section("tuning", "After equal tuning", blocks=blocks, json_files={},
