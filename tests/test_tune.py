@@ -204,6 +204,11 @@ def test_shipped_tuning_files_are_valid_with_equal_budgets():
     for p in files:
         spec = load_tune(p)
         assert spec.controllers == ("mpc1", "mpc2", "mpc3", "linear") and spec.repeats == 3
+        assert spec.sampler == "tpe"  # the default, written out
+    # the Monte Carlo of the tuned controllers: the small study and the full one (issue 16 s. 1)
+    small, full = load_tune(root / "tune_small.toml"), load_tune(root / "tune_full.toml")
+    assert (small.monte_carlo.study.name, small.monte_carlo.cases) == ("small", 12)
+    assert (full.monte_carlo.study.name, full.monte_carlo.cases) == ("monte_carlo", 200)
     assert load_tune(root / "tune_full.toml").budget == 300  # issue 16's example budget
 
 
