@@ -396,6 +396,11 @@ def tune_from_mapping(data: Mapping[str, Any], origin: str = "tune",
     sampler = data.get("sampler", "tpe")
     if sampler not in SAMPLERS:
         raise err(f"sampler = {sampler!r}: expected one of {list(SAMPLERS)}")
+    if sampler == "cmaes":
+        import importlib.util
+
+        if importlib.util.find_spec("cmaes") is None:  # optuna's CmaEsSampler imports it lazily
+            raise err("sampler = 'cmaes': needs the package cmaes (pip install 'cmaes>=0.13.1')")
 
     config, ctrls, known = config_and_controllers(data, folder, err)
     space_tab = data.get("space", {})
