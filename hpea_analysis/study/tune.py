@@ -702,6 +702,7 @@ def cli_tune(args) -> int:
     print(f"tune {spec.name}: {o.studies} studies x budget {o.budget}; {o.already_told} trials "
           f"already told, {o.resumed_running} interrupted re-evaluated, {o.computed_trials} computed "
           f"({o.closed_loop_runs} closed-loop runs), {o.evaluation_runs} evaluation runs, "
+          f"{o.monte_carlo_runs} Monte Carlo runs, "
           f"{o.lost_retried} lost and retried, {o.task_errors} task errors, {o.wall_s:.1f} s "
           f"-> {Path(args.out) / TUNING_JSON}")
     return 1 if o.task_errors else 0
