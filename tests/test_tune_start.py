@@ -15,8 +15,8 @@ from pathlib import Path
 import optuna
 import pytest
 
-from hpea_analysis.study.tune import (START_ATTR, START_TABLE1, _Job, sampled_by, storage_for,
-                                      study_name)
+from hpea_analysis.study.tune import (START_ATTR, START_TABLE1, _Job, _start_record, sampled_by,
+                                      storage_for, study_name)
 from hpea_analysis.study.tune_spec import TuneError, load_tune, tune_from_mapping
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -171,6 +171,9 @@ def test_table1_outside_a_narrowed_range_is_not_enqueued(tmp_path):
     job = _Job(spec, storage_for(tmp_path), "linear", 0)
     assert job.enqueue_table1() == "not enqueued: K_Pc = 2000 outside [300, 1000] N/m"
     assert job.study.get_trials() == []
+    rec = _start_record(job, None)  # what tuning.json says of this study
+    assert rec["table1_trial"] is None and rec["never_worse_than_table1"] is None
+    assert rec["table1_start"] == "not enqueued: K_Pc = 2000 outside [300, 1000] N/m"
     # a study stored before the start existed gets no start afterwards
     (tmp_path / "old").mkdir()
     old = _Job(tune_from_mapping(_doc(controllers=["linear"]), origin="t"),

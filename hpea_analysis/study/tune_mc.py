@@ -172,7 +172,7 @@ def summarize_monte_carlo(spec, rows: dict[str, list[dict]], planned: dict[str, 
             "factors": [f.to_dict() for f in mc.study.factors], "noise": mc.study.noise.to_dict(),
             "folder": MC_FOLDER, "runs_planned": n_planned, "runs_missing": n_missing,
             "variants": variants, "rmse_mm": rmse, "mpc3_beats_tuned": pooled,
-            "note": ("each variant's controllers run the study's cases (same drawn plant, scenario "
+            "note": ("Each variant's controllers run the study's cases (same drawn plant, scenario "
                      "and noise per case); table1: the Table 1 settings, r<k>: repeat k's tuned "
                      "settings; the study file's own controllers, params and settings are replaced "
                      "by the tuning's; mpc3_beats_tuned pools the repeats' cases")}
