@@ -2,7 +2,8 @@
 peers (issue 7).
 
 Run: hpea bench [--out reports/bench.json] [--samples N] [--peer-samples N]
-     [--peers piqp_dense,piqp_sparse,osqp,cvxpy|none] [--controllers mpc1,...] [--no-plant]
+     [--peers piqp_dense,piqp_sparse,daqp,osqp,cvxpy|none] [--controllers mpc1,...] [--no-plant]
+     [--horizons 15,30,60,120|none] [--horizon-duration S] [--study-cases N]
      [--sched auto|fifo|normal] [--fail-on-goals]
 (``benchmarks/run.py`` takes the same options.)
 
@@ -11,10 +12,15 @@ For each controller (MPC1, MPC2, MPC3, linear) on the paper-like scenario:
 1. the closed loop once, timed: wall time, real-time factor, plant steps per second;
 2. its recorded samples replayed through ``step()`` until >= N calls (default 10,000):
    per-sample time (median, p99, max) and PIQP's own time beside it;
-3. for the MPCs, the peers on the same QPs (PIQP dense without our guard, PIQP sparse, OSQP,
-   cvxpy with Parameters), each first input checked against ours;
+3. for the MPCs, every QP backend behind our guard timed on the same samples (and its own
+   closed loop), the backends compared on every replayed sample (certificate, bounds, first
+   inputs within the certified tolerance: ``bench.agreement``), and the peers on the same QPs
+   (PIQP dense without our guard, PIQP sparse, DAQP without our guard, OSQP, cvxpy with
+   Parameters), each first input checked against ours;
 
-then the plant alone, every goal with its verdict, and V18. Prints the tables, writes the
+then the plant alone, the per-sample time against N_p (``bench.horizon``, issue 14 item 5),
+the study engine's runs per second on 1 and 2 Dask workers (``bench.study_throughput``, issue
+15), every goal of issues 7, 14 and 15 with its verdict (``bench.goals``), and V18. Prints the tables, writes the
 JSON document (``hpea_analysis.bench.run.run_benchmark``) that the report's performance
 section reads.
 
@@ -24,8 +30,9 @@ other processes on this 2-core machine do not preempt the timed loops; the polic
 recorded. ``--sched normal`` measures under the normal policy.
 
 Exit status: 0 when every controller and peer ran and agreed; 1 when a peer disagreed with
-our first input beyond its tolerance, a peer or controller failed, or the replay did not
-reproduce the closed loop; unmet goals are printed with their verdicts and give 0 unless
+our first input beyond its tolerance, a peer or controller failed, the replay did not
+reproduce the closed loop, or the study-throughput stage lost, failed or did not spread its
+runs over every worker; unmet goals are printed with their verdicts and give 0 unless
 ``--fail-on-goals``.
 """
 
@@ -40,10 +47,14 @@ import time
 from pathlib import Path
 
 from hpea_analysis.bench.goals import V18_MIN_SAMPLES, v18_checks
+from hpea_analysis.bench.horizon import GROWTH_DURATION_S, HORIZONS
 from hpea_analysis.bench.names import CONTROLLERS, LABEL
 from hpea_analysis.bench.peers import PEER_NAMES
 from hpea_analysis.bench.run import default_bench_path, run_benchmark
-from hpea_analysis.bench.tables import goals_table_rows, peer_agreement_rows
+from hpea_analysis.bench.tables import (BACKEND_AGREEMENT_COLUMNS, GOAL_COLUMNS, NP_GROWTH_COLUMNS,
+                                        STUDY_THROUGHPUT_COLUMNS, backend_agreement_rows,
+                                        goals_table_rows, np_growth_rows, peer_agreement_rows,
+                                        study_throughput_rows)
 from hpea_analysis.control.settings import load_config
 from hpea_analysis.files import check_output_file, write_json
 from hpea_analysis.params import HPEAInputError
@@ -122,8 +133,22 @@ def print_report(doc: dict) -> None:
     print("\npeer agreement (first input, scaled units):")
     print(_table(["controller", "peer", "compared", "max diff", "tolerance", "disagree", "peer worse",
                   "max gap", "cheaper in gap", "peer better", "failures", "agrees"], peer_agreement_rows(doc)))
+    if any("agreement" in r for r in doc["controllers"].values()):
+        print("\nQP backends behind our guard on every replayed sample (certified tolerance: "
+              "bench.agreement):")
+        print(_table(BACKEND_AGREEMENT_COLUMNS, backend_agreement_rows(doc)))
+    if "np_growth" in doc:
+        print(f"\nper-sample time against N_p ({doc['np_growth']['scenario']}; loop's own time per step):")
+        print(_table(NP_GROWTH_COLUMNS, np_growth_rows(doc)))
+    if "study_throughput" in doc:
+        st = doc["study_throughput"]
+        print(f"\nstudy throughput ({st['study']}: {st['planned_runs']} runs of {st['scenario']}, "
+              f"controllers {', '.join(st['controllers'])}, batch {st['batch']}; warm workers; "
+              f"load {st['loadavg_before']} -> {st['loadavg_after']}):")
+        print(_table(STUDY_THROUGHPUT_COLUMNS, study_throughput_rows(doc)))
+        print(f"2 workers / 1 worker: {_f(st['ratio_2_over_1'])}x")
     print("\ngoals:")
-    print(_table(["goal", "limit", "measured", "verdict"], goals_table_rows(doc)))
+    print(_table(GOAL_COLUMNS, goals_table_rows(doc)))
     print("\nV18 (p99 <= 0.5 Ts, max <= Ts, >= 10,000 samples):")
     print(_table(["check", "figure [ms]", "threshold", "passed"],
                  [[c["what"], _f(c["figure"]), c["threshold"], "PASS" if c["passed"] else "FAIL"]
@@ -151,6 +176,17 @@ def problems(doc: dict) -> list[str]:
                            "that the peer's cost does not explain")
         for miss in r.get("peers_missing", []):
             out.append(f"{name}: peer not available: {miss}")
+    st = doc.get("study_throughput")
+    if st is not None:
+        for n, w in st["by_workers"].items():
+            bad = {k: w[k] for k in ("lost_retried", "task_errors", "run_errors", "incomplete", "duplicates")
+                   if w[k]}
+            if bad or w["computed"] != w["planned"]:
+                out.append(f"study throughput, {n} worker(s): {w['computed']} of {w['planned']} runs "
+                           f"computed, {bad}")
+            if w["workers_used"] != int(n) or w["cluster_workers"] != int(n):
+                out.append(f"study throughput, {n} worker(s) requested: the cluster had "
+                           f"{w['cluster_workers']}, {w['workers_used']} ran tasks")
     return out
 
 
@@ -170,6 +206,11 @@ def findings(doc: dict) -> list[str]:
                 out.append(f"{name}/{p}: {pr['peer_worse']} first inputs off by up to "
                            f"{pr['max_first_input_diff']:.2e} (> {pr['tolerance']:g}) where the peer's answer "
                            "costs more than ours or violates a bound (peer inaccuracy)")
+    for name, g in doc.get("np_growth", {}).get("controllers", {}).items():
+        for row in g["rows"]:
+            if row["solver_failures"] or row["fallbacks"] or not row["completed"]:
+                out.append(f"{name} at N_p = {row['N_p']} (growth scenario): solver failures "
+                           f"{row['solver_failures']}, fallbacks {row['fallbacks']}, completed {row['completed']}")
     return out
 
 
@@ -189,6 +230,14 @@ def add_arguments(ap) -> None:
     ap.add_argument("--controllers", default=",".join(CONTROLLERS),
                     help=f"comma-separated controllers ({', '.join(CONTROLLERS)})")
     ap.add_argument("--no-plant", action="store_true", help="skip the plant-alone throughput")
+    ap.add_argument("--horizons", default=",".join(map(str, HORIZONS)),
+                    help="N_p values of the per-sample time growth stage (issue 14 item 5; its goal "
+                         "needs 15 and 120) or 'none'")
+    ap.add_argument("--horizon-duration", type=float, default=GROWTH_DURATION_S, metavar="S",
+                    help=f"length of the N_p growth scenario [s] (default {GROWTH_DURATION_S:g})")
+    ap.add_argument("--study-cases", type=int, default=8, metavar="N",
+                    help="cases of the fixed study (x 2 controllers) timed on 1 and 2 Dask workers "
+                         "(issue 15; default 8, 0 skips)")
     ap.add_argument("--sched", choices=("auto", "fifo", "normal"), default="auto",
                     help="scheduling policy of the timed loops (see the module docstring)")
     ap.add_argument("--fail-on-goals", action="store_true", help="exit 1 when a goal is not met")
@@ -202,6 +251,24 @@ def _names(text: str, allowed, what: str) -> tuple[str, ...]:
     return names
 
 
+def _horizons(text: str) -> tuple[int, ...]:
+    if text.strip() in ("", "none"):
+        return ()
+    out = []
+    for p in text.split(","):
+        p = p.strip()
+        if not p:
+            continue
+        try:
+            h = int(p)
+        except ValueError:
+            raise HPEAInputError(f"--horizons: {p!r} is not an integer") from None
+        if h < 1:
+            raise HPEAInputError(f"--horizons: N_p = {h} must be >= 1")
+        out.append(h)
+    return tuple(out)
+
+
 def cli_bench(args) -> int:
     """Run the benchmark, print its tables, write the document; the exit status as documented."""
     peers = () if args.peers.strip() in ("", "none") else _names(args.peers, PEER_NAMES, "peer")
@@ -212,13 +279,19 @@ def cli_bench(args) -> int:
         raise HPEAInputError(f"--samples must be >= 1, got {args.samples}")
     if args.peer_samples is not None and args.peer_samples < 1:
         raise HPEAInputError(f"--peer-samples must be >= 1, got {args.peer_samples}")
+    horizons = _horizons(args.horizons)
+    if not (math.isfinite(args.horizon_duration) and args.horizon_duration >= 0.02):
+        raise HPEAInputError(f"--horizon-duration must be >= 0.02 s (two MPC samples), got {args.horizon_duration}")
+    if args.study_cases < 0:
+        raise HPEAInputError(f"--study-cases must be >= 0, got {args.study_cases}")
     out = default_bench_path("reports") if args.out is None else Path(args.out)
     check_output_file(out, "--out")
     params = load_config(args.params).params
     t0 = time.perf_counter()
     sched = _set_sched(args.sched)
     doc = run_benchmark(params, n_samples=args.samples, peers=peers, peer_samples=args.peer_samples,
-                           controllers=ctrls, plant=not args.no_plant, progress=_log)
+                        controllers=ctrls, plant=not args.no_plant, progress=_log, horizons=horizons,
+                        horizon_duration=args.horizon_duration, study_cases=args.study_cases)
     doc["machine"]["sched_policy"] = sched
     doc["created_utc"] = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
     doc["git"] = _git()

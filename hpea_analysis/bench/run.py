@@ -15,12 +15,15 @@ from typing import Any, Callable
 import numpy as np
 
 from hpea_analysis.analysis.metrics import PAPER_TABLE2
+from hpea_analysis.bench.agreement import backend_agreement
 from hpea_analysis.bench.goals import V18_MIN_SAMPLES, evaluate_goals, v18_checks
+from hpea_analysis.bench.horizon import GROWTH_DURATION_S, HORIZONS, horizon_growth
 from hpea_analysis.bench.names import CONTROLLERS, LABEL, MPCS
 from hpea_analysis.constants import BACKENDS
 from hpea_analysis.bench.peers import (PEER_NAMES, build_peers, our_answers, peer_record, qp_thetas,
                                        run_peer)
 from hpea_analysis.bench.samples import samples_from_run
+from hpea_analysis.bench.study_throughput import study_throughput, throughput_study
 from hpea_analysis.bench.throughput import plant_throughput
 from hpea_analysis.bench.timing import TimingRun, distribution, make_bench_controller, \
     time_controller, timing_stats
@@ -56,7 +59,10 @@ def closed_loop_throughput(params: Params, source, name: str, warm: bool = True,
            "calc_max_us": calc["max_us"], "calc_mean_us": calc["mean_us"],
            "piqp_solve_median_us": float(np.nanmedian(st)) if np.isfinite(st).any() else math.nan,
            "solver_failures": int(r.counters.get("solver_failures", 0)),
-           "fallbacks": int(r.counters.get("fallbacks", 0)), "completed": bool(r.completed)}
+           "fallbacks": int(r.counters.get("fallbacks", 0)),
+           "bound_violations": int(r.counters.get("bound_violations", 0)),
+           "applied_out_of_bounds": int(r.counters.get("applied_out_of_bounds", 0)),
+           "completed": bool(r.completed)}
     return r, fig
 
 
@@ -104,7 +110,8 @@ def backend_record(name: str, params: Params, source, samples, n_samples: int, b
     Keys: ``median_us``, ``p99_us``, ``max_us`` (measurement to command), ``solver_median_us``
     (the backend's own time, update + solve), ``realtime_factor`` (NaN without the closed
     loop), the statuses and fallbacks of the timed samples (refusals counted, never hidden),
-    and the closed loop's ``solver_failures`` and ``fallbacks``.
+    and the closed loop's ``solver_failures``, ``fallbacks`` and bound violations (commands
+    beyond their bounds plus applied inputs out of bounds).
     """
     from hpea_analysis.control.registry import build
     from hpea_analysis.control.settings import default_settings_for
@@ -123,7 +130,8 @@ def backend_record(name: str, params: Params, source, samples, n_samples: int, b
     if closed_loop:
         _, cl = closed_loop_throughput(params, source, name, settings=settings)
         row.update(realtime_factor=cl["realtime_factor"], closed_loop_solver_failures=cl["solver_failures"],
-                   closed_loop_fallbacks=cl["fallbacks"])
+                   closed_loop_fallbacks=cl["fallbacks"],
+                   closed_loop_bound_violations=cl["bound_violations"] + cl["applied_out_of_bounds"])
     return row
 
 
@@ -131,7 +139,9 @@ def run_benchmark(params: Params = TABLE1, source=None, n_samples: int = V18_MIN
                   peers: tuple = PEER_NAMES, peer_samples: int | None = None,
                   controllers: tuple = CONTROLLERS, plant: bool = True,
                   progress: Callable[[str], None] | None = None,
-                  pause_gc: bool = True, runs: dict | None = None) -> dict[str, Any]:
+                  pause_gc: bool = True, runs: dict | None = None, agreement: bool = True,
+                  horizons: tuple = HORIZONS, horizon_duration: float = GROWTH_DURATION_S,
+                  study_cases: int = 0) -> dict[str, Any]:
     """The whole benchmark as one JSON-able document (see ``hpea bench``, :mod:`hpea_analysis.bench.command`).
 
     Parameters
@@ -155,6 +165,18 @@ def run_benchmark(params: Params = TABLE1, source=None, n_samples: int = V18_MIN
     runs : dict, optional
         Closed-loop results to reuse (``{name: ClosedLoopResult}`` of ``source``); then the
         closed loop is not run (and not timed) here.
+    agreement : bool
+        Compare the QP backends on every replayed sample of each MPC (untimed,
+        :func:`hpea_analysis.bench.agreement.backend_agreement`; the record's ``agreement``).
+    horizons : tuple of int
+        The N_p growth stage (:func:`hpea_analysis.bench.horizon.horizon_growth`, the document's
+        ``np_growth``) at these horizons for every MPC measured; ``()`` skips it.
+    horizon_duration : float
+        Length of the growth scenario [s].
+    study_cases : int
+        The study-throughput stage (:func:`hpea_analysis.bench.study_throughput.study_throughput`,
+        the document's ``study_throughput``) with this many cases of its fixed study (two
+        controllers each) on 1 and 2 Dask workers; 0 skips it.
     """
     from hpea_analysis.sim.scenarios import as_reference, paper_scenario
 
@@ -179,6 +201,7 @@ def run_benchmark(params: Params = TABLE1, source=None, n_samples: int = V18_MIN
             rec["closed_loop"] = cl
             rec["realtime_factor"] = cl["realtime_factor"]
         rec["peers"] = {}
+        thetas = qp_thetas(ctrl, samples) if name in MPCS and (peers or agreement) else None
         if name in MPCS:
             # the same replayed samples on every QP backend behind our guard (issue 14 item 6);
             # the default (PIQP) row is the controller timed above
@@ -190,8 +213,11 @@ def run_benchmark(params: Params = TABLE1, source=None, n_samples: int = V18_MIN
             for b in BACKENDS[1:]:
                 rec["backends"][b] = backend_record(name, params, source, samples, n_samples, b,
                                                     pause_gc, progress, closed_loop=cl is not None)
+            if agreement:
+                if progress is not None:
+                    progress(f"[bench] {LABEL[name]}: backends compared on {len(thetas)} replayed samples ...")
+                rec["agreement"] = backend_agreement(name, params, thetas)
         if name in MPCS and peers:
-            thetas = qp_thetas(ctrl, samples)
             ours = our_answers(make_bench_controller(name, params), thetas)
             built = build_peers(ctrl, peers)
             if "_missing" in built:
@@ -206,6 +232,11 @@ def run_benchmark(params: Params = TABLE1, source=None, n_samples: int = V18_MIN
         doc["controllers"][name] = rec
     if plant:
         doc["plant"] = plant_throughput(params)
+    mpcs = tuple(n for n in controllers if n in MPCS)
+    if horizons and mpcs:
+        doc["np_growth"] = horizon_growth(params, mpcs, horizons, horizon_duration, progress)
+    if study_cases > 0:
+        doc["study_throughput"] = study_throughput(throughput_study(runs=study_cases), progress=progress)
     doc["goals"] = evaluate_goals(doc)
     doc["v18"] = [c.to_json() for c in v18_checks(doc, "bench")]
     doc["machine"]["loadavg_after"] = _loadavg()

@@ -1,5 +1,6 @@
 """Rows of text of a bench document, shared by ``hpea bench``'s printout and the report's
-performance section: the goals with their verdicts and each peer's agreement with ours."""
+performance section: the goals with their verdicts, each peer's agreement with ours, the QP
+backends' agreement with each other, the per-sample time against N_p, the study throughput."""
 
 from __future__ import annotations
 
@@ -8,7 +9,9 @@ import math
 from hpea_analysis.bench.goals import evaluate_goals
 from hpea_analysis.bench.names import LABEL, MPCS
 
-__all__ = ["fmt_figure", "goals_table_rows", "AGREEMENT_COLUMNS", "peer_agreement_rows"]
+__all__ = ["fmt_figure", "GOAL_COLUMNS", "goals_table_rows", "AGREEMENT_COLUMNS", "peer_agreement_rows",
+           "BACKEND_AGREEMENT_COLUMNS", "backend_agreement_rows", "NP_GROWTH_COLUMNS", "np_growth_rows",
+           "STUDY_THROUGHPUT_COLUMNS", "study_throughput_rows"]
 
 
 def fmt_figure(v, nd=3):
@@ -22,9 +25,19 @@ def fmt_figure(v, nd=3):
     return f"{v:.{nd}g}"
 
 
+GOAL_COLUMNS = ["goal", "limit", "measured", "verdict", "issue"]
+
+
 def goals_table_rows(doc: dict) -> list[list]:
-    return [[g["goal"], f"{g['sense']} {g['limit']:g} {g['unit']}", fmt_figure(g["measured"]), g["verdict"]]
-            for g in doc.get("goals", evaluate_goals(doc))]
+    """One row per goal under :data:`GOAL_COLUMNS` (the measured figure with its note, e.g. the
+    backend it is of); the document's own verdicts when it has them."""
+    rows = []
+    for g in doc.get("goals", evaluate_goals(doc)):
+        m = fmt_figure(g["measured"])
+        if g.get("note") and m != "n/a":
+            m = f"{m} ({g['note']})"
+        rows.append([g["goal"], f"{g['sense']} {g['limit']:g} {g['unit']}", m, g["verdict"], g.get("issue", 7)])
+    return rows
 
 
 
@@ -48,3 +61,55 @@ def peer_agreement_rows(doc: dict) -> list[list]:
                          ", ".join(f"{k}: {v}" for k, v in pr["failures"].items()) or "none",
                          "yes" if pr["agrees"] else "NO"])
     return rows
+
+
+BACKEND_AGREEMENT_COLUMNS = ["controller", "replayed samples", "both certified", "refused (by backend)",
+                             "answers beyond bounds (by backend)", "max |u0 diff| (scaled)",
+                             "max diff / certified tol", "not certified to agree"]
+
+
+def backend_agreement_rows(doc: dict) -> list[list]:
+    """One row per MPC with a backend agreement record (``bench.agreement``)."""
+    rows = []
+    for name in MPCS:
+        a = doc.get("controllers", {}).get(name, {}).get("agreement")
+        if a is None:
+            continue
+        ref = "; ".join(f"{b}: " + (", ".join(f"{k} {v}" for k, v in r.items()) or "0")
+                        for b, r in a["refused"].items())
+        bnd = ", ".join(f"{b}: {v}" for b, v in a["bound_violations"].items())
+        rows.append([LABEL[name], a["samples"], a["both_certified"], ref, bnd,
+                     f"{a['max_first_input_diff']:.2e}", f"{a['max_ratio_to_certified_tol']:.2g}",
+                     a["disagreements"]])
+    return rows
+
+
+NP_GROWTH_COLUMNS = ["controller", "N_p", "samples", "median [us]", "p99 [us]", "mean [us]",
+                     "x median at N_p = 15", "solver failures", "fallbacks"]
+
+
+def np_growth_rows(doc: dict) -> list[list]:
+    """One row per (MPC, horizon) of the document's ``np_growth`` (``bench.horizon``)."""
+    rows = []
+    for name, g in doc.get("np_growth", {}).get("controllers", {}).items():
+        base = {r["N_p"]: r["median_us"] for r in g["rows"]}.get(15)
+        for r in g["rows"]:
+            rel = r["median_us"] / base if base else math.nan
+            rows.append([LABEL.get(name, name), r["N_p"], r["n_samples"], fmt_figure(r["median_us"]),
+                         fmt_figure(r["p99_us"]), fmt_figure(r["mean_us"]), fmt_figure(rel),
+                         r["solver_failures"], r["fallbacks"]])
+    return rows
+
+
+STUDY_THROUGHPUT_COLUMNS = ["workers", "cluster workers", "workers that ran tasks", "runs", "wall [s]",
+                            "runs/s", "lost and retried", "errors"]
+
+
+def study_throughput_rows(doc: dict) -> list[list]:
+    """One row per worker count of the document's ``study_throughput``."""
+    st = doc.get("study_throughput")
+    if not st:
+        return []
+    return [[n, w["cluster_workers"], w["workers_used"], f"{w['computed']} of {w['planned']}",
+             fmt_figure(w["wall_s"]), fmt_figure(w["runs_per_s"]), w["lost_retried"],
+             w["task_errors"] + w["run_errors"]] for n, w in st["by_workers"].items()]

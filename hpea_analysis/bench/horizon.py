@@ -1,0 +1,90 @@
+"""Per-sample controller time against the prediction horizon N_p (issue 14 item 5 and its goal:
+the time at N_p = 120 within 10x the time at N_p = 15, for every MPC).
+
+Each MPC runs the closed loop of a short step scenario (:func:`growth_scenario`) once per
+horizon, built with its Table 1 settings except ``N_p`` (the settings dataclasses of
+:mod:`hpea_analysis.control.settings`). The per-sample time is the loop's own wall time of each
+``step`` call (measurement to command, ``ClosedLoopResult.calc_ns``, the plant running in
+between), as the closed-loop figures of the main benchmark; the goal's ratio compares medians
+measured the same way on the same scenario, so both horizons are measured here (the main
+benchmark's replay of the paper scenario at N_p = 15 is another scenario and method).
+Solver failures and fallbacks of every run are recorded, never hidden.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any, Callable
+
+import numpy as np
+
+from hpea_analysis.bench.names import LABEL
+from hpea_analysis.bench.timing import timing_stats
+from hpea_analysis.params import Params
+
+__all__ = ["HORIZONS", "GROWTH_DURATION_S", "GOAL_HORIZONS", "growth_scenario", "horizon_growth"]
+
+#: Horizons measured by ``hpea bench`` (issue 14 item 5 measured these four).
+HORIZONS = (15, 30, 60, 120)
+#: The goal compares these two (issue 14: "per-sample time at N_p = 120 within 10x that at N_p = 15").
+GOAL_HORIZONS = (15, 120)
+#: Length of the growth scenario [s]: 10 samples of the MPCs' 10 ms period. MPC1 at N_p = 120
+#: takes seconds per sample (the dense condensed QP of 600 variables), so the scenario is short.
+GROWTH_DURATION_S = 0.1
+
+
+def growth_scenario(duration: float = GROWTH_DURATION_S):
+    """A short step from rest: 20 % of ``duration`` at rest, then a step to 50 mm (a step
+    makes the input bounds active, as the paper scenario does)."""
+    from hpea_analysis.sim.scenarios import Scenario, Segment
+
+    rest = 0.2 * duration
+    return Scenario((Segment("hold", rest, label="rest"), Segment("step", duration - rest, to=0.05, label="step")),
+                    0.0, "np-growth", f"{duration:g} s: rest, then a 50 mm step (N_p growth, hpea bench)")
+
+
+def horizon_growth(params: Params, controllers, horizons=HORIZONS, duration: float = GROWTH_DURATION_S,
+                   progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Per-sample time of each MPC in ``controllers`` at each horizon of ``horizons``.
+
+    Returns
+    -------
+    dict
+        ``scenario``, ``duration_s``, ``horizons`` and per MPC a record: per horizon (``rows``)
+        the sample count, median / p99 / mean per-sample time [us], the wall time of the run,
+        solver failures, fallbacks and completion; ``ratio_<hi>_over_<lo>`` of the medians at
+        :data:`GOAL_HORIZONS` (NaN when either horizon was not measured) and the fitted growth
+        exponent ``k`` of ``median ~ N_p^k`` (least squares on the logs; NaN with < 2 horizons).
+    """
+    from hpea_analysis.control.settings import default_settings_for
+    from hpea_analysis.sim.loop import SimOptions, run
+
+    hs = tuple(sorted({int(h) for h in horizons}))
+    if any(h < 1 for h in hs):
+        raise ValueError(f"horizons {horizons!r}: each must be >= 1")
+    sc = growth_scenario(duration)
+    out: dict[str, Any] = {"scenario": sc.description, "duration_s": float(duration),
+                           "horizons": list(hs), "controllers": {}}
+    lo, hi = GOAL_HORIZONS
+    for name in controllers:
+        rows = []
+        for h in hs:
+            if progress is not None:
+                progress(f"[bench] {LABEL[name]}: N_p = {h} on the growth scenario ...")
+            s = default_settings_for(name).replace(N_p=h)
+            t0 = time.perf_counter()
+            r = run(name, sc, params, SimOptions(), s)
+            wall = time.perf_counter() - t0
+            st = timing_stats(np.asarray(r.calc_ns, float) / 1e3)
+            rows.append({"N_p": h, "n_samples": st["n"], "median_us": st["median_us"],
+                         "p99_us": st["p99_us"], "mean_us": st["mean_us"], "max_us": st["max_us"],
+                         "wall_s": wall, "solver_failures": int(r.counters.get("solver_failures", 0)),
+                         "fallbacks": int(r.counters.get("fallbacks", 0)), "completed": bool(r.completed)})
+        med = {row["N_p"]: row["median_us"] for row in rows}
+        ratio = med[hi] / med[lo] if lo in med and hi in med and med[lo] > 0 else math.nan
+        good = [(h, m) for h, m in med.items() if m > 0 and math.isfinite(m)]
+        k = float(np.polyfit(np.log([h for h, _ in good]), np.log([m for _, m in good]), 1)[0]) \
+            if len(good) >= 2 else math.nan
+        out["controllers"][name] = {"rows": rows, f"ratio_{hi}_over_{lo}": ratio, "growth_exponent": k}
+    return out
