@@ -65,6 +65,10 @@ def test_peer_limitations_are_findings_not_problems():
     (["--samples", "0"], "--samples must be >= 1"),
     (["--peer-samples", "-3"], "--peer-samples must be >= 1"),
     (["--out", "/nonexistent-dir/x/bench.json"], "does not exist"),
+    (["--horizons", "15,abc"], "--horizons: 'abc' is not an integer"),
+    (["--horizons", "0,15"], "--horizons: N_p = 0 must be >= 1"),
+    (["--horizon-duration", "0.01"], "--horizon-duration must be >= 0.02 s"),
+    (["--study-cases", "-1"], "--study-cases must be >= 0"),
 ])
 def test_bad_options_are_one_line_errors_and_write_nothing(argv, msg, capsys, tmp_path):
     rc = main(["bench", *argv] + ([] if "--out" in argv else ["--out", str(tmp_path / "b.json")]))
@@ -74,10 +78,13 @@ def test_bad_options_are_one_line_errors_and_write_nothing(argv, msg, capsys, tm
 
 
 def test_short_bench_run_writes_every_required_figure(tmp_path, capsys):
-    # MPC3 and the linear controller, 60 timed samples each, one peer on 20 QPs, no plant
+    # MPC3 and the linear controller, 60 timed samples each, one peer on 20 QPs, no plant, no
+    # N_p growth and no study throughput (their own tests: test_bench_horizon.py,
+    # test_bench_study_throughput.py)
     out = tmp_path / "bench.json"
     rc = main(["bench", "--controllers", "mpc3,linear", "--samples", "60", "--peer-samples", "20",
-               "--peers", "piqp_dense", "--no-plant", "--sched", "normal", "--out", str(out)])
+               "--peers", "piqp_dense", "--no-plant", "--horizons", "none", "--study-cases", "0",
+               "--sched", "normal", "--out", str(out)])
     text = capsys.readouterr().out
     assert rc == 0, text
     doc = json.loads(out.read_text())
@@ -93,6 +100,16 @@ def test_short_bench_run_writes_every_required_figure(tmp_path, capsys):
     # the same solver without the guard returns our first inputs (PEER_TOLERANCES: 1e-9)
     assert p["agrees"] and p["max_first_input_diff"] <= BP.PEER_TOLERANCES["piqp_dense"]["mpc3"]
     assert doc["problems"] == []
+    # the backends behind our guard on every replayed MPC3 sample (1,100 of the paper scenario):
+    # both certified everywhere and agreeing within the certified tolerance (V25, measured 2e-10)
+    a = doc["controllers"]["mpc3"]["agreement"]
+    assert a["samples"] == doc["controllers"]["mpc3"]["samples_per_pass"] and a["disagreements"] == 0
+    assert a["both_certified"] == a["samples"] and a["bound_violations_total"] == 0
+    assert "np_growth" not in doc and "study_throughput" not in doc
+    g = {x["key"]: x for x in doc["goals"]}
+    assert g["mpc3_backend_agreement"]["verdict"] == "MET"
+    assert g["study_2_workers"]["verdict"] == ("NOT MEASURED: the study-throughput stage "
+                                               "(--study-cases > 0)")
     # every goal is printed with its figure and verdict; those of absent controllers are
     # "NOT MEASURED", and none is silently dropped
     assert len(doc["goals"]) == len(BG.GOALS)
@@ -114,8 +131,8 @@ def test_bench_document_location(tmp_path, monkeypatch):
 def test_distribution_figure_has_one_legend_naming_every_peer(tmp_path, capsys):
     out = tmp_path / "bench.json"
     assert main(["bench", "--controllers", "mpc3", "--samples", "30", "--peer-samples", "10",
-                 "--peers", "piqp_dense,osqp", "--no-plant", "--sched", "normal",
-                 "--out", str(out)]) == 0
+                 "--peers", "piqp_dense,osqp", "--no-plant", "--horizons", "none", "--study-cases", "0",
+                 "--sched", "normal", "--out", str(out)]) == 0
     fig = RP.distribution_figure(json.loads(out.read_text()), "t")
     assert len(fig.axes) == 1 and fig.axes[0].get_legend() is None  # no legend over the data
     (leg,) = fig.legends

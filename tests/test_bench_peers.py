@@ -166,13 +166,14 @@ def test_replay_reproduces_the_closed_loop(states):
 
 def test_goal_verdicts():
     # hand-made document: 80 us against a 40 us goal is missed by 2.00x; a speed-up of 50x
-    # meets >= 40x; a missing figure is "NOT MEASURED"
+    # meets >= 40x; a missing figure is "NOT MEASURED" with the reason (MPC3 has no record)
     doc = {"controllers": {"mpc2": {"median_us": 80.0, "p99_us": 100.0, "speedup_vs_cvxpy": 50.0}}}
     g = {x["key"]: x for x in BG.evaluate_goals(doc)}
     assert g["mpc2_median"]["verdict"] == "NOT MET: 2.00x over the goal"
     assert g["mpc2_p99"]["met"] and g["mpc2_p99"]["verdict"] == "MET"
     assert g["mpc2_vs_cvxpy"]["met"]
-    assert g["mpc3_median"]["verdict"] == "NOT MEASURED" and not g["mpc3_median"]["met"]
+    assert g["mpc3_median"]["verdict"] == "NOT MEASURED: MPC3 not measured (--controllers)"
+    assert not g["mpc3_median"]["met"]
 
 
 def test_v18_needs_ten_thousand_samples():

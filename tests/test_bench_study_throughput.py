@@ -1,0 +1,55 @@
+"""The study-throughput record of the benchmark (hpea_analysis.bench.study_throughput) from a
+real tiny run: the fixed study at 2 cases (x linear, MPC3 = 4 runs) and 1/20 of the paper
+scenario's durations, on real Dask LocalClusters with 1 and then 2 single-threaded worker
+processes on loopback (never a mock). Its structure, the run counts and the workers are
+asserted; runs/s only as > 0 (a wall-clock figure: its goal lives in `hpea bench`)."""
+
+import math
+
+import pytest
+
+from hpea_analysis.bench import command as B
+from hpea_analysis.bench import goals as BG
+from hpea_analysis.bench import study_throughput as BST
+from hpea_analysis.bench import tables as BTab
+
+
+@pytest.fixture(scope="module")
+def rec():
+    return BST.study_throughput(BST.throughput_study(runs=2, time_scale=0.05))
+
+
+def test_throughput_record_structure(rec):
+    assert rec["study"] == "bench_throughput" and rec["controllers"] == ["linear", "mpc3"]
+    # 2 cases x 2 controllers
+    assert rec["cases"] == 2 and rec["planned_runs"] == 4 and rec["batch"] == 1
+    assert set(rec["by_workers"]) == {"1", "2"}
+    for n, w in rec["by_workers"].items():
+        # the cluster really had n workers, the engine saw n, and n distinct workers ran tasks
+        # (the scheduler's task stream); one task per run at batch 1
+        assert (w["cluster_workers"], w["engine_workers"], w["workers_used"]) == (int(n),) * 3, w
+        assert w["tasks"] == 4 and w["planned"] == w["computed"] == 4
+        assert (w["lost_retried"], w["task_errors"], w["run_errors"], w["incomplete"], w["duplicates"]) \
+            == (0, 0, 0, 0, 0)
+        # every worker ran the untimed warm-up (one run per controller) without an error
+        assert w["warmup_workers"] == int(n) and w["warmup_errors"] == 0
+        assert w["runs_per_s"] > 0 and w["wall_s"] > 0
+        assert w["runs_per_s"] == pytest.approx(w["computed"] / w["wall_s"])
+    r = rec["by_workers"]
+    assert rec["ratio_2_over_1"] == r["2"]["runs_per_s"] / r["1"]["runs_per_s"]
+    assert math.isfinite(rec["ratio_2_over_1"]) and rec["ratio_2_over_1"] > 0
+
+
+def test_throughput_feeds_its_goal_table_and_problems(rec):
+    doc = {"controllers": {}, "study_throughput": rec}
+    g = {x["key"]: x for x in BG.evaluate_goals(doc)}["study_2_workers"]
+    assert g["measured"] == rec["ratio_2_over_1"] and g["verdict"] != "" and "MEASURED" not in g["verdict"]
+    rows = BTab.study_throughput_rows(doc)
+    assert [r[0] for r in rows] == ["1", "2"] and all(len(r) == len(BTab.STUDY_THROUGHPUT_COLUMNS) for r in rows)
+    assert B.problems(doc) == []
+    # a lost run and a worker that ran nothing are problems of the benchmark, never hidden
+    bad = {**rec, "by_workers": {**rec["by_workers"],
+                                 "2": {**rec["by_workers"]["2"], "computed": 3, "task_errors": 1,
+                                       "workers_used": 1}}}
+    out = B.problems({"controllers": {}, "study_throughput": bad})
+    assert len(out) == 2 and "3 of 4 runs computed" in out[0] and "1 ran tasks" in out[1]
