@@ -139,3 +139,33 @@ def test_distribution_figure_has_one_legend_naming_every_peer(tmp_path, capsys):
     labels = [t.get_text() for t in leg.get_texts()]
     assert "PIQP dense, no guard median" in labels and "OSQP median" in labels
     assert "goal (median)" in labels and "per-sample time" in labels
+
+
+def test_report_performance_section_shows_every_goal_and_the_new_tables(tmp_path, capsys):
+    # a short bench run with the N_p growth stage (MPC3 at N_p = 15 and 30 on a 30 ms scenario)
+    # read back by the report's performance section from the report folder
+    from hpea_analysis.bench.tables import GOAL_COLUMNS, NP_GROWTH_COLUMNS
+    from hpea_analysis.report.blocks import Table
+    from hpea_analysis.report.context import ReportContext
+
+    out = tmp_path / "bench.json"
+    assert main(["bench", "--controllers", "mpc3", "--samples", "30", "--peers", "piqp_dense",
+                 "--no-plant", "--horizons", "15,30", "--horizon-duration", "0.03", "--study-cases", "0",
+                 "--sched", "normal", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "per-sample time against N_p" in text and "QP backends behind our guard" in text
+    doc = json.loads(out.read_text())
+    ctx = ReportContext(quick=True, previous_dir=tmp_path, cache={"performance_inreport": doc})
+    sec = RP.performance_section(ctx)
+    tables = [b for b in sec.blocks if isinstance(b, Table)]
+    goal_tables = [t for t in tables if t.columns == GOAL_COLUMNS]
+    # the bench run's goals and the in-report ones: every goal of issues 7, 14 and 15 in each
+    assert len(goal_tables) == 2 and all(len(t.rows) == len(BG.GOALS) for t in goal_tables)
+    assert {r[4] for r in goal_tables[0].rows} == {7, 14, 15}
+    (growth,) = [t for t in tables if t.columns == NP_GROWTH_COLUMNS]
+    assert [r[1] for r in growth.rows] == [15, 30]
+    # N_p = 120 was not measured: the goal says so, it is not dropped
+    g = {r[0]: r for r in goal_tables[0].rows}
+    assert g["MPC3 per-sample time at N_p = 120 / at N_p = 15 (medians)"][3] == \
+        "NOT MEASURED: horizons 15 and 120 not both measured (had [15, 30])"
+    assert "np_growth" in sec.timings["bench"]

@@ -1,8 +1,10 @@
-"""The report's performance section (issue 7): renders what :mod:`hpea_analysis.bench` measured,
+"""The report's performance section (issues 7, 14, 15): renders what :mod:`hpea_analysis.bench` measured,
 the bench run's document (``bench.json``, :func:`~hpea_analysis.bench.run.load_bench`) and the short
 in-report measurement (:func:`~hpea_analysis.bench.run.inreport_benchmark`): tables, the
-distribution figure, a text chart, and the profiling notes. It decides nothing: goal verdicts and
-V18 come from :mod:`hpea_analysis.bench.goals`.
+distribution figure, a text chart, and the profiling notes; from the bench run also the QP
+backends' agreement on every replayed sample, the per-sample time against N_p and the study
+engine's runs per second on 1 and 2 Dask workers. It decides nothing: goal verdicts (issues 7, 14
+and 15) and V18 come from :mod:`hpea_analysis.bench.goals`.
 """
 
 from __future__ import annotations
@@ -16,18 +18,20 @@ from hpea_analysis.analysis.metrics import PAPER_TABLE2
 from hpea_analysis.bench.goals import GOALS, v18_checks
 from hpea_analysis.bench.names import CONTROLLERS, LABEL
 from hpea_analysis.bench.run import default_bench_path, inreport_benchmark, load_bench
-from hpea_analysis.bench.tables import (AGREEMENT_COLUMNS, fmt_figure, goals_table_rows,
-                                        peer_agreement_rows)
+from hpea_analysis.bench.tables import (AGREEMENT_COLUMNS, BACKEND_AGREEMENT_COLUMNS, GOAL_COLUMNS,
+                                        NP_GROWTH_COLUMNS, STUDY_THROUGHPUT_COLUMNS,
+                                        backend_agreement_rows, fmt_figure, goals_table_rows,
+                                        np_growth_rows, peer_agreement_rows, study_throughput_rows)
 from hpea_analysis.report.blocks import Bullets, Code, Figure, Section, Table, Text
 
 __all__ = ["PEER_COLOR", "PEER_LABEL", "ascii_chart", "distribution_figure", "CONTROLLER_COLUMNS",
            "controller_table_rows", "WHERE_THE_TIME_GOES", "performance_section"]
 
 #: How the plots name and colour the peers.
-PEER_COLOR = {"piqp_dense": "tab:gray", "piqp_sparse": "tab:purple", "osqp": "tab:orange",
-              "cvxpy": "tab:brown"}
-PEER_LABEL = {"piqp_dense": "PIQP dense, no guard", "piqp_sparse": "PIQP sparse", "osqp": "OSQP",
-              "cvxpy": "cvxpy + Parameters"}
+PEER_COLOR = {"piqp_dense": "tab:gray", "piqp_sparse": "tab:purple", "daqp": "tab:olive",
+              "osqp": "tab:orange", "cvxpy": "tab:brown"}
+PEER_LABEL = {"piqp_dense": "PIQP dense, no guard", "piqp_sparse": "PIQP sparse", "daqp": "DAQP, no guard",
+              "osqp": "OSQP", "cvxpy": "cvxpy + Parameters"}
 
 
 def ascii_chart(doc: dict, width: int = 60) -> str:
@@ -81,7 +85,7 @@ def distribution_figure(doc: dict, title: str):
     names = [n for n in CONTROLLERS if n in doc.get("controllers", {})]
     fig, axes = plt.subplots(len(names), 1, figsize=(8.5, 1.9 * len(names) + 0.6), sharex=True,
                              squeeze=False)
-    goal_us = {g.controller: g.limit for g in GOALS if g.metric == "median_us"}
+    goal_us = {g.controller: g.limit for g in GOALS if g.metric == "median_us" and g.issue == 7}
     for ax, name in zip(axes[:, 0], names):
         rec = doc["controllers"][name]
         e = np.asarray(rec["hist_edges_us"], float)
@@ -230,14 +234,37 @@ def performance_section(ctx):
             f"OPENBLAS_CORETYPE={m.get('OPENBLAS_CORETYPE')}",
             f"garbage collector paused in the timed loops: {bench.get('gc_paused_in_timed_loops')}",
         ]))
-        sec.blocks.append(Table(["goal", "limit", "measured", "verdict"], goals_table_rows(bench),
-                                caption="Goals of issue 7, bench run (medians unless stated)"))
+        sec.blocks.append(Table(GOAL_COLUMNS, goals_table_rows(bench),
+                                caption="Goals of issues 7, 14 and 15, bench run (medians unless stated; "
+                                        "a missed goal is shown with its figure, never loosened)"))
         sec.blocks.append(Table(CONTROLLER_COLUMNS, controller_table_rows(bench),
                                 caption="Bench run: per-sample times, PIQP's own time, peers and ratios "
                                         "(ours/peer < 1: ours faster), closed-loop real-time factor"))
         sec.blocks.append(Table(AGREEMENT_COLUMNS,
                                 peer_agreement_rows(bench),
                                 caption="Bench run: each peer's first input against ours"))
+        if backend_agreement_rows(bench):
+            sec.blocks.append(Table(BACKEND_AGREEMENT_COLUMNS, backend_agreement_rows(bench),
+                                    caption="Bench run: the QP backends behind our guard on every replayed "
+                                            "sample (untimed): refusals, answers beyond a bound by more than "
+                                            "1e-6 (scaled), first inputs against the certified tolerance "
+                                            "(`verification.backends.certified_error`)"))
+        if "np_growth" in bench:
+            ng = bench["np_growth"]
+            sec.blocks.append(Table(NP_GROWTH_COLUMNS, np_growth_rows(bench),
+                                    caption=f"Bench run: per-sample time against the horizon N_p ({ng['scenario']}; "
+                                            "the loop's own time per step, Table 1 settings except N_p); "
+                                            "growth exponents "
+                                            + ", ".join(f"{LABEL.get(n, n)} {fmt_figure(g['growth_exponent'])}"
+                                                        for n, g in ng["controllers"].items())))
+        if "study_throughput" in bench:
+            st = bench["study_throughput"]
+            sec.blocks.append(Table(STUDY_THROUGHPUT_COLUMNS, study_throughput_rows(bench),
+                                    caption=f"Bench run: study engine throughput ({st['planned_runs']} runs of "
+                                            f"{st['scenario']}, {', '.join(st['controllers'])}; warm workers, "
+                                            f"batch {st['batch']}, {st['cores']} cores, load "
+                                            f"{st['loadavg_before']}); 2 workers / 1: "
+                                            f"{fmt_figure(st['ratio_2_over_1'])}x"))
         if "plant" in bench:
             pl = bench["plant"]
             sec.blocks.append(Text(
@@ -249,8 +276,9 @@ def performance_section(ctx):
                                                             "against the sample period"),
                                  "Distributions of the per-sample controller time (bench run) against "
                                  "T_s, the V18 limits, the goals and the paper's Table 2 figures."))
-    sec.blocks.append(Table(["goal", "limit", "measured", "verdict"], goals_table_rows(own),
-                            caption="Goals, in-report measurement (normal scheduling, shorter)"))
+    sec.blocks.append(Table(GOAL_COLUMNS, goals_table_rows(own),
+                            caption="Goals, in-report measurement (normal scheduling, shorter; the "
+                                    "goals of issues 14 and 15 need the bench run)"))
     sec.blocks.append(Table(CONTROLLER_COLUMNS[:8] + CONTROLLER_COLUMNS[8:14] + ["paper avg [us]"],
                             [r[:15] for r in controller_table_rows(own)],
                             caption="In-report measurement: per-sample times, PIQP, peers on a subset "
@@ -310,4 +338,7 @@ def _timing_view(doc: dict) -> dict[str, Any]:
         out[name] = d
     if "plant" in doc:
         out["plant"] = doc["plant"]
+    for k in ("np_growth", "study_throughput"):
+        if k in doc:
+            out[k] = doc[k]
     return out
