@@ -1,5 +1,5 @@
 """Controller speed and closed-loop throughput against the paper's Table 2 and peer solvers
-(issue 7). Measurement only: nothing here imports the report package; the report's
+(issue 7), the QP backends and horizons of issue 14, the study throughput of issue 15. Measurement only: nothing here imports the report package; the report's
 performance section (``report/sections/performance.py``) renders what it computes.
 
 Modules, by job:
@@ -9,7 +9,12 @@ Modules, by job:
 * :mod:`~hpea_analysis.bench.timing`: the per-sample replay timing, its statistics and
   distributions, the real-time scheduling policy.
 * :mod:`~hpea_analysis.bench.peers`: the peer solvers on the same QPs and their agreement with ours.
-* :mod:`~hpea_analysis.bench.goals`: the goals and V18 as verdicts (data).
+* :mod:`~hpea_analysis.bench.agreement`: the QP backends behind our guard on every replayed
+  sample (certificate, bounds, first inputs within the certified tolerance).
+* :mod:`~hpea_analysis.bench.horizon`: the per-sample time against the horizon N_p.
+* :mod:`~hpea_analysis.bench.study_throughput`: the study engine's runs per second on 1 and 2
+  Dask workers.
+* :mod:`~hpea_analysis.bench.goals`: the goals of issues 7, 14 and 15 and V18 as verdicts (data).
 * :mod:`~hpea_analysis.bench.throughput`: the plant alone, steps per second.
 * :mod:`~hpea_analysis.bench.run`: the whole benchmark as a document, closed-loop throughput,
   machine information, the in-report measurement, reading ``bench.json``.
@@ -39,6 +44,12 @@ through ``hpea bench``, the report a short version of it,
   time of the whole paper scenario per controller, the real-time factor (simulated seconds per
   wall second) and plant steps per second; the plant alone by
   :func:`~hpea_analysis.bench.throughput.plant_throughput`.
+* **Backends, horizons, studies**: every QP backend timed on the same replayed samples and in
+  its own closed loop, and compared with the others on every sample
+  (:func:`~hpea_analysis.bench.agreement.backend_agreement`); each MPC's per-sample time at
+  N_p = 15 ... 120 on a short step (:func:`~hpea_analysis.bench.horizon.horizon_growth`); a
+  fixed small study through the study engine on a real Dask ``LocalCluster`` of 1 and then 2
+  single-threaded workers (:func:`~hpea_analysis.bench.study_throughput.study_throughput`).
 * **Goals** (:data:`~hpea_analysis.bench.goals.GOALS`) with their verdicts, and V18
   (:func:`~hpea_analysis.bench.goals.v18_checks`): p99 <= 0.5 T_s and max <= T_s per controller
   over >= 10,000 samples.

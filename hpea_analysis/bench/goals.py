@@ -101,7 +101,7 @@ ISSUE14_GOALS: tuple[Goal, ...] = (
 ISSUE15_GOALS: tuple[Goal, ...] = (
     Goal("study_2_workers", "Study throughput: runs/s on 2 workers / on 1 worker", "",
          "study_throughput.ratio_2_over_1", 1.8, ">=", "x", 15,
-         "the study-throughput stage (--study-runs > 0)"),
+         "the study-throughput stage (--study-cases > 0)"),
 )
 
 GOALS: tuple[Goal, ...] = ISSUE7_GOALS + ISSUE14_GOALS + ISSUE15_GOALS
