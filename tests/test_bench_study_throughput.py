@@ -53,3 +53,22 @@ def test_throughput_feeds_its_goal_table_and_problems(rec):
                                        "workers_used": 1}}}
     out = B.problems({"controllers": {}, "study_throughput": bad})
     assert len(out) == 2 and "3 of 4 runs computed" in out[0] and "1 ran tasks" in out[1]
+
+
+def test_stage_drops_a_realtime_policy_and_takes_it_back():
+    # `hpea bench --sched auto` may hold SCHED_FIFO; the study's worker processes must not
+    # inherit it (a study runs under the normal policy), and the timed stages after it need it back
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+    except (AttributeError, PermissionError, OSError) as exc:
+        pytest.skip(f"SCHED_FIFO refused here: {exc}")
+    try:
+        with BST._normal_policy() as policy:
+            assert os.sched_getscheduler(0) == os.SCHED_OTHER and policy.startswith("SCHED_OTHER (dropped")
+        assert os.sched_getscheduler(0) == os.SCHED_FIFO and os.sched_getparam(0).sched_priority == 10
+    finally:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    with BST._normal_policy() as policy:
+        assert policy == "SCHED_OTHER"

@@ -12,6 +12,11 @@ size, and are not the steady-state throughput the goal is about). The figure is 
 own ``StudyOutcome.runs_per_s`` (runs computed / the engine call's wall time: plan, store,
 tasks, exports). The workers the cluster had and the workers that actually ran a task (from
 the scheduler's task stream) are recorded, and so are lost, failed and erroneous runs.
+
+Scheduling: the stage runs under the normal policy (the way a user runs a study). When
+``hpea bench`` holds ``SCHED_FIFO`` (``--sched auto``/``fifo``), the process drops to
+``SCHED_OTHER`` for this stage, so the worker processes it starts do not inherit the real-time
+policy, and takes ``SCHED_FIFO`` back afterwards; the record says which policy it ran under.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ import math
 import os
 import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable
 
@@ -80,6 +86,29 @@ def _one(spec, n: int, folder: Path, batch: int, log) -> dict[str, Any]:
             "warmup_s": warm_s, "warmup_workers": len(warmed), "warmup_errors": warm_errors}
 
 
+@contextmanager
+def _normal_policy():
+    """Run the block under ``SCHED_OTHER``; yields the policy text; restores a real-time policy."""
+    try:
+        pol = os.sched_getscheduler(0)
+        rt = pol in (os.SCHED_FIFO, os.SCHED_RR)
+        param = os.sched_getparam(0)
+    except (AttributeError, OSError):
+        yield "unknown"
+        return
+    if not rt:
+        yield "SCHED_OTHER"
+        return
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    try:
+        yield "SCHED_OTHER (dropped from the real-time policy for this stage)"
+    finally:
+        try:
+            os.sched_setscheduler(0, pol, param)
+        except OSError:
+            pass
+
+
 def study_throughput(spec=None, worker_counts=WORKER_COUNTS, batch: int = 1,
                      progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Runs per second of ``spec`` (default :func:`throughput_study`) on each worker count.
@@ -103,7 +132,8 @@ def study_throughput(spec=None, worker_counts=WORKER_COUNTS, batch: int = 1,
         rec["loadavg_before"] = list(os.getloadavg())
     except OSError:
         rec["loadavg_before"] = None
-    with tempfile.TemporaryDirectory(prefix="hpea-bench-study-") as tmp:
+    with _normal_policy() as policy, tempfile.TemporaryDirectory(prefix="hpea-bench-study-") as tmp:
+        rec["sched_policy"] = policy
         for n in worker_counts:
             log(f"[bench] study throughput: {spec.name} on {n} worker(s) ...")
             r = _one(spec, int(n), Path(tmp) / f"workers_{n}", batch, log)
