@@ -144,6 +144,7 @@ def print_report(doc: dict) -> None:
         st = doc["study_throughput"]
         print(f"\nstudy throughput ({st['study']}: {st['planned_runs']} runs of {st['scenario']}, "
               f"controllers {', '.join(st['controllers'])}, batch {st['batch']}; warm workers; "
+              f"{st.get('sched_policy', 'policy unknown')}; "
               f"load {st['loadavg_before']} -> {st['loadavg_after']}):")
         print(_table(STUDY_THROUGHPUT_COLUMNS, study_throughput_rows(doc)))
         print(f"2 workers / 1 worker: {_f(st['ratio_2_over_1'])}x")
