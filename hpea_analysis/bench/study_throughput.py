@@ -129,7 +129,7 @@ def study_throughput(spec=None, worker_counts=WORKER_COUNTS, batch: int = 1,
                            "scenario_duration_s": float(sum(g.duration for g in spec.scenario.segments)),
                            "batch": int(batch), "cores": os.cpu_count(), "by_workers": {}}
     try:
-        rec["loadavg_before"] = list(os.getloadavg())
+        rec["loadavg_before"] = [round(x, 2) for x in os.getloadavg()]
     except OSError:
         rec["loadavg_before"] = None
     with _normal_policy() as policy, tempfile.TemporaryDirectory(prefix="hpea-bench-study-") as tmp:
@@ -144,7 +144,7 @@ def study_throughput(spec=None, worker_counts=WORKER_COUNTS, batch: int = 1,
              for k in ("1", "2"))
     rec["ratio_2_over_1"] = (b["2"]["runs_per_s"] / b["1"]["runs_per_s"]) if ok else math.nan
     try:
-        rec["loadavg_after"] = list(os.getloadavg())
+        rec["loadavg_after"] = [round(x, 2) for x in os.getloadavg()]
     except OSError:
         rec["loadavg_after"] = None
     return rec
