@@ -16,7 +16,8 @@ the scheduler's task stream) are recorded, and so are lost, failed and erroneous
 Scheduling: the stage runs under the normal policy (the way a user runs a study). When
 ``hpea bench`` holds ``SCHED_FIFO`` (``--sched auto``/``fifo``), the process drops to
 ``SCHED_OTHER`` for this stage, so the worker processes it starts do not inherit the real-time
-policy, and takes ``SCHED_FIFO`` back afterwards; the record says which policy it ran under.
+policy (they do otherwise: measured, a worker started from a ``SCHED_FIFO`` parent reports
+policy 1), and takes ``SCHED_FIFO`` back afterwards; the record says which policy it ran under.
 """
 
 from __future__ import annotations
