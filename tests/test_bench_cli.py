@@ -69,6 +69,7 @@ def test_peer_limitations_are_findings_not_problems():
     (["--horizons", "0,15"], "--horizons: N_p = 0 must be >= 1"),
     (["--horizon-duration", "0.01"], "--horizon-duration must be >= 0.02 s"),
     (["--study-cases", "-1"], "--study-cases must be >= 0"),
+    (["--study-rounds", "0"], "--study-rounds must be >= 1"),
 ])
 def test_bad_options_are_one_line_errors_and_write_nothing(argv, msg, capsys, tmp_path):
     rc = main(["bench", *argv] + ([] if "--out" in argv else ["--out", str(tmp_path / "b.json")]))

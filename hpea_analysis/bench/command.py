@@ -3,7 +3,7 @@ peers (issue 7).
 
 Run: hpea bench [--out reports/bench.json] [--samples N] [--peer-samples N]
      [--peers piqp_dense,piqp_sparse,daqp,osqp,cvxpy|none] [--controllers mpc1,...] [--no-plant]
-     [--horizons 15,30,60,120|none] [--horizon-duration S] [--study-cases N]
+     [--horizons 15,30,60,120|none] [--horizon-duration S] [--study-cases N] [--study-rounds N]
      [--sched auto|fifo|normal] [--fail-on-goals]
 (``benchmarks/run.py`` takes the same options.)
 
@@ -51,6 +51,7 @@ from hpea_analysis.bench.horizon import GROWTH_DURATION_S, HORIZONS
 from hpea_analysis.bench.names import CONTROLLERS, LABEL
 from hpea_analysis.bench.peers import PEER_NAMES
 from hpea_analysis.bench.run import default_bench_path, run_benchmark
+from hpea_analysis.bench.study_throughput import ROUNDS
 from hpea_analysis.bench.tables import (BACKEND_AGREEMENT_COLUMNS, GOAL_COLUMNS, NP_GROWTH_COLUMNS,
                                         STUDY_THROUGHPUT_COLUMNS, backend_agreement_rows,
                                         goals_table_rows, np_growth_rows, peer_agreement_rows,
@@ -147,7 +148,9 @@ def print_report(doc: dict) -> None:
               f"{st.get('sched_policy', 'policy unknown')}; "
               f"load {st['loadavg_before']} -> {st['loadavg_after']}):")
         print(_table(STUDY_THROUGHPUT_COLUMNS, study_throughput_rows(doc)))
-        print(f"2 workers / 1 worker: {_f(st['ratio_2_over_1'])}x")
+        print(f"2 workers / 1 worker: {_f(st['ratio_2_over_1'])}x (medians of {st.get('rounds', 1)} "
+              "interleaved rounds; each round's: "
+              + ", ".join(f"{_f(x)}x" for x in st.get("ratio_rounds", [])) + ")")
     print("\ngoals:")
     print(_table(GOAL_COLUMNS, goals_table_rows(doc)))
     print("\nV18 (p99 <= 0.5 Ts, max <= Ts, >= 10,000 samples):")
@@ -239,6 +242,9 @@ def add_arguments(ap) -> None:
     ap.add_argument("--study-cases", type=int, default=8, metavar="N",
                     help="cases of the fixed study (x 2 controllers) timed on 1 and 2 Dask workers "
                          "(issue 15; default 8, 0 skips)")
+    ap.add_argument("--study-rounds", type=int, default=ROUNDS, metavar="N",
+                    help=f"interleaved rounds of the study throughput (1, 2, 1, 2, ...; the median "
+                         f"round counts; default {ROUNDS})")
     ap.add_argument("--sched", choices=("auto", "fifo", "normal"), default="auto",
                     help="scheduling policy of the timed loops (see the module docstring)")
     ap.add_argument("--fail-on-goals", action="store_true", help="exit 1 when a goal is not met")
@@ -285,6 +291,8 @@ def cli_bench(args) -> int:
         raise HPEAInputError(f"--horizon-duration must be >= 0.02 s (two MPC samples), got {args.horizon_duration}")
     if args.study_cases < 0:
         raise HPEAInputError(f"--study-cases must be >= 0, got {args.study_cases}")
+    if args.study_rounds < 1:
+        raise HPEAInputError(f"--study-rounds must be >= 1, got {args.study_rounds}")
     out = default_bench_path("reports") if args.out is None else Path(args.out)
     check_output_file(out, "--out")
     params = load_config(args.params).params
@@ -292,7 +300,8 @@ def cli_bench(args) -> int:
     sched = _set_sched(args.sched)
     doc = run_benchmark(params, n_samples=args.samples, peers=peers, peer_samples=args.peer_samples,
                         controllers=ctrls, plant=not args.no_plant, progress=_log, horizons=horizons,
-                        horizon_duration=args.horizon_duration, study_cases=args.study_cases)
+                        horizon_duration=args.horizon_duration, study_cases=args.study_cases,
+                        study_rounds=args.study_rounds)
     doc["machine"]["sched_policy"] = sched
     doc["created_utc"] = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
     doc["git"] = _git()

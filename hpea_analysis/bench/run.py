@@ -23,7 +23,7 @@ from hpea_analysis.constants import BACKENDS
 from hpea_analysis.bench.peers import (PEER_NAMES, build_peers, our_answers, peer_record, qp_thetas,
                                        run_peer)
 from hpea_analysis.bench.samples import samples_from_run
-from hpea_analysis.bench.study_throughput import study_throughput, throughput_study
+from hpea_analysis.bench.study_throughput import ROUNDS, study_throughput, throughput_study
 from hpea_analysis.bench.throughput import plant_throughput
 from hpea_analysis.bench.timing import TimingRun, distribution, make_bench_controller, \
     time_controller, timing_stats
@@ -141,7 +141,7 @@ def run_benchmark(params: Params = TABLE1, source=None, n_samples: int = V18_MIN
                   progress: Callable[[str], None] | None = None,
                   pause_gc: bool = True, runs: dict | None = None, agreement: bool = True,
                   horizons: tuple = HORIZONS, horizon_duration: float = GROWTH_DURATION_S,
-                  study_cases: int = 0) -> dict[str, Any]:
+                  study_cases: int = 0, study_rounds: int = ROUNDS) -> dict[str, Any]:
     """The whole benchmark as one JSON-able document (see ``hpea bench``, :mod:`hpea_analysis.bench.command`).
 
     Parameters
@@ -177,6 +177,8 @@ def run_benchmark(params: Params = TABLE1, source=None, n_samples: int = V18_MIN
         The study-throughput stage (:func:`hpea_analysis.bench.study_throughput.study_throughput`,
         the document's ``study_throughput``) with this many cases of its fixed study (two
         controllers each) on 1 and 2 Dask workers; 0 skips it.
+    study_rounds : int
+        Interleaved rounds of the study-throughput stage (the median round counts).
     """
     from hpea_analysis.sim.scenarios import as_reference, paper_scenario
 
@@ -236,7 +238,8 @@ def run_benchmark(params: Params = TABLE1, source=None, n_samples: int = V18_MIN
     if horizons and mpcs:
         doc["np_growth"] = horizon_growth(params, mpcs, horizons, horizon_duration, progress)
     if study_cases > 0:
-        doc["study_throughput"] = study_throughput(throughput_study(runs=study_cases), progress=progress)
+        doc["study_throughput"] = study_throughput(throughput_study(runs=study_cases), rounds=study_rounds,
+                                                   progress=progress)
     doc["goals"] = evaluate_goals(doc)
     doc["v18"] = [c.to_json() for c in v18_checks(doc, "bench")]
     doc["machine"]["loadavg_after"] = _loadavg()

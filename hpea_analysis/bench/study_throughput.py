@@ -5,8 +5,11 @@ The study engine itself (:func:`hpea_analysis.study.engine.run_study`) runs a fi
 (:data:`THROUGHPUT_STUDY`: the linear controller and MPC3 on the paper-like scenario at half
 its durations, a drawn load mass, sensor noise) into a fresh temporary study folder, on a real
 ``distributed.LocalCluster`` on loopback with single-threaded worker processes, started the way
-the engine starts its embedded cluster (:func:`hpea_analysis.study.cluster.dask_client`), once
-with 1 worker and once with 2. Before the timed study every worker runs two untimed runs
+the engine starts its embedded cluster (:func:`hpea_analysis.study.cluster.dask_client`), with
+1 worker and with 2, in interleaved rounds (1, 2, 1, 2, ...: on a shared machine one round's
+figure moves with the load, measured 1.24x and 3.01x in two single-round bench runs ten
+minutes apart), each on a fresh cluster and a fresh study folder; the figure of a worker count
+is the median over its rounds. Before the timed study every worker runs two untimed runs
 (``Client.run``: numba compilation and imports happen once per worker process, at any study
 size, and are not the steady-state throughput the goal is about). The figure is the engine's
 own ``StudyOutcome.runs_per_s`` (runs computed / the engine call's wall time: plan, store,
@@ -30,7 +33,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable
 
-__all__ = ["THROUGHPUT_STUDY", "WORKER_COUNTS", "throughput_study", "study_throughput"]
+__all__ = ["THROUGHPUT_STUDY", "WORKER_COUNTS", "ROUNDS", "throughput_study", "study_throughput"]
 
 #: The fixed study: 8 cases x (linear, MPC3) = 16 runs of 6 s simulated each.
 THROUGHPUT_STUDY: dict[str, Any] = {
@@ -43,6 +46,13 @@ THROUGHPUT_STUDY: dict[str, Any] = {
 }
 #: Worker counts measured; the goal compares the second with the first.
 WORKER_COUNTS = (1, 2)
+#: Interleaved rounds of ``hpea bench`` (each round measures every worker count once).
+ROUNDS = 3
+#: Counts summed over the rounds of a worker count (the others are the median round's or, for
+#: the worker counts, the smallest over the rounds).
+_SUMMED = ("tasks", "planned", "computed", "lost_retried", "task_errors", "run_errors", "incomplete",
+           "duplicates", "warmup_errors")
+_LEAST = ("cluster_workers", "engine_workers", "workers_used", "warmup_workers")
 
 
 def throughput_study(runs: int | None = None, time_scale: float | None = None):
@@ -110,36 +120,65 @@ def _normal_policy():
             pass
 
 
-def study_throughput(spec=None, worker_counts=WORKER_COUNTS, batch: int = 1,
+def _combine(rounds: list[dict]) -> dict[str, Any]:
+    """A worker count's rounds as one record: runs/s and wall time of the median round, counts
+    summed, worker counts the smallest of any round (a round where fewer workers ran shows)."""
+    order = sorted(range(len(rounds)), key=lambda i: rounds[i]["runs_per_s"]
+                   if math.isfinite(rounds[i]["runs_per_s"]) else -math.inf)
+    med = dict(rounds[order[len(order) // 2]])
+    for k in _SUMMED:
+        med[k] = sum(r[k] for r in rounds)
+    for k in _LEAST:
+        med[k] = min(r[k] for r in rounds)
+    med["runs_per_s_rounds"] = [r["runs_per_s"] for r in rounds]
+    med["wall_s_rounds"] = [r["wall_s"] for r in rounds]
+    med["rounds"] = len(rounds)
+    return med
+
+
+def study_throughput(spec=None, worker_counts=WORKER_COUNTS, batch: int = 1, rounds: int = ROUNDS,
                      progress: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Runs per second of ``spec`` (default :func:`throughput_study`) on each worker count.
+    """Runs per second of ``spec`` (default :func:`throughput_study`) on each worker count,
+    ``rounds`` interleaved rounds.
 
     Returns
     -------
     dict
-        The study (name, cases, controllers, scenario and its length), ``batch``, the machine's cores and load,
-        one record per worker count (``by_workers``, keyed by the count as text: runs/s, wall
-        time, the workers the cluster had, the engine saw and that ran tasks, lost / failed /
-        erroneous runs, cluster start and warm-up times) and ``ratio_2_over_1`` (runs/s on 2
-        workers over runs/s on 1; NaN unless both were measured and computed every run).
+        The study (name, cases, controllers, scenario and its length), ``batch``, ``rounds``, the
+        machine's cores and load, one record per worker count (``by_workers``, keyed by the count
+        as text: the median round's runs/s and wall time with every round's beside them
+        (``runs_per_s_rounds``), the workers the cluster had, the engine saw and that ran tasks
+        (the smallest over the rounds), lost / failed / erroneous runs and the planned and
+        computed runs (summed over the rounds), cluster start and warm-up times) and
+        ``ratio_2_over_1`` (median runs/s on 2 workers over that on 1; NaN unless both were
+        measured and every planned run was computed); ``ratio_rounds``: each round's own ratio.
     """
+    if rounds < 1:
+        raise ValueError(f"rounds = {rounds!r}: must be >= 1")
     spec = throughput_study() if spec is None else spec
     log = progress or (lambda m: None)
     rec: dict[str, Any] = {"study": spec.name, "cases": spec.runs, "controllers": list(spec.controllers),
                            "planned_runs": None, "scenario": spec.scenario.name,
                            "scenario_duration_s": float(sum(g.duration for g in spec.scenario.segments)),
-                           "batch": int(batch), "cores": os.cpu_count(), "by_workers": {}}
+                           "batch": int(batch), "rounds": int(rounds), "cores": os.cpu_count(),
+                           "by_workers": {}}
     try:
         rec["loadavg_before"] = [round(x, 2) for x in os.getloadavg()]
     except OSError:
         rec["loadavg_before"] = None
     with _normal_policy() as policy, tempfile.TemporaryDirectory(prefix="hpea-bench-study-") as tmp:
         rec["sched_policy"] = policy
-        for n in worker_counts:
-            log(f"[bench] study throughput: {spec.name} on {n} worker(s) ...")
-            r = _one(spec, int(n), Path(tmp) / f"workers_{n}", batch, log)
-            rec["planned_runs"] = r["planned"]
-            rec["by_workers"][str(n)] = r
+        per: dict[str, list] = {str(n): [] for n in worker_counts}
+        for i in range(rounds):
+            for n in worker_counts:
+                log(f"[bench] study throughput: {spec.name} on {n} worker(s), round {i + 1} of {rounds} ...")
+                r = _one(spec, int(n), Path(tmp) / f"round_{i}_workers_{n}", batch, log)
+                rec["planned_runs"] = r["planned"]
+                per[str(n)].append(r)
+        rec["by_workers"] = {k: _combine(v) for k, v in per.items()}
+        if "1" in per and "2" in per:
+            rec["ratio_rounds"] = [b["runs_per_s"] / a["runs_per_s"] if a["runs_per_s"] > 0 else math.nan
+                                   for a, b in zip(per["1"], per["2"])]
     b = rec["by_workers"]
     ok = all(b.get(k, {}).get("computed") == b.get(k, {}).get("planned") and b.get(k, {}).get("planned")
              for k in ("1", "2"))

@@ -101,8 +101,9 @@ def np_growth_rows(doc: dict) -> list[list]:
     return rows
 
 
-STUDY_THROUGHPUT_COLUMNS = ["workers", "cluster workers", "workers that ran tasks", "runs", "wall [s]",
-                            "runs/s", "lost and retried", "errors"]
+STUDY_THROUGHPUT_COLUMNS = ["workers", "cluster workers", "workers that ran tasks",
+                            "runs (all rounds)", "wall [s] (median round)", "runs/s (median round)",
+                            "runs/s (each round)", "lost and retried", "errors"]
 
 
 def study_throughput_rows(doc: dict) -> list[list]:
@@ -111,5 +112,6 @@ def study_throughput_rows(doc: dict) -> list[list]:
     if not st:
         return []
     return [[n, w["cluster_workers"], w["workers_used"], f"{w['computed']} of {w['planned']}",
-             fmt_figure(w["wall_s"]), fmt_figure(w["runs_per_s"]), w["lost_retried"],
+             fmt_figure(w["wall_s"]), fmt_figure(w["runs_per_s"]),
+             ", ".join(fmt_figure(x) for x in w.get("runs_per_s_rounds", [w["runs_per_s"]])), w["lost_retried"],
              w["task_errors"] + w["run_errors"]] for n, w in st["by_workers"].items()]

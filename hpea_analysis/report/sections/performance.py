@@ -261,7 +261,8 @@ def performance_section(ctx):
             st = bench["study_throughput"]
             sec.blocks.append(Table(STUDY_THROUGHPUT_COLUMNS, study_throughput_rows(bench),
                                     caption=f"Bench run: study engine throughput ({st['planned_runs']} runs of "
-                                            f"{st['scenario']}, {', '.join(st['controllers'])}; warm workers, "
+                                            f"{st['scenario']}, {', '.join(st['controllers'])}; warm workers, median of "
+                                            f"{st.get('rounds', 1)} interleaved rounds, "
                                             f"batch {st['batch']}, {st['cores']} cores, load "
                                             f"{st['loadavg_before']}); 2 workers / 1: "
                                             f"{fmt_figure(st['ratio_2_over_1'])}x"))
