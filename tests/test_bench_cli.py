@@ -65,6 +65,11 @@ def test_peer_limitations_are_findings_not_problems():
     (["--samples", "0"], "--samples must be >= 1"),
     (["--peer-samples", "-3"], "--peer-samples must be >= 1"),
     (["--out", "/nonexistent-dir/x/bench.json"], "does not exist"),
+    (["--horizons", "15,abc"], "--horizons: 'abc' is not an integer"),
+    (["--horizons", "0,15"], "--horizons: N_p = 0 must be >= 1"),
+    (["--horizon-duration", "0.01"], "--horizon-duration must be >= 0.02 s"),
+    (["--study-cases", "-1"], "--study-cases must be >= 0"),
+    (["--study-rounds", "0"], "--study-rounds must be >= 1"),
 ])
 def test_bad_options_are_one_line_errors_and_write_nothing(argv, msg, capsys, tmp_path):
     rc = main(["bench", *argv] + ([] if "--out" in argv else ["--out", str(tmp_path / "b.json")]))
@@ -74,10 +79,13 @@ def test_bad_options_are_one_line_errors_and_write_nothing(argv, msg, capsys, tm
 
 
 def test_short_bench_run_writes_every_required_figure(tmp_path, capsys):
-    # MPC3 and the linear controller, 60 timed samples each, one peer on 20 QPs, no plant
+    # MPC3 and the linear controller, 60 timed samples each, one peer on 20 QPs, no plant, no
+    # N_p growth and no study throughput (their own tests: test_bench_horizon.py,
+    # test_bench_study_throughput.py)
     out = tmp_path / "bench.json"
     rc = main(["bench", "--controllers", "mpc3,linear", "--samples", "60", "--peer-samples", "20",
-               "--peers", "piqp_dense", "--no-plant", "--sched", "normal", "--out", str(out)])
+               "--peers", "piqp_dense", "--no-plant", "--horizons", "none", "--study-cases", "0",
+               "--sched", "normal", "--out", str(out)])
     text = capsys.readouterr().out
     assert rc == 0, text
     doc = json.loads(out.read_text())
@@ -93,6 +101,16 @@ def test_short_bench_run_writes_every_required_figure(tmp_path, capsys):
     # the same solver without the guard returns our first inputs (PEER_TOLERANCES: 1e-9)
     assert p["agrees"] and p["max_first_input_diff"] <= BP.PEER_TOLERANCES["piqp_dense"]["mpc3"]
     assert doc["problems"] == []
+    # the backends behind our guard on every replayed MPC3 sample (1,100 of the paper scenario):
+    # both certified everywhere and agreeing within the certified tolerance (V25, measured 2e-10)
+    a = doc["controllers"]["mpc3"]["agreement"]
+    assert a["samples"] == doc["controllers"]["mpc3"]["samples_per_pass"] and a["disagreements"] == 0
+    assert a["both_certified"] == a["samples"] and a["bound_violations_total"] == 0
+    assert "np_growth" not in doc and "study_throughput" not in doc
+    g = {x["key"]: x for x in doc["goals"]}
+    assert g["mpc3_backend_agreement"]["verdict"] == "MET"
+    assert g["study_2_workers"]["verdict"] == ("NOT MEASURED: the study-throughput stage "
+                                               "(--study-cases > 0)")
     # every goal is printed with its figure and verdict; those of absent controllers are
     # "NOT MEASURED", and none is silently dropped
     assert len(doc["goals"]) == len(BG.GOALS)
@@ -114,11 +132,41 @@ def test_bench_document_location(tmp_path, monkeypatch):
 def test_distribution_figure_has_one_legend_naming_every_peer(tmp_path, capsys):
     out = tmp_path / "bench.json"
     assert main(["bench", "--controllers", "mpc3", "--samples", "30", "--peer-samples", "10",
-                 "--peers", "piqp_dense,osqp", "--no-plant", "--sched", "normal",
-                 "--out", str(out)]) == 0
+                 "--peers", "piqp_dense,osqp", "--no-plant", "--horizons", "none", "--study-cases", "0",
+                 "--sched", "normal", "--out", str(out)]) == 0
     fig = RP.distribution_figure(json.loads(out.read_text()), "t")
     assert len(fig.axes) == 1 and fig.axes[0].get_legend() is None  # no legend over the data
     (leg,) = fig.legends
     labels = [t.get_text() for t in leg.get_texts()]
     assert "PIQP dense, no guard median" in labels and "OSQP median" in labels
     assert "goal (median)" in labels and "per-sample time" in labels
+
+
+def test_report_performance_section_shows_every_goal_and_the_new_tables(tmp_path, capsys):
+    # a short bench run with the N_p growth stage (MPC3 at N_p = 15 and 30 on a 30 ms scenario)
+    # read back by the report's performance section from the report folder
+    from hpea_analysis.bench.tables import GOAL_COLUMNS, NP_GROWTH_COLUMNS
+    from hpea_analysis.report.blocks import Table
+    from hpea_analysis.report.context import ReportContext
+
+    out = tmp_path / "bench.json"
+    assert main(["bench", "--controllers", "mpc3", "--samples", "30", "--peers", "piqp_dense",
+                 "--no-plant", "--horizons", "15,30", "--horizon-duration", "0.03", "--study-cases", "0",
+                 "--sched", "normal", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "per-sample time against N_p" in text and "QP backends behind our guard" in text
+    doc = json.loads(out.read_text())
+    ctx = ReportContext(quick=True, previous_dir=tmp_path, cache={"performance_inreport": doc})
+    sec = RP.performance_section(ctx)
+    tables = [b for b in sec.blocks if isinstance(b, Table)]
+    goal_tables = [t for t in tables if t.columns == GOAL_COLUMNS]
+    # the bench run's goals and the in-report ones: every goal of issues 7, 14 and 15 in each
+    assert len(goal_tables) == 2 and all(len(t.rows) == len(BG.GOALS) for t in goal_tables)
+    assert {r[4] for r in goal_tables[0].rows} == {7, 14, 15}
+    (growth,) = [t for t in tables if t.columns == NP_GROWTH_COLUMNS]
+    assert [r[1] for r in growth.rows] == [15, 30]
+    # N_p = 120 was not measured: the goal says so, it is not dropped
+    g = {r[0]: r for r in goal_tables[0].rows}
+    assert g["MPC3 per-sample time at N_p = 120 / at N_p = 15 (medians)"][3] == \
+        "NOT MEASURED: horizons 15 and 120 not both measured (had [15, 30])"
+    assert "np_growth" in sec.timings["bench"]
