@@ -39,9 +39,12 @@ study: $(STAMP)
 	$(BIN)/hpea study studies/monte_carlo.toml --out studies/monte_carlo
 	$(BIN)/hpea study studies/monte_carlo_ofmpc.toml --out studies/monte_carlo_ofmpc
 
-# the shipped small equal-budget tuning (issue 16; resumable); studies/tune_full.toml is the full one
+# the shipped equal-budget tunings (issue 16; resumable: a rerun computes only what is missing):
+# the four controllers, then the offset-free MPC (ours) against MPC3; studies/tune_full.toml is
+# the same at full length (hours), studies/tune_small.toml a 12-trial demonstration
 tune: $(STAMP)
-	$(BIN)/hpea tune studies/tune_small.toml --out studies/tune_small
+	$(BIN)/hpea tune studies/tune_equal.toml --out studies/tune_equal
+	$(BIN)/hpea tune studies/tune_equal_ofmpc.toml --out studies/tune_equal_ofmpc
 
 codegen: $(STAMP)
 	$(BIN)/python -m hpea_analysis.model.codegen --write
