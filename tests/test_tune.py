@@ -200,15 +200,21 @@ def test_shipped_tuning_files_are_valid_with_equal_budgets():
     from hpea_analysis.study.tune_spec import load_tune
 
     files = sorted(root.glob("tune_*.toml"))
-    assert [p.name for p in files] == ["tune_full.toml", "tune_small.toml"]
+    assert [p.name for p in files] == ["tune_equal.toml", "tune_equal_ofmpc.toml", "tune_full.toml",
+                                       "tune_small.toml"]
     for p in files:
         spec = load_tune(p)
-        assert spec.controllers == ("mpc1", "mpc2", "mpc3", "linear") and spec.repeats == 3
+        expected = ("mpc3", "ofmpc") if p.name == "tune_equal_ofmpc.toml" else ("mpc1", "mpc2", "mpc3", "linear")
+        assert spec.controllers == expected and spec.repeats == 3
         assert spec.sampler == "tpe"  # the default, written out
     # the Monte Carlo of the tuned controllers: the small study and the full one (issue 16 s. 1)
     small, full = load_tune(root / "tune_small.toml"), load_tune(root / "tune_full.toml")
     assert (small.monte_carlo.study.name, small.monte_carlo.cases) == ("small", 12)
     assert (full.monte_carlo.study.name, full.monte_carlo.cases) == ("monte_carlo", 200)
+    # this session's equal-budget runs: issue 16's example budget, the same for both files
+    equal, ours = load_tune(root / "tune_equal.toml"), load_tune(root / "tune_equal_ofmpc.toml")
+    assert equal.budget == ours.budget == 300 and equal.seed == ours.seed
+    assert equal.timing_rule == ours.timing_rule == "p99"
     assert load_tune(root / "tune_full.toml").budget == 300  # issue 16's example budget
 
 

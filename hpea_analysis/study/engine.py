@@ -27,7 +27,8 @@ from hpea_analysis.study.plan import code_version, plan
 from hpea_analysis.study.spec import StudySpec
 from hpea_analysis.study.store import StudyStore
 
-__all__ = ["StudyOutcome", "run_study", "versioned_batch", "versioned_rows", "CodeVersionMismatch", "MAX_RESUBMITS", "SUMMARY_NAME", "ROWS_CSV",
+__all__ = ["StudyOutcome", "run_study", "versioned_batch", "versioned_rows", "CodeVersionMismatch",
+           "ClusterRuns", "RESUBMITTED", "FAILED", "DONE", "MAX_RESUBMITS", "SUMMARY_NAME", "ROWS_CSV",
            "ROWS_JSON"]
 
 #: Resubmissions of one task lost to dead workers before the study gives up on it.
@@ -150,51 +151,88 @@ def versioned_rows(result: tuple[str, list], version: str) -> list:
     return rows
 
 
-def _compute(missing, store, version, scheduler, workers, batch, progress, name, counts, log) -> int:
-    from distributed import as_completed
-    from distributed.scheduler import KilledWorker
+#: What :meth:`ClusterRuns.finished` says of a batch: lost with a dead worker and resubmitted,
+#: failed for good (a task error or another code version; nothing to store), or done.
+RESUBMITTED, FAILED, DONE = "resubmitted", "failed", "done"
 
-    futures: dict = {}
+
+class ClusterRuns:
+    """Batches of runs on a Dask cluster, collected as they finish (``hpea study``, ``hpea tune``).
+
+    :meth:`submit` sends a batch (a list of :class:`~hpea_analysis.study.plan.RunInput`) with a
+    payload of the caller's; :meth:`finished` yields ``(batch, payload, status, rows_or_reason)``
+    as each completes: a batch lost with a dead worker (``KilledWorker``) is resubmitted, at most
+    :data:`MAX_RESUBMITS` times, and reported :data:`RESUBMITTED`; a task error or a worker of
+    another code version (:func:`versioned_rows`) is :data:`FAILED` with its reason; otherwise
+    :data:`DONE` with the rows. Batches may be submitted while iterating. The caller counts and
+    logs (per run or per trial); :meth:`cancel` drops what is still pending.
+    """
+
+    def __init__(self, client, version: str, tag: str):
+        from distributed import as_completed
+
+        self.client, self.version, self.tag = client, version, tag
+        self._ac = as_completed()
+        self._pending: dict = {}
+        self._n = 0
+
+    def submit(self, batch: list, payload=None, attempt: int = 0) -> None:
+        # a task key of its own for every submission (two trials may ask for the same inputs)
+        self._n += 1
+        f = self.client.submit(versioned_batch, batch, pure=False,
+                               key=f"{self.tag}-{batch[0].key[:24]}-{attempt}-{self._n}")
+        self._pending[f] = (batch, payload, attempt)
+        self._ac.add(f)
+
+    def finished(self):
+        from distributed.scheduler import KilledWorker
+
+        for f in self._ac:
+            batch, payload, attempt = self._pending.pop(f)
+            if f.status == "error":
+                exc = f.exception()
+                if isinstance(exc, KilledWorker) and attempt < MAX_RESUBMITS:
+                    self.submit(batch, payload, attempt + 1)
+                    yield batch, payload, RESUBMITTED, None
+                else:
+                    yield batch, payload, FAILED, f"task failed ({type(exc).__name__}: {exc})"
+                continue
+            try:
+                rows = versioned_rows(f.result(), self.version)
+            except CodeVersionMismatch as exc:
+                yield batch, payload, FAILED, str(exc)
+                continue
+            yield batch, payload, DONE, rows
+
+    def cancel(self) -> None:
+        for f in list(self._pending):
+            f.cancel()
+        self._pending.clear()
+
+
+def _compute(missing, store, version, scheduler, workers, batch, progress, name, counts, log) -> int:
     with dask_client(scheduler, workers, log) as (client, n_workers):
+        runs = ClusterRuns(client, version, "hpea-run")
         try:
-            chunks = [missing[i:i + batch] for i in range(0, len(missing), batch)]
-            ac = as_completed()
-            for chunk in chunks:
-                f = client.submit(versioned_batch, chunk, key=f"hpea-run-{chunk[0].key[:24]}-0", pure=False)
-                futures[f] = (chunk, 0)
-                ac.add(f)
+            for i in range(0, len(missing), batch):
+                runs.submit(missing[i:i + batch])
             bar = _progress(len(missing), name, progress)
             try:
-                for f in ac:
-                    chunk, attempt = futures.pop(f)
-                    if f.status == "error":
-                        exc = f.exception()
-                        if isinstance(exc, KilledWorker) and attempt < MAX_RESUBMITS:
-                            counts["lost_retried"] += len(chunk)
-                            g = client.submit(versioned_batch, chunk, pure=False,
-                                              key=f"hpea-run-{chunk[0].key[:24]}-{attempt + 1}")
-                            futures[g] = (chunk, attempt + 1)
-                            ac.add(g)
-                            log(f"study {name}: {len(chunk)} run(s) lost to a dead worker, resubmitted")
-                        else:
-                            counts["task_errors"] += len(chunk)
-                            log(f"study {name}: task failed ({type(exc).__name__}: {exc}); "
-                                f"{len(chunk)} run(s) not stored")
-                        continue
-                    try:
-                        results = versioned_rows(f.result(), version)
-                    except CodeVersionMismatch as exc:
+                for chunk, _, status, out in runs.finished():
+                    if status == RESUBMITTED:
+                        counts["lost_retried"] += len(chunk)
+                        log(f"study {name}: {len(chunk)} run(s) lost to a dead worker, resubmitted")
+                    elif status == FAILED:
                         counts["task_errors"] += len(chunk)
-                        log(f"study {name}: {exc}; {len(chunk)} run(s) not stored")
+                        log(f"study {name}: {out}; {len(chunk)} run(s) not stored")
                         bar.update(len(chunk))
-                        continue
-                    for res in results:
-                        if store.put(res, version):
-                            counts["computed"] += 1
-                        bar.update(1)
+                    else:
+                        for res in out:
+                            if store.put(res, version):
+                                counts["computed"] += 1
+                            bar.update(1)
             finally:
                 bar.close()
             return n_workers
         finally:
-            for f in list(futures):
-                f.cancel()
+            runs.cancel()

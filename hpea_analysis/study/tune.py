@@ -380,22 +380,13 @@ def run_tuning(spec: TuneSpec, out: str | Path, scheduler: str | None = None,
                        monte_carlo_runs=counts["mc_runs"])
 
 
-def _submit(client, ris, tag, attempt):
-    from hpea_analysis.study.engine import versioned_batch
-
-    return client.submit(versioned_batch, ris, key=f"hpea-tune-{tag}-{ris[0].key[:16]}-{attempt}", pure=False)
-
-
 def _drive(jobs, client, spec, counts, progress, n_todo, log) -> None:
     """The ask/tell loop over every study's batches on the cluster."""
-    from distributed import as_completed
-    from distributed.scheduler import KilledWorker
     from tqdm.auto import tqdm
 
-    from hpea_analysis.study.engine import MAX_RESUBMITS, CodeVersionMismatch, versioned_rows
+    from hpea_analysis.study.engine import FAILED, RESUBMITTED, ClusterRuns
 
-    ac = as_completed()
-    futures: dict = {}
+    runs = ClusterRuns(client, code_version(), "hpea-tune")
     bar = tqdm(total=n_todo, desc=f"tune {spec.name}", file=sys.stderr, disable=not progress,
                unit="trial", dynamic_ncols=True, mininterval=0.5)
 
@@ -410,9 +401,7 @@ def _drive(jobs, client, spec, counts, progress, n_todo, log) -> None:
                 job.verdicts[trial.number] = ("fail", {"error": f"invalid settings: {exc}"})
                 continue
             ris = trial_inputs(spec, job.controller, settings, params, spec.training)
-            f = _submit(client, ris, job.name, 0)
-            futures[f] = (job, trial.number, ris, settings.Ts, 0)
-            ac.add(f)
+            runs.submit(ris, (job, trial.number, settings.Ts))
         finish_if_done(job)
 
     def finish_if_done(job) -> None:
@@ -425,35 +414,22 @@ def _drive(jobs, client, spec, counts, progress, n_todo, log) -> None:
     try:
         for job in jobs:
             start(job)
-        for f in ac:
-            job, number, ris, Ts, attempt = futures.pop(f)
-            if f.status == "error":
-                exc = f.exception()
-                if isinstance(exc, KilledWorker) and attempt < MAX_RESUBMITS:
-                    counts["lost_retried"] += 1
-                    g = _submit(client, ris, job.name, attempt + 1)
-                    futures[g] = (job, number, ris, Ts, attempt + 1)
-                    ac.add(g)
-                    log(f"tune {spec.name}: trial {job.name}#{number} lost to a dead worker, resubmitted")
-                    continue
+        for _, (job, number, Ts), status, out in runs.finished():
+            if status == RESUBMITTED:
+                counts["lost_retried"] += 1
+                log(f"tune {spec.name}: trial {job.name}#{number} lost to a dead worker, resubmitted")
+                continue
+            if status == FAILED:  # counted, the trial fails: nothing stored
                 counts["task_errors"] += 1
-                job.verdicts[number] = ("fail", {"error": f"task error: {type(exc).__name__}: {exc}"})
+                job.verdicts[number] = ("fail", {"error": out})
             else:
-                try:
-                    results = versioned_rows(f.result(), code_version())
-                except CodeVersionMismatch as exc:  # counted, the trial fails: nothing stored
-                    counts["task_errors"] += 1
-                    job.verdicts[number] = ("fail", {"error": str(exc)})
-                    finish_if_done(job)
-                    continue
-                counts["runs"] += len(results)
-                v = judge(results, Ts, spec.timing_rule)
+                counts["runs"] += len(out)
+                v = judge(out, Ts, spec.timing_rule)
                 job.verdicts[number] = ("complete" if v["completed"] else "fail", v)
             finish_if_done(job)
     finally:
         bar.close()
-        for f in list(futures):
-            f.cancel()
+        runs.cancel()
 
 
 def best_trial(job):

@@ -56,11 +56,7 @@ def run_monte_carlo(spec, variants, out, client, counts, log=None) -> dict[str, 
     A run lost to a dead worker is resubmitted (``counts["lost_retried"]``); a task that fails
     otherwise is counted in ``counts["task_errors"]`` and its run stays missing (counted in the
     summary)."""
-    from distributed import as_completed
-    from distributed.scheduler import KilledWorker
-
-    from hpea_analysis.study.engine import (MAX_RESUBMITS, CodeVersionMismatch, versioned_batch,
-                                            versioned_rows)
+    from hpea_analysis.study.engine import FAILED, RESUBMITTED, ClusterRuns
 
     log = log or (lambda m: print(m, file=sys.stderr, flush=True))
     groups = variant_studies(spec, variants)
@@ -79,40 +75,20 @@ def run_monte_carlo(spec, variants, out, client, counts, log=None) -> dict[str, 
             log(f"tune {spec.name}: {len(missing)} Monte Carlo runs of "
                 f"{spec.monte_carlo.study_file} ({spec.monte_carlo.cases} cases x "
                 f"{len(plans)} variants)")
-            c = client()
-            ac = as_completed()
-            futures = {}
-            for v, ri in missing:
-                f = c.submit(versioned_batch, [ri], key=f"hpea-tune-mc-{ri.key[:24]}-0", pure=False)
-                futures[f] = (v, ri, 0)
-                ac.add(f)
+            runs = ClusterRuns(client(), version, "hpea-tune-mc")
             try:
-                for f in ac:
-                    v, ri, attempt = futures.pop(f)
-                    if f.status == "error":
-                        exc = f.exception()
-                        if isinstance(exc, KilledWorker) and attempt < MAX_RESUBMITS:
-                            counts["lost_retried"] += 1
-                            g = c.submit(versioned_batch, [ri], pure=False,
-                                         key=f"hpea-tune-mc-{ri.key[:24]}-{attempt + 1}")
-                            futures[g] = (v, ri, attempt + 1)
-                            ac.add(g)
-                            continue
+                for v, ri in missing:
+                    runs.submit([ri], v)
+                for _, v, status, out in runs.finished():
+                    if status == RESUBMITTED:
+                        counts["lost_retried"] += 1
+                    elif status == FAILED:
                         counts["task_errors"] += 1
-                        log(f"tune {spec.name}: Monte Carlo task failed ({type(exc).__name__}: "
-                            f"{exc}); the run is not stored")
-                        continue
-                    try:
-                        res = versioned_rows(f.result(), version)
-                    except CodeVersionMismatch as exc:
-                        counts["task_errors"] += 1
-                        log(f"tune {spec.name}: {exc}; the run is not stored")
-                        continue
-                    if stores[v].put(res[0], version):
+                        log(f"tune {spec.name}: Monte Carlo {out}; the run is not stored")
+                    elif stores[v].put(out[0], version):
                         counts["mc_runs"] += 1
             finally:
-                for f in list(futures):
-                    f.cancel()
+                runs.cancel()
         rows = {v: stores[v].rows([ri.key for ri in ris]) for v, ris in plans.items()}
     finally:
         for st in stores.values():
