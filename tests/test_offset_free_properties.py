@@ -35,6 +35,7 @@ from hpea_analysis.control.offset_free import build_ofmpc
 from hpea_analysis.control.settings import OFMPCSettings, nominal_model_settings
 from hpea_analysis.params import TABLE1, ParameterError
 from hpea_analysis.verification.backends import compare_backends
+from hpea_analysis.verification.draws import PLANT_VARIANTS, variant_params
 
 P = TABLE1
 TOL_KKT, TOL_BOUND, TOL_RATE, TOL_SLACK = V.KKT_TOL, V.BOUND_TOL, V.RATE_TOL, V.SLACK_TOL
@@ -43,21 +44,9 @@ N_SAMPLES = 20
 #: Largest disturbance estimate drawn [N] (beyond the static friction F_sf = 18 N and F_e_max).
 D_MAX = 40.0
 
-#: The plant variants of tests/test_properties_mpc.py (factors on Table 1: mass, viscous
-#: friction, static friction; supply pressure [Pa]); the model keeps the nominal mass/friction.
-VARIANTS = {
-    "nominal": (1.0, 1.0, 1.0, P.P_s),
-    "heavy_sticky": (1.5, 1.4, 1.4, 4.8e5),
-    "light_slippery": (0.7, 0.7, 0.6, 3.5e5),
-    "heavy_low_supply": (1.4, 0.8, 1.2, 3.6e5),
-    "light_high_supply": (0.75, 1.3, 0.8, 4.8e5),
-}
-
-
-def variant_params(key: str):
-    fm, fc, fs, Ps = VARIANTS[key]
-    F_sf = P.F_sf * fs
-    return P.replace(m_L=P.m_L * fm, C_v=P.C_v * fc, F_sf=F_sf, F_kf=0.72 * F_sf, P_s=Ps)
+#: The plant variants (hpea_analysis.verification.draws.PLANT_VARIANTS; the model keeps the
+#: nominal mass and friction).
+VARIANTS = PLANT_VARIANTS
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -45,6 +45,7 @@ from hpea_analysis.control.qp import FAILURE_STATUSES
 from hpea_analysis.control.settings import MPC1Settings, MPC2Settings, MPC3Settings, nominal_model_settings
 from hpea_analysis.control.mpc import MPCSettingsError, build_mpc
 from hpea_analysis.verification.backends import compare_backends
+from hpea_analysis.verification.draws import PLANT_VARIANTS, variant_params
 from hpea_analysis.params import TABLE1
 
 P = TABLE1
@@ -54,21 +55,9 @@ TOL_KKT, TOL_BOUND, TOL_RATE, TOL_SLACK = V.KKT_TOL, V.BOUND_TOL, V.RATE_TOL, V.
 #: Closed-loop run length in MPC samples (CI budget: 500 examples x 3 controllers).
 N_SAMPLES = 20
 
-#: Plant variants (factors on Table 1: mass, viscous friction, static friction; supply pressure
-#: [Pa]); the controllers keep the nominal model mass and friction (m_L_hat, C_v_hat).
-VARIANTS = {
-    "nominal": (1.0, 1.0, 1.0, P.P_s),
-    "heavy_sticky": (1.5, 1.4, 1.4, 4.8e5),
-    "light_slippery": (0.7, 0.7, 0.6, 3.5e5),
-    "heavy_low_supply": (1.4, 0.8, 1.2, 3.6e5),
-    "light_high_supply": (0.75, 1.3, 0.8, 4.8e5),
-}
-
-
-def variant_params(key: str):
-    fm, fc, fs, Ps = VARIANTS[key]
-    m_L, C_v, F_sf = P.m_L * fm, P.C_v * fc, P.F_sf * fs
-    return P.replace(m_L=m_L, C_v=C_v, F_sf=F_sf, F_kf=0.72 * F_sf, P_s=Ps)
+#: The plant variants (hpea_analysis.verification.draws.PLANT_VARIANTS; the model keeps the
+#: nominal mass and friction).
+VARIANTS = PLANT_VARIANTS
 
 
 @pytest.fixture(scope="module", autouse=True)

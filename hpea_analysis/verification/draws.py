@@ -18,7 +18,7 @@ from hpea_analysis.params import TABLE1, Params
 
 __all__ = ["MPC_NAMES", "draw_sample", "model_data", "plan_excess",
            "hard_qp_feasible", "perturbed_params", "RunCase", "OBS_ARRAYS", "OBS_FIELDS",
-           "bad_observation", "draw_jacobian_point"]
+           "bad_observation", "draw_jacobian_point", "PLANT_VARIANTS", "variant_params"]
 
 
 def draw_sample(rng: np.random.Generator, mpc, p: Params, near_bounds: bool = False):
@@ -118,6 +118,26 @@ def perturbed_params(rng: np.random.Generator, p: Params = TABLE1) -> Params:
     F_kf = F_sf * rng.uniform(0.6, 0.9)
     P_s = rng.uniform(3.5e5, 4.8e5)
     return p.replace(m_L=m_L, C_v=C_v, F_sf=F_sf, F_kf=F_kf, P_s=P_s)
+
+
+#: Named plant variants of the property tests (tests/test_properties_mpc.py,
+#: tests/test_offset_free_properties.py): factors on Table 1's load mass, viscous friction and
+#: static friction, and the supply pressure [Pa]; the controllers keep the nominal model mass
+#: and friction (m_L_hat, C_v_hat).
+PLANT_VARIANTS = {
+    "nominal": (1.0, 1.0, 1.0, TABLE1.P_s),
+    "heavy_sticky": (1.5, 1.4, 1.4, 4.8e5),
+    "light_slippery": (0.7, 0.7, 0.6, 3.5e5),
+    "heavy_low_supply": (1.4, 0.8, 1.2, 3.6e5),
+    "light_high_supply": (0.75, 1.3, 0.8, 4.8e5),
+}
+
+
+def variant_params(key: str, p: Params = TABLE1) -> Params:
+    """The plant of variant ``key`` of :data:`PLANT_VARIANTS` (kinetic friction 0.72 x static)."""
+    fm, fc, fs, Ps = PLANT_VARIANTS[key]
+    F_sf = p.F_sf * fs
+    return p.replace(m_L=p.m_L * fm, C_v=p.C_v * fc, F_sf=F_sf, F_kf=0.72 * F_sf, P_s=Ps)
 
 
 @dataclass(frozen=True)
