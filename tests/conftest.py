@@ -48,3 +48,18 @@ def cluster():
                          dashboard_address=":0")
     yield c
     c.close()
+
+
+@pytest.fixture(scope="module")
+def cached_pressure_laws():
+    """PressureLaws is an immutable function of the parameters, and the closed loop rebuilds it
+    (sympy, ~0.1 s) for every run: reuse one per parameter set so the property tests' hundreds of
+    short closed loops fit the CI budget (tests/test_properties_mpc.py,
+    tests/test_offset_free_properties.py: ``pytestmark = pytest.mark.usefixtures(...)``)."""
+    import functools
+
+    import hpea_analysis.control.pressure as pressure_mod
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(pressure_mod, "PressureLaws", functools.lru_cache(maxsize=None)(pressure_mod.PressureLaws))
+        yield

@@ -26,7 +26,6 @@ import pytest
 from hypothesis import event, example, given
 from hypothesis import strategies as st
 
-import hpea_analysis.control.pressure as pressure_mod
 from hpea_analysis import verification as V
 from hpea_analysis.constants import BACKENDS
 from hpea_analysis.control.base import Observation
@@ -49,13 +48,8 @@ D_MAX = 40.0
 VARIANTS = PLANT_VARIANTS
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _cached_pressure_laws():
-    # PressureLaws is an immutable function of the parameters; reuse one per parameter set
-    # (as tests/test_properties_mpc.py does) so the closed-loop runs fit the CI budget.
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(pressure_mod, "PressureLaws", functools.lru_cache(maxsize=None)(pressure_mod.PressureLaws))
-        yield
+#: the shared PressureLaws cache of tests/conftest.py (hundreds of short closed loops)
+pytestmark = pytest.mark.usefixtures("cached_pressure_laws")
 
 
 @functools.lru_cache(maxsize=None)

@@ -37,7 +37,6 @@ import pytest
 from hypothesis import event, example, given
 from hypothesis import strategies as st
 
-import hpea_analysis.control.pressure as pressure_mod
 from hpea_analysis import verification as V
 from hpea_analysis.control.base import Observation
 from hpea_analysis.constants import BACKENDS
@@ -60,13 +59,8 @@ N_SAMPLES = 20
 VARIANTS = PLANT_VARIANTS
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _cached_pressure_laws():
-    # PressureLaws is an immutable function of the parameters; the closed loop rebuilds it
-    # (sympy, ~0.1 s) for every run. Reuse one per parameter set so 500 runs fit the budget.
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(pressure_mod, "PressureLaws", functools.lru_cache(maxsize=None)(pressure_mod.PressureLaws))
-        yield
+#: the shared PressureLaws cache of tests/conftest.py (hundreds of short closed loops)
+pytestmark = pytest.mark.usefixtures("cached_pressure_laws")
 
 
 @functools.lru_cache(maxsize=None)
