@@ -8,7 +8,9 @@
 * ``hpea verify``: exit 0 when no quick row's verdict is fail, 1 when one fails, 2 on bad input,
   with no partial output; the real run's exit status matches its own JSON (the verdicts and
   the expected findings themselves: tests/test_findings.py);
-* V1 (Hessians) and V11 (Jacobians) measured here, and shown able to fail.
+* V1 (Hessians) and V11 (Jacobians) measured here, and shown able to fail;
+* V32 (our offset-free MPC against MPC3 on the paper scenario): its record judged on hand-made
+  figures with known verdicts, and measured for real.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from hpea_analysis.control.mpc import build_mpc
 from hpea_analysis.params import TABLE1
 from hpea_analysis.report import Progress, ReportContext, Section
 from hpea_analysis.report.sections.verification import verification_section
+from hpea_analysis.verification.measurers import measure_offset_free, offset_free_record
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The verification matrix, kept in the repository.
@@ -41,10 +44,10 @@ def _md_text():
 # ---------------------------------------------------------------------------- registry
 
 #: The rows of docs/VERIFICATION.md built so far (V25-V30 join as their capabilities are built).
-ROW_IDS = [f"V{i}" for i in range(1, 25)] + ["V25", "V26", "V27", "V28", "V29", "V30", "V31"]
+ROW_IDS = [f"V{i}" for i in range(1, 25)] + ["V25", "V26", "V27", "V28", "V29", "V30", "V31", "V32"]
 
 
-def test_registry_ids_are_v1_to_v24_and_v31_in_order():
+def test_registry_ids_are_v1_to_v32_in_order():
     assert [s.id for s in V.REGISTRY] == ROW_IDS
     for s in V.REGISTRY:
         assert s.check and s.how and s.threshold
@@ -163,7 +166,8 @@ def test_verification_section_uses_the_other_sections_and_measures_the_rest(monk
     for key, ids in {"qp_properties": ["V6", "V7", "V8", "V9", "V10"], "faults": ["V19"],
                      "nonfinite": ["V20"], "invalid_inputs": ["V21"], "hessians": ["V1"],
                      "unconstrained_law": ["V2"], "jacobians": ["V11"], "golden": ["V23"],
-                     "plant": ["V14", "V15", "V16", "V17", "V22"], "real_time": ["V18"]}.items():
+                     "plant": ["V14", "V15", "V16", "V17", "V22"], "real_time": ["V18"],
+                     "offset_free": ["V32"]}.items():
         monkeypatch.setitem(V.MEASURERS, key, fake(ids))
     other = Section("plant_checks", "x", checks=[rec("V15", 1e-8, True), rec("V16-T1", 1e-5, False),
                                                 rec("V12", 2.0, True), rec("V7", 0.0, False)])
@@ -310,6 +314,56 @@ def test_jacobian_measurement_detects_an_error():
     assert ea2 > 100 * V.JAC_RTOL
     r = V.measure_jacobians(TABLE1)[0]
     assert r.passed and r.figure <= V.JAC_RTOL and r.details["points"] == 40
+
+
+# ---------------------------------------------------------------------------- V32
+
+def _t2(rmse, **kw):
+    """A Table 2 record with the fields V32 reads (a clean, fast run unless ``kw`` says otherwise)."""
+    return {"rmse_mm": rmse, "completed": True, "solver_failures": 0, "fallbacks": 0, "bound_violations": 0,
+            "calc_median_ms": 0.1, **kw}
+
+
+@pytest.mark.parametrize("ours, mpc3, passed", [
+    (_t2(5.40), _t2(8.69), True),                          # the measured paper scenario: 0.621
+    (_t2(7.0), _t2(10.0), True),                           # exactly 30 % below: 0.7 passes
+    (_t2(7.01), _t2(10.0), False),                         # 29.9 % below
+    (_t2(5.0, fallbacks=1), _t2(10.0), False),             # a fallback fails the row
+    (_t2(5.0, solver_failures=2), _t2(10.0), False),
+    (_t2(5.0, bound_violations=1), _t2(10.0), False),
+    (_t2(5.0, calc_median_ms=1.5), _t2(10.0), False),      # median above 1 ms
+    (_t2(5.0, completed=False), _t2(10.0), False),         # an aborted run
+    (_t2(5.0), _t2(0.0), False),                           # no ratio defined: not finite
+])
+def test_v32_offset_free_record_on_hand_made_figures(ours, mpc3, passed):
+    """V32's verdict from hand-made Table 2 records: the figure is RMSE(ours) / RMSE(MPC3)
+    (e.g. 5.40 / 8.69 = 0.6214, the figures measured in hpea_analysis.control.offset_free's
+    docstring), passing at <= 0.7 (issue 16: at least 30 % below MPC3) with a median <= 1 ms and
+    no failure, fallback or bound violation."""
+    c = offset_free_record(ours, mpc3)
+    assert c.id == "V32" and c.passed is passed
+    if mpc3["rmse_mm"] > 0:
+        assert c.figure == pytest.approx(ours["rmse_mm"] / mpc3["rmse_mm"], rel=1e-12)
+    else:
+        assert np.isnan(c.figure)
+    assert c.details["ratio_limit"] == pytest.approx(0.7)
+    assert V.assemble_rows([("v", c)], findings=())[-1].verdict is (V.Verdict.PASS if passed else V.Verdict.FAIL)
+
+
+def test_v32_measured_on_the_paper_scenario():
+    """The real measurer (``hpea verify`` runs it): MPC3 and ofmpc on the paper scenario, Table 1.
+    Its figure equals the ratio of two independent runs' RMSEs (the loop is deterministic), and
+    it passes: measured 5.40 / 8.69 mm = 0.62 (offset_free's docstring), goal <= 0.7."""
+    from hpea_analysis.analysis.metrics import summary
+    from hpea_analysis.sim.loop import run
+    from hpea_analysis.sim.scenarios import paper_scenario
+
+    c = measure_offset_free(TABLE1)[0]
+    rm = {n: summary(run(n, paper_scenario(), TABLE1))["rmse_mm"] for n in ("mpc3", "ofmpc")}
+    assert c.figure == pytest.approx(rm["ofmpc"] / rm["mpc3"], rel=1e-9)
+    assert c.passed and c.figure <= 0.7
+    assert c.details["fallbacks"] == 0 and c.details["solver_failures"] == 0
+    assert V.REGISTRY_BY_ID["V32"].quick and V.REGISTRY_BY_ID["V32"].measure == "offset_free"
 
 
 # ---------------------------------------------------------------------------- layering

@@ -48,7 +48,8 @@ __all__ = ["measure_hessians", "measure_unconstrained_law", "measure_qp_properti
            "V9_COUNTEREXAMPLES", "conflicting_settings", "measure_faults", "measure_nonfinite",
            "measure_invalid_inputs", "jacobian_errors", "measure_jacobians", "measure_golden",
            "measure_plant", "measure_real_time", "measure_loops", "measure_audit",
-           "measure_accuracy", "measure_atomic_outputs", "MEASURERS", "run_measurers", "quick_checks", "ReportTable",
+           "measure_accuracy", "measure_atomic_outputs", "OFMPC_GOAL_REDUCTION_PCT", "OFMPC_MEDIAN_MS_MAX",
+           "offset_free_record", "measure_offset_free", "MEASURERS", "run_measurers", "quick_checks", "ReportTable",
            "report_measurements", "report_table"]
 
 
@@ -825,6 +826,50 @@ def measure_references(p: Params = TABLE1, quick: bool = True) -> list[CheckResu
                         ", ".join(REGISTRY_BY_ID["V29"].tests), details=det)]
 
 
+#: Issue 16 section 3's goal for our controller: its RMSE at least this many percent below MPC3's
+#: on the paper scenario with the paper's (Table 1) tuning ...
+OFMPC_GOAL_REDUCTION_PCT = 30.0
+#: ... and its median calculation time per sample at most this [ms] (the real-time check).
+OFMPC_MEDIAN_MS_MAX = 1.0
+
+
+def offset_free_record(ours: dict, mpc3: dict, details: dict | None = None) -> CheckResult:
+    """V32's record from the Table 2 records (:func:`hpea_analysis.analysis.metrics.summary`) of
+    the offset-free MPC (``ours``) and MPC3 (``mpc3``) on the paper scenario: the figure is the
+    RMSE ratio ours / MPC3; it passes when the ratio is at most 1 - goal/100 (0.7), our run
+    completed with a median time per sample <= :data:`OFMPC_MEDIAN_MS_MAX` ms and no solver
+    failure, fallback or bound violation, and MPC3's run completed."""
+    spec = REGISTRY_BY_ID["V32"]
+    ratio = ours["rmse_mm"] / mpc3["rmse_mm"] if mpc3["rmse_mm"] > 0 else math.nan
+    counts = {k: int(ours[k]) for k in ("solver_failures", "fallbacks", "bound_violations")}
+    limit = 1.0 - OFMPC_GOAL_REDUCTION_PCT / 100.0
+    ok = bool(math.isfinite(ratio) and ratio <= limit and ours["completed"] and mpc3["completed"]
+              and all(v == 0 for v in counts.values()) and ours["calc_median_ms"] <= OFMPC_MEDIAN_MS_MAX)
+    det = {"rmse_mm": ours["rmse_mm"], "mpc3_rmse_mm": mpc3["rmse_mm"], "ratio_limit": limit,
+           "completed": bool(ours["completed"]), "mpc3_completed": bool(mpc3["completed"]), **counts,
+           "calc_median_ms": ours["calc_median_ms"], "mpc3_calc_median_ms": mpc3["calc_median_ms"],
+           "median_limit_ms": OFMPC_MEDIAN_MS_MAX, **(details or {})}
+    return CheckResult("V32", "offset-free MPC (ours) on the paper scenario: RMSE ratio to MPC3's", ratio,
+                       f"<= {limit:g}, median <= {OFMPC_MEDIAN_MS_MAX:g} ms per sample, 0 solver failures, "
+                       "0 fallbacks, 0 bound violations", ok, ", ".join(spec.tests), details=det)
+
+
+def measure_offset_free(p: Params = TABLE1, quick: bool = True) -> list[CheckResult]:
+    """V32, the measured part: MPC3 and the offset-free MPC with their default (Table 1) settings
+    on the paper scenario at full length (11 s simulated; about a second of wall time once
+    compiled) on plant ``p``, judged by :func:`offset_free_record`. The rest of the row (the QP
+    properties under hypothesis, the Kalman gain, zero offset under a constant force) is its
+    tests'."""
+    from hpea_analysis.analysis.metrics import summary
+    from hpea_analysis.control.offset_free import NAME
+    from hpea_analysis.sim.loop import run
+    from hpea_analysis.sim.scenarios import paper_scenario
+
+    sc = paper_scenario()
+    s = {name: summary(run(name, sc, p)) for name in ("mpc3", NAME)}
+    return [offset_free_record(s[NAME], s["mpc3"], {"scenario": sc.name, "duration_s": sc.duration})]
+
+
 MEASURERS: dict[str, Callable[..., list[CheckResult]]] = {
     "hessians": measure_hessians,
     "unconstrained_law": measure_unconstrained_law,
@@ -842,6 +887,7 @@ MEASURERS: dict[str, Callable[..., list[CheckResult]]] = {
     "backends": measure_backends,
     "atomic_outputs": measure_atomic_outputs,
     "references": measure_references,
+    "offset_free": measure_offset_free,
 }
 
 

@@ -1,6 +1,6 @@
 """The registry of the verification matrix (docs/VERIFICATION.md): one :class:`CheckSpec` per row.
 
-:data:`REGISTRY` holds one entry per row (V1..V24, V25, V26, V27, V28, V29, V30, V31): what is checked, how, the pass condition as
+:data:`REGISTRY` holds one entry per row (V1..V32): what is checked, how, the pass condition as
 printed (``(*)`` marks our own engineering thresholds), the pytest nodes that back it, and the
 key of the measurer (:data:`hpea_analysis.verification.measurers.MEASURERS`) that measures it.
 :func:`parse_verification_md` reads the matrix's table, so a test can compare the two. The
@@ -22,7 +22,7 @@ class CheckSpec:
     Parameters
     ----------
     id : str
-        ``"V1"`` .. ``"V25"``, ``"V28"``, ``"V29"``, ``"V30"``, ``"V31"``.
+        ``"V1"`` .. ``"V32"``.
     check, how, threshold : str
         The "Check", "How" and "Pass" columns as printed.
     own_threshold : bool
@@ -73,6 +73,8 @@ _T_FIND = "tests/test_findings.py::"
 _T_REF = "tests/test_references.py::"
 _T_ATOM = "tests/test_atomic_outputs.py::"
 _T_BACK = "tests/test_backends.py::"
+_T_OF = "tests/test_offset_free.py::"
+_T_OFP = "tests/test_offset_free_properties.py::"
 
 REGISTRY: tuple[CheckSpec, ...] = (
     CheckSpec("V1", "QP well-posed", "eigenvalues of each MPC's condensed Hessian",
@@ -274,6 +276,30 @@ REGISTRY: tuple[CheckSpec, ...] = (
                _T_FIND + "test_finding_that_vanishes_fails_verify",
                _T_FIND + "test_shipped_findings_reproduce_the_baseline_figures"),
               quick=True, derived=True),
+    CheckSpec("V32", "Offset-free MPC (ours)",
+              "ofmpc solves MPC3's QP (same Hessian, bounds, rows, guard and KKT certificate; disturbances "
+              "and targets only in the linear term): V2, V6-V9, V25 and the V10 closed loop for it on both "
+              "backends over drawn states, disturbance estimates (abs(d) <= 40 N), reference derivatives and "
+              "perturbed plants (tests/test_offset_free_properties.py; 20,000 examples per property under "
+              "the fuzz profile); the Kalman gain against hand-derived scalar values; a constant unmodelled "
+              "8 N force on a friction-free plant; the paper scenario against MPC3",
+              "the properties hold as for MPC3; the gain equals the hand values; mean error <= 30 um under "
+              "the 8 N force (*) (MPC3 3.5 mm); paper scenario RMSE >= 30 % below MPC3, median <= 1 ms per "
+              "sample, 0 solver failures and 0 fallbacks", True,
+              (_T_OFP + "test_property_unconstrained_qp_equals_linear_law",
+               _T_OFP + "test_unconstrained_law_samples_are_found",
+               _T_OFP + "test_property_qp_certificate_and_bounds",
+               _T_OFP + "test_property_soft_constraints_exact",
+               _T_OFP + "test_property_backends_agree",
+               _T_OFP + "test_property_closed_loop_inputs_usable_and_in_bounds",
+               _T_OFP + "test_conflicting_settings_rejected_at_build",
+               _T_OF + "test_kalman_gain_of_a_scalar_random_walk",
+               _T_OF + "test_qp_is_mpc3s_except_for_its_linear_term",
+               _T_OF + "test_zero_steady_state_offset_under_a_constant_unmodelled_force",
+               _T_OF + "test_rmse_on_the_paper_scenario_is_30_percent_below_mpc3",
+               _T_VER + "test_v32_offset_free_record_on_hand_made_figures",
+               _T_VER + "test_v32_measured_on_the_paper_scenario"),
+              measure="offset_free", quick=True),
 )
 
 REGISTRY_BY_ID = {s.id: s for s in REGISTRY}
