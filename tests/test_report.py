@@ -280,8 +280,66 @@ def test_table2_reports_tail_timings_and_stalls(two_reports):
     sections = two_reports[0]
     t2 = next(s for s in sections if s.key == "table2")
     tab = next(b for b in t2.blocks if isinstance(b, Table) and "p99.9 [ms]" in b.columns)
-    assert {"max [ms]", "samples above T_s"} <= set(tab.columns) and len(tab.rows) == 4
+    # the paper's four, then ours (a row of its own, labelled)
+    assert {"max [ms]", "samples above T_s"} <= set(tab.columns) and len(tab.rows) == 5
+    assert tab.rows[-1][0] == "Offset-free MPC (ours)"
     for rec in t2.json_files["table2.json"].values():
         assert {"calc_p999_ms", "calc_max_ms", "budget_overruns"} <= set(rec)
     text = " ".join(i for b in t2.blocks if isinstance(b, Bullets) for i in b.items)
     assert "operating system's stalls" in text and "Warm-up calls" in text
+
+
+# ---------------------------------------------------------------------------- ours (ofmpc)
+
+def test_table2_shows_ours_apart_from_the_papers_four(two_reports):
+    """Table 2's last column is the offset-free MPC's own run (its record in table2.json under
+    "ofmpc", marked not the paper's); the ranking and the claims stay the paper's four; Figure 9
+    shows it against MPC3. The quick report's scenario is not the paper scenario at full length,
+    so the goal is not judged there (V32 judges it)."""
+    from hpea_analysis.analysis.metrics import TABLE2_ROWS
+    from hpea_analysis.constants import CONTROLLER_NAMES
+    from hpea_analysis.report.blocks import Table, Text
+
+    sections, a, _, _ = two_reports
+    t2 = next(s for s in sections if s.key == "table2")
+    rec = t2.json_files["table2.json"]["ofmpc"]
+    assert rec["controller"] == "ofmpc" and rec["paper_controller"] is False
+    assert rec["label"] == "Offset-free MPC (ours)"
+    tab = t2.blocks[1]
+    assert isinstance(tab, Table) and tab.columns[-1] == "Offset-free MPC (ours)"
+    # the column is the run's record, row by row (Table 2's printed order)
+    assert [row[-1] for row in tab.rows] == [rec[k] for k, _, _ in TABLE2_ROWS]
+    assert sorted(t2.results["ranking"]) == sorted(CONTROLLER_NAMES)
+    assert {c["subject"] for c in t2.json_files["table2_comparison.json"]["claims"]} <= set(CONTROLLER_NAMES)
+    ours = t2.json_files["table2_comparison.json"]["ours"]
+    mpc3 = t2.json_files["table2.json"]["mpc3"]
+    assert ours["reduction_vs_mpc3_pct"] == pytest.approx(100 * (1 - rec["rmse_mm"] / mpc3["rmse_mm"]))
+    assert ours["goal_judged"] is False and ours["goal_met"] is None
+    text = " ".join(b.text for b in t2.blocks if isinstance(b, Text))
+    assert "it is not judged here; V32" in text
+    # the limits are measured in the report: MPC3 settles short after the held step (a constant
+    # error), ours hunts around zero (the module docstring measured -0.73..+0.73 mm and 5.4 mm)
+    step = ours["limits"]["step"]["error"]
+    assert step["mpc3"]["min_mm"] == pytest.approx(step["mpc3"]["max_mm"], abs=1e-6) and step["mpc3"]["mean_mm"] > 4
+    assert step["ofmpc"]["min_mm"] < 0 < step["ofmpc"]["max_mm"] and step["ofmpc"]["mean_abs_mm"] < 1
+    assert ours["limits"]["identified"]["worst_segment"] == "sine 4 Hz"
+    figs = next(s for s in sections if s.key == "figures").results["figures"]
+    assert figs[-1] == "fig9_ofmpc_vs_mpc3" and (a / "fig9_ofmpc_vs_mpc3.png").stat().st_size > 1000
+
+
+@pytest.mark.parametrize("ours, mpc3, judged, met", [
+    (5.40, 8.69, True, True),    # the paper scenario as measured (offset_free's docstring): -37.9 %
+    (7.01, 9.89, True, False),   # the quick report's figures: -29.1 %, short of 30 %
+    (5.40, 8.69, False, None),   # another scenario: not judged
+])
+def test_ours_vs_mpc3_judges_the_goal_only_on_its_scenario(ours, mpc3, judged, met):
+    """Issue 16's goal (RMSE >= 30 % below MPC3, median <= 1 ms, no failure or fallback) from two
+    hand-made Table 2 records; the reduction is 100 (1 - ours / MPC3) by hand."""
+    from hpea_analysis.report.sections.closed_loop import ours_vs_mpc3
+
+    rec = {"solver_failures": 0, "fallbacks": 0, "bound_violations": 0, "calc_median_ms": 0.1, "completed": True}
+    c = ours_vs_mpc3(dict(rec, rmse_mm=ours), dict(rec, rmse_mm=mpc3), judged)
+    assert c["reduction_vs_mpc3_pct"] == pytest.approx(100 * (1 - ours / mpc3))
+    assert c["goal_judged"] is judged and c["goal_met"] is met
+    bad = ours_vs_mpc3(dict(rec, rmse_mm=5.0, fallbacks=1), dict(rec, rmse_mm=10.0), True)
+    assert bad["goal_met"] is False  # 50 % below, but a fallback

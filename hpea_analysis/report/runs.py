@@ -1,20 +1,32 @@
-"""The report's shared closed-loop runs: the report's scenario and the four paper-scenario runs,
-computed once per report and cached in the :class:`~hpea_analysis.report.context.ReportContext`.
+"""The report's shared closed-loop runs: the report's scenario, the four paper-scenario runs and
+the run of our own controller (the offset-free MPC, apart from the paper's four), each computed
+once per report and cached in the :class:`~hpea_analysis.report.context.ReportContext`.
 
 They take a report context, so they live in the report (the loop knows nothing of reports).
 """
 
 from __future__ import annotations
 
-from hpea_analysis.control.registry import CONTROLLER_NAMES
+from hpea_analysis.control.offset_free import NAME as OFMPC
+from hpea_analysis.control.registry import CONTROLLER_NAMES, OWN_CONTROLLERS
+from hpea_analysis.control.settings import OWN_SETTINGS_CLASSES
 from hpea_analysis.control.warmup import warm_up
 from hpea_analysis.sim.loop import ClosedLoopResult, SimOptions, run
-from hpea_analysis.sim.scenarios import Scenario, load_scenario, paper_scenario
+from hpea_analysis.sim.scenarios import Scenario, Segment, load_scenario, paper_scenario
 
-__all__ = ["QUICK_TIME_SCALE", "report_scenario", "closed_loop_runs"]
+__all__ = ["QUICK_TIME_SCALE", "OFMPC", "LIMIT_STEP_M", "LIMIT_HOLD_S", "LIMIT_TAIL_S", "limit_step_scenario",
+           "identified_scenario", "report_scenario", "closed_loop_runs", "own_settings", "own_runs",
+           "own_limit_runs"]
 
 #: A quick report (``ctx.quick``) runs the scenario with every duration multiplied by this.
 QUICK_TIME_SCALE = 0.5
+#: The step of our controller's static-friction limit run [m], held for :data:`LIMIT_HOLD_S`
+#: [s] after a 0.1 s rest; the error is read over the last :data:`LIMIT_TAIL_S` [s] (longer than
+#: the measured hunting period, ~1.5 s: hpea_analysis.control.offset_free's docstring and
+#: tests/test_offset_free.py::test_static_friction_offset_is_reduced use the same run).
+LIMIT_STEP_M = 0.02
+LIMIT_HOLD_S = 4.0
+LIMIT_TAIL_S = 2.0
 
 
 def report_scenario(ctx) -> Scenario:
@@ -48,3 +60,74 @@ def closed_loop_runs(ctx) -> dict[str, ClosedLoopResult]:
         return out
 
     return ctx.get("closed_loop_runs", compute)
+
+
+def own_settings(ctx, name: str = OFMPC):
+    """The settings of our controller ``name`` in the report's run: the context's (a parameter
+    file's table, when the context carries one) else its defaults (MPC3's Table 1 tuning and the
+    filter's noise figures, :class:`~hpea_analysis.control.settings.OFMPCSettings`)."""
+    return getattr(ctx, "settings", {}).get(name) or OWN_SETTINGS_CLASSES[name]()
+
+
+def own_runs(ctx) -> dict[str, ClosedLoopResult]:
+    """Our own controllers (:data:`~hpea_analysis.control.registry.OWN_CONTROLLERS`: the
+    offset-free MPC) on the report's scenario, computed once per report and cached in ``ctx``
+    under ``"own_runs"``, apart from :func:`closed_loop_runs` (the paper's four), so nothing
+    that ranks or judges the paper's controllers sees them.
+
+    As for the paper's four: warmed up first on throw-away objects
+    (:func:`~hpea_analysis.control.warmup.warm_up`, recorded in ``ctx.cache["own_warm_ups"]``),
+    then run in this process after the four, one at a time."""
+    def compute():
+        closed_loop_runs(ctx)  # the paper's four first: their timings keep the machine to themselves
+        source = report_scenario(ctx)
+        out = {}
+        bar = ctx.progress.stage("closed loop: our controller", total=len(OWN_CONTROLLERS))
+        with bar:
+            for name in OWN_CONTROLLERS:
+                settings = own_settings(ctx, name)
+                ctx.cache.setdefault("own_warm_ups", {})[name] = warm_up(name, ctx.params, settings)
+                out[name] = run(name, source, ctx.params, SimOptions(), settings)
+                bar.update(1)
+        return out
+
+    return ctx.get("own_runs", compute)
+
+
+def limit_step_scenario() -> Scenario:
+    """0.1 s at rest, then a :data:`LIMIT_STEP_M` step held :data:`LIMIT_HOLD_S` s: where the
+    static friction of the plant (Table 1: F_sf = 18 N) decides what an MPC can settle to."""
+    return Scenario((Segment("hold", 0.1), Segment("step", LIMIT_HOLD_S, to=LIMIT_STEP_M)),
+                    name=f"step {LIMIT_STEP_M * 1e3:g} mm held {LIMIT_HOLD_S:g} s",
+                    description=f"0.1 s at rest, a {LIMIT_STEP_M * 1e3:g} mm step held {LIMIT_HOLD_S:g} s")
+
+
+def identified_scenario() -> Scenario:
+    """The identified paper trajectory shipped with the package
+    (``hpea_analysis/data/scenarios/paper_identified.toml``, the same file as
+    ``scenarios/paper_identified.toml``; issue 17)."""
+    from importlib import resources
+
+    return load_scenario(resources.files("hpea_analysis") / "data" / "scenarios" / "paper_identified.toml")
+
+
+def own_limit_runs(ctx) -> dict[str, dict[str, ClosedLoopResult]]:
+    """Where our controller's limits show, measured in the report (not typed): MPC3 and the
+    offset-free MPC on :func:`limit_step_scenario` (``"step"``) and on
+    :func:`identified_scenario` (``"identified"``), the report's plant, each controller's report
+    settings; full length in a quick report too (about 20 s of simulated time in all). Cached in
+    ``ctx`` under ``"own_limit_runs"``: ``{scenario key: {controller: result}}``."""
+    def compute():
+        own_runs(ctx)  # after the timed runs of Table 2
+        out: dict[str, dict[str, ClosedLoopResult]] = {}
+        scenarios = {"step": limit_step_scenario(), "identified": identified_scenario()}
+        bar = ctx.progress.stage("closed loop: our controller's limits", total=2 * len(scenarios))
+        with bar:
+            for key, sc in scenarios.items():
+                out[key] = {}
+                for name, settings in (("mpc3", ctx.settings_for("mpc3")), (OFMPC, own_settings(ctx))):
+                    out[key][name] = run(name, sc, ctx.params, SimOptions(), settings)
+                    bar.update(1)
+        return out
+
+    return ctx.get("own_limit_runs", compute)

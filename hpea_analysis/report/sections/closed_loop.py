@@ -3,14 +3,21 @@
 * ``table2``: Table 2 side by side with the paper, its relative claims, where the error comes
   from, the robustness counters, the reference's demand on the actuators; writes
   ``reports/table2.json`` (the same record per controller as ``hpea simulate`` writes) and
-  ``reports/table2_comparison.json``; records V7, V8, V10, V23.
+  ``reports/table2_comparison.json``; records V7, V8, V10, V23. Our own controller (the
+  offset-free MPC, :mod:`hpea_analysis.control.offset_free`) is an extra last column of Table 2,
+  a row of the robustness and timing tables, its own record ``"ofmpc"`` in ``table2.json`` and a
+  paragraph with its result against MPC3 and the goal, and its limits, measured in the report;
+  the paper's ranking, claims and Section 4 statements stay the paper's four
+  (:data:`~hpea_analysis.constants.CONTROLLER_NAMES`).
 * ``figures``: Figures 4-7 (per controller: position, forces, chamber A valves, chamber B
-  valves) and Figure 8 (the four tracking errors on one axis).
+  valves), Figure 8 (the four tracking errors on one axis) and Figure 9 (ours against MPC3, on
+  its own: Figures 4-8 stay the paper's).
 * ``sensitivity``: the amplitude family (how the ranking depends on the amplitude), the inner
   PI period ``Ts_pi`` (the evidence for our 1 ms choice) and the velocity estimate.
 
-The four paper-scenario runs are :func:`hpea_analysis.report.runs.closed_loop_runs`; the study
-runs, the verdicts and the figures of merit are :mod:`hpea_analysis.analysis.closed_loop`.
+The four paper-scenario runs are :func:`hpea_analysis.report.runs.closed_loop_runs`, ours
+:func:`~hpea_analysis.report.runs.own_runs` and :func:`~hpea_analysis.report.runs.own_limit_runs`;
+the study runs, the verdicts and the figures of merit are :mod:`hpea_analysis.analysis.closed_loop`.
 These sections render them.
 """
 
@@ -22,11 +29,14 @@ from hpea_analysis.analysis import closed_loop as CL
 from hpea_analysis.analysis import metrics as M
 from hpea_analysis.control.settings import LinearPDSettings, MPC2Settings, MPC3Settings
 from hpea_analysis.report.blocks import Bullets, Figure, Section, Table, Text
-from hpea_analysis.report.labels import COLOR, LABEL
-from hpea_analysis.report.runs import closed_loop_runs, report_scenario
+from hpea_analysis.report.labels import COLOR, LABEL, LINESTYLE, OFMPC, OFMPC_LABEL
+from hpea_analysis.report.runs import (LIMIT_TAIL_S, closed_loop_runs, identified_scenario, limit_step_scenario,
+                                       own_limit_runs, own_runs, report_scenario)
 from hpea_analysis.control.registry import CONTROLLER_NAMES
+from hpea_analysis.sim.scenarios import paper_scenario
+from hpea_analysis.verification.measurers import OFMPC_GOAL_REDUCTION_PCT, OFMPC_MEDIAN_MS_MAX
 
-__all__ = ["table2_section", "figures_section", "sensitivity_section"]
+__all__ = ["table2_section", "figures_section", "sensitivity_section", "ours_vs_mpc3"]
 
 
 # ---------------------------------------------------------------------------- shared data
@@ -47,6 +57,130 @@ def _studies(ctx) -> CL.StudyRuns:
 
 def _golden(ctx) -> dict:
     return ctx.get("closed_loop_golden", lambda: CL.golden_comparison(ctx.params))
+
+
+def _own_summaries(ctx) -> dict[str, dict]:
+    """Table 2 records of our controller's run (apart from :func:`_summaries`: the paper's four)."""
+    return ctx.get("own_summaries", lambda: {n: M.summary(r) for n, r in own_runs(ctx).items()})
+
+
+def _hold_error_mm(r, tail_s: float) -> dict[str, float]:
+    """Tracking error x_d - x_p over the last ``tail_s`` seconds of run ``r`` [mm]: min, max,
+    mean and mean absolute value."""
+    n = max(1, int(round(tail_s / r.dt_plant)))
+    e = (np.asarray(r.x_d) - np.asarray(r.x_p))[-n:] * 1e3
+    return {"min_mm": float(e.min()), "max_mm": float(e.max()), "mean_mm": float(e.mean()),
+            "mean_abs_mm": float(np.mean(np.abs(e)))}
+
+
+def ours_vs_mpc3(ours: dict, mpc3: dict, judged: bool) -> dict:
+    """Our controller's Table 2 record ``ours`` against MPC3's ``mpc3`` (:func:`M.summary`
+    records of runs on one scenario): the RMSE reduction 1 - ours/MPC3 [%] and issue 16's goal
+    (a reduction of at least :data:`OFMPC_GOAL_REDUCTION_PCT` %, a median time per sample of at
+    most :data:`OFMPC_MEDIAN_MS_MAX` ms, no solver failure, fallback or bound violation).
+
+    ``judged``: the scenario is the one the goal is stated for (the paper scenario at full
+    length); otherwise ``goal_met`` is None (not judged here; V32 judges it)."""
+    red = M.relative_reduction_pct(ours["rmse_mm"], mpc3["rmse_mm"])
+    clean = all(int(ours[k]) == 0 for k in ("solver_failures", "fallbacks", "bound_violations"))
+    met = bool(np.isfinite(red) and red >= OFMPC_GOAL_REDUCTION_PCT and clean and ours.get("completed", True)
+               and ours["calc_median_ms"] <= OFMPC_MEDIAN_MS_MAX)
+    return {"controller": OFMPC, "label": OFMPC_LABEL, "rmse_mm": ours["rmse_mm"], "mpc3_rmse_mm": mpc3["rmse_mm"],
+            "rmse_ratio_to_mpc3": ours["rmse_mm"] / mpc3["rmse_mm"] if mpc3["rmse_mm"] else float("nan"),
+            "reduction_vs_mpc3_pct": red, "goal_reduction_pct": OFMPC_GOAL_REDUCTION_PCT,
+            "goal_median_ms": OFMPC_MEDIAN_MS_MAX, "solver_failures_fallbacks_bound_violations_zero": clean,
+            "goal_judged": bool(judged), "goal_met": met if judged else None}
+
+
+def _own_limits(ctx) -> dict:
+    """The limits of our controller measured in this report (:func:`own_limit_runs`): the held
+    step under static friction and the identified paper trajectory, against MPC3."""
+    lim = own_limit_runs(ctx)
+    step = {n: _hold_error_mm(r, LIMIT_TAIL_S) for n, r in lim["step"].items()}
+    ident = {n: {"rmse_mm": M.rmse_mm(r), "segment_rmse_mm": M.segment_rmse_mm(r),
+                 "solver_failures": int(r.counters["solver_failures"]), "fallbacks": int(r.counters["fallbacks"])}
+             for n, r in lim["identified"].items()}
+    worst = max(ident[OFMPC]["segment_rmse_mm"].items(), key=lambda kv: kv[1])[0]
+    better = [lab for lab, v in ident[OFMPC]["segment_rmse_mm"].items()
+              if v < ident["mpc3"]["segment_rmse_mm"].get(lab, float("nan"))]
+    demand = next((d for d in M.reference_demand(identified_scenario().reference(ctx.params.dt_plant), ctx.params)
+                   if d["segment"] == worst), None)
+    return {"step": {"scenario": limit_step_scenario().name, "tail_s": LIMIT_TAIL_S, "error": step},
+            "identified": {"per_controller": ident, "worst_segment": worst, "segments_better": better,
+                           "segments": list(lim["identified"][OFMPC].labels), "worst_segment_demand": demand}}
+
+
+def _own_blocks(ctx, runs, summ, own_summ, sc) -> tuple[list, dict]:
+    """The paragraph, the per-segment table and the record of our controller against MPC3."""
+    so, s3 = own_summ[OFMPC], summ["mpc3"]
+    judged = (not ctx.quick) and sc == paper_scenario()
+    cmp_ = ours_vs_mpc3(so, s3, judged)
+    limits = _own_limits(ctx)
+    cmp_["limits"] = limits
+    red = cmp_["reduction_vs_mpc3_pct"]
+    if judged:
+        goal = (f"the goal (issue 16: at least {OFMPC_GOAL_REDUCTION_PCT:g} % below MPC3 on the paper scenario, "
+                f"median <= {OFMPC_MEDIAN_MS_MAX:g} ms per sample, no solver failure or fallback) is "
+                + ("**met**" if cmp_["goal_met"] else "**not met**"))
+    else:
+        goal = (f"the goal (issue 16: at least {OFMPC_GOAL_REDUCTION_PCT:g} % below MPC3) is stated for the paper "
+                f"scenario at full length, which this report's scenario is not (quick report or `--scenario`): "
+                "it is not judged here; V32 (verification section) measures it on the paper scenario")
+    w = ctx.cache.get("own_warm_ups", {}).get(OFMPC)
+    warm = (f" Warm-up: {w.samples} throw-away calls ({', '.join(f'{k} {v}' for k, v in sorted(w.statuses.items()))})."
+            if w is not None else "")
+    st = limits["step"]["error"]
+    idn = limits["identified"]
+    i_o, i_3 = idn["per_controller"][OFMPC], idn["per_controller"]["mpc3"]
+    ws = idn["worst_segment"]
+    n_seg = len(idn["segments"])
+    dem = idn["worst_segment_demand"]
+    need = (f": it asks up to {max(abs(dem['peak_need_neg_N']), abs(dem['peak_need_pos_N'])):.0f} N of the actuators, "
+            f"which give [{dem['available_neg_N']:.0f}, {dem['available_pos_N']:.0f}] N" if dem else "")
+    mpc3_changed = "mpc3" in getattr(ctx, "settings", {})
+    text = [
+        f"**{OFMPC_LABEL}** (`--controller {OFMPC}`, `hpea_analysis.control.offset_free`) is our own controller, "
+        "not one of the paper's (issue 16 section 3): MPC3's model, weights and horizon (Table 1's tuning) "
+        "augmented with two integrating disturbances, a force on the load and an offset of the delivered "
+        "pneumatic force, estimated by a steady-state Kalman filter from the measured position and pneumatic "
+        "force, and input targets computed from the estimates and the reference preview (R1 weighs the "
+        "input's distance from its target instead of the input). It solves MPC3's QP (same Hessian, bounds, "
+        "guard and certificate; the disturbances and targets enter only its linear term; V32). It is the last "
+        "column of Table 2 and a row of the robustness and timing tables; the ranking, the claims and the "
+        "Section 4 statements above are the paper's four controllers only.",
+        f"On this report's scenario (`{sc.name}`): RMSE {so['rmse_mm']:.2f} mm against MPC3's {s3['rmse_mm']:.2f} mm, "
+        f"a reduction 1 - ours/MPC3 of {_fmt_pct(red)}; {goal}. Median time per sample {so['calc_median_ms']:.3f} ms "
+        f"(MPC3 {s3['calc_median_ms']:.3f} ms); {so['solver_failures']} solver failures, {so['fallbacks']} fallbacks, "
+        f"{so['bound_violations']} bound violations. Mean |F_e| {so['mean_abs_fe_N']:.2f} N (MPC3 "
+        f"{s3['mean_abs_fe_N']:.2f} N), F_e variation {so['smoothness']['F_e_tv_N_per_sec']:.0f} N/s (MPC3 "
+        f"{s3['smoothness']['F_e_tv_N_per_sec']:.0f} N/s)." + warm
+        + (" MPC3 runs with the parameter file's [mpc3] table, ours with its own defaults (MPC3's Table 1 "
+           "tuning): the comparison is not on equal settings." if mpc3_changed else ""),
+        f"Limit 1, static friction (measured here: `{limits['step']['scenario']}` on the report's plant, "
+        f"static friction F_sf = {ctx.params.F_sf:g} N): over the last {LIMIT_TAIL_S:g} s of a held "
+        f"step MPC3's error stays at {st['mpc3']['mean_mm']:+.2f} mm (it settles short: nothing integrates "
+        f"the friction away); ours hunts between {st[OFMPC]['min_mm']:+.2f} and {st[OFMPC]['max_mm']:+.2f} mm "
+        f"(mean |error| {st[OFMPC]['mean_abs_mm']:.2f} mm): the integrating estimate pushes the stuck load "
+        "through, it slips past the target and sticks again (stick-slip; a friction model in the target "
+        "would be the next step: `hpea_analysis.control.offset_free`'s docstring).",
+        f"Limit 2, the identified paper trajectory (`scenarios/paper_identified.toml`, measured here): RMSE "
+        f"{i_o['rmse_mm']:.1f} mm against MPC3's {i_3['rmse_mm']:.1f} mm "
+        f"(reduction 1 - ours/MPC3 {_fmt_pct(M.relative_reduction_pct(i_o['rmse_mm'], i_3['rmse_mm']))}). Our "
+        f"largest segment RMSE is in '{ws}' ({i_o['segment_rmse_mm'][ws]:.1f} mm against MPC3's "
+        f"{i_3['segment_rmse_mm'].get(ws, float('nan')):.1f} mm there{need}); ours is "
+        f"lower in {len(idn['segments_better'])} of {n_seg} segments ({', '.join(idn['segments_better']) or 'none'}); "
+        f"{i_o['solver_failures']} solver failures, {i_o['fallbacks']} fallbacks.",
+    ]
+    seg_rows = []
+    share_o, share_3 = M.segment_share_of_mse(own_runs(ctx)[OFMPC]), M.segment_share_of_mse(runs["mpc3"])
+    for lab in runs["mpc3"].labels:
+        a, b = s3["segment_rmse_mm"].get(lab, float("nan")), so["segment_rmse_mm"].get(lab, float("nan"))
+        seg_rows.append([lab, round(a, 2), round(b, 2), _fmt_pct(M.relative_reduction_pct(b, a)),
+                         f"{100 * share_3.get(lab, 0.0):.0f} %", f"{100 * share_o.get(lab, 0.0):.0f} %"])
+    tab = Table(["Segment", "RMSE MPC3 [mm]", f"RMSE {OFMPC_LABEL} [mm]", "reduction", "share of MSE MPC3",
+                 f"share of MSE {OFMPC_LABEL}"], seg_rows,
+                caption=f"{OFMPC_LABEL} against MPC3 per reference segment (reduction = 1 - ours / MPC3)")
+    return [Text(t) for t in text] + [tab], cmp_
 
 
 # ---------------------------------------------------------------------------- table 2
@@ -70,14 +204,20 @@ def table2_section(ctx) -> Section:
     sc = report_scenario(ctx)
     ref = sc.reference(ctx.params.dt_plant)
 
+    own_summ = _own_summaries(ctx)
+    so = own_summ[OFMPC]
     cols = ["Row", "Unit"]
     for n in CONTROLLER_NAMES:
         cols += [f"{LABEL[n]} paper", f"{LABEL[n]} ours"]
+    cols.append(OFMPC_LABEL)
+    t2_rows = [row + [so[key]] for row, (key, _, _) in zip(M.table2_rows(summ), M.TABLE2_ROWS)]
     changed = [LABEL[n] for n in CONTROLLER_NAMES if n in getattr(ctx, "settings", {})]
-    t2 = Table(cols, M.table2_rows(summ), caption="Table 2: the paper's numbers and ours side by "
+    t2 = Table(cols, t2_rows, caption="Table 2: the paper's numbers and ours side by "
                "side (ours: Python + PIQP on this machine; paper: MATLAB + YALMIP, Intel Core i5)"
                + (f"; ours with the parameter file's settings for {', '.join(changed)}, not the paper's"
-                  if changed else ""))
+                  if changed else "")
+               + f"; last column: {OFMPC_LABEL}, our own controller on the same run conditions, not one of "
+               "the paper's (no paper figure)")
     claims = M.claims_table(summ)
     claim_rows = [[c["claim"], c["paper_pct"], round(c["paper_table2_pct"], 1), _fmt_pct(c["ours_pct"]),
                    "yes" if c["ordering_holds"] else "NO", "yes" if c["within_10_points"] else "no"]
@@ -113,8 +253,9 @@ def table2_section(ctx) -> Section:
                     "segment's share of the run's squared error")
 
     rob_rows = []
-    for n in CONTROLLER_NAMES:
-        s = summ[n]
+    every = {**summ, **own_summ}
+    for n in (*CONTROLLER_NAMES, OFMPC):
+        s = every[n]
         rob_rows.append([LABEL[n], s["n_ctrl_samples"], s["solver_failures"], s["fallbacks"],
                          s["bound_violations"], s["rate_violations"], s["nonfinite_commands"],
                          s["applied_out_of_bounds"], s["status_counts"],
@@ -124,18 +265,21 @@ def table2_section(ctx) -> Section:
                  "rate violations (V8)", "unusable commands", "applied out of bounds",
                  "statuses", "time with a valve at 1 [%]",
                  "F_e saturation events", "F_e variation [N/s]"], rob_rows,
-                caption="Robustness and saturation: every count of the closed loop (never hidden)")
+                caption="Robustness and saturation: every count of the closed loop (never hidden), "
+                f"the paper's four and {OFMPC_LABEL}")
 
     tim_rows = []
-    for n in CONTROLLER_NAMES:
-        s, tc = summ[n], M.timing_counts(runs[n])
+    every_run = {**runs, **own_runs(ctx)}
+    for n in (*CONTROLLER_NAMES, OFMPC):
+        s, tc = every[n], M.timing_counts(every_run[n])
         tim_rows.append([LABEL[n], s["Ts_ms"], s["n_ctrl_samples"], round(s["calc_avg_ms"], 4),
                          round(s["calc_median_ms"], 4), round(s["calc_p99_ms"], 4), round(s["calc_p999_ms"], 4),
                          round(s["calc_max_ms"], 4), round(s["calc_first_ms"], 4), tc["budget_overruns"]])
     timing_tab = Table(["Controller", "T_s [ms]", "samples", "mean [ms]", "median [ms]", "p99 [ms]",
                         "p99.9 [ms]", "max [ms]", "first call [ms]", "samples above T_s"], tim_rows,
                        caption="Calculation time per sample (wall clock, after the warm-up): the maxima "
-                       "include the operating system's stalls on this shared machine")
+                       "include the operating system's stalls on this shared machine; last row: "
+                       f"{OFMPC_LABEL}, run after the paper's four")
 
     dem = M.reference_demand(ref, ctx.params)
     dem_rows = [[d["segment"], round(d["peak_v_mps"], 3), round(d["peak_a_mps2"], 2),
@@ -234,10 +378,12 @@ def table2_section(ctx) -> Section:
                    f"Not reproduced: {c['claim']} (ours {_fmt_pct(c['ours_pct'])})." for c in claims
                    if not c["ordering_holds"]))
 
+    own_blocks, own_cmp = _own_blocks(ctx, runs, summ, own_summ, sc)
     blocks = [
         Text(f"Closed-loop simulation of the four controllers on the nonlinear plant (RK4, stick-slip, "
              f"end stops), Table 1 parameters, reference `{sc.name}`: {sc.description}; "
-             f"{ref.duration:g} s. Figures 4-8 are in the next section."),
+             f"{ref.duration:g} s. Figures 4-8 are in the next section; Table 2's last column and Figure 9 "
+             f"are {OFMPC_LABEL}, our own controller (below the paper's comparisons)."),
         t2,
         Text(f"Ranking by RMSE, ours: **{ours_rank}**; the paper's: {paper_rank}."),
         Table(["Claim (Section 4, abstract)", "paper [%]", "paper's Table 2 implies [%]", "ours",
@@ -248,6 +394,7 @@ def table2_section(ctx) -> Section:
         seg_tab,
         bk_tab,
         Bullets(why),
+        *own_blocks,
         rob,
         timing_tab,
         dem_tab,
@@ -258,16 +405,22 @@ def table2_section(ctx) -> Section:
     for n in CONTROLLER_NAMES:
         # the wall-clock counts too (timing fields, excluded from the V24 comparison)
         table2_json[n] = {**summ[n], **M.timing_counts(runs[n])}
+    # ours under its own key, marked as not the paper's
+    table2_json[OFMPC] = {**so, **M.timing_counts(own_runs(ctx)[OFMPC]), "label": OFMPC_LABEL,
+                          "paper_controller": False}
     comparison = {"backends": {k: ({"abs_diff": v["abs_diff"], "daqp_summary": {m: v["summary"][m] for m in
                                    (*CL.BACKEND_METRICS, "calc_avg_ms")}} if isinstance(v, dict) else v)
                                for k, v in bk.items()},
                   "paper": M.PAPER_TABLE2, "paper_source": M.PAPER_SOURCE, "claims": claims,
                   "ranking_ours": M.ranking(summ), "ranking_paper": M.ranking(M.PAPER_TABLE2),
                   "scenario": {"name": sc.name, "description": sc.description, "duration_s": ref.duration},
-                  "reference_demand": dem}
+                  "reference_demand": dem, "ours": own_cmp}
     results = {n: {k: summ[n][k] for k in ("rmse_mm", "mean_abs_fp_N", "mean_abs_fe_N", "calc_avg_ms",
                                             "calc_max_ms", "solver_failures", "fallbacks",
                                             "bound_violations")} for n in CONTROLLER_NAMES}
+    results[OFMPC] = {**{k: so[k] for k in ("rmse_mm", "mean_abs_fp_N", "mean_abs_fe_N", "calc_avg_ms",
+                                             "calc_max_ms", "solver_failures", "fallbacks", "bound_violations")},
+                      **{k: own_cmp[k] for k in ("reduction_vs_mpc3_pct", "goal_judged", "goal_met")}}
     results["claims_ordering_holds"] = n_order
     results["ranking"] = M.ranking(summ)
     timings = {n: {"calc_avg_ms": summ[n]["calc_avg_ms"], "calc_max_ms": summ[n]["calc_max_ms"],
@@ -277,6 +430,10 @@ def table2_section(ctx) -> Section:
                    "pi_calc_avg_ms": summ[n]["pi_calc_avg_ms"],
                    "warm_up": ctx.cache["warm_ups"][n].to_json() if n in ctx.cache.get("warm_ups", {}) else None,
                    **M.timing_counts(runs[n])} for n in CONTROLLER_NAMES}
+    timings[OFMPC] = {k: so[k] for k in ("calc_avg_ms", "calc_max_ms", "calc_first_ms", "calc_max_warm_ms",
+                                         "calc_median_ms", "calc_p99_ms", "calc_p999_ms", "pi_calc_avg_ms")}
+    w = ctx.cache.get("own_warm_ups", {}).get(OFMPC)
+    timings[OFMPC].update(warm_up=w.to_json() if w is not None else None, **M.timing_counts(own_runs(ctx)[OFMPC]))
     checks = CL.closed_loop_checks(runs, studies, golden)
     return Section("table2", "Table 2: the four controllers compared", blocks,
                    json_files={"table2.json": table2_json, "table2_comparison.json": comparison},
@@ -341,6 +498,45 @@ def _errors_figure(runs):
     return fig
 
 
+def _ours_figure(mpc3, ours, number: int):
+    """Our controller against MPC3 on one run: (a) position, (b) tracking error, (c) electric
+    force; MPC3 in its colour of Figures 4-8, ours black dashed (:mod:`hpea_analysis.report.labels`).
+
+    A :class:`matplotlib.figure.Figure` made without pyplot: pyplot does not keep it open (a report
+    already holds 20 pyplot figures until it is written, matplotlib's warning limit)."""
+    from matplotlib.figure import Figure as MplFigure
+
+    fig = MplFigure(figsize=(10, 8), layout="constrained")
+    ax = fig.subplots(3, 1, sharex=True)
+    ax[0].plot(mpc3.t, mpc3.x_d * 1e3, color="0.55", lw=1.0, label="reference $x_{p,d}$")
+    for r in (mpc3, ours):
+        n = r.controller
+        style = dict(color=COLOR[n], ls=LINESTYLE[n], lw=1.1)
+        ax[0].plot(r.t, r.x_p * 1e3, label=f"{LABEL[n]} $x_p$", **style)
+        ax[1].plot(r.t, (r.x_d - r.x_p) * 1e3, label=f"{LABEL[n]} (RMSE {M.rmse_mm(r):.2f} mm)", **style)
+        ax[2].plot(r.t, r.F_e, label=f"{LABEL[n]} (mean |F_e| {M.mean_abs_fe_N(r):.2f} N)", **style)
+    for s_ in (1, -1):
+        ax[2].axhline(s_ * mpc3.params.F_e_max, color="0.6", ls=":", lw=0.8)
+    ymax = ax[1].get_ylim()[1]
+    for lab, i0, _ in _segments(mpc3):
+        for a in ax:
+            a.axvline(i0 * mpc3.dt_plant, color="0.85", lw=0.7, zorder=0)
+        ax[1].text(i0 * mpc3.dt_plant + 0.03, ymax * 0.92, lab, fontsize=7, color="0.4", va="top")
+    ax[0].set_ylabel("position [mm]")
+    ax[0].set_title("(a) position tracking", loc="left", fontsize=10)
+    ax[1].set_ylabel("$x_{p,d} - x_p$ [mm]")
+    ax[1].set_title("(b) tracking error", loc="left", fontsize=10)
+    ax[2].set_ylabel("$F_e$ [N]")
+    ax[2].set_title(f"(c) electric force (dotted: $\\pm F_{{e,max}}$ = {mpc3.params.F_e_max:g} N)", loc="left",
+                    fontsize=10)
+    ax[2].set_xlabel("time [s]")
+    for a, loc in zip(ax, ("upper right", "lower right", "upper right")):
+        a.grid(True, alpha=0.3)
+        a.legend(loc=loc, fontsize=8, ncol=3)
+    fig.suptitle(f"Figure {number} (not in the paper): {LABEL[ours.controller]} against MPC3", fontsize=12)
+    return fig
+
+
 def _segments(r):
     seg = np.asarray(r.segment)
     out, start = [], 0
@@ -366,8 +562,16 @@ def figures_section(ctx) -> Section:
                              "controlling chamber A, (d) command to the valves controlling chamber B."))
     blocks.append(Figure("fig8_errors", _errors_figure(runs),
                          "Figure 8. Comparison of the position tracking errors with the four control laws."))
-    return Section("figures", "Figures 4-8: closed-loop responses", blocks,
-                   results={"figures": [*names.values(), "fig8_errors"]})
+    # ours on a figure of its own: Figures 4-8 stay the paper's; MPC3 is the controller it extends
+    ours = own_runs(ctx)[OFMPC]
+    blocks.append(Text(f"Figure 9 is not one of the paper's: {OFMPC_LABEL}, our own controller (Table 2's last "
+                       "column), against MPC3, whose model, weights and horizon it keeps, on the same run; "
+                       "ours black dashed."))
+    blocks.append(Figure("fig9_ofmpc_vs_mpc3", _ours_figure(runs["mpc3"], ours, 9),
+                         f"Figure 9 (ours, not in the paper). {OFMPC_LABEL} against MPC3: (a) position tracking, "
+                         "(b) tracking error, (c) electric force F_e."))
+    return Section("figures", "Figures 4-8: closed-loop responses (and Figure 9: ours against MPC3)", blocks,
+                   results={"figures": [*names.values(), "fig8_errors", "fig9_ofmpc_vs_mpc3"]})
 
 
 # ---------------------------------------------------------------------------- sensitivity
