@@ -317,3 +317,86 @@ def test_section_uses_the_rows_of_one_code_version_and_says_when_they_are_old(tm
     s = sec.results["studies"]["monte_carlo"]
     assert s["complete_cases"] == 250 and s["current_code"] is True
     assert "older code version" not in render_markdown([sec])
+
+
+# ---------------------------------------------------------------------------- ours vs MPC3
+
+def _own_rows(factor_bad=1.2, n_good=8, n_bad=2):
+    """Hand-made rows of a study of MPC3 and our offset-free MPC: case i has RMSE(MPC3) = 10 + i
+    mm; ours is 0.6 x that in the first ``n_good`` cases and ``factor_bad`` x in the next
+    ``n_bad``; one more case where our run failed (an error: left out of every comparison)."""
+    rows = []
+    n = n_good + n_bad
+    for i in range(n):
+        f = {"plant.m_L": 8.0 + 0.4 * i}
+        base = 10.0 + i
+        rows += [_row(i, "mpc3", f, rmse_mm=base),
+                 _row(i, "ofmpc", f, rmse_mm=(0.6 if i < n_good else factor_bad) * base)]
+    rows += [_row(n, "mpc3", {"plant.m_L": 9.0}, rmse_mm=12.0),
+             _row(n, "ofmpc", {"plant.m_L": 9.0}, completed=False, error="boom")]
+    return rows
+
+
+def _store(folder, rows, name, ctrls):
+    import json
+
+    from hpea_analysis.study.store import StudyStore
+
+    with StudyStore(folder) as st:
+        for r in rows:
+            st.put(r, "test")
+    header = {"study": name, "description": "hand-made", "seed": 3, "controllers": ctrls,
+              "factors": [], "noise": {}, "scenario": "paper"}
+    (folder / "summary.json").write_text(json.dumps(header), encoding="utf-8")
+    return folder
+
+
+def test_ours_vs_mpc3_on_hand_made_rows():
+    """Known answers by hand: 10 complete cases (the failed one left out); ours below MPC3 in 8:
+    P = 0.8 with the Wilson 95 % interval (0.8 + 1.96^2/20) / (1 + 1.96^2/10) -/+ 1.96
+    sqrt(0.8 * 0.2 / 10 + 1.96^2 / 400) / (1 + 1.96^2/10) = [0.490, 0.943]; per-case ratios
+    0.6 (x8) and 1.2 (x2): median 0.6; median RMSE MPC3 (10..19) 14.5 mm, ours (6.0, 6.6, ..., 10.2,
+    21.6, 22.8) (8.4 + 9.0) / 2 = 8.7 mm: 1 - 8.7 / 14.5 = 40 % below, the 30 % goal met."""
+    from hpea_analysis.report.sections.study import ours_vs_mpc3
+
+    r = ours_vs_mpc3(_own_rows())
+    assert r["cases"] == 10 and r["left_out"] == 1
+    assert (r["beats"]["count"], r["beats"]["cases"]) == (8, 10) and r["beats"]["fraction"] == 0.8
+    assert r["beats"]["ci95"] == pytest.approx([0.490, 0.943], abs=1e-3)
+    assert r["ratio"]["median"] == pytest.approx(0.6)
+    assert r["rmse_mm"]["mpc3"]["median"] == pytest.approx(14.5)
+    assert r["rmse_mm"]["ofmpc"]["median"] == pytest.approx(8.7)
+    assert r["median_reduction_pct"] == pytest.approx(40.0) and r["goal_met"] is True
+    # ours at 0.8 x MPC3 everywhere: wins every case, but only 20 % below: goal not met
+    r = ours_vs_mpc3(_own_rows(factor_bad=0.8, n_good=0, n_bad=10))
+    assert r["beats"]["fraction"] == 1.0 and r["ratio"]["median"] == pytest.approx(0.8)
+    assert r["median_reduction_pct"] == pytest.approx(20.0) and r["goal_met"] is False
+    assert ours_vs_mpc3([])["goal_met"] is None
+
+
+def test_section_shows_ours_apart_from_the_papers_conclusions(tmp_path):
+    """With monte_carlo (the paper's four, 250 cases) and monte_carlo_ofmpc (MPC3 and ours) both
+    present: the consolidated table's uncertainty column is monte_carlo's alone (250 cases, no
+    ofmpc anywhere in it), the ofmpc study gets its own block with the answers above, and MPC3's
+    runs it shares with monte_carlo (equal keys: cases 0-10 of both) are counted."""
+    import json
+
+    from hpea_analysis.report import ReportContext
+    from hpea_analysis.report.render import render_markdown
+    from hpea_analysis.report.sections.study import study_section
+
+    mc = _store(tmp_path / "monte_carlo", _linear_rows(250), "monte_carlo", CTRLS)
+    own = _store(tmp_path / "monte_carlo_ofmpc", _own_rows(), "monte_carlo_ofmpc", ["mpc3", "ofmpc"])
+    sec = study_section(ReportContext(), folders=[mc, own], tuning_roots=[tmp_path / "none"])
+    conc = sec.results["conclusions"]
+    assert conc["rows"][0]["cells"]["uncertainty"]["cases"] == 250
+    assert "ofmpc" not in json.dumps(conc)
+    res = sec.results["ours_vs_mpc3"]["monte_carlo_ofmpc"]
+    assert res["cases"] == 10 and res["beats"]["count"] == 8 and res["goal_met"] is True
+    assert res["mpc3_runs_shared_with_monte_carlo"] == 11  # keys "0-mpc3" .. "10-mpc3" in both stores
+    md = render_markdown([sec])
+    assert "**Ours vs MPC3 under uncertainty: study `monte_carlo_ofmpc`**" in md
+    assert "P(ours' RMSE < MPC3's) = 80 % (8 of 10 cases; Wilson 95 %: 49 % - 94 %)" in md
+    assert "issue 16's goal (the Monte Carlo median at least 30 % below MPC3's) is **met**" in md
+    # the paper's per-study claims are not drawn for it
+    assert "**Study `monte_carlo_ofmpc`**" not in md and "**Study `monte_carlo`**" in md

@@ -16,6 +16,13 @@ distributions, how often each ranks first, how often the paper's ranking and eac
 (Wilson 95 % intervals), the saturation region beside Table 2, the factors that move each RMSE
 and MPC3's margins, and the RMSE distributions as a figure. It decides nothing: the verdicts are
 the study layer's.
+
+A study that runs our own controller (:data:`~hpea_analysis.control.registry.OWN_CONTROLLERS`:
+the offset-free MPC, e.g. ``monte_carlo_ofmpc``: MPC3 and ``ofmpc`` on the cases of
+``monte_carlo``) is kept out of the paper's consolidated table and of its per-study claims; it
+gets its own block "ours vs MPC3 under uncertainty" (:func:`ours_vs_mpc3`): the RMSE of each
+over the complete cases, the per-case ratio, P(ours beats MPC3) with its Wilson interval and
+issue 16's goal (the median RMSE at least 30 % below MPC3's).
 """
 
 from __future__ import annotations
@@ -24,17 +31,21 @@ import json
 import math
 from pathlib import Path
 
+from hpea_analysis.control.registry import OWN_CONTROLLERS
 from hpea_analysis.report.blocks import Bullets, Figure, Section, Table, Text
-from hpea_analysis.report.labels import COLOR, LABEL
+from hpea_analysis.report.labels import COLOR, LABEL, OFMPC, OFMPC_LABEL
+from hpea_analysis.study.cases import complete_cases
 from hpea_analysis.study.conclusions import cell_text, conclusions, paper_case, tuning_cases
+from hpea_analysis.study.judge import distribution, wilson_interval
 from hpea_analysis.study.engine import SUMMARY_NAME
 from hpea_analysis.study.plan import code_version
 from hpea_analysis.study.spec import REPO_ROOT
 from hpea_analysis.study.store import STORE_NAME, StudyStore
 from hpea_analysis.study.summary import HEADER_KEYS, summarize_rows
+from hpea_analysis.verification.measurers import OFMPC_GOAL_REDUCTION_PCT
 
-__all__ = ["study_section", "study_folders", "result_folders", "FAMILY_STUDY", "UNCERTAINTY_STUDIES",
-           "TUNING_PREFERENCE"]
+__all__ = ["study_section", "study_folders", "result_folders", "ours_vs_mpc3", "is_own_study",
+           "FAMILY_STUDY", "UNCERTAINTY_STUDIES", "TUNING_PREFERENCE", "OWN_UNCERTAINTY_STUDY"]
 
 #: The study of the "trajectory family" column.
 FAMILY_STUDY = "trajectory_family"
@@ -43,6 +54,45 @@ UNCERTAINTY_STUDIES = ("monte_carlo", "small")
 #: The tuning of the "after equal tuning" column: the first of these found, else any.
 TUNING_PREFERENCE = ("tune_full", "tune_small")
 PAPER_CONTROLLERS = ("mpc1", "mpc2", "mpc3", "linear")
+#: The study of our controller against MPC3 on the Monte Carlo's cases (studies/monte_carlo_ofmpc.toml).
+OWN_UNCERTAINTY_STUDY = "monte_carlo_ofmpc"
+
+
+def is_own_study(s: dict) -> bool:
+    """A study that runs one of our own controllers (kept apart from the paper's conclusions)."""
+    return any(c in OWN_CONTROLLERS for c in s["controllers"])
+
+
+def ours_vs_mpc3(rows: list[dict], ours: str = OFMPC, base: str = "mpc3") -> dict:
+    """Our controller ``ours`` against ``base`` over a study's stored ``rows``, on the complete
+    cases (both finished without an error; the others are counted, not used).
+
+    Returns
+    -------
+    dict
+        ``cases`` (complete), ``left_out`` (cases planned but not complete), ``rmse_mm`` (per
+        controller: :func:`~hpea_analysis.study.judge.distribution` over the complete cases),
+        ``ratio`` (distribution of the per-case RMSE ratio ours / base), ``beats`` (ours' RMSE
+        below base's: ``count``, ``cases``, ``fraction``, ``ci95`` the Wilson 95 % interval),
+        ``median_reduction_pct`` (100 (1 - median ours / median base)), ``goal_pct`` and
+        ``goal_met`` (the reduction at least :data:`OFMPC_GOAL_REDUCTION_PCT` %; None without a
+        complete case).
+    """
+    complete = complete_cases(rows, [ours, base])
+    pairs = [(cs[ours]["row"]["rmse_mm"], cs[base]["row"]["rmse_mm"]) for cs in complete.values()]
+    pairs = [(a, b) for a, b in pairs if isinstance(a, (int, float)) and isinstance(b, (int, float))
+             and math.isfinite(a) and math.isfinite(b) and b > 0]
+    n = len(pairs)
+    k = sum(1 for a, b in pairs if a < b)
+    rm = {ours: distribution(a for a, _ in pairs), base: distribution(b for _, b in pairs)}
+    red = (100.0 * (1.0 - rm[ours]["median"] / rm[base]["median"])) if n else float("nan")
+    return {"controller": ours, "base": base, "cases": n,
+            "left_out": len({r["case"] for r in rows}) - n,
+            "rmse_mm": rm, "ratio": distribution(a / b for a, b in pairs),
+            "beats": {"count": k, "cases": n, "fraction": k / n if n else float("nan"),
+                      "ci95": list(wilson_interval(k, n))},
+            "median_reduction_pct": red, "goal_pct": OFMPC_GOAL_REDUCTION_PCT,
+            "goal_met": None if not n else bool(red >= OFMPC_GOAL_REDUCTION_PCT)}
 
 
 def result_folders(files: tuple[str, ...], roots=None) -> list[Path]:
@@ -82,11 +132,19 @@ def _ok_rmse(rows, c):
             and not r["row"].get("error")]
 
 
-def _rmse_figure(rows, s: dict):
-    import matplotlib.pyplot as plt
+def _figure(**kw):
+    """A :class:`matplotlib.figure.Figure` made without pyplot, which therefore does not keep it
+    open: a report holds every figure until it is written, and matplotlib warns beyond 20 open
+    pyplot figures (the writer closes it as any other)."""
+    from matplotlib.figure import Figure as MplFigure
 
+    return MplFigure(**kw)
+
+
+def _rmse_figure(rows, s: dict):
     data = [_ok_rmse(rows, c) for c in s["controllers"]]
-    fig, ax = plt.subplots(figsize=(6.0, 3.2))
+    fig = _figure(figsize=(6.0, 3.2))
+    ax = fig.subplots()
     ax.boxplot(data, whis=(5, 95), showfliers=True)
     ax.set_xticks(range(1, len(s["controllers"]) + 1), s["controllers"])
     ax.set_ylabel("position RMSE [mm]")
@@ -97,12 +155,11 @@ def _rmse_figure(rows, s: dict):
 
 def _beats_figure(table: dict):
     """P(MPC3's RMSE < X's) per column that has cases, with the Wilson 95 % intervals."""
-    import matplotlib.pyplot as plt
-
     cols = [c for c in table["columns"] if c["key"] in table["judged"]
             and table["judged"][c["key"]]["mpc3_beats"]]
     others = [o for o in PAPER_CONTROLLERS if o != "mpc3"]
-    fig, ax = plt.subplots(figsize=(7.5, 3.4))
+    fig = _figure(figsize=(7.5, 3.4))
+    ax = fig.subplots()
     width = 0.8 / max(len(cols), 1)
     for k, col in enumerate(cols):
         b = table["judged"][col["key"]]["mpc3_beats"]
@@ -130,14 +187,12 @@ def _beats_figure(table: dict):
 
 def _sensitivity_figure(s: dict):
     """S1 with SALib's 95 % interval per factor, one panel per output (margins first)."""
-    import matplotlib.pyplot as plt
-
     outs = [o for o in s["sensitivity"]["outputs"] if o["indices"]]
     outs = sorted(outs, key=lambda o: o["kind"] != "margin")
     ncol = min(3, len(outs))
     nrow = math.ceil(len(outs) / ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(4.0 * ncol, 0.35 * len(s["sensitivity"]["factors"]) * nrow + 1.6),
-                             squeeze=False, sharex=True)
+    fig = _figure(figsize=(4.0 * ncol, 0.35 * len(s["sensitivity"]["factors"]) * nrow + 1.6))
+    axes = fig.subplots(nrow, ncol, squeeze=False, sharex=True)
     for ax, o in zip(axes.flat, outs):
         idx = o["indices"][::-1]
         y = range(len(idx))
@@ -303,6 +358,66 @@ def _sensitivity_blocks(s: dict) -> list:
                           f"constant factors (excluded): {const}")]
 
 
+def _controller_table(s: dict) -> Table:
+    per = s["per_controller"]
+    rows = []
+    for c in s["controllers"]:
+        f = per[c]["figures"]
+        rows.append([LABEL.get(c, c) if c in OWN_CONTROLLERS else c, per[c]["completed"], per[c]["runs"],
+                     _range(f["rmse_mm"]), _range(f["mean_abs_fp_N"]), _range(f["mean_abs_fe_N"]),
+                     _range(f["air_std_L"]), _pct(s["rank_first_fraction"][c]), per[c]["solver_failures"],
+                     per[c]["fallbacks"], per[c]["errors"] + per[c]["incomplete"]])
+    return Table(["controller", "completed", "runs", "RMSE [mm]", "mean |F_p| [N]", "mean |F_e| [N]",
+                  "air [std L]", "ranks first", "solver failures", "fallbacks", "errors + incomplete"], rows,
+                 caption="median [5 %, 95 %] over the completed runs")
+
+
+def _own_study_blocks(s: dict, rows: list[dict], loaded: dict) -> tuple[list, dict]:
+    """'Ours vs MPC3 under uncertainty' for a study of our controller (never the paper's claims)."""
+    res = ours_vs_mpc3(rows)
+    n, b, rm = res["cases"], res["beats"], res["rmse_mm"]
+    # the same cases as monte_carlo: MPC3's runs share their keys (inputs and code) with its runs there
+    twin = loaded.get("monte_carlo")
+    if twin is not None:
+        keys = {r["key"] for r in rows if r["controller"] == "mpc3"}
+        shared = len(keys & {r["key"] for r in twin[1] if r["controller"] == "mpc3"})
+        res["mpc3_runs_shared_with_monte_carlo"] = shared
+        twin_txt = (f" MPC3's runs here are the same runs as in `monte_carlo` for {shared} of {len(keys)} "
+                    "(equal run keys: same inputs and code).")
+    else:
+        twin_txt = ""
+    head = (f"**Ours vs MPC3 under uncertainty: study `{s['study']}`** ({OFMPC_LABEL}, our own controller, not "
+            f"one of the paper's; kept out of the paper's conclusions above): {s['description']} "
+            f"({n} complete cases, {res['left_out']} left out, {s['rows']} runs){_stale(s)}.{twin_txt}")
+    if not n:
+        return [Text(head), _controller_table(s), Text("No complete case: nothing to compare.")], res
+    goal = "**met**" if res["goal_met"] else "**not met**"
+    rows_t = [[LABEL[c], _range(rm[c])] for c in ("mpc3", OFMPC)]
+    blocks = [
+        Text(head),
+        _controller_table(s),
+        Table(["controller", "RMSE over the complete cases [mm]"], rows_t,
+              caption="median [5 %, 95 %] over the cases both controllers completed"),
+        Bullets([
+            f"Per-case RMSE ratio ours / MPC3: median {res['ratio']['median']:.3f} "
+            f"[5 %: {res['ratio']['p5']:.3f}, 95 %: {res['ratio']['p95']:.3f}].",
+            f"P(ours' RMSE < MPC3's) = {_pct(b['fraction'])} ({b['count']} of {n} cases; Wilson 95 %: "
+            f"{_pct(b['ci95'][0])} - {_pct(b['ci95'][1])}).",
+            f"Median RMSE {rm[OFMPC]['median']:.3g} mm against MPC3's {rm['mpc3']['median']:.3g} mm: "
+            f"{res['median_reduction_pct']:+.1f} % (reduction 1 - ours / MPC3); issue 16's goal (the Monte Carlo "
+            f"median at least {res['goal_pct']:g} % below MPC3's) is {goal}.",
+        ]),
+    ]
+    blocks += _sensitivity_blocks(s)
+    if s["sensitivity"]["enough"] and any(o["indices"] for o in s["sensitivity"]["outputs"]):
+        blocks.append(Figure(f"study_{s['study']}_sensitivity", _sensitivity_figure(s),
+                             caption=f"Study {s['study']}: first-order sensitivity of each RMSE and of "
+                                     f"RMSE(MPC3) - RMSE({OFMPC_LABEL}) to each factor"))
+    blocks.append(Figure(f"study_{s['study']}_rmse", _rmse_figure(rows, s),
+                         caption=f"RMSE distribution per controller, study {s['study']}"))
+    return blocks, res
+
+
 def study_section(ctx, folders=None, tuning_roots=None):
     """Report section: the consolidated verdicts, then the answers of every study found (or how to
     produce one)."""
@@ -319,31 +434,27 @@ def study_section(ctx, folders=None, tuning_roots=None):
         s, rows = _load(folder)
         loaded[s["study"]] = (s, rows)
     studies = {n: s for n, (s, _) in loaded.items()}
+    # the paper's consolidated conclusions use the paper's controllers' studies only
+    paper_studies = {n: s for n, s in studies.items() if not is_own_study(s)}
     blocks = [Text("The paper's conclusions were drawn at one trajectory, one tuning and one exact "
                    "parameter set. A study (`hpea study STUDY.toml --out studies/NAME`, `make study`) "
                    "reruns the four controllers over other trajectories, plant uncertainty (the "
                    "controllers keep their nominal models), sensor noise and delay, and judges every "
                    "case as the paper would.")]
-    concl_blocks, table = _conclusion_blocks(ctx, studies, tunings)
+    concl_blocks, table = _conclusion_blocks(ctx, paper_studies, tunings)
     blocks += concl_blocks
     if not folders:
         blocks.append(Text("No study results found (no `studies/<name>/summary.json`): run "
                            "`make study` to produce them."))
+    own = {}
     for name, (s, rows_) in loaded.items():
-        per = s["per_controller"]
-        rows = []
-        for c in s["controllers"]:
-            f = per[c]["figures"]
-            rows.append([c, per[c]["completed"], per[c]["runs"], _range(f["rmse_mm"]),
-                         _range(f["mean_abs_fp_N"]), _range(f["mean_abs_fe_N"]), _range(f["air_std_L"]),
-                         _pct(s["rank_first_fraction"][c]), per[c]["solver_failures"],
-                         per[c]["fallbacks"], per[c]["errors"] + per[c]["incomplete"]])
+        if is_own_study(s):
+            own_blocks, own[name] = _own_study_blocks(s, rows_, loaded)
+            blocks += own_blocks
+            continue
         blocks.append(Text(f"**Study `{s['study']}`**: {s['description']} "
                            f"({s['complete_cases']} complete cases, {s['rows']} runs){_stale(s)}."))
-        blocks.append(Table(["controller", "completed", "runs", "RMSE [mm]", "mean |F_p| [N]",
-                             "mean |F_e| [N]", "air [std L]", "ranks first", "solver failures",
-                             "fallbacks", "errors + incomplete"], rows,
-                            caption="median [5 %, 95 %] over the completed runs"))
+        blocks.append(_controller_table(s))
         pr = s["paper_ranking"]
         claim_rows = [[cl["claim"], _pct(cl["ordering_holds_fraction"]),
                        f"{_pct(cl['ordering_holds_ci95'][0])} - {_pct(cl['ordering_holds_ci95'][1])}",
@@ -364,4 +475,5 @@ def study_section(ctx, folders=None, tuning_roots=None):
                              caption=f"RMSE distribution per controller, study {s['study']}"))
     conc = {"columns": table["columns"], "rows": table["rows"]}
     return Section("study", "Do the paper's conclusions hold?", blocks=blocks,
-                   json_files={"conclusions.json": conc}, results={"studies": studies, "conclusions": conc})
+                   json_files={"conclusions.json": conc},
+                   results={"studies": studies, "conclusions": conc, "ours_vs_mpc3": own})
