@@ -58,8 +58,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("simulate", help="closed-loop run of one controller on the nonlinear plant")
     s.add_argument("--controller", required=True, metavar="NAME",
-                   help="a registered controller: the built-ins mpc1, mpc2, mpc3, linear, or one an "
-                        "installed package adds (entry-point group hpea_analysis.controllers)")
+                   help="a registered controller: the paper's mpc1, mpc2, mpc3, linear; ours, ofmpc (the "
+                        "offset-free MPC: MPC3 with integrating disturbances and a Kalman filter, not one of "
+                        "the paper's); or one an installed package adds (entry-point group "
+                        "hpea_analysis.controllers)")
     src = s.add_mutually_exclusive_group()
     src.add_argument("--scenario", type=Path, metavar="FILE.toml", help="scenario file (segments)")
     src.add_argument("--reference", type=Path, metavar="FILE.csv", help="reference CSV (columns t, x_d)")
