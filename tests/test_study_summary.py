@@ -400,3 +400,24 @@ def test_section_shows_ours_apart_from_the_papers_conclusions(tmp_path):
     assert "issue 16's goal (the Monte Carlo median at least 30 % below MPC3's) is **met**" in md
     # the paper's per-study claims are not drawn for it
     assert "**Study `monte_carlo_ofmpc`**" not in md and "**Study `monte_carlo`**" in md
+
+
+def test_a_tuning_of_ours_is_not_the_papers_equal_tuning_column(tmp_path):
+    """A tuning folder whose controllers include ofmpc (e.g. tune_equal_ofmpc: ours against MPC3)
+    is not read into the paper's "after equal tuning" column: with only that one present, the
+    column says no tuning was found, as with none (hand-made tuning.json; tune.sqlite only has to
+    exist for the folder to count)."""
+    import json
+
+    from hpea_analysis.report import ReportContext
+    from hpea_analysis.report.sections.study import study_section
+
+    t = tmp_path / "tunings" / "tune_equal_ofmpc"
+    t.mkdir(parents=True)
+    (t / "tune.sqlite").write_bytes(b"")
+    per = {c: {"repeats": [{"after": {"heldout": {"mean_rmse_mm": v}}}]} for c, v in (("mpc3", 9.0), ("ofmpc", 6.0))}
+    (t / "tuning.json").write_text(json.dumps({"name": "tune_equal_ofmpc", "controllers": ["mpc3", "ofmpc"],
+                                               "repeats": 1, "per_controller": per}), encoding="utf-8")
+    sec = study_section(ReportContext(), folders=[], tuning_roots=[tmp_path / "tunings"])
+    cell = sec.results["conclusions"]["rows"][0]["cells"]["tuning"]
+    assert cell["verdict"] == "not run" and "no tuning found" in json.dumps(cell)

@@ -59,7 +59,8 @@ OWN_UNCERTAINTY_STUDY = "monte_carlo_ofmpc"
 
 
 def is_own_study(s: dict) -> bool:
-    """A study that runs one of our own controllers (kept apart from the paper's conclusions)."""
+    """A study (or a tuning summary) that runs one of our own controllers (kept apart from the
+    paper's conclusions)."""
     return any(c in OWN_CONTROLLERS for c in s["controllers"])
 
 
@@ -428,6 +429,8 @@ def study_section(ctx, folders=None, tuning_roots=None):
     tunings = {}
     for folder in tuning_folders(tuning_roots):
         t = json.loads((folder / TUNING_JSON).read_text(encoding="utf-8"))
+        if is_own_study(t):  # a tuning of ours against MPC3 is not the paper's equal tuning
+            continue
         tunings[t["name"]] = t
     loaded = {}
     for folder in folders:
