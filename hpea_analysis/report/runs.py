@@ -115,7 +115,7 @@ def own_limit_runs(ctx) -> dict[str, dict[str, ClosedLoopResult]]:
     """Where our controller's limits show, measured in the report (not typed): MPC3 and the
     offset-free MPC on :func:`limit_step_scenario` (``"step"``) and on
     :func:`identified_scenario` (``"identified"``), the report's plant, each controller's report
-    settings; full length in a quick report too (about 20 s of simulated time in all). Cached in
+    settings; full length in a quick report too (about 19 s of simulated time per controller). Cached in
     ``ctx`` under ``"own_limit_runs"``: ``{scenario key: {controller: result}}``."""
     def compute():
         own_runs(ctx)  # after the timed runs of Table 2
