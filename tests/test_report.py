@@ -343,3 +343,17 @@ def test_ours_vs_mpc3_judges_the_goal_only_on_its_scenario(ours, mpc3, judged, m
     assert c["goal_judged"] is judged and c["goal_met"] is met
     bad = ours_vs_mpc3(dict(rec, rmse_mm=5.0, fallbacks=1), dict(rec, rmse_mm=10.0), True)
     assert bad["goal_met"] is False  # 50 % below, but a fallback
+
+
+def test_a_parameter_files_ofmpc_table_reaches_our_controllers_run(tmp_path):
+    """changed_settings keeps a parameter file's [ofmpc] table (it kept the paper's four only), so
+    the report's run of our controller uses it (report.runs.own_settings)."""
+    from hpea_analysis.control.settings import OWN_SETTINGS_CLASSES, load_config
+    from hpea_analysis.report.context import changed_settings
+    from hpea_analysis.report.runs import own_settings
+
+    f = tmp_path / "p.toml"
+    f.write_text("[ofmpc]\nN_p = 12\n", encoding="utf-8")
+    ctx = ReportContext(progress=Progress(False), params_path=f, settings=changed_settings(load_config(f)))
+    assert sorted(ctx.settings) == ["ofmpc"]
+    assert own_settings(ctx).N_p == 12 and OWN_SETTINGS_CLASSES["ofmpc"]().N_p == 15

@@ -63,10 +63,14 @@ class ReportContext:
 
 def changed_settings(config) -> dict[str, Any]:
     """The controller settings of a parameter file (a
-    :class:`~hpea_analysis.control.settings.RunConfig`) that differ from Table 1's, for
-    :attr:`ReportContext.settings`: ``{name: settings}`` over the paper's four controllers."""
+    :class:`~hpea_analysis.control.settings.RunConfig`) that differ from their defaults, for
+    :attr:`ReportContext.settings`: ``{name: settings}`` over the paper's four controllers (Table
+    1's) and our own (:data:`~hpea_analysis.control.settings.OWN_SETTINGS_CLASSES`)."""
     from hpea_analysis.constants import CONTROLLER_NAMES
-    from hpea_analysis.control.settings import default_settings_for
+    from hpea_analysis.control.settings import OWN_SETTINGS_CLASSES, default_settings_for
+
+    def default(n):
+        return OWN_SETTINGS_CLASSES[n]() if n in OWN_SETTINGS_CLASSES else default_settings_for(n)
 
     return {n: s for n, s in config.settings.items()
-            if n in CONTROLLER_NAMES and s != default_settings_for(n)}
+            if (n in CONTROLLER_NAMES or n in OWN_SETTINGS_CLASSES) and s != default(n)}

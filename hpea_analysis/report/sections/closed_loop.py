@@ -154,8 +154,12 @@ def _own_blocks(ctx, runs, summ, own_summ, sc) -> tuple[list, dict]:
         f"{so['bound_violations']} bound violations. Mean |F_e| {so['mean_abs_fe_N']:.2f} N (MPC3 "
         f"{s3['mean_abs_fe_N']:.2f} N), F_e variation {so['smoothness']['F_e_tv_N_per_sec']:.0f} N/s (MPC3 "
         f"{s3['smoothness']['F_e_tv_N_per_sec']:.0f} N/s)." + warm
-        + (" MPC3 runs with the parameter file's [mpc3] table, ours with its own defaults (MPC3's Table 1 "
-           "tuning): the comparison is not on equal settings." if mpc3_changed else ""),
+        + (" MPC3 runs with the parameter file's [mpc3] table and ours with "
+           + ("the file's [ofmpc] table" if OFMPC in getattr(ctx, "settings", {}) else
+              "its own defaults (MPC3's Table 1 tuning)")
+           + ": compare the two tables before comparing the runs." if mpc3_changed else
+           (" Ours runs with the parameter file's [ofmpc] table." if OFMPC in getattr(ctx, "settings", {})
+            else "")),
         f"Limit 1, static friction (measured here: `{limits['step']['scenario']}` on the report's plant, "
         f"static friction F_sf = {ctx.params.F_sf:g} N): over the last {LIMIT_TAIL_S:g} s of a held "
         f"step MPC3's error stays at {st['mpc3']['mean_mm']:+.2f} mm (it settles short: nothing integrates "

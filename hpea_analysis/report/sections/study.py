@@ -52,7 +52,7 @@ FAMILY_STUDY = "trajectory_family"
 #: The study of the "under uncertainty" column: the first of these found.
 UNCERTAINTY_STUDIES = ("monte_carlo", "small")
 #: The tuning of the "after equal tuning" column: the first of these found, else any.
-TUNING_PREFERENCE = ("tune_full", "tune_small")
+TUNING_PREFERENCE = ("tune_full", "tune_equal", "tune_small")
 PAPER_CONTROLLERS = ("mpc1", "mpc2", "mpc3", "linear")
 #: The study of our controller against MPC3 on the Monte Carlo's cases (studies/monte_carlo_ofmpc.toml).
 OWN_UNCERTAINTY_STUDY = "monte_carlo_ofmpc"
