@@ -321,6 +321,29 @@ def test_property_soft_constraints_exact(label, backend, data):
         assert sol.stage in ("", "hard")
 
 
+#: The fuzz profile's counterexample of 2026-12-15 (make fuzz, seed 20261212, commit aa1a13b):
+#: MPC3 with soft state bounds at the far stop moving out, both chambers at P_s, previous input
+#: (F_pd, F_e) = (148.7427, -30) N, reference 0.1425 m. HiGHS finds the hard QP feasible, PIQP
+#: does not solve it (the hard stage returns the soft answer), and the soft answer's slack is
+#: 1.06e-3 of the x_p range: V9 fails. Reproduced in a fresh process with a fresh controller.
+V9_KNOWN_FAILURE = (0.1499985, 6.103515625e-05, P.P_s, P.P_s, (148.7427, -30.0))
+
+
+@pytest.mark.xfail(strict=False, reason="known V9 failure found by make fuzz on 2026-12-15 (issue 12 stays "
+                   "open): the hard stage does not solve a barely feasible hard QP at a stop state")
+def test_v9_known_failure_far_stop_moving_out():
+    """V9 at :data:`V9_KNOWN_FAILURE` (expected to fail until the hard stage solves barely
+    feasible hard QPs; not strict, as another CPU's PIQP code path may solve it: the case is
+    kept here to be run and seen, and moves to V9_STOP_EXAMPLES when fixed)."""
+    x_p, v, P_A, P_B, u_prev = V9_KNOWN_FAILURE
+    m = build_mpc("mpc3", P, settings=MPC3Settings(), soft_state_bounds=True)
+    obs = Observation.from_state(P, (x_p, v, P_A, P_B), np.full(m.horizon + 1, 0.1425))
+    x, r, up = V.model_data(m, obs, np.array(u_prev))
+    assert V.hard_qp_feasible(m, x, r, up) is True
+    sol = m.solve_qp(x, r, up)
+    assert sol.ok and sol.slack_max <= TOL_SLACK, (sol.stage, sol.slack_max)
+
+
 def test_v9_strict_at_the_found_counterexample():
     """The former exact penalty's counterexample (x_p = 0.146 m moving out at 0.16 m/s, both
     chambers at P_s: hard QP feasible, its x_p-row multipliers 3.25e9 above the penalty, soft
