@@ -17,9 +17,10 @@ folders below it. Removing a cache only costs a compilation; it never changes a 
 
 from __future__ import annotations
 
-import hashlib
 import os
 from pathlib import Path
+
+from hpea_analysis import _sources
 
 __all__ = ["KERNEL_SOURCES", "STAMP_NAME", "source_hash", "cache_dirs", "refresh"]
 
@@ -32,14 +33,7 @@ STAMP_NAME = "hpea_kernels.stamp"
 
 def source_hash(package: Path = _PACKAGE) -> str:
     """SHA-256 (first 16 hex digits) of the sources of :data:`KERNEL_SOURCES`."""
-    h = hashlib.sha256()
-    for rel in KERNEL_SOURCES:
-        p = package / rel
-        files = sorted(p.rglob("*.py")) if p.is_dir() else ([p] if p.exists() else [])
-        for f in files:
-            h.update(str(f.relative_to(package)).encode())
-            h.update(f.read_bytes())
-    return h.hexdigest()[:16]
+    return _sources.source_hash(KERNEL_SOURCES, package)
 
 
 def cache_dirs(package: Path = _PACKAGE, cache_root: str | None = None) -> list[Path]:

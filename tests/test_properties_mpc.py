@@ -260,6 +260,10 @@ V9_STOP_EXAMPLES = [
     ("mpc1", 0.1499985, 1e-4, P.P_atm, 400.7e3, "constant", "F_e_min"),
     ("mpc1", 0.15, 1e-6, P.P_atm, 404000.0, "ramp_out", "F_e_min"),
     ("mpc3_soft", -0.1499985, -6.1e-5, P.P_s, P.P_s, "constant", (-56.5, -30.0)),
+    # make fuzz on aa1a13b (2026-12-15): the hard QP feasible, PIQP at its iteration limit on
+    # it, so the soft answer (slack 1.06e-3) stood until the hard stage's second chance on
+    # the other backend (mpc.HARD_STAGE_SECOND_BACKEND)
+    ("mpc3_soft", 0.1499985, 6.103515625e-05, P.P_s, P.P_s, "constant", (148.7427, -30.0)),
 ]
 
 
@@ -323,25 +327,65 @@ def test_property_soft_constraints_exact(label, backend, data):
 
 #: The fuzz profile's counterexample of 2026-12-15 (make fuzz, seed 20261212, commit aa1a13b):
 #: MPC3 with soft state bounds at the far stop moving out, both chambers at P_s, previous input
-#: (F_pd, F_e) = (148.7427, -30) N, reference 0.1425 m. HiGHS finds the hard QP feasible, PIQP
-#: does not solve it (the hard stage returns the soft answer), and the soft answer's slack is
-#: 1.06e-3 of the x_p range: V9 fails. Reproduced in a fresh process with a fresh controller.
-V9_KNOWN_FAILURE = (0.1499985, 6.103515625e-05, P.P_s, P.P_s, (148.7427, -30.0))
+#: (F_pd, F_e) = (148.7427, -30) N, reference 0.1425 m. HiGHS finds the hard QP feasible; PIQP
+#: (the controller's backend) reaches its iteration limit on it (measured: 250 iterations,
+#: PIQP_MAX_ITER_REACHED; DAQP solves it in 3). Also V9_STOP_EXAMPLES' last entry.
+V9_HARD_SECOND_CHANCE = V9_STOP_EXAMPLES[-1]
 
 
-@pytest.mark.xfail(strict=False, reason="known V9 failure found by make fuzz on 2026-12-15 (issue 12 stays "
-                   "open): the hard stage does not solve a barely feasible hard QP at a stop state")
-def test_v9_known_failure_far_stop_moving_out():
-    """V9 at :data:`V9_KNOWN_FAILURE` (expected to fail until the hard stage solves barely
-    feasible hard QPs; not strict, as another CPU's PIQP code path may solve it: the case is
-    kept here to be run and seen, and moves to V9_STOP_EXAMPLES when fixed)."""
-    x_p, v, P_A, P_B, u_prev = V9_KNOWN_FAILURE
+def _second_chance_case():
     m = build_mpc("mpc3", P, settings=MPC3Settings(), soft_state_bounds=True)
-    obs = Observation.from_state(P, (x_p, v, P_A, P_B), np.full(m.horizon + 1, 0.1425))
+    obs, u_prev = _stop_sample(m, *V9_HARD_SECOND_CHANCE)
+    return m, obs, u_prev
+
+
+def test_v9_hard_stage_second_chance_at_the_fuzz_counterexample():
+    """V9 at :data:`V9_HARD_SECOND_CHANCE`: the hard QP is feasible (HiGHS), the controller's
+    answer has no slack, through the hard stage; in :meth:`MPC.step` the counters say which
+    backend answered (every unsolved first attempt is a second-backend answer here)."""
+    m, obs, u_prev = _second_chance_case()
     x, r, up = V.model_data(m, obs, np.array(u_prev))
     assert V.hard_qp_feasible(m, x, r, up) is True
     sol = m.solve_qp(x, r, up)
-    assert sol.ok and sol.slack_max <= TOL_SLACK, (sol.stage, sol.slack_max)
+    assert sol.ok and sol.stage == "hard" and sol.slack_max <= TOL_SLACK, (sol.stage, sol.slack_max)
+    m.reset(u_prev=np.array(u_prev))
+    cmd = m.step(obs)
+    c = m.counters
+    assert cmd.info.state_bound_stage == "hard" and cmd.info.slack_max <= TOL_SLACK
+    assert c["slack_active"] == 1 and c["hard_stage_used"] == 1 and c["hard_stage_soft_kept"] == 0
+    assert c["hard_stage_second_backend"] == sum(c["hard_stage_unsolved"].values())
+
+
+def test_v9_hard_stage_second_chance_is_taken_and_counted():
+    """The second chance's plumbing, independent of where PIQP happens to stall: the first
+    hard session's solve is made to report the iteration limit (a fault double below the
+    guard, V19), so the other backend answers; with the second made to fail as well, the soft
+    answer stands (its slack reported), and both events are counted."""
+    from hpea_analysis.control.mpc import hard_stage_sessions
+    from hpea_analysis.verification.doubles import fault_factory
+
+    m, obs, u_prev = _second_chance_case()
+    q, first = m.hard_qp()
+    store: list = []
+    faulty, _ = hard_stage_sessions(first.problem, m.settings, fault_factory({0: "max_iter", 1: "max_iter"}, store))
+    m._hard = (q, faulty)
+    assert m.hard_second_chance.backend == "daqp"
+    m.reset(u_prev=np.array(u_prev))
+    cmd = m.step(obs)
+    c = m.counters
+    assert cmd.info.state_bound_stage == "hard" and cmd.info.slack_max <= TOL_SLACK
+    assert c["hard_stage_unsolved"] == {"max_iter_reached": 1} and c["hard_stage_second_backend"] == 1
+    # both backends fail: the soft answer with its slack, counted
+    m.hard_second_chance, _ = hard_stage_sessions(first.problem, m.settings,
+                                                  fault_factory({0: "max_iter"}, store))
+    # (a PIQP double in the second backend's place)
+    m.reset(u_prev=np.array(u_prev))
+    cmd = m.step(obs)
+    c = m.counters
+    assert cmd.status == "solved" and cmd.info.state_bound_stage == "soft"
+    assert cmd.info.slack_max > TOL_SLACK  # the soft answer's slack (1.06e-3 measured), reported
+    assert c["hard_stage_soft_kept"] == 1 and c["hard_stage_second_backend"] == 0
+    assert c["hard_stage_unsolved"] == {"max_iter_reached": 1}
 
 
 def test_v9_strict_at_the_found_counterexample():

@@ -59,11 +59,17 @@ Choices where the paper is silent (numbers measured in tests/test_mpc.py and the
   ``rho`` default :data:`MPC1_SLACK_PENALTY`; see its comment for the measurement behind it.
 * **Soft state bounds exact (V9).** Where the soft answer has a slack above
   :data:`~hpea_analysis.tolerances.SLACK_TOL`, the hard-bounded QP of the same sample is solved
-  (fresh setup, PIQP's default tolerances, :meth:`MPC.hard_qp`); its certified answer is
-  applied, so the slack is zero whenever PIQP solves the hard QP; when it does not (the bounds
-  cannot be met: primal infeasible) the soft answer is applied. Counted
-  (``slack_active``, ``hard_stage_used``, ``hard_stage_unsolved`` by status) and reported per
-  sample (``CommandInfo.state_bound_stage``); iterations and times are those of both solves.
+  (fresh setup, the backend's default tolerances, :meth:`MPC.hard_qp`); its certified answer
+  is applied, so the slack is zero whenever the hard QP is solved. Where the controller's
+  backend does not solve it, the other backend gets a second chance on the same data
+  (:data:`HARD_STAGE_SECOND_BACKEND`: such hard QPs are barely feasible, where an
+  interior-point method reaches its iteration limit and an active-set method does not; measured
+  in its comment), certified by the same guard. When neither solves it (the bounds cannot be
+  met: primal infeasible) the soft answer is applied. Counted (``slack_active``,
+  ``hard_stage_used``, ``hard_stage_unsolved`` by the first backend's status,
+  ``hard_stage_second_backend`` answers from the second, ``hard_stage_soft_kept``) and reported
+  per sample (``CommandInfo.state_bound_stage``); iterations and times are those of the first
+  two solves.
 * **Predetermined state rows.** A state row whose input part is exactly zero (no input of the
   horizon reaches it: ``x_p(k+1) = x_p(k) + T_s v(k)`` under Euler (13)) constrains data, not
   decisions. Where the sample's data violate it (at a stop, moving out), it is made inactive
@@ -926,7 +932,33 @@ def _new_counters() -> dict:
             "fallback_hold": 0, "overruns": 0, "nonfinite_observations": 0,
             "reference_padded": 0, "u_prev_clipped": 0, "slack_active": 0,
             "fallback_rejected": 0, "applied_clip_events": 0, "hard_stage_used": 0,
-            "hard_stage_unsolved": {}, "predetermined_violations": 0}
+            "hard_stage_unsolved": {}, "hard_stage_second_backend": 0, "hard_stage_soft_kept": 0,
+            "predetermined_violations": 0}
+
+
+#: The backend that gets the hard stage's second chance (V9), by the controller's backend.
+#: The hard QPs of the exact stage are barely feasible (a stop state, moving out: the soft
+#: answer needed a slack), where PIQP's interior point can reach its iteration limit and DAQP's
+#: active set does not. Measured (2026-12-15, seeds 1-6 of random states; the stop states are
+#: kept in tests/test_properties_mpc.py, V9_STOP_EXAMPLES and V9_HARD_SECOND_CHANCE): MPC3 with soft state bounds, 16,000 random states within 3 mm of a stop, 1,517 whose soft
+#: answer had a slack and whose hard QP HiGHS finds feasible: PIQP at its defaults reached its
+#: iteration limit on 55 (3.6 %; make fuzz's V9 counterexample is one), a PIQP retry without
+#: its preconditioner still missed 1, DAQP solved all 1,517 in 2-7 iterations. MPC1 (26 such
+#: states): PIQP solved all. Either answer passes the same certificate.
+HARD_STAGE_SECOND_BACKEND = {"piqp": "daqp", "daqp": "piqp"}
+
+
+def hard_stage_sessions(problem: QPProblem, s: MPCSettings, session_factory=None) -> tuple[GuardedQP, GuardedQP]:
+    """The hard QP's guarded sessions (V9): on the controller's backend at that backend's
+    default settings, and the second chance on :data:`HARD_STAGE_SECOND_BACKEND`. (PIQP's
+    defaults, not MPC1's tight tolerances: at those the hard QP reaches the iteration limit even
+    at the operating point, measured 1000 iterations at eps 1e-10..1e-12, 17 at the defaults.)
+    ``session_factory`` (a test double of the controller's backend) serves the first only; the
+    second chance is always the other backend's own session."""
+    def make(backend, factory):
+        return GuardedQP(problem, None, factory, s.tol, s.verify_kkt,
+                         s.resetup_after_failure, backend=backend)
+    return make(s.backend, session_factory), make(HARD_STAGE_SECOND_BACKEND[s.backend], None)
 
 
 class MPC:
@@ -1158,23 +1190,22 @@ class MPC:
     def hard_qp(self) -> tuple[CondensedQP, GuardedQP]:
         """The same QP with the state rows hard (no slacks), built on first use (V9).
 
-        Solved with PIQP's default tolerances (:class:`SolverSettings()`): at MPC1's tight
-        tolerances the hard QP reaches the iteration limit even at the operating point (measured:
-        1000 iterations without convergence at eps 1e-10..1e-12, 17 at the defaults), while the
-        soft QP converges in ~20. It serves as the reference for the slack penalty (its row
-        multipliers) and for V9.
+        Solved at the backend's default settings (:func:`hard_stage_sessions`), on the
+        controller's backend; :attr:`hard_second_chance` is the session on the other one. It
+        serves as the reference for the slack penalty (its row multipliers) and for V9.
         """
         if self._hard is None:
             q = condense(self.model, self.settings, soft=False)
             c, hl, hu = q.vectors(q.theta(np.zeros(q.nx), np.zeros(q.N * q.ny), self._u_init_model))
-            problem = QPProblem(P=q.H, c=c, G=q.G if q.m else None, h_l=hl if q.m else None,
-                                h_u=hu if q.m else None, x_l=q.x_l, x_u=q.x_u)
-            defaults = DAQPSettings() if self.settings.backend == "daqp" else SolverSettings()
-            self._hard = (q, GuardedQP(problem, defaults, self._session_factory,
-                                       self.settings.tol, self.settings.verify_kkt,
-                                       self.settings.resetup_after_failure,
-                                       backend=self.settings.backend))
+            self._set_hard(q, c, hl, hu)
         return self._hard
+
+    def _set_hard(self, q: CondensedQP, c, hl, hu) -> None:
+        problem = QPProblem(P=q.H, c=c, G=q.G if q.m else None, h_l=hl if q.m else None,
+                            h_u=hu if q.m else None, x_l=q.x_l, x_u=q.x_u)
+        first, second = hard_stage_sessions(problem, self.settings, self._session_factory)
+        self._hard = (q, first)
+        self.hard_second_chance = second
 
     def solve_hard_qp(self, x, r_stack, u_prev) -> MPCSolution:
         """:meth:`solve_qp` with hard state bounds (may be infeasible); for V9 and the penalty."""
@@ -1231,10 +1262,11 @@ class MPC:
         """The exact stage of the soft state bounds (module docstring, "Soft state bounds
         exact"): the soft answer ``soft`` has a slack above :data:`SLACK_TOL`, so the hard QP
         of the same sample (``vec = [c, h_l, h_u]`` of the soft QP; the hard QP's are its input
-        part and the same rows) is solved from a fresh setup. Its certified answer replaces
-        the soft one (slack: its own state-row excess, at most the guard's 1e-6); when it is
-        not solved (infeasible: the bounds cannot be met) the soft answer stands. Counted in
-        ``cnt`` (the controller's counters; None: not counted).
+        part and the same rows) is solved from a fresh setup, on the controller's backend and,
+        when that does not solve it, on the other (:data:`HARD_STAGE_SECOND_BACKEND`). A
+        certified answer replaces the soft one (slack: its own state-row excess, at most the
+        guard's 1e-6); when neither solves it (infeasible: the bounds cannot be met) the soft
+        answer stands. Counted in ``cnt`` (the controller's counters; None: not counted).
 
         Returns ``(solution, z, slack_max, stage)`` with ``z`` over the soft QP's variables
         (slacks set to the hard answer's row excess) and ``stage`` "hard" or "soft".
@@ -1247,7 +1279,11 @@ class MPC:
         hard = hs.solve_stacked(hvec, True)
         if not hard.ok:
             cnt["hard_stage_unsolved"][hard.status] = cnt["hard_stage_unsolved"].get(hard.status, 0) + 1
-            return soft, soft.x, float(soft.x[q.n_u:].max()), "soft"
+            hard = self.hard_second_chance.solve_stacked(hvec, True)
+            if not hard.ok:
+                cnt["hard_stage_soft_kept"] += 1
+                return soft, soft.x, float(soft.x[q.n_u:].max()), "soft"
+            cnt["hard_stage_second_backend"] += 1
         cnt["hard_stage_used"] += 1
         m = q.m
         ex = hq.state_row_excess(hard.x, hvec[q.n_u:q.n_u + m], hvec[q.n_u + m:], q.n_s)

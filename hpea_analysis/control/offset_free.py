@@ -111,7 +111,7 @@ import scipy.linalg as sla
 
 from hpea_analysis.control import mpc as _mpc
 from hpea_analysis.control.mpc import MPC, CondensedQP, MPCSettingsError, condense
-from hpea_analysis.control.qp import DAQPSettings, GuardedQP, QPProblem, SolverSettings
+from hpea_analysis.control.qp import GuardedQP, QPProblem
 from hpea_analysis.control.settings import OFMPCSettings
 from hpea_analysis.model.linear import LinearModel
 from hpea_analysis.params import TABLE1, Params
@@ -395,12 +395,7 @@ class OffsetFreeMPC(MPC):
         if self._hard is None:
             s = self.settings
             q = _with_targets(condense(self.model, self._aug_settings, soft=False), s.R1)
-            c, hl, hu = q.vectors(np.zeros(q.n_theta))
-            problem = QPProblem(P=q.H, c=c, G=q.G if q.m else None, h_l=hl if q.m else None,
-                                h_u=hu if q.m else None, x_l=q.x_l, x_u=q.x_u)
-            defaults = DAQPSettings() if s.backend == "daqp" else SolverSettings()
-            self._hard = (q, GuardedQP(problem, defaults, self._session_factory, s.tol, s.verify_kkt,
-                                       s.resetup_after_failure, backend=s.backend))
+            self._set_hard(q, *q.vectors(np.zeros(q.n_theta)))
         return self._hard
 
     def _bounded_states(self):

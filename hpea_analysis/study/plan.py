@@ -24,6 +24,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from hpea_analysis._sources import source_hash
 from hpea_analysis.params import HPEAInputError, Params
 from hpea_analysis.sim.scenarios import Scenario, Segment, as_reference
 from hpea_analysis.study.spec import SCENARIO_FACTOR_PATTERN, Factor, NoiseSpec, StudyError, StudySpec
@@ -43,14 +44,7 @@ _RESULT_CODE = ("model", "control", "sim", "analysis/metrics.py", "params.py", "
 @lru_cache(maxsize=1)
 def code_version() -> str:
     """SHA-256 (first 16 hex digits) over the source of the modules a run's result depends on."""
-    h = hashlib.sha256()
-    for rel in _RESULT_CODE:
-        p = _PACKAGE / rel
-        files = sorted(p.rglob("*.py")) if p.is_dir() else ([p] if p.exists() else [])
-        for f in files:
-            h.update(str(f.relative_to(_PACKAGE)).encode())
-            h.update(f.read_bytes())
-    return h.hexdigest()[:16]
+    return source_hash(_RESULT_CODE, _PACKAGE)
 
 
 @dataclass(frozen=True)
