@@ -78,6 +78,17 @@ def test_tiny_budget_stores_trials_equal_budgets_and_resumes_only_the_rest(tmp_p
     assert summary["trials_per_study"] == {"linear": [8], "mpc2": [8]}
     assert summary["answer"] == {"asked": False,
                                  "text": "MPC3 and another controller are not both tuned here."}
+    # which code did what: the 16 trials counted above and the evaluations, all this code
+    from hpea_analysis.report.sections.study import tuning_stale
+    from hpea_analysis.study.plan import code_version
+
+    assert summary["code_version"] == {"evaluations": code_version(), "trials": {code_version(): 16}}
+    assert tuning_stale(summary) == ""
+    old = {**summary, "code_version": {"evaluations": "0123456789abcdef", "trials": {"0123456789abcdef": 16}}}
+    assert "older code version, 0123456789abcdef," in tuning_stale(old) and "make tune" in tuning_stale(old)
+    assert "did not record" in tuning_stale({k: v for k, v in summary.items() if k != "code_version"})
+    kept = {**summary, "code_version": {"evaluations": code_version(), "trials": {"0123456789abcdef": 16}}}
+    assert tuning_stale(kept).startswith(" (trials of the search ran on code version 0123456789abcdef (16 trials)")
     sec = tuning_section(None, folders=[out])
     assert sec.key == "tuning" and sec.results["tunings"]["tune_test"]["budget"] == 8
     assert "no tuning results" in str(tuning_section(None, folders=[]).blocks[1].text).lower()

@@ -602,7 +602,7 @@ def summarize_tuning(spec: TuneSpec, jobs, evaluations) -> dict[str, Any]:
         vals = {c: v for c, v in vals.items() if math.isfinite(v)}
         first_per_repeat.append(min(vals, key=lambda c: (vals[c], c)) if len(vals) == len(spec.controllers) else None)
     trials = {c: [r["counts"]["trials"] for r in per[c]["repeats"]] for c in spec.controllers}
-    return {"name": spec.name, "description": spec.description, "seed": spec.seed,
+    return {"name": spec.name, "code_version": tuning_code_versions(jobs), "description": spec.description, "seed": spec.seed,
             "budget": spec.budget, "repeats": spec.repeats, "parallel": spec.parallel,
             "sampler": _sampler_text(spec, optuna.__version__),
             "sampler_kind": spec.sampler,
@@ -618,6 +618,19 @@ def summarize_tuning(spec: TuneSpec, jobs, evaluations) -> dict[str, Any]:
             "ranking_after_heldout": rank, "ranking_before_heldout": rank_before,
             "first_per_repeat": first_per_repeat,
             "answer": _answer(spec, per, rank, first_per_repeat)}
+
+
+def tuning_code_versions(jobs) -> dict[str, Any]:
+    """The code versions behind a tuning summary: ``evaluations`` (the held-out evaluation and
+    the Monte Carlo, always computed by the current code: their runs' keys hold it) and
+    ``trials`` (trials per code version that ran them, "unrecorded" for none; a rerun after a
+    code change keeps the search's trials and recomputes only the evaluations)."""
+    by: dict[str, int] = {}
+    for j in jobs:
+        for t in j.trials():
+            v = str(t.user_attrs.get("code_version", "unrecorded"))
+            by[v] = by.get(v, 0) + 1
+    return {"evaluations": code_version(), "trials": dict(sorted(by.items()))}
 
 
 def _sampler_text(spec, version: str) -> str:

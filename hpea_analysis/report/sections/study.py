@@ -44,7 +44,7 @@ from hpea_analysis.study.store import STORE_NAME, StudyStore
 from hpea_analysis.study.summary import HEADER_KEYS, summarize_rows
 from hpea_analysis.verification.measurers import OFMPC_GOAL_REDUCTION_PCT
 
-__all__ = ["study_section", "study_folders", "result_folders", "ours_vs_mpc3", "is_own_study",
+__all__ = ["study_section", "study_folders", "result_folders", "tuning_stale", "ours_vs_mpc3", "is_own_study",
            "FAMILY_STUDY", "UNCERTAINTY_STUDIES", "TUNING_PREFERENCE", "OWN_UNCERTAINTY_STUDY"]
 
 #: The study of the "trajectory family" column.
@@ -240,6 +240,23 @@ def _load(folder: Path) -> tuple[dict, list[dict]]:
     return s, rows
 
 
+def tuning_stale(t: dict) -> str:
+    """'' for a tuning summary (``tuning.json``) evaluated by the current code whose trials ran
+    on it too, else a note saying which code did what and how to refresh it."""
+    cv = t.get("code_version") or {}
+    ev, cur = cv.get("evaluations"), code_version()
+    if ev != cur:
+        by = f"an older code version, {ev}," if ev else "a code version it did not record"
+        return (f" (evaluated by {by} not the current {cur}: `make tune` re-evaluates it on "
+                f"the current code and keeps its trials)")
+    older = {v: n for v, n in (cv.get("trials") or {}).items() if v != cur}
+    if older:
+        return (" (trials of the search ran on code version "
+                + ", ".join(f"{v} ({n} trials)" for v, n in older.items())
+                + "; the evaluation and the Monte Carlo on the current code)")
+    return ""
+
+
 def _stale(s: dict) -> str:
     """'' for a study of the current code, else a note that says so and how to refresh it."""
     if s.get("current_code", True):
@@ -289,7 +306,7 @@ def _inputs(ctx, studies: dict, tunings: dict) -> dict:
         if cases:
             inputs["tuning"] = {"cases": cases,
                                 "source": f"tuning {name}: {len(cases)} repeats, mean held-out RMSE after "
-                                          "tuning (no forces or air in a tuning summary)"}
+                                          f"tuning (no forces or air in a tuning summary){tuning_stale(tunings[name])}"}
         else:
             inputs["tuning"] = {"missing": f"tuning {name}: no repeat with every controller tuned"}
     return inputs

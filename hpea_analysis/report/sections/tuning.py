@@ -19,7 +19,7 @@ from pathlib import Path
 
 from hpea_analysis.report.blocks import Bullets, Figure, Section, Table, Text
 from hpea_analysis.report.labels import COLOR
-from hpea_analysis.report.sections.study import result_folders
+from hpea_analysis.report.sections.study import result_folders, tuning_stale
 from hpea_analysis.study.tune import TUNE_DB, TUNING_JSON
 
 __all__ = ["tuning_section", "tuning_folders"]
@@ -183,7 +183,7 @@ def tuning_section(ctx, folders=None):
             f"{s['repeats']} repeats, {s['sampler']}; objective: {s['objective']}; training "
             f"{', '.join(s['training'])} (durations x{s['training_time_scale']:g}), held out "
             f"{', '.join(s['heldout'])} (x{s['heldout_time_scale']:g}); timing rule "
-            f"`{s['timing_rule']}`."))
+            f"`{s['timing_rule']}`{tuning_stale(s)}."))
         rows = []
         for c in s["controllers"]:
             p = per[c]
