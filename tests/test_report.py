@@ -357,3 +357,31 @@ def test_a_parameter_files_ofmpc_table_reaches_our_controllers_run(tmp_path):
     ctx = ReportContext(progress=Progress(False), params_path=f, settings=changed_settings(load_config(f)))
     assert sorted(ctx.settings) == ["ofmpc"]
     assert own_settings(ctx).N_p == 12 and OWN_SETTINGS_CLASSES["ofmpc"]().N_p == 15
+
+
+def test_figure_blocks_leave_pyplots_registry_and_still_render():
+    """A report holds more figures than pyplot keeps open without a RuntimeWarning (20; the
+    suite turns warnings into errors): each Figure block takes its figure out of pyplot's
+    registry at once, and the PNG written is the same as from a figure left open."""
+    import io
+
+    import matplotlib.pyplot as plt
+
+    from hpea_analysis.report.blocks import Figure
+
+    def draw():
+        fig, ax = plt.subplots(figsize=(2, 1.5))
+        ax.plot([0, 1, 2], [0, 1, 4])
+        return fig
+
+    before = len(plt.get_fignums())
+    blocks = [Figure(f"f{i}", draw()) for i in range(25)]
+    assert len(plt.get_fignums()) == before
+    ref = draw()
+    pngs = []
+    for f in (blocks[0].fig, ref):
+        buf = io.BytesIO()
+        f.savefig(buf, format="png", dpi=50, metadata={"Software": None})
+        pngs.append(buf.getvalue())
+    plt.close(ref)
+    assert pngs[0][:8] == b"\x89PNG\r\n\x1a\n" and pngs[0] == pngs[1]

@@ -52,6 +52,15 @@ class Figure:
     fig: Any
     caption: str = ""
 
+    def __post_init__(self):
+        # out of pyplot's registry as soon as it is a block: a report holds more figures than
+        # pyplot keeps open without a warning (20), and until written nothing else needs them
+        # there; the figure itself still renders (savefig) as before
+        if hasattr(self.fig, "savefig"):
+            import matplotlib.pyplot as plt
+
+            plt.close(self.fig)
+
 
 @dataclass
 class Section:
