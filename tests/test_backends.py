@@ -18,10 +18,13 @@ largest ratio 0.18 for MPC1, 3e-6 for MPC3). It follows from the guard's KKT tol
 Hessian's conditioning: MPC2/MPC3 (lambda_min 900, condition 24) certify to ~1e-5 (scaled
 inputs) and agree to 1e-10; MPC1 (lambda_min 1.8, condition 5.3e9) certifies only to ~2e-2.
 
-MPC1 and DAQP (issue 14 item 4 comes first): on the paper scenario's 1,100 replayed samples
-DAQP 0.11 with our settings returned "optimal, inexact" on 249 and cycled on 70 (refused and
-counted, never applied); of the 781 it solved, 99 first inputs differ from PIQP's by more than
-1e-4 (scaled), all within the certified tolerance above. The MPC1 tests assert exactly that.
+MPC1 and DAQP: as first measured (when this module was written, before later changes to
+MPC1's QP such as its slack penalty), DAQP 0.11 with our settings refused 319 of the paper
+scenario's 1,100 replayed samples ("optimal, inexact" 249, cycling 70). Remeasured on
+2026-12-15 on main (the full 11 s, this module's `_replayed_thetas("mpc1", 11.0)` and
+`_compare`): 0 refused, 6 first inputs differing from PIQP's by more than 1e-4 (scaled), all
+within the certified tolerance above. The MPC1 tests still allow a refusal (counted, never
+applied): DAQP may refuse states away from the paper scenario, and an accepted answer must agree.
 """
 
 from __future__ import annotations
@@ -300,8 +303,9 @@ def test_property_backends_same_verdict_and_agree(name, s):
 
 @given(s=states)
 def test_property_backends_mpc1_accepted_answers_agree(s):
-    """V25 for MPC1 (condition 5.3e9): DAQP refuses a share of these states (measured ~30 % on
-    the paper scenario), never silently: every DAQP refusal has a failure status and a message;
+    """V25 for MPC1 (condition 5.3e9): DAQP may refuse some of these states (0 of the paper
+    scenario's 1,100 on 2026-12-15: module docstring), never silently: every refusal has a
+    failure status and a message;
     every DAQP answer the certificate accepts agrees with PIQP's within the certified tolerance."""
     _compare("mpc1", *_sample("mpc1", s))
 
