@@ -8,7 +8,7 @@ controller" uses the registry, and code about the paper's four uses these names.
 
 from __future__ import annotations
 
-__all__ = ["CONTROLLER_NAMES", "MPC_NAMES", "BACKENDS", "CONTROLLER_LABELS", "PAPER_SOURCE", "PAPER_TABLE2"]
+__all__ = ["CONTROLLER_NAMES", "MPC_NAMES", "BACKENDS", "FORMULATIONS", "CONTROLLER_LABELS", "PAPER_SOURCE", "PAPER_TABLE2"]
 
 #: The paper's four controllers, in Table 2's order: MPC1-3 (Section 3) and the linear
 #: two-loop benchmark (26)-(27).
@@ -19,6 +19,8 @@ MPC_NAMES: tuple[str, ...] = CONTROLLER_NAMES[:3]
 #: The QP backends behind the guard (:class:`hpea_analysis.control.qp.GuardedQP`'s ``backend=``,
 #: each MPC's ``backend`` setting); PIQP, the first, is the default.
 BACKENDS: tuple[str, ...] = ("piqp", "daqp")
+#: The MPC QP's formulations (``formulation`` setting; the first is the default).
+FORMULATIONS: tuple[str, ...] = ("auto", "condensed", "sparse")
 
 #: How tables and figures name them (the paper's own spelling).
 CONTROLLER_LABELS: dict[str, str] = {"mpc1": "MPC1", "mpc2": "MPC2", "mpc3": "MPC3", "linear": "Linear"}

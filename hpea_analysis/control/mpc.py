@@ -129,11 +129,12 @@ from hpea_analysis.control.base import (MPC_NAMES, FALLBACK_HOLD, FALLBACK_NONE,
 from hpea_analysis.control.settings import SETTINGS_CLASSES, MPC2Settings, default_settings_for, model_for
 from hpea_analysis.control.qp import (BACKENDS, STATUS_SOLVED, DAQPSettings, GuardedQP, QPDataError, QPProblem, QPSolution,
                  SolverSession, SolverSettings, VerifyTolerances)
+from hpea_analysis.control.sparse import KKT_SOLVERS, FORMULATIONS, sparse_lift, sparse_session_factory
 from hpea_analysis.tolerances import SLACK_TOL
 
 __all__ = ["MPC_NAMES", "MPCSettingsError", "MPCSettings", "CondensedQP", "UnconstrainedLaw",
            "MPCSolution", "MPC", "build_mpc", "default_settings", "MPC1_SLACK_PENALTY",
-           "MPC_SLACK_WEIGHT"]
+           "MPC_SLACK_WEIGHT", "AUTO_SPARSE_FROM_N_P", "resolve_formulation"]
 
 
 #: Linear penalty weight of the state-bound slacks (MPC1; MPC2/MPC3 with soft bounds) [units of
@@ -195,6 +196,21 @@ MPC23_SOLVER = SolverSettings(eps_abs=1e-10, eps_rel=1e-11, preconditioner_iter=
 #: scaling and solves in 14-15 iterations with it; cost scaling as the first attempt fails on
 #: 51 of 1000 envelope samples (iteration limit), so it is the retry, not the default.
 MPC23_SOFT_SOLVER = SolverSettings(retry=(("preconditioner_scale_cost", True),))
+#: MPC2/MPC3 in the sparse formulation: :data:`MPC23_SOLVER` with PIQP's preconditioner on (10
+#: Ruiz iterations, PIQP's default). The sparse QP mixes scaled inputs, scaled states and
+#: equality rows; measured over 20 random samples at N_p = 120: median 19 interior-point
+#: iterations without it, 12 with it (MPC3 17 and 11), every answer certified either way.
+MPC23_SPARSE_SOLVER = replace(MPC23_SOLVER, preconditioner_iter=10)
+#: Horizon from which ``formulation = "auto"`` takes the sparse form, per controller (issue 14
+#: item 5). Measured per sample, PIQP from a fresh setup, 20 random samples per point (one run,
+#: this 2-core machine; `hpea bench` has the closed-loop figures): MPC1 condensed 1.6 / 34 / 270
+#: ms at N_p = 15 / 60 / 120, sparse 0.8 / 3.0 / 6.2 ms; MPC2 condensed 0.24 / 1.5 / 7.3, sparse
+#: 0.31 / 0.92 / 1.8; MPC3 condensed 0.14 / 0.57 / 2.2, sparse 0.27 / 0.84 / 1.7. MPC1's sparse
+#: form is faster already at the paper's N_p = 15, but the condensed form stays the default
+#: there: the golden runs and the shipped studies are the record, and the two forms' first
+#: inputs differ within the certificate's tolerance, not bit for bit (``formulation =
+#: "sparse"`` opts in). Above these horizons the condensed cost (about N_p^3) would dominate.
+AUTO_SPARSE_FROM_N_P = {"mpc1": 20, "mpc2": 40, "mpc3": 80, "ofmpc": 80}
 
 # observation attribute of each model state name; absolute output references per output name
 _STATE_SOURCE = {"dP_A": "P_A", "dP_B": "P_B", "dx_p": "x_p", "dv": "v", "P_A": "P_A",
@@ -248,6 +264,13 @@ class MPCSettings:
     backend : {"piqp", "daqp"}
         The QP solver behind the guard (:data:`hpea_analysis.constants.BACKENDS`; the user
         setting ``backend`` of ``MPC1Settings``/``MPC2Settings``/``MPC3Settings``).
+    formulation : {"condensed", "sparse", "auto"}
+        The QP's form (:mod:`hpea_analysis.control.sparse`): condensed (dense, the default at
+        the paper's horizon), sparse (stage-wise, PIQP's sparse interface; backend "piqp"
+        only) or auto (:func:`resolve_formulation`). Either form's answers pass the same guard
+        on the same condensed problem.
+    kkt_solver : {"sparse_ldlt", "sparse_multistage"}
+        PIQP's KKT solver in the sparse form.
     allow_beyond_actuator : bool
         Accept input bounds beyond what the actuators deliver (valves [0, 1], |F_e| <= F_e_max,
         F_p,d in [F_p_min, F_p_max]). Off: such bounds conflict with the plant (it would clip
@@ -278,6 +301,8 @@ class MPCSettings:
     allow_beyond_actuator: bool = False
     setup_each_sample: bool = False
     backend: str = "piqp"
+    formulation: str = "condensed"
+    kkt_solver: str = "sparse_ldlt"
 
     def to_json(self) -> dict:
         out = {}
@@ -344,14 +369,14 @@ def default_settings(name: str, params: Params = TABLE1, model: LinearModel | No
                        slack_weight=MPC_SLACK_WEIGHT, input_scale=tuple(scale), u_init=u_init,
                        time_budget_s=0.5 * model.Ts, solver=solver,
                        setup_each_sample=MPC1_SETUP_EACH_SAMPLE if name == "mpc1" else False,
-                       backend=cs.backend)
+                       backend=cs.backend, formulation=cs.formulation)
 
 
 _SOLVER_KEYS = {f.name for f in fields(SolverSettings)}
 _DIRECT_KEYS = {"N_p", "Q", "R1", "R2", "u_min", "u_max", "du_min", "du_max", "x_min", "x_max",
                 "slack_penalty", "slack_weight", "input_scale", "u_init", "time_budget_s",
                 "solver", "tol", "verify_kkt", "resetup_after_failure", "allow_beyond_actuator",
-                "setup_each_sample"}
+                "setup_each_sample", "formulation", "kkt_solver"}
 _SWITCH_KEYS = {"rate_bounds", "soft_state_bounds", "bound_tol", "kkt_tol"}
 
 
@@ -418,6 +443,13 @@ def _validate(s: MPCSettings, model: LinearModel) -> None:
                                f"got {type(s.solver).__name__}")
     if not isinstance(s.N_p, (int, np.integer)) or isinstance(s.N_p, bool) or s.N_p < 1:
         raise MPCSettingsError(f"N_p = {s.N_p!r}: must be a positive integer")
+    if s.formulation not in FORMULATIONS:
+        raise MPCSettingsError(f"formulation = {s.formulation!r}: must be one of {list(FORMULATIONS)}")
+    if s.kkt_solver not in KKT_SOLVERS:
+        raise MPCSettingsError(f"kkt_solver = {s.kkt_solver!r}: must be one of {list(KKT_SOLVERS)}")
+    if s.formulation == "sparse" and s.backend != "piqp":
+        raise MPCSettingsError(f"formulation = 'sparse' needs backend 'piqp' (DAQP is a dense "
+                               f"solver), got backend {s.backend!r}")
     for name, v, n in (("Q", s.Q, ny), ("R1", s.R1, nu), ("R2", s.R2, nu)):
         a = _arr(name, v, n)
         if (a < 0).any():
@@ -554,6 +586,11 @@ class CondensedQP:
         forces a slack (module docstring, "Predetermined state rows").
     row_state : (m - n_rate_rows,) ndarray of int
         Bounded-state index (position in ``slack_states`` order) of each state row.
+    row_xi, row_weight : (m - n_rate_rows,) ndarray
+        Each state row's entry of the stacked prediction ``x(k+1..k+N)`` (``i nx + j``) and its
+        normalizing weight: the row's input part is ``row_weight * (Gam S)[row_xi]``. The sparse
+        formulation (:mod:`hpea_analysis.control.sparse`) puts the same rows on the predicted
+        states.
     """
 
     H: np.ndarray
@@ -580,6 +617,8 @@ class CondensedQP:
     m0: np.ndarray = field(repr=False, default=None)
     fixed_rows: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0, np.int64))
     row_state: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0, np.int64))
+    row_xi: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0, np.int64))
+    row_weight: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
 
     @property
     def n(self) -> int:
@@ -708,6 +747,7 @@ def condense(model: LinearModel, s: MPCSettings, soft: bool = True) -> Condensed
     # soft (or hard) state rows
     slack_states = []
     state_G, state_Hl, state_hl, state_Hu, state_hu, state_slack_cols = [], [], [], [], [], []
+    state_xi, state_w = [], []
     if s.x_min is not None:
         xl_m = np.asarray(s.x_min, float) - x_op
         xh_m = np.asarray(s.x_max, float) - x_op
@@ -723,10 +763,12 @@ def condense(model: LinearModel, s: MPCSettings, soft: bool = True) -> Condensed
                 base[:nx] = -wgt * Phi[row]
                 if np.isfinite(xh_m[j]):  # w x <= w x_max (+ s)
                     state_G.append(wgt * GamS[row]); state_slack_cols.append((g, -1.0))
+                    state_xi.append(row); state_w.append(wgt)
                     state_Hl.append(np.zeros(n_theta)); state_hl.append(-np.inf)
                     state_Hu.append(base.copy()); state_hu.append(wgt * (xh_m[j] - W[row]))
                 if np.isfinite(xl_m[j]):  # w x >= w x_min (- s)
                     state_G.append(wgt * GamS[row]); state_slack_cols.append((g, +1.0))
+                    state_xi.append(row); state_w.append(wgt)
                     state_Hl.append(base.copy()); state_hl.append(wgt * (xl_m[j] - W[row]))
                     state_Hu.append(np.zeros(n_theta)); state_hu.append(np.inf)
     n_s = len(slack_states) if soft else 0
@@ -770,7 +812,8 @@ def condense(model: LinearModel, s: MPCSettings, soft: bool = True) -> Condensed
                        scale=sc, Phi=Phi, Gam=Gam, W=W, N=N, nx=nx, nu=nu, ny=ny,
                        slack_states=tuple(slack_states) if soft else (), n_rate_rows=n_rate,
                        M=M, m0=m0, fixed_rows=fixed.astype(np.int64),
-                       row_state=np.array([g for g, _ in state_slack_cols], dtype=np.int64))
+                       row_state=np.array([g for g, _ in state_slack_cols], dtype=np.int64),
+                       row_xi=np.array(state_xi, dtype=np.int64), row_weight=np.array(state_w, float))
 
 
 _jit = numba.njit(cache=True, nogil=True)
@@ -961,6 +1004,16 @@ def hard_stage_sessions(problem: QPProblem, s: MPCSettings, session_factory=None
     return make(s.backend, session_factory), make(HARD_STAGE_SECOND_BACKEND[s.backend], None)
 
 
+def resolve_formulation(s: MPCSettings) -> str:
+    """``"condensed"`` or ``"sparse"`` for settings ``s``: "auto" takes the sparse form from
+    :data:`AUTO_SPARSE_FROM_N_P` on (with backend "piqp"; DAQP is dense)."""
+    if s.formulation != "auto":
+        return s.formulation
+    if s.backend != "piqp":
+        return "condensed"
+    return "sparse" if s.N_p >= AUTO_SPARSE_FROM_N_P.get(s.name, AUTO_SPARSE_FROM_N_P["mpc3"]) else "condensed"
+
+
 class MPC:
     """One of MPC1/2/3, implementing :class:`~hpea_analysis.control.base.Controller`.
 
@@ -992,6 +1045,11 @@ class MPC:
         self.Ts = float(model.Ts)
         self.horizon = int(settings.N_p)
         self._session_factory = session_factory
+        #: "condensed" or "sparse" (:func:`resolve_formulation`)
+        self.formulation = resolve_formulation(settings)
+        if self.formulation == "sparse" and settings.solver == MPC23_SOLVER:
+            settings = replace(settings, solver=MPC23_SPARSE_SOLVER)
+            self.settings = settings
         self.qp = condense(model, settings, soft=True)
         q = self.qp
         ev = np.linalg.eigvalsh(q.H)
@@ -1005,7 +1063,7 @@ class MPC:
         c, hl, hu = q.vectors(q.theta(np.zeros(q.nx), np.zeros(q.N * q.ny), self._u_init_model))
         problem = QPProblem(P=q.H, c=c, G=q.G if q.m else None, h_l=hl if q.m else None,
                             h_u=hu if q.m else None, x_l=q.x_l, x_u=q.x_u)
-        self.session = GuardedQP(problem, settings.solver, session_factory, settings.tol,
+        self.session = GuardedQP(problem, settings.solver, self._factory_for(q), settings.tol,
                                  settings.verify_kkt, settings.resetup_after_failure,
                                  backend=settings.backend)
         self._hard = None
@@ -1200,10 +1258,23 @@ class MPC:
             self._set_hard(q, c, hl, hu)
         return self._hard
 
+    def _factory_for(self, q: CondensedQP):
+        """The session factory of the guard over ``q``: the one given to the controller (test
+        doubles), else in the sparse formulation the sparse lift of ``q``, else None (the
+        backend's own)."""
+        if self._session_factory is not None or self.formulation != "sparse":
+            return self._session_factory
+        return sparse_session_factory(sparse_lift(self.model, self._condense_settings(), q),
+                                      self.settings.kkt_solver)
+
+    def _condense_settings(self) -> MPCSettings:
+        """The settings :func:`condense` builds this controller's QPs from."""
+        return self.settings
+
     def _set_hard(self, q: CondensedQP, c, hl, hu) -> None:
         problem = QPProblem(P=q.H, c=c, G=q.G if q.m else None, h_l=hl if q.m else None,
                             h_u=hu if q.m else None, x_l=q.x_l, x_u=q.x_u)
-        first, second = hard_stage_sessions(problem, self.settings, self._session_factory)
+        first, second = hard_stage_sessions(problem, self.settings, self._factory_for(q))
         self._hard = (q, first)
         self.hard_second_chance = second
 

@@ -225,7 +225,8 @@ def _with_targets(q: CondensedQP, R1) -> TargetQP:
     return TargetQP(H=q.H, F=F, f0=q.f0, G=q.G, Hl=Hl, hl0=q.hl0, Hu=Hu, hu0=q.hu0, x_l=q.x_l,
                     x_u=q.x_u, scale=q.scale, Phi=q.Phi, Gam=q.Gam, W=q.W, N=N, nx=ne + N * nu,
                     nu=nu, ny=q.ny, slack_states=q.slack_states, n_rate_rows=q.n_rate_rows, M=M,
-                    m0=q.m0, fixed_rows=q.fixed_rows, row_state=q.row_state, n_est=ne)
+                    m0=q.m0, fixed_rows=q.fixed_rows, row_state=q.row_state, row_xi=q.row_xi,
+                    row_weight=q.row_weight, n_est=ne)
 
 
 def _pad(a, n: int) -> np.ndarray:
@@ -280,7 +281,7 @@ class OffsetFreeMPC(MPC):
         c, hl, hu = q.vectors(np.zeros(q.n_theta))
         problem = QPProblem(P=q.H, c=c, G=q.G if q.m else None, h_l=hl if q.m else None,
                             h_u=hu if q.m else None, x_l=q.x_l, x_u=q.x_u)
-        self.session = GuardedQP(problem, s.solver, session_factory, s.tol, s.verify_kkt,
+        self.session = GuardedQP(problem, self.settings.solver, self._factory_for(q), s.tol, s.verify_kkt,
                                  s.resetup_after_failure, backend=s.backend)
         self._hard = None
         self._ready = True
@@ -315,6 +316,10 @@ class OffsetFreeMPC(MPC):
         if s.x_min is None:
             return s
         return replace(s, x_min=tuple(s.x_min) + (-math.inf,) * 2, x_max=tuple(s.x_max) + (math.inf,) * 2)
+
+    def _condense_settings(self):
+        # while MPC.__init__ builds MPC3's parts (not ready yet), MPC3's own settings
+        return self._aug_settings if self._ready else self.settings
 
     def __reduce__(self):
         """Pickle as the recipe (plant, settings, overrides, solver factory)."""

@@ -28,7 +28,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Mapping
 
-from hpea_analysis.constants import BACKENDS
+from hpea_analysis.constants import BACKENDS, FORMULATIONS
 from hpea_analysis.control.base import CONTROLLER_NAMES
 from hpea_analysis.params import (CHOICE, FINITE, NONNEG, POSINT, TABLE1, ParameterError, Params, _is_real, param_table,
                                   check_field, check_period, param_field as _p, params_from_mapping,
@@ -47,6 +47,11 @@ _ML_HAT = ("m_L_hat_factor", 1.0, "1", "choice", "model mass m_L_hat = factor * 
 #: PIQP settings of :class:`hpea_analysis.control.mpc.MPCSettings` and ``build_mpc(solver=...)``.
 _BACKEND = ("backend", BACKENDS[0], "-", "choice",
             f"QP backend behind the guard, one of {', '.join(BACKENDS)} (issue 14)")
+#: The ``formulation`` field of each MPC (issue 14 item 5): the condensed (dense) QP, the sparse
+#: (stage-wise) one, or "auto" (sparse from a horizon per controller,
+#: :data:`hpea_analysis.control.mpc.AUTO_SPARSE_FROM_N_P`; condensed at Table 1's N_p = 15).
+_FORMULATION = ("formulation", FORMULATIONS[0], "-", "choice",
+                "QP formulation: auto, condensed (cost ~N_p^3) or sparse (~N_p; backend piqp)")
 
 
 class _Settings:
@@ -126,6 +131,7 @@ class MPC1Settings(_Settings):
     C_v_hat_factor: float = _p(*_CV_HAT[1:])
     m_L_hat_factor: float = _p(*_ML_HAT[1:])
     backend: str = _p(*_BACKEND[1:], CHOICE, choices=BACKENDS)
+    formulation: str = _p(*_FORMULATION[1:], CHOICE, choices=FORMULATIONS)
 
     def model_args(self, params: Params) -> dict[str, float]:
         """Keyword arguments of :func:`hpea_analysis.model.linear.mpc1_model`."""
@@ -155,6 +161,7 @@ class MPC2Settings(_Settings):
     C_v_hat_factor: float = _p(*_CV_HAT[1:])
     m_L_hat_factor: float = _p(*_ML_HAT[1:])
     backend: str = _p(*_BACKEND[1:], CHOICE, choices=BACKENDS)
+    formulation: str = _p(*_FORMULATION[1:], CHOICE, choices=FORMULATIONS)
 
     def _check(self) -> None:
         for a, b in zip(self.du_min, self.du_max):
@@ -189,6 +196,7 @@ class MPC3Settings(_Settings):
     C_v_hat_factor: float = _p(*_CV_HAT[1:])
     m_L_hat_factor: float = _p(*_ML_HAT[1:])
     backend: str = _p(*_BACKEND[1:], CHOICE, choices=BACKENDS)
+    formulation: str = _p(*_FORMULATION[1:], CHOICE, choices=FORMULATIONS)
 
     def model_args(self, params: Params) -> dict[str, float]:
         """Keyword arguments of :func:`hpea_analysis.model.linear.mpc3_model`."""
@@ -248,6 +256,7 @@ class OFMPCSettings(_Settings):
     C_v_hat_factor: float = _p(*_CV_HAT[1:])
     m_L_hat_factor: float = _p(*_ML_HAT[1:])
     backend: str = _p(*_BACKEND[1:], CHOICE, choices=BACKENDS)
+    formulation: str = _p(*_FORMULATION[1:], CHOICE, choices=FORMULATIONS)
     sigma_x: float = _p(1e-5, "m", "choice", "Kalman filter: position measurement noise (std)")
     sigma_F: float = _p(0.5, "N", "choice", "Kalman filter: pneumatic force measurement noise (std)")
     sigma_v: float = _p(1e-3, "m/s", "choice", "Kalman filter: velocity process noise (std per sample)")

@@ -96,7 +96,9 @@ def backend_pair(name: str, params: Params = TABLE1, settings=None):
 
 
 def compare_backends(pair: dict, x, r_stack, u_prev):
-    """Solve one QP (model coordinates, ``MPC.solve_qp``) on both backends.
+    """Solve one QP (model coordinates, ``MPC.solve_qp``) on both controllers of ``pair`` (two
+    entries: the backends ``{"piqp": ..., "daqp": ...}``, or two formulations); the first entry's
+    status is ``piqp_status`` of the comparison, the second's ``daqp_status``.
 
     Returns
     -------
@@ -104,11 +106,12 @@ def compare_backends(pair: dict, x, r_stack, u_prev):
         The comparison and ``{backend: MPCSolution}``.
     """
     sols = {b: m.solve_qp(x, r_stack, u_prev) for b, m in pair.items()}
-    a, b = sols["piqp"], sols["daqp"]
-    nu = pair["piqp"].qp.nu
+    ka, kb = tuple(pair)  # e.g. "piqp", "daqp"; or two formulations on one backend
+    a, b = sols[ka], sols[kb]
+    nu = pair[ka].qp.nu
     if a.ok and b.ok:
         diff = float(np.max(np.abs(a.z[:nu] - b.z[:nu])))
-        tol = certified_error(pair["piqp"], a.qp) + certified_error(pair["daqp"], b.qp)
+        tol = certified_error(pair[ka], a.qp) + certified_error(pair[kb], b.qp)
     else:
         diff = tol = math.nan
     return BackendComparison(a.status, b.status, diff, tol), sols

@@ -1,0 +1,235 @@
+"""The sparse (stage-wise) formulation of the MPC QPs (issue 14 item 5;
+:mod:`hpea_analysis.control.sparse`): the lift is the condensed QP exactly, its answers pass
+the same guard on the condensed problem, first inputs agree with the condensed form's within
+the certified tolerance (:func:`hpea_analysis.verification.backends.certified_error`), the
+closed loop gives the condensed form's figures, and the setting is judged on one line.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from hypothesis import given, settings as hsettings
+from hypothesis import strategies as st
+
+from hpea_analysis.control.base import Observation
+from hpea_analysis.control.mpc import (AUTO_SPARSE_FROM_N_P, MPCSettingsError, build_mpc,
+                                       condense, resolve_formulation)
+from hpea_analysis.control.offset_free import build_ofmpc
+from hpea_analysis.control.qp import FAILURE_STATUSES, GuardedQP, QPDataError
+from hpea_analysis.control.sparse import (LiftMismatchError, PIQPSparseSession, check_lift,
+                                          sparse_lift, sparse_session_factory)
+from hpea_analysis.control.settings import MPC3Settings, config_from_mapping
+from hpea_analysis.params import TABLE1, ParameterError
+from hpea_analysis.verification.backends import compare_backends
+from hpea_analysis.verification.draws import model_data
+
+MPC_NAMES = ("mpc1", "mpc2", "mpc3")
+#: (controller, overrides) cases of the lift check: hard and soft state rows, rate rows.
+LIFT_CASES = [("mpc1", {}), ("mpc2", {}), ("mpc3", {}), ("mpc2", {"soft_state_bounds": True}),
+              ("mpc3", {"soft_state_bounds": True, "rate_bounds": True}), ("mpc1", {"N_p": 40})]
+
+_PAIRS: dict = {}
+
+
+def _pair(name, **kw):
+    """``{"condensed": MPC, "sparse": MPC}`` with the same settings otherwise (built once)."""
+    key = (name, tuple(sorted(kw.items())))
+    if key not in _PAIRS:
+        _PAIRS[key] = {f: build_mpc(name, TABLE1, formulation=f, **kw)
+                       for f in ("condensed", "sparse")}
+    return _PAIRS[key]
+
+
+# ---------------------------------------------------------------------------- the lift
+
+@pytest.mark.parametrize("name, kw", LIFT_CASES)
+@pytest.mark.parametrize("soft", [True, False])
+def test_lift_condenses_to_the_condensed_qp(name, kw, soft):
+    """The sparse matrices give back the condensed Hessian and rows (``check_lift``: z'Hz and Gz
+    on probe vectors, relative 1e-9); the same check raises for a lift of other weights."""
+    m = build_mpc(name, TABLE1, formulation="condensed", **kw)
+    q = condense(m.model, m.settings, soft=soft)
+    problem = m.session.problem if soft else m.hard_qp()[1].problem
+    lift = sparse_lift(m.model, m.settings, q)
+    check_lift(lift, problem)
+    assert lift.n_cond == q.n and lift.m == q.m
+    assert lift.n_w == q.N * (q.nu + q.nx) + q.n_s
+    assert lift.A.shape == (q.N * q.nx, lift.n_w)
+    wrong = sparse_lift(m.model, replace(m.settings, R1=tuple(2.0 * np.asarray(m.settings.R1) + 1.0)), q)
+    with pytest.raises(LiftMismatchError, match="Hessian differs"):
+        check_lift(wrong, problem)
+
+
+def test_wrong_lift_refused_at_build_time():
+    """A lift of another QP never reaches PIQP: the guard's first setup (at construction)
+    raises, so a controller cannot be built on it."""
+    m2 = build_mpc("mpc2", TABLE1, formulation="condensed")
+    m3 = build_mpc("mpc3", TABLE1, formulation="condensed")
+    lift3 = sparse_lift(m3.model, m3.settings, m3.qp)
+    with pytest.raises(LiftMismatchError):
+        GuardedQP(m2.session.problem, m2.settings.solver, sparse_session_factory(lift3))
+
+
+def test_raw_sparse_session_sharp_edges():
+    """``update()``/``solve()`` before ``setup()`` raise (PIQP would crash); the guard refuses
+    a wrongly sized or NaN vector before the session sees it."""
+    m = build_mpc("mpc3", TABLE1, formulation="sparse")
+    lift = sparse_lift(m.model, m.settings, m.qp)
+    raw = PIQPSparseSession(lift)
+    with pytest.raises(RuntimeError, match="before a successful setup"):
+        raw.update(c=np.zeros(m.qp.n))
+    with pytest.raises(RuntimeError, match="before a successful setup"):
+        raw.solve()
+    with pytest.raises(ValueError, match="kkt_solver"):
+        PIQPSparseSession(lift, kkt_solver="dense_cholesky")
+    g = m.session
+    with pytest.raises(QPDataError):
+        g.update(c=np.zeros(m.qp.n + 1))
+    assert g.solve().status == "rejected_data"
+    bad = np.zeros(m.qp.n)
+    bad[0] = math.nan
+    with pytest.raises(QPDataError):
+        g.update(c=bad)
+    assert g.solve().status == "rejected_data"
+
+
+# ---------------------------------------------------------------------------- agreement
+
+def _replayed_thetas(name, duration):
+    from hpea_analysis.bench.peers import qp_thetas
+    from hpea_analysis.bench.samples import samples_from_run
+    from hpea_analysis.bench.timing import make_bench_controller
+    from hpea_analysis.sim.loop import SimOptions, run
+    from hpea_analysis.sim.scenarios import as_reference, paper_scenario
+
+    src = paper_scenario()
+    result = run(name, src, TABLE1, SimOptions(duration=duration))
+    ctrl = make_bench_controller(name, TABLE1)
+    return qp_thetas(ctrl, samples_from_run(result, as_reference(src, TABLE1.dt_plant), ctrl.horizon))
+
+
+@pytest.mark.parametrize("name", MPC_NAMES)
+def test_replayed_samples_formulations_agree(name):
+    """The paper scenario's closed-loop QPs (first 2 s, 200 samples) in both forms: both
+    certified on every sample, first inputs within the certified tolerance."""
+    pair = _pair(name)
+    q = pair["condensed"].qp
+    nx, nr = q.nx, q.N * q.ny
+    thetas = _replayed_thetas(name, 2.0)
+    assert len(thetas) >= 200
+    worst = 0.0
+    for th in thetas:
+        comp, sols = compare_backends(pair, th[:nx], th[nx:nx + nr], th[nx + nr:])
+        assert sols["condensed"].ok and sols["sparse"].ok, (sols["sparse"].status, sols["sparse"].qp.message)
+        assert comp.agree, (comp.first_input_diff, comp.certified_tol)
+        worst = max(worst, comp.ratio)
+    assert worst <= 1.0
+
+
+states = st.tuples(
+    st.floats(-0.15, 0.15),                      # x_p [m]
+    st.floats(-0.5, 0.5),                        # v [m/s]
+    st.floats(0.0, 1.0), st.floats(0.0, 1.0),    # P_A, P_B as fractions of [P_atm, P_s]
+    st.floats(-0.1425, 0.1425),                  # constant reference [m]
+    st.lists(st.floats(0.0, 1.0), min_size=5, max_size=5),  # u_prev as fractions of its range
+)
+
+
+def _sample(mp, s):
+    x_p, v, fa, fb, xd, fu = s
+    p = TABLE1
+    span = p.P_s - p.P_atm
+    obs = Observation.from_state(p, (x_p, v, p.P_atm + fa * span, p.P_atm + fb * span),
+                                 np.full(mp.horizon + 1, xd))
+    lo, hi = np.asarray(mp.settings.u_min, float), np.asarray(mp.settings.u_max, float)
+    return model_data(mp, obs, lo + np.asarray(fu[:lo.size]) * (hi - lo))
+
+
+@pytest.mark.parametrize("name, kw", [("mpc1", ()), ("mpc2", ()), ("mpc3", ()),
+                                      ("mpc3", (("soft_state_bounds", True),)),
+                                      ("mpc2", (("N_p", 60),))])
+@given(s=states)
+def test_property_formulations_agree(name, kw, s):
+    """On hypothesis states (the envelope, stops included): a sparse answer the guard accepts
+    agrees with the condensed one within the certified tolerance, and every refusal has a
+    failure status and a message (never applied: a fallback in the loop). MPC2/MPC3 without
+    state rows: both forms certified on every state."""
+    pair = _pair(name, **dict(kw))
+    comp, sols = compare_backends(pair, *_sample(pair["condensed"], s))
+    for sol in sols.values():
+        if not sol.ok:
+            assert sol.status in FAILURE_STATUSES and sol.qp.message
+    if comp.both_solved:
+        assert comp.agree, (comp.first_input_diff, comp.certified_tol)
+    if name != "mpc1" and not kw:
+        assert comp.both_solved, (comp.piqp_status, comp.daqp_status)
+
+
+# ---------------------------------------------------------------------------- closed loop
+
+#: Paper scenario, measured 2026-12-22 (condensed -> sparse): MPC1 RMSE 9.372550 -> 9.372687 mm
+#: (the ill-conditioned QP, certified to ~1e-2 scaled, feeds back through 1,100 samples), MPC2
+#: 7.8558583010 -> 7.8558583010, MPC3 8.6853709 -> 8.6853618, ofmpc 5.3962948 -> 5.3962960.
+CLOSED_LOOP_RTOL = {"mpc1": 1e-4, "mpc2": 1e-8, "mpc3": 1e-5, "ofmpc": 1e-5}
+
+
+@pytest.mark.parametrize("name", ["mpc1", "mpc2", "mpc3", "ofmpc"])
+def test_closed_loop_same_figures(name, tmp_path):
+    """The paper scenario in both forms: every sample certified-solved, no fallback, RMSE and
+    mean forces equal within :data:`CLOSED_LOOP_RTOL` (from the measurement in its comment)."""
+    from hpea_analysis.analysis.metrics import summary
+    from hpea_analysis.control.registry import build
+    from hpea_analysis.sim.loop import run
+    from hpea_analysis.sim.scenarios import paper_scenario
+
+    out = {}
+    for f in ("condensed", "sparse"):
+        ctrl = build(name, TABLE1, formulation=f)
+        assert ctrl.formulation == f
+        m = summary(run(ctrl, paper_scenario(), TABLE1))
+        assert m["fallbacks"] == 0 and m["solver_failures"] == 0
+        assert m["status_counts"] == {"solved": m["n_ctrl_samples"]}
+        out[f] = m
+    for k in ("rmse_mm", "mean_abs_fp_N", "mean_abs_fe_N"):
+        assert out["sparse"][k] == pytest.approx(out["condensed"][k], rel=CLOSED_LOOP_RTOL[name]), k
+
+
+# ---------------------------------------------------------------------------- the setting
+
+def test_auto_keeps_the_paper_horizon_condensed():
+    """"auto" (the default) is condensed at Table 1's N_p = 15 for every MPC (the golden runs are
+    the record) and sparse from :data:`AUTO_SPARSE_FROM_N_P`; with DAQP always condensed."""
+    for name in MPC_NAMES:
+        m = build_mpc(name, TABLE1)
+        assert m.settings.formulation == "auto" and m.formulation == "condensed"
+        n = AUTO_SPARSE_FROM_N_P[name]
+        assert resolve_formulation(replace(m.settings, N_p=n)) == "sparse"
+        assert resolve_formulation(replace(m.settings, N_p=n - 1)) == "condensed"
+        assert resolve_formulation(replace(m.settings, N_p=n, backend="daqp")) == "condensed"
+    assert build_ofmpc(TABLE1).formulation == "condensed"
+    assert isinstance(build_mpc("mpc2", TABLE1, N_p=AUTO_SPARSE_FROM_N_P["mpc2"]).session._session,
+                      PIQPSparseSession)
+
+
+def test_formulation_setting_judged_on_one_line():
+    with pytest.raises(ParameterError, match=r"^\[mpc3\] formulation = 'banded': must be one of "
+                                             r"\['auto', 'condensed', 'sparse'\]$"):
+        config_from_mapping({"mpc3": {"formulation": "banded"}})
+    with pytest.raises(MPCSettingsError, match="formulation = 'sparse' needs backend 'piqp'"):
+        build_mpc("mpc3", TABLE1, settings=MPC3Settings(backend="daqp", formulation="sparse"))
+    cfg = config_from_mapping({"mpc1": {"formulation": "sparse"}})
+    assert cfg.settings_for("mpc1").formulation == "sparse"
+    assert build_mpc("mpc1", TABLE1, settings=cfg.settings_for("mpc1")).formulation == "sparse"
+
+
+def test_hard_stage_uses_the_sparse_form():
+    """With soft state bounds the hard QP (V9) is solved in the controller's form too; its
+    second chance stays the other backend's (dense) session."""
+    m = build_mpc("mpc1", TABLE1, formulation="sparse")
+    q, first = m.hard_qp()
+    assert isinstance(first._session, PIQPSparseSession)
+    assert m.hard_second_chance.backend == "daqp"
