@@ -20,7 +20,7 @@ from pathlib import Path
 
 from hpea_analysis import __version__
 from hpea_analysis.files import AtomicGroup, OutputPathError, check_output_dir, check_output_file
-from hpea_analysis.constants import BACKENDS
+from hpea_analysis.constants import BACKENDS, FORMULATIONS
 from hpea_analysis.params import HPEAInputError, ParameterError
 
 
@@ -71,6 +71,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--solver", default=None, metavar="{" + ",".join(BACKENDS) + "}",
                    help="QP backend of an MPC behind the guard (default: the [mpcN] table's "
                         "backend, else piqp); overrides that setting")
+    s.add_argument("--formulation", default=None, metavar="{" + ",".join(FORMULATIONS) + "}",
+                   help="an MPC's QP form: condensed (dense, cost ~N_p^3), sparse (stage-wise, "
+                        "~N_p; PIQP only) or auto (sparse for long horizons; the default, "
+                        "condensed at N_p = 15); overrides the [mpcN] table's formulation")
     s.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar on stderr for runs longer than a few seconds (default: on a "
                         "terminal, off in CI)")
@@ -307,18 +311,21 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         if Path(timeseries).resolve() == Path(args.out).resolve():
             raise OutputPathError(f"--out and --timeseries name the same file {str(args.out)!r}")
     settings = config.settings.get(args.controller)
+    for flag, field, allowed in (("solver", "backend", BACKENDS), ("formulation", "formulation", FORMULATIONS)):
+        value = getattr(args, flag, None)
+        if value is None:
+            continue
+        if value not in allowed:
+            raise ParameterError(f"--{flag} {value!r}: must be one of {list(allowed)}")
+        if not hasattr(settings, field):
+            raise ParameterError(f"--{flag} {value}: controller {args.controller!r} solves no QP")
+        settings = settings.replace(**{field: value})
     where = str(getattr(args, "reference", None) or getattr(args, "scenario", None) or "paper scenario")
     if settings is not None:  # sizes bounded before any work (the reference is not sampled yet)
         _, warnings = check_run(source.duration, params.dt_plant, settings, args.controller,
                                 timeseries is not None, where)
     ref = as_reference(source, params.dt_plant)
     check_in_stroke(ref, params)
-    if getattr(args, "solver", None) is not None:
-        if args.solver not in BACKENDS:
-            raise ParameterError(f"--solver {args.solver!r}: must be one of {list(BACKENDS)}")
-        if not hasattr(settings, "backend"):
-            raise ParameterError(f"--solver {args.solver}: controller {args.controller!r} solves no QP")
-        settings = settings.replace(backend=args.solver)
     controller = build(args.controller, params, settings)
     if settings is None:
         _, warnings = check_run(ref.duration, params.dt_plant, controller, args.controller,

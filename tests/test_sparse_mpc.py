@@ -207,12 +207,21 @@ def test_auto_keeps_the_paper_horizon_condensed():
         m = build_mpc(name, TABLE1)
         assert m.settings.formulation == "auto" and m.formulation == "condensed"
         n = AUTO_SPARSE_FROM_N_P[name]
-        assert resolve_formulation(replace(m.settings, N_p=n)) == "sparse"
-        assert resolve_formulation(replace(m.settings, N_p=n - 1)) == "condensed"
-        assert resolve_formulation(replace(m.settings, N_p=n, backend="daqp")) == "condensed"
+        assert resolve_formulation("auto", name, n) == "sparse"
+        assert resolve_formulation("auto", name, n - 1) == "condensed"
+        assert resolve_formulation("auto", name, n, "daqp") == "condensed"
+        assert resolve_formulation("condensed", name, 200) == "condensed"
+        assert build_mpc(name, TABLE1, N_p=n).formulation == "sparse"
     assert build_ofmpc(TABLE1).formulation == "condensed"
     assert isinstance(build_mpc("mpc2", TABLE1, N_p=AUTO_SPARSE_FROM_N_P["mpc2"]).session._session,
                       PIQPSparseSession)
+    from hpea_analysis.control.settings import MPC1Settings
+    from hpea_analysis.sim.limits import QP_SECONDS_SPARSE_AT_N_P_15, check_run
+
+    est, warn = check_run(1.0, TABLE1.dt_plant, MPC1Settings(N_p=120), "mpc1")  # auto: sparse
+    assert est.step_time_s == pytest.approx(QP_SECONDS_SPARSE_AT_N_P_15["mpc1"] * 8) and not warn
+    est, warn = check_run(1.0, TABLE1.dt_plant, MPC1Settings(N_p=120, formulation="condensed"), "mpc1")
+    assert est.step_time_s > 0.5 and warn  # (120/15)^3 x 1.6 ms: not real-time, said
 
 
 def test_formulation_setting_judged_on_one_line():

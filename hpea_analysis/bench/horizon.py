@@ -3,7 +3,9 @@ the time at N_p = 120 within 10x the time at N_p = 15, for every MPC).
 
 Each MPC runs the closed loop of a short step scenario (:func:`growth_scenario`) once per
 horizon, built with its Table 1 settings except ``N_p`` (the settings dataclasses of
-:mod:`hpea_analysis.control.settings`). The per-sample time is the loop's own wall time of each
+:mod:`hpea_analysis.control.settings`), so the QP's form is the default ``formulation =
+"auto"``'s: condensed at N_p = 15, sparse from the horizons of
+:data:`hpea_analysis.control.mpc.AUTO_SPARSE_FROM_N_P` (each row records the form it ran). The per-sample time is the loop's own wall time of each
 ``step`` call (measurement to command, ``ClosedLoopResult.calc_ns``, the plant running in
 between), as the closed-loop figures of the main benchmark; the goal's ratio compares medians
 measured the same way on the same scenario, so both horizons are measured here (the main
@@ -29,8 +31,9 @@ __all__ = ["HORIZONS", "GROWTH_DURATION_S", "GOAL_HORIZONS", "growth_scenario", 
 HORIZONS = (15, 30, 60, 120)
 #: The goal compares these two (issue 14: "per-sample time at N_p = 120 within 10x that at N_p = 15").
 GOAL_HORIZONS = (15, 120)
-#: Length of the growth scenario [s]: 10 samples of the MPCs' 10 ms period. MPC1 at N_p = 120
-#: takes seconds per sample (the dense condensed QP of 600 variables), so the scenario is short.
+#: Length of the growth scenario [s]: 10 samples of the MPCs' 10 ms period. MPC1 at N_p = 120 in
+#: the condensed form took about 0.25 s per sample (the dense QP of 600 variables; the sparse
+#: form, the default there, about 6 ms), so the scenario is short.
 GROWTH_DURATION_S = 0.1
 
 
@@ -57,6 +60,7 @@ def horizon_growth(params: Params, controllers, horizons=HORIZONS, duration: flo
         :data:`GOAL_HORIZONS` (NaN when either horizon was not measured) and the fitted growth
         exponent ``k`` of ``median ~ N_p^k`` (least squares on the logs; NaN with < 2 horizons).
     """
+    from hpea_analysis.control.mpc import resolve_formulation
     from hpea_analysis.control.settings import default_settings_for
     from hpea_analysis.sim.loop import SimOptions, run
 
@@ -77,7 +81,8 @@ def horizon_growth(params: Params, controllers, horizons=HORIZONS, duration: flo
             r = run(name, sc, params, SimOptions(), s)
             wall = time.perf_counter() - t0
             st = timing_stats(np.asarray(r.calc_ns, float) / 1e3)
-            rows.append({"N_p": h, "n_samples": st["n"], "median_us": st["median_us"],
+            rows.append({"N_p": h, "formulation": resolve_formulation(s.formulation, name, h, s.backend),
+                         "n_samples": st["n"], "median_us": st["median_us"],
                          "p99_us": st["p99_us"], "mean_us": st["mean_us"], "max_us": st["max_us"],
                          "wall_s": wall, "solver_failures": int(r.counters.get("solver_failures", 0)),
                          "fallbacks": int(r.counters.get("fallbacks", 0)), "completed": bool(r.completed)})

@@ -1004,14 +1004,15 @@ def hard_stage_sessions(problem: QPProblem, s: MPCSettings, session_factory=None
     return make(s.backend, session_factory), make(HARD_STAGE_SECOND_BACKEND[s.backend], None)
 
 
-def resolve_formulation(s: MPCSettings) -> str:
-    """``"condensed"`` or ``"sparse"`` for settings ``s``: "auto" takes the sparse form from
-    :data:`AUTO_SPARSE_FROM_N_P` on (with backend "piqp"; DAQP is dense)."""
-    if s.formulation != "auto":
-        return s.formulation
-    if s.backend != "piqp":
+def resolve_formulation(formulation: str, name: str, N_p: int, backend: str = "piqp") -> str:
+    """``"condensed"`` or ``"sparse"``: the form a ``formulation`` setting gives controller
+    ``name`` at horizon ``N_p``. "auto" takes the sparse form from :data:`AUTO_SPARSE_FROM_N_P`
+    on (with backend "piqp"; DAQP is dense; MPC3's threshold for a controller not listed)."""
+    if formulation != "auto":
+        return formulation
+    if backend != "piqp":
         return "condensed"
-    return "sparse" if s.N_p >= AUTO_SPARSE_FROM_N_P.get(s.name, AUTO_SPARSE_FROM_N_P["mpc3"]) else "condensed"
+    return "sparse" if N_p >= AUTO_SPARSE_FROM_N_P.get(name, AUTO_SPARSE_FROM_N_P["mpc3"]) else "condensed"
 
 
 class MPC:
@@ -1046,7 +1047,8 @@ class MPC:
         self.horizon = int(settings.N_p)
         self._session_factory = session_factory
         #: "condensed" or "sparse" (:func:`resolve_formulation`)
-        self.formulation = resolve_formulation(settings)
+        self.formulation = resolve_formulation(settings.formulation, settings.name, settings.N_p,
+                                               settings.backend)
         if self.formulation == "sparse" and settings.solver == MPC23_SOLVER:
             settings = replace(settings, solver=MPC23_SPARSE_SOLVER)
             self.settings = settings

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 from hpea_analysis.params import ParameterError
 
-__all__ = ["MAX_DURATION_S", "MAX_N_P", "MAX_RUN_BYTES", "MAX_WALL_S", "BYTES_PER_PLANT_STEP",
+__all__ = ["QP_SECONDS_SPARSE_AT_N_P_15", "MAX_DURATION_S", "MAX_N_P", "MAX_RUN_BYTES", "MAX_WALL_S", "BYTES_PER_PLANT_STEP",
            "TIMESERIES_BYTES_PER_STEP", "TIMESERIES_MEMORY_PER_STEP", "PLANT_STEPS_PER_S",
            "QP_SECONDS_AT_N_P_15", "RunEstimate", "estimate_run", "check_run"]
 
@@ -60,6 +60,11 @@ PLANT_STEPS_PER_S = 100_000.0
 #: dense QP's factorisation). The offset-free MPC (ours) solves MPC3's QP plus its filter and
 #: targets: 0.096-0.103 ms median on the paper and golden scenarios (hpea simulate, 2026-12-15).
 QP_SECONDS_AT_N_P_15 = {"mpc1": 1.6e-3, "mpc2": 1.3e-4, "mpc3": 7.0e-5, "ofmpc": 1.1e-4}
+#: The same in the sparse formulation (``formulation = "sparse"``, :mod:`hpea_analysis.control.sparse`),
+#: scaled by N_p / 15 (banded factorisations): mean per sample on the paper scenario with
+#: ``hpea simulate`` (2026-12-22, this machine): MPC1 0.77 ms, MPC2 0.20, MPC3 0.18, ofmpc 0.52;
+#: measured growth to N_p = 120: 7.7x for MPC1 (random samples, fresh setups).
+QP_SECONDS_SPARSE_AT_N_P_15 = {"mpc1": 8.0e-4, "mpc2": 2.0e-4, "mpc3": 1.8e-4, "ofmpc": 5.2e-4}
 
 
 @dataclass(frozen=True)
@@ -89,7 +94,8 @@ class RunEstimate:
 
 
 def estimate_run(duration_s: float, dt_plant: float, Ts: float, N_p: int | None = None,
-                 controller: str = "", timeseries: bool = False) -> RunEstimate:
+                 controller: str = "", timeseries: bool = False,
+                 formulation: str = "condensed") -> RunEstimate:
     """Estimate one run's memory and time (module docstring for the figures).
 
     Parameters
@@ -104,6 +110,9 @@ def estimate_run(duration_s: float, dt_plant: float, Ts: float, N_p: int | None 
         Controller name (selects :data:`QP_SECONDS_AT_N_P_15`).
     timeseries : bool
         A timeseries CSV is written.
+    formulation : {"condensed", "sparse"}
+        The MPC QP's form: cost ~N_p^3 (:data:`QP_SECONDS_AT_N_P_15`) or ~N_p
+        (:data:`QP_SECONDS_SPARSE_AT_N_P_15`).
     """
     n = int(round(duration_s / dt_plant))
     m = int(round(duration_s / Ts))
@@ -112,9 +121,21 @@ def estimate_run(duration_s: float, dt_plant: float, Ts: float, N_p: int | None 
     if timeseries:
         mem += n * TIMESERIES_MEMORY_PER_STEP
     step = 0.0
-    if N_p is not None and controller in QP_SECONDS_AT_N_P_15:
+    if N_p is not None and formulation == "sparse" and controller in QP_SECONDS_SPARSE_AT_N_P_15:
+        step = QP_SECONDS_SPARSE_AT_N_P_15[controller] * (N_p / 15.0)
+    elif N_p is not None and controller in QP_SECONDS_AT_N_P_15:
         step = QP_SECONDS_AT_N_P_15[controller] * (N_p / 15.0) ** 3
     return RunEstimate(n, m, int(mem), int(ts), step, n / PLANT_STEPS_PER_S + m * step)
+
+
+def _formulation(settings, controller: str, N_p) -> str:
+    """The QP form a controller (its resolved ``formulation``) or its settings run."""
+    f = getattr(settings, "formulation", "condensed")
+    if f != "auto" or N_p is None:
+        return f
+    from hpea_analysis.control.mpc import resolve_formulation
+
+    return resolve_formulation(f, controller, N_p, getattr(settings, "backend", "piqp"))
 
 
 def check_run(duration_s: float, dt_plant: float, settings, controller: str = "",
@@ -146,7 +167,8 @@ def check_run(duration_s: float, dt_plant: float, settings, controller: str = ""
     if N_p is not None and N_p > MAX_N_P:
         raise ParameterError(f"{table}N_p = {N_p!r}: beyond the longest prediction horizon allowed, "
                              f"{MAX_N_P} samples (hpea_analysis.sim.limits.MAX_N_P)")
-    est = estimate_run(duration_s, dt_plant, Ts, N_p, controller, timeseries)
+    est = estimate_run(duration_s, dt_plant, Ts, N_p, controller, timeseries,
+                       _formulation(settings, controller, N_p))
     length = f"{where}: {duration_s:g} s at dt_plant = {dt_plant:g} s ({est.n_plant_steps:,} plant steps)"
     if est.memory_bytes > MAX_RUN_BYTES:
         raise ParameterError(f"{length} needs about {est.memory_bytes / 1024**3:.3g} GiB of records, "
