@@ -8,7 +8,14 @@ tests/test_golden.py applies. The tolerance comes from the solver's accuracy, me
   (``eps_abs = 1e-11``, ``eps_rel = 1e-12`` instead of PIQP's 1e-8 / 1e-9 defaults); the largest
   difference between the two runs is what the solver's accuracy alone does to the closed loop.
   The tolerance is ``SPREAD_MARGIN`` times that, and never below the floating-point floor;
-* the linear controller has no solver: its run is fixed arithmetic, so only the floor applies.
+* the linear controller has no solver: its run is fixed arithmetic, so only the floor applies;
+* for every controller, the run is repeated with the load mass changed by a few units in the
+  last place (:data:`ROUNDOFF_PROBES`, relative 1e-15): what last-digit differences of libm,
+  BLAS or the CPU's vector unit do to this closed loop. MPC1's QP (condition 5.3e9) amplifies
+  them far beyond the floor: on 2026-12-22 its file, written on another machine, differed on
+  this one (AMD EPYC) by up to 34x its tolerance then (u_v 2.6e-8, P_A 1.5e-3 Pa), and these
+  probes moved the same signals by 2.2e-8 - 3.2e-8 and 1.0e-3 - 1.6e-3 Pa: the same size.
+  The tolerance is ``SPREAD_MARGIN`` times the largest spread of all probes.
 
 The floor, ``FLOAT_FLOOR`` times the signal's largest magnitude, absorbs last-digit differences
 of libm/BLAS between machines. No pickles: metadata is a JSON string, with the plant's
@@ -24,6 +31,7 @@ from __future__ import annotations
 import json
 import platform
 import sys
+from dataclasses import replace
 
 import numpy as np
 
@@ -41,6 +49,8 @@ SPREAD_MARGIN = 10.0
 FLOAT_FLOOR = 1e-9
 #: Tight PIQP tolerances of the reference re-solve.
 TIGHT = {"eps_abs": 1e-11, "eps_rel": 1e-12}
+#: Relative changes of the load mass m_L of the round-off probes (module docstring).
+ROUNDOFF_PROBES = (1e-15, -1e-15, 4e-15)
 
 
 def _versions() -> dict:
@@ -57,9 +67,8 @@ def make(name: str) -> dict:
     r = run(name, sc, TABLE1)
     if not r.completed:
         raise RuntimeError(f"{name}: golden run did not complete: {r.abort_reason}")
-    tight = None
-    if name != "linear":
-        tight = run(name, sc, TABLE1, **TIGHT)
+    probes = [run(name, sc, TABLE1, **TIGHT)] if name != "linear" else []
+    probes += [run(name, sc, replace(TABLE1, m_L=TABLE1.m_L * (1.0 + rel))) for rel in ROUNDOFF_PROBES]
     data: dict[str, np.ndarray] = {}
     tol_info = {}
     for sig in GOLDEN_SIGNALS:
@@ -69,11 +78,10 @@ def make(name: str) -> dict:
         scale = float(np.max(np.abs(finite))) if finite.size else 0.0
         floor = FLOAT_FLOOR * max(scale, 1e-300)
         spread = 0.0
-        if tight is not None:
-            b = np.asarray(getattr(tight, sig), dtype=float)
-            d = np.abs(a - b)
+        for pr in probes:
+            d = np.abs(a - np.asarray(getattr(pr, sig), dtype=float))
             d = d[np.isfinite(d)]
-            spread = float(np.max(d)) if d.size else 0.0
+            spread = max(spread, float(np.max(d)) if d.size else 0.0)
         tol = max(SPREAD_MARGIN * spread, floor)
         data[f"tol_{sig}"] = np.array(tol)
         tol_info[sig] = {"spread": spread, "floor": floor, "tol": tol}
@@ -82,8 +90,10 @@ def make(name: str) -> dict:
             "n_steps": r.n_steps, "versions": _versions(),
             # wall-clock counts (budget overruns) left out: the file is a pure function of the run
             "counters": {k: v for k, v in r.counters.items() if "budget" not in k},
-            "tolerance": {"rule": f"max({SPREAD_MARGIN} x |default - tight solve|, {FLOAT_FLOOR} x max|signal|)",
-                          "tight_settings": TIGHT if tight is not None else None, "signals": tol_info},
+            "tolerance": {"rule": f"max({SPREAD_MARGIN} x max |run - probe| over the probes, "
+                                  f"{FLOAT_FLOOR} x max|signal|)",
+                          "tight_settings": TIGHT if name != "linear" else None,
+                          "roundoff_probes_m_L_rel": list(ROUNDOFF_PROBES), "signals": tol_info},
             "written_by": "python -m tests.make_golden"}
     data["meta"] = np.array(json.dumps(meta, sort_keys=True, default=float))
     GOLDEN_DIR.mkdir(parents=True, exist_ok=True)
