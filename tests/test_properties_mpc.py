@@ -57,6 +57,15 @@ N_SAMPLES = 20
 #: The plant variants (hpea_analysis.verification.draws.PLANT_VARIANTS; the model keeps the
 #: nominal mass and friction).
 VARIANTS = PLANT_VARIANTS
+#: The solver paths of the constraint-handling properties: each QP backend in the condensed form
+#: (V25) and PIQP in the sparse formulation (issue 14 item 5, :mod:`hpea_analysis.control.sparse`;
+#: at Table 1's N_p = 15, where "auto" would keep the condensed form, so it is asked for).
+PATHS = BACKENDS + ("piqp-sparse",)
+
+
+def _path_settings(path: str) -> dict:
+    """Settings fields of a solver path (:data:`PATHS`)."""
+    return {"backend": "piqp", "formulation": "sparse"} if path == "piqp-sparse" else {"backend": path}
 
 
 #: the shared PressureLaws cache of tests/conftest.py (hundreds of short closed loops)
@@ -66,14 +75,14 @@ pytestmark = pytest.mark.usefixtures("cached_pressure_laws")
 @functools.lru_cache(maxsize=None)
 def controller(name: str, variant: str, backend: str = "piqp", **kw):
     pp = variant_params(variant)  # the model keeps the nominal mass and friction
-    return build_mpc(name, pp, settings=nominal_model_settings(name, P, pp).replace(backend=backend), **kw)
+    return build_mpc(name, pp, settings=nominal_model_settings(name, P, pp).replace(**_path_settings(backend)), **kw)
 
 
 @functools.lru_cache(maxsize=None)
 def soft_controller(label: str, backend: str = "piqp"):
     if label == "mpc1":
-        return build_mpc("mpc1", P, settings=MPC1Settings(backend=backend))
-    return build_mpc("mpc3", P, settings=MPC3Settings(backend=backend), soft_state_bounds=True)
+        return build_mpc("mpc1", P, settings=MPC1Settings(**_path_settings(backend)))
+    return build_mpc("mpc3", P, settings=MPC3Settings(**_path_settings(backend)), soft_state_bounds=True)
 
 
 def daqp_may_refuse(name: str, backend: str) -> bool:
@@ -126,12 +135,13 @@ def qp_sample(draw, m, p):
 
 # ---------------------------------------------------------------------------- V6, V7, V8
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", PATHS)
 @pytest.mark.parametrize("name", V.MPC_NAMES)
 @given(data=st.data(), variant=st.sampled_from(sorted(VARIANTS)))
 def test_property_qp_certificate_and_bounds(name, backend, data, variant):
-    """V6, V7, V8 (each backend, V25): every QP answer solved, certified, within its input and
-    rate bounds (MPC1 on DAQP: every answer accepted is, every refusal is counted)."""
+    """V6, V7, V8 (each backend, V25, and the sparse formulation): every QP answer solved,
+    certified, within its input and rate bounds (MPC1 on DAQP: every answer accepted is, every
+    refusal is counted)."""
     p = variant_params(variant)
     m = controller(name, variant, backend)
     obs, u_prev = data.draw(qp_sample(m, p))
@@ -279,7 +289,7 @@ def _stop_sample(m, label, x_p, v, P_A, P_B, shape, u_prev, p=P):
     return obs, up
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", PATHS)
 @pytest.mark.parametrize("label", ["mpc1", "mpc3_soft"])
 @given(data=st.data())
 @example(data=0)

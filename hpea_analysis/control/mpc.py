@@ -8,6 +8,11 @@ build time. Per sample the controller forms ``theta = [x, r_stack, u_prev]``, co
 vectors with one matrix-vector product, and calls ``update()`` + ``solve()`` through
 :class:`~hpea_analysis.control.qp.GuardedQP`.
 
+The condensed QP below is always the problem the guard certifies. Its solver session is PIQP's
+dense one or DAQP (``backend``), or, in the sparse formulation (``formulation``; "auto" from
+:data:`AUTO_SPARSE_FROM_N_P` on), PIQP's sparse interface on the stage-wise lift of the same QP
+(:mod:`hpea_analysis.control.sparse`), whose cost grows about as N_p instead of N_p^3.
+
 The QP (17), (19) in the form used here
 ---------------------------------------
 
@@ -68,8 +73,9 @@ Choices where the paper is silent (numbers measured in tests/test_mpc.py and the
   met: primal infeasible) the soft answer is applied. Counted (``slack_active``,
   ``hard_stage_used``, ``hard_stage_unsolved`` by the first backend's status,
   ``hard_stage_second_backend`` answers from the second, ``hard_stage_soft_kept``) and reported
-  per sample (``CommandInfo.state_bound_stage``); iterations and times are those of the first
-  two solves.
+  per sample (``CommandInfo.state_bound_stage``); a sample's iterations and solver times add
+  the soft solve's and those of the answer applied (a first hard solve that failed before the
+  second backend answered is counted, not timed).
 * **Predetermined state rows.** A state row whose input part is exactly zero (no input of the
   horizon reaches it: ``x_p(k+1) = x_p(k) + T_s v(k)`` under Euler (13)) constrains data, not
   decisions. Where the sample's data violate it (at a stop, moving out), it is made inactive
@@ -206,11 +212,11 @@ MPC23_SPARSE_SOLVER = replace(MPC23_SOLVER, preconditioner_iter=10)
 #: this 2-core machine; `hpea bench` has the closed-loop figures): MPC1 condensed 1.6 / 34 / 270
 #: ms at N_p = 15 / 60 / 120, sparse 0.8 / 3.0 / 6.2 ms; MPC2 condensed 0.24 / 1.5 / 7.3, sparse
 #: 0.31 / 0.92 / 1.8; MPC3 condensed 0.14 / 0.57 / 2.2, sparse 0.27 / 0.84 / 1.7. MPC1's sparse
-#: form is faster already at the paper's N_p = 15, but the condensed form stays the default
-#: there: the golden runs and the shipped studies are the record, and the two forms' first
+#: form is faster already at the paper's N_p = 15 (so it takes over at every longer horizon),
+#: but the condensed form stays the default there: the golden runs and the shipped studies are the record, and the two forms' first
 #: inputs differ within the certificate's tolerance, not bit for bit (``formulation =
 #: "sparse"`` opts in). Above these horizons the condensed cost (about N_p^3) would dominate.
-AUTO_SPARSE_FROM_N_P = {"mpc1": 20, "mpc2": 40, "mpc3": 80, "ofmpc": 80}
+AUTO_SPARSE_FROM_N_P = {"mpc1": 16, "mpc2": 40, "mpc3": 80, "ofmpc": 80}
 
 # observation attribute of each model state name; absolute output references per output name
 _STATE_SOURCE = {"dP_A": "P_A", "dP_B": "P_B", "dx_p": "x_p", "dv": "v", "P_A": "P_A",
@@ -982,8 +988,9 @@ def _new_counters() -> dict:
 #: The backend that gets the hard stage's second chance (V9), by the controller's backend.
 #: The hard QPs of the exact stage are barely feasible (a stop state, moving out: the soft
 #: answer needed a slack), where PIQP's interior point can reach its iteration limit and DAQP's
-#: active set does not. Measured (2026-12-15, seeds 1-6 of random states; the stop states are
-#: kept in tests/test_properties_mpc.py, V9_STOP_EXAMPLES and V9_HARD_SECOND_CHANCE): MPC3 with soft state bounds, 16,000 random states within 3 mm of a stop, 1,517 whose soft
+#: active set does not. Measured (2026-12-15; the stop states are kept in
+#: tests/test_properties_mpc.py, V9_STOP_EXAMPLES and V9_HARD_SECOND_CHANCE): MPC3 with soft
+#: state bounds, seeds 5 and 6, 16,000 random states within 3.2 mm of a stop, 1,517 whose soft
 #: answer had a slack and whose hard QP HiGHS finds feasible: PIQP at its defaults reached its
 #: iteration limit on 55 (3.6 %; make fuzz's V9 counterexample is one), a PIQP retry without
 #: its preconditioner still missed 1, DAQP solved all 1,517 in 2-7 iterations. MPC1 (26 such
