@@ -22,12 +22,13 @@ test: $(STAMP)
 	HYPOTHESIS_PROFILE=$${HYPOTHESIS_PROFILE:-ci} $(BIN)/python -m pytest -n $(TEST_JOBS)
 
 # every @given test (hypothesis marks them `hypothesis`), nothing else, under the long profile;
-# seeded (FUZZ_SEED) so a run can be repeated, spread over FUZZ_JOBS processes (pytest-xdist)
+# seeded (FUZZ_SEED) so a run can be repeated, spread over FUZZ_JOBS processes (pytest-xdist;
+# worksteal: the longest properties, MPC1's closed loops, do not leave a process idle at the end)
 FUZZ_SEED ?= 20261212
 FUZZ_JOBS ?= auto
 fuzz: $(STAMP)
-	HYPOTHESIS_PROFILE=fuzz $(BIN)/python -m pytest tests -m hypothesis -n $(FUZZ_JOBS) \
-		--hypothesis-seed=$(FUZZ_SEED) --hypothesis-show-statistics
+	HYPOTHESIS_PROFILE=fuzz $(BIN)/python -m pytest tests -m hypothesis -n $(FUZZ_JOBS) --dist worksteal \
+		--hypothesis-seed=$(FUZZ_SEED) --hypothesis-show-statistics --durations=0
 
 bench: $(STAMP)
 	$(BIN)/hpea bench --out reports/bench.json
