@@ -39,6 +39,7 @@ study: $(STAMP)
 	$(BIN)/hpea study studies/trajectory_family.toml --out studies/trajectory_family
 	$(BIN)/hpea study studies/monte_carlo.toml --out studies/monte_carlo
 	$(BIN)/hpea study studies/monte_carlo_ofmpc.toml --out studies/monte_carlo_ofmpc
+	$(BIN)/hpea study studies/matching_set.toml --out studies/matching_set
 
 # the shipped equal-budget tunings (issue 16; resumable: a rerun computes only what is missing):
 # the four controllers, then the offset-free MPC (ours) against MPC3; studies/tune_full.toml is

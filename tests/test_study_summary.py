@@ -237,7 +237,8 @@ def test_section_renders_on_the_shipped_small_study(tmp_path):
     md = render_markdown([sec])
     assert md.index("Do the paper's conclusions hold? (reduction") < md.index("**Study `small`**")
     conc = sec.results["conclusions"]
-    assert [c["key"] for c in conc["columns"]] == ["paper", "family", "region", "uncertainty", "tuning"]
+    assert [c["key"] for c in conc["columns"]] == ["paper", "identified", "family", "region", "uncertainty",
+                                                   "tuning"]
     rank = conc["rows"][0]["cells"]
     assert rank["paper"]["verdict"] == "holds"  # Table 2's own figures
     assert rank["uncertainty"]["cases"] == sec.results["studies"]["small"]["complete_cases"] == 12

@@ -4,7 +4,8 @@ Rows: the paper's ranking (MPC3 < MPC2 < MPC1 < linear by RMSE), "MPC3 has the b
 tracking", each abstract claim (:data:`hpea_analysis.analysis.metrics.PAPER_CLAIMS`) and the
 energy claim (:data:`hpea_analysis.study.judge.ENERGY_CLAIMS`: air consumed, F_e's positive
 mechanical work). Columns (:data:`COLUMNS`): the paper scenario (the report's four Table 2
-runs), the trajectory family (every case of the study ``trajectory_family``), its saturation
+runs), the identified trajectory's matching set (every case of the study ``matching_set``: the
+trajectories whose linear run matches the paper's Table 2 figures, issue 17), the trajectory family (every case of the study ``trajectory_family``), its saturation
 region (:mod:`hpea_analysis.study.region`), uncertainty (the study ``monte_carlo``, else
 ``small``) and equal tuning (a tuning summary of :func:`hpea_analysis.study.tune.summarize_tuning`:
 the mean held-out RMSE of each repeat; it has no forces or air, so those claims are "not
@@ -32,6 +33,7 @@ __all__ = ["COLUMNS", "conclusions", "tuning_cases", "paper_case", "cell_text"]
 #: (key, title) of the columns, in order.
 COLUMNS = (
     ("paper", "at the paper scenario"),
+    ("identified", "on the identified trajectories (matching set)"),
     ("family", "across the trajectory family"),
     ("region", "family: saturation region"),
     ("uncertainty", "under uncertainty"),

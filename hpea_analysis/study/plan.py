@@ -168,7 +168,10 @@ def plan(spec: StudySpec) -> list[RunInput]:
             plant = spec.nominal.replace(**plant_changes)
         except HPEAInputError as exc:
             raise StudyError(f"{spec.source}: case {i}: plant factors {plant_changes}: {exc}") from None
-        sc = apply_scenario_factors(spec.scenario, scen)
+        base = spec.scenario
+        if "member" in scen:  # base "matching_set": the case's member trajectory
+            base = spec.members[int(scen.pop("member"))]
+        sc = apply_scenario_factors(base, scen)
         try:
             check_in_stroke(as_reference(sc, plant.dt_plant), plant)
         except HPEAInputError as exc:

@@ -64,6 +64,9 @@ METHOD = ("first-order index S1 by RBD-FAST on the given sample (SALib rbd_fast:
           "cross-check without interval")
 
 
+#: Factors that name a case rather than measure it (``scenario.member``: a matching-set index).
+CATEGORICAL_FACTORS = ("scenario.member",)
+
 def not_enough_text(n: int, minimum: int = MIN_CASES) -> str:
     """The one line said instead of a number from too little data."""
     return f"not enough cases: n = {n} < {minimum} (complete cases needed for a sensitivity)"
@@ -114,6 +117,8 @@ def sensitivity(cases: Mapping[int, Mapping[str, dict]], controllers: Sequence[s
 
     ctrls = list(controllers)
     varying, constant = varying_factors(cases)
+    # a matching-set member is an index (a trajectory's name), not a quantity: no sensitivity to it
+    varying = [f for f in varying if f not in CATEGORICAL_FACTORS]
     n = len(cases)
     res: dict[str, Any] = {"method": METHOD, "cases": n, "min_cases": min_cases, "enough": False,
                            "note": "", "factors": varying, "constant_factors": constant, "seed": seed,

@@ -10,7 +10,8 @@ A study file is TOML::
     params = "plant.toml"          # optional: nominal plant and controller tables (hpea params)
 
     [scenario]
-    base = "paper"                 # "paper", "identified" (scenarios/paper_identified.toml), or a path
+    base = "paper"                 # "paper", "identified" (scenarios/paper_identified.toml),
+                                   # "matching_set" (studies/paper_matching_set.toml), or a path
     time_scale = 0.05              # optional: every duration x factor (short studies)
 
     [settings.mpc2]                # optional: settings overrides, on top of the params file's [mpc2]
@@ -30,6 +31,11 @@ A study file is TOML::
     pressure_sigma_Pa = 500.0
     encoder_resolution_m = 1e-5
     delay_samples = 1
+
+With ``base = "matching_set"`` every member of the identified trajectory's matching set (issue
+17, ``hpea identify``) is a scenario of its own; the factor ``[factors.scenario.member]`` with
+``grid = "all"`` (or a list of member indices) runs each as a case (the scenario factors
+``scale``, ``step_scale``, ``sine<F>hz_amp_m`` then apply to the member's trajectory).
 
 A factor is a grid (``grid = [...]``), a fixed value (``value = x``) or a distribution. The
 controllers are built on the *nominal* plant (the params file) and run on the drawn plant:
@@ -53,12 +59,14 @@ __all__ = ["StudyError", "Factor", "NoiseSpec", "StudySpec", "load_study", "stud
 #: The repository root (for ``base = "identified"`` and the shipped studies).
 REPO_ROOT = Path(__file__).resolve().parents[2]
 IDENTIFIED_SCENARIO = REPO_ROOT / "scenarios" / "paper_identified.toml"
+#: The identified trajectory's matching set (``base = "matching_set"``; ``hpea identify``).
+MATCHING_SET = REPO_ROOT / "studies" / "paper_matching_set.toml"
 
 DISTRIBUTIONS = ("normal", "uniform", "loguniform")
 
 #: Scenario factors: ``scale`` (every position), ``step_scale`` (step targets only),
 #: ``sine<F>hz_amp_m`` (the amplitude [m] of every sine of frequency F Hz).
-SCENARIO_FACTOR_PATTERN = re.compile(r"^(scale|step_scale|sine(\d+(?:\.\d+)?)hz_amp_m)$")
+SCENARIO_FACTOR_PATTERN = re.compile(r"^(scale|step_scale|member|sine(\d+(?:\.\d+)?)hz_amp_m)$")
 
 _TOP = {"name", "description", "seed", "runs", "controllers", "params", "scenario", "settings",
         "factors", "noise"}
@@ -170,6 +178,8 @@ class StudySpec:
     noise: NoiseSpec
     source: str = ""
     extra: Mapping[str, Any] = field(default_factory=dict)
+    #: With ``scenario_base = "matching_set"``: each member's trajectory (``member`` factor).
+    members: tuple = ()
 
     @property
     def grid_factors(self) -> tuple:
@@ -186,7 +196,8 @@ class StudySpec:
                 "settings": {n: s.to_dict() for n, s in self.settings.items()},
                 "nominal": self.nominal.to_dict(), "scenario": self.scenario.to_mapping(),
                 "scenario_base": self.scenario_base,
-                "factors": [f.to_dict() for f in self.factors], "noise": self.noise.to_dict()}
+                "factors": [f.to_dict() for f in self.factors], "noise": self.noise.to_dict(),
+                **({"members": len(self.members)} if self.members else {})}
 
 
 def load_study(path: str | Path) -> StudySpec:
@@ -284,12 +295,64 @@ def study_from_mapping(data: Mapping[str, Any], origin: str = "study",
             raise err(f"settings.{c}: {c!r} is not one of the study's controllers {ctrls}")
 
     scenario, base_name = _scenario(data.get("scenario", {}), folder, err)
-    factors = _factors(data.get("factors", {}), err)
+    members = _members(float(data.get("scenario", {}).get("time_scale", 1.0)), err) \
+        if base_name == "matching_set" else ()
+    ftab = data.get("factors", {})
+    factors = _factors(_all_members(ftab, len(members)), err)
+    _check_members(factors, base_name, len(members), err)
     noise = _noise(data.get("noise", {}), err)
     return StudySpec(name=name, description=description, seed=int(seed), runs=int(runs),
                      controllers=tuple(ctrls), settings=settings, nominal=config.params,
                      scenario=scenario, scenario_base=base_name, factors=factors, noise=noise,
-                     source=origin)
+                     source=origin, members=members)
+
+
+def matching_set_members(path: Path = MATCHING_SET, err=StudyError) -> list[dict]:
+    """The members of a matching set file (``hpea identify``), smallest misfit first: each a
+    mapping with the family parameters (:data:`hpea_analysis.sim.family.FAMILY_PARAMETERS`)."""
+    members = read_toml(path, err, "matching set").get("member", [])
+    if not isinstance(members, list) or not members:
+        raise err(f"{path}: no [[member]] tables")
+    return members
+
+
+def _members(time_scale: float, err) -> tuple:
+    """Each member's trajectory (``[scenario] time_scale`` applied, as to the base)."""
+    from hpea_analysis.sim.family import FAMILY_PARAMETERS, family_scenario
+
+    out = []
+    for k, mem in enumerate(matching_set_members(MATCHING_SET, lambda m: err(f"scenario.base: {m}"))):
+        try:
+            sc = family_scenario({n: mem[n] for n in FAMILY_PARAMETERS}, name=f"member:{k}")
+        except (KeyError, HPEAInputError) as exc:
+            raise err(f"scenario.base: matching set member {k}: {exc}") from None
+        out.append(sc)
+    if time_scale != 1.0:
+        out = [sc.time_scaled(time_scale) for sc in out]
+    return tuple(out)
+
+
+def _all_members(ftab, n: int):
+    """``[factors.scenario.member] grid = "all"`` as the list of every member index."""
+    if isinstance(ftab, Mapping) and isinstance(ftab.get("scenario"), Mapping):
+        spec = ftab["scenario"].get("member")
+        if isinstance(spec, Mapping) and spec.get("grid") == "all" and n:
+            return {**ftab, "scenario": {**ftab["scenario"], "member": {**spec, "grid": list(range(n))}}}
+    return ftab
+
+
+def _check_members(factors, base_name: str, n: int, err) -> None:
+    for f in factors:
+        if f.group != "scenario" or f.name != "member":
+            continue
+        where = "factors.scenario.member"
+        if base_name != "matching_set":
+            raise err(f"{where}: needs [scenario] base = \"matching_set\" (got {base_name!r})")
+        if not f.is_grid:
+            raise err(f"{where}: expected grid = \"all\" or a list of member indices")
+        bad = [v for v in f.values if not (v == int(v) and 0 <= v < n)]
+        if bad:
+            raise err(f"{where}.grid: {bad[0]!r} is not a member index (0 .. {n - 1})")
 
 
 def _resolve(p: str, folder: Path) -> Path:
@@ -312,11 +375,11 @@ def _scenario(tab, folder: Path, err):
             raise err(f"scenario.{k}: unknown key (keys: base, time_scale)")
     base = tab.get("base", "paper")
     if not isinstance(base, str):
-        raise err(f"scenario.base = {base!r}: expected 'paper', 'identified' or a path")
+        raise err(f"scenario.base = {base!r}: expected 'paper', 'identified', 'matching_set' or a path")
     try:
         if base == "paper":
             sc = paper_scenario()
-        elif base == "identified":
+        elif base in ("identified", "matching_set"):  # the matching set's best member
             sc = load_scenario(IDENTIFIED_SCENARIO)
         else:
             sc = load_scenario(_resolve(base, folder))
@@ -342,7 +405,7 @@ def _factors(tab, err) -> tuple:
         for name, spec in entries.items():
             where = f"factors.{group}.{name}"
             if group == "scenario" and not SCENARIO_FACTOR_PATTERN.match(name):
-                raise err(f"{where}: unknown scenario factor (scale, step_scale, sine<F>hz_amp_m)")
+                raise err(f"{where}: unknown scenario factor (scale, step_scale, member, sine<F>hz_amp_m)")
             if group == "plant" and name not in _PLANT_FIELDS:
                 raise err(f"{where}: not a numeric plant parameter (see `hpea params`)")
             out.append(_factor(group, name, spec, where, err))

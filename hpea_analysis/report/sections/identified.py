@@ -6,7 +6,9 @@ Renders the shipped identification (:func:`hpea_analysis.analysis.identify.load_
 JSON): the best match's family parameters and its reference x_d(t); which parameters the
 paper's linear figures pin down (the matching set's span over each family interval, and the
 misfit along each parameter); Table 2 of the four controllers on the best match and its
-min-max over the members; how often the paper's ranking holds; the abstract's claims.
+min-max over the members; how often the paper's ranking holds; the abstract's claims; and, when
+the study ``matching_set`` has run (``studies/matching_set.toml``, ``make study``), Table 2, the
+ranking and the claims over every member of the matching set (remade from its store).
 
 Nothing is rerun here, in the full report as in ``--quick``: the identification (hundreds of
 linear runs, ``[meta] n_evaluations``) and its Table 2 (four controllers on the best match and each member used) are
@@ -26,7 +28,7 @@ from hpea_analysis.report.blocks import Bullets, Figure, Section, Table, Text
 from hpea_analysis.report.labels import LABEL
 from hpea_analysis.sim.family import FAMILY_PARAMETERS, family_scenario
 
-__all__ = ["identified_section", "identified_results", "headline"]
+__all__ = ["identified_section", "identified_results", "headline", "matching_set_results"]
 
 #: Rows of the section's Table 2: (figure key, title, unit).
 _ROWS = tuple((k, t, u) for k, t, u in M.TABLE2_ROWS if k in ID.FIGURE_KEYS)
@@ -229,6 +231,13 @@ def identified_section(ctx) -> Section:
     sec.blocks.append(Table(["Claim (abstract)", "paper [%]", "ours, best [%]", "ours, members [%]",
                              "direction holds (best)", "direction holds (members)"], cl_rows,
                             caption="The abstract's claims on the identified trajectory"))
+    ms = matching_set_results()
+    if ms is not None:
+        sec.blocks += _matching_set_blocks(ms)
+        res = {**res, "matching_set_study": ms}
+    else:
+        sec.blocks.append(Text("The whole matching set has not been run (no study `matching_set`: "
+                               "`hpea study studies/matching_set.toml --out studies/matching_set`)."))
     sec.blocks.append(Text(
         "The Table 2 section below runs the report's own scenario (by default the paper-like scenario of "
         "`hpea_analysis.sim.scenarios.paper_scenario`: steps of 50 mm, a 1 Hz sine of 50 mm, a 4 Hz sine of "
@@ -237,6 +246,61 @@ def identified_section(ctx) -> Section:
     sec.json_files["identified.json"] = res
     sec.results = res
     return sec
+
+
+def matching_set_results() -> dict | None:
+    """Table 2 over every member of the matching set, from the study ``matching_set``
+    (:data:`~hpea_analysis.report.sections.study.MATCHING_SET_STUDY`; summary remade from its
+    store by :func:`~hpea_analysis.report.sections.study.load_summary`), or None when not run."""
+    from hpea_analysis.report.sections.study import MATCHING_SET_STUDY, load_summary, study_folders
+
+    folder = next((f for f in study_folders() if f.name == MATCHING_SET_STUDY), None)
+    if folder is None:
+        return None
+    s, _rows = load_summary(folder)
+    pc = s["per_controller"]
+    return {
+        "study": MATCHING_SET_STUDY, "complete_cases": s["complete_cases"], "cases_planned": s["cases_planned"],
+        "current_code": s.get("current_code", True), "code_version": s.get("code_version"),
+        "figures": {c: {k: pc[c]["figures"][k] for k in ID.FIGURE_KEYS} for c in CONTROLLER_NAMES if c in pc},
+        "failures": {c: {k: pc[c].get(k, 0) for k in ("errors", "fallbacks")} for c in CONTROLLER_NAMES if c in pc},
+        "paper_ranking": s["paper_ranking"], "rank_first_fraction": s["rank_first_fraction"],
+        "claims": [{k: c[k] for k in ("claim", "paper_pct", "ours_pct", "ordering_holds_fraction",
+                                      "ordering_holds_ci95", "holds_fraction", "holds_ci95")}
+                   for c in s["claims"] if c["paper_pct"] is not None],
+    }
+
+
+def _matching_set_blocks(ms: dict) -> list:
+    n = ms["complete_cases"]
+    rows = []
+    for k, title, unit in _ROWS:
+        row = [title, unit]
+        for c in CONTROLLER_NAMES:
+            d = ms["figures"].get(c, {}).get(k)
+            row += [M.PAPER_TABLE2[c][k], "-" if not d or not d["n"] else
+                    f"{d['median']:.2f} [{d['p5']:.2f}, {d['p95']:.2f}]"]
+        rows.append(row)
+    cols = ["Row", "Unit"]
+    for c in CONTROLLER_NAMES:
+        cols += [f"{LABEL[c]} paper", f"{LABEL[c]} ours: median [p5, p95]"]
+    stale = "" if ms["current_code"] else f" (computed by an older code version, {ms['code_version']})"
+    pr = ms["paper_ranking"]
+    ranks = sorted(pr["rankings"].items(), key=lambda kv: -kv[1])
+    blocks = [Table(cols, rows, caption=f"Table 2 over the whole matching set: the paper, and ours over its "
+                                        f"{n} trajectories (study `{ms['study']}`, one case each of "
+                                        f"{ms['cases_planned']} planned){stale}"),
+              Bullets([f"The paper's ranking ({_rank_text(ID.PAPER_RANKING)}) holds on "
+                       f"{100 * pr['holds_fraction']:.1f} % of the {n} matching trajectories (Wilson 95 % "
+                       f"[{100 * pr['ci95'][0]:.1f}, {100 * pr['ci95'][1]:.1f}] %); rankings seen: "
+                       + "; ".join(f"{r} ({k})" for r, k in ranks[:4]) + "."]
+                      + [f"{c['claim']}: the direction holds on {100 * c['ordering_holds_fraction']:.1f} % "
+                         f"[{100 * c['ordering_holds_ci95'][0]:.1f}, {100 * c['ordering_holds_ci95'][1]:.1f}] %; "
+                         f"our reduction median {c['ours_pct']['median']:.1f} % [p5 {c['ours_pct']['p5']:.1f}, "
+                         f"p95 {c['ours_pct']['p95']:.1f}] against the paper's {c['paper_pct']:g} %; within "
+                         f"10 points of it on {100 * c['holds_fraction']:.1f} %"
+                         for c in ms["claims"]])]
+    return blocks
 
 
 def headline(res: dict) -> list[str]:
@@ -255,4 +319,14 @@ def headline(res: dict) -> list[str]:
             f"{_rank_text(res['best_ranking'])} on the best match; the paper's ranking holds on {n_hold} of "
             f"{res['n_table2_members']} members. The abstract's margins over the members: "
             + "; ".join(f"{c['claim']}: ours {_fmt(c['min_pct'], 1)} to {_fmt(c['max_pct'], 1)} %"
-                        for c in res["claims_spread"]) + "."]
+                        for c in res["claims_spread"]) + "."
+            + _matching_set_headline(res.get("matching_set_study"))]
+
+
+def _matching_set_headline(ms) -> str:
+    if not ms:
+        return ""
+    med = ", ".join(f"{LABEL[c]} {ms['figures'][c]['rmse_mm']['median']:.1f}" for c in CONTROLLER_NAMES
+                    if c in ms["figures"])
+    return (f" Over all {ms['complete_cases']} matching trajectories (study {ms['study']}): median RMSE {med} mm; "
+            f"the paper's ranking holds on {100 * ms['paper_ranking']['holds_fraction']:.1f} %.")

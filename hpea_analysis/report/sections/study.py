@@ -45,10 +45,12 @@ from hpea_analysis.study.summary import HEADER_KEYS, summarize_rows
 from hpea_analysis.verification.measurers import OFMPC_GOAL_REDUCTION_PCT
 
 __all__ = ["study_section", "study_folders", "result_folders", "tuning_stale", "ours_vs_mpc3", "is_own_study",
-           "FAMILY_STUDY", "UNCERTAINTY_STUDIES", "TUNING_PREFERENCE", "OWN_UNCERTAINTY_STUDY"]
+           "FAMILY_STUDY", "MATCHING_SET_STUDY", "load_summary", "UNCERTAINTY_STUDIES", "TUNING_PREFERENCE", "OWN_UNCERTAINTY_STUDY"]
 
 #: The study of the "trajectory family" column.
 FAMILY_STUDY = "trajectory_family"
+#: The study of the identified trajectory's matching set (issue 17; ``studies/matching_set.toml``).
+MATCHING_SET_STUDY = "matching_set"
 #: The study of the "under uncertainty" column: the first of these found.
 UNCERTAINTY_STUDIES = ("monte_carlo", "small")
 #: The tuning of the "after equal tuning" column: the first of these found, else any.
@@ -214,7 +216,7 @@ def _sensitivity_figure(s: dict):
     return fig
 
 
-def _load(folder: Path) -> tuple[dict, list[dict]]:
+def load_summary(folder: Path) -> tuple[dict, list[dict]]:
     """The summary remade from the store's rows of ONE code version (and those rows).
 
     A store keeps the rows of every code version it was run with (a rerun after a code change
@@ -276,6 +278,13 @@ def _inputs(ctx, studies: dict, tunings: dict) -> dict:
                                                       f"`{report_scenario(ctx).name}` (section Table 2)"}
     else:
         inputs["paper"] = {"missing": "the Table 2 runs are not part of this report"}
+    ms = studies.get(MATCHING_SET_STUDY)
+    if ms:
+        inputs["identified"] = {"judged": ms["judged"],
+                                "source": f"study {MATCHING_SET_STUDY}: {ms['complete_cases']} complete cases, "
+                                          f"one per matching trajectory{_stale(ms)}"}
+    else:
+        inputs["identified"] = {"missing": f"no study {MATCHING_SET_STUDY} found (make study)"}
     fam = studies.get(FAMILY_STUDY)
     if fam:
         inputs["family"] = {"judged": fam["judged"],
@@ -451,7 +460,7 @@ def study_section(ctx, folders=None, tuning_roots=None):
         tunings[t["name"]] = t
     loaded = {}
     for folder in folders:
-        s, rows = _load(folder)
+        s, rows = load_summary(folder)
         loaded[s["study"]] = (s, rows)
     studies = {n: s for n, (s, _) in loaded.items()}
     # the paper's consolidated conclusions use the paper's controllers' studies only
