@@ -44,7 +44,7 @@ def _md_text():
 # ---------------------------------------------------------------------------- registry
 
 #: The rows of docs/VERIFICATION.md built so far (V25-V30 join as their capabilities are built).
-ROW_IDS = [f"V{i}" for i in range(1, 25)] + ["V25", "V26", "V27", "V28", "V29", "V30", "V31", "V32"]
+ROW_IDS = [f"V{i}" for i in range(1, 25)] + ["V25", "V26", "V27", "V28", "V29", "V30", "V31", "V32", "V33"]
 
 
 def test_registry_ids_are_v1_to_v32_in_order():
@@ -347,7 +347,8 @@ def test_v32_offset_free_record_on_hand_made_figures(ours, mpc3, passed):
     else:
         assert np.isnan(c.figure)
     assert c.details["ratio_limit"] == pytest.approx(0.7)
-    assert V.assemble_rows([("v", c)], findings=())[-1].verdict is (V.Verdict.PASS if passed else V.Verdict.FAIL)
+    row = next(r for r in V.assemble_rows([("v", c)], findings=()) if r.spec.id == "V32")
+    assert row.verdict is (V.Verdict.PASS if passed else V.Verdict.FAIL)
 
 
 def test_v32_measured_on_the_paper_scenario():

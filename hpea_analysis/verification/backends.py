@@ -34,7 +34,8 @@ from hpea_analysis.params import TABLE1, Params
 from hpea_analysis.verification.draws import draw_sample, model_data
 from hpea_analysis.verification.registry import REGISTRY_BY_ID
 
-__all__ = ["BackendComparison", "certified_error", "backend_pair", "compare_backends",
+__all__ = ["BackendComparison", "certified_error", "backend_pair", "compare_backends", "formulation_pair",
+           "measure_formulations",
            "measure_backends"]
 
 
@@ -115,6 +116,40 @@ def compare_backends(pair: dict, x, r_stack, u_prev):
     else:
         diff = tol = math.nan
     return BackendComparison(a.status, b.status, diff, tol), sols
+
+
+def formulation_pair(name: str, params: Params = TABLE1) -> dict:
+    """``{"condensed": MPC, "sparse": MPC}``: Table 1 settings except ``formulation``."""
+    from hpea_analysis.control.mpc import build_mpc
+
+    return {f: build_mpc(name, params, formulation=f) for f in ("condensed", "sparse")}
+
+
+def measure_formulations(p: Params = TABLE1, quick: bool = True, seed: int = 33) -> list[CheckResult]:
+    """V33 on seeded envelope samples (``draw_sample``, half of them near the bounds): per MPC, the
+    condensed and the sparse form's verdicts and first inputs. The figure is the largest ratio of
+    the first-input difference to the certified tolerance over the samples both certified (<= 1
+    passes); the row passes when, in addition, the verdicts agree on every sample."""
+    rng = np.random.default_rng(seed)
+    n = 40 if quick else 400
+    det, worst, ok = {}, 0.0, True
+    for name in MPC_NAMES:
+        pair = formulation_pair(name, p)
+        comps = []
+        for i in range(n):
+            obs, u_prev = draw_sample(rng, pair["condensed"], p, near_bounds=bool(i % 2))
+            comps.append(compare_backends(pair, *model_data(pair["condensed"], obs, u_prev))[0])
+        ratios = [c.ratio for c in comps if c.both_solved]
+        mismatch = sum(not c.same_verdict for c in comps)
+        det[name] = {"samples": n, "both_solved": len(ratios), "verdict_mismatches": mismatch,
+                     "max_first_input_diff": max((c.first_input_diff for c in comps if c.both_solved), default=0.0),
+                     "max_ratio_to_certified_tol": max(ratios, default=0.0),
+                     "outside_tolerance": sum(not c.agree for c in comps if c.both_solved)}
+        worst = max(worst, det[name]["max_ratio_to_certified_tol"])
+        ok &= mismatch == 0 and det[name]["outside_tolerance"] == 0
+    spec = REGISTRY_BY_ID["V33"]
+    return [CheckResult("V33", "Formulations agree: largest first-input difference / certified tolerance",
+                        worst, spec.threshold, bool(ok), spec.tests[0], details=det)]
 
 
 def measure_backends(p: Params = TABLE1, quick: bool = True, seed: int = 25) -> list[CheckResult]:

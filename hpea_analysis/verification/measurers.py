@@ -31,7 +31,7 @@ from hpea_analysis.control.settings import LinearPDSettings, default_settings_fo
 from hpea_analysis.params import TABLE1, ParameterError, Params
 from hpea_analysis.tolerances import (BOUND_TOL, HESSIAN_COND_MAX, JAC_RTOL, KKT_TOL, LAW_TOL, RATE_TOL,
                                       SLACK_TOL)
-from hpea_analysis.verification.backends import measure_backends
+from hpea_analysis.verification.backends import measure_backends, measure_formulations
 from hpea_analysis.verification.doubles import FAULT_KINDS, spy_factory
 from hpea_analysis.verification.draws import (MPC_NAMES, OBS_ARRAYS, OBS_FIELDS, bad_observation,
                                               draw_jacobian_point, draw_sample, hard_qp_feasible,
@@ -885,6 +885,7 @@ MEASURERS: dict[str, Callable[..., list[CheckResult]]] = {
     "audit": measure_audit,
     "accuracy": measure_accuracy,
     "backends": measure_backends,
+    "formulations": measure_formulations,
     "atomic_outputs": measure_atomic_outputs,
     "references": measure_references,
     "offset_free": measure_offset_free,

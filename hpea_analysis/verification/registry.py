@@ -1,6 +1,6 @@
 """The registry of the verification matrix (docs/VERIFICATION.md): one :class:`CheckSpec` per row.
 
-:data:`REGISTRY` holds one entry per row (V1..V32): what is checked, how, the pass condition as
+:data:`REGISTRY` holds one entry per row (V1..V33): what is checked, how, the pass condition as
 printed (``(*)`` marks our own engineering thresholds), the pytest nodes that back it, and the
 key of the measurer (:data:`hpea_analysis.verification.measurers.MEASURERS`) that measures it.
 :func:`parse_verification_md` reads the matrix's table, so a test can compare the two. The
@@ -22,7 +22,7 @@ class CheckSpec:
     Parameters
     ----------
     id : str
-        ``"V1"`` .. ``"V32"``.
+        ``"V1"`` .. ``"V33"``.
     check, how, threshold : str
         The "Check", "How" and "Pass" columns as printed.
     own_threshold : bool
@@ -73,6 +73,7 @@ _T_FIND = "tests/test_findings.py::"
 _T_REF = "tests/test_references.py::"
 _T_ATOM = "tests/test_atomic_outputs.py::"
 _T_BACK = "tests/test_backends.py::"
+_T_SPARSE = "tests/test_sparse_mpc.py::"
 _T_OF = "tests/test_offset_free.py::"
 _T_OFP = "tests/test_offset_free_properties.py::"
 
@@ -300,6 +301,21 @@ REGISTRY: tuple[CheckSpec, ...] = (
                _T_VER + "test_v32_offset_free_record_on_hand_made_figures",
                _T_VER + "test_v32_measured_on_the_paper_scenario"),
               measure="offset_free", quick=True),
+    CheckSpec("V33", "Formulations agree (differential)",
+              "the condensed and the sparse form of each MPC's QP (issue 14 item 5): the sparse lift "
+              "condenses to the guard's Hessian and rows (checked at setup); V6-V9 for the sparse form; "
+              "first inputs of both on replayed closed-loop samples, hypothesis states and seeded "
+              "envelope samples; the paper scenario's closed loop in both forms",
+              "within the certified tolerance; same verdicts; closed-loop RMSE and mean forces equal "
+              "within the tolerances stated in tests/test_sparse_mpc.py (*)", True,
+              (_T_SPARSE + "test_lift_condenses_to_the_condensed_qp",
+               _T_SPARSE + "test_wrong_lift_refused_at_build_time",
+               _T_SPARSE + "test_replayed_samples_formulations_agree",
+               _T_SPARSE + "test_property_formulations_agree",
+               _T_SPARSE + "test_closed_loop_same_figures",
+               _T_PROP + "test_property_qp_certificate_and_bounds",
+               _T_PROP + "test_property_soft_constraints_exact"),
+              measure="formulations", quick=True),
 )
 
 REGISTRY_BY_ID = {s.id: s for s in REGISTRY}
