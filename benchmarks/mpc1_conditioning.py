@@ -77,18 +77,11 @@ def conditioning(m) -> list[tuple[str, float, float]]:
 
 
 def replay(n: int):
-    from hpea_analysis.bench.peers import qp_thetas
-    from hpea_analysis.bench.samples import samples_from_run
-    from hpea_analysis.bench.timing import make_bench_controller
+    from hpea_analysis.bench.peers import replayed_thetas
     from hpea_analysis.control.mpc import build_mpc
     from hpea_analysis.params import TABLE1
-    from hpea_analysis.sim.loop import SimOptions, run
-    from hpea_analysis.sim.scenarios import as_reference, paper_scenario
 
-    src = paper_scenario()
-    result = run("mpc1", src, TABLE1, SimOptions(duration=n * 0.01 + 0.05))
-    ctrl = make_bench_controller("mpc1", TABLE1)
-    thetas = qp_thetas(ctrl, samples_from_run(result, as_reference(src, TABLE1.dt_plant), ctrl.horizon))[:n]
+    thetas = replayed_thetas("mpc1", TABLE1, n * 0.01 + 0.05)[:n]
     out = []
     for label, kw in (("condensed, PIQP", {"formulation": "condensed"}),
                       ("sparse, PIQP", {"formulation": "sparse"}),

@@ -35,7 +35,6 @@ import re
 import numpy as np
 import pytest
 from hypothesis import given
-from hypothesis import strategies as st
 
 from hpea_analysis.control.mpc import build_mpc
 from hpea_analysis.control.qp import (
@@ -43,9 +42,9 @@ from hpea_analysis.control.qp import (
     QPProblem, kkt_residuals, session_factory_for,
 )
 from hpea_analysis.params import TABLE1
-from hpea_analysis.control.base import Observation
 from hpea_analysis.verification.backends import backend_pair, compare_backends
-from hpea_analysis.verification.draws import model_data
+from hpea_analysis.bench.peers import replayed_thetas
+from mpc_draws import sample, states
 
 MPC_NAMES = ("mpc1", "mpc2", "mpc3")
 
@@ -235,17 +234,7 @@ def _compare(name, x, r, u_prev):
 
 
 def _replayed_thetas(name, duration):
-    from hpea_analysis.bench.peers import qp_thetas
-    from hpea_analysis.bench.samples import samples_from_run
-    from hpea_analysis.bench.timing import make_bench_controller
-    from hpea_analysis.sim.loop import SimOptions, run
-    from hpea_analysis.sim.scenarios import as_reference, paper_scenario
-
-    src = paper_scenario()
-    result = run(name, src, TABLE1, SimOptions(duration=duration))
-    ctrl = make_bench_controller(name, TABLE1)
-    return qp_thetas(ctrl, samples_from_run(result, as_reference(src, TABLE1.dt_plant),
-                                            ctrl.horizon))
+    return replayed_thetas(name, TABLE1, duration)
 
 
 @pytest.mark.parametrize("name", MPC_NAMES)
@@ -271,25 +260,8 @@ def test_replayed_samples_backends_agree(name):
         assert refused == 0
 
 
-states = st.tuples(
-    st.floats(-0.15, 0.15),                      # x_p [m]
-    st.floats(-0.5, 0.5),                        # v [m/s]
-    st.floats(0.0, 1.0), st.floats(0.0, 1.0),    # P_A, P_B as fractions of [P_atm, P_s]
-    st.floats(-0.1425, 0.1425),                  # constant reference [m]
-    st.lists(st.floats(0.0, 1.0), min_size=5, max_size=5),  # u_prev as fractions of its range
-)
-
-
 def _sample(name, s):
-    mp, _ = _pair(name)
-    x_p, v, fa, fb, xd, fu = s
-    p = TABLE1
-    span = p.P_s - p.P_atm
-    obs = Observation.from_state(p, (x_p, v, p.P_atm + fa * span, p.P_atm + fb * span),
-                                 np.full(mp.horizon + 1, xd))
-    lo, hi = np.asarray(mp.settings.u_min, float), np.asarray(mp.settings.u_max, float)
-    u_prev = lo + np.asarray(fu[:lo.size]) * (hi - lo)
-    return model_data(mp, obs, u_prev)
+    return sample(_pair(name)[0], s)
 
 
 @pytest.mark.parametrize("name", ["mpc2", "mpc3"])

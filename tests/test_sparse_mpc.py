@@ -12,10 +12,8 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from hypothesis import given, settings as hsettings
-from hypothesis import strategies as st
+from hypothesis import given
 
-from hpea_analysis.control.base import Observation
 from hpea_analysis.control.mpc import (AUTO_SPARSE_FROM_N_P, MPCSettingsError, build_mpc,
                                        condense, resolve_formulation)
 from hpea_analysis.control.offset_free import build_ofmpc
@@ -25,7 +23,8 @@ from hpea_analysis.control.sparse import (LiftMismatchError, PIQPSparseSession, 
 from hpea_analysis.control.settings import MPC3Settings, config_from_mapping
 from hpea_analysis.params import TABLE1, ParameterError
 from hpea_analysis.verification.backends import compare_backends
-from hpea_analysis.verification.draws import model_data
+from hpea_analysis.bench.peers import replayed_thetas
+from mpc_draws import sample, states
 
 MPC_NAMES = ("mpc1", "mpc2", "mpc3")
 #: (controller, overrides) cases of the lift check: hard and soft state rows, rate rows.
@@ -99,19 +98,6 @@ def test_raw_sparse_session_sharp_edges():
 
 # ---------------------------------------------------------------------------- agreement
 
-def _replayed_thetas(name, duration):
-    from hpea_analysis.bench.peers import qp_thetas
-    from hpea_analysis.bench.samples import samples_from_run
-    from hpea_analysis.bench.timing import make_bench_controller
-    from hpea_analysis.sim.loop import SimOptions, run
-    from hpea_analysis.sim.scenarios import as_reference, paper_scenario
-
-    src = paper_scenario()
-    result = run(name, src, TABLE1, SimOptions(duration=duration))
-    ctrl = make_bench_controller(name, TABLE1)
-    return qp_thetas(ctrl, samples_from_run(result, as_reference(src, TABLE1.dt_plant), ctrl.horizon))
-
-
 @pytest.mark.parametrize("name", MPC_NAMES)
 def test_replayed_samples_formulations_agree(name):
     """The paper scenario's closed-loop QPs (first 2 s, 200 samples) in both forms: both
@@ -119,7 +105,7 @@ def test_replayed_samples_formulations_agree(name):
     pair = _pair(name)
     q = pair["condensed"].qp
     nx, nr = q.nx, q.N * q.ny
-    thetas = _replayed_thetas(name, 2.0)
+    thetas = replayed_thetas(name, TABLE1, 2.0)
     assert len(thetas) >= 200
     worst = 0.0
     for th in thetas:
@@ -128,25 +114,6 @@ def test_replayed_samples_formulations_agree(name):
         assert comp.agree, (comp.first_input_diff, comp.certified_tol)
         worst = max(worst, comp.ratio)
     assert worst <= 1.0
-
-
-states = st.tuples(
-    st.floats(-0.15, 0.15),                      # x_p [m]
-    st.floats(-0.5, 0.5),                        # v [m/s]
-    st.floats(0.0, 1.0), st.floats(0.0, 1.0),    # P_A, P_B as fractions of [P_atm, P_s]
-    st.floats(-0.1425, 0.1425),                  # constant reference [m]
-    st.lists(st.floats(0.0, 1.0), min_size=5, max_size=5),  # u_prev as fractions of its range
-)
-
-
-def _sample(mp, s):
-    x_p, v, fa, fb, xd, fu = s
-    p = TABLE1
-    span = p.P_s - p.P_atm
-    obs = Observation.from_state(p, (x_p, v, p.P_atm + fa * span, p.P_atm + fb * span),
-                                 np.full(mp.horizon + 1, xd))
-    lo, hi = np.asarray(mp.settings.u_min, float), np.asarray(mp.settings.u_max, float)
-    return model_data(mp, obs, lo + np.asarray(fu[:lo.size]) * (hi - lo))
 
 
 @pytest.mark.parametrize("name, kw", [("mpc1", ()), ("mpc2", ()), ("mpc3", ()),
@@ -159,7 +126,7 @@ def test_property_formulations_agree(name, kw, s):
     failure status and a message (never applied: a fallback in the loop). MPC2/MPC3 without
     state rows: both forms certified on every state."""
     pair = _pair(name, **dict(kw))
-    comp, sols = compare_backends(pair, *_sample(pair["condensed"], s))
+    comp, sols = compare_backends(pair, *sample(pair["condensed"], s))
     for sol in sols.values():
         if not sol.ok:
             assert sol.status in FAILURE_STATUSES and sol.qp.message

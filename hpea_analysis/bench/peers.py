@@ -23,7 +23,7 @@ import numpy as np
 from hpea_analysis.bench.samples import SampleSet
 from hpea_analysis.bench.timing import Rest, timing_stats
 
-__all__ = ["PEER_NAMES", "PEER_TOLERANCES", "OSQP_SETTINGS", "PEER_BUDGET_S", "PEER_FEAS_TOL",
+__all__ = ["replayed_thetas", "PEER_NAMES", "PEER_TOLERANCES", "OSQP_SETTINGS", "PEER_BUDGET_S", "PEER_FEAS_TOL",
            "PEER_COST_TOL", "qp_thetas", "scaled_first_inputs", "OurAnswers", "our_answers",
            "qp_cost_and_violation", "PeerAnswer", "PIQPSparsePeer", "PIQPDensePeer", "DAQPPeer", "OSQPPeer",
            "CvxpyPeer", "build_peers", "PeerRun", "run_peer", "peer_record"]
@@ -85,6 +85,23 @@ def qp_thetas(mpc, samples: SampleSet) -> np.ndarray:
         up = samples.u_prev[j] if j > 0 else u_init
         out[j] = q.theta(x, r, np.asarray(up, float) - u_op)
     return out
+
+
+def replayed_thetas(name: str, params=None, duration: float | None = None, scenario=None) -> np.ndarray:
+    """The QP data ``theta`` of every sample of MPC ``name``'s closed loop on ``scenario`` (the
+    paper scenario by default; its first ``duration`` seconds), replayed as the bench controller
+    forms them (:func:`qp_thetas`): the project's own QPs, for agreement checks and timings."""
+    from hpea_analysis.bench.samples import samples_from_run
+    from hpea_analysis.bench.timing import make_bench_controller
+    from hpea_analysis.params import TABLE1
+    from hpea_analysis.sim.loop import SimOptions, run
+    from hpea_analysis.sim.scenarios import as_reference, paper_scenario
+
+    p = TABLE1 if params is None else params
+    src = paper_scenario() if scenario is None else scenario
+    result = run(name, src, p, SimOptions(duration=duration))
+    ctrl = make_bench_controller(name, p)
+    return qp_thetas(ctrl, samples_from_run(result, as_reference(src, p.dt_plant), ctrl.horizon))
 
 
 def scaled_first_inputs(mpc, commands: np.ndarray) -> np.ndarray:

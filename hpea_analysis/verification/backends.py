@@ -120,68 +120,60 @@ def compare_backends(pair: dict, x, r_stack, u_prev):
 
 def formulation_pair(name: str, params: Params = TABLE1) -> dict:
     """``{"condensed": MPC, "sparse": MPC}``: Table 1 settings except ``formulation``."""
-    from hpea_analysis.control.mpc import build_mpc
-
     return {f: build_mpc(name, params, formulation=f) for f in ("condensed", "sparse")}
 
 
-def measure_formulations(p: Params = TABLE1, quick: bool = True, seed: int = 33) -> list[CheckResult]:
-    """V33 on seeded envelope samples (``draw_sample``, half of them near the bounds): per MPC, the
-    condensed and the sparse form's verdicts and first inputs. The figure is the largest ratio of
-    the first-input difference to the certified tolerance over the samples both certified (<= 1
-    passes); the row passes when, in addition, the verdicts agree on every sample."""
+def _pairs_agreement(p: Params, quick: bool, seed: int, make_pair) -> tuple[dict, float, bool, int]:
+    """Per MPC, the two controllers of ``make_pair(name, p)`` on the same seeded envelope samples
+    (``draw_sample``, half of them near the bounds): verdicts, refusals by status (keyed by each
+    entry's label), first-input differences against the certified tolerance. Returns the details,
+    the largest ratio, whether every verdict agreed and every pair agreed, and the sample count."""
     rng = np.random.default_rng(seed)
     n = 40 if quick else 400
     det, worst, ok = {}, 0.0, True
     for name in MPC_NAMES:
-        pair = formulation_pair(name, p)
+        pair = make_pair(name, p)
+        first, second = tuple(pair)
         comps = []
         for i in range(n):
-            obs, u_prev = draw_sample(rng, pair["condensed"], p, near_bounds=bool(i % 2))
-            comps.append(compare_backends(pair, *model_data(pair["condensed"], obs, u_prev))[0])
-        ratios = [c.ratio for c in comps if c.both_solved]
-        mismatch = sum(not c.same_verdict for c in comps)
-        det[name] = {"samples": n, "both_solved": len(ratios), "verdict_mismatches": mismatch,
-                     "max_first_input_diff": max((c.first_input_diff for c in comps if c.both_solved), default=0.0),
-                     "max_ratio_to_certified_tol": max(ratios, default=0.0),
-                     "outside_tolerance": sum(not c.agree for c in comps if c.both_solved)}
-        worst = max(worst, det[name]["max_ratio_to_certified_tol"])
-        ok &= mismatch == 0 and det[name]["outside_tolerance"] == 0
-    spec = REGISTRY_BY_ID["V33"]
-    return [CheckResult("V33", "Formulations agree: largest first-input difference / certified tolerance",
-                        worst, spec.threshold, bool(ok), spec.tests[0], details=det)]
-
-
-def measure_backends(p: Params = TABLE1, quick: bool = True, seed: int = 25) -> list[CheckResult]:
-    """V25 on seeded envelope samples (``draw_sample``, half of them near the bounds): per MPC,
-    both backends' verdicts and first inputs. The figure is the largest ratio of the first-input
-    difference to the certified tolerance over the samples both certified (<= 1 passes); the row
-    passes when, in addition, the verdicts agree on every sample. DAQP's refusals are counted
-    by status in the details (never applied: a refused answer is a fallback in the loop)."""
-    rng = np.random.default_rng(seed)
-    n = 40 if quick else 400
-    det, worst, ok = {}, 0.0, True
-    for name in MPC_NAMES:
-        pair = backend_pair(name, p)
-        comps = []
-        for i in range(n):
-            obs, u_prev = draw_sample(rng, pair["piqp"], p, near_bounds=bool(i % 2))
-            comps.append(compare_backends(pair, *model_data(pair["piqp"], obs, u_prev))[0])
+            obs, u_prev = draw_sample(rng, pair[first], p, near_bounds=bool(i % 2))
+            comps.append(compare_backends(pair, *model_data(pair[first], obs, u_prev))[0])
         ratios = [c.ratio for c in comps if c.both_solved]
         mismatch = sum(not c.same_verdict for c in comps)
         det[name] = {
             "samples": n, "both_solved": len(ratios), "verdict_mismatches": mismatch,
-            "piqp_refused": dict(Counter(c.piqp_status for c in comps if c.piqp_status != "solved")),
-            "daqp_refused": dict(Counter(c.daqp_status for c in comps if c.daqp_status != "solved")),
+            f"{first}_refused": dict(Counter(c.piqp_status for c in comps if c.piqp_status != "solved")),
+            f"{second}_refused": dict(Counter(c.daqp_status for c in comps if c.daqp_status != "solved")),
             "max_first_input_diff": max((c.first_input_diff for c in comps if c.both_solved), default=0.0),
             "max_ratio_to_certified_tol": max(ratios, default=0.0),
             "outside_tolerance": sum(not c.agree for c in comps if c.both_solved),
         }
         worst = max(worst, det[name]["max_ratio_to_certified_tol"])
         ok &= mismatch == 0 and det[name]["outside_tolerance"] == 0
+    return det, worst, bool(ok), n
+
+
+def measure_formulations(p: Params = TABLE1, quick: bool = True, seed: int = 33) -> list[CheckResult]:
+    """V33: the condensed and the sparse form of each MPC on the same seeded envelope samples
+    (:func:`_pairs_agreement`). The figure is the largest ratio of the first-input difference to
+    the certified tolerance over the samples both certified (<= 1 passes); the row passes when,
+    in addition, the verdicts agree on every sample."""
+    det, worst, ok, _ = _pairs_agreement(p, quick, seed, formulation_pair)
+    spec = REGISTRY_BY_ID["V33"]
+    return [CheckResult("V33", "Formulations agree: largest first-input difference / certified tolerance",
+                        worst, spec.threshold, ok, spec.tests[0], details=det)]
+
+
+def measure_backends(p: Params = TABLE1, quick: bool = True, seed: int = 25) -> list[CheckResult]:
+    """V25: both backends' verdicts and first inputs per MPC on seeded envelope samples
+    (:func:`_pairs_agreement`). The figure is the largest ratio of the first-input difference to
+    the certified tolerance over the samples both certified (<= 1 passes); the row passes when,
+    in addition, the verdicts agree on every sample. DAQP's refusals are counted by status in
+    the details (never applied: a refused answer is a fallback in the loop)."""
+    det, worst, ok, n = _pairs_agreement(p, quick, seed, backend_pair)
     refused = ", ".join(f"{k.upper()} DAQP refused {sum(d['daqp_refused'].values())}/{n}"
                         for k, d in det.items() if d["daqp_refused"])
     spec = REGISTRY_BY_ID["V25"]
     return [CheckResult("V25", "Backends agree: largest first-input difference / certified tolerance"
-                        + (f" ({refused})" if refused else ""), worst, spec.threshold, bool(ok),
+                        + (f" ({refused})" if refused else ""), worst, spec.threshold, ok,
                         spec.tests[0], details=det)]
