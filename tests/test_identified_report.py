@@ -104,3 +104,36 @@ def test_missing_shipped_files_are_said_not_hidden(tmp_path, monkeypatch):
     sec = S.identified_section(ReportContext())
     assert "missing" in sec.results and ID.SUMMARY_FILE.split("/")[-1] in sec.results["missing"]
     assert S.headline(sec.results) == []
+
+
+_MS = S.matching_set_results()
+
+
+@pytest.mark.skipif(_MS is None, reason="the study matching_set has not run (make study)")
+def test_whole_matching_set_table_from_the_study(section):
+    """The study over every member (studies/matching_set.toml): one case per member of the
+    shipped matching set, all four controllers complete on each; the section's figures are the
+    store's (the median RMSE of each controller, and how often the paper's ranking holds, both
+    recomputed here from the study's rows.json of the same code version)."""
+    import json
+
+    import numpy as np
+
+    from hpea_analysis.report.sections.study import MATCHING_SET_STUDY, study_folders
+
+    folder = next(f for f in study_folders() if f.name == MATCHING_SET_STUDY)
+    ms = section.results["matching_set_study"]
+    n_members = ID.load_shipped()["matching_set"]["meta"]["n_members"]
+    assert ms["cases_planned"] == n_members == 340 and ms["complete_cases"] == n_members
+    rows = [r for r in json.loads((folder / "rows.json").read_text()) if r["code_version"] == ms["code_version"]]
+    by_case = {}
+    for r in rows:
+        by_case.setdefault(r["case"], {})[r["controller"]] = r["row"]["rmse_mm"]
+    assert len(by_case) == n_members
+    for c in CONTROLLER_NAMES:
+        assert ms["figures"][c]["rmse_mm"]["median"] == pytest.approx(
+            float(np.median([v[c] for v in by_case.values()])), rel=1e-12)
+    holds = sum(v["mpc3"] < v["mpc2"] < v["mpc1"] < v["linear"] for v in by_case.values())
+    assert ms["paper_ranking"]["holds_fraction"] == pytest.approx(holds / n_members, rel=1e-12)
+    t = _table(section, "Table 2 over the whole matching set")
+    assert f"{ms['figures']['mpc3']['rmse_mm']['median']:.2f}" in t.rows[0][2 + 2 * 2 + 1]

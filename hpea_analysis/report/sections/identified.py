@@ -293,12 +293,12 @@ def _matching_set_blocks(ms: dict) -> list:
               Bullets([f"The paper's ranking ({_rank_text(ID.PAPER_RANKING)}) holds on "
                        f"{100 * pr['holds_fraction']:.1f} % of the {n} matching trajectories (Wilson 95 % "
                        f"[{100 * pr['ci95'][0]:.1f}, {100 * pr['ci95'][1]:.1f}] %); rankings seen: "
-                       + "; ".join(f"{r} ({k})" for r, k in ranks[:4]) + "."]
+                       + "; ".join(f"{_rank_text(r.split(' < '))} ({k})" for r, k in ranks[:4]) + "."]
                       + [f"{c['claim']}: the direction holds on {100 * c['ordering_holds_fraction']:.1f} % "
                          f"[{100 * c['ordering_holds_ci95'][0]:.1f}, {100 * c['ordering_holds_ci95'][1]:.1f}] %; "
                          f"our reduction median {c['ours_pct']['median']:.1f} % [p5 {c['ours_pct']['p5']:.1f}, "
                          f"p95 {c['ours_pct']['p95']:.1f}] against the paper's {c['paper_pct']:g} %; within "
-                         f"10 points of it on {100 * c['holds_fraction']:.1f} %"
+                         f"10 points of it on {100 * c['holds_fraction']:.1f} %."
                          for c in ms["claims"]])]
     return blocks
 
