@@ -76,8 +76,13 @@ def test_memory_beyond_the_limit_is_refused_naming_the_plant_step(tmp_path):
 
 
 def test_wall_time_beyond_the_limit_names_the_horizon():
+    """The condensed form at N_p = 200: 1.6 ms x (200/15)^3 = 3.8 s per sample, 60,000 samples in
+    600 s: far beyond the hour. The sparse form (the default "auto" there) estimates 0.8 ms x
+    200/15 = 10.7 ms per sample, 640 s in all: within it."""
     with pytest.raises(ParameterError, match=r"\[mpc1\] N_p = 200: .*wall-clock"):
-        L.check_run(L.MAX_DURATION_S, TABLE1.dt_plant, MPC1Settings(N_p=200), "mpc1")
+        L.check_run(L.MAX_DURATION_S, TABLE1.dt_plant, MPC1Settings(N_p=200, formulation="condensed"), "mpc1")
+    est, _ = L.check_run(L.MAX_DURATION_S, TABLE1.dt_plant, MPC1Settings(N_p=200), "mpc1")
+    assert est.step_time_s == pytest.approx(L.QP_SECONDS_SPARSE_AT_N_P_15["mpc1"] * 200 / 15, rel=1e-12)
 
 
 def test_estimate_counts():
@@ -90,16 +95,19 @@ def test_estimate_counts():
 
 def test_offset_free_mpc_has_a_qp_time_and_warns_at_a_long_horizon():
     """The offset-free MPC (ours) is estimated like the paper's MPCs: 1.1e-4 s at N_p = 15 (its
-    measured 0.096-0.103 ms median), so N_p = 60 expects 1.1e-4 x 4^3 = 7.0 ms (no warning under
-    T_s = 10 ms) and N_p = 80 expects 1.1e-4 x (80/15)^3 = 16.7 ms (a warning)."""
+    measured 0.096-0.103 ms median), so in the condensed form N_p = 60 expects 1.1e-4 x 4^3 =
+    7.0 ms (no warning under T_s = 10 ms) and N_p = 80 expects 1.1e-4 x (80/15)^3 = 16.7 ms (a
+    warning); "auto" takes the sparse form from N_p = 80: 5.2e-4 x 80/15 = 2.8 ms, no warning."""
     from hpea_analysis.control.settings import OWN_SETTINGS_CLASSES
 
     cls = OWN_SETTINGS_CLASSES["ofmpc"]
     est = L.estimate_run(1.0, 5e-4, 0.01, 60, "ofmpc")
     assert est.step_time_s == pytest.approx(1.1e-4 * 64, rel=1e-12)
     assert L.check_run(1.0, TABLE1.dt_plant, cls(N_p=60), "ofmpc")[1] == []
-    _, warnings = L.check_run(1.0, TABLE1.dt_plant, cls(N_p=80), "ofmpc")
+    _, warnings = L.check_run(1.0, TABLE1.dt_plant, cls(N_p=80, formulation="condensed"), "ofmpc")
     assert len(warnings) == 1 and "[ofmpc] N_p = 80" in warnings[0]
+    est, warnings = L.check_run(1.0, TABLE1.dt_plant, cls(N_p=80), "ofmpc")
+    assert warnings == [] and est.step_time_s == pytest.approx(5.2e-4 * 80 / 15, rel=1e-12)
 
 
 def test_default_runs_are_within_the_limits_and_warn_nothing():
@@ -110,13 +118,13 @@ def test_default_runs_are_within_the_limits_and_warn_nothing():
 
 
 def test_horizon_too_long_for_real_time_warns(tmp_path):
-    # MPC1 at N_p = 40: 1.6 ms x (40/15)^3 = 30 ms per sample expected, above T_s = 10 ms
-    _, warnings = L.check_run(1.0, TABLE1.dt_plant, MPC1Settings(N_p=40), "mpc1")
+    # MPC1 condensed at N_p = 40: 1.6 ms x (40/15)^3 = 30 ms per sample expected, above T_s = 10 ms
+    _, warnings = L.check_run(1.0, TABLE1.dt_plant, MPC1Settings(N_p=40, formulation="condensed"), "mpc1")
     assert len(warnings) == 1 and "[mpc1] N_p = 40" in warnings[0] and "budget_overruns" in warnings[0]
-    # the CLI prints it on stderr and still runs (MPC2 at N_p = 120: 1.3e-4 x 512 = 67 ms); the
-    # result counts the samples above T_s
+    # the CLI prints it on stderr and still runs (MPC2 condensed at N_p = 120: 1.3e-4 x 512 = 67
+    # ms); the result counts the samples above T_s
     p, sc = tmp_path / "p.toml", tmp_path / "s.toml"
-    p.write_text("[mpc2]\nN_p = 120\n", encoding="utf-8")
+    p.write_text("[mpc2]\nN_p = 120\nformulation = \"condensed\"\n", encoding="utf-8")
     sc.write_text(SHORT_SCENARIO, encoding="utf-8")
     rc, _, err, out = _simulate(tmp_path, "--params", str(p), "--scenario", str(sc), controller="mpc2")
     assert rc == 0, err
