@@ -68,6 +68,7 @@ def test_peer_limitations_are_findings_not_problems():
     (["--horizons", "15,abc"], "--horizons: 'abc' is not an integer"),
     (["--horizons", "0,15"], "--horizons: N_p = 0 must be >= 1"),
     (["--horizon-duration", "0.01"], "--horizon-duration must be >= 0.02 s"),
+    (["--horizon-rounds", "0"], "--horizon-rounds must be >= 1"),
     (["--study-cases", "-1"], "--study-cases must be >= 0"),
     (["--study-rounds", "0"], "--study-rounds must be >= 1"),
 ])
@@ -151,11 +152,13 @@ def test_report_performance_section_shows_every_goal_and_the_new_tables(tmp_path
 
     out = tmp_path / "bench.json"
     assert main(["bench", "--controllers", "mpc3", "--samples", "30", "--peers", "piqp_dense",
-                 "--no-plant", "--horizons", "15,30", "--horizon-duration", "0.03", "--study-cases", "0",
+                 "--no-plant", "--horizons", "15,30", "--horizon-duration", "0.03", "--horizon-rounds", "1",
+                 "--study-cases", "0",
                  "--sched", "normal", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "per-sample time against N_p" in text and "QP backends behind our guard" in text
     doc = json.loads(out.read_text())
+    assert doc["np_growth"]["rounds"] == 1  # --horizon-rounds reached the stage
     ctx = ReportContext(quick=True, previous_dir=tmp_path, cache={"performance_inreport": doc})
     sec = RP.performance_section(ctx)
     tables = [b for b in sec.blocks if isinstance(b, Table)]

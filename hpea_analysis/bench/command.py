@@ -3,7 +3,7 @@ peers (issue 7).
 
 Run: hpea bench [--out reports/bench.json] [--samples N] [--peer-samples N]
      [--peers piqp_dense,piqp_sparse,daqp,osqp,cvxpy|none] [--controllers mpc1,...] [--no-plant]
-     [--horizons 15,30,60,120|none] [--horizon-duration S] [--study-cases N] [--study-rounds N]
+     [--horizons 15,30,60,120|none] [--horizon-duration S] [--horizon-rounds N] [--study-cases N] [--study-rounds N]
      [--sched auto|fifo|normal] [--fail-on-goals]
 (``benchmarks/run.py`` takes the same options.)
 
@@ -47,7 +47,7 @@ import time
 from pathlib import Path
 
 from hpea_analysis.bench.goals import V18_MIN_SAMPLES, v18_checks
-from hpea_analysis.bench.horizon import GROWTH_DURATION_S, HORIZONS
+from hpea_analysis.bench.horizon import GROWTH_DURATION_S, GROWTH_ROUNDS, HORIZONS
 from hpea_analysis.bench.names import CONTROLLERS, LABEL
 from hpea_analysis.bench.peers import PEER_NAMES
 from hpea_analysis.bench.run import default_bench_path, run_benchmark
@@ -139,7 +139,8 @@ def print_report(doc: dict) -> None:
               "bench.agreement):")
         print(_table(BACKEND_AGREEMENT_COLUMNS, backend_agreement_rows(doc)))
     if "np_growth" in doc:
-        print(f"\nper-sample time against N_p ({doc['np_growth']['scenario']}; loop's own time per step):")
+        print(f"\nper-sample time against N_p ({doc['np_growth']['scenario']}; loop's own time per step; "
+              f"median of {doc['np_growth'].get('rounds', 1)} interleaved rounds):")
         print(_table(NP_GROWTH_COLUMNS, np_growth_rows(doc)))
     if "study_throughput" in doc:
         st = doc["study_throughput"]
@@ -239,6 +240,9 @@ def add_arguments(ap) -> None:
                          "needs 15 and 120) or 'none'")
     ap.add_argument("--horizon-duration", type=float, default=GROWTH_DURATION_S, metavar="S",
                     help=f"length of the N_p growth scenario [s] (default {GROWTH_DURATION_S:g})")
+    ap.add_argument("--horizon-rounds", type=int, default=GROWTH_ROUNDS, metavar="N",
+                    help="interleaved rounds of the N_p growth stage (horizons ascending, then "
+                         f"descending, ...; a row's median is the median round's; default {GROWTH_ROUNDS})")
     ap.add_argument("--study-cases", type=int, default=8, metavar="N",
                     help="cases of the fixed study (x 2 controllers) timed on 1 and 2 Dask workers "
                          "(issue 15; default 8, 0 skips)")
@@ -289,6 +293,8 @@ def cli_bench(args) -> int:
     horizons = _horizons(args.horizons)
     if not (math.isfinite(args.horizon_duration) and args.horizon_duration >= 0.02):
         raise HPEAInputError(f"--horizon-duration must be >= 0.02 s (two MPC samples), got {args.horizon_duration}")
+    if args.horizon_rounds < 1:
+        raise HPEAInputError(f"--horizon-rounds must be >= 1, got {args.horizon_rounds}")
     if args.study_cases < 0:
         raise HPEAInputError(f"--study-cases must be >= 0, got {args.study_cases}")
     if args.study_rounds < 1:
@@ -300,7 +306,8 @@ def cli_bench(args) -> int:
     sched = _set_sched(args.sched)
     doc = run_benchmark(params, n_samples=args.samples, peers=peers, peer_samples=args.peer_samples,
                         controllers=ctrls, plant=not args.no_plant, progress=_log, horizons=horizons,
-                        horizon_duration=args.horizon_duration, study_cases=args.study_cases,
+                        horizon_duration=args.horizon_duration, horizon_rounds=args.horizon_rounds,
+                        study_cases=args.study_cases,
                         study_rounds=args.study_rounds)
     doc["machine"]["sched_policy"] = sched
     doc["created_utc"] = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")

@@ -17,7 +17,7 @@ import numpy as np
 from hpea_analysis.analysis.metrics import PAPER_TABLE2
 from hpea_analysis.bench.agreement import backend_agreement
 from hpea_analysis.bench.goals import V18_MIN_SAMPLES, evaluate_goals, v18_checks
-from hpea_analysis.bench.horizon import GROWTH_DURATION_S, HORIZONS, horizon_growth
+from hpea_analysis.bench.horizon import GROWTH_DURATION_S, GROWTH_ROUNDS, HORIZONS, horizon_growth
 from hpea_analysis.bench.names import CONTROLLERS, LABEL, MPCS
 from hpea_analysis.constants import BACKENDS
 from hpea_analysis.bench.peers import (PEER_NAMES, build_peers, our_answers, peer_record, qp_thetas,
@@ -141,7 +141,7 @@ def run_benchmark(params: Params = TABLE1, source=None, n_samples: int = V18_MIN
                   progress: Callable[[str], None] | None = None,
                   pause_gc: bool = True, runs: dict | None = None, agreement: bool = True,
                   horizons: tuple = HORIZONS, horizon_duration: float = GROWTH_DURATION_S,
-                  study_cases: int = 0, study_rounds: int = ROUNDS) -> dict[str, Any]:
+                  horizon_rounds: int = GROWTH_ROUNDS, study_cases: int = 0, study_rounds: int = ROUNDS) -> dict[str, Any]:
     """The whole benchmark as one JSON-able document (see ``hpea bench``, :mod:`hpea_analysis.bench.command`).
 
     Parameters
@@ -173,6 +173,8 @@ def run_benchmark(params: Params = TABLE1, source=None, n_samples: int = V18_MIN
         ``np_growth``) at these horizons for every MPC measured; ``()`` skips it.
     horizon_duration : float
         Length of the growth scenario [s].
+    horizon_rounds : int
+        Interleaved rounds of the growth stage (a row's median is the median round's).
     study_cases : int
         The study-throughput stage (:func:`hpea_analysis.bench.study_throughput.study_throughput`,
         the document's ``study_throughput``) with this many cases of its fixed study (two
@@ -236,7 +238,7 @@ def run_benchmark(params: Params = TABLE1, source=None, n_samples: int = V18_MIN
         doc["plant"] = plant_throughput(params)
     mpcs = tuple(n for n in controllers if n in MPCS)
     if horizons and mpcs:
-        doc["np_growth"] = horizon_growth(params, mpcs, horizons, horizon_duration, progress)
+        doc["np_growth"] = horizon_growth(params, mpcs, horizons, horizon_duration, progress, horizon_rounds)
     if study_cases > 0:
         doc["study_throughput"] = study_throughput(throughput_study(runs=study_cases), rounds=study_rounds,
                                                    progress=progress)
