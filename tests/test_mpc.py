@@ -677,27 +677,40 @@ def test_design_section_reports_the_qps_as_built():
     assert len(tables[0].rows) == 3 and "mpc_design.json" in sec.json_files
 
 
-def test_mpc1_degenerate_stop_state_is_solved_without_a_retry():
+#: Stop states of MPC1 in the heavy_low_supply variant found by the fuzz profile
+#: (test_property_qp_certificate_and_bounds[mpc1]): (x_p, v, P_A, P_B, reference). The first is
+#: issue 14 item 4's own example (x_p = 0.15 m, v = 5e-5 m/s, P_A = P_atm, P_B = 360 kPa = P_s,
+#: reference 0.1425 m); the second the mirrored one a later fuzz run found.
+MPC1_STOP_STATES = [(0.15, 5e-5, 101000.0, 360e3, 0.1425),
+                    (-0.15, -5.960464477539063e-08, 101000.0, 101000.0, -0.1425)]
+
+
+@pytest.mark.parametrize("path", ["piqp", "daqp", "piqp-sparse"])
+@pytest.mark.parametrize("state", MPC1_STOP_STATES, ids=["issue14", "mirrored"])
+def test_mpc1_degenerate_stop_state_is_solved_without_a_retry(state, path):
     """Found by the fuzz profile (test_property_qp_certificate_and_bounds[mpc1], variant
-    heavy_low_supply): at the stop x_p = -0.15 m, v = -6e-8 m/s, both chambers at P_atm,
-    F_e,prev = -30 N. Euler's x_p(k+1) = x_p + T_s v lies 6e-10 m beyond the stop whatever the
-    inputs: a predetermined state row. It used to force a slack of 2e-9 under the 1e9 penalty,
-    where PIQP stalled (iteration limit at 1e-10/1e-12 and at 1000 iterations) and only a retry
-    at ``RETRY_EPS`` solved it. Made inactive (``CondensedQP.fixed_rows``), the QP is solved at
-    MPC1's own tolerances without a retry, certified, and the removed violation is counted."""
+    heavy_low_supply): at a stop, moving into it (or at rest against it), F_e,prev = -30 N.
+    Euler's x_p(k+1) = x_p + T_s v lies beyond the stop whatever the inputs (5e-7 m and 6e-10 m):
+    a predetermined state row. It used to force a slack under the 1e9 penalty, where PIQP
+    stalled (iteration limit at 1e-10/1e-12 and at 1000 iterations) and only a retry at
+    ``RETRY_EPS`` solved it. Made inactive (``CondensedQP.fixed_rows``), the QP is solved at
+    MPC1's own tolerances without a retry, certified, and the removed violation is counted, on
+    every solver path (measured on 3df5934: PIQP 15 iterations, sparse PIQP 13, DAQP 34)."""
     from hpea_analysis import verification as V
 
+    x_p, v, P_A, P_B, ref = state
     base = TABLE1
     m_L, C_v, F_sf = base.m_L * 1.4, base.C_v * 0.8, base.F_sf * 1.2
     p = base.replace(m_L=m_L, C_v=C_v, F_sf=F_sf, F_kf=0.72 * F_sf, P_s=3.6e5)
-    m = build_mpc("mpc1", p, settings=nominal_model_settings("mpc1", base, p))
+    fields = {"backend": "piqp", "formulation": "sparse"} if path == "piqp-sparse" else {"backend": path}
+    m = build_mpc("mpc1", p, settings=nominal_model_settings("mpc1", base, p).replace(**fields))
     assert m.qp.fixed_rows.size == 2  # x_p(k+1) upper and lower rows (Euler, (13))
-    obs = Observation.from_state(p, (-0.15, -5.960464477539063e-08, 101000.0, 101000.0),
-                                 np.full(m.horizon + 1, -0.1425))
+    obs = Observation.from_state(p, (x_p, v, P_A, P_B), np.full(m.horizon + 1, ref))
     x, r, up = V.model_data(m, obs, np.array([0.0, 0.0, 0.0, 0.0, -30.0]))
     sol = m.solve_qp(x, r, up)
     assert sol.status == "solved" and sol.ok and not sol.qp.retried, sol.qp.message
     assert sol.qp.kkt_max_rel <= 1e-6  # V6 tolerance of the guard
+    assert sol.qp.max_bound_violation <= 1e-6  # V7 in the QP's variables
     assert sol.slack_max <= 1e-6 and sol.stage == ""  # V9: nothing forced, no hard stage
     m.reset()
     cmd = m.step(obs)
