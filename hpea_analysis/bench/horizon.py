@@ -88,30 +88,30 @@ def horizon_growth(params: Params, controllers, horizons=HORIZONS, duration: flo
                            "horizons": list(hs), "rounds": rounds, "controllers": {}}
     lo, hi = GOAL_HORIZONS
     for name in controllers:
-        runs: dict[int, list] = {h: [] for h in hs}
+        settings = {h: default_settings_for(name).replace(N_p=h) for h in hs}
+        runs: dict[int, list] = {h: [] for h in hs}  # (result, wall time [s]) per round
         for k in range(rounds):
             for h in (hs if k % 2 == 0 else hs[::-1]):
                 if progress is not None:
                     progress(f"[bench] {LABEL[name]}: N_p = {h} on the growth scenario"
                              + (f" (round {k + 1} of {rounds})" if rounds > 1 else "") + " ...")
-                s = default_settings_for(name).replace(N_p=h)
                 t0 = time.perf_counter()
-                r = run(name, sc, params, SimOptions(), s)
-                runs[h].append((r, time.perf_counter() - t0, s))
+                r = run(name, sc, params, SimOptions(), settings[h])
+                runs[h].append((r, time.perf_counter() - t0))
         rows = []
         for h in hs:
-            us = [np.asarray(r.calc_ns, float) / 1e3 for r, _, _ in runs[h]]
+            us = [np.asarray(r.calc_ns, float) / 1e3 for r, _ in runs[h]]
             st = timing_stats(np.concatenate(us))
             meds = [timing_stats(u)["median_us"] for u in us]
-            s = runs[h][0][2]
+            s = settings[h]
             rows.append({"N_p": h, "formulation": resolve_formulation(s.formulation, name, h, s.backend),
                          "n_samples": int(us[0].size), "median_us": float(np.median(meds)),
                          "median_us_rounds": meds,
                          "p99_us": st["p99_us"], "mean_us": st["mean_us"], "max_us": st["max_us"],
-                         "wall_s": float(sum(w for _, w, _ in runs[h])),
-                         "solver_failures": sum(int(r.counters.get("solver_failures", 0)) for r, _, _ in runs[h]),
-                         "fallbacks": sum(int(r.counters.get("fallbacks", 0)) for r, _, _ in runs[h]),
-                         "completed": all(bool(r.completed) for r, _, _ in runs[h])})
+                         "wall_s": float(sum(w for _, w in runs[h])),
+                         "solver_failures": sum(int(r.counters.get("solver_failures", 0)) for r, _ in runs[h]),
+                         "fallbacks": sum(int(r.counters.get("fallbacks", 0)) for r, _ in runs[h]),
+                         "completed": all(bool(r.completed) for r, _ in runs[h])})
         med = {row["N_p"]: row["median_us"] for row in rows}
         ratio = med[hi] / med[lo] if lo in med and hi in med and med[lo] > 0 else math.nan
         good = [(h, m) for h, m in med.items() if m > 0 and math.isfinite(m)]
