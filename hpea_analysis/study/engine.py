@@ -27,7 +27,7 @@ from hpea_analysis.study.plan import code_version, plan
 from hpea_analysis.study.spec import StudySpec
 from hpea_analysis.study.store import StudyStore
 
-__all__ = ["StudyOutcome", "run_study", "versioned_batch", "versioned_rows", "CodeVersionMismatch",
+__all__ = ["StudyOutcome", "run_study", "plan_digest", "versioned_batch", "versioned_rows", "CodeVersionMismatch",
            "ClusterRuns", "RESUBMITTED", "FAILED", "DONE", "MAX_RESUBMITS", "SUMMARY_NAME", "ROWS_CSV",
            "ROWS_JSON"]
 
@@ -105,11 +105,14 @@ def run_study(spec: StudySpec, out: str | Path, scheduler: str | None = None,
     with StudyStore(out) as store:
         store.set_meta("study", spec.to_dict())
         store.set_meta("code_version", version)
+        store.add_plan(plan_digest(runs), version, len(runs), spec.to_dict())
         done = store.keys()
         missing = [r for r in runs if r.key not in done]
         already = len(runs) - len(missing)
+        others = len(done) - already
         log(f"study {spec.name}: {len(runs)} runs planned, {already} already stored, "
-            f"{len(missing)} to compute")
+            f"{len(missing)} to compute"
+            + (f" ({others} stored runs of other plans kept, not exported)" if others else ""))
         if missing:
             n_workers = _compute(missing, store, version, scheduler, workers, batch, progress,
                                  spec.name, counts, log)
@@ -125,6 +128,13 @@ def run_study(spec: StudySpec, out: str | Path, scheduler: str | None = None,
                         duplicates=duplicates, lost_retried=counts["lost_retried"],
                         task_errors=counts["task_errors"], run_errors=run_errors,
                         incomplete=incomplete, workers=n_workers, wall_s=time.perf_counter() - t0)
+
+
+def plan_digest(runs) -> str:
+    """SHA-256 of a plan's run keys in plan order (the plan's identity in the store)."""
+    import hashlib
+
+    return hashlib.sha256("\n".join(r.key for r in runs).encode()).hexdigest()
 
 
 class CodeVersionMismatch(RuntimeError):

@@ -1,11 +1,13 @@
 """The study store: one SQLite database in the study folder (stdlib ``sqlite3``, WAL mode).
 
-One row per finished run, keyed by the run's key (SHA-256 of its inputs and the code version,
-:func:`hpea_analysis.study.plan.run_key`) and unique by (case, controller, code version);
-committed as each result arrives, so an interrupted study loses at most the runs in flight. A
-row is inserted once: a second result for the same key (a run computed twice after a lost
-worker) is ignored and counted, never stored twice. ``row_json`` holds the deterministic
-figures, ``timing_json`` the wall-clock ones (V26 compares stores without the latter).
+One row per finished run, keyed by the run's key alone (SHA-256 of all its inputs and the code
+version, :func:`hpea_analysis.study.plan.run_key`): a run's identity is its inputs, so a folder
+reused with changed inputs keeps the rows of every plan it has seen (listed in ``plans``) and
+the exports select the current plan's keys. Rows are committed as each result arrives, so an
+interrupted study loses at most the runs in flight. A row is inserted once: a second result for
+the same key (a run computed twice after a lost worker) is ignored and counted, never stored
+twice. ``row_json`` holds the deterministic figures, ``timing_json`` the wall-clock ones (V26
+compares stores without the latter).
 """
 
 from __future__ import annotations
@@ -31,10 +33,35 @@ CREATE TABLE IF NOT EXISTS runs (
     code_version TEXT NOT NULL,
     factors_json TEXT NOT NULL,
     row_json TEXT NOT NULL,
-    timing_json TEXT NOT NULL,
-    UNIQUE (case_index, controller, code_version)
+    timing_json TEXT NOT NULL
 );
+CREATE INDEX IF NOT EXISTS runs_case ON runs (case_index, controller);
 CREATE TABLE IF NOT EXISTS meta (name TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS plans (
+    digest TEXT PRIMARY KEY,
+    code_version TEXT NOT NULL,
+    n_runs INTEGER NOT NULL,
+    spec_json TEXT NOT NULL
+);
+"""
+
+# Stores written before a run's identity was its key alone carry this constraint, which made
+# SQLite drop (INSERT OR IGNORE) every run of a changed plan: rebuilt without it on open.
+_OLD_UNIQUE = "UNIQUE (case_index, controller, code_version)"
+_MIGRATE = """
+ALTER TABLE runs RENAME TO runs_unique_by_case;
+CREATE TABLE runs (
+    key TEXT PRIMARY KEY,
+    case_index INTEGER NOT NULL,
+    controller TEXT NOT NULL,
+    code_version TEXT NOT NULL,
+    factors_json TEXT NOT NULL,
+    row_json TEXT NOT NULL,
+    timing_json TEXT NOT NULL
+);
+INSERT INTO runs SELECT key, case_index, controller, code_version, factors_json, row_json,
+    timing_json FROM runs_unique_by_case;
+DROP TABLE runs_unique_by_case;
 """
 
 
@@ -52,6 +79,10 @@ class StudyStore:
         self.con = sqlite3.connect(self.path, timeout=30.0)
         self.con.execute("PRAGMA journal_mode=WAL")
         self.con.execute("PRAGMA synchronous=NORMAL")
+        old = self.con.execute("SELECT sql FROM sqlite_master WHERE type = 'table' AND name = 'runs'"
+                               ).fetchone()
+        if old is not None and _OLD_UNIQUE in old[0]:
+            self.con.executescript("BEGIN IMMEDIATE;" + _MIGRATE + "COMMIT;")
         self.con.executescript(_SCHEMA)
         self.con.commit()
         self.duplicates = 0  # results received for a key already stored
@@ -71,6 +102,18 @@ class StudyStore:
 
     def meta(self) -> dict[str, Any]:
         return {n: json.loads(v) for n, v in self.con.execute("SELECT name, value FROM meta")}
+
+    def add_plan(self, digest: str, code_version: str, n_runs: int, spec: Any) -> None:
+        """Record a plan this store has seen (its digest: the SHA-256 of its run keys)."""
+        self.con.execute("INSERT OR REPLACE INTO plans (digest, code_version, n_runs, spec_json) "
+                         "VALUES (?, ?, ?, ?)", (digest, code_version, int(n_runs), _dumps(spec)))
+        self.con.commit()
+
+    def plans(self) -> list[dict]:
+        """Every plan recorded by :meth:`add_plan`: ``{"digest", "code_version", "n_runs", "spec"}``."""
+        return [{"digest": d, "code_version": v, "n_runs": n, "spec": json.loads(sp)}
+                for d, v, n, sp in self.con.execute(
+                    "SELECT digest, code_version, n_runs, spec_json FROM plans ORDER BY rowid")]
 
     def keys(self) -> set[str]:
         return {k for (k,) in self.con.execute("SELECT key FROM runs")}

@@ -58,6 +58,7 @@ after, the ranking with 95 % t-intervals over the repeats and whether MPC3 wins.
 
 from __future__ import annotations
 
+import json
 import math
 import sys
 import time
@@ -79,7 +80,7 @@ from hpea_analysis.study.tune_spec import TuneError, TuneSpec, apply_values, loa
 __all__ = ["TuneOutcome", "run_tuning", "judge", "summarize_tuning", "study_name", "sampler_seed",
            "trial_inputs", "cli_tune", "TUNE_DB", "TUNING_JSON", "EVAL_FOLDER",
            "best_trial", "t_interval", "storage_for", "make_sampler", "table1_trial", "sampled_by",
-           "START_ATTR", "START_TABLE1"]
+           "START_ATTR", "START_TABLE1", "definition", "DEFINING_FIELDS"]
 
 TUNE_DB = "tune.sqlite"
 TUNING_JSON = "tuning.json"
@@ -99,6 +100,26 @@ _CMA_CONSTRAINT_WARNING = "Constraints have been set, but CmaEsSampler will not 
 def study_name(controller: str, repeat: int) -> str:
     """The optuna study of ``controller`` in repeat ``repeat`` (from 0)."""
     return f"{controller}-r{repeat}"
+
+
+#: The fields of a tuning file (``TuneSpec.to_dict()``) that define one study's objective, its
+#: search space or its sequence of trials; ``budget``, the held-out set and the Monte Carlo
+#: table only extend or evaluate it, so a change of those resumes.
+DEFINING_FIELDS = ("seed", "parallel", "sampler", "timing", "nominal", "training",
+                   "training_time_scale")
+
+
+def definition(spec_dict: dict, controller: str) -> dict:
+    """What defines the study of ``controller`` in a tuning file's ``to_dict()`` form: the
+    :data:`DEFINING_FIELDS`, its fixed settings and its search space."""
+    d = {k: spec_dict.get(k) for k in DEFINING_FIELDS}
+    d["settings"] = (spec_dict.get("settings") or {}).get(controller)
+    d["space"] = (spec_dict.get("spaces") or {}).get(controller)
+    return d
+
+
+def _canonical(o) -> str:
+    return json.dumps(json_clean(o), sort_keys=True, separators=(",", ":"), default=str)
 
 
 def sampler_seed(spec: TuneSpec, controller: str, repeat: int, first_trial: int) -> int:
@@ -227,10 +248,29 @@ class _Job:
                             f"sampled with {stored!r}; resume it with that sampler or use another --out")
         if stored is None:
             self.study.set_user_attr("sampler", spec.sampler)
+        self._check_definition()
         self.start_values, self.start_outside = table1_start(
             spec.settings[controller], spec.nominal, spec.spaces[controller])
         self.batch: dict[int, Any] = {}     # trial number -> optuna Trial
         self.verdicts: dict[int, tuple] = {}  # trial number -> (state, verdict)
+
+    def _check_definition(self) -> None:
+        """Refuse to resume a study whose objective or search space changed (:func:`definition`):
+        its stored trials would be mixed with the new ones."""
+        now = definition(json_clean(self.spec.to_dict()), self.controller)
+        attrs = self.study.user_attrs
+        if "definition" in attrs:
+            before = attrs["definition"]
+        elif "spec" in attrs and self.study.get_trials(deepcopy=False):
+            before = definition(attrs["spec"], self.controller)  # stored before this check existed
+        else:
+            before = None
+        if before is not None and _canonical(before) != _canonical(now):
+            changed = [k for k in now if _canonical(before.get(k)) != _canonical(now[k])]
+            raise TuneError(f"study {self.name} in {TUNE_DB} was tuned with other "
+                            f"{', '.join(changed) or 'settings'}: its trials would be mixed with "
+                            "the new ones; restore the tuning file or use another --out")
+        self.study.set_user_attr("definition", now)
 
     def trials(self):
         return [t for t in self.study.get_trials(deepcopy=False) if t.number < self.spec.budget]
