@@ -5,28 +5,96 @@ stderr, ``hpea: error: ...``, and exit status 2, with no traceback and no output
 output paths are among the inputs checked before any work (writable folder, file or folder as
 the option expects). An IO error while writing (full disk, file-size limit, a folder made
 read-only meanwhile) becomes one line naming the path and exit status 74 (``EX_IOERR``);
-Ctrl-C becomes one line and exit status 130. Every output is written atomically
+Ctrl-C becomes one line and exit status 130, at any moment after the command starts (also
+during the imports of a subcommand's code), never a traceback. Every output is written atomically
 (:mod:`hpea_analysis.files`), so neither leaves a partial or truncated file (V28).
+
+The parser is plain data: building it imports no numerical package (numpy, scipy, numba,
+python-control, matplotlib, Dask) and none of the subcommands' modules, so ``hpea --help``,
+``hpea --version`` and ``hpea <command> --help`` are instant; each subcommand's code is imported
+when it runs (:data:`COMMANDS`). ``tests/test_cli_start.py`` holds this contract.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import math
 import os
 import re
+import signal
 import sys
 from pathlib import Path
 
+# Light modules only (no numpy): the package's own __init__ already imports params.
 from hpea_analysis import __version__
-from hpea_analysis.files import AtomicGroup, OutputPathError, check_output_dir, check_output_file
-from hpea_analysis.constants import BACKENDS, FORMULATIONS
+from hpea_analysis.constants import CONTROLLER_NAMES, BACKENDS, FORMULATIONS
 from hpea_analysis.params import HPEAInputError, ParameterError
+
+#: The defaults ``hpea bench`` shows in its options, copied here so that building the parser
+#: does not import the benchmark (its modules import the controllers, scipy and numba). The
+#: names are those of :mod:`hpea_analysis.bench`, where the values live;
+#: ``tests/test_cli_start.py`` checks that the options below equal
+#: :func:`hpea_analysis.bench.command.add_arguments`'s.
+_BENCH_DEFAULTS = {
+    "V18_MIN_SAMPLES": 10_000,  # bench.goals: V18's minimum of timed calls
+    "PEER_NAMES": ("piqp_dense", "piqp_sparse", "daqp", "osqp", "cvxpy"),  # bench.peers
+    "CONTROLLERS": CONTROLLER_NAMES,  # bench.names
+    "HORIZONS": (15, 30, 60, 120),  # bench.horizon
+    "GROWTH_DURATION_S": 0.1,  # bench.horizon [s]
+    "GROWTH_ROUNDS": 3,  # bench.horizon
+    "ROUNDS": 3,  # bench.study_throughput
+}
 
 
 def _add_params(ap):
     ap.add_argument("--params", type=Path, default=None, metavar="FILE.toml",
                     help="TOML file of parameter overrides on top of Table 1")
+
+
+def _bench_arguments(ap) -> None:
+    """The options of ``hpea bench``: :func:`hpea_analysis.bench.command.add_arguments` as
+    plain data (same names, types, defaults and help)."""
+    d = _BENCH_DEFAULTS
+    ap.add_argument("--out", type=Path, default=None,
+                    help="bench document to write (default $HPEA_BENCH_JSON, else reports/bench.json, "
+                         "where `hpea report` with its default --out reads it)")
+    ap.add_argument("--params", type=Path, default=None, metavar="FILE.toml",
+                    help="TOML file of parameter overrides on top of Table 1")
+    ap.add_argument("--samples", type=int, default=d["V18_MIN_SAMPLES"],
+                    help="timed calls per controller (whole passes of the recorded samples; "
+                         f"default {d['V18_MIN_SAMPLES']}, V18's minimum)")
+    ap.add_argument("--peer-samples", type=int, default=None, help="timed calls per peer (default --samples)")
+    ap.add_argument("--peers", default=",".join(d["PEER_NAMES"]),
+                    help=f"comma-separated peers ({', '.join(d['PEER_NAMES'])}) or 'none'")
+    ap.add_argument("--controllers", default=",".join(d["CONTROLLERS"]),
+                    help=f"comma-separated controllers ({', '.join(d['CONTROLLERS'])})")
+    ap.add_argument("--no-plant", action="store_true", help="skip the plant-alone throughput")
+    ap.add_argument("--horizons", default=",".join(map(str, d["HORIZONS"])),
+                    help="N_p values of the per-sample time growth stage (issue 14 item 5; its goal "
+                         "needs 15 and 120) or 'none'")
+    ap.add_argument("--horizon-duration", type=float, default=d["GROWTH_DURATION_S"], metavar="S",
+                    help=f"length of the N_p growth scenario [s] (default {d['GROWTH_DURATION_S']:g})")
+    ap.add_argument("--horizon-rounds", type=int, default=d["GROWTH_ROUNDS"], metavar="N",
+                    help="interleaved rounds of the N_p growth stage (horizons ascending, then "
+                         f"descending, ...; a row's median is the median round's; default {d['GROWTH_ROUNDS']})")
+    ap.add_argument("--study-cases", type=int, default=8, metavar="N",
+                    help="cases of the fixed study (x 2 controllers) timed on 1 and 2 Dask workers "
+                         "(issue 15; default 8, 0 skips)")
+    ap.add_argument("--study-rounds", type=int, default=d["ROUNDS"], metavar="N",
+                    help=f"interleaved rounds of the study throughput (1, 2, 1, 2, ...; the median "
+                         f"round counts; default {d['ROUNDS']})")
+    ap.add_argument("--sched", choices=("auto", "fifo", "normal"), default="auto",
+                    help="scheduling policy of the timed loops (see the module docstring)")
+    ap.add_argument("--fail-on-goals", action="store_true", help="exit 1 when a goal is not met")
+
+
+def _name_list(text: str) -> list[str]:
+    """``"a,b"`` -> ``["a", "b"]``; ``"none"`` (or nothing) -> ``[]``. The names are checked
+    where they are defined, when the command runs."""
+    if text.strip() in ("", "none"):
+        return []
+    return [p.strip() for p in text.split(",") if p.strip()]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -79,8 +147,6 @@ def build_parser() -> argparse.ArgumentParser:
                    help="progress bar on stderr for runs longer than a few seconds (default: on a "
                         "terminal, off in CI)")
 
-    from hpea_analysis.bench.command import add_arguments as _bench_arguments
-
     b = sub.add_parser("bench", help="controller speed and closed-loop throughput against the paper "
                        "and peers (issue 7); writes reports/bench.json")
     _bench_arguments(b)
@@ -126,6 +192,28 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--findings", type=Path, default=None, metavar="FILE.toml",
                    help="expected findings about the paper (default: hpea_analysis/data/findings.toml)")
     v.add_argument("--json", action="store_true", help="print the machine-readable table on stdout")
+
+    lim = sub.add_parser("limit", help="certified lower bound on the position RMSE any controller can "
+                         "reach (convex relaxation, dual-certified)")
+    lim.add_argument("--scenario", type=Path, default=None, metavar="FILE.toml",
+                     help="reference scenario (default: scenarios/paper_identified.toml)")
+    _add_params(lim)
+    lim.add_argument("--tightenings", type=_name_list, default=None, metavar="fp_rate,stroke|none",
+                     help="comma-separated tightenings of the relaxation (fp_rate, stroke) or 'none' "
+                          "(default: the table of none, each and both)")
+    lim.add_argument("--out", type=Path, default=None, metavar="FILE.json",
+                     help="write the bounds as JSON here (default: print only)")
+
+    ach = sub.add_parser("achievable", help="best tracking the nonlinear plant can reach with the future "
+                         "known (CasADi/IPOPT trajectory optimisation, replayed on the plant)")
+    ach.add_argument("--scenario", type=Path, default=None, metavar="FILE.toml",
+                     help="reference scenario (default: scenarios/paper_identified.toml)")
+    _add_params(ach)
+    ach.add_argument("--control-dt", type=float, default=None, metavar="SECONDS",
+                     help="hold of each optimised input [s], a multiple of the plant step "
+                          "(default: hpea_analysis.analysis.achievable.DEFAULT_CONTROL_DT)")
+    ach.add_argument("--out", type=Path, default=None, metavar="FILE.json",
+                     help="write the result here (default: print only)")
     return ap
 
 
@@ -137,14 +225,51 @@ def _load_plant(path):
 
 
 def _dispatch(spec: str, args) -> int:
+    """Import ``module:function`` and call it with ``args`` (the subcommand's code is imported
+    only when it runs). A subcommand whose module is not in this installation is one line,
+    exit 1; a missing module it imports is not caught here."""
     mod, fn = spec.split(":")
-    return int(getattr(importlib.import_module(mod), fn)(args) or 0)
+    try:
+        module = importlib.import_module(mod)
+    except ModuleNotFoundError as exc:
+        if exc.name is None or not (mod == exc.name or mod.startswith(exc.name + ".")):
+            raise
+        print(f"hpea: error: `hpea {args.command}` needs {mod}, which this installation does not have",
+              file=sys.stderr)
+        return 1
+    return int(getattr(module, fn)(args) or 0)
+
+
+def cmd_limit(args) -> int:
+    """``hpea limit``: :func:`hpea_analysis.analysis.limits.cli_limit`, its ``--tightenings``
+    checked first against the module's ``TIGHTENINGS`` (an unknown name: exit 2)."""
+    if args.tightenings:
+        try:
+            from hpea_analysis.analysis import limits
+        except ModuleNotFoundError:
+            limits = None  # _dispatch says which module is missing, in one line
+        known = getattr(limits, "TIGHTENINGS", None)
+        unknown = [t for t in args.tightenings if known is not None and t not in known]
+        if unknown:
+            raise ParameterError(f"--tightenings: unknown {unknown[0]!r}; expected some of "
+                                 f"{', '.join(known)} or 'none'")
+    return _dispatch("hpea_analysis.analysis.limits:cli_limit", args)
+
+
+def cmd_achievable(args) -> int:
+    """``hpea achievable``: :func:`hpea_analysis.analysis.achievable.cli_achievable`, its
+    ``--control-dt`` checked first (finite and positive, else exit 2)."""
+    dt = args.control_dt
+    if dt is not None and not (math.isfinite(dt) and dt > 0):
+        raise ParameterError(f"--control-dt must be a finite period > 0 s, got {dt}")
+    return _dispatch("hpea_analysis.analysis.achievable:cli_achievable", args)
 
 
 def cmd_report(args) -> int:
     from hpea_analysis.report import Progress, ReportContext, build_report, write_report
 
     from hpea_analysis.control.settings import load_config
+    from hpea_analysis.files import check_output_dir
     from hpea_analysis.report.context import changed_settings
 
     config = load_config(args.params)  # the plant and every controller table, validated
@@ -265,6 +390,8 @@ def _progress_enabled(flag) -> bool:
 
 
 def _check_out(path: Path, what: str):
+    from hpea_analysis.files import check_output_file
+
     check_output_file(path, what)
 
 
@@ -288,6 +415,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from hpea_analysis.control.registry import build
     from hpea_analysis.control.settings import load_config
     from hpea_analysis.control.warmup import warm_up
+    from hpea_analysis.files import AtomicGroup, OutputPathError
     from hpea_analysis.model.plant import Plant
     from hpea_analysis.params import params_hash
     from hpea_analysis.sim.loop import SimOptions, check_in_stroke, simulate
@@ -381,6 +509,8 @@ COMMANDS = {
     "identify": "hpea_analysis.analysis.identify:cli_identify",
     "study": "hpea_analysis.study.command:cli_study",
     "tune": "hpea_analysis.study.tune:cli_tune",
+    "limit": cmd_limit,  # -> hpea_analysis.analysis.limits:cli_limit
+    "achievable": cmd_achievable,  # -> hpea_analysis.analysis.achievable:cli_achievable
 }
 
 
@@ -401,7 +531,20 @@ def _io_message(exc: OSError) -> str:
     return f"IO error on {where!r}: {what}"
 
 
-def main(argv=None) -> int:
+def _interrupted(own_process: bool) -> int:
+    """After Ctrl-C: the one line, exit status 130. When this process is the ``hpea`` command, a
+    second Ctrl-C from here to the exit (atexit handlers, a cluster's shutdown) ends it at once
+    as SIGINT does by default, with no "Exception ignored" traceback."""
+    if own_process:
+        try:
+            signal.signal(signal.SIGINT, signal.SIG_DFL)
+        except ValueError:  # not the main thread: leave SIGINT as it is
+            pass
+    print("hpea: interrupted (no partial file written)", file=sys.stderr)
+    return EXIT_INTERRUPTED
+
+
+def _run(argv) -> int:
     args = build_parser().parse_args(argv)
     target = COMMANDS[args.command]
     try:
@@ -409,9 +552,6 @@ def main(argv=None) -> int:
     except HPEAInputError as exc:
         print(f"hpea: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("hpea: interrupted (no partial file written)", file=sys.stderr)
-        return EXIT_INTERRUPTED
     except BrokenPipeError:  # `hpea scenarios | head`: the reader left; say nothing more
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
@@ -419,6 +559,19 @@ def main(argv=None) -> int:
     except OSError as exc:  # the one place IO errors become a message (issue 12 item 2)
         print(f"hpea: error: {_io_message(exc)}", file=sys.stderr)
         return EXIT_IOERR
+
+
+def main(argv=None) -> int:
+    """The ``hpea`` command (``argv`` None: this process's arguments).
+
+    Ctrl-C is caught around everything (parsing, the lazy import of the subcommand's code, which
+    raises KeyboardInterrupt from inside an import, the run, an error's message): one line,
+    exit status 130.
+    """
+    try:
+        return _run(argv)
+    except KeyboardInterrupt:
+        return _interrupted(own_process=argv is None)
 
 
 if __name__ == "__main__":
