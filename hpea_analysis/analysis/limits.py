@@ -360,6 +360,13 @@ def lower_bound(scenario, params: Params = TABLE1, *, dt: float | None = None,
         Names in :data:`TIGHTENINGS`.
     drop : iterable of str
         Names in :data:`DROPS` (tests only: the result is then not a valid bound).
+
+    Notes
+    -----
+    The default includes ``"stroke"``, valid for every run but loose (its wall impulses lower
+    the bound: 34.50 -> 2.27 mm on paper_identified.toml). For runs that stay off the end
+    stops (check ``max |x_p| < L_S/2``), ``("fp_rate", "stroke_no_contact")`` is valid and
+    tight (34.51 mm). Figures in docs/design.md.
     """
     tightenings = tuple(tightenings)
     drop = tuple(drop)
@@ -420,10 +427,10 @@ def cli_limit(args) -> int:
     results = [lower_bound(sc, params, tightenings=s) for s in sets]
     print(f"lower bound on the position RMSE, scenario {sc.name!r} ({results[0].n_samples} "
           f"samples, dt = {results[0].dt * 1e3:g} ms)")
-    print(f"{'tightenings':<20} {'bound mm':>9} {'primal mm':>10} {'gap':>9} {'solve s':>8}  status")
+    print(f"{'tightenings':<26} {'bound mm':>9} {'primal mm':>10} {'gap':>9} {'solve s':>8}  status")
     for r in results:
         name = "+".join(r.tightenings) or "none"
-        print(f"{name:<20} {r.rmse_mm:9.3f} {r.primal_rmse_mm:10.3f} {r.gap_rel:9.2e} "
+        print(f"{name:<26} {r.rmse_mm:9.3f} {r.primal_rmse_mm:10.3f} {r.gap_rel:9.2e} "
               f"{r.solve_s:8.2f}  {r.status}")
     out = getattr(args, "out", None)
     if out is not None:
