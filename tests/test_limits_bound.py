@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from hpea_analysis.analysis import metrics as M
-from hpea_analysis.analysis.limits import (DROPS, RELAXATIONS, TIGHTENINGS, LowerBound, _limits,
+from hpea_analysis.analysis.limits import (DEFAULT_TIGHTENINGS, DROPS, RELAXATIONS, TIGHTENINGS, LowerBound, _limits,
                                            _solve_piqp, build_qp, dual_bound, fp_rate_bound,
                                            lower_bound)
 from hpea_analysis.control.registry import build
@@ -169,7 +169,8 @@ def test_tightenings_monotone_and_below_runs(runs):
     fp = lower_bound(STEP, tightenings=("fp_rate",))
     sn = lower_bound(STEP, tightenings=("stroke_no_contact",))
     both = lower_bound(STEP, tightenings=("fp_rate", "stroke_no_contact"))
-    walls = lower_bound(STEP)  # default: fp_rate + stroke (wall impulses, valid with contact)
+    walls = lower_bound(STEP, tightenings=("fp_rate", "stroke"))  # wall impulses: valid with contact
+    assert lower_bound(STEP).tightenings == DEFAULT_TIGHTENINGS == ("fp_rate", "stroke_no_contact")
     tol = 1e-6  # [mm] solve noise of equal optima
     assert fp.rmse_mm >= base.rmse_mm - tol
     assert sn.rmse_mm >= base.rmse_mm - tol

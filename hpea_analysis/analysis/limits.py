@@ -30,7 +30,7 @@ import scipy.sparse as sps
 
 from hpea_analysis.params import TABLE1, Params
 
-__all__ = ["lower_bound", "LowerBound", "RELAXATIONS", "TIGHTENINGS", "DROPS", "dual_bound",
+__all__ = ["lower_bound", "LowerBound", "RELAXATIONS", "TIGHTENINGS", "DEFAULT_TIGHTENINGS", "DROPS", "dual_bound",
            "fp_rate_bound", "BoundQP", "build_qp", "cli_limit"]
 
 #: The relaxation, one line per statement; each can only make tracking easier.
@@ -65,6 +65,10 @@ TIGHTENINGS = {
     "stroke": "|x| <= L_S/2 with inelastic-wall impulses inside the convex hull of "
               "{contact within reach of the wall} u {no impulse} (valid with contact, loose)",
 }
+
+#: The tightenings :func:`lower_bound` applies unless told: valid within :data:`SCOPE` (runs
+#: off the end stops), where ``"stroke"`` would be valid with contact but loose.
+DEFAULT_TIGHTENINGS = ("fp_rate", "stroke_no_contact")
 
 #: Relaxations a test may remove on purpose (the result is then NOT a valid bound).
 DROPS = {
@@ -347,7 +351,7 @@ def _solve_piqp(qp: BoundQP):
 
 
 def lower_bound(scenario, params: Params = TABLE1, *, dt: float | None = None,
-                tightenings=("fp_rate", "stroke"), drop=()) -> LowerBound:
+                tightenings=DEFAULT_TIGHTENINGS, drop=()) -> LowerBound:
     """Certified lower bound on the RMSE [mm] any controller reaches on ``scenario``.
 
     Parameters
@@ -363,10 +367,10 @@ def lower_bound(scenario, params: Params = TABLE1, *, dt: float | None = None,
 
     Notes
     -----
-    The default includes ``"stroke"``, valid for every run but loose (its wall impulses lower
-    the bound: 34.50 -> 2.27 mm on paper_identified.toml). For runs that stay off the end
-    stops (check ``max |x_p| < L_S/2``), ``("fp_rate", "stroke_no_contact")`` is valid and
-    tight (34.51 mm). Figures in docs/design.md.
+    The default, :data:`DEFAULT_TIGHTENINGS`, bounds the runs that stay off the end stops (the
+    scope of :data:`SCOPE`; a run's ``end_stop_steps`` says whether it did). ``"stroke"``
+    instead is valid for every run but loose: its wall impulses lower the bound from 34.5 to
+    2.3 mm on paper_identified.toml (docs/design.md).
     """
     tightenings = tuple(tightenings)
     drop = tuple(drop)
@@ -434,5 +438,7 @@ def cli_limit(args) -> int:
               f"{r.solve_s:8.2f}  {r.status}")
     out = getattr(args, "out", None)
     if out is not None:
-        Path(out).write_text(json.dumps([r.to_dict() for r in results], indent=2) + "\n")
+        from hpea_analysis.files import write_json
+
+        write_json(Path(out), [r.to_dict() for r in results])
     return 0

@@ -26,7 +26,7 @@ from hpea_analysis.constants import CONTROLLER_NAMES, PAPER_SOURCE, PAPER_TABLE2
 from hpea_analysis.params import Params
 
 __all__ = [
-    "rmse_mm", "max_abs_error_mm", "mean_abs_fp_N", "mean_abs_fe_N", "calc_avg_ms", "calc_max_ms",
+    "rmse_mm", "max_abs_error_mm", "end_stop_steps", "mean_abs_fp_N", "mean_abs_fe_N", "calc_avg_ms", "calc_max_ms",
     "calc_first_ms", "calc_max_warm_ms", "calc_median_ms", "calc_p99_ms", "calc_p999_ms", "pi_calc_avg_us", "pi_calc_max_us", "segment_rmse_mm", "segment_share_of_mse",
     "timing_counts", "force_tracking_rms_N", "force_lag_fit", "step_overshoot_mm",
     "segment_peak_error_mm", "saturation_fractions",
@@ -56,6 +56,12 @@ def rmse_mm(r) -> float:
     """Position tracking RMSE over every plant step [mm]."""
     e = r.x_d - r.x_p
     return float(np.sqrt(np.mean(e * e)) * 1e3)
+
+
+def end_stop_steps(r) -> int:
+    """Plant steps spent at an end stop, |x_p| = L_S/2 (outside the scope of the lower bound
+    of :mod:`hpea_analysis.analysis.limits`, which assumes a run off the stops)."""
+    return int(np.count_nonzero(np.abs(r.x_p) >= 0.5 * r.params.L_S))
 
 
 def max_abs_error_mm(r) -> float:
@@ -236,6 +242,7 @@ def summary(r) -> dict:
         "Ts_pi_ms": r.Ts_pi * 1e3 if np.isfinite(r.Ts_pi) else None,
         "rmse_mm": rmse_mm(r),
         "max_abs_error_mm": max_abs_error_mm(r),
+        "end_stop_steps": end_stop_steps(r),
         "mean_abs_fp_N": mean_abs_fp_N(r),
         "mean_abs_fe_N": mean_abs_fe_N(r),
         "calc_avg_ms": calc_avg_ms(r),

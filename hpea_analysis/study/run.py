@@ -71,7 +71,8 @@ def _row(ri: RunInput, r) -> tuple[dict, dict]:
     we, wen = mechanical_work_J(r.F_e, r.v, r.dt_plant)
     row = {
         "rmse_mm": s["rmse_mm"], "segment_rmse_mm": s["segment_rmse_mm"],
-        "max_abs_error_mm": s["max_abs_error_mm"], "mean_abs_fp_N": s["mean_abs_fp_N"],
+        "max_abs_error_mm": s["max_abs_error_mm"], "end_stop_steps": s["end_stop_steps"],
+        "mean_abs_fp_N": s["mean_abs_fp_N"],
         "mean_abs_fe_N": s["mean_abs_fe_N"], "air_g": air_kg * 1e3,
         "air_std_L": air_kg / rho_std * 1e3, "work_pos_fp_J": wp, "work_pos_fe_J": we,
         "work_net_fp_J": wpn, "work_net_fe_J": wen,
