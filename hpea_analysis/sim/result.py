@@ -93,6 +93,48 @@ class ClosedLoopResult:
         return {k: getattr(self, k) for k in ("t", "x_d", "v_d", "a_d", "x_p", "v", "P_A", "P_B",
                                               "F_p", "F_e", "u_v", "F_pd")}
 
+    def to_pandas(self, which: str = "plant") -> "pandas.DataFrame":  # noqa: F821 - imported below
+        """The recorded time series as a :class:`pandas.DataFrame`, indexed by time ``t_s`` [s].
+
+        Parameters
+        ----------
+        which : {"plant", "controller"}
+            ``"plant"`` (default): one row per plant step (``n_steps`` rows): ``x_d_m``,
+            ``v_d_mps``, ``a_d_mps2``, ``segment`` (index into ``labels``), ``x_p_m``, ``v_mps``,
+            ``P_A_Pa``, ``P_B_Pa``, ``F_p_N``, ``F_e_N`` (applied), ``u_v1`` ... ``u_v4``
+            (applied valve commands [1]), ``F_pd_N`` (held desired pneumatic force, NaN for
+            MPC1). ``"controller"``: one row per controller sample (index ``t_ctrl``):
+            ``calc_ns``, ``status``, ``fallback``, ``qp_status``, ``iterations``,
+            ``solve_time_us``, the command as returned (``cmd_<component>``) and as applied
+            (``applied_<component>``), the components being ``F_pd_N, F_e_N`` for a force
+            command and ``u_v1 ... u_v4, F_e_N`` for a valve command, ``loop_action``,
+            ``saturated`` and ``qp_bound_violation``. The PI timings (``pi_calc_ns``) and the
+            scalars (``counters``, ``air_mass_kg``) stay on the result.
+        """
+        import pandas as pd
+
+        if which == "plant":
+            columns = {"x_d_m": self.x_d, "v_d_mps": self.v_d, "a_d_mps2": self.a_d,
+                       "segment": self.segment, "x_p_m": self.x_p, "v_mps": self.v,
+                       "P_A_Pa": self.P_A, "P_B_Pa": self.P_B, "F_p_N": self.F_p, "F_e_N": self.F_e,
+                       **{f"u_v{i + 1}": self.u_v[:, i] for i in range(self.u_v.shape[1])},
+                       "F_pd_N": self.F_pd}
+            index = self.t
+        elif which == "controller":
+            parts = (["F_pd_N", "F_e_N"] if self.kind == "force"
+                     else [f"u_v{i + 1}" for i in range(self.cmd.shape[1] - 1)] + ["F_e_N"])
+            columns = {"calc_ns": self.calc_ns, "status": list(self.status),
+                       "fallback": list(self.fallback), "qp_status": list(self.qp_status),
+                       "iterations": self.iterations, "solve_time_us": self.solve_time_us,
+                       **{f"cmd_{n}": self.cmd[:, i] for i, n in enumerate(parts)},
+                       **{f"applied_{n}": self.cmd_applied[:, i] for i, n in enumerate(parts)},
+                       "loop_action": list(self.loop_action), "saturated": self.saturated,
+                       "qp_bound_violation": self.qp_bound_violation}
+            index = self.t_ctrl
+        else:
+            raise ValueError(f"which = {which!r}; expected 'plant' or 'controller'")
+        return pd.DataFrame(columns, index=pd.Index(index, name="t_s"), copy=True)
+
 
 def timeseries_columns(r: ClosedLoopResult) -> tuple[list[str], np.ndarray]:
     """Per-step columns with their units (for CSV): names and an (N, 13) array."""
