@@ -1,4 +1,4 @@
-"""The README's "As a library" block runs as printed and gives a sensible tracking error."""
+"""The README's "As a library" block runs as printed, from one import, and gives a sensible tracking error."""
 
 from __future__ import annotations
 
@@ -28,14 +28,20 @@ def library_block() -> str:
 
 def test_readme_library_block_runs_and_tracks():
     code = library_block()
-    assert len([ln for ln in code.splitlines() if ln.strip() and not ln.startswith(("from ", "import "))]) <= 5
+    lines = [ln for ln in code.splitlines() if ln.strip()]
+    imports = [ln for ln in lines if ln.startswith(("from ", "import "))]
+    assert imports == ["import hpea_analysis as hpea"], "one import line, the public face"
+    assert len(lines) - len(imports) <= 5
     ns: dict = {}
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
         exec(compile(code, str(README), "exec"), ns)  # noqa: S102 - our own README
-    rmse, fe = (float(v) for v in out.getvalue().split())
+    first, *table = out.getvalue().splitlines()
+    rmse = float(first)
     assert math.isfinite(rmse) and RMSE_BAND_MM[0] < rmse < RMSE_BAND_MM[1]
-    assert 0.0 <= fe <= 30.0  # |F_e| <= F_e_max
+    head = "\n".join(table)  # pandas' repr; its width and column elision depend on the console
+    assert "x_d_m" in head and "t_s" in head and "0.0020" in head  # five samples from t = 0
     r = ns["result"]
+    assert 0.0 <= ns["hpea"].summary(r)["mean_abs_fe_N"] <= r.params.F_e_max
     assert r.completed and r.params.m_L == 12.0 and ns["controller"].horizon == 10
     assert r.counters["bound_violations"] == 0 and r.counters["rate_violations"] == 0
