@@ -46,6 +46,7 @@ SECTION_BUILDERS: list[tuple[str, str]] = [
     ("mpc_design", "hpea_analysis.report.sections.mpc_design:mpc_design_section"),
     ("identified", "hpea_analysis.report.sections.identified:identified_section"),
     ("table2", "hpea_analysis.report.sections.closed_loop:table2_section"),
+    ("physical_limit", "hpea_analysis.report.sections.limits:physical_limit_section"),
     ("figures", "hpea_analysis.report.sections.closed_loop:figures_section"),
     ("sensitivity", "hpea_analysis.report.sections.closed_loop:sensitivity_section"),
     ("study", "hpea_analysis.report.sections.study:study_section"),

@@ -23,6 +23,8 @@ These sections render them.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from hpea_analysis.analysis import closed_loop as CL
@@ -30,6 +32,7 @@ from hpea_analysis.analysis import metrics as M
 from hpea_analysis.control.settings import LinearPDSettings, MPC2Settings, MPC3Settings
 from hpea_analysis.report.blocks import Bullets, Figure, Section, Table, Text
 from hpea_analysis.report.labels import COLOR, LABEL, LINESTYLE, OFMPC, OFMPC_LABEL
+from hpea_analysis.report.limits import report_limit
 from hpea_analysis.report.runs import (LIMIT_TAIL_S, closed_loop_runs, identified_scenario, limit_step_scenario,
                                        own_limit_runs, own_runs, report_scenario)
 from hpea_analysis.control.registry import CONTROLLER_NAMES
@@ -189,6 +192,10 @@ def _own_blocks(ctx, runs, summ, own_summ, sc) -> tuple[list, dict]:
 
 # ---------------------------------------------------------------------------- table 2
 
+def _ratio(x):
+    return round(x, 3) if isinstance(x, float) and math.isfinite(x) else "n/a"
+
+
 def _fmt_pct(x):
     return "n/a" if not np.isfinite(x) else f"{x:+.1f} %"
 
@@ -215,6 +222,7 @@ def table2_section(ctx) -> Section:
         cols += [f"{LABEL[n]} paper", f"{LABEL[n]} ours"]
     cols.append(OFMPC_LABEL)
     t2_rows = [row + [so[key]] for row, (key, _, _) in zip(M.table2_rows(summ), M.TABLE2_ROWS)]
+    every_summ = {**summ, **own_summ}
     changed = [LABEL[n] for n in CONTROLLER_NAMES if n in getattr(ctx, "settings", {})]
     t2 = Table(cols, t2_rows, caption="Table 2: the paper's numbers and ours side by "
                "side (ours: Python + PIQP on this machine; paper: MATLAB + YALMIP, Intel Core i5)"
@@ -222,6 +230,18 @@ def table2_section(ctx) -> Section:
                   if changed else "")
                + f"; last column: {OFMPC_LABEL}, our own controller on the same run conditions, not one of "
                "the paper's (no paper figure)")
+    lim = report_limit(ctx, {**summ, **own_summ})
+    lb_mm = lim["record"]["lower_bound"]["rmse_mm"]
+    ach_mm = lim["record"].get("achievable", {}).get("rmse_mm", float("nan"))
+    dist_names = [n for n in (*CONTROLLER_NAMES, OFMPC) if n in lim["distance"]]
+    dist_tab = Table(["Row"] + [LABEL[n] for n in dist_names],
+                     [["RMSE / lower bound"] + [_ratio(lim["distance"][n]["over_lower_bound"]) for n in dist_names],
+                      ["RMSE / achievable"] + [_ratio(lim["distance"][n]["over_achievable"]) for n in dist_names],
+                      ["end-stop steps (outside the bound's scope if > 0)"]
+                      + [every_summ[n]["end_stop_steps"] for n in dist_names]],
+                     caption=f"Distance to the physical limit on this run: certified lower bound {lb_mm:.2f} mm"
+                     + (f", achievable {ach_mm:.2f} mm" if ach_mm == ach_mm else ", achievable not computed")
+                     + " (section 'The physical limit')")
     claims = M.claims_table(summ)
     claim_rows = [[c["claim"], c["paper_pct"], round(c["paper_table2_pct"], 1), _fmt_pct(c["ours_pct"]),
                    "yes" if c["ordering_holds"] else "NO", "yes" if c["within_10_points"] else "no"]
@@ -389,6 +409,7 @@ def table2_section(ctx) -> Section:
              f"{ref.duration:g} s. Figures 4-8 are in the next section; Table 2's last column and Figure 9 "
              f"are {OFMPC_LABEL}, our own controller (below the paper's comparisons)."),
         t2,
+        dist_tab,
         Text(f"Ranking by RMSE, ours: **{ours_rank}**; the paper's: {paper_rank}."),
         Table(["Claim (Section 4, abstract)", "paper [%]", "paper's Table 2 implies [%]", "ours",
                "ordering holds", "within 10 points"], claim_rows,
@@ -427,6 +448,8 @@ def table2_section(ctx) -> Section:
                       **{k: own_cmp[k] for k in ("reduction_vs_mpc3_pct", "goal_judged", "goal_met")}}
     results["claims_ordering_holds"] = n_order
     results["ranking"] = M.ranking(summ)
+    results["distance_to_limit"] = {"lower_bound_mm": lb_mm, "achievable_mm": ach_mm,
+                                    **{n: lim["distance"][n] for n in dist_names}}
     timings = {n: {"calc_avg_ms": summ[n]["calc_avg_ms"], "calc_max_ms": summ[n]["calc_max_ms"],
                    "calc_first_ms": summ[n]["calc_first_ms"],
                    "calc_max_warm_ms": summ[n]["calc_max_warm_ms"], "calc_median_ms": summ[n]["calc_median_ms"],
