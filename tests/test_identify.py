@@ -1,5 +1,6 @@
-"""The trajectory family and the inverse problem of issue 17 (hpea_analysis.sim.family,
-hpea_analysis.analysis.identify), and the shipped identified trajectory."""
+"""The trajectory families and the inverse problem of issue 17 (hpea_analysis.sim.family,
+hpea_analysis.analysis.identify), and the shipped identified trajectories (the current one and
+v1). The wide family and admissibility: tests/test_identify_admissible.py."""
 
 from __future__ import annotations
 
@@ -11,13 +12,16 @@ import pytest
 
 from hpea_analysis.analysis import identify as I
 from hpea_analysis.cli import main
-from hpea_analysis.sim.family import (FAMILY_PARAMETERS, FamilyError, TrajectoryFamily,
-                                      default_family, family_scenario)
+from hpea_analysis.sim.family import (V1_PARAMETERS, FamilyError, TrajectoryFamily, family_scenario,
+                                      member_theta, v1_family)
 from hpea_analysis.sim.scenarios import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED_SCENARIO = ROOT / I.SCENARIO_FILE
 SHIPPED_SET = ROOT / I.MATCHING_SET_FILE
+#: The first identification (v1 family; physically inadmissible, kept for the record).
+V1_SCENARIO = ROOT / "scenarios" / "paper_identified_v1.toml"
+V1_SET = ROOT / "studies" / "paper_matching_set_v1.toml"
 
 #: A deterministic rerun of the same scenario: only the last digits may differ (none expected).
 RTOL_RERUN = 1e-9
@@ -32,12 +36,12 @@ _TRUTH = {**_FIXED, "sine4_amp_m": 0.07, "sine4_s": 1.0}
 
 
 def _reduced_family() -> TrajectoryFamily:
-    return TrajectoryFamily.from_bounds({**{k: (v, v) for k, v in _FIXED.items()}, **_FREE})
+    return TrajectoryFamily.from_bounds({**{k: (v, v) for k, v in _FIXED.items()}, **_FREE}, kind="v1")
 
 
 def test_family_scenario_shape_and_stroke():
-    fam = default_family()
-    assert fam.free_names == tuple(FAMILY_PARAMETERS)
+    fam = v1_family()
+    assert fam.free_names == tuple(V1_PARAMETERS)
     for corner in ([0.0] * len(fam.free_names), [1.0] * len(fam.free_names)):
         sc = family_scenario(fam.theta_from_unit(corner))
         ref = sc.reference(5e-4)
@@ -87,12 +91,15 @@ def test_inverse_problem_recovers_a_known_trajectory():
     assert res.members and all(I.is_match(m.figures, target) for m in res.members)
 
 
-@pytest.mark.skipif(not SHIPPED_SET.exists(), reason="no shipped matching set")
-def test_shipped_identified_trajectory_reproduces_its_figures():
-    sc = load_scenario(SHIPPED_SCENARIO)
-    data = tomllib.loads(SHIPPED_SET.read_text(encoding="utf-8"))
+@pytest.mark.parametrize("scenario_path, set_path", [(SHIPPED_SCENARIO, SHIPPED_SET), (V1_SCENARIO, V1_SET)],
+                         ids=["current", "v1"])
+def test_shipped_identified_trajectory_reproduces_its_figures(scenario_path, set_path):
+    if not set_path.exists():
+        pytest.skip(f"no shipped matching set {set_path.name}")
+    sc = load_scenario(scenario_path)
+    data = tomllib.loads(set_path.read_text(encoding="utf-8"))
     best = data["best"]
-    theta = {k: best[k] for k in FAMILY_PARAMETERS}
+    theta = member_theta(best)
     assert sc.segments == family_scenario(theta).segments
     fresh = I._run_linear(I.TABLE1, sc)
     for k in I.FIGURE_KEYS:
@@ -104,12 +111,12 @@ def test_shipped_identified_trajectory_reproduces_its_figures():
 def test_envelope_is_the_smallest_misfit_per_bin():
     """Hand-made runs: bins of [0, 1] in tenths; misfit = max |figure / target - 1| / tol."""
     fam = TrajectoryFamily.from_bounds({**{k: (v, v) for k, v in _TRUTH.items() if k != "sine4_s"},
-                                        "sine4_s": (0.5, 1.5)})
+                                        "sine4_s": (0.5, 1.5)}, kind="v1")
     (b,) = [x for x in fam.bounds if x.free]
     target = {k: 10.0 for k in I.FIGURE_KEYS}
 
     def ev(s, rel):  # a run at sine4_s = s whose figures are off by rel (misfit rel / TOL_REL)
-        th = tuple((k, s if k == "sine4_s" else _TRUTH[k]) for k in FAMILY_PARAMETERS)
+        th = tuple((k, s if k == "sine4_s" else _TRUTH[k]) for k in V1_PARAMETERS)
         return I.Evaluation(th, {k: 10.0 * (1 + rel) for k in I.FIGURE_KEYS}, "sobol")
 
     env = I._envelope(b, [ev(0.52, 0.10), ev(0.55, 0.02), ev(1.5, 0.05)], target, I.TOL_REL)
@@ -125,7 +132,7 @@ def test_shipped_matching_set_agrees_with_its_summary():
     shipped = I.load_shipped()
     data, summ = shipped["matching_set"], shipped["summary"]["identify"]
     members = data.get("member", [])
-    assert [{k: m[k] for k in FAMILY_PARAMETERS} for m in members] == [m["theta"] for m in summ["members"]]
+    assert [member_theta(m) for m in members] == [m["theta"] for m in summ["members"]]
     assert [m["origin"] for m in members] == [m["origin"] for m in summ["members"]]
     assert data["meta"]["n_member_origins"] == len({m["origin"] for m in members})
     assert data["meta"]["n_starts"] == summ["n_starts"]

@@ -20,6 +20,18 @@ our own reproduction of Table 2 on fixed trajectories differs from step-size and
 choices by a few percent; a match tighter than 5 % would be fitting those unknowns, not the
 trajectory.
 
+Admissibility ("The physical limit"): a trajectory on which no controller can reach the
+paper's MPC figures cannot be the paper's. With ``admissible=True`` :func:`identify` also asks
+for a certified lower bound (:func:`hpea_analysis.analysis.limits.lower_bound`) on the RMSE any
+controller can reach of at most every published MPC RMSE (44.7, 29.9, 23.9 mm: at most
+:data:`ADMISSIBLE_RMSE_MM`). The MPC figures are constraints, never targets: nothing about the
+MPCs is fitted. Every run of the search also computes a cheap *screening* bound (the same
+relaxation on a :data:`SCREEN_DT_S` grid without the optional tightenings); the least-squares
+residuals get one more entry, the screening bound's excess over :data:`SCREEN_TARGET_MM`
+(a penalty, zero when below); the candidates (linear match and screening bound <= the limit)
+are then confirmed with the certified bound on the plant grid, and the *admissible set* is the
+confirmed ones.
+
 The closed loop is called in exactly one place, :func:`_run_controller`.
 """
 
@@ -35,10 +47,16 @@ import numpy as np
 from hpea_analysis.analysis import metrics
 from hpea_analysis.constants import CONTROLLER_NAMES
 from hpea_analysis.params import TABLE1, Params
-from hpea_analysis.sim.family import FAMILY_PARAMETERS, TrajectoryFamily, family_scenario
+from hpea_analysis.sim.family import TrajectoryFamily, family_scenario
 
 __all__ = [
     "TOL_REL",
+    "ADMISSIBLE_RMSE_MM",
+    "SCREEN_DT_S",
+    "SCREEN_TARGET_MM",
+    "screen_bound_mm",
+    "certified_bound",
+    "is_admissible",
     "MIN_SATURATION_EVENTS",
     "PINNED_REL_SPAN",
     "FIGURE_KEYS",
@@ -72,6 +90,24 @@ DIFF_STEP = 0.02
 #: number of starts is the descent budget over this many Jacobians, so a larger budget buys
 #: more independent descents rather than longer ones (four long descents cluster the set).
 JACOBIANS_PER_START = 8
+#: Admissibility: the certified lower bound on any controller's RMSE must not exceed any
+#: published MPC RMSE (Table 2: 44.7, 29.9, 23.9 mm), i.e. their smallest [mm].
+ADMISSIBLE_RMSE_MM = float(min(metrics.PAPER_TABLE2[c]["rmse_mm"] for c in ("mpc1", "mpc2", "mpc3")))
+#: Grid of the screening bound [s]: 10 plant steps. On the v1 trajectory it gives 33.6 mm
+#: against 34.5 mm on the plant grid (same relaxation, no tightenings; 0.24 s against 4.9 s).
+SCREEN_DT_S = 5e-3
+#: The screening bound the search aims below [mm]: 5 % under the limit, room for the plant
+#: grid's certificate being a little higher than the screen (2.6 % on the v1 trajectory).
+SCREEN_TARGET_MM = 0.95 * ADMISSIBLE_RMSE_MM
+#: Tightenings of the certificate: none, the base relaxation (valid for runs that never touch
+#: the end stops), about 5 s on a 20 s trajectory. Tightenings only raise the bound; on the
+#: shipped best, fp_rate raised it by 0.05 % (21.438 -> 21.448 mm) for 27 s of solving, so the
+#: whole candidate set is certified with the base relaxation and the best (with the member
+#: nearest the limit) is rechecked with ``lower_bound``'s default tightenings.
+CERT_TIGHTENINGS: tuple = ()
+#: Most candidates confirmed with the certified bound (spread evenly over the candidates, best
+#: first); the others are reported as candidates, not members.
+MAX_CONFIRM = 200
 #: The three Table 2 figures matched.
 FIGURE_KEYS = ("rmse_mm", "mean_abs_fp_N", "mean_abs_fe_N")
 #: Controllers of Table 2, in its column order.
@@ -110,6 +146,39 @@ def linear_figures(theta: Mapping[str, float], params: Params = TABLE1) -> dict:
     return _run_linear(params, family_scenario(theta))
 
 
+def screen_bound_mm(scenario, params: Params = TABLE1) -> float:
+    """Screening lower bound [mm]: :func:`~hpea_analysis.analysis.limits.lower_bound` on a
+    :data:`SCREEN_DT_S` grid without tightenings (for the search; not the certificate)."""
+    from hpea_analysis.analysis.limits import lower_bound
+
+    return float(lower_bound(scenario, params, dt=SCREEN_DT_S, tightenings=()).rmse_mm)
+
+
+def certified_bound(scenario, params: Params = TABLE1, tightenings=None) -> dict:
+    """The certified lower bound on the plant grid with ``tightenings`` (default
+    :data:`CERT_TIGHTENINGS`): :meth:`~hpea_analysis.analysis.limits.LowerBound.to_dict` less
+    the assumptions."""
+    from hpea_analysis.analysis.limits import lower_bound
+
+    tt = CERT_TIGHTENINGS if tightenings is None else tuple(tightenings)
+    d = lower_bound(scenario, params, tightenings=tt).to_dict()
+    d.pop("assumptions", None)
+    return d
+
+
+def is_admissible(figures: Mapping, target: Mapping, tol: float = TOL_REL) -> bool:
+    """A linear match (:func:`is_match`) whose certified bound ``bound_mm`` is at most
+    :data:`ADMISSIBLE_RMSE_MM`."""
+    b = figures.get("bound_mm")
+    return bool(is_match(figures, target, tol) and b is not None and b <= ADMISSIBLE_RMSE_MM)
+
+
+def _penalty(figures: Mapping, tol: float = TOL_REL) -> float:
+    """Screening bound's excess over :data:`SCREEN_TARGET_MM` in units of ``tol`` of the limit."""
+    b = figures.get("bound_screen_mm")
+    return 0.0 if b is None else max(0.0, (b - SCREEN_TARGET_MM) / (tol * ADMISSIBLE_RMSE_MM))
+
+
 def residuals(figures: Mapping[str, float], target: Mapping[str, float], tol: float = TOL_REL) -> np.ndarray:
     """``(figure / target - 1) / tol`` per :data:`FIGURE_KEYS`: |r| <= 1 is within tolerance."""
     return np.array([(figures[k] / target[k] - 1.0) / tol for k in FIGURE_KEYS])
@@ -128,7 +197,7 @@ def is_match(figures: Mapping[str, float], target: Mapping[str, float], tol: flo
 class Evaluation:
     """One family member and its linear-controller figures.
 
-    ``theta`` is a tuple of ``(name, value)`` pairs in :data:`FAMILY_PARAMETERS` order;
+    ``theta`` is a tuple of ``(name, value)`` pairs in the family's parameter order;
     ``figures`` holds the keys of :func:`_run_controller`; ``origin`` says which part of the
     search made the run (``"sobol"``, ``"start K"`` for the K-th least-squares descent,
     ``"profile"``).
@@ -146,14 +215,27 @@ class Evaluation:
         """Largest |residual| (<= 1: within tolerance)."""
         return float(np.max(np.abs(residuals(self.figures, target, tol))))
 
+    def score(self, target, tol=TOL_REL) -> float:
+        """Largest of the misfit and the screening bound's penalty (the admissible search's
+        objective; the misfit alone when no screening bound was computed)."""
+        return max(self.misfit(target, tol), _penalty(self.figures, tol))
 
-def _evaluate(params, theta: Mapping[str, float], origin: str = "") -> Evaluation:
-    th = tuple((k, float(theta[k])) for k in FAMILY_PARAMETERS)
-    return Evaluation(th, linear_figures(dict(th), params), origin)
+
+def _evaluate(params, theta: Mapping[str, float], origin: str = "", screen: bool = False) -> Evaluation:
+    th = tuple((k, float(v)) for k, v in theta.items())
+    sc = family_scenario(dict(th))
+    figs = _run_linear(params, sc)
+    if screen:
+        figs["bound_screen_mm"] = screen_bound_mm(sc, params)
+    return Evaluation(th, figs, origin)
 
 
-def _eval_batch(params, family: TrajectoryFamily, units) -> list:
-    return [_evaluate(params, family.theta_from_unit(u), "sobol") for u in units]
+def _eval_batch(params, family: TrajectoryFamily, units, screen: bool = False) -> list:
+    return [_evaluate(params, family.theta_from_unit(u), "sobol", screen) for u in units]
+
+
+def _certify(params, theta: Mapping[str, float]) -> dict:
+    return certified_bound(family_scenario(dict(theta)), params)
 
 
 def _eval_thetas(params, thetas) -> list:
@@ -165,8 +247,9 @@ class _BudgetSpent(Exception):
 
 
 def _least_squares_start(params, family: TrajectoryFamily, u0, target, tol, max_evals: int,
-                         origin: str = "") -> list:
-    """One least-squares descent from ``u0``; every evaluation it made (at most ``max_evals``)."""
+                         origin: str = "", screen: bool = False) -> list:
+    """One least-squares descent from ``u0``; every evaluation it made (at most ``max_evals``).
+    With ``screen`` the residuals have a fourth entry, the screening bound's penalty."""
     from scipy.optimize import least_squares
 
     done: list = []
@@ -174,9 +257,10 @@ def _least_squares_start(params, family: TrajectoryFamily, u0, target, tol, max_
     def fun(u):
         if len(done) >= max_evals:
             raise _BudgetSpent
-        ev = _evaluate(params, family.theta_from_unit(np.clip(u, 0.0, 1.0)), origin)
+        ev = _evaluate(params, family.theta_from_unit(np.clip(u, 0.0, 1.0)), origin, screen)
         done.append(ev)
-        return residuals(ev.figures, target, tol)
+        r = residuals(ev.figures, target, tol)
+        return np.r_[r, _penalty(ev.figures, tol)] if screen else r
 
     try:
         least_squares(fun, np.asarray(u0, float), bounds=(0.0, 1.0), method="trf",
@@ -211,7 +295,17 @@ class IdentifyResult:
     members : tuple of Evaluation
         The matching set, smallest misfit first.
     identifiability : dict
-        See :func:`identifiability`.
+        See :func:`identifiability` (over ``members``).
+    admissible : bool
+        True when the search asked for admissibility (``members`` is then the admissible set).
+    n_candidates : int
+        Linear matches whose screening bound is <= :data:`ADMISSIBLE_RMSE_MM` (admissible search).
+    n_confirmed : int
+        Candidates given the certified bound.
+    linear_members : int
+        Linear matches among all runs (the v1 notion of the matching set), admissible or not.
+    best_linear : Evaluation or None
+        The smallest linear misfit of all runs, bound aside (admissible search).
     """
 
     family: TrajectoryFamily
@@ -224,6 +318,11 @@ class IdentifyResult:
     best: Evaluation
     members: tuple
     identifiability: Mapping
+    admissible: bool = False
+    n_candidates: int = 0
+    n_confirmed: int = 0
+    linear_members: int = 0
+    best_linear: Evaluation | None = None
 
     @property
     def member_origins(self) -> dict[str, int]:
@@ -245,7 +344,16 @@ class IdentifyResult:
                          "is_match": is_match(self.best.figures, self.target, self.tol)},
                 "members": [{"theta": m.theta_dict, "figures": dict(m.figures), "origin": m.origin}
                             for m in self.members],
-                "identifiability": self.identifiability}
+                "identifiability": self.identifiability,
+                "family": self.family.kind, "admissible": self.admissible,
+                "admissible_rmse_mm": ADMISSIBLE_RMSE_MM if self.admissible else None,
+                "screen_dt_s": SCREEN_DT_S if self.admissible else None,
+                "screen_target_mm": SCREEN_TARGET_MM if self.admissible else None,
+                "n_candidates": self.n_candidates, "n_confirmed": self.n_confirmed,
+                "linear_members": self.linear_members,
+                "best_linear": None if self.best_linear is None else
+                {"theta": self.best_linear.theta_dict, "figures": dict(self.best_linear.figures),
+                 "misfit": self.best_linear.misfit(self.target, self.tol)}}
 
 
 def _progress(total, desc, progress):
@@ -292,7 +400,8 @@ def _distinct_starts(units: np.ndarray, order: np.ndarray, n: int, min_dist: flo
 
 def identify(family: TrajectoryFamily, params: Params = TABLE1, target: Mapping | None = None,
              tol: float = TOL_REL, seed: int = 0, budget: int = 1200, workers: int = 2,
-             n_starts: int | None = None, profile_points: int = 9, progress=None) -> IdentifyResult:
+             n_starts: int | None = None, profile_points: int = 9, progress=None,
+             admissible: bool = False, max_confirm: int = MAX_CONFIRM) -> IdentifyResult:
     """Find the family members whose linear run matches ``target`` (default: the paper's).
 
     Parameters
@@ -308,8 +417,8 @@ def identify(family: TrajectoryFamily, params: Params = TABLE1, target: Mapping 
     seed : int
         Seed of the scrambled Sobol screening (the whole search is deterministic given it).
     budget : int
-        Linear runs for the search: about 40 % Sobol screening (a power of two), the rest split
-        over the least-squares starts.
+        Runs for the search (each a linear run, plus a screening bound when ``admissible``):
+        about 40 % Sobol screening (a power of two), the rest split over the least-squares starts.
     workers : int
         Processes (``ProcessPoolExecutor``); 1 runs in this process.
     n_starts : int, optional
@@ -319,46 +428,75 @@ def identify(family: TrajectoryFamily, params: Params = TABLE1, target: Mapping 
         Points per parameter of the misfit slice through the best run (0: none).
     progress : bool or None
         tqdm bars on stderr (None: only on a terminal).
+    admissible : bool
+        Also require the certified lower bound <= :data:`ADMISSIBLE_RMSE_MM` (see the module
+        docstring): the search minimises the linear misfit with the screening bound's penalty,
+        and ``members`` is the admissible set (candidates confirmed with the certified bound,
+        at most ``max_confirm`` of them).
     """
     from scipy.stats import qmc
 
     target = dict(target or paper_target())
     free = family.free_names
     d = len(free)
+    score = (lambda e: e.score(target, tol)) if admissible else (lambda e: e.misfit(target, tol))
     if d == 0:
-        ev = _evaluate(params, family.theta_from_unit([]))
-        members = (ev,) if is_match(ev.figures, target, tol) else ()
-        return IdentifyResult(family, target, tol, seed, budget, 1, 0, ev, members,
-                              identifiability(family, members, [], ev, target, tol))
-    n_screen = 2 ** int(math.floor(math.log2(max(4, 0.4 * budget))))
-    n_starts = n_starts or max(2, (budget - n_screen) // (JACOBIANS_PER_START * (d + 1)))
-    per_start = max(2 * (d + 1), (budget - n_screen) // n_starts)
-    units = qmc.Sobol(d, scramble=True, seed=seed).random(n_screen)
-    chunk = 8
-    batches = [units[i:i + chunk] for i in range(0, n_screen, chunk)]
-    screened = [ev for b in _map(_eval_batch, [(params, family, b) for b in batches], workers,
-                                 "identify: Sobol screening", progress, [len(b) for b in batches])
-                for ev in b]
-    mis = np.array([ev.misfit(target, tol) for ev in screened])
-    starts = _distinct_starts(units, np.argsort(mis, kind="stable"), n_starts)
-    descents = _map(_least_squares_start,
-                    [(params, family, units[i], target, tol, per_start, f"start {k}")
-                     for k, i in enumerate(starts)], workers,
-                    "identify: least squares", progress)
-    evals = screened + [ev for dsc in descents for ev in dsc]
-    best = min(evals, key=lambda e: e.misfit(target, tol))
+        ev = _evaluate(params, family.theta_from_unit([]), screen=admissible)
+        evals = [ev]
+        starts = []
+    else:
+        n_screen = 2 ** int(math.floor(math.log2(max(4, 0.4 * budget))))
+        n_starts = n_starts or max(2, (budget - n_screen) // (JACOBIANS_PER_START * (d + 1)))
+        per_start = max(2 * (d + 1), (budget - n_screen) // n_starts)
+        units = qmc.Sobol(d, scramble=True, seed=seed).random(n_screen)
+        chunk = 8
+        batches = [units[i:i + chunk] for i in range(0, n_screen, chunk)]
+        screened = [ev for bt in _map(_eval_batch, [(params, family, bt, admissible) for bt in batches],
+                                      workers, "identify: Sobol screening", progress,
+                                      [len(bt) for bt in batches])
+                    for ev in bt]
+        mis = np.array([score(ev) for ev in screened])
+        starts = _distinct_starts(units, np.argsort(mis, kind="stable"), n_starts)
+        descents = _map(_least_squares_start,
+                        [(params, family, units[i], target, tol, per_start, f"start {k}", admissible)
+                         for k, i in enumerate(starts)], workers,
+                        "identify: least squares", progress)
+        evals = screened + [ev for dsc in descents for ev in dsc]
     seen = set()
-    members = []
-    for ev in sorted(evals, key=lambda e: e.misfit(target, tol)):
+    matches = []
+    for ev in sorted(evals, key=score):
         key = tuple(round(v, 9) for _, v in ev.theta)
         if key in seen or not is_match(ev.figures, target, tol):
             continue
         seen.add(key)
-        members.append(ev)
+        matches.append(ev)
+    best_linear = min(evals, key=lambda e: e.misfit(target, tol))
+    n_cand = n_conf = 0
+    if admissible:
+        cands = [ev for ev in matches if ev.figures["bound_screen_mm"] <= ADMISSIBLE_RMSE_MM]
+        n_cand = len(cands)
+        pick = _pick(len(cands), max_confirm)
+        certs = _map(_certify, [(params, cands[i].theta_dict) for i in pick], workers,
+                     "identify: certified bounds", progress)
+        n_conf = len(pick)
+        members = []
+        for i, cert in zip(pick, certs):
+            ev = cands[i]
+            figs = {**ev.figures, "bound_mm": float(cert["rmse_mm"]), "bound_status": cert["status"],
+                    "bound_tightenings": list(cert["tightenings"]), "bound_dt_s": cert["dt"]}
+            ev2 = Evaluation(ev.theta, figs, ev.origin)
+            if is_admissible(figs, target, tol):
+                members.append(ev2)
+        # the best: the admissible member of smallest misfit, else the run of smallest score
+        best = min(members, key=lambda e: e.misfit(target, tol)) if members else min(evals, key=score)
+    else:
+        members = matches
+        best = best_linear
     prof = _profile(family, params, best, target, tol, profile_points, workers, progress)
     return IdentifyResult(family, target, tol, seed, budget, len(evals), len(starts), best,
                           tuple(members),
-                          identifiability(family, members, prof, best, target, tol, evals))
+                          identifiability(family, members, prof, best, target, tol, evals),
+                          admissible, n_cand, n_conf, len(matches), best_linear if admissible else None)
 
 
 def _profile(family, params, best, target, tol, points, workers, progress) -> list:
@@ -586,7 +724,8 @@ def _member_row(ev: Evaluation) -> dict:
             "valve_saturation_events": int(f["valve_saturation_events"]),
             "F_e_saturation_events": int(f["F_e_saturation_events"]),
             "valve_at_1": float(f["valve_at_1"]), "F_e_at_limit": float(f["F_e_at_limit"]),
-            "origin": ev.origin}
+            "origin": ev.origin,
+            **{k: f[k] for k in ("bound_screen_mm", "bound_mm") if f.get(k) is not None}}
 
 
 def _figures_comment(f: Mapping, target: Mapping) -> list:
@@ -594,9 +733,22 @@ def _figures_comment(f: Mapping, target: Mapping) -> list:
             for k in FIGURE_KEYS]
 
 
+def _bound_comment(res: IdentifyResult) -> list:
+    if not res.admissible:
+        return []
+    return ["# Admissible (\"The physical limit\"): also the certified lower bound on the RMSE any",
+            "# controller can reach (hpea_analysis.analysis.limits.lower_bound, plant grid) is at most",
+            f"# every published MPC RMSE, i.e. <= meta.admissible_rmse_mm = {ADMISSIBLE_RMSE_MM:g} mm; bound_mm",
+            "# per member (bound_screen_mm: the search's screening bound on a meta.screen_dt_s grid).",
+            f"# Search: {res.n_evaluations} runs, {res.linear_members} linear matches, {res.n_candidates} "
+            f"candidates (screen <= {ADMISSIBLE_RMSE_MM:g} mm), {res.n_confirmed} certified, "
+            f"{len(res.members)} admissible."]
+
+
 def matching_set_toml(res: IdentifyResult, command: str, table2: Table2Result | None = None) -> str:
     """The matching set as TOML: ``[meta]`` (tolerance, seed, bounds, command), ``[best]`` and
-    one ``[[member]]`` table per member (family parameters and linear figures)."""
+    one ``[[member]]`` table per member (family parameters and linear figures; with an
+    admissible search also ``bound_screen_mm`` and the certified ``bound_mm``)."""
     lines = ["# The trajectories of the family (hpea_analysis.sim.family) whose linear-controller run",
              "# matches the paper's Table 2 linear column within meta.tolerance_rel on each figure and",
              "# shows at least meta.min_saturation_events valve and F_e saturation events (issue 17).",
@@ -606,13 +758,20 @@ def matching_set_toml(res: IdentifyResult, command: str, table2: Table2Result | 
              "# linear figures (rmse_mm [mm], mean_abs_fp_N, mean_abs_fe_N [N], saturation counts)",
              "# and origin (the part of the search that made the run: sobol, or start K for the",
              "# K-th least-squares descent).",
-             f"# Regenerate: {command}"]
+             f"# Family: meta.family = {res.family.kind!r} (hpea_analysis.sim.family; member_theta reads both)."]
+    lines += _bound_comment(res)
+    lines += [f"# Regenerate: {command}"]
     meta = {"tolerance_rel": res.tol, "seed": res.seed, "budget": res.budget,
             "n_evaluations": res.n_evaluations, "n_starts": res.n_starts,
             "n_members": len(res.members), "n_member_origins": len(res.member_origins),
             "min_saturation_events": MIN_SATURATION_EVENTS, "pinned_rel_span": PINNED_REL_SPAN,
             "free": list(res.family.free_names), "command": command,
-            "summary_json": SUMMARY_FILE.split("/")[-1]}
+            "summary_json": SUMMARY_FILE.split("/")[-1], "family": res.family.kind,
+            "admissible": res.admissible}
+    if res.admissible:
+        meta.update({"admissible_rmse_mm": ADMISSIBLE_RMSE_MM, "screen_dt_s": SCREEN_DT_S,
+                     "screen_target_mm": SCREEN_TARGET_MM, "n_linear_matches": res.linear_members,
+                     "n_candidates": res.n_candidates, "n_confirmed": res.n_confirmed})
     if table2 is not None:
         meta["table2_paper_ranking_fraction"] = table2.paper_ranking_fraction
         meta["table2_best_ranking"] = list(table2.best_ranking)
@@ -634,10 +793,21 @@ def identified_scenario_toml(res: IdentifyResult, command: str) -> str:
     from hpea_analysis.sim.scenarios import scenario_to_toml
 
     sc = family_scenario(res.best.theta_dict)
+    fam = "wide family" if res.family.kind == "wide" else "family"
     head = ["# The paper's reference trajectory identified from its published figures (issue 17):",
-            "# the member of the family of hpea_analysis.sim.family whose linear-controller (26)-(27)",
+            f"# the member of the {fam} of hpea_analysis.sim.family whose linear-controller (26)-(27)",
             "# run best matches the paper's Table 2 linear column (nothing about the plant or the",
-            "# controllers was fitted; see hpea_analysis.analysis.identify).",
+            "# controllers was fitted; see hpea_analysis.analysis.identify)"
+            + (", among the members on which a controller may reach the paper's MPC figures." if res.admissible else ".")]
+    if res.admissible:
+        bm = res.best.figures.get("bound_mm")
+        head += [f"# Admissible: {'yes' if is_admissible(res.best.figures, res.target, res.tol) else 'NO'}; "
+                 f"certified lower bound on any controller's RMSE: "
+                 + (f"{bm:.2f} mm" if bm is not None else "not computed")
+                 + f" (<= {ADMISSIBLE_RMSE_MM:g} mm, the paper's MPC3; MPC2 29.9, MPC1 44.7 mm)",
+                 f"#   ({len(res.members)} admissible members of {res.n_evaluations} runs; "
+                 "hpea_analysis.analysis.limits.lower_bound on the plant grid)"]
+    head += [
             f"# Produced by: {command}",
             f"# Match within {100 * res.tol:g} % on each figure: "
             f"{'yes' if is_match(res.best.figures, res.target, res.tol) else 'NO'}; linear figures:"]
@@ -663,21 +833,29 @@ def _parse_bound(text: str) -> tuple:
 
 
 def cli_identify(args) -> int:
-    """``hpea identify``: regenerate the identified scenario, the matching set and its summary."""
+    """``hpea identify``: regenerate the identified scenario, the matching set and its summary.
+
+    ``args.family`` (``"wide"`` or ``"v1"``, default ``"wide"``) and ``args.admissible`` (default
+    True) are read with ``getattr`` so a parser without them runs the wide admissible search."""
     import shlex
     from pathlib import Path
 
     from hpea_analysis.control.settings import load_config
     from hpea_analysis.files import AtomicGroup, check_output_dir
     from hpea_analysis.params import HPEAInputError
-    from hpea_analysis.sim.family import TrajectoryFamily
+    from hpea_analysis.sim.family import FAMILIES, TrajectoryFamily
 
     class IdentifyInputError(HPEAInputError):
         pass
 
+    kind = getattr(args, "family", None) or "wide"
+    admissible = getattr(args, "admissible", None)
+    admissible = True if admissible is None else bool(admissible)
     # every check before any run: bad input writes nothing
+    if kind not in FAMILIES:
+        raise IdentifyInputError(f"--family {kind!r}: expected one of {', '.join(FAMILIES)}")
     family = TrajectoryFamily.from_bounds(dict(_parse_bound(b) for b in (args.bound or [])),
-                                          0.5 * load_config(args.params).params.L_S)
+                                          0.5 * load_config(args.params).params.L_S, kind)
     params = load_config(args.params).params
     if args.budget < 16:
         raise IdentifyInputError(f"--budget {args.budget}: at least 16 linear runs")
@@ -685,13 +863,20 @@ def cli_identify(args) -> int:
         raise IdentifyInputError(f"--seed {args.seed}: must be >= 0")
     if args.table2_members < 0:
         raise IdentifyInputError(f"--table2-members {args.table2_members}: must be >= 0")
+    if admissible:
+        from importlib.util import find_spec
+
+        if find_spec("hpea_analysis.analysis.limits") is None:
+            raise IdentifyInputError("--admissible needs hpea_analysis.analysis.limits (the lower bound)")
     out = check_output_dir(Path(args.out), "--out")
     cmd = "hpea identify " + " ".join(shlex.quote(a) for a in
-                                      ["--out", "DIR", "--seed", str(args.seed), "--budget", str(args.budget),
-                                       "--table2-members", str(args.table2_members)]
+                                      ["--out", "DIR", "--family", kind]
+                                      + (["--admissible"] if admissible else ["--no-admissible"])
+                                      + ["--seed", str(args.seed), "--budget", str(args.budget),
+                                         "--table2-members", str(args.table2_members)]
                                       + [x for b in (args.bound or []) for x in ("--bound", b)])
     res = identify(family, params, seed=args.seed, budget=args.budget, workers=args.workers,
-                   progress=args.progress)
+                   progress=args.progress, admissible=admissible)
     t2 = None
     if args.table2_members > 0 and res.members:
         t2 = table2_on_identified(res.best.theta_dict, [m.theta_dict for m in res.members], params,
@@ -703,7 +888,41 @@ def cli_identify(args) -> int:
         group.write_text(out / SCENARIO_FILE, identified_scenario_toml(res, cmd))
         group.write_text(out / MATCHING_SET_FILE, matching_set_toml(res, cmd, t2))
         group.write_json(out / SUMMARY_FILE, summary)
-    print(f"{len(res.members)} matching trajectories of {res.n_evaluations} runs; best misfit "
-          f"{res.best.misfit(res.target, res.tol):.3f} (<= 1 within {100 * res.tol:g} %); "
-          f"written under {out.resolve()}")
+    what = "admissible" if admissible else "matching"
+    print(f"{len(res.members)} {what} trajectories of {res.n_evaluations} runs "
+          f"({res.linear_members} linear matches, {res.n_candidates} candidates, {res.n_confirmed} "
+          f"certified); best misfit {res.best.misfit(res.target, res.tol):.3f} (<= 1 within "
+          f"{100 * res.tol:g} %); written under {out.resolve()}")
     return 0
+
+
+def main(argv=None) -> int:
+    """``python -m hpea_analysis.analysis.identify``: ``hpea identify`` with ``--family`` and
+    ``--admissible`` (until the main parser has them)."""
+    import argparse
+    import sys
+    from pathlib import Path
+
+    from hpea_analysis.params import HPEAInputError
+
+    ap = argparse.ArgumentParser(prog="python -m hpea_analysis.analysis.identify")
+    ap.add_argument("--params", type=Path, default=None)
+    ap.add_argument("--out", type=Path, required=True, metavar="DIR")
+    ap.add_argument("--family", choices=("wide", "v1"), default="wide")
+    ap.add_argument("--admissible", action=argparse.BooleanOptionalAction, default=True)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--budget", type=int, default=200)
+    ap.add_argument("--table2-members", type=int, default=4)
+    ap.add_argument("--bound", action="append", metavar="NAME=LO:HI")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None)
+    args = ap.parse_args(argv)
+    try:
+        return cli_identify(args)
+    except HPEAInputError as exc:
+        print(f"hpea: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
