@@ -17,15 +17,18 @@ under its own setting; such reschedules cannot be counted here, and are never st
 
 from __future__ import annotations
 
+import sqlite3
 import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from hpea_analysis.study.cluster import dask_client
-from hpea_analysis.study.plan import code_version, plan
+from hpea_analysis.study.cluster import (WAIT_LINE_S, ClusterError, dask_client, n_workers_of,
+                                         worker_wait_s)
+from hpea_analysis.study.plan import code_version
+from hpea_analysis.study.planning import check_limits, fast_plan
 from hpea_analysis.study.spec import StudySpec
-from hpea_analysis.study.store import StudyStore
+from hpea_analysis.study.store import STORE_NAME, StudyStore, store_error
 
 __all__ = ["StudyOutcome", "run_study", "plan_digest", "versioned_batch", "versioned_rows", "CodeVersionMismatch",
            "ClusterRuns", "RESUBMITTED", "FAILED", "DONE", "MAX_RESUBMITS", "SUMMARY_NAME", "ROWS_CSV",
@@ -91,15 +94,24 @@ def run_study(spec: StudySpec, out: str | Path, scheduler: str | None = None,
     log : callable, optional
         Where one-line messages go (default: stderr).
     """
-    from hpea_analysis.study.summary import write_summary
-
-    log = log or (lambda m: print(m, file=sys.stderr, flush=True))
+    log = log or _log_default
     if batch < 1:
         raise ValueError(f"batch = {batch!r}: must be >= 1")
     t0 = time.perf_counter()
-    runs = plan(spec)  # validates everything before any cluster starts
+    runs = fast_plan(spec, log)  # validates everything before any cluster starts
+    for w in check_limits(spec, runs):  # sim/limits.py, as `hpea simulate` applies it
+        log(f"study {spec.name}: warning: {w}")
     version = code_version()
     out = Path(out)
+    try:
+        return _run_planned(spec, runs, version, out, scheduler, workers, batch, progress, log, t0)
+    except sqlite3.DatabaseError as exc:  # met after the store opened (a disk error, a lock)
+        raise store_error(out / STORE_NAME, exc) from None
+
+
+def _run_planned(spec, runs, version, out, scheduler, workers, batch, progress, log, t0):
+    from hpea_analysis.study.summary import write_summary
+
     counts = dict(computed=0, lost_retried=0, task_errors=0)
     n_workers = 0
     with StudyStore(out) as store:
@@ -178,10 +190,11 @@ class ClusterRuns:
     logs (per run or per trial); :meth:`cancel` drops what is still pending.
     """
 
-    def __init__(self, client, version: str, tag: str):
+    def __init__(self, client, version: str, tag: str, log=None):
         from distributed import as_completed
 
         self.client, self.version, self.tag = client, version, tag
+        self.log = log or _log_default
         self._ac = as_completed()
         self._pending: dict = {}
         self._n = 0
@@ -195,34 +208,112 @@ class ClusterRuns:
         self._ac.add(f)
 
     def finished(self):
+        from concurrent.futures import CancelledError
+
         from distributed.scheduler import KilledWorker
 
-        for f in self._ac:
-            batch, payload, attempt = self._pending.pop(f)
-            if f.status == "error":
-                exc = f.exception()
-                if isinstance(exc, KilledWorker) and attempt < MAX_RESUBMITS:
-                    self.submit(batch, payload, attempt + 1)
-                    yield batch, payload, RESUBMITTED, None
-                else:
-                    yield batch, payload, FAILED, f"task failed ({type(exc).__name__}: {exc})"
+        watch = _Watch(self.client, self.log)
+        while True:
+            done = self._ac.next_batch(block=False)
+            if not done:
+                if self._ac.is_empty():
+                    return
+                watch.check()
+                time.sleep(POLL_S)
                 continue
-            try:
-                rows = versioned_rows(f.result(), self.version)
-            except CodeVersionMismatch as exc:
-                yield batch, payload, FAILED, str(exc)
-                continue
-            yield batch, payload, DONE, rows
+            for f in done:
+                batch, payload, attempt = self._pending.pop(f)
+                if f.status in ("cancelled", "lost"):  # never cancelled here: the scheduler is gone
+                    raise ClusterError(watch.lost())
+                if f.status == "error":
+                    exc = f.exception()
+                    if isinstance(exc, KilledWorker) and attempt < MAX_RESUBMITS:
+                        self.submit(batch, payload, attempt + 1)
+                        yield batch, payload, RESUBMITTED, None
+                    else:
+                        yield batch, payload, FAILED, f"task failed ({type(exc).__name__}: {exc})"
+                    continue
+                try:
+                    rows = versioned_rows(f.result(), self.version)
+                except CodeVersionMismatch as exc:
+                    yield batch, payload, FAILED, str(exc)
+                    continue
+                except (CancelledError, OSError):
+                    raise ClusterError(watch.lost()) from None
+                yield batch, payload, DONE, rows
 
     def cancel(self) -> None:
-        for f in list(self._pending):
-            f.cancel()
+        from hpea_analysis.study.cluster import quiet_distributed
+
+        if self._pending and self.client.status == "running":
+            with quiet_distributed():
+                try:
+                    self.client.cancel(list(self._pending))
+                except Exception:  # the scheduler is gone: nothing to cancel there
+                    pass
         self._pending.clear()
+
+
+#: Seconds between two looks at the finished tasks while none is ready.
+POLL_S = 0.05
+#: Seconds between two looks at the cluster's health (connected, workers) while waiting.
+HEALTH_S = 5.0
+#: Seconds a client may stay disconnected from its scheduler before the cluster is lost.
+RECONNECT_S = 10.0
+
+
+class _Watch:
+    """The health of a client's cluster while its tasks run: a scheduler disconnected for
+    :data:`RECONNECT_S` is lost; a scheduler without workers is waited for, with a line every
+    :data:`~hpea_analysis.study.cluster.WAIT_LINE_S`, for at most
+    :func:`~hpea_analysis.study.cluster.worker_wait_s` (:class:`ClusterError` after)."""
+
+    def __init__(self, client, log):
+        self.client, self.log = client, log
+        self.address = getattr(client, "hpea_address", None) or "(embedded)"
+        self.next = time.monotonic() + HEALTH_S
+        self.disconnected = None
+        self.no_worker = None
+        self.next_line = 0.0
+
+    def lost(self) -> str:
+        return f"lost the Dask scheduler at {self.address} during the run"
+
+    def check(self) -> None:
+        now = time.monotonic()
+        if now < self.next:
+            return
+        self.next = now + HEALTH_S
+        if self.client.status != "running":
+            self.disconnected = self.disconnected or now
+            if now - self.disconnected >= RECONNECT_S:
+                raise ClusterError(self.lost())
+            return
+        self.disconnected = None
+        try:
+            n = n_workers_of(self.client)
+        except Exception:  # the scheduler went away between two looks
+            return
+        if n:
+            self.no_worker = None
+            return
+        self.no_worker = self.no_worker or now
+        wait = worker_wait_s()
+        if now - self.no_worker >= wait:
+            raise ClusterError(f"every Dask worker left the scheduler at {self.address} and none "
+                               f"joined within {wait:g} s (HPEA_WORKER_WAIT_S)")
+        if now >= self.next_line:
+            self.log(f"dask: no worker at {self.address}; waiting up to {wait:g} s for one")
+            self.next_line = now + WAIT_LINE_S
+
+
+def _log_default(m: str) -> None:
+    print(m, file=sys.stderr, flush=True)
 
 
 def _compute(missing, store, version, scheduler, workers, batch, progress, name, counts, log) -> int:
     with dask_client(scheduler, workers, log) as (client, n_workers):
-        runs = ClusterRuns(client, version, "hpea-run")
+        runs = ClusterRuns(client, version, "hpea-run", log)
         try:
             for i in range(0, len(missing), batch):
                 runs.submit(missing[i:i + batch])
@@ -241,6 +332,11 @@ def _compute(missing, store, version, scheduler, workers, batch, progress, name,
                             if store.put(res, version):
                                 counts["computed"] += 1
                             bar.update(1)
+            except ClusterError as exc:
+                raise ClusterError(
+                    f"study {name}: {exc}: {counts['computed']} runs finished and stored in "
+                    f"{store.path}, {len(missing) - counts['computed']} not computed; rerun the "
+                    "same command to compute only those") from None
             finally:
                 bar.close()
             return n_workers

@@ -8,6 +8,10 @@ interrupted study loses at most the runs in flight. A row is inserted once: a se
 the same key (a run computed twice after a lost worker) is ignored and counted, never stored
 twice. ``row_json`` holds the deterministic figures, ``timing_json`` the wall-clock ones (V26
 compares stores without the latter).
+
+A damaged store (truncated, half-written, garbage, or a SQLite file of another kind) is refused
+on open with one line naming the file (:class:`StoreError`, exit 2): it is never overwritten,
+migrated or deleted (:func:`check_sqlite_file`, also used for the tuning's ``tune.sqlite``).
 """
 
 from __future__ import annotations
@@ -19,9 +23,60 @@ import sqlite3
 from pathlib import Path
 from typing import Any, Iterable
 
-from hpea_analysis.files import json_clean, write_json
+from hpea_analysis.files import json_clean, write_json, write_text
+from hpea_analysis.params import HPEAInputError
 
-__all__ = ["StudyStore", "STORE_NAME"]
+__all__ = ["StudyStore", "STORE_NAME", "StoreError", "check_sqlite_file", "store_error"]
+
+
+class StoreError(HPEAInputError):
+    """A store file cannot be read as what it should be (damaged, or another file)."""
+
+
+_SQLITE_MAGIC = b"SQLite format 3\x00"
+
+
+def _left_alone(what: str) -> str:
+    return (f"it is left untouched: move it away (or restore it from a copy) to start {what} "
+            "afresh, or give another --out")
+
+
+def store_error(path: Path, exc: Exception, what: str = "study store") -> StoreError:
+    """One line for a SQLite error met while using the store at ``path``."""
+    return StoreError(f"{path}: the {what} cannot be used ({type(exc).__name__}: {exc}); "
+                      + _left_alone("the folder"))
+
+
+def check_sqlite_file(path: Path, table: str, what: str) -> None:
+    """Refuse (:class:`StoreError`) a file at ``path`` that is not a sound SQLite database
+    holding ``table`` (or no table at all); a missing or empty file is a new store. Opened
+    read-only: the file is never changed."""
+    path = Path(path)
+    if not path.exists() or path.stat().st_size == 0:
+        return
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(len(_SQLITE_MAGIC))
+    except OSError as exc:
+        raise StoreError(f"{path}: the {what} cannot be read ({exc.strerror or exc})") from None
+    if head != _SQLITE_MAGIC:
+        raise StoreError(f"{path}: not a SQLite database (damaged, or another file) where the "
+                         f"{what} should be; " + _left_alone("the folder"))
+    try:
+        con = sqlite3.connect(f"file:{path.resolve()}?mode=ro", uri=True, timeout=30.0)
+        try:
+            check = [r[0] for r in con.execute("PRAGMA quick_check")]
+            tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        finally:
+            con.close()
+    except sqlite3.DatabaseError as exc:
+        raise StoreError(f"{path}: the {what} is damaged ({exc}); " + _left_alone("the folder")) from None
+    if check != ["ok"]:
+        raise StoreError(f"{path}: the {what} is damaged (integrity check: {check[0][:120]}); "
+                         + _left_alone("the folder"))
+    if tables and table not in tables:
+        raise StoreError(f"{path}: a SQLite database without a {table!r} table, not a {what}; "
+                         + _left_alone("the folder"))
 
 STORE_NAME = "study.sqlite"
 
@@ -76,15 +131,19 @@ class StudyStore:
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.path = self.folder / STORE_NAME
-        self.con = sqlite3.connect(self.path, timeout=30.0)
-        self.con.execute("PRAGMA journal_mode=WAL")
-        self.con.execute("PRAGMA synchronous=NORMAL")
-        old = self.con.execute("SELECT sql FROM sqlite_master WHERE type = 'table' AND name = 'runs'"
-                               ).fetchone()
-        if old is not None and _OLD_UNIQUE in old[0]:
-            self.con.executescript("BEGIN IMMEDIATE;" + _MIGRATE + "COMMIT;")
-        self.con.executescript(_SCHEMA)
-        self.con.commit()
+        check_sqlite_file(self.path, "runs", "study store")
+        try:
+            self.con = sqlite3.connect(self.path, timeout=30.0)
+            self.con.execute("PRAGMA journal_mode=WAL")
+            self.con.execute("PRAGMA synchronous=NORMAL")
+            old = self.con.execute("SELECT sql FROM sqlite_master WHERE type = 'table' AND name = 'runs'"
+                                   ).fetchone()
+            if old is not None and _OLD_UNIQUE in old[0]:
+                self.con.executescript("BEGIN IMMEDIATE;" + _MIGRATE + "COMMIT;")
+            self.con.executescript(_SCHEMA)
+            self.con.commit()
+        except sqlite3.DatabaseError as exc:
+            raise store_error(self.path, exc) from None
         self.duplicates = 0  # results received for a key already stored
 
     def close(self) -> None:
@@ -182,13 +241,7 @@ class StudyStore:
         w.writeheader()
         for r in rows:
             w.writerow(r)
-        _atomic_write(Path(path), buf.getvalue())
+        write_text(Path(path), buf.getvalue())  # atomic: no temporary file left on a failure
 
     def export_json(self, path: str | Path, keys: Iterable[str] | None = None) -> None:
         write_json(Path(path), self.rows(keys))
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(path)

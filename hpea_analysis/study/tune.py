@@ -367,13 +367,46 @@ def run_tuning(spec: TuneSpec, out: str | Path, scheduler: str | None = None,
     """
     import optuna
 
-    from hpea_analysis.study.cluster import dask_client
-
     log = log or _log_default
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     t0 = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    try:
+        return _run_tuning(spec, out, scheduler, workers, progress, log, t0)
+    except Exception as exc:  # a damaged or locked store met by SQLAlchemy / sqlite3
+        err = _store_failure(exc, out)
+        if err is None:
+            raise
+        raise err from None
+
+
+def _store_failure(exc, out: Path):
+    """A :class:`~hpea_analysis.study.store.StoreError` for a database error of the tuning's
+    stores (SQLAlchemy's or sqlite3's), or None for any other exception."""
+    import sqlite3
+
+    from hpea_analysis.study.store import store_error
+
+    try:
+        from sqlalchemy.exc import DBAPIError, SQLAlchemyError
+    except ImportError:  # pragma: no cover - optuna's RDB storage needs it
+        DBAPIError = SQLAlchemyError = ()
+    if isinstance(exc, sqlite3.DatabaseError):
+        return store_error(out, exc, "tuning store")
+    if SQLAlchemyError and isinstance(exc, SQLAlchemyError):
+        orig = getattr(exc, "orig", None) if isinstance(exc, DBAPIError) else None
+        return store_error(out / TUNE_DB, orig or exc, "tuning store")
+    return None
+
+
+def _run_tuning(spec, out, scheduler, workers, progress, log, t0) -> TuneOutcome:
+    import optuna
+
+    from hpea_analysis.study.cluster import dask_client
+    from hpea_analysis.study.store import check_sqlite_file
+
+    check_sqlite_file(out / TUNE_DB, "studies", "tuning store")  # never touched when damaged
     storage = storage_for(out)
     jobs = [_Job(spec, storage, c, r) for r in range(spec.repeats) for c in spec.controllers]
     starts: dict[str, str] = {}
@@ -426,7 +459,7 @@ def _drive(jobs, client, spec, counts, progress, n_todo, log) -> None:
 
     from hpea_analysis.study.engine import FAILED, RESUBMITTED, ClusterRuns
 
-    runs = ClusterRuns(client, code_version(), "hpea-tune")
+    runs = ClusterRuns(client, code_version(), "hpea-tune", log)
     bar = tqdm(total=n_todo, desc=f"tune {spec.name}", file=sys.stderr, disable=not progress,
                unit="trial", dynamic_ncols=True, mininterval=0.5)
 
@@ -451,22 +484,28 @@ def _drive(jobs, client, spec, counts, progress, n_todo, log) -> None:
             bar.update(n)
             start(job)
 
+    from hpea_analysis.study.cluster import ClusterError
+
     try:
         for job in jobs:
             start(job)
-        for _, (job, number, Ts), status, out in runs.finished():
-            if status == RESUBMITTED:
-                counts["lost_retried"] += 1
-                log(f"tune {spec.name}: trial {job.name}#{number} lost to a dead worker, resubmitted")
-                continue
-            if status == FAILED:  # counted, the trial fails: nothing stored
-                counts["task_errors"] += 1
-                job.verdicts[number] = ("fail", {"error": out})
-            else:
-                counts["runs"] += len(out)
-                v = judge(out, Ts, spec.timing_rule)
-                job.verdicts[number] = ("complete" if v["completed"] else "fail", v)
-            finish_if_done(job)
+        try:
+            for _, (job, number, Ts), status, out in runs.finished():
+                if status == RESUBMITTED:
+                    counts["lost_retried"] += 1
+                    log(f"tune {spec.name}: trial {job.name}#{number} lost to a dead worker, resubmitted")
+                    continue
+                if status == FAILED:  # counted, the trial fails: nothing stored
+                    counts["task_errors"] += 1
+                    job.verdicts[number] = ("fail", {"error": out})
+                else:
+                    counts["runs"] += len(out)
+                    v = judge(out, Ts, spec.timing_rule)
+                    job.verdicts[number] = ("complete" if v["completed"] else "fail", v)
+                finish_if_done(job)
+        except ClusterError as exc:
+            raise ClusterError(f"tune {spec.name}: {exc}: {counts['trials']} trials finished and "
+                               f"told to {TUNE_DB}; rerun the same command to resume") from None
     finally:
         bar.close()
         runs.cancel()
@@ -555,7 +594,8 @@ def _variants(spec, jobs):
 def _evaluate(spec, jobs, out, client, counts, log) -> dict:
     """Rows of every variant on the training and held-out scenarios (cached in a StudyStore);
     ``client()`` gives the Dask client."""
-    from hpea_analysis.study.engine import versioned_batch, versioned_rows
+    from hpea_analysis.study.cluster import ClusterError
+    from hpea_analysis.study.engine import FAILED, RESUBMITTED, ClusterRuns
     from hpea_analysis.study.store import StudyStore
 
     plan = []
@@ -565,13 +605,30 @@ def _evaluate(spec, jobs, out, client, counts, log) -> dict:
                 plan.append((c, variant, which, s.Ts, ri))
     version = code_version()
     with StudyStore(Path(out) / EVAL_FOLDER) as store:
-        missing = [x[4] for x in plan if x[4].key not in store.keys()]
+        stored = store.keys()
+        missing = [x[4] for x in plan if x[4].key not in stored]
         if missing:
             log(f"tune {spec.name}: {len(missing)} evaluation runs (Table 1 and tuned settings)")
-            c = client()
-            for res in c.gather(c.map(versioned_batch, [[ri] for ri in missing], pure=False)):
-                store.put(versioned_rows(res, version)[0], version)  # a mismatch stops the evaluation
-                counts["eval_runs"] += 1
+            runs = ClusterRuns(client(), version, "hpea-eval", log)
+            try:
+                for ri in missing:
+                    runs.submit([ri])
+                for batch, _, status, res in runs.finished():
+                    if status == RESUBMITTED:  # lost with a dead worker: resubmitted, counted
+                        counts["lost_retried"] += 1
+                        log(f"tune {spec.name}: evaluation run lost to a dead worker, resubmitted")
+                    elif status == FAILED:  # counted; the variant's figures say "missing"
+                        counts["task_errors"] += 1
+                        log(f"tune {spec.name}: evaluation {res}; not stored")
+                    else:
+                        store.put(res[0], version)
+                        counts["eval_runs"] += 1
+            except ClusterError as exc:
+                raise ClusterError(f"tune {spec.name}: {exc}: {counts['eval_runs']} evaluation "
+                                   f"runs finished and stored in {store.path}; rerun the same "
+                                   "command to compute the rest") from None
+            finally:
+                runs.cancel()
         rows = {r["key"]: r for r in store.rows([x[4].key for x in plan])}
     ev: dict = {}
     for c, variant, which, Ts, ri in plan:
@@ -721,13 +778,18 @@ def _answer(spec, per, rank, first_per_repeat) -> dict[str, Any]:
 def cli_tune(args) -> int:
     """``hpea tune``: validate the tuning file (exit 2 on a bad field, nothing run), run the
     missing trials, evaluate, write ``tuning.json``; exit 1 when a task was lost, else 0."""
+    from hpea_analysis.study.cluster import EXIT_CLUSTER, ClusterError
+    from hpea_analysis.study.command import check_cluster_args
+
+    check_cluster_args(args)
     spec = load_tune(args.tune)
-    if args.workers is not None and args.workers < 1:
-        raise ParameterError(f"--workers {args.workers}: must be >= 1")
-    if args.scheduler is not None and args.workers is not None:
-        raise ParameterError("--workers applies to the embedded cluster, not with --scheduler")
     progress = sys.stderr.isatty() if args.progress is None else args.progress
-    o = run_tuning(spec, args.out, scheduler=args.scheduler, workers=args.workers, progress=progress)
+    try:
+        o = run_tuning(spec, args.out, scheduler=args.scheduler, workers=args.workers,
+                       progress=progress)
+    except ClusterError as exc:
+        print(f"hpea: error: {exc}", file=sys.stderr)
+        return EXIT_CLUSTER
     print(f"tune {spec.name}: {o.studies} studies x budget {o.budget}; {o.already_told} trials "
           f"already told, {o.resumed_running} interrupted re-evaluated, {o.computed_trials} computed "
           f"({o.closed_loop_runs} closed-loop runs), {o.evaluation_runs} evaluation runs, "

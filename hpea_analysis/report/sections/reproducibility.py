@@ -95,9 +95,12 @@ def reproducibility_section(ctx: ReportContext) -> Section:
         sec.blocks.append(Text(f"V24 not measured: {reason}."))
         sec.checks.append(_check(f"not measured: {reason}", False, {"inputs": now}))
         return sec
-    try:
-        old_inputs = json.loads((prev / "manifest.json").read_text(encoding="utf-8")).get("inputs") or {}
-    except (OSError, ValueError, AttributeError) as exc:
+    try:  # a malformed previous manifest (any JSON shape) makes the reports not comparable
+        manifest = json.loads((prev / "manifest.json").read_text(encoding="utf-8"))
+        old_inputs = manifest.get("inputs") if isinstance(manifest, dict) else None
+        if not isinstance(old_inputs, dict):
+            old_inputs = {"unreadable": "manifest.json has no table of inputs"}
+    except (OSError, ValueError, RecursionError) as exc:
         old_inputs = {"unreadable": str(exc)}
     input_rows = [[k, _short(old_inputs.get(k)), _short(now[k]),
                    "same" if old_inputs.get(k) == now[k] else "DIFFERS"] for k in INPUT_KEYS]
@@ -115,7 +118,9 @@ def reproducibility_section(ctx: ReportContext) -> Section:
         return sec
     try:
         old_results = json.loads((prev / "results.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
+        old_results = {}
+    if not isinstance(old_results, dict):
         old_results = {}
     rows, differ = [], []
     excluded = []
