@@ -119,7 +119,8 @@ def test_whole_matching_set_table_from_the_study(section):
 
     import numpy as np
 
-    from hpea_analysis.report.sections.study import MATCHING_SET_STUDY, study_folders
+    from hpea_analysis.report.folders import study_folders
+    from hpea_analysis.report.sections.study import MATCHING_SET_STUDY
 
     folder = next(f for f in study_folders() if f.name == MATCHING_SET_STUDY)
     ms = section.results["matching_set_study"]

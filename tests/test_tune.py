@@ -79,7 +79,7 @@ def test_tiny_budget_stores_trials_equal_budgets_and_resumes_only_the_rest(tmp_p
     assert summary["answer"] == {"asked": False,
                                  "text": "MPC3 and another controller are not both tuned here."}
     # which code did what: the 16 trials counted above and the evaluations, all this code
-    from hpea_analysis.report.sections.study import tuning_stale
+    from hpea_analysis.report.folders import tuning_stale
     from hpea_analysis.study.plan import code_version
 
     assert summary["code_version"] == {"evaluations": code_version(), "trials": {code_version(): 16}}

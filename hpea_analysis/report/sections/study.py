@@ -29,23 +29,18 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 from hpea_analysis.control.registry import OWN_CONTROLLERS
 from hpea_analysis.report.blocks import Bullets, Figure, Section, Table, Text
+from hpea_analysis.report.folders import load_summary, study_folders, study_stale, tuning_folders, tuning_stale
 from hpea_analysis.report.labels import COLOR, LABEL, OFMPC, OFMPC_LABEL
 from hpea_analysis.study.cases import complete_cases
 from hpea_analysis.study.conclusions import cell_text, conclusions, paper_case, tuning_cases
 from hpea_analysis.study.judge import distribution, wilson_interval
-from hpea_analysis.study.engine import SUMMARY_NAME
-from hpea_analysis.study.plan import code_version
-from hpea_analysis.study.spec import REPO_ROOT
-from hpea_analysis.study.store import STORE_NAME, StudyStore
-from hpea_analysis.study.summary import HEADER_KEYS, summarize_rows
 from hpea_analysis.verification.measurers import OFMPC_GOAL_REDUCTION_PCT
 
-__all__ = ["study_section", "study_folders", "result_folders", "tuning_stale", "ours_vs_mpc3", "is_own_study",
-           "FAMILY_STUDY", "MATCHING_SET_STUDY", "load_summary", "UNCERTAINTY_STUDIES", "TUNING_PREFERENCE", "OWN_UNCERTAINTY_STUDY"]
+__all__ = ["study_section", "ours_vs_mpc3", "is_own_study",
+           "FAMILY_STUDY", "MATCHING_SET_STUDY", "UNCERTAINTY_STUDIES", "TUNING_PREFERENCE", "OWN_UNCERTAINTY_STUDY"]
 
 #: The study of the "trajectory family" column.
 FAMILY_STUDY = "trajectory_family"
@@ -96,26 +91,6 @@ def ours_vs_mpc3(rows: list[dict], ours: str = OFMPC, base: str = "mpc3") -> dic
                       "ci95": list(wilson_interval(k, n))},
             "median_reduction_pct": red, "goal_pct": OFMPC_GOAL_REDUCTION_PCT,
             "goal_met": None if not n else bool(red >= OFMPC_GOAL_REDUCTION_PCT)}
-
-
-def result_folders(files: tuple[str, ...], roots=None) -> list[Path]:
-    """Folders holding every one of ``files`` under ``studies/`` of the working directory and of
-    the repository (each once), sorted by name."""
-    roots = [Path.cwd() / "studies", REPO_ROOT / "studies"] if roots is None else roots
-    seen, out = set(), []
-    for root in roots:
-        if not Path(root).is_dir():
-            continue
-        for d in sorted(Path(root).iterdir()):
-            if all((d / f).is_file() for f in files) and d.resolve() not in seen:
-                seen.add(d.resolve())
-                out.append(d)
-    return out
-
-
-def study_folders(roots=None) -> list[Path]:
-    """Study folders (``summary.json`` and ``study.sqlite`` present), sorted by name."""
-    return result_folders((SUMMARY_NAME, STORE_NAME), roots)
 
 
 def _range(d) -> str:
@@ -216,57 +191,6 @@ def _sensitivity_figure(s: dict):
     return fig
 
 
-def load_summary(folder: Path) -> tuple[dict, list[dict]]:
-    """The summary remade from the store's rows of ONE code version (and those rows).
-
-    A store keeps the rows of every code version it was run with (a rerun after a code change
-    adds rows under new keys), so taking them all would count a case twice. The rows of the
-    current code are used when there are any, else those of the last run (the store's meta); the
-    summary says which (``code_version``) and whether it is the current code (``current_code``)."""
-    old = json.loads((folder / SUMMARY_NAME).read_text(encoding="utf-8"))
-    with StudyStore(folder) as st:
-        rows = st.rows()
-        last = st.meta().get("code_version")
-    current = code_version()
-    stored = {r["code_version"] for r in rows}
-    if current in stored:
-        use = current
-    elif last in stored:
-        use = last
-    else:  # no meta (a store written by hand): its most frequent version
-        use = max(sorted(stored, key=str), key=lambda v: sum(r["code_version"] == v for r in rows), default=None)
-    rows = [r for r in rows if r["code_version"] == use]
-    s = summarize_rows({k: old[k] for k in HEADER_KEYS}, rows)
-    s["code_version"] = use
-    s["current_code"] = use == current
-    return s, rows
-
-
-def tuning_stale(t: dict) -> str:
-    """'' for a tuning summary (``tuning.json``) evaluated by the current code whose trials ran
-    on it too, else a note saying which code did what and how to refresh it."""
-    cv = t.get("code_version") or {}
-    ev, cur = cv.get("evaluations"), code_version()
-    if ev != cur:
-        by = f"an older code version, {ev}," if ev else "a code version it did not record"
-        return (f" (evaluated by {by} not the current {cur}: `make tune` re-evaluates it on "
-                f"the current code and keeps its trials)")
-    older = {v: n for v, n in (cv.get("trials") or {}).items() if v != cur}
-    if older:
-        return (" (trials of the search ran on code version "
-                + ", ".join(f"{v} ({n} trials)" for v, n in older.items())
-                + "; the evaluation and the Monte Carlo on the current code)")
-    return ""
-
-
-def _stale(s: dict) -> str:
-    """'' for a study of the current code, else a note that says so and how to refresh it."""
-    if s.get("current_code", True):
-        return ""
-    return (f" (computed by an older code version, {s.get('code_version')}, not the current "
-            f"{code_version()}: `make study` recomputes it)")
-
-
 def _inputs(ctx, studies: dict, tunings: dict) -> dict:
     inputs: dict = {}
     summ = ctx.cache.get("closed_loop_summaries")
@@ -282,19 +206,19 @@ def _inputs(ctx, studies: dict, tunings: dict) -> dict:
     if ms:
         inputs["identified"] = {"judged": ms["judged"],
                                 "source": f"study {MATCHING_SET_STUDY}: {ms['complete_cases']} complete cases, "
-                                          f"one per matching trajectory{_stale(ms)}"}
+                                          f"one per matching trajectory{study_stale(ms)}"}
     else:
         inputs["identified"] = {"missing": f"no study {MATCHING_SET_STUDY} found (make study)"}
     fam = studies.get(FAMILY_STUDY)
     if fam:
         inputs["family"] = {"judged": fam["judged"],
-                            "source": f"study {FAMILY_STUDY}: {fam['complete_cases']} complete cases{_stale(fam)}"}
+                            "source": f"study {FAMILY_STUDY}: {fam['complete_cases']} complete cases{study_stale(fam)}"}
         reg = fam["saturation_region"]
         if reg["cases"]:
             inputs["region"] = {"judged": reg["judged"],
                                 "source": f"study {FAMILY_STUDY}: {reg['cases']} of {reg['cases_total']} "
                                           f"cases where every controller has >= {reg['min_events']} valve "
-                                          f"and F_e saturation events{_stale(fam)}"}
+                                          f"and F_e saturation events{study_stale(fam)}"}
         else:
             inputs["region"] = {"verdict": "no case",
                                 "missing": f"no case of {reg['cases_total']} where every controller has "
@@ -304,7 +228,7 @@ def _inputs(ctx, studies: dict, tunings: dict) -> dict:
     unc = next((studies[n] for n in UNCERTAINTY_STUDIES if n in studies), None)
     if unc:
         inputs["uncertainty"] = {"judged": unc["judged"],
-                                 "source": f"study {unc['study']}: {unc['complete_cases']} complete cases{_stale(unc)}"}
+                                 "source": f"study {unc['study']}: {unc['complete_cases']} complete cases{study_stale(unc)}"}
     else:
         inputs["uncertainty"] = {"missing": "no study monte_carlo or small found (make study)"}
     name = next((n for n in TUNING_PREFERENCE if n in tunings), next(iter(sorted(tunings)), None))
@@ -415,7 +339,7 @@ def _own_study_blocks(s: dict, rows: list[dict], loaded: dict) -> tuple[list, di
         twin_txt = ""
     head = (f"**Ours vs MPC3 under uncertainty: study `{s['study']}`** ({OFMPC_LABEL}, our own controller, not "
             f"one of the paper's; kept out of the paper's conclusions above): {s['description']} "
-            f"({n} complete cases, {res['left_out']} left out, {s['rows']} runs){_stale(s)}.{twin_txt}")
+            f"({n} complete cases, {res['left_out']} left out, {s['rows']} runs){study_stale(s)}.{twin_txt}")
     if not n:
         return [Text(head), _controller_table(s), Text("No complete case: nothing to compare.")], res
     goal = "**met**" if res["goal_met"] else "**not met**"
@@ -448,7 +372,6 @@ def _own_study_blocks(s: dict, rows: list[dict], loaded: dict) -> tuple[list, di
 def study_section(ctx, folders=None, tuning_roots=None):
     """Report section: the consolidated verdicts, then the answers of every study found (or how to
     produce one)."""
-    from hpea_analysis.report.sections.tuning import tuning_folders
     from hpea_analysis.study.tune import TUNING_JSON
 
     folders = study_folders() if folders is None else folders
@@ -482,7 +405,7 @@ def study_section(ctx, folders=None, tuning_roots=None):
             blocks += own_blocks
             continue
         blocks.append(Text(f"**Study `{s['study']}`**: {s['description']} "
-                           f"({s['complete_cases']} complete cases, {s['rows']} runs){_stale(s)}."))
+                           f"({s['complete_cases']} complete cases, {s['rows']} runs){study_stale(s)}."))
         blocks.append(_controller_table(s))
         pr = s["paper_ranking"]
         claim_rows = [[cl["claim"], _pct(cl["ordering_holds_fraction"]),

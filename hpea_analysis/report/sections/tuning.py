@@ -15,19 +15,13 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 from hpea_analysis.report.blocks import Bullets, Figure, Section, Table, Text
+from hpea_analysis.report.folders import tuning_folders, tuning_stale
 from hpea_analysis.report.labels import COLOR
-from hpea_analysis.report.sections.study import result_folders, tuning_stale
-from hpea_analysis.study.tune import TUNE_DB, TUNING_JSON
+from hpea_analysis.study.tune import TUNING_JSON
 
-__all__ = ["tuning_section", "tuning_folders"]
-
-
-def tuning_folders(roots=None) -> list[Path]:
-    """Tuning folders (``tuning.json`` and ``tune.sqlite`` present), sorted by name."""
-    return result_folders((TUNING_JSON, TUNE_DB), roots)
+__all__ = ["tuning_section"]
 
 
 def _num(v) -> float:
