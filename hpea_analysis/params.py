@@ -13,6 +13,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -168,12 +169,47 @@ def _validate(p: Params) -> None:
         raise ParameterError(
             f"F_kf = {p.F_kf!r} N must not exceed F_sf = {p.F_sf!r} N (kinetic <= static friction)")
     check_period("Ts_pi", p.Ts_pi, p.dt_plant)
+    _check_physics(p)
     limit = STABILITY_LIMIT[p.integrator]
     if p.dt_plant > limit * p.tau_v:
         raise ParameterError(
             f"tau_v = {p.tau_v!r} s: the valve spool lag (8) is unstable under {p.integrator} at "
             f"dt_plant = {p.dt_plant!r} s (needs dt_plant <= {limit:g} tau_v, i.e. tau_v >= "
             f"{p.dt_plant / limit:.4g} s); the plant would diverge")
+
+
+#: The ratio of specific heats of an ideal gas, K = 1 + 2/f with f >= 3 degrees of freedom:
+#: K in (1, 5/3]. At K <= 1 the unchoked branch of (6) degenerates (its exponent (K-1)/K is
+#: zero or negative: no flow, or a flow growing as the pressures equalise) and its Jacobian
+#: (12) is not finite at the operating point (16); above 5/3 it is no gas.
+K_MAX = 5.0 / 3.0
+#: Points of |z| in [0, 1] where the orifice area of (7) is checked (non-negative, open at 1).
+ORIFICE_CHECK_POINTS = 1001
+
+
+def _check_physics(p: Params) -> None:
+    """The values the equations are defined for, beyond each field's type and sign: the ratio
+    of specific heats in (1, :data:`K_MAX`] (eq. (6)) and an orifice area (7) that is never
+    negative on |z| in [0, 1] and open at |z| = 1 (a negative area reverses the flow of (6))."""
+    if not 1.0 < p.K <= K_MAX:
+        raise ParameterError(
+            f"K = {p.K!r}: the ratio of specific heats must lie in (1, 5/3] (an ideal gas); at "
+            "K <= 1 the unchoked flow of (6) degenerates (exponent (K-1)/K <= 0)")
+    worst, at, open_area = math.inf, 0.0, 0.0
+    for i in range(ORIFICE_CHECK_POINTS):
+        a = i / (ORIFICE_CHECK_POINTS - 1)
+        area = ((p.lambda_1 + p.lambda_2 * a + p.lambda_3 * a**2 + p.lambda_4 * a**3
+                 + p.lambda_5 * a**4) * (1.0 - math.tanh(p.lambda_6 * a + p.lambda_7)))
+        if area < worst:
+            worst, at = area, a
+        open_area = area
+    if not math.isfinite(worst) or worst < 0.0:
+        raise ParameterError(
+            f"lambda_1..lambda_7: the orifice area (7) is negative ({worst:.3g} fit units) at "
+            f"|z| = {at:.3g}; a valve's area must be >= 0 on |z| in [0, 1]")
+    if not open_area > 0.0:
+        raise ParameterError(
+            "lambda_1..lambda_7: the orifice area (7) is zero at |z| = 1 (the valve never opens)")
 
 
 #: Largest ``dt * |lambda|`` on the negative real axis for which the fixed-step scheme is
@@ -261,6 +297,11 @@ def moved_message(old: str) -> str:
 TABLE1 = Params()
 
 
+#: A table name that reads as a controller's (``[mpc9]``, ``[linear2]``) but is none of
+#: :data:`CONTROLLER_TABLES`: named as unknown, not flattened into a "moved" setting.
+_CONTROLLER_LIKE = re.compile(r"^((of)?mpc\w*|linear\w*|pd\w*)$", re.IGNORECASE)
+
+
 def params_from_mapping(data: Mapping[str, Any], base: Params = TABLE1, origin: str = "") -> Params:
     """Override ``base`` with ``data`` (field name -> value), validating every key and value.
 
@@ -275,6 +316,11 @@ def params_from_mapping(data: Mapping[str, Any], base: Params = TABLE1, origin: 
             if not prefix and k in CONTROLLER_TABLES and isinstance(v, Mapping):
                 raise ParameterError(f"[{k}]: controller settings{where}; read the file with "
                                      "hpea_analysis.control.settings.load_config")
+            top = prefix.split(".")[0]
+            if prefix and k in MOVED and not isinstance(v, Mapping) and _CONTROLLER_LIKE.match(top):
+                tables = ", ".join(f"[{t}]" for t in sorted(CONTROLLER_TABLES))
+                raise ParameterError(f"[{top}]: unknown table{where} ({prefix}{k} is a controller "
+                                     f"setting; the controller tables are {tables})")
             if isinstance(v, Mapping):
                 walk(v, prefix + k + ".")
             else:
@@ -325,15 +371,60 @@ def read_toml(path: str | Path, error: type[HPEAInputError], what: str) -> dict:
     with a one-line message naming it."""
     path = Path(path)
     try:
+        if path.is_file() and path.stat().st_size > MAX_TOML_BYTES:
+            raise error(f"{path}: {path.stat().st_size:,} bytes, more than the "
+                        f"{MAX_TOML_BYTES:,} a {what} may have (hpea_analysis.params.MAX_TOML_BYTES)")
         text = path.read_text(encoding="utf-8-sig")  # a UTF-8 byte-order mark is accepted
     except OSError as exc:
         raise error(f"cannot read {what} {str(path)!r}: {exc.strerror}") from None
     except UnicodeDecodeError:
         raise error(f"{path}: not a UTF-8 text file") from None
+    depth = _nesting_depth(text)
+    if depth > MAX_TOML_DEPTH:
+        raise error(f"{path}: arrays or inline tables nested {depth} deep, more than the "
+                    f"{MAX_TOML_DEPTH} a {what} may have (hpea_analysis.params.MAX_TOML_DEPTH)")
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise error(f"{path}: not valid TOML ({exc})") from None
+    except (RecursionError, MemoryError):
+        raise error(f"{path}: too deeply nested or too large to read as a {what}") from None
+
+
+#: Largest input TOML file [bytes] (the shipped ones are below 100 kB).
+MAX_TOML_BYTES = 16 * 1024 * 1024
+#: Deepest nesting of arrays and inline tables in an input TOML file (the shipped ones: 2).
+MAX_TOML_DEPTH = 32
+
+
+def _nesting_depth(text: str) -> int:
+    """The deepest nesting of ``[``/``{`` inside values (outside strings and comments), a
+    bound taken before the recursive parser sees the text; a table header ``[a]`` or ``[[a]]``
+    at a line's start counts as at most 2."""
+    depth = best = 0
+    quote = ""
+    i, n = 0, len(text)
+    while i < n:
+        c = text[i]
+        if quote:
+            if c == "\\" and quote == '"':
+                i += 2
+                continue
+            if c == quote:
+                quote = ""
+        elif c in "\"'":
+            quote = c
+        elif c == "#":
+            j = text.find("\n", i)
+            i = n if j < 0 else j
+            continue
+        elif c in "[{":
+            depth += 1
+            best = max(best, depth)
+        elif c in "]}":
+            depth = max(0, depth - 1)
+        i += 1
+    return best
 
 
 def param_table(p: Params = TABLE1) -> list[dict[str, Any]]:

@@ -413,3 +413,35 @@ def test_malformed_previous_manifest_is_not_comparable(tmp_path, manifest):
     (tmp_path / "results.json").write_text("[1]", encoding="utf-8")
     check = reproducibility_section(ReportContext(previous_dir=tmp_path)).checks[0]
     assert str(check.figure).startswith("not comparable") and check.passed
+
+
+# ------------------------------------------------------------------ parameters and TOML files
+
+@pytest.mark.parametrize("text, needle", [
+    ("K = 1.0\n", "K = 1.0: the ratio of specific heats"),
+    ("K = 0.5\n", "K = 0.5: the ratio of specific heats"),
+    ("K = 2.5\n", "K = 2.5: the ratio of specific heats"),
+    ("lambda_1 = -5.0\n", "orifice area (7) is negative"),
+    ("[mpc9]\nN_p = 3\n", "[mpc9]: unknown table"),
+    ("a = " + "[" * 100_000 + "\n", "nested 100000 deep"),
+])
+def test_parameter_files_refused_with_one_line_naming_the_field(tmp_path, capsys, text, needle):
+    f = tmp_path / "p.toml"
+    f.write_text(text, encoding="utf-8")
+    assert main(["params", "--params", str(f)]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert needle in line and str(f) in line
+
+
+def test_deep_study_file_refused_naming_it(tmp_path, capsys):
+    f = tmp_path / "deep.toml"
+    f.write_text("a = " + "[" * 100_000 + "\n", encoding="utf-8")
+    assert main(["study", str(f), "--out", str(tmp_path / "o")]) == 2
+    assert str(f) in _one_line(capsys.readouterr().err)
+
+
+def test_physical_ratios_of_specific_heats_accepted():
+    from hpea_analysis.params import TABLE1
+
+    for k in (1.05, 1.3, 1.4, 5.0 / 3.0):
+        assert TABLE1.replace(K=k).K == k
