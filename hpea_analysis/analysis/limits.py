@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from functools import lru_cache
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -152,6 +153,21 @@ def _limits(p: Params, drop: tuple) -> dict:
     return {"f_other": f_other, "f_tot": f_tot, "V_t": V_t, "a_max": a_max}
 
 
+@lru_cache(maxsize=1)
+def _pressure_rate_functions():
+    """(parameter symbols, dP_A/dt, dP_B/dt) of (4)-(5) lambdified once, the parameters as
+    trailing arguments (a bound per drawn plant costs an evaluation, not a lambdify)."""
+    import sympy as sp
+
+    from hpea_analysis.model import symbolic as S
+
+    md, pr, xp, vel = sp.symbols("mdot P x_p v", real=True)
+    eA, eB = S.pressure_rate_A(md, pr, xp, vel), S.pressure_rate_B(md, pr, xp, vel)
+    syms = tuple(sorted((eA.free_symbols | eB.free_symbols) - {md, pr, xp, vel}, key=str))
+    return (syms, sp.lambdify((md, pr, xp, vel, *syms), eA),
+            sp.lambdify((md, pr, xp, vel, *syms), eB))
+
+
 def fp_rate_bound(params: Params = TABLE1) -> float:
     """A bound R [N/s] on |dF_p/dt| over the operating envelope, from (3)-(6).
 
@@ -182,10 +198,16 @@ def fp_rate_bound(params: Params = TABLE1) -> float:
         bounds=(lo, hi), method="bounded", options={"xatol": 1e-12})
     mdot_max = max(float(flows[i]), float(-res.fun)) * (1.0 + 1e-6)
     V_t = _limits(params, ())["V_t"]
+    syms, fA, fB = _pressure_rate_functions()
     subs = S.param_subs(params)
-    md, pr, xp, vel = sp.symbols("mdot P x_p v", real=True)
-    dPA = sp.lambdify((md, pr, xp, vel), S.pressure_rate_A(md, pr, xp, vel).subs(subs))
-    dPB = sp.lambdify((md, pr, xp, vel), S.pressure_rate_B(md, pr, xp, vel).subs(subs))
+    pvals = [subs[s] for s in syms]
+
+    def dPA(m, pr, x, v):
+        return fA(m, pr, x, v, *pvals)
+
+    def dPB(m, pr, x, v):
+        return fB(m, pr, x, v, *pvals)
+
     best = 0.0
     for x in (-0.5 * params.L_S, 0.5 * params.L_S):
         # signs aligned so both terms of each chamber add: inflow with v < 0 fills A fastest

@@ -23,6 +23,7 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from hpea_analysis.files import write_json
 from hpea_analysis.study.cluster import (WAIT_LINE_S, ClusterError, dask_client, n_workers_of,
                                          worker_wait_s)
 from hpea_analysis.study.plan import code_version
@@ -128,18 +129,86 @@ def _run_planned(spec, runs, version, out, scheduler, workers, batch, progress, 
         if missing:
             n_workers = _compute(missing, store, version, scheduler, workers, batch, progress,
                                  spec.name, counts, log)
+        limits = _limits(spec, runs, store, scheduler, workers, progress, log) \
+            if spec.lower_bound else None
         keys = [r.key for r in runs]
         store.export_csv(out / ROWS_CSV, keys)
         store.export_json(out / ROWS_JSON, keys)
         rows = store.rows(keys)
         duplicates = store.duplicates
-    write_summary(spec, rows, out / SUMMARY_NAME)
+    summary = write_summary(spec, rows, out / SUMMARY_NAME)
+    if limits is not None:
+        write_json(out / SUMMARY_NAME, {**summary, "limits": limits_summary(rows, limits)})
     run_errors = sum(1 for r in rows if r["row"].get("error"))
     incomplete = sum(1 for r in rows if not r["row"].get("completed", False))
     return StudyOutcome(planned=len(runs), already_stored=already, computed=counts["computed"],
                         duplicates=duplicates, lost_retried=counts["lost_retried"],
                         task_errors=counts["task_errors"], run_errors=run_errors,
                         incomplete=incomplete, workers=n_workers, wall_s=time.perf_counter() - t0)
+
+
+def _limits(spec, runs, store, scheduler, workers, progress, log) -> dict:
+    """The lower bound of every case of ``runs`` (computed where missing, on the cluster) and
+    the store set to join it to every row; returns ``{"computed", "errors", "cases"}``."""
+    from hpea_analysis.study.bounds import (DEFAULT_TIGHTENINGS, compute_limit, limit_key,
+                                            missing_limits, store_limits, stored_limits, with_limits)
+
+    tt = DEFAULT_TIGHTENINGS
+    todo = missing_limits(runs, store.con, tt)
+    if todo:
+        log(f"study {spec.name}: lower bounds of {len(todo)} case(s) to compute")
+        from distributed import as_completed
+
+        done: dict = {}
+        with dask_client(scheduler, workers, log) as (client, _):
+            futs = {client.submit(compute_limit, ri, tt, pure=False, key=f"hpea-limit-{k[:24]}"): k
+                    for k, ri in todo.items()}
+            bar = _progress(len(futs), f"{spec.name} bounds", progress)
+            try:
+                for f in as_completed(futs):
+                    k = futs[f]
+                    try:
+                        done[k] = f.result()
+                    except Exception as exc:  # a lost worker or task: counted, stored as an error
+                        done[k] = {"error": f"{type(exc).__name__}: {exc}", "rmse_mm": float("nan")}
+                    bar.update(1)
+                    if len(done) % 50 == 0:
+                        store_limits(store.con, done)
+            finally:
+                bar.close()
+        store_limits(store.con, done)
+    have = stored_limits(store.con)
+    of_key = {r.key: limit_key(r, tt) for r in runs}
+    store.decorate = lambda row: {**row, "row": with_limits(row["row"], have.get(of_key.get(row["key"])))}
+    errors = sum(1 for k in set(of_key.values()) if have.get(k, {}).get("error"))
+    return {"computed": len(todo), "errors": errors, "cases": len(set(of_key.values()))}
+
+
+def limits_summary(rows: list[dict], limits: dict) -> dict:
+    """Per controller: runs within the bound's scope, how many fall below it (none may), the
+    smallest and median RMSE / lower bound; and the bound's own counts."""
+    import math
+    import statistics
+
+    per: dict = {}
+    for r in rows:
+        x = r["row"]
+        d = per.setdefault(r["controller"], {"runs": 0, "in_scope": 0, "out_of_scope": 0,
+                                             "below_bound": 0, "ratios": []})
+        d["runs"] += 1
+        ratio = x.get("rmse_over_bound", math.nan)
+        if not x.get("bound_scope_ok", True):
+            d["out_of_scope"] += 1
+        elif isinstance(ratio, float) and math.isfinite(ratio):
+            d["in_scope"] += 1
+            d["ratios"].append(ratio)
+            d["below_bound"] += ratio < 1.0
+    for d in per.values():
+        rs = d.pop("ratios")
+        d["min_rmse_over_bound"] = min(rs) if rs else math.nan
+        d["median_rmse_over_bound"] = statistics.median(rs) if rs else math.nan
+    return {**limits, "tightenings": ["fp_rate", "stroke_no_contact"], "per_controller": per,
+            "below_bound": sum(d["below_bound"] for d in per.values())}
 
 
 def plan_digest(runs) -> str:

@@ -69,7 +69,7 @@ DISTRIBUTIONS = ("normal", "uniform", "loguniform")
 SCENARIO_FACTOR_PATTERN = re.compile(r"^(scale|step_scale|member|sine(\d+(?:\.\d+)?)hz_amp_m)$")
 
 _TOP = {"name", "description", "seed", "runs", "controllers", "params", "scenario", "settings",
-        "factors", "noise"}
+        "factors", "noise", "lower_bound"}
 _MAX_RUNS = 1_000_000
 _PLANT_FIELDS = {f.name for f in fields(Params) if isinstance(f.default, float)}
 
@@ -180,6 +180,8 @@ class StudySpec:
     extra: Mapping[str, Any] = field(default_factory=dict)
     #: With ``scenario_base = "matching_set"``: each member's trajectory (``member`` factor).
     members: tuple = ()
+    #: Compute each case's certified lower bound on the RMSE (``lower_bound = false`` skips it).
+    lower_bound: bool = True
 
     @property
     def grid_factors(self) -> tuple:
@@ -260,6 +262,9 @@ def study_from_mapping(data: Mapping[str, Any], origin: str = "study",
         return StudyError(f"{origin}: {msg}")
 
     name, description, seed = header_fields(data, origin, _TOP, err)
+    lower = data.get("lower_bound", True)
+    if not isinstance(lower, bool):
+        raise err(f"lower_bound = {lower!r}: expected true or false")
     runs = data.get("runs", 1)
     if not isinstance(runs, int) or isinstance(runs, bool) or not 1 <= runs <= _MAX_RUNS:
         raise err(f"runs = {runs!r}: expected an integer in [1, {_MAX_RUNS}]")
@@ -304,7 +309,7 @@ def study_from_mapping(data: Mapping[str, Any], origin: str = "study",
     return StudySpec(name=name, description=description, seed=int(seed), runs=int(runs),
                      controllers=tuple(ctrls), settings=settings, nominal=config.params,
                      scenario=scenario, scenario_base=base_name, factors=factors, noise=noise,
-                     source=origin, members=members)
+                     source=origin, members=members, lower_bound=lower)
 
 
 def matching_set_members(path: Path = MATCHING_SET, err=StudyError) -> list[dict]:

@@ -145,6 +145,9 @@ class StudyStore:
         except sqlite3.DatabaseError as exc:
             raise store_error(self.path, exc) from None
         self.duplicates = 0  # results received for a key already stored
+        #: Applied to every row :meth:`rows` returns (the exports too): the engine joins each
+        #: case's physical limit (:func:`hpea_analysis.study.bounds.with_limits`) this way.
+        self.decorate = None
 
     def close(self) -> None:
         self.con.close()
@@ -202,7 +205,7 @@ class StudyStore:
             if want is None or k in want:
                 out.append({"key": k, "case": c, "controller": n, "code_version": v,
                             "factors": json.loads(f), "row": json.loads(r), "timing": json.loads(t)})
-        return out
+        return out if self.decorate is None else [self.decorate(r) for r in out]
 
     def count(self) -> int:
         return int(self.con.execute("SELECT COUNT(*) FROM runs").fetchone()[0])
