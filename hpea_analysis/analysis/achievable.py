@@ -413,7 +413,7 @@ def _report(progress, k: int, n: int, msg: str) -> None:
 
 
 def achievable(scenario: Scenario | Reference, params: Params = TABLE1, *,
-               control_dt: float | None = None, max_iter: int = 100,
+               control_dt: float | None = None, max_iter: int = 30,
                progress: bool | Callable[[int, int, str], None] | None = None,
                window_s: float = 0.5, commit_s: float = 0.25,
                v_eps: float = FRICTION_V_EPS, flow_eps: float | None = FLOW_SQRT_EPS,
