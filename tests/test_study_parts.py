@@ -72,8 +72,8 @@ def test_drawn_plant_outside_stroke_is_refused_before_running():
 
 def test_shipped_studies_are_valid():
     for p in sorted((ROOT / "studies").glob("*.toml")):
-        if p.name == "paper_matching_set.toml":
-            continue  # the identification's matching set (issue 17), not a study file
+        if p.name.startswith("paper_matching_set"):
+            continue  # the identification's matching sets (issue 17; v1 too), not study files
         if p.name.startswith("tune_"):
             continue  # a tuning file of `hpea tune` (issue 16; tests/test_tune.py checks them)
         spec = load_study(p)

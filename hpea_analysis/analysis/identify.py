@@ -725,7 +725,7 @@ def _member_row(ev: Evaluation) -> dict:
             "F_e_saturation_events": int(f["F_e_saturation_events"]),
             "valve_at_1": float(f["valve_at_1"]), "F_e_at_limit": float(f["F_e_at_limit"]),
             "origin": ev.origin,
-            **{k: f[k] for k in ("bound_screen_mm", "bound_mm") if f.get(k) is not None}}
+            **{k: f[k] for k in ("bound_screen_mm", "bound_mm", "bound_default_mm") if f.get(k) is not None}}
 
 
 def _figures_comment(f: Mapping, target: Mapping) -> list:
@@ -760,7 +760,7 @@ def matching_set_toml(res: IdentifyResult, command: str, table2: Table2Result | 
              "# K-th least-squares descent).",
              f"# Family: meta.family = {res.family.kind!r} (hpea_analysis.sim.family; member_theta reads both)."]
     lines += _bound_comment(res)
-    lines += [f"# Regenerate: {command}"]
+    lines += [f"# Regenerate: {command}", "#   (python -m hpea_analysis.analysis.identify takes the same options)"]
     meta = {"tolerance_rel": res.tol, "seed": res.seed, "budget": res.budget,
             "n_evaluations": res.n_evaluations, "n_starts": res.n_starts,
             "n_members": len(res.members), "n_member_origins": len(res.member_origins),
@@ -798,17 +798,24 @@ def identified_scenario_toml(res: IdentifyResult, command: str) -> str:
             f"# the member of the {fam} of hpea_analysis.sim.family whose linear-controller (26)-(27)",
             "# run best matches the paper's Table 2 linear column (nothing about the plant or the",
             "# controllers was fitted; see hpea_analysis.analysis.identify)"
-            + (", among the members on which a controller may reach the paper's MPC figures." if res.admissible else ".")]
+            + (", among the members on which" if res.admissible else ".")]
+    if res.admissible:
+        head += ["# some controller may reach the paper's MPC figures (physically admissible)."]
     if res.admissible:
         bm = res.best.figures.get("bound_mm")
         head += [f"# Admissible: {'yes' if is_admissible(res.best.figures, res.target, res.tol) else 'NO'}; "
                  f"certified lower bound on any controller's RMSE: "
-                 + (f"{bm:.2f} mm" if bm is not None else "not computed")
-                 + f" (<= {ADMISSIBLE_RMSE_MM:g} mm, the paper's MPC3; MPC2 29.9, MPC1 44.7 mm)",
+                 + (f"{bm:.2f} mm" if bm is not None else "not computed"),
+                 f"#   (<= {ADMISSIBLE_RMSE_MM:g} mm, the paper's MPC3; MPC2 29.9, MPC1 44.7 mm)",
                  f"#   ({len(res.members)} admissible members of {res.n_evaluations} runs; "
-                 "hpea_analysis.analysis.limits.lower_bound on the plant grid)"]
+                 "hpea_analysis.analysis.limits.lower_bound on the plant grid, no tightenings)"]
+        bd = res.best.figures.get("bound_default_mm")
+        if bd is not None:
+            head += [f"#   with lower_bound's default tightenings "
+                     f"({', '.join(res.best.figures.get('bound_default_tightenings', []))}): {bd:.2f} mm"]
     head += [
             f"# Produced by: {command}",
+            "#   (python -m hpea_analysis.analysis.identify takes the same options)",
             f"# Match within {100 * res.tol:g} % on each figure: "
             f"{'yes' if is_match(res.best.figures, res.target, res.tol) else 'NO'}; linear figures:"]
     head += _figures_comment(res.best.figures, res.target)
@@ -877,6 +884,14 @@ def cli_identify(args) -> int:
                                       + [x for b in (args.bound or []) for x in ("--bound", b)])
     res = identify(family, params, seed=args.seed, budget=args.budget, workers=args.workers,
                    progress=args.progress, admissible=admissible)
+    if admissible and res.members:  # the best rechecked with the bound's default tightenings
+        import dataclasses
+        from hpea_analysis.analysis.limits import lower_bound
+
+        lb = lower_bound(family_scenario(res.best.theta_dict), params)
+        best = dataclasses.replace(res.best, figures={**res.best.figures, "bound_default_mm": lb.rmse_mm,
+                                                      "bound_default_tightenings": list(lb.tightenings)})
+        res = dataclasses.replace(res, best=best)
     t2 = None
     if args.table2_members > 0 and res.members:
         t2 = table2_on_identified(res.best.theta_dict, [m.theta_dict for m in res.members], params,
