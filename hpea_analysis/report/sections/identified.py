@@ -140,7 +140,7 @@ def identified_section(ctx) -> Section:
         "The paper does not publish its reference trajectory, only its shape (steps, a 1 Hz sine, a faster "
         "4 Hz sine) and that it saturates the valves at 1 and F_e at 30 N. The linear controller (26)-(27) "
         "has no free settings (Table 1), so its three Table 2 figures measure the trajectory. We searched "
-        "the eight-parameter family of `hpea_analysis.sim.family` for the members whose linear run matches "
+        "the families of `hpea_analysis.sim.family` (the wide one: Section 4's words, steps, sines, levels and rests) for the members whose linear run matches "
         f"them within {100 * tol:g} % each and shows at least {ms['meta']['min_saturation_events']} valve and "
         f"F_e saturation events: {res['n_evaluations']} linear runs (a Sobol screening, then "
         f"{res['n_starts'] if res['n_starts'] is not None else 'the'} least-squares descents from distant screened points) found "
@@ -239,10 +239,12 @@ def identified_section(ctx) -> Section:
         sec.blocks.append(Text("The whole matching set has not been run (no study `matching_set`: "
                                "`hpea study studies/matching_set.toml --out studies/matching_set`)."))
     sec.blocks.append(Text(
-        "The Table 2 section below runs the report's own scenario (by default the paper-like scenario of "
-        "`hpea_analysis.sim.scenarios.paper_scenario`: steps of 50 mm, a 1 Hz sine of 50 mm, a 4 Hz sine of "
-        "20 mm), a documented mild case: as issue 17 records, it does not show the saturations the paper "
-        "describes and its RMSEs are 3-5x smaller than the paper's."))
+        "The Table 2 section below runs the report's own scenario (`--scenario`; by default the paper-like "
+        "scenario of `hpea_analysis.sim.scenarios.paper_scenario`: steps of 50 mm, a 1 Hz sine of 50 mm, a "
+        "4 Hz sine of 20 mm), a named sensitivity case: it does not show the saturations the paper "
+        "describes and its RMSEs are 3-5x smaller than the paper's. The first identification "
+        "(`scenarios/paper_identified_v1.toml`) matched the linear column but is physically inadmissible: "
+        "its certified lower bound (about 34.5 mm) exceeds the paper's MPC3 and MPC2 figures."))
     sec.json_files["identified.json"] = res
     sec.results = res
     return sec
@@ -313,8 +315,9 @@ def headline(res: dict) -> list[str]:
     lo = {c: res["spread"][c]["rmse_mm"]["min"] for c in CONTROLLER_NAMES}
     hi = {c: res["spread"][c]["rmse_mm"]["max"] for c in CONTROLLER_NAMES}
     span = ", ".join(f"{LABEL[c]} {_fmt(lo[c], 1)}-{_fmt(hi[c], 1)}" for c in CONTROLLER_NAMES)
-    return [f"Headline: Table 2 on the trajectory identified from the paper's linear figures "
-            f"({res['n_members']} matching trajectories; parameters pinned: {', '.join(res['pinned']) or 'none'}): "
+    return [f"Table 2 on the admissible identified trajectory (the paper's linear figures matched and its "
+            f"MPC figures above the certified lower bound; {res['n_members']} admissible trajectories; "
+            f"parameters pinned: {', '.join(res['pinned']) or 'none'}): "
             f"RMSE ours {ours}; paper {paper}; over {res['n_table2_members']} members {span} mm. Ranking "
             f"{_rank_text(res['best_ranking'])} on the best match; the paper's ranking holds on {n_hold} of "
             f"{res['n_table2_members']} members. The abstract's margins over the members: "

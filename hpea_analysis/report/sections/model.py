@@ -261,8 +261,8 @@ def _headline(res: dict) -> dict[str, list[str]]:
         ours = ", ".join(f"{c.upper()} {t2[c]['rmse_mm']:.1f} mm" for c in ctrls)
         paper = ", ".join(f"{c.upper()} {PAPER_TABLE2[c]['rmse_mm']:.1f} mm" for c in ctrls)
         notrep.append(f"Table 2 RMSE: ours {ours}; paper {paper}. The paper gives no trajectory amplitudes; "
-                      "this scenario is a documented mild case (the headline above is on the identified "
-                      "trajectory), and no parameter was fitted to the paper's numbers.")
+                      "this scenario is a named sensitivity case (the claims above are judged on the admissible "
+                      "identified trajectories), and no parameter was fitted to the paper's numbers.")
         rk = t2.get("ranking", [])
         if rk:
             line = f"Ranking by RMSE: ours {' < '.join(r.upper() for r in rk)}; paper MPC3 < MPC2 < MPC1 < LINEAR."
@@ -300,26 +300,84 @@ def _headline(res: dict) -> dict[str, list[str]]:
             "paper_issues": wrong}
 
 
+#: At most this many findings about the paper on the first screen (the rest: below).
+FIRST_SCREEN_FINDINGS = 5
+
+
+def _first_screen(res: dict) -> tuple[list, dict]:
+    """The claims table, the physical-limit bracket and the findings about the paper."""
+    from hpea_analysis.constants import MPC_NAMES
+    from hpea_analysis.study.claims import paper_claims
+
+    ms = (res.get("study", {}).get("studies") or {}).get("matching_set")
+    judged = ms.get("judged") if ms else None
+    t2 = res.get("table2", {})
+    realtime = None
+    perf = res.get("_table2_timing")
+    if perf:
+        realtime = perf
+    source = (f"study matching_set: {ms['complete_cases']} admissible trajectories (section 'Do the "
+              "paper's conclusions hold?')") if ms else ""
+    claims = paper_claims(judged, realtime, source)
+    blocks = [Text("**What this report concludes about the paper.** Each claim of the abstract and "
+                   "Section 4 on the trajectories that reproduce the paper's linear figures AND on which "
+                   "the paper's MPC figures are physically possible (the admissible set; section 'Table 2 on "
+                   "the identified trajectory'). Verdicts: holds / holds in direction only / does not hold / "
+                   "cannot be decided."),
+              Table(["Claim", "paper", "ours (admissible set)", "verdict", "reason", "evidence"],
+                    [[c["claim"], c["paper"], c["ours"], f"**{c['verdict']}**", c["reason"], c["evidence"]]
+                     for c in claims], caption="The paper's claims, one verdict each")]
+    lim = res.get("physical_limit", {})
+    rows = lim.get("scenarios", [])
+    if rows:
+        def line(r):
+            ach = r["achievable_mm"]
+            return (f"`{r['file']}`: no controller can go below **{r['lower_bound_mm']:.1f} mm** "
+                    + (f"(achievable {ach:.1f} mm)" if isinstance(ach, float) and ach == ach else "")
+                    + ("; the paper's MPC3 23.9 mm is possible there" if r["admissible"] else
+                       "; **the paper's MPC3 23.9 mm is physically impossible there**"))
+        blocks.append(Text("**The physical limit** (certified lower bound on the RMSE of any controller "
+                           "that stays off the end stops, and the best tracking found on the plant; section "
+                           "'The physical limit'):"))
+        blocks.append(Bullets([line(r) for r in rows]))
+    return blocks, {"claims": claims}
+
+
 def summary_section(ctx: ReportContext, sections: list[Section]) -> Section:
     sec = Section("summary", "Summary")
     checks = [c for s in sections for c in s.checks]
     n_pass = sum(c.passed for c in checks)
     findings = [f for s in sections for f in s.results.get("findings", [])]
-    head = _headline({s.key: s.results for s in sections})
-    sec.blocks += [Text(f"**{line}**") for line in head["headline"]]
-    for title, key in (("What we reproduced", "reproduced"), ("What we did not reproduce", "not_reproduced"),
-                       ("What we found wrong or inconsistent in the paper", "paper_issues")):
-        items = head[key] + (findings if key == "paper_issues" else [])
-        if items:
+    res = {s.key: s.results for s in sections}
+    t2s = ctx.cache.get("closed_loop_summaries") or {}
+    from hpea_analysis.constants import MPC_NAMES
+
+    if all(n in t2s for n in MPC_NAMES):
+        res["_table2_timing"] = {n: {k: t2s[n][k] for k in ("Ts_ms", "calc_avg_ms", "calc_p99_ms")}
+                                 for n in MPC_NAMES}
+    head = _headline(res)
+    first, first_res = _first_screen(res)
+    sec.blocks += first
+    wrong = head["paper_issues"] + findings
+    if wrong:
+        sec.blocks.append(Text("**Findings about the paper**"))
+        sec.blocks.append(Bullets(wrong[:FIRST_SCREEN_FINDINGS]))
+    ver = res.get("verification", {})
+    if ver:
+        v = ver.get("verdicts", {})
+        nm = len(ver.get("not_measured", []))
+        n_fail = v.get("fail", 0) - nm
+        sec.blocks.append(Text(
+            f"Verification ({ver.get('rows', 0)} rows of VERIFICATION.md, section 'Verification table'): "
+            f"{v.get('pass', 0)} pass, {v.get('finding', 0)} finding, {n_fail} fail, {nm} not measured "
+            "(pass / finding / fail / not measured, as `hpea verify`)."))
+    for title, key in (("What we reproduced", "reproduced"), ("What we did not reproduce", "not_reproduced")):
+        if head[key]:
             sec.blocks.append(Text(f"**{title}**"))
-            sec.blocks.append(Bullets(items))
-    sec.blocks.append(Text(f"Verification: {n_pass} of {len(checks)} measured check records pass. "
-                           "Every failing record is listed below with its figure; none is skipped or loosened "
-                           "(the verification table gives one row per VERIFICATION.md check)."))
-    failing = [c for c in checks if not c.passed]
-    if failing:
-        sec.blocks.append(Table(["id", "check", "figure", "threshold"],
-                                [[c.id, c.what, c.figure, c.threshold] for c in failing],
-                                caption="Failing check records"))
-    sec.results = {"checks_passed": n_pass, "checks_total": len(checks), "findings": findings, **head}
+            sec.blocks.append(Bullets(head[key]))
+    if len(wrong) > FIRST_SCREEN_FINDINGS:
+        sec.blocks.append(Text("**Further findings about the paper**"))
+        sec.blocks.append(Bullets(wrong[FIRST_SCREEN_FINDINGS:]))
+    sec.results = {"checks_passed": n_pass, "checks_total": len(checks), "findings": findings, **head,
+                   **first_res}
     return sec
