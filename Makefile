@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 export MPLBACKEND ?= Agg
 
-.PHONY: report test fuzz bench codegen golden notebooks browser clean study tune
+.PHONY: report test fuzz bench codegen golden notebooks browser clean study tune limits
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -40,6 +40,12 @@ study: $(STAMP)
 	$(BIN)/hpea study studies/monte_carlo.toml --out studies/monte_carlo
 	$(BIN)/hpea study studies/monte_carlo_ofmpc.toml --out studies/monte_carlo_ofmpc
 	$(BIN)/hpea study studies/matching_set.toml --out studies/matching_set
+	$(BIN)/hpea study studies/limit_check.toml --out studies/limit_check
+
+# the physical limit of the shipped scenarios (certified lower bound, achievable reference),
+# read by the report (minutes: a trajectory optimisation per scenario)
+limits: $(STAMP)
+	$(BIN)/python -m hpea_analysis.analysis.physical_limit --out studies/physical_limit
 
 # the shipped equal-budget tunings (issue 16; resumable: a rerun computes only what is missing):
 # the four controllers, then the offset-free MPC (ours) against MPC3; studies/tune_full.toml is
