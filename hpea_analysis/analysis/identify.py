@@ -306,6 +306,8 @@ class IdentifyResult:
         Linear matches among all runs (the v1 notion of the matching set), admissible or not.
     best_linear : Evaluation or None
         The smallest linear misfit of all runs, bound aside (admissible search).
+    evaluations : tuple of Evaluation
+        Every run of the search (Sobol screening and descents; the profile's runs excluded).
     """
 
     family: TrajectoryFamily
@@ -323,6 +325,7 @@ class IdentifyResult:
     n_confirmed: int = 0
     linear_members: int = 0
     best_linear: Evaluation | None = None
+    evaluations: tuple = ()
 
     @property
     def member_origins(self) -> dict[str, int]:
@@ -353,7 +356,21 @@ class IdentifyResult:
                 "linear_members": self.linear_members,
                 "best_linear": None if self.best_linear is None else
                 {"theta": self.best_linear.theta_dict, "figures": dict(self.best_linear.figures),
-                 "misfit": self.best_linear.misfit(self.target, self.tol)}}
+                 "misfit": self.best_linear.misfit(self.target, self.tol)},
+                "evaluations": _evaluations_table(self.family, self.evaluations)}
+
+
+#: Columns of the evaluations table after the family parameters (``None`` where not computed).
+EVALUATION_COLUMNS = FIGURE_KEYS + ("valve_saturation_events", "F_e_saturation_events", "completed",
+                                    "bound_screen_mm")
+
+
+def _evaluations_table(family: TrajectoryFamily, evaluations) -> dict:
+    """Every run as one row: the family parameters, :data:`EVALUATION_COLUMNS` and the origin."""
+    cols = list(family.names) + list(EVALUATION_COLUMNS) + ["origin"]
+    rows = [[ev.theta_dict[n] for n in family.names] + [ev.figures.get(k) for k in EVALUATION_COLUMNS]
+            + [ev.origin] for ev in evaluations]
+    return {"columns": cols, "rows": rows}
 
 
 def _progress(total, desc, progress):
@@ -496,7 +513,8 @@ def identify(family: TrajectoryFamily, params: Params = TABLE1, target: Mapping 
     return IdentifyResult(family, target, tol, seed, budget, len(evals), len(starts), best,
                           tuple(members),
                           identifiability(family, members, prof, best, target, tol, evals),
-                          admissible, n_cand, n_conf, len(matches), best_linear if admissible else None)
+                          admissible, n_cand, n_conf, len(matches), best_linear if admissible else None,
+                          tuple(evals))
 
 
 def _profile(family, params, best, target, tol, points, workers, progress) -> list:
@@ -742,7 +760,7 @@ def _bound_comment(res: IdentifyResult) -> list:
             "# per member (bound_screen_mm: the search's screening bound on a meta.screen_dt_s grid).",
             f"# Search: {res.n_evaluations} runs, {res.linear_members} linear matches, {res.n_candidates} "
             f"candidates (screen <= {ADMISSIBLE_RMSE_MM:g} mm), {res.n_confirmed} certified, "
-            f"{len(res.members)} admissible."]
+            f"{len(res.members)} admissible. Every run: identify.evaluations of meta.summary_json."]
 
 
 def matching_set_toml(res: IdentifyResult, command: str, table2: Table2Result | None = None) -> str:
