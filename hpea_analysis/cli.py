@@ -161,6 +161,12 @@ def build_parser() -> argparse.ArgumentParser:
                    "(default 4; 0: skip)")
     i.add_argument("--bound", action="append", metavar="NAME=LO:HI", help="family interval override")
     i.add_argument("--workers", type=int, default=2, help="processes (default 2)")
+    i.add_argument("--family", choices=("wide", "v1"), default="wide",
+                   help="trajectory family: wide (Section 4's words: steps, sines, levels, rests; "
+                   "default) or v1 (the first identification's eight parameters)")
+    i.add_argument("--admissible", action=argparse.BooleanOptionalAction, default=True,
+                   help="keep only members on which the certified lower bound allows the paper's "
+                   "MPC figures (default on)")
     i.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None)
 
     st = sub.add_parser("study", help="a study: many closed-loop runs on Dask, resumable, stored in "
