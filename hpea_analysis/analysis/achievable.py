@@ -11,7 +11,11 @@ figure is an upper bound on the best any controller can reach (the certified low
 
 The optimiser runs over receding windows (``window_s`` long, ``commit_s`` of it kept), each
 started from the plant's replayed state, so the optimiser's smoothed model never drifts from
-the plant by more than one window's open-loop run. The CasADi right-hand side is converted
+the plant by more than one window's open-loop run. The search is seeded by controllers'
+closed-loop runs (``warm_start``, default MPC3, MPC2 and linear): the best run's applied
+inputs give the initial guesses, are kept in a window when they replay better over it, and
+are the result when the optimised sequence replays worse, so the figure is never worse than
+any seed's (``Achievable.source`` says which). The CasADi right-hand side is converted
 from the expressions of :mod:`hpea_analysis.model.symbolic` (the same ones the numba kernels are
 generated from); see docs/design.md, "Achievable reference", for the choices and figures.
 """
@@ -35,8 +39,8 @@ from hpea_analysis.params import TABLE1, Params, check_period
 from hpea_analysis.sim.loop import check_in_stroke
 from hpea_analysis.sim.scenarios import Reference, Scenario
 
-__all__ = ["achievable", "Achievable", "casadi_rhs", "to_casadi", "cli_achievable",
-           "DEFAULT_CONTROL_DT", "FRICTION_V_EPS", "FLOW_SQRT_EPS", "RATE_WEIGHT"]
+__all__ = ["achievable", "Achievable", "casadi_rhs", "to_casadi", "cli_achievable", "seed_inputs",
+           "DEFAULT_CONTROL_DT", "DEFAULT_WARM_START", "HESSIANS", "FRICTION_V_EPS", "FLOW_SQRT_EPS", "RATE_WEIGHT"]
 
 #: Control grid [s]: the MPC sampling period T_s of Table 2 (hpea_analysis.control.settings).
 DEFAULT_CONTROL_DT = 0.01
@@ -55,6 +59,12 @@ FORCE_UNIT = 10.0
 #: Scales of the NLP states [x_p m, v m/s, P_A Pa, P_B Pa, z_1..z_4]: mm, 0.1 m/s, bar, 1.
 STATE_SCALE = np.array([1e-3, 0.1, 1e5, 1e5, 1.0, 1.0, 1.0, 1.0])
 INPUT_SCALE = np.array([1.0, 1.0, 1.0, 1.0, FORCE_UNIT])
+#: Controllers whose closed-loop runs seed the search: the paper's MPCs with a force command
+#: and the linear controller (26)-(27) (MPC1, valve commands, is 5-10x slower to run and was
+#: never the best on the suite's scenarios).
+DEFAULT_WARM_START = ("mpc3", "mpc2", "linear")
+#: IPOPT's Hessian of the Lagrangian (see _WindowNLP).
+HESSIANS = ("limited-memory", "gauss-newton", "exact")
 
 
 # ---------------------------------------------------------------------------- sympy -> casadi
@@ -209,8 +219,9 @@ def casadi_rhs(params: Params = TABLE1, *, friction: str = "given", flows: str =
 def _interval_function(params: Params, n_sub: int, rhs: ca.Function, h: float | None = None) -> ca.Function:
     """One control interval: ``n_sub`` plant steps (RK4 or Euler as ``params.integrator``) from
     scaled state ``xs`` with scaled input ``us`` held; returns the scaled end state, the
-    weighted sum of squared position errors [mm^2] at the ``n_sub`` samples before each step
-    and those positions [mm]."""
+    weighted sum of squared position errors [mm^2] at the ``n_sub`` samples before each step,
+    those positions [mm] and the weighted errors ``sqrt(w) (x_p - x_d)`` [mm] (the residuals of
+    the Gauss-Newton Hessian)."""
     dt = params.dt_plant if h is None else h
     xs = ca.SX.sym("xs", N_STATES)
     us = ca.SX.sym("us", N_INPUTS)
@@ -218,11 +229,11 @@ def _interval_function(params: Params, n_sub: int, rhs: ca.Function, h: float | 
     w = ca.SX.sym("w", n_sub)
     x = xs * STATE_SCALE
     u = us * INPUT_SCALE
-    pos, sse = [], 0
+    pos, res = [], []
     for i in range(n_sub):
         p_mm = x[0] * 1e3
         pos.append(p_mm)
-        sse = sse + w[i] * (p_mm - xd[i]) ** 2
+        res.append(ca.sqrt(w[i]) * (p_mm - xd[i]))
         k1 = rhs(x, u)
         if params.integrator == "rk4":
             k2 = rhs(x + 0.5 * dt * k1, u)
@@ -231,21 +242,30 @@ def _interval_function(params: Params, n_sub: int, rhs: ca.Function, h: float | 
             x = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
         else:
             x = x + dt * k1
-    return ca.Function("interval", [xs, us, xd, w], [x / STATE_SCALE, sse, ca.vertcat(*pos)],
-                       ["xs", "us", "xd", "w"], ["xs_next", "sse", "pos_mm"])
+    res = ca.vertcat(*res)
+    return ca.Function("interval", [xs, us, xd, w],
+                       [x / STATE_SCALE, ca.sumsqr(res), ca.vertcat(*pos), res],
+                       ["xs", "us", "xd", "w"], ["xs_next", "sse", "pos_mm", "res"])
 
 
 # ---------------------------------------------------------------------------- result
 
 @dataclass(frozen=True, eq=False)
 class Achievable:
-    """An optimised input sequence and its tracking, replayed on the plant.
+    """An input sequence and its tracking, replayed on the plant.
 
     Attributes
     ----------
     rmse_mm : float
-        Position RMSE of the replay on :class:`Plant` [mm], over the plant samples
+        Position RMSE of the replay of ``u`` on :class:`Plant` [mm], over the plant samples
         ``t = k dt_plant``, k = 0..N-1, as :func:`hpea_analysis.analysis.metrics.rmse_mm`.
+    source : str
+        Where ``u`` came from: ``"optimised"`` (the receding-window optimisation, possibly
+        keeping the seed's inputs in some windows, ``n_seed_windows``) or ``"seed:<name>"``
+        (the applied inputs of controller ``name``'s closed-loop run, when no optimised
+        sequence replayed better: the figure is then never worse than the best seed).
+    seed_rmse_mm : dict
+        Controller name -> RMSE [mm] of the replay of its run's applied inputs (the seeds).
     optimised_rmse_mm : float
         The same RMSE of the optimiser's own (smoothed) model over the committed part of each
         window, each window started from the replayed plant state [mm].
@@ -254,14 +274,23 @@ class Achievable:
     iterations : int
         IPOPT iterations over all windows.
     solve_s : float
-        Wall-clock time of the whole computation (build, solves, replays) [s].
+        Wall-clock time of the whole computation (seed runs, build, solves, replays) [s].
     control_dt : float
-        Control grid [s]; the inputs are held for ``control_dt / dt_plant`` plant steps.
+        Control grid of the optimisation [s].
+    input_dt : float
+        Hold of each row of ``u`` [s]: ``control_dt``, or ``dt_plant`` when ``u`` holds a
+        seed's inputs (per plant step) in some or all windows.
     n_intervals, n_windows : int
+        Control intervals and receding windows of the optimisation.
+    n_seed_windows : int
+        Windows where continuing with the seed's inputs replayed better over the window than
+        the optimised ones and were kept.
+    hessian : str
+        IPOPT's Hessian: ``"limited-memory"``, ``"gauss-newton"`` or ``"exact"``.
     notes : tuple of str
         Every difference between the optimiser's model and the plant, one line each.
-    u : ndarray, shape (n_intervals, 5)
-        The input sequence ``[u_v1..u_v4, F_e]`` (within bounds).
+    u : ndarray, shape (M, 5)
+        The input sequence ``[u_v1..u_v4, F_e]`` (within bounds), each row held ``input_dt``.
     t, x_p, x_d : ndarray, shape (N,)
         Plant sample times [s], replayed positions [m] and reference [m].
     """
@@ -284,23 +313,29 @@ class Achievable:
     scenario: str
     params: Params = field(repr=False)
     x0: np.ndarray = field(repr=False)
+    source: str = "optimised"
+    seed_rmse_mm: dict = field(default_factory=dict)
+    input_dt: float = 0.0
+    n_seed_windows: int = 0
+    hessian: str = "limited-memory"
 
     def replay(self, params: Params | None = None) -> float:
         """RMSE [mm] of the stored inputs replayed on :class:`Plant` (``params`` or the
         optimisation's), from the same initial state."""
         x_p = _replay(self.u, self.x0, self.params if params is None else params,
-                      self.control_dt, len(self.x_d))
+                      self.input_dt or self.control_dt, len(self.x_d))
         return _rmse_mm(self.x_d, x_p)
 
     def to_dict(self) -> dict:
         """The figures, JSON-ready (no arrays)."""
-        return {"scenario": self.scenario, "rmse_mm": self.rmse_mm,
+        return {"scenario": self.scenario, "rmse_mm": self.rmse_mm, "source": self.source,
+                "seed_rmse_mm": {k: float(v) for k, v in self.seed_rmse_mm.items()},
                 "optimised_rmse_mm": self.optimised_rmse_mm, "status": self.status,
                 "iterations": self.iterations, "solve_s": self.solve_s,
-                "control_dt": self.control_dt, "n_intervals": self.n_intervals,
-                "n_windows": self.n_windows, "window_s": self.window_s,
-                "commit_s": self.commit_s, "notes": list(self.notes)}
-
+                "control_dt": self.control_dt, "input_dt": self.input_dt,
+                "n_intervals": self.n_intervals, "n_windows": self.n_windows,
+                "n_seed_windows": self.n_seed_windows, "window_s": self.window_s,
+                "commit_s": self.commit_s, "hessian": self.hessian, "notes": list(self.notes)}
 
 def _rmse_mm(x_d, x_p) -> float:
     e = np.asarray(x_d) - np.asarray(x_p)
@@ -344,10 +379,18 @@ def _notes(params: Params, v_eps: float, flow_eps: float | None, rate_weight: fl
 # ---------------------------------------------------------------------------- the optimisation
 
 class _WindowNLP:
-    """The NLP of one window of ``W`` intervals (built once, solved with new parameters)."""
+    """The NLP of one window of ``W`` intervals (built once, solved with new parameters).
+
+    The cost is a sum of squares ``|R(w)|^2`` (weighted position errors and input steps), so
+    ``hessian="gauss-newton"`` gives IPOPT ``2 lam_f J^T J``, ``J = dR/dw``, for the Hessian
+    of the Lagrangian: first derivatives only, positive semi-definite, no constraint
+    curvature (the dynamics' second derivatives, most of the exact Hessian's cost)."""
 
     def __init__(self, params: Params, n_sub: int, h: float, W: int, max_iter: int,
-                 v_eps: float, flow_eps: float | None, rate_weight: float):
+                 v_eps: float, flow_eps: float | None, rate_weight: float,
+                 hessian: str = "limited-memory"):
+        if hessian not in HESSIANS:
+            raise ValueError(f"hessian = {hessian!r}: expected one of {', '.join(HESSIANS)}")
         rhs = casadi_rhs(params, friction="smooth", flows="forward", v_eps=v_eps,
                          flow_eps=flow_eps)
         self.F = _interval_function(params, n_sub, rhs, h)
@@ -361,17 +404,28 @@ class _WindowNLP:
         WT = ca.MX.sym("WT", n_sub, W)
         starts = ca.horzcat(x0, X[:, :-1])
         Fm = self.F.map(W)
-        Xn, sse, _ = Fm(starts, U, XD, WT)
+        Xn, _, _, res = Fm(starts, U, XD, WT)
         n_w = ca.fmax(ca.sum2(ca.sum1(WT)), 1)
         dU = ca.horzcat(U[:, :1] - u_prev, ca.diff(U, 1, 1))
-        f = ca.sum2(sse) / n_w + rate_weight * ca.sumsqr(dU)
+        R = ca.vertcat(ca.vec(res) / ca.sqrt(n_w), math.sqrt(rate_weight) * ca.vec(dU))
+        f = ca.sumsqr(R)
         g = ca.vec(Xn - X)
         self.n_X = nx * W
         w = ca.vertcat(ca.vec(X), ca.vec(U))
         p = ca.vertcat(x0, u_prev, ca.vec(XD), ca.vec(WT))
         opts = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False,
                 "ipopt.max_iter": int(max_iter), "ipopt.tol": 1e-6,
-                "ipopt.acceptable_tol": 1e-4, "ipopt.mu_strategy": "adaptive"}
+                "ipopt.acceptable_tol": 1e-4, "ipopt.mu_strategy": "adaptive",
+                "calc_lam_p": False}  # d/dp of sqrt(w) at w = 0 is NaN, and unused
+        if hessian == "gauss-newton":
+            lam_f = ca.MX.sym("lam_f")
+            lam_g = ca.MX.sym("lam_g", g.numel())
+            J = ca.jacobian(R, w)
+            H = ca.triu(2 * lam_f * ca.mtimes(J.T, J))
+            opts["hess_lag"] = ca.Function("nlp_hess_l", [w, p, lam_f, lam_g], [H],
+                                           ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+        elif hessian == "limited-memory":
+            opts["ipopt.hessian_approximation"] = "limited-memory"
         self.solver = ca.nlpsol("window", "ipopt", {"x": w, "p": p, "f": f, "g": g}, opts)
         half = 0.5 * params.L_S
         lo_x = np.array([-half, -np.inf, 0.2 * params.P_atm, 0.2 * params.P_atm, -0.5, -0.5, -0.5, -0.5])
@@ -399,7 +453,7 @@ class _WindowNLP:
         lo, hi = self.lo_u / INPUT_SCALE, self.hi_u / INPUT_SCALE
         U = np.clip(U, lo[:, None], hi[:, None])
         starts = np.column_stack([x0 / STATE_SCALE, X[:, :-1]])
-        _, _, pos = self.F.map(W)(starts, U, xd_mm.reshape(W, n).T, wt.reshape(W, n).T)
+        _, _, pos, _ = self.F.map(W)(starts, U, xd_mm.reshape(W, n).T, wt.reshape(W, n).T)
         return X, U, np.array(pos), str(st["return_status"]), int(st.get("iter_count", 0))
 
 
@@ -412,12 +466,41 @@ def _report(progress, k: int, n: int, msg: str) -> None:
         print(f"achievable: window {k} of {n}: {msg}", flush=True)
 
 
+def seed_inputs(scenario: Scenario | Reference, params: Params = TABLE1,
+                names=DEFAULT_WARM_START) -> dict:
+    """The applied inputs of registry controllers' closed-loop runs, per plant step.
+
+    Each controller ``name`` is built on ``params`` and run on ``Plant(params)`` with the
+    default :class:`~hpea_analysis.sim.loop.SimOptions` (as the suite's figures are); its
+    recorded applied inputs ``[u_v, F_e]`` (N, 5) (``ClosedLoopResult``: the input held over
+    ``[t_k, t_k + dt_plant)``) are returned by name. Replayed on the plant from the loop's
+    initial state they give the run's positions exactly (the same kernel, the same inputs).
+    """
+    from hpea_analysis.control.registry import build
+    from hpea_analysis.sim.loop import SimOptions, simulate
+
+    out = {}
+    for name in names:
+        r = simulate(Plant(params), build(name, params), scenario, SimOptions())
+        out[name] = np.column_stack([r.u_v, r.F_e]).astype(np.float64)
+    return out
+
+
+def _window_sse(plant: Plant, x, U_steps, xd_mm, wt) -> tuple:
+    """Weighted squared position error [mm^2] of ``U_steps`` (per plant step) replayed from
+    ``x`` over the samples before each step, and the states (len(U_steps) + 1, 8)."""
+    X = plant.run(x, U_steps)
+    e = X[:-1, 0] * 1e3 - xd_mm
+    return float(np.sum(wt * e * e)), X
+
+
 def achievable(scenario: Scenario | Reference, params: Params = TABLE1, *,
                control_dt: float | None = None, max_iter: int = 30,
                progress: bool | Callable[[int, int, str], None] | None = None,
                window_s: float = 0.5, commit_s: float = 0.25,
                v_eps: float = FRICTION_V_EPS, flow_eps: float | None = FLOW_SQRT_EPS,
-               rate_weight: float = RATE_WEIGHT) -> Achievable:
+               rate_weight: float = RATE_WEIGHT, warm_start=DEFAULT_WARM_START,
+               hessian: str = "limited-memory") -> Achievable:
     """The achievable tracking of ``scenario`` by the plant with the future known.
 
     Parameters
@@ -437,6 +520,18 @@ def achievable(scenario: Scenario | Reference, params: Params = TABLE1, *,
         the plant and start the next window from the replayed state.
     v_eps, flow_eps, rate_weight : float
         Smoothing of friction and flow, and the input-rate weight (see the module constants).
+    warm_start : sequence of str
+        Registry controllers whose closed-loop runs seed the search (:func:`seed_inputs`;
+        ``()`` for none). The best run (lowest replayed RMSE) gives each window's initial
+        guess (its inputs averaged onto the control grid, when that replays better over the
+        window than the previous window's shifted solution); in each window its own
+        per-step inputs are kept instead of the optimised ones when they replay better over
+        the window from the same state; and the result is the better of the optimised
+        sequence and the best seed's, so it is never worse than any seed.
+    hessian : {"limited-memory", "gauss-newton", "exact"}
+        IPOPT's Hessian of the Lagrangian (see :class:`_WindowNLP`): L-BFGS (default) and
+        Gauss-Newton cost a third of the exact one per iteration and reach lower RMSEs in
+        the same iterations (docs/design.md).
 
     Returns
     -------
@@ -465,54 +560,97 @@ def achievable(scenario: Scenario | Reference, params: Params = TABLE1, *,
     wt[:N] = 1.0
     # the optimiser's grid: every stride-th plant sample, weighted by stride
     xo, wo = xd_mm[::stride], wt[::stride] * stride
-
-    nlp = _WindowNLP(params, n_opt, control_dt / n_opt, W, max_iter, v_eps, flow_eps,
-                     rate_weight)
     x0 = equilibrium_state(params, float(ref.rest_position))
     plant = Plant(params)
+
+    # the seeds: closed-loop runs' applied inputs, replayed
+    seeds = seed_inputs(scenario, params, tuple(warm_start))
+    seed_rmse = {}
+    for name, Us in seeds.items():
+        if Us.shape != (N, N_INPUTS):
+            raise ValueError(f"seed {name!r}: {Us.shape[0]} plant steps, expected {N}")
+        seed_rmse[name] = _rmse_mm(ref.x_d[:N], plant.run(x0, Us)[:N, 0])
+    best = min(seed_rmse, key=seed_rmse.get) if seeds else None
+    if best is not None:
+        U_seed = np.concatenate([seeds[best], np.repeat(seeds[best][-1:], n_pad - N, axis=0)])
+        U_seed_grid = U_seed.reshape(-1, n_sub, N_INPUTS).mean(axis=1)  # (n_int + W, 5)
+
+    nlp = _WindowNLP(params, n_opt, control_dt / n_opt, W, max_iter, v_eps, flow_eps,
+                     rate_weight, hessian)
     x = x0.copy()
-    u_all = np.zeros((n_int, N_INPUTS))
+    u_grid = np.zeros((n_int, N_INPUTS))             # the optimised inputs, control grid
+    u_steps = np.zeros((n_int * n_sub, N_INPUTS))    # the committed inputs, per plant step
     pos_model = np.zeros(n_int * n_opt)
-    X_g = np.tile((x0 / STATE_SCALE)[:, None], (1, W))
     U_g = np.zeros((N_INPUTS, W))
     u_prev = np.zeros(N_INPUTS)
     starts = list(range(0, n_int, C))
     # the last window commits everything left when it reaches the end
     starts = [s for i, s in enumerate(starts) if i == 0 or starts[i - 1] + W < n_int]
     n_win = len(starts)
-    iters, failed = 0, {}
+    iters, failed, n_seed_win = 0, {}, 0
     for k, j0 in enumerate(starts, 1):
         a, b = j0 * n_opt, (j0 + W) * n_opt
-        X, U, pos, status, it = nlp.solve(x, u_prev, xo[a:b], wo[a:b], X_g, U_g)
+        sa, sb = j0 * n_sub, (j0 + W) * n_sub
+        # the initial guess: the better (replayed over the window) of the previous window's
+        # shifted solution and the seed's inputs averaged onto the grid; states from the replay
+        guesses = [U_g * INPUT_SCALE[:, None]]
+        if best is not None:
+            guesses.append(U_seed_grid[j0:j0 + W].T)
+        scored = [(_window_sse(plant, x, np.repeat(Ug.T, n_sub, axis=0), xd_mm[sa:sb], wt[sa:sb]), Ug)
+                  for Ug in guesses]
+        (_, Xr), Ug = min(scored, key=lambda s: s[0][0])
+        X_g = (Xr[n_sub::n_sub] / STATE_SCALE).T
+        X, U, pos, status, it = nlp.solve(x, u_prev, xo[a:b], wo[a:b], X_g, Ug / INPUT_SCALE[:, None])
         iters += it
         if status not in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
             failed[status] = failed.get(status, 0) + 1
         c = min(W, n_int - j0) if k == n_win else C
-        u_c = (U[:, :c] * INPUT_SCALE[:, None]).T
-        u_all[j0:j0 + c] = u_c
+        u_opt = (U * INPUT_SCALE[:, None]).T
+        u_grid[j0:j0 + c] = u_opt[:c]
         pos_model[a:a + c * n_opt] = pos[:, :c].T.ravel()
-        Xr = plant.run(x, np.repeat(u_c, n_sub, axis=0))
-        x = Xr[-1].copy()
-        u_prev = u_c[-1].copy()
-        X_g = np.column_stack([X[:, c:], np.tile(X[:, -1:], (1, c))])
+        U_c = np.repeat(u_opt[:c], n_sub, axis=0)
+        kept = "optimised"
+        if best is not None:
+            # keep the incumbent (the seed's per-step inputs) when it replays better over the
+            # window from the same state
+            sse_opt, _ = _window_sse(plant, x, np.repeat(u_opt, n_sub, axis=0), xd_mm[sa:sb], wt[sa:sb])
+            sse_seed, _ = _window_sse(plant, x, U_seed[sa:sb], xd_mm[sa:sb], wt[sa:sb])
+            if sse_seed < sse_opt:
+                U_c = U_seed[sa:sa + c * n_sub]
+                n_seed_win += 1
+                kept = f"seed {best}"
+        u_steps[sa:sa + c * n_sub] = U_c
+        x = plant.run(x, U_c)[-1].copy()
+        u_prev = U_c[-1].copy()
         U_g = np.column_stack([U[:, c:], np.tile(U[:, -1:], (1, c))])
         _report(progress, k, n_win, f"t = {j0 * control_dt:.2f} s, {status}, {it} iterations, "
-                                    f"{time.perf_counter() - t0:.1f} s")
-    x_p = _replay(u_all, x0, params, control_dt, N)
+                                    f"kept {kept}, {time.perf_counter() - t0:.1f} s")
+    if n_seed_win:
+        u, input_dt = u_steps[:N], dt
+    else:
+        u, input_dt = u_grid, control_dt
+    x_p = _replay(u, x0, params, input_dt, N)
+    rmse = _rmse_mm(ref.x_d[:N], x_p)
+    source = "optimised"
+    if best is not None and seed_rmse[best] <= rmse:
+        source, u, input_dt = f"seed:{best}", seeds[best], dt
+        x_p = _replay(u, x0, params, input_dt, N)
+        rmse = _rmse_mm(ref.x_d[:N], x_p)
     if failed:
         status = f"{sum(failed.values())} of {n_win} windows not converged: " + ", ".join(
             f"{n} {s}" for s, n in sorted(failed.items()))
     else:
         status = "Solve_Succeeded"
     return Achievable(
-        rmse_mm=_rmse_mm(ref.x_d[:N], x_p),
+        rmse_mm=rmse,
         optimised_rmse_mm=float(np.sqrt(np.sum(wo[:n_int * n_opt] * (pos_model - xo[:n_int * n_opt]) ** 2) / N)),
         status=status, iterations=iters, solve_s=time.perf_counter() - t0,
         control_dt=control_dt, n_intervals=n_int, n_windows=n_win, window_s=W * control_dt,
         commit_s=C * control_dt, notes=_notes(params, v_eps, flow_eps, rate_weight,
                                               W * control_dt, C * control_dt, control_dt / n_opt),
-        u=u_all, t=np.arange(N) * dt, x_p=x_p, x_d=ref.x_d[:N].copy(),
-        scenario=str(getattr(ref, "source", "")), params=params, x0=x0)
+        u=np.array(u), t=np.arange(N) * dt, x_p=x_p, x_d=ref.x_d[:N].copy(),
+        scenario=str(getattr(ref, "source", "")), params=params, x0=x0, source=source,
+        seed_rmse_mm=seed_rmse, input_dt=input_dt, n_seed_windows=n_seed_win, hessian=hessian)
 
 
 # ---------------------------------------------------------------------------- command line
@@ -538,8 +676,11 @@ def cli_achievable(args) -> int:
     a = achievable(sc, p, progress=True)
     print(f"scenario {sc.name} ({path}): achievable RMSE {a.rmse_mm:.3f} mm (replayed on the "
           f"plant), optimiser's model {a.optimised_rmse_mm:.3f} mm")
-    print(f"  {a.status}; {a.n_windows} windows, {a.n_intervals} intervals of "
-          f"{a.control_dt * 1e3:g} ms, {a.iterations} IPOPT iterations, {a.solve_s:.1f} s")
+    print(f"  source: {a.source}; seeds (replayed closed-loop runs): " + (", ".join(
+        f"{k} {v:.3f} mm" for k, v in a.seed_rmse_mm.items()) or "none"))
+    print(f"  {a.status}; {a.n_windows} windows ({a.n_seed_windows} kept the seed's inputs), "
+          f"{a.n_intervals} intervals of {a.control_dt * 1e3:g} ms, {a.iterations} IPOPT "
+          f"iterations ({a.hessian} Hessian), {a.solve_s:.1f} s")
     for n in a.notes:
         print(f"  note: {n}")
     out = getattr(args, "out", None)
