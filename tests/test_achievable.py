@@ -9,7 +9,7 @@ from numpy.testing import assert_allclose
 
 from hpea_analysis.analysis.achievable import Achievable, achievable, casadi_rhs, seed_inputs
 from hpea_analysis.analysis.metrics import rmse_mm
-from hpea_analysis.model.plant import Plant, equilibrium_state
+from hpea_analysis.model.plant import Plant
 from hpea_analysis.params import TABLE1
 from hpea_analysis.sim.scenarios import Scenario, Segment
 
