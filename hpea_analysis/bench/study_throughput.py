@@ -43,6 +43,7 @@ THROUGHPUT_STUDY: dict[str, Any] = {
     "factors": {"plant": {"m_L": {"dist": "normal", "mean": 10.0, "sigma": 1.0, "lower": 8.0,
                                   "upper": 12.0}}},
     "noise": {"position_sigma_m": 1e-5, "pressure_sigma_Pa": 500.0},
+    "lower_bound": False,  # the goal measures runs per second; a case's bound is other work
 }
 #: Worker counts measured; the goal compares the second with the first.
 WORKER_COUNTS = (1, 2)

@@ -16,7 +16,7 @@ from hpea_analysis.analysis.limits import RELAXATIONS, SCOPE, TIGHTENINGS
 from hpea_analysis.analysis.physical_limit import load_records
 from hpea_analysis.constants import CONTROLLER_NAMES, PAPER_TABLE2
 from hpea_analysis.report.blocks import Bullets, Figure, Section, Table, Text
-from hpea_analysis.report.labels import LABEL, OFMPC
+from hpea_analysis.report.labels import COLOR, LABEL, OFMPC
 from hpea_analysis.report.limits import figures_only, report_limit
 from hpea_analysis.report.runs import closed_loop_runs, own_runs
 
@@ -48,7 +48,7 @@ def bracket_rows(records: dict) -> list[dict]:
 def _bracket_figure(rows, report_row):
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7.5, 0.9 + 0.7 * (len(rows) + 1)))
+    fig, ax = plt.subplots(figsize=(7.5, 1.6 + 0.7 * (len(rows) + 1)), layout="constrained")
     names = [r["file"] for r in rows]
     for i, r in enumerate(rows):
         lo, hi = r["lower_bound_mm"], r["achievable_mm"]
@@ -56,20 +56,22 @@ def _bracket_figure(rows, report_row):
         ax.plot([lo], [i], "|", ms=18, color="#08519c")
         if math.isfinite(hi):
             ax.plot([hi], [i], "|", ms=18, color="#31a354")
-    for c, v in PAPER_MPC_RMSE_MM.items():
+    for v in PAPER_MPC_RMSE_MM.values():
         ax.axvline(v, ls="--", lw=1, color="0.4")
-        ax.text(v, len(rows) - 0.4, f"paper {LABEL[c]}", rotation=90, va="top", ha="right", fontsize=7)
+    top = ax.secondary_xaxis("top")
+    top.set_xticks(list(PAPER_MPC_RMSE_MM.values()), [f"paper {LABEL[c]}" for c in PAPER_MPC_RMSE_MM],
+                   fontsize=7)
     if report_row is not None:
         i = len(rows)
         names.append("this report's scenario: runs")
         for n, v in report_row.items():
-            ax.plot([v], [i], "o", ms=5, label=LABEL.get(n, n))
-        ax.legend(fontsize=7, loc="lower right", ncol=3)
+            ax.plot([v], [i], "o", ms=5, label=LABEL.get(n, n), color=COLOR.get(n))
+        fig.legend(fontsize=7, loc="outside lower center", ncol=5)
     ax.set_yticks(range(len(names)), names, fontsize=8)
     ax.set_xlabel("position RMSE [mm]")
-    ax.set_title("The physical limit: certified lower bound (blue tick) to achievable (green tick)", fontsize=9)
+    ax.set_title("certified lower bound (blue tick) to achievable (green tick); dashed: the paper's MPCs",
+                 fontsize=9)
     ax.set_xlim(left=0)
-    fig.tight_layout()
     return fig
 
 
