@@ -199,11 +199,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="expected findings about the paper (default: hpea_analysis/data/findings.toml)")
     v.add_argument("--json", action="store_true", help="print the machine-readable table on stdout")
 
+    def _scenario_and_params(parser):
+        parser.add_argument("--scenario", type=Path, default=None, metavar="FILE.toml",
+                            help="reference scenario (default: scenarios/paper_identified.toml)")
+        _add_params(parser)
+
     lim = sub.add_parser("limit", help="certified lower bound on the position RMSE any controller can "
                          "reach (convex relaxation, dual-certified)")
-    lim.add_argument("--scenario", type=Path, default=None, metavar="FILE.toml",
-                     help="reference scenario (default: scenarios/paper_identified.toml)")
-    _add_params(lim)
+    _scenario_and_params(lim)
     lim.add_argument("--tightenings", type=_name_list, default=None, metavar="fp_rate,stroke|none",
                      help="comma-separated tightenings of the relaxation (fp_rate, stroke) or 'none' "
                           "(default: the table of none, each and both)")
@@ -212,9 +215,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     ach = sub.add_parser("achievable", help="best tracking the nonlinear plant can reach with the future "
                          "known (CasADi/IPOPT trajectory optimisation, replayed on the plant)")
-    ach.add_argument("--scenario", type=Path, default=None, metavar="FILE.toml",
-                     help="reference scenario (default: scenarios/paper_identified.toml)")
-    _add_params(ach)
+    _scenario_and_params(ach)
     ach.add_argument("--control-dt", type=float, default=None, metavar="SECONDS",
                      help="hold of each optimised input [s], a multiple of the plant step "
                           "(default: hpea_analysis.analysis.achievable.DEFAULT_CONTROL_DT)")

@@ -80,8 +80,7 @@ def check_sqlite_file(path: Path, table: str, what: str) -> None:
 
 STORE_NAME = "study.sqlite"
 
-_SCHEMA = """
-CREATE TABLE IF NOT EXISTS runs (
+_RUNS_COLUMNS = """(
     key TEXT PRIMARY KEY,
     case_index INTEGER NOT NULL,
     controller TEXT NOT NULL,
@@ -89,7 +88,9 @@ CREATE TABLE IF NOT EXISTS runs (
     factors_json TEXT NOT NULL,
     row_json TEXT NOT NULL,
     timing_json TEXT NOT NULL
-);
+)"""
+_SCHEMA = f"""
+CREATE TABLE IF NOT EXISTS runs {_RUNS_COLUMNS};
 CREATE INDEX IF NOT EXISTS runs_case ON runs (case_index, controller);
 CREATE TABLE IF NOT EXISTS meta (name TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS plans (
@@ -103,17 +104,9 @@ CREATE TABLE IF NOT EXISTS plans (
 # Stores written before a run's identity was its key alone carry this constraint, which made
 # SQLite drop (INSERT OR IGNORE) every run of a changed plan: rebuilt without it on open.
 _OLD_UNIQUE = "UNIQUE (case_index, controller, code_version)"
-_MIGRATE = """
+_MIGRATE = f"""
 ALTER TABLE runs RENAME TO runs_unique_by_case;
-CREATE TABLE runs (
-    key TEXT PRIMARY KEY,
-    case_index INTEGER NOT NULL,
-    controller TEXT NOT NULL,
-    code_version TEXT NOT NULL,
-    factors_json TEXT NOT NULL,
-    row_json TEXT NOT NULL,
-    timing_json TEXT NOT NULL
-);
+CREATE TABLE runs {_RUNS_COLUMNS};
 INSERT INTO runs SELECT key, case_index, controller, code_version, factors_json, row_json,
     timing_json FROM runs_unique_by_case;
 DROP TABLE runs_unique_by_case;
