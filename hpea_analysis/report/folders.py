@@ -60,6 +60,9 @@ def load_summary(folder: Path) -> tuple[dict, list[dict]]:
     with StudyStore(folder) as st:
         rows = st.rows()
         last = st.meta().get("code_version")
+    exported = _exported_keys(folder)
+    if exported:  # the last run's plan: a store also keeps other plans' rows (other inputs)
+        rows = [r for r in rows if r["key"] in exported]
     current = code_version()
     stored = {r["code_version"] for r in rows}
     if current in stored:
@@ -72,7 +75,21 @@ def load_summary(folder: Path) -> tuple[dict, list[dict]]:
     s = summarize_rows({k: old[k] for k in HEADER_KEYS}, rows)
     s["code_version"] = use
     s["current_code"] = use == current
+    if "limits" in old and exported:
+        s["limits"] = old["limits"]  # the engine's join of each case's bound (study.bounds)
     return s, rows
+
+
+def _exported_keys(folder: Path) -> set[str]:
+    """The run keys of the folder's ``rows.csv`` (the last run's plan), empty if absent."""
+    import csv
+
+    path = Path(folder) / "rows.csv"
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            return {r["key"] for r in csv.DictReader(f) if r.get("key")}
+    except (OSError, KeyError, csv.Error):
+        return set()
 
 
 def tuning_stale(t: dict) -> str:

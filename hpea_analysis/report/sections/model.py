@@ -340,7 +340,19 @@ def _first_screen(res: dict) -> tuple[list, dict]:
                            "that stays off the end stops, and the best tracking found on the plant; section "
                            "'The physical limit'):"))
         blocks.append(Bullets([line(r) for r in rows]))
-    return blocks, {"claims": claims}
+    dist = (ms or {}).get("limits", {}).get("per_controller") if ms else None
+    if dist:
+        from hpea_analysis.report.labels import LABEL
+
+        blocks.append(Text(
+            "**Distance to the limit over the admissible set** (RMSE / certified lower bound of each "
+            "trajectory, median and smallest, over the runs that stay off the end stops): "
+            + "; ".join(f"{LABEL[c]} {d['median_rmse_over_bound']:.2f} (smallest "
+                        f"{d['min_rmse_over_bound']:.2f}; {d['in_scope']} of {d['runs']} runs in scope)"
+                        for c, d in sorted(dist.items(), key=lambda kv: kv[1]["median_rmse_over_bound"])
+                        if d["in_scope"])
+            + f". Runs below their bound: {ms['limits']['below_bound']} (none may be)."))
+    return blocks, {"claims": claims, "distance_over_admissible_set": dist}
 
 
 def summary_section(ctx: ReportContext, sections: list[Section]) -> Section:
