@@ -352,7 +352,10 @@ def _first_screen(res: dict) -> tuple[list, dict]:
                         for c, d in sorted(dist.items(), key=lambda kv: kv[1]["median_rmse_over_bound"])
                         if d["in_scope"])
             + f". Runs below their bound: {ms['limits']['below_bound']} (none may be)."))
-    return blocks, {"claims": claims, "distance_over_admissible_set": dist}
+    # the real-time row is wall clock: under a timing key (results.json stays byte-stable, V24)
+    rt = [c for c in claims if c["claim"].startswith("real-time")]
+    return blocks, {"claims": [c for c in claims if c not in rt], "realtime_claim_ms": rt,
+                    "distance_over_admissible_set": dist}
 
 
 def summary_section(ctx: ReportContext, sections: list[Section]) -> Section:
