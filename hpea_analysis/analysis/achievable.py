@@ -673,7 +673,7 @@ def cli_achievable(args) -> int:
     path = getattr(args, "scenario", None) or _default_scenario()
     sc = load_scenario(path)
     p = load_params(getattr(args, "params", None))
-    a = achievable(sc, p, progress=True)
+    a = achievable(sc, p, control_dt=getattr(args, "control_dt", None), progress=True)
     print(f"scenario {sc.name} ({path}): achievable RMSE {a.rmse_mm:.3f} mm (replayed on the "
           f"plant), optimiser's model {a.optimised_rmse_mm:.3f} mm")
     print(f"  source: {a.source}; seeds (replayed closed-loop runs): " + (", ".join(
