@@ -18,14 +18,13 @@ from pathlib import Path
 from typing import Iterable
 
 from hpea_analysis._sources import source_hash
+from hpea_analysis.analysis.limits import DEFAULT_TIGHTENINGS  # runs off the end stops (bound_scope_ok)
 from hpea_analysis.files import json_clean
 
 __all__ = ["DEFAULT_TIGHTENINGS", "limit_key", "limits_version", "missing_limits", "compute_limit", "store_limits",
            "stored_limits", "with_limits", "LIMIT_FIELDS"]
 
 _PACKAGE = Path(__file__).resolve().parents[1]
-#: The bound of every study case: runs off the end stops (each row's ``bound_scope_ok``).
-DEFAULT_TIGHTENINGS = ("fp_rate", "stroke_no_contact")
 _SCHEMA = ("CREATE TABLE IF NOT EXISTS limits (key TEXT PRIMARY KEY, version TEXT NOT NULL, "
            "bound_json TEXT NOT NULL)")
 #: The fields :func:`with_limits` adds to a run's row.
@@ -92,4 +91,5 @@ def with_limits(row: dict, bound: dict | None) -> dict:
     ratio = (float(rmse) / lb if isinstance(rmse, (int, float)) and math.isfinite(lb) and lb > 0
              else math.nan)
     return {**row, "lower_bound_mm": lb, "rmse_over_bound": ratio,
-            "bound_scope_ok": int(row.get("end_stop_steps", 0) or 0) == 0}
+            # a row without the count (an older code version, a failed run) is not known in scope
+            "bound_scope_ok": row.get("end_stop_steps") == 0}

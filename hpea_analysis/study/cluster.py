@@ -7,7 +7,7 @@ a task lost to a dead worker reaches the client as ``KilledWorker`` (counted and
 the caller) instead of a silent reschedule. ``scheduler=ADDRESS`` connects to an existing
 cluster instead (which reschedules under its own setting).
 
-An existing scheduler is met with one line for every fault (issue 29 part 3), never a traceback
+An existing scheduler is met with one line for every fault, never a traceback
 or a silent wait:
 
 * the address is parsed before anything starts (:func:`parse_scheduler_address`: ``HOST:PORT``

@@ -207,7 +207,9 @@ def limits_summary(rows: list[dict], limits: dict) -> dict:
         rs = d.pop("ratios")
         d["min_rmse_over_bound"] = min(rs) if rs else math.nan
         d["median_rmse_over_bound"] = statistics.median(rs) if rs else math.nan
-    return {**limits, "tightenings": ["fp_rate", "stroke_no_contact"], "per_controller": per,
+    from hpea_analysis.study.bounds import DEFAULT_TIGHTENINGS
+
+    return {**limits, "tightenings": list(DEFAULT_TIGHTENINGS), "per_controller": per,
             "below_bound": sum(d["below_bound"] for d in per.values())}
 
 

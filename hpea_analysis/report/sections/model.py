@@ -306,16 +306,11 @@ FIRST_SCREEN_FINDINGS = 5
 
 def _first_screen(res: dict) -> tuple[list, dict]:
     """The claims table, the physical-limit bracket and the findings about the paper."""
-    from hpea_analysis.constants import MPC_NAMES
     from hpea_analysis.study.claims import paper_claims
 
     ms = (res.get("study", {}).get("studies") or {}).get("matching_set")
     judged = ms.get("judged") if ms else None
-    t2 = res.get("table2", {})
-    realtime = None
-    perf = res.get("_table2_timing")
-    if perf:
-        realtime = perf
+    realtime = res.get("_table2_timing")
     source = (f"study matching_set: {ms['complete_cases']} admissible trajectories (section 'Do the "
               "paper's conclusions hold?')") if ms else ""
     claims = paper_claims(judged, realtime, source)
