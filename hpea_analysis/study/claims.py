@@ -13,7 +13,9 @@ admissible set (the study ``matching_set``, judged by :func:`hpea_analysis.study
 * **cannot be decided**: the admissible set splits between the two, or nothing was measured.
 
 Real-time operation is judged on the report's own runs (the 99th percentile of the calculation
-time per sample against T_s, on this machine).
+time per sample against T_s, on this machine). Each controller's distance to the physical limit
+over a study's cases (:func:`distance_to_limit`: RMSE / lower bound and, where the achievable
+reference was computed, RMSE / achievable) is the study summary's ``distance_to_limit``.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from hpea_analysis.analysis.metrics import PAPER_CLAIMS
 from hpea_analysis.constants import MPC_NAMES, PAPER_TABLE2
 from hpea_analysis.study.judge import ENERGY_CLAIMS
 
-__all__ = ["VERDICTS", "DECIDED", "paper_claims"]
+__all__ = ["VERDICTS", "DECIDED", "paper_claims", "distance_to_limit"]
 
 VERDICTS = ("holds", "holds in direction only", "does not hold", "cannot be decided")
 #: Share of the admissible trajectories on which a verdict must hold to be one.
@@ -132,3 +134,27 @@ def paper_claims(judged: Mapping[str, Any] | None, realtime: Mapping[str, Mappin
                      "ours": f"{d['median']:.0f} % less (5-95 %: {d['p5']:.0f} to {d['p95']:.0f} %)",
                      "verdict": v, "reason": why, "evidence": ev})
     return rows
+
+
+def distance_to_limit(summary: Mapping[str, Any] | None) -> dict[str, dict]:
+    """Per controller its distance to the physical limit over a study's cases, from the study
+    summary's ``limits`` and ``achievable`` blocks (:mod:`hpea_analysis.study.engine`).
+
+    Each entry: ``runs``; ``in_scope`` (runs off the end stops, where the bound holds),
+    ``median_rmse_over_bound``, ``min_rmse_over_bound``; ``with_achievable`` (runs whose case
+    has an achievable reference), ``median_rmse_over_achievable``,
+    ``min_rmse_over_achievable``. A figure not computed is NaN (0 runs counted).
+    """
+    lim = ((summary or {}).get("limits") or {}).get("per_controller") or {}
+    ach = ((summary or {}).get("achievable") or {}).get("per_controller") or {}
+    out = {}
+    for c in [*lim, *(c for c in ach if c not in lim)]:
+        lb, ac = lim.get(c, {}), ach.get(c, {})
+        out[c] = {"runs": int(lb.get("runs", ac.get("runs", 0))),
+                  "in_scope": int(lb.get("in_scope", 0)),
+                  "median_rmse_over_bound": float(lb.get("median_rmse_over_bound", math.nan)),
+                  "min_rmse_over_bound": float(lb.get("min_rmse_over_bound", math.nan)),
+                  "with_achievable": int(ac.get("with_achievable", 0)),
+                  "median_rmse_over_achievable": float(ac.get("median_rmse_over_achievable", math.nan)),
+                  "min_rmse_over_achievable": float(ac.get("min_rmse_over_achievable", math.nan))}
+    return out

@@ -31,7 +31,7 @@ from hpea_analysis.study.planning import check_limits, fast_plan
 from hpea_analysis.study.spec import StudySpec
 from hpea_analysis.study.store import STORE_NAME, StudyStore, store_error
 
-__all__ = ["StudyOutcome", "run_study", "plan_digest", "versioned_batch", "versioned_rows", "CodeVersionMismatch",
+__all__ = ["StudyOutcome", "run_study", "limits_summary", "achievable_summary", "plan_digest", "versioned_batch", "versioned_rows", "CodeVersionMismatch",
            "ClusterRuns", "RESUBMITTED", "FAILED", "DONE", "MAX_RESUBMITS", "SUMMARY_NAME", "ROWS_CSV",
            "ROWS_JSON"]
 
@@ -129,16 +129,31 @@ def _run_planned(spec, runs, version, out, scheduler, workers, batch, progress, 
         if missing:
             n_workers = _compute(missing, store, version, scheduler, workers, batch, progress,
                                  spec.name, counts, log)
-        limits = _limits(spec, runs, store, scheduler, workers, progress, log) \
-            if spec.lower_bound else None
+        joins = []  # each case's physical limit, joined to every exported row
+        limits = ach = None
+        if spec.lower_bound:
+            limits, join = _limits(spec, runs, store, scheduler, workers, progress, log)
+            joins.append(join)
+        if spec.achievable:
+            ach, join = _achievables(spec, runs, store, scheduler, workers, log)
+            joins.append(join)
+        if joins:
+            store.decorate = lambda row: {**row, "row": _joined(joins, row["key"], row["row"])}
         keys = [r.key for r in runs]
         store.export_csv(out / ROWS_CSV, keys)
         store.export_json(out / ROWS_JSON, keys)
         rows = store.rows(keys)
         duplicates = store.duplicates
     summary = write_summary(spec, rows, out / SUMMARY_NAME)
-    if limits is not None:
-        write_json(out / SUMMARY_NAME, {**summary, "limits": limits_summary(rows, limits)})
+    if limits is not None or ach is not None:
+        from hpea_analysis.study.claims import distance_to_limit
+
+        if limits is not None:
+            summary["limits"] = limits_summary(rows, limits)
+        if ach is not None:
+            summary["achievable"] = achievable_summary(rows, ach)
+        summary["distance_to_limit"] = distance_to_limit(summary)
+        write_json(out / SUMMARY_NAME, summary)
     run_errors = sum(1 for r in rows if r["row"].get("error"))
     incomplete = sum(1 for r in rows if not r["row"].get("completed", False))
     return StudyOutcome(planned=len(runs), already_stored=already, computed=counts["computed"],
@@ -147,9 +162,16 @@ def _run_planned(spec, runs, version, out, scheduler, workers, batch, progress, 
                         incomplete=incomplete, workers=n_workers, wall_s=time.perf_counter() - t0)
 
 
-def _limits(spec, runs, store, scheduler, workers, progress, log) -> dict:
-    """The lower bound of every case of ``runs`` (computed where missing, on the cluster) and
-    the store set to join it to every row; returns ``{"computed", "errors", "cases"}``."""
+def _joined(joins, key: str, row: dict) -> dict:
+    for join in joins:
+        row = join(key, row)
+    return row
+
+
+def _limits(spec, runs, store, scheduler, workers, progress, log) -> tuple[dict, object]:
+    """The lower bound of every case of ``runs`` (computed where missing, on the cluster);
+    returns ``{"computed", "errors", "cases"}`` and ``join(run_key, row)``, the row with its
+    case's bound."""
     from hpea_analysis.study.bounds import (DEFAULT_TIGHTENINGS, compute_limit, limit_key,
                                             missing_limits, store_limits, stored_limits, with_limits)
 
@@ -179,9 +201,94 @@ def _limits(spec, runs, store, scheduler, workers, progress, log) -> dict:
         store_limits(store.con, done)
     have = stored_limits(store.con)
     of_key = {r.key: limit_key(r, tt) for r in runs}
-    store.decorate = lambda row: {**row, "row": with_limits(row["row"], have.get(of_key.get(row["key"])))}
     errors = sum(1 for k in set(of_key.values()) if have.get(k, {}).get("error"))
-    return {"computed": len(todo), "errors": errors, "cases": len(set(of_key.values()))}
+    return ({"computed": len(todo), "errors": errors, "cases": len(set(of_key.values()))},
+            lambda key, row: with_limits(row, have.get(of_key.get(key))))
+
+
+def _achievables(spec, runs, store, scheduler, workers, log) -> tuple[dict, object]:
+    """The achievable reference of every case of ``runs`` (computed where missing, on the
+    cluster, each stored as it finishes, a line logged per case); returns the counts and
+    ``join(run_key, row)``. A task lost with its worker is counted and left missing (a rerun
+    computes it); a solve that raises is stored with its error."""
+    from hpea_analysis.study.bounds import (achievable_key, compute_achievable, missing_achievable,
+                                            store_achievable, stored_achievable, with_achievable)
+
+    todo = missing_achievable(runs, store.con)
+    case_of = {}
+    for ri in runs:
+        case_of.setdefault(achievable_key(ri), ri.case)
+    lost = 0
+    if todo:
+        log(f"study {spec.name}: achievable references of {len(todo)} case(s) to compute "
+            "(trajectory optimisation, minutes per case)")
+        from distributed import as_completed
+
+        with dask_client(scheduler, workers, log) as (client, _):
+            futs = {client.submit(compute_achievable, ri, pure=False, key=f"hpea-achievable-{k[:24]}"): k
+                    for k, ri in todo.items()}
+            for i, f in enumerate(as_completed(futs), 1):
+                k = futs[f]
+                try:
+                    rec = f.result()
+                except Exception as exc:  # a lost worker or task: not a result, computed on a rerun
+                    lost += 1
+                    log(f"study {spec.name}: achievable {i} of {len(futs)}: case {case_of[k]} lost "
+                        f"({type(exc).__name__}: {exc}); not stored, a rerun computes it")
+                    continue
+                store_achievable(store.con, {k: rec})
+                log(f"study {spec.name}: achievable {i} of {len(futs)}: case {case_of[k]} "
+                    + (f"failed: {rec['error']}" if rec.get("error") else
+                       f"{rec['rmse_mm']:.2f} mm ({rec['source']}; {rec['status']}; {rec['solve_s']:.0f} s)"))
+    have = stored_achievable(store.con)
+    of_key = {r.key: achievable_key(r) for r in runs}
+    keys = set(of_key.values())
+    counts = {"computed": len(todo) - lost, "lost": lost, "cases": len(keys),
+              "missing": sum(1 for k in keys if k not in have),
+              "errors": sum(1 for k in keys if have.get(k, {}).get("error")),
+              # a window stopped at IPOPT's iteration limit still gives a valid (replayed) figure
+              "not_converged": sum(1 for k in keys if k in have and not have[k].get("error")
+                                   and have[k].get("status") != "Solve_Succeeded"),
+              "records": {k: have[k] for k in keys if k in have}, "case_of": case_of}
+    return counts, lambda key, row: with_achievable(row, have.get(of_key.get(key)))
+
+
+def achievable_summary(rows: list[dict], ach: dict) -> dict:
+    """Per case its achievable reference beside its lower bound; per controller the runs with a
+    reference, the median and smallest RMSE / achievable and how many runs beat it (possible:
+    the reference is an upper bound on the limit); and the references' own counts. A reference
+    below its case's lower bound would be a bug of one of the two (counted)."""
+    import math
+    import statistics
+
+    lb_of_case = {r["case"]: r["row"].get("lower_bound_mm", math.nan) for r in rows}
+    cases = []
+    for k, rec in sorted(ach["records"].items(), key=lambda kv: ach["case_of"][kv[0]]):
+        c = ach["case_of"][k]
+        lb = lb_of_case.get(c, math.nan)
+        a = math.nan if rec.get("error") else float(rec["rmse_mm"])
+        cases.append({"case": c, "lower_bound_mm": lb, "achievable_mm": a,
+                      "achievable_over_bound": a / lb if lb > 0 and math.isfinite(a) else math.nan,
+                      "source": rec.get("source", "-"), "status": rec.get("status", "-"),
+                      "seed_rmse_mm": rec.get("seed_rmse_mm", {}), "solve_s": rec.get("solve_s", math.nan),
+                      **({"error": rec["error"]} if rec.get("error") else {})})
+    per: dict = {}
+    for r in rows:
+        d = per.setdefault(r["controller"], {"runs": 0, "with_achievable": 0, "below_achievable": 0,
+                                             "ratios": []})
+        d["runs"] += 1
+        ratio = r["row"].get("rmse_over_achievable", math.nan)
+        if isinstance(ratio, float) and math.isfinite(ratio):
+            d["with_achievable"] += 1
+            d["ratios"].append(ratio)
+            d["below_achievable"] += ratio < 1.0
+    for d in per.values():
+        rs = d.pop("ratios")
+        d["min_rmse_over_achievable"] = min(rs) if rs else math.nan
+        d["median_rmse_over_achievable"] = statistics.median(rs) if rs else math.nan
+    below = sum(1 for c in cases if c["achievable_mm"] < c["lower_bound_mm"])
+    return {**{k: v for k, v in ach.items() if k not in ("records", "case_of")},
+            "achievable_below_bound": below, "per_case": cases, "per_controller": per}
 
 
 def limits_summary(rows: list[dict], limits: dict) -> dict:

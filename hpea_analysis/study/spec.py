@@ -32,6 +32,10 @@ A study file is TOML::
     encoder_resolution_m = 1e-5
     delay_samples = 1
 
+Optional top-level switches: ``lower_bound = false`` skips each case's certified lower bound
+(default on); ``achievable = true`` computes each case's achievable reference (default off:
+minutes of IPOPT per case) (both :mod:`hpea_analysis.study.bounds`).
+
 With ``base = "matching_set"`` every member of the identified trajectory's matching set (issue
 17, ``hpea identify``) is a scenario of its own; the factor ``[factors.scenario.member]`` with
 ``grid = "all"`` (or a list of member indices) runs each as a case (the scenario factors
@@ -69,7 +73,7 @@ DISTRIBUTIONS = ("normal", "uniform", "loguniform")
 SCENARIO_FACTOR_PATTERN = re.compile(r"^(scale|step_scale|member|sine(\d+(?:\.\d+)?)hz_amp_m)$")
 
 _TOP = {"name", "description", "seed", "runs", "controllers", "params", "scenario", "settings",
-        "factors", "noise", "lower_bound"}
+        "factors", "noise", "lower_bound", "achievable"}
 _MAX_RUNS = 1_000_000
 _PLANT_FIELDS = {f.name for f in fields(Params) if isinstance(f.default, float)}
 
@@ -182,6 +186,8 @@ class StudySpec:
     members: tuple = ()
     #: Compute each case's certified lower bound on the RMSE (``lower_bound = false`` skips it).
     lower_bound: bool = True
+    #: Compute each case's achievable reference (``achievable = true``; minutes per case).
+    achievable: bool = False
 
     @property
     def grid_factors(self) -> tuple:
@@ -265,6 +271,10 @@ def study_from_mapping(data: Mapping[str, Any], origin: str = "study",
     lower = data.get("lower_bound", True)
     if not isinstance(lower, bool):
         raise err(f"lower_bound = {lower!r}: expected true or false")
+    ach = data.get("achievable", False)
+    if not isinstance(ach, bool):
+        raise err(f"achievable = {ach!r}: expected true or false (true computes each case's "
+                  "achievable reference, minutes per case)")
     runs = data.get("runs", 1)
     if not isinstance(runs, int) or isinstance(runs, bool) or not 1 <= runs <= _MAX_RUNS:
         raise err(f"runs = {runs!r}: expected an integer in [1, {_MAX_RUNS}]")
@@ -309,7 +319,8 @@ def study_from_mapping(data: Mapping[str, Any], origin: str = "study",
     return StudySpec(name=name, description=description, seed=int(seed), runs=int(runs),
                      controllers=tuple(ctrls), settings=settings, nominal=config.params,
                      scenario=scenario, scenario_base=base_name, factors=factors, noise=noise,
-                     source=origin, members=members, lower_bound=lower)
+                     source=origin, members=members, lower_bound=lower,
+                     achievable=ach)
 
 
 def matching_set_members(path: Path = MATCHING_SET, err=StudyError) -> list[dict]:
