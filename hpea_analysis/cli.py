@@ -146,6 +146,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar on stderr for runs longer than a few seconds (default: on a "
                         "terminal, off in CI)")
+    s.add_argument("--noise", type=Path, default=None, metavar="FILE.toml",
+                   help="sensor noise of the run: a [noise] table and its generator's seed (as "
+                        "`hpea falsify` writes for each counterexample)")
+    s.add_argument("--requirements", type=Path, default=None, metavar="FILE.toml",
+                   help="STL requirements (e.g. requirements/hpea.toml): print each one's robustness "
+                        "and add them to result.json")
 
     b = sub.add_parser("bench", help="controller speed and closed-loop throughput against the paper "
                        "and peers (issue 7); writes reports/bench.json")
@@ -190,6 +196,18 @@ def build_parser() -> argparse.ArgumentParser:
     tu.add_argument("--workers", type=int, default=None, metavar="N",
                     help="worker processes of the embedded cluster (default: one per core)")
     tu.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                    help="progress bar on stderr (default: on a terminal)")
+
+    fa = sub.add_parser("falsify", help="search the reference family, plant uncertainty and sensor noise "
+                        "for runs that violate STL requirements (optuna on Dask, resumable, DIR/study.sqlite "
+                        "with DIR/falsification.json and counterexamples)")
+    fa.add_argument("spec", type=Path, metavar="SPEC.toml")
+    fa.add_argument("--out", type=Path, required=True, metavar="DIR", help="falsification folder")
+    fa.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="an existing Dask scheduler (default: an embedded LocalCluster)")
+    fa.add_argument("--workers", type=int, default=None, metavar="N",
+                    help="worker processes of the embedded cluster (default: one per core)")
+    fa.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                     help="progress bar on stderr (default: on a terminal)")
 
     v = sub.add_parser("verify", help="run the quick verification checks; exit 1 if any fails")
@@ -433,6 +451,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     config = load_config(getattr(args, "params", None))
     params = config.params
+    requirements = noise = None
+    if getattr(args, "requirements", None) is not None:
+        from hpea_analysis.analysis.requirements import load_requirements
+
+        requirements = load_requirements(args.requirements)
+    if getattr(args, "noise", None) is not None:
+        from hpea_analysis.study.falsify_run import load_noise
+
+        noise = load_noise(args.noise)
     if getattr(args, "reference", None) is not None:
         source = load_reference_csv(args.reference)
     elif getattr(args, "scenario", None) is not None:
@@ -462,6 +489,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     ref = as_reference(source, params.dt_plant)
     check_in_stroke(ref, params)
     controller = build(args.controller, params, settings)
+    if noise is not None:  # the controller sees noisy measurements (hpea_analysis.study.noise)
+        from hpea_analysis.study.noise import with_noise
+
+        controller = with_noise(controller, noise[0], noise[1], params)
     if settings is None:
         _, warnings = check_run(ref.duration, params.dt_plant, controller, args.controller,
                                 timeseries is not None, where)
@@ -486,6 +517,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     else:  # aborted in its first plant step: no metric is defined, the abort is the result
         out = {"controller": result.controller, "completed": result.completed,
                "abort_reason": result.abort_reason, "n_steps": result.n_steps}
+    if requirements is not None and result.n_steps >= _MIN_STEPS_FOR_METRICS:
+        from hpea_analysis.analysis.requirements import robustness
+
+        out["robustness"] = robustness(result, requirements)
+        for name, value in out["robustness"].items():
+            req = requirements[name]
+            print(f"{result.controller}: requirement {name} ({req.kind}): robustness {value:.6g} {req.unit}"
+                  + (" (violated)" if value < 0 else ""))
     out["warm_up"] = warm.to_json()
     out["params_hash"] = params_hash(params)
     out["reference"] = ref.source
@@ -516,6 +555,7 @@ COMMANDS = {
     "identify": "hpea_analysis.analysis.identify:cli_identify",
     "study": "hpea_analysis.study.command:cli_study",
     "tune": "hpea_analysis.study.tune:cli_tune",
+    "falsify": "hpea_analysis.study.falsify:cli_falsify",
     "limit": cmd_limit,  # -> hpea_analysis.analysis.limits:cli_limit
     "achievable": cmd_achievable,  # -> hpea_analysis.analysis.achievable:cli_achievable
 }
