@@ -122,6 +122,36 @@ def test_horizon_beyond_the_limit_is_refused_before_anything_runs(tmp_path, caps
     assert not (out / STORE_NAME).exists()  # nothing ran, no error rows stored
 
 
+#: MPC3's prediction model has the pneumatic-force lag -kappa = -70 1/s (Table 1); forward
+#: Euler (13) keeps it stable only while |1 - 70 T_s| < 1, i.e. T_s < 2/70 = 0.0286 s.
+@pytest.mark.parametrize("Ts", [0.05, 1.0, 10.0])
+def test_a_period_euler_cannot_keep_stable_is_refused_naming_ts(tmp_path, capsys, Ts):
+    study = tmp_path / "slow.toml"
+    study.write_text(STUDY_TOML.replace('["linear", "mpc2"]', '["mpc3"]')
+                     + f"[settings.mpc3]\nTs = {Ts}\n", encoding="utf-8")
+    out = tmp_path / "out"
+    assert main(["study", str(study), "--out", str(out)]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert f"Ts = {Ts}" in line and "Euler" in line and "choose Ts < 0.0286 s" in line
+    assert "R1" not in line and "Hessian" not in line
+    assert not (out / STORE_NAME).exists()
+    params = tmp_path / "p.toml"
+    params.write_text(f"[mpc3]\nTs = {Ts}\n", encoding="utf-8")
+    assert main(["simulate", "--controller", "mpc3", "--params", str(params),
+                 "--out", str(tmp_path / "r.json")]) == 2
+    assert "choose Ts < 0.0286 s" in _one_line(capsys.readouterr().err)
+
+
+def test_build_mpc_refuses_the_unstable_period_and_keeps_a_stable_one():
+    from dataclasses import replace as dc_replace
+
+    from hpea_analysis.control.mpc import MPCSettingsError, build_mpc
+    from hpea_analysis.control.settings import MPC3Settings
+    with pytest.raises(MPCSettingsError, match=r"choose Ts < 0\.0286 s"):
+        build_mpc("mpc3", settings=dc_replace(MPC3Settings(), Ts=0.03))
+    assert build_mpc("mpc3", settings=dc_replace(MPC3Settings(), Ts=0.02)).Ts == 0.02
+
+
 @pytest.mark.parametrize("name, runs", [("monte_carlo", 60), ("trajectory_family", 12), ("small", 6)])
 def test_fast_plan_is_the_plan(name, runs):
     """The cheaper plan gives exactly plan.plan's runs (inputs, order, keys)."""

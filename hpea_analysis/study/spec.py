@@ -302,6 +302,8 @@ def study_from_mapping(data: Mapping[str, Any], origin: str = "study",
             s = settings_from_mapping(type(base), table, base=base)
             if hasattr(s, "check_against"):
                 s.check_against(config.params)
+            if hasattr(s, "check_model"):
+                s.check_model(config.params)
         except HPEAInputError as exc:
             raise err(f"settings.{c}: {exc}") from None
         settings[c] = s
