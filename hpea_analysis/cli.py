@@ -437,6 +437,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     ``hpea: error: ...`` giving the recorded abort reason, exit 1.
     """
     from hpea_analysis.analysis.metrics import summary, timing_counts
+    from hpea_analysis.analysis.prediction import check_settings_model
     from hpea_analysis.control.registry import build
     from hpea_analysis.control.settings import load_config
     from hpea_analysis.control.warmup import warm_up
@@ -486,6 +487,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if settings is not None:  # sizes bounded before any work (the reference is not sampled yet)
         _, warnings = check_run(source.duration, params.dt_plant, settings, args.controller,
                                 timeseries is not None, where)
+        check_settings_model(settings, params)
     ref = as_reference(source, params.dt_plant)
     check_in_stroke(ref, params)
     controller = build(args.controller, params, settings)

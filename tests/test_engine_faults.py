@@ -142,14 +142,18 @@ def test_a_period_euler_cannot_keep_stable_is_refused_naming_ts(tmp_path, capsys
     assert "choose Ts < 0.0286 s" in _one_line(capsys.readouterr().err)
 
 
-def test_build_mpc_refuses_the_unstable_period_and_keeps_a_stable_one():
+def test_prediction_check_names_the_mode_and_keeps_table1_periods():
     from dataclasses import replace as dc_replace
 
-    from hpea_analysis.control.mpc import MPCSettingsError, build_mpc
-    from hpea_analysis.control.settings import MPC3Settings
-    with pytest.raises(MPCSettingsError, match=r"choose Ts < 0\.0286 s"):
-        build_mpc("mpc3", settings=dc_replace(MPC3Settings(), Ts=0.03))
-    assert build_mpc("mpc3", settings=dc_replace(MPC3Settings(), Ts=0.02)).Ts == 0.02
+    from hpea_analysis.analysis.prediction import check_settings_model
+    from hpea_analysis.control.settings import MPC3Settings, OFMPCSettings
+    from hpea_analysis.params import TABLE1, ParameterError
+    with pytest.raises(ParameterError, match=r"mode at -70 1/s .* choose Ts < 0\.0286 s"):
+        check_settings_model(dc_replace(MPC3Settings(), Ts=0.03), TABLE1)
+    with pytest.raises(ParameterError, match=r"\[ofmpc\] Ts = 0\.03 s"):  # MPC3's model
+        check_settings_model(dc_replace(OFMPCSettings(), Ts=0.03), TABLE1)
+    for s in (MPC3Settings(), OFMPCSettings(), dc_replace(MPC3Settings(), Ts=0.02)):
+        check_settings_model(s, TABLE1)  # |1 - 70 Ts| < 1: stable, nothing raised
 
 
 @pytest.mark.parametrize("name, runs", [("monte_carlo", 60), ("trajectory_family", 12), ("small", 6)])

@@ -132,8 +132,7 @@ from hpea_analysis.model.linear import LinearModel
 from hpea_analysis.params import TABLE1, ParameterError, Params
 from hpea_analysis.control.base import (MPC_NAMES, FALLBACK_HOLD, FALLBACK_NONE, FALLBACK_SHIFT, KIND_FORCE, KIND_VALVES, Command,
                                         CommandInfo, CommandSpace, ControllerStats, Observation)
-from hpea_analysis.control.settings import (SETTINGS_CLASSES, MPC2Settings, check_prediction_model,
-                                            default_settings_for, model_for)
+from hpea_analysis.control.settings import SETTINGS_CLASSES, MPC2Settings, default_settings_for, model_for
 from hpea_analysis.control.qp import (BACKENDS, STATUS_SOLVED, DAQPSettings, GuardedQP, QPDataError, QPProblem, QPSolution,
                  SolverSession, SolverSettings, VerifyTolerances)
 from hpea_analysis.control.sparse import KKT_SOLVERS, FORMULATIONS, sparse_lift, sparse_session_factory
@@ -1046,10 +1045,6 @@ class MPC:
                  session_factory: Callable[[SolverSettings], SolverSession] | None = None):
         _validate(settings, model)
         _check_actuator(settings, model, params)
-        try:
-            check_prediction_model(settings.name, model)
-        except ParameterError as exc:
-            raise MPCSettingsError(str(exc)) from None
         self.name = settings.name
         self.kind = KIND_VALVES if settings.name == "mpc1" else KIND_FORCE
         self.model = model

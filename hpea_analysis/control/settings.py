@@ -28,8 +28,6 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Mapping
 
-import numpy as np
-
 from hpea_analysis.constants import BACKENDS, FORMULATIONS
 from hpea_analysis.control.base import CONTROLLER_NAMES
 from hpea_analysis.params import (CHOICE, FINITE, NONNEG, POSINT, TABLE1, ParameterError, Params, _is_real, param_table,
@@ -39,8 +37,7 @@ from hpea_analysis.params import (CHOICE, FINITE, NONNEG, POSINT, TABLE1, Parame
 __all__ = ["MPC1Settings", "MPC2Settings", "MPC3Settings", "LinearPDSettings", "OFMPCSettings",
            "SETTINGS_CLASSES", "OWN_SETTINGS_CLASSES",
            "RunConfig", "load_config", "config_from_mapping", "settings_from_mapping",
-           "settings_table", "default_settings_for", "model_for", "nominal_model_settings",
-           "check_prediction_model"]
+           "settings_table", "default_settings_for", "model_for", "nominal_model_settings"]
 
 _CV_HAT = ("C_v_hat_factor", 0.8, "1", "Section 4", "model friction C_v_hat = factor * C_v")
 _ML_HAT = ("m_L_hat_factor", 1.0, "1", "choice", "model mass m_L_hat = factor * m_L (paper: exact)")
@@ -61,9 +58,6 @@ class _Settings:
     """Shared behaviour: validation with the table name, model factors, dict form."""
 
     table: str = ""
-    #: The controller whose prediction model this one uses (:func:`model_for`; its own table
-    #: unless set).
-    model_name: str = ""
     #: The controller commands F_p,d through the inner PI pressure loop (20)-(22).
     uses_pi: bool = False
 
@@ -104,13 +98,6 @@ class _Settings:
                 f"[{self.table}] Ts = {self.Ts!r} s is shorter than the inner PI loop's period "
                 f"Ts_pi = {params.Ts_pi!r} s: the force commands between PI samples would never "
                 "reach the valves")
-
-    def check_model(self, params: Params) -> None:
-        """:func:`check_prediction_model` on this controller's prediction model for ``params``
-        (none for a controller without one); costs the model's construction (seconds for
-        MPC1's linearisation, once per process)."""
-        if hasattr(self, "model_args"):
-            check_prediction_model(self.table, model_for(self.model_name or self.table, params, self))
 
     def replace(self, **changes):
         """Copy with fields changed (validated)."""
@@ -255,7 +242,6 @@ class OFMPCSettings(_Settings):
     """
 
     table = "ofmpc"
-    model_name = "mpc3"  # MPC3's prediction model
     uses_pi = True
     #: ``hpea tune`` search space: MPC3's (:attr:`MPC3Settings.tunable`) and the disturbance
     #: random-walk figure of the filter (how fast the estimate follows) [N per sample].
@@ -324,27 +310,6 @@ def model_for(name: str, params: Params = TABLE1, settings=None):
         raise ValueError(f"no linear model for controller {name!r}") from None
     s = default_settings_for(name) if settings is None else settings
     return build(params, **s.model_args(params))
-
-
-def check_prediction_model(name: str, model) -> None:
-    """Refuse a period at which Euler (13) turns a stable mode of (12) into an unstable one:
-    the condensed predictions would grow as ``|1 + T_s lambda|^N_p`` (:class:`ParameterError`
-    naming the mode and the longest period that keeps it stable)."""
-    A = np.asarray(model.A, float)
-    if not np.all(np.isfinite(A)) or max(abs(np.linalg.eigvals(A))) <= 1.0 + 1e-9:
-        return
-    lam = np.linalg.eigvals(np.asarray(model.Ac, float))
-    stable = lam[lam.real < 0.0]
-    if lam.real.max() > 1e-12 or not stable.size:
-        return  # unstable in continuous time already: not a matter of the period
-    lim = -2.0 * stable.real / np.abs(stable) ** 2  # |1 + T_s lambda| < 1  <=>  T_s < lim
-    i = int(np.argmin(lim))
-    z, Ts = stable[i], float(model.Ts)
-    mode = f"{z.real:.3g}" if abs(z.imag) < 1e-12 else f"{z.real:.3g}{z.imag:+.3g}j"
-    raise ParameterError(
-        f"[{name}] Ts = {Ts!r} s is too long for the Euler prediction model (13): its mode at "
-        f"{mode} 1/s is unstable once discretised (|1 + Ts lambda| = {abs(1.0 + Ts * z):.3g} "
-        f"> 1); choose Ts < {lim[i]:.3g} s")
 
 
 def nominal_model_settings(name: str, nominal: Params, plant: Params, settings=None):

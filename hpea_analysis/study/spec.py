@@ -55,6 +55,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Mapping
 
+from hpea_analysis.analysis.prediction import check_settings_model
 from hpea_analysis.params import HPEAInputError, Params, read_toml
 
 __all__ = ["StudyError", "Factor", "NoiseSpec", "StudySpec", "load_study", "study_from_mapping",
@@ -302,8 +303,7 @@ def study_from_mapping(data: Mapping[str, Any], origin: str = "study",
             s = settings_from_mapping(type(base), table, base=base)
             if hasattr(s, "check_against"):
                 s.check_against(config.params)
-            if hasattr(s, "check_model"):
-                s.check_model(config.params)
+            check_settings_model(s, config.params)
         except HPEAInputError as exc:
             raise err(f"settings.{c}: {exc}") from None
         settings[c] = s
