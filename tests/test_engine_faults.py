@@ -174,6 +174,24 @@ def test_fast_plan_refuses_a_case_outside_the_stroke_as_plan_does():
     assert str(fast.value) == str(slow.value) and "stroke" in str(fast.value)
 
 
+@pytest.mark.parametrize("field, lower, upper, words", [
+    ("K", 1.5, 1.8, "ratio of specific heats"),  # K_MAX = 5/3 (params.py): some draws beyond it
+    ("lambda_1", -2.0, -1.5, "orifice area (7) is negative"),  # Table 1's lambda_1 = 0.585
+])
+def test_fast_plan_keeps_the_physics_errors_of_plan(field, lower, upper, words):
+    from hpea_analysis import params as params_module
+    original = params_module._check_physics
+    doc = _study(runs=6)
+    doc["factors"] = {"plant": {field: {"dist": "uniform", "lower": lower, "upper": upper}}}
+    spec = study_from_mapping(doc, origin="physics")
+    with pytest.raises(StudyError) as slow:
+        plan(spec)
+    with pytest.raises(StudyError) as fast:
+        fast_plan(spec)
+    assert str(fast.value) == str(slow.value) and words in str(fast.value)
+    assert params_module._check_physics is original  # the planning memo is undone
+
+
 def test_planning_says_how_far_it_is(monkeypatch):
     monkeypatch.setattr(planning, "PROGRESS_EVERY_S", 0.0)
     monkeypatch.setattr(planning, "LARGE_PLAN_CASES", 1)

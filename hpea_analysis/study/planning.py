@@ -28,7 +28,10 @@ from __future__ import annotations
 import hashlib
 import json
 import time
+from contextlib import contextmanager
+from functools import lru_cache
 
+from hpea_analysis import params as params_module
 from hpea_analysis.params import HPEAInputError
 from hpea_analysis.sim.scenarios import as_reference
 from hpea_analysis.study.plan import RunInput, _cases, apply_scenario_factors, code_version
@@ -48,14 +51,45 @@ def _dump(o) -> str:
     return json.dumps(o, sort_keys=True, separators=(",", ":"), default=str)
 
 
+@lru_cache(maxsize=64)
+def _name(k: str) -> str:
+    return json.dumps(k)
+
+
 def _key(prefix_items: dict[str, str]) -> str:
-    body = ",".join(f"{json.dumps(k)}:{v}" for k, v in sorted(prefix_items.items()))
+    body = ",".join(f"{_name(k)}:{v}" for k, v in sorted(prefix_items.items()))
     return hashlib.sha256(("{" + body + "}").encode()).hexdigest()
+
+
+@contextmanager
+def _physics_checked_once():
+    """While planning, :func:`hpea_analysis.params._check_physics` (1,001 points of the orifice
+    fit (7) per plant, most of a case's cost) runs once per distinct ``(K, lambda_1..7)``, the
+    only fields it reads; a study rarely draws them. Its errors are unchanged."""
+    original = params_module._check_physics
+    seen: set = set()
+
+    def once(p):
+        k = (p.K,) + tuple(getattr(p, f"lambda_{j}") for j in range(1, 8))
+        if k not in seen:
+            original(p)  # raises for an invalid plant: then nothing is remembered
+            seen.add(k)
+
+    params_module._check_physics = once
+    try:
+        yield
+    finally:
+        params_module._check_physics = original
 
 
 def fast_plan(spec: StudySpec, log=None) -> list[RunInput]:
     """:func:`hpea_analysis.study.plan.plan` of ``spec``, cheaper per case (module docstring);
     a line to ``log`` every :data:`PROGRESS_EVERY_S` seconds of planning."""
+    with _physics_checked_once():
+        return _fast_plan(spec, log)
+
+
+def _fast_plan(spec: StudySpec, log) -> list[RunInput]:
     from hpea_analysis.sim.loop import check_in_stroke
 
     version = code_version()
