@@ -106,7 +106,8 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("report", help="write the full report (HTML, Markdown, figures, JSON)")
     _add_params(r)
     r.add_argument("--scenario", type=Path, default=None, metavar="FILE.toml",
-                   help="reference scenario for the closed-loop sections (default: the paper-like one)")
+                   help="reference scenario of Table 2 and the figures (default: the identified paper "
+                   "trajectory, scenarios/paper_identified.toml)")
     r.add_argument("--out", type=Path, default=Path("reports"), help="output folder (default reports/)")
     r.add_argument("--quick", action="store_true", help="shorter studies (for tests)")
     r.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,

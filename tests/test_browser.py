@@ -1,12 +1,16 @@
 """The report in a real browser (V30): Debian's chromium, headless, driven by Selenium through the
 system chromedriver (installed by ``make browser``, which ``.ci/run`` calls).
 
-A quick report is written to a temporary folder and opened from disk. Checked: every image
-loads (natural size > 0), every MathML block renders with a non-zero box, the browser console
-holds no error, and every internal link (``href="#..."``) names an element of the page.
-Screenshots of the top of the page and of the first equation are saved under ``reports/browser/``
-for a person to look at. There is no skip when the browser is missing: the make target installs
-it, so a missing browser is a failure that says how to install it.
+A quick report is written to a temporary folder and opened from disk. Checked: at 1280x800 the
+claims table is on the first screen (its box inside the viewport without scrolling), every
+section below the summary is collapsed and a contents link opens its section, the contents stay
+in view when the page is scrolled, every image loads (natural size > 0), every MathML block
+renders with a non-zero box, the browser console holds no error, and every internal link
+(``href="#..."``) names an element of the page. The first screen is saved as
+``reports/first_screen.png``; screenshots of the top of the page and of the first equation
+under ``reports/browser/``, for a person to look at. There is no skip when the browser is
+missing: the make target installs it, so a missing browser is a failure that says how to
+install it.
 """
 
 from __future__ import annotations
@@ -23,6 +27,9 @@ ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
 SHOTS = ROOT / "reports" / "browser"
+FIRST_SCREEN = ROOT / "reports" / "first_screen.png"
+#: The first screen the issue names: a 1280x800 viewport (CSS pixels, scale 1).
+FIRST_SCREEN_W, FIRST_SCREEN_H = 1280, 800
 
 
 @pytest.fixture(scope="module")
@@ -61,10 +68,65 @@ def browser():
         drv.quit()
 
 
+def _load(browser, report: Path):
+    browser.get((report / "index.html").resolve().as_uri())
+    browser.execute_script("return document.readyState")
+
+
+def test_first_screen_shows_the_claims_table(browser, quick_report):
+    """At 1280x800, before any scroll, the claims table's box lies inside the viewport; the
+    screenshot of that screen is reports/first_screen.png."""
+    browser.execute_cdp_cmd("Emulation.setDeviceMetricsOverride",
+                            {"width": FIRST_SCREEN_W, "height": FIRST_SCREEN_H, "deviceScaleFactor": 1,
+                             "mobile": False})
+    try:
+        _load(browser, quick_report)
+        view = browser.execute_script("return [window.innerWidth, window.innerHeight, window.scrollY];")
+        assert view == [FIRST_SCREEN_W, FIRST_SCREEN_H, 0]
+        box = browser.execute_script(
+            "const r = document.getElementById('claims').getBoundingClientRect();"
+            "return [r.left, r.top, r.right, r.bottom, r.width, r.height];")
+        FIRST_SCREEN.parent.mkdir(parents=True, exist_ok=True)
+        browser.save_screenshot(str(FIRST_SCREEN))
+        left, top, right, bottom, w, h = box
+        assert w > 0 and h > 0, f"claims table has an empty box {box}"
+        assert 0 <= left and right <= FIRST_SCREEN_W and 0 <= top and bottom <= FIRST_SCREEN_H, (
+            f"claims table {box} is not inside the {FIRST_SCREEN_W}x{FIRST_SCREEN_H} first screen")
+        rows = browser.execute_script("return document.querySelectorAll('#claims tbody tr').length;")
+        assert rows >= 7, f"the claims table has {rows} rows (the paper's claims: ranking, five relative, ...)"
+    finally:
+        browser.execute_cdp_cmd("Emulation.clearDeviceMetricsOverride", {})
+
+
+def test_sections_collapsed_and_contents_open_them(browser, quick_report):
+    """Every section but the summary is a closed <details>; clicking its contents link opens it
+    and brings it into view; the contents stay in the viewport after scrolling."""
+    _load(browser, quick_report)
+    keys = browser.execute_script("return Array.from(document.querySelectorAll('nav.toc a'))"
+                                  ".map(a => a.getAttribute('href').slice(1));")
+    assert keys[0] == "summary" and len(keys) >= 15, keys
+    state = browser.execute_script(
+        "return arguments[0].map(k => { const e = document.getElementById(k);"
+        " return [k, e.tagName, e.tagName === 'DETAILS' ? e.open : null]; });", keys)
+    assert state[0][1] == "SECTION"
+    assert [s for s in state[1:] if s[1:] != ["DETAILS", False]] == [], "sections not collapsed"
+    target = "table2"
+    browser.find_element("css selector", f'nav.toc a[href="#{target}"]').click()
+    opened = browser.execute_script(
+        "const e = document.getElementById(arguments[0]); const r = e.getBoundingClientRect();"
+        "return [e.open, r.top, window.scrollY];", target)
+    assert opened[0] is True and opened[2] > 0 and -2 <= opened[1] <= 50, opened
+    nav = browser.execute_script("const r = document.querySelector('nav.toc').getBoundingClientRect();"
+                                 "return [r.top, r.height, window.innerHeight];")
+    assert nav[0] == 0 and 0 < nav[1] <= nav[2], f"contents not in view after scrolling: {nav}"
+
+
 @pytest.fixture(scope="module")
 def page(browser, quick_report):
-    browser.get((quick_report / "index.html").resolve().as_uri())
-    browser.execute_script("return document.readyState")
+    _load(browser, quick_report)
+    # the figures and equations of every section: open them all (the page's own button)
+    browser.find_element("css selector", "nav.toc button").click()
+    assert browser.execute_script("return document.querySelectorAll('details.sec:not([open])').length;") == 0
     # wait until every image has finished loading (data URIs or files beside the page)
     browser.execute_async_script(
         "const done = arguments[arguments.length - 1];"

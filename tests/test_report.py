@@ -102,6 +102,82 @@ def test_every_figure_exists(two_reports):
     assert html_imgs == len(figs)
 
 
+def test_every_figure_has_a_caption_saying_what_to_look_at(two_reports):
+    """Every <figure> of the built page carries a non-empty <figcaption> (the text its section
+    supplies, not a generic line: no two figures share one) and the Markdown repeats it."""
+    _, a, _, _ = two_reports
+    text = (a / "index.html").read_text(encoding="utf-8")
+    figures = re.findall(r"<figure\b.*?</figure>", text, flags=re.S)
+    assert len(figures) == text.count('src="data:image/png;base64,') >= 10
+    caps = [re.search(r"<figcaption>(.*?)</figcaption>", f, flags=re.S) for f in figures]
+    assert all(c is not None for c in caps), "a figure without a <figcaption>"
+    texts = [re.sub(r"<[^>]+>", "", c.group(1)).strip() for c in caps]
+    assert all(t for t in texts), "an empty figure caption"
+    assert len(set(texts)) == len(texts), "two figures share one caption"
+    assert all("look" in t.lower() for t in texts), [t for t in texts if "look" not in t.lower()]
+
+
+def test_page_has_contents_and_collapsed_sections(two_reports):
+    """The page's navigation (the browser test clicks it, tests/test_browser.py): a contents list
+    linking every section, the summary an open <section> holding the claims table, every other
+    section a closed <details>; report.md lists the same contents as links."""
+    sections, a, _, _ = two_reports
+    text = (a / "index.html").read_text(encoding="utf-8")
+    nav = re.search(r'<nav class="toc".*?</nav>', text, flags=re.S).group(0)
+    assert re.findall(r'href="#([^"]+)"', nav) == [s.key for s in sections]
+    assert re.search(r'<section id="summary" class="first">.*?<table id="claims">.*?</section>', text, flags=re.S)
+    closed = re.findall(r'<details id="([^"]+)" class="sec">', text)
+    assert closed == [s.key for s in sections[1:]] and " open" not in "".join(re.findall(r"<details[^>]*>", text))
+    md = (a / "report.md").read_text(encoding="utf-8")
+    for s in sections:
+        assert f"- [{s.title}](#{s.key})" in md
+
+
+def test_table2_and_figures_run_the_identified_trajectory(two_reports):
+    """One story: Table 2 and Figures 4-9 run on the identified (admissible) trajectory
+    (scenarios/paper_identified.toml, durations halved in this quick report); the mild paper.toml
+    is the named sensitivity case, in a section of its own with its own Table 2."""
+    from hpea_analysis.constants import CONTROLLER_NAMES
+    from hpea_analysis.report.blocks import Table
+
+    sections, a, _, _ = two_reports
+    by = {s.key: s for s in sections}
+    t2 = by["table2"]
+    assert t2.json_files["table2_comparison.json"]["scenario"]["name"] == "paper_identified (durations x0.5)"
+    assert t2.results["scenario"] == "paper_identified (durations x0.5)"
+    sp = by["sensitivity_paper"]
+    assert sp.title == "Sensitivity: the mild paper.toml trajectory"
+    assert sp.results["scenario"] == "paper (durations x0.5)"
+    assert sorted(sp.results["ranking"]) == sorted(CONTROLLER_NAMES)
+    assert isinstance(sp.blocks[1], Table) and sp.blocks[1].columns[-1] == "Offset-free MPC (ours)"
+    # the two stories differ: the identified trajectory asks far more of the actuators
+    assert t2.results["mpc3"]["rmse_mm"] > 2 * sp.results["mpc3"]["rmse_mm"]
+    assert (a / "sensitivity_paper_errors.png").stat().st_size > 1000
+
+
+def test_report_runs_share_equal_runs(tmp_path, monkeypatch):
+    """A run two parts of the report need on the same scenario and settings is made once: on the
+    default scenario our controller's 'identified' limit runs are Table 2's runs, and with
+    ``--scenario`` equal to paper.toml the sensitivity case takes Table 2's runs. Short scenarios
+    (0.3 s) stand in for the identified and paper trajectories to keep it quick."""
+    import hpea_analysis.report.runs as R
+    from hpea_analysis.sim.scenarios import Scenario, Segment
+
+    short = Scenario((Segment("hold", 0.05), Segment("step", 0.25, to=0.02)), name="short")
+    monkeypatch.setattr(R, "identified_scenario", lambda: short)
+    monkeypatch.setattr(R, "paper_scenario", lambda: short)
+    monkeypatch.setattr(R, "limit_step_scenario",
+                        lambda: Scenario((Segment("hold", 0.05), Segment("step", 0.2, to=0.01)), name="step"))
+    ctx = ReportContext(progress=Progress(False))
+    table2, ours = R.closed_loop_runs(ctx), R.own_runs(ctx)
+    lim = R.own_limit_runs(ctx)
+    assert lim["identified"]["mpc3"] is table2["mpc3"] and lim["identified"]["ofmpc"] is ours["ofmpc"]
+    # the step scenario is another one (0.25 s, not 0.3 s): its own runs
+    assert lim["step"]["mpc3"] is not table2["mpc3"] and len(lim["step"]["mpc3"].x_d) < len(table2["mpc3"].x_d)
+    sens = R.sensitivity_runs(ctx)
+    assert all(sens[n] is r for n, r in {**table2, **ours}.items())
+
+
 def test_results_json_keys_match_sections(two_reports):
     sections, a, _, _ = two_reports
     res = json.loads((a / "results.json").read_text())
@@ -375,7 +451,7 @@ def test_figure_blocks_leave_pyplots_registry_and_still_render():
         return fig
 
     before = len(plt.get_fignums())
-    blocks = [Figure(f"f{i}", draw()) for i in range(25)]
+    blocks = [Figure(f"f{i}", draw(), f"figure {i}: look at the parabola") for i in range(25)]
     assert len(plt.get_fignums()) == before
     ref = draw()
     pngs = []
@@ -385,3 +461,15 @@ def test_figure_blocks_leave_pyplots_registry_and_still_render():
         pngs.append(buf.getvalue())
     plt.close(ref)
     assert pngs[0][:8] == b"\x89PNG\r\n\x1a\n" and pngs[0] == pngs[1]
+
+
+def test_a_figure_needs_a_caption():
+    """A figure block without a caption is refused where it is made (the caption tells the reader
+    what to look at; render.py relies on it)."""
+    import matplotlib.pyplot as plt
+
+    from hpea_analysis.report.blocks import Figure
+
+    for caption in ("", "   "):
+        with pytest.raises(ValueError, match="caption"):
+            Figure("f", plt.figure(), caption)

@@ -39,20 +39,27 @@ class Math:
 
 @dataclass
 class Table:
+    """A table; ``anchor`` (optional) is its id in the HTML page, a target for links."""
+
     columns: list[str]
     rows: list[list[Any]]
     caption: str = ""
+    anchor: str = ""
 
 
 @dataclass
 class Figure:
-    """A matplotlib figure written as ``<name>.png`` and embedded in the HTML."""
+    """A matplotlib figure written as ``<name>.png`` and embedded in the HTML, with the caption
+    its section supplies: what the figure shows and what to look at in it (required: a figure
+    without one leaves the reader to guess)."""
 
     name: str
     fig: Any
-    caption: str = ""
+    caption: str
 
     def __post_init__(self):
+        if not str(self.caption).strip():
+            raise ValueError(f"figure {self.name!r} needs a caption saying what to look at")
         # out of pyplot's registry as soon as it is a block: a report holds more figures than
         # pyplot keeps open without a warning (20), and until written nothing else needs them
         # there; the figure itself still renders (savefig) as before

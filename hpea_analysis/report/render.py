@@ -49,6 +49,7 @@ SECTION_BUILDERS: list[tuple[str, str]] = [
     ("physical_limit", "hpea_analysis.report.sections.limits:physical_limit_section"),
     ("figures", "hpea_analysis.report.sections.closed_loop:figures_section"),
     ("sensitivity", "hpea_analysis.report.sections.closed_loop:sensitivity_section"),
+    ("sensitivity_paper", "hpea_analysis.report.sections.closed_loop:paper_sensitivity_section"),
     ("study", "hpea_analysis.report.sections.study:study_section"),
     ("tuning", "hpea_analysis.report.sections.tuning:tuning_section"),
     ("verification", "hpea_analysis.report.sections.verification:verification_section"),
@@ -129,9 +130,12 @@ def dump_json(obj, path: Path, group: AtomicGroup | None = None):
 
 
 def _inline_html(s: str) -> str:
+    """Inline Markdown as HTML: ``code``, **bold** and links to the page's own anchors
+    ``[text](#id)`` (nothing outside the page: it stays self-contained)."""
     s = html.escape(s)
     s = re.sub(r"`([^`]+)`", r"<code>\1</code>", s)
     s = re.sub(r"\*\*([^*]+)\*\*", r"<strong>\1</strong>", s)
+    s = re.sub(r"\[([^\]]+)\]\(#([A-Za-z0-9_-]+)\)", r'<a href="#\2">\1</a>', s)
     return s
 
 
@@ -140,8 +144,8 @@ def _md_cell(v) -> str:
 
 
 def render_markdown(sections: list[Section]) -> str:
-    out = ["# hpea-analysis report: Rouzbeh & Bone (2020) reproduced and verified", ""]
-    out.append("Contents: " + ", ".join(f"[{s.title}](#{s.key})" for s in sections))
+    out = ["# hpea-analysis report: Rouzbeh & Bone (2020) reproduced and verified", "", "Contents:", ""]
+    out += [f"- [{s.title}](#{s.key})" for s in sections]
     out.append("")
     for s in sections:
         out += [f'<a id="{s.key}"></a>', "", f"## {s.title}", ""]
@@ -155,6 +159,8 @@ def render_markdown(sections: list[Section]) -> str:
             elif isinstance(b, Math):
                 out += [f"{b.label}", "", "$$", b.latex, "$$", ""] if b.label else ["$$", b.latex, "$$", ""]
             elif isinstance(b, Table):
+                if b.anchor:
+                    out += [f'<a id="{b.anchor}"></a>', ""]
                 if b.caption:
                     out += [f"*{b.caption}*", ""]
                 out.append("| " + " | ".join(b.columns) + " |")
@@ -162,19 +168,48 @@ def render_markdown(sections: list[Section]) -> str:
                 out += ["| " + " | ".join(_md_cell(c) for c in r) + " |" for r in b.rows]
                 out.append("")
             elif isinstance(b, Figure):
-                out += [f"![{b.caption or b.name}]({b.name}.png)", "", f"*{b.caption}*" if b.caption else "", ""]
+                out += [f"![{b.caption}]({b.name}.png)", "", f"*{b.caption}*", ""]
     return "\n".join(out)
 
 
+#: The page's style: a contents sidebar fixed at the left (a bar at the top on a narrow screen),
+#: the first section open and every other one a collapsed <details>, a compact first screen.
 _CSS = """
-body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;max-width:1100px;margin:2em auto;
-padding:0 1em;color:#222;line-height:1.45}
-h1{font-size:1.6em}h2{border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:2em}
-table{border-collapse:collapse;margin:1em 0;font-size:.88em}td,th{border:1px solid #ccc;padding:.25em .5em;
+body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:0;color:#222;line-height:1.4}
+main{margin-left:215px;max-width:1100px;padding:0 1.2em 3em}
+nav.toc{position:fixed;top:0;left:0;bottom:0;width:195px;overflow-y:auto;background:#f6f6f6;
+border-right:1px solid #ddd;padding:.6em .5em;font-size:.8em;line-height:1.3;box-sizing:border-box}
+nav.toc ol{margin:.3em 0;padding-left:1.4em}nav.toc li{margin:.2em 0}nav.toc a{color:#124;text-decoration:none}
+nav.toc a:hover{text-decoration:underline}nav.toc button{font-size:.95em;margin:.3em .2em 0 0}
+@media (max-width:900px){main{margin-left:0}nav.toc{position:sticky;bottom:auto;width:auto;max-height:30vh;
+border-right:0;border-bottom:1px solid #ddd;z-index:1}nav.toc ol{columns:2}}
+h1{font-size:1.25em;margin:.5em 0 .2em}h2{font-size:1.2em;border-bottom:1px solid #ccc;padding-bottom:.15em;
+margin:1em 0 .4em}
+section.first h2{margin-top:.3em}section.first>p{margin:.3em 0;font-size:.92em}
+details.sec{margin:.3em 0}details.sec>summary{cursor:pointer;list-style-position:outside;margin-left:1em}
+details.sec>summary h2{display:inline-block;margin:.5em 0 .2em;border:0}details.sec[open]>summary h2{border:0}
+details.sec>summary::marker{color:#777}
+table{border-collapse:collapse;margin:.6em 0;font-size:.85em}td,th{border:1px solid #ccc;padding:.2em .45em;
 text-align:left;vertical-align:top}th{background:#f3f3f3}caption{caption-side:top;text-align:left;font-style:italic}
-img{max-width:100%;border:1px solid #eee}pre{background:#f7f7f7;padding:.6em;overflow-x:auto}
+table#claims{font-size:.8em;line-height:1.25}#claims td,#claims th{padding:.15em .4em}
+figure{margin:1em 0}img{max-width:100%;border:1px solid #eee}
+figcaption{font-size:.9em;color:#333;background:#f8f8f0;border-left:3px solid #cc9;padding:.3em .6em;margin-top:.2em}
+pre{background:#f7f7f7;padding:.6em;overflow-x:auto}
 .math{background:#fbfbf4;padding:.4em .6em;font-family:monospace;overflow-x:auto;white-space:pre-wrap}
-.fail{color:#b00;font-weight:bold}.pass{color:#070}nav a{margin-right:.8em}
+.fail{color:#b00;font-weight:bold}.pass{color:#070}
+@media print{nav.toc{display:none}main{margin-left:0}}
+"""
+
+#: Opens the collapsed section a link (or the address's #fragment) points into, and the two
+#: buttons of the contents; plain DOM, no library (the page stays self-contained).
+_SCRIPT = """
+function hpeaOpen(id){var e=document.getElementById(id);while(e){if(e.tagName==='DETAILS'){e.open=true;}
+e=e.parentElement;}}
+function hpeaOpenHash(){if(location.hash.length>1){hpeaOpen(decodeURIComponent(location.hash.slice(1)));}}
+window.addEventListener('hashchange',hpeaOpenHash);hpeaOpenHash();
+document.addEventListener('click',function(ev){var a=ev.target.closest('a[href^="#"]');
+if(a){hpeaOpen(decodeURIComponent(a.getAttribute('href').slice(1)));}});
+function hpeaAll(open){document.querySelectorAll('details.sec').forEach(function(d){d.open=open;});}
 """
 
 
@@ -187,39 +222,58 @@ def _cell_html(v) -> str:
     return f"<td>{_inline_html(s)}</td>"
 
 
+def _blocks_html(blocks, pngs: dict[str, bytes]) -> list[str]:
+    out = []
+    for b in blocks:
+        if isinstance(b, Text):
+            out.append(f"<p>{_inline_html(b.text)}</p>")
+        elif isinstance(b, Bullets):
+            out.append("<ul>" + "".join(f"<li>{_inline_html(i)}</li>" for i in b.items) + "</ul>")
+        elif isinstance(b, Code):
+            out.append(f"<pre>{html.escape(b.text)}</pre>")
+        elif isinstance(b, Math):
+            lab = f"<strong>{html.escape(b.label)}</strong> " if b.label else ""
+            if b.mathml:
+                # HTML5 parses <math> as MathML without a namespace declaration
+                out.append(f'<div class="math">{lab}<math display="block">{b.mathml}</math></div>')
+            else:
+                out.append(f'<div class="math">{lab}\\[{html.escape(b.latex)}\\]</div>')
+        elif isinstance(b, Table):
+            cap = f"<caption>{_inline_html(b.caption)}</caption>" if b.caption else ""
+            head = "".join(f"<th>{_inline_html(c)}</th>" for c in b.columns)
+            body = "".join("<tr>" + "".join(_cell_html(c) for c in r) + "</tr>" for r in b.rows)
+            attrs = f' id="{html.escape(b.anchor)}"' if b.anchor else ""
+            out.append(f"<table{attrs}>{cap}<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
+        elif isinstance(b, Figure):
+            data = base64.b64encode(pngs[b.name]).decode("ascii")
+            out.append(f'<figure id="fig-{html.escape(b.name)}"><img alt="{html.escape(b.caption)}" '
+                       f'src="data:image/png;base64,{data}"><figcaption>{_inline_html(b.caption)}'
+                       f"</figcaption></figure>")
+    return out
+
+
 def render_html(sections: list[Section], pngs: dict[str, bytes]) -> str:
+    """The self-contained page: a contents sidebar that stays in view, the first section (the
+    summary) open, every other section a collapsed ``<details>`` that a contents link opens."""
+    toc = "".join(f'<li><a href="#{s.key}">{html.escape(s.title)}</a></li>' for s in sections)
     out = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
+           '<meta name="viewport" content="width=device-width, initial-scale=1">',
            "<title>hpea-analysis report</title>", f"<style>{_CSS}</style></head><body>",
-           "<h1>hpea-analysis report: Rouzbeh &amp; Bone (2020) reproduced and verified</h1>",
-           "<nav>" + "".join(f'<a href="#{s.key}">{html.escape(s.title)}</a>' for s in sections) + "</nav>"]
-    for s in sections:
-        out.append(f'<section id="{s.key}"><h2>{html.escape(s.title)}</h2>')
-        for b in s.blocks:
-            if isinstance(b, Text):
-                out.append(f"<p>{_inline_html(b.text)}</p>")
-            elif isinstance(b, Bullets):
-                out.append("<ul>" + "".join(f"<li>{_inline_html(i)}</li>" for i in b.items) + "</ul>")
-            elif isinstance(b, Code):
-                out.append(f"<pre>{html.escape(b.text)}</pre>")
-            elif isinstance(b, Math):
-                lab = f"<strong>{html.escape(b.label)}</strong> " if b.label else ""
-                if b.mathml:
-                    # HTML5 parses <math> as MathML without a namespace declaration
-                    out.append(f'<div class="math">{lab}<math display="block">{b.mathml}</math></div>')
-                else:
-                    out.append(f'<div class="math">{lab}\\[{html.escape(b.latex)}\\]</div>')
-            elif isinstance(b, Table):
-                cap = f"<caption>{_inline_html(b.caption)}</caption>" if b.caption else ""
-                head = "".join(f"<th>{_inline_html(c)}</th>" for c in b.columns)
-                body = "".join("<tr>" + "".join(_cell_html(c) for c in r) + "</tr>" for r in b.rows)
-                out.append(f"<table>{cap}<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
-            elif isinstance(b, Figure):
-                data = base64.b64encode(pngs[b.name]).decode("ascii")
-                out.append(f'<figure><img alt="{html.escape(b.caption or b.name)}" '
-                           f'src="data:image/png;base64,{data}"><figcaption>{_inline_html(b.caption)}'
-                           f"</figcaption></figure>")
-        out.append("</section>")
-    out.append("</body></html>")
+           f'<nav class="toc" aria-label="Contents"><strong>Contents</strong><ol>{toc}</ol>'
+           '<button type="button" onclick="hpeaAll(true)">open all</button>'
+           '<button type="button" onclick="hpeaAll(false)">close all</button></nav>',
+           "<main>",
+           "<h1>hpea-analysis report: Rouzbeh &amp; Bone (2020) reproduced and verified</h1>"]
+    for i, s in enumerate(sections):
+        if i == 0:
+            out.append(f'<section id="{s.key}" class="first"><h2>{html.escape(s.title)}</h2>')
+            out += _blocks_html(s.blocks, pngs)
+            out.append("</section>")
+        else:
+            out.append(f'<details id="{s.key}" class="sec"><summary><h2>{html.escape(s.title)}</h2></summary>')
+            out += _blocks_html(s.blocks, pngs)
+            out.append("</details>")
+    out += ["</main>", f"<script>{_SCRIPT}</script>", "</body></html>"]
     return "\n".join(out)
 
 

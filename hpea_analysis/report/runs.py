@@ -1,6 +1,9 @@
-"""The report's shared closed-loop runs: the report's scenario, the four paper-scenario runs and
-the run of our own controller (the offset-free MPC, apart from the paper's four), each computed
-once per report and cached in the :class:`~hpea_analysis.report.context.ReportContext`.
+"""The report's shared closed-loop runs: the report's scenario (the identified, admissible paper
+trajectory unless ``--scenario`` names another), the four controllers' runs on it, the run of our
+own controller (the offset-free MPC, apart from the paper's four) and the runs of the named
+sensitivity case (the mild ``paper.toml`` trajectory), each computed once per report and cached in
+the :class:`~hpea_analysis.report.context.ReportContext`; a run two parts of the report need on
+the same scenario and settings is made once and shared.
 
 They take a report context, so they live in the report (the loop knows nothing of reports).
 """
@@ -16,7 +19,7 @@ from hpea_analysis.sim.scenarios import Scenario, Segment, load_scenario, paper_
 
 __all__ = ["QUICK_TIME_SCALE", "OFMPC", "LIMIT_STEP_M", "LIMIT_HOLD_S", "LIMIT_TAIL_S", "limit_step_scenario",
            "identified_scenario", "report_scenario", "closed_loop_runs", "own_settings", "own_runs",
-           "own_limit_runs"]
+           "own_limit_runs", "sensitivity_scenario", "sensitivity_runs"]
 
 #: A quick report (``ctx.quick``) runs the scenario with every duration multiplied by this.
 QUICK_TIME_SCALE = 0.5
@@ -29,14 +32,26 @@ LIMIT_HOLD_S = 4.0
 LIMIT_TAIL_S = 2.0
 
 
+def _quick(ctx, sc: Scenario) -> Scenario:
+    return sc.time_scaled(QUICK_TIME_SCALE) if getattr(ctx, "quick", False) else sc
+
+
 def report_scenario(ctx) -> Scenario:
-    """The scenario of a report: ``ctx.scenario_path`` or the paper-like default, with every
-    duration halved when ``ctx.quick``."""
+    """The scenario of a report's Table 2 and figures: ``ctx.scenario_path``, else the identified
+    (admissible) paper trajectory (:func:`identified_scenario`), with every duration halved when
+    ``ctx.quick``."""
     if getattr(ctx, "scenario_path", None):
         sc = load_scenario(ctx.scenario_path)
     else:
-        sc = paper_scenario()
-    return sc.time_scaled(QUICK_TIME_SCALE) if getattr(ctx, "quick", False) else sc
+        sc = identified_scenario()
+    return _quick(ctx, sc)
+
+
+def sensitivity_scenario(ctx) -> Scenario:
+    """The named sensitivity case: the mild paper-like trajectory (``scenarios/paper.toml``, the
+    same as :func:`~hpea_analysis.sim.scenarios.paper_scenario`), durations halved when
+    ``ctx.quick``."""
+    return _quick(ctx, paper_scenario())
 
 
 def closed_loop_runs(ctx) -> dict[str, ClosedLoopResult]:
@@ -115,19 +130,48 @@ def own_limit_runs(ctx) -> dict[str, dict[str, ClosedLoopResult]]:
     """Where our controller's limits show, measured in the report (not typed): MPC3 and the
     offset-free MPC on :func:`limit_step_scenario` (``"step"``) and on
     :func:`identified_scenario` (``"identified"``), the report's plant, each controller's report
-    settings; full length in a quick report too (about 19 s of simulated time per controller). Cached in
-    ``ctx`` under ``"own_limit_runs"``: ``{scenario key: {controller: result}}``."""
+    settings; full length in a quick report too (about 19 s of simulated time per controller). A
+    scenario equal to the report's (the identified one, in a full report without ``--scenario``)
+    takes Table 2's runs of the two. Cached in ``ctx`` under ``"own_limit_runs"``: ``{scenario key:
+    {controller: result}}``."""
     def compute():
-        own_runs(ctx)  # after the timed runs of Table 2
+        ours = own_runs(ctx)  # after the timed runs of Table 2
         out: dict[str, dict[str, ClosedLoopResult]] = {}
         scenarios = {"step": limit_step_scenario(), "identified": identified_scenario()}
+        # the same scenario and settings as Table 2's runs (a full report on the default scenario):
+        # those runs, not a second copy of each
+        shared = {"mpc3": closed_loop_runs(ctx)["mpc3"], OFMPC: ours[OFMPC]}
         bar = ctx.progress.stage("closed loop: our controller's limits", total=2 * len(scenarios))
         with bar:
             for key, sc in scenarios.items():
                 out[key] = {}
                 for name, settings in (("mpc3", ctx.settings_for("mpc3")), (OFMPC, own_settings(ctx))):
-                    out[key][name] = run(name, sc, ctx.params, SimOptions(), settings)
+                    same = sc == report_scenario(ctx)
+                    out[key][name] = shared[name] if same else run(name, sc, ctx.params, SimOptions(), settings)
                     bar.update(1)
         return out
 
     return ctx.get("own_limit_runs", compute)
+
+
+def sensitivity_runs(ctx) -> dict[str, ClosedLoopResult]:
+    """The four controllers and ours on :func:`sensitivity_scenario` (the mild ``paper.toml``
+    trajectory), each with its report settings, after the Table 2 runs; cached in ``ctx`` under
+    ``"sensitivity_runs"``. When the report's scenario is the same (``--scenario
+    scenarios/paper.toml``) these are Table 2's runs, not a second copy."""
+    def compute():
+        paper, ours = closed_loop_runs(ctx), own_runs(ctx)  # the timed runs first
+        sc = sensitivity_scenario(ctx)
+        if sc == report_scenario(ctx):
+            return {**paper, **ours}
+        names = (*CONTROLLER_NAMES, *OWN_CONTROLLERS)
+        out = {}
+        bar = ctx.progress.stage("closed loop: the paper.toml sensitivity case", total=len(names))
+        with bar:
+            for name in names:
+                settings = own_settings(ctx, name) if name in OWN_CONTROLLERS else ctx.settings_for(name)
+                out[name] = run(name, sc, ctx.params, SimOptions(), settings)
+                bar.update(1)
+        return out
+
+    return ctx.get("sensitivity_runs", compute)

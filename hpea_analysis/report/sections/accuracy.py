@@ -114,7 +114,9 @@ def _map_figures(maps1, maps2):
             ax.tick_params(labelsize=6)
         fig.colorbar(im, ax=axes, shrink=0.6, label="log10 relative F_p error")
         figs.append(Figure(f"linearization_map_{tag}", fig,
-                           f"{title}: log10 of the relative F_p prediction error; white line: 10 %."))
+                           f"{title}: log10 of the relative F_p prediction error over the operating "
+                           "range; look at the white line (10 % error): inside it the linear model "
+                           "predicts the pneumatic force well, outside (bright) it does not."))
     return figs
 
 
@@ -139,4 +141,6 @@ def _kappa_figure(fits, p):
     axes[1].legend(fontsize=7)
     fig.tight_layout()
     return Figure("kappa_identification", fig,
-                  "Normalized force step responses of the plant + PI loop vs the first-order model (24).")
+                  "Normalized force step responses of the plant + PI loop against the first-order model "
+                  "(24) (dashed): look at how the curves of the step sizes spread around the dashed one: "
+                  "the model's single kappa fits only mid-size steps.")

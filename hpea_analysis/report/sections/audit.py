@@ -143,5 +143,6 @@ def _orifice_figure(p: Params):
     ax.grid(alpha=0.3)
     fig.tight_layout()
     return Figure("orifice_linear_model", fig,
-                  "Orifice area (7) with the plant's fit unit vs the linear models (MPC1's line leaves the "
-                  "axes: lambda_8 z reaches 50 mm^2 at z = 1).")
+                  "Orifice area (7) with the plant's fit unit against the linear models: look at MPC1's dash-dot "
+                  "line, which leaves the axes (lambda_8 z reaches 50 mm^2 at z = 1) far above the fit, the "
+                  "secant and the least-squares line: MPC1's model over-predicts the valve gain.")

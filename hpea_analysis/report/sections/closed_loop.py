@@ -34,12 +34,14 @@ from hpea_analysis.report.blocks import Bullets, Figure, Section, Table, Text
 from hpea_analysis.report.labels import COLOR, LABEL, LINESTYLE, OFMPC, OFMPC_LABEL
 from hpea_analysis.report.limits import report_limit
 from hpea_analysis.report.runs import (LIMIT_TAIL_S, closed_loop_runs, identified_scenario, limit_step_scenario,
-                                       own_limit_runs, own_runs, report_scenario)
+                                       own_limit_runs, own_runs, report_scenario, sensitivity_runs,
+                                       sensitivity_scenario)
 from hpea_analysis.control.registry import CONTROLLER_NAMES
 from hpea_analysis.sim.scenarios import paper_scenario
 from hpea_analysis.verification.measurers import OFMPC_GOAL_REDUCTION_PCT, OFMPC_MEDIAN_MS_MAX
 
-__all__ = ["table2_section", "figures_section", "sensitivity_section", "ours_vs_mpc3"]
+__all__ = ["table2_section", "figures_section", "sensitivity_section", "paper_sensitivity_section",
+           "ours_vs_mpc3"]
 
 
 # ---------------------------------------------------------------------------- shared data
@@ -127,8 +129,9 @@ def _own_blocks(ctx, runs, summ, own_summ, sc) -> tuple[list, dict]:
                 + ("**met**" if cmp_["goal_met"] else "**not met**"))
     else:
         goal = (f"the goal (issue 16: at least {OFMPC_GOAL_REDUCTION_PCT:g} % below MPC3) is stated for the paper "
-                f"scenario at full length, which this report's scenario is not (quick report or `--scenario`): "
-                "it is not judged here; V32 (verification section) measures it on the paper scenario")
+                f"scenario (`paper.toml`) at full length, which this report's scenario is not: it is not judged "
+                "here; V32 (verification section) and the section 'Sensitivity: the mild paper.toml trajectory' "
+                "measure it on the paper scenario")
     w = ctx.cache.get("own_warm_ups", {}).get(OFMPC)
     warm = (f" Warm-up: {w.samples} throw-away calls ({', '.join(f'{k} {v}' for k, v in sorted(w.statuses.items()))})."
             if w is not None else "")
@@ -330,11 +333,18 @@ def table2_section(ctx) -> Section:
     first_lab = seg_labels[0]
     rest_err = ", ".join(f"{LABEL[n]} {summ[n]['segment_rmse_mm'].get(first_lab, float('nan')):.1f} mm"
                          for n in CONTROLLER_NAMES)
+    if sc == identified_scenario():
+        origin = ("The trajectory is the paper's as identified from its linear Table 2 column (section 'Table 2 "
+                  "on the identified trajectory'; only the reference was fitted, to the linear controller's three "
+                  "figures, among the trajectories on which the paper's MPC figures are physically possible)")
+    else:
+        origin = ("The trajectory is this report's own choice (`--scenario`, or a quick report's halved "
+                  "durations); the paper gives no amplitudes or durations")
     why = [
-        f"The trajectory is ours: the paper gives no amplitudes or durations. With our scenario "
-        f"({sc.description}) our RMSEs are {rmse_list}; the paper's are 23.9-53.0 mm{big_txt}. "
-        "The amplitude family in the sensitivity section shows how the ranking moves with the "
-        "amplitude; we did not tune the trajectory, the plant or the gains towards the paper's numbers.",
+        f"{origin}. With it ({sc.description}) our RMSEs are {rmse_list}; the paper's are 23.9-53.0 mm{big_txt}. "
+        "The amplitude family in the sensitivity section shows how the ranking moves with the amplitude, and "
+        "the mild `paper.toml` trajectory is a sensitivity case of its own; the plant and the gains are "
+        "Table 1's, not tuned towards the paper's numbers.",
         "Largest share of each controller's squared error: " + "; ".join(
             f"{LABEL[n]}: {lab} ({100 * share:.0f} %)" for n, (lab, share) in worst_seg.items()) + ".",
         f"Ranking by RMSE, ours: {ours_rank}; the paper's: {paper_rank}.",
@@ -448,6 +458,7 @@ def table2_section(ctx) -> Section:
                       **{k: own_cmp[k] for k in ("reduction_vs_mpc3_pct", "goal_judged", "goal_met")}}
     results["claims_ordering_holds"] = n_order
     results["ranking"] = M.ranking(summ)
+    results["scenario"] = sc.name
     results["distance_to_limit"] = {"lower_bound_mm": lb_mm, "achievable_mm": ach_mm,
                                     **{n: lim["distance"][n] for n in dist_names}}
     timings = {n: {"calc_avg_ms": summ[n]["calc_avg_ms"], "calc_max_ms": summ[n]["calc_max_ms"],
@@ -504,7 +515,7 @@ def _controller_figure(r, number: int):
     return fig
 
 
-def _errors_figure(runs):
+def _errors_figure(runs, title: str = "Figure 8: position tracking errors of the four controllers"):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(1, 1, figsize=(10, 4.5), constrained_layout=True)
@@ -521,7 +532,7 @@ def _errors_figure(runs):
     ax.set_ylabel("tracking error $x_{p,d} - x_p$ [mm]")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="lower right", fontsize=8, ncol=2)
-    ax.set_title("Figure 8: position tracking errors of the four controllers", fontsize=11)
+    ax.set_title(title, fontsize=11)
     return fig
 
 
@@ -564,6 +575,23 @@ def _ours_figure(mpc3, ours, number: int):
     return fig
 
 
+def _ours_look(mpc3, ours) -> str:
+    """Figure 9's pointer: the segments where ours is furthest below and above MPC3 (RMSE)."""
+    a, b = M.segment_rmse_mm(mpc3), M.segment_rmse_mm(ours)
+    diff = {lab: b[lab] - a[lab] for lab in a if lab in b}
+    lo, hi = min(diff, key=diff.get), max(diff, key=diff.get)
+    out = (f"Look at (b) in '{lo}', where ours (black dashed) is furthest below MPC3 ({b[lo]:.1f} against "
+           f"{a[lo]:.1f} mm RMSE)")
+    if diff[hi] > 0:
+        out += f", and in '{hi}', where it is furthest above ({b[hi]:.1f} against {a[hi]:.1f} mm)"
+    return out + "; (c) shows what each spends in electric force."
+
+
+def _worst_segment(r) -> tuple[str, float]:
+    """The reference segment with the largest share of run ``r``'s squared error, and the share."""
+    return max(M.segment_share_of_mse(r).items(), key=lambda kv: kv[1])
+
+
 def _segments(r):
     seg = np.asarray(r.segment)
     out, start = [], 0
@@ -583,12 +611,20 @@ def figures_section(ctx) -> Section:
                    "for the others from the inner PI loop (20)-(22).")]
     names = {"mpc1": "fig4_mpc1", "mpc2": "fig5_mpc2", "mpc3": "fig6_mpc3", "linear": "fig7_linear"}
     for i, n in enumerate(CONTROLLER_NAMES, start=4):
+        worst, share = _worst_segment(runs[n])
         blocks.append(Figure(names[n], _controller_figure(runs[n], i),
                              f"Figure {i}. Position tracking and force allocation using {LABEL[n]}: "
                              "(a) position tracking, (b) actuator forces, (c) command to the valves "
-                             "controlling chamber A, (d) command to the valves controlling chamber B."))
+                             "controlling chamber A, (d) command to the valves controlling chamber B. Look at "
+                             f"'{worst}' ({100 * share:.0f} % of this run's squared error) in (a), and in (b) at "
+                             "how F_e (cyan) meets its dotted limits while F_p (purple) lags its demand."))
+    worst = {n: _worst_segment(runs[n])[0] for n in CONTROLLER_NAMES}
+    common = max(set(worst.values()), key=lambda lab: sum(v == lab for v in worst.values()))
     blocks.append(Figure("fig8_errors", _errors_figure(runs),
-                         "Figure 8. Comparison of the position tracking errors with the four control laws."))
+                         "Figure 8. Comparison of the position tracking errors with the four control laws: look "
+                         f"at '{common}', the segment with the largest share of the squared error for "
+                         f"{sum(v == common for v in worst.values())} of the 4 controllers, and at the order of the "
+                         "four curves there."))
     # ours on a figure of its own: Figures 4-8 stay the paper's; MPC3 is the controller it extends
     ours = own_runs(ctx)[OFMPC]
     blocks.append(Text(f"Figure 9 is not one of the paper's: {OFMPC_LABEL}, our own controller (Table 2's last "
@@ -596,7 +632,7 @@ def figures_section(ctx) -> Section:
                        "ours black dashed."))
     blocks.append(Figure("fig9_ofmpc_vs_mpc3", _ours_figure(runs["mpc3"], ours, 9),
                          f"Figure 9 (ours, not in the paper). {OFMPC_LABEL} against MPC3: (a) position tracking, "
-                         "(b) tracking error, (c) electric force F_e."))
+                         "(b) tracking error, (c) electric force F_e. " + _ours_look(runs["mpc3"], ours)))
     return Section("figures", "Figures 4-8: closed-loop responses (and Figure 9: ours against MPC3)", blocks,
                    results={"figures": [*names.values(), "fig8_errors", "fig9_ofmpc_vs_mpc3"]})
 
@@ -705,8 +741,10 @@ def sensitivity_section(ctx) -> Section:
              + ", ".join(f"{LABEL[n]} at {c} of {len(amps_mm)} amplitudes" for n, c in best_counts.items() if c) + "."),
         fam_tab,
         Figure("sensitivity_amplitude", _amp_figure(amps_mm, table, claims_by_amp),
-               "RMSE of the four controllers against the amplitude, and MPC3's RMSE reduction against "
-               "the others with the paper's claimed reductions dotted."),
+               "RMSE of the four controllers against the amplitude (left), and MPC3's RMSE reduction against "
+               "the others with the paper's claimed reductions dotted (right): look at whether the lines on "
+               "the left cross (the ranking changes with the amplitude) and how far each solid line on the "
+               "right stays below its dotted claim."),
         Text(f"Inner PI period Ts_pi (our choice {ctx.params.Ts_pi * 1e3:g} ms, a parameter): the valve "
              f"spool time constant is tau_v = {ctx.params.tau_v * 1e3:g} ms (Table 1) and the linear "
              "controller's outer loop runs at 1 ms (Table 2)."),
@@ -722,3 +760,60 @@ def sensitivity_section(ctx) -> Section:
                                                     "skipped_factors": st.skipped,
                                                     "velocity": {r[0]: r[1:] for r in v_rows}}},
                    results=results)
+
+
+# ---------------------------------------------------------------------------- the paper.toml case
+
+def paper_sensitivity_section(ctx) -> Section:
+    """Table 2, the ranking and the relative claims on the mild ``paper.toml`` trajectory
+    (:func:`~hpea_analysis.report.runs.sensitivity_runs`), a named sensitivity case apart from
+    the report's story (Table 2 on the identified trajectory); our controller's goal, stated for
+    this scenario, is judged here at full length."""
+    sc = sensitivity_scenario(ctx)
+    runs = sensitivity_runs(ctx)
+    summ = {n: M.summary(runs[n]) for n in CONTROLLER_NAMES}
+    so = M.summary(runs[OFMPC])
+    cols = ["Row", "Unit"] + [f"{LABEL[n]} {h}" for n in CONTROLLER_NAMES for h in ("paper", "ours")] + [OFMPC_LABEL]
+    t2_rows = [row + [so[key]] for row, (key, _, _) in zip(M.table2_rows(summ), M.TABLE2_ROWS)]
+    claims = M.claims_table(summ)
+    n_order = sum(c["ordering_holds"] for c in claims)
+    ours_rank, paper_rank = _ranking_text(summ)
+    judged = (not ctx.quick) and sc == paper_scenario()
+    cmp_ = ours_vs_mpc3(so, summ["mpc3"], judged)
+    main = report_scenario(ctx)
+    goal = ("**met**" if cmp_["goal_met"] else "**not met**") if judged else (
+        "not judged in a quick report (durations halved; V32 judges it at full length)")
+    blocks = [
+        Text(f"The mild trajectory `{sc.name}` (`scenarios/paper.toml`: {sc.description}) was this report's "
+             "scenario before the paper's trajectory was identified: its amplitudes are our choice, not the "
+             "paper's, and on it no controller comes near the paper's RMSEs. It is kept as a sensitivity "
+             f"case: how the comparison reads on a gentler trajectory than `{main.name}` (Table 2). "
+             "Nothing on the first screen is judged on it."),
+        Table(cols, t2_rows, caption=f"Table 2 on `{sc.name}`: the paper's numbers and ours side by side; "
+              f"last column {OFMPC_LABEL}, our own controller (no paper figure)"),
+        Text(f"Ranking by RMSE on `{sc.name}`, ours: **{ours_rank}**; the paper's: {paper_rank}. The paper's "
+             f"orderings hold for {n_order} of its {len(claims)} relative claims here."),
+        Table(["Claim (Section 4, abstract)", "paper [%]", "ours", "ordering holds"],
+              [[c["claim"], c["paper_pct"], _fmt_pct(c["ours_pct"]), "yes" if c["ordering_holds"] else "NO"]
+               for c in claims],
+              caption=f"The paper's relative claims on `{sc.name}` (reduction = 1 - subject/other)"),
+        Text(f"{OFMPC_LABEL} on `{sc.name}`, the scenario its goal (at least {OFMPC_GOAL_REDUCTION_PCT:g} % below "
+             f"MPC3, median <= {OFMPC_MEDIAN_MS_MAX:g} ms per sample, no solver failure or fallback) is stated "
+             f"for: RMSE {so['rmse_mm']:.2f} mm against MPC3's {summ['mpc3']['rmse_mm']:.2f} mm, a reduction of "
+             f"{_fmt_pct(cmp_['reduction_vs_mpc3_pct'])}; the goal is {goal}."),
+        Figure("sensitivity_paper_errors",
+               _errors_figure(runs, f"Tracking errors of the four controllers on {sc.name} (sensitivity case)"),
+               f"Tracking errors on the mild `{sc.name}` trajectory: look at the scale of the errors beside "
+               f"Figure 8's, and at '{_worst_segment(runs['mpc3'])[0]}', where MPC3's error is largest."),
+    ]
+    results = {n: {k: summ[n][k] for k in ("rmse_mm", "mean_abs_fp_N", "mean_abs_fe_N", "solver_failures",
+                                            "fallbacks", "bound_violations")} for n in CONTROLLER_NAMES}
+    results[OFMPC] = {**{k: so[k] for k in ("rmse_mm", "solver_failures", "fallbacks", "bound_violations")},
+                      **{k: cmp_[k] for k in ("reduction_vs_mpc3_pct", "goal_judged", "goal_met")}}
+    results.update({"scenario": sc.name, "ranking": M.ranking(summ), "claims_ordering_holds": n_order,
+                    "claims": [{k: c[k] for k in ("claim", "paper_pct", "ours_pct", "ordering_holds")}
+                               for c in claims]})
+    timings = {n: {k: s_[k] for k in ("calc_avg_ms", "calc_max_ms", "calc_median_ms")}
+               for n, s_ in {**summ, OFMPC: so}.items()}
+    return Section("sensitivity_paper", "Sensitivity: the mild paper.toml trajectory", blocks,
+                   results=results, timings=timings)

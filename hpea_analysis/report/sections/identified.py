@@ -165,7 +165,9 @@ def identified_section(ctx) -> Section:
            ["F_e saturation events", "multiple", best_f["F_e_saturation_events"], ""]],
         caption="What was matched: the linear controller on the best match against Table 2"))
     sec.blocks.append(Figure("identified_reference", _reference_figure(res["best_theta"], ctx.params.dt_plant),
-                             caption="The identified reference x_d(t) (best match) with its segments"))
+                             caption="The identified reference x_d(t) (best match) with its segments: look at the "
+                             "step sizes (about 0.1 m) and the 4 Hz sine near the end: this is the trajectory "
+                             "Table 2 and Figures 4-8 run on"))
 
     # identifiability
     id_rows = []
@@ -194,7 +196,8 @@ def identified_section(ctx) -> Section:
     sec.blocks.append(Figure("identified_misfit", _misfit_figure(ident, free, tol),
                              caption="Misfit along each parameter: the smallest misfit of all search runs in each "
                              "tenth of the interval (blue), the slice through the best match with the others "
-                             "held (orange), the matching set's range (green); below the red line is a match"))
+                             "held (orange), the matching set's range (green); below the red line is a match: look at "
+                             "the width of each green band (narrow: the paper's figures pin that parameter down)"))
 
     if t2 is None:
         sec.blocks.append(Text("**Table 2 on the identified trajectory was not computed** "

@@ -102,8 +102,10 @@ def _figures(loops, records):
         ax_m.grid(alpha=0.3, which="both")
         ax_p.grid(alpha=0.3, which="both")
         fig.tight_layout()
-        figs.append(Figure(f"bode_{tag}", fig, f"Bode plots of the loop transfers L_i (loop at a time), {tag} loops "
-                                              "(python-control frequency_response)."))
+        figs.append(Figure(f"bode_{tag}", fig, f"Bode plots of the loop transfers L_i (loop at a time), {tag} "
+                           "loops (python-control frequency_response): look at where each |L| crosses 1 "
+                           "(thin line) and at its phase there against -180 deg: the distance is the phase "
+                           "margin of the loop table above."))
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
     for lp in loops:
         if lp.T is None:
@@ -125,5 +127,8 @@ def _figures(loops, records):
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6)
     fig.tight_layout()
-    figs.append(Figure("loop_steps", fig, "Closed-loop step responses of the linearized loops."))
+    figs.append(Figure("loop_steps", fig, "Closed-loop step responses of the linearized loops: look at the "
+                       "rise time and overshoot of each curve (inner force loop in ms on the left, outer "
+                       "position loops in s on the right) and at any curve that does not settle (an "
+                       "unstable loop)."))
     return figs

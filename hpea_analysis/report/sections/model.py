@@ -200,8 +200,14 @@ def plant_checks_section(ctx: ReportContext) -> Section:
                              for c in checks]))
     conv = next(c for c in checks if c.id == "V14")
     sec.blocks.append(Figure("plant_convergence", _plot_convergence(conv),
-                             "Step-halving convergence of the plant integrator (RK4)."))
-    sec.blocks.append(Figure("orifice_flow", _plot_flow(ctx.params), "Orifice flow (6) per unit area."))
+                             "Step-halving convergence of the plant integrator (RK4): look at the slope of "
+                             "each line (about 4 decades of error per decade of step for a fourth-order "
+                             "method, less in the stick-slip case, where friction switches inside a step) "
+                             "and at the error of the 0.5 ms step the report runs at."))
+    sec.blocks.append(Figure("orifice_flow", _plot_flow(ctx.params),
+                             "Orifice flow (6) per unit area: look at the flat part left of the dashed line "
+                             "(choked: the flow does not depend on the downstream pressure below P_cr) and "
+                             "the fall to zero as P_d reaches P_u."))
     thr = ctx.get("plant_throughput", lambda: plant_throughput(ctx.params))
     sec.blocks.append(Text(f"Plant throughput on this machine: {thr['steps_per_s']:,.0f} steps/s "
                            f"(median of {thr['repeats']} runs of {thr['steps']} steps, one core), i.e. the "
@@ -260,19 +266,28 @@ def _headline(res: dict) -> dict[str, list[str]]:
     if ctrls:
         ours = ", ".join(f"{c.upper()} {t2[c]['rmse_mm']:.1f} mm" for c in ctrls)
         paper = ", ".join(f"{c.upper()} {PAPER_TABLE2[c]['rmse_mm']:.1f} mm" for c in ctrls)
-        notrep.append(f"Table 2 RMSE: ours {ours}; paper {paper}. The paper gives no trajectory amplitudes; "
-                      "this scenario is a named sensitivity case (the claims above are judged on the admissible "
-                      "identified trajectories), and no parameter was fitted to the paper's numbers.")
+        on = f" on `{t2['scenario']}`" if t2.get("scenario") else ""
+        notrep.append(f"Table 2 RMSE{on}: ours {ours}; paper {paper}. Only the reference trajectory was fitted "
+                      "(to the linear column, section 'Table 2 on the identified trajectory'); no parameter of the "
+                      "plant or the controllers was fitted to the paper's numbers.")
         rk = t2.get("ranking", [])
         if rk:
-            line = f"Ranking by RMSE: ours {' < '.join(r.upper() for r in rk)}; paper MPC3 < MPC2 < MPC1 < LINEAR."
-            (rep if rk and rk[0] == "mpc3" else notrep).append(line)
+            line = (f"Ranking by RMSE{on}: ours {' < '.join(r.upper() for r in rk)}; "
+                    "paper MPC3 < MPC2 < MPC1 < LINEAR.")
+            (rep if rk == ["mpc3", "mpc2", "mpc1", "linear"] else notrep).append(line)
         if "claims_ordering_holds" in t2:
-            rep.append(f"{t2['claims_ordering_holds']} of the paper's 5 relative claims hold in direction "
+            rep.append(f"{t2['claims_ordering_holds']} of the paper's 5 relative claims hold in direction{on} "
                        "(their percentages: see Table 2).")
         fails = sum(int(t2[c].get("solver_failures", 0)) + int(t2[c].get("bound_violations", 0)) for c in ctrls)
         rep.append(f"All four controllers run on the nonlinear plant with {fails} solver failures or bound "
-                   "violations in the paper scenario; calculation times are in Table 2 and Performance.")
+                   "violations in Table 2's runs; calculation times are in Table 2 and Performance.")
+    sp = res.get("sensitivity_paper", {})
+    if sp.get("ranking"):
+        rk = sp["ranking"]
+        (rep if rk == ["mpc3", "mpc2", "mpc1", "linear"] else notrep).append(
+            f"Sensitivity case, the mild `{sp['scenario']}` trajectory (amplitudes our choice; its own section): "
+            f"ranking ours {' < '.join(r.upper() for r in rk)}; {sp['claims_ordering_holds']} of the 5 relative "
+            "claims hold in direction there.")
     sens = res.get("sensitivity", {})
     if sens.get("best_counts"):
         bc = sens["best_counts"]
@@ -311,8 +326,7 @@ def _first_screen(res: dict) -> tuple[list, dict]:
     ms = (res.get("study", {}).get("studies") or {}).get("matching_set")
     judged = ms.get("judged") if ms else None
     realtime = res.get("_table2_timing")
-    source = (f"study matching_set: {ms['complete_cases']} admissible trajectories (section 'Do the "
-              "paper's conclusions hold?')") if ms else ""
+    source = f"[study matching_set](#study), {ms['complete_cases']} admissible trajectories" if ms else ""
     claims = paper_claims(judged, realtime, source)
     blocks = [Text("**What this report concludes about the paper.** Each claim of the abstract and "
                    "Section 4 on the trajectories that reproduce the paper's linear figures AND on which "
@@ -321,7 +335,7 @@ def _first_screen(res: dict) -> tuple[list, dict]:
                    "cannot be decided."),
               Table(["Claim", "paper", "ours (admissible set)", "verdict", "reason", "evidence"],
                     [[c["claim"], c["paper"], c["ours"], f"**{c['verdict']}**", c["reason"], c["evidence"]]
-                     for c in claims], caption="The paper's claims, one verdict each")]
+                     for c in claims], caption="The paper's claims, one verdict each", anchor="claims")]
     lim = res.get("physical_limit", {})
     rows = lim.get("scenarios", [])
     if rows:

@@ -276,7 +276,9 @@ def performance_section(ctx):
                                  distribution_figure(bench, "Per-sample controller time, bench run, "
                                                             "against the sample period"),
                                  "Distributions of the per-sample controller time (bench run) against "
-                                 "T_s, the V18 limits, the goals and the paper's Table 2 figures."))
+                                 "T_s, the V18 limits, the goals and the paper's Table 2 figures: look at "
+                                 "how far right of each distribution's tail the sample period T_s lies "
+                                 "(the real-time margin)."))
     sec.blocks.append(Table(GOAL_COLUMNS, goals_table_rows(own),
                             caption="Goals, in-report measurement (normal scheduling, shorter; the "
                                     "goals of issues 14 and 15 need the bench run)"))

@@ -263,12 +263,14 @@ def _conclusion_blocks(ctx, studies: dict, tunings: dict) -> tuple[list, dict]:
     if any(table["judged"].get(c["key"], {}).get("mpc3_beats") for c in cols):
         blocks.append(Figure("study_conclusions_mpc3_beats", _beats_figure(table),
                              caption="How often MPC3's RMSE is below each other controller's, per "
-                                     "setting, with Wilson 95 % intervals (one case: 0 or 100 %)"))
+                                     "setting, with Wilson 95 % intervals (one case: 0 or 100 %): look "
+                                     "for intervals that cross 50 %: there the ranking is not settled"))
     for name, s in sorted(studies.items()):
         if s["sensitivity"]["enough"] and any(o["indices"] for o in s["sensitivity"]["outputs"]):
             blocks.append(Figure(f"study_{name}_sensitivity", _sensitivity_figure(s),
                                  caption=f"Study {name}: first-order sensitivity of each RMSE and of "
-                                         "RMSE(MPC3) - RMSE(other) to each factor"))
+                                         "RMSE(MPC3) - RMSE(other) to each factor: look at the longest "
+                                         "bars, the factors that move the result most"))
     return blocks, table
 
 
@@ -363,9 +365,12 @@ def _own_study_blocks(s: dict, rows: list[dict], loaded: dict) -> tuple[list, di
     if s["sensitivity"]["enough"] and any(o["indices"] for o in s["sensitivity"]["outputs"]):
         blocks.append(Figure(f"study_{s['study']}_sensitivity", _sensitivity_figure(s),
                              caption=f"Study {s['study']}: first-order sensitivity of each RMSE and of "
-                                     f"RMSE(MPC3) - RMSE({OFMPC_LABEL}) to each factor"))
+                                     f"RMSE(MPC3) - RMSE({OFMPC_LABEL}) to each factor: look at the "
+                                     "longest bars, the factors that move the result most"))
     blocks.append(Figure(f"study_{s['study']}_rmse", _rmse_figure(rows, s),
-                         caption=f"RMSE distribution per controller, study {s['study']}"))
+                         caption=f"RMSE distribution per controller, study {s['study']}: look at "
+                                 "whether the controllers' boxes overlap (overlap: the ranking "
+                                 "depends on the case)"))
     return blocks, res
 
 
@@ -424,7 +429,9 @@ def study_section(ctx, folders=None, tuning_roots=None):
         blocks += _region_blocks(s)
         blocks += _sensitivity_blocks(s)
         blocks.append(Figure(f"study_{s['study']}_rmse", _rmse_figure(rows_, s),
-                             caption=f"RMSE distribution per controller, study {s['study']}"))
+                             caption=f"RMSE distribution per controller, study {s['study']}: look "
+                                     "at whether the controllers' boxes overlap (overlap: the "
+                                     "ranking depends on the case)"))
     conc = {"columns": table["columns"], "rows": table["rows"]}
     return Section("study", "Do the paper's conclusions hold?", blocks=blocks,
                    json_files={"conclusions.json": conc},

@@ -118,7 +118,8 @@ def _mc_blocks(name: str, mc: dict, controllers) -> list:
                                  "[Wilson 95 % interval] (count/cases)"))
     out.append(Figure(f"tuning_{name}_monte_carlo", _mc_figure(name, mc, ctrls, variants),
                       caption=f"Tuning {name}: Monte Carlo RMSE per controller, Table 1 and tuned "
-                              "settings (median, bars 5-95 %)"))
+                              "settings (median, bars 5-95 %): look at how far each tuned marker sits "
+                              "below its Table 1 marker, and whether the ranking changes with tuning"))
     return out
 
 
