@@ -119,3 +119,18 @@ def test_distance_to_limit_reads_both_blocks():
     only = distance_to_limit({"limits": summ["limits"]})["mpc3"]
     assert only["with_achievable"] == 0 and math.isnan(only["median_rmse_over_achievable"])
     assert distance_to_limit(None) == {}
+
+
+def test_the_report_keeps_the_engine_joins_of_a_shipped_study():
+    # load_summary remakes a study's summary from its rows; the bound and achievable blocks come
+    # from the engine's joins and must survive it (the shipped studies/matching_achievable)
+    import json
+    from pathlib import Path
+
+    from hpea_analysis.report.folders import load_summary
+    folder = Path(__file__).resolve().parents[1] / "studies" / "matching_achievable"
+    shipped = json.loads((folder / "summary.json").read_text(encoding="utf-8"))
+    s, rows = load_summary(folder)
+    for k in ("limits", "achievable", "distance_to_limit"):
+        assert s[k] == shipped[k]
+    assert s["achievable"]["achievable_below_bound"] == 0 and len(rows) == 24  # 6 members x 4

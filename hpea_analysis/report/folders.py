@@ -75,8 +75,9 @@ def load_summary(folder: Path) -> tuple[dict, list[dict]]:
     s = summarize_rows({k: old[k] for k in HEADER_KEYS}, rows)
     s["code_version"] = use
     s["current_code"] = use == current
-    if "limits" in old and exported:
-        s["limits"] = old["limits"]  # the engine's join of each case's bound (study.bounds)
+    for k in ("limits", "achievable", "distance_to_limit"):  # the engine's joins (study.bounds)
+        if k in old and exported:
+            s[k] = old[k]
     return s, rows
 
 
