@@ -129,6 +129,8 @@ def test_signals_of_a_synthetic_run_by_hand():
     assert s["step_hold_s"][1199] == pytest.approx(999 * 0.0005)
     assert s["step_hold_s"][1200] == -1.0 and s["last_step_m"][1200] == pytest.approx(0.04)
     assert s["to_change_s"][199] == pytest.approx(0.0005) and s["to_change_s"][1000] == pytest.approx(0.1)
+    # the only step is at sample 200; no step follows the sine
+    assert s["to_jump_s"][0] == pytest.approx(0.1) and s["to_jump_s"][200] == math.inf
     np.testing.assert_allclose(s["sine_hz"][1200:], 1.0, rtol=1e-5)  # max|a| sampled off the crest
     np.testing.assert_allclose(s["sine_amp_m"][1200:], 0.03, rtol=1e-5)
     assert GATE * 0.0005 > 1e8

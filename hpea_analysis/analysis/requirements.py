@@ -65,6 +65,7 @@ SIGNALS: dict[str, tuple[str, str]] = {
     "step_hold_s": ("s", "time since the last step of x_d while x_d has not changed since; -1 otherwise"),
     "last_step_m": ("m", "size |jump| of the last step of x_d (0 before any)"),
     "to_change_s": ("s", "time until the next change of the reference (inf when none follows)"),
+    "to_jump_s": ("s", "time until the next step (jump) of x_d (inf when none follows)"),
     "sine_s": ("s", "time since the current sine segment started; -1 outside a sine"),
     "sine_amp_m": ("m", "amplitude of the current sine (0 outside)"),
     "sine_hz": ("Hz", "frequency of the current sine (0 outside)"),
@@ -279,6 +280,10 @@ def signals_of(result) -> dict[str, np.ndarray]:
     nc = np.minimum.accumulate(nxt[::-1])[::-1] if n else nxt
     nc = np.concatenate([nc[1:], [n]]) if n else nc
     sig["to_change_s"] = np.where(nc < n, (nc - k) * dt, math.inf)
+    nj = np.where(jump, k, n)
+    nj = np.minimum.accumulate(nj[::-1])[::-1] if n else nj
+    nj = np.concatenate([nj[1:], [n]]) if n else nj
+    sig["to_jump_s"] = np.where(nj < n, (nj - k) * dt, math.inf)
     # sines: each segment whose reference moves with a velocity; f = max|a| / (2 pi max|v|)
     sine_s, amp, hz = np.full(n, -1.0), np.zeros(n), np.zeros(n)
     seg = np.asarray(result.segment)
