@@ -101,6 +101,15 @@ def test_counterexample_replays_to_the_same_robustness(falsified, controller, tm
     assert rob["tight_tracking"] == cell["min_robustness"] < 0
 
 
+def test_replay_counterexample_in_process(falsified):
+    from hpea_analysis.study.falsify import replay_counterexample
+
+    _, out, _, doc = falsified
+    result, rob = replay_counterexample(out, "linear", "tight_tracking")
+    assert result.completed
+    assert rob["tight_tracking"] == doc["table"]["linear"]["tight_tracking"]["min_robustness"]
+
+
 def test_rerun_computes_nothing_and_a_changed_spec_is_refused(falsified, capsys):
     folder, out, _, _ = falsified
     again = run_falsification(load_falsify(folder / "tight.toml"), out, workers=1, progress=False,

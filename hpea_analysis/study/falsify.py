@@ -25,6 +25,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 import sys
 import time
 import zlib
@@ -40,6 +41,7 @@ from hpea_analysis.study.spec import NoiseSpec, StudyError
 
 __all__ = ["FalsifyError", "FalsifySpec", "Dimension", "load_falsify", "falsify_from_mapping",
            "run_falsification", "FalsifyOutcome", "summarize", "falsification_table", "cli_falsify",
+           "replay_counterexample", "write_counterexample", "ask_batch",
            "SUMMARY_NAME", "COUNTEREXAMPLES", "SAMPLERS", "trial_values"]
 
 SUMMARY_NAME = "falsification.json"
@@ -614,7 +616,8 @@ def summarize(spec: FalsifySpec, rows: list[dict], out: Path, counts: Mapping | 
                     cell["counterexample"] = rel
                     cell["replay"] = (f"hpea simulate --controller {c} --scenario {paths['scenario']} "
                                       f"--params {paths['params']} --noise {paths['noise']} "
-                                      f"--requirements {spec.requirements_path} --out result.json")
+                                      f"--requirements {os.path.normpath(spec.requirements_path)} "
+                                      "--out result.json")
             table[c][req.name] = cell
     errors = sum(1 for r in rows if r["row"].get("error"))
     doc = {"name": spec.name, "description": spec.description, "code_version": version,
@@ -658,6 +661,33 @@ def falsification_table(folder: str | Path) -> dict | None:
             "budget": doc["budget"], "code_version": doc.get("code_version", ""),
             "never_falsified": [r["requirement"] for r in rows
                                 if not any(c["falsified"] for c in r["cells"].values())]}
+
+
+def replay_counterexample(folder: str | Path, controller: str, requirement: str):
+    """Replay the counterexample of ``controller`` and ``requirement`` in the falsification
+    folder ``folder`` from its three files, as ``hpea simulate`` does (for the report's plots):
+    ``(ClosedLoopResult, {requirement: robustness})``."""
+    from hpea_analysis.analysis.requirements import requirements_from_mapping, robustness
+    from hpea_analysis.control.registry import build
+    from hpea_analysis.control.settings import load_config
+    from hpea_analysis.model.plant import Plant
+    from hpea_analysis.sim.loop import SimOptions, simulate
+    from hpea_analysis.sim.scenarios import load_scenario
+    from hpea_analysis.study.falsify_run import load_noise
+    from hpea_analysis.study.noise import with_noise
+
+    folder = Path(folder)
+    doc = json.loads((folder / SUMMARY_NAME).read_text())
+    cx = doc["table"][controller][requirement].get("counterexample")
+    if cx is None:
+        raise KeyError(f"{folder}: no counterexample of {requirement} for {controller}")
+    config = load_config(folder / cx["params"])
+    noise, seed = load_noise(folder / cx["noise"])
+    ctrl = with_noise(build(controller, config.params, config.settings[controller]), noise, seed,
+                      config.params)
+    result = simulate(Plant(config.params), ctrl, load_scenario(folder / cx["scenario"]), SimOptions())
+    reqs = requirements_from_mapping({"requirement": doc["requirements"]}, str(folder / SUMMARY_NAME))
+    return result, robustness(result, reqs)
 
 
 def cli_falsify(args) -> int:
