@@ -169,3 +169,14 @@ def test_outcome_line_states_a_rate_only_when_runs_were_computed():
     assert _rate(SimpleNamespace(computed=0, runs_per_s=float("nan"), workers=0)) == ""
     assert _rate(SimpleNamespace(computed=4, runs_per_s=0.64, workers=1)) == " (0.64 runs/s on 1 worker)"
     assert _rate(SimpleNamespace(computed=4, runs_per_s=1.2, workers=2)) == " (1.20 runs/s on 2 workers)"
+
+
+def test_t_interval_values():
+    # mean 30.1333, s = 0.35119 (ddof 1), t(0.975, 2) = 4.302653 (Student's table):
+    # half-width 4.302653 * 0.35119 / sqrt(3) = 0.87240
+    from hpea_analysis.study.tune import t_interval
+    r = t_interval([30.1, 30.5, 29.8])
+    assert r["n"] == 3 and r["mean"] == pytest.approx(30.13333, abs=1e-5)
+    assert r["ci95"] == pytest.approx([29.26093, 31.00573], abs=1e-4)
+    one = t_interval([30.1, math.nan])
+    assert one["n"] == 1 and all(math.isnan(v) for v in one["ci95"])

@@ -71,14 +71,14 @@ METRIC_LABELS = {"rmse_mm": "position RMSE [mm]", "mean_abs_fe_N": "mean |F_e| [
 
 
 def wilson_interval(k: int, n: int, z: float = WILSON_Z) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion k/n (NaN, NaN when n = 0)."""
+    """Wilson score interval of a binomial proportion k/n (NaN, NaN when n = 0), at the
+    two-sided confidence level of the normal quantile ``z`` (scipy's ``binomtest``)."""
     if n == 0:
         return float("nan"), float("nan")
-    p = k / n
-    d = 1.0 + z * z / n
-    c = (p + z * z / (2 * n)) / d
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return (0.0 if k == 0 else max(0.0, c - h)), (1.0 if k == n else min(1.0, c + h))
+    from scipy.stats import binomtest, norm
+
+    ci = binomtest(int(k), int(n)).proportion_ci(float(2.0 * norm.cdf(z) - 1.0), method="wilson")
+    return float(ci.low), float(ci.high)
 
 
 def _finite(v) -> bool:

@@ -647,8 +647,8 @@ def t_interval(values) -> dict[str, Any]:
     m = float(a.mean())
     if a.size < 2:
         return {"n": 1, "mean": m, "ci95": [math.nan, math.nan], "values": a.tolist()}
-    h = float(student_t.ppf(0.975, a.size - 1) * a.std(ddof=1) / math.sqrt(a.size))
-    return {"n": int(a.size), "mean": m, "ci95": [m - h, m + h], "values": a.tolist()}
+    lo, hi = student_t.interval(0.95, a.size - 1, loc=m, scale=a.std(ddof=1) / math.sqrt(a.size))
+    return {"n": int(a.size), "mean": m, "ci95": [float(lo), float(hi)], "values": a.tolist()}
 
 
 def _figures(entries, timing_rule) -> dict[str, Any]:
