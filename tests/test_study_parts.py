@@ -76,6 +76,10 @@ def test_shipped_studies_are_valid():
             continue  # the identification's matching sets (issue 17; v1 too), not study files
         if p.name.startswith("tune_"):
             continue  # a tuning file of `hpea tune` (issue 16; tests/test_tune.py checks them)
+        if p.name.startswith("falsify"):  # a falsification file of `hpea falsify`
+            from hpea_analysis.study.falsify import load_falsify
+            assert load_falsify(p).controllers
+            continue
         spec = load_study(p)
         assert spec.controllers
 
