@@ -52,6 +52,7 @@ SECTION_BUILDERS: list[tuple[str, str]] = [
     ("sensitivity_paper", "hpea_analysis.report.sections.closed_loop:paper_sensitivity_section"),
     ("study", "hpea_analysis.report.sections.study:study_section"),
     ("tuning", "hpea_analysis.report.sections.tuning:tuning_section"),
+    ("requirements", "hpea_analysis.report.sections.requirements:requirements_section"),
     ("verification", "hpea_analysis.report.sections.verification:verification_section"),
     ("performance", "hpea_analysis.report.sections.performance:performance_section"),
     ("reproducibility", "hpea_analysis.report.sections.reproducibility:reproducibility_section"),
