@@ -251,7 +251,8 @@ def test_ctrl_c_exits_130_with_one_line_and_no_partial_file(tmp_path):
     out, ts = _previous(tmp_path)
     proc = subprocess.Popen([sys.executable, "-m", "hpea_analysis.cli", "simulate", "--controller", "linear",
                              "--scenario", str(scen), "--out", str(out), "--timeseries", str(ts)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(), cwd=tmp_path)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(), cwd=tmp_path,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # as a terminal
     try:
         # started: imports and set-up done (a few CPU seconds), the closed loop under way
         deadline = time.monotonic() + 600

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import ast
 import os
+import signal
 import subprocess
 import sys
 import textwrap
@@ -47,8 +48,14 @@ BENCH_SOURCES = {
 def _python(code: str, timeout: float = 300) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONDONTWRITEBYTECODE": "1"}
     env.pop("CI", None)
+    # SIGINT as a terminal gives it: a test worker may have inherited SIGINT ignored, which a
+    # child keeps (Python installs its KeyboardInterrupt handler only over the default)
     return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True,
-                          env=env, timeout=timeout)
+                          env=env, timeout=timeout, preexec_fn=_default_sigint)
+
+
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _loaded(proc) -> dict:
