@@ -15,7 +15,7 @@ import math
 
 import pytest
 
-from hpea_analysis.study.bounds import ACHIEVABLE_FIELDS, achievable_key, stored_achievable
+from hpea_analysis.study.bounds import ACHIEVABLE, ACHIEVABLE_FIELDS, achievable_key
 from hpea_analysis.study.claims import distance_to_limit
 from hpea_analysis.study.engine import run_study
 from hpea_analysis.study.plan import plan
@@ -45,7 +45,7 @@ def test_every_row_carries_its_cases_achievable_reference(tmp_path, cluster):
     assert len(rows) == 4
     # the reference joined to each row is the one stored for its case (the store's own table)
     with StudyStore(out) as st:
-        have = stored_achievable(st.con)
+        have = ACHIEVABLE.stored(st.con)
     of_case = {ri.case: have[achievable_key(ri)] for ri in plan(spec)}
     assert len({achievable_key(ri) for ri in plan(spec)}) == 2
     for r in rows:

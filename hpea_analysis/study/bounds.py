@@ -14,30 +14,40 @@ fails is counted and stored with its error, never dropped.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
 from pathlib import Path
-from typing import Iterable
 
 from hpea_analysis._sources import source_hash
 from hpea_analysis.analysis.limits import DEFAULT_TIGHTENINGS  # runs off the end stops (bound_scope_ok)
-from hpea_analysis.files import json_clean
+from hpea_analysis.study.store import KeyedTable, input_digest
 
-__all__ = ["DEFAULT_TIGHTENINGS", "limit_key", "limits_version", "missing_limits", "compute_limit", "store_limits",
-           "stored_limits", "with_limits", "LIMIT_FIELDS", "ACHIEVABLE_FIELDS", "achievable_version",
-           "achievable_key", "missing_achievable", "compute_achievable", "store_achievable",
-           "stored_achievable", "with_achievable"]
+__all__ = ["DEFAULT_TIGHTENINGS", "LIMITS", "ACHIEVABLE", "limit_key", "limits_version", "compute_limit",
+           "with_limits", "LIMIT_FIELDS", "ACHIEVABLE_FIELDS", "achievable_version", "achievable_key",
+           "compute_achievable", "with_achievable"]
 
 _PACKAGE = Path(__file__).resolve().parents[1]
-_SCHEMA = ("CREATE TABLE IF NOT EXISTS limits (key TEXT PRIMARY KEY, version TEXT NOT NULL, "
-           "bound_json TEXT NOT NULL)")
+#: The store's table of lower bounds (one per case).
+LIMITS = KeyedTable("limits", "bound_json")
+#: The store's table of achievable references (one per case).
+ACHIEVABLE = KeyedTable("achievable", "result_json")
 #: The fields :func:`with_limits` adds to a run's row.
 LIMIT_FIELDS = ("lower_bound_mm", "rmse_over_bound", "bound_scope_ok")
-_ACH_SCHEMA = ("CREATE TABLE IF NOT EXISTS achievable (key TEXT PRIMARY KEY, version TEXT NOT NULL, "
-               "result_json TEXT NOT NULL)")
 #: The fields :func:`with_achievable` adds to a run's row.
 ACHIEVABLE_FIELDS = ("achievable_mm", "rmse_over_achievable")
+
+
+def _ratio(row: dict, reference: float) -> float:
+    rmse = row.get("rmse_mm")
+    return (float(rmse) / reference if isinstance(rmse, (int, float)) and math.isfinite(reference)
+            and reference > 0 else math.nan)
+
+
+def _figure(rec: dict | None) -> float:
+    return math.nan if rec is None or rec.get("error") else float(rec["rmse_mm"])
+
+
+def _failed(exc: Exception) -> dict:
+    return {"error": f"{type(exc).__name__}: {exc}", "rmse_mm": math.nan}
 
 
 def limits_version() -> str:
@@ -47,32 +57,8 @@ def limits_version() -> str:
 
 def limit_key(ri, tightenings: tuple) -> str:
     """The key of the bound of run input ``ri``'s case."""
-    doc = {"scenario": ri.scenario.to_mapping(), "plant": ri.plant.to_dict(),
-           "tightenings": list(tightenings), "version": limits_version()}
-    blob = json.dumps(json_clean(doc), sort_keys=True, separators=(",", ":"), default=str)
-    return hashlib.sha256(blob.encode()).hexdigest()
-
-
-def _ensure(con) -> None:
-    con.execute(_SCHEMA)
-    con.commit()
-
-
-def stored_limits(con) -> dict[str, dict]:
-    """Every stored bound: key -> :meth:`LowerBound.to_dict` (or ``{"error": ...}``)."""
-    _ensure(con)
-    return {k: json.loads(b) for k, b in con.execute("SELECT key, bound_json FROM limits")}
-
-
-def missing_limits(runs: Iterable, con, tightenings: tuple) -> dict[str, object]:
-    """key -> one run input of each case whose bound is not stored yet."""
-    have = set(stored_limits(con))
-    out: dict[str, object] = {}
-    for ri in runs:
-        k = limit_key(ri, tightenings)
-        if k not in have and k not in out:
-            out[k] = ri
-    return out
+    return input_digest({"scenario": ri.scenario.to_mapping(), "plant": ri.plant.to_dict(),
+                         "tightenings": list(tightenings), "version": limits_version()})
 
 
 def compute_limit(ri, tightenings: tuple) -> dict:
@@ -82,24 +68,13 @@ def compute_limit(ri, tightenings: tuple) -> dict:
     try:
         return lower_bound(ri.scenario, ri.plant, tightenings=tightenings).to_dict()
     except Exception as exc:  # counted and stored, never hidden
-        return {"error": f"{type(exc).__name__}: {exc}", "rmse_mm": math.nan}
-
-
-def store_limits(con, results: dict[str, dict]) -> None:
-    _ensure(con)
-    v = limits_version()
-    con.executemany("INSERT OR REPLACE INTO limits (key, version, bound_json) VALUES (?, ?, ?)",
-                    [(k, v, json.dumps(json_clean(b), sort_keys=True)) for k, b in results.items()])
-    con.commit()
+        return _failed(exc)
 
 
 def with_limits(row: dict, bound: dict | None) -> dict:
     """``row`` (a run's figures) with :data:`LIMIT_FIELDS` added from its case's ``bound``."""
-    lb = math.nan if bound is None or bound.get("error") else float(bound["rmse_mm"])
-    rmse = row.get("rmse_mm")
-    ratio = (float(rmse) / lb if isinstance(rmse, (int, float)) and math.isfinite(lb) and lb > 0
-             else math.nan)
-    return {**row, "lower_bound_mm": lb, "rmse_over_bound": ratio,
+    lb = _figure(bound)
+    return {**row, "lower_bound_mm": lb, "rmse_over_bound": _ratio(row, lb),
             # a row without the count (an older code version, a failed run) is not known in scope
             "bound_scope_ok": row.get("end_stop_steps") == 0}
 
@@ -114,32 +89,8 @@ def achievable_version() -> str:
 
 def achievable_key(ri) -> str:
     """The key of the achievable reference of run input ``ri``'s case."""
-    doc = {"scenario": ri.scenario.to_mapping(), "plant": ri.plant.to_dict(),
-           "version": achievable_version()}
-    blob = json.dumps(json_clean(doc), sort_keys=True, separators=(",", ":"), default=str)
-    return hashlib.sha256(blob.encode()).hexdigest()
-
-
-def _ensure_achievable(con) -> None:
-    con.execute(_ACH_SCHEMA)
-    con.commit()
-
-
-def stored_achievable(con) -> dict[str, dict]:
-    """Every stored achievable reference: key -> :meth:`Achievable.to_dict` (or ``{"error": ...}``)."""
-    _ensure_achievable(con)
-    return {k: json.loads(b) for k, b in con.execute("SELECT key, result_json FROM achievable")}
-
-
-def missing_achievable(runs: Iterable, con) -> dict[str, object]:
-    """key -> one run input of each case whose achievable reference is not stored yet."""
-    have = set(stored_achievable(con))
-    out: dict[str, object] = {}
-    for ri in runs:
-        k = achievable_key(ri)
-        if k not in have and k not in out:
-            out[k] = ri
-    return out
+    return input_digest({"scenario": ri.scenario.to_mapping(), "plant": ri.plant.to_dict(),
+                         "version": achievable_version()})
 
 
 def compute_achievable(ri) -> dict:
@@ -152,21 +103,10 @@ def compute_achievable(ri) -> dict:
     try:
         return achievable(ri.scenario, ri.plant).to_dict()
     except Exception as exc:  # counted and stored, never hidden
-        return {"error": f"{type(exc).__name__}: {exc}", "rmse_mm": math.nan}
-
-
-def store_achievable(con, results: dict[str, dict]) -> None:
-    _ensure_achievable(con)
-    v = achievable_version()
-    con.executemany("INSERT OR REPLACE INTO achievable (key, version, result_json) VALUES (?, ?, ?)",
-                    [(k, v, json.dumps(json_clean(a), sort_keys=True)) for k, a in results.items()])
-    con.commit()
+        return _failed(exc)
 
 
 def with_achievable(row: dict, rec: dict | None) -> dict:
     """``row`` with :data:`ACHIEVABLE_FIELDS` added from its case's achievable reference ``rec``."""
-    ach = math.nan if rec is None or rec.get("error") else float(rec["rmse_mm"])
-    rmse = row.get("rmse_mm")
-    ratio = (float(rmse) / ach if isinstance(rmse, (int, float)) and math.isfinite(ach) and ach > 0
-             else math.nan)
-    return {**row, "achievable_mm": ach, "rmse_over_achievable": ratio}
+    ach = _figure(rec)
+    return {**row, "achievable_mm": ach, "rmse_over_achievable": _ratio(row, ach)}

@@ -172,11 +172,13 @@ def _limits(spec, runs, store, scheduler, workers, progress, log) -> tuple[dict,
     """The lower bound of every case of ``runs`` (computed where missing, on the cluster);
     returns ``{"computed", "errors", "cases"}`` and ``join(run_key, row)``, the row with its
     case's bound."""
-    from hpea_analysis.study.bounds import (DEFAULT_TIGHTENINGS, compute_limit, limit_key,
-                                            missing_limits, store_limits, stored_limits, with_limits)
+    from hpea_analysis.study.bounds import (DEFAULT_TIGHTENINGS, LIMITS, compute_limit, limit_key,
+                                            limits_version, with_limits)
 
     tt = DEFAULT_TIGHTENINGS
-    todo = missing_limits(runs, store.con, tt)
+    of_key = {r.key: limit_key(r, tt) for r in runs}
+    todo = LIMITS.missing(((of_key[r.key], r) for r in runs), store.con)
+    version = limits_version()
     if todo:
         log(f"study {spec.name}: lower bounds of {len(todo)} case(s) to compute")
         from distributed import as_completed
@@ -195,12 +197,11 @@ def _limits(spec, runs, store, scheduler, workers, progress, log) -> tuple[dict,
                         done[k] = {"error": f"{type(exc).__name__}: {exc}", "rmse_mm": float("nan")}
                     bar.update(1)
                     if len(done) % 50 == 0:
-                        store_limits(store.con, done)
+                        LIMITS.store(store.con, done, version)
             finally:
                 bar.close()
-        store_limits(store.con, done)
-    have = stored_limits(store.con)
-    of_key = {r.key: limit_key(r, tt) for r in runs}
+        LIMITS.store(store.con, done, version)
+    have = LIMITS.stored(store.con)
     errors = sum(1 for k in set(of_key.values()) if have.get(k, {}).get("error"))
     return ({"computed": len(todo), "errors": errors, "cases": len(set(of_key.values()))},
             lambda key, row: with_limits(row, have.get(of_key.get(key))))
@@ -211,13 +212,15 @@ def _achievables(spec, runs, store, scheduler, workers, log) -> tuple[dict, obje
     cluster, each stored as it finishes, a line logged per case); returns the counts and
     ``join(run_key, row)``. A task lost with its worker is counted and left missing (a rerun
     computes it); a solve that raises is stored with its error."""
-    from hpea_analysis.study.bounds import (achievable_key, compute_achievable, missing_achievable,
-                                            store_achievable, stored_achievable, with_achievable)
+    from hpea_analysis.study.bounds import (ACHIEVABLE, achievable_key, achievable_version,
+                                            compute_achievable, with_achievable)
 
-    todo = missing_achievable(runs, store.con)
+    of_key = {r.key: achievable_key(r) for r in runs}
+    todo = ACHIEVABLE.missing(((of_key[r.key], r) for r in runs), store.con)
+    version = achievable_version()
     case_of = {}
     for ri in runs:
-        case_of.setdefault(achievable_key(ri), ri.case)
+        case_of.setdefault(of_key[ri.key], ri.case)
     lost = 0
     if todo:
         log(f"study {spec.name}: achievable references of {len(todo)} case(s) to compute "
@@ -236,12 +239,11 @@ def _achievables(spec, runs, store, scheduler, workers, log) -> tuple[dict, obje
                     log(f"study {spec.name}: achievable {i} of {len(futs)}: case {case_of[k]} lost "
                         f"({type(exc).__name__}: {exc}); not stored, a rerun computes it")
                     continue
-                store_achievable(store.con, {k: rec})
+                ACHIEVABLE.store(store.con, {k: rec}, version)
                 log(f"study {spec.name}: achievable {i} of {len(futs)}: case {case_of[k]} "
                     + (f"failed: {rec['error']}" if rec.get("error") else
                        f"{rec['rmse_mm']:.2f} mm ({rec['source']}; {rec['status']}; {rec['solve_s']:.0f} s)"))
-    have = stored_achievable(store.con)
-    of_key = {r.key: achievable_key(r) for r in runs}
+    have = ACHIEVABLE.stored(store.con)
     keys = set(of_key.values())
     counts = {"computed": len(todo) - lost, "lost": lost, "cases": len(keys),
               "missing": sum(1 for k in keys if k not in have),
@@ -253,13 +255,40 @@ def _achievables(spec, runs, store, scheduler, workers, log) -> tuple[dict, obje
     return counts, lambda key, row: with_achievable(row, have.get(of_key.get(key)))
 
 
+def _ratios_per_controller(rows: list[dict], field: str, counted: str, below: str,
+                           scoped: bool = False) -> dict:
+    """Per controller: its runs, those with a finite ratio ``field`` (``counted``), how many of
+    them are below 1 (``below``), the smallest and the median ratio. With ``scoped``, a run off
+    the bound's scope (``bound_scope_ok`` false) is counted as ``out_of_scope`` instead."""
+    import math
+    import statistics
+
+    per: dict = {}
+    for r in rows:
+        x = r["row"]
+        d = per.setdefault(r["controller"], {"runs": 0, counted: 0, **({"out_of_scope": 0} if scoped else {}),
+                                             below: 0, "ratios": []})
+        d["runs"] += 1
+        ratio = x.get(field, math.nan)
+        if scoped and not x.get("bound_scope_ok", True):
+            d["out_of_scope"] += 1
+        elif isinstance(ratio, float) and math.isfinite(ratio):
+            d[counted] += 1
+            d["ratios"].append(ratio)
+            d[below] += ratio < 1.0
+    for d in per.values():
+        rs = d.pop("ratios")
+        d[f"min_{field}"] = min(rs) if rs else math.nan
+        d[f"median_{field}"] = statistics.median(rs) if rs else math.nan
+    return per
+
+
 def achievable_summary(rows: list[dict], ach: dict) -> dict:
     """Per case its achievable reference beside its lower bound; per controller the runs with a
     reference, the median and smallest RMSE / achievable and how many runs beat it (possible:
     the reference is an upper bound on the limit); and the references' own counts. A reference
     below its case's lower bound would be a bug of one of the two (counted)."""
     import math
-    import statistics
 
     lb_of_case = {r["case"]: r["row"].get("lower_bound_mm", math.nan) for r in rows}
     cases = []
@@ -272,20 +301,7 @@ def achievable_summary(rows: list[dict], ach: dict) -> dict:
                       "source": rec.get("source", "-"), "status": rec.get("status", "-"),
                       "seed_rmse_mm": rec.get("seed_rmse_mm", {}), "solve_s": rec.get("solve_s", math.nan),
                       **({"error": rec["error"]} if rec.get("error") else {})})
-    per: dict = {}
-    for r in rows:
-        d = per.setdefault(r["controller"], {"runs": 0, "with_achievable": 0, "below_achievable": 0,
-                                             "ratios": []})
-        d["runs"] += 1
-        ratio = r["row"].get("rmse_over_achievable", math.nan)
-        if isinstance(ratio, float) and math.isfinite(ratio):
-            d["with_achievable"] += 1
-            d["ratios"].append(ratio)
-            d["below_achievable"] += ratio < 1.0
-    for d in per.values():
-        rs = d.pop("ratios")
-        d["min_rmse_over_achievable"] = min(rs) if rs else math.nan
-        d["median_rmse_over_achievable"] = statistics.median(rs) if rs else math.nan
+    per = _ratios_per_controller(rows, "rmse_over_achievable", "with_achievable", "below_achievable")
     below = sum(1 for c in cases if c["achievable_mm"] < c["lower_bound_mm"])
     return {**{k: v for k, v in ach.items() if k not in ("records", "case_of")},
             "achievable_below_bound": below, "per_case": cases, "per_controller": per}
@@ -294,26 +310,7 @@ def achievable_summary(rows: list[dict], ach: dict) -> dict:
 def limits_summary(rows: list[dict], limits: dict) -> dict:
     """Per controller: runs within the bound's scope, how many fall below it (none may), the
     smallest and median RMSE / lower bound; and the bound's own counts."""
-    import math
-    import statistics
-
-    per: dict = {}
-    for r in rows:
-        x = r["row"]
-        d = per.setdefault(r["controller"], {"runs": 0, "in_scope": 0, "out_of_scope": 0,
-                                             "below_bound": 0, "ratios": []})
-        d["runs"] += 1
-        ratio = x.get("rmse_over_bound", math.nan)
-        if not x.get("bound_scope_ok", True):
-            d["out_of_scope"] += 1
-        elif isinstance(ratio, float) and math.isfinite(ratio):
-            d["in_scope"] += 1
-            d["ratios"].append(ratio)
-            d["below_bound"] += ratio < 1.0
-    for d in per.values():
-        rs = d.pop("ratios")
-        d["min_rmse_over_bound"] = min(rs) if rs else math.nan
-        d["median_rmse_over_bound"] = statistics.median(rs) if rs else math.nan
+    per = _ratios_per_controller(rows, "rmse_over_bound", "in_scope", "below_bound", scoped=True)
     from hpea_analysis.study.bounds import DEFAULT_TIGHTENINGS
 
     return {**limits, "tightenings": list(DEFAULT_TIGHTENINGS), "per_controller": per,

@@ -26,7 +26,8 @@ from typing import Any, Iterable
 from hpea_analysis.files import json_clean, write_json, write_text
 from hpea_analysis.params import HPEAInputError
 
-__all__ = ["StudyStore", "STORE_NAME", "StoreError", "check_sqlite_file", "store_error"]
+__all__ = ["StudyStore", "STORE_NAME", "StoreError", "check_sqlite_file", "store_error", "KeyedTable",
+           "input_digest"]
 
 
 class StoreError(HPEAInputError):
@@ -241,3 +242,56 @@ class StudyStore:
 
     def export_json(self, path: str | Path, keys: Iterable[str] | None = None) -> None:
         write_json(Path(path), self.rows(keys))
+
+
+def input_digest(doc: Any) -> str:
+    """SHA-256 (hex) of ``doc`` as canonical JSON: the key of a result computed from inputs."""
+    import hashlib
+
+    blob = json.dumps(json_clean(doc), sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+class KeyedTable:
+    """A table of the store holding results keyed by the digest of their inputs
+    (:func:`input_digest`), each computed once: a study's bounds, achievable references and
+    requirement robustness. ``version`` is the hash of the code that computes them (kept in
+    each row; it is part of the key, so a changed computation is recomputed).
+
+    Parameters
+    ----------
+    name : str
+        The table.
+    column : str
+        The JSON column of the results.
+    """
+
+    def __init__(self, name: str, column: str):
+        self.name, self.column = name, column
+
+    def ensure(self, con) -> None:
+        con.execute(f"CREATE TABLE IF NOT EXISTS {self.name} (key TEXT PRIMARY KEY, "
+                    f"version TEXT NOT NULL, {self.column} TEXT NOT NULL)")
+        con.commit()
+
+    def stored(self, con) -> dict[str, dict]:
+        """Every stored result: key -> dict."""
+        self.ensure(con)
+        return {k: json.loads(b) for k, b in con.execute(f"SELECT key, {self.column} FROM {self.name}")}
+
+    def missing(self, keyed: Iterable[tuple[str, Any]], con) -> dict[str, Any]:
+        """key -> the first item of each ``(key, item)`` pair whose result is not stored yet."""
+        have = set(self.stored(con))
+        out: dict[str, Any] = {}
+        for k, item in keyed:
+            if k not in have and k not in out:
+                out[k] = item
+        return out
+
+    def store(self, con, results: dict[str, dict], version: str) -> None:
+        """Insert (or replace) ``results`` (key -> dict), committed at once."""
+        self.ensure(con)
+        con.executemany(f"INSERT OR REPLACE INTO {self.name} (key, version, {self.column}) "
+                        "VALUES (?, ?, ?)",
+                        [(k, version, json.dumps(json_clean(r), sort_keys=True)) for k, r in results.items()])
+        con.commit()
