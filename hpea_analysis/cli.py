@@ -47,6 +47,17 @@ _BENCH_DEFAULTS = {
 }
 
 
+def _add_cluster(p, folder: str) -> None:
+    """The options of a command that runs on Dask into a resumable folder."""
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help=folder)
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="an existing Dask scheduler (default: an embedded LocalCluster)")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="worker processes of the embedded cluster (default: one per core)")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="progress bar on stderr (default: on a terminal)")
+
+
 def _add_params(ap):
     ap.add_argument("--params", type=Path, default=None, metavar="FILE.toml",
                     help="TOML file of parameter overrides on top of Table 1")
@@ -177,39 +188,21 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None)
 
     st = sub.add_parser("study", help="a study: many closed-loop runs on Dask, resumable, stored in "
-                        "DIR/study.sqlite with rows.csv, rows.json and summary.json (issue 15)")
+                        "DIR/study.sqlite with rows.csv, rows.json and summary.json")
     st.add_argument("study", type=Path, metavar="STUDY.toml")
-    st.add_argument("--out", type=Path, required=True, metavar="DIR", help="study folder")
-    st.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                    help="an existing Dask scheduler (default: an embedded LocalCluster)")
-    st.add_argument("--workers", type=int, default=None, metavar="N",
-                    help="worker processes of the embedded cluster (default: one per core)")
+    _add_cluster(st, "study folder")
     st.add_argument("--batch", type=int, default=1, metavar="N", help="runs per Dask task (default 1)")
-    st.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
-                    help="progress bar on stderr (default: on a terminal)")
 
     tu = sub.add_parser("tune", help="equal-budget tuning of the controllers with optuna on Dask, "
-                        "resumable, stored in DIR/tune.sqlite with DIR/tuning.json (issue 16)")
+                        "resumable, stored in DIR/tune.sqlite with DIR/tuning.json")
     tu.add_argument("tune", type=Path, metavar="TUNE.toml")
-    tu.add_argument("--out", type=Path, required=True, metavar="DIR", help="tuning folder")
-    tu.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                    help="an existing Dask scheduler (default: an embedded LocalCluster)")
-    tu.add_argument("--workers", type=int, default=None, metavar="N",
-                    help="worker processes of the embedded cluster (default: one per core)")
-    tu.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
-                    help="progress bar on stderr (default: on a terminal)")
+    _add_cluster(tu, "tuning folder")
 
     fa = sub.add_parser("falsify", help="search the reference family, plant uncertainty and sensor noise "
                         "for runs that violate STL requirements (optuna on Dask, resumable, DIR/study.sqlite "
                         "with DIR/falsification.json and counterexamples)")
     fa.add_argument("spec", type=Path, metavar="SPEC.toml")
-    fa.add_argument("--out", type=Path, required=True, metavar="DIR", help="falsification folder")
-    fa.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                    help="an existing Dask scheduler (default: an embedded LocalCluster)")
-    fa.add_argument("--workers", type=int, default=None, metavar="N",
-                    help="worker processes of the embedded cluster (default: one per core)")
-    fa.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
-                    help="progress bar on stderr (default: on a terminal)")
+    _add_cluster(fa, "falsification folder")
 
     v = sub.add_parser("verify", help="run the quick verification checks; exit 1 if any fails")
     _add_params(v)

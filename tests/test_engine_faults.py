@@ -497,3 +497,17 @@ def test_physical_ratios_of_specific_heats_accepted():
 
     for k in (1.05, 1.3, 1.4, 5.0 / 3.0):
         assert TABLE1.replace(K=k).K == k
+
+
+@pytest.mark.parametrize("command, spec", [("tune", "studies/tune_small.toml"),
+                                           ("falsify", "studies/falsify.toml")])
+def test_tune_and_falsify_closed_port_exit_cluster(command, spec, tmp_path, monkeypatch, capsys):
+    # the three cluster commands share one frame (study.command.run_cluster_command): an
+    # unreachable scheduler is one line and EXIT_CLUSTER (69) for each, as for `hpea study` above
+    monkeypatch.setattr(cluster_mod, "CONNECT_TIMEOUT_S", 3.0)
+    path = Path(__file__).resolve().parents[1] / spec
+    rc = main([command, str(path), "--out", str(tmp_path / "o"), "--scheduler",
+               f"127.0.0.1:{_free_port()}", "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == EXIT_CLUSTER
+    assert "cannot connect" in _one_line(err)

@@ -10,7 +10,7 @@ from hpea_analysis.study.cluster import EXIT_CLUSTER, ClusterError, parse_schedu
 from hpea_analysis.study.engine import run_study
 from hpea_analysis.study.spec import load_study
 
-__all__ = ["cli_study", "check_cluster_args"]
+__all__ = ["cli_study", "check_cluster_args", "run_cluster_command"]
 
 
 def check_cluster_args(args) -> None:
@@ -26,6 +26,24 @@ def check_cluster_args(args) -> None:
         parse_scheduler_address(args.scheduler)
 
 
+def run_cluster_command(args, source, load, run, report, failed, **options) -> int:
+    """The frame of ``hpea study``, ``hpea tune`` and ``hpea falsify``: the shared checks
+    (:func:`check_cluster_args`), ``load(source)`` (exit 2 on a bad field, nothing run),
+    ``run(spec, args.out, scheduler=, workers=, progress=, **options)``, then the line
+    ``report(spec, outcome)``; exit :data:`EXIT_CLUSTER` (one line) when the Dask cluster is
+    unreachable, has no worker or is lost, 1 when ``failed(outcome)``, else 0."""
+    spec = load(source)
+    progress = sys.stderr.isatty() if args.progress is None else args.progress
+    try:
+        outcome = run(spec, args.out, scheduler=args.scheduler, workers=args.workers,
+                      progress=progress, **options)
+    except ClusterError as exc:
+        print(f"hpea: error: {exc}", file=sys.stderr)
+        return EXIT_CLUSTER
+    print(report(spec, outcome))
+    return 1 if failed(outcome) else 0
+
+
 def cli_study(args) -> int:
     """Validate the study file (exit 2 on a bad field, nothing run), run the missing runs, print
     the outcome; exit 1 when a run was lost or failed, :data:`EXIT_CLUSTER` (one line) when the
@@ -33,19 +51,13 @@ def cli_study(args) -> int:
     check_cluster_args(args)
     if args.batch < 1:
         raise ParameterError(f"--batch {args.batch}: must be >= 1")
-    spec = load_study(args.study)
-    progress = sys.stderr.isatty() if args.progress is None else args.progress
-    try:
-        o = run_study(spec, args.out, scheduler=args.scheduler, workers=args.workers,
-                      batch=args.batch, progress=progress)
-    except ClusterError as exc:
-        print(f"hpea: error: {exc}", file=sys.stderr)
-        return EXIT_CLUSTER
-    print(f"study {spec.name}: {o.planned} runs planned, {o.already_stored} already stored, "
-          f"{o.computed} computed{_rate(o)}, "
-          f"{o.lost_retried} lost to dead workers and retried, {o.task_errors} task errors, "
-          f"{o.run_errors} runs with an error, {o.incomplete} incomplete -> {args.out}")
-    return 1 if (o.task_errors or o.run_errors) else 0
+    return run_cluster_command(
+        args, args.study, load_study, run_study,
+        lambda spec, o: (f"study {spec.name}: {o.planned} runs planned, {o.already_stored} already "
+                         f"stored, {o.computed} computed{_rate(o)}, {o.lost_retried} lost to dead "
+                         f"workers and retried, {o.task_errors} task errors, {o.run_errors} runs "
+                         f"with an error, {o.incomplete} incomplete -> {args.out}"),
+        lambda o: o.task_errors or o.run_errors, batch=args.batch)
 
 
 def _rate(o) -> str:

@@ -693,20 +693,14 @@ def replay_counterexample(folder: str | Path, controller: str, requirement: str)
 def cli_falsify(args) -> int:
     """``hpea falsify``: validate the spec (exit 2, nothing run), run the missing trials, write
     the summary and the counterexamples; exit 1 when a task was lost, else 0."""
-    from hpea_analysis.study.cluster import EXIT_CLUSTER, ClusterError
-    from hpea_analysis.study.command import check_cluster_args
+    from hpea_analysis.study.command import check_cluster_args, run_cluster_command
 
     check_cluster_args(args)
-    spec = load_falsify(args.spec)
-    progress = sys.stderr.isatty() if args.progress is None else args.progress
-    try:
-        o = run_falsification(spec, args.out, scheduler=args.scheduler, workers=args.workers,
-                              progress=progress)
-    except ClusterError as exc:
-        print(f"hpea: error: {exc}", file=sys.stderr)
-        return EXIT_CLUSTER
-    print(f"falsify {spec.name}: {o.searches} searches x budget {o.budget}; {o.already_stored} runs "
-          f"already stored, {o.computed} computed, {o.lost_retried} lost and retried, "
-          f"{o.task_errors} task errors; {o.falsified} (controller, requirement) falsified, "
-          f"{o.wall_s:.1f} s -> {Path(args.out) / SUMMARY_NAME}")
-    return 1 if o.task_errors else 0
+    return run_cluster_command(
+        args, args.spec, load_falsify, run_falsification,
+        lambda spec, o: (f"falsify {spec.name}: {o.searches} searches x budget {o.budget}; "
+                         f"{o.already_stored} runs already stored, {o.computed} computed, "
+                         f"{o.lost_retried} lost and retried, {o.task_errors} task errors; "
+                         f"{o.falsified} (controller, requirement) falsified, {o.wall_s:.1f} s "
+                         f"-> {Path(args.out) / SUMMARY_NAME}"),
+        lambda o: o.task_errors)

@@ -778,22 +778,15 @@ def _answer(spec, per, rank, first_per_repeat) -> dict[str, Any]:
 def cli_tune(args) -> int:
     """``hpea tune``: validate the tuning file (exit 2 on a bad field, nothing run), run the
     missing trials, evaluate, write ``tuning.json``; exit 1 when a task was lost, else 0."""
-    from hpea_analysis.study.cluster import EXIT_CLUSTER, ClusterError
-    from hpea_analysis.study.command import check_cluster_args
+    from hpea_analysis.study.command import check_cluster_args, run_cluster_command
 
     check_cluster_args(args)
-    spec = load_tune(args.tune)
-    progress = sys.stderr.isatty() if args.progress is None else args.progress
-    try:
-        o = run_tuning(spec, args.out, scheduler=args.scheduler, workers=args.workers,
-                       progress=progress)
-    except ClusterError as exc:
-        print(f"hpea: error: {exc}", file=sys.stderr)
-        return EXIT_CLUSTER
-    print(f"tune {spec.name}: {o.studies} studies x budget {o.budget}; {o.already_told} trials "
-          f"already told, {o.resumed_running} interrupted re-evaluated, {o.computed_trials} computed "
-          f"({o.closed_loop_runs} closed-loop runs), {o.evaluation_runs} evaluation runs, "
-          f"{o.monte_carlo_runs} Monte Carlo runs, "
-          f"{o.lost_retried} lost and retried, {o.task_errors} task errors, {o.wall_s:.1f} s "
-          f"-> {Path(args.out) / TUNING_JSON}")
-    return 1 if o.task_errors else 0
+    return run_cluster_command(
+        args, args.tune, load_tune, run_tuning,
+        lambda spec, o: (f"tune {spec.name}: {o.studies} studies x budget {o.budget}; {o.already_told} "
+                         f"trials already told, {o.resumed_running} interrupted re-evaluated, "
+                         f"{o.computed_trials} computed ({o.closed_loop_runs} closed-loop runs), "
+                         f"{o.evaluation_runs} evaluation runs, {o.monte_carlo_runs} Monte Carlo runs, "
+                         f"{o.lost_retried} lost and retried, {o.task_errors} task errors, "
+                         f"{o.wall_s:.1f} s -> {Path(args.out) / TUNING_JSON}"),
+        lambda o: o.task_errors)
