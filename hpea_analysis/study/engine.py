@@ -137,6 +137,10 @@ def _run_planned(spec, runs, version, out, scheduler, workers, batch, progress, 
         if spec.achievable:
             ach, join = _achievables(spec, runs, store, scheduler, workers, log)
             joins.append(join)
+        reqs = None
+        if spec.requirements is not None:
+            reqs, join = _robustness(spec, runs, store, scheduler, workers, progress, log)
+            joins.append(join)
         if joins:
             store.decorate = lambda row: {**row, "row": _joined(joins, row["key"], row["row"])}
         keys = [r.key for r in runs]
@@ -145,6 +149,11 @@ def _run_planned(spec, runs, version, out, scheduler, workers, batch, progress, 
         rows = store.rows(keys)
         duplicates = store.duplicates
     summary = write_summary(spec, rows, out / SUMMARY_NAME)
+    if reqs is not None:
+        from hpea_analysis.study.robustness import requirements_summary
+
+        summary["requirements"] = requirements_summary(rows, *reqs, spec.requirements)
+        write_json(out / SUMMARY_NAME, summary)
     if limits is not None or ach is not None:
         from hpea_analysis.study.claims import distance_to_limit
 
@@ -205,6 +214,48 @@ def _limits(spec, runs, store, scheduler, workers, progress, log) -> tuple[dict,
     errors = sum(1 for k in set(of_key.values()) if have.get(k, {}).get("error"))
     return ({"computed": len(todo), "errors": errors, "cases": len(set(of_key.values()))},
             lambda key, row: with_limits(row, have.get(of_key.get(key))))
+
+
+def _robustness(spec, runs, store, scheduler, workers, progress, log) -> tuple[tuple, object]:
+    """The requirements' robustness on every run of ``runs`` (each run replayed and monitored on
+    the cluster where not stored yet; stored every 50 and at the end); returns ``(records,
+    key_of)`` for the summary and ``join(run_key, row)``. A task lost with its worker is left
+    missing (counted in the summary; a rerun computes it); a replay that raises is stored with
+    its error."""
+    from hpea_analysis.study.robustness import (ROBUSTNESS, compute_robustness, robustness_key,
+                                                robustness_version, with_robustness)
+
+    reqs = spec.requirements
+    key_of = {r.key: robustness_key(r, reqs) for r in runs}
+    todo = ROBUSTNESS.missing(((key_of[r.key], r) for r in runs), store.con)
+    version = robustness_version()
+    if todo:
+        log(f"study {spec.name}: robustness of {len(reqs.names)} requirement(s) on {len(todo)} "
+            "run(s) to compute (each run replayed and monitored, seconds per run)")
+        from distributed import as_completed
+
+        done: dict = {}
+        with dask_client(scheduler, workers, log) as (client, _):
+            futs = {client.submit(compute_robustness, ri, reqs, pure=False,
+                                  key=f"hpea-robustness-{k[:24]}"): k for k, ri in todo.items()}
+            bar = _progress(len(futs), f"{spec.name} robustness", progress)
+            try:
+                for f in as_completed(futs):
+                    try:
+                        done[futs[f]] = f.result()
+                    except Exception as exc:  # a lost worker or task: left missing, counted
+                        log(f"study {spec.name}: a robustness task was lost ({type(exc).__name__}: "
+                            f"{exc}); not stored, a rerun computes it")
+                    bar.update(1)
+                    if len(done) % 50 == 0:
+                        ROBUSTNESS.store(store.con, done, version)
+            finally:
+                bar.close()
+        ROBUSTNESS.store(store.con, done, version)
+    have = ROBUSTNESS.stored(store.con)
+    records = {k: have[k] for k in set(key_of.values()) if k in have}
+    return ((records, key_of),
+            lambda key, row: with_robustness(row, records.get(key_of.get(key)), reqs.names))
 
 
 def _achievables(spec, runs, store, scheduler, workers, log) -> tuple[dict, object]:

@@ -34,7 +34,9 @@ A study file is TOML::
 
 Optional top-level switches: ``lower_bound = false`` skips each case's certified lower bound
 (default on); ``achievable = true`` computes each case's achievable reference (default off:
-minutes of IPOPT per case) (both :mod:`hpea_analysis.study.bounds`).
+minutes of IPOPT per case) (both :mod:`hpea_analysis.study.bounds`); ``requirements = true``
+(the shipped set) or ``requirements = "FILE.toml"`` monitors the STL requirements on every run
+(:mod:`hpea_analysis.study.robustness`; seconds per run).
 
 With ``base = "matching_set"`` every member of the identified trajectory's matching set (issue
 17, ``hpea identify``) is a scenario of its own; the factor ``[factors.scenario.member]`` with
@@ -74,7 +76,7 @@ DISTRIBUTIONS = ("normal", "uniform", "loguniform")
 SCENARIO_FACTOR_PATTERN = re.compile(r"^(scale|step_scale|member|sine(\d+(?:\.\d+)?)hz_amp_m)$")
 
 _TOP = {"name", "description", "seed", "runs", "controllers", "params", "scenario", "settings",
-        "factors", "noise", "lower_bound", "achievable"}
+        "factors", "noise", "lower_bound", "achievable", "requirements"}
 _MAX_RUNS = 1_000_000
 _PLANT_FIELDS = {f.name for f in fields(Params) if isinstance(f.default, float)}
 
@@ -189,6 +191,8 @@ class StudySpec:
     lower_bound: bool = True
     #: Compute each case's achievable reference (``achievable = true``; minutes per case).
     achievable: bool = False
+    #: The requirement set monitored on every run (``requirements = ...``), or None.
+    requirements: Any = None
 
     @property
     def grid_factors(self) -> tuple:
@@ -206,7 +210,8 @@ class StudySpec:
                 "nominal": self.nominal.to_dict(), "scenario": self.scenario.to_mapping(),
                 "scenario_base": self.scenario_base,
                 "factors": [f.to_dict() for f in self.factors], "noise": self.noise.to_dict(),
-                **({"members": len(self.members)} if self.members else {})}
+                **({"members": len(self.members)} if self.members else {}),
+                **({"requirements": self.requirements.to_dict()} if self.requirements else {})}
 
 
 def load_study(path: str | Path) -> StudySpec:
@@ -276,6 +281,7 @@ def study_from_mapping(data: Mapping[str, Any], origin: str = "study",
     if not isinstance(ach, bool):
         raise err(f"achievable = {ach!r}: expected true or false (true computes each case's "
                   "achievable reference, minutes per case)")
+    requirements = _requirements(data.get("requirements", False), folder, err)
     runs = data.get("runs", 1)
     if not isinstance(runs, int) or isinstance(runs, bool) or not 1 <= runs <= _MAX_RUNS:
         raise err(f"runs = {runs!r}: expected an integer in [1, {_MAX_RUNS}]")
@@ -322,7 +328,25 @@ def study_from_mapping(data: Mapping[str, Any], origin: str = "study",
                      controllers=tuple(ctrls), settings=settings, nominal=config.params,
                      scenario=scenario, scenario_base=base_name, factors=factors, noise=noise,
                      source=origin, members=members, lower_bound=lower,
-                     achievable=ach)
+                     achievable=ach, requirements=requirements)
+
+
+def _requirements(value, folder: Path, err):
+    """``requirements = true`` (the shipped set), a requirement file (relative to the study
+    file) or false: the :class:`~hpea_analysis.analysis.requirements.RequirementSet` or None."""
+    from hpea_analysis.analysis.requirements import default_requirements, load_requirements
+
+    if value is False:
+        return None
+    try:
+        if value is True:
+            return default_requirements()
+        if isinstance(value, str) and value:
+            return load_requirements(_resolve(value, folder))
+    except HPEAInputError as exc:
+        raise err(f"requirements: {exc}") from None
+    raise err(f"requirements = {value!r}: expected true (the shipped set), false or a requirement "
+              "file")
 
 
 def matching_set_members(path: Path = MATCHING_SET, err=StudyError) -> list[dict]:
