@@ -68,3 +68,32 @@ def test_full_section_replays_a_counterexample_to_its_stored_robustness(short_ct
     assert reps["linear/end_stop_speed"]["replayed"] == reps["linear/end_stop_speed"]["stored"]
     assert reps["linear/end_stop_speed"]["stored"] == pytest.approx(-0.9578, abs=1e-4)
     assert [b.name for b in sec.blocks if type(b).__name__ == "Figure"] == ["counterexamples"]
+
+
+def test_a_study_that_monitored_requirements_gets_its_table(short_ctx, tmp_path):
+    # a summary.json as the engine writes it (study.robustness.requirements_summary's form): the
+    # section renders it, it computes nothing; values chosen here so each cell's text is known
+    import json
+
+    folder = tmp_path / "s"
+    folder.mkdir()
+    block = {"set": "hpea", "runs": 4, "missing": 0, "errors": 0, "replay_differs": 0,
+             "requirements": [{"name": "pressure_range", "unit": "Pa"}, {"name": "step_settle", "unit": "m"}],
+             "per_controller": {
+                 "linear": {"pressure_range": {"runs": 2, "violated": 1, "vacuous": 0, "min": -2500.0,
+                                               "median": 100.0},
+                            "step_settle": {"runs": 2, "violated": 0, "vacuous": 2, "min": None, "median": None}},
+                 "mpc2": {"pressure_range": {"runs": 2, "violated": 0, "vacuous": 0, "min": 4000.0,
+                                             "median": 5000.0},
+                          "step_settle": {"runs": 2, "violated": 0, "vacuous": 0, "min": 0.002,
+                                          "median": 0.003}}}}
+    (folder / "summary.json").write_text(json.dumps({"study": "s", "requirements": block}), encoding="utf-8")
+    ctx, _ = short_ctx
+    sec = requirements_section(ctx, folders=[folder])
+    assert sec.results["studies"] == {"s": block}
+    t = next(b for b in sec.blocks if getattr(b, "caption", "").startswith("Study `s`"))
+    assert t.rows[0] == ["pressure_range [kPa]", "**-2.5** (1 of 2 violated)", "4 (0 of 2)"]
+    assert t.rows[1] == ["step_settle [mm]", "never applied (0 of 2)", "2 (0 of 2)"]
+    # a folder without the block (a study that did not ask) adds nothing
+    (folder / "summary.json").write_text(json.dumps({"study": "s"}), encoding="utf-8")
+    assert requirements_section(ctx, folders=[folder]).results["studies"] == {}

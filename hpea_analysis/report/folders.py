@@ -75,7 +75,8 @@ def load_summary(folder: Path) -> tuple[dict, list[dict]]:
     s = summarize_rows({k: old[k] for k in HEADER_KEYS}, rows)
     s["code_version"] = use
     s["current_code"] = use == current
-    for k in ("limits", "achievable", "distance_to_limit"):  # the engine's joins (study.bounds)
+    # the engine's joins (study.bounds, study.robustness)
+    for k in ("limits", "achievable", "distance_to_limit", "requirements"):
         if k in old and exported:
             s[k] = old[k]
     return s, rows

@@ -12,6 +12,7 @@ import math
 from pathlib import Path
 
 from hpea_analysis.report.blocks import Figure, Section, Table, Text
+from hpea_analysis.report.folders import study_folders
 from hpea_analysis.report.labels import LABEL
 from hpea_analysis.report.runs import closed_loop_runs, own_runs
 
@@ -58,8 +59,50 @@ def _counterexample_figure(cases):
     return fig
 
 
-def requirements_section(ctx) -> Section:
-    """Robustness of Table 2's runs and the falsification table with its counterexamples."""
+def _study_blocks(sec: Section, folders) -> dict:
+    """One table per study that monitored requirements on its runs (``requirements = ...`` in
+    the study file): per requirement and controller the smallest robustness and how many runs
+    violate it. Returns the studies' blocks ``{study: summary["requirements"]}``."""
+    import json
+
+    from hpea_analysis.study.engine import SUMMARY_NAME
+
+    out = {}
+    for folder in folders:
+        try:
+            summ = json.loads((Path(folder) / SUMMARY_NAME).read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            continue
+        q = summ.get("requirements")
+        if not isinstance(q, dict) or "per_controller" not in q:
+            continue
+        name = summ.get("study", Path(folder).name)
+        out[name] = q
+        ctrls = list(q["per_controller"])
+        rows = []
+        for r in q["requirements"]:
+            cells = []
+            for c in ctrls:
+                e = q["per_controller"][c].get(r["name"], {})
+                lo = e.get("min")
+                text = display_value(math.nan if lo is None else lo, r["unit"])[0]
+                if e.get("runs") and e.get("vacuous") == e.get("runs"):
+                    text = "never applied"
+                v = e.get("violated", 0)
+                cells.append(f"**{text}** ({v} of {e.get('runs', 0)} violated)" if v else
+                             f"{text} (0 of {e.get('runs', 0)})")
+            rows.append([f"{r['name']} [{display_value(0.0, r['unit'])[1]}]"] + cells)
+        sec.blocks.append(Table(
+            ["Requirement"] + [_label(c) for c in ctrls], rows,
+            caption=f"Study `{name}`: smallest robustness over its runs and the runs violating each "
+                    f"requirement ({q['runs']} runs; not monitored {q['missing']}, monitor failures "
+                    f"{q['errors']}, replays differing from the stored row {q['replay_differs']})"))
+    return out
+
+
+def requirements_section(ctx, folders=None) -> Section:
+    """Robustness of Table 2's runs and of every study that monitored them, and the falsification
+    table with its counterexamples (``folders``: the study folders, default every one found)."""
     from hpea_analysis.analysis.requirements import default_requirements, robustness
     from hpea_analysis.study.falsify import falsification_table, replay_counterexample
 
@@ -93,8 +136,9 @@ def requirements_section(ctx) -> Section:
          for n in order],
         caption="Robustness of each requirement on Table 2's runs (bold: violated)"))
 
+    studies = _study_blocks(sec, study_folders() if folders is None else folders)
     table = falsification_table(FALSIFY_FOLDER)
-    results = {"table2_robustness": rob, "falsification": None}
+    results = {"table2_robustness": rob, "studies": studies, "falsification": None}
     if table is None:
         sec.blocks.append(Text("**No shipped falsification** (`hpea falsify studies/falsify.toml "
                                "--out studies/falsify` writes it)."))
