@@ -17,7 +17,7 @@ __all__ = ["CheckResult", "Verdict"]
 
 
 class Verdict(str, enum.Enum):
-    """The three verdicts of a check (issue 12 item 4, V31).
+    """The three verdicts of a check (V31).
 
     ``PASS``: the figure meets the threshold. ``FINDING``: it does not, and that is a
     documented, expected property of the paper whose figure lies in its accepted band

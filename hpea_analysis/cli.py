@@ -82,8 +82,8 @@ def _bench_arguments(ap) -> None:
                     help=f"comma-separated controllers ({', '.join(d['CONTROLLERS'])})")
     ap.add_argument("--no-plant", action="store_true", help="skip the plant-alone throughput")
     ap.add_argument("--horizons", default=",".join(map(str, d["HORIZONS"])),
-                    help="N_p values of the per-sample time growth stage (issue 14 item 5; its goal "
-                         "needs 15 and 120) or 'none'")
+                    help="N_p values of the per-sample time growth stage (its goal needs "
+                         "15 and 120) or 'none'")
     ap.add_argument("--horizon-duration", type=float, default=d["GROWTH_DURATION_S"], metavar="S",
                     help=f"length of the N_p growth scenario [s] (default {d['GROWTH_DURATION_S']:g})")
     ap.add_argument("--horizon-rounds", type=int, default=d["GROWTH_ROUNDS"], metavar="N",
@@ -91,7 +91,7 @@ def _bench_arguments(ap) -> None:
                          f"descending, ...; a row's median is the median round's; default {d['GROWTH_ROUNDS']})")
     ap.add_argument("--study-cases", type=int, default=8, metavar="N",
                     help="cases of the fixed study (x 2 controllers) timed on 1 and 2 Dask workers "
-                         "(issue 15; default 8, 0 skips)")
+                         "(default 8, 0 skips)")
     ap.add_argument("--study-rounds", type=int, default=d["ROUNDS"], metavar="N",
                     help=f"interleaved rounds of the study throughput (1, 2, 1, 2, ...; the median "
                          f"round counts; default {d['ROUNDS']})")
@@ -166,11 +166,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "and add them to result.json")
 
     b = sub.add_parser("bench", help="controller speed and closed-loop throughput against the paper "
-                       "and peers (issue 7); writes reports/bench.json")
+                       "and peers; writes reports/bench.json")
     _bench_arguments(b)
 
     i = sub.add_parser("identify", help="identify the paper's trajectory from its Table 2 linear "
-                       "figures (issue 17); writes scenarios/ and studies/ files under --out")
+                       "figures; writes scenarios/ and studies/ files under --out")
     _add_params(i)
     i.add_argument("--out", type=Path, required=True, metavar="DIR")
     i.add_argument("--seed", type=int, default=0, help="Sobol seed (default 0)")
@@ -599,7 +599,7 @@ def _run(argv) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return EXIT_BROKEN_PIPE
-    except OSError as exc:  # the one place IO errors become a message (issue 12 item 2)
+    except OSError as exc:  # the one place IO errors become a message
         print(f"hpea: error: {_io_message(exc)}", file=sys.stderr)
         return EXIT_IOERR
 

@@ -1,8 +1,7 @@
 """The one place the package writes files: strict JSON, atomic writes, groups of files.
 
 It sits at the bottom of the import graph, so every command (``hpea simulate``, ``report``,
-``audit``, ``bench``, ``verify``, ``identify``) writes through the same code (issue 12, items 2
-and 3; V28).
+``audit``, ``bench``, ``verify``, ``identify``) writes through the same code (V28).
 
 Strict JSON
     :func:`json_clean` is the one cleaner: dict keys become strings, tuples lists, numpy

@@ -53,7 +53,7 @@ BACKEND_METRICS = ("rmse_mm", "mean_abs_fp_N", "mean_abs_fe_N", "solver_failures
 
 def backend_comparison(p: Params, source, summaries: dict, names=("mpc2", "mpc3"),
                        backend: str = "daqp", settings=None) -> dict:
-    """Table 2's closed loops of ``names`` re-run with QP backend ``backend`` (issue 14 item 3).
+    """Table 2's closed loops of ``names`` re-run with QP backend ``backend``.
 
     ``summaries`` are the default (PIQP) runs' :func:`~hpea_analysis.analysis.metrics.summary`
     records of the same ``source``, run with ``settings`` (``{name: settings}``; a name

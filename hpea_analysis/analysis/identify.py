@@ -1,4 +1,4 @@
-"""The paper's trajectory identified from its published figures (issue 17).
+"""The paper's trajectory identified from its published figures.
 
 The linear controller (26)-(27) has no free settings (Table 1 gives every gain), so its three
 Table 2 figures (:data:`~hpea_analysis.analysis.metrics.PAPER_TABLE2` ``["linear"]``: RMSE,
@@ -769,7 +769,7 @@ def matching_set_toml(res: IdentifyResult, command: str, table2: Table2Result | 
     admissible search also ``bound_screen_mm`` and the certified ``bound_mm``)."""
     lines = ["# The trajectories of the family (hpea_analysis.sim.family) whose linear-controller run",
              "# matches the paper's Table 2 linear column within meta.tolerance_rel on each figure and",
-             "# shows at least meta.min_saturation_events valve and F_e saturation events (issue 17).",
+             "# shows at least meta.min_saturation_events valve and F_e saturation events.",
              "# Format: [meta]; [meta.target] the matched figures; [meta.bounds.NAME] the family",
              "# interval of each parameter; [meta.identifiability.NAME] the set's spread; [best] the",
              "# best match; [[member]] one table per member: the family parameters (m, s) and the",
@@ -812,7 +812,7 @@ def identified_scenario_toml(res: IdentifyResult, command: str) -> str:
 
     sc = family_scenario(res.best.theta_dict)
     fam = "wide family" if res.family.kind == "wide" else "family"
-    head = ["# The paper's reference trajectory identified from its published figures (issue 17):",
+    head = ["# The paper's reference trajectory identified from its published figures:",
             f"# the member of the {fam} of hpea_analysis.sim.family whose linear-controller (26)-(27)",
             "# run best matches the paper's Table 2 linear column (nothing about the plant or the",
             "# controllers was fitted; see hpea_analysis.analysis.identify)"

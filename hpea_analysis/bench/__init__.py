@@ -1,6 +1,7 @@
-"""Controller speed and closed-loop throughput against the paper's Table 2 and peer solvers
-(issue 7), the QP backends and horizons of issue 14, the study throughput of issue 15. Measurement only: nothing here imports the report package; the report's
-performance section (``report/sections/performance.py``) renders what it computes.
+"""Controller speed and closed-loop throughput against the paper's Table 2 and peer solvers,
+the QP backends behind our guard, the per-sample time against the horizon and the study
+throughput. Measurement only: nothing here imports the report package; the report's performance
+section (``report/sections/performance.py``) renders what it computes.
 
 Modules, by job:
 
@@ -14,7 +15,7 @@ Modules, by job:
 * :mod:`~hpea_analysis.bench.horizon`: the per-sample time against the horizon N_p.
 * :mod:`~hpea_analysis.bench.study_throughput`: the study engine's runs per second on 1 and 2
   Dask workers.
-* :mod:`~hpea_analysis.bench.goals`: the goals of issues 7, 14 and 15 and V18 as verdicts (data).
+* :mod:`~hpea_analysis.bench.goals`: the benchmark's goals and V18 as verdicts (data).
 * :mod:`~hpea_analysis.bench.throughput`: the plant alone, steps per second.
 * :mod:`~hpea_analysis.bench.run`: the whole benchmark as a document, closed-loop throughput,
   machine information, the in-report measurement, reading ``bench.json``.

@@ -1,4 +1,4 @@
-"""The QP backends behind our guard compared on every replayed sample (issue 14, "Goals": zero
+"""The QP backends behind our guard compared on every replayed sample (the goals: zero
 certificate failures, zero bound violations, first inputs agreeing within the certified
 tolerance on every replayed sample).
 

@@ -1,5 +1,5 @@
 """`hpea bench` / `make bench`: controller speed and closed-loop throughput against the paper and
-peers (issue 7).
+peers.
 
 Run: hpea bench [--out reports/bench.json] [--samples N] [--peer-samples N]
      [--peers piqp_dense,piqp_sparse,daqp,osqp,cvxpy|none] [--controllers mpc1,...] [--no-plant]
@@ -18,11 +18,10 @@ For each controller (MPC1, MPC2, MPC3, linear) on the paper-like scenario:
    (PIQP dense without our guard, PIQP sparse, DAQP without our guard, OSQP, cvxpy with
    Parameters), each first input checked against ours;
 
-then the plant alone, the per-sample time against N_p (``bench.horizon``, issue 14 item 5),
-the study engine's runs per second on 1 and 2 Dask workers (``bench.study_throughput``, issue
-15), every goal of issues 7, 14 and 15 with its verdict (``bench.goals``), and V18. Prints the tables, writes the
-JSON document (``hpea_analysis.bench.run.run_benchmark``) that the report's performance
-section reads.
+then the plant alone, the per-sample time against N_p (``bench.horizon``), the study engine's
+runs per second on 1 and 2 Dask workers (``bench.study_throughput``), every goal with its
+verdict (``bench.goals``), and V18. Prints the tables, writes the JSON document
+(``hpea_analysis.bench.run.run_benchmark``) that the report's performance section reads.
 
 Scheduling: ``--sched auto`` (default) asks for ``SCHED_FIFO`` priority 10 (as a real-time
 controller would run; needs root or CAP_SYS_NICE, else it stays on the normal policy) so
@@ -236,8 +235,8 @@ def add_arguments(ap) -> None:
                     help=f"comma-separated controllers ({', '.join(CONTROLLERS)})")
     ap.add_argument("--no-plant", action="store_true", help="skip the plant-alone throughput")
     ap.add_argument("--horizons", default=",".join(map(str, HORIZONS)),
-                    help="N_p values of the per-sample time growth stage (issue 14 item 5; its goal "
-                         "needs 15 and 120) or 'none'")
+                    help="N_p values of the per-sample time growth stage (its goal needs "
+                         "15 and 120) or 'none'")
     ap.add_argument("--horizon-duration", type=float, default=GROWTH_DURATION_S, metavar="S",
                     help=f"length of the N_p growth scenario [s] (default {GROWTH_DURATION_S:g})")
     ap.add_argument("--horizon-rounds", type=int, default=GROWTH_ROUNDS, metavar="N",
@@ -245,7 +244,7 @@ def add_arguments(ap) -> None:
                          f"descending, ...; a row's median is the median round's; default {GROWTH_ROUNDS})")
     ap.add_argument("--study-cases", type=int, default=8, metavar="N",
                     help="cases of the fixed study (x 2 controllers) timed on 1 and 2 Dask workers "
-                         "(issue 15; default 8, 0 skips)")
+                         "(default 8, 0 skips)")
     ap.add_argument("--study-rounds", type=int, default=ROUNDS, metavar="N",
                     help=f"interleaved rounds of the study throughput (1, 2, 1, 2, ...; the median "
                          f"round counts; default {ROUNDS})")

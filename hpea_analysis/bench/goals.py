@@ -1,5 +1,5 @@
-"""The goals of issues 7, 14 and 15 and V18 as verdicts computed from a bench document (data, not
-text for a report).
+"""The benchmark's goals and V18 as verdicts computed from a bench document (data, not text for a
+report).
 
 A :class:`Goal` names its figure: a field of a controller's record (``metric``, a dotted path
 under ``controllers.<controller>``), a field of the document (``controller = ""``, a dotted path

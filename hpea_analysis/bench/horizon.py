@@ -1,4 +1,4 @@
-"""Per-sample controller time against the prediction horizon N_p (issue 14 item 5 and its goal:
+"""Per-sample controller time against the prediction horizon N_p (and its goal:
 the time at N_p = 120 within 10x the time at N_p = 15, for every MPC).
 
 Each MPC runs the closed loop of a short step scenario (:func:`growth_scenario`) once per
@@ -32,9 +32,9 @@ from hpea_analysis.params import Params
 __all__ = ["HORIZONS", "GROWTH_DURATION_S", "GROWTH_ROUNDS", "GOAL_HORIZONS", "growth_scenario",
            "horizon_growth"]
 
-#: Horizons measured by ``hpea bench`` (issue 14 item 5 measured these four).
+#: Horizons measured by ``hpea bench``.
 HORIZONS = (15, 30, 60, 120)
-#: The goal compares these two (issue 14: "per-sample time at N_p = 120 within 10x that at N_p = 15").
+#: The goal compares these two (the per-sample time at N_p = 120 within 10x that at N_p = 15).
 GOAL_HORIZONS = (15, 120)
 #: Length of the growth scenario [s]: 10 samples of the MPCs' 10 ms period. MPC1 at N_p = 120 in
 #: the condensed form took about 0.25 s per sample (the dense QP of 600 variables; the sparse

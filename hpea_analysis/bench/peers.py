@@ -1,5 +1,4 @@
-"""Peer solvers on the same QPs as our MPCs, their timing and their agreement with our answers
-(issue 7).
+"""Peer solvers on the same QPs as our MPCs, their timing and their agreement with our answers.
 
 PIQP's sparse interface and OSQP solve the identical condensed QP (same ``H``, ``G``, bounds;
 vectors from the same ``theta``); PIQP dense without our guard is the floor of any PIQP

@@ -207,7 +207,7 @@ def run_benchmark(params: Params = TABLE1, source=None, n_samples: int = V18_MIN
         rec["peers"] = {}
         thetas = qp_thetas(ctrl, samples) if name in MPCS and (peers or agreement) else None
         if name in MPCS:
-            # the same replayed samples on every QP backend behind our guard (issue 14 item 6);
+            # the same replayed samples on every QP backend behind our guard;
             # the default (PIQP) row is the controller timed above
             rec["backends"] = {BACKENDS[0]: {
                 "backend": BACKENDS[0], "n_samples": rec["n_samples"], "median_us": rec["median_us"],

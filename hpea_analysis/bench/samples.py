@@ -1,4 +1,4 @@
-"""The controller samples of a closed-loop run, rebuilt for replay (issue 7)."""
+"""The controller samples of a closed-loop run, rebuilt for replay."""
 
 from __future__ import annotations
 

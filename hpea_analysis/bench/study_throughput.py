@@ -1,5 +1,5 @@
-"""Study throughput: runs per second of a small fixed study on 1 and 2 Dask workers (issue 15,
-section 2: "runs per second on 1 and 2 workers (goal: 2 workers >= 1.8x one) in bench.json").
+"""Study throughput: runs per second of a small fixed study on 1 and 2 Dask workers, in
+bench.json (goal: 2 workers >= 1.8x one).
 
 The study engine itself (:func:`hpea_analysis.study.engine.run_study`) runs a fixed study
 (:data:`THROUGHPUT_STUDY`: the linear controller and MPC3 on the paper-like scenario at half
@@ -38,7 +38,7 @@ __all__ = ["THROUGHPUT_STUDY", "WORKER_COUNTS", "ROUNDS", "throughput_study", "s
 #: The fixed study: 8 cases x (linear, MPC3) = 16 runs of 6 s simulated each.
 THROUGHPUT_STUDY: dict[str, Any] = {
     "name": "bench_throughput", "seed": 15, "runs": 8, "controllers": ["linear", "mpc3"],
-    "description": "hpea bench: study throughput on 1 and 2 workers (issue 15)",
+    "description": "hpea bench: study throughput on 1 and 2 workers",
     "scenario": {"base": "paper", "time_scale": 0.5},
     "factors": {"plant": {"m_L": {"dist": "normal", "mean": 10.0, "sigma": 1.0, "lower": 8.0,
                                   "upper": 12.0}}},

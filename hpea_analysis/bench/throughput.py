@@ -1,4 +1,4 @@
-"""The plant alone: steps per second on one core (issue 2 goal, ``benchmarks/plant_throughput.py``)."""
+"""The plant alone: steps per second on one core (as ``benchmarks/plant_throughput.py`` measures it)."""
 
 from __future__ import annotations
 

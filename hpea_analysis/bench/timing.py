@@ -1,5 +1,5 @@
 """Per-sample controller timing: replay the recorded samples through ``step()``, time each call,
-and reduce the times to statistics and distributions (issue 7).
+and reduce the times to statistics and distributions.
 
 Measurement conditions: the garbage collector is paused inside the timed loops; the replay runs
 after an untimed warm-up pass; under a real-time scheduling policy the loops rest outside the

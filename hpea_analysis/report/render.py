@@ -34,7 +34,7 @@ __all__ = ["SECTION_BUILDERS", "BUILD_LAST", "TIMING_KEY", "build_report", "writ
            "strip_timing", "render_markdown", "render_html"]
 
 
-#: (section key, "module:function") in reading order (issue 6). The summary is shown first.
+#: (section key, "module:function") in reading order. The summary is shown first.
 SECTION_BUILDERS: list[tuple[str, str]] = [
     ("parameters", "hpea_analysis.report.sections.model:parameters_section"),
     ("modelling", "hpea_analysis.report.sections.model:modelling_section"),

@@ -120,7 +120,7 @@ def limit_step_scenario() -> Scenario:
 def identified_scenario() -> Scenario:
     """The identified paper trajectory shipped with the package
     (``hpea_analysis/data/scenarios/paper_identified.toml``, the same file as
-    ``scenarios/paper_identified.toml``; issue 17)."""
+    ``scenarios/paper_identified.toml``)."""
     from importlib import resources
 
     return load_scenario(resources.files("hpea_analysis") / "data" / "scenarios" / "paper_identified.toml")

@@ -1,4 +1,4 @@
-"""Studies: many closed-loop runs over scenarios, plant uncertainty, noise and delay (issue 15).
+"""Studies: many closed-loop runs over scenarios, plant uncertainty, noise and delay.
 
 ``spec`` reads and validates a study file, ``plan`` turns it into the list of runs with their
 seeds, ``noise`` perturbs what a controller sees, ``run`` computes one row, ``store`` keeps the

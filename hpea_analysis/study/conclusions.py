@@ -5,8 +5,9 @@ tracking", each abstract claim (:data:`hpea_analysis.analysis.metrics.PAPER_CLAI
 energy claim (:data:`hpea_analysis.study.judge.ENERGY_CLAIMS`: air consumed, F_e's positive
 mechanical work). Columns (:data:`COLUMNS`): the paper scenario (the report's four Table 2
 runs), the identified trajectory's matching set (every case of the study ``matching_set``: the
-trajectories whose linear run matches the paper's Table 2 figures, issue 17), the trajectory family (every case of the study ``trajectory_family``), its saturation
-region (:mod:`hpea_analysis.study.region`), uncertainty (the study ``monte_carlo``, else
+trajectories whose linear run matches the paper's Table 2 figures), the trajectory family (every
+case of the study ``trajectory_family``), its saturation region
+(:mod:`hpea_analysis.study.region`), uncertainty (the study ``monte_carlo``, else
 ``small``) and equal tuning (a tuning summary of :func:`hpea_analysis.study.tune.summarize_tuning`:
 the mean held-out RMSE of each repeat; it has no forces or air, so those claims are "not
 measured" there).

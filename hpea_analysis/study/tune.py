@@ -1,4 +1,4 @@
-"""Equal-budget tuning of the controllers with optuna on Dask (issue 16, ``hpea tune``).
+"""Equal-budget tuning of the controllers with optuna on Dask (``hpea tune``).
 
 For every controller and every repeat, one optuna study (TPE or CMA-ES, seeded) in the tuning folder's
 SQLite database (``tune.sqlite``, :class:`optuna.storages.RDBStorage`), all with the **same

@@ -1,4 +1,4 @@
-"""The tuned controllers under a study's Monte Carlo (issue 16 section 1, the studies of issue 11).
+"""The tuned controllers under a study's Monte Carlo.
 
 A tuning file's ``[monte_carlo]`` table names a study file and a number of cases
 (:class:`~hpea_analysis.study.tune_spec.MonteCarloSpec`). After the tuning, every *variant* of

@@ -1,4 +1,4 @@
-"""The tuning file of ``hpea tune``: which controllers, which budget, which scenarios (issue 16).
+"""The tuning file of ``hpea tune``: which controllers, which budget, which scenarios.
 
 A tuning file is TOML::
 
@@ -67,7 +67,7 @@ __all__ = ["TuneError", "Dimension", "TuneSpec", "MonteCarloSpec", "load_tune", 
            "search_space", "apply_values", "table1_start", "MATCHING_SET", "SCALES", "MAX_BUDGET",
            "TIMING_RULES", "SAMPLERS", "MAX_MC_CASES"]
 
-#: The trajectory family's matching set (issue 17): ``member:K`` scenarios.
+#: The trajectory family's matching set: ``member:K`` scenarios.
 MATCHING_SET = REPO_ROOT / "studies" / "paper_matching_set.toml"
 SCALES = ("log", "linear", "int")
 #: How a trial's controller-time figure is compared with T_s (see :func:`hpea_analysis.study.tune.judge`).

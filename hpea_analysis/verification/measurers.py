@@ -826,7 +826,7 @@ def measure_references(p: Params = TABLE1, quick: bool = True) -> list[CheckResu
                         ", ".join(REGISTRY_BY_ID["V29"].tests), details=det)]
 
 
-#: Issue 16 section 3's goal for our controller: its RMSE at least this many percent below MPC3's
+#: The goal for our controller: its RMSE at least this many percent below MPC3's
 #: on the paper scenario with the paper's (Table 1) tuning ...
 OFMPC_GOAL_REDUCTION_PCT = 30.0
 #: ... and its median calculation time per sample at most this [ms] (the real-time check).

@@ -302,7 +302,7 @@ REGISTRY: tuple[CheckSpec, ...] = (
                _T_VER + "test_v32_measured_on_the_paper_scenario"),
               measure="offset_free", quick=True),
     CheckSpec("V33", "Formulations agree (differential)",
-              "the condensed and the sparse form of each MPC's QP (issue 14 item 5): the sparse lift "
+              "the condensed and the sparse form of each MPC's QP: the sparse lift "
               "condenses to the guard's Hessian and rows (checked at setup); V6-V9 for the sparse form; "
               "first inputs of both on replayed closed-loop samples, hypothesis states and seeded "
               "envelope samples; the paper scenario's closed loop in both forms",

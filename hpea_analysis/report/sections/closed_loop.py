@@ -80,7 +80,7 @@ def _hold_error_mm(r, tail_s: float) -> dict[str, float]:
 
 def ours_vs_mpc3(ours: dict, mpc3: dict, judged: bool) -> dict:
     """Our controller's Table 2 record ``ours`` against MPC3's ``mpc3`` (:func:`M.summary`
-    records of runs on one scenario): the RMSE reduction 1 - ours/MPC3 [%] and issue 16's goal
+    records of runs on one scenario): the RMSE reduction 1 - ours/MPC3 [%] and the goal for it
     (a reduction of at least :data:`OFMPC_GOAL_REDUCTION_PCT` %, a median time per sample of at
     most :data:`OFMPC_MEDIAN_MS_MAX` ms, no solver failure, fallback or bound violation).
 
@@ -124,11 +124,11 @@ def _own_blocks(ctx, runs, summ, own_summ, sc) -> tuple[list, dict]:
     cmp_["limits"] = limits
     red = cmp_["reduction_vs_mpc3_pct"]
     if judged:
-        goal = (f"the goal (issue 16: at least {OFMPC_GOAL_REDUCTION_PCT:g} % below MPC3 on the paper scenario, "
+        goal = (f"the goal (at least {OFMPC_GOAL_REDUCTION_PCT:g} % below MPC3 on the paper scenario, "
                 f"median <= {OFMPC_MEDIAN_MS_MAX:g} ms per sample, no solver failure or fallback) is "
                 + ("**met**" if cmp_["goal_met"] else "**not met**"))
     else:
-        goal = (f"the goal (issue 16: at least {OFMPC_GOAL_REDUCTION_PCT:g} % below MPC3) is stated for the paper "
+        goal = (f"the goal (at least {OFMPC_GOAL_REDUCTION_PCT:g} % below MPC3) is stated for the paper "
                 f"scenario (`paper.toml`) at full length, which this report's scenario is not: it is not judged "
                 "here; V32 (verification section) and the section 'Sensitivity: the mild paper.toml trajectory' "
                 "measure it on the paper scenario")
@@ -146,7 +146,7 @@ def _own_blocks(ctx, runs, summ, own_summ, sc) -> tuple[list, dict]:
     mpc3_changed = "mpc3" in getattr(ctx, "settings", {})
     text = [
         f"**{OFMPC_LABEL}** (`--controller {OFMPC}`, `hpea_analysis.control.offset_free`) is our own controller, "
-        "not one of the paper's (issue 16 section 3): MPC3's model, weights and horizon (Table 1's tuning) "
+        "not one of the paper's: MPC3's model, weights and horizon (Table 1's tuning) "
         "augmented with two integrating disturbances, a force on the load and an offset of the delivered "
         "pneumatic force, estimated by a steady-state Kalman filter from the measured position and pneumatic "
         "force, and input targets computed from the estimates and the reference preview (R1 weighs the "

@@ -1,5 +1,4 @@
-"""Report section "Table 2 on the identified trajectory" (issue 17): the report's headline
-reproduction.
+"""Report section "Table 2 on the identified trajectory": the report's headline reproduction.
 
 Renders the shipped identification (:func:`hpea_analysis.analysis.identify.load_shipped`:
 ``scenarios/paper_identified.toml``, ``studies/paper_matching_set.toml`` and its summary

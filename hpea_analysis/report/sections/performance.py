@@ -1,10 +1,10 @@
-"""The report's performance section (issues 7, 14, 15): renders what :mod:`hpea_analysis.bench` measured,
-the bench run's document (``bench.json``, :func:`~hpea_analysis.bench.run.load_bench`) and the short
+"""The report's performance section: renders what :mod:`hpea_analysis.bench` measured, the bench
+run's document (``bench.json``, :func:`~hpea_analysis.bench.run.load_bench`) and the short
 in-report measurement (:func:`~hpea_analysis.bench.run.inreport_benchmark`): tables, the
 distribution figure, a text chart, and the profiling notes; from the bench run also the QP
 backends' agreement on every replayed sample, the per-sample time against N_p and the study
-engine's runs per second on 1 and 2 Dask workers. It decides nothing: goal verdicts (issues 7, 14
-and 15) and V18 come from :mod:`hpea_analysis.bench.goals`.
+engine's runs per second on 1 and 2 Dask workers. It decides nothing: goal verdicts and V18
+come from :mod:`hpea_analysis.bench.goals`.
 """
 
 from __future__ import annotations
@@ -155,8 +155,8 @@ CONTROLLER_COLUMNS = ["controller", "samples", "median [us]", "p99 [us]", "max [
                       "paper avg [us]", "closed loop x real time"]
 
 
-#: The causes found by profiling when the goals are missed (issue 7: "profile and fix the
-#: cause"); shown in the report and the README.
+#: The causes found by profiling when the goals are missed (a missed goal is profiled and its
+#: cause fixed or named, never loosened); shown in the report and the README.
 WHERE_THE_TIME_GOES = [
     "MPC2/MPC3: a sample is PIQP's own time plus about 23-38 us of Python around it (33-57 us "
     "before this session's changes), spread over the layers with none dominant. The sample's QP "
@@ -235,7 +235,7 @@ def performance_section(ctx):
             f"garbage collector paused in the timed loops: {bench.get('gc_paused_in_timed_loops')}",
         ]))
         sec.blocks.append(Table(GOAL_COLUMNS, goals_table_rows(bench),
-                                caption="Goals of issues 7, 14 and 15, bench run (medians unless stated; "
+                                caption="Goals, bench run (medians unless stated; "
                                         "a missed goal is shown with its figure, never loosened)"))
         sec.blocks.append(Table(CONTROLLER_COLUMNS, controller_table_rows(bench),
                                 caption="Bench run: per-sample times, PIQP's own time, peers and ratios "
@@ -281,7 +281,7 @@ def performance_section(ctx):
                                  "(the real-time margin)."))
     sec.blocks.append(Table(GOAL_COLUMNS, goals_table_rows(own),
                             caption="Goals, in-report measurement (normal scheduling, shorter; the "
-                                    "goals of issues 14 and 15 need the bench run)"))
+                                    "goals not measured here need the bench run)"))
     sec.blocks.append(Table(CONTROLLER_COLUMNS[:8] + CONTROLLER_COLUMNS[8:14] + ["paper avg [us]"],
                             [r[:15] for r in controller_table_rows(own)],
                             caption="In-report measurement: per-sample times, PIQP, peers on a subset "

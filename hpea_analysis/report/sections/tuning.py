@@ -1,4 +1,4 @@
-"""Report section "After equal tuning": the answers of the tuning runs (issue 16).
+"""Report section "After equal tuning": the answers of the tuning runs.
 
 Renders, for every tuning folder found (``studies/<name>/`` holding ``tuning.json`` and
 ``tune.sqlite``, written by ``hpea tune``), the data of
