@@ -398,7 +398,7 @@ def test_section_shows_ours_apart_from_the_papers_conclusions(tmp_path):
     md = render_markdown([sec])
     assert "**Ours vs MPC3 under uncertainty: study `monte_carlo_ofmpc`**" in md
     assert "P(ours' RMSE < MPC3's) = 80 % (8 of 10 cases; Wilson 95 %: 49 % - 94 %)" in md
-    assert "issue 16's goal (the Monte Carlo median at least 30 % below MPC3's) is **met**" in md
+    assert "our goal (the Monte Carlo median at least 30 % below MPC3's) is **met**" in md
     # the paper's per-study claims are not drawn for it
     assert "**Study `monte_carlo_ofmpc`**" not in md and "**Study `monte_carlo`**" in md
 

@@ -1,4 +1,4 @@
-"""The study file: what to run, over which factors, with which noise, how many times (issue 15).
+"""The study file: what to run, over which factors, with which noise, how many times.
 
 A study file is TOML::
 
@@ -38,8 +38,8 @@ minutes of IPOPT per case) (both :mod:`hpea_analysis.study.bounds`); ``requireme
 (the shipped set) or ``requirements = "FILE.toml"`` monitors the STL requirements on every run
 (:mod:`hpea_analysis.study.robustness`; seconds per run).
 
-With ``base = "matching_set"`` every member of the identified trajectory's matching set (issue
-17, ``hpea identify``) is a scenario of its own; the factor ``[factors.scenario.member]`` with
+With ``base = "matching_set"`` every member of the identified trajectory's matching set
+(``hpea identify``) is a scenario of its own; the factor ``[factors.scenario.member]`` with
 ``grid = "all"`` (or a list of member indices) runs each as a case (the scenario factors
 ``scale``, ``step_scale``, ``sine<F>hz_amp_m`` then apply to the member's trajectory).
 

@@ -1,4 +1,4 @@
-"""Report section "Do the paper's conclusions hold?": the studies' answers (issue 15).
+"""Report section "Do the paper's conclusions hold?": the studies' answers.
 
 First the consolidated table of :func:`hpea_analysis.study.conclusions.conclusions`: a row per
 conclusion of the paper (its ranking, MPC3 best, the abstract's claims, reduced energy
@@ -22,7 +22,7 @@ the offset-free MPC, e.g. ``monte_carlo_ofmpc``: MPC3 and ``ofmpc`` on the cases
 ``monte_carlo``) is kept out of the paper's consolidated table and of its per-study claims; it
 gets its own block "ours vs MPC3 under uncertainty" (:func:`ours_vs_mpc3`): the RMSE of each
 over the complete cases, the per-case ratio, P(ours beats MPC3) with its Wilson interval and
-issue 16's goal (the median RMSE at least 30 % below MPC3's).
+our goal for it (the median RMSE at least 30 % below MPC3's).
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ __all__ = ["study_section", "ours_vs_mpc3", "is_own_study",
 
 #: The study of the "trajectory family" column.
 FAMILY_STUDY = "trajectory_family"
-#: The study of the identified trajectory's matching set (issue 17; ``studies/matching_set.toml``).
+#: The study of the identified trajectory's matching set (``studies/matching_set.toml``).
 MATCHING_SET_STUDY = "matching_set"
 #: The study of the "under uncertainty" column: the first of these found.
 UNCERTAINTY_STUDIES = ("monte_carlo", "small")
@@ -357,7 +357,7 @@ def _own_study_blocks(s: dict, rows: list[dict], loaded: dict) -> tuple[list, di
             f"P(ours' RMSE < MPC3's) = {_pct(b['fraction'])} ({b['count']} of {n} cases; Wilson 95 %: "
             f"{_pct(b['ci95'][0])} - {_pct(b['ci95'][1])}).",
             f"Median RMSE {rm[OFMPC]['median']:.3g} mm against MPC3's {rm['mpc3']['median']:.3g} mm: "
-            f"{res['median_reduction_pct']:+.1f} % (reduction 1 - ours / MPC3); issue 16's goal (the Monte Carlo "
+            f"{res['median_reduction_pct']:+.1f} % (reduction 1 - ours / MPC3); our goal (the Monte Carlo "
             f"median at least {res['goal_pct']:g} % below MPC3's) is {goal}.",
         ]),
     ]
