@@ -121,6 +121,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "trajectory, scenarios/paper_identified.toml)")
     r.add_argument("--out", type=Path, default=Path("reports"), help="output folder (default reports/)")
     r.add_argument("--quick", action="store_true", help="shorter studies (for tests)")
+    r.add_argument("--cache", action=argparse.BooleanOptionalAction, default=True,
+                   help="reuse the last report's sections when the code, inputs, studies and installed "
+                   "packages are unchanged (default on; --no-cache recomputes)")
     r.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bars (default: on a terminal, off in CI)")
 
@@ -302,7 +305,9 @@ def cmd_report(args) -> int:
     ctx = ReportContext(params=params, scenario_path=args.scenario, params_path=args.params,
                         progress=Progress(args.progress), quick=args.quick, previous_dir=args.out,
                         settings=changed_settings(config))
-    sections = build_report(ctx)
+    from hpea_analysis.report.cache import cached_report
+
+    sections, _ = cached_report(ctx, args.out, build_report, use_cache=args.cache)
     index = write_report(sections, args.out)
     print(f"report written: {index.resolve()}")
     return 0

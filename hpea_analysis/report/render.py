@@ -279,8 +279,11 @@ def render_html(sections: list[Section], pngs: dict[str, bytes]) -> str:
 
 
 def _png(fig) -> bytes:
+    """The PNG of a matplotlib figure (closed afterwards); bytes are already one (a reused report)."""
     import matplotlib.pyplot as plt
 
+    if isinstance(fig, bytes):
+        return fig
     buf = io.BytesIO()
     # metadata=None entries drop the Software/date stamps so PNGs are byte-stable
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight", metadata={"Software": None})
