@@ -7,13 +7,23 @@ export MPLBACKEND ?= Agg
 
 .PHONY: report test fuzz bench codegen golden notebooks browser clean study tune limits
 
+# two installs: what the report, the studies and the tunings need (the package alone), and the
+# test, notebook and benchmark tools with the peer solvers on top; the second implies the first
+REPORT_STAMP := $(VENV)/.installed-report-stamp
+
+$(REPORT_STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e .
+	touch $(REPORT_STAMP)
+
 $(STAMP): pyproject.toml
-	$(PYTHON) -m venv $(VENV)
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[dev,bench]'
-	touch $(STAMP)
+	touch $(REPORT_STAMP) $(STAMP)
 
-report: $(STAMP)
+report: $(REPORT_STAMP)
 	$(BIN)/hpea report --out reports
 
 # the suite over TEST_JOBS processes (pytest-xdist; CI has 2 cores)
@@ -33,8 +43,8 @@ fuzz: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/hpea bench --out reports/bench.json
 
-# the shipped studies (issue 15; resumable: a rerun computes only the missing runs)
-study: $(STAMP)
+# the shipped studies (resumable: a rerun computes only the missing runs)
+study: $(REPORT_STAMP)
 	$(BIN)/hpea study studies/small.toml --out studies/small
 	$(BIN)/hpea study studies/trajectory_family.toml --out studies/trajectory_family
 	$(BIN)/hpea study studies/monte_carlo.toml --out studies/monte_carlo
@@ -44,13 +54,13 @@ study: $(STAMP)
 
 # the physical limit of the shipped scenarios (certified lower bound, achievable reference),
 # read by the report (minutes: a trajectory optimisation per scenario)
-limits: $(STAMP)
+limits: $(REPORT_STAMP)
 	$(BIN)/python -m hpea_analysis.analysis.physical_limit --out studies/physical_limit
 
-# the shipped equal-budget tunings (issue 16; resumable: a rerun computes only what is missing):
+# the shipped equal-budget tunings (resumable: a rerun computes only what is missing):
 # the four controllers, then the offset-free MPC (ours) against MPC3; studies/tune_full.toml is
 # the same at full length (hours), studies/tune_small.toml a 12-trial demonstration
-tune: $(STAMP)
+tune: $(REPORT_STAMP)
 	$(BIN)/hpea tune studies/tune_equal.toml --out studies/tune_equal
 	$(BIN)/hpea tune studies/tune_equal_ofmpc.toml --out studies/tune_equal_ofmpc
 
