@@ -177,6 +177,34 @@ def _joined(joins, key: str, row: dict) -> dict:
     return row
 
 
+def _compute_keyed(table, version, todo: dict, fn, args: tuple, name: str, label: str, store,
+                   scheduler, workers, progress, log, lost) -> None:
+    """``fn(ri, *args)`` for each ``key -> ri`` of ``todo`` on the cluster, the results kept in
+    the store's keyed ``table`` every 50 and at the end; a task that raises gives ``lost(exc)``:
+    the record to keep in its place, or None (left missing)."""
+    from distributed import as_completed
+
+    done: dict = {}
+    with dask_client(scheduler, workers, log) as (client, _):
+        futs = {client.submit(fn, ri, *args, pure=False, key=f"hpea-{name}-{k[:24]}"): k
+                for k, ri in todo.items()}
+        bar = _progress(len(futs), label, progress)
+        try:
+            for f in as_completed(futs):
+                try:
+                    done[futs[f]] = f.result()
+                except Exception as exc:
+                    rec = lost(exc)
+                    if rec is not None:
+                        done[futs[f]] = rec
+                bar.update(1)
+                if done and len(done) % 50 == 0:
+                    table.store(store.con, done, version)
+        finally:
+            bar.close()
+    table.store(store.con, done, version)
+
+
 def _limits(spec, runs, store, scheduler, workers, progress, log) -> tuple[dict, object]:
     """The lower bound of every case of ``runs`` (computed where missing, on the cluster);
     returns ``{"computed", "errors", "cases"}`` and ``join(run_key, row)``, the row with its
@@ -190,26 +218,10 @@ def _limits(spec, runs, store, scheduler, workers, progress, log) -> tuple[dict,
     version = limits_version()
     if todo:
         log(f"study {spec.name}: lower bounds of {len(todo)} case(s) to compute")
-        from distributed import as_completed
-
-        done: dict = {}
-        with dask_client(scheduler, workers, log) as (client, _):
-            futs = {client.submit(compute_limit, ri, tt, pure=False, key=f"hpea-limit-{k[:24]}"): k
-                    for k, ri in todo.items()}
-            bar = _progress(len(futs), f"{spec.name} bounds", progress)
-            try:
-                for f in as_completed(futs):
-                    k = futs[f]
-                    try:
-                        done[k] = f.result()
-                    except Exception as exc:  # a lost worker or task: counted, stored as an error
-                        done[k] = {"error": f"{type(exc).__name__}: {exc}", "rmse_mm": float("nan")}
-                    bar.update(1)
-                    if len(done) % 50 == 0:
-                        LIMITS.store(store.con, done, version)
-            finally:
-                bar.close()
-        LIMITS.store(store.con, done, version)
+        _compute_keyed(LIMITS, version, todo, compute_limit, (tt,), "limit", f"{spec.name} bounds",
+                       store, scheduler, workers, progress, log,
+                       # a lost worker or task: counted, stored as an error
+                       lambda exc: {"error": f"{type(exc).__name__}: {exc}", "rmse_mm": float("nan")})
     have = LIMITS.stored(store.con)
     errors = sum(1 for k in set(of_key.values()) if have.get(k, {}).get("error"))
     return ({"computed": len(todo), "errors": errors, "cases": len(set(of_key.values()))},
@@ -232,26 +244,13 @@ def _robustness(spec, runs, store, scheduler, workers, progress, log) -> tuple[t
     if todo:
         log(f"study {spec.name}: robustness of {len(reqs.names)} requirement(s) on {len(todo)} "
             "run(s) to compute (each run replayed and monitored, seconds per run)")
-        from distributed import as_completed
 
-        done: dict = {}
-        with dask_client(scheduler, workers, log) as (client, _):
-            futs = {client.submit(compute_robustness, ri, reqs, pure=False,
-                                  key=f"hpea-robustness-{k[:24]}"): k for k, ri in todo.items()}
-            bar = _progress(len(futs), f"{spec.name} robustness", progress)
-            try:
-                for f in as_completed(futs):
-                    try:
-                        done[futs[f]] = f.result()
-                    except Exception as exc:  # a lost worker or task: left missing, counted
-                        log(f"study {spec.name}: a robustness task was lost ({type(exc).__name__}: "
-                            f"{exc}); not stored, a rerun computes it")
-                    bar.update(1)
-                    if len(done) % 50 == 0:
-                        ROBUSTNESS.store(store.con, done, version)
-            finally:
-                bar.close()
-        ROBUSTNESS.store(store.con, done, version)
+        def lost(exc):  # a lost worker or task: left missing, counted in the summary
+            log(f"study {spec.name}: a robustness task was lost ({type(exc).__name__}: {exc}); "
+                "not stored, a rerun computes it")
+
+        _compute_keyed(ROBUSTNESS, version, todo, compute_robustness, (reqs,), "robustness",
+                       f"{spec.name} robustness", store, scheduler, workers, progress, log, lost)
     have = ROBUSTNESS.stored(store.con)
     records = {k: have[k] for k in set(key_of.values()) if k in have}
     return ((records, key_of),
