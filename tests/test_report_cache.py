@@ -75,6 +75,8 @@ def test_any_changed_input_recomputes(tmp_path):
     from hpea_analysis.params import TABLE1
 
     assert report_key(ReportContext(quick=True, params=TABLE1.replace(m_L=11.0)), folders) != report_key(ctx, folders)
+    # another set of sections (a caller's own builders)
+    assert report_key(ctx, folders, variant="subset") != report_key(ctx, folders)
     # a new file in an input folder
     k = report_key(ctx, folders)
     (folders[0] / "extra.toml").write_text("x = 1\n", encoding="utf-8")

@@ -53,12 +53,14 @@ def _hash_tree(h, root: Path) -> None:
             h.update(b"\0")
 
 
-def report_key(ctx, folders=None) -> str:
-    """The SHA-256 (hex) of everything the report of ``ctx`` reads (see the module docstring)."""
+def report_key(ctx, folders=None, variant: str = "report") -> str:
+    """The SHA-256 (hex) of everything the report of ``ctx`` reads (see the module docstring);
+    ``variant`` names what is built (a caller building other sections than ``hpea report``'s
+    passes its own, so the two never share a cache entry)."""
     from importlib import metadata
 
     h = hashlib.sha256()
-    h.update(sys.version.encode())
+    h.update(variant.encode() + b"\0" + sys.version.encode())
     dists = sorted({(d.metadata["Name"] or "", d.version) for d in metadata.distributions()})
     h.update(repr(dists).encode())
     for root in [_PACKAGE, *(input_folders() if folders is None else folders)]:
@@ -83,7 +85,7 @@ def _rendered(sections: list[Section]) -> list[Section]:
 
 
 def cached_report(ctx, out: Path, build: Callable, use_cache: bool = True, log=None,
-                  folders=None) -> tuple[list[Section], bool]:
+                  folders=None, variant: str = "report") -> tuple[list[Section], bool]:
     """``(sections, reused)``: the sections of the report of ``ctx``, from ``out``'s cache when
     its key matches (``reused``), else ``build(ctx)``, then kept in the cache. A cache that
     cannot be read is recomputed, one that cannot be written is not kept: each says so in a
@@ -93,7 +95,7 @@ def cached_report(ctx, out: Path, build: Callable, use_cache: bool = True, log=N
     if not use_cache:
         return _rendered(build(ctx)), False
     t0 = time.perf_counter()
-    key = report_key(ctx, folders)
+    key = report_key(ctx, folders, variant)
     path = folder / f"report-{key[:16]}.pkl"
     if path.exists():
         try:
