@@ -26,10 +26,11 @@ $(STAMP): pyproject.toml
 report: $(REPORT_STAMP)
 	$(BIN)/hpea report --out reports
 
-# the suite over TEST_JOBS processes (pytest-xdist; CI has 2 cores)
+# the suite over TEST_JOBS processes (pytest-xdist; CI has 2 cores); the 50 slowest tests are
+# listed at the end, so every run (CI's too) says where the suite's time goes
 TEST_JOBS ?= 2
 test: $(STAMP)
-	HYPOTHESIS_PROFILE=$${HYPOTHESIS_PROFILE:-ci} $(BIN)/python -m pytest -n $(TEST_JOBS)
+	HYPOTHESIS_PROFILE=$${HYPOTHESIS_PROFILE:-ci} $(BIN)/python -m pytest -n $(TEST_JOBS) --durations=50
 
 # every @given test (hypothesis marks them `hypothesis`), nothing else, under the long profile;
 # seeded (FUZZ_SEED) so a run can be repeated, spread over FUZZ_JOBS processes (pytest-xdist;
