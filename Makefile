@@ -27,10 +27,11 @@ report: $(REPORT_STAMP)
 	$(BIN)/hpea report --out reports
 
 # the suite over TEST_JOBS processes (pytest-xdist; CI has 2 cores); the 50 slowest tests are
-# listed at the end, so every run (CI's too) says where the suite's time goes
+# listed at the end, so every run (CI's too) says where the suite's time goes. loadgroup: tests
+# marked with one xdist_group share a process (and its module fixtures), the rest as `load`
 TEST_JOBS ?= 2
 test: $(STAMP)
-	HYPOTHESIS_PROFILE=$${HYPOTHESIS_PROFILE:-ci} $(BIN)/python -m pytest -n $(TEST_JOBS) --durations=50
+	HYPOTHESIS_PROFILE=$${HYPOTHESIS_PROFILE:-ci} $(BIN)/python -m pytest -n $(TEST_JOBS) --dist loadgroup --durations=50
 
 # every @given test (hypothesis marks them `hypothesis`), nothing else, under the long profile;
 # seeded (FUZZ_SEED) so a run can be repeated, spread over FUZZ_JOBS processes (pytest-xdist;

@@ -63,3 +63,35 @@ def cached_pressure_laws():
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(pressure_mod, "PressureLaws", functools.lru_cache(maxsize=None)(pressure_mod.PressureLaws))
         yield
+
+
+@pytest.fixture(scope="session")
+def shared_quick_report(tmp_path_factory, worker_id):
+    """One ``hpea report --quick`` folder for the whole test session: the report costs minutes,
+    and the tests that only read one (strict JSON, the browser, the first of the repeated
+    reports) need not each pay it. Under xdist the first worker to ask builds it under a file
+    lock in the session's shared temporary folder; the others wait and read it. A failed build is
+    recorded there, so every worker's test fails with the command's own stderr. Read-only for the
+    tests: copy it before changing anything."""
+    import fcntl
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    base = tmp_path_factory.getbasetemp()
+    root = base if worker_id == "master" else base.parent  # xdist: one folder per session
+    out, outcome = root / "shared_quick_report", root / "shared_quick_report.json"
+    with open(root / "shared_quick_report.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not outcome.is_file():
+            out.mkdir()
+            proc = subprocess.run([sys.executable, "-m", "hpea_analysis.cli", "report", "--quick",
+                                   "--no-progress", "--no-cache", "--out", str(out)],
+                                  capture_output=True, text=True, timeout=3600,
+                                  env={**os.environ, "MPLBACKEND": "Agg"},
+                                  cwd=Path(__file__).resolve().parent.parent)
+            outcome.write_text(json.dumps({"returncode": proc.returncode, "stderr": proc.stderr[-3000:]}))
+    done = json.loads(outcome.read_text())
+    assert done["returncode"] == 0, done["stderr"]
+    return out

@@ -15,10 +15,7 @@ install it.
 
 from __future__ import annotations
 
-import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -33,14 +30,10 @@ FIRST_SCREEN_W, FIRST_SCREEN_H = 1280, 800
 
 
 @pytest.fixture(scope="module")
-def quick_report(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("browser_report")
-    env = dict(os.environ, MPLBACKEND="Agg")
-    proc = subprocess.run([sys.executable, "-m", "hpea_analysis.cli", "report", "--quick", "--no-progress",
-                           "--out", str(out)], capture_output=True, text=True, env=env, timeout=900)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    assert (out / "index.html").is_file()
-    return out
+def quick_report(shared_quick_report) -> Path:
+    """The session's one ``hpea report --quick`` folder (tests/conftest.py), opened from disk."""
+    assert (shared_quick_report / "index.html").is_file()
+    return shared_quick_report
 
 
 @pytest.fixture(scope="module")

@@ -13,6 +13,10 @@ import pytest
 from hpea_analysis.report import Progress, ReportContext, build_report, write_report
 from hpea_analysis.report.render import SECTION_BUILDERS, strip_timing
 
+#: One xdist process runs this module (``make test`` distributes by ``loadgroup``), so its
+#: module-scoped reports are built once, not once per process.
+pytestmark = pytest.mark.xdist_group("report_module")
+
 VOID = {"meta", "img", "br", "hr", "link", "input", "source", "col", "area", "base", "wbr"}
 
 
@@ -24,21 +28,22 @@ def _run(out: Path, previous: Path | None = None):
 
 
 @pytest.fixture(scope="module")
-def two_reports(tmp_path_factory):
+def two_reports(tmp_path_factory, shared_quick_report):
     """Three quick reports, each over a copy of the one before, as repeated `make report` runs.
 
-    The first (empty folder) cannot measure V24; the second and third measure it against their
-    predecessor, so the second and third must agree in every non-timing field.
+    The first is the session's shared ``hpea report --quick`` (tests/conftest.py; an empty folder
+    before it, so it cannot measure V24); the second and third are built here by the library over
+    a copy of their predecessor and measure V24 against it, so the second also checks that the
+    command and the library write the same report, and the second and third must agree in every
+    non-timing field.
     """
-    first_dir = tmp_path_factory.mktemp("report_0")
-    first = _run(first_dir, previous=first_dir)
     a = tmp_path_factory.mktemp("report_a") / "out"
-    shutil.copytree(first_dir, a)
+    shutil.copytree(shared_quick_report, a)
     sections = _run(a, previous=a)
     b = tmp_path_factory.mktemp("report_b") / "out"
     shutil.copytree(a, b)
     _run(b, previous=b)
-    return sections, a, b, first
+    return sections, a, b, shared_quick_report
 
 
 class _Checker(HTMLParser):
@@ -203,8 +208,8 @@ def test_report_measures_v24_against_previous(two_reports):
     """V24 in the report itself: the first run has no previous report (not measured, failing);
     the second, over the first's folder, compares every JSON item and finds none differing."""
     second, _, _, first = two_reports
-    v1 = next(c for s in first for c in s.checks if c.id == "V24")
-    assert v1.passed is False and str(v1.figure).startswith("not measured")
+    v1 = next(r for r in json.loads((first / "verification.json").read_text())["records"] if r["id"] == "V24")
+    assert v1["passed"] is False and str(v1["figure"]).startswith("not measured")
     v2 = next(c for s in second if s.key == "reproducibility" for c in s.checks)
     assert v2.passed and v2.figure == 0.0 and v2.details["compared"] >= 10
     ver = next(s for s in second if s.key == "verification").json_files["verification.json"]

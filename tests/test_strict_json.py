@@ -106,13 +106,9 @@ def test_simulate_result_is_strict_json_with_reasons(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def quick_report(tmp_path_factory):
-    out = tmp_path_factory.mktemp("report")
-    proc = subprocess.run([sys.executable, "-m", "hpea_analysis.cli", "report", "--quick", "--no-progress",
-                           "--out", str(out)], capture_output=True, text=True, env=_env(), cwd=out,
-                          timeout=3600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return out
+def quick_report(shared_quick_report):
+    """The session's one ``hpea report --quick`` folder (tests/conftest.py)."""
+    return shared_quick_report
 
 
 @pytest.mark.slow
