@@ -27,6 +27,26 @@ import matplotlib.pyplot as plt  # noqa: E402
 import pytest  # noqa: E402
 
 
+#: Module-scoped fixtures that only patch (no work to share): their modules are not grouped, so
+#: the largest property modules, which use them, still spread over every xdist process.
+UNGROUPED_MODULE_FIXTURES = frozenset({"cached_pressure_laws"})
+
+
+def pytest_collection_modifyitems(config, items):
+    """Every test that uses a module-scoped fixture runs on one xdist process with the other such
+    tests of its module (``xdist_group`` named after the module; ``make test`` distributes by
+    ``loadgroup``), so each module fixture (closed loops, reports, trajectory optimisations,
+    clusters) is built once per session instead of once per process. Other tests go wherever a
+    process is free."""
+    for item in items:
+        defs = getattr(item, "_fixtureinfo", None)
+        if defs is None:
+            continue
+        if any(fd[-1].scope == "module" and name not in UNGROUPED_MODULE_FIXTURES
+               for name, fd in defs.name2fixturedefs.items() if fd):
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+
+
 @pytest.fixture(autouse=True)
 def _close_figures():
     """Close every matplotlib figure a test left open (a report builds dozens; matplotlib warns

@@ -13,10 +13,6 @@ import pytest
 from hpea_analysis.report import Progress, ReportContext, build_report, write_report
 from hpea_analysis.report.render import SECTION_BUILDERS, strip_timing
 
-#: One xdist process runs this module (``make test`` distributes by ``loadgroup``), so its
-#: module-scoped reports are built once, not once per process.
-pytestmark = pytest.mark.xdist_group("report_module")
-
 VOID = {"meta", "img", "br", "hr", "link", "input", "source", "col", "area", "base", "wbr"}
 
 
