@@ -39,7 +39,7 @@ def test_the_ctrl_c_probe_sees_one_line_and_130(tool, tmp_path):
     assert hpea, "the package's console script beside this interpreter"
     # tests/test_cli_start.py asserts the same contract on the command itself
     assert tool._interrupt(hpea, tmp_path, {"PATH": str(Path(sys.executable).parent)}) == {
-        "returncode": 130, "stderr_lines": 1}
+        "returncode": 130, "stderr_lines": 1, "finished_first": False}
 
 
 def test_a_failed_step_makes_the_tool_fail(tool, monkeypatch, tmp_path, capsys):

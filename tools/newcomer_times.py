@@ -3,7 +3,7 @@
 ``python tools/newcomer_times.py [--rev REV ...] [--out FILE.json] [--skip-test]`` clones this
 repository once per revision (default ``HEAD``) into a temporary folder and times, in order:
 ``make report`` (venv, install and report), a second ``hpea report`` (warm), ``hpea --version``
-and ``hpea --help`` (best of five), Ctrl-C 0.3 s into ``hpea scenarios`` (exit status and the
+and ``hpea --help`` (best of five), Ctrl-C 0.3 s into ``hpea simulate`` (exit status and the
 lines on stderr), and ``make test``. Several revisions are measured back to back, so a before /
 after comparison shares the machine's state; each figure is printed against its goal.
 The pip cache of the user is used as it is (a first install on a new machine downloads more).
@@ -45,13 +45,18 @@ def _best_of(cmd: list[str], cwd: Path, env: dict, n: int = 5) -> tuple[float, i
 
 
 def _interrupt(hpea: str, cwd: Path, env: dict, after_s: float = 0.3) -> dict:
-    """Ctrl-C (SIGINT) ``after_s`` into ``hpea scenarios``: exit status and stderr lines."""
-    p = subprocess.Popen([hpea, "scenarios"], cwd=cwd, env=env, stdout=subprocess.DEVNULL,
-                         stderr=subprocess.PIPE, text=True)
+    """Ctrl-C (SIGINT) ``after_s`` into ``hpea simulate`` (MPC1 on the paper scenario, seconds
+    of work, so the signal lands while it runs): exit status, stderr lines, and whether the
+    command had already finished (then the signal tested nothing)."""
+    p = subprocess.Popen([hpea, "simulate", "--controller", "mpc1", "--out", str(Path(cwd) / "ctrl_c.json")],
+                         cwd=cwd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     time.sleep(after_s)
-    p.send_signal(signal.SIGINT)
-    _, err = p.communicate(timeout=60)
-    return {"returncode": p.returncode, "stderr_lines": len(err.strip().splitlines())}
+    finished = p.poll() is not None
+    if not finished:
+        p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    return {"returncode": p.returncode, "stderr_lines": len(err.strip().splitlines()),
+            "finished_first": finished}
 
 
 def measure(rev: str, skip_test: bool = False) -> dict:
