@@ -32,6 +32,7 @@ def run_cluster_command(args, source, load, run, report, failed, **options) -> i
     ``run(spec, args.out, scheduler=, workers=, progress=, **options)``, then the line
     ``report(spec, outcome)``; exit :data:`EXIT_CLUSTER` (one line) when the Dask cluster is
     unreachable, has no worker or is lost, 1 when ``failed(outcome)``, else 0."""
+    check_cluster_args(args)
     spec = load(source)
     progress = sys.stderr.isatty() if args.progress is None else args.progress
     try:
@@ -48,7 +49,6 @@ def cli_study(args) -> int:
     """Validate the study file (exit 2 on a bad field, nothing run), run the missing runs, print
     the outcome; exit 1 when a run was lost or failed, :data:`EXIT_CLUSTER` (one line) when the
     Dask cluster is unreachable, has no worker or is lost, else 0."""
-    check_cluster_args(args)
     if args.batch < 1:
         raise ParameterError(f"--batch {args.batch}: must be >= 1")
     return run_cluster_command(

@@ -693,9 +693,8 @@ def replay_counterexample(folder: str | Path, controller: str, requirement: str)
 def cli_falsify(args) -> int:
     """``hpea falsify``: validate the spec (exit 2, nothing run), run the missing trials, write
     the summary and the counterexamples; exit 1 when a task was lost, else 0."""
-    from hpea_analysis.study.command import check_cluster_args, run_cluster_command
+    from hpea_analysis.study.command import run_cluster_command
 
-    check_cluster_args(args)
     return run_cluster_command(
         args, args.spec, load_falsify, run_falsification,
         lambda spec, o: (f"falsify {spec.name}: {o.searches} searches x budget {o.budget}; "

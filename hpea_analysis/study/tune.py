@@ -778,9 +778,8 @@ def _answer(spec, per, rank, first_per_repeat) -> dict[str, Any]:
 def cli_tune(args) -> int:
     """``hpea tune``: validate the tuning file (exit 2 on a bad field, nothing run), run the
     missing trials, evaluate, write ``tuning.json``; exit 1 when a task was lost, else 0."""
-    from hpea_analysis.study.command import check_cluster_args, run_cluster_command
+    from hpea_analysis.study.command import run_cluster_command
 
-    check_cluster_args(args)
     return run_cluster_command(
         args, args.tune, load_tune, run_tuning,
         lambda spec, o: (f"tune {spec.name}: {o.studies} studies x budget {o.budget}; {o.already_told} "
