@@ -37,8 +37,11 @@ def test_the_table_puts_each_revision_beside_the_goal(tool):
 def test_the_ctrl_c_probe_sees_one_line_and_130(tool, tmp_path):
     hpea = shutil.which("hpea", path=str(Path(sys.executable).parent))
     assert hpea, "the package's console script beside this interpreter"
-    # tests/test_cli_start.py asserts the same contract on the command itself
-    assert tool._interrupt(hpea, tmp_path, {"PATH": str(Path(sys.executable).parent)}) == {
+    # 2 s in, the command is inside its run (MPC1 on the paper scenario takes tens of seconds), so
+    # this tests the probe, not the interpreter's start: a signal 0.3 s in on a loaded machine can
+    # land before the command's handler exists (measured: exit -2, a 20-line traceback).
+    # tests/test_cli_start.py asserts the contract on the command itself.
+    assert tool._interrupt(hpea, tmp_path, {"PATH": str(Path(sys.executable).parent)}, after_s=2.0) == {
         "returncode": 130, "stderr_lines": 1, "finished_first": False}
 
 
