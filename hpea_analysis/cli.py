@@ -207,6 +207,27 @@ def build_parser() -> argparse.ArgumentParser:
     fa.add_argument("spec", type=Path, metavar="SPEC.toml")
     _add_cluster(fa, "falsification folder")
 
+    rc = sub.add_parser("recertify", help="rerun a sample of the stored studies' runs on the current code; "
+                        "when every row is equal, record that this source behaves as the studies' code "
+                        "version (hpea_analysis/data/code_equivalence.toml)")
+    rc.add_argument("studies", nargs="*", metavar="STUDY.toml[:DIR]",
+                    help="the studies (folder: the file's path without .toml unless given; default "
+                         "every studies/NAME.toml with a store in studies/NAME)")
+    rc.add_argument("--sample", type=int, default=2, metavar="K",
+                    help="stored runs rerun per controller and study (default 2)")
+    rc.add_argument("--all", action="store_true", help="rerun every stored run of the plans")
+    rc.add_argument("--as", dest="as_version", default=None, metavar="VERSION",
+                    help="the code version to compare with (default: the one most stores were last "
+                         "computed at)")
+    rc.add_argument("--seed", type=int, default=0, help="which runs the sample takes (default 0)")
+    rc.add_argument("--dry-run", action="store_true", help="compare only; record nothing")
+    rc.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="an existing Dask scheduler (default: an embedded LocalCluster)")
+    rc.add_argument("--workers", type=int, default=None, metavar="N",
+                    help="worker processes of the embedded cluster (default: one per core)")
+    rc.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                    help="progress bar on stderr (default: on a terminal)")
+
     v = sub.add_parser("verify", help="run the quick verification checks; exit 1 if any fails")
     _add_params(v)
     v.add_argument("--out", type=Path, default=None, help="write verification.json here")
@@ -557,6 +578,7 @@ COMMANDS = {
     "study": "hpea_analysis.study.command:cli_study",
     "tune": "hpea_analysis.study.tune:cli_tune",
     "falsify": "hpea_analysis.study.falsify:cli_falsify",
+    "recertify": "hpea_analysis.study.recertify:cli_recertify",
     "limit": cmd_limit,  # -> hpea_analysis.analysis.limits:cli_limit
     "achievable": cmd_achievable,  # -> hpea_analysis.analysis.achievable:cli_achievable
 }

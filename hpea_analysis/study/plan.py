@@ -8,7 +8,9 @@ Every controller runs every case on the same plant and with the same noise seed 
 comparison: the ranking compares controllers on equal terms).
 
 A run's key is the SHA-256 of its inputs and of the code version (:func:`code_version`): a
-store keyed by it never mixes results of other inputs or of other code.
+store keyed by it never mixes results of other inputs or of other code. The code version is
+the hash of the result code's source unless that source was certified to give the rows of an
+older version (a refactor: :mod:`hpea_analysis.study.recertify`).
 """
 
 from __future__ import annotations
@@ -24,12 +26,12 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from hpea_analysis._sources import source_hash
+from hpea_analysis._sources import behaves_as, source_hash
 from hpea_analysis.params import HPEAInputError, Params
 from hpea_analysis.sim.scenarios import Scenario, Segment, as_reference
 from hpea_analysis.study.spec import SCENARIO_FACTOR_PATTERN, Factor, NoiseSpec, StudyError, StudySpec
 
-__all__ = ["RunInput", "plan", "draw_factor", "apply_scenario_factors", "code_version", "run_key",
+__all__ = ["RunInput", "plan", "draw_factor", "apply_scenario_factors", "code_version", "source_version", "run_key",
            "MAX_TRUNCATION_DRAWS"]
 
 #: Redraws of a truncated normal before the bounds are declared unreachable.
@@ -42,9 +44,17 @@ _RESULT_CODE = ("model", "control", "sim", "analysis/metrics.py", "params.py", "
 
 
 @lru_cache(maxsize=1)
-def code_version() -> str:
+def source_version() -> str:
     """SHA-256 (first 16 hex digits) over the source of the modules a run's result depends on."""
     return source_hash(_RESULT_CODE, _PACKAGE)
+
+
+@lru_cache(maxsize=1)
+def code_version() -> str:
+    """The version a run's key and row carry: :func:`source_version`, or the older version that
+    source was certified to give the same rows as (``hpea recertify``,
+    ``hpea_analysis/data/code_equivalence.toml``)."""
+    return behaves_as(source_version())
 
 
 @dataclass(frozen=True)
@@ -153,13 +163,13 @@ def _cases(spec: StudySpec):
             i += 1
 
 
-def plan(spec: StudySpec) -> list[RunInput]:
+def plan(spec: StudySpec, version: str | None = None) -> list[RunInput]:
     """Every run of the study, case by case, controller by controller (validated: a drawn plant
     that is not a valid :class:`Params`, or a scenario that leaves the stroke, raises
     :class:`StudyError` before anything runs)."""
     from hpea_analysis.sim.loop import check_in_stroke
 
-    version = code_version()
+    version = version or code_version()
     out = []
     for i, vals, noise_seed in _cases(spec):
         scen = {n: v for (g, n), v in vals.items() if g == "scenario"}

@@ -82,17 +82,17 @@ def _physics_checked_once():
         params_module._check_physics = original
 
 
-def fast_plan(spec: StudySpec, log=None) -> list[RunInput]:
+def fast_plan(spec: StudySpec, log=None, version: str | None = None) -> list[RunInput]:
     """:func:`hpea_analysis.study.plan.plan` of ``spec``, cheaper per case (module docstring);
-    a line to ``log`` every :data:`PROGRESS_EVERY_S` seconds of planning."""
+    a line to ``log`` every :data:`PROGRESS_EVERY_S` seconds of planning. ``version``: the
+    code version in the keys (default the current one; another to find an older plan's rows)."""
     with _physics_checked_once():
-        return _fast_plan(spec, log)
+        return _fast_plan(spec, log, version or code_version())
 
 
-def _fast_plan(spec: StudySpec, log) -> list[RunInput]:
+def _fast_plan(spec: StudySpec, log, version: str) -> list[RunInput]:
     from hpea_analysis.sim.loop import check_in_stroke
 
-    version = code_version()
     n_cases = spec.runs * max(1, _grid_points(spec))
     fixed = {"code": _dump(version), "noise": _dump(spec.noise.to_dict()),
              "nominal": _dump(spec.nominal.to_dict())}
