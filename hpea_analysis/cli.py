@@ -262,7 +262,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _load_plant(path):
     """The plant part of a parameter file; its controller tables are validated too."""
-    from hpea_analysis.control.settings import load_config
+    from hpea_analysis.control.config import load_config
 
     return load_config(path).params
 
@@ -311,7 +311,7 @@ def cmd_achievable(args) -> int:
 def cmd_report(args) -> int:
     from hpea_analysis.report import Progress, ReportContext, build_report, write_report
 
-    from hpea_analysis.control.settings import load_config
+    from hpea_analysis.control.config import load_config
     from hpea_analysis.files import check_output_dir
     from hpea_analysis.report.context import changed_settings
 
@@ -337,7 +337,8 @@ def cmd_report(args) -> int:
 def cmd_params(args) -> int:
     """``hpea params``: validate a parameter file; print the plant table, then each
     controller's settings table ``[name]``."""
-    from hpea_analysis.control.settings import load_config, settings_table
+    from hpea_analysis.control.config import load_config
+    from hpea_analysis.control.settings import settings_table
     from hpea_analysis.params import param_table
 
     config = load_config(args.params)
@@ -459,7 +460,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from hpea_analysis.analysis.metrics import summary, timing_counts
     from hpea_analysis.analysis.prediction import check_settings_model
     from hpea_analysis.control.registry import build
-    from hpea_analysis.control.settings import load_config
+    from hpea_analysis.control.config import load_config
     from hpea_analysis.control.warmup import warm_up
     from hpea_analysis.files import AtomicGroup, OutputPathError
     from hpea_analysis.model.plant import Plant

@@ -315,7 +315,7 @@ def params_from_mapping(data: Mapping[str, Any], base: Params = TABLE1, origin: 
         for k, v in d.items():
             if not prefix and k in CONTROLLER_TABLES and isinstance(v, Mapping):
                 raise ParameterError(f"[{k}]: controller settings{where}; read the file with "
-                                     "hpea_analysis.control.settings.load_config")
+                                     "hpea_analysis.control.config.load_config")
             top = prefix.split(".")[0]
             if prefix and k in MOVED and not isinstance(v, Mapping) and _CONTROLLER_LIKE.match(top):
                 tables = ", ".join(f"[{t}]" for t in sorted(CONTROLLER_TABLES))

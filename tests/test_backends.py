@@ -301,7 +301,7 @@ def test_backend_setting_from_toml_reaches_the_guard(name):
     (no key) is PIQP with the controller's PIQP settings, as before (golden runs)."""
     from hpea_analysis.control.qp import SolverSettings
     from hpea_analysis.control.registry import build
-    from hpea_analysis.control.settings import config_from_mapping
+    from hpea_analysis.control.config import config_from_mapping
 
     cfg = config_from_mapping({name: {"backend": "daqp"}})
     assert cfg.settings_for(name).backend == "daqp"
@@ -318,7 +318,8 @@ def test_backend_setting_from_toml_reaches_the_guard(name):
 
 def test_backend_setting_refused_on_one_line():
     from hpea_analysis.control.mpc import MPCSettingsError
-    from hpea_analysis.control.settings import MPC3Settings, config_from_mapping
+    from hpea_analysis.control.config import config_from_mapping
+    from hpea_analysis.control.settings import MPC3Settings
     from hpea_analysis.params import ParameterError
 
     with pytest.raises(ParameterError, match=r"^\[mpc2\] backend = 'osqp': must be one of \['piqp', 'daqp'\]$"):

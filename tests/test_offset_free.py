@@ -20,7 +20,8 @@ from hpea_analysis.control.base import Observation
 from hpea_analysis.control.mpc import MPCSettingsError, build_mpc
 from hpea_analysis.control.offset_free import (LABEL, NAME, OffsetFreeMPC, augmented_model, build_ofmpc,
                                                kalman_gain)
-from hpea_analysis.control.settings import OFMPCSettings, SETTINGS_CLASSES, config_from_mapping, model_for
+from hpea_analysis.control.config import config_from_mapping
+from hpea_analysis.control.settings import OFMPCSettings, SETTINGS_CLASSES, model_for
 from hpea_analysis.params import TABLE1, ParameterError
 from hpea_analysis.sim.loop import run
 from hpea_analysis.sim.scenarios import Scenario, Segment, paper_scenario

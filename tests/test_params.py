@@ -8,8 +8,8 @@ import sys
 import pytest
 
 from hpea_analysis.cli import main
-from hpea_analysis.control.settings import (LinearPDSettings, MPC1Settings, MPC2Settings, MPC3Settings,
-                                            load_config, settings_table)
+from hpea_analysis.control.config import load_config
+from hpea_analysis.control.settings import LinearPDSettings, MPC1Settings, MPC2Settings, MPC3Settings, settings_table
 from hpea_analysis.params import MOVED, TABLE1, ParameterError, load_params, param_table, params_from_mapping
 
 

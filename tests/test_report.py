@@ -299,7 +299,8 @@ def test_parameters_section_shows_every_controllers_settings(tmp_path):
     """parameters.json and the section hold each controller's settings table beside the plant
     table, as the Table 2 runs use them; a parameter file's table that changes them is named and
     shown (it was validated but not applied before; a user's [mpc2] table now reaches the run)."""
-    from hpea_analysis.control.settings import default_settings_for, load_config, settings_table
+    from hpea_analysis.control.config import load_config
+    from hpea_analysis.control.settings import default_settings_for, settings_table
     from hpea_analysis.report.context import changed_settings
     from hpea_analysis.report.sections.model import parameters_section
 
@@ -324,7 +325,7 @@ def test_table2_runs_use_the_parameter_files_controller_tables(tmp_path):
     """The report's Table 2 runs (report.runs.closed_loop_runs) with a parameter file's [mpc3] and
     [linear] tables equal plain runs with those settings, and differ from Table 1's runs; the
     other controllers keep Table 1's. A 0.3 s scenario keeps it short."""
-    from hpea_analysis.control.settings import load_config
+    from hpea_analysis.control.config import load_config
     from hpea_analysis.report.context import changed_settings
     from hpea_analysis.report.runs import closed_loop_runs
     from hpea_analysis.sim.loop import SimOptions, run
@@ -425,7 +426,8 @@ def test_ours_vs_mpc3_judges_the_goal_only_on_its_scenario(ours, mpc3, judged, m
 def test_a_parameter_files_ofmpc_table_reaches_our_controllers_run(tmp_path):
     """changed_settings keeps a parameter file's [ofmpc] table (it kept the paper's four only), so
     the report's run of our controller uses it (report.runs.own_settings)."""
-    from hpea_analysis.control.settings import OWN_SETTINGS_CLASSES, load_config
+    from hpea_analysis.control.config import load_config
+    from hpea_analysis.control.settings import OWN_SETTINGS_CLASSES
     from hpea_analysis.report.context import changed_settings
     from hpea_analysis.report.runs import own_settings
 

@@ -20,7 +20,8 @@ from hpea_analysis.control.offset_free import build_ofmpc
 from hpea_analysis.control.qp import FAILURE_STATUSES, GuardedQP, QPDataError
 from hpea_analysis.control.sparse import (LiftMismatchError, PIQPSparseSession, check_lift,
                                           sparse_lift, sparse_session_factory)
-from hpea_analysis.control.settings import MPC3Settings, config_from_mapping
+from hpea_analysis.control.config import config_from_mapping
+from hpea_analysis.control.settings import MPC3Settings
 from hpea_analysis.params import TABLE1, ParameterError
 from hpea_analysis.verification.backends import compare_backends
 from hpea_analysis.bench.peers import replayed_thetas

@@ -677,7 +677,7 @@ def cli_audit(args) -> int:
     write ``DIR/appendix_a.json``. Bad parameters raise before anything is written."""
     from pathlib import Path
 
-    from hpea_analysis.control.settings import load_config
+    from hpea_analysis.control.config import load_config
     from hpea_analysis.files import check_output_dir, write_json
     from hpea_analysis.sim.scenarios import paper_scenario
 

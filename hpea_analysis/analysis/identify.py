@@ -865,7 +865,7 @@ def cli_identify(args) -> int:
     import shlex
     from pathlib import Path
 
-    from hpea_analysis.control.settings import load_config
+    from hpea_analysis.control.config import load_config
     from hpea_analysis.files import AtomicGroup, check_output_dir
     from hpea_analysis.params import HPEAInputError
     from hpea_analysis.sim.family import FAMILIES, TrajectoryFamily

@@ -55,7 +55,7 @@ from hpea_analysis.bench.tables import (BACKEND_AGREEMENT_COLUMNS, GOAL_COLUMNS,
                                         STUDY_THROUGHPUT_COLUMNS, backend_agreement_rows,
                                         goals_table_rows, np_growth_rows, peer_agreement_rows,
                                         study_throughput_rows)
-from hpea_analysis.control.settings import load_config
+from hpea_analysis.control.config import load_config
 from hpea_analysis.files import check_output_file, write_json
 from hpea_analysis.params import HPEAInputError
 

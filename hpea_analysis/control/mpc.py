@@ -1,119 +1,11 @@
-"""MPC1, MPC2 and MPC3 (Sections 3.1-3.3) as condensed QPs solved by a guarded PIQP session.
+"""MPC1, MPC2 and MPC3 (Sections 3.1-3.3) as condensed QPs solved by a guarded QP session.
 
-Each controller is built once by :func:`build_mpc` from its linear model
-(:func:`hpea_analysis.control.settings.model_for`, or a given :class:`~hpea_analysis.model.linear.LinearModel`
-such as the printed Appendix A matrices): the prediction matrices, the Hessian, the maps from
-the sample data to the linear term and to the row bounds, and the PIQP session are all made at
-build time. Per sample the controller forms ``theta = [x, r_stack, u_prev]``, computes the QP
-vectors with one matrix-vector product, and calls ``update()`` + ``solve()`` through
-:class:`~hpea_analysis.control.qp.GuardedQP`.
-
-The condensed QP below is always the problem the guard certifies. Its solver session is PIQP's
-dense one or DAQP (``backend``), or, in the sparse formulation (``formulation``; "auto" from
-:data:`AUTO_SPARSE_FROM_N_P` on), PIQP's sparse interface on the stage-wise lift of the same QP
-(:mod:`hpea_analysis.control.sparse`), whose cost grows about as N_p instead of N_p^3.
-
-The QP (17), (19) in the form used here
----------------------------------------
-
-Horizon and indices (the paper's (17) sums ``i = 1..N_p`` of ``u(k+i)``; we use one consistent
-horizon, the usual receding-horizon convention): decision inputs ``u(k), ..., u(k+N_p-1)``,
-predicted outputs ``y(k+1), ..., y(k+N_p)``; the first input ``u(k)`` is applied::
-
-    J = sum_{i=1..N_p} |y(k+i) - r(k+i)|_Q^2 + sum_{i=0..N_p-1} ( |u(k+i)|_R1^2
-        + |u(k+i) - u(k+i-1)|_R2^2 )
-    x(k+i+1) = A_d x(k+i) + B_d u(k+i) + w,   y = C_d x      (w = T_s f(x_op, u_op), (17))
-    u_min <= u(k+i) <= u_max
-    du_min <= u(k+i) - u(k+i-1) <= du_max   (19; u(k-1) = the input applied at the previous
-                                              sample, so the first move is rate-bounded too)
-    x_min - s <= x(k+i) <= x_max + s,  i = 1..N_p, s >= 0   (17, softened, MPC1)
-
-Condensed, with the inputs scaled by ``input_scale`` (``u = s * u_tilde``) and the slack
-variables ``s`` appended, the decision vector is ``z = [u_tilde(k..k+N_p-1), s]`` and::
-
-    minimize 1/2 z^T H z + c^T z
-    c = F theta + f0,            theta = [x (nx), r_stack (N_p ny), u_prev (nu)]
-    h_l = Hl theta + hl0 <= G z <= h_u = Hu theta + hu0
-    x_l <= z <= x_u              (constant)
-
-``J = 1/2 z^T H z + c^T z + const`` exactly (the paper's cost, not rescaled), so the multipliers
-are in the units of J. ``x``, ``r_stack``, ``u_prev`` are in the *model's* coordinates: MPC1's
-deviations (15a)-(15c) from the operating point (16) (``u_op = 0``, so MPC1's model inputs are
-the valve commands and F_e themselves), MPC2/MPC3's absolute states (their operating point is
-zero). ``r_stack = [r(k+1), ..., r(k+N_p)]`` with each ``r`` of length ny.
-
-Choices where the paper is silent (numbers measured in tests/test_mpc.py and the report)
-----------------------------------------------------------------------------------------
-
-* **Reference preview.** The trajectory is pre-planned, so the future ``x_d(k+1..k+N_p)`` from
-  :class:`~hpea_analysis.control.base.Observation` is used; a shorter preview is padded
-  with its last value (counted, ``reference_padded``). MPC1's second reference is
-  ``r2 = P_mid - (P_A,op + P_B,op)/2`` (Section 3.1; 0 at (16)), i.e. the chamber-pressure mean
-  tracks P_mid.
-* **Bounds.** F_e within +/-F_e_max (30 N); valve commands in [0, 1]; F_p,d in
-  [F_p_min, F_p_max] (what P_s, P_atm and the areas allow with the distributor (20)); MPC2's
-  rate bounds (19) from Table 1. Rate bounds are on for MPC2 only (Table 1 gives them for MPC2;
-  MPC3 models the pressure lag (24) instead); ``rate_bounds=True`` adds them to MPC3.
-* **MPC1 state bounds (17)**, soft: ``P_A, P_B`` in [P_atm, P_s], ``x_p`` in [-L_S/2, L_S/2],
-  ``v`` unbounded. One slack per bounded state over the whole horizon (3 slacks: an L-infinity
-  exact penalty per state), each row normalized by the state's range so a slack is a fraction
-  of that range. Penalty ``rho * s + (slack_weight/2) s^2``; ``s = 0`` when ``rho`` exceeds
-  the sum of the hard QP's row multipliers of that state;
-  the quadratic term (weight 10, :data:`MPC_SLACK_WEIGHT`) keeps H positive definite without
-  raising its condition number.
-  ``rho`` default :data:`MPC1_SLACK_PENALTY`; see its comment for the measurement behind it.
-* **Soft state bounds exact (V9).** Where the soft answer has a slack above
-  :data:`~hpea_analysis.tolerances.SLACK_TOL`, the hard-bounded QP of the same sample is solved
-  (fresh setup, the backend's default tolerances, :meth:`MPC.hard_qp`); its certified answer
-  is applied, so the slack is zero whenever the hard QP is solved. Where the controller's
-  backend does not solve it, the other backend gets a second chance on the same data
-  (:data:`HARD_STAGE_SECOND_BACKEND`: such hard QPs are barely feasible, where an
-  interior-point method reaches its iteration limit and an active-set method does not; measured
-  in its comment), certified by the same guard. When neither solves it (the bounds cannot be
-  met: primal infeasible) the soft answer is applied. Counted (``slack_active``,
-  ``hard_stage_used``, ``hard_stage_unsolved`` by the first backend's status,
-  ``hard_stage_second_backend`` answers from the second, ``hard_stage_soft_kept``) and reported
-  per sample (``CommandInfo.state_bound_stage``); a sample's iterations and solver times add
-  the soft solve's and those of the answer applied (a first hard solve that failed before the
-  second backend answered is counted, not timed).
-* **Predetermined state rows.** A state row whose input part is exactly zero (no input of the
-  horizon reaches it: ``x_p(k+1) = x_p(k) + T_s v(k)`` under Euler (13)) constrains data, not
-  decisions. Where the sample's data violate it (at a stop, moving out), it is made inactive
-  (``h_l <= 0 <= h_u``; :func:`_clamp_fixed`) and counted (``predetermined_violations``): it
-  no longer forces a slack, which at the 1e9 penalty used before stalled PIQP (fuzz profile).
-  MPC2/MPC3 state bounds are off by default (the paper gives no values; ``soft_state_bounds``).
-* **Affine term.** MPC1 keeps ``w = T_s f(x_op, u_op)`` in the predictions (it is ~1e-17 at (16)
-  because the valves are closed and the forces balance; a model about another point uses it).
-* **Units and scaling.** Weights are SI as Table 1 gives them: MPC1's Q weights the pressure
-  output in Pa (1e-3 Pa^-2), R1 weights F_e in N. The QP variables are the inputs divided by
-  ``input_scale`` (valves 1, F_e F_e_max, F_p,d max(|F_p_min|, F_p_max)): the optimum is the
-  same, and MPC1's Hessian condition number drops from 4.7e12 (F_e in N) to 5.3e9 (V1:
-  < 1e10). Bound checks (1e-6) are therefore in fractions of each input's scale. The rest of
-  MPC1's spread is Table 1's: the pressure-mean weight against R1 = 1 on the valves; no
-  diagonal scaling removes it (Jacobi scaling gives 1.3e10).
-* **Solver tolerances.** MPC1 runs PIQP at eps_abs 1e-10, eps_rel 1e-12
-  (:data:`MPC1_SOLVER`, measurements in its comment); MPC2/MPC3 at PIQP's default tolerances
-  without its preconditioner (:data:`MPC23_SOLVER`); with soft state bounds
-  :data:`MPC23_SOFT_SOLVER`. Each has at most one verified, counted retry
-  (``SolverSettings.retry``) after PIQP's iteration limit.
-* **Previous input outside the bounds.** With hard rate bounds this makes the QP infeasible.
-  ``u_init`` outside [u_min, u_max] is rejected when the controller is built; a ``u_prev``
-  given to :meth:`MPC.reset` or :meth:`MPC.solve_qp` is clipped into the bounds and the event
-  counted (``u_prev_clipped``). At run time ``u_prev`` is the applied input, which is always
-  within the bounds, so with ``du_min < 0 < du_max`` (checked) every QP is feasible.
-* **Failures** (any status other than solved-and-verified, data rejected before PIQP, a
-  non-finite observation): the same sample applies the previous plan shifted by one sample
-  (``"shifted_plan"``; while the plan lasts and every sample since the plan was made used it),
-  otherwise the previous applied input (``"hold"``). Every fallback input is checked against
-  the input and rate bounds; the applied input is clipped into the input bounds (never beyond).
-  All events are counted in :attr:`MPC.counters` and reported in ``Command.info``.
-* **Applied input.** The applied input is the answer clipped into the input bounds and, with
-  rate bounds, into ``u_prev + [du_min, du_max]`` (a non-empty range, since ``u_prev`` lies
-  within the bounds and ``du_min < 0 < du_max``): an accepted answer may exceed a bound by the
-  guard's 1e-6 of an input's scale (0.15 mN on F_p,d), the applied input never does (V7, V8).
-  Each clip is counted (``applied_clip_events``) with its size in ``info["applied_clip"]``.
-* **Time budget.** Wall time of each :meth:`MPC.step` is compared with ``time_budget_s``
-  (default 0.5 T_s, the V18 p99 limit); an overrun is flagged and counted, the answer is used.
+:func:`build_mpc` makes everything once from the linear model (prediction matrices, Hessian,
+the maps from a sample's data to the QP vectors, the solver session); a sample is one
+matrix-vector product and one certified solve (:class:`~hpea_analysis.control.qp.GuardedQP`,
+PIQP or DAQP, condensed or sparse). The QP's form and the choices where the paper is silent
+(preview, bounds, soft state bounds and their exact hard stage, scaling, tolerances,
+fallbacks, clipping) are in docs/design.md, "MPC1-3 as condensed QPs".
 """
 
 from __future__ import annotations
@@ -143,79 +35,30 @@ __all__ = ["MPC_NAMES", "MPCSettingsError", "MPCSettings", "CondensedQP", "Uncon
            "MPC_SLACK_WEIGHT", "AUTO_SPARSE_FROM_N_P", "resolve_formulation"]
 
 
-#: Linear penalty weight of the state-bound slacks (MPC1; MPC2/MPC3 with soft bounds) [units of
-#: J per unit of normalized violation]. Exactness (V9) does not rest on it: a slack above
-#: SLACK_TOL sends the sample to the hard QP (``MPC._hard_stage``). It only decides how often
-#: that happens: the slack stays zero where the hard QP's per-state multiplier sums are below
-#: it -- along the paper-like trajectory at most 1.3e2, over 3000 envelope samples p99 2.0e3
-#: (P_A), 1.7e3 (P_B), 88 (x_p), unbounded next to infeasibility. It was 1e9 (an attempt at an
-#: exact penalty): PIQP's tolerances scale with |c|, and the fuzz profile found stop states
-#: where the soft QP reached the iteration limit at 1e9 (even after the retry) and solves in
-#: 11-16 iterations at 1e5 (tests/test_properties_mpc.py, @examples of V6 and V9).
+#: Linear penalty weight of the state-bound slacks (MPC1; MPC2/MPC3 with soft bounds) [J per
+#: unit of normalized violation]; exactness (V9) rests on the hard stage, not on it.
 MPC1_SLACK_PENALTY = 1e5
-#: Quadratic slack weight [J per unit^2]: inside MPC1's Hessian eigenvalue range [1.8, 9.5e9],
-#: so it does not raise the condition number.
+#: Quadratic slack weight [J per unit^2], inside MPC1's Hessian eigenvalue range.
 MPC_SLACK_WEIGHT = 10.0
 
-#: PIQP tolerances of MPC1. Its Hessian (cond 5.3e9: the pressure-mean term of Q, in Pa,
-#: against R1) has weak directions that PIQP resolves only to the accuracy its tolerances
-#: allow. First input against a 1e-13/1e-15 reference (300 random samples of the envelope),
-#: worst case over valves / F_e: defaults 1e-8/1e-9: 0.14 / 0.82 N; 1e-10/1e-12: 1.2e-2 /
-#: 7.0e-2 N; 1e-11/1e-13: 4.5e-4 / 2.1e-3 N; 1e-12/1e-14: 1.6e-5 / 8e-5 N. Robustness (1000
-#: near-unconstrained + 1000 envelope samples): 1e-10/1e-12 always solved (median 19
-#: iterations, p99 26); 1e-11/1e-13 reached the iteration limit twice; 1e-12/1e-14 in 8-26 %
-#: of near-unconstrained samples (PIQP's dual residual floors at ~2.5e-6, |P x| times machine
-#: epsilon). We take 1e-10/1e-12: never a solver failure, 10x the default's accuracy. V2 for
-#: MPC1 is then 4.7e-7 (scaled, 400 samples) from fresh setups (MPC1_SETUP_EACH_SAMPLE), always
-#: within the a-posteriori bound |H z + c| / lambda_min(H); after updates on a session with
-#: history it reached 1.4e-5.
-#: MPC1: one verified retry after the iteration limit, at eps 1e-7/1e-8 (``retry``): the fuzz
-#: profile found degenerate states at the stop (x_p = -0.15 m moving out by ~1e-6 m/s, both
-#: chambers at P_atm, F_e,prev = -30 N) where PIQP stalls at 1e-10/1e-12 and at its defaults
-#: (iteration limit at 250; 770 iterations at 1e-8/1e-9) but solves at 1e-7/1e-8 in 24
-#: iterations with our KKT residual 2e-8 (the guard accepts <= 1e-6). Retries are counted.
+# The solver settings below and the measurements behind each: docs/design.md, "The solver
+# settings of MPC1-3".
+#: MPC1's one verified retry after PIQP's iteration limit.
 RETRY_EPS = (("eps_abs", 1e-7), ("eps_rel", 1e-8))
+#: PIQP's settings for MPC1 (Hessian condition number 5.3e9).
 MPC1_SOLVER = SolverSettings(eps_abs=1e-10, eps_rel=1e-12, retry=RETRY_EPS)
-#: MPC1 gets a fresh PIQP setup every sample. After ``update()`` PIQP's answers on MPC1's
-#: ill-conditioned QP depend on what it solved before: over 200 envelope samples a session
-#: with history and a fresh one differed by up to 8.9e-3 (scaled), and the V2 error (QP answer
-#: against the closed-form law, 400 random unconstrained samples) is 4.7e-7 from fresh setups
-#: against up to 1.4e-5 after updates. A setup costs about as much as one of its ~18 interior-
-#: point iterations here. MPC2/MPC3 (history effect 4e-14) keep ``update()``.
+#: MPC1 gets a fresh PIQP setup every sample (its answers after ``update()`` depend on history).
 MPC1_SETUP_EACH_SAMPLE = True
-#: MPC2/MPC3 (Hessian condition number 24): tolerances 1e-10/1e-11, without PIQP's Ruiz
-#: preconditioning (``preconditioner_iter=0``). Measured on the paper scenario's QPs against
-#: PIQP's defaults (1e-8/1e-9, preconditioned): median iterations 7 -> 4 (MPC3) and 7 -> 5
-#: (MPC2), PIQP's own time 43 -> 27 us (MPC3); the tighter tolerances cost no iteration there
-#: (one more in the median over envelope samples). Over 600 envelope samples each, the answers
-#: stay within 2.5e-5 (scaled) of a 1e-12 reference (defaults: 2.8e-5) and every QP was
-#: solved. Dropping the duality-gap check saves one more iteration but moves the answers by
-#: up to 3.6e-4: not taken. After an iteration limit, one verified retry with PIQP's defaults
-#: (preconditioned, 1e-8/1e-9), the configuration used before this one.
+#: PIQP's settings for MPC2/MPC3 (Hessian condition number 24), with one verified retry.
 MPC23_SOLVER = SolverSettings(eps_abs=1e-10, eps_rel=1e-11, preconditioner_iter=0,
                               retry=(("preconditioner_iter", 10), ("eps_abs", 1e-8),
                                      ("eps_rel", 1e-9)))
-#: MPC2/MPC3 with soft state bounds (a non-default option): the slack penalty (then 1e9) made the
-#: linear term dominate, so PIQP keeps its preconditioner, and one verified retry with cost
-#: scaling follows an iteration limit. The fuzz profile found two stop states where PIQP
-#: reaches its limit at every tolerance (1e-8 .. 1e-5, up to 2000 iterations) without cost
-#: scaling and solves in 14-15 iterations with it; cost scaling as the first attempt fails on
-#: 51 of 1000 envelope samples (iteration limit), so it is the retry, not the default.
+#: MPC2/MPC3 with soft state bounds: preconditioned, cost scaling as the retry.
 MPC23_SOFT_SOLVER = SolverSettings(retry=(("preconditioner_scale_cost", True),))
-#: MPC2/MPC3 in the sparse formulation: :data:`MPC23_SOLVER` with PIQP's preconditioner on (10
-#: Ruiz iterations, PIQP's default). The sparse QP mixes scaled inputs, scaled states and
-#: equality rows; measured over 20 random samples at N_p = 120: median 19 interior-point
-#: iterations without it, 12 with it (MPC3 17 and 11), every answer certified either way.
+#: MPC2/MPC3 in the sparse formulation: :data:`MPC23_SOLVER` with PIQP's preconditioner on.
 MPC23_SPARSE_SOLVER = replace(MPC23_SOLVER, preconditioner_iter=10)
-#: Horizon from which ``formulation = "auto"`` takes the sparse form, per controller (issue 14
-#: item 5). Measured per sample, PIQP from a fresh setup, 20 random samples per point (one run,
-#: this 2-core machine; `hpea bench` has the closed-loop figures): MPC1 condensed 1.6 / 34 / 270
-#: ms at N_p = 15 / 60 / 120, sparse 0.8 / 3.0 / 6.2 ms; MPC2 condensed 0.24 / 1.5 / 7.3, sparse
-#: 0.31 / 0.92 / 1.8; MPC3 condensed 0.14 / 0.57 / 2.2, sparse 0.27 / 0.84 / 1.7. MPC1's sparse
-#: form is faster already at the paper's N_p = 15 (so it takes over at every longer horizon),
-#: but the condensed form stays the default there: the golden runs and the shipped studies are the record, and the two forms' first
-#: inputs differ within the certificate's tolerance, not bit for bit (``formulation =
-#: "sparse"`` opts in). Above these horizons the condensed cost (about N_p^3) would dominate.
+#: Horizon from which ``formulation = "auto"`` takes the sparse form, per controller (the
+#: condensed form's cost grows about as N_p^3, the sparse one's as N_p).
 AUTO_SPARSE_FROM_N_P = {"mpc1": 16, "mpc2": 40, "mpc3": 80, "ofmpc": 80}
 
 # observation attribute of each model state name; absolute output references per output name
@@ -249,9 +92,9 @@ class MPCSettings:
     x_min, x_max : tuple of float or None
         Soft state bounds, absolute, in the model's state order (+/-inf: unbounded); None: none.
     slack_penalty, slack_weight : float
-        Linear and quadratic weights of each slack (see module docstring).
+        Linear and quadratic weights of each slack (docs/design.md, "MPC1-3 as condensed QPs").
     input_scale : tuple of float
-        QP variable = input / input_scale (module docstring, "Units and scaling").
+        QP variable = input / input_scale (docs/design.md, "MPC1-3 as condensed QPs": "Units and scaling").
     u_init : tuple of float
         Absolute input assumed applied before the first sample (must lie within the bounds).
     time_budget_s : float
@@ -559,7 +402,7 @@ def prediction_matrices(A, B, w, N: int):
 
 @dataclass(frozen=True, eq=False)
 class CondensedQP:
-    """The condensed QP of one MPC, built once (module docstring for the formulas).
+    """The condensed QP of one MPC, built once (docs/design.md, "MPC1-3 as condensed QPs", for the formulas).
 
     Attributes
     ----------
@@ -589,7 +432,7 @@ class CondensedQP:
         State rows no input of the horizon influences (their input part of ``G`` is exactly
         zero: ``x_p(k+1) = x_p(k) + T_s v(k)`` under Euler (13)). Their value is data, not a
         decision: a violated one is made inactive (:func:`_clamp_fixed`), counted, and never
-        forces a slack (module docstring, "Predetermined state rows").
+        forces a slack (docs/design.md, "Predetermined state rows").
     row_state : (m - n_rate_rows,) ndarray of int
         Bounded-state index (position in ``slack_states`` order) of each state row.
     row_xi, row_weight : (m - n_rate_rows,) ndarray
@@ -985,16 +828,9 @@ def _new_counters() -> dict:
             "predetermined_violations": 0}
 
 
-#: The backend that gets the hard stage's second chance (V9), by the controller's backend.
-#: The hard QPs of the exact stage are barely feasible (a stop state, moving out: the soft
-#: answer needed a slack), where PIQP's interior point can reach its iteration limit and DAQP's
-#: active set does not. Measured (2026-12-15; the stop states are kept in
-#: tests/test_properties_mpc.py, V9_STOP_EXAMPLES and V9_HARD_SECOND_CHANCE): MPC3 with soft
-#: state bounds, seeds 5 and 6, 16,000 random states within 3.2 mm of a stop, 1,517 whose soft
-#: answer had a slack and whose hard QP HiGHS finds feasible: PIQP at its defaults reached its
-#: iteration limit on 55 (3.6 %; make fuzz's V9 counterexample is one), a PIQP retry without
-#: its preconditioner still missed 1, DAQP solved all 1,517 in 2-7 iterations. MPC1 (26 such
-#: states): PIQP solved all. Either answer passes the same certificate.
+#: The backend that gets the hard stage's second chance (V9), by the controller's backend: the
+#: hard QPs are barely feasible, where an active set succeeds and an interior point can stall
+#: (docs/design.md, "The solver settings of MPC1-3").
 HARD_STAGE_SECOND_BACKEND = {"piqp": "daqp", "daqp": "piqp"}
 
 
@@ -1339,7 +1175,7 @@ class MPC:
         return True
 
     def _hard_stage(self, soft: QPSolution, vec: np.ndarray, cnt: dict | None):
-        """The exact stage of the soft state bounds (module docstring, "Soft state bounds
+        """The exact stage of the soft state bounds (docs/design.md, "Soft state bounds
         exact"): the soft answer ``soft`` has a slack above :data:`SLACK_TOL`, so the hard QP
         of the same sample (``vec = [c, h_l, h_u]`` of the soft QP; the hard QP's are its input
         part and the same rows) is solved from a fresh setup, on the controller's backend and,
@@ -1440,7 +1276,7 @@ class MPC:
                 self._plan_z, self._on_plan = None, False
                 cnt["fallback_hold"] += 1
         # into the input bounds and, with rate bounds, the rate bounds (19) from the applied
-        # previous input (module docstring, "Applied input")
+        # previous input (docs/design.md, "Applied input")
         u_app = np.empty(nu)
         u_cmd = np.empty(nu)
         clip = _applied_input(u, scale, self._ul, self._uh, self._u_prev, self._dl_arr,

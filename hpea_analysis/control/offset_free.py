@@ -1,103 +1,11 @@
 """Offset-free MPC ("ofmpc"): MPC3 with integrating disturbances, a Kalman filter and targets.
 
-Our own controller (issue 16 section 3), not one of the paper's: it is registered beside the
-four (:mod:`hpea_analysis.control.registry`) but is not in
-:data:`~hpea_analysis.constants.CONTROLLER_NAMES`, so the paper's Table 2 and the report's
-comparisons stay the paper's.
-
-What limits MPC3 (measured on the paper scenario, Table 1 tuning): after each step it settles
-about 5 mm short (static friction F_sf = 18 N holds the load while MPC3's law, seeing a small
-error, asks for less; nothing integrates the error), and in the 4 Hz segment it moves about
-+/-3 mm for +/-20 mm, because R1 weights the *absolute* inputs: the 126 N of inertial force
-that segment needs cost more than the tracking error. Both are fixed here without retuning:
-
-Model (MPC3's (A7)-(A9) under Euler (13), augmented)
-----------------------------------------------------
-State ``[x_p, v, F_p, d_v, d_p]``, inputs ``[F_p,d, F_e]``, output ``x_p``::
-
-    x_p+ = x_p + T_s v
-    v+   = (1 - T_s C_v_hat/m_hat) v + (T_s/m_hat) (F_p + F_e + d_v)
-    F_p+ = (1 - kappa T_s) F_p + kappa T_s (F_p,d + d_p)
-    d_v+ = d_v,  d_p+ = d_p                       (integrating disturbances)
-
-``d_v`` is every unmodelled force on the load (Coulomb and static friction, the friction and
-mass mismatch of the model), ``d_p`` the offset of the delivered pneumatic force from F_p,d
-(the inner PI loop (20)-(22) and the lag model (24)). Two disturbances for the two measured
-outputs (position and F_p): with as many integrating disturbances as measured outputs and a
-stable estimator, a closed-loop steady state has zero innovation, so the estimated and the
-measured outputs agree (Pannocchia & Rawlings 2003, AIChE J. 49(2); Muske & Badgwell 2002).
-
-Observer
---------
-A steady-state Kalman filter in filtered form on the measurements ``y = [x_p, F_p]`` (F_p from
-the measured pressures, eq. (3); the velocity is estimated, not read)::
-
-    x_pred = A x_est(k-1) + B u(k-1)          (u(k-1): the input applied at the previous sample)
-    x_est  = x_pred + M (y(k) - C_m x_pred)
-
-``M = P C_m^T (C_m P C_m^T + V)^-1`` with ``P`` the a-priori covariance of the discrete
-algebraic Riccati equation (:func:`kalman_gain`, scipy's ``solve_discrete_are``); ``W``, ``V``
-from the settings' noise figures (:class:`~hpea_analysis.control.settings.OFMPCSettings`).
-At the first sample after a reset the estimate starts at the measurement (``v = d = 0``). A
-non-finite measurement is not fused: the estimate is the prediction, and the sample is the
-same non-finite observation MPC3 reports (QP not solved, fallback, counted).
-
-Target calculation and cost
----------------------------
-MPC3's cost with R1 on the input's deviation from its target ``u_s`` instead of on the input::
-
-    J = sum_i |y(k+i) - r(k+i)|_Q^2 + |u(k+i) - u_s(k+i)|_R1^2 + |u(k+i) - u(k+i-1)|_R2^2
-
-The target is the model's steady input for the reference with the estimated disturbances
-("trajectory", default: the total force ``F(j) = m_hat a_d(k+j) + C_v_hat v_d(k+j) - d_v`` of the
-reference preview, whose v_d, a_d are exact for a planned trajectory and zero for a step)::
-
-    F_p,s(j) = sigma F(j),  F_e,s(j) = F(j) - F_p,s(j)      sigma = R1_e / (R1_p + R1_e)
-    F_p,d,s(j) = (F_p,s(j+1) - (1 - kappa T_s) F_p,s(j)) / (kappa T_s) - d_p   (lag (24) inverted)
-
-``sigma`` is the split of least ``|u_s|_R1^2`` among the inputs giving the force (the target
-problem of offset-free MPC in closed form); each component is clipped into the input bounds
-(F_e,s first into +/-F_e_max with the remainder moved to the pneumatic side). "static" uses
-``F(j) = -d_v`` (zero offset at rest only). At a constant reference with the disturbances
-estimated, the input ``u_s`` at ``x_p = r`` makes every term of J zero, so that state is the
-QP's answer and a closed-loop steady state has no offset (tests/test_offset_free.py runs it).
-
-Measured (``hpea simulate --controller NAME --no-progress``, Table 1 plant and tuning)
--------------------------------------------------------------------------------------
-* paper scenario: RMSE 5.40 mm against MPC3's 8.69 mm (-38 %); golden scenario 5.42 against
-  7.52 mm (-28 %); median time per sample 0.096 / 0.103 ms (MPC3 0.058 / 0.060 ms); no solver
-  failure, fallback or bound violation. Eight perturbed plants (``perturbed_params``, seed
-  2026, the model at the nominal mass and friction): RMSE ratio to MPC3 0.55-0.76, median 0.66.
-* a 20 mm step held 4 s: MPC3 stays 5.4 mm short (static friction). Here, with F_sf = 18 N,
-  the integrating estimate pushes the stuck load through, it slips past the target and sticks
-  again: stick-slip hunting between about -0.73 and +0.73 mm, a slip every ~0.75 s (mean |error|
-  over the last 2 s 0.68 mm) -- the remaining limit (a friction model in the target would be
-  the next step).
-  Without Coulomb/static friction and with a constant unknown force of 8 N the mean error over
-  the last second is 4 um (MPC3: 3.5 mm).
-* the identified paper trajectory (``scenarios/paper_identified.toml``): 44.7 mm against
-  MPC3's 43.4 mm. Its 4 Hz segment (123 mm at 4 Hz, several times the force the actuators
-  have) saturates both and dominates the RMSE (78 against 76 mm there); every other segment
-  is better here (1 Hz sine 2.4 against 8.2 mm).
-* noise figures: ``sigma_dp`` 0.02 N (0.5 N left a 4 Hz limit cycle of the d_p estimate on the
-  friction-free plant, +/-170 um); ``sigma_dv`` 3 N (paper scenario 0.3 N: 6.16 mm, 1 N: 5.64 mm,
-  10 N: 5.30 mm).
-* sensor noise (``hpea_analysis.study.noise``, seed 7; MPC3 reads the exact velocity, this
-  controller estimates it from the noisy position): position 10 um + 5 um encoder + 500 Pa:
-  RMSE 5.38 mm (MPC3 8.69), F_e total variation 133 N/s (noise-free 98; MPC3 37); 50 um +
-  10 um + 2000 Pa: 5.34 mm, 362 N/s (MPC3 40). With ``sigma_x = 5e-5`` m the filter trusts the
-  position less: noise-free 5.70 mm, under the two noises 5.70 / 5.66 mm at 95 / 144 N/s.
-  The default (1e-5 m) is for the paper's exact measurements; noisy sensors want the larger.
-
-QP, guard and counting
-----------------------
-The QP's variables, Hessian, bounds and rows are MPC3's (the targets and disturbances enter
-only its linear term ``c = F theta + f0`` with ``theta = [x_est, U_s, r_stack, u_prev]``):
-the same :class:`~hpea_analysis.control.qp.GuardedQP`, KKT certificate, fallbacks (shifted
-plan, hold), counters and :class:`~hpea_analysis.control.base.Controller` protocol, since
-:class:`OffsetFreeMPC` is an :class:`~hpea_analysis.control.mpc.MPC` whose sample runs
-:meth:`MPC.step` unchanged. MPC3's options (``rate_bounds``, ``soft_state_bounds``, solver
-settings) are accepted as overrides as for ``build_mpc("mpc3", ...)``.
+Our own controller, not one of the paper's: registered beside the four
+(:mod:`hpea_analysis.control.registry`) but not in :data:`~hpea_analysis.constants.CONTROLLER_NAMES`,
+so the paper's Table 2 and the report's comparisons stay the paper's. It removes MPC3's offset
+after a step (static friction) and its weak 4 Hz tracking (R1 on the absolute inputs) without
+retuning: the augmented model, the observer, the targets and the measurements are in
+docs/design.md, "The offset-free MPC".
 """
 
 from __future__ import annotations
@@ -131,7 +39,7 @@ _N_EST = len(STATE_NAMES)
 def augmented_model(base: LinearModel) -> LinearModel:
     """MPC3's model ``base`` (states ``[x_p, v, F_p]``) with the disturbances ``d_v`` (added to
     the forces of the velocity row, as F_e enters it) and ``d_p`` (added to F_p,d in the lag
-    row), both integrating (module docstring)."""
+    row), both integrating (docs/design.md, "The offset-free MPC")."""
     if tuple(base.state_names) != ("x_p", "v", "F_p") or tuple(base.input_names) != ("F_pd", "F_e"):
         raise MPCSettingsError(f"offset-free MPC needs MPC3's model, got states {base.state_names}, "
                                f"inputs {base.input_names}")
@@ -239,7 +147,7 @@ def _pad(a, n: int) -> np.ndarray:
 
 
 class OffsetFreeMPC(MPC):
-    """The offset-free MPC (module docstring); built by :func:`build_ofmpc`.
+    """The offset-free MPC (docs/design.md, "The offset-free MPC"); built by :func:`build_ofmpc`.
 
     An :class:`~hpea_analysis.control.mpc.MPC` whose model is MPC3's (``self.base_model``;
     ``self.model`` is the augmented one) and whose "state" read from an observation is the
@@ -350,7 +258,7 @@ class OffsetFreeMPC(MPC):
 
     def targets(self, obs, x_est) -> np.ndarray:
         """The input targets ``U_s`` ``(N nu)`` (model coordinates) for the reference preview of
-        ``obs`` and the estimate ``x_est`` (module docstring, "Target calculation")."""
+        ``obs`` and the estimate ``x_est`` (docs/design.md, "Target calculation and cost")."""
         N = self.horizon
         dv, dp = float(x_est[3]), float(x_est[4])
         if self._trajectory:

@@ -1,4 +1,4 @@
-"""Each controller's own settings (Table 1, Table 2, Section 4), and reading them from TOML.
+"""Each controller's own settings (Table 1, Table 2, Section 4) and their TOML tables.
 
 Every field carries its unit, its source and a one-line description in its dataclass metadata,
 as :class:`~hpea_analysis.params.Params` does, and is validated when the settings are made. A
@@ -16,38 +16,35 @@ a controller) and each controller's settings in a table named after it::
     [linear]              # LinearPDSettings
     K_Pc = 2500.0
 
-:func:`load_config` reads such a file into a :class:`RunConfig`. The former flat names
-(``Q_mpc1``, ``N_p``, ``Ts_linear``, ``kappa``, ...) are rejected with a one-line message
-naming the new place (:data:`hpea_analysis.params.MOVED`).
+:func:`hpea_analysis.control.config.load_config` reads such a file (above the registry, which
+knows every controller's settings class; this module knows only the built-in ones).
 """
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, fields
-from pathlib import Path
 from typing import Any, Mapping
 
 from hpea_analysis.constants import BACKENDS, FORMULATIONS
 from hpea_analysis.control.base import CONTROLLER_NAMES
 from hpea_analysis.params import (CHOICE, FINITE, NONNEG, POSINT, TABLE1, ParameterError, Params, _is_real, param_table,
-                                  check_field, check_period, param_field as _p, params_from_mapping,
-                                  read_toml)
+                                  check_field, check_period, param_field as _p)
 
 __all__ = ["MPC1Settings", "MPC2Settings", "MPC3Settings", "LinearPDSettings", "OFMPCSettings",
            "SETTINGS_CLASSES", "OWN_SETTINGS_CLASSES",
-           "RunConfig", "load_config", "config_from_mapping", "settings_from_mapping",
+           "settings_from_mapping",
            "settings_table", "default_settings_for", "model_for", "nominal_model_settings"]
 
 _CV_HAT = ("C_v_hat_factor", 0.8, "1", "Section 4", "model friction C_v_hat = factor * C_v")
 _ML_HAT = ("m_L_hat_factor", 1.0, "1", "choice", "model mass m_L_hat = factor * m_L (paper: exact)")
-#: The ``backend`` field of each MPC: the QP solver behind the guard (issue 14 item 3). TOML key
+#: The ``backend`` field of each MPC: the QP solver behind the guard. TOML key
 #: ``backend`` in the controller's table (``[mpc2] backend = "daqp"``), ``hpea simulate --solver``
 #: on the command line. Named ``backend`` (not ``solver``) because ``solver`` already names the
 #: PIQP settings of :class:`hpea_analysis.control.mpc.MPCSettings` and ``build_mpc(solver=...)``.
 _BACKEND = ("backend", BACKENDS[0], "-", "choice",
-            f"QP backend behind the guard, one of {', '.join(BACKENDS)} (issue 14)")
-#: The ``formulation`` field of each MPC (issue 14 item 5): the condensed (dense) QP, the sparse
+            f"QP backend behind the guard, one of {', '.join(BACKENDS)}")
+#: The ``formulation`` field of each MPC: the condensed (dense) QP, the sparse
 #: (stage-wise) one, or "auto" (sparse from a horizon per controller,
 #: :data:`hpea_analysis.control.mpc.AUTO_SPARSE_FROM_N_P`; condensed at Table 1's N_p = 15).
 _FORMULATION = ("formulation", FORMULATIONS[0], "-", "choice",
@@ -113,7 +110,7 @@ class MPC1Settings(_Settings):
     """MPC1 (Section 3.1): valves and F_e commanded directly, eqs. (14)-(17)."""
 
     table = "mpc1"
-    #: ``hpea tune`` search space (issue 16): field -> (lower, upper, scale), one per element of a
+    #: ``hpea tune`` search space: field -> (lower, upper, scale), one per element of a
     #: tuple field; scale "log" (a weight spanning decades), "linear" (holds Table 1's 0) or "int".
     #: N_p <= 15: MPC1's QP (5 N_p variables, dense) has p99 2.4-2.8 ms at N_p = 15 (README,
     #: `make bench`) and grows about as N_p^3, so N_p = 20 (x2.4) would exceed V18's 0.5 T_s = 5 ms.
@@ -227,7 +224,7 @@ class LinearPDSettings(_Settings):
 
 @dataclass(frozen=True)
 class OFMPCSettings(_Settings):
-    """Our offset-free MPC (issue 16 section 3; not one of the paper's controllers).
+    """Our offset-free MPC (not one of the paper's controllers).
 
     MPC3's model, weights and horizon (the paper's tuning: the same defaults as
     :class:`MPC3Settings`), augmented with two integrating disturbances estimated by a
@@ -343,53 +340,6 @@ def settings_from_mapping(cls: type, data: Mapping[str, Any], base=None, origin:
         return dataclasses.replace(base, **changes)
     except ParameterError as exc:
         raise ParameterError(f"{exc}{where}") from None
-
-
-@dataclass(frozen=True)
-class RunConfig:
-    """A parameter file read: the plant's :class:`Params` and each controller's settings."""
-
-    params: Params
-    settings: Mapping[str, Any]
-
-    def settings_for(self, name: str):
-        """The settings of controller ``name`` (its class's defaults when the file has no table)."""
-        return self.settings[name]
-
-
-def config_from_mapping(data: Mapping[str, Any], base: Params = TABLE1, origin: str = "",
-                        classes: Mapping[str, type] | None = None) -> RunConfig:
-    """Split a TOML document into the plant part and the controller tables, validate both."""
-    classes = dict(SETTINGS_CLASSES if classes is None else classes)
-    plant = {k: v for k, v in data.items() if k not in classes}
-    params = params_from_mapping(plant, base, origin)
-    settings = {}
-    for name, cls in classes.items():
-        table = data.get(name, {})
-        if not isinstance(table, Mapping):
-            raise ParameterError(f"{name} = {table!r}: expected a table [{name}] of settings"
-                                 + (f" in {origin}" if origin else ""))
-        s = settings_from_mapping(cls, table, origin=origin)
-        if hasattr(s, "check_against"):
-            s.check_against(params)
-        settings[name] = s
-    return RunConfig(params, settings)
-
-
-def load_config(path: str | Path | None = None, base: Params = TABLE1) -> RunConfig:
-    """Read a parameter file: plant fields and the ``[mpc1]``, ``[mpc2]``, ``[mpc3]``,
-    ``[linear]`` tables (and those of registered controllers with a settings class).
-
-    Raises
-    ------
-    ParameterError
-        Unreadable file, bad TOML, unknown key, a former flat name, wrong type, or a value out
-        of range; one line naming the table, the field and the value.
-    """
-    from hpea_analysis.control.registry import settings_classes
-
-    data = {} if path is None else read_toml(path, ParameterError, "parameter file")
-    return config_from_mapping(data, base, "" if path is None else str(path), settings_classes())
 
 
 def settings_table(settings) -> list[dict[str, Any]]:

@@ -1,5 +1,5 @@
 """The sparse (uncondensed, stage-wise) formulation of the MPC QPs, solved by PIQP's sparse
-interface behind the same guard (issue 14 item 5).
+interface behind the same guard.
 
 The condensed QP of :func:`hpea_analysis.control.mpc.condense` has ``N_p nu`` dense decision
 variables; an interior-point method factorizes its dense Hessian every iteration, so a sample

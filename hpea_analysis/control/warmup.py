@@ -1,4 +1,4 @@
-"""Compile and warm every kernel a closed loop calls before any timed loop (issue 12 item 5).
+"""Compile and warm every kernel a closed loop calls before any timed loop.
 
 In a fresh process the first call of a numba kernel compiles it (or loads it from the on-disk
 cache), and the first QP solve of a process pays the solver's own first-use costs. Inside a

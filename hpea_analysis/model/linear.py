@@ -178,7 +178,7 @@ def mpc3_model(p: Params = TABLE1, *, Ts: float, m_L_hat: float, C_v_hat: float,
                   ("F_pd", "F_e"), ("x_p",), np.zeros(3), np.zeros(2))
 
 
-# ============================================================================ extensions (issue 3)
+# ============================================================================ extensions
 #
 # Lambdified linearizations (fast, any operating point), the 16 valve-mode versions of
 # MPC1's model (Section 3.1), the full 8-state plant Jacobian (12) at any point, and an

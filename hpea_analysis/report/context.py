@@ -63,7 +63,7 @@ class ReportContext:
 
 def changed_settings(config) -> dict[str, Any]:
     """The controller settings of a parameter file (a
-    :class:`~hpea_analysis.control.settings.RunConfig`) that differ from their defaults, for
+    :class:`~hpea_analysis.control.config.RunConfig`) that differ from their defaults, for
     :attr:`ReportContext.settings`: ``{name: settings}`` over the paper's four controllers (Table
     1's) and our own (:data:`~hpea_analysis.control.settings.OWN_SETTINGS_CLASSES`)."""
     from hpea_analysis.constants import CONTROLLER_NAMES

@@ -1,4 +1,4 @@
-"""Parameterized families of paper-shaped reference trajectories (issue 17; "The physical limit").
+"""Parameterized families of paper-shaped reference trajectories ("The physical limit").
 
 Section 4 of the paper says only that its reference is "made up of step inputs, a 1 Hz sine
 wave, then a faster 4 Hz sine wave" and that it "led to multiple saturations of the valve

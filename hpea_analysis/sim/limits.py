@@ -1,4 +1,4 @@
-"""Sizes bounded before work starts: the memory and time one closed-loop run needs (issue 12).
+"""Sizes bounded before work starts: the memory and time one closed-loop run needs.
 
 :func:`estimate_run` estimates, from the run's length, the plant step, the controller period,
 its prediction horizon ``N_p`` and the output options, the records' memory, the timeseries

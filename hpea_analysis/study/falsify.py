@@ -146,7 +146,7 @@ def falsify_from_mapping(data: Mapping[str, Any], origin: str = "falsify",
     """A validated :class:`FalsifySpec` from a TOML document (errors name ``origin``)."""
     from hpea_analysis.analysis.requirements import load_requirements
     from hpea_analysis.control.registry import registered_names
-    from hpea_analysis.control.settings import load_config
+    from hpea_analysis.control.config import load_config
     from hpea_analysis.params import HPEAInputError
     from hpea_analysis.sim.family import FAMILY_PARAMETERS, FamilyError, TrajectoryFamily
 
@@ -669,7 +669,7 @@ def replay_counterexample(folder: str | Path, controller: str, requirement: str)
     ``(ClosedLoopResult, {requirement: robustness})``."""
     from hpea_analysis.analysis.requirements import requirements_from_mapping, robustness
     from hpea_analysis.control.registry import build
-    from hpea_analysis.control.settings import load_config
+    from hpea_analysis.control.config import load_config
     from hpea_analysis.model.plant import Plant
     from hpea_analysis.sim.loop import SimOptions, simulate
     from hpea_analysis.sim.scenarios import load_scenario

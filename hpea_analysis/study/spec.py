@@ -242,10 +242,10 @@ def header_fields(data: Mapping[str, Any], origin: str, keys, err) -> tuple[str,
 
 def config_and_controllers(data: Mapping[str, Any], folder: Path, err):
     """The ``params`` file (the nominal plant and the controllers' settings, read by
-    :func:`~hpea_analysis.control.settings.load_config`) and the ``controllers`` list (registry
+    :func:`~hpea_analysis.control.config.load_config`) and the ``controllers`` list (registry
     names, none repeated) shared by study and tuning files: ``(config, names, registered)``."""
     from hpea_analysis.control.registry import registered_names
-    from hpea_analysis.control.settings import load_config
+    from hpea_analysis.control.config import load_config
 
     ppath = data.get("params")
     if ppath is not None and not isinstance(ppath, str):

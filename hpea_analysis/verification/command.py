@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from hpea_analysis.checks import Verdict
-from hpea_analysis.control.settings import load_config
+from hpea_analysis.control.config import load_config
 from hpea_analysis.files import OutputPathError, canonical_json, check_output_dir, check_output_file, write_text
 from hpea_analysis.params import Params
 from hpea_analysis.verification.findings import Finding, load_findings

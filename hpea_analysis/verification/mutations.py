@@ -13,7 +13,8 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from hpea_analysis.control.settings import MPC2Settings, load_config
+from hpea_analysis.control.config import load_config
+from hpea_analysis.control.settings import MPC2Settings
 from hpea_analysis.params import TABLE1, Params
 
 __all__ = ["Mutation", "params_to_toml", "parameter_mutations", "settings_mutations",
