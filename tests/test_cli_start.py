@@ -254,3 +254,37 @@ def test_bench_options_equal_the_benchmark_own():
     bench = next(a for a in cli.build_parser()._actions
                  if isinstance(a, argparse._SubParsersAction)).choices["bench"]
     assert _options(bench) == _options(theirs)
+
+
+@pytest.mark.parametrize("entry", ["hpea_start", "package"])
+def test_ctrl_c_while_the_package_loads(entry):
+    # SIGINT as the import of the package's params module begins (under `import hpea_analysis`,
+    # before hpea_analysis.cli.main can catch anything). The console script's entry, hpea_start,
+    # imports the package inside its try: one line, 130. The package's own entry, as pip's
+    # script called it before, cannot: the KeyboardInterrupt escapes with a traceback.
+    call = ("import hpea_start\nrc = hpea_start.main()" if entry == "hpea_start"
+            else "from hpea_analysis.cli import main\nrc = main()")
+    proc = _python(f"""
+        import os, signal, sys
+        sys.argv = ["hpea", "--version"]
+        def hook(event, args):
+            if event == "import" and args[0] == "hpea_analysis.params":
+                os.kill(os.getpid(), signal.SIGINT)
+        sys.addaudithook(hook)
+""" + textwrap.indent(call, "        ") + """
+        sys.exit(rc)
+    """)
+    if entry == "hpea_start":
+        assert proc.returncode == 130 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+        assert proc.stderr.strip().splitlines() == [INTERRUPTED]
+    else:
+        assert proc.returncode != 130 and "KeyboardInterrupt" in proc.stderr
+
+
+def test_console_script_enters_through_hpea_start():
+    import hpea_start
+    from importlib import metadata
+
+    (ep,) = [e for e in metadata.entry_points(group="console_scripts") if e.name == "hpea"]
+    assert ep.value == "hpea_start:main"
+    assert (hpea_start.INTERRUPTED, hpea_start.EXIT_INTERRUPTED) == (INTERRUPTED, cli.EXIT_INTERRUPTED)
