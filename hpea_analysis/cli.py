@@ -47,9 +47,10 @@ _BENCH_DEFAULTS = {
 }
 
 
-def _add_cluster(p, folder: str) -> None:
-    """The options of a command that runs on Dask into a resumable folder."""
-    p.add_argument("--out", type=Path, required=True, metavar="DIR", help=folder)
+def _add_cluster(p, folder: str | None) -> None:
+    """The options of a command that runs on Dask (into a resumable folder, unless None)."""
+    if folder is not None:
+        p.add_argument("--out", type=Path, required=True, metavar="DIR", help=folder)
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="an existing Dask scheduler (default: an embedded LocalCluster)")
     p.add_argument("--workers", type=int, default=None, metavar="N",
@@ -221,12 +222,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "computed at)")
     rc.add_argument("--seed", type=int, default=0, help="which runs the sample takes (default 0)")
     rc.add_argument("--dry-run", action="store_true", help="compare only; record nothing")
-    rc.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                    help="an existing Dask scheduler (default: an embedded LocalCluster)")
-    rc.add_argument("--workers", type=int, default=None, metavar="N",
-                    help="worker processes of the embedded cluster (default: one per core)")
-    rc.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
-                    help="progress bar on stderr (default: on a terminal)")
+    _add_cluster(rc, None)
 
     v = sub.add_parser("verify", help="run the quick verification checks; exit 1 if any fails")
     _add_params(v)
