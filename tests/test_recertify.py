@@ -95,6 +95,15 @@ def test_a_changed_row_is_found_by_all_runs_and_missed_by_a_sample(old_study, cl
     assert not registry.exists()  # nothing recorded
 
 
+def test_nothing_to_compare_certifies_nothing(old_study, tmp_path):
+    # the store's rows are of OLD; asked to compare with another version, every study is skipped
+    registry = tmp_path / "code_equivalence.toml"
+    res = recertify([old_study], sample=1, as_version="fedcba9876543210", registry=registry, log=_quiet)
+    assert (res.compared, res.certified, res.written) == (0, False, False)
+    assert res.skipped == [(str(old_study[1]), "no stored run of this plan at code version fedcba9876543210")]
+    assert not registry.exists()
+
+
 def test_compare_rows_as_stored():
     nan_row = {"rmse_mm": math.nan, "seg": {"a": 1.0}, "error": "ValueError: x | Traceback line 12"}
     stored = json.loads(json.dumps({"rmse_mm": None, "rmse_mm_reason": "not a number", "seg": {"a": 1.0},

@@ -349,6 +349,10 @@ def cli_recertify(args) -> int:
         print(f"recertify: source {res.source} gives the rows of {res.behaves_as} on all "
               f"{res.compared} rerun runs: {where}")
         return 0
+    if res.compared == 0:
+        print(f"recertify: no stored run of code version {res.behaves_as} in these studies: nothing "
+              "compared, nothing recorded")
+        return 1
     print(f"recertify: source {res.source} does not give the rows of {res.behaves_as}: "
           f"{res.different} of {res.compared} rerun runs differ; nothing recorded (a change of "
           "behaviour: `make study` recomputes the studies)")
