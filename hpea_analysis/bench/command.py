@@ -95,10 +95,12 @@ def _f(v, nd=3):
 
 
 def _table(columns, rows) -> str:
-    cells = [[str(c) for c in columns]] + [[str(c) for c in r] for r in rows]
-    w = [max(len(r[i]) for r in cells) for i in range(len(columns))]
-    line = lambda r: "  ".join(c.rjust(w[i]) if i else c.ljust(w[i]) for i, c in enumerate(r))  # noqa: E731
-    return "\n".join([line(cells[0]), "  ".join("-" * x for x in w)] + [line(r) for r in cells[1:]])
+    """A plain-text table (tabulate's "simple"): the first column left-aligned, the rest right."""
+    from tabulate import tabulate
+
+    return tabulate([[str(c) for c in r] for r in rows], headers=[str(c) for c in columns],
+                    tablefmt="simple", colalign=("left",) + ("right",) * (len(columns) - 1),
+                    disable_numparse=True)
 
 
 def print_report(doc: dict) -> None:
