@@ -14,14 +14,15 @@ INTERRUPTED = "hpea: interrupted (no partial file written)"
 EXIT_INTERRUPTED = 130
 
 
-def main() -> int:
-    """Import the command line and run it; Ctrl-C during the import is one line and 130."""
+def main(argv=None) -> int:
+    """Import the command line and run it on ``argv`` (None: this process's arguments, as
+    :func:`hpea_analysis.cli.main`); Ctrl-C during the import is one line and 130."""
     try:
         from hpea_analysis.cli import main as hpea_main
     except KeyboardInterrupt:
         print(INTERRUPTED, file=sys.stderr)
         return EXIT_INTERRUPTED
-    return hpea_main()
+    return hpea_main(argv)
 
 
 if __name__ == "__main__":

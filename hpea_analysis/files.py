@@ -54,7 +54,7 @@ from hpea_analysis.params import HPEAInputError
 
 __all__ = ["OutputPathError", "REASON_SUFFIX", "NONFINITE_REASONS", "json_clean", "canonical_json",
            "write_json", "write_text", "write_bytes", "AtomicGroup", "check_output_file",
-           "check_output_dir", "temp_files"]
+           "check_output_dir", "temp_files", "toml_value"]
 
 #: Suffix of the sibling key that gives the reason a dict member is ``null`` (non-finite).
 REASON_SUFFIX = "_reason"
@@ -338,3 +338,13 @@ def check_output_dir(path: Path, what: str) -> Path:
         raise OutputPathError(f"{what} {str(path)!r}: {str(parent)!r} is a file, expected a folder")
     _probe_writable(parent, what, path)
     return path
+
+
+def toml_value(v) -> str:
+    """``v`` as one TOML value on one line: tomli-w's literal for a scalar (strings escaped,
+    ``nan``, ``inf``), an array inline (tomli-w would spread it over one line per element)."""
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    import tomli_w
+
+    return tomli_w.dumps({"v": v}).split(" = ", 1)[1].rstrip("\n")

@@ -44,6 +44,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from hpea_analysis.files import toml_value
 from hpea_analysis.analysis import metrics
 from hpea_analysis.constants import CONTROLLER_NAMES
 from hpea_analysis.params import TABLE1, Params
@@ -718,22 +719,10 @@ def load_shipped(root=None) -> dict:
             "scenario_path": paths["scenario_path"]}
 
 
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        return repr(v) if math.isfinite(v) else ('nan' if math.isnan(v) else ('inf' if v > 0 else '-inf'))
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(f"no TOML form for {v!r}")
 
 
 def _table(lines: list, header: str, d: Mapping) -> None:
-    lines += ["", header] + [f"{k} = {_toml_value(v)}" for k, v in d.items() if v is not None]
+    lines += ["", header] + [f"{k} = {toml_value(v)}" for k, v in d.items() if v is not None]
 
 
 def _member_row(ev: Evaluation) -> dict:

@@ -8,12 +8,12 @@ from __future__ import annotations
 import contextlib
 import io
 import json
-import math
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
 from hpea_analysis.control.config import load_config
+from hpea_analysis.files import toml_value
 from hpea_analysis.control.settings import MPC2Settings
 from hpea_analysis.params import TABLE1, Params
 
@@ -40,29 +40,13 @@ class Mutation:
     stage: str = "load"
 
 
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {v!r} as a TOML value")
 
 
 def params_to_toml(p: Params) -> str:
     """A complete parameter file: every field of ``p`` as ``name = value`` (SI units)."""
     lines = ["# every field of the parameter set (SI units)"]
     for f in fields(p):
-        lines.append(f"{f.name} = {_toml_value(getattr(p, f.name))}")
+        lines.append(f"{f.name} = {toml_value(getattr(p, f.name))}")
     return "\n".join(lines) + "\n"
 
 
@@ -119,8 +103,8 @@ def parameter_mutations(p: Params = TABLE1) -> list[Mutation]:
 
     for f in fields(p):
         for v, vals in _field_cases(f, getattr(p, f.name)):
-            out.append(Mutation("params", f"{f.name} = {_toml_value(v)}", (f.name,) + vals,
-                                with_line(f.name, _toml_value(v))))
+            out.append(Mutation("params", f"{f.name} = {toml_value(v)}", (f.name,) + vals,
+                                with_line(f.name, toml_value(v))))
     # cross-field conditions
     out.append(Mutation("params", "P_s = P_atm", ("P_s", repr(float(p.P_atm))),
                         with_line("P_s", repr(float(p.P_atm)))))
@@ -131,7 +115,7 @@ def parameter_mutations(p: Params = TABLE1) -> list[Mutation]:
     s2 = MPC2Settings()
     du = [abs(s2.du_min[0])] + list(s2.du_min[1:])
     out.append(Mutation("params", "[mpc2] du_min > 0", ("du_min",),
-                        base + f"\n[mpc2]\ndu_min = {_toml_value([float(x) for x in du])}\n"))
+                        base + f"\n[mpc2]\ndu_min = {toml_value([float(x) for x in du])}\n"))
     unstable = 0.5 * p.dt_plant / STABILITY_LIMIT[p.integrator]
     out.append(Mutation("params", "tau_v below the integrator's stability limit",
                         ("tau_v", repr(unstable), "unstable"), with_line("tau_v", repr(unstable))))
@@ -185,9 +169,9 @@ def settings_mutations(p: Params = TABLE1, base: str | None = None) -> list[Muta
         defaults = cls()
         for f in fields(cls):
             for v, vals in _field_cases(f, getattr(defaults, f.name)):
-                out.append(Mutation("params", f"[{table}] {f.name} = {_toml_value(v)}",
+                out.append(Mutation("params", f"[{table}] {f.name} = {toml_value(v)}",
                                     (f"[{table}]", f.name) + vals,
-                                    base + f"\n[{table}]\n{f.name} = {_toml_value(v)}\n"))
+                                    base + f"\n[{table}]\n{f.name} = {toml_value(v)}\n"))
         bad_ts = defaults.Ts + 0.3 * p.dt_plant
         out.append(Mutation("params", f"[{table}] Ts not a multiple of dt_plant",
                             (f"[{table}]", "Ts", repr(bad_ts)), base + f"\n[{table}]\nTs = {bad_ts!r}\n"))
@@ -203,13 +187,13 @@ def _scenario_text(mapping: dict) -> str:
     lines = []
     for k, v in mapping.items():
         if k != "segment":
-            lines.append(f"{k} = {_toml_value(v)}")
+            lines.append(f"{k} = {toml_value(v)}")
     seg = mapping.get("segment")
     if isinstance(seg, list) and seg and all(isinstance(s, dict) for s in seg):
         for s in seg:
-            lines += ["", "[[segment]]"] + [f"{k} = {_toml_value(v)}" for k, v in s.items()]
+            lines += ["", "[[segment]]"] + [f"{k} = {toml_value(v)}" for k, v in s.items()]
     elif "segment" in mapping:
-        lines.append(f"segment = {_toml_value(seg)}")
+        lines.append(f"segment = {toml_value(seg)}")
     return "\n".join(lines) + "\n"
 
 
@@ -246,7 +230,7 @@ def scenario_mutations() -> list[Mutation]:
             if key in ("duration_s", "frequency_hz"):
                 bad += [(0.0, "0.0"), (-1.0, "-1.0")]
             for v, rep in bad:
-                out.append(Mutation("scenario", f"{where} {key} = {_toml_value(v)}", (where, key, rep),
+                out.append(Mutation("scenario", f"{where} {key} = {toml_value(v)}", (where, key, rep),
                                     mutated(lambda m, i=i, key=key, v=v: m["segment"][i].__setitem__(key, v))))
             out.append(Mutation("scenario", f"{where} without {key}", (where, f"missing '{key}'"),
                                 mutated(lambda m, i=i, key=key: m["segment"][i].pop(key))))
@@ -260,7 +244,7 @@ def scenario_mutations() -> list[Mutation]:
         out.append(Mutation("scenario", f"{where} without type", (where, "missing 'type'"),
                             mutated(lambda m, i=i: m["segment"][i].pop("type"))))
     for v, rep in ((float("nan"), "nan"), (float("inf"), "inf"), ("zero", "'zero'"), (True, "True")):
-        out.append(Mutation("scenario", f"start_m = {_toml_value(v)}", ("start_m", rep),
+        out.append(Mutation("scenario", f"start_m = {toml_value(v)}", ("start_m", rep),
                             mutated(lambda m, v=v: m.__setitem__("start_m", v))))
     out.append(Mutation("scenario", "name = 3", ("name = 3",), mutated(lambda m: m.__setitem__("name", 3))))
     out.append(Mutation("scenario", "unknown top-level key", ("unknown key 'colour'",),
@@ -376,7 +360,7 @@ def installed_command():
     from importlib.metadata import entry_points
 
     eps = [ep for ep in entry_points(group="console_scripts", name="hpea")
-           if ep.value.split(":")[0].split(".")[0] == "hpea_analysis"]
+           if ep.dist is not None and ep.dist.metadata["Name"] == "hpea-analysis"]
     if not eps:
         raise RuntimeError("the `hpea` command is not installed (pip install -e .)")
     return eps[0].load()
