@@ -230,9 +230,11 @@ def test_section_renders_on_the_shipped_small_study(tmp_path):
     from hpea_analysis.report.sections.study import study_section
 
     small = ROOT / "studies" / "small"
-    ctx = ReportContext()
-    # the paper-scenario column reads the report's cached Table 2 summaries (here: Table 2's own)
+    # a report that builds Table 2: its paper-scenario column is Table 2's records (here the
+    # paper's own Table 2, standing in for the runs; no run is made)
+    ctx = ReportContext(sections=("table2", "study"))
     ctx.cache["closed_loop_summaries"] = {c: dict(v, air_mass_g=v["air_g"]) for c, v in PAPER.items()}
+    ctx.cache["closed_loop_runs"] = {}
     sec = study_section(ctx, folders=[small], tuning_roots=[tmp_path])
     md = render_markdown([sec])
     assert md.index("Do the paper's conclusions hold? (reduction") < md.index("**Study `small`**")
@@ -246,6 +248,21 @@ def test_section_renders_on_the_shipped_small_study(tmp_path):
     assert "not enough cases: n = 12 < 200" in md
     assert "Saturation region of `small`" in md
     assert math.isfinite(sec.results["studies"]["small"]["mpc3_beats"]["linear"]["fraction"])
+
+
+def test_section_without_table2_reads_no_runs(tmp_path):
+    """A report without Table 2 has no paper-scenario column, whatever another builder left in
+    the context: the study section reads Table 2's records only when Table 2 is built."""
+    from hpea_analysis.report import ReportContext
+    from hpea_analysis.report.sections.study import study_section
+
+    ctx = ReportContext(sections=("study",))
+    ctx.cache["closed_loop_summaries"] = {c: dict(v, air_mass_g=v["air_g"]) for c, v in PAPER.items()}
+    sec = study_section(ctx, folders=[ROOT / "studies" / "small"], tuning_roots=[tmp_path])
+    paper = next(c for c in sec.results["conclusions"]["columns"] if c["key"] == "paper")
+    assert paper["missing"] == "the Table 2 runs are not part of this report"
+    assert sec.results["conclusions"]["rows"][0]["cells"]["paper"]["verdict"] == "not run"
+    assert "closed_loop_runs" not in ctx.cache
 
 
 def test_section_with_a_study_large_enough_for_a_sensitivity(tmp_path):

@@ -47,12 +47,21 @@ class ReportContext:
     #: Controller settings of the parameter file that differ from Table 1's ({name: settings});
     #: the Table 2 runs use them, the verification of the paper's design does not.
     settings: Mapping[str, Any] = field(default_factory=dict)
+    #: The keys of the sections this report builds (set by
+    #: :func:`~hpea_analysis.report.render.build_report`; empty for a builder called alone). A
+    #: builder that uses what another section shows asks :meth:`builds` first, then computes it
+    #: through :mod:`hpea_analysis.report.runs`: nothing depends on the order sections are built in.
+    sections: tuple[str, ...] = ()
 
     def settings_for(self, name: str):
         """The settings Table 2's run of controller ``name`` uses."""
         from hpea_analysis.control.settings import default_settings_for
 
         return self.settings.get(name) or default_settings_for(name)
+
+    def builds(self, key: str) -> bool:
+        """Whether section ``key`` is part of this report."""
+        return key in self.sections
 
     def get(self, key: str, compute: Callable[[], Any]):
         """Compute ``key`` once per report."""

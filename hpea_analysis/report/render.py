@@ -83,6 +83,7 @@ def build_report(ctx: ReportContext, builders=None) -> list[Section]:
     order = ([b for b in builders if b[0] not in BUILD_LAST]
              + [b for k in BUILD_LAST for b in builders if b[0] == k])
     built: list[Section] = []
+    ctx.sections = tuple(k for k, _ in builders)
     ctx.cache["sections"] = built
     t_all = time.perf_counter()
     bar = ctx.progress.stage("report", total=len(order))

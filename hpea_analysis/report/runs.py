@@ -18,7 +18,8 @@ from hpea_analysis.sim.loop import ClosedLoopResult, SimOptions, run
 from hpea_analysis.sim.scenarios import Scenario, Segment, load_scenario, paper_scenario
 
 __all__ = ["QUICK_TIME_SCALE", "OFMPC", "LIMIT_STEP_M", "LIMIT_HOLD_S", "LIMIT_TAIL_S", "limit_step_scenario",
-           "identified_scenario", "report_scenario", "closed_loop_runs", "own_settings", "own_runs",
+           "identified_scenario", "report_scenario", "closed_loop_runs", "closed_loop_summaries",
+           "own_settings", "own_runs",
            "own_limit_runs", "sensitivity_scenario", "sensitivity_runs"]
 
 #: A quick report (``ctx.quick``) runs the scenario with every duration multiplied by this.
@@ -75,6 +76,14 @@ def closed_loop_runs(ctx) -> dict[str, ClosedLoopResult]:
         return out
 
     return ctx.get("closed_loop_runs", compute)
+
+
+def closed_loop_summaries(ctx) -> dict[str, dict]:
+    """Table 2's record of each of :func:`closed_loop_runs`
+    (:func:`hpea_analysis.analysis.metrics.summary`), computed once per report."""
+    from hpea_analysis.analysis.metrics import summary
+
+    return ctx.get("closed_loop_summaries", lambda: {n: summary(r) for n, r in closed_loop_runs(ctx).items()})
 
 
 def own_settings(ctx, name: str = OFMPC):

@@ -33,9 +33,9 @@ from hpea_analysis.control.settings import LinearPDSettings, MPC2Settings, MPC3S
 from hpea_analysis.report.blocks import Bullets, Figure, Section, Table, Text
 from hpea_analysis.report.labels import COLOR, LABEL, LINESTYLE, OFMPC, OFMPC_LABEL
 from hpea_analysis.report.limits import report_limit
-from hpea_analysis.report.runs import (LIMIT_TAIL_S, closed_loop_runs, identified_scenario, limit_step_scenario,
-                                       own_limit_runs, own_runs, report_scenario, sensitivity_runs,
-                                       sensitivity_scenario)
+from hpea_analysis.report.runs import (LIMIT_TAIL_S, closed_loop_runs, closed_loop_summaries, identified_scenario,
+                                       limit_step_scenario, own_limit_runs, own_runs, report_scenario,
+                                       sensitivity_runs, sensitivity_scenario)
 from hpea_analysis.control.registry import CONTROLLER_NAMES
 from hpea_analysis.sim.scenarios import paper_scenario
 from hpea_analysis.verification.measurers import OFMPC_GOAL_REDUCTION_PCT, OFMPC_MEDIAN_MS_MAX
@@ -51,7 +51,7 @@ def _runs(ctx):
 
 
 def _summaries(ctx) -> dict[str, dict]:
-    return ctx.get("closed_loop_summaries", lambda: {n: M.summary(r) for n, r in _runs(ctx).items()})
+    return closed_loop_summaries(ctx)
 
 
 def _studies(ctx) -> CL.StudyRuns:

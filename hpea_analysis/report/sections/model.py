@@ -20,6 +20,7 @@ from hpea_analysis.report.blocks import Bullets, Figure, Math, Section, Table, T
 from hpea_analysis.report.context import ReportContext
 from hpea_analysis.report.labels import LABEL
 from hpea_analysis.report.provenance import git_describe, package_versions
+from hpea_analysis.report.runs import closed_loop_summaries
 from hpea_analysis.report.sections.reproducibility import report_inputs
 
 __all__ = ["parameters_section", "modelling_section", "derivation_section",
@@ -373,7 +374,7 @@ def summary_section(ctx: ReportContext, sections: list[Section]) -> Section:
     n_pass = sum(c.passed for c in checks)
     findings = [f for s in sections for f in s.results.get("findings", [])]
     res = {s.key: s.results for s in sections}
-    t2s = ctx.cache.get("closed_loop_summaries") or {}
+    t2s = closed_loop_summaries(ctx) if ctx.builds("table2") else {}
     from hpea_analysis.constants import MPC_NAMES
 
     if all(n in t2s for n in MPC_NAMES):

@@ -2,8 +2,8 @@
 
 First the consolidated table of :func:`hpea_analysis.study.conclusions.conclusions`: a row per
 conclusion of the paper (its ranking, MPC3 best, the abstract's claims, reduced energy
-consumption), a column per setting: the paper scenario (the report's Table 2 runs, taken from
-the report context's cache, never rerun), the trajectory family and its saturation region (the
+consumption), a column per setting: the paper scenario (the report's Table 2 runs, when Table 2
+is part of the report: the same runs, made once), the trajectory family and its saturation region (the
 study ``trajectory_family``), uncertainty (``monte_carlo``, else ``small``) and equal tuning (a
 tuning folder's ``tuning.json``); then P(MPC3 beats X) with its intervals and the sensitivity
 bars as figures.
@@ -34,6 +34,7 @@ from hpea_analysis.control.registry import OWN_CONTROLLERS
 from hpea_analysis.report.blocks import Bullets, Figure, Section, Table, Text
 from hpea_analysis.report.folders import load_summary, study_folders, study_stale, tuning_folders, tuning_stale
 from hpea_analysis.report.labels import COLOR, LABEL, OFMPC, OFMPC_LABEL
+from hpea_analysis.report.runs import closed_loop_runs, closed_loop_summaries, report_scenario
 from hpea_analysis.study.cases import complete_cases
 from hpea_analysis.study.conclusions import cell_text, conclusions, paper_case, tuning_cases
 from hpea_analysis.study.judge import distribution, wilson_interval
@@ -193,11 +194,8 @@ def _sensitivity_figure(s: dict):
 
 def _inputs(ctx, studies: dict, tunings: dict) -> dict:
     inputs: dict = {}
-    summ = ctx.cache.get("closed_loop_summaries")
-    if summ:
-        case = paper_case(summ, ctx.cache.get("closed_loop_runs"))
-        from hpea_analysis.report.runs import report_scenario
-
+    if ctx.builds("table2"):
+        case = paper_case(closed_loop_summaries(ctx), closed_loop_runs(ctx))
         inputs["paper"] = {"cases": [case], "source": f"the report's Table 2 runs on scenario "
                                                       f"`{report_scenario(ctx).name}` (section Table 2)"}
     else:
