@@ -101,6 +101,36 @@ def _bench_arguments(ap) -> None:
     ap.add_argument("--fail-on-goals", action="store_true", help="exit 1 when a goal is not met")
 
 
+def _probe_parsers(b) -> None:
+    """``hpea bench PROBE``: the probes of :mod:`hpea_analysis.bench.probes` (the same names as
+    its ``PROBES``), each with its options; without a probe, the full benchmark."""
+    probes = b.add_subparsers(dest="probe", metavar="PROBE", required=False,
+                              title="probes (one question each; printed, nothing written)")
+
+    def probe(name, help_):
+        p = probes.add_parser(name, help=help_, description=help_)
+        p.add_argument("--json", action="store_true", help="print the probe's document as JSON only")
+        return p
+
+    p = probe("plant", "plant steps per second on one core, against the goal of 1,000,000")
+    p.add_argument("--steps", type=int, default=200_000, help="steps per run (default 200000)")
+    p.add_argument("--repeats", type=int, default=7, help="runs; the median counts (default 7)")
+    p = probe("forms", "per-sample controller time against the horizon, condensed against sparse, "
+                       "interleaved round by round")
+    p.add_argument("--horizons", default="15,30,60,120", help="N_p values (default 15,30,60,120)")
+    p.add_argument("--controllers", default="mpc1,mpc2,mpc3", help="MPCs (default mpc1,mpc2,mpc3)")
+    p.add_argument("--rounds", type=int, default=3, help="interleaved rounds (default 3)")
+    p = probe("plan", "a study's planning cost per case: the reference plan against the fast plan, "
+                      "interleaved")
+    p.add_argument("--spec", type=Path, default=Path("studies/monte_carlo.toml"), metavar="STUDY.toml",
+                   help="the study planned (default studies/monte_carlo.toml)")
+    p.add_argument("--cases", type=int, default=500, help="cases planned per round (default 500)")
+    p.add_argument("--rounds", type=int, default=3, help="interleaved rounds (default 3)")
+    p = probe("conditioning", "MPC1's condensed Hessian, exact changes of variables, and its recorded "
+                              "QPs per form and backend")
+    p.add_argument("--samples", type=int, default=300, help="recorded QPs replayed (default 300)")
+
+
 def _name_list(text: str) -> list[str]:
     """``"a,b"`` -> ``["a", "b"]``; ``"none"`` (or nothing) -> ``[]``. The names are checked
     where they are defined, when the command runs."""
@@ -170,8 +200,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "and add them to result.json")
 
     b = sub.add_parser("bench", help="controller speed and closed-loop throughput against the paper "
-                       "and peers; writes reports/bench.json")
+                       "and peers; writes reports/bench.json (or one focused probe: hpea bench PROBE)")
     _bench_arguments(b)
+    _probe_parsers(b)
 
     i = sub.add_parser("identify", help="identify the paper's trajectory from its Table 2 linear "
                        "figures; writes scenarios/ and studies/ files under --out")

@@ -253,7 +253,9 @@ def test_bench_options_equal_the_benchmark_own():
     assert _options(ours) == _options(theirs)
     bench = next(a for a in cli.build_parser()._actions
                  if isinstance(a, argparse._SubParsersAction)).choices["bench"]
-    assert _options(bench) == _options(theirs)
+    # the same options, then the probes (hpea bench PROBE, tests/test_bench_probes.py)
+    assert _options(bench)[:-1] == _options(theirs)
+    assert _options(bench)[-1][1:3] == ("probe", "_SubParsersAction")
 
 
 @pytest.mark.parametrize("entry", ["hpea_start", "package"])

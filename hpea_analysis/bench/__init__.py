@@ -21,6 +21,8 @@ Modules, by job:
   machine information, the in-report measurement, reading ``bench.json``.
 * :mod:`~hpea_analysis.bench.tables`: rows of text shared by the CLI and the report.
 * :mod:`~hpea_analysis.bench.command`: ``hpea bench`` / ``make bench``.
+* :mod:`~hpea_analysis.bench.probes`: ``hpea bench PROBE``, one focused question each (the plant
+  alone, condensed against sparse, the planning cost, MPC1's conditioning).
 
 What is measured (``make bench`` runs :func:`~hpea_analysis.bench.run.run_benchmark` in full
 through ``hpea bench``, the report a short version of it,

@@ -5,7 +5,7 @@ Run: hpea bench [--out reports/bench.json] [--samples N] [--peer-samples N]
      [--peers piqp_dense,piqp_sparse,daqp,osqp,cvxpy|none] [--controllers mpc1,...] [--no-plant]
      [--horizons 15,30,60,120|none] [--horizon-duration S] [--horizon-rounds N] [--study-cases N] [--study-rounds N]
      [--sched auto|fifo|normal] [--fail-on-goals]
-(``benchmarks/run.py`` takes the same options.)
+One focused probe instead: ``hpea bench PROBE`` (:mod:`hpea_analysis.bench.probes`).
 
 For each controller (MPC1, MPC2, MPC3, linear) on the paper-like scenario:
 
@@ -221,7 +221,7 @@ def findings(doc: dict) -> list[str]:
 
 
 def add_arguments(ap) -> None:
-    """The options of ``hpea bench`` (and ``benchmarks/run.py``)."""
+    """The options of ``hpea bench``."""
     ap.add_argument("--out", type=Path, default=None,
                     help="bench document to write (default $HPEA_BENCH_JSON, else reports/bench.json, "
                          "where `hpea report` with its default --out reads it)")
@@ -282,7 +282,12 @@ def _horizons(text: str) -> tuple[int, ...]:
 
 
 def cli_bench(args) -> int:
-    """Run the benchmark, print its tables, write the document; the exit status as documented."""
+    """Run the benchmark, print its tables, write the document; the exit status as documented.
+    With a probe (``hpea bench PROBE``), that probe alone (:mod:`hpea_analysis.bench.probes`)."""
+    if getattr(args, "probe", None):
+        from hpea_analysis.bench.probes import cli_probe
+
+        return cli_probe(args)
     peers = () if args.peers.strip() in ("", "none") else _names(args.peers, PEER_NAMES, "peer")
     ctrls = _names(args.controllers, CONTROLLERS, "controller")
     if not ctrls:

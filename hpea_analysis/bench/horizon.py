@@ -42,7 +42,7 @@ GOAL_HORIZONS = (15, 120)
 GROWTH_DURATION_S = 0.1
 #: Interleaved rounds of the growth stage. One run of 10 samples per horizon gave MPC3 10.1x in a
 #: `hpea bench` run beside `make fuzz` (session 7) where three interleaved rounds of
-#: ``benchmarks/sparse_horizon.py`` gave 6.6x: a single short run is at the mercy of the load.
+#: ``hpea bench forms`` gave 6.6x: a single short run is at the mercy of the load.
 GROWTH_ROUNDS = 3
 
 

@@ -1,4 +1,4 @@
-"""The plant alone: steps per second on one core (as ``benchmarks/plant_throughput.py`` measures it)."""
+"""The plant alone: steps per second on one core (``hpea bench plant`` prints it)."""
 
 from __future__ import annotations
 
