@@ -1,6 +1,6 @@
-"""A hash of some of the package's source files: what the study's code version
-(:func:`hpea_analysis.study.plan.code_version`) and the numba cache's stamp
-(:mod:`hpea_analysis._numba_cache`) are made of; and the record of source hashes certified to
+"""Hashes of the package's files, in one byte layout (:func:`hash_files`): the study's code
+version (:func:`hpea_analysis.study.plan.code_version`), the numba cache's stamp
+(:mod:`hpea_analysis._numba_cache`), the report's code hash and its warm-report key; and the record of source hashes certified to
 behave as an older version (:func:`behaves_as`), so that a refactor does not orphan the studies."""
 
 from __future__ import annotations
@@ -9,13 +9,24 @@ import hashlib
 import tomllib
 from pathlib import Path
 
-__all__ = ["PACKAGE", "EQUIVALENCE", "source_hash", "behaves_as", "equivalence_entries"]
+__all__ = ["PACKAGE", "EQUIVALENCE", "hash_files", "source_hash", "behaves_as", "equivalence_entries"]
 
 #: The package's folder.
 PACKAGE = Path(__file__).resolve().parent
 #: Source hashes of the result code certified (``hpea recertify``) to give the rows of an
 #: older code version: a list of ``[[equivalent]]`` tables (``source``, ``behaves_as``, ...).
 EQUIVALENCE = PACKAGE / "data" / "code_equivalence.toml"
+
+
+def hash_files(h, files, base: Path) -> None:
+    """Feed the hash ``h`` each of ``files`` in the order given: its path relative to ``base``,
+    then its bytes (read in 1 MiB chunks). The one layout of every hash here: the study code
+    versions certified in :data:`EQUIVALENCE` depend on it, so it does not change."""
+    for f in files:
+        h.update(str(Path(f).relative_to(base)).encode())
+        with open(f, "rb") as fh:
+            for chunk in iter(lambda: fh.read(1 << 20), b""):
+                h.update(chunk)
 
 
 def source_hash(sources, package: Path = PACKAGE) -> str:
@@ -25,10 +36,7 @@ def source_hash(sources, package: Path = PACKAGE) -> str:
     h = hashlib.sha256()
     for rel in sources:
         p = package / rel
-        files = sorted(p.rglob("*.py")) if p.is_dir() else ([p] if p.exists() else [])
-        for f in files:
-            h.update(str(f.relative_to(package)).encode())
-            h.update(f.read_bytes())
+        hash_files(h, sorted(p.rglob("*.py")) if p.is_dir() else ([p] if p.exists() else []), package)
     return h.hexdigest()[:16]
 
 

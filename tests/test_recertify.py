@@ -155,3 +155,24 @@ def test_cli_default_sample_is_the_modules():
     from hpea_analysis.cli import build_parser
 
     assert build_parser().parse_args(["recertify"]).sample == DEFAULT_SAMPLE
+
+
+def test_one_hash_layout_for_the_package_hashes(tmp_path):
+    """source_hash, the report's code hash and the warm report's key share
+    _sources.hash_files's layout: each file's relative path, then its bytes, in sorted order
+    (the layout the certified study versions were made with, so it is pinned here by hand)."""
+    import hashlib
+
+    from hpea_analysis._sources import PACKAGE, source_hash
+    from hpea_analysis.report.sections.reproducibility import code_hash
+
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "a.py").write_bytes(b"A = 1\n")
+    (tmp_path / "sub" / "b.py").write_bytes(b"B = 2\n")
+    (tmp_path / "notes.txt").write_bytes(b"not a source\n")
+    by_hand = hashlib.sha256(b"a.py" + b"A = 1\n" + b"sub/b.py" + b"B = 2\n").hexdigest()[:16]
+    assert source_hash(["."], tmp_path) == by_hand
+    assert source_hash(["sub", "a.py", "missing.py"], tmp_path) == hashlib.sha256(
+        b"sub/b.py" + b"B = 2\n" + b"a.py" + b"A = 1\n").hexdigest()[:16]
+    # the report's code hash is the source hash of the whole installed package
+    assert code_hash() == source_hash(["."], PACKAGE)

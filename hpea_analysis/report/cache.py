@@ -20,6 +20,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Callable
 
+from hpea_analysis._sources import hash_files
 from hpea_analysis.report.blocks import Figure, Section, Text
 
 __all__ = ["CACHE_DIR", "report_key", "cached_report", "input_folders"]
@@ -43,14 +44,11 @@ def input_folders() -> list[Path]:
 
 
 def _hash_tree(h, root: Path) -> None:
-    for f in sorted(root.rglob("*")):
-        if f.is_file() and "__pycache__" not in f.parts and not f.name.endswith(_SKIP_SUFFIXES) \
-                and CACHE_DIR not in f.relative_to(root).parts:
-            h.update(str(f.relative_to(root)).encode() + b"\0")
-            with open(f, "rb") as fh:
-                for chunk in iter(lambda: fh.read(1 << 20), b""):
-                    h.update(chunk)
-            h.update(b"\0")
+    """Every input file below ``root`` (no bytecode, journal or cache), in
+    :func:`~hpea_analysis._sources.hash_files`'s layout."""
+    hash_files(h, [f for f in sorted(root.rglob("*"))
+                   if f.is_file() and "__pycache__" not in f.parts and not f.name.endswith(_SKIP_SUFFIXES)
+                   and CACHE_DIR not in f.relative_to(root).parts], root)
 
 
 def report_key(ctx, folders=None, variant: str = "report") -> str:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hpea_analysis._sources import source_hash
 from hpea_analysis.checks import CheckResult
 from hpea_analysis.params import params_hash
 from hpea_analysis.report.blocks import Section, Table, Text
@@ -31,15 +32,10 @@ NOT_COMPARABLE = "not comparable"
 
 
 def code_hash() -> str:
-    """SHA-256 over every ``.py`` file of the installed package (relative path and bytes, in
-    sorted order): unlike ``git describe``, it changes with uncommitted edits."""
-    root = Path(__file__).resolve().parents[2]
-    h = hashlib.sha256()
-    for path in sorted(root.rglob("*.py")):
-        h.update(path.relative_to(root).as_posix().encode())
-        h.update(b"\0")
-        h.update(path.read_bytes())
-    return h.hexdigest()
+    """The source hash (:func:`~hpea_analysis._sources.source_hash`, 16 hex digits) of every
+    ``.py`` file of the installed package: unlike ``git describe``, it changes with uncommitted
+    edits."""
+    return source_hash(["."])
 
 
 def bench_hash(ctx: ReportContext) -> str | None:
