@@ -14,9 +14,12 @@ import numpy as np
 __all__ = ["fmt_figure"]
 
 
-def fmt_figure(v) -> str:
-    """A figure as the report tables print it: 4 significant digits in [1e-3, 1e6), else
-    scientific with 3 decimals; ``"0"`` for zero; lists element by element."""
+def fmt_figure(v, missing: str | None = None) -> str:
+    """A figure as the report tables and ``hpea bench`` print it: 4 significant digits in
+    [1e-3, 1e6), else scientific with 3 decimals; ``"0"`` for zero; lists element by element.
+    With ``missing`` (e.g. ``"n/a"``), None and a non-finite figure print as that text."""
+    if missing is not None and (v is None or (isinstance(v, (float, np.floating)) and not math.isfinite(v))):
+        return missing
     if isinstance(v, bool) or v is None:
         return str(v)
     if isinstance(v, (float, np.floating)):
@@ -28,6 +31,6 @@ def fmt_figure(v) -> str:
         a = abs(v)
         return f"{v:.4g}" if 1e-3 <= a < 1e6 else f"{v:.3e}"
     if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(fmt_figure(x) for x in v) + "]"
+        return "[" + ", ".join(fmt_figure(x, missing) for x in v) + "]"
     return str(v)
 

@@ -26,3 +26,15 @@ def test_tolerances_are_the_printed_thresholds():
     # VERIFICATION.md V1, V2, V6-V9, V11
     assert (T.HESSIAN_COND_MAX, T.LAW_TOL, T.KKT_TOL, T.BOUND_TOL, T.RATE_TOL, T.SLACK_TOL, T.JAC_RTOL) == (
         1e10, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-5)
+
+
+def test_one_number_format_with_a_text_for_missing_figures():
+    # hpea bench's tables print what the report prints, and "n/a" for a figure not measured
+    from hpea_analysis.bench.tables import fmt_figure as bench_figure
+
+    for v in (1.23456, 5.275e9, 2.0e-4, 0.0, 3):
+        assert bench_figure(v) == fmt_figure(v)
+    assert bench_figure(None) == bench_figure(math.nan) == bench_figure(np.float64(math.inf)) == "n/a"
+    assert bench_figure("skipped") == "skipped"
+    assert fmt_figure([None, math.nan, 1.0], missing="-") == "[-, -, 1]"
+    assert fmt_figure(None) == "None"  # without missing, as before

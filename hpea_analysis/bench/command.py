@@ -53,7 +53,7 @@ from hpea_analysis.bench.run import default_bench_path, run_benchmark
 from hpea_analysis.bench.study_throughput import ROUNDS
 from hpea_analysis.bench.tables import (BACKEND_AGREEMENT_COLUMNS, GOAL_COLUMNS, NP_GROWTH_COLUMNS,
                                         STUDY_THROUGHPUT_COLUMNS, backend_agreement_rows,
-                                        goals_table_rows, np_growth_rows, peer_agreement_rows,
+                                        fmt_figure, goals_table_rows, np_growth_rows, peer_agreement_rows,
                                         study_throughput_rows)
 from hpea_analysis.control.config import load_config
 from hpea_analysis.files import check_output_file, write_json
@@ -88,12 +88,6 @@ def _log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def _f(v, nd=3):
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return "n/a"
-    return f"{v:.{nd}g}" if isinstance(v, float) else str(v)
-
-
 def _table(columns, rows) -> str:
     """A plain-text table (tabulate's "simple"): the first column left-aligned, the rest right."""
     from tabulate import tabulate
@@ -116,18 +110,19 @@ def print_report(doc: dict) -> None:
     for name, r in doc["controllers"].items():
         p = r.get("peers", {})
         cl = r.get("closed_loop", {})
-        rows.append([LABEL[name], r["n_samples"], _f(r["median_us"]), _f(r["p99_us"]), _f(r["max_us"]),
-                     _f(r["mean_us"]), _f(r["piqp_median_us"]), _f(r["overhead_median_us"]),
-                     _f(p.get("piqp_dense", {}).get("median_us")),
-                     _f(p.get("piqp_sparse", {}).get("median_us")), _f(p.get("osqp", {}).get("median_us")),
-                     _f(p.get("cvxpy", {}).get("median_us")),
-                     _f(p.get("cvxpy", {}).get("ratio_ours_over_peer")), _f(r["paper_avg_ms"] * 1e3),
-                     _f(r["speedup_vs_paper_avg"]), _f(r.get("realtime_factor")),
-                     _f(cl.get("plant_steps_per_s"))])
+        rows.append([LABEL[name], r["n_samples"], fmt_figure(r["median_us"]), fmt_figure(r["p99_us"]),
+                     fmt_figure(r["max_us"]), fmt_figure(r["mean_us"]), fmt_figure(r["piqp_median_us"]),
+                     fmt_figure(r["overhead_median_us"]),
+                     fmt_figure(p.get("piqp_dense", {}).get("median_us")),
+                     fmt_figure(p.get("piqp_sparse", {}).get("median_us")), fmt_figure(p.get("osqp", {}).get("median_us")),
+                     fmt_figure(p.get("cvxpy", {}).get("median_us")),
+                     fmt_figure(p.get("cvxpy", {}).get("ratio_ours_over_peer")), fmt_figure(r["paper_avg_ms"] * 1e3),
+                     fmt_figure(r["speedup_vs_paper_avg"]), fmt_figure(r.get("realtime_factor")),
+                     fmt_figure(cl.get("plant_steps_per_s"))])
     print(_table(cols, rows))
     print("\nin the closed loop itself (plant running between samples): "
-          + "; ".join(f"{LABEL[n]} median {_f(r['closed_loop']['calc_median_us'])} us, "
-                      f"p99 {_f(r['closed_loop']['calc_p99_us'])} us"
+          + "; ".join(f"{LABEL[n]} median {fmt_figure(r['closed_loop']['calc_median_us'])} us, "
+                      f"p99 {fmt_figure(r['closed_loop']['calc_p99_us'])} us"
                       for n, r in doc["controllers"].items() if "closed_loop" in r))
     if "plant" in doc:
         pl = doc["plant"]
@@ -150,14 +145,14 @@ def print_report(doc: dict) -> None:
               f"{st.get('sched_policy', 'policy unknown')}; "
               f"load {st['loadavg_before']} -> {st['loadavg_after']}):")
         print(_table(STUDY_THROUGHPUT_COLUMNS, study_throughput_rows(doc)))
-        print(f"2 workers / 1 worker: {_f(st['ratio_2_over_1'])}x (medians of {st.get('rounds', 1)} "
+        print(f"2 workers / 1 worker: {fmt_figure(st['ratio_2_over_1'])}x (medians of {st.get('rounds', 1)} "
               "interleaved rounds; each round's: "
-              + ", ".join(f"{_f(x)}x" for x in st.get("ratio_rounds", [])) + ")")
+              + ", ".join(f"{fmt_figure(x)}x" for x in st.get("ratio_rounds", [])) + ")")
     print("\ngoals:")
     print(_table(GOAL_COLUMNS, goals_table_rows(doc)))
     print("\nV18 (p99 <= 0.5 Ts, max <= Ts, >= 10,000 samples):")
     print(_table(["check", "figure [ms]", "threshold", "passed"],
-                 [[c["what"], _f(c["figure"]), c["threshold"], "PASS" if c["passed"] else "FAIL"]
+                 [[c["what"], fmt_figure(c["figure"]), c["threshold"], "PASS" if c["passed"] else "FAIL"]
                   for c in doc["v18"]]))
 
 

@@ -8,21 +8,17 @@ import math
 
 from hpea_analysis.bench.goals import evaluate_goals
 from hpea_analysis.bench.names import LABEL, MPCS
+from hpea_analysis.formatting import fmt_figure as _fmt
 
 __all__ = ["fmt_figure", "GOAL_COLUMNS", "goals_table_rows", "AGREEMENT_COLUMNS", "peer_agreement_rows",
            "BACKEND_AGREEMENT_COLUMNS", "backend_agreement_rows", "NP_GROWTH_COLUMNS", "np_growth_rows",
            "STUDY_THROUGHPUT_COLUMNS", "study_throughput_rows"]
 
 
-def fmt_figure(v, nd=3):
-    if v is None:
-        return "n/a"
-    if isinstance(v, str):
-        return v
-    v = float(v)
-    if not math.isfinite(v):
-        return "n/a"
-    return f"{v:.{nd}g}"
+def fmt_figure(v) -> str:
+    """A figure of a bench table: :func:`hpea_analysis.formatting.fmt_figure`, with ``"n/a"``
+    for a figure not measured (None or not finite); text as it is."""
+    return v if isinstance(v, str) else _fmt(v, missing="n/a")
 
 
 GOAL_COLUMNS = ["goal", "limit", "measured", "verdict", "issue"]
