@@ -602,7 +602,7 @@ COMMANDS = {
     "simulate": "hpea_analysis.cli:cmd_simulate",
     "verify": "hpea_analysis.verification:cli_verify",
     "bench": "hpea_analysis.bench.command:cli_bench",
-    "identify": "hpea_analysis.analysis.identify:cli_identify",
+    "identify": "hpea_analysis.analysis.identified_files:cli_identify",
     "study": "hpea_analysis.study.command:cli_study",
     "tune": "hpea_analysis.study.tune:cli_tune",
     "falsify": "hpea_analysis.study.falsify:cli_falsify",

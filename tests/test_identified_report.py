@@ -6,6 +6,7 @@ from __future__ import annotations
 import pytest
 
 from hpea_analysis.analysis import identify as ID
+from hpea_analysis.analysis import identified_files as IF
 from hpea_analysis.analysis import metrics as M
 from hpea_analysis.constants import CONTROLLER_NAMES
 from hpea_analysis.report.blocks import Figure, Table
@@ -14,13 +15,13 @@ from hpea_analysis.report.render import SECTION_BUILDERS, render_markdown
 from hpea_analysis.report.sections import identified as S
 from hpea_analysis.sim.family import FAMILY_PARAMETERS
 
-pytestmark = pytest.mark.skipif(not (ID.shipped_root() / ID.SUMMARY_FILE).exists(),
+pytestmark = pytest.mark.skipif(not (IF.shipped_root() / IF.SUMMARY_FILE).exists(),
                                 reason="no shipped identification")
 
 
 @pytest.fixture(scope="module")
 def shipped():
-    return ID.load_shipped()
+    return IF.load_shipped()
 
 
 @pytest.fixture(scope="module")
@@ -100,9 +101,9 @@ def test_section_renders_and_headlines(section):
 
 
 def test_missing_shipped_files_are_said_not_hidden(tmp_path, monkeypatch):
-    monkeypatch.setattr(ID, "shipped_root", lambda: tmp_path)
+    monkeypatch.setattr(IF, "shipped_root", lambda: tmp_path)
     sec = S.identified_section(ReportContext())
-    assert "missing" in sec.results and ID.SUMMARY_FILE.split("/")[-1] in sec.results["missing"]
+    assert "missing" in sec.results and IF.SUMMARY_FILE.split("/")[-1] in sec.results["missing"]
     assert S.headline(sec.results) == []
 
 
@@ -124,7 +125,7 @@ def test_whole_matching_set_table_from_the_study(section):
 
     folder = next(f for f in study_folders() if f.name == MATCHING_SET_STUDY)
     ms = section.results["matching_set_study"]
-    n_members = ID.load_shipped()["matching_set"]["meta"]["n_members"]
+    n_members = IF.load_shipped()["matching_set"]["meta"]["n_members"]
     if ms["cases_planned"] != n_members:  # a study of an earlier matching set (v1: 340 members)
         pytest.skip(f"the study matching_set planned {ms['cases_planned']} cases, the shipped matching set "
                     f"has {n_members} members: rerun it (make study)")

@@ -11,14 +11,15 @@ import numpy as np
 import pytest
 
 from hpea_analysis.analysis import identify as I
+from hpea_analysis.analysis import identified_files as IF
 from hpea_analysis.cli import main
 from hpea_analysis.sim.family import (V1_PARAMETERS, FamilyError, TrajectoryFamily, family_scenario,
                                       member_theta, v1_family)
 from hpea_analysis.sim.scenarios import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED_SCENARIO = ROOT / I.SCENARIO_FILE
-SHIPPED_SET = ROOT / I.MATCHING_SET_FILE
+SHIPPED_SCENARIO = ROOT / IF.SCENARIO_FILE
+SHIPPED_SET = ROOT / IF.MATCHING_SET_FILE
 #: The first identification (v1 family; physically inadmissible, kept for the record).
 V1_SCENARIO = ROOT / "scenarios" / "paper_identified_v1.toml"
 V1_SET = ROOT / "studies" / "paper_matching_set_v1.toml"
@@ -129,7 +130,7 @@ def test_envelope_is_the_smallest_misfit_per_bin():
 @pytest.mark.skipif(not SHIPPED_SET.exists(), reason="no shipped matching set")
 def test_shipped_matching_set_agrees_with_its_summary():
     """The TOML and the JSON are one run's output: same members, origins and spans."""
-    shipped = I.load_shipped()
+    shipped = IF.load_shipped()
     data, summ = shipped["matching_set"], shipped["summary"]["identify"]
     members = data.get("member", [])
     assert [member_theta(m) for m in members] == [m["theta"] for m in summ["members"]]

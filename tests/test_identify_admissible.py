@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from hpea_analysis.analysis import identify as I
+from hpea_analysis.analysis import identified_files as IF
 from hpea_analysis.params import TABLE1
 from hpea_analysis.sim.family import (FAMILY_PARAMETERS, STROKE_MARGIN_M, V1_PARAMETERS, FamilyError,
                                       TrajectoryFamily, default_family, family_kind, family_scenario,
@@ -20,8 +21,8 @@ from hpea_analysis.sim.limits import MAX_DURATION_S
 from hpea_analysis.sim.scenarios import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED_SCENARIO = ROOT / I.SCENARIO_FILE
-SHIPPED_SET = ROOT / I.MATCHING_SET_FILE
+SHIPPED_SCENARIO = ROOT / IF.SCENARIO_FILE
+SHIPPED_SET = ROOT / IF.MATCHING_SET_FILE
 V1_SCENARIO = ROOT / "scenarios" / "paper_identified_v1.toml"
 PACKAGED = ROOT / "hpea_analysis" / "data" / "scenarios"
 

@@ -1,6 +1,6 @@
 """Report section "Table 2 on the identified trajectory": the report's headline reproduction.
 
-Renders the shipped identification (:func:`hpea_analysis.analysis.identify.load_shipped`:
+Renders the shipped identification (:func:`hpea_analysis.analysis.identified_files.load_shipped`:
 ``scenarios/paper_identified.toml``, ``studies/paper_matching_set.toml`` and its summary
 JSON): the best match's family parameters and its reference x_d(t); which parameters the
 paper's linear figures pin down (the matching set's span over each family interval, and the
@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from hpea_analysis.analysis import identify as ID
+from hpea_analysis.analysis import identified_files as IF
 from hpea_analysis.analysis import metrics as M
 from hpea_analysis.constants import CONTROLLER_NAMES
 from hpea_analysis.report.blocks import Bullets, Figure, Section, Table, Text
@@ -119,7 +120,7 @@ def identified_section(ctx) -> Section:
     """Table 2, the ranking and the claims on the identified trajectory (shipped data)."""
     sec = Section("identified", "Table 2 on the identified trajectory (headline reproduction)")
     try:
-        shipped = ctx.get("identified_shipped", ID.load_shipped)
+        shipped = ctx.get("identified_shipped", IF.load_shipped)
     except FileNotFoundError as exc:
         sec.blocks.append(Text(f"**Not available**: {exc}"))
         sec.results = {"missing": str(exc)}
