@@ -18,6 +18,7 @@ when it runs (:data:`COMMANDS`). ``tests/test_cli_start.py`` holds this contract
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import math
 import os
@@ -642,8 +643,15 @@ def _interrupted(own_process: bool) -> int:
     return EXIT_INTERRUPTED
 
 
+@functools.lru_cache(maxsize=1)
+def _parser() -> argparse.ArgumentParser:
+    """:func:`build_parser`, built once per process: argparse looks up a translation for every
+    option it adds, and V21 runs the command in-process for each of its ~700 mutations."""
+    return build_parser()
+
+
 def _run(argv) -> int:
-    args = build_parser().parse_args(argv)
+    args = _parser().parse_args(argv)
     target = COMMANDS[args.command]
     try:
         return target(args) if callable(target) else _dispatch(target, args)

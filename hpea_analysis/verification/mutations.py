@@ -6,6 +6,7 @@ file, scenario file and reference CSV, and the ways to feed one to the loaders o
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 import json
 from dataclasses import dataclass, fields
@@ -349,9 +350,11 @@ def load_mutation(m: Mutation, path: Path, params: Params = TABLE1):
     return src
 
 
+@functools.lru_cache(maxsize=1)
 def installed_command():
     """The ``hpea`` command as installed: the ``console_scripts`` entry point named ``hpea``
-    of this distribution (``pyproject.toml``), loaded by name.
+    of this distribution (``pyproject.toml``), loaded by name, once per process (reading every
+    distribution's entry points takes about 0.1 s).
 
     Verification sits below the command line in the package's layers (nothing here imports
     :mod:`hpea_analysis.cli`); V21 checks the command a user runs, so it finds that command the
