@@ -10,14 +10,12 @@ their wall-clock figures are not used.
 
 from __future__ import annotations
 
-import multiprocessing
-import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 
 import numpy as np
 
 from hpea_analysis.analysis import metrics as M
+from hpea_analysis.parallel import process_map
 from hpea_analysis.checks import CheckResult
 from hpea_analysis.params import TABLE1, Params
 from hpea_analysis.constants import CONTROLLER_NAMES, MPC_NAMES
@@ -86,41 +84,20 @@ def _study_job(job):
     return key, M.summary(r), M.timing_counts(r)
 
 
-def _workers() -> int:
-    env = os.environ.get("HPEA_WORKERS")
-    if env:
-        try:
-            return max(1, int(env))
-        except ValueError:
-            pass
-    return max(1, min(2, os.cpu_count() or 1))
-
-
 def _run_jobs(jobs, progress, stage: str) -> dict:
-    """Run ``(key, params, source, controller, options)`` jobs; returns key -> (summary, timing).
+    """Run ``(key, params, source, controller, options)`` jobs on the process pool
+    (:func:`hpea_analysis.parallel.process_map`, ``HPEA_WORKERS`` processes); returns key ->
+    (summary, timing), sorted by key.
 
     ``progress``: anything with ``stage(name, total)`` returning a context manager with
     ``update(n)`` (the report's progress bar), or None.
     """
-    out = {}
     if not jobs:
-        return out
+        return {}
     bar = progress.stage(stage, total=len(jobs)) if progress is not None else _NoBar()
     with bar:
-        n = _workers()
-        if n > 1 and "fork" in multiprocessing.get_all_start_methods():
-            with ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("fork")) as ex:
-                futs = [ex.submit(_study_job, j) for j in jobs]
-                for f in as_completed(futs):
-                    k, s, t = f.result()
-                    out[k] = (s, t)
-                    bar.update(1)
-        else:
-            for j in jobs:
-                k, s, t = _study_job(j)
-                out[k] = (s, t)
-                bar.update(1)
-    return dict(sorted(out.items(), key=lambda kv: str(kv[0])))
+        done = process_map(_study_job, [(j,) for j in jobs], on_done=lambda i: bar.update(1))
+    return dict(sorted(((k, (s, t)) for k, s, t in done), key=lambda kv: str(kv[0])))
 
 
 class _NoBar:

@@ -40,7 +40,6 @@ the shipped ones it reads and the command ``hpea identify`` are
 from __future__ import annotations
 
 import math
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from typing import Mapping, Sequence
 
@@ -48,6 +47,7 @@ import numpy as np
 
 from hpea_analysis.analysis import metrics
 from hpea_analysis.constants import CONTROLLER_NAMES
+from hpea_analysis.parallel import process_map
 from hpea_analysis.params import TABLE1, Params
 from hpea_analysis.sim.family import TrajectoryFamily, family_scenario
 
@@ -382,21 +382,11 @@ def _progress(total, desc, progress):
 
 
 def _map(fn, jobs, workers: int, desc: str, progress, weights=None) -> list:
-    """``[fn(*job) for job in jobs]`` in order, on ``workers`` processes (1: in this process)."""
+    """``[fn(*job) for job in jobs]`` in order, on ``workers`` processes (1: in this process;
+    :func:`hpea_analysis.parallel.process_map`), with a progress bar weighted by ``weights``."""
     weights = weights or [1] * len(jobs)
-    out = [None] * len(jobs)
     with _progress(sum(weights), desc, progress) as bar:
-        if workers <= 1:
-            for i, job in enumerate(jobs):
-                out[i] = fn(*job)
-                bar.update(weights[i])
-            return out
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            futs = {pool.submit(fn, *job): i for i, job in enumerate(jobs)}
-            for f in as_completed(futs):
-                out[futs[f]] = f.result()
-                bar.update(weights[futs[f]])
-    return out
+        return process_map(fn, jobs, workers, on_done=lambda i: bar.update(weights[i]))
 
 
 def _distinct_starts(units: np.ndarray, order: np.ndarray, n: int, min_dist: float = 0.25) -> list:
@@ -437,7 +427,7 @@ def identify(family: TrajectoryFamily, params: Params = TABLE1, target: Mapping 
         Runs for the search (each a linear run, plus a screening bound when ``admissible``):
         about 40 % Sobol screening (a power of two), the rest split over the least-squares starts.
     workers : int
-        Processes (``ProcessPoolExecutor``); 1 runs in this process.
+        Processes (:func:`hpea_analysis.parallel.process_map`); 1 runs in this process.
     n_starts : int, optional
         Least-squares starts (default: the descent budget over :data:`JACOBIANS_PER_START`
         Jacobians, at least 2), from the best mutually distant Sobol points.
