@@ -26,6 +26,7 @@ _LAZY = {
     "SimOptions": "hpea_analysis.sim.loop:SimOptions",
     "ClosedLoopResult": "hpea_analysis.sim.result:ClosedLoopResult",
     "Plant": "hpea_analysis.model.plant:Plant",
+    "PlantModel": "hpea_analysis.model.protocol:PlantModel",
     "build": "hpea_analysis.control.registry:build",
     "Scenario": "hpea_analysis.sim.scenarios:Scenario",
     "Segment": "hpea_analysis.sim.scenarios:Segment",

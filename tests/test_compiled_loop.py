@@ -135,10 +135,15 @@ def test_every_compiled_kernel_is_cached_on_disk():
 
     from hpea_analysis.control import linear_pd
     from hpea_analysis.model import codegen, plant
-    from hpea_analysis.sim import loop
+    from hpea_analysis.sim import loop, plant_loop, vetting
 
-    kernels = {f"{m.__name__}.{n}": d for m in (loop, pressure_mod, linear_pd, codegen, plant)
+    kernels = {f"{m.__name__}.{n}": d for m in (loop, vetting, plant_loop, pressure_mod, linear_pd,
+                                                  codegen, plant)
                for n, d in vars(m).items() if isinstance(d, CPUDispatcher)}
     assert {"hpea_analysis.sim.loop._loop", "hpea_analysis.control.pressure.pi_step",
-            "hpea_analysis.control.linear_pd.linear_step", "hpea_analysis.model.plant.advance_ws"} <= set(kernels)
-    assert [n for n, d in kernels.items() if not isinstance(d._cache, FunctionCache)] == []
+            "hpea_analysis.control.linear_pd.linear_step", "hpea_analysis.model.plant.advance_ws",
+            "hpea_analysis.sim.vetting.vet_numeric"} <= set(kernels)
+    # the one exception: the protocol loop's segment takes the plant's compiled step as an
+    # argument, and numba types such a kernel by the function's identity (a new one per process)
+    assert [n for n, d in kernels.items() if not isinstance(d._cache, FunctionCache)] == [
+        "hpea_analysis.sim.plant_loop._segment"]

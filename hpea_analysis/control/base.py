@@ -30,11 +30,13 @@ if TYPE_CHECKING:  # pragma: no cover
     from hpea_analysis.params import Params
 
 __all__ = ["CONTROLLER_NAMES", "MPC_NAMES", "Observation", "Command", "CommandInfo", "CommandSpace", "ControllerStats", "Controller",
-           "KIND_VALVES", "KIND_FORCE", "FALLBACK_NONE", "FALLBACK_SHIFT", "FALLBACK_HOLD"]
+           "KIND_VALVES", "KIND_FORCE", "KIND_INPUT", "FALLBACK_NONE", "FALLBACK_SHIFT", "FALLBACK_HOLD"]
 
 #: Command kinds: the four valves and F_e, or the desired pneumatic force F_p,d and F_e.
 KIND_VALVES = "valves"
 KIND_FORCE = "force"
+#: A command that is the plant's own input vector, applied as it is (a user's plant).
+KIND_INPUT = "input"
 
 FALLBACK_NONE = ""
 FALLBACK_SHIFT = "shifted_plan"  # previous solution shifted by one sample
@@ -111,10 +113,10 @@ class CommandSpace:
 
     Parameters
     ----------
-    kind : {"valves", "force"}
+    kind : {"valves", "force", "input"}
         ``"valves"``: ``u = [u_v1, u_v2, u_v3, u_v4, F_e]`` applied to the plant directly;
         ``"force"``: ``u = [F_p,d, F_e]``, the closed loop runs the inner PI pressure loop
-        (20)-(22) on F_p,d.
+        (20)-(22) on F_p,d; ``"input"``: the plant's own input vector (any plant).
     lower, upper : ndarray
         Hard bounds of each command component (valves [0, 1] [1], F_e [N], F_p,d [N]).
     rate_lower, rate_upper : ndarray or None
@@ -130,8 +132,9 @@ class CommandSpace:
     rate_upper: np.ndarray | None = None
 
     def __post_init__(self):
-        if self.kind not in (KIND_VALVES, KIND_FORCE):
-            raise ValueError(f"unknown command kind {self.kind!r}; expected {KIND_VALVES!r} or {KIND_FORCE!r}")
+        if self.kind not in (KIND_VALVES, KIND_FORCE, KIND_INPUT):
+            raise ValueError(f"unknown command kind {self.kind!r}; expected {KIND_VALVES!r}, "
+                             f"{KIND_FORCE!r} or {KIND_INPUT!r}")
         for name in ("lower", "upper", "rate_lower", "rate_upper"):
             v = getattr(self, name)
             if v is not None:

@@ -19,7 +19,7 @@ import sympy as sp
 from hpea_analysis.model import symbolic as S
 from hpea_analysis.params import TABLE1, Params
 
-__all__ = ["OperatingPoint", "LinearModel", "operating_point", "symbolic_jacobians",
+__all__ = ["OperatingPoint", "LinearModel", "operating_point", "symbolic_jacobians", "model_from_sympy",
            "euler", "mpc1_model", "mpc2_model", "mpc3_model",
            "CHOKED", "UNCHOKED", "VALVE_MODES_AT_OP", "mpc1_version_model", "valve_modes",
            "mode_region", "plant_rhs_with_area", "PlantJacobian", "plant_jacobian",
@@ -121,6 +121,29 @@ def _build(name, xs, us, f, g, subs_params, point, Ts, state_names, input_names,
     f_op = _num(f, subs).ravel()
     return _assemble(name, Ac, Bc, Cc, Dc, f_op, Ts, state_names, input_names, output_names,
                      x_op, u_op, notes)
+
+
+def model_from_sympy(name: str, xs, us, f, g, subs: dict, Ts: float, point: dict | None = None,
+                     output_names=None) -> LinearModel:
+    """The linear model of ``dx/dt = f(x, u)``, ``y = g(x, u)`` (sympy matrices) at ``point``,
+    by the route of MPC1-3's models: Jacobians (12), Euler (13) at period ``Ts`` [s], and the
+    affine term ``T_s f(point)`` (17) where ``f`` does not vanish there.
+
+    ``subs`` gives every parameter symbol a value (:func:`hpea_analysis.model.symbolic.param_subs`);
+    ``point`` (default: every state and input zero) is where the model is taken, and its
+    states and inputs are absolute (``x_op = u_op = 0``; the model is linear in them).
+    States and inputs are named after their symbols; outputs ``y0, y1, ...`` unless named.
+    """
+    xs, us, f, g = (sp.Matrix(M) for M in (xs, us, f, g))
+    point = {s: 0.0 for s in list(xs) + list(us)} if point is None else point
+    missing = (f.free_symbols | g.free_symbols) - set(xs) - set(us) - set(subs) - set(point)
+    if missing:
+        raise ValueError(f"{name}: no value for {sorted(map(str, missing))}")
+    names = output_names or tuple(f"y{i}" for i in range(g.shape[0]))
+    if len(names) != g.shape[0]:
+        raise ValueError(f"{name}: {len(names)} output names for {g.shape[0]} outputs")
+    return _build(name, xs, us, f, g, subs, point, Ts, tuple(map(str, xs)), tuple(map(str, us)),
+                  tuple(names), np.zeros(len(xs)), np.zeros(len(us)))
 
 
 def _assemble(name, Ac, Bc, Cc, Dc, f_op, Ts, state_names, input_names, output_names,

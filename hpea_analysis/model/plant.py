@@ -221,6 +221,18 @@ def _advance(x, u, p, dt, n_steps, rk4, out, flows, track):
 
 
 @_jit
+def _protocol_step_rk4(x, u, p, dt, out):  # pragma: no cover
+    """One RK4 step in the form of :attr:`PlantModel.compiled_step <hpea_analysis.model.protocol.PlantModel>`."""
+    return _advance(x, u, p, dt, 1, True, out, np.zeros(4), False)
+
+
+@_jit
+def _protocol_step_euler(x, u, p, dt, out):  # pragma: no cover
+    """One Euler step in the form of :attr:`PlantModel.compiled_step <hpea_analysis.model.protocol.PlantModel>`."""
+    return _advance(x, u, p, dt, 1, False, out, np.zeros(4), False)
+
+
+@_jit
 def _run(x0, U, p, dt, substeps, rk4, X, M):
     """Open-loop run: input row k held for ``substeps`` steps; X[k] is the state after row k-1,
     M[k] the cumulative mass [kg] through valves 1-4 up to then. Returns the input row at which
@@ -272,9 +284,45 @@ class Plant:
     params: Params = TABLE1
     dt: float | None = None
 
+    # the plant protocol (hpea_analysis.model.protocol.PlantModel)
+    state_names = STATE_NAMES
+    input_names = INPUT_NAMES
+
     @property
     def step_size(self) -> float:
         return self.params.dt_plant if self.dt is None else self.dt
+
+    def parameters(self) -> dict[str, float]:
+        """The numeric parameters by name (SI), in the kernels' order."""
+        return dict(zip(G.PARAM_NAMES, self._p.tolist()))
+
+    def input_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Valves in [0, 1], ``|F_e| <= F_e_max``."""
+        Fe = float(self.params.F_e_max)
+        return np.array([0.0, 0.0, 0.0, 0.0, -Fe]), np.array([1.0, 1.0, 1.0, 1.0, Fe])
+
+    def rest_state(self, position: float) -> np.ndarray:
+        """At rest at ``position`` with the pressures of (16) (:func:`equilibrium_state`)."""
+        return equilibrium_state(self.params, float(position))
+
+    def step(self, x, u) -> np.ndarray:
+        """One step of :attr:`step_size` (:meth:`advance`)."""
+        return self.advance(x, u, n_steps=1)
+
+    def measure(self, x) -> dict[str, float]:
+        """Position, velocity, chamber pressures and the pneumatic force (3) they give."""
+        return {"x_p": float(x[0]), "v": float(x[1]), "P_A": float(x[2]), "P_B": float(x[3]),
+                "F_p": self.pneumatic_force(x)}
+
+    @property
+    def compiled_step(self):
+        """The step as a compiled kernel ``(x, u, p, dt, out) -> status``."""
+        return _protocol_step_rk4 if self._rk4 else _protocol_step_euler
+
+    @property
+    def compiled_parameters(self) -> np.ndarray:
+        """``p`` of :attr:`compiled_step`."""
+        return self._p
 
     @cached_property
     def _p(self) -> np.ndarray:

@@ -48,67 +48,28 @@ from __future__ import annotations
 import ctypes
 import math
 import time
-from dataclasses import dataclass
-from typing import Any
 
 import llvmlite.binding as llvm
 import numba
 import numpy as np
 from numba import types
 
-from hpea_analysis.control.base import FALLBACK_NONE, KIND_FORCE, KIND_VALVES, CommandInfo, Controller, Observation
+from hpea_analysis.control.base import FALLBACK_NONE, KIND_FORCE, KIND_VALVES, Controller, Observation
 from hpea_analysis.control.linear_pd import linear_step
 from hpea_analysis.control.pressure import PressureController, pi_step
 from hpea_analysis.params import TABLE1, ParameterError, Params
 from hpea_analysis.model.plant import (OK, WORK_ROWS, Plant, advance_ws, copy_into, domain_error,
                                        equilibrium_state, inputs_in_bounds, pneumatic_force_kernel)
 from hpea_analysis.sim.result import ClosedLoopResult
-from hpea_analysis.tolerances import RATE_TOL  # V8, re-used by the loop's rate check
+from hpea_analysis.sim.options import SimOptions
+from hpea_analysis.sim.plant_loop import simulate_plant
 from hpea_analysis.sim.scenarios import ScenarioError, as_reference, check_bandwidth
+from hpea_analysis.sim.vetting import (ACT_HELD, ACTIONS, C, C_AOOB, C_BUDGET, C_FB, C_HOLDS,
+                                      C_PIBUDGET, COUNTER_NAMES, FLOAT_COUNTERS, LOOP_HOLD,
+                                      NO_INFO, OK_STATUS, RATE_TOL, steps_of, usable, vet_numeric)
 
 __all__ = ["SimOptions", "simulate", "run", "check_in_stroke", "LOOP_HOLD", "RATE_TOL"]
 
-#: Fallback name used when the loop itself holds the previous command (unusable command).
-LOOP_HOLD = "loop_hold"
-_OK_STATUS = ("solved", "n/a")
-_NO_INFO = CommandInfo()  # a command without figures
-
-
-@dataclass(frozen=True)
-class SimOptions:
-    """Closed-loop settings (all picklable); nothing here is specific to one controller.
-
-    Parameters
-    ----------
-    velocity : {"state", "backward_difference"}
-        Velocity the controller sees: the plant state (default, as the paper's simulation) or
-        the backward difference of the measured position over one controller period.
-    Ts_pi : float, optional
-        Inner PI period [s] for force controllers; default ``params.Ts_pi``.
-    x0 : sequence of 8 floats, optional
-        Initial plant state; default: at rest at the reference's rest position (a scenario's
-        ``start``, a CSV's first x_d) with the pressures of (16).
-    duration : float, optional
-        Simulated time [s]; default the reference's length.
-    """
-
-    velocity: str = "state"
-    Ts_pi: float | None = None
-    x0: tuple | None = None
-    duration: float | None = None
-
-    def describe(self) -> dict[str, Any]:
-        """JSON-able summary."""
-        return {"velocity": self.velocity, "Ts_pi": self.Ts_pi,
-                "x0": None if self.x0 is None else list(self.x0), "duration": self.duration}
-
-
-def _steps_of(period: float, dt: float, what: str) -> int:
-    r = period / dt
-    n = int(round(r))
-    if n < 1 or abs(r - n) > 1e-9:
-        raise ParameterError(f"{what} = {period!r} s must be a whole multiple of dt_plant = {dt!r} s")
-    return n
 
 
 def check_in_stroke(ref, params: Params) -> None:
@@ -128,21 +89,6 @@ def check_in_stroke(ref, params: Params) -> None:
 
 # ---------------------------------------------------------------------------- compiled parts
 
-# counters as a float vector inside the compiled code (turned into the dict at the end)
-_COUNTER_NAMES = ("solver_failures", "fallbacks", "controller_fallbacks", "loop_holds",
-                  "bound_violations", "max_bound_excess", "nonfinite_commands", "budget_overruns",
-                  "pi_budget_overruns", "rate_violations", "max_rate_excess",
-                  "applied_out_of_bounds", "n_ctrl_samples", "n_pi_samples")
-_C = {n: i for i, n in enumerate(_COUNTER_NAMES)}
-_C_FB, _C_HOLDS, _C_BV, _C_MBE, _C_NONFIN, _C_BUDGET = (_C["fallbacks"], _C["loop_holds"],
-                                                        _C["bound_violations"], _C["max_bound_excess"],
-                                                        _C["nonfinite_commands"], _C["budget_overruns"])
-_C_PIBUDGET, _C_RATE, _C_MRE, _C_AOOB = (_C["pi_budget_overruns"], _C["rate_violations"],
-                                         _C["max_rate_excess"], _C["applied_out_of_bounds"])
-_FLOAT_COUNTERS = ("max_bound_excess", "max_rate_excess")
-# loop actions, as codes inside the compiled code
-_ACTIONS = ("", "clipped", "held")
-_ACT_NONE, _ACT_CLIPPED, _ACT_HELD = 0, 1, 2
 # segment status codes
 _SEG_OK, _SEG_PLANT, _SEG_PI_INPUT, _SEG_LAW = 0, 1, 2, 3
 
@@ -162,56 +108,6 @@ def _now_ns(ts):  # pragma: no cover
 
 
 @numba.njit(cache=True, nogil=True)
-def _excess(u, ref, of_change, lower, upper):  # pragma: no cover
-    """Largest excess of ``u`` (with ``of_change``: of ``u - ref``) beyond ``[lower, upper]``
-    (0 when within; NaN entries give 0, so check finiteness first)."""
-    e = 0.0
-    for i in range(u.shape[0]):
-        d = u[i] - ref[i] if of_change else u[i]
-        e = max(e, d - upper[i], lower[i] - d)
-    return e
-
-
-@numba.njit(cache=True, nogil=True)
-def _all_finite(u):  # pragma: no cover
-    for i in range(u.shape[0]):
-        if not math.isfinite(u[i]):
-            return False
-    return True
-
-
-@numba.njit(cache=True, nogil=True)
-def _vet_numeric(u, lower, upper, held, has_rate, rate_lower, rate_upper, prev, applied, cnt
-                 ):  # pragma: no cover
-    """The numeric vetting of one command of the right shape and kind: finite, within bounds
-    (else counted and projected onto them), its change against the rate bounds (counted).
-
-    Writes the command to apply into ``applied`` (``held`` when not finite) and returns the
-    loop's action code (``_ACT_*``)."""
-    if not _all_finite(u):
-        cnt[_C_NONFIN] += 1
-        copy_into(applied, held)
-        action = _ACT_HELD
-    else:
-        excess = _excess(u, u, False, lower, upper)
-        if excess > 0.0:
-            cnt[_C_BV] += 1
-            cnt[_C_MBE] = max(cnt[_C_MBE], excess)
-            for i in range(u.shape[0]):
-                applied[i] = min(max(u[i], lower[i]), upper[i])
-            action = _ACT_CLIPPED
-        else:
-            copy_into(applied, u)
-            action = _ACT_NONE
-    if has_rate:
-        ex = _excess(applied, prev, True, rate_lower, rate_upper)
-        cnt[_C_MRE] = max(cnt[_C_MRE], ex)
-        if ex > RATE_TOL:
-            cnt[_C_RATE] += 1
-    return action
-
-
-@numba.njit(cache=True, nogil=True)
 def _loop(k0, k1, law_on, n_ctrl, j, Ts, backward, xd, vd, ad, table, lower, upper, saturate,
           has_rate, rate_lower, rate_upper, prev, budget_ns, calc_ns, cmd_raw, cmd_app, actions,
           saturated, force, x, held, u_plant, n_pi, q, h_pi, pi_st, cd, cp, as_printed, co, pvec,
@@ -222,7 +118,7 @@ def _loop(k0, k1, law_on, n_ctrl, j, Ts, backward, xd, vd, ad, table, lower, upp
     the applied-input check (at controller and PI samples), the per-step records, RK4. With
     ``law_on``, the controller is the affine law ``table`` (:func:`linear_step`, with its
     saturation ``saturate``) and runs here at every controller sample (every ``n_ctrl`` steps:
-    measurement, timed law, vetting of its command by :func:`_vet_numeric`); without, ``k0`` is
+    measurement, timed law, vetting of its command by :func:`vet_numeric`); without, ``k0`` is
     a controller sample whose command the Python loop has vetted into ``held``/``u_plant``.
     One kernel for both, so the plant code is compiled into one library (cold start).
 
@@ -251,19 +147,19 @@ def _loop(k0, k1, law_on, n_ctrl, j, Ts, backward, xd, vd, ad, table, lower, upp
             t1 = _now_ns(ts)
             calc_ns[j] = t1 - t0
             if t1 - t0 > budget_ns:
-                cnt[_C_BUDGET] += 1
+                cnt[C_BUDGET] += 1
             if not (math.isfinite(out[2]) and math.isfinite(out[3])):
                 return _SEG_LAW, k, j, q
             u[0] = out[0]
             u[1] = out[1]
             cmd_raw[j, 0] = out[0]
             cmd_raw[j, 1] = out[1]
-            act = _vet_numeric(u, lower, upper, held, has_rate, rate_lower, rate_upper, prev,
+            act = vet_numeric(u, lower, upper, held, has_rate, rate_lower, rate_upper, prev,
                                applied, cnt)
             actions[j] = act
-            if act == _ACT_HELD:
-                cnt[_C_HOLDS] += 1
-                cnt[_C_FB] += 1
+            if act == ACT_HELD:
+                cnt[C_HOLDS] += 1
+                cnt[C_FB] += 1
             saturated[j] = outside
             copy_into(held, applied)
             copy_into(prev, applied)
@@ -277,7 +173,7 @@ def _loop(k0, k1, law_on, n_ctrl, j, Ts, backward, xd, vd, ad, table, lower, upp
             t1 = _now_ns(ts)
             pi_ns[q] = t1 - t0
             if t1 - t0 > pi_budget_ns:
-                cnt[_C_PIBUDGET] += 1
+                cnt[C_PIBUDGET] += 1
             q += 1
             u_plant[0] = uv[0]
             u_plant[1] = uv[1]
@@ -286,7 +182,7 @@ def _loop(k0, k1, law_on, n_ctrl, j, Ts, backward, xd, vd, ad, table, lower, upp
             u_plant[4] = held[1]
         if k % n_ctrl == 0 or (force and k % n_pi == 0):
             if not inputs_in_bounds(u_plant, F_e_max):
-                cnt[_C_AOOB] += 1
+                cnt[C_AOOB] += 1
                 for i in range(4):
                     ui = 0.0 if math.isnan(u_plant[i]) else u_plant[i]
                     u_plant[i] = min(max(ui, 0.0), 1.0)
@@ -353,6 +249,8 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
     ParameterError
         If a period is not a whole multiple of the plant step or an option is invalid.
     """
+    if not isinstance(plant, Plant):
+        return simulate_plant(plant, controller, reference, options)
     options = options or SimOptions()
     if options.velocity not in ("state", "backward_difference"):
         raise ParameterError(f"velocity = {options.velocity!r}: must be 'state' or 'backward_difference'")
@@ -373,9 +271,9 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
     force = kind == KIND_FORCE
     lower = np.ascontiguousarray(space.lower, dtype=np.float64)
     upper = np.ascontiguousarray(space.upper, dtype=np.float64)
-    n_ctrl = _steps_of(ctrl.Ts, dt, f"{ctrl.name} sampling period Ts")
+    n_ctrl = steps_of(ctrl.Ts, dt, f"{ctrl.name} sampling period Ts")
     Ts_pi = (p.Ts_pi if options.Ts_pi is None else options.Ts_pi) if force else float("nan")
-    n_pi = _steps_of(Ts_pi, dt, "Ts_pi") if force else 1
+    n_pi = steps_of(Ts_pi, dt, "Ts_pi") if force else 1
     pi = PressureController(p, Ts_pi if force else None)
     n_prev = int(ctrl.horizon) + 1
     has_rate = bool(space.has_rate_bounds)
@@ -419,7 +317,7 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
     qp_bv = np.full(M, np.nan)
     pi_ns = np.zeros(max(n_pi_samples, 1), dtype=np.int64)
 
-    cnt = np.zeros(len(_COUNTER_NAMES))
+    cnt = np.zeros(len(COUNTER_NAMES))
     budget_ns = ctrl.Ts * 1e9
     pi_budget_ns = Ts_pi * 1e9 if force else math.inf
 
@@ -447,8 +345,8 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
             raise ValueError(f"{ctrl.name}: non-finite command from the compiled law at "
                              f"t = {k_done * dt:g} s, state {x.tolist()}")
         status = ["n/a"] * j
-        qp_status = [str(_NO_INFO.qp_status)] * j
-        fallback = [LOOP_HOLD if a == _ACT_HELD else "" for a in actions[:j]]
+        qp_status = [str(NO_INFO.qp_status)] * j
+        fallback = [LOOP_HOLD if a == ACT_HELD else "" for a in actions[:j]]
     else:
         seg_status, k_done, j, q = _SEG_OK, 0, 0, 0
         applied = np.empty(m)
@@ -468,26 +366,26 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
             t1 = perf()
             calc_ns[j] = t1 - t0
             if t1 - t0 > budget_ns:
-                cnt[_C_BUDGET] += 1
-            u, raw = _usable(cmd, kind, m)
+                cnt[C_BUDGET] += 1
+            u, raw = usable(cmd, kind, m)
             if raw is not None:
                 cmd_raw[j] = raw
-            action = _vet_numeric(u, lower, upper, held, has_rate, rate_lower, rate_upper,
+            action = vet_numeric(u, lower, upper, held, has_rate, rate_lower, rate_upper,
                                   prev_applied, applied, cnt)
             actions[j] = action
             status.append(str(getattr(cmd, "status", "missing")))
             fb = str(getattr(cmd, "fallback", FALLBACK_NONE) or "")
-            if action == _ACT_HELD:
+            if action == ACT_HELD:
                 fb = fb or LOOP_HOLD
-                cnt[_C_HOLDS] += 1
+                cnt[C_HOLDS] += 1
             fallback.append(fb)
-            if status[-1] not in _OK_STATUS:
-                cnt[_C["solver_failures"]] += 1
+            if status[-1] not in OK_STATUS:
+                cnt[C["solver_failures"]] += 1
             if getattr(cmd, "fallback", FALLBACK_NONE):
-                cnt[_C["controller_fallbacks"]] += 1
+                cnt[C["controller_fallbacks"]] += 1
             if fb:
-                cnt[_C_FB] += 1
-            info = getattr(cmd, "info", None) or _NO_INFO
+                cnt[C_FB] += 1
+            info = getattr(cmd, "info", None) or NO_INFO
             qp_status.append(str(info.qp_status))
             if info.iterations is not None:
                 iterations[j] = int(info.iterations)
@@ -514,7 +412,7 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
         completed, reason = False, f"t = {k_done * dt:g} s: {domain_error(x)}"
     elif seg_status == _SEG_PI_INPUT:
         raise ValueError(f"non-finite input to the pressure loop: F_pd={held[0]}, P_A={x[2]}, P_B={x[3]}")
-    c = {n: (float(v) if n in _FLOAT_COUNTERS else int(v)) for n, v in zip(_COUNTER_NAMES, cnt)}
+    c = {n: (float(v) if n in FLOAT_COUNTERS else int(v)) for n, v in zip(COUNTER_NAMES, cnt)}
     c["n_ctrl_samples"] = j
     c["qp_retries"] = ctrl.stats().qp_retries - retries0
     c["n_pi_samples"] = q
@@ -528,25 +426,9 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
         u_v=U[:n, :4].copy(), F_pd=Fpd_rec[:n].copy(),
         t_ctrl=t_ctrl[:j], calc_ns=calc_ns[:j], status=tuple(status), fallback=tuple(fallback),
         qp_status=tuple(qp_status), iterations=iterations[:j], solve_time_us=solve_us[:j],
-        cmd=cmd_raw[:j], cmd_applied=cmd_app[:j], loop_action=tuple(_ACTIONS[a] for a in actions[:j]),
+        cmd=cmd_raw[:j], cmd_applied=cmd_app[:j], loop_action=tuple(ACTIONS[a] for a in actions[:j]),
         saturated=saturated[:j], qp_bound_violation=qp_bv[:j], pi_calc_ns=pi_ns[:q], counters=c,
         air_mass_kg=flows.copy(), completed=completed, abort_reason=reason)
-
-
-def _usable(cmd, kind, m):
-    """``(u, raw)``: the command's ``u`` as a float vector of shape (m,), NaN when it is
-    unusable (wrong kind or shape: the vetting then holds the previous command and counts a
-    non-finite command), and what is recorded as returned (None when not of shape (m,))."""
-    u = getattr(cmd, "u", None)
-    try:
-        u = np.asarray(u, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        return np.full(m, np.nan), None
-    if u.shape != (m,):
-        return np.full(m, np.nan), None
-    if getattr(cmd, "kind", kind) != kind:
-        return np.full(m, np.nan), u
-    return np.ascontiguousarray(u), u
 
 
 # ---------------------------------------------------------------------------- the common case

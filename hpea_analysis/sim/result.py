@@ -16,7 +16,7 @@ import numpy as np
 from hpea_analysis.files import write_text
 from hpea_analysis.params import Params
 
-__all__ = ["ClosedLoopResult", "timeseries_columns", "write_timeseries_csv"]
+__all__ = ["ClosedLoopResult", "PlantLoopResult", "timeseries_columns", "write_timeseries_csv"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -134,6 +134,78 @@ class ClosedLoopResult:
         else:
             raise ValueError(f"which = {which!r}; expected 'plant' or 'controller'")
         return pd.DataFrame(columns, index=pd.Index(index, name="t_s"), copy=True)
+
+
+@dataclass(frozen=True, eq=False)
+class PlantLoopResult:
+    """One closed-loop run on a protocol plant (:func:`hpea_analysis.sim.plant_loop.simulate_plant`).
+
+    Per plant step (length N): ``t``, ``x_d``, ``v_d``, ``a_d``, ``X`` (N, states) at ``t``,
+    ``U`` (N, inputs) applied over the step. Per controller sample (length M): ``t_ctrl``,
+    ``calc_ns``, ``status``, ``fallback``, ``cmd`` (as returned), ``cmd_applied``,
+    ``loop_action``. ``counters`` as :class:`ClosedLoopResult`'s (the inner loop is not timed,
+    so there is no ``pi_budget_overruns``); ``completed`` is False when the plant's state left
+    its domain (``abort_reason`` says when and where).
+    """
+
+    controller: str
+    kind: str
+    Ts: float
+    dt: float
+    source: str
+    plant: str
+    state_names: tuple
+    input_names: tuple
+    options: dict
+    t: np.ndarray
+    x_d: np.ndarray
+    v_d: np.ndarray
+    a_d: np.ndarray
+    X: np.ndarray
+    U: np.ndarray
+    t_ctrl: np.ndarray
+    calc_ns: np.ndarray
+    status: tuple
+    fallback: tuple
+    cmd: np.ndarray
+    cmd_applied: np.ndarray
+    loop_action: tuple
+    counters: dict
+    completed: bool = True
+    abort_reason: str = ""
+
+    @property
+    def n_steps(self) -> int:
+        return len(self.t)
+
+    def state(self, name: str) -> np.ndarray:
+        """The recorded state ``name`` (one of ``state_names``)."""
+        return self.X[:, self._index(self.state_names, name, "state")]
+
+    def input(self, name: str) -> np.ndarray:
+        """The applied input ``name`` (one of ``input_names``)."""
+        return self.U[:, self._index(self.input_names, name, "input")]
+
+    @staticmethod
+    def _index(names, name, what) -> int:
+        try:
+            return names.index(name)
+        except ValueError:
+            raise KeyError(f"no {what} {name!r}; the plant has {list(names)}") from None
+
+    def rmse(self, position: str = "x_p") -> float:
+        """Root mean square of ``x_d - position`` over the recorded steps [state units]."""
+        return float(np.sqrt(np.mean((self.x_d - self.state(position)) ** 2)))
+
+    def to_pandas(self) -> "pandas.DataFrame":  # noqa: F821 - imported below
+        """One row per plant step, indexed by ``t_s``: ``x_d``, ``v_d``, ``a_d``, then every
+        state and every applied input under its own name."""
+        import pandas as pd
+
+        columns = {"x_d": self.x_d, "v_d": self.v_d, "a_d": self.a_d,
+                   **{n: self.X[:, i] for i, n in enumerate(self.state_names)},
+                   **{n: self.U[:, i] for i, n in enumerate(self.input_names)}}
+        return pd.DataFrame(columns, index=pd.Index(self.t, name="t_s"), copy=True)
 
 
 def timeseries_columns(r: ClosedLoopResult) -> tuple[list[str], np.ndarray]:
