@@ -560,20 +560,15 @@ def load_scenario(path: str | Path) -> Scenario:
 
 
 def scenario_to_toml(sc: Scenario) -> str:
-    """TOML text of a scenario (inverse of :func:`scenario_from_mapping`)."""
-    def val(v):
-        if isinstance(v, str):
-            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-        return repr(float(v))
+    """TOML text of a scenario (inverse of :func:`scenario_from_mapping`); numbers as floats."""
+    import tomli_w
 
-    d = sc.to_mapping()
-    lines = [f"name = {val(d['name'])}"]
-    if "description" in d:
-        lines.append(f"description = {val(d['description'])}")
-    lines.append(f"start_m = {val(d['start_m'])}")
-    for s in d["segment"]:
-        lines += ["", "[[segment]]"] + [f"{k} = {val(v)}" for k, v in s.items()]
-    return "\n".join(lines) + "\n"
+    def num(v):
+        return v if isinstance(v, str) else float(v)
+
+    d = {k: ([{kk: num(vv) for kk, vv in seg.items()} for seg in v] if k == "segment" else num(v))
+         for k, v in sc.to_mapping().items()}
+    return tomli_w.dumps(d)
 
 
 # ---------------------------------------------------------------------------- CSV
