@@ -19,6 +19,7 @@ Run ``python examples/vertical_plant.py`` (``--python`` for the plain-Python pla
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import time
 
@@ -51,6 +52,7 @@ def vertical_rhs() -> sp.Matrix:
     return f
 
 
+@functools.lru_cache(maxsize=None)  # one compile per cylinder and gravity, not per plant
 def _functions(params, g: float, jit: bool):
     """The right-hand side, the pneumatic force (3) and the friction (2) of the vertical plant
     as plain functions of floats (numba-compiled with ``jit``)."""
@@ -64,6 +66,7 @@ def _functions(params, g: float, jit: bool):
     return rhs, force, fric
 
 
+@functools.lru_cache(maxsize=None)
 def _make_step(params, g: float, jit: bool):
     """One RK4 step ``step(x, u, p, dt, out) -> 0 | 1`` with the package plant's event logic:
     a load at rest sticks while the applied force (gravity included) is within the static
