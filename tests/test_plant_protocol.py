@@ -27,9 +27,9 @@ from hypothesis import strategies as st
 
 import hpea_analysis as hpea
 from hpea_analysis.control.base import KIND_INPUT, Command, CommandSpace, ControllerStats
-from hpea_analysis.control.mpc import build_mpc
+from hpea_analysis.control.mpc import build_mpc, linear_mpc
 from hpea_analysis.control.settings import MPC3Settings
-from hpea_analysis.model.linear import mpc3_model
+from hpea_analysis.model.linear import LinearModel, mpc3_model
 from hpea_analysis.model.plant import Plant
 from hpea_analysis.model.protocol import PlantModel, PlantProtocolError, check_plant
 from hpea_analysis.params import TABLE1, ParameterError
@@ -255,3 +255,22 @@ def test_a_plant_state_leaving_its_domain_stops_the_run_and_says_where():
 
     r = hpea.simulate(Blows(), _PD(), _hold(0.05, 0.0, 1.0))
     assert not r.completed and "left its domain" in r.abort_reason and r.n_steps < 1000
+
+
+def test_a_user_mpc_on_its_own_model_runs_the_plain_python_plant_under_the_guard():
+    # the spring's own discrete model (Euler at the controller's 10 ms), an MPC of it
+    Ts, k, m = 0.01, 100.0, 1.0
+    model = LinearModel.from_matrices([[1.0, Ts], [-k / m * Ts, 1.0]], [[0.0], [Ts / m]],
+                                      [[1.0, 0.0]], Ts, ("pos", "vel"), ("force",), ("pos",),
+                                      name="spring")
+    ctrl = linear_mpc(model, N_p=20, Q=(1e4,), R1=(1e-3,), R2=(0.0,), u_min=(-10.0,),
+                      u_max=(10.0,), references={"pos": "x_d"}, name="spring_mpc")
+    r = hpea.simulate(_Spring(), ctrl, _hold(0.05, 0.0, 2.0))
+    c = r.counters
+    assert r.completed and r.kind == "input" and c["n_ctrl_samples"] == 200
+    # every sample solved and certified, none clipped or held by the loop
+    assert set(r.status) == {"solved"} and c["fallbacks"] == 0 and c["bound_violations"] == 0
+    assert c["applied_out_of_bounds"] == 0
+    # the step needs 100 N m^-1 x 0.05 m = 5 N at rest, within the 10 N: it gets there
+    assert r.state("pos")[-1] == pytest.approx(0.05, abs=1e-3)
+    assert np.max(np.abs(r.input("force"))) <= 10.0

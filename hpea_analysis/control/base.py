@@ -4,11 +4,12 @@ A controller runs at its own period ``Ts``. At each of its samples the closed lo
 :class:`Observation` and receives a :class:`Command`. The loop never asks a controller for its
 name: it asks what the controller *is*, through the :class:`Controller` protocol:
 
-* its :class:`CommandSpace`: ``kind == "valves"`` (MPC1: the four valves and F_e directly) or
+* its :class:`CommandSpace`: ``kind == "valves"`` (MPC1: the four valves and F_e directly),
   ``kind == "force"`` (MPC2, MPC3, linear: the desired pneumatic force F_p,d and F_e; the
   closed loop then runs the inner PI pressure loop (20)-(22),
-  :class:`~hpea_analysis.control.pressure.PressureController`), the hard bounds of a command
-  and, when the controller has them, the rate bounds of (19);
+  :class:`~hpea_analysis.control.pressure.PressureController`) or ``kind == "input"`` (a
+  user's plant: its own input vector, applied directly), the hard bounds of a command and,
+  when the controller has them, the rate bounds of (19);
 * its ``previous_input``: what the rate bounds of its first move are measured from;
 * its :meth:`Controller.stats`: counts the loop reports (QP tolerance retries).
 
@@ -30,13 +31,15 @@ if TYPE_CHECKING:  # pragma: no cover
     from hpea_analysis.params import Params
 
 __all__ = ["CONTROLLER_NAMES", "MPC_NAMES", "Observation", "Command", "CommandInfo", "CommandSpace", "ControllerStats", "Controller",
-           "KIND_VALVES", "KIND_FORCE", "KIND_INPUT", "FALLBACK_NONE", "FALLBACK_SHIFT", "FALLBACK_HOLD"]
+           "KIND_VALVES", "KIND_FORCE", "KIND_INPUT", "KIND_COMMANDS", "FALLBACK_NONE", "FALLBACK_SHIFT",
+           "FALLBACK_HOLD"]
 
-#: Command kinds: the four valves and F_e, or the desired pneumatic force F_p,d and F_e.
+#: Command kinds: the four valves and F_e, the desired pneumatic force F_p,d and F_e, or the
+#: plant's own input vector (a user's plant, applied as it is).
 KIND_VALVES = "valves"
 KIND_FORCE = "force"
-#: A command that is the plant's own input vector, applied as it is (a user's plant).
 KIND_INPUT = "input"
+KIND_COMMANDS = (KIND_VALVES, KIND_FORCE, KIND_INPUT)
 
 FALLBACK_NONE = ""
 FALLBACK_SHIFT = "shifted_plan"  # previous solution shifted by one sample
@@ -116,9 +119,11 @@ class CommandSpace:
     kind : {"valves", "force", "input"}
         ``"valves"``: ``u = [u_v1, u_v2, u_v3, u_v4, F_e]`` applied to the plant directly;
         ``"force"``: ``u = [F_p,d, F_e]``, the closed loop runs the inner PI pressure loop
-        (20)-(22) on F_p,d; ``"input"``: the plant's own input vector (any plant).
+        (20)-(22) on F_p,d; ``"input"``: ``u`` is the plant's own input vector, applied
+        directly (a user's plant).
     lower, upper : ndarray
-        Hard bounds of each command component (valves [0, 1] [1], F_e [N], F_p,d [N]).
+        Hard bounds of each command component (valves [0, 1] [1], F_e [N], F_p,d [N]; the
+        plant's input units for ``"input"``).
     rate_lower, rate_upper : ndarray or None
         Bounds of the change of the applied command between two samples, (19) [input units];
         None when the controller has none. When given, the closed loop checks every move
@@ -132,9 +137,8 @@ class CommandSpace:
     rate_upper: np.ndarray | None = None
 
     def __post_init__(self):
-        if self.kind not in (KIND_VALVES, KIND_FORCE, KIND_INPUT):
-            raise ValueError(f"unknown command kind {self.kind!r}; expected {KIND_VALVES!r}, "
-                             f"{KIND_FORCE!r} or {KIND_INPUT!r}")
+        if self.kind not in KIND_COMMANDS:
+            raise ValueError(f"unknown command kind {self.kind!r}; expected one of {list(KIND_COMMANDS)}")
         for name in ("lower", "upper", "rate_lower", "rate_upper"):
             v = getattr(self, name)
             if v is not None:
@@ -252,10 +256,11 @@ class ControllerStats:
 class Command:
     """A controller's output for one sample.
 
-    ``u`` is ``[u_v1, u_v2, u_v3, u_v4, F_e]`` for ``kind == "valves"`` and ``[F_pd, F_e]`` for
-    ``kind == "force"``. ``status`` is the solver's status text ("solved" for a QP solved and
-    verified, "n/a" for a controller without a solver). ``fallback`` names the fallback taken
-    (empty when none). ``info`` holds further per-sample figures (:class:`CommandInfo`).
+    ``u`` is ``[u_v1, u_v2, u_v3, u_v4, F_e]`` for ``kind == "valves"``, ``[F_pd, F_e]`` for
+    ``kind == "force"`` and the plant's input vector for ``kind == "input"``. ``status`` is the
+    solver's status text ("solved" for a QP solved and verified, "n/a" for a controller without
+    a solver). ``fallback`` names the fallback taken (empty when none). ``info`` holds further
+    per-sample figures (:class:`CommandInfo`).
     """
 
     u: np.ndarray

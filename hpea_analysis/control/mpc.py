@@ -1,9 +1,12 @@
-"""MPC1, MPC2 and MPC3 (Sections 3.1-3.3) as condensed QPs solved by a guarded QP session.
+"""One MPC over any discrete linear model, as a condensed QP solved by a guarded QP session.
 
-:func:`build_mpc` makes everything once from the linear model (prediction matrices, Hessian,
-the maps from a sample's data to the QP vectors, the solver session); a sample is one
-matrix-vector product and one certified solve (:class:`~hpea_analysis.control.qp.GuardedQP`,
-PIQP or DAQP, condensed or sparse). The QP's form and the choices where the paper is silent
+:class:`MPC` makes everything once from a :class:`~hpea_analysis.model.linear.LinearModel`
+(prediction matrices, Hessian, the maps from a sample's data to the QP vectors, the solver
+session) and :class:`MPCSignals` (where the model's states are measured, what its outputs track,
+what it commands); a sample is one matrix-vector product and one certified solve
+(:class:`~hpea_analysis.control.qp.GuardedQP`, PIQP or DAQP, condensed or sparse). MPC1, MPC2
+and MPC3 (Sections 3.1-3.3) are three models and settings of it (:func:`build_mpc`); a user's
+model is built by :func:`linear_mpc`. The QP's form and the choices where the paper is silent
 (preview, bounds, soft state bounds and their exact hard stage, scaling, tolerances,
 fallbacks, clipping) are in docs/design.md, "MPC1-3 as condensed QPs".
 """
@@ -22,7 +25,7 @@ import scipy.linalg as sla
 
 from hpea_analysis.model.linear import LinearModel
 from hpea_analysis.params import TABLE1, ParameterError, Params
-from hpea_analysis.control.base import (MPC_NAMES, FALLBACK_HOLD, FALLBACK_NONE, FALLBACK_SHIFT, KIND_FORCE, KIND_VALVES, Command,
+from hpea_analysis.control.base import (MPC_NAMES, FALLBACK_HOLD, FALLBACK_NONE, FALLBACK_SHIFT, KIND_INPUT, Command,
                                         CommandInfo, CommandSpace, ControllerStats, Observation)
 from hpea_analysis.control.settings import SETTINGS_CLASSES, MPC2Settings, default_settings_for, model_for
 from hpea_analysis.control.qp import (BACKENDS, STATUS_SOLVED, DAQPSettings, GuardedQP, QPDataError, QPProblem, QPSolution,
@@ -30,9 +33,10 @@ from hpea_analysis.control.qp import (BACKENDS, STATUS_SOLVED, DAQPSettings, Gua
 from hpea_analysis.control.sparse import KKT_SOLVERS, FORMULATIONS, sparse_lift, sparse_session_factory
 from hpea_analysis.tolerances import SLACK_TOL
 
-__all__ = ["MPC_NAMES", "MPCSettingsError", "MPCSettings", "CondensedQP", "UnconstrainedLaw",
-           "MPCSolution", "MPC", "build_mpc", "default_settings", "MPC1_SLACK_PENALTY",
-           "MPC_SLACK_WEIGHT", "AUTO_SPARSE_FROM_N_P", "resolve_formulation"]
+__all__ = ["MPC_NAMES", "MPCSettingsError", "MPCSettings", "MPCSignals", "REFERENCE_PREVIEW",
+           "CondensedQP", "UnconstrainedLaw", "MPCSolution", "MPC", "build_mpc", "linear_mpc",
+           "paper_signals", "default_settings", "MPC1_SLACK_PENALTY", "MPC_SLACK_WEIGHT",
+           "AUTO_SPARSE_FROM_N_P", "resolve_formulation"]
 
 
 #: Linear penalty weight of the state-bound slacks (MPC1; MPC2/MPC3 with soft bounds) [J per
@@ -61,7 +65,8 @@ MPC23_SPARSE_SOLVER = replace(MPC23_SOLVER, preconditioner_iter=10)
 #: condensed form's cost grows about as N_p^3, the sparse one's as N_p).
 AUTO_SPARSE_FROM_N_P = {"mpc1": 16, "mpc2": 40, "mpc3": 80, "ofmpc": 80}
 
-# observation attribute of each model state name; absolute output references per output name
+# MPC1-3's signals (paper_signals): the Observation attribute of each model state name, and
+# what each output name tracks ("x_d" the preview, "P_mid" the constant params.P_mid)
 _STATE_SOURCE = {"dP_A": "P_A", "dP_B": "P_B", "dx_p": "x_p", "dv": "v", "P_A": "P_A",
                  "P_B": "P_B", "x_p": "x_p", "v": "v", "F_p": "F_p"}
 _OUTPUT_KIND = {"dx_p": "x_d", "x_p": "x_d", "dP_avg": "P_mid"}
@@ -69,6 +74,119 @@ _OUTPUT_KIND = {"dx_p": "x_d", "x_p": "x_d", "dP_avg": "P_mid"}
 
 class MPCSettingsError(ParameterError):
     """Invalid or conflicting MPC settings, detected when the controller is built."""
+
+
+# ---------------------------------------------------------------------------- signals
+
+#: The reference of an output that tracks the preview ``obs.x_d[1..N_p]`` (:class:`MPCSignals`).
+REFERENCE_PREVIEW = "x_d"
+
+
+@dataclass(frozen=True, eq=False)
+class MPCSignals:
+    """How a linear model meets the closed loop: what its states are measured from, what its
+    outputs track and what it commands.
+
+    Parameters
+    ----------
+    state_sources : tuple of str
+        Per model state, in the model's order, the attribute of the observation it is measured
+        from (any name: the loop may hand a plain object with the plant's own measured signals).
+    references : tuple of (str or float)
+        Per model output, in the model's order: :data:`REFERENCE_PREVIEW` (``"x_d"``) to track
+        the reference preview, or a number, a constant absolute reference [output units].
+    command_space : CommandSpace
+        The command's kind and the bounds the plant accepts (and its rate bounds, if any). The
+        settings' input (and rate) bounds must lie within them; :attr:`MPC.command_space`
+        reports it.
+    """
+
+    state_sources: tuple
+    references: tuple
+    command_space: CommandSpace
+
+    def __post_init__(self):
+        src = tuple(self.state_sources)
+        for a in src:
+            if not (isinstance(a, str) and a):
+                raise MPCSettingsError(f"state source {a!r}: must be an observation attribute name")
+        refs = []
+        for r in self.references:
+            if isinstance(r, str):
+                if r != REFERENCE_PREVIEW:
+                    raise MPCSettingsError(f"reference {r!r}: expected {REFERENCE_PREVIEW!r} (the "
+                                           "preview) or a constant number")
+                refs.append(r)
+            elif isinstance(r, (int, float, np.integer, np.floating)) and not isinstance(r, bool) \
+                    and math.isfinite(r):
+                refs.append(float(r))
+            else:
+                raise MPCSettingsError(f"reference {r!r}: expected {REFERENCE_PREVIEW!r} (the "
+                                       "preview) or a finite number")
+        if not isinstance(self.command_space, CommandSpace):
+            raise MPCSettingsError(f"command_space must be a CommandSpace, got "
+                                   f"{type(self.command_space).__name__}")
+        object.__setattr__(self, "state_sources", src)
+        object.__setattr__(self, "references", tuple(refs))
+
+    @classmethod
+    def for_model(cls, model: LinearModel, command_space: CommandSpace, references,
+                  state_sources=None, who: str = "") -> "MPCSignals":
+        """The signals of ``model`` from name mappings, put in the model's order.
+
+        Parameters
+        ----------
+        model : LinearModel
+        command_space : CommandSpace
+        references : mapping of str to (str or float)
+            Output name -> :data:`REFERENCE_PREVIEW` or a constant absolute reference; every
+            output needs one.
+        state_sources : mapping of str to str, optional
+            State name -> observation attribute; default: each state is measured from the
+            attribute of its own name.
+        who : str
+            The controller's name, for messages.
+
+        Raises
+        ------
+        MPCSettingsError
+            A state without a source, an output without a reference, or a name that is not
+            one of the model's.
+        """
+        states, outputs = tuple(model.state_names), tuple(model.output_names)
+        src = {s: s for s in states} if state_sources is None else dict(state_sources)
+        refs = {} if references is None else dict(references)
+        for what, given, names in (("state_sources", src, states), ("references", refs, outputs)):
+            extra = [k for k in given if k not in names]
+            if extra:
+                raise MPCSettingsError(f"{who}: {what} names {extra}, not in the model's {names}")
+        for n in states:
+            if n not in src:
+                raise MPCSettingsError(f"{who}: model state {n!r} has no measured source")
+        for n in outputs:
+            if n not in refs:
+                raise MPCSettingsError(f"{who}: model output {n!r} has no reference")
+        return cls(tuple(src[n] for n in states), tuple(refs[n] for n in outputs), command_space)
+
+
+def paper_signals(name: str, params: Params, model: LinearModel, du_min=None,
+                  du_max=None) -> MPCSignals:
+    """The signals of MPC1/2/3 (and of the MPCs built on MPC3's model) for plant ``params``.
+
+    States are read from :class:`~hpea_analysis.control.base.Observation` (MPC1's deviations
+    (15a) from the absolute measurements, MPC3's ``F_p`` from eq. (3)); position outputs track
+    the preview ``x_d``, MPC1's pressure output the constant ``P_mid`` (r2, Section 3.1). MPC1
+    commands the valves and F_e, any other name the forces F_p,d and F_e with the rate bounds
+    ``du_min``, ``du_max`` (19) when given.
+    """
+    if name == "mpc1":
+        space = CommandSpace.valves(params)
+    else:
+        space = CommandSpace.force(params, du_min, du_max)
+    sources = {s: _STATE_SOURCE[s] for s in model.state_names if s in _STATE_SOURCE}
+    refs = {o: REFERENCE_PREVIEW if _OUTPUT_KIND[o] == "x_d" else params.P_mid
+            for o in model.output_names if o in _OUTPUT_KIND}
+    return MPCSignals.for_model(model, space, refs, sources, who=name)
 
 
 # ---------------------------------------------------------------------------- settings
@@ -80,13 +198,14 @@ class MPCSettings:
     Parameters
     ----------
     name : str
-        "mpc1", "mpc2" or "mpc3".
+        The controller's name: "mpc1", "mpc2", "mpc3" or a user's (:func:`linear_mpc`).
     N_p : int
         Prediction horizon [samples] (Table 1: 15).
     Q, R1, R2 : tuple of float
         Diagonals of the output, input and input-rate weights (Table 1, SI).
     u_min, u_max : tuple of float
-        Hard input bounds, absolute (valves [0, 1]; F_e +/-F_e_max [N]; F_p,d [F_p_min, F_p_max] [N]).
+        Hard input bounds, absolute (valves [0, 1]; F_e +/-F_e_max [N]; F_p,d [F_p_min, F_p_max] [N];
+        within the command space of the MPC's :class:`MPCSignals`).
     du_min, du_max : tuple of float or None
         Hard rate bounds (19) per sample [input units]; None: no rate bounds.
     x_min, x_max : tuple of float or None
@@ -121,10 +240,10 @@ class MPCSettings:
     kkt_solver : {"sparse_ldlt", "sparse_multistage"}
         PIQP's KKT solver in the sparse form.
     allow_beyond_actuator : bool
-        Accept input bounds beyond what the actuators deliver (valves [0, 1], |F_e| <= F_e_max,
-        F_p,d in [F_p_min, F_p_max]). Off: such bounds conflict with the plant (it would clip
-        the commands the QP planned with) and are rejected. For analysis only, e.g. V2 with
-        every bound moved out of reach.
+        Accept input (and rate) bounds beyond the command space, i.e. what the actuators
+        deliver (MPC1-3: valves [0, 1], |F_e| <= F_e_max, F_p,d in [F_p_min, F_p_max]). Off:
+        such bounds conflict with the plant (it would clip the commands the QP planned with)
+        and are rejected. For analysis only, e.g. V2 with every bound moved out of reach.
     """
 
     name: str
@@ -337,41 +456,49 @@ def _validate(s: MPCSettings, model: LinearModel) -> None:
             raise MPCSettingsError(f"{name} = {v!r}: must be finite and > 0")
 
 
-_ACTUATOR_INPUT = {"du_v1": "valve", "du_v2": "valve", "du_v3": "valve", "du_v4": "valve",
-                   "u_v1": "valve", "u_v2": "valve", "u_v3": "valve", "u_v4": "valve",
-                   "dF_e": "F_e", "F_e": "F_e", "F_pd": "F_pd"}
-
-
-def actuator_limits(p: Params, input_names) -> tuple[np.ndarray, np.ndarray]:
-    """What each input's actuator can deliver (absolute): valves [0, 1], F_e +/-F_e_max,
-    F_p,d [F_p_min, F_p_max] (the pressures' range with the distributor (20))."""
-    lo, hi = [], []
-    for n in input_names:
-        kind = _ACTUATOR_INPUT.get(n)
-        if kind == "valve":
-            lo.append(0.0), hi.append(1.0)
-        elif kind == "F_e":
-            lo.append(-p.F_e_max), hi.append(p.F_e_max)
-        elif kind == "F_pd":
-            lo.append(p.F_p_min), hi.append(p.F_p_max)
-        else:
-            raise MPCSettingsError(f"input {n!r} has no known actuator")
-    return np.array(lo), np.array(hi)
-
-
-def _check_actuator(s: MPCSettings, model: LinearModel, p: Params) -> None:
-    if s.allow_beyond_actuator:
-        return
-    alo, ahi = actuator_limits(p, model.input_names)
-    lo, hi = np.asarray(s.u_min, float), np.asarray(s.u_max, float)
+def _beyond(lo, hi, alo, ahi) -> int:
+    """Index of the first component of ``[lo, hi]`` beyond ``[alo, ahi]`` (round-off allowed),
+    or -1."""
+    lo, hi, alo, ahi = (np.asarray(a, float) for a in (lo, hi, alo, ahi))
     slack = 1e-12 * np.maximum(1.0, np.abs(ahi - alo))
     bad = (lo < alo - slack) | (hi > ahi + slack)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
+    return int(np.flatnonzero(bad)[0]) if bad.any() else -1
+
+
+def _check_signals(s: MPCSettings, signals: MPCSignals, model: LinearModel) -> None:
+    """``signals`` fit ``model``, and the settings' input and rate bounds lie within the
+    command space (beyond it the plant would clip the commands the QP planned with)."""
+    if not isinstance(signals, MPCSignals):
+        raise MPCSettingsError(f"{s.name}: signals must be MPCSignals, got {type(signals).__name__}")
+    cs = signals.command_space
+    for what, n, names in (("state sources", len(signals.state_sources), model.state_names),
+                           ("references", len(signals.references), model.output_names),
+                           ("command components", cs.size, model.input_names)):
+        if n != len(names):
+            raise MPCSettingsError(f"{s.name}: {n} {what} for the model's {len(names)} {list(names)}")
+    if s.allow_beyond_actuator:
+        return
+    # tolist(): plain floats in the messages, "[-5.0, 5.0]"
+    lo, hi, alo, ahi = (np.asarray(a, float).tolist() for a in (s.u_min, s.u_max, cs.lower, cs.upper))
+    i = _beyond(lo, hi, alo, ahi)
+    if i >= 0:
         raise MPCSettingsError(
             f"input bound of {model.input_names[i]} [{lo[i]!r}, {hi[i]!r}] goes beyond what the "
             f"actuator delivers [{alo[i]!r}, {ahi[i]!r}]: the plant would clip the planned "
             "commands (allow_beyond_actuator=True for analysis only)")
+    if not cs.has_rate_bounds:
+        return
+    if s.du_min is None:
+        raise MPCSettingsError(f"{s.name}: the command space has rate bounds {cs.rate_lower.tolist()}"
+                               f" .. {cs.rate_upper.tolist()}; give du_min, du_max within them")
+    lo, hi, alo, ahi = (np.asarray(a, float).tolist() for a in (s.du_min, s.du_max, cs.rate_lower,
+                                                                cs.rate_upper))
+    i = _beyond(lo, hi, alo, ahi)
+    if i >= 0:
+        raise MPCSettingsError(
+            f"rate bound of {model.input_names[i]} [{lo[i]!r}, {hi[i]!r}] goes beyond the command "
+            f"space's [{alo[i]!r}, {ahi[i]!r}]: the MPC would plan moves the plant does not allow "
+            "(allow_beyond_actuator=True for analysis only)")
 
 
 # ---------------------------------------------------------------------------- condensing
@@ -859,10 +986,24 @@ def resolve_formulation(formulation: str, name: str, N_p: int, backend: str = "p
 
 
 class MPC:
-    """One of MPC1/2/3, implementing :class:`~hpea_analysis.control.base.Controller`.
+    """The MPC of a linear model, implementing :class:`~hpea_analysis.control.base.Controller`.
 
-    Built by :func:`build_mpc`. ``kind`` is ``"valves"`` for MPC1 (``Command.u = [u_v1..u_v4,
-    F_e]``) and ``"force"`` for MPC2/MPC3 (``[F_p,d, F_e]``); ``horizon = N_p``.
+    Built by :func:`build_mpc` (MPC1/2/3) or :func:`linear_mpc` (any model). ``kind`` is the
+    command space's: ``"valves"`` for MPC1 (``Command.u = [u_v1..u_v4, F_e]``), ``"force"``
+    for MPC2/MPC3 (``[F_p,d, F_e]``), ``"input"`` for a plant's own inputs; ``horizon = N_p``.
+
+    Parameters
+    ----------
+    model : LinearModel
+        The prediction model (its ``D`` is taken as zero; the builders check it).
+    settings : MPCSettings
+    params : Params or None
+        The plant of MPC1/2/3's signals (:func:`paper_signals`) when ``signals`` is None;
+        otherwise kept for the record only (may be None).
+    session_factory : callable(SolverSettings) -> SolverSession, optional
+        Raw solver factory (default: the backend's own); tests inject fault doubles here.
+    signals : MPCSignals, optional
+        How the model meets the loop; default :func:`paper_signals` of ``settings.name``.
 
     Attributes
     ----------
@@ -877,12 +1018,18 @@ class MPC:
         before the input is applied; ``info["applied_clip"]`` has its size).
     """
 
-    def __init__(self, model: LinearModel, settings: MPCSettings, params: Params = TABLE1,
-                 session_factory: Callable[[SolverSettings], SolverSession] | None = None):
+    def __init__(self, model: LinearModel, settings: MPCSettings, params: Params | None = TABLE1,
+                 session_factory: Callable[[SolverSettings], SolverSession] | None = None,
+                 signals: MPCSignals | None = None):
         _validate(settings, model)
-        _check_actuator(settings, model, params)
+        if signals is None:
+            if params is None:
+                raise MPCSettingsError(f"{settings.name}: give signals (MPCSignals) or params")
+            signals = paper_signals(settings.name, params, model, settings.du_min, settings.du_max)
+        _check_signals(settings, signals, model)
         self.name = settings.name
-        self.kind = KIND_VALVES if settings.name == "mpc1" else KIND_FORCE
+        self.signals = signals
+        self.kind = signals.command_space.kind
         self.model = model
         self.params = params
         self.settings = settings
@@ -913,24 +1060,16 @@ class MPC:
                                  backend=settings.backend)
         self._hard = None
         # observation maps
-        self._state_src = []
-        for sname in model.state_names:
-            if sname not in _STATE_SOURCE:
-                raise MPCSettingsError(f"{self.name}: model state {sname!r} has no measured source")
-            self._state_src.append(_STATE_SOURCE[sname])
+        self._state_src = list(signals.state_sources)
         self._get_state = operator.attrgetter(*self._state_src)
         if len(self._state_src) == 1:  # attrgetter of one name gives a value, not a tuple
             self._get_state = lambda obs, g=self._get_state: (g(obs),)
         self._x_op = np.asarray(model.x_op, float)
         self._u_op = np.asarray(model.u_op, float)
         y_op = model.C @ self._x_op + model.D @ self._u_op
-        kinds = []
-        for oname in model.output_names:
-            if oname not in _OUTPUT_KIND:
-                raise MPCSettingsError(f"{self.name}: model output {oname!r} has no reference")
-            kinds.append(_OUTPUT_KIND[oname])
-        self._out_pos = np.array([k == "x_d" for k in kinds])
-        self._r_const = np.where(self._out_pos, 0.0, params.P_mid) - y_op
+        self._out_pos = np.array([r == REFERENCE_PREVIEW for r in signals.references], dtype=bool)
+        r_abs = np.array([0.0 if p else r for p, r in zip(self._out_pos, signals.references)])
+        self._r_const = r_abs - y_op
         self._ul = np.asarray(settings.u_min, float) - self._u_op
         self._uh = np.asarray(settings.u_max, float) - self._u_op
         self._dl = None if settings.du_min is None else np.asarray(settings.du_min, float)
@@ -942,19 +1081,16 @@ class MPC:
         self._fixed_buf = np.zeros(1)
         if q.slack_states:
             self.hard_qp()  # built now, so its setup never falls inside a timed sample
-        if self.kind == KIND_VALVES:
-            self._command_space = CommandSpace.valves(params)
-        else:
-            self._command_space = CommandSpace.force(params, self._dl, self._dh)
         self.reset()
 
     def __reduce__(self):
-        """Pickle as the recipe (model data, settings, params, factory): a fresh controller.
+        """Pickle as the recipe (model data, settings, params, factory, signals): a fresh
+        controller.
 
         python-control's StateSpace does not pickle, so the model travels as its arrays.
         """
         return (_rebuild_mpc, (_model_to_data(self.model), self.settings, self.params,
-                               self._session_factory))
+                               self._session_factory, self.signals))
 
     # ---------------------------------------------------------------- properties
     @property
@@ -1002,9 +1138,9 @@ class MPC:
 
     @property
     def command_space(self) -> CommandSpace:
-        """The actuator's command space (valves for MPC1, forces for MPC2/MPC3) with this
-        controller's rate bounds (19) when it has them."""
-        return self._command_space
+        """The command space of :attr:`signals` (MPC1: the valves; MPC2/MPC3: the forces with
+        this controller's rate bounds (19) when it has them)."""
+        return self.signals.command_space
 
     def stats(self) -> ControllerStats:
         """QP tolerance retries of the guarded session since the build."""
@@ -1012,15 +1148,17 @@ class MPC:
 
     # ---------------------------------------------------------------- observation maps
     def observation_to_state(self, obs: Observation) -> np.ndarray:
-        """Model state from an observation: MPC1 deviations (15a), MPC2 ``[x_p, v]``,
-        MPC3 ``[x_p, v, F_p]`` (F_p from the measured pressures, eq. (3))."""
+        """Model state from an observation (the attributes of ``signals.state_sources``, less
+        ``x_op``): MPC1 deviations (15a), MPC2 ``[x_p, v]``, MPC3 ``[x_p, v, F_p]`` (F_p from the
+        measured pressures, eq. (3))."""
         return np.array([float(getattr(obs, a)) for a in self._state_src]) - self._x_op
 
     def reference_stack(self, obs: Observation) -> tuple[np.ndarray, bool]:
         """``(r_stack, padded)``: references ``r(k+1..k+N_p)`` in model output coordinates.
 
-        Position outputs take ``x_d[1..N_p]`` of the preview (padded with its last value when
-        shorter, ``padded = True``); MPC1's pressure output takes ``P_mid`` (r2, Section 3.1).
+        Outputs on the preview take ``x_d[1..N_p]`` (padded with its last value when shorter,
+        ``padded = True``), the others their constant (MPC1's pressure output: ``P_mid``, r2,
+        Section 3.1).
         """
         xd = self._preview(obs)
         q = self.qp
@@ -1352,14 +1490,39 @@ def _model_to_data(m: LinearModel) -> dict:
             "output_names": m.output_names, "notes": dict(m.notes)}
 
 
-def _rebuild_mpc(data: dict, settings: MPCSettings, params: Params, factory) -> "MPC":
+def _rebuild_mpc(data: dict, settings: MPCSettings, params: Params | None, factory,
+                 signals: MPCSignals | None = None) -> "MPC":
     import control
 
     d = dict(data)
     sys = control.ss(d.pop("A"), d.pop("B"), d.pop("C"), d.pop("D"), d["Ts"],
                      states=list(d["state_names"]), inputs=list(d["input_names"]),
                      outputs=list(d["output_names"]), name=d["name"])
-    return MPC(LinearModel(sys=sys, **d), settings, params, factory)
+    return MPC(LinearModel(sys=sys, **d), settings, params, factory, signals=signals)
+
+
+def _check_model(model, who: str) -> None:
+    """``model`` is a LinearModel an MPC can predict with: consistent sizes, finite entries,
+    ``Ts > 0`` and no direct feedthrough."""
+    if not isinstance(model, LinearModel):
+        raise MPCSettingsError(f"model must be a LinearModel, got {type(model).__name__}")
+    nx, nu = np.shape(model.B)
+    ny = np.shape(model.C)[0]
+    for what, v, n in (("x_op", model.x_op, nx), ("affine", model.affine, nx), ("u_op", model.u_op, nu)):
+        if np.shape(v) != (n,):
+            raise MPCSettingsError(f"{who}: model {what} has shape {np.shape(v)}, expected ({n},)")
+    for what, v, n in (("state_names", model.state_names, nx), ("input_names", model.input_names, nu),
+                       ("output_names", model.output_names, ny)):
+        if len(v) != n:
+            raise MPCSettingsError(f"{who}: model {what} {list(v)} has {len(v)} names, expected {n}")
+    for M in (model.A, model.B, model.C, model.D, model.affine, model.x_op, model.u_op):
+        if not np.all(np.isfinite(np.asarray(M, float))):
+            raise MPCSettingsError("model has a non-finite matrix entry")
+    if not model.Ts > 0:
+        raise MPCSettingsError(f"model Ts = {model.Ts!r}: must be > 0")
+    if np.any(np.asarray(model.D) != 0):
+        raise MPCSettingsError(f"{who}: model has direct feedthrough D != 0; the horizon "
+                               "convention assumes y(k+i) = C x(k+i)")
 
 
 def build_mpc(name: str, params: Params = TABLE1, model: LinearModel | None = None, *,
@@ -1402,24 +1565,124 @@ def build_mpc(name: str, params: Params = TABLE1, model: LinearModel | None = No
     ref = model_for(name, params, settings)
     if model is None:
         model = ref
-    else:
-        if not isinstance(model, LinearModel):
-            raise MPCSettingsError(f"model must be a LinearModel, got {type(model).__name__}")
+    elif isinstance(model, LinearModel):
         for what in ("state_names", "input_names", "output_names"):
             if tuple(getattr(model, what)) != tuple(getattr(ref, what)):
                 raise MPCSettingsError(f"model {what} {getattr(model, what)} differ from "
                                        f"{name}'s {getattr(ref, what)}")
-        for M in (model.A, model.B, model.C, model.D, model.affine, model.x_op, model.u_op):
-            if not np.all(np.isfinite(np.asarray(M, float))):
-                raise MPCSettingsError("model has a non-finite matrix entry")
-        if not model.Ts > 0:
-            raise MPCSettingsError(f"model Ts = {model.Ts!r}: must be > 0")
-    if np.any(np.asarray(model.D) != 0):
-        raise MPCSettingsError(f"{name}: model has direct feedthrough D != 0; the horizon "
-                               "convention assumes y(k+i) = C x(k+i)")
+    _check_model(model, name)
     s = _apply_overrides(default_settings(name, params, model, settings), params, model, overrides,
                          settings)
-    return MPC(model, s, params, session_factory)
+    _validate(s, model)  # before the command space is made from the rate bounds
+    return MPC(model, s, params, session_factory,
+               signals=paper_signals(name, params, model, s.du_min, s.du_max))
+
+
+#: The :class:`MPCSettings` fields :func:`linear_mpc` takes as keywords beyond its own arguments.
+_LINEAR_MPC_KEYS = ("input_scale", "u_init", "slack_penalty", "slack_weight", "time_budget_s",
+                    "solver", "tol", "verify_kkt", "resetup_after_failure", "allow_beyond_actuator",
+                    "setup_each_sample", "kkt_solver")
+
+
+def _floats(v):
+    """A sequence as a tuple of floats (as the settings hold it); anything else as it is, for
+    :func:`_validate` to name."""
+    if isinstance(v, (list, tuple, np.ndarray)):
+        try:
+            return tuple(float(x) for x in v)
+        except (TypeError, ValueError):
+            return v
+    return v
+
+
+def linear_mpc(model: LinearModel, *, N_p: int, Q, R1, R2, u_min, u_max, du_min=None, du_max=None,
+               x_min=None, x_max=None, signals: MPCSignals | None = None, state_sources=None,
+               references=None, kind: str | None = None, backend: str = "piqp",
+               formulation: str = "condensed", name: str = "user_mpc",
+               session_factory: Callable[[SolverSettings], SolverSession] | None = None,
+               **settings) -> MPC:
+    """The MPC of any discrete linear model, with the choices MPC2/MPC3 make by default.
+
+    Parameters
+    ----------
+    model : LinearModel
+        Discrete model ``x+ = A x + B u + w``, ``y = C x`` (``D`` must be zero), finite, ``Ts > 0``.
+    N_p : int
+        Prediction horizon [samples].
+    Q, R1, R2 : sequence of float
+        Diagonals of the output, input and input-rate weights.
+    u_min, u_max : sequence of float
+        Hard input bounds, absolute [input units].
+    du_min, du_max : sequence of float, optional
+        Hard rate bounds per sample [input units].
+    x_min, x_max : sequence of float, optional
+        Soft state bounds, absolute, in the model's state order (+/-inf: unbounded), with
+        their exact hard stage.
+    signals : MPCSignals, optional
+        How the model meets the loop. Default: made from ``state_sources``, ``references`` and
+        the command space ``CommandSpace(kind, u_min, u_max, du_min, du_max)``.
+    state_sources : mapping of str to str, optional
+        Model state name -> observation attribute (default: the state's own name).
+    references : mapping of str to (str or float)
+        Model output name -> ``"x_d"`` (track the preview) or a constant absolute reference;
+        needed for every output unless ``signals`` is given.
+    kind : {"input", "force", "valves"}, optional
+        The command kind of the default command space (default ``"input"``: the plant's own
+        inputs, applied directly).
+    backend : {"piqp", "daqp"}
+    formulation : {"condensed", "sparse", "auto"}
+    name : str
+        The controller's name (results and messages).
+    session_factory : callable(SolverSettings) -> SolverSession, optional
+        Raw solver factory (fault doubles in tests).
+    **settings
+        Further :class:`MPCSettings` fields (``input_scale, u_init, slack_penalty,
+        slack_weight, time_budget_s, solver, tol, verify_kkt, resetup_after_failure,
+        allow_beyond_actuator, setup_each_sample, kkt_solver``). Their defaults, as
+        :func:`default_settings` makes them for MPC2/MPC3: ``input_scale`` the largest
+        ``|bound|`` per input, ``u_init`` 0 clipped into the bounds, the slack weights
+        :data:`MPC1_SLACK_PENALTY` and :data:`MPC_SLACK_WEIGHT`, ``time_budget_s = 0.5 Ts``,
+        ``solver`` :data:`MPC23_SOLVER` (PIQP; :data:`MPC23_SOFT_SOLVER` with soft state bounds)
+        or ``DAQPSettings()`` (DAQP).
+
+    Raises
+    ------
+    MPCSettingsError
+        An invalid model, settings or signals (wrong lengths, a state without a source, an
+        output without a reference, bounds beyond the command space), or a Hessian that is
+        not positive definite.
+    """
+    _check_model(model, name)
+    unknown = sorted(set(settings) - set(_LINEAR_MPC_KEYS))
+    if unknown:
+        raise MPCSettingsError(f"{name}: unknown MPC setting(s) {unknown}; expected any of "
+                               f"{list(_LINEAR_MPC_KEYS)}")
+    if signals is not None and not (state_sources is None and references is None and kind is None):
+        raise MPCSettingsError(f"{name}: give signals or its pieces (state_sources, references, "
+                               "kind), not both")
+    nu = np.shape(model.B)[1]
+    lo, hi = _arr("u_min", u_min, nu), _arr("u_max", u_max, nu)
+    if backend == "daqp":
+        solver = DAQPSettings()
+    else:
+        solver = MPC23_SOFT_SOLVER if x_min is not None or x_max is not None else MPC23_SOLVER
+    defaults = {"input_scale": tuple(np.maximum(np.abs(lo), np.abs(hi)).tolist()),
+                "u_init": tuple(float(np.clip(0.0, a, b)) for a, b in zip(lo, hi)),
+                "slack_penalty": MPC1_SLACK_PENALTY, "slack_weight": MPC_SLACK_WEIGHT,
+                "time_budget_s": 0.5 * float(model.Ts), "solver": solver}
+    given = {k: _floats(v) for k, v in settings.items()}
+    s = MPCSettings(name=name, N_p=N_p, Q=_floats(Q), R1=_floats(R1), R2=_floats(R2),
+                    u_min=_floats(u_min), u_max=_floats(u_max), du_min=_floats(du_min),
+                    du_max=_floats(du_max), x_min=_floats(x_min), x_max=_floats(x_max),
+                    backend=backend, formulation=formulation, **{**defaults, **given})
+    _validate(s, model)  # before the command space is made from the bounds
+    if signals is None:
+        try:
+            space = CommandSpace(KIND_INPUT if kind is None else kind, lo, hi, s.du_min, s.du_max)
+        except ValueError as exc:
+            raise MPCSettingsError(f"{name}: {exc}") from None
+        signals = MPCSignals.for_model(model, space, references, state_sources, who=name)
+    return MPC(model, s, None, session_factory, signals=signals)
 
 
 # ---------------------------------------------------------------------------- report

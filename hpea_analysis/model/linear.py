@@ -96,6 +96,21 @@ class LinearModel:
     output_names: tuple
     notes: dict = field(default_factory=dict)
 
+    @classmethod
+    def from_matrices(cls, A, B, C, Ts: float, state_names, input_names, output_names, *,
+                      affine=None, name: str = "model") -> "LinearModel":
+        """A discrete model ``x+ = A x + B u + affine``, ``y = C x`` from plain matrices, in
+        absolute coordinates (``x_op = u_op = 0``); the continuous matrices are recorded as the
+        Euler inverse ``(A - I)/T_s``, ``B/T_s`` (13)."""
+        A, B, C = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (A, B, C))
+        D = np.zeros((C.shape[0], B.shape[1]))
+        w = np.zeros(A.shape[0]) if affine is None else np.asarray(affine, dtype=float)
+        sys = control.ss(A, B, C, D, Ts, states=list(state_names), inputs=list(input_names),
+                         outputs=list(output_names), name=name)
+        return cls(name, sys, (A - np.eye(A.shape[0])) / Ts, B / Ts, C, D, float(Ts),
+                   np.zeros(A.shape[0]), np.zeros(B.shape[1]), w, tuple(state_names),
+                   tuple(input_names), tuple(output_names), {})
+
     @property
     def A(self) -> np.ndarray:
         return np.asarray(self.sys.A)
