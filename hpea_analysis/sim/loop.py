@@ -54,7 +54,7 @@ import numba
 import numpy as np
 from numba import types
 
-from hpea_analysis.control.base import FALLBACK_NONE, KIND_FORCE, KIND_VALVES, Controller, Observation
+from hpea_analysis.control.base import KIND_FORCE, KIND_VALVES, Controller, Observation
 from hpea_analysis.control.linear_pd import linear_step
 from hpea_analysis.control.pressure import PressureController, pi_step
 from hpea_analysis.params import TABLE1, ParameterError, Params
@@ -64,9 +64,9 @@ from hpea_analysis.sim.result import ClosedLoopResult
 from hpea_analysis.sim.options import SimOptions
 from hpea_analysis.sim.plant_loop import simulate_plant
 from hpea_analysis.sim.scenarios import ScenarioError, as_reference, check_bandwidth
-from hpea_analysis.sim.vetting import (ACT_HELD, ACTIONS, C, C_AOOB, C_BUDGET, C_FB, C_HOLDS,
+from hpea_analysis.sim.vetting import (ACT_HELD, ACTIONS, C_AOOB, C_BUDGET, C_FB, C_HOLDS,
                                       C_PIBUDGET, COUNTER_NAMES, FLOAT_COUNTERS, LOOP_HOLD,
-                                      NO_INFO, OK_STATUS, RATE_TOL, steps_of, usable, vet_numeric)
+                                      NO_INFO, RATE_TOL, steps_of, vet_command, vet_numeric)
 
 __all__ = ["SimOptions", "simulate", "run", "check_in_stroke", "LOOP_HOLD", "RATE_TOL"]
 
@@ -367,24 +367,13 @@ def simulate(plant: Plant, controller: Controller, reference, options: SimOption
             calc_ns[j] = t1 - t0
             if t1 - t0 > budget_ns:
                 cnt[C_BUDGET] += 1
-            u, raw = usable(cmd, kind, m)
+            raw, action, st, fb = vet_command(cmd, kind, lower, upper, held, has_rate, rate_lower,
+                                              rate_upper, prev_applied, applied, cnt)
             if raw is not None:
                 cmd_raw[j] = raw
-            action = vet_numeric(u, lower, upper, held, has_rate, rate_lower, rate_upper,
-                                  prev_applied, applied, cnt)
             actions[j] = action
-            status.append(str(getattr(cmd, "status", "missing")))
-            fb = str(getattr(cmd, "fallback", FALLBACK_NONE) or "")
-            if action == ACT_HELD:
-                fb = fb or LOOP_HOLD
-                cnt[C_HOLDS] += 1
+            status.append(st)
             fallback.append(fb)
-            if status[-1] not in OK_STATUS:
-                cnt[C["solver_failures"]] += 1
-            if getattr(cmd, "fallback", FALLBACK_NONE):
-                cnt[C["controller_fallbacks"]] += 1
-            if fb:
-                cnt[C_FB] += 1
             info = getattr(cmd, "info", None) or NO_INFO
             qp_status.append(str(info.qp_status))
             if info.iterations is not None:

@@ -19,7 +19,7 @@ import types
 import numba
 import numpy as np
 
-from hpea_analysis.control.base import FALLBACK_NONE, KIND_FORCE, KIND_INPUT, KIND_VALVES, Controller
+from hpea_analysis.control.base import KIND_FORCE, KIND_INPUT, KIND_VALVES, Controller
 from hpea_analysis.control.pressure import PressureController, pi_step
 from hpea_analysis.model.plant import INPUT_NAMES, STATE_NAMES, PlantError, copy_into
 from hpea_analysis.model.protocol import STEP_OK, check_plant
@@ -27,9 +27,8 @@ from hpea_analysis.params import ParameterError, Params
 from hpea_analysis.sim.options import SimOptions
 from hpea_analysis.sim.result import PlantLoopResult
 from hpea_analysis.sim.scenarios import ScenarioError, as_reference, check_bandwidth
-from hpea_analysis.sim.vetting import (ACT_HELD, ACTIONS, C, C_AOOB, C_BUDGET, C_FB, C_HOLDS,
-                                      COUNTER_NAMES, FLOAT_COUNTERS, LOOP_HOLD, OK_STATUS, steps_of,
-                                      usable, vet_numeric)
+from hpea_analysis.sim.vetting import (ACTIONS, C_AOOB, C_BUDGET, COUNTER_NAMES, FLOAT_COUNTERS,
+                                      steps_of, vet_command)
 
 __all__ = ["simulate_plant", "PressureLoop"]
 
@@ -106,7 +105,7 @@ def _clip_applied(u, lo, hi):  # pragma: no cover
 
 
 # not cached on disk: a kernel taking compiled functions as arguments is typed by their
-# identity, so numba compiles it once per process and plant (docs/design.md, "Plant protocol")
+# identity, so numba compiles it once per process and plant (docs/design.md, "The plant protocol")
 @numba.njit(nogil=True)
 def _segment(step, p, dt, inner, iargs, has_inner, n_inner, k0, k1, x, held, u, lo, hi, X, U,
              cnt, xn):  # pragma: no cover
@@ -281,24 +280,13 @@ def simulate_plant(plant, controller: Controller, reference, options=None) -> Pl
         calc_ns[j] = t1 - t0
         if t1 - t0 > budget_ns:
             cnt[C_BUDGET] += 1
-        u, raw = usable(cmd, kind, m)
+        raw, action, st, fb = vet_command(cmd, kind, lower, upper, held, has_rate, rate_lower,
+                                          rate_upper, prev_applied, applied, cnt)
         if raw is not None:
             cmd_raw[j] = raw
-        action = vet_numeric(u, lower, upper, held, has_rate, rate_lower, rate_upper, prev_applied,
-                             applied, cnt)
         actions[j] = action
-        status.append(str(getattr(cmd, "status", "missing")))
-        fb = str(getattr(cmd, "fallback", FALLBACK_NONE) or "")
-        if action == ACT_HELD:
-            fb = fb or LOOP_HOLD
-            cnt[C_HOLDS] += 1
+        status.append(st)
         fallback.append(fb)
-        if status[-1] not in OK_STATUS:
-            cnt[C["solver_failures"]] += 1
-        if getattr(cmd, "fallback", FALLBACK_NONE):
-            cnt[C["controller_fallbacks"]] += 1
-        if fb:
-            cnt[C_FB] += 1
         prev_applied = applied.copy()
         held = applied.copy()
         cmd_app[j] = applied

@@ -13,7 +13,7 @@ import math
 import numba
 import numpy as np
 
-from hpea_analysis.control.base import CommandInfo
+from hpea_analysis.control.base import FALLBACK_NONE, CommandInfo
 from hpea_analysis.model.plant import copy_into
 from hpea_analysis.params import ParameterError
 from hpea_analysis.tolerances import RATE_TOL
@@ -115,3 +115,28 @@ def usable(cmd, kind, m):
     if getattr(cmd, "kind", kind) != kind:
         return np.full(m, np.nan), u
     return np.ascontiguousarray(u), u
+
+
+def vet_command(cmd, kind, lower, upper, held, has_rate, rate_lower, rate_upper, prev, applied, cnt):
+    """Vet one controller command at its sample and count what it shows.
+
+    The numeric checks of :func:`vet_numeric` (the command to apply goes into ``applied``), then
+    the command's status (a solver failure unless :data:`OK_STATUS`) and fallback (the
+    controller's own, or :data:`LOOP_HOLD` when the loop held the previous command).
+    Returns ``(raw, action, status, fallback)``, ``raw`` the command as returned (None when
+    not of the command's shape).
+    """
+    u, raw = usable(cmd, kind, lower.shape[0])
+    action = vet_numeric(u, lower, upper, held, has_rate, rate_lower, rate_upper, prev, applied, cnt)
+    status = str(getattr(cmd, "status", "missing"))
+    fb = str(getattr(cmd, "fallback", FALLBACK_NONE) or "")
+    if action == ACT_HELD:
+        fb = fb or LOOP_HOLD
+        cnt[C_HOLDS] += 1
+    if status not in OK_STATUS:
+        cnt[C["solver_failures"]] += 1
+    if getattr(cmd, "fallback", FALLBACK_NONE):
+        cnt[C["controller_fallbacks"]] += 1
+    if fb:
+        cnt[C_FB] += 1
+    return raw, action, status, fb
