@@ -324,8 +324,9 @@ def test_backend_setting_refused_on_one_line():
 
     with pytest.raises(ParameterError, match=r"^\[mpc2\] backend = 'osqp': must be one of \['piqp', 'daqp'\]$"):
         config_from_mapping({"mpc2": {"backend": "osqp"}})
-    with pytest.raises(MPCSettingsError, match=r"PIQP setting\(s\) \['eps_abs'\] given with backend 'daqp'"):
-        build_mpc("mpc3", TABLE1, settings=MPC3Settings(backend="daqp"), eps_abs=1e-9)
+    with pytest.raises(MPCSettingsError, match=r"DAQPSettings \(backend 'daqp'\) has no setting\(s\) \['eps_abs'\]"):
+        build_mpc("mpc3", TABLE1, settings=MPC3Settings(backend="daqp"),
+                  edit=lambda s: s.with_solver(eps_abs=1e-9))
 
 
 def test_cli_solver_flag(tmp_path, capsys):

@@ -69,7 +69,7 @@ def test_persistent_fault_shifts_then_holds_then_recovers(name):
 def test_real_piqp_max_iterations_setting(name):
     # max_iter = 1: the real PIQP stops at its iteration limit every sample; every sample
     # holds the initial input (no plan was ever made), counted every time
-    r, rec, ctrl, _ = V.fault_run(name, P, {}, n_samples=12, max_iter=1)
+    r, rec, ctrl, _ = V.fault_run(name, P, {}, n_samples=12, edit=lambda s: s.with_solver(max_iter=1))
     assert [s for s, _, _ in rec.log] == ["max_iter_reached"] * 12
     assert set(r.fallback) == {"hold"}
     np.testing.assert_array_equal(np.asarray(r.cmd_applied, float),

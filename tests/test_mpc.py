@@ -16,8 +16,8 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from hpea_analysis.control.base import FALLBACK_HOLD, FALLBACK_NONE, FALLBACK_SHIFT, MPC_NAMES, Observation
-from hpea_analysis.control.mpc import (MPC1_SLACK_PENALTY, MPCSettingsError, build_mpc,
-                                           prediction_matrices)
+from hpea_analysis.control.mpc import (MPC1_SLACK_PENALTY, MPC23_SOFT_SOLVER, MPCSettingsError, build_mpc,
+                                           prediction_matrices, soft_state_bounds)
 from hpea_analysis.control.qp import PIQPSession
 from hpea_analysis.control.settings import MPC2Settings, nominal_model_settings, model_for
 from hpea_analysis.model.linear import operating_point
@@ -76,7 +76,7 @@ def test_v1_hessians_positive_definite_and_well_conditioned(mpcs):
         assert cond < COND_MAX, (name, cond)
         assert cond == pytest.approx(m.hessian_condition, rel=1e-6)
     # without the input scaling MPC1's condition number would be 4.7e12 (module docstring):
-    unscaled = build_mpc("mpc1", input_scale=(1, 1, 1, 1, 1))  # same QP, F_e variable in N
+    unscaled = build_mpc("mpc1", edit=lambda s: s.replace(input_scale=(1, 1, 1, 1, 1)))  # same QP, F_e variable in N
     assert unscaled.hessian_condition > 1e12
 
 
@@ -164,13 +164,10 @@ def wide_mpc(name, **kw):
     """The MPC with bounds far away, so that no bound is active (V2). The QP's H and F do not
     depend on the bounds, so this is the same law."""
     nu = 5 if name == "mpc1" else 2
-    kw = dict(u_min=[-1e3] * nu, u_max=[1e3] * nu, u_init=[0.0] * nu,
-              allow_beyond_actuator=True, **kw)
+    wide = dict(u_min=[-1e3] * nu, u_max=[1e3] * nu, u_init=[0.0] * nu, allow_beyond_actuator=True)
     if name == "mpc2":
-        kw.update(du_min=[-1e6] * 2, du_max=[1e6] * 2)
-    if name == "mpc1":
-        kw.update(soft_state_bounds=False)
-    return build_mpc(name, **kw)
+        wide.update(du_min=[-1e6] * 2, du_max=[1e6] * 2)
+    return build_mpc(name, edit=lambda s: s.replace(**wide).without_state_bounds(), **kw)
 
 
 @pytest.fixture(scope="module")
@@ -416,26 +413,35 @@ def test_mpc1_soft_bounds_exact_on_envelope_samples():
 
 # ---------------------------------------------------------------------------- build-time checks (V10)
 
+def _edit(**changes) -> dict:
+    """``build_mpc`` keywords changing the resolved settings (not fields of the user settings)."""
+    return {"edit": lambda s: s.replace(**changes)}
+
+
 @pytest.mark.parametrize("name, kw, match", [
-    ("mpc2", dict(u_init=(200.0, 0.0)), "outside"),
-    ("mpc1", dict(u_init=(0, 0, 0, 0, 31.0)), "outside"),
+    ("mpc2", _edit(u_init=(200.0, 0.0)), "outside"),
+    ("mpc1", _edit(u_init=(0, 0, 0, 0, 31.0)), "outside"),
     ("mpc2", dict(du_min=(0.0, -60.0)), "du_min < 0 < du_max"),
-    ("mpc2", dict(du_min=(-30.0, -60.0), du_max=None), "together"),
+    ("mpc2", _edit(du_min=(-30.0, -60.0), du_max=None), "together"),
     ("mpc2", dict(R1=(0.0, 0.0), R2=(0.0, 0.0)), "not positive definite"),
     ("mpc2", dict(Q=(-1.0,)), ">= 0"),
-    ("mpc2", dict(Q=(1.0, 2.0)), "expected 1 numbers"),
+    ("mpc2", dict(Q=(1.0, 2.0)), "expected a list of 1 numbers"),
+    ("mpc2", _edit(Q=(1.0, 2.0)), "edit changed \\['Q'\\]"),
     ("mpc3", dict(N_p=0), "positive integer"),
-    ("mpc3", dict(u_min=(10.0, -30.0), u_max=(5.0, 30.0)), "must be < u_max"),
-    ("mpc1", dict(slack_penalty=0.0), "slack_penalty"),
-    ("mpc1", dict(x_min=(0, 0, 0.2, -np.inf)), "must be < x_max"),
-    ("mpc3", dict(time_budget_s=float("nan")), "time_budget_s"),
-    ("mpc3", dict(max_iter=0), "max_iter"),
-    ("mpc3", dict(no_such_setting=1), "unknown MPC setting"),
+    ("mpc3", _edit(u_min=(10.0, -30.0), u_max=(5.0, 30.0)), "must be < u_max"),
+    ("mpc1", _edit(slack_penalty=0.0), "slack_penalty"),
+    ("mpc1", _edit(x_min=(0, 0, 0.2, -np.inf)), "must be < x_max"),
+    ("mpc3", _edit(time_budget_s=float("nan")), "time_budget_s"),
+    ("mpc3", {"edit": lambda s: s.with_solver(max_iter=0)}, "max_iter"),
+    ("mpc3", {"edit": lambda s: s.with_solver(no_such_setting=1)}, "no_such_setting"),
+    ("mpc3", {"edit": lambda s: None}, "edit must return MPCSettings"),
+    ("mpc3", dict(no_such_setting=1), "unknown setting"),
+    ("mpc3", dict(u_min=(-200.0, -30.0)), "unknown setting.*u_min.*edit="),
     ("mpc4", dict(), "unknown MPC"),
     # bounds beyond the actuators (valves [0, 1], |F_e| <= 30 N, F_p,d within (P_s - P_atm) A)
-    ("mpc1", dict(u_max=(1.2, 1, 1, 1, 30.0)), "beyond what the actuator delivers"),
-    ("mpc2", dict(u_max=(100.0, 31.0)), "beyond what the actuator delivers"),
-    ("mpc3", dict(u_min=(-200.0, -30.0)), "beyond what the actuator delivers"),
+    ("mpc1", _edit(u_max=(1.2, 1, 1, 1, 30.0)), "beyond what the actuator delivers"),
+    ("mpc2", _edit(u_max=(100.0, 31.0)), "beyond what the actuator delivers"),
+    ("mpc3", _edit(u_min=(-200.0, -30.0)), "beyond what the actuator delivers"),
 ])
 def test_invalid_or_conflicting_settings_rejected_at_build(name, kw, match):
     with pytest.raises(MPCSettingsError, match=match) as exc:
@@ -444,11 +450,30 @@ def test_invalid_or_conflicting_settings_rejected_at_build(name, kw, match):
 
 
 def test_bounds_inside_the_actuator_range_are_accepted():
-    m = build_mpc("mpc2", u_min=(-50.0, -10.0), u_max=(50.0, 10.0))
+    m = build_mpc("mpc2", edit=lambda s: s.replace(u_min=(-50.0, -10.0), u_max=(50.0, 10.0)))
     sol = m.solve_qp(np.zeros(2), np.full(N, 0.1), np.zeros(2))
     assert sol.ok and np.all(np.abs(sol.u_plan[:, 1]) <= 10.0 + TOL_V * m.qp.scale[1])
-    wide = build_mpc("mpc2", u_max=(1e3, 1e3), allow_beyond_actuator=True)  # analysis only
+    wide = build_mpc("mpc2", edit=lambda s: s.replace(u_max=(1e3, 1e3), allow_beyond_actuator=True))  # analysis
     assert wide.settings.u_max == (1e3, 1e3)
+
+
+def test_settings_fields_and_edits_are_the_two_ways_in():
+    """A field of the user settings (build_mpc(..., N_p=10)) changes them, so the study key and
+    the resolved settings agree; what they do not name is an explicit edit of the resolved
+    settings, which may not change what the user settings give."""
+    m = build_mpc("mpc2", N_p=10, Q=(2e6,))
+    assert m.horizon == 10 and m.settings.Q == (2e6,)
+    with pytest.raises(MPCSettingsError, match=r"edit changed \['N_p'\]"):
+        build_mpc("mpc2", edit=lambda s: s.replace(N_p=10))
+    # the switches of the resolved settings: Table 1's (19) for MPC3, the plant's state limits
+    s3 = build_mpc("mpc3", edit=lambda s: s.with_rate_bounds()).settings
+    assert (s3.du_min, s3.du_max) == (MPC2Settings().du_min, MPC2Settings().du_max)
+    assert build_mpc("mpc2", edit=lambda s: s.without_rate_bounds()).settings.du_min is None
+    soft = build_mpc("mpc3", edit=soft_state_bounds(TABLE1)).settings
+    assert soft.x_min[0] == -TABLE1.L_S / 2 and soft.x_max[0] == TABLE1.L_S / 2  # x_p: the stroke
+    assert soft.solver == MPC23_SOFT_SOLVER
+    assert build_mpc("mpc1", edit=lambda s: s.without_state_bounds()).qp.slack_states == ()
+    assert build_mpc("mpc1").settings.x_min is not None
 
 
 def test_model_replacement_is_used_and_checked():
@@ -573,7 +598,7 @@ def test_v19_failure_on_the_first_sample_holds_u_init():
 
 
 def test_v19_real_iteration_limit_via_settings():
-    m = build_mpc("mpc3", max_iter=1)
+    m = build_mpc("mpc3", edit=lambda s: s.with_solver(max_iter=1))
     for _ in range(3):
         c = m.step(obs_from(x_d=np.full(N + 1, 0.05)))
         assert c.status == "max_iter_reached" and c.fallback == FALLBACK_HOLD
@@ -608,7 +633,7 @@ def test_solve_qp_rejects_nonfinite_data_before_piqp():
 
 
 def test_time_budget_overrun_is_counted():
-    m = build_mpc("mpc3", time_budget_s=1e-9)
+    m = build_mpc("mpc3", edit=lambda s: s.replace(time_budget_s=1e-9))
     c = m.step(obs_from())
     assert c.info.overrun is True and m.counters["overruns"] == 1
     assert c.status == "solved"  # the answer is still used
@@ -749,7 +774,8 @@ def test_applied_input_is_clipped_into_the_rate_bounds():
         holder["s"] = Nudge(settings)
         return holder["s"]
 
-    m = build_mpc("mpc2", TABLE1, session_factory=factory, kkt_tol=1.0)  # KKT not the point here
+    m = build_mpc("mpc2", TABLE1, session_factory=factory,
+                  edit=lambda s: s.with_tolerances(kkt=1.0))  # KKT not the point here
     q = m.qp
     sess = holder["s"]
     sess.du_max_scaled = MPC2Settings().du_max[0] / q.scale[0]

@@ -17,7 +17,7 @@ from hpea_analysis.analysis.metrics import summary
 from hpea_analysis.constants import CONTROLLER_NAMES, MPC_NAMES
 from hpea_analysis.control import registry as REG
 from hpea_analysis.control.base import Observation
-from hpea_analysis.control.mpc import MPCSettingsError, build_mpc
+from hpea_analysis.control.mpc import MPCSettingsError, build_mpc, soft_state_bounds
 from hpea_analysis.control.offset_free import (LABEL, NAME, OffsetFreeMPC, augmented_model, build_ofmpc,
                                                kalman_gain)
 from hpea_analysis.control.config import config_from_mapping
@@ -177,7 +177,7 @@ def test_settings_table_and_defaults_are_mpc3s():
 
 
 def test_pickles_as_its_recipe():
-    m = build_ofmpc(P, OFMPCSettings(sigma_dv=2.0), soft_state_bounds=True)
+    m = build_ofmpc(P, OFMPCSettings(sigma_dv=2.0), edit=soft_state_bounds(P))
     m2 = pickle.loads(pickle.dumps(m))
     assert isinstance(m2, OffsetFreeMPC) and m2.user_settings.sigma_dv == 2.0
     assert m2.settings.x_min == m.settings.x_min and m2.qp.slack_states == m.qp.slack_states

@@ -19,6 +19,7 @@ ci profile: 500 examples per property and backend; the fuzz profile (`make fuzz`
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import numpy as np
@@ -29,7 +30,7 @@ from hypothesis import strategies as st
 from hpea_analysis import verification as V
 from hpea_analysis.constants import BACKENDS
 from hpea_analysis.control.base import Observation
-from hpea_analysis.control.mpc import MPCSettingsError
+from hpea_analysis.control.mpc import MPCSettings, MPCSettingsError, soft_state_bounds
 from hpea_analysis.control.offset_free import build_ofmpc
 from hpea_analysis.control.settings import OFMPCSettings, nominal_model_settings
 from hpea_analysis.params import TABLE1, ParameterError
@@ -53,10 +54,10 @@ pytestmark = pytest.mark.usefixtures("cached_pressure_laws")
 
 
 @functools.lru_cache(maxsize=None)
-def controller(variant: str, backend: str = "piqp", **kw):
+def controller(variant: str, backend: str = "piqp", rate_bounds: bool = False):
     pp = variant_params(variant)
     s = nominal_model_settings("ofmpc", P, pp, OFMPCSettings(backend=backend))
-    return build_ofmpc(pp, s, **kw)
+    return build_ofmpc(pp, s, edit=(lambda s3: s3.with_rate_bounds()) if rate_bounds else None)
 
 
 unit = st.floats(0.0, 1.0)
@@ -119,7 +120,7 @@ def test_property_qp_certificate_and_bounds(backend, rate_bounds, data, variant)
     """V6, V7, V8 (each backend): every QP answer solved, certified, within its input bounds
     and, with rate bounds (19), within them against the previous input."""
     p = variant_params(variant)
-    m = controller(variant, backend, rate_bounds=rate_bounds) if rate_bounds else controller(variant, backend)
+    m = controller(variant, backend, rate_bounds=rate_bounds)
     obs, u_prev, x_est = data.draw(qp_sample(m, p))
     x, r, up = model_data(m, obs, u_prev, x_est)
     sol = m.solve_qp(x, r, up)
@@ -193,7 +194,7 @@ def test_unconstrained_law_samples_are_found():
 
 @functools.lru_cache(maxsize=None)
 def soft_controller(backend: str = "piqp"):
-    return build_ofmpc(P, OFMPCSettings(backend=backend), soft_state_bounds=True)
+    return build_ofmpc(P, OFMPCSettings(backend=backend), edit=soft_state_bounds(P))
 
 
 #: MPC3's soft-bound stop state of tests/test_properties_mpc.py (V9_STOP_EXAMPLES "mpc3_soft",
@@ -267,10 +268,21 @@ CONFLICTS = [c for c in V.conflicting_settings(P) if c[1] in ("mpc2", "mpc3")
              and c[0] != "mpc2 du_min without du_max"]
 
 
+def _ofmpc_keywords(kw: dict) -> dict:
+    """``build_mpc`` keywords as ``build_ofmpc``'s: a field its settings lack but the resolved
+    settings have (MPC2's rate bounds) becomes an ``edit`` of the resolved settings."""
+    resolved = {f.name for f in dataclasses.fields(MPCSettings)} - {f.name for f in dataclasses.fields(OFMPCSettings)}
+    rest = {k: v for k, v in kw.items() if k in resolved}
+    fields = {k: v for k, v in kw.items() if k not in rest}
+    if not rest:
+        return kw
+    return {**fields, "edit": lambda s: s.replace(**rest)}
+
+
 @pytest.mark.parametrize("label, name, kw", CONFLICTS, ids=[c[0] for c in CONFLICTS])
 def test_conflicting_settings_rejected_at_build(label, name, kw):
     with pytest.raises(MPCSettingsError):
-        build_ofmpc(P, **kw)
+        build_ofmpc(P, **_ofmpc_keywords(kw))
 
 
 @pytest.mark.parametrize("field", ["sigma_x", "sigma_F", "sigma_v", "sigma_Fp", "sigma_dv", "sigma_dp"])

@@ -42,7 +42,7 @@ from hpea_analysis.control.base import Observation
 from hpea_analysis.constants import BACKENDS
 from hpea_analysis.control.qp import FAILURE_STATUSES
 from hpea_analysis.control.settings import MPC1Settings, MPC2Settings, MPC3Settings, nominal_model_settings
-from hpea_analysis.control.mpc import MPCSettingsError, build_mpc
+from hpea_analysis.control.mpc import MPCSettingsError, build_mpc, soft_state_bounds
 from hpea_analysis.verification.backends import compare_backends
 from hpea_analysis.verification.draws import PLANT_VARIANTS, variant_params
 from hpea_analysis.params import TABLE1
@@ -82,7 +82,7 @@ def controller(name: str, variant: str, backend: str = "piqp", **kw):
 def soft_controller(label: str, backend: str = "piqp"):
     if label == "mpc1":
         return build_mpc("mpc1", P, settings=MPC1Settings(**_path_settings(backend)))
-    return build_mpc("mpc3", P, settings=MPC3Settings(**_path_settings(backend)), soft_state_bounds=True)
+    return build_mpc("mpc3", P, settings=MPC3Settings(**_path_settings(backend)), edit=soft_state_bounds(P))
 
 
 def daqp_may_refuse(name: str, backend: str) -> bool:
@@ -344,7 +344,7 @@ V9_HARD_SECOND_CHANCE = V9_STOP_EXAMPLES[-1]
 
 
 def _second_chance_case():
-    m = build_mpc("mpc3", P, settings=MPC3Settings(), soft_state_bounds=True)
+    m = build_mpc("mpc3", P, settings=MPC3Settings(), edit=soft_state_bounds(P))
     obs, u_prev = _stop_sample(m, *V9_HARD_SECOND_CHANCE)
     return m, obs, u_prev
 
@@ -487,7 +487,7 @@ def test_property_settings_rejected_at_build_or_feasible(backend, lo, hi, dlo, d
               du_max=(MPC2Settings().du_max[0], dhi), u_init=(0.0, u0))
     conflicting = not (lo < hi and dlo < 0 < dhi and lo <= u0 <= hi)
     try:
-        m = build_mpc("mpc2", P, settings=MPC2Settings(backend=backend), **kw)
+        m = build_mpc("mpc2", P, settings=MPC2Settings(backend=backend), edit=lambda s: s.replace(**kw))
     except MPCSettingsError:
         assert conflicting
         return
@@ -541,7 +541,7 @@ def test_mpc3_soft_degenerate_stop_state_is_solved(case):
     from hpea_analysis.control.mpc import MPC23_SOFT_SOLVER
 
     x_p, v, P_A, P_B, x_d, u_prev = case
-    m = build_mpc("mpc3", P, soft_state_bounds=True)
+    m = build_mpc("mpc3", P, edit=soft_state_bounds(P))
     assert m.settings.solver == MPC23_SOFT_SOLVER
     obs = Observation.from_state(P, (x_p, v, P_A, P_B), np.full(m.horizon + 1, x_d))
     x, r, up = V.model_data(m, obs, np.array(u_prev))

@@ -306,7 +306,8 @@ def test_first_move_rate_measured_from_controller_u_init():
     from hpea_analysis.sim.scenarios import paper_scenario
     from hpea_analysis.sim.loop import SimOptions, simulate
 
-    r = run("mpc2", paper_scenario().time_scaled(0.05), TABLE1, u_init=(-98.8, 18.0))
+    r = run("mpc2", paper_scenario().time_scaled(0.05), TABLE1,
+            edit=lambda s: s.replace(u_init=(-98.8, 18.0)))
     assert r.counters["rate_violations"] == 0
     assert r.counters["max_rate_excess"] <= 1e-6  # RATE_TOL of simulate.py
 

@@ -15,7 +15,7 @@ import pytest
 from hypothesis import given
 
 from hpea_analysis.control.mpc import (AUTO_SPARSE_FROM_N_P, MPCSettingsError, build_mpc,
-                                       condense, resolve_formulation)
+                                       condense, resolve_formulation, soft_state_bounds)
 from hpea_analysis.control.offset_free import build_ofmpc
 from hpea_analysis.control.qp import FAILURE_STATUSES, GuardedQP, QPDataError
 from hpea_analysis.control.sparse import (LiftMismatchError, PIQPSparseSession, check_lift,
@@ -33,14 +33,24 @@ LIFT_CASES = [("mpc1", {}), ("mpc2", {}), ("mpc3", {}), ("mpc2", {"soft_state_bo
               ("mpc3", {"soft_state_bounds": True, "rate_bounds": True}), ("mpc1", {"N_p": 40})]
 
 _PAIRS: dict = {}
+soft_bounds = soft_state_bounds(TABLE1)
+
+
+def _build(name, formulation, soft_state_bounds=False, rate_bounds=False, **fields):
+    """MPC ``name`` in ``formulation`` with the user settings ``fields`` changed and, as asked,
+    soft state bounds at the plant's limits and Table 1's rate bounds (19)."""
+    def edit(s):
+        if soft_state_bounds:
+            s = soft_bounds(s)
+        return s.with_rate_bounds() if rate_bounds else s
+    return build_mpc(name, TABLE1, formulation=formulation, edit=edit, **fields)
 
 
 def _pair(name, **kw):
     """``{"condensed": MPC, "sparse": MPC}`` with the same settings otherwise (built once)."""
     key = (name, tuple(sorted(kw.items())))
     if key not in _PAIRS:
-        _PAIRS[key] = {f: build_mpc(name, TABLE1, formulation=f, **kw)
-                       for f in ("condensed", "sparse")}
+        _PAIRS[key] = {f: _build(name, f, **kw) for f in ("condensed", "sparse")}
     return _PAIRS[key]
 
 
@@ -51,7 +61,7 @@ def _pair(name, **kw):
 def test_lift_condenses_to_the_condensed_qp(name, kw, soft):
     """The sparse matrices give back the condensed Hessian and rows (``check_lift``: z'Hz and Gz
     on probe vectors, relative 1e-9); the same check raises for a lift of other weights."""
-    m = build_mpc(name, TABLE1, formulation="condensed", **kw)
+    m = _build(name, "condensed", **kw)
     q = condense(m.model, m.settings, soft=soft)
     problem = m.session.problem if soft else m.hard_qp()[1].problem
     lift = sparse_lift(m.model, m.settings, q)

@@ -6,7 +6,9 @@ session) and :class:`MPCSignals` (where the model's states are measured, what it
 what it commands); a sample is one matrix-vector product and one certified solve
 (:class:`~hpea_analysis.control.qp.GuardedQP`, PIQP or DAQP, condensed or sparse). MPC1, MPC2
 and MPC3 (Sections 3.1-3.3) are three models and settings of it (:func:`build_mpc`); a user's
-model is built by :func:`linear_mpc`. The QP's form and the choices where the paper is silent
+model is built by :func:`linear_mpc`. A controller has one settings layer, its user settings
+(``MPC2Settings``, read from TOML); :class:`MPCSettings` is what they resolve to, changed by an
+explicit ``edit`` where an analysis needs what the user settings do not name. The QP's form and the choices where the paper is silent
 (preview, bounds, soft state bounds and their exact hard stage, scaling, tolerances,
 fallbacks, clipping) are in docs/design.md, "MPC1-3 as condensed QPs".
 """
@@ -35,7 +37,8 @@ from hpea_analysis.tolerances import SLACK_TOL
 
 __all__ = ["MPC_NAMES", "MPCSettingsError", "MPCSettings", "MPCSignals", "REFERENCE_PREVIEW",
            "CondensedQP", "UnconstrainedLaw", "MPCSolution", "MPC", "build_mpc", "linear_mpc",
-           "paper_signals", "default_settings", "MPC1_SLACK_PENALTY", "MPC_SLACK_WEIGHT",
+           "paper_signals", "default_settings", "user_settings", "soft_state_bounds",
+           "MPC1_SLACK_PENALTY", "MPC_SLACK_WEIGHT",
            "AUTO_SPARSE_FROM_N_P", "resolve_formulation"]
 
 
@@ -283,6 +286,62 @@ class MPCSettings:
             out[f.name] = list(v) if isinstance(v, tuple) else v
         return out
 
+    def replace(self, **changes) -> "MPCSettings":
+        """Copy with fields changed; sequences become tuples of floats. Validated when the MPC
+        is built (:func:`build_mpc`'s ``edit``, :class:`MPC`), not here."""
+        return replace(self, **{k: _floats(v) for k, v in changes.items()})
+
+    def with_solver(self, **changes) -> "MPCSettings":
+        """Copy with fields of the backend's solver settings changed (PIQP's
+        :class:`SolverSettings` or DAQP's :class:`DAQPSettings`, by their names)."""
+        cls = type(self.solver)
+        unknown = sorted(set(changes) - {f.name for f in fields(cls)})
+        if unknown:
+            raise MPCSettingsError(f"{self.name}: {cls.__name__} (backend {self.backend!r}) has no "
+                                   f"setting(s) {unknown}")
+        try:
+            return replace(self, solver=replace(self.solver, **changes))
+        except ValueError as exc:
+            raise MPCSettingsError(f"{self.name}: {exc}") from None
+
+    def with_tolerances(self, bound: float | None = None, kkt: float | None = None) -> "MPCSettings":
+        """Copy with the guard's acceptance tolerances changed (:class:`VerifyTolerances`)."""
+        try:
+            tol = VerifyTolerances(bound=self.tol.bound if bound is None else bound,
+                                   kkt=self.tol.kkt if kkt is None else kkt)
+        except ValueError as exc:
+            raise MPCSettingsError(f"{self.name}: {exc}") from None
+        return replace(self, tol=tol)
+
+    def with_state_bounds(self, params: Params, state_names) -> "MPCSettings":
+        """Copy with soft state bounds at the plant's absolute limits (pressures in [P_atm, P_s],
+        the stroke, the pneumatic force range) where none are set. On PIQP, MPC2/MPC3 with soft
+        bounds take :data:`MPC23_SOFT_SOLVER`."""
+        s = self
+        if s.x_min is None or s.x_max is None:
+            lo, hi = _state_bounds_abs(params, state_names)
+            s = replace(s, x_min=s.x_min or lo, x_max=s.x_max or hi)
+        if s.name != "mpc1" and s.backend == "piqp":
+            s = replace(s, solver=MPC23_SOFT_SOLVER)
+        return s
+
+    def without_state_bounds(self) -> "MPCSettings":
+        """Copy with no state bounds."""
+        return replace(self, x_min=None, x_max=None)
+
+    def with_rate_bounds(self, du_min=None, du_max=None) -> "MPCSettings":
+        """Copy with hard rate bounds (19): the given ones; with none given, those set or else
+        Table 1's (:class:`MPC2Settings`)."""
+        if du_min is None and du_max is None:
+            if self.du_min is not None and self.du_max is not None:
+                return self
+            du_min, du_max = MPC2Settings().du_min, MPC2Settings().du_max
+        return replace(self, du_min=_floats(du_min), du_max=_floats(du_max))
+
+    def without_rate_bounds(self) -> "MPCSettings":
+        """Copy with no rate bounds."""
+        return replace(self, du_min=None, du_max=None)
+
 
 def _state_bounds_abs(p: Params, state_names) -> tuple[tuple, tuple]:
     lo, hi = [], []
@@ -340,62 +399,13 @@ def default_settings(name: str, params: Params = TABLE1, model: LinearModel | No
                        backend=cs.backend, formulation=cs.formulation)
 
 
-_SOLVER_KEYS = {f.name for f in fields(SolverSettings)}
-_DIRECT_KEYS = {"N_p", "Q", "R1", "R2", "u_min", "u_max", "du_min", "du_max", "x_min", "x_max",
-                "slack_penalty", "slack_weight", "input_scale", "u_init", "time_budget_s",
-                "solver", "tol", "verify_kkt", "resetup_after_failure", "allow_beyond_actuator",
-                "setup_each_sample", "formulation", "kkt_solver"}
-_SWITCH_KEYS = {"rate_bounds", "soft_state_bounds", "bound_tol", "kkt_tol"}
-
-
-def _apply_overrides(s: MPCSettings, p: Params, model: LinearModel, kw: dict, user=None) -> MPCSettings:
-    unknown = set(kw) - _DIRECT_KEYS - _SOLVER_KEYS - _SWITCH_KEYS
-    if unknown:
-        raise MPCSettingsError(f"unknown MPC setting(s) {sorted(unknown)}")
-    direct = {k: (tuple(float(x) for x in v) if isinstance(v, (list, tuple, np.ndarray)) else v)
-              for k, v in kw.items() if k in _DIRECT_KEYS}
-    s = replace(s, **direct)
-    if "rate_bounds" in kw:
-        on = bool(kw["rate_bounds"])
-        if on and (s.du_min is None or s.du_max is None):
-            du_src = user if hasattr(user, "du_min") else MPC2Settings()  # Table 1's (19) bounds
-            s = replace(s, du_min=tuple(du_src.du_min), du_max=tuple(du_src.du_max))
-        if not on:
-            s = replace(s, du_min=None, du_max=None)
-    if "soft_state_bounds" in kw:
-        if kw["soft_state_bounds"]:
-            if s.x_min is None or s.x_max is None:
-                lo, hi = _state_bounds_abs(p, model.state_names)
-                s = replace(s, x_min=s.x_min or lo, x_max=s.x_max or hi)
-            if s.name != "mpc1" and "solver" not in kw and s.backend == "piqp":
-                s = replace(s, solver=MPC23_SOFT_SOLVER)
-        else:
-            s = replace(s, x_min=None, x_max=None)
-    solver_kw = {k: kw[k] for k in kw if k in _SOLVER_KEYS}
-    if solver_kw and not isinstance(s.solver, SolverSettings):
-        raise MPCSettingsError(f"{s.name}: PIQP setting(s) {sorted(solver_kw)} given with backend "
-                               f"{s.backend!r}; give solver=DAQPSettings(...) instead")
-    if solver_kw:
-        try:
-            s = replace(s, solver=replace(s.solver, **solver_kw))
-        except ValueError as exc:
-            raise MPCSettingsError(str(exc)) from None
-    if "bound_tol" in kw or "kkt_tol" in kw:
-        try:
-            s = replace(s, tol=VerifyTolerances(bound=kw.get("bound_tol", s.tol.bound),
-                                                kkt=kw.get("kkt_tol", s.tol.kkt)))
-        except ValueError as exc:
-            raise MPCSettingsError(str(exc)) from None
-    return s
-
-
 def _arr(name, v, n, allow_inf=False) -> np.ndarray:
     try:
         a = np.asarray(v, dtype=float)
     except (TypeError, ValueError):
         raise MPCSettingsError(f"{name} = {v!r}: expected {n} numbers") from None
     if a.shape != (n,):
-        raise MPCSettingsError(f"{name} = {list(np.atleast_1d(a))!r}: expected {n} numbers")
+        raise MPCSettingsError(f"{name} = {np.atleast_1d(a).tolist()!r}: expected {n} numbers")
     if np.isnan(a).any() or (not allow_inf and not np.all(np.isfinite(a))):
         raise MPCSettingsError(f"{name} = {a.tolist()!r}: must be finite")
     return a
@@ -1525,9 +1535,42 @@ def _check_model(model, who: str) -> None:
                                "convention assumes y(k+i) = C x(k+i)")
 
 
+#: The :class:`MPCSettings` fields that the user settings give (:func:`default_settings`); an
+#: ``edit`` of :func:`build_mpc` may not change them (change the settings instead).
+_USER_GIVEN = ("name", "N_p", "Q", "R1", "R2", "backend", "formulation")
+
+
+def user_settings(name: str, settings=None, **changes):
+    """The user settings of MPC ``name`` (``settings``, Table 1 by default) with the fields in
+    ``changes`` changed.
+
+    Raises
+    ------
+    MPCSettingsError
+        ``settings`` of another class, a field the class does not have, or an invalid value.
+    """
+    if name not in MPC_NAMES:
+        raise MPCSettingsError(f"unknown MPC {name!r}; expected one of {list(MPC_NAMES)}")
+    cls = SETTINGS_CLASSES[name]
+    if settings is None:
+        settings = default_settings_for(name)
+    elif not isinstance(settings, cls):
+        raise MPCSettingsError(f"{name}: settings must be {cls.__name__}, got {type(settings).__name__}")
+    if not changes:
+        return settings
+    unknown = sorted(set(changes) - {f.name for f in fields(cls)})
+    if unknown:
+        raise MPCSettingsError(f"{name}: unknown setting(s) {unknown} of {cls.__name__}; the "
+                               "resolved MPC settings are changed through edit=")
+    try:
+        return settings.replace(**changes)
+    except ParameterError as exc:
+        raise MPCSettingsError(str(exc)) from None
+
+
 def build_mpc(name: str, params: Params = TABLE1, model: LinearModel | None = None, *,
               settings=None, session_factory: Callable[[SolverSettings], SolverSession] | None = None,
-              **overrides) -> MPC:
+              edit: Callable[[MPCSettings], MPCSettings] | None = None, **changes) -> MPC:
     """Build MPC1, MPC2 or MPC3 once (condensed QP, Hessian, PIQP session).
 
     Parameters
@@ -1542,12 +1585,13 @@ def build_mpc(name: str, params: Params = TABLE1, model: LinearModel | None = No
         The controller's settings (weights, N_p, T_s, model factors; Table 1 by default).
     session_factory : callable(SolverSettings) -> SolverSession, optional
         Raw solver factory (default PIQP); tests inject fault doubles here (V19).
-    **overrides
-        Overrides of :func:`default_settings` fields (``N_p, Q, R1, R2, u_min, u_max, du_min,
-        du_max, x_min, x_max, slack_penalty, slack_weight, input_scale, u_init, time_budget_s,
-        solver, tol, verify_kkt, resetup_after_failure``), PIQP settings by name
-        (``max_iter, eps_abs, eps_rel, check_duality_gap, ...``), and the switches
-        ``rate_bounds``, ``soft_state_bounds``, ``bound_tol``, ``kkt_tol``.
+    edit : callable(MPCSettings) -> MPCSettings, optional
+        A change of the resolved settings (:func:`default_settings`) that the user settings do
+        not name: input, rate and state bounds, the solver's and the guard's settings, e.g.
+        ``edit=lambda s: s.with_state_bounds(params, model.state_names)``. It may not change
+        what the user settings give (``N_p``, the weights, ``backend``, ``formulation``).
+    **changes
+        Fields of the user settings to change (``settings.replace(**changes)``), e.g. ``N_p=10``.
 
     Raises
     ------
@@ -1555,13 +1599,7 @@ def build_mpc(name: str, params: Params = TABLE1, model: LinearModel | None = No
         (a ParameterError, hence ValueError) for unknown, invalid or conflicting settings,
         or a Hessian that is not positive definite.
     """
-    if name not in MPC_NAMES:
-        raise MPCSettingsError(f"unknown MPC {name!r}; expected one of {list(MPC_NAMES)}")
-    if settings is None:
-        settings = default_settings_for(name)
-    elif not isinstance(settings, SETTINGS_CLASSES[name]):
-        raise MPCSettingsError(f"{name}: settings must be {SETTINGS_CLASSES[name].__name__}, "
-                               f"got {type(settings).__name__}")
+    settings = user_settings(name, settings, **changes)
     ref = model_for(name, params, settings)
     if model is None:
         model = ref
@@ -1571,11 +1609,38 @@ def build_mpc(name: str, params: Params = TABLE1, model: LinearModel | None = No
                 raise MPCSettingsError(f"model {what} {getattr(model, what)} differ from "
                                        f"{name}'s {getattr(ref, what)}")
     _check_model(model, name)
-    s = _apply_overrides(default_settings(name, params, model, settings), params, model, overrides,
-                         settings)
+    s = edited(default_settings(name, params, model, settings), edit)
     _validate(s, model)  # before the command space is made from the rate bounds
     return MPC(model, s, params, session_factory,
                signals=paper_signals(name, params, model, s.du_min, s.du_max))
+
+
+def soft_state_bounds(params: Params = TABLE1) -> Callable[[MPCSettings], MPCSettings]:
+    """An ``edit`` of :func:`build_mpc`: soft state bounds at the plant's limits
+    (:meth:`MPCSettings.with_state_bounds`) in the state order of the paper's model."""
+    def edit(s: MPCSettings) -> MPCSettings:
+        return s.with_state_bounds(params, model_for(s.name, params).state_names)
+    return edit
+
+
+def edited(s: MPCSettings, edit: Callable[[MPCSettings], MPCSettings] | None) -> MPCSettings:
+    """``edit(s)``, checked: an MPCSettings that keeps what the user settings gave
+    (:data:`_USER_GIVEN`); a ValueError inside ``edit`` becomes an MPCSettingsError."""
+    if edit is None:
+        return s
+    try:
+        out = edit(s)
+    except MPCSettingsError:
+        raise
+    except ValueError as exc:
+        raise MPCSettingsError(f"{s.name}: {exc}") from None
+    if not isinstance(out, MPCSettings):
+        raise MPCSettingsError(f"{s.name}: edit must return MPCSettings, got {type(out).__name__}")
+    changed = [f for f in _USER_GIVEN if getattr(out, f) != getattr(s, f)]
+    if changed:
+        raise MPCSettingsError(f"{s.name}: edit changed {changed}, which the user settings give; "
+                               "change the settings instead (build_mpc(..., N_p=10))")
+    return out
 
 
 #: The :class:`MPCSettings` fields :func:`linear_mpc` takes as keywords beyond its own arguments.

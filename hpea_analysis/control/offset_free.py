@@ -10,8 +10,9 @@ docs/design.md, "The offset-free MPC".
 
 from __future__ import annotations
 
+import functools
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 
 import control
 import numpy as np
@@ -22,7 +23,7 @@ from hpea_analysis.control.mpc import MPC, CondensedQP, MPCSettingsError, conden
 from hpea_analysis.control.qp import GuardedQP, QPProblem
 from hpea_analysis.control.settings import OFMPCSettings
 from hpea_analysis.model.linear import LinearModel
-from hpea_analysis.params import TABLE1, Params
+from hpea_analysis.params import TABLE1, ParameterError, Params
 
 __all__ = ["NAME", "LABEL", "STATE_NAMES", "MEASURED", "OffsetFreeMPC", "TargetQP", "augmented_model",
            "kalman_gain", "build_ofmpc"]
@@ -164,19 +165,18 @@ class OffsetFreeMPC(MPC):
     """
 
     def __init__(self, params: Params = TABLE1, settings: OFMPCSettings | None = None,
-                 session_factory=None, **overrides):
+                 session_factory=None, edit=None):
         us = OFMPCSettings() if settings is None else settings
         if not isinstance(us, OFMPCSettings):
             raise MPCSettingsError(f"{NAME}: settings must be OFMPCSettings, got {type(us).__name__}")
         self.user_settings = us
-        self._overrides = dict(overrides)
         self._xhat = None
         self._ready = False  # MPC.__init__ builds MPC3's parts first; replaced below
         self.observer_counters = {"fused": 0, "not_fused": 0}
         m3 = us.mpc3_settings()
         base = _mpc.model_for("mpc3", params, m3)
-        s = _mpc._apply_overrides(_mpc.default_settings("mpc3", params, base, m3), params, base,
-                                  overrides, m3)
+        s = _mpc.edited(_mpc.default_settings("mpc3", params, base, m3), edit)
+        self._mpc3_settings = s
         s = replace(s, name=NAME)
         super().__init__(base, s, params, session_factory)  # MPC3's checks, maps and session
         self.base_model = base
@@ -230,8 +230,8 @@ class OffsetFreeMPC(MPC):
         return self._aug_settings if self._ready else self.settings
 
     def __reduce__(self):
-        """Pickle as the recipe (plant, settings, overrides, solver factory)."""
-        return (_rebuild, (self.params, self.user_settings, self._overrides, self._session_factory))
+        """Pickle as the recipe (plant, settings, MPC3's resolved settings, solver factory)."""
+        return (_rebuild, (self.params, self.user_settings, self._mpc3_settings, self._session_factory))
 
     def reset(self, u_prev=None) -> None:
         """:meth:`MPC.reset` and the filter: the next sample starts the estimate afresh."""
@@ -338,12 +338,17 @@ class OffsetFreeMPC(MPC):
         return rows
 
 
-def _rebuild(params, settings, overrides, factory) -> OffsetFreeMPC:
-    return OffsetFreeMPC(params, settings, factory, **overrides)
+def _keep(resolved, _defaults):
+    """An ``edit`` that gives back settings resolved before (a pickled controller's)."""
+    return resolved
+
+
+def _rebuild(params, settings, mpc3_settings, factory) -> OffsetFreeMPC:
+    return OffsetFreeMPC(params, settings, factory, edit=functools.partial(_keep, mpc3_settings))
 
 
 def build_ofmpc(params: Params = TABLE1, settings: OFMPCSettings | None = None, model=None,
-                session_factory=None, **overrides) -> OffsetFreeMPC:
+                session_factory=None, edit=None, **changes) -> OffsetFreeMPC:
     """The offset-free MPC for plant ``params`` (registry factory of ``"ofmpc"``).
 
     Parameters
@@ -355,13 +360,26 @@ def build_ofmpc(params: Params = TABLE1, settings: OFMPCSettings | None = None, 
         Not supported (the model is MPC3's, augmented); given, it is an error.
     session_factory : callable, optional
         Raw solver factory (fault doubles in tests), as for ``build_mpc``.
-    **overrides
-        ``build_mpc("mpc3", ...)``'s overrides (``soft_state_bounds``, ``rate_bounds``, solver
-        settings, ...).
+    edit : callable(MPCSettings) -> MPCSettings, optional
+        A change of MPC3's resolved settings, as for ``build_mpc("mpc3", ..., edit=...)``
+        (state and rate bounds, the solver's settings, ...).
+    **changes
+        Fields of the settings to change (``settings.replace(**changes)``), e.g. ``N_p=10``.
     """
     if model is not None:
         raise MPCSettingsError(f"{NAME}: a custom model cannot be given (it is MPC3's, augmented)")
-    return OffsetFreeMPC(params, settings, session_factory, **overrides)
+    if changes:
+        us = OFMPCSettings() if settings is None else settings
+        unknown = sorted(set(changes) - {f.name for f in fields(OFMPCSettings)})
+        if unknown or not isinstance(us, OFMPCSettings):
+            raise MPCSettingsError(f"{NAME}: unknown setting(s) {unknown} of OFMPCSettings; the "
+                                   "resolved MPC settings are changed through edit=" if unknown else
+                                   f"{NAME}: settings must be OFMPCSettings, got {type(us).__name__}")
+        try:
+            settings = us.replace(**changes)
+        except ParameterError as exc:
+            raise MPCSettingsError(str(exc)) from None
+    return OffsetFreeMPC(params, settings, session_factory, edit)
 
 
 build_ofmpc.settings_class = OFMPCSettings

@@ -201,8 +201,9 @@ def build(name: str, params: Params = TABLE1, settings=None, **options) -> Any:
     settings : optional
         An instance of the entry's settings class (default: the class's Table 1 values).
     **options
-        Further keywords of the factory (for an MPC: :func:`~hpea_analysis.control.mpc.build_mpc`'s
-        overrides and ``model``; for ``"linear"``: ``Ts``, ``saturate``).
+        Further keywords of the factory (for an MPC, :func:`~hpea_analysis.control.mpc.build_mpc`'s:
+        fields of its settings class to change, ``model``, ``edit``; for ``"linear"``: ``Ts``,
+        ``saturate``).
     """
     e = entry(name)
     if e.settings_class is None:

@@ -41,7 +41,7 @@ _ML_HAT = ("m_L_hat_factor", 1.0, "1", "choice", "model mass m_L_hat = factor * 
 #: The ``backend`` field of each MPC: the QP solver behind the guard. TOML key
 #: ``backend`` in the controller's table (``[mpc2] backend = "daqp"``), ``hpea simulate --solver``
 #: on the command line. Named ``backend`` (not ``solver``) because ``solver`` already names the
-#: PIQP settings of :class:`hpea_analysis.control.mpc.MPCSettings` and ``build_mpc(solver=...)``.
+#: PIQP or DAQP settings of :class:`hpea_analysis.control.mpc.MPCSettings`.
 _BACKEND = ("backend", BACKENDS[0], "-", "choice",
             f"QP backend behind the guard, one of {', '.join(BACKENDS)}")
 #: The ``formulation`` field of each MPC: the condensed (dense) QP, the sparse

@@ -26,7 +26,7 @@ import numpy as np
 
 from hpea_analysis.checks import CheckResult
 from hpea_analysis.control.base import Observation
-from hpea_analysis.control.mpc import build_mpc
+from hpea_analysis.control.mpc import build_mpc, soft_state_bounds
 from hpea_analysis.control.settings import LinearPDSettings, default_settings_for
 from hpea_analysis.params import TABLE1, ParameterError, Params
 from hpea_analysis.tolerances import (BOUND_TOL, HESSIAN_COND_MAX, JAC_RTOL, KKT_TOL, LAW_TOL, RATE_TOL,
@@ -84,12 +84,12 @@ def measure_unconstrained_law(p: Params = TABLE1, quick: bool = True, seed: int 
         base = build_mpc(name, p)
         s = base.settings
         lo, hi = np.asarray(s.u_min, float), np.asarray(s.u_max, float)
-        wide_kw = {"allow_beyond_actuator": True,
-                   "u_min": tuple(lo - 1e3 * (hi - lo)), "u_max": tuple(hi + 1e3 * (hi - lo)),
-                   "soft_state_bounds": False}
+        wide = {"allow_beyond_actuator": True,
+                "u_min": tuple(lo - 1e3 * (hi - lo)), "u_max": tuple(hi + 1e3 * (hi - lo))}
         if s.du_min is not None:
-            wide_kw.update(du_min=tuple(1e3 * np.asarray(s.du_min)), du_max=tuple(1e3 * np.asarray(s.du_max)))
-        variants = {"bounds": base, "widened": build_mpc(name, p, **wide_kw)}
+            wide.update(du_min=tuple(1e3 * np.asarray(s.du_min)), du_max=tuple(1e3 * np.asarray(s.du_max)))
+        widened = build_mpc(name, p, edit=lambda s0: s0.replace(**wide).without_state_bounds())
+        variants = {"bounds": base, "widened": widened}
         for label, m in variants.items():
             # MPC1's valve commands sit on their lower bound 0 (one valve of each pair is
             # closed) wherever a chamber is charged or vented: with its own bounds the law is
@@ -196,7 +196,7 @@ def measure_qp_properties(p: Params = TABLE1, quick: bool = True, seed: int = 6)
                 cl_failures += f["solver_failures"]
             cl_fallbacks += f["fallbacks"]
     # V9: soft bounds exact where the hard problem is feasible
-    v9_ctrls = {"mpc1": build_mpc("mpc1", p), "mpc3_soft": build_mpc("mpc3", p, soft_state_bounds=True)}
+    v9_ctrls = {"mpc1": build_mpc("mpc1", p), "mpc3_soft": build_mpc("mpc3", p, edit=soft_state_bounds(p))}
     plan_diff = 0.0
     for label, m in v9_ctrls.items():
         known = [(Observation.from_state(p, (c["x_p"], c["v"], c["P_A"], c["P_B"]), np.full(m.horizon + 1, c["x_p"])),
@@ -273,32 +273,37 @@ def _rejected(fn, exc_type) -> bool:
 
 
 def conflicting_settings(p: Params = TABLE1) -> list[tuple[str, str, dict]]:
-    """MPC settings that conflict (each must raise MPCSettingsError at build): (label, MPC, kw)."""
+    """MPC settings that conflict (each must raise MPCSettingsError at build): (label, MPC,
+    ``build_mpc`` keywords: fields of the user settings, or an ``edit`` of the resolved ones)."""
     Fe = p.F_e_max
+
+    def edit(**changes):
+        return {"edit": lambda s: s.replace(**changes)}
+
     return [
         ("mpc2 du_min >= 0", "mpc2", {"du_min": (0.0, -60.0)}),
         ("mpc2 du_max <= 0", "mpc2", {"du_max": (30.0, -1.0)}),
-        ("mpc2 du_min without du_max", "mpc2", {"du_max": None}),
-        ("mpc3 rate bounds of the wrong length", "mpc3", {"du_min": (-30.0,), "du_max": (30.0,)}),
-        ("mpc1 u_min >= u_max", "mpc1", {"u_min": (1.0, 0.0, 0.0, 0.0, -Fe)}),
-        ("mpc2 u_init outside the bounds", "mpc2", {"u_init": (0.0, 2 * Fe)}),
-        ("mpc1 u_init outside the bounds", "mpc1", {"u_init": (-0.5, 0.0, 0.0, 0.0, 0.0)}),
-        ("mpc1 x_min > x_max", "mpc1", {"x_min": (p.P_s, p.P_atm, -0.15, -math.inf),
-                                         "x_max": (p.P_atm, p.P_s, 0.15, math.inf)}),
+        ("mpc2 du_min without du_max", "mpc2", edit(du_max=None)),
+        ("mpc3 rate bounds of the wrong length", "mpc3", edit(du_min=(-30.0,), du_max=(30.0,))),
+        ("mpc1 u_min >= u_max", "mpc1", edit(u_min=(1.0, 0.0, 0.0, 0.0, -Fe))),
+        ("mpc2 u_init outside the bounds", "mpc2", edit(u_init=(0.0, 2 * Fe))),
+        ("mpc1 u_init outside the bounds", "mpc1", edit(u_init=(-0.5, 0.0, 0.0, 0.0, 0.0))),
+        ("mpc1 x_min > x_max", "mpc1", edit(x_min=(p.P_s, p.P_atm, -0.15, -math.inf),
+                                            x_max=(p.P_atm, p.P_s, 0.15, math.inf))),
         ("mpc2 N_p = 0", "mpc2", {"N_p": 0}),
         ("mpc3 N_p = 2.5", "mpc3", {"N_p": 2.5}),
         ("mpc2 negative R1", "mpc2", {"R1": (-0.1, 0.5)}),
         ("mpc3 NaN in Q", "mpc3", {"Q": (math.nan,)}),
         ("mpc1 Hessian singular (R1 = R2 = 0)", "mpc1", {"R1": (0.0,) * 5, "R2": (0.0,) * 5}),
-        ("mpc2 zero time budget", "mpc2", {"time_budget_s": 0.0}),
-        ("mpc1 zero slack penalty", "mpc1", {"slack_penalty": 0.0}),
+        ("mpc2 zero time budget", "mpc2", edit(time_budget_s=0.0)),
+        ("mpc1 zero slack penalty", "mpc1", edit(slack_penalty=0.0)),
         ("mpc2 unknown setting", "mpc2", {"horizon_length": 15}),
-        ("mpc3 max_iter = 0", "mpc3", {"max_iter": 0}),
-        ("mpc2 negative input scale", "mpc2", {"input_scale": (-1.0, Fe)}),
-        ("mpc1 zero KKT tolerance", "mpc1", {"kkt_tol": 0.0}),
+        ("mpc3 max_iter = 0", "mpc3", {"edit": lambda s: s.with_solver(max_iter=0)}),
+        ("mpc2 negative input scale", "mpc2", edit(input_scale=(-1.0, Fe))),
+        ("mpc1 zero KKT tolerance", "mpc1", {"edit": lambda s: s.with_tolerances(kkt=0.0)}),
         # beyond the actuator: the closed loop would clip every command at the bound
-        ("mpc2 F_e bound beyond F_e_max", "mpc2", {"u_max": (p.F_p_max, Fe + 1.0), "u_init": (0.0, 1.0)}),
-        ("mpc1 valve bound beyond 1", "mpc1", {"u_max": (1.2, 1.0, 1.0, 1.0, Fe)}),
+        ("mpc2 F_e bound beyond F_e_max", "mpc2", edit(u_max=(p.F_p_max, Fe + 1.0), u_init=(0.0, 1.0))),
+        ("mpc1 valve bound beyond 1", "mpc1", edit(u_max=(1.2, 1.0, 1.0, 1.0, Fe))),
     ]
 
 
@@ -341,7 +346,7 @@ def measure_faults(p: Params = TABLE1, quick: bool = True) -> list[CheckResult]:
         if bad:
             problems[f"{name}/persistent"] = bad
         # real PIQP iteration limit through the settings
-        r, rec, ctrl, store = fault_run(name, p, {}, n_samples=12, max_iter=1)
+        r, rec, ctrl, store = fault_run(name, p, {}, n_samples=12, edit=lambda s: s.with_solver(max_iter=1))
         n_cases += 1
         bad = check_fault_run(r, rec, ctrl, p, range(len(rec.log)), "max_iter_reached")
         held = np.asarray(r.cmd_applied, float)

@@ -89,13 +89,14 @@ def closed_loop_figures(r, rec, ctrl, pp) -> dict[str, Any]:
 
 
 def fault_run(name: str, p: Params, faults: dict[int, str], n_samples: int = 30, delay_s: float = 0.0,
-               **settings):
-    """MPC ``name`` on a short fixed reference with ``faults`` injected (by solve index)."""
+              edit=None):
+    """MPC ``name`` on a short fixed reference with ``faults`` injected (by solve index);
+    ``edit`` as for :func:`~hpea_analysis.control.mpc.build_mpc`."""
     from hpea_analysis.sim.scenarios import Scenario, Segment
     from hpea_analysis.sim.loop import SimOptions, run
 
     store: list = []
-    ctrl = build_mpc(name, p, session_factory=fault_factory(faults, store, delay_s), **settings)
+    ctrl = build_mpc(name, p, session_factory=fault_factory(faults, store, delay_s), edit=edit)
     rec = Recorder(ctrl)
     T = n_samples * ctrl.Ts
     sc = Scenario((Segment("step", 0.4 * T, to=0.02), Segment("sine", 0.6 * T + ctrl.Ts, amplitude=0.015,
