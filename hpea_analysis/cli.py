@@ -130,6 +130,11 @@ def _probe_parsers(b) -> None:
     p = probe("conditioning", "MPC1's condensed Hessian, exact changes of variables, and its recorded "
                               "QPs per form and backend")
     p.add_argument("--samples", type=int, default=300, help="recorded QPs replayed (default 300)")
+    p = probe("daqp", "a DAQP solve through daqp.solve, through our session and from compiled code, "
+                      "on recorded QPs, interleaved")
+    p.add_argument("--controllers", default="mpc1,mpc2,mpc3", help="MPCs (default mpc1,mpc2,mpc3)")
+    p.add_argument("--samples", type=int, default=400, help="recorded QPs per MPC (default 400)")
+    p.add_argument("--rounds", type=int, default=5, help="interleaved rounds (default 5)")
 
 
 def _name_list(text: str) -> list[str]:

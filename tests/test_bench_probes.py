@@ -26,7 +26,7 @@ def _probe_choices() -> set[str]:
 def test_the_command_line_offers_every_probe_and_no_other():
     from hpea_analysis.bench.probes import PROBES
 
-    assert _probe_choices() == set(PROBES) == {"plant", "forms", "plan", "conditioning"}
+    assert _probe_choices() == set(PROBES) == {"plant", "forms", "plan", "conditioning", "daqp"}
 
 
 def test_without_a_probe_bench_keeps_its_options():
@@ -55,7 +55,16 @@ def test_plan_probe_compares_plans_of_the_same_runs(capsys):
     assert doc["median"]["ratio"] == pytest.approx(r["plan_ms"] / r["fast_plan_ms"])
 
 
+def test_daqp_probe_times_three_calls_of_the_same_solves(capsys):
+    """The three calls solve the same QPs: same exit flags and answers, each timed."""
+    assert main(["bench", "daqp", "--controllers", "mpc3", "--samples", "20", "--rounds", "1", "--json"]) == 0
+    row = json.loads(capsys.readouterr().out)["controllers"]["mpc3"]
+    assert row["same_answers"] is True and row["optimal"] == 20  # MPC3 on DAQP: every sample solves
+    assert all(row[k] > 0 for k in ("daqp.solve", "ctypes", "compiled"))
+
+
 @pytest.mark.parametrize("argv, message", [
+    (["bench", "daqp", "--controllers", "ofmpc"], "unknown controller ofmpc"),
     (["bench", "plant", "--steps", "0"], "--steps must be >= 1, got 0"),
     (["bench", "plan", "--spec", "no/such.toml"], "--spec: no such study file: no/such.toml"),
     (["bench", "forms", "--horizons", "15,x"], "--horizons: comma-separated integers"),

@@ -7,6 +7,8 @@ interleaved measurement, printed (``--json`` also as a document on stdout).
 * ``plan``: a study's planning cost per case, the reference plan against the fast plan.
 * ``conditioning``: where MPC1's condensed Hessian's spread comes from, how far exact changes of
   variables reduce it, and what each QP form and backend costs on MPC1's recorded QPs.
+* ``daqp``: what a DAQP solve costs through ``daqp.solve``, through our session (DAQP's C
+  ``daqp_quadprog`` from Python) and from compiled code, on MPC1-3's recorded QPs.
 
 The full benchmark (``hpea bench`` with no probe) measures against the paper and peers and
 writes ``reports/bench.json``; a probe writes nothing.
@@ -24,7 +26,7 @@ import numpy as np
 from hpea_analysis.params import TABLE1, HPEAInputError
 
 __all__ = ["PROBES", "GOAL_STEPS_PER_S", "plant_probe", "forms_probe", "plan_probe", "hessian_conditioning",
-           "conditioning_probe", "cli_probe"]
+           "conditioning_probe", "daqp_probe", "cli_probe"]
 
 #: The plant-alone goal [RK4 steps/s on one core].
 GOAL_STEPS_PER_S = 1_000_000
@@ -230,6 +232,83 @@ def conditioning_probe(samples: int = 300, log=print) -> dict:
     return doc
 
 
+# ---------------------------------------------------------------------------- daqp
+
+def _compiled_solves():
+    import numba
+
+    from hpea_analysis.control.daqp_c import quadprog
+
+    @numba.njit(cache=True)
+    def solves(fn, prob, sett, res, r_i4, r_f8, f, bu, bl, F, BU, BL, flags):  # pragma: no cover
+        for j in range(F.shape[0]):
+            f[:] = F[j]
+            bu[:] = BU[j]
+            bl[:] = BL[j]
+            flags[j] = quadprog(fn, prob, sett, res, r_i4, r_f8)[0]
+
+    return solves
+
+
+def daqp_probe(controllers=("mpc1", "mpc2", "mpc3"), samples: int = 400, rounds: int = 5,
+               log=print) -> dict:
+    """Per controller, on the first ``samples`` QPs of its closed loop on the paper scenario
+    (DAQP backend): the median over ``rounds`` of the time per solve [us] of ``daqp.solve`` (the
+    Python interface, the former session's call), of DAQP's C ``daqp_quadprog`` by ctypes from
+    Python (the session's call now) and of the same call from compiled code (the loop over the
+    samples compiled), the three in turn in each round; and whether the three gave the same exit
+    flags and answers. Around each call, the session's own checks cost the same either way."""
+    import daqp
+
+    from hpea_analysis.bench.peers import replayed_thetas
+    from hpea_analysis.control.mpc import build_mpc
+    from hpea_analysis.control.settings import default_settings_for
+
+    solves = _compiled_solves()
+    doc = {"samples": samples, "rounds": rounds, "controllers": {}}
+    for name in controllers:
+        m = build_mpc(name, TABLE1, settings=default_settings_for(name).replace(backend="daqp"))
+        thetas = replayed_thetas(name, TABLE1, scenario=None)[:samples]
+        sess = m.session._session
+        q = sess._qp
+        n, p = sess._n, sess._p
+        F = np.empty((len(thetas), q.f.size))
+        BU = np.repeat(q.bupper[None, :], len(thetas), axis=0)
+        BL = np.repeat(q.blower[None, :], len(thetas), axis=0)
+        for j, th in enumerate(thetas):
+            c, hl, hu = m.qp.vectors(th)
+            F[j] = c
+            BU[j, n + p:], BL[j, n + p:] = hu, hl
+        kw = dict(sess.settings.items())
+        flags = np.zeros(len(thetas), np.int64)
+        solves(*q.args[:4], q.result_i4, q.result_f8, q.f, q.bupper, q.blower, F[:1], BU[:1], BL[:1], flags[:1])
+        times = {"daqp.solve": [], "ctypes": [], "compiled": []}
+        same = True
+        for _ in range(rounds):
+            t0 = time.perf_counter()
+            ref = [daqp.solve(q.H, F[j], q.A, BU[j], BL[j], q.sense, **kw) for j in range(len(thetas))]
+            t1 = time.perf_counter()
+            got = []
+            for j in range(len(thetas)):
+                q.f[:], q.bupper[:], q.blower[:] = F[j], BU[j], BL[j]
+                got.append((q.solve()[0], q.x.copy()))
+            t2 = time.perf_counter()
+            solves(*q.args[:4], q.result_i4, q.result_f8, q.f, q.bupper, q.blower, F, BU, BL, flags)
+            t3 = time.perf_counter()
+            for (x, _, flag, _), (fl_py, x_py), fl in zip(ref, got, flags):
+                same &= (int(flag) == fl_py == int(fl)) and (flag != 1 or np.array_equal(x, x_py))
+            for k, (a, b) in zip(times, ((t0, t1), (t1, t2), (t2, t3))):
+                times[k].append(1e6 * (b - a) / len(thetas))
+        row = {k: statistics.median(v) for k, v in times.items()}
+        row["same_answers"] = bool(same)
+        row["optimal"] = int(np.sum(flags == 1))
+        doc["controllers"][name] = row
+        log(f"{name}: per solve daqp.solve {row['daqp.solve']:.1f} us, ctypes {row['ctypes']:.1f} us, "
+            f"compiled {row['compiled']:.1f} us; {row['optimal']}/{len(thetas)} optimal, "
+            f"same answers: {row['same_answers']}")
+    return doc
+
+
 # ---------------------------------------------------------------------------- command
 
 def _names(text: str, allowed, what: str) -> tuple[str, ...]:
@@ -269,8 +348,14 @@ def _run_conditioning(args, log) -> dict:
     return conditioning_probe(_positive("samples", args.samples), log)
 
 
+def _run_daqp(args, log) -> dict:
+    return daqp_probe(_names(args.controllers, ("mpc1", "mpc2", "mpc3"), "controller"),
+                      _positive("samples", args.samples), _positive("rounds", args.rounds), log)
+
+
 #: The probes by name (their options and help are the command line's, ``hpea bench PROBE -h``).
-PROBES = {"plant": _run_plant, "forms": _run_forms, "plan": _run_plan, "conditioning": _run_conditioning}
+PROBES = {"plant": _run_plant, "forms": _run_forms, "plan": _run_plan, "conditioning": _run_conditioning,
+          "daqp": _run_daqp}
 
 
 def cli_probe(args) -> int:

@@ -16,7 +16,8 @@ Layers (STYLE.md habit 10, "solver discipline"):
 * :class:`SolverSession` -- the raw solver protocol (``setup``, ``update``, ``solve``).
   :class:`PIQPSession` implements it with ``piqp.DenseSolver``; tests substitute doubles
   through the ``session_factory`` argument (fault injection, V19). :class:`DAQPSession`
-  implements it with ``daqp.solve`` (a dual active-set solver); ``GuardedQP(...,
+  implements it with DAQP's C ``daqp_quadprog`` (a dual active-set solver, called through
+  :mod:`hpea_analysis.control.daqp_c`); ``GuardedQP(...,
   backend="daqp")`` or ``session_factory_for("daqp")`` selects it (:data:`BACKENDS`).
 * :class:`GuardedQP` -- the only object that talks to a session. Every vector is checked for
   shape, dtype and finiteness *before* the session sees it (a wrongly sized ``update()``
@@ -444,7 +445,7 @@ _EMPTY = np.zeros(0)
 
 @dataclass(frozen=True)
 class DAQPSettings:
-    """DAQP settings used by :class:`DAQPSession` (names as in ``daqp.solve``'s keywords).
+    """DAQP settings used by :class:`DAQPSession` (names as in DAQP's ``DAQPSettings``).
 
     Defaults are DAQP's own except ``primal_tol``: DAQP's 1e-6 equals the guard's bound
     tolerance (``VerifyTolerances.bound``), so an answer at DAQP's own limit would be refused;
@@ -475,7 +476,7 @@ class DAQPSettings:
         object.__setattr__(self, "extra", tuple((str(k), v) for k, v in dict(self.extra).items()))
 
     def items(self):
-        """All (name, value) pairs passed to ``daqp.solve`` as keywords."""
+        """All (name, value) pairs written into DAQP's settings (over DAQP's defaults)."""
         return [("primal_tol", self.primal_tol), ("dual_tol", self.dual_tol),
                 ("iter_limit", self.iter_limit)] + list(self.extra)
 
@@ -486,13 +487,14 @@ _DAQP_SENSE_EQ = 5
 
 
 class DAQPSession:
-    """:class:`SolverSession` over ``daqp.solve`` (DAQP >= 0.6, dual active-set).
+    """:class:`SolverSession` over DAQP's C ``daqp_quadprog`` (DAQP 0.11's structs,
+    :mod:`hpea_analysis.control.daqp_c`; the cold solve ``daqp.solve`` makes, bit for bit).
 
     The QP is sent as DAQP's ``blower <= [I; A; G] z <= bupper``: the first ``n`` entries of
     the bounds are the variable bounds ``x_l, x_u`` (DAQP's simple bounds), then the ``p``
     equality rows ``A z = b`` (sense 5, both bounds ``b``), then the ``m`` rows
     ``h_l <= G z <= h_u`` (sense 0); infinite entries mark an absent side. Every ``solve()``
-    is a cold ``daqp.solve`` of the stored data, so an answer never depends on what was solved
+    is a cold solve of the stored data, so an answer never depends on what was solved
     before and no solver state survives a failure.
 
     DAQP's sharp edges, refused here as well as by the guard: a bound vector of the wrong
@@ -514,29 +516,24 @@ class DAQPSession:
     """
 
     def __init__(self, settings: DAQPSettings | None = None):
-        import daqp
+        from hpea_analysis.control.daqp_c import settings_struct
 
-        self._solve = daqp.solve
         self.settings = settings or DAQPSettings()
-        self._kw = dict(self.settings.items())
-        known = _daqp_setting_names(daqp)
-        if known is not None:
-            for k in self._kw:
-                if k not in known:
-                    raise ValueError(f"unknown DAQP setting {k!r}")
+        self._struct = settings_struct(self.settings.items())  # unknown names: ValueError
         self._ready = False
         self._n = self._p = self._m = 0
 
     def setup(self, problem: QPProblem) -> None:
+        from hpea_analysis.control.daqp_c import CompiledQP
+
         self._ready = False
         n, p, m = problem.n, problem.p, problem.m
-        self._H = np.ascontiguousarray(problem.P, dtype=np.float64)
-        self._f = np.array(problem.c, dtype=np.float64)
-        self._A = np.ascontiguousarray(np.vstack([problem.A, problem.G]), dtype=np.float64)
-        self._bu = np.concatenate([problem.x_u, problem.b, problem.h_u]).astype(np.float64)
-        self._bl = np.concatenate([problem.x_l, problem.b, problem.h_l]).astype(np.float64)
-        self._sense = np.full(n + p + m, _DAQP_SENSE_INEQ, dtype=np.intc)
-        self._sense[n:n + p] = _DAQP_SENSE_EQ
+        sense = np.full(n + p + m, _DAQP_SENSE_INEQ, dtype=np.intc)
+        sense[n:n + p] = _DAQP_SENSE_EQ
+        self._qp = CompiledQP(problem.P, problem.c, np.vstack([problem.A, problem.G]),
+                              np.concatenate([problem.x_u, problem.b, problem.h_u]),
+                              np.concatenate([problem.x_l, problem.b, problem.h_l]), sense,
+                              self._struct)
         self._n, self._p, self._m = n, p, m
         self._slices = {"c": (None, slice(0, n)), "x_l": ("l", slice(0, n)),
                         "x_u": ("u", slice(0, n)), "b": ("lu", slice(n, n + p)),
@@ -563,46 +560,33 @@ class DAQPSession:
         if not self._ready:
             raise RuntimeError("DAQPSession.update() before a successful setup()")
         checked = {k: self._check_vector(k, v) for k, v in vectors.items() if v is not None}
-        for k, a in checked.items():
+        q = self._qp
+        for k, a in checked.items():  # in place: the C structs point into these arrays
             side, sl = self._slices[k]
             if side is None:
-                self._f[sl] = a
+                q.f[sl] = a
             if side in ("l", "lu"):
-                self._bl[sl] = a
+                q.blower[sl] = a
             if side in ("u", "lu"):
-                self._bu[sl] = a
+                q.bupper[sl] = a
 
     def solve(self) -> RawResult:
         if not self._ready:
             raise RuntimeError("DAQPSession.solve() before a successful setup()")
-        n, p = self._n, self._p
-        x, _fval, flag, info = self._solve(self._H, self._f, self._A, self._bu, self._bl,
-                                           self._sense, **self._kw)
+        n, p, q = self._n, self._p, self._qp
+        flag, iterations, solve_s, setup_s = q.solve()
         status = DAQP_EXITFLAG_NAME.get(int(flag), f"DAQP_EXITFLAG_{int(flag)}")
-        x = np.array(x, dtype=np.float64)
-        lam = np.array(info["lam"], dtype=np.float64)
-        if status != "DAQP_OPTIMAL" or lam.shape != self._bu.shape:
-            lam = np.full(self._bu.shape, np.nan)
+        x = q.x.copy()
+        lam = q.lam.copy() if status == "DAQP_OPTIMAL" else np.full(q.bupper.shape, np.nan)
         box, rows = lam[:n], lam[n + p:]
-        setup_s, solve_s = float(info["setup_time"]), float(info["solve_time"])
         return RawResult(
             status=status, x=x, y=lam[n:n + p].copy(),
             z_l=np.maximum(-rows, 0.0), z_u=np.maximum(rows, 0.0),
             z_bl=np.maximum(-box, 0.0), z_bu=np.maximum(box, 0.0),
-            iterations=int(info["iterations"]),
-            solve_time_s=solve_s, update_time_s=setup_s, run_time_s=setup_s + solve_s,
-            trusted=True,
+            iterations=int(iterations),
+            solve_time_s=float(solve_s), update_time_s=float(setup_s),
+            run_time_s=float(setup_s) + float(solve_s), trusted=True,
         )
-
-
-def _daqp_setting_names(daqp) -> frozenset | None:
-    """Names of the installed DAQP's settings (``daqp.Model().settings``, daqp >= 0.7), or
-    None when this DAQP does not list them (then a wrong name fails at the first solve, as a
-    counted ``"solver_exception"``)."""
-    try:
-        return frozenset(daqp.Model().settings)
-    except Exception:  # noqa: BLE001 -- older DAQP: no Model or no settings listing
-        return None
 
 
 def _piqp_factory(settings) -> SolverSession:
