@@ -11,7 +11,7 @@ from __future__ import annotations
 import daqp
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
 from hpea_analysis.control import daqp_c
@@ -144,3 +144,80 @@ def test_session_on_a_problem_with_equalities_and_no_rows():
     s.setup(box)
     raw = s.solve()
     assert raw.status == "DAQP_OPTIMAL" and abs(raw.x[0] - 1.0) < 1e-12 and raw.z_bu[0] > 0
+
+
+class _PythonPathSession(DAQPSession):
+    """DAQP's session under another type: the guard then takes its Python path (session
+    solve, then :meth:`GuardedQP._check`), the reference of the compiled path."""
+
+
+_TIMING = ("calc_ns", "pi_calc_ns", "solve_time_us")
+
+
+@pytest.mark.parametrize("name", ["mpc1", "mpc2", "mpc3", "ofmpc"])
+def test_compiled_guarded_solve_gives_the_python_paths_closed_loop(name):
+    """The guard's compiled DAQP solve-and-certify (:meth:`GuardedQP._solve_daqp`) against its
+    Python path, on 1 s of the paper scenario: every recorded field (timings aside), every
+    counter and the guard's counts equal; MPC1's refusals (DAQP refuses some of its QPs) included."""
+    import dataclasses
+
+    from hpea_analysis.control import registry
+    from hpea_analysis.sim.loop import SimOptions, run
+    from hpea_analysis.sim.scenarios import paper_scenario
+
+    out = {}
+    for label, factory in (("compiled", None), ("python", lambda s: _PythonPathSession(
+            s if isinstance(s, DAQPSettings) else DAQPSettings()))):
+        cls = registry.entry(name).settings_class
+        m = registry.build(name, TABLE1, cls(backend="daqp"), session_factory=factory)
+        assert m.session._compiled_daqp == (factory is None)
+        r = run(m, paper_scenario(), TABLE1, SimOptions(duration=1.0))
+        out[label] = (r, dict(m.session.counts), dict(m.counters))
+    (a, ca, ma), (b, cb, mb) = out["compiled"], out["python"]
+    for f in dataclasses.fields(a):
+        if f.name in _TIMING or f.name == "counters":
+            continue
+        va, vb = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(va, np.ndarray):
+            assert np.array_equal(va, vb, equal_nan=True), f.name
+        else:
+            assert va == vb or (va != va and vb != vb), f.name  # NaN: MPC1 has no Ts_pi
+    timing_counters = {"budget_overruns", "pi_budget_overruns"}
+    assert {k: v for k, v in a.counters.items() if k not in timing_counters} == \
+        {k: v for k, v in b.counters.items() if k not in timing_counters}
+    assert ca == cb and {k: v for k, v in ma.items() if k != "overruns"} == \
+        {k: v for k, v in mb.items() if k != "overruns"}
+
+
+@given(sizes=qp_sizes, tight=st.booleans(), iter_limit=st.sampled_from([1, 3, 10_000]),
+       bound_tol=st.sampled_from([1e-15, 1e-6]), kkt_tol=st.sampled_from([1e-16, 1e-6]))
+@settings(max_examples=80)
+def test_property_compiled_guard_decides_like_the_python_guard(sizes, tight, iter_limit, bound_tol, kkt_tol):
+    """Random QPs, feasible or not, with iteration limits and tolerances tight enough to refuse
+    answers: the compiled solve-and-certify gives the Python path's QPSolution field by field
+    (status, message, answer, multipliers, certificate) and the same counts, solve after solve."""
+    from hpea_analysis.control.qp import GuardedQP, VerifyTolerances
+
+    n, mA, seed = sizes
+    rng = np.random.default_rng(seed)
+    M = rng.standard_normal((n, n))
+    half = 0.05 if tight else 1.0
+    prob = QPProblem(P=M @ M.T + 1e-2 * np.eye(n), c=rng.standard_normal(n),
+                     G=rng.standard_normal((mA, n)) if mA else None,
+                     h_l=np.full(mA, -np.inf) if mA else None, h_u=rng.uniform(-0.5, 1.0, mA) if mA else None,
+                     x_l=np.full(n, -half), x_u=np.full(n, half))
+    s, tol = DAQPSettings(iter_limit=iter_limit), VerifyTolerances(bound=bound_tol, kkt=kkt_tol)
+    fast = GuardedQP(prob, s, tol=tol, backend="daqp")
+    slow = GuardedQP(prob, s, session_factory=lambda st_: _PythonPathSession(st_), tol=tol, backend="daqp")
+    assert fast._compiled_daqp and not slow._compiled_daqp
+    for k in range(3):
+        c = rng.standard_normal(n)
+        a, b = fast.solve_with(c=c), slow.solve_with(c=c)
+        for f in ("status", "qp_status", "ok", "iterations", "message", "retried", "max_bound_violation"):
+            va, vb = getattr(a, f), getattr(b, f)
+            assert va == vb or (va != va and vb != vb), (f, va, vb)
+        for f in ("x", "y", "z_l", "z_u", "z_bl", "z_bu", "cert"):
+            va, vb = getattr(a, f), getattr(b, f)
+            assert (va is None and vb is None) or np.array_equal(va, vb, equal_nan=True), f
+        assert fast.counts == slow.counts
+        event(a.status)

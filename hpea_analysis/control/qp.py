@@ -48,6 +48,7 @@ import numba
 import numpy as np
 
 from hpea_analysis.constants import BACKENDS
+from hpea_analysis.control.daqp_c import quadprog
 from hpea_analysis.tolerances import BOUND_TOL, KKT_TOL
 
 __all__ = [
@@ -856,6 +857,51 @@ def _stacked_ok(vec, n, m, inf_lo, inf_hi, big):  # pragma: no cover
     return code == 0
 
 
+@_jit
+def _nonneg(v):  # pragma: no cover
+    """``np.maximum(v, 0.0)`` of one float (NaN stays NaN)."""
+    return v if (v > 0.0 or v != v) else 0.0
+
+
+@_jit
+def _daqp_certified(fn, prob, sett, res, r_i4, r_f8, f, bu, bl, qx, qlam, P, c, A, b, G, hl, hu,
+                    xl, xu, x, y, zl, zu, zbl, zbu, cert):  # pragma: no cover
+    """One DAQP solve of the guard's current data and its certificate, in one compiled call.
+
+    Writes the data into DAQP's arrays (``f = c``; bounds ``[x; b; h]``, the layout of
+    :class:`DAQPSession`), solves (:func:`~hpea_analysis.control.daqp_c.quadprog`), maps DAQP's
+    multipliers to the certificate's as :meth:`DAQPSession.solve` does (NaN after a
+    non-optimal exit) and, after an optimal exit, fills ``cert`` (:func:`_certificate`).
+    Returns DAQP's (exit flag, iterations, solve time, setup time)."""
+    n, p, m = c.shape[0], b.shape[0], hl.shape[0]
+    for i in range(n):
+        f[i] = c[i]
+        bl[i] = xl[i]
+        bu[i] = xu[i]
+    for i in range(p):
+        bl[n + i] = b[i]
+        bu[n + i] = b[i]
+    for i in range(m):
+        bl[n + p + i] = hl[i]
+        bu[n + p + i] = hu[i]
+    flag, iters, solve_s, setup_s = quadprog(fn, prob, sett, res, r_i4, r_f8)
+    ok = flag == 1
+    for i in range(n):
+        x[i] = qx[i]
+        v = qlam[i] if ok else np.nan
+        zbl[i] = _nonneg(-v)
+        zbu[i] = _nonneg(v)
+    for i in range(p):
+        y[i] = qlam[n + i] if ok else np.nan
+    for i in range(m):
+        v = qlam[n + p + i] if ok else np.nan
+        zl[i] = _nonneg(-v)
+        zu[i] = _nonneg(v)
+    if ok:
+        _certificate(P, c, A, b, G, hl, hu, xl, xu, x, y, zl, zu, zbl, zbu, cert)
+    return flag, iters, solve_s, setup_s
+
+
 def _f64(a) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float64)
 
@@ -1009,6 +1055,8 @@ class GuardedQP:
         self._result_sizes = (problem.n, problem.p, problem.m, problem.m, problem.n, problem.n)
         self._inf_pattern = {k: ~np.isfinite(getattr(problem, k)) for k in ("h_l", "h_u", "x_l", "x_u")}
         self._session = self._factory(self.settings)
+        #: DAQP's own session (not a double): its solve and our check run compiled together
+        self._compiled_daqp = type(self._session) is DAQPSession
         self._needs_setup = True
         self._pending: dict[str, np.ndarray] = {}
         self._data_ok = True
@@ -1118,9 +1166,12 @@ class GuardedQP:
         try:
             if self._needs_setup or fresh:
                 self._setup()
-            elif self._pending:
+            elif self._pending and not self._compiled_daqp:
                 self._session.update(**self._pending)
                 self._pending.clear()
+            if self._compiled_daqp:
+                self._pending.clear()
+                return self._solve_daqp()
             raw = self._session.solve()
             retry = self.settings.retry
             if retry is not None and raw.status == _MAX_ITER_RAW \
@@ -1137,13 +1188,53 @@ class GuardedQP:
             self._needs_setup = True
             return QPSolution("solver_exception", "exception", False, None,
                               message=f"{type(exc).__name__}: {exc}")
-        sol = self._check(raw)
+        return self._counted(self._check(raw), retried)
+
+    def _counted(self, sol: QPSolution, retried: bool) -> QPSolution:
         sol.retried = retried
         if sol.ok:
             self.counts["solved"] += 1
         elif self.resetup_after_failure:
             self._needs_setup = True
         return sol
+
+    def _solve_daqp(self) -> QPSolution:
+        """:meth:`solve`'s session call and :meth:`_check` for :class:`DAQPSession` in one
+        compiled call (:func:`_daqp_certified`): the same data, answer, statuses, figures and
+        messages as the two would give, without a Python call between them."""
+        p, cur, q = self._problem, self._cur, self._session._qp
+        n, np_, m = p.n, p.p, p.m
+        x, y, zl, zu, zbl, zbu = (np.empty(n), np.empty(np_), np.empty(m), np.empty(m),
+                                  np.empty(n), np.empty(n))
+        cert = np.empty(_N_CERT)
+        fn, prob, sett, res, r_i4, r_f8 = q.args
+        flag, iters, solve_s, setup_s = _daqp_certified(
+            fn, prob, sett, res, r_i4, r_f8, q.f, q.bupper, q.blower, q.x, q.lam, p.P, cur["c"], p.A,
+            cur["b"], p.G, cur["h_l"], cur["h_u"], cur["x_l"], cur["x_u"], x, y, zl, zu, zbl, zbu,
+            cert)
+        qp_status = DAQP_EXITFLAG_NAME.get(int(flag), f"DAQP_EXITFLAG_{int(flag)}")
+        if qp_status in _DAQP_NO_RETRY:
+            self.counts["retries_not_applicable"] += 1
+        sol = QPSolution(_STATUS_TEXT.get(qp_status, "unknown_status"), qp_status, False, x, y, zl,
+                         zu, zbl, zbu, int(iters), 1e6 * solve_s, 1e6 * setup_s,
+                         1e6 * (setup_s + solve_s))
+        if sol.status != STATUS_SOLVED:
+            sol.message = f"solver status {qp_status}"
+        elif cert[0] != 1.0:
+            sol.status, sol.message = "nonfinite_result", "non-finite entry in the solver's answer"
+        else:
+            sol.max_bound_violation = bv = cert[1]
+            if self.verify_kkt:
+                sol.cert = cert
+            if not bv <= self.tol.bound:
+                sol.status = "bound_violation"
+                sol.message = f"answer exceeds a bound by {bv:.3e} > {self.tol.bound:g}"
+            elif self.verify_kkt and not float(cert[11]) <= self.tol.kkt:
+                sol.status = "kkt_residual"
+                sol.message = f"scaled KKT residual {float(cert[11]):.3e} > {self.tol.kkt:g}"
+            else:
+                sol.ok = True
+        return self._counted(sol, False)
 
     def solve_with(self, fresh: bool = False, copy: bool = True, **vectors) -> QPSolution:
         """:meth:`update` then :meth:`solve`; a rejected update gives a ``"rejected_data"`` answer."""
