@@ -240,12 +240,12 @@ def _compiled_solves():
     from hpea_analysis.control.daqp_c import quadprog
 
     @numba.njit(cache=True)
-    def solves(fn, prob, sett, res, r_i4, r_f8, f, bu, bl, F, BU, BL, flags):  # pragma: no cover
+    def solves(prob, sett, res, r_i4, r_f8, f, bu, bl, F, BU, BL, flags):  # pragma: no cover
         for j in range(F.shape[0]):
             f[:] = F[j]
             bu[:] = BU[j]
             bl[:] = BL[j]
-            flags[j] = quadprog(fn, prob, sett, res, r_i4, r_f8)[0]
+            flags[j] = quadprog(prob, sett, res, r_i4, r_f8)[0]
 
     return solves
 
@@ -281,7 +281,7 @@ def daqp_probe(controllers=("mpc1", "mpc2", "mpc3"), samples: int = 400, rounds:
             BU[j, n + p:], BL[j, n + p:] = hu, hl
         kw = dict(sess.settings.items())
         flags = np.zeros(len(thetas), np.int64)
-        solves(*q.args[:4], q.result_i4, q.result_f8, q.f, q.bupper, q.blower, F[:1], BU[:1], BL[:1], flags[:1])
+        solves(*q.args, q.f, q.bupper, q.blower, F[:1], BU[:1], BL[:1], flags[:1])
         times = {"daqp.solve": [], "ctypes": [], "compiled": []}
         same = True
         for _ in range(rounds):
@@ -293,7 +293,7 @@ def daqp_probe(controllers=("mpc1", "mpc2", "mpc3"), samples: int = 400, rounds:
                 q.f[:], q.bupper[:], q.blower[:] = F[j], BU[j], BL[j]
                 got.append((q.solve()[0], q.x.copy()))
             t2 = time.perf_counter()
-            solves(*q.args[:4], q.result_i4, q.result_f8, q.f, q.bupper, q.blower, F, BU, BL, flags)
+            solves(*q.args, q.f, q.bupper, q.blower, F, BU, BL, flags)
             t3 = time.perf_counter()
             for (x, _, flag, _), (fl_py, x_py), fl in zip(ref, got, flags):
                 same &= (int(flag) == fl_py == int(fl)) and (flag != 1 or np.array_equal(x, x_py))

@@ -2,9 +2,10 @@
 
 The ``daqp`` wheel's extension module exports DAQP's C functions. :func:`quadprog` calls
 ``daqp_quadprog`` (set up, solve, free: the cold solve ``daqp.solve`` makes without a warm
-start) through ctypes from numba, so a caller that is itself compiled (a closed loop) pays no
-Python call per solve. The function travels as an argument, which keeps the kernels
-disk-cacheable (the library's address changes between processes). The struct layouts are
+start) from numba, so a caller that is itself compiled (a closed loop) pays no Python call per
+solve. The compiled code calls the symbol by name, resolved when the code is loaded (the
+library's address changes between processes), so the kernels stay disk-cacheable. The struct
+layouts are
 DAQP 0.11's C interface (``types.h``, ``api.h``); :func:`check_layout` verifies them against the
 installed library before the first use, and refuses a library they do not fit.
 """
@@ -15,8 +16,11 @@ import ctypes
 import functools
 from dataclasses import dataclass
 
+import daqp
+import llvmlite.binding as llvm
 import numba
 import numpy as np
+from numba import types
 
 __all__ = ["PROBLEM_DTYPE", "SETTINGS_DTYPE", "RESULT_DTYPE", "DAQPLayoutError", "CFunctions",
            "c_functions", "check_layout", "settings_struct", "CompiledQP", "quadprog"]
@@ -70,8 +74,6 @@ class CFunctions:
 def c_functions() -> CFunctions:
     """DAQP's ``daqp_quadprog`` and ``daqp_default_settings`` from the installed wheel's
     extension module (the library ``import daqp`` loaded)."""
-    import daqp
-
     lib = ctypes.CDLL(daqp.__file__)
     addr = ctypes.c_size_t  # a pointer argument, passed as its address (same ABI register)
     qp = lib.daqp_quadprog
@@ -99,11 +101,16 @@ def settings_struct(items=()) -> np.ndarray:
     return s
 
 
+llvm.add_symbol("daqp_quadprog", ctypes.cast(c_functions().quadprog, ctypes.c_void_p).value)
+# pointers passed as their addresses (the same register as a pointer in the C ABI)
+_daqp_quadprog = types.ExternalFunction("daqp_quadprog", types.void(types.uintp, types.uintp, types.uintp))
+
+
 @numba.njit(cache=True, nogil=True)
-def quadprog(fn, problem_addr, settings_addr, result_addr, result_i4, result_f8):  # pragma: no cover
+def quadprog(problem_addr, settings_addr, result_addr, result_i4, result_f8):  # pragma: no cover
     """``daqp_quadprog(result, problem, settings)``: (exit flag, iterations, solve time [s],
     setup time [s]), read from the result struct (``result_i4``/``result_f8``: its words)."""
-    fn(result_addr, problem_addr, settings_addr)
+    _daqp_quadprog(result_addr, problem_addr, settings_addr)
     return (result_i4[_EXITFLAG], result_i4[_ITER], result_f8[_SOLVE_TIME],
             result_f8[_SETUP_TIME])
 
@@ -151,7 +158,7 @@ class CompiledQP:
     def args(self) -> tuple:
         """The arguments of :func:`quadprog` for this problem."""
         res, prob, sett = self._addresses
-        return (c_functions().quadprog, prob, sett, res, self.result_i4, self.result_f8)
+        return (prob, sett, res, self.result_i4, self.result_f8)
 
     def solve(self) -> tuple[int, int, float, float]:
         """One cold solve from Python (a ctypes call; :func:`quadprog` is the compiled code's):
@@ -175,7 +182,6 @@ def check_layout() -> str:
     DAQPLayoutError
         The installed DAQP does not fit (another version's structs).
     """
-    import daqp
     from importlib.metadata import version
 
     ver = version("daqp")

@@ -864,7 +864,7 @@ def _nonneg(v):  # pragma: no cover
 
 
 @_jit
-def _daqp_certified(fn, prob, sett, res, r_i4, r_f8, f, bu, bl, qx, qlam, P, c, A, b, G, hl, hu,
+def _daqp_certified(prob, sett, res, r_i4, r_f8, f, bu, bl, qx, qlam, P, c, A, b, G, hl, hu,
                     xl, xu, x, y, zl, zu, zbl, zbu, cert):  # pragma: no cover
     """One DAQP solve of the guard's current data and its certificate, in one compiled call.
 
@@ -884,7 +884,7 @@ def _daqp_certified(fn, prob, sett, res, r_i4, r_f8, f, bu, bl, qx, qlam, P, c, 
     for i in range(m):
         bl[n + p + i] = hl[i]
         bu[n + p + i] = hu[i]
-    flag, iters, solve_s, setup_s = quadprog(fn, prob, sett, res, r_i4, r_f8)
+    flag, iters, solve_s, setup_s = quadprog(prob, sett, res, r_i4, r_f8)
     ok = flag == 1
     for i in range(n):
         x[i] = qx[i]
@@ -1207,9 +1207,9 @@ class GuardedQP:
         x, y, zl, zu, zbl, zbu = (np.empty(n), np.empty(np_), np.empty(m), np.empty(m),
                                   np.empty(n), np.empty(n))
         cert = np.empty(_N_CERT)
-        fn, prob, sett, res, r_i4, r_f8 = q.args
+        prob, sett, res, r_i4, r_f8 = q.args
         flag, iters, solve_s, setup_s = _daqp_certified(
-            fn, prob, sett, res, r_i4, r_f8, q.f, q.bupper, q.blower, q.x, q.lam, p.P, cur["c"], p.A,
+            prob, sett, res, r_i4, r_f8, q.f, q.bupper, q.blower, q.x, q.lam, p.P, cur["c"], p.A,
             cur["b"], p.G, cur["h_l"], cur["h_u"], cur["x_l"], cur["x_u"], x, y, zl, zu, zbl, zbu,
             cert)
         qp_status = DAQP_EXITFLAG_NAME.get(int(flag), f"DAQP_EXITFLAG_{int(flag)}")
