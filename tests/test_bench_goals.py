@@ -1,4 +1,4 @@
-"""The goals of issues 14 and 15 (hpea_analysis.bench.goals) evaluated on hand-made bench
+"""The goals of issues 14, 15 and 25 (hpea_analysis.bench.goals) evaluated on hand-made bench
 documents: each expected verdict is computed by hand in the comment beside it. No wall-clock
 figure is measured here."""
 
@@ -43,7 +43,7 @@ def g():
 
 def test_every_goal_is_evaluated_once(g):
     assert len(g) == len(BG.GOALS) == len({x.key for x in BG.GOALS})
-    assert {x.issue for x in BG.GOALS} == {7, 14, 15}
+    assert {x.issue for x in BG.GOALS} == {7, 14, 15, 25}
 
 
 def test_met_goals(g):
@@ -109,3 +109,22 @@ def test_goal_rows_carry_the_note_and_the_issue(g):
     row = rows["MPC2 median per-sample time, fastest certified backend"]
     assert len(row) == len(BTab.GOAL_COLUMNS)
     assert row[2] == "30 (daqp)" and row[3] == "MET" and row[4] == 14
+
+
+def test_issue25_goals():
+    """DAQP path against DAQP's own time, and the MPC loops against the linear one."""
+    doc = _doc()
+    doc["controllers"]["mpc2"]["backends"]["daqp"]["solver_median_us"] = 12.0
+    doc["controllers"]["mpc3"]["backends"]["daqp"]["solver_median_us"] = 4.0
+    doc["controllers"]["linear"] = {"realtime_factor": 200.0}
+    doc["controllers"]["mpc3"]["realtime_factor"] = 120.0
+    g = {x["key"]: x for x in BG.evaluate_goals(doc)}
+    # MPC2: 30 / 12 = 2.5 > 2: missed by 2.5 / 2 = 1.25x; MPC3: 10 / 4 = 2.5 likewise
+    assert g["mpc2_daqp_overhead"]["measured"] == 2.5 and g["mpc2_daqp_overhead"]["verdict"].startswith("NOT MET")
+    assert g["mpc2_daqp_overhead"]["factor"] == pytest.approx(1.25)
+    # MPC2 loop 80x / linear 200x = 0.4 < 0.5: missed; MPC3 120 / 200 = 0.6 >= 0.5: met
+    assert g["mpc2_vs_linear"]["measured"] == pytest.approx(0.4) and not g["mpc2_vs_linear"]["met"]
+    assert g["mpc3_vs_linear"]["measured"] == pytest.approx(0.6) and g["mpc3_vs_linear"]["verdict"] == "MET"
+    # MPC1 not in the document; without the linear loop the ratio is not measured, with a reason
+    assert g["mpc1_vs_linear"]["verdict"].startswith("NOT MEASURED")
+    assert BG.evaluate_goals(_doc())[-2]["verdict"].startswith("NOT MEASURED: the linear")

@@ -22,6 +22,7 @@ from hpea_analysis.bench.names import CONTROLLERS, LABEL, MPCS
 from hpea_analysis.constants import BACKENDS
 
 __all__ = ["V18_MIN_SAMPLES", "Goal", "GOALS", "ISSUE7_GOALS", "ISSUE14_GOALS", "ISSUE15_GOALS",
+           "ISSUE25_GOALS",
            "DERIVED", "figure_of", "evaluate_goals", "v18_checks"]
 
 #: V18: samples needed per controller (VERIFICATION.md).
@@ -104,7 +105,15 @@ ISSUE15_GOALS: tuple[Goal, ...] = (
          "the study-throughput stage (--study-cases > 0)"),
 )
 
-GOALS: tuple[Goal, ...] = ISSUE7_GOALS + ISSUE14_GOALS + ISSUE15_GOALS
+ISSUE25_GOALS: tuple[Goal, ...] = (
+    *(Goal(f"{n}_daqp_overhead", f"{LABEL[n]} DAQP path per sample / DAQP's own time (medians)", n,
+           "@daqp_overhead", 2.0, "<=", "ratio", 25) for n in ("mpc2", "mpc3")),
+    *(Goal(f"{n}_vs_linear", f"{LABEL[n]} closed loop's speed / the linear loop's (real-time factors)",
+           n, "@vs_linear", lim, ">=", "ratio", 25, _CL)
+      for n, lim in (("mpc2", 0.5), ("mpc3", 0.5), ("mpc1", 0.2))),
+)
+
+GOALS: tuple[Goal, ...] = ISSUE7_GOALS + ISSUE14_GOALS + ISSUE15_GOALS + ISSUE25_GOALS
 
 
 def _path(d, path: str):
@@ -201,6 +210,24 @@ def _bounds(rec: dict):
     return float(n), note, ""
 
 
+def _daqp_overhead(rec: dict):
+    row = (rec.get("backends") or {}).get("daqp")
+    if row is None:
+        return math.nan, "", "no DAQP row (the backend rows of `hpea bench`)"
+    ours, own = _num(row.get("median_us")), _num(row.get("solver_median_us"))
+    if not (math.isfinite(ours) and math.isfinite(own) and own > 0):
+        return math.nan, "", "DAQP's own time was not reported"
+    return ours / own, f"{ours:.3g} / {own:.3g} us", ""
+
+
+def _vs_linear(rec: dict, doc: dict):
+    lin = _num(_path(doc, "controllers.linear.realtime_factor"))
+    ours = _num(rec.get("realtime_factor"))
+    if not (math.isfinite(lin) and lin > 0 and math.isfinite(ours)):
+        return math.nan, "", "the linear and this controller's closed loops, both timed"
+    return ours / lin, f"{ours:.3g}x / {lin:.3g}x", ""
+
+
 #: Derived figures: ``name -> f(controller record, document, controller) -> (value, note,
 #: reason)`` (note: what the figure is of, e.g. the backend; reason: why it is missing).
 DERIVED: dict[str, Callable[[dict, dict, str], tuple[float, str, str]]] = {
@@ -210,6 +237,8 @@ DERIVED: dict[str, Callable[[dict, dict, str], tuple[float, str, str]]] = {
     "np_growth_ratio": _np_growth,
     "certificate_failures": lambda rec, doc, n: _cert_failures(rec),
     "bound_violations": lambda rec, doc, n: _bounds(rec),
+    "daqp_overhead": lambda rec, doc, n: _daqp_overhead(rec),
+    "vs_linear": lambda rec, doc, n: _vs_linear(rec, doc),
 }
 
 
