@@ -163,9 +163,9 @@ def test_report_performance_section_shows_every_goal_and_the_new_tables(tmp_path
     sec = RP.performance_section(ctx)
     tables = [b for b in sec.blocks if isinstance(b, Table)]
     goal_tables = [t for t in tables if t.columns == GOAL_COLUMNS]
-    # the bench run's goals and the in-report ones: every goal of issues 7, 14 and 15 in each
+    # the bench run's goals and the in-report ones: every goal of issues 7, 14, 15 and 25 in each
     assert len(goal_tables) == 2 and all(len(t.rows) == len(BG.GOALS) for t in goal_tables)
-    assert {r[4] for r in goal_tables[0].rows} == {7, 14, 15}
+    assert {r[4] for r in goal_tables[0].rows} == {7, 14, 15, 25}
     (growth,) = [t for t in tables if t.columns == NP_GROWTH_COLUMNS]
     assert [r[1] for r in growth.rows] == [15, 30]
     # N_p = 120 was not measured: the goal says so, it is not dropped
