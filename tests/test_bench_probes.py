@@ -60,7 +60,8 @@ def test_daqp_probe_times_three_calls_of_the_same_solves(capsys):
     assert main(["bench", "daqp", "--controllers", "mpc3", "--samples", "20", "--rounds", "1", "--json"]) == 0
     row = json.loads(capsys.readouterr().out)["controllers"]["mpc3"]
     assert row["same_answers"] is True and row["optimal"] == 20  # MPC3 on DAQP: every sample solves
-    assert all(row[k] > 0 for k in ("daqp.solve", "ctypes", "compiled"))
+    assert all(row[k] > 0 for k in ("daqp.solve", "ctypes", "compiled", "own_setup_us"))
+    assert 0 <= row["own_solve_us"] <= row["compiled"]  # DAQP's solve is part of the call
 
 
 @pytest.mark.parametrize("argv, message", [

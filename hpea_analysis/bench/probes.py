@@ -240,12 +240,15 @@ def _compiled_solves():
     from hpea_analysis.control.daqp_c import quadprog
 
     @numba.njit(cache=True)
-    def solves(prob, sett, res, r_i4, r_f8, f, bu, bl, F, BU, BL, flags):  # pragma: no cover
+    def solves(prob, sett, res, r_i4, r_f8, f, bu, bl, F, BU, BL, flags, own):  # pragma: no cover
         for j in range(F.shape[0]):
             f[:] = F[j]
             bu[:] = BU[j]
             bl[:] = BL[j]
-            flags[j] = quadprog(prob, sett, res, r_i4, r_f8)[0]
+            flag, _, solve_s, setup_s = quadprog(prob, sett, res, r_i4, r_f8)
+            flags[j] = flag
+            own[j, 0] = setup_s
+            own[j, 1] = solve_s
 
     return solves
 
@@ -256,8 +259,9 @@ def daqp_probe(controllers=("mpc1", "mpc2", "mpc3"), samples: int = 400, rounds:
     (DAQP backend): the median over ``rounds`` of the time per solve [us] of ``daqp.solve`` (the
     Python interface, the former session's call), of DAQP's C ``daqp_quadprog`` by ctypes from
     Python (the session's call now) and of the same call from compiled code (the loop over the
-    samples compiled), the three in turn in each round; and whether the three gave the same exit
-    flags and answers. Around each call, the session's own checks cost the same either way."""
+    samples compiled), the three in turn in each round; DAQP's own setup and solve times (medians,
+    as it reports them); and whether the three gave the same exit flags and answers. Around each
+    call, the session's own checks cost the same either way."""
     import daqp
 
     from hpea_analysis.bench.peers import replayed_thetas
@@ -281,7 +285,8 @@ def daqp_probe(controllers=("mpc1", "mpc2", "mpc3"), samples: int = 400, rounds:
             BU[j, n + p:], BL[j, n + p:] = hu, hl
         kw = dict(sess.settings.items())
         flags = np.zeros(len(thetas), np.int64)
-        solves(*q.args, q.f, q.bupper, q.blower, F[:1], BU[:1], BL[:1], flags[:1])
+        own = np.zeros((len(thetas), 2))
+        solves(*q.args, q.f, q.bupper, q.blower, F[:1], BU[:1], BL[:1], flags[:1], own[:1])
         times = {"daqp.solve": [], "ctypes": [], "compiled": []}
         same = True
         for _ in range(rounds):
@@ -293,18 +298,21 @@ def daqp_probe(controllers=("mpc1", "mpc2", "mpc3"), samples: int = 400, rounds:
                 q.f[:], q.bupper[:], q.blower[:] = F[j], BU[j], BL[j]
                 got.append((q.solve()[0], q.x.copy()))
             t2 = time.perf_counter()
-            solves(*q.args, q.f, q.bupper, q.blower, F, BU, BL, flags)
+            solves(*q.args, q.f, q.bupper, q.blower, F, BU, BL, flags, own)
             t3 = time.perf_counter()
             for (x, _, flag, _), (fl_py, x_py), fl in zip(ref, got, flags):
                 same &= (int(flag) == fl_py == int(fl)) and (flag != 1 or np.array_equal(x, x_py))
             for k, (a, b) in zip(times, ((t0, t1), (t1, t2), (t2, t3))):
                 times[k].append(1e6 * (b - a) / len(thetas))
         row = {k: statistics.median(v) for k, v in times.items()}
+        row["own_setup_us"] = float(1e6 * np.median(own[:, 0]))  # DAQP's own figures, last round
+        row["own_solve_us"] = float(1e6 * np.median(own[:, 1]))
         row["same_answers"] = bool(same)
         row["optimal"] = int(np.sum(flags == 1))
         doc["controllers"][name] = row
         log(f"{name}: per solve daqp.solve {row['daqp.solve']:.1f} us, ctypes {row['ctypes']:.1f} us, "
-            f"compiled {row['compiled']:.1f} us; {row['optimal']}/{len(thetas)} optimal, "
+            f"compiled {row['compiled']:.1f} us (DAQP's own: setup {row['own_setup_us']:.1f} us, solve "
+            f"{row['own_solve_us']:.2f} us); {row['optimal']}/{len(thetas)} optimal, "
             f"same answers: {row['same_answers']}")
     return doc
 
