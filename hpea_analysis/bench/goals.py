@@ -22,7 +22,7 @@ from hpea_analysis.bench.names import CONTROLLERS, LABEL, MPCS
 from hpea_analysis.constants import BACKENDS
 
 __all__ = ["V18_MIN_SAMPLES", "Goal", "GOALS", "ISSUE7_GOALS", "ISSUE14_GOALS", "ISSUE15_GOALS",
-           "ISSUE25_GOALS",
+           "COMPILED_SAMPLE_GOALS",
            "DERIVED", "figure_of", "evaluate_goals", "v18_checks"]
 
 #: V18: samples needed per controller (VERIFICATION.md).
@@ -105,7 +105,8 @@ ISSUE15_GOALS: tuple[Goal, ...] = (
          "the study-throughput stage (--study-cases > 0)"),
 )
 
-ISSUE25_GOALS: tuple[Goal, ...] = (
+#: The MPC sample compiled around DAQP: its cost against DAQP's own, its loop against the linear one.
+COMPILED_SAMPLE_GOALS: tuple[Goal, ...] = (
     *(Goal(f"{n}_daqp_overhead", f"{LABEL[n]} DAQP path per sample / DAQP's own time (medians)", n,
            "@daqp_overhead", 2.0, "<=", "ratio", 25) for n in ("mpc2", "mpc3")),
     *(Goal(f"{n}_vs_linear", f"{LABEL[n]} closed loop's speed / the linear loop's (real-time factors)",
@@ -113,7 +114,7 @@ ISSUE25_GOALS: tuple[Goal, ...] = (
       for n, lim in (("mpc2", 0.5), ("mpc3", 0.5), ("mpc1", 0.2))),
 )
 
-GOALS: tuple[Goal, ...] = ISSUE7_GOALS + ISSUE14_GOALS + ISSUE15_GOALS + ISSUE25_GOALS
+GOALS: tuple[Goal, ...] = ISSUE7_GOALS + ISSUE14_GOALS + ISSUE15_GOALS + COMPILED_SAMPLE_GOALS
 
 
 def _path(d, path: str):
